@@ -1,0 +1,100 @@
+//! The in-memory point cloud that every reader produces and every writer consumes.
+
+/// A point cloud as read from a file: f64 positions (so a UTM tile keeps its millimetres), an
+/// optional per-point intensity, and, for LAS input, what is needed to write an equivalent LAS back.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PointCloud {
+    /// Point positions in metres, in the source file's coordinate system.
+    pub positions: Vec<[f64; 3]>,
+    /// Per-point intensity / reflectance in the source file's units (KITTI reflectance 0..1, LAS
+    /// intensity 0..65535, Ouster reflectivity 0..255, PLY `intensity`). `None` when the source had none.
+    pub intensity: Option<Vec<f32>>,
+    /// LAS header fields and VLRs of a LAS/LAZ source, kept so `pct-dec -o x.las` writes an equivalent file.
+    pub las: Option<LasMetadata>,
+}
+
+impl PointCloud {
+    pub fn len(&self) -> usize {
+        self.positions.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.positions.is_empty()
+    }
+
+    /// Axis-aligned bounding box `(min, max)`, or `None` for an empty cloud.
+    pub fn bounds(&self) -> Option<([f64; 3], [f64; 3])> {
+        let first = *self.positions.first()?;
+        let mut lo = first;
+        let mut hi = first;
+        for p in &self.positions {
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        Some((lo, hi))
+    }
+
+    /// Drops points with a NaN or infinite coordinate (and their intensity); returns how many were dropped.
+    pub fn drop_non_finite(&mut self) -> usize {
+        let keep: Vec<bool> = self.positions.iter().map(|p| p.iter().all(|c| c.is_finite())).collect();
+        let dropped = keep.iter().filter(|k| !**k).count();
+        if dropped == 0 {
+            return 0;
+        }
+        let mut i = 0;
+        self.positions.retain(|_| {
+            i += 1;
+            keep[i - 1]
+        });
+        if let Some(int) = &mut self.intensity {
+            let mut i = 0;
+            int.retain(|_| {
+                i += 1;
+                keep[i - 1]
+            });
+        }
+        dropped
+    }
+
+    /// Number of points with a non-finite coordinate.
+    pub fn count_non_finite(&self) -> usize {
+        self.positions.iter().filter(|p| !p.iter().all(|c| c.is_finite())).count()
+    }
+}
+
+/// The LAS header fields and variable-length records a `.pct` keeps for LAS/LAZ input
+/// (spec §5, section `LASM`). Point records themselves are rebuilt from positions and intensity.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LasMetadata {
+    /// LAS version, e.g. (1, 2) or (1, 4).
+    pub version: (u8, u8),
+    /// Point data record format id, 0..=10.
+    pub point_format: u8,
+    /// Coordinate scale factors (x, y, z) of the source file.
+    pub scale: [f64; 3],
+    /// Coordinate offsets (x, y, z) of the source file.
+    pub offset: [f64; 3],
+    pub file_source_id: u16,
+    /// Raw LAS global encoding bits (GPS time type, WKT flag, ...).
+    pub global_encoding: u16,
+    pub guid: [u8; 16],
+    pub system_identifier: String,
+    pub generating_software: String,
+    /// File creation (day of year, year); `None` when the source left it unset.
+    pub creation: Option<(u16, u16)>,
+    /// Variable-length records, in file order (GeoTIFF keys, WKT, ...).
+    pub vlrs: Vec<LasVlr>,
+    /// Extended variable-length records (LAS 1.4), in file order.
+    pub evlrs: Vec<LasVlr>,
+}
+
+/// One LAS (E)VLR: the CRS lives in these (GeoKeyDirectory 34735, WKT 2112, ...).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LasVlr {
+    pub user_id: String,
+    pub record_id: u16,
+    pub description: String,
+    pub data: Vec<u8>,
+}

@@ -1,0 +1,143 @@
+//! Point-cloud file formats: KITTI `.bin`, PLY, PCD, LAS/LAZ. Readers take the whole file as bytes
+//! (memory-mapped or read from stdin) so that they are easy to fuzz and never seek past the end.
+
+pub mod kitti;
+pub mod las;
+pub mod pcd;
+pub mod ply;
+
+use crate::cloud::PointCloud;
+use crate::limits::{Budget, LimitExceeded};
+use std::io::{Seek, Write};
+
+/// A point-cloud file format that `pct-enc` reads and `pct-dec` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Format {
+    /// KITTI velodyne: little-endian f32 x, y, z, reflectance per point, no header.
+    Kitti,
+    Ply,
+    Pcd,
+    Las,
+    /// LAS compressed with LASzip.
+    Laz,
+}
+
+impl Format {
+    /// Format from a file extension (case-insensitive): bin, ply, pcd, las, laz.
+    pub fn from_extension(path: &std::path::Path) -> Option<Format> {
+        let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+        match ext.as_str() {
+            "bin" => Some(Format::Kitti),
+            "ply" => Some(Format::Ply),
+            "pcd" => Some(Format::Pcd),
+            "las" => Some(Format::Las),
+            "laz" => Some(Format::Laz),
+            _ => None,
+        }
+    }
+
+    /// Format from the first bytes of a file; `None` for headerless data (KITTI) or unknown magic.
+    pub fn sniff(bytes: &[u8]) -> Option<Format> {
+        if bytes.starts_with(b"ply\n") || bytes.starts_with(b"ply\r\n") {
+            return Some(Format::Ply);
+        }
+        if bytes.starts_with(b"LASF") {
+            // LAZ files carry the LASzip VLR and set the high bits of the point format id (byte 104).
+            let compressed = bytes.get(104).is_some_and(|id| id & 0xC0 != 0);
+            return Some(if compressed { Format::Laz } else { Format::Las });
+        }
+        let head = &bytes[..bytes.len().min(256)];
+        let text = String::from_utf8_lossy(head);
+        if text.starts_with("# .PCD") || text.starts_with("VERSION") || text.lines().any(|l| l.starts_with("FIELDS ")) {
+            return Some(Format::Pcd);
+        }
+        None
+    }
+
+    /// Parses a `--format` value.
+    pub fn parse(name: &str) -> Option<Format> {
+        match name.to_ascii_lowercase().as_str() {
+            "kitti" | "bin" => Some(Format::Kitti),
+            "ply" => Some(Format::Ply),
+            "pcd" => Some(Format::Pcd),
+            "las" => Some(Format::Las),
+            "laz" => Some(Format::Laz),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Format::Kitti => "KITTI .bin",
+            Format::Ply => "PLY",
+            Format::Pcd => "PCD",
+            Format::Las => "LAS",
+            Format::Laz => "LAZ",
+        }
+    }
+}
+
+/// Why a point-cloud file could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum FormatError {
+    #[error("I/O error: {0}")]
+    Io(#[from] std::io::Error),
+    /// The file breaks its format: `at` says where (byte offset, line number or header field).
+    #[error("malformed {format} file at {at}: {what}")]
+    Malformed { format: &'static str, at: String, what: String },
+    /// A valid file using a feature this reader does not implement.
+    #[error("unsupported {format} feature: {what}")]
+    Unsupported { format: &'static str, what: String },
+    #[error(transparent)]
+    Limit(#[from] LimitExceeded),
+    #[error("LAS/LAZ error: {0}")]
+    Las(String),
+}
+
+impl FormatError {
+    pub(crate) fn malformed(format: &'static str, at: impl Into<String>, what: impl Into<String>) -> Self {
+        FormatError::Malformed { format, at: at.into(), what: what.into() }
+    }
+}
+
+/// How to write a PLY file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PlyEncoding {
+    #[default]
+    BinaryLittleEndian,
+    BinaryBigEndian,
+    Ascii,
+}
+
+/// Options for [`write`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct WriteOptions {
+    pub ply: PlyEncoding,
+}
+
+/// Reads a whole file's bytes as `format`. Non-finite coordinates are kept: the caller decides
+/// whether to drop or reject them (see [`PointCloud::drop_non_finite`]).
+pub fn read(bytes: &[u8], format: Format, budget: &Budget) -> Result<PointCloud, FormatError> {
+    match format {
+        Format::Kitti => kitti::read(bytes, budget),
+        Format::Ply => ply::read(bytes, budget),
+        Format::Pcd => pcd::read(bytes, budget),
+        Format::Las | Format::Laz => las::read(bytes, budget),
+    }
+}
+
+/// Writes `cloud` as `format` to `out`.
+pub fn write<W: Write + Seek + Send + Sync + 'static>(
+    cloud: &PointCloud,
+    format: Format,
+    opts: WriteOptions,
+    out: W,
+) -> Result<(), FormatError> {
+    match format {
+        Format::Kitti => kitti::write(cloud, out),
+        Format::Ply => ply::write(cloud, opts.ply, out),
+        Format::Pcd => pcd::write(cloud, out),
+        Format::Las => las::write(cloud, false, out),
+        Format::Laz => las::write(cloud, true, out),
+    }
+}

@@ -1,0 +1,17 @@
+//! PCT: a point-cloud codec for LiDAR sweeps and HD-map tiles.
+//!
+//! Layers, each with its own error type (see `doc/STRUCTURE.md`):
+//! - [`formats`]: KITTI / PLY / PCD / LAS / LAZ readers and writers ([`formats::FormatError`]).
+//! - [`container`]: the byte-exact `.pct` container of `spec/pct-v1.md` ([`container::ContainerError`]).
+//! - [`entropy`]: the adaptive binary range coder used by the voxel payloads.
+//! - [`codec`]: voxel partition and the `direct` voxel mode; encode a [`PointCloud`] to `.pct` bytes and back.
+//! - [`metrics`]: D1 PSNR, Chamfer and Hausdorff distances for evaluation.
+//!
+//! None of these depend on the neural-network stack, so the parser builds and fuzzes in seconds.
+
+pub mod cloud;
+pub mod formats;
+pub mod limits;
+
+pub use cloud::{LasMetadata, LasVlr, PointCloud};
+pub use limits::{Budget, LimitExceeded, Limits};
