@@ -10,8 +10,12 @@
 //! None of these depend on the neural-network stack, so the parser builds and fuzzes in seconds.
 
 pub mod cloud;
+pub mod codec;
+pub mod container;
+pub mod entropy;
 pub mod formats;
 pub mod limits;
+pub mod metrics;
 
 pub use cloud::{LasMetadata, LasVlr, PointCloud};
 pub use limits::{Budget, LimitExceeded, Limits};

@@ -1,12 +1,495 @@
-//! (being written)
+//! PCD (Point Cloud Library) reader and writer.
+//!
+//! The reader accepts the header lines `VERSION FIELDS SIZE TYPE COUNT WIDTH HEIGHT VIEWPOINT
+//! POINTS DATA` (`#` lines are comments; `COUNT` defaults to 1 per field and `POINTS` to
+//! `WIDTH * HEIGHT`) and `DATA ascii`, `DATA binary` and `DATA binary_compressed` bodies. Field
+//! types are `F` (size 4 or 8), `I` and `U` (size 1, 2, 4 or 8); binary values are little-endian,
+//! as PCL writes them. Positions come from the fields `x`, `y`, `z` and the intensity from
+//! `intensity`, `reflectance` or `i` (first found, in that order); all of these must have
+//! `COUNT 1`. Other fields, and fields with `COUNT` > 1 (descriptors, `rgb` arrays ...), are
+//! skipped. `VIEWPOINT` is ignored: positions are returned as stored, in the sensor frame. Points
+//! with NaN coordinates (PCL's "invalid" marker in organised clouds) are kept; the caller decides
+//! whether to drop them.
+//!
+//! The writer writes `DATA binary` with `FIELDS x y z [intensity]`, all `F 4`. PCD tools expect
+//! f32 coordinates, so georeferenced positions (UTM values near 1e6 m) lose precision, to about
+//! 6 cm at 1e6 m; use PLY or LAS to keep them exactly.
+
 use super::FormatError;
 use crate::cloud::PointCloud;
 use crate::limits::Budget;
 use std::io::Write;
 
-pub fn read(_bytes: &[u8], _budget: &Budget) -> Result<PointCloud, FormatError> {
-    Err(FormatError::Unsupported { format: "pcd", what: "reader not written yet".into() })
+const FORMAT: &str = "PCD";
+
+fn malformed(at: impl Into<String>, what: impl Into<String>) -> FormatError {
+    FormatError::malformed(FORMAT, at, what)
 }
-pub fn write<W: Write>(_cloud: &PointCloud, _out: W) -> Result<(), FormatError> {
-    Err(FormatError::Unsupported { format: "pcd", what: "writer not written yet".into() })
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Type {
+    F,
+    I,
+    U,
+}
+
+#[derive(Debug)]
+struct Field {
+    name: String,
+    ty: Type,
+    size: usize,
+    count: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Data {
+    Ascii,
+    Binary,
+    BinaryCompressed,
+}
+
+#[derive(Debug)]
+struct Header {
+    fields: Vec<Field>,
+    points: u64,
+    data: Data,
+    /// Offset of the first body byte, just after the `DATA` line.
+    body_start: usize,
+    /// 1-based line number of the first body line.
+    body_line: usize,
+}
+
+/// Where x, y, z and the intensity sit in a record: field indices into `Header::fields`.
+struct Layout {
+    xyz: [usize; 3],
+    intensity: Option<usize>,
+}
+
+/// Splits `bytes[start..]` into lines: `(1-based line number, line without "\r\n", offset of the
+/// next line)`.
+fn lines(bytes: &[u8], start: usize, first_line: usize) -> impl Iterator<Item = (usize, &[u8], usize)> {
+    let mut pos = start;
+    let mut line_no = first_line;
+    std::iter::from_fn(move || {
+        let rest = bytes.get(pos..).filter(|r| !r.is_empty())?;
+        let (line, next) = match rest.iter().position(|&b| b == b'\n') {
+            Some(i) => (&rest[..i], pos + i + 1),
+            None => (rest, bytes.len()),
+        };
+        let line = line.strip_suffix(b"\r").unwrap_or(line);
+        let item = (line_no, line, next);
+        pos = next;
+        line_no += 1;
+        Some(item)
+    })
+}
+
+fn parse_header(bytes: &[u8]) -> Result<Header, FormatError> {
+    let mut names: Option<Vec<String>> = None;
+    let mut sizes: Option<Vec<usize>> = None;
+    let mut types: Option<Vec<Type>> = None;
+    let mut counts: Option<Vec<usize>> = None;
+    let mut width: Option<u64> = None;
+    let mut height: Option<u64> = None;
+    let mut points: Option<u64> = None;
+    for (n, raw, next) in lines(bytes, 0, 1) {
+        let at = || format!("line {n}");
+        let text = String::from_utf8_lossy(raw);
+        let mut words = text.split_ascii_whitespace();
+        let Some(key) = words.next() else { continue };
+        if key.starts_with('#') {
+            continue;
+        }
+        let values: Vec<&str> = words.collect();
+        let field_at = || format!("header field {key}");
+        let number = |v: &str| {
+            v.parse::<u64>().map_err(|_| malformed(field_at(), format!("`{v}` is not a non-negative integer")))
+        };
+        let single = || match values.as_slice() {
+            [v] => number(v),
+            _ => Err(malformed(field_at(), format!("expected one value, found {}", values.len()))),
+        };
+        match key {
+            "VERSION" | "VIEWPOINT" => {}
+            "FIELDS" => names = Some(values.iter().map(|v| v.to_string()).collect()),
+            "SIZE" => {
+                let v = values.iter().map(|v| number(v)).collect::<Result<Vec<u64>, _>>()?;
+                if let Some(bad) = v.iter().find(|s| ![1, 2, 4, 8].contains(*s)) {
+                    return Err(malformed(field_at(), format!("size {bad} is not 1, 2, 4 or 8")));
+                }
+                sizes = Some(v.into_iter().map(|s| s as usize).collect());
+            }
+            "TYPE" => {
+                let v = values.iter().map(|v| match *v {
+                    "F" => Ok(Type::F),
+                    "I" => Ok(Type::I),
+                    "U" => Ok(Type::U),
+                    other => Err(malformed(field_at(), format!("type `{other}` is not F, I or U"))),
+                });
+                types = Some(v.collect::<Result<_, _>>()?);
+            }
+            "COUNT" => {
+                let v = values.iter().map(|v| number(v)).collect::<Result<Vec<u64>, _>>()?;
+                // A count is at most the number of bytes in the file, which also keeps the
+                // record-size sum below from overflowing.
+                if let Some(bad) = v.iter().find(|&&c| c == 0 || c > bytes.len() as u64) {
+                    return Err(malformed(field_at(), format!("count {bad} is out of range")));
+                }
+                counts = Some(v.into_iter().map(|c| c as usize).collect());
+            }
+            "WIDTH" => width = Some(single()?),
+            "HEIGHT" => height = Some(single()?),
+            "POINTS" => points = Some(single()?),
+            "DATA" => {
+                let data = match values.as_slice() {
+                    ["ascii"] => Data::Ascii,
+                    ["binary"] => Data::Binary,
+                    ["binary_compressed"] => Data::BinaryCompressed,
+                    _ => {
+                        return Err(malformed(
+                            field_at(),
+                            format!("`{}` is not ascii, binary or binary_compressed", values.join(" ")),
+                        ))
+                    }
+                };
+                let names = names.ok_or_else(|| malformed("header field FIELDS", "missing"))?;
+                let sizes = sizes.ok_or_else(|| malformed("header field SIZE", "missing"))?;
+                let types = types.ok_or_else(|| malformed("header field TYPE", "missing"))?;
+                let counts = counts.unwrap_or_else(|| vec![1; names.len()]);
+                for (key, len) in [("SIZE", sizes.len()), ("TYPE", types.len()), ("COUNT", counts.len())] {
+                    if len != names.len() {
+                        return Err(malformed(
+                            format!("header field {key}"),
+                            format!("{len} values for {} FIELDS", names.len()),
+                        ));
+                    }
+                }
+                let mut fields = Vec::with_capacity(names.len());
+                for (((name, size), ty), count) in names.into_iter().zip(sizes).zip(types).zip(counts) {
+                    if ty == Type::F && size != 4 && size != 8 {
+                        return Err(FormatError::Unsupported {
+                            format: FORMAT,
+                            what: format!("field {name} is a float of size {size} (only 4 and 8 are read)"),
+                        });
+                    }
+                    fields.push(Field { name, ty, size, count });
+                }
+                let points = match (points, width, height) {
+                    (Some(p), _, _) => p,
+                    (None, Some(w), Some(h)) => w
+                        .checked_mul(h)
+                        .ok_or_else(|| malformed("header field WIDTH", "WIDTH * HEIGHT overflows"))?,
+                    (None, Some(w), None) => w,
+                    _ => return Err(malformed("header field POINTS", "missing, and no WIDTH to infer it from")),
+                };
+                return Ok(Header { fields, points, data, body_start: next, body_line: n + 1 });
+            }
+            other => return Err(malformed(at(), format!("unknown header line `{other}`"))),
+        }
+    }
+    Err(malformed(format!("byte {}", bytes.len()), "file ends before the `DATA` line"))
+}
+
+impl Header {
+    fn layout(&self) -> Result<Layout, FormatError> {
+        let find = |name: &str| self.fields.iter().position(|f| f.count == 1 && f.name == name);
+        let axis = |name: &str| {
+            find(name).ok_or_else(|| malformed("header field FIELDS", format!("no field `{name}` with COUNT 1")))
+        };
+        Ok(Layout {
+            xyz: [axis("x")?, axis("y")?, axis("z")?],
+            intensity: ["intensity", "reflectance", "i"].into_iter().find_map(find),
+        })
+    }
+
+    /// Bytes of one record (binary) or of one field column per point (compressed); the COUNT
+    /// bound in `parse_header` keeps this from overflowing.
+    fn record_size(&self) -> usize {
+        self.fields.iter().map(|f| f.size * f.count).sum()
+    }
+}
+
+/// Decodes a little-endian value of `ty`/`size` at `bytes[at..]`; `None` when out of bounds.
+fn decode(bytes: &[u8], at: usize, ty: Type, size: usize) -> Option<f64> {
+    fn get<const N: usize>(bytes: &[u8], at: usize) -> Option<[u8; N]> {
+        bytes.get(at..at.checked_add(N)?)?.try_into().ok()
+    }
+    Some(match (ty, size) {
+        (Type::F, 4) => f64::from(f32::from_le_bytes(get(bytes, at)?)),
+        (Type::F, 8) => f64::from_le_bytes(get(bytes, at)?),
+        (Type::I, 1) => f64::from(i8::from_le_bytes(get(bytes, at)?)),
+        (Type::I, 2) => f64::from(i16::from_le_bytes(get(bytes, at)?)),
+        (Type::I, 4) => f64::from(i32::from_le_bytes(get(bytes, at)?)),
+        (Type::I, 8) => i64::from_le_bytes(get(bytes, at)?) as f64,
+        (Type::U, 1) => f64::from(u8::from_le_bytes(get(bytes, at)?)),
+        (Type::U, 2) => f64::from(u16::from_le_bytes(get(bytes, at)?)),
+        (Type::U, 4) => f64::from(u32::from_le_bytes(get(bytes, at)?)),
+        (Type::U, 8) => u64::from_le_bytes(get(bytes, at)?) as f64,
+        // `parse_header` admits only these combinations.
+        _ => return None,
+    })
+}
+
+/// Reads a PCD file (see the module documentation for what is accepted).
+pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
+    let header = parse_header(bytes)?;
+    let layout = header.layout()?;
+    match header.data {
+        Data::Ascii => read_ascii(bytes, &header, &layout, budget),
+        Data::Binary => {
+            let body = &bytes[header.body_start..];
+            let record = header.record_size();
+            check_body(header.points, record, body.len(), header.body_start, "binary")?;
+            // Field `f` of point `i` sits at `i * record + offset[f]`.
+            let offsets = field_offsets(&header.fields, |f| f.size * f.count);
+            decode_points(body, &header, &layout, budget, |f, i| i * record + offsets[f])
+        }
+        Data::BinaryCompressed => {
+            let data = decompress_body(bytes, &header, budget)?;
+            // Columns: field `f` of all points is stored contiguously from `points * offset[f]`.
+            let points = header.points as usize;
+            let offsets = field_offsets(&header.fields, |f| f.size * f.count * points);
+            decode_points(&data, &header, &layout, budget, |f, i| offsets[f] + i * header.fields[f].size)
+        }
+    }
+}
+
+/// Running sums of `len(field)`: the start of each field.
+fn field_offsets(fields: &[Field], len: impl Fn(&Field) -> usize) -> Vec<usize> {
+    fields
+        .iter()
+        .scan(0usize, |acc, f| {
+            let start = *acc;
+            *acc += len(f);
+            Some(start)
+        })
+        .collect()
+}
+
+/// Fails unless `points` records of `record` bytes fit in `available` bytes.
+fn check_body(points: u64, record: usize, available: usize, body_start: usize, what: &str) -> Result<(), FormatError> {
+    let fits = points.checked_mul(record as u64).is_some_and(|need| need <= available as u64);
+    if fits {
+        return Ok(());
+    }
+    Err(malformed(
+        format!("byte {}", body_start + available),
+        format!(
+            "{what} data ends early: POINTS {points} needs {points} records of {record} bytes, \
+             but only {available} bytes follow the header (room for {} points)",
+            available / record.max(1)
+        ),
+    ))
+}
+
+/// Decodes `header.points` points whose field `f` of point `i` lies at `offset(f, i)` in `data`;
+/// the caller has checked that every offset is in bounds.
+fn decode_points(
+    data: &[u8],
+    header: &Header,
+    layout: &Layout,
+    budget: &Budget,
+    offset: impl Fn(usize, usize) -> usize,
+) -> Result<PointCloud, FormatError> {
+    let (mut cloud, n) = new_cloud(header.points, layout, budget)?;
+    let value = |f: usize, i: usize| {
+        let field = &header.fields[f];
+        decode(data, offset(f, i), field.ty, field.size)
+            .ok_or_else(|| malformed("header", format!("field {} of point {i} lies outside the data", field.name)))
+    };
+    for i in 0..n {
+        let [fx, fy, fz] = layout.xyz;
+        cloud.positions.push([value(fx, i)?, value(fy, i)?, value(fz, i)?]);
+        if let (Some(f), Some(int)) = (layout.intensity, &mut cloud.intensity) {
+            int.push(value(f, i)? as f32);
+        }
+    }
+    Ok(cloud)
+}
+
+/// Charges the budget for `points` points and returns the empty cloud to fill and the count as a
+/// `usize`. Callers have checked `points` against the body size, so the reservation is bounded by
+/// the file size.
+fn new_cloud(points: u64, layout: &Layout, budget: &Budget) -> Result<(PointCloud, usize), FormatError> {
+    budget.charge_points(points)?;
+    if layout.intensity.is_some() {
+        budget.charge("intensity", points, 4)?;
+    }
+    let n = usize::try_from(points).map_err(|_| malformed("header field POINTS", "does not fit in memory"))?;
+    let cloud = PointCloud {
+        positions: Vec::with_capacity(n),
+        intensity: layout.intensity.map(|_| Vec::with_capacity(n)),
+        las: None,
+    };
+    Ok((cloud, n))
+}
+
+fn read_ascii(bytes: &[u8], header: &Header, layout: &Layout, budget: &Budget) -> Result<PointCloud, FormatError> {
+    let tokens_per_point: usize = header.fields.iter().map(|f| f.count).sum();
+    // Each point is a line of `tokens_per_point` values of at least one character plus a
+    // separator: a POINTS value that cannot fit fails before anything is allocated.
+    let available = bytes.len() - header.body_start + 1;
+    if header.points.checked_mul(2 * tokens_per_point as u64).is_none_or(|need| need > available as u64) {
+        return Err(malformed(
+            "header field POINTS",
+            format!(
+                "POINTS {} cannot fit in the {} bytes of ascii data ({tokens_per_point} values per point)",
+                header.points,
+                available - 1
+            ),
+        ));
+    }
+    // Token index of each wanted field within a line.
+    let token_of = field_offsets(&header.fields, |f| f.count);
+    let (mut cloud, _) = new_cloud(header.points, layout, budget)?;
+    let mut body =
+        lines(bytes, header.body_start, header.body_line).filter(|(_, l, _)| !l.trim_ascii().is_empty());
+    for i in 0..header.points {
+        let (n, line, _) = body.next().ok_or_else(|| {
+            malformed(
+                format!("byte {}", bytes.len()),
+                format!("file ends after {i} of POINTS {} ascii points", header.points),
+            )
+        })?;
+        let at = || format!("line {n}");
+        let text = std::str::from_utf8(line).map_err(|_| malformed(at(), "point line is not text"))?;
+        let tokens: Vec<&str> = text.split_ascii_whitespace().collect();
+        if tokens.len() != tokens_per_point {
+            return Err(malformed(at(), format!("{} values, expected {tokens_per_point}", tokens.len())));
+        }
+        let value = |f: usize| {
+            let tok = tokens[token_of[f]];
+            tok.parse::<f64>()
+                .map_err(|_| malformed(at(), format!("`{tok}` is not a number (field {})", header.fields[f].name)))
+        };
+        let [fx, fy, fz] = layout.xyz;
+        cloud.positions.push([value(fx)?, value(fy)?, value(fz)?]);
+        if let (Some(f), Some(int)) = (layout.intensity, &mut cloud.intensity) {
+            int.push(value(f)? as f32);
+        }
+    }
+    Ok(cloud)
+}
+
+/// Reads the `binary_compressed` body: u32 compressed size, u32 uncompressed size (little
+/// endian), then LZF data that expands to the field columns.
+fn decompress_body(bytes: &[u8], header: &Header, budget: &Budget) -> Result<Vec<u8>, FormatError> {
+    let start = header.body_start;
+    let word = |at: usize| {
+        bytes
+            .get(at..at + 4)
+            .and_then(|b| b.try_into().ok())
+            .map(u32::from_le_bytes)
+            .ok_or_else(|| malformed(format!("byte {at}"), "file ends inside the compressed-data sizes"))
+    };
+    let compressed_len = word(start)? as usize;
+    let uncompressed_len = word(start + 4)? as usize;
+    let record = header.record_size();
+    if header.points.checked_mul(record as u64) != Some(uncompressed_len as u64) {
+        return Err(malformed(
+            format!("byte {}", start + 4),
+            format!(
+                "uncompressed size {uncompressed_len} is not POINTS {} times the {record}-byte point size",
+                header.points
+            ),
+        ));
+    }
+    let data_start = start + 8;
+    let compressed = bytes.get(data_start..).and_then(|b| b.get(..compressed_len)).ok_or_else(|| {
+        malformed(
+            format!("byte {}", bytes.len()),
+            format!(
+                "compressed data ends early: {} of {compressed_len} bytes present, for POINTS {}",
+                bytes.len().saturating_sub(data_start),
+                header.points
+            ),
+        )
+    })?;
+    budget.charge("PCD decompressed data", uncompressed_len as u64, 1)?;
+    lzf_decompress(compressed, uncompressed_len).map_err(|(at, what)| malformed(format!("byte {}", data_start + at), what))
+}
+
+/// LZF decompression (the liblzf format PCL uses): a control byte below 32 starts a run of
+/// `ctrl + 1` literal bytes; otherwise its top 3 bits are a match length (7 means "add the next
+/// byte") and the low 5 bits with the next byte a back-reference distance. The output must come to
+/// exactly `expected` bytes. Errors carry the offset in `input` and a description.
+fn lzf_decompress(input: &[u8], expected: usize) -> Result<Vec<u8>, (usize, String)> {
+    let mut out = Vec::with_capacity(expected);
+    let mut ip = 0;
+    let overflow = |at: usize| (at, format!("LZF data expands past the stated {expected} bytes"));
+    let truncated = |at: usize| (at, "LZF data ends inside a control sequence".to_string());
+    while let Some(&ctrl) = input.get(ip) {
+        let at = ip;
+        ip += 1;
+        if ctrl < 32 {
+            let len = usize::from(ctrl) + 1;
+            let literal = input.get(ip..ip + len).ok_or_else(|| truncated(at))?;
+            if out.len() + len > expected {
+                return Err(overflow(at));
+            }
+            out.extend_from_slice(literal);
+            ip += len;
+        } else {
+            let mut len = usize::from(ctrl >> 5);
+            if len == 7 {
+                len += usize::from(*input.get(ip).ok_or_else(|| truncated(at))?);
+                ip += 1;
+            }
+            len += 2;
+            let low = usize::from(*input.get(ip).ok_or_else(|| truncated(at))?);
+            ip += 1;
+            let distance = (usize::from(ctrl & 0x1f) << 8) + low + 1;
+            let from = out.len().checked_sub(distance).ok_or_else(|| {
+                (at, format!("LZF back-reference {distance} bytes back, before the start of the output"))
+            })?;
+            if out.len() + len > expected {
+                return Err(overflow(at));
+            }
+            // The source may overlap the bytes being written (a run), so copy byte by byte.
+            for k in from..from + len {
+                out.push(out[k]);
+            }
+        }
+    }
+    if out.len() != expected {
+        return Err((input.len(), format!("LZF data expands to {} bytes, expected {expected}", out.len())));
+    }
+    Ok(out)
+}
+
+/// Writes `cloud` as binary PCD with f32 `x y z` and, when present, f32 `intensity` (see the
+/// module documentation on precision).
+pub fn write<W: Write>(cloud: &PointCloud, out: W) -> Result<(), FormatError> {
+    let intensity = intensity_for_write(cloud)?;
+    let mut out = std::io::BufWriter::new(out);
+    let (fields, size, ty, count) =
+        if intensity.is_some() { ("x y z intensity", "4 4 4 4", "F F F F", "1 1 1 1") } else { ("x y z", "4 4 4", "F F F", "1 1 1") };
+    let n = cloud.len();
+    write!(
+        out,
+        "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS {fields}\nSIZE {size}\nTYPE {ty}\n\
+         COUNT {count}\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA binary\n"
+    )?;
+    let mut intensity = intensity.map(|v| v.iter().copied());
+    for p in &cloud.positions {
+        for c in p {
+            out.write_all(&(*c as f32).to_le_bytes())?;
+        }
+        if let Some(i) = intensity.as_mut().and_then(Iterator::next) {
+            out.write_all(&i.to_le_bytes())?;
+        }
+    }
+    out.flush()?;
+    Ok(())
+}
+
+/// The cloud's intensity, checked to have one value per point.
+fn intensity_for_write(cloud: &PointCloud) -> Result<Option<&[f32]>, FormatError> {
+    match cloud.intensity.as_deref() {
+        Some(v) if v.len() != cloud.len() => Err(FormatError::Io(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("cloud has {} points but {} intensities", cloud.len(), v.len()),
+        ))),
+        other => Ok(other),
+    }
 }

@@ -1,12 +1,542 @@
-//! (being written)
-use super::FormatError;
+//! PLY (Stanford polygon file format) reader and writer.
+//!
+//! The reader accepts `format ascii 1.0`, `binary_little_endian 1.0` and `binary_big_endian 1.0`
+//! files with a `vertex` element holding scalar properties `x`, `y` and `z` of any PLY scalar type
+//! (`char uchar short ushort int uint float double` or their `int8 .. float64` aliases). The
+//! intensity comes from the first scalar vertex property named `intensity`, `reflectance` or
+//! `scalar_intensity` (case-insensitive; CloudCompare writes `scalar_Intensity`). Every other
+//! property, list properties included, and every other element (faces, range grids, ...) is
+//! skipped rather than rejected. `comment` and `obj_info` lines are ignored. Nothing after the
+//! vertex element is read, so a file whose trailing elements are damaged still yields its points.
+//!
+//! The writer writes a `vertex` element with `double x, y, z` (positions are f64 and may be UTM
+//! coordinates near 1e6 m, where f32 would lose centimetres) and `float intensity` when the cloud
+//! has one.
+
+use super::{FormatError, PlyEncoding};
 use crate::cloud::PointCloud;
 use crate::limits::Budget;
 use std::io::Write;
 
-pub fn read(_bytes: &[u8], _budget: &Budget) -> Result<PointCloud, FormatError> {
-    Err(FormatError::Unsupported { format: "ply", what: "reader not written yet".into() })
+const FORMAT: &str = "PLY";
+
+/// A PLY scalar type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Scalar {
+    I8,
+    U8,
+    I16,
+    U16,
+    I32,
+    U32,
+    F32,
+    F64,
 }
-pub fn write<W: Write>(_cloud: &PointCloud, _enc: super::PlyEncoding, _out: W) -> Result<(), FormatError> {
-    Err(FormatError::Unsupported { format: "ply", what: "writer not written yet".into() })
+
+impl Scalar {
+    fn parse(name: &str) -> Option<Scalar> {
+        Some(match name {
+            "char" | "int8" => Scalar::I8,
+            "uchar" | "uint8" => Scalar::U8,
+            "short" | "int16" => Scalar::I16,
+            "ushort" | "uint16" => Scalar::U16,
+            "int" | "int32" => Scalar::I32,
+            "uint" | "uint32" => Scalar::U32,
+            "float" | "float32" => Scalar::F32,
+            "double" | "float64" => Scalar::F64,
+            _ => return None,
+        })
+    }
+
+    fn size(self) -> usize {
+        match self {
+            Scalar::I8 | Scalar::U8 => 1,
+            Scalar::I16 | Scalar::U16 => 2,
+            Scalar::I32 | Scalar::U32 | Scalar::F32 => 4,
+            Scalar::F64 => 8,
+        }
+    }
+
+    fn is_integer(self) -> bool {
+        !matches!(self, Scalar::F32 | Scalar::F64)
+    }
+
+    /// Decodes the value at `bytes[at..]`; `None` when the bytes run out.
+    fn decode(self, bytes: &[u8], at: usize, big_endian: bool) -> Option<f64> {
+        fn get<const N: usize>(bytes: &[u8], at: usize, big_endian: bool) -> Option<[u8; N]> {
+            let mut a: [u8; N] = bytes.get(at..at.checked_add(N)?)?.try_into().ok()?;
+            if big_endian {
+                a.reverse();
+            }
+            Some(a)
+        }
+        Some(match self {
+            Scalar::I8 => f64::from(i8::from_le_bytes(get(bytes, at, big_endian)?)),
+            Scalar::U8 => f64::from(u8::from_le_bytes(get(bytes, at, big_endian)?)),
+            Scalar::I16 => f64::from(i16::from_le_bytes(get(bytes, at, big_endian)?)),
+            Scalar::U16 => f64::from(u16::from_le_bytes(get(bytes, at, big_endian)?)),
+            Scalar::I32 => f64::from(i32::from_le_bytes(get(bytes, at, big_endian)?)),
+            Scalar::U32 => f64::from(u32::from_le_bytes(get(bytes, at, big_endian)?)),
+            Scalar::F32 => f64::from(f32::from_le_bytes(get(bytes, at, big_endian)?)),
+            Scalar::F64 => f64::from_le_bytes(get(bytes, at, big_endian)?),
+        })
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Scalar(Scalar),
+    /// `property list <count type> <item type> <name>`: a count, then that many items.
+    List { count: Scalar, item: Scalar },
+}
+
+#[derive(Debug)]
+struct Property {
+    name: String,
+    kind: Kind,
+}
+
+#[derive(Debug)]
+struct Element {
+    name: String,
+    count: u64,
+    props: Vec<Property>,
+    /// Header line of the `element` keyword, for error messages.
+    line: usize,
+}
+
+impl Element {
+    /// Fewest bytes one binary record can take: a list contributes only its count.
+    fn min_binary_size(&self) -> u64 {
+        self.props
+            .iter()
+            .map(|p| match p.kind {
+                Kind::Scalar(s) | Kind::List { count: s, .. } => s.size() as u64,
+            })
+            .sum()
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Encoding {
+    Ascii,
+    Binary { big_endian: bool },
+}
+
+#[derive(Debug)]
+struct Header {
+    encoding: Encoding,
+    elements: Vec<Element>,
+    /// Byte offset of the first body byte, just after the `end_header` line.
+    body_start: usize,
+    /// 1-based line number of the first body line (used by ascii bodies).
+    body_line: usize,
+}
+
+/// Splits `bytes[start..]` into lines: `(1-based line number, line without "\r\n", offset of the
+/// next line)`.
+fn lines(bytes: &[u8], start: usize, first_line: usize) -> impl Iterator<Item = (usize, &[u8], usize)> {
+    let mut pos = start;
+    let mut line_no = first_line;
+    std::iter::from_fn(move || {
+        let rest = bytes.get(pos..).filter(|r| !r.is_empty())?;
+        let (line, next) = match rest.iter().position(|&b| b == b'\n') {
+            Some(i) => (&rest[..i], pos + i + 1),
+            None => (rest, bytes.len()),
+        };
+        let line = line.strip_suffix(b"\r").unwrap_or(line);
+        let item = (line_no, line, next);
+        pos = next;
+        line_no += 1;
+        Some(item)
+    })
+}
+
+fn malformed(at: impl Into<String>, what: impl Into<String>) -> FormatError {
+    FormatError::malformed(FORMAT, at, what)
+}
+
+fn parse_header(bytes: &[u8]) -> Result<Header, FormatError> {
+    let mut encoding = None;
+    let mut elements: Vec<Element> = Vec::new();
+    let mut it = lines(bytes, 0, 1);
+    match it.next() {
+        Some((_, b"ply", _)) => {}
+        _ => return Err(malformed("line 1", "a PLY file starts with a line `ply`")),
+    }
+    for (n, raw, next) in it {
+        let at = || format!("line {n}");
+        let text = String::from_utf8_lossy(raw);
+        let mut words = text.split_ascii_whitespace();
+        match words.next() {
+            None | Some("comment") | Some("obj_info") => {}
+            Some("format") => {
+                let enc = match words.next() {
+                    Some("ascii") => Encoding::Ascii,
+                    Some("binary_little_endian") => Encoding::Binary { big_endian: false },
+                    Some("binary_big_endian") => Encoding::Binary { big_endian: true },
+                    other => {
+                        return Err(malformed(
+                            at(),
+                            format!(
+                                "format `{}` is none of ascii, binary_little_endian, binary_big_endian",
+                                other.unwrap_or("")
+                            ),
+                        ))
+                    }
+                };
+                if encoding.replace(enc).is_some() {
+                    return Err(malformed(at(), "second `format` line"));
+                }
+            }
+            Some("element") => {
+                let (Some(name), Some(count), None) = (words.next(), words.next(), words.next()) else {
+                    return Err(malformed(at(), "expected `element <name> <count>`"));
+                };
+                let count = count
+                    .parse::<u64>()
+                    .map_err(|_| malformed(at(), format!("element count `{count}` is not a non-negative integer")))?;
+                elements.push(Element { name: name.to_string(), count, props: Vec::new(), line: n });
+            }
+            Some("property") => {
+                let Some(element) = elements.last_mut() else {
+                    return Err(malformed(at(), "`property` before any `element`"));
+                };
+                let words: Vec<&str> = words.collect();
+                let scalar = |name: &str| {
+                    Scalar::parse(name).ok_or_else(|| malformed(at(), format!("unknown property type `{name}`")))
+                };
+                let (kind, name) = match words.as_slice() {
+                    ["list", count, item, name] => {
+                        let count = scalar(count)?;
+                        if !count.is_integer() {
+                            return Err(malformed(at(), "a list count type must be an integer type"));
+                        }
+                        (Kind::List { count, item: scalar(item)? }, *name)
+                    }
+                    [ty, name] => (Kind::Scalar(scalar(ty)?), *name),
+                    _ => {
+                        return Err(malformed(
+                            at(),
+                            "expected `property <type> <name>` or `property list <count type> <item type> <name>`",
+                        ))
+                    }
+                };
+                element.props.push(Property { name: name.to_string(), kind });
+            }
+            Some("end_header") => {
+                let encoding = encoding.ok_or_else(|| malformed("header", "no `format` line"))?;
+                return Ok(Header { encoding, elements, body_start: next, body_line: n + 1 });
+            }
+            Some(other) => return Err(malformed(at(), format!("unknown header keyword `{other}`"))),
+        }
+    }
+    Err(malformed(format!("byte {}", bytes.len()), "file ends before `end_header`"))
+}
+
+/// Where each wanted value of a vertex lands: slots 0..3 are x, y, z and slot 3 the intensity.
+struct VertexLayout {
+    slot_of: Vec<Option<usize>>,
+    has_intensity: bool,
+}
+
+impl VertexLayout {
+    fn new(vertex: &Element) -> Result<VertexLayout, FormatError> {
+        let scalar_index = |wanted: &dyn Fn(&str) -> bool| {
+            vertex.props.iter().position(|p| matches!(p.kind, Kind::Scalar(_)) && wanted(&p.name))
+        };
+        let mut slot_of = vec![None; vertex.props.len()];
+        for (slot, axis) in ["x", "y", "z"].into_iter().enumerate() {
+            let i = scalar_index(&|name| name == axis).ok_or_else(|| {
+                malformed(format!("line {}", vertex.line), format!("element vertex has no scalar property `{axis}`"))
+            })?;
+            slot_of[i] = Some(slot);
+        }
+        let intensity = scalar_index(&|name| {
+            ["intensity", "reflectance", "scalar_intensity"].iter().any(|w| name.eq_ignore_ascii_case(w))
+        });
+        if let Some(i) = intensity {
+            slot_of[i] = Some(3);
+        }
+        Ok(VertexLayout { slot_of, has_intensity: intensity.is_some() })
+    }
+}
+
+/// Reads a PLY file (see the module documentation for what is accepted). Points with NaN
+/// coordinates are kept.
+pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
+    let header = parse_header(bytes)?;
+    let vertex_index = header
+        .elements
+        .iter()
+        .position(|e| e.name == "vertex")
+        .ok_or_else(|| malformed("header", "no `element vertex`"))?;
+    let vertex = &header.elements[vertex_index];
+    let layout = VertexLayout::new(vertex)?;
+    match header.encoding {
+        Encoding::Binary { big_endian } => read_binary(bytes, &header, vertex_index, &layout, big_endian, budget),
+        Encoding::Ascii => read_ascii(bytes, &header, vertex_index, &layout, budget),
+    }
+}
+
+/// Charges the budget for `count` vertices and returns the empty cloud to fill.
+fn new_cloud(count: u64, layout: &VertexLayout, budget: &Budget) -> Result<PointCloud, FormatError> {
+    budget.charge_points(count)?;
+    if layout.has_intensity {
+        budget.charge("intensity", count, 4)?;
+    }
+    // Callers have checked `count` against the body size, so this reserves at most a small
+    // multiple of the file size.
+    let n = usize::try_from(count).map_err(|_| malformed("header", "vertex count does not fit in memory"))?;
+    Ok(PointCloud {
+        positions: Vec::with_capacity(n),
+        intensity: layout.has_intensity.then(|| Vec::with_capacity(n)),
+        las: None,
+    })
+}
+
+fn read_binary(
+    bytes: &[u8],
+    header: &Header,
+    vertex_index: usize,
+    layout: &VertexLayout,
+    big_endian: bool,
+    budget: &Budget,
+) -> Result<PointCloud, FormatError> {
+    let mut pos = header.body_start;
+    for (e, element) in header.elements.iter().enumerate() {
+        // Every record takes at least `min_binary_size` bytes, so a count that cannot fit in the
+        // rest of the file fails here, before anything is allocated or walked.
+        let min_size = element.min_binary_size();
+        let remaining = (bytes.len() - pos) as u64;
+        if element.count.checked_mul(min_size).is_none_or(|need| need > remaining) {
+            return Err(malformed(
+                format!("byte {pos}"),
+                format!(
+                    "element {} claims {} records of at least {min_size} bytes but only {remaining} bytes remain",
+                    element.name, element.count
+                ),
+            ));
+        }
+        if e == vertex_index {
+            let mut cloud = new_cloud(element.count, layout, budget)?;
+            for i in 0..element.count {
+                let mut v = [0.0f64; 4];
+                pos = walk_binary_record(bytes, pos, element, big_endian, &layout.slot_of, &mut v)
+                    .map_err(|at| {
+                        malformed(
+                            format!("byte {at}"),
+                            format!("file ends inside vertex {i}; element vertex expects {} vertices", element.count),
+                        )
+                    })?;
+                push_vertex(&mut cloud, v);
+            }
+            return Ok(cloud);
+        }
+        if element.props.iter().all(|p| matches!(p.kind, Kind::Scalar(_))) {
+            // Fixed-size records: the size check above covers the whole element.
+            pos += (element.count * min_size) as usize;
+        } else {
+            for i in 0..element.count {
+                pos = walk_binary_record(bytes, pos, element, big_endian, &[], &mut [0.0; 4]).map_err(|at| {
+                    malformed(
+                        format!("byte {at}"),
+                        format!("file ends inside {} record {i} of {}", element.name, element.count),
+                    )
+                })?;
+            }
+        }
+    }
+    // `vertex_index` indexes `header.elements`, so the loop always reaches it.
+    Err(malformed("header", "no `element vertex`"))
+}
+
+/// Walks one binary record starting at `pos`, storing the scalar property `k` into
+/// `v[slot_of[k]]` where `slot_of` names a slot (other elements pass an empty `slot_of`). Returns
+/// the offset after the record, or the offset where the bytes ran out.
+fn walk_binary_record(
+    bytes: &[u8],
+    mut pos: usize,
+    element: &Element,
+    big_endian: bool,
+    slot_of: &[Option<usize>],
+    v: &mut [f64; 4],
+) -> Result<usize, usize> {
+    for (k, prop) in element.props.iter().enumerate() {
+        match prop.kind {
+            Kind::Scalar(s) => {
+                if let Some(slot) = slot_of.get(k).copied().flatten() {
+                    v[slot] = s.decode(bytes, pos, big_endian).ok_or(pos)?;
+                }
+                pos = pos.checked_add(s.size()).filter(|&end| end <= bytes.len()).ok_or(pos)?;
+            }
+            Kind::List { count, item } => {
+                let n = count.decode(bytes, pos, big_endian).ok_or(pos)?;
+                // A negative count is as unreadable as a truncated one: report where it stands.
+                if n < 0.0 {
+                    return Err(pos);
+                }
+                pos += count.size();
+                let len = (n as usize).checked_mul(item.size()).ok_or(pos)?;
+                pos = pos.checked_add(len).filter(|&end| end <= bytes.len()).ok_or(bytes.len())?;
+            }
+        }
+    }
+    Ok(pos)
+}
+
+/// Appends one vertex `[x, y, z, intensity]`.
+fn push_vertex(cloud: &mut PointCloud, v: [f64; 4]) {
+    cloud.positions.push([v[0], v[1], v[2]]);
+    if let Some(int) = &mut cloud.intensity {
+        int.push(v[3] as f32);
+    }
+}
+
+fn read_ascii(
+    bytes: &[u8],
+    header: &Header,
+    vertex_index: usize,
+    layout: &VertexLayout,
+    budget: &Budget,
+) -> Result<PointCloud, FormatError> {
+    let mut body = lines(bytes, header.body_start, header.body_line).filter(|(_, l, _)| !l.trim_ascii().is_empty());
+    let mut pos = header.body_start;
+    for (e, element) in header.elements.iter().enumerate() {
+        // Each record is a line holding at least one token per property, each token at least one
+        // character plus a separator; a count that cannot fit fails before any allocation.
+        let min_size = 2 * element.props.len().max(1) as u64;
+        let remaining = (bytes.len() - pos) as u64 + 1;
+        if element.count.checked_mul(min_size).is_none_or(|need| need > remaining) {
+            return Err(malformed(
+                format!("byte {pos}"),
+                format!(
+                    "element {} claims {} records of at least {min_size} characters but only {} bytes remain",
+                    element.name,
+                    element.count,
+                    remaining - 1
+                ),
+            ));
+        }
+        let ends_early = |i: u64| {
+            malformed(
+                format!("byte {}", bytes.len()),
+                format!("file ends after {i} of the {} records of element {}", element.count, element.name),
+            )
+        };
+        if e != vertex_index {
+            for i in 0..element.count {
+                let (_, _, next) = body.next().ok_or_else(|| ends_early(i))?;
+                pos = next;
+            }
+            continue;
+        }
+        let mut cloud = new_cloud(element.count, layout, budget)?;
+        for i in 0..element.count {
+            let (n, line, _) = body.next().ok_or_else(|| ends_early(i))?;
+            let v = parse_ascii_vertex(line, element, &layout.slot_of).map_err(|what| malformed(format!("line {n}"), what))?;
+            push_vertex(&mut cloud, v);
+        }
+        return Ok(cloud);
+    }
+    Err(malformed("header", "no `element vertex`"))
+}
+
+/// Parses one ascii vertex line into `[x, y, z, intensity]`.
+fn parse_ascii_vertex(line: &[u8], element: &Element, slot_of: &[Option<usize>]) -> Result<[f64; 4], String> {
+    let text = std::str::from_utf8(line).map_err(|_| "vertex line is not text".to_string())?;
+    let mut tokens = text.split_ascii_whitespace();
+    let mut v = [0.0f64; 4];
+    for (k, prop) in element.props.iter().enumerate() {
+        let mut next = |what: &str| {
+            let tok = tokens.next().ok_or_else(|| format!("line ends before {what} of property {}", prop.name))?;
+            tok.parse::<f64>().map_err(|_| format!("`{tok}` is not a number ({what} of property {})", prop.name))
+        };
+        match prop.kind {
+            Kind::Scalar(_) => {
+                let value = next("the value")?;
+                if let Some(slot) = slot_of.get(k).copied().flatten() {
+                    v[slot] = value;
+                }
+            }
+            Kind::List { .. } => {
+                let n = next("the count")?;
+                if n < 0.0 || n.fract() != 0.0 {
+                    return Err(format!("list count `{n}` of property {} is not a non-negative integer", prop.name));
+                }
+                for _ in 0..n as u64 {
+                    next("an item")?;
+                }
+            }
+        }
+    }
+    match tokens.count() {
+        0 => Ok(v),
+        extra => Err(format!("{extra} values after the last vertex property")),
+    }
+}
+
+/// Writes `cloud` as PLY: `double x, y, z` and, when present, `float intensity`. Ascii values use
+/// Rust's shortest round-trip formatting, so reading the file back gives the same numbers.
+pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(), FormatError> {
+    let intensity = intensity_for_write(cloud)?;
+    let mut out = std::io::BufWriter::new(out);
+    let format = match enc {
+        PlyEncoding::Ascii => "ascii",
+        PlyEncoding::BinaryLittleEndian => "binary_little_endian",
+        PlyEncoding::BinaryBigEndian => "binary_big_endian",
+    };
+    write!(
+        out,
+        "ply\nformat {format} 1.0\ncomment written by PCT {}\nelement vertex {}\n\
+         property double x\nproperty double y\nproperty double z\n",
+        env!("CARGO_PKG_VERSION"),
+        cloud.len()
+    )?;
+    if intensity.is_some() {
+        writeln!(out, "property float intensity")?;
+    }
+    writeln!(out, "end_header")?;
+    let mut intensity = intensity.map(|v| v.iter().copied());
+    for p in &cloud.positions {
+        let i = intensity.as_mut().and_then(Iterator::next);
+        match enc {
+            PlyEncoding::Ascii => {
+                write!(out, "{} {} {}", p[0], p[1], p[2])?;
+                if let Some(i) = i {
+                    write!(out, " {i}")?;
+                }
+                writeln!(out)?;
+            }
+            PlyEncoding::BinaryLittleEndian => {
+                for c in p {
+                    out.write_all(&c.to_le_bytes())?;
+                }
+                if let Some(i) = i {
+                    out.write_all(&i.to_le_bytes())?;
+                }
+            }
+            PlyEncoding::BinaryBigEndian => {
+                for c in p {
+                    out.write_all(&c.to_be_bytes())?;
+                }
+                if let Some(i) = i {
+                    out.write_all(&i.to_be_bytes())?;
+                }
+            }
+        }
+    }
+    out.flush()?;
+    Ok(())
+}
+
+/// The cloud's intensity, checked to have one value per point.
+fn intensity_for_write(cloud: &PointCloud) -> Result<Option<&[f32]>, FormatError> {
+    match cloud.intensity.as_deref() {
+        Some(v) if v.len() != cloud.len() => Err(FormatError::Io(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("cloud has {} points but {} intensities", cloud.len(), v.len()),
+        ))),
+        other => Ok(other),
+    }
 }

@@ -1,0 +1,146 @@
+//! `pct-eval`: rate, distortion and speed of the codec on a folder of sweeps.
+
+use clap::Parser;
+use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
+use pct::formats::{self, Format};
+use pct::metrics::{distortion, KITTI_PSNR_PEAK};
+use pct::{Budget, Limits};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// Measures bits per input point, D1 PSNR, Chamfer, Hausdorff and encode/decode time of `direct`
+/// mode at each precision, averaged over the input files.
+///
+/// Example: pct-eval ../shared/data/kitti/val --precision 0.001,0.01,0.05,0.1
+#[derive(Parser)]
+#[command(version)]
+struct Args {
+    /// Files or folders of point clouds (folders: every .bin/.ply/.pcd/.las/.laz in them).
+    inputs: Vec<PathBuf>,
+    /// Comma-separated quantisation steps in metres.
+    #[arg(long, value_delimiter = ',', default_value = "0.001,0.01,0.05,0.1")]
+    precision: Vec<f64>,
+    /// Voxel size in metres, x,y,z.
+    #[arg(long, value_delimiter = ',', default_value = "1,1,10")]
+    voxel_size: Vec<f64>,
+    /// Also code intensity (reported as a separate bpp column).
+    #[arg(long)]
+    intensity: bool,
+    /// PSNR peak p in 10 log10(3 p² / mse).
+    #[arg(long, default_value_t = KITTI_PSNR_PEAK)]
+    peak: f64,
+    /// Worker threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Print one line per file too.
+    #[arg(long)]
+    per_file: bool,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("pct-eval: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn collect(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, String> {
+    let mut files = Vec::new();
+    for p in inputs {
+        if p.is_dir() {
+            let mut v: Vec<PathBuf> = std::fs::read_dir(p)
+                .map_err(|e| format!("{}: {e}", p.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| Format::from_extension(f).is_some())
+                .collect();
+            v.sort();
+            files.extend(v);
+        } else {
+            files.push(p.clone());
+        }
+    }
+    if files.is_empty() {
+        return Err("no input files".into());
+    }
+    Ok(files)
+}
+
+#[derive(Default)]
+struct Sums {
+    n: f64,
+    bpp: f64,
+    bpp_total: f64,
+    psnr: f64,
+    mse: f64,
+    chamfer: f64,
+    hausdorff: f64,
+    enc_ms: f64,
+    dec_ms: f64,
+}
+
+fn run(args: &Args) -> Result<(), String> {
+    let files = collect(&args.inputs)?;
+    let [vx, vy, vz] = args.voxel_size[..] else { return Err("--voxel-size takes x,y,z".into()) };
+    let mut clouds = Vec::new();
+    for f in &files {
+        let bytes = std::fs::read(f).map_err(|e| format!("{}: {e}", f.display()))?;
+        let format = Format::from_extension(f).ok_or_else(|| format!("{}: unknown extension", f.display()))?;
+        let mut cloud = formats::read(&bytes, format, &Budget::new(Limits::default())).map_err(|e| format!("{}: {e}", f.display()))?;
+        cloud.drop_non_finite();
+        clouds.push(cloud);
+    }
+    println!("{} files, voxel {vx}x{vy}x{vz} m, PSNR peak {}", files.len(), args.peak);
+    println!("| precision (m) | geometry bpp | total bpp (with intensity) | D1 PSNR (dB) | MSE orig->rec (m²) | Chamfer (m²) | Hausdorff (m) | encode ms | decode ms |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for &step in &args.precision {
+        let mut s = Sums::default();
+        for (f, cloud) in files.iter().zip(&clouds) {
+            let geo = EncodeOptions { step, voxel_size: [vx, vy, vz], intensity: false, threads: args.threads, ..Default::default() };
+            let t = Instant::now();
+            let bytes = encode(cloud, &geo).map_err(|e| format!("{}: {e}", f.display()))?;
+            let enc_ms = t.elapsed().as_secs_f64() * 1e3;
+            let t = Instant::now();
+            let dec = decode(&bytes, &DecodeOptions { threads: args.threads, ..Default::default() }).map_err(|e| format!("{}: {e}", f.display()))?;
+            let dec_ms = t.elapsed().as_secs_f64() * 1e3;
+            let total = if args.intensity && cloud.intensity.is_some() {
+                let with = EncodeOptions { intensity: true, ..geo.clone() };
+                encode(cloud, &with).map_err(|e| format!("{}: {e}", f.display()))?.len()
+            } else {
+                bytes.len()
+            };
+            let d = distortion(&cloud.positions, &dec.cloud.positions);
+            let n = cloud.len() as f64;
+            let (bpp, bpp_total, psnr) = (bytes.len() as f64 * 8.0 / n, total as f64 * 8.0 / n, d.d1_psnr(args.peak));
+            if args.per_file {
+                println!("{} step {step}: {bpp:.3} bpp, {psnr:.2} dB, enc {enc_ms:.1} ms, dec {dec_ms:.1} ms", f.display());
+            }
+            s.n += 1.0;
+            s.bpp += bpp;
+            s.bpp_total += bpp_total;
+            s.psnr += psnr;
+            s.mse += d.mse_orig_to_rec;
+            s.chamfer += d.chamfer();
+            s.hausdorff += d.hausdorff;
+            s.enc_ms += enc_ms;
+            s.dec_ms += dec_ms;
+        }
+        let n = s.n;
+        println!(
+            "| {step} | {:.3} | {:.3} | {:.2} | {:.3e} | {:.3e} | {:.4} | {:.1} | {:.1} |",
+            s.bpp / n,
+            s.bpp_total / n,
+            s.psnr / n,
+            s.mse / n,
+            s.chamfer / n,
+            s.hausdorff / n,
+            s.enc_ms / n,
+            s.dec_ms / n
+        );
+    }
+    Ok(())
+}

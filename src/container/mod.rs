@@ -1,0 +1,616 @@
+//! The `.pct` container (spec §2–§6): file header, sections, LAS metadata and the chunk index.
+//! Chunk payloads are opaque here; [`crate::codec`] decodes them.
+
+pub mod raw;
+
+use crate::cloud::{LasMetadata, LasVlr};
+use crate::limits::{check, Budget, LimitExceeded};
+use raw::{FileHeader, IndexEntry, SectionHeader, FILE_HEADER_SIZE, INDEX_ENTRY_SIZE, SECTION_HEADER_SIZE};
+
+/// Why a `.pct` file could not be read. Offsets are bytes from the start of the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ContainerError {
+    #[error("I/O error: {0}")]
+    Io(#[from] std::io::Error),
+    #[error("not a .pct file: magic bytes are {found:02x?}, expected 89 50 43 54 0d 0a 1a 0a")]
+    BadMagic { found: [u8; 8] },
+    #[error("unsupported .pct version {major}.{minor} (this reader knows 1.x)")]
+    UnsupportedVersion { major: u16, minor: u16 },
+    #[error("truncated: {what} at byte {offset} needs {needed} bytes, {available} are left")]
+    Truncated { what: &'static str, offset: u64, needed: u64, available: u64 },
+    #[error("malformed .pct at byte {offset}, field {field}: {reason}")]
+    Malformed { offset: u64, field: &'static str, reason: String },
+    #[error("checksum mismatch in {what} at byte {offset}: stored {stored:08x}, computed {computed:08x}")]
+    Checksum { what: String, offset: u64, stored: u32, computed: u32 },
+    #[error(transparent)]
+    Limit(#[from] LimitExceeded),
+    #[error("the file was made with model {hash}, which this build does not have (pass --model FILE)")]
+    UnknownModel { hash: String },
+}
+
+impl ContainerError {
+    pub(crate) fn malformed(offset: u64, field: &'static str, reason: impl Into<String>) -> Self {
+        ContainerError::Malformed { offset, field, reason: reason.into() }
+    }
+}
+
+/// Attribute flag bits of the file header (spec §3).
+pub const ATTR_INTENSITY: u8 = 1;
+pub const ATTR_LAS_METADATA: u8 = 2;
+
+/// Section tags (spec §4).
+pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
+pub const TAG_INDEX: [u8; 4] = *b"CIDX";
+pub const TAG_CHUNK: [u8; 4] = *b"CHNK";
+
+/// Largest voxel edge in grid steps (spec §3): keeps in-voxel coordinates within 20 bits.
+pub const MAX_VOXEL_CELLS: u32 = 1 << 20;
+/// Largest voxel coordinate + 1 on each axis (spec §8.1): voxel keys interleave 21 bits per axis.
+pub const MAX_VOXEL_COORD: u32 = 1 << 21;
+
+/// The validated file header (spec §3).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Header {
+    pub version_minor: u16,
+    pub point_count: u64,
+    pub voxel_count: u64,
+    pub chunk_count: u32,
+    pub attributes: u8,
+    pub source_format: u8,
+    pub origin: [f64; 3],
+    pub bbox_min: [f64; 3],
+    pub bbox_max: [f64; 3],
+    pub step: f64,
+    pub voxel_cells: [u32; 3],
+    pub intensity_min: f64,
+    pub intensity_step: f64,
+    pub model_hash: [u8; 32],
+}
+
+impl Header {
+    pub fn has_intensity(&self) -> bool {
+        self.attributes & ATTR_INTENSITY != 0
+    }
+
+    fn to_raw(&self) -> FileHeader {
+        FileHeader {
+            magic: raw::MAGIC,
+            version_major: raw::VERSION_MAJOR,
+            version_minor: raw::VERSION_MINOR,
+            header_size: FILE_HEADER_SIZE as u32,
+            point_count: self.point_count,
+            voxel_count: self.voxel_count,
+            chunk_count: self.chunk_count,
+            partition: 0,
+            attributes: self.attributes,
+            source_format: self.source_format,
+            reserved: 0,
+            reserved2: 0,
+            origin: self.origin,
+            bbox_min: self.bbox_min,
+            bbox_max: self.bbox_max,
+            step: self.step,
+            voxel_cells: self.voxel_cells,
+            intensity_min: self.intensity_min,
+            intensity_step: self.intensity_step,
+            model_hash: self.model_hash,
+            crc: 0,
+        }
+    }
+
+    /// Validates the raw header against spec §3's ranges and the limits.
+    fn from_raw(r: &FileHeader, budget: &Budget) -> Result<Header, ContainerError> {
+        let bad = |offset, field, reason: String| Err(ContainerError::malformed(offset, field, reason));
+        if r.reserved != 0 || r.reserved2 != 0 {
+            return bad(39, "reserved", "must be 0".into());
+        }
+        if r.partition != 0 {
+            return bad(36, "partition", format!("unknown partition kind {}", r.partition));
+        }
+        if r.attributes & !(ATTR_INTENSITY | ATTR_LAS_METADATA) != 0 {
+            return bad(37, "attributes", format!("unknown attribute bits {:#04x}", r.attributes));
+        }
+        if !(r.step.is_finite() && r.step > 0.0) {
+            return bad(112, "step", format!("{} is not a positive finite number", r.step));
+        }
+        for (i, &c) in r.voxel_cells.iter().enumerate() {
+            if c == 0 || c > MAX_VOXEL_CELLS {
+                return bad(120 + 4 * i as u64, "voxel_cells", format!("{c} is outside 1..={MAX_VOXEL_CELLS}"));
+            }
+        }
+        let all = r.origin.iter().chain(&r.bbox_min).chain(&r.bbox_max);
+        if !all.clone().all(|v| v.is_finite()) {
+            return bad(40, "origin/bbox", "a coordinate is not finite".into());
+        }
+        if r.attributes & ATTR_INTENSITY != 0 && !(r.intensity_min.is_finite() && r.intensity_step.is_finite()) {
+            return bad(136, "intensity_min/intensity_step", "not finite".into());
+        }
+        check("points", r.point_count, budget.limits.max_points)?;
+        check("voxels", r.voxel_count, budget.limits.max_voxels)?;
+        if r.voxel_count > r.point_count || (r.point_count > 0 && r.voxel_count == 0) {
+            return bad(24, "voxel_count", format!("{} voxels for {} points", r.voxel_count, r.point_count));
+        }
+        if r.chunk_count as u64 > r.voxel_count {
+            return bad(32, "chunk_count", format!("{} chunks for {} voxels", r.chunk_count, r.voxel_count));
+        }
+        Ok(Header {
+            version_minor: r.version_minor,
+            point_count: r.point_count,
+            voxel_count: r.voxel_count,
+            chunk_count: r.chunk_count,
+            attributes: r.attributes,
+            source_format: r.source_format,
+            origin: r.origin,
+            bbox_min: r.bbox_min,
+            bbox_max: r.bbox_max,
+            step: r.step,
+            voxel_cells: r.voxel_cells,
+            intensity_min: r.intensity_min,
+            intensity_step: r.intensity_step,
+            model_hash: r.model_hash,
+        })
+    }
+}
+
+/// One chunk: its index entry and its payload bytes within the file.
+#[derive(Debug, Clone, Copy)]
+pub struct Chunk<'a> {
+    pub entry: IndexEntry,
+    pub payload: &'a [u8],
+}
+
+/// A parsed `.pct` file: everything but the decoding of chunk payloads.
+#[derive(Debug)]
+pub struct Container<'a> {
+    pub header: Header,
+    pub las: Option<LasMetadata>,
+    pub chunks: Vec<Chunk<'a>>,
+    /// (tag, stored bytes including section header) of every section, in file order, for `pct-info`.
+    pub sections: Vec<([u8; 4], u64)>,
+}
+
+/// Reads a section at `offset`: checks its header, payload CRC and limits, and returns the
+/// header, the payload (decompressed when needed, borrowed when stored) and the next offset.
+fn read_section<'a>(
+    file: &'a [u8],
+    offset: u64,
+    budget: &Budget,
+) -> Result<(SectionHeader, std::borrow::Cow<'a, [u8]>, u64), ContainerError> {
+    let start = usize::try_from(offset).map_err(|_| ContainerError::malformed(offset, "section offset", "too large"))?;
+    let rest = file.get(start..).unwrap_or(&[]);
+    let h = SectionHeader::parse(rest, offset)?;
+    let tag = String::from_utf8_lossy(&h.tag).into_owned();
+    if h.reserved != [0; 3] {
+        return Err(ContainerError::malformed(offset + 5, "section reserved", format!("{tag}: must be 0")));
+    }
+    let limit = budget.limits.max_section_bytes;
+    check("bytes of one section", h.stored_len, limit)?;
+    check("decompressed bytes of one section", h.raw_len, limit)?;
+    let body = &rest[SECTION_HEADER_SIZE..];
+    if (body.len() as u64) < h.stored_len {
+        return Err(ContainerError::Truncated {
+            what: "section payload",
+            offset: offset + SECTION_HEADER_SIZE as u64,
+            needed: h.stored_len,
+            available: body.len() as u64,
+        });
+    }
+    let stored = &body[..h.stored_len as usize];
+    let computed = crc32fast::hash(stored);
+    if computed != h.payload_crc && !cfg!(fuzzing) {
+        return Err(ContainerError::Checksum {
+            what: format!("{tag} section payload"),
+            offset: offset + SECTION_HEADER_SIZE as u64,
+            stored: h.payload_crc,
+            computed,
+        });
+    }
+    let payload = match h.compression {
+        0 => {
+            if h.raw_len != h.stored_len {
+                return Err(ContainerError::malformed(offset + 16, "raw_len", "differs from stored_len in a stored section"));
+            }
+            std::borrow::Cow::Borrowed(stored)
+        }
+        1 => {
+            budget.charge("decompressed section", h.raw_len, 1)?;
+            let data = zstd::bulk::decompress(stored, h.raw_len as usize).map_err(|e| {
+                ContainerError::malformed(offset + SECTION_HEADER_SIZE as u64, "zstd payload", format!("{tag}: {e}"))
+            })?;
+            if data.len() as u64 != h.raw_len {
+                return Err(ContainerError::malformed(
+                    offset + 16,
+                    "raw_len",
+                    format!("{tag}: says {} bytes, zstd gave {}", h.raw_len, data.len()),
+                ));
+            }
+            std::borrow::Cow::Owned(data)
+        }
+        c => return Err(ContainerError::malformed(offset + 4, "compression", format!("{tag}: unknown method {c}"))),
+    };
+    let next = offset + SECTION_HEADER_SIZE as u64 + h.stored_len;
+    Ok((h, payload, next))
+}
+
+/// Parses a whole `.pct` file (spec §2): header, optional `LASM`, `CIDX`, then the `CHNK`s it
+/// indexes. Ancillary sections (tag starting with a lowercase letter) are skipped.
+pub fn parse<'a>(file: &'a [u8], budget: &Budget) -> Result<Container<'a>, ContainerError> {
+    let raw = FileHeader::parse(file)?;
+    let header = Header::from_raw(&raw, budget)?;
+    let mut offset = raw.header_size as u64;
+    let mut las = None;
+    let mut index: Option<Vec<IndexEntry>> = None;
+    let mut chunks = Vec::new();
+    let mut sections = Vec::new();
+    while (offset as usize) < file.len() {
+        let (h, payload, next) = read_section(file, offset, budget)?;
+        sections.push((h.tag, next - offset));
+        match h.tag {
+            TAG_LAS_METADATA if las.is_none() && index.is_none() => {
+                if header.attributes & ATTR_LAS_METADATA == 0 {
+                    return Err(ContainerError::malformed(offset, "LASM", "present but attribute bit 1 is clear"));
+                }
+                las = Some(decode_las_metadata(&payload, offset + SECTION_HEADER_SIZE as u64)?);
+            }
+            TAG_INDEX if index.is_none() => {
+                index = Some(decode_index(&payload, &header, offset + SECTION_HEADER_SIZE as u64, budget)?);
+            }
+            TAG_CHUNK => {
+                let Some(idx) = &index else {
+                    return Err(ContainerError::malformed(offset, "section tag", "CHNK before CIDX"));
+                };
+                let Some(entry) = idx.get(chunks.len()) else {
+                    return Err(ContainerError::malformed(offset, "section tag", "more CHNK sections than chunk_count"));
+                };
+                if entry.section_offset != offset {
+                    return Err(ContainerError::malformed(
+                        offset,
+                        "CIDX section_offset",
+                        format!("chunk {} is indexed at byte {}", chunks.len(), entry.section_offset),
+                    ));
+                }
+                if h.compression != 0 {
+                    return Err(ContainerError::malformed(offset + 4, "compression", "CHNK must be stored (0)"));
+                }
+                let start = offset as usize + SECTION_HEADER_SIZE;
+                chunks.push(Chunk { entry: *entry, payload: &file[start..start + h.stored_len as usize] });
+            }
+            tag if tag[0].is_ascii_lowercase() => {}
+            tag => {
+                return Err(ContainerError::malformed(
+                    offset,
+                    "section tag",
+                    format!("unexpected section {:?}", String::from_utf8_lossy(&tag)),
+                ))
+            }
+        }
+        offset = next;
+    }
+    if header.attributes & ATTR_LAS_METADATA != 0 && las.is_none() {
+        return Err(ContainerError::Truncated { what: "LASM section", offset, needed: 1, available: 0 });
+    }
+    if chunks.len() != header.chunk_count as usize {
+        return Err(ContainerError::Truncated {
+            what: "CHNK sections (file ends early)",
+            offset,
+            needed: header.chunk_count as u64,
+            available: chunks.len() as u64,
+        });
+    }
+    Ok(Container { header, las, chunks, sections })
+}
+
+/// Spec §6: the chunk index, checked against the header's totals.
+fn decode_index(p: &[u8], header: &Header, at: u64, budget: &Budget) -> Result<Vec<IndexEntry>, ContainerError> {
+    let n = header.chunk_count as usize;
+    if p.len() != n * INDEX_ENTRY_SIZE {
+        return Err(ContainerError::malformed(
+            at,
+            "CIDX length",
+            format!("{} bytes for {} chunks of {} bytes", p.len(), n, INDEX_ENTRY_SIZE),
+        ));
+    }
+    budget.charge("chunk index", n as u64, std::mem::size_of::<IndexEntry>() as u64)?;
+    let entries: Vec<IndexEntry> = p.chunks_exact(INDEX_ENTRY_SIZE).map(IndexEntry::parse).collect();
+    let (mut voxels, mut points) = (0u64, 0u64);
+    for (i, e) in entries.iter().enumerate() {
+        let at = at + (i * INDEX_ENTRY_SIZE) as u64;
+        if e.voxel_count == 0 || e.point_count < e.voxel_count {
+            return Err(ContainerError::malformed(
+                at + 8,
+                "CIDX voxel_count/point_count",
+                format!("chunk {i}: {} voxels, {} points", e.voxel_count, e.point_count),
+            ));
+        }
+        if (0..3).any(|a| e.voxel_min[a] > e.voxel_max[a] || e.voxel_max[a] >= MAX_VOXEL_COORD) {
+            return Err(ContainerError::malformed(at + 16, "CIDX voxel_min/voxel_max", format!("chunk {i}")));
+        }
+        voxels += e.voxel_count as u64;
+        points += e.point_count as u64;
+    }
+    if voxels != header.voxel_count || points != header.point_count {
+        return Err(ContainerError::malformed(
+            at,
+            "CIDX totals",
+            format!(
+                "{voxels} voxels / {points} points, the header says {} / {}",
+                header.voxel_count, header.point_count
+            ),
+        ));
+    }
+    Ok(entries)
+}
+
+/// Writes a complete file (spec §2) from its header, optional LAS metadata and chunk payloads.
+/// `header.chunk_count` and the index offsets are filled in here.
+pub fn write(header: &Header, las: Option<&LasMetadata>, chunks: &[(IndexEntry, Vec<u8>)]) -> Vec<u8> {
+    let mut h = header.clone();
+    h.chunk_count = chunks.len() as u32;
+    h.attributes = (h.attributes & !ATTR_LAS_METADATA) | if las.is_some() { ATTR_LAS_METADATA } else { 0 };
+    let mut out = Vec::with_capacity(FILE_HEADER_SIZE + chunks.iter().map(|c| c.1.len() + 32).sum::<usize>() + 4096);
+    out.extend_from_slice(&h.to_raw().to_bytes());
+    if let Some(las) = las {
+        let raw = encode_las_metadata(las);
+        // zstd level 19 on a few KB of text-like VLRs; cannot fail on an in-memory buffer.
+        let packed = zstd::bulk::compress(&raw, 19).unwrap_or_default();
+        if packed.is_empty() || packed.len() >= raw.len() {
+            push_section(&mut out, TAG_LAS_METADATA, 0, &raw, raw.len());
+        } else {
+            push_section(&mut out, TAG_LAS_METADATA, 1, &packed, raw.len());
+        }
+    }
+    let index_start = out.len() + SECTION_HEADER_SIZE + chunks.len() * INDEX_ENTRY_SIZE;
+    let mut index = Vec::with_capacity(chunks.len() * INDEX_ENTRY_SIZE);
+    let mut pos = index_start as u64;
+    for (entry, payload) in chunks {
+        IndexEntry { section_offset: pos, ..*entry }.write(&mut index);
+        pos += (SECTION_HEADER_SIZE + payload.len()) as u64;
+    }
+    push_section(&mut out, TAG_INDEX, 0, &index, index.len());
+    for (_, payload) in chunks {
+        push_section(&mut out, TAG_CHUNK, 0, payload, payload.len());
+    }
+    out
+}
+
+fn push_section(out: &mut Vec<u8>, tag: [u8; 4], compression: u8, stored: &[u8], raw_len: usize) {
+    let h = SectionHeader {
+        tag,
+        compression,
+        reserved: [0; 3],
+        stored_len: stored.len() as u64,
+        raw_len: raw_len as u64,
+        payload_crc: crc32fast::hash(stored),
+        header_crc: 0,
+    };
+    out.extend_from_slice(&h.to_bytes());
+    out.extend_from_slice(stored);
+}
+
+/// Spec §5: LAS metadata record.
+fn encode_las_metadata(m: &LasMetadata) -> Vec<u8> {
+    let mut b = Vec::new();
+    b.extend_from_slice(&[m.version.0, m.version.1, m.point_format, 0]);
+    for v in m.scale.iter().chain(&m.offset) {
+        b.extend_from_slice(&v.to_le_bytes());
+    }
+    b.extend_from_slice(&m.file_source_id.to_le_bytes());
+    b.extend_from_slice(&m.global_encoding.to_le_bytes());
+    b.extend_from_slice(&m.guid);
+    let (day, year) = m.creation.unwrap_or((0, 0));
+    b.extend_from_slice(&day.to_le_bytes());
+    b.extend_from_slice(&year.to_le_bytes());
+    put_str(&mut b, &m.system_identifier, 32);
+    put_str(&mut b, &m.generating_software, 32);
+    for list in [&m.vlrs, &m.evlrs] {
+        b.extend_from_slice(&(list.len() as u32).to_le_bytes());
+        for v in list {
+            put_str(&mut b, &v.user_id, 16);
+            b.extend_from_slice(&v.record_id.to_le_bytes());
+            put_str(&mut b, &v.description, 32);
+            b.extend_from_slice(&(v.data.len() as u32).to_le_bytes());
+            b.extend_from_slice(&v.data);
+        }
+    }
+    b
+}
+
+/// Strings are a u8 length then that many UTF-8 bytes, at most `max` (LAS's fixed field widths).
+fn put_str(b: &mut Vec<u8>, s: &str, max: usize) {
+    let mut end = s.len().min(max);
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    b.push(end as u8);
+    b.extend_from_slice(&s.as_bytes()[..end]);
+}
+
+/// A bounds-checked reader over a payload that reports the file offset of anything it cannot read.
+struct Cursor<'a> {
+    data: &'a [u8],
+    pos: usize,
+    base: u64,
+}
+
+impl<'a> Cursor<'a> {
+    fn take(&mut self, n: usize, field: &'static str) -> Result<&'a [u8], ContainerError> {
+        let end = self.pos.checked_add(n).filter(|&e| e <= self.data.len()).ok_or(ContainerError::Truncated {
+            what: field,
+            offset: self.base + self.pos as u64,
+            needed: n as u64,
+            available: (self.data.len() - self.pos) as u64,
+        })?;
+        let s = &self.data[self.pos..end];
+        self.pos = end;
+        Ok(s)
+    }
+    fn u8(&mut self, f: &'static str) -> Result<u8, ContainerError> {
+        Ok(self.take(1, f)?[0])
+    }
+    fn u16(&mut self, f: &'static str) -> Result<u16, ContainerError> {
+        let b = self.take(2, f)?;
+        Ok(u16::from_le_bytes([b[0], b[1]]))
+    }
+    fn u32(&mut self, f: &'static str) -> Result<u32, ContainerError> {
+        let b = self.take(4, f)?;
+        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+    fn f64(&mut self, f: &'static str) -> Result<f64, ContainerError> {
+        let b = self.take(8, f)?;
+        Ok(f64::from_le_bytes(std::array::from_fn(|i| b[i])))
+    }
+    fn string(&mut self, f: &'static str, max: usize) -> Result<String, ContainerError> {
+        let at = self.base + self.pos as u64;
+        let n = self.u8(f)? as usize;
+        if n > max {
+            return Err(ContainerError::malformed(at, f, format!("length {n} > {max}")));
+        }
+        let b = self.take(n, f)?;
+        String::from_utf8(b.to_vec()).map_err(|_| ContainerError::malformed(at, f, "not UTF-8"))
+    }
+}
+
+fn decode_las_metadata(p: &[u8], base: u64) -> Result<LasMetadata, ContainerError> {
+    let mut c = Cursor { data: p, pos: 0, base };
+    let version = (c.u8("LASM version")?, c.u8("LASM version")?);
+    let point_format = c.u8("LASM point_format")?;
+    c.u8("LASM reserved")?;
+    if point_format > 10 {
+        return Err(ContainerError::malformed(base + 2, "LASM point_format", format!("{point_format} > 10")));
+    }
+    let mut scale = [0.0; 3];
+    let mut offset = [0.0; 3];
+    for v in scale.iter_mut().chain(offset.iter_mut()) {
+        *v = c.f64("LASM scale/offset")?;
+    }
+    let file_source_id = c.u16("LASM file_source_id")?;
+    let global_encoding = c.u16("LASM global_encoding")?;
+    let mut guid = [0u8; 16];
+    guid.copy_from_slice(c.take(16, "LASM guid")?);
+    let (day, year) = (c.u16("LASM creation day")?, c.u16("LASM creation year")?);
+    let system_identifier = c.string("LASM system_identifier", 32)?;
+    let generating_software = c.string("LASM generating_software", 32)?;
+    let mut lists = [Vec::new(), Vec::new()];
+    for list in &mut lists {
+        let n = c.u32("LASM vlr_count")? as usize;
+        // Each record takes at least 9 bytes, so the count cannot exceed what is left.
+        if n > (p.len() - c.pos) / 9 {
+            return Err(ContainerError::malformed(base + c.pos as u64 - 4, "LASM vlr_count", format!("{n} records cannot fit")));
+        }
+        for _ in 0..n {
+            let user_id = c.string("LASM vlr user_id", 16)?;
+            let record_id = c.u16("LASM vlr record_id")?;
+            let description = c.string("LASM vlr description", 32)?;
+            let len = c.u32("LASM vlr data_len")? as usize;
+            let data = c.take(len, "LASM vlr data")?.to_vec();
+            list.push(LasVlr { user_id, record_id, description, data });
+        }
+    }
+    if c.pos != p.len() {
+        return Err(ContainerError::malformed(base + c.pos as u64, "LASM", "trailing bytes"));
+    }
+    let [vlrs, evlrs] = lists;
+    Ok(LasMetadata {
+        version,
+        point_format,
+        scale,
+        offset,
+        file_source_id,
+        global_encoding,
+        guid,
+        system_identifier,
+        generating_software,
+        creation: if (day, year) == (0, 0) { None } else { Some((day, year)) },
+        vlrs,
+        evlrs,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::limits::Limits;
+
+    fn header() -> Header {
+        Header {
+            version_minor: 0,
+            point_count: 3,
+            voxel_count: 2,
+            chunk_count: 0,
+            attributes: 0,
+            source_format: 1,
+            origin: [1.0, 2.0, 3.0],
+            bbox_min: [1.0, 2.0, 3.0],
+            bbox_max: [4.0, 5.0, 6.0],
+            step: 0.01,
+            voxel_cells: [100, 100, 1000],
+            intensity_min: 0.0,
+            intensity_step: 0.0,
+            model_hash: [0; 32],
+        }
+    }
+
+    fn entry() -> IndexEntry {
+        IndexEntry { section_offset: 0, voxel_count: 2, point_count: 3, voxel_min: [0, 0, 0], voxel_max: [1, 0, 0] }
+    }
+
+    #[test]
+    fn container_round_trip_with_las_metadata() {
+        let las = LasMetadata {
+            version: (1, 4),
+            point_format: 6,
+            scale: [0.01; 3],
+            offset: [500000.0, 4e6, 0.0],
+            system_identifier: "PCT test".into(),
+            vlrs: vec![LasVlr { user_id: "LASF_Projection".into(), record_id: 2112, description: "WKT".into(), data: b"PROJCS[]".to_vec() }],
+            creation: Some((40, 2020)),
+            ..LasMetadata::default()
+        };
+        let bytes = write(&header(), Some(&las), &[(entry(), vec![1, 2, 3, 4])]);
+        let c = parse(&bytes, &Budget::new(Limits::default())).unwrap();
+        assert_eq!(c.las.as_ref(), Some(&las));
+        assert_eq!(c.chunks.len(), 1);
+        assert_eq!(c.chunks[0].payload, &[1, 2, 3, 4]);
+        assert_eq!(c.header.bbox_max, [4.0, 5.0, 6.0]);
+        assert_eq!(c.header.attributes, ATTR_LAS_METADATA);
+    }
+
+    #[test]
+    fn every_truncation_is_an_error() {
+        let bytes = write(&header(), None, &[(entry(), vec![9; 10])]);
+        for n in 0..bytes.len() {
+            assert!(parse(&bytes[..n], &Budget::new(Limits::default())).is_err(), "prefix {n} parsed");
+        }
+    }
+
+    #[test]
+    fn flipped_payload_byte_is_a_checksum_error() {
+        let mut bytes = write(&header(), None, &[(entry(), vec![9; 10])]);
+        let last = bytes.len() - 1;
+        bytes[last] ^= 1;
+        let e = parse(&bytes, &Budget::new(Limits::default())).unwrap_err();
+        assert!(matches!(e, ContainerError::Checksum { .. }), "{e}");
+        assert!(e.to_string().contains("CHNK"), "{e}");
+    }
+
+    #[test]
+    fn header_claiming_too_many_points_hits_the_limit() {
+        let mut h = header();
+        h.point_count = 1 << 40;
+        h.voxel_count = 1 << 30;
+        let bytes = write(&h, None, &[]);
+        let e = parse(&bytes, &Budget::new(Limits::default())).unwrap_err();
+        assert!(matches!(e, ContainerError::Limit(_)), "{e}");
+    }
+
+    #[test]
+    fn wrong_magic_and_version_are_named() {
+        let mut bytes = write(&header(), None, &[(entry(), vec![])]);
+        bytes[8] = 2;
+        let e = parse(&bytes, &Budget::new(Limits::default())).unwrap_err();
+        assert!(e.to_string().contains("version 2.0"), "{e}");
+        bytes[0] = b'X';
+        let e = parse(&bytes, &Budget::new(Limits::default())).unwrap_err();
+        assert!(matches!(e, ContainerError::BadMagic { .. }), "{e}");
+    }
+}

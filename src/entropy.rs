@@ -1,0 +1,341 @@
+//! Adaptive binary range coder (spec §7). The arithmetic is LZMA's carry-propagating range coder
+//! with 12-bit probabilities; the models adapt quickly at first and then settle (a per-context
+//! counter picks the adaptation shift), which matters for the many small contexts of a voxel chunk.
+
+/// Probability precision of the coder, in bits.
+const PROB_BITS: u32 = 12;
+/// Range renormalisation threshold.
+const TOP: u32 = 1 << 24;
+
+/// One adaptive binary context: the probability that the next bit is 0, in 1/65536 units, and how
+/// many bits it has seen (capped), which sets how fast it adapts.
+#[derive(Debug, Clone, Copy)]
+pub struct BitModel {
+    p0: u16,
+    seen: u8,
+}
+
+impl Default for BitModel {
+    fn default() -> Self {
+        BitModel { p0: 1 << 15, seen: 0 }
+    }
+}
+
+/// Adaptation shift by number of bits seen: 1/2, 1/4, ... then 1/32 (spec §7.2).
+const SHIFTS: [u8; 8] = [1, 2, 2, 3, 3, 4, 4, 5];
+
+impl BitModel {
+    /// Probability of a 0 bit as used by the coder, in (0, 4096).
+    #[inline]
+    fn p12(self) -> u32 {
+        ((self.p0 as u32) >> (16 - PROB_BITS)).clamp(1, (1 << PROB_BITS) - 1)
+    }
+
+    #[inline]
+    fn update(&mut self, bit: bool) {
+        let shift = SHIFTS[self.seen as usize];
+        if (self.seen as usize) < SHIFTS.len() - 1 {
+            self.seen += 1;
+        }
+        if bit {
+            self.p0 -= self.p0 >> shift;
+        } else {
+            self.p0 += (u16::MAX - self.p0) >> shift;
+        }
+    }
+}
+
+/// Range encoder writing into a byte vector.
+#[derive(Debug)]
+pub struct Encoder {
+    low: u64,
+    range: u32,
+    cache: u8,
+    cache_size: u64,
+    out: Vec<u8>,
+}
+
+impl Default for Encoder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Encoder {
+    pub fn new() -> Self {
+        Encoder { low: 0, range: u32::MAX, cache: 0, cache_size: 1, out: Vec::new() }
+    }
+
+    fn shift_low(&mut self) {
+        if (self.low as u32) < 0xFF00_0000 || (self.low >> 32) != 0 {
+            let carry = (self.low >> 32) as u8;
+            let mut temp = self.cache;
+            loop {
+                self.out.push(temp.wrapping_add(carry));
+                temp = 0xFF;
+                self.cache_size -= 1;
+                if self.cache_size == 0 {
+                    break;
+                }
+            }
+            self.cache = ((self.low >> 24) & 0xFF) as u8;
+        }
+        self.cache_size += 1;
+        self.low = (self.low & 0x00FF_FFFF) << 8;
+    }
+
+    /// Codes `bit` with the adaptive context `m`.
+    #[inline]
+    pub fn bit(&mut self, m: &mut BitModel, bit: bool) {
+        let bound = (self.range >> PROB_BITS) * m.p12();
+        if bit {
+            self.low += bound as u64;
+            self.range -= bound;
+        } else {
+            self.range = bound;
+        }
+        m.update(bit);
+        while self.range < TOP {
+            self.range <<= 8;
+            self.shift_low();
+        }
+    }
+
+    /// Codes the low `n` bits of `value` (most significant first) at probability 1/2 each.
+    pub fn raw_bits(&mut self, value: u64, n: u32) {
+        for i in (0..n).rev() {
+            self.range >>= 1;
+            if (value >> i) & 1 != 0 {
+                self.low += self.range as u64;
+            }
+            while self.range < TOP {
+                self.range <<= 8;
+                self.shift_low();
+            }
+        }
+    }
+
+    /// Flushes the coder and returns the coded bytes.
+    pub fn finish(mut self) -> Vec<u8> {
+        for _ in 0..5 {
+            self.shift_low();
+        }
+        self.out
+    }
+}
+
+/// Range decoder over a byte slice. Reading past the end yields zero bytes and is reported by
+/// [`Decoder::overrun`], so hostile input cannot make it panic; callers check it at the end.
+#[derive(Debug)]
+pub struct Decoder<'a> {
+    code: u32,
+    range: u32,
+    data: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Decoder<'a> {
+    pub fn new(data: &'a [u8]) -> Self {
+        let mut d = Decoder { code: 0, range: u32::MAX, data, pos: 0 };
+        for _ in 0..5 {
+            d.code = (d.code << 8) | d.next_byte() as u32;
+        }
+        d
+    }
+
+    #[inline]
+    fn next_byte(&mut self) -> u8 {
+        let b = self.data.get(self.pos).copied().unwrap_or(0);
+        self.pos += 1;
+        b
+    }
+
+    #[inline]
+    pub fn bit(&mut self, m: &mut BitModel) -> bool {
+        let bound = (self.range >> PROB_BITS) * m.p12();
+        let bit = if self.code < bound {
+            self.range = bound;
+            false
+        } else {
+            self.code -= bound;
+            self.range -= bound;
+            true
+        };
+        m.update(bit);
+        while self.range < TOP {
+            self.range <<= 8;
+            self.code = (self.code << 8) | self.next_byte() as u32;
+        }
+        bit
+    }
+
+    pub fn raw_bits(&mut self, n: u32) -> u64 {
+        let mut v = 0u64;
+        for _ in 0..n {
+            self.range >>= 1;
+            let bit = self.code >= self.range;
+            if bit {
+                self.code -= self.range;
+            }
+            v = (v << 1) | bit as u64;
+            while self.range < TOP {
+                self.range <<= 8;
+                self.code = (self.code << 8) | self.next_byte() as u32;
+            }
+        }
+        v
+    }
+
+    /// True when the decoder has read past the end of its data: the stream was truncated or corrupt.
+    /// (The encoder's 5 flush bytes mean a valid stream never needs more than its own length.)
+    pub fn overrun(&self) -> bool {
+        self.pos > self.data.len()
+    }
+
+    /// Bytes consumed so far.
+    pub fn position(&self) -> usize {
+        self.pos.min(self.data.len())
+    }
+}
+
+/// Adaptive Exp-Golomb code for unsigned integers (spec §7.3): the bit length of `v + 1` in unary
+/// with one context per position, then the bits below the leading one, the top `CTX_MANTISSA`
+/// of them with contexts per (length, position) and the rest at probability 1/2.
+#[derive(Debug, Clone)]
+pub struct UIntModel {
+    len: [BitModel; 64],
+    mantissa: [[BitModel; CTX_MANTISSA]; 64],
+}
+
+const CTX_MANTISSA: usize = 2;
+
+impl Default for UIntModel {
+    fn default() -> Self {
+        UIntModel { len: [BitModel::default(); 64], mantissa: [[BitModel::default(); CTX_MANTISSA]; 64] }
+    }
+}
+
+impl UIntModel {
+    /// Codes `v`, which must be below `u64::MAX` (so [`IntModel`] takes `i64::MIN + 1 ..= i64::MAX`).
+    pub fn encode(&mut self, enc: &mut Encoder, v: u64) {
+        let x = v + 1;
+        let nbits = 64 - x.leading_zeros(); // >= 1
+        for i in 1..nbits {
+            enc.bit(&mut self.len[i as usize - 1], true);
+        }
+        if nbits < 64 {
+            enc.bit(&mut self.len[nbits as usize - 1], false);
+        }
+        let rest = nbits - 1;
+        for j in 0..rest {
+            let b = (x >> (rest - 1 - j)) & 1 != 0;
+            if (j as usize) < CTX_MANTISSA {
+                enc.bit(&mut self.mantissa[nbits as usize - 1][j as usize], b);
+            } else {
+                enc.raw_bits(b as u64, 1);
+            }
+        }
+    }
+
+    /// Decodes a value coded by [`UIntModel::encode`]; never panics on any input.
+    pub fn decode(&mut self, dec: &mut Decoder) -> u64 {
+        let mut nbits = 1u32;
+        while nbits < 64 && dec.bit(&mut self.len[nbits as usize - 1]) {
+            nbits += 1;
+        }
+        let rest = nbits - 1;
+        let mut x = 1u64;
+        for j in 0..rest {
+            let b = if (j as usize) < CTX_MANTISSA {
+                dec.bit(&mut self.mantissa[nbits as usize - 1][j as usize])
+            } else {
+                dec.raw_bits(1) != 0
+            };
+            x = (x << 1) | b as u64;
+        }
+        x - 1
+    }
+}
+
+/// Signed integers via the zig-zag map onto [`UIntModel`].
+#[derive(Debug, Clone, Default)]
+pub struct IntModel(UIntModel);
+
+impl IntModel {
+    pub fn encode(&mut self, enc: &mut Encoder, v: i64) {
+        self.0.encode(enc, ((v << 1) ^ (v >> 63)) as u64);
+    }
+
+    pub fn decode(&mut self, dec: &mut Decoder) -> i64 {
+        let u = self.0.decode(dec);
+        ((u >> 1) as i64) ^ -((u & 1) as i64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lcg(seed: &mut u64) -> u64 {
+        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *seed >> 33
+    }
+
+    #[test]
+    fn bits_round_trip_and_compress_skewed_data() {
+        let mut seed = 7;
+        let bits: Vec<bool> = (0..100_000).map(|_| lcg(&mut seed) % 10 == 0).collect();
+        let mut enc = Encoder::new();
+        let mut m = BitModel::default();
+        for &b in &bits {
+            enc.bit(&mut m, b);
+        }
+        let out = enc.finish();
+        // Entropy of p = 0.1 is 0.469 bits; allow 4% overhead (shift-5 adaptation noise).
+        assert!((out.len() * 8) as f64 <= 100_000.0 * 0.469 * 1.04, "{} bytes", out.len());
+        let mut dec = Decoder::new(&out);
+        let mut m = BitModel::default();
+        for &b in &bits {
+            assert_eq!(dec.bit(&mut m), b);
+        }
+        assert!(!dec.overrun());
+    }
+
+    #[test]
+    fn integers_round_trip_including_extremes() {
+        let values: Vec<u64> = vec![0, 1, 2, 3, 1000, 65535, 1 << 40, u64::MAX - 1, 7, 0];
+        let signed: Vec<i64> = vec![0, -1, 1, i64::MIN + 1, i64::MAX, -1000, 123456789];
+        let mut enc = Encoder::new();
+        let (mut um, mut sm) = (UIntModel::default(), IntModel::default());
+        for &v in &values {
+            um.encode(&mut enc, v);
+        }
+        for &v in &signed {
+            sm.encode(&mut enc, v);
+        }
+        enc.raw_bits(0b1011, 4);
+        let out = enc.finish();
+        let mut dec = Decoder::new(&out);
+        let (mut um, mut sm) = (UIntModel::default(), IntModel::default());
+        for &v in &values {
+            assert_eq!(um.decode(&mut dec), v);
+        }
+        for &v in &signed {
+            assert_eq!(sm.decode(&mut dec), v);
+        }
+        assert_eq!(dec.raw_bits(4), 0b1011);
+        assert!(!dec.overrun());
+    }
+
+    #[test]
+    fn garbage_and_empty_input_never_panic() {
+        for data in [&[][..], &[0xFF; 3][..], &[0x12, 0x34, 0x56, 0x78, 0x9A, 0xBC, 0xDE, 0xF0][..]] {
+            let mut dec = Decoder::new(data);
+            let mut um = UIntModel::default();
+            for _ in 0..100 {
+                um.decode(&mut dec);
+            }
+            assert!(dec.overrun());
+        }
+    }
+}
