@@ -9,6 +9,7 @@
 //!
 //! None of these depend on the neural-network stack, so the parser builds and fuzzes in seconds.
 
+pub mod cli;
 pub mod cloud;
 pub mod codec;
 pub mod container;
@@ -16,6 +17,7 @@ pub mod entropy;
 pub mod formats;
 pub mod limits;
 pub mod metrics;
+pub mod output;
 
 pub use cloud::{LasMetadata, LasVlr, PointCloud};
 pub use limits::{Budget, LimitExceeded, Limits};

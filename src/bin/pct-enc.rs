@@ -1,1 +1,101 @@
-fn main(){}
+//! `pct-enc`: compress a point cloud (KITTI .bin, PLY, PCD, LAS, LAZ) into a `.pct` file.
+
+use clap::Parser;
+use pct::cli::{self, Output};
+use pct::codec::{encode, EncodeOptions};
+use pct::{formats, Budget, Limits};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+const EXAMPLES: &str = "Examples:
+  pct-enc sweep.bin -o sweep.pct                    # KITTI sweep at 1 cm
+  pct-enc tile.laz -o tile.pct --precision 0.001    # HD-map tile at 1 mm, CRS kept
+  cat scan.ply | pct-enc - -o - > scan.pct          # stdin to stdout
+Non-finite coordinates (NaN, inf) are dropped and counted on stderr; --strict rejects the file instead.";
+
+/// Compress a point cloud into a .pct file.
+///
+/// Every point is kept; each coordinate is rounded to a grid of --precision metres (error at most
+/// half a step). Intensity/reflectance is kept when the input has it.
+#[derive(Parser)]
+#[command(version, after_help = EXAMPLES)]
+struct Args {
+    /// Input point cloud, or - for stdin.
+    input: PathBuf,
+    /// Output .pct file, or - for stdout.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Input format (kitti, ply, pcd, las, laz); default: from the magic bytes, then the extension.
+    #[arg(long)]
+    format: Option<String>,
+    /// Quantisation step in metres (e.g. 0.001 to 0.1).
+    #[arg(long, default_value_t = 0.01)]
+    precision: f64,
+    /// Voxel size in metres: one value or x,y,z.
+    #[arg(long, default_value = "1,1,10")]
+    voxel_size: String,
+    /// Drop intensity/reflectance even if the input has it.
+    #[arg(long)]
+    no_intensity: bool,
+    /// Reject input with non-finite coordinates instead of dropping those points.
+    #[arg(long)]
+    strict: bool,
+    /// Overwrite the output if it exists.
+    #[arg(short, long)]
+    force: bool,
+    /// Worker threads (0 = all cores); the output does not depend on it.
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Print nothing on success.
+    #[arg(short, long)]
+    quiet: bool,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => cli::fail("pct-enc", e),
+    }
+}
+
+fn run(args: &Args) -> Result<(), String> {
+    let voxel_size = cli::parse_triple(&args.voxel_size).map_err(|e| format!("--voxel-size {e}"))?;
+    let output = Output::create(&args.output, &args.input, args.force)?;
+    let bytes = cli::read_input(&args.input)?;
+    let format = cli::input_format(&args.input, &bytes, args.format.as_deref())?;
+    let name = cli::input_name(&args.input);
+    let mut cloud =
+        formats::read(&bytes, format, &Budget::new(Limits::default())).map_err(|e| format!("{name}: {e}"))?;
+    let bad = cloud.count_non_finite();
+    if bad > 0 {
+        if args.strict {
+            return Err(format!("{name}: {bad} points have non-finite coordinates (--strict)"));
+        }
+        cloud.drop_non_finite();
+        eprintln!("pct-enc: warning: {name}: dropped {bad} points with non-finite coordinates");
+    }
+    let opts = EncodeOptions {
+        step: args.precision,
+        voxel_size,
+        intensity: !args.no_intensity,
+        threads: args.threads,
+        source_format: cli::source_format_code(format),
+        ..EncodeOptions::default()
+    };
+    let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {e}"))?;
+    output.write_all(&pct, &args.output)?;
+    if !args.quiet && args.output.as_os_str() != "-" {
+        let n = cloud.len().max(1) as f64;
+        eprintln!(
+            "{} -> {}: {} points ({}), {} bytes, {:.3} bits/point",
+            name,
+            args.output.display(),
+            cloud.len(),
+            format.name(),
+            pct.len(),
+            pct.len() as f64 * 8.0 / n
+        );
+    }
+    Ok(())
+}

@@ -1,12 +1,498 @@
-//! (being written)
-use super::FormatError;
-use crate::cloud::PointCloud;
-use crate::limits::Budget;
-use std::io::{Seek, Write};
+//! LAS 1.0 - 1.4 and LAZ (LASzip-compressed LAS) reader and writer, on top of the `las` crate.
+//!
+//! The reader accepts point formats 0 - 10, with or without extra bytes, uncompressed or LAZ. It
+//! returns the scaled f64 positions, the intensity (as f32, 0..65535) and, in
+//! [`PointCloud::las`], the header fields and every VLR and EVLR needed to write an equivalent file.
+//! The header, VLRs and EVLRs are checked against the file size here, before the `las` crate
+//! sees them, because that crate sizes buffers from them without checks. Uncompressed point
+//! records are decoded here straight from the input bytes (x, y, z and intensity lead every point
+//! format); LAZ point data goes through `las::Reader`.
+//!
+//! The writer writes positions and intensity; every other point attribute (classification, GPS
+//! time, colour, returns, extra bytes, waveform packets) is not kept by [`PointCloud`] and is
+//! written as zero (return number and number of returns as 1). With [`PointCloud::las`] it keeps
+//! the source's version, point format, scale and offset, file source id, GUID, system identifier,
+//! generating software, creation date and global encoding (GPS time type, synthetic returns, WKT;
+//! the `las` crate does not write the waveform bits, and sets the WKT bit for point formats 6 - 10
+//! as LAS 1.4 requires), and its VLRs and EVLRs except those that describe point records this
+//! writer does not reproduce: the LASzip VLR (the `las` crate writes its own), the extra-bytes
+//! VLR (no extra bytes are written) and COPC records (the points are no longer a COPC octree).
+//! Without it, it writes LAS 1.2 point format 0 at scale 0.001 with the offset at the floor of
+//! the bounding-box minimum.
 
-pub fn read(_bytes: &[u8], _budget: &Budget) -> Result<PointCloud, FormatError> {
-    Err(FormatError::Unsupported { format: "las", what: "reader not written yet".into() })
+use super::FormatError;
+use crate::cloud::{LasMetadata, LasVlr, PointCloud};
+use crate::limits::Budget;
+use std::io::{self, Cursor, Seek, SeekFrom, Write};
+
+const FORMAT: &str = "LAS";
+
+/// Size of the smallest (LAS 1.0 - 1.2) header.
+const MIN_HEADER: usize = 227;
+
+/// Points per `las::Reader` call when decompressing LAZ: a header that overstates the count costs
+/// at most one batch of memory before the data runs out.
+const LAZ_BATCH: u64 = 65_536;
+
+fn malformed(at: impl Into<String>, what: impl Into<String>) -> FormatError {
+    FormatError::malformed(FORMAT, at, what)
 }
-pub fn write<W: Write + Seek + Send + Sync + 'static>(_cloud: &PointCloud, _laz: bool, _out: W) -> Result<(), FormatError> {
-    Err(FormatError::Unsupported { format: "las", what: "writer not written yet".into() })
+
+fn las_error(e: las::Error) -> FormatError {
+    FormatError::Las(e.to_string())
+}
+
+/// Reads a LAS or LAZ file (see the module documentation for what is kept).
+pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
+    if bytes.len() < MIN_HEADER {
+        return Err(malformed(
+            format!("byte {}", bytes.len()),
+            format!("file ends inside the LAS header ({MIN_HEADER} bytes at least)"),
+        ));
+    }
+    let raw = las::raw::Header::read_from(bytes).map_err(|e| malformed("byte 0", format!("LAS header: {e}")))?;
+    let version = raw.version;
+    if version.major != 1 || version.minor > 4 {
+        return Err(FormatError::Unsupported { format: FORMAT, what: format!("LAS version {version}") });
+    }
+    if raw.header_size < version.header_size() {
+        return Err(malformed(
+            "header field header_size",
+            format!("{} bytes, less than the {} of a LAS {version} header", raw.header_size, version.header_size()),
+        ));
+    }
+    let format = las::point::Format::new(raw.point_data_record_format)
+        .map_err(|e| malformed("header field point_data_record_format", e.to_string()))?;
+    let record_len = usize::from(raw.point_data_record_length);
+    if record_len < usize::from(format.len()) {
+        return Err(malformed(
+            "header field point_data_record_length",
+            format!("{record_len} bytes, less than the {} of point format {}", format.len(), raw.point_data_record_format & 0x3f),
+        ));
+    }
+    let point_start = raw.offset_to_point_data as usize;
+    if point_start > bytes.len() {
+        return Err(malformed(
+            "header field offset_to_point_data",
+            format!("byte {point_start} is past the end of the {}-byte file", bytes.len()),
+        ));
+    }
+    // LAS 1.4 keeps the legacy 32-bit count at 0 when it uses the 64-bit one.
+    let n = match (raw.number_of_point_records, raw.large_file) {
+        (0, Some(large)) => large.number_of_point_records,
+        (legacy, _) => u64::from(legacy),
+    };
+
+    let mut vlrs = Vec::new();
+    let mut pos = usize::from(raw.header_size);
+    for k in 0..raw.number_of_variable_length_records {
+        let (vlr, next) = parse_vlr(bytes, pos, false, budget)?
+            .filter(|(_, next)| *next <= point_start)
+            .ok_or_else(|| {
+                malformed(
+                    format!("byte {pos}"),
+                    format!(
+                        "VLR {k} of {} runs past the start of the point data at byte {point_start}",
+                        raw.number_of_variable_length_records
+                    ),
+                )
+            })?;
+        vlrs.push(vlr);
+        pos = next;
+    }
+    let mut evlrs = Vec::new();
+    if let Some(evlr) = raw.evlr {
+        let mut pos = usize::try_from(evlr.start_of_first_evlr).unwrap_or(usize::MAX);
+        for k in 0..evlr.number_of_evlrs {
+            let (vlr, next) = parse_vlr(bytes, pos, true, budget)?.ok_or_else(|| {
+                malformed(
+                    format!("byte {}", pos.min(bytes.len())),
+                    format!("EVLR {k} of {} runs past the end of the file", evlr.number_of_evlrs),
+                )
+            })?;
+            evlrs.push(vlr);
+            pos = next;
+        }
+    }
+
+    budget.charge_points(n)?;
+    budget.charge("intensity", n, 4)?;
+    let (positions, intensity) = if format.is_compressed {
+        read_laz_points(bytes, n, point_start, &vlrs, budget)?
+    } else {
+        read_las_points(bytes, n, point_start, record_len, &raw)?
+    };
+    let las = LasMetadata {
+        version: (version.major, version.minor),
+        point_format: raw.point_data_record_format & 0x3f,
+        scale: [raw.x_scale_factor, raw.y_scale_factor, raw.z_scale_factor],
+        offset: [raw.x_offset, raw.y_offset, raw.z_offset],
+        file_source_id: raw.file_source_id,
+        global_encoding: raw.global_encoding,
+        guid: raw.guid,
+        system_identifier: las_string(&raw.system_identifier),
+        generating_software: las_string(&raw.generating_software),
+        creation: match (raw.file_creation_day_of_year, raw.file_creation_year) {
+            (0, 0) => None,
+            date => Some(date),
+        },
+        vlrs,
+        evlrs,
+    };
+    Ok(PointCloud { positions, intensity: Some(intensity), las: Some(las) })
+}
+
+/// Parses the (E)VLR at `pos`: returns it and the offset after it, or `None` when it runs past
+/// the end of `bytes`.
+fn parse_vlr(
+    bytes: &[u8],
+    pos: usize,
+    extended: bool,
+    budget: &Budget,
+) -> Result<Option<(LasVlr, usize)>, FormatError> {
+    let head_len = if extended { 60 } else { 54 };
+    let Some(head) = pos.checked_add(head_len).and_then(|end| bytes.get(pos..end)) else { return Ok(None) };
+    // Fixed layout: reserved u16, user id [16], record id u16, length (u16, or u64 for an EVLR),
+    // description [32].
+    let (len, description) = if extended {
+        (u64::from_le_bytes(head[20..28].try_into().unwrap_or_default()), &head[28..60])
+    } else {
+        (u64::from(u16::from_le_bytes([head[20], head[21]])), &head[22..54])
+    };
+    let data_start = pos + head_len;
+    let Some(data) = usize::try_from(len)
+        .ok()
+        .and_then(|len| data_start.checked_add(len))
+        .and_then(|end| bytes.get(data_start..end))
+    else {
+        return Ok(None);
+    };
+    budget.charge("LAS VLR data", len, 1)?;
+    let vlr = LasVlr {
+        user_id: las_string(&head[2..18]),
+        record_id: u16::from_le_bytes([head[18], head[19]]),
+        description: las_string(description),
+        data: data.to_vec(),
+    };
+    Ok(Some((vlr, data_start + data.len())))
+}
+
+/// A NUL-padded LAS string field.
+fn las_string(field: &[u8]) -> String {
+    let end = field.iter().position(|&b| b == 0).unwrap_or(field.len());
+    String::from_utf8_lossy(&field[..end]).into_owned()
+}
+
+type Points = (Vec<[f64; 3]>, Vec<f32>);
+
+/// Decodes uncompressed point records: x, y, z as i32 and intensity as u16 lead every format.
+fn read_las_points(
+    bytes: &[u8],
+    n: u64,
+    point_start: usize,
+    record_len: usize,
+    raw: &las::raw::Header,
+) -> Result<Points, FormatError> {
+    let available = bytes.len() - point_start;
+    let Some(body) = n
+        .checked_mul(record_len as u64)
+        .and_then(|len| usize::try_from(len).ok())
+        .and_then(|len| bytes.get(point_start..point_start + len))
+    else {
+        return Err(malformed(
+            format!("byte {}", bytes.len()),
+            format!(
+                "point data ends early: the header claims {n} points of {record_len} bytes from byte \
+                 {point_start}, but the file holds only {} of them",
+                available / record_len
+            ),
+        ));
+    };
+    let scale = [raw.x_scale_factor, raw.y_scale_factor, raw.z_scale_factor];
+    let offset = [raw.x_offset, raw.y_offset, raw.z_offset];
+    let mut positions = Vec::with_capacity(body.len() / record_len);
+    let mut intensity = Vec::with_capacity(body.len() / record_len);
+    // `record_len` is at least the 20 bytes of point format 0, so these offsets are in bounds.
+    for rec in body.chunks_exact(record_len) {
+        let coord = |a: usize| {
+            let k = 4 * a;
+            scale[a] * f64::from(i32::from_le_bytes([rec[k], rec[k + 1], rec[k + 2], rec[k + 3]])) + offset[a]
+        };
+        positions.push([coord(0), coord(1), coord(2)]);
+        intensity.push(f32::from(u16::from_le_bytes([rec[12], rec[13]])));
+    }
+    Ok((positions, intensity))
+}
+
+/// Decompresses LAZ point data with `las::Reader`.
+fn read_laz_points(
+    bytes: &[u8],
+    n: u64,
+    point_start: usize,
+    vlrs: &[LasVlr],
+    budget: &Budget,
+) -> Result<Points, FormatError> {
+    let laszip = vlrs
+        .iter()
+        .find(|v| is_laszip(v))
+        .ok_or_else(|| malformed("header", "compressed point format but no LASzip VLR"))?;
+    check_chunk_table(bytes, point_start, laszip, budget)?;
+    // `las::Reader` wants an owned `'static` source.
+    budget.charge("LAZ file copy", bytes.len() as u64, 1)?;
+    let decode = || {
+        let mut reader = las::Reader::new(Cursor::new(bytes.to_vec())).map_err(las_error)?;
+        let cap = n.min(LAZ_BATCH) as usize;
+        let mut positions = Vec::with_capacity(cap);
+        let mut intensity = Vec::with_capacity(cap);
+        while (positions.len() as u64) < n {
+            let done = positions.len() as u64;
+            let batch = reader
+                .read_points((n - done).min(LAZ_BATCH))
+                .map_err(|e| FormatError::Las(format!("decompressing point {done} of {n}: {e}")))?;
+            if batch.is_empty() {
+                return Err(FormatError::Las(format!("LAZ data ends after {done} of {n} points")));
+            }
+            positions.extend(batch.x().zip(batch.y()).zip(batch.z()).map(|((x, y), z)| [x, y, z]));
+            intensity.extend(batch.intensity().map(f32::from));
+        }
+        Ok((positions, intensity))
+    };
+    // The LAZ decoder is third-party code fed untrusted bytes; turn a panic in it into an error
+    // so that one bad file cannot take the process down.
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(decode))
+        .unwrap_or_else(|_| Err(FormatError::Las("the LAZ decoder panicked on this file".into())))
+}
+
+fn is_laszip(vlr: &LasVlr) -> bool {
+    vlr.user_id == "laszip encoded" && vlr.record_id == 22204
+}
+
+/// The `laz` crate reserves the chunk table from the chunk count stored in the file before
+/// reading any entry. Every chunk takes at least one byte of compressed data, so a count above
+/// the size of the point data is a lie: fail here instead of reserving gigabytes. The table is
+/// found as `laz` finds it (an i64 offset at the start of the point data, or in the last 8 bytes
+/// of the file); when it is absent or out of range, `laz` reports the problem itself.
+fn check_chunk_table(bytes: &[u8], point_start: usize, laszip: &LasVlr, budget: &Budget) -> Result<(), FormatError> {
+    // Compressor 1 (point-wise, unchunked) has no chunk table.
+    if laszip.data.get(..2) == Some(&[1, 0]) {
+        return Ok(());
+    }
+    let i64_at = |at: usize| bytes.get(at..at.checked_add(8)?).and_then(|b| b.try_into().ok()).map(i64::from_le_bytes);
+    let start = point_start as i64;
+    let table = match i64_at(point_start) {
+        Some(t) if t > start => t,
+        _ => match i64_at(bytes.len() - 8) {
+            Some(t) if t > start => t,
+            _ => return Ok(()),
+        },
+    };
+    let Some(count) = usize::try_from(table)
+        .ok()
+        .and_then(|t| bytes.get(t.checked_add(4)?..t.checked_add(8)?))
+        .and_then(|b| b.try_into().ok())
+        .map(u32::from_le_bytes)
+    else {
+        return Ok(());
+    };
+    let compressed = bytes.len() - point_start;
+    if count as usize > compressed {
+        return Err(malformed(
+            format!("byte {}", table + 4),
+            format!("LAZ chunk table claims {count} chunks, more than the {compressed} bytes of point data"),
+        ));
+    }
+    budget.charge("LAZ chunk table", u64::from(count), 16)?;
+    Ok(())
+}
+
+/// Writes `cloud` as LAS, or LAZ when `laz` (see the module documentation for what is kept).
+/// Positions that are not finite or do not fit a LAS 32-bit integer at the header's scale and
+/// offset are an error; intensities are rounded and clamped to 0..65535 (NaN as 0).
+pub fn write<W: Write + Seek + Send + Sync + 'static>(cloud: &PointCloud, laz: bool, out: W) -> Result<(), FormatError> {
+    let intensity = intensity_for_write(cloud)?;
+    let header = build_header(cloud, laz)?;
+    let t = *header.transforms();
+    // Checked up front: the las crate would store NaN as the offset (`NaN as i32` is 0), and a
+    // failure half-way through would leave a truncated file.
+    for (k, p) in cloud.positions.iter().enumerate() {
+        for (axis, (c, tr)) in ["x", "y", "z"].into_iter().zip(p.iter().zip([t.x, t.y, t.z])) {
+            let q = ((c - tr.offset) / tr.scale).round();
+            if !(q >= f64::from(i32::MIN) && q <= f64::from(i32::MAX)) {
+                return Err(FormatError::Las(format!(
+                    "point {k}: {axis} = {c} does not fit a LAS 32-bit integer at scale {} and offset {}",
+                    tr.scale, tr.offset
+                )));
+            }
+        }
+    }
+    let format = *header.point_format();
+    let mut writer = las::Writer::new(io::BufWriter::new(Sticky { inner: out, failure: None }), header).map_err(las_error)?;
+    let mut intensity = intensity.map(|v| v.iter().copied());
+    for p in &cloud.positions {
+        let i = intensity.as_mut().and_then(Iterator::next).unwrap_or(0.0);
+        let point = las::Point {
+            x: p[0],
+            y: p[1],
+            z: p[2],
+            intensity: i.round().clamp(0.0, 65535.0) as u16,
+            return_number: 1,
+            number_of_returns: 1,
+            gps_time: format.has_gps_time.then_some(0.0),
+            color: format.has_color.then(las::Color::default),
+            waveform: format.has_waveform.then(las::raw::point::Waveform::default),
+            nir: format.has_nir.then_some(0),
+            extra_bytes: vec![0; usize::from(format.extra_bytes)],
+            ..Default::default()
+        };
+        writer.write_point(point).map_err(las_error)?;
+    }
+    let buffered = writer.into_inner().map_err(las_error)?;
+    let sticky = buffered.into_inner().map_err(|e| FormatError::Io(e.into_error()))?;
+    match sticky.failure {
+        Some((kind, what)) => Err(FormatError::Io(io::Error::new(kind, what))),
+        None => Ok(()),
+    }
+}
+
+/// The `las` header for `cloud`: from its [`LasMetadata`] when it has one, else LAS 1.2 point
+/// format 0 at millimetre scale.
+fn build_header(cloud: &PointCloud, laz: bool) -> Result<las::Header, FormatError> {
+    let mut builder = match &cloud.las {
+        Some(meta) => {
+            let (major, minor) = meta.version;
+            if major != 1 || minor > 4 {
+                return Err(FormatError::Unsupported { format: FORMAT, what: format!("LAS version {major}.{minor}") });
+            }
+            let format = las::point::Format::new(meta.point_format).map_err(las_error)?;
+            let (day, year) = meta.creation.unwrap_or((0, 0));
+            // Going through a raw header lets the las crate decode the global encoding bits and
+            // the date exactly as it does when reading.
+            let raw = las::raw::Header {
+                file_source_id: meta.file_source_id,
+                global_encoding: meta.global_encoding,
+                guid: meta.guid,
+                version: las::Version::new(major, minor),
+                system_identifier: las_bytes(&meta.system_identifier),
+                generating_software: las_bytes(&meta.generating_software),
+                file_creation_day_of_year: day,
+                file_creation_year: year,
+                point_data_record_format: meta.point_format,
+                point_data_record_length: format.len(),
+                x_scale_factor: meta.scale[0],
+                y_scale_factor: meta.scale[1],
+                z_scale_factor: meta.scale[2],
+                x_offset: meta.offset[0],
+                y_offset: meta.offset[1],
+                z_offset: meta.offset[2],
+                ..Default::default()
+            };
+            let mut builder = las::Builder::new(raw).map_err(las_error)?;
+            builder.vlrs = meta.vlrs.iter().filter(|v| keeps(v)).map(to_las_vlr).collect();
+            builder.evlrs = meta.evlrs.iter().filter(|v| keeps(v)).map(to_las_vlr).collect();
+            builder
+        }
+        None => {
+            let mut builder = las::Builder::from((1, 2));
+            builder.system_identifier = "OTHER".into();
+            builder.generating_software = format!("PCT {}", env!("CARGO_PKG_VERSION"));
+            let lo = cloud.bounds().map_or([0.0; 3], |(lo, _)| lo);
+            let t = |a: usize| las::Transform { scale: 0.001, offset: lo[a].floor() };
+            builder.transforms = las::Vector { x: t(0), y: t(1), z: t(2) };
+            builder
+        }
+    };
+    builder.point_format.is_compressed = laz;
+    builder.into_header().map_err(las_error)
+}
+
+/// Whether a source (E)VLR still describes the written file (see the module documentation).
+fn keeps(vlr: &LasVlr) -> bool {
+    let extra_bytes = vlr.user_id == "LASF_Spec" && vlr.record_id == 4;
+    !(is_laszip(vlr) || extra_bytes || vlr.user_id == "copc")
+}
+
+fn to_las_vlr(vlr: &LasVlr) -> las::Vlr {
+    las::Vlr {
+        user_id: truncated(&vlr.user_id, 16),
+        record_id: vlr.record_id,
+        description: truncated(&vlr.description, 32),
+        data: vlr.data.clone(),
+    }
+}
+
+/// `s` cut to at most `max` bytes at a character boundary (LAS string fields are fixed-size).
+fn truncated(s: &str, max: usize) -> String {
+    let mut end = s.len().min(max);
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    s[..end].to_string()
+}
+
+/// `s` as a NUL-padded 32-byte LAS string field, cut to fit.
+fn las_bytes(s: &str) -> [u8; 32] {
+    let mut field = [0u8; 32];
+    let s = truncated(s, 32);
+    field[..s.len()].copy_from_slice(s.as_bytes());
+    field
+}
+
+/// The cloud's intensity, checked to have one value per point.
+fn intensity_for_write(cloud: &PointCloud) -> Result<Option<&[f32]>, FormatError> {
+    match cloud.intensity.as_deref() {
+        Some(v) if v.len() != cloud.len() => Err(FormatError::Io(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("cloud has {} points but {} intensities", cloud.len(), v.len()),
+        ))),
+        other => Ok(other),
+    }
+}
+
+/// The output as `las::Writer` sees it. That writer closes itself when dropped and panics if the
+/// close fails, so after an I/O error (a full disk) dropping it would panic. This wrapper keeps
+/// the first error and turns every later call into a no-op that succeeds: the error still reaches
+/// the caller (through the las crate, or from `failure` once writing is over) and the drop is
+/// harmless.
+struct Sticky<W> {
+    inner: W,
+    failure: Option<(io::ErrorKind, String)>,
+}
+
+impl<W> Sticky<W> {
+    fn note<T>(&mut self, result: io::Result<T>) -> io::Result<T> {
+        if let Err(e) = &result {
+            if e.kind() != io::ErrorKind::Interrupted {
+                self.failure = Some((e.kind(), e.to_string()));
+            }
+        }
+        result
+    }
+}
+
+impl<W: Write> Write for Sticky<W> {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        if self.failure.is_some() {
+            return Ok(buf.len());
+        }
+        let result = self.inner.write(buf);
+        self.note(result)
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        if self.failure.is_some() {
+            return Ok(());
+        }
+        let result = self.inner.flush();
+        self.note(result)
+    }
+}
+
+impl<W: Seek> Seek for Sticky<W> {
+    fn seek(&mut self, pos: SeekFrom) -> io::Result<u64> {
+        if self.failure.is_some() {
+            return Ok(0);
+        }
+        let result = self.inner.seek(pos);
+        self.note(result)
+    }
 }

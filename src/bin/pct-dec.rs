@@ -1,0 +1,103 @@
+//! `pct-dec`: decompress a `.pct` file to PLY, KITTI .bin, PCD, LAS or LAZ.
+
+use clap::Parser;
+use pct::cli::{self, Output};
+use pct::codec::{decode, DecodeOptions};
+use pct::formats::{self, Format, PlyEncoding, WriteOptions};
+use std::io::Cursor;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+const EXAMPLES: &str = "Examples:
+  pct-dec sweep.pct -o sweep.ply           # binary little-endian PLY
+  pct-dec sweep.pct -o sweep.ply --ascii   # ASCII PLY
+  pct-dec tile.pct -o tile.laz             # LAZ with the source's header and CRS
+  pct-dec sweep.pct -o - --format bin      # KITTI .bin to stdout";
+
+/// Decompress a .pct file to a point cloud.
+#[derive(Parser)]
+#[command(version, after_help = EXAMPLES)]
+struct Args {
+    /// Input .pct file, or - for stdin.
+    input: PathBuf,
+    /// Output file (.ply, .bin, .pcd, .las, .laz), or - for stdout.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Output format (ply, kitti, pcd, las, laz); default: from the extension (PLY for stdout).
+    #[arg(long)]
+    format: Option<String>,
+    /// Write ASCII PLY instead of binary.
+    #[arg(long)]
+    ascii: bool,
+    /// Overwrite the output if it exists.
+    #[arg(short, long)]
+    force: bool,
+    /// Worker threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => cli::fail("pct-dec", e),
+    }
+}
+
+fn run(args: &Args) -> Result<(), String> {
+    let format = match &args.format {
+        Some(f) => Format::parse(f).ok_or_else(|| format!("unknown --format {f:?} (ply, kitti, pcd, las, laz)"))?,
+        None if args.output.as_os_str() == "-" => Format::Ply,
+        None => Format::from_extension(&args.output).ok_or_else(|| {
+            format!("{}: cannot tell the output format from the extension; pass --format", args.output.display())
+        })?,
+    };
+    let output = Output::create(&args.output, &args.input, args.force)?;
+    let bytes = cli::read_input(&args.input)?;
+    let name = cli::input_name(&args.input);
+    let decoded = decode(&bytes, &DecodeOptions { threads: args.threads, ..Default::default() })
+        .map_err(|e| format!("{name}: {e}"))?;
+    let opts = WriteOptions { ply: if args.ascii { PlyEncoding::Ascii } else { PlyEncoding::BinaryLittleEndian } };
+    let out_name = cli::output_name(&args.output);
+    match output {
+        Output::Stdout => {
+            let bytes = write_to_memory(&decoded.cloud, format, opts).map_err(|e| format!("{out_name}: {e}"))?;
+            Output::Stdout.write_all(&bytes, &args.output)
+        }
+        Output::File(file) => {
+            let handle = file.handle().map_err(|e| e.to_string())?;
+            formats::write(&decoded.cloud, format, opts, handle).map_err(|e| format!("{out_name}: {e}"))?;
+            file.commit().map_err(|e| e.to_string())
+        }
+    }
+}
+
+/// Writes into memory (for stdout). The LAS writer wants to own a `'static` seekable sink, so it
+/// gets a shared cursor whose bytes are taken back after it is done.
+fn write_to_memory(cloud: &pct::PointCloud, format: Format, opts: WriteOptions) -> Result<Vec<u8>, formats::FormatError> {
+    let shared = std::sync::Arc::new(std::sync::Mutex::new(Cursor::new(Vec::new())));
+    formats::write(cloud, format, opts, SharedCursor(shared.clone()))?;
+    let bytes = shared.lock().map(|mut c| std::mem::take(c.get_mut())).unwrap_or_default();
+    Ok(bytes)
+}
+
+/// A `Cursor<Vec<u8>>` behind a shared handle, so the bytes can be recovered after a writer that
+/// requires `'static` ownership is dropped.
+#[derive(Debug)]
+struct SharedCursor(std::sync::Arc<std::sync::Mutex<Cursor<Vec<u8>>>>);
+
+impl std::io::Write for SharedCursor {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().map_err(|_| std::io::Error::other("poisoned"))?.write(b)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+impl std::io::Seek for SharedCursor {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        self.0.lock().map_err(|_| std::io::Error::other("poisoned"))?.seek(pos)
+    }
+}
