@@ -82,6 +82,8 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         (0, Some(large)) => large.number_of_point_records,
         (legacy, _) => u64::from(legacy),
     };
+    budget.charge_points(n)?;
+    budget.charge("intensity", n, 4)?;
 
     let mut vlrs = Vec::new();
     let mut pos = usize::from(raw.header_size);
@@ -115,8 +117,6 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         }
     }
 
-    budget.charge_points(n)?;
-    budget.charge("intensity", n, 4)?;
     let (positions, intensity) = if format.is_compressed {
         read_laz_points(bytes, n, point_start, &vlrs, budget)?
     } else {
@@ -326,7 +326,7 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(cloud: &PointCloud, laz: b
         }
     }
     let format = *header.point_format();
-    let mut writer = las::Writer::new(io::BufWriter::new(Sticky { inner: out, failure: None }), header).map_err(las_error)?;
+    let mut writer = las::Writer::new(io::BufWriter::new(Sticky::new(out)), header).map_err(las_error)?;
     let mut intensity = intensity.map(|v| v.iter().copied());
     for p in &cloud.positions {
         let i = intensity.as_mut().and_then(Iterator::next).unwrap_or(0.0);
@@ -452,47 +452,289 @@ fn intensity_for_write(cloud: &PointCloud) -> Result<Option<&[f32]>, FormatError
 /// close fails, so after an I/O error (a full disk) dropping it would panic. This wrapper keeps
 /// the first error and turns every later call into a no-op that succeeds: the error still reaches
 /// the caller (through the las crate, or from `failure` once writing is over) and the drop is
-/// harmless.
+/// harmless. After a failure it keeps counting the stream position as if the writes had landed,
+/// because the `laz` compressor subtracts positions it asked for earlier.
 struct Sticky<W> {
     inner: W,
     failure: Option<(io::ErrorKind, String)>,
+    pos: u64,
+    end: u64,
 }
 
 impl<W> Sticky<W> {
-    fn note<T>(&mut self, result: io::Result<T>) -> io::Result<T> {
-        if let Err(e) = &result {
-            if e.kind() != io::ErrorKind::Interrupted {
-                self.failure = Some((e.kind(), e.to_string()));
-            }
+    fn new(inner: W) -> Self {
+        Sticky { inner, failure: None, pos: 0, end: 0 }
+    }
+
+    fn moved_to(&mut self, pos: u64) -> u64 {
+        self.pos = pos;
+        self.end = self.end.max(pos);
+        pos
+    }
+
+    fn fail(&mut self, e: &io::Error) {
+        if e.kind() != io::ErrorKind::Interrupted {
+            self.failure = Some((e.kind(), e.to_string()));
         }
-        result
     }
 }
 
 impl<W: Write> Write for Sticky<W> {
     fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
-        if self.failure.is_some() {
-            return Ok(buf.len());
+        let written = if self.failure.is_some() { Ok(buf.len()) } else { self.inner.write(buf) };
+        match written {
+            Ok(n) => {
+                self.moved_to(self.pos.saturating_add(n as u64));
+                Ok(n)
+            }
+            Err(e) => {
+                self.fail(&e);
+                Err(e)
+            }
         }
-        let result = self.inner.write(buf);
-        self.note(result)
     }
 
     fn flush(&mut self) -> io::Result<()> {
         if self.failure.is_some() {
             return Ok(());
         }
-        let result = self.inner.flush();
-        self.note(result)
+        self.inner.flush().inspect_err(|e| self.fail(e))
     }
 }
 
 impl<W: Seek> Seek for Sticky<W> {
-    fn seek(&mut self, pos: SeekFrom) -> io::Result<u64> {
-        if self.failure.is_some() {
-            return Ok(0);
+    fn seek(&mut self, to: SeekFrom) -> io::Result<u64> {
+        let pos = if self.failure.is_some() {
+            Ok(match to {
+                SeekFrom::Start(n) => n,
+                SeekFrom::Current(d) => self.pos.saturating_add_signed(d),
+                SeekFrom::End(d) => self.end.saturating_add_signed(d),
+            })
+        } else {
+            self.inner.seek(to)
+        };
+        match pos {
+            Ok(p) => Ok(self.moved_to(p)),
+            Err(e) => {
+                self.fail(&e);
+                Err(e)
+            }
         }
-        let result = self.inner.seek(pos);
-        self.note(result)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::limits::Limits;
+    use std::io::Read;
+
+    fn budget() -> Budget {
+        Budget::new(Limits::fuzzing())
+    }
+
+    /// Writes through a temporary file (the writer wants an owned `'static` output).
+    fn written(cloud: &PointCloud, laz: bool) -> Vec<u8> {
+        let mut file = tempfile::tempfile().unwrap();
+        write(cloud, laz, file.try_clone().unwrap()).unwrap();
+        let mut bytes = Vec::new();
+        file.seek(SeekFrom::Start(0)).unwrap();
+        file.read_to_end(&mut bytes).unwrap();
+        bytes
+    }
+
+    fn at(e: FormatError) -> String {
+        match e {
+            FormatError::Malformed { at, what, .. } => format!("{at}: {what}"),
+            other => panic!("expected Malformed, got {other:?}"),
+        }
+    }
+
+    fn cloud(n: usize) -> PointCloud {
+        PointCloud {
+            positions: (0..n).map(|i| [i as f64 * 0.5, -(i as f64), 100.0 + i as f64 * 0.001]).collect(),
+            intensity: Some((0..n).map(|i| i as f32).collect()),
+            las: None,
+        }
+    }
+
+    fn put_u32(bytes: &mut [u8], at: usize, v: u32) {
+        bytes[at..at + 4].copy_from_slice(&v.to_le_bytes());
+    }
+
+    fn get_u32(bytes: &[u8], at: usize) -> u32 {
+        u32::from_le_bytes(bytes[at..at + 4].try_into().unwrap())
+    }
+
+    /// A LAS 1.4 file with one VLR and one EVLR.
+    fn las14(laz: bool) -> Vec<u8> {
+        let vlr = |user: &str, data: Vec<u8>| LasVlr { user_id: user.into(), record_id: 1, description: "d".into(), data };
+        let meta = LasMetadata {
+            version: (1, 4),
+            point_format: 7,
+            scale: [0.001; 3],
+            vlrs: vec![vlr("pct-test", vec![1, 2, 3])],
+            evlrs: vec![vlr("pct-test-e", vec![4; 10])],
+            ..LasMetadata::default()
+        };
+        written(&PointCloud { las: Some(meta), ..cloud(100) }, laz)
+    }
+
+    #[test]
+    fn truncated_point_data_names_the_byte_and_the_count() {
+        let file = written(&cloud(3), false);
+        let e = at(read(&file[..file.len() - 1], &budget()).unwrap_err());
+        assert!(e.starts_with(&format!("byte {}", file.len() - 1)), "{e}");
+        assert!(e.contains("claims 3 points of 20 bytes") && e.contains("only 2 of them"), "{e}");
+        for len in 0..file.len() {
+            assert!(read(&file[..len], &budget()).is_err(), "cut at {len}");
+        }
+    }
+
+    #[test]
+    fn truncated_laz_is_an_error() {
+        let file = written(&cloud(500), true);
+        assert_eq!(read(&file, &budget()).unwrap().len(), 500);
+        for len in (0..file.len()).step_by(7) {
+            assert!(read(&file[..len], &budget()).is_err(), "cut at {len}");
+        }
+    }
+
+    #[test]
+    fn huge_claimed_counts_fail_fast() {
+        for laz in [false, true] {
+            let mut file = written(&cloud(10), laz);
+            put_u32(&mut file, 107, 4_000_000_000);
+            let b = budget();
+            assert!(matches!(read(&file, &b), Err(FormatError::Limit(_))), "laz {laz}");
+            assert_eq!(b.used(), 0);
+            // Within the point limit but beyond the data.
+            put_u32(&mut file, 107, 1 << 20);
+            assert!(read(&file, &budget()).is_err(), "laz {laz}");
+        }
+        let mut file = written(&cloud(10), false);
+        put_u32(&mut file, 100, u32::MAX);
+        assert!(at(read(&file, &budget()).unwrap_err()).contains("VLR 0 of 4294967295"));
+    }
+
+    #[test]
+    fn hostile_evlr_and_chunk_table_sizes_are_refused() {
+        for laz in [false, true] {
+            let file = las14(laz);
+            let back = read(&file, &budget()).unwrap();
+            let meta = back.las.unwrap();
+            assert_eq!(meta.evlrs.len(), 1);
+            assert_eq!(meta.evlrs[0].data, vec![4; 10]);
+            // EVLR length field: 60-byte EVLR header, length at +20.
+            let evlr = u64::from_le_bytes(file[235..243].try_into().unwrap()) as usize;
+            let mut bad = file.clone();
+            bad[evlr + 20..evlr + 28].copy_from_slice(&(1u64 << 60).to_le_bytes());
+            assert!(at(read(&bad, &budget()).unwrap_err()).contains("EVLR 0 of 1 runs past the end"));
+            let mut bad = file.clone();
+            put_u32(&mut bad, 243, 2);
+            assert!(at(read(&bad, &budget()).unwrap_err()).contains("EVLR 1 of 2"));
+        }
+        let mut file = written(&cloud(10), true);
+        let start = get_u32(&file, 96) as usize;
+        let table = i64::from_le_bytes(file[start..start + 8].try_into().unwrap()) as usize;
+        put_u32(&mut file, table + 4, u32::MAX);
+        let e = at(read(&file, &budget()).unwrap_err());
+        assert!(e.contains("chunk table claims 4294967295 chunks"), "{e}");
+    }
+
+    #[test]
+    fn mutated_files_never_panic() {
+        let mut seed = 0x1234_5678_9abc_def1u64;
+        for file in [las14(false), las14(true), written(&cloud(50), true)] {
+            for _ in 0..300 {
+                let mut f = file.clone();
+                for _ in 0..1 + seed % 3 {
+                    seed ^= seed << 13;
+                    seed ^= seed >> 7;
+                    seed ^= seed << 17;
+                    let i = (seed >> 8) as usize % f.len();
+                    f[i] = (seed >> 40) as u8;
+                }
+                let t = std::time::Instant::now();
+                let r = read(&f, &budget());
+                if t.elapsed().as_millis() > 100 { eprintln!("SLOW {:?} {:?}", t.elapsed(), r.map(|c| c.len())); }
+            }
+        }
+    }
+
+    #[test]
+    fn intensity_is_rounded_and_clamped() {
+        let mut c = cloud(4);
+        c.intensity = Some(vec![-5.0, 1.5, 1e9, f32::NAN]);
+        let back = read(&written(&c, false), &budget()).unwrap();
+        assert_eq!(back.intensity, Some(vec![0.0, 2.0, 65535.0, 0.0]));
+        c.intensity = None;
+        assert_eq!(read(&written(&c, false), &budget()).unwrap().intensity, Some(vec![0.0; 4]));
+    }
+
+    #[test]
+    fn over_long_strings_are_cut_to_fit() {
+        let meta = LasMetadata {
+            version: (1, 2),
+            scale: [0.01; 3],
+            system_identifier: "é".repeat(20),
+            generating_software: "x".repeat(40),
+            vlrs: vec![LasVlr { user_id: "u".repeat(20), record_id: 3, description: "d".repeat(40), data: vec![] }],
+            ..LasMetadata::default()
+        };
+        let back = read(&written(&PointCloud { las: Some(meta), ..cloud(1) }, false), &budget()).unwrap();
+        let meta = back.las.unwrap();
+        assert_eq!(meta.system_identifier, "é".repeat(16));
+        assert_eq!(meta.generating_software, "x".repeat(32));
+        assert_eq!((meta.vlrs[0].user_id.len(), meta.vlrs[0].description.len()), (16, 32));
+    }
+
+    #[test]
+    fn bad_metadata_is_an_error() {
+        for (version, point_format) in [((2, 0), 0), ((1, 2), 11), ((1, 2), 6)] {
+            let meta = LasMetadata { version, point_format, scale: [0.01; 3], ..LasMetadata::default() };
+            let r = write(&PointCloud { las: Some(meta), ..cloud(1) }, false, Cursor::new(Vec::new()));
+            assert!(r.is_err(), "{version:?} PF {point_format}");
+        }
+        let zero_scale = LasMetadata { version: (1, 2), ..LasMetadata::default() };
+        let r = write(&PointCloud { las: Some(zero_scale), ..cloud(1) }, false, Cursor::new(Vec::new()));
+        assert!(r.unwrap_err().to_string().contains("does not fit"));
+    }
+
+    /// Output that fails once `left` bytes are written.
+    struct Failing {
+        inner: Cursor<Vec<u8>>,
+        left: usize,
+    }
+
+    impl Write for Failing {
+        fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+            if buf.len() > self.left {
+                return Err(io::Error::other("disk full"));
+            }
+            self.left -= buf.len();
+            self.inner.write(buf)
+        }
+        fn flush(&mut self) -> io::Result<()> {
+            Ok(())
+        }
+    }
+
+    impl Seek for Failing {
+        fn seek(&mut self, pos: SeekFrom) -> io::Result<u64> {
+            self.inner.seek(pos)
+        }
+    }
+
+    #[test]
+    fn io_errors_are_returned_not_panicked() {
+        for laz in [false, true] {
+            let full = written(&cloud(2000), laz).len();
+            for left in [0, 100, 300, full / 3, full - 1] {
+                let out = Failing { inner: Cursor::new(Vec::new()), left };
+                let e = write(&cloud(2000), laz, out).unwrap_err();
+                assert!(e.to_string().contains("disk full"), "laz {laz}, {left} bytes: {e}");
+            }
+        }
     }
 }

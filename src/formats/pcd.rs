@@ -493,3 +493,220 @@ fn intensity_for_write(cloud: &PointCloud) -> Result<Option<&[f32]>, FormatError
         other => Ok(other),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::limits::Limits;
+
+    fn budget() -> Budget {
+        Budget::new(Limits::fuzzing())
+    }
+
+    fn at(e: FormatError) -> String {
+        match e {
+            FormatError::Malformed { at, what, .. } => format!("{at}: {what}"),
+            other => panic!("expected Malformed, got {other:?}"),
+        }
+    }
+
+    fn header(fields: &str, size: &str, ty: &str, count: &str, points: usize, data: &str) -> String {
+        format!(
+            "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS {fields}\nSIZE {size}\nTYPE {ty}\n\
+             COUNT {count}\nWIDTH {points}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {points}\nDATA {data}\n"
+        )
+    }
+
+    /// LZF with literal runs only (valid, if not small).
+    fn lzf_literals(data: &[u8]) -> Vec<u8> {
+        data.chunks(32).flat_map(|c| std::iter::once(c.len() as u8 - 1).chain(c.iter().copied())).collect()
+    }
+
+    #[test]
+    fn lzf_back_references_and_errors() {
+        // "abc", then 6 bytes from 3 back (overlapping), then 19 bytes from 1 back (long form).
+        let out = lzf_decompress(&[2, b'a', b'b', b'c', 0x80, 2, 0xE0, 10, 0], 28).unwrap();
+        assert_eq!(out, b"abcabcabcccccccccccccccccccc");
+        assert_eq!(lzf_decompress(&[0x80, 0], 2).unwrap_err().0, 0, "reference before the start");
+        assert!(lzf_decompress(&[3, 1, 2], 4).is_err(), "literal run cut short");
+        assert!(lzf_decompress(&[2, 1, 2, 3], 2).is_err(), "more than stated");
+        assert!(lzf_decompress(&[2, 1, 2, 3], 4).is_err(), "less than stated");
+        assert!(lzf_decompress(&[0, 1, 0xE0], 40).is_err(), "long match cut short");
+    }
+
+    #[test]
+    fn ascii_with_skipped_fields_and_nan() {
+        let mut file = header("x y z normal intensity", "4 4 4 4 1", "F F F F U", "1 1 1 3 1", 3, "ascii");
+        file.push_str("1 2 3 0 0 1 7\n\nnan nan nan 0 0 0 0\n-1.5 2.25e3 0.1 1 1 1 255\n");
+        let cloud = read(file.as_bytes(), &budget()).unwrap();
+        assert_eq!(cloud.positions[0], [1.0, 2.0, 3.0]);
+        assert!(cloud.positions[1].iter().all(|c| c.is_nan()), "NaN points are kept");
+        assert_eq!(cloud.positions[2], [-1.5, 2250.0, 0.1]);
+        assert_eq!(cloud.intensity, Some(vec![7.0, 0.0, 255.0]));
+    }
+
+    /// Two points with fields `x` F8, `pad` U2 COUNT 2, `y` I2, `z` F4, `i` U1.
+    const FIELDS: [&str; 4] = ["x pad y z i", "8 2 2 4 1", "F U I F U", "1 2 1 1 1"];
+    const XS: [f64; 2] = [1.5, f64::NAN];
+    const YS: [i16; 2] = [-7, 300];
+    const ZS: [f32; 2] = [0.25, -2.0];
+    const IS: [u8; 2] = [9, 200];
+
+    fn check(cloud: &PointCloud) {
+        assert_eq!(cloud.positions[0], [1.5, -7.0, 0.25]);
+        assert!(cloud.positions[1][0].is_nan());
+        assert_eq!(cloud.positions[1][1..], [300.0, -2.0]);
+        assert_eq!(cloud.intensity, Some(vec![9.0, 200.0]));
+    }
+
+    #[test]
+    fn binary_mixed_types() {
+        let [f, s, t, c] = FIELDS;
+        let mut file = header(f, s, t, c, 2, "binary").into_bytes();
+        for k in 0..2 {
+            file.extend_from_slice(&XS[k].to_le_bytes());
+            file.extend_from_slice(&[0xAA; 4]);
+            file.extend_from_slice(&YS[k].to_le_bytes());
+            file.extend_from_slice(&ZS[k].to_le_bytes());
+            file.push(IS[k]);
+        }
+        check(&read(&file, &budget()).unwrap());
+        // Every cut is an error naming where the data ends and the POINTS expected.
+        for len in 0..file.len() {
+            assert!(read(&file[..len], &budget()).is_err(), "cut at {len}");
+        }
+        let e = at(read(&file[..file.len() - 1], &budget()).unwrap_err());
+        assert!(e.starts_with(&format!("byte {}", file.len() - 1)) && e.contains("POINTS 2"), "{e}");
+    }
+
+    #[test]
+    fn binary_compressed_columns() {
+        let [f, s, t, c] = FIELDS;
+        let mut columns = Vec::new();
+        XS.iter().for_each(|x| columns.extend_from_slice(&x.to_le_bytes()));
+        columns.extend_from_slice(&[0xAA; 8]);
+        YS.iter().for_each(|y| columns.extend_from_slice(&y.to_le_bytes()));
+        ZS.iter().for_each(|z| columns.extend_from_slice(&z.to_le_bytes()));
+        columns.extend_from_slice(&IS);
+        let lzf = lzf_literals(&columns);
+        let mut file = header(f, s, t, c, 2, "binary_compressed").into_bytes();
+        file.extend_from_slice(&(lzf.len() as u32).to_le_bytes());
+        file.extend_from_slice(&(columns.len() as u32).to_le_bytes());
+        file.extend_from_slice(&lzf);
+        check(&read(&file, &budget()).unwrap());
+        for len in 0..file.len() {
+            assert!(read(&file[..len], &budget()).is_err(), "cut at {len}");
+        }
+        // An uncompressed size that disagrees with POINTS is refused before decompressing.
+        let sizes_at = file.len() - lzf.len() - 4;
+        let mut wrong = file.clone();
+        wrong[sizes_at..sizes_at + 4].copy_from_slice(&1000u32.to_le_bytes());
+        assert!(at(read(&wrong, &budget()).unwrap_err()).contains("uncompressed size 1000"));
+    }
+
+    #[test]
+    fn huge_counts_fail_before_allocating() {
+        let b = budget();
+        for data in ["ascii", "binary"] {
+            let mut file = header("x y z", "4 4 4", "F F F", "1 1 1", 4_000_000_000, data).into_bytes();
+            file.extend_from_slice(&[b'0'; 100]);
+            let e = at(read(&file, &b).unwrap_err());
+            assert!(e.contains("4000000000"), "{e}");
+        }
+        // A compressed body claiming 4 GiB when decompressed (consistent with POINTS) hits the budget.
+        let points = u32::MAX / 12;
+        let mut file = header("x y z", "4 4 4", "F F F", "1 1 1", points as usize, "binary_compressed").into_bytes();
+        file.extend_from_slice(&1u32.to_le_bytes());
+        file.extend_from_slice(&(points * 12).to_le_bytes());
+        file.push(0);
+        assert!(matches!(read(&file, &b), Err(FormatError::Limit(_))));
+        assert_eq!(b.used(), 0, "nothing charged, nothing allocated");
+    }
+
+    #[test]
+    fn header_errors_name_the_field() {
+        let cases = [
+            (header("x y", "4 4", "F F", "1 1", 1, "ascii") + "1 2\n", "header field FIELDS: no field `z`"),
+            (header("x y z", "4 4", "F F F", "1 1 1", 1, "ascii"), "header field SIZE"),
+            (header("x y z", "4 4 3", "F F F", "1 1 1", 1, "ascii"), "header field SIZE"),
+            (header("x y z", "4 4 4", "F F X", "1 1 1", 1, "ascii"), "header field TYPE"),
+            (header("x y z", "4 4 4", "F F F", "1 1 0", 1, "ascii"), "header field COUNT"),
+            (header("x y z", "4 4 4", "F F F", "1 1 1", 1, "lzma"), "header field DATA"),
+            (header("x y z", "4 4 4", "F F F", "1 1 2", 1, "ascii"), "header field FIELDS: no field `z`"),
+            ("VERSION 0.7\nFIELDS x y z\nBOGUS 1\n".to_string(), "line 3"),
+            ("VERSION 0.7\nFIELDS x y z\n".to_string(), "byte 25"),
+        ];
+        for (text, want) in cases {
+            let e = at(read(text.as_bytes(), &budget()).unwrap_err());
+            assert!(e.starts_with(want), "{text:?}: {e}");
+        }
+        let half = header("x y z", "2 4 4", "F F F", "1 1 1", 1, "ascii");
+        assert!(matches!(read(half.as_bytes(), &budget()), Err(FormatError::Unsupported { .. })));
+    }
+
+    #[test]
+    fn ascii_errors_name_the_line() {
+        let head = header("x y z", "4 4 4", "F F F", "1 1 1", 2, "ascii");
+        let line = head.lines().count() + 2;
+        for (body, want) in [
+            ("1 2 3\n1 2 q\n", format!("line {line}: `q` is not a number")),
+            ("1 2 3\n1 2  \n", format!("line {line}: 2 values, expected 3")),
+            ("1 2 3\n\n\n\n\n\n", "file ends after 1 of POINTS 2".to_string()),
+        ] {
+            let e = at(read(format!("{head}{body}").as_bytes(), &budget()).unwrap_err());
+            assert!(e.contains(&want), "{body:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn points_defaults_to_width_times_height() {
+        let file = "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 1\nDATA ascii\n1 2 3\n4 5 6\n";
+        assert_eq!(read(file.as_bytes(), &budget()).unwrap().positions, vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
+    }
+
+    #[test]
+    fn write_round_trip_and_header() {
+        let cloud = PointCloud {
+            positions: vec![[1.5, -2.0, 1e6 + 0.03], [f64::NAN, 0.0, 0.0]],
+            intensity: Some(vec![3.0, 0.5]),
+            las: None,
+        };
+        let mut out = Vec::new();
+        write(&cloud, &mut out).unwrap();
+        assert!(String::from_utf8_lossy(&out).contains("FIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\n"));
+        let back = read(&out, &budget()).unwrap();
+        assert_eq!(back.positions[0], [1.5, -2.0, f64::from((1e6 + 0.03) as f32)], "f32 precision");
+        assert!(back.positions[1][0].is_nan());
+        assert_eq!(back.intensity, cloud.intensity);
+        let plain = PointCloud { intensity: None, ..cloud };
+        let mut out = Vec::new();
+        write(&plain, &mut out).unwrap();
+        assert_eq!(read(&out, &budget()).unwrap().intensity, None);
+    }
+
+    #[test]
+    fn mutated_files_never_panic() {
+        let [f, s, t, c] = FIELDS;
+        let mut compressed = header(f, s, t, c, 2, "binary_compressed").into_bytes();
+        let lzf = [2, b'a', b'b', b'c', 0x80, 2, 0xE0, 10, 0, 9, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10];
+        compressed.extend_from_slice(&(lzf.len() as u32).to_le_bytes());
+        compressed.extend_from_slice(&38u32.to_le_bytes());
+        compressed.extend_from_slice(&lzf);
+        let mut ascii = header("x y z intensity", "4 4 4 4", "F F F F", "1 1 1 1", 2, "ascii").into_bytes();
+        ascii.extend_from_slice(b"1 2 3 4\n5 6 7 8\n");
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        for file in [compressed, ascii] {
+            for _ in 0..3000 {
+                let mut f = file.clone();
+                for _ in 0..1 + seed % 4 {
+                    seed ^= seed << 13;
+                    seed ^= seed >> 7;
+                    seed ^= seed << 17;
+                    let i = (seed >> 8) as usize % f.len();
+                    f[i] = (seed >> 40) as u8;
+                }
+                let _ = read(&f, &budget());
+            }
+        }
+    }
+}

@@ -311,9 +311,10 @@ fn read_binary(
         let remaining = (bytes.len() - pos) as u64;
         if element.count.checked_mul(min_size).is_none_or(|need| need > remaining) {
             return Err(malformed(
-                format!("byte {pos}"),
+                format!("byte {}", bytes.len()),
                 format!(
-                    "element {} claims {} records of at least {min_size} bytes but only {remaining} bytes remain",
+                    "file ends early: element {} claims {} records of at least {min_size} bytes from byte \
+                     {pos}, but only {remaining} bytes remain",
                     element.name, element.count
                 ),
             ));
@@ -409,9 +410,10 @@ fn read_ascii(
         let remaining = (bytes.len() - pos) as u64 + 1;
         if element.count.checked_mul(min_size).is_none_or(|need| need > remaining) {
             return Err(malformed(
-                format!("byte {pos}"),
+                format!("byte {}", bytes.len()),
                 format!(
-                    "element {} claims {} records of at least {min_size} characters but only {} bytes remain",
+                    "file ends early: element {} claims {} lines of at least {min_size} characters from byte \
+                     {pos}, but only {} bytes remain",
                     element.name,
                     element.count,
                     remaining - 1
@@ -538,5 +540,215 @@ fn intensity_for_write(cloud: &PointCloud) -> Result<Option<&[f32]>, FormatError
             format!("cloud has {} points but {} intensities", cloud.len(), v.len()),
         ))),
         other => Ok(other),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::limits::Limits;
+
+    fn budget() -> Budget {
+        Budget::new(Limits::fuzzing())
+    }
+
+    fn written(cloud: &PointCloud, enc: PlyEncoding) -> Vec<u8> {
+        let mut out = Vec::new();
+        write(cloud, enc, &mut out).unwrap();
+        out
+    }
+
+    fn at(e: FormatError) -> String {
+        match e {
+            FormatError::Malformed { at, what, .. } => format!("{at}: {what}"),
+            other => panic!("expected Malformed, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn ascii_with_comments_aliases_and_skipped_elements() {
+        let text = "ply\r\nformat ascii 1.0\r\ncomment made by hand\r\nobj_info nothing\r\n\
+            element face 2\r\nproperty list uchar int vertex_indices\r\n\
+            element vertex 3\r\nproperty uchar flags\r\nproperty float32 x\r\nproperty float64 y\r\n\
+            property list ushort float normals\r\nproperty int z\r\nproperty float scalar_Intensity\r\n\
+            element edge 1\r\nproperty int a\r\nend_header\r\n\
+            3 0 1 2\r\n0\r\n\
+            7 1.5 -2.25 3 1 2 3 4 0.5\r\n7 nan 1e300 0 -5 0.25\r\n\r\n0 0.1 0.2 2 0 0 -1 inf\r\n";
+        let cloud = read(text.as_bytes(), &budget()).unwrap();
+        assert_eq!(cloud.positions.len(), 3);
+        assert_eq!(cloud.positions[0], [1.5, -2.25, 4.0]);
+        assert!(cloud.positions[1][0].is_nan(), "NaN is kept");
+        assert_eq!(cloud.positions[1][1..], [1e300, -5.0]);
+        assert_eq!(cloud.positions[2], [0.1, 0.2, -1.0]);
+        assert_eq!(cloud.intensity, Some(vec![0.5, 0.25, f32::INFINITY]));
+    }
+
+    /// A binary file with a `face` element before the vertices and a list inside each vertex.
+    fn binary_file(big_endian: bool) -> Vec<u8> {
+        let enc = if big_endian { "binary_big_endian" } else { "binary_little_endian" };
+        let mut b = format!(
+            "ply\nformat {enc} 1.0\nelement face 2\nproperty list uchar int vertex_indices\n\
+             element vertex 2\nproperty double x\nproperty short y\nproperty list int uchar tags\n\
+             property float z\nproperty ushort Reflectance\nelement tail 1\nproperty list uchar uchar t\nend_header\n"
+        )
+        .into_bytes();
+        let mut put = |bytes: &[u8]| {
+            let mut v = bytes.to_vec();
+            if big_endian {
+                v.reverse();
+            }
+            b.extend_from_slice(&v);
+        };
+        // Faces: 3 indices, then 1 index.
+        put(&[3]);
+        for i in [0i32, 1, 2] {
+            put(&i.to_le_bytes());
+        }
+        put(&[1]);
+        put(&7i32.to_le_bytes());
+        // Vertex 0: x, y, two tags, z, reflectance.
+        put(&1.25f64.to_le_bytes());
+        put(&(-3i16).to_le_bytes());
+        put(&2i32.to_le_bytes());
+        put(&[9]);
+        put(&[9]);
+        put(&0.5f32.to_le_bytes());
+        put(&1000u16.to_le_bytes());
+        // Vertex 1: no tags.
+        put(&f64::NAN.to_le_bytes());
+        put(&4i16.to_le_bytes());
+        put(&0i32.to_le_bytes());
+        put(&(-1.0f32).to_le_bytes());
+        put(&7u16.to_le_bytes());
+        b
+    }
+
+    #[test]
+    fn binary_both_endians_with_lists_and_other_elements() {
+        for big_endian in [false, true] {
+            let cloud = read(&binary_file(big_endian), &budget()).unwrap();
+            assert_eq!(cloud.positions[0], [1.25, -3.0, 0.5], "big endian {big_endian}");
+            assert!(cloud.positions[1][0].is_nan());
+            assert_eq!(cloud.positions[1][1..], [4.0, -1.0]);
+            assert_eq!(cloud.intensity, Some(vec![1000.0, 7.0]));
+        }
+    }
+
+    #[test]
+    fn truncated_binary_names_the_byte_and_the_count() {
+        let file = binary_file(false);
+        // Cut inside the last value: found while walking the records.
+        let e = at(read(&file[..file.len() - 1], &budget()).unwrap_err());
+        assert!(e.starts_with(&format!("byte {}", file.len() - 2)), "{e}");
+        assert!(e.contains("vertex 1") && e.contains("expects 2 vertices"), "{e}");
+        // Cut shorter than the smallest records: found before reading any.
+        let e = at(read(&file[..file.len() - 3], &budget()).unwrap_err());
+        assert!(e.starts_with(&format!("byte {}", file.len() - 3)), "{e}");
+        assert!(e.contains("element vertex claims 2 records"), "{e}");
+        // Every cut is an error, never a panic.
+        for len in 0..file.len() {
+            let r = read(&file[..len], &budget());
+            assert!(r.is_err(), "cut at {len} read as {r:?}");
+        }
+    }
+
+    #[test]
+    fn huge_counts_fail_before_allocating() {
+        for enc in ["ascii", "binary_little_endian"] {
+            let mut file = format!(
+                "ply\nformat {enc} 1.0\nelement vertex 4000000000\nproperty float x\nproperty float y\n\
+                 property float z\nend_header\n"
+            )
+            .into_bytes();
+            file.extend_from_slice(&[b'1'; 100]);
+            let b = budget();
+            let e = at(read(&file, &b).unwrap_err());
+            assert!(e.contains("4000000000") && e.contains("only 100 bytes remain"), "{e}");
+            assert_eq!(b.used(), 0, "nothing charged");
+            // An element before the vertices is checked the same way.
+            let skipped = format!(
+                "ply\nformat {enc} 1.0\nelement face 18446744073709551615\nproperty list uchar int v\n\
+                 element vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0\n"
+            );
+            assert!(at(read(skipped.as_bytes(), &b).unwrap_err()).contains("element face"));
+        }
+        // A count within the body size but above the point limit is a limit error.
+        let mut file =
+            b"ply\nformat binary_little_endian 1.0\nelement vertex 2000000\nproperty uchar x\nproperty uchar y\nproperty uchar z\nend_header\n"
+                .to_vec();
+        file.resize(file.len() + 6_000_000, 0);
+        assert!(matches!(read(&file, &budget()), Err(FormatError::Limit(_))));
+    }
+
+    #[test]
+    fn header_errors_name_the_line() {
+        let cases = [
+            ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n0 0\n", "line 3"),
+            ("ply\nformat ascii 1.0\nproperty float x\nend_header\n", "line 3"),
+            ("ply\nformat ascii 1.0\nelement vertex 1\nproperty half x\nend_header\n", "line 4"),
+            ("ply\nformat utf16 1.0\nend_header\n", "line 2"),
+            ("ply\nformat ascii 1.0\nelement vertex -1\nend_header\n", "line 3"),
+            ("ply\nformat ascii 1.0\nelement vertex 1\nproperty list float int x\nend_header\n", "line 4"),
+            ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n", "byte"),
+            ("PLY\n", "line 1"),
+        ];
+        for (text, want) in cases {
+            let e = at(read(text.as_bytes(), &budget()).unwrap_err());
+            assert!(e.starts_with(want), "{text:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn ascii_body_errors_name_the_line() {
+        let head = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n";
+        for (body, want) in [
+            ("1 2 3\n1 2 x\n", "line 9: `x` is not a number"),
+            ("1 2 3\n1    2\n", "line 9: line ends before"),
+            ("1 2 3 4\n1 2 3\n", "line 8: 1 values after"),
+            ("1 2 3\n\n\n\n\n\n\n", "file ends after 1 of the 2"),
+            ("1 2 3\n", "file ends early"),
+        ] {
+            let e = at(read(format!("{head}{body}").as_bytes(), &budget()).unwrap_err());
+            assert!(e.contains(want), "{body:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn writer_headers_and_exact_round_trip() {
+        let cloud = PointCloud {
+            positions: vec![[512_345.678_901_234_5, -5_401_234.000_000_1, f64::MIN_POSITIVE], [f64::NAN, 0.0, 1.0]],
+            intensity: Some(vec![0.1, 255.0]),
+            las: None,
+        };
+        for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian, PlyEncoding::BinaryBigEndian] {
+            let bytes = written(&cloud, enc);
+            let text = String::from_utf8_lossy(&bytes);
+            assert!(text.contains("property double x\n") && text.contains("property float intensity\n"));
+            let back = read(&bytes, &budget()).unwrap();
+            assert_eq!(back.positions[0], cloud.positions[0], "{enc:?}");
+            assert!(back.positions[1][0].is_nan());
+            assert_eq!(back.intensity, cloud.intensity);
+        }
+        let bad = PointCloud { intensity: Some(vec![1.0]), ..cloud };
+        assert!(write(&bad, PlyEncoding::Ascii, Vec::new()).is_err(), "one intensity per point");
+    }
+
+    #[test]
+    fn mutated_files_never_panic() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let sources = [binary_file(false), binary_file(true), written(&PointCloud { positions: vec![[1.0, 2.0, 3.0]; 3], intensity: Some(vec![1.0; 3]), las: None }, PlyEncoding::Ascii)];
+        for file in sources {
+            for _ in 0..2000 {
+                let mut f = file.clone();
+                for _ in 0..1 + seed % 4 {
+                    seed ^= seed << 13;
+                    seed ^= seed >> 7;
+                    seed ^= seed << 17;
+                    let i = (seed >> 8) as usize % f.len();
+                    f[i] = (seed >> 40) as u8;
+                }
+                let _ = read(&f, &budget());
+            }
+        }
     }
 }

@@ -1,0 +1,180 @@
+//! Runs the real binaries on small inputs (rav1e style).
+
+use pct::formats::{read, Format};
+use pct::{Budget, Limits};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+const SAMPLE: &str = "testdata/ouster-os0-32.bin";
+
+fn bin(name: &str) -> Command {
+    let path = match name {
+        "pct-enc" => env!("CARGO_BIN_EXE_pct-enc"),
+        "pct-dec" => env!("CARGO_BIN_EXE_pct-dec"),
+        "pct-info" => env!("CARGO_BIN_EXE_pct-info"),
+        _ => unreachable!(),
+    };
+    let mut c = Command::new(path);
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+fn run(cmd: &mut Command) -> Output {
+    cmd.output().expect("binary runs")
+}
+
+fn ok(cmd: &mut Command) -> Output {
+    let out = run(cmd);
+    assert!(out.status.success(), "failed: {}", String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+fn fails(cmd: &mut Command) -> String {
+    let out = run(cmd);
+    assert_eq!(out.status.code(), Some(1), "should fail with 1: {}", String::from_utf8_lossy(&out.stderr));
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(err.starts_with("pct-"), "error starts with the program name: {err}");
+    assert!(!err.contains("panicked") && !err.contains("RUST_BACKTRACE"), "no panic: {err}");
+    err
+}
+
+fn points(path: &Path, format: Format) -> usize {
+    let bytes = std::fs::read(path).unwrap();
+    read(&bytes, format, &Budget::new(Limits::default())).unwrap().len()
+}
+
+fn tmp() -> tempfile::TempDir {
+    tempfile::tempdir().unwrap()
+}
+
+fn sample_points() -> usize {
+    std::fs::metadata(Path::new(env!("CARGO_MANIFEST_DIR")).join(SAMPLE)).unwrap().len() as usize / 16
+}
+
+#[test]
+fn encode_info_decode_every_output_format() {
+    let dir = tmp();
+    let pct = dir.path().join("s.pct");
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct));
+    let info = String::from_utf8(ok(bin("pct-info").arg(&pct).arg("--chunks")).stdout).unwrap();
+    assert!(info.contains(&format!("points:          {}", sample_points())), "{info}");
+    assert!(info.contains("model hash:      none"), "{info}");
+    assert!(info.contains("CHNK"), "{info}");
+    for (ext, format) in [("ply", Format::Ply), ("bin", Format::Kitti), ("pcd", Format::Pcd), ("las", Format::Las), ("laz", Format::Laz)] {
+        let out = dir.path().join(format!("s.{ext}"));
+        ok(bin("pct-dec").arg(&pct).arg("-o").arg(&out));
+        assert_eq!(points(&out, format), sample_points(), "{ext}");
+    }
+    let ascii = dir.path().join("a.ply");
+    ok(bin("pct-dec").arg(&pct).arg("-o").arg(&ascii).arg("--ascii"));
+    assert!(std::fs::read(&ascii).unwrap().starts_with(b"ply\nformat ascii 1.0"));
+}
+
+#[test]
+fn stdin_to_stdout_pipeline() {
+    let input = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join(SAMPLE)).unwrap();
+    let mut enc = bin("pct-enc").args(["-", "-o", "-", "--format", "kitti"]).stdin(Stdio::piped()).stdout(Stdio::piped()).spawn().unwrap();
+    let mut stdin = enc.stdin.take().unwrap();
+    let writer = std::thread::spawn(move || std::io::Write::write_all(&mut stdin, &input));
+    let out = enc.wait_with_output().unwrap();
+    writer.join().unwrap().unwrap();
+    assert!(out.status.success());
+    assert!(out.stdout.starts_with(b"\x89PCT\r\n\x1a\n"));
+    let dir = tmp();
+    let pct = dir.path().join("p.pct");
+    std::fs::write(&pct, &out.stdout).unwrap();
+    let ply = ok(bin("pct-dec").arg(&pct).args(["-o", "-"]));
+    assert!(ply.stdout.starts_with(b"ply\n"));
+    let cloud = read(&ply.stdout, Format::Ply, &Budget::new(Limits::default())).unwrap();
+    assert_eq!(cloud.len(), sample_points());
+}
+
+#[test]
+fn precision_bounds_the_error() {
+    let dir = tmp();
+    let pct = dir.path().join("s.pct");
+    let bin_out = dir.path().join("s.bin");
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args(["--precision", "0.05"]));
+    ok(bin("pct-dec").arg(&pct).arg("-o").arg(&bin_out));
+    let orig = read(&std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join(SAMPLE)).unwrap(), Format::Kitti, &Budget::new(Limits::default())).unwrap();
+    let back = read(&std::fs::read(&bin_out).unwrap(), Format::Kitti, &Budget::new(Limits::default())).unwrap();
+    let d = pct::metrics::distortion(&orig.positions, &back.positions);
+    // Half a step per axis is at most 0.025 * sqrt(3) m away; allow the f32 rounding of .bin.
+    assert!(d.hausdorff <= 0.025 * 3f64.sqrt() + 1e-4, "hausdorff {}", d.hausdorff);
+}
+
+#[test]
+fn errors_name_the_problem_and_leave_no_output() {
+    let dir = tmp();
+    let out = dir.path().join("o.pct");
+    let err = fails(bin("pct-enc").arg("no/such/file.bin").arg("-o").arg(&out));
+    assert!(err.contains("no/such/file.bin"), "{err}");
+    assert!(!out.exists());
+
+    let odd = dir.path().join("odd.bin");
+    std::fs::write(&odd, [0u8; 20]).unwrap();
+    let err = fails(bin("pct-enc").arg(&odd).arg("-o").arg(&out));
+    assert!(err.contains("20") && err.contains("multiple of 16"), "{err}");
+    assert!(!out.exists());
+
+    // A truncated .pct: error naming the truncation, no PLY written.
+    let pct = dir.path().join("s.pct");
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct));
+    let bytes = std::fs::read(&pct).unwrap();
+    let cut = dir.path().join("cut.pct");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let ply = dir.path().join("cut.ply");
+    let err = fails(bin("pct-dec").arg(&cut).arg("-o").arg(&ply));
+    assert!(err.contains("truncated"), "{err}");
+    assert!(!ply.exists());
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 3, "no temporary files left");
+
+    let err = fails(bin("pct-dec").arg(SAMPLE).arg("-o").arg(&ply));
+    assert!(err.contains("not a .pct file"), "{err}");
+}
+
+#[test]
+fn overwrite_rules() {
+    let dir = tmp();
+    let pct = dir.path().join("s.pct");
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct));
+    let err = fails(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct));
+    assert!(err.contains("--force"), "{err}");
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).arg("--force"));
+    let copy: PathBuf = dir.path().join("in.bin");
+    std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join(SAMPLE), &copy).unwrap();
+    let err = fails(bin("pct-enc").arg(&copy).arg("-o").arg(&copy).arg("--force"));
+    assert!(err.contains("refusing to overwrite the input"), "{err}");
+    assert_eq!(std::fs::metadata(&copy).unwrap().len() as usize, sample_points() * 16);
+}
+
+#[test]
+fn non_finite_points_dropped_or_rejected() {
+    let dir = tmp();
+    let input = dir.path().join("nan.bin");
+    let mut bytes = Vec::new();
+    for p in [[1.0f32, 2.0, 3.0, 0.5], [f32::NAN, 0.0, 0.0, 0.1], [4.0, f32::INFINITY, 1.0, 0.2], [0.5, 0.5, 0.5, 0.3]] {
+        for c in p {
+            bytes.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    std::fs::write(&input, &bytes).unwrap();
+    let out = dir.path().join("nan.pct");
+    let run_ok = ok(bin("pct-enc").arg(&input).arg("-o").arg(&out));
+    let stderr = String::from_utf8_lossy(&run_ok.stderr);
+    assert!(stderr.contains("dropped 2 points with non-finite coordinates"), "{stderr}");
+    let info = String::from_utf8(ok(bin("pct-info").arg(&out)).stdout).unwrap();
+    assert!(info.contains("points:          2"), "{info}");
+    let strict = dir.path().join("strict.pct");
+    let err = fails(bin("pct-enc").arg(&input).arg("-o").arg(&strict).arg("--strict"));
+    assert!(err.contains("2 points have non-finite coordinates"), "{err}");
+    assert!(!strict.exists());
+}
+
+#[test]
+fn help_lists_examples_and_nan_policy() {
+    let help = String::from_utf8(ok(bin("pct-enc").arg("--help")).stdout).unwrap();
+    assert!(help.contains("Examples:") && help.contains("--strict") && help.contains("non-finite"), "{help}");
+    let help = String::from_utf8(ok(bin("pct-dec").arg("--help")).stdout).unwrap();
+    assert!(help.contains("Examples:") && help.contains("--ascii"), "{help}");
+}

@@ -1,0 +1,303 @@
+//! Integration tests of the PLY, PCD and LAS/LAZ readers and writers through the public
+//! `pct::formats` dispatch: real fixtures in `testdata/` (always run), the larger originals in
+//! `../shared/data` (skipped with a note when absent), round trips, and hostile inputs.
+
+use pct::formats::{read, write, Format, FormatError, PlyEncoding, WriteOptions};
+use pct::{Budget, LasMetadata, LasVlr, Limits, PointCloud};
+use std::io::{Cursor, Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+fn testdata(name: &str) -> Vec<u8> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata").join(name);
+    std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A file under `/work/shared/data` (or `$PCT_SHARED_DATA`), or `None` with a note when the
+/// shared data is not on this machine.
+fn shared(name: &str) -> Option<Vec<u8>> {
+    let root = std::env::var_os("PCT_SHARED_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
+    match std::fs::read(root.join(name)) {
+        Ok(bytes) => Some(bytes),
+        Err(e) => {
+            eprintln!("note: skipping shared-data check of {name}: {e}");
+            None
+        }
+    }
+}
+
+fn budget() -> Budget {
+    Budget::new(Limits::default())
+}
+
+fn read_as(bytes: &[u8], format: Format) -> PointCloud {
+    read(bytes, format, &budget()).unwrap_or_else(|e| panic!("{}: {e}", format.name()))
+}
+
+/// Writes through the dispatch, which wants an owned `'static` output: a temporary file.
+fn write_as(cloud: &PointCloud, format: Format, ply: PlyEncoding) -> Vec<u8> {
+    let mut file = tempfile::tempfile().expect("temporary file");
+    let out = file.try_clone().expect("clone the file handle");
+    write(cloud, format, WriteOptions { ply }, out).unwrap_or_else(|e| panic!("{}: {e}", format.name()));
+    let mut bytes = Vec::new();
+    file.seek(SeekFrom::Start(0)).and_then(|_| file.read_to_end(&mut bytes)).expect("read back");
+    bytes
+}
+
+fn malformed_at(e: &FormatError) -> &str {
+    match e {
+        FormatError::Malformed { at, .. } => at,
+        other => panic!("expected a Malformed error, got {other:?}"),
+    }
+}
+
+/// Positions near a UTM origin (where f32 would lose centimetres), a NaN and an infinity.
+fn utm_cloud() -> PointCloud {
+    PointCloud {
+        positions: vec![
+            [512_345.678_901_234, 5_401_234.567_890_12, 123.456_789],
+            [-0.0, 1e-300, -1e300],
+            [f64::NAN, 2.0, 3.0],
+            [1.0, f64::INFINITY, f64::NEG_INFINITY],
+            [0.1, 0.2, 0.3],
+        ],
+        intensity: Some(vec![0.0, 1.5, f32::NAN, 65535.0, 0.1]),
+        las: None,
+    }
+}
+
+/// `a == b` treating NaN as equal to NaN.
+fn same(a: &PointCloud, b: &PointCloud) -> bool {
+    let eq = |x: f64, y: f64| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan());
+    a.len() == b.len()
+        && a.positions.iter().zip(&b.positions).all(|(p, q)| (0..3).all(|k| eq(p[k], q[k])))
+        && match (&a.intensity, &b.intensity) {
+            (Some(x), Some(y)) => x.len() == y.len() && x.iter().zip(y).all(|(&u, &v)| eq(f64::from(u), f64::from(v))),
+            (None, None) => true,
+            _ => false,
+        }
+}
+
+#[test]
+fn ply_round_trips_exactly_in_every_encoding() {
+    let cloud = utm_cloud();
+    for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian, PlyEncoding::BinaryBigEndian] {
+        let bytes = write_as(&cloud, Format::Ply, enc);
+        assert_eq!(Format::sniff(&bytes), Some(Format::Ply));
+        let back = read_as(&bytes, Format::Ply);
+        assert!(same(&back, &cloud), "{enc:?}: {back:?}");
+        let no_intensity = PointCloud { intensity: None, ..cloud.clone() };
+        let back = read_as(&write_as(&no_intensity, Format::Ply, enc), Format::Ply);
+        assert!(same(&back, &no_intensity), "{enc:?} without intensity");
+    }
+}
+
+#[test]
+fn pcd_round_trips_at_f32_precision() {
+    let cloud = utm_cloud();
+    let bytes = write_as(&cloud, Format::Pcd, PlyEncoding::default());
+    assert_eq!(Format::sniff(&bytes), Some(Format::Pcd));
+    let back = read_as(&bytes, Format::Pcd);
+    let as_f32 = PointCloud {
+        positions: cloud.positions.iter().map(|p| p.map(|c| f64::from(c as f32))).collect(),
+        ..cloud.clone()
+    };
+    assert!(same(&back, &as_f32), "{back:?}");
+}
+
+#[test]
+fn las_and_laz_round_trip_at_millimetres() {
+    let cloud = PointCloud {
+        positions: vec![[512_345.678, 5_401_234.567, 123.456], [512_400.0, 5_401_300.001, -12.5], [512_345.0, 5_401_234.0, 0.0]],
+        intensity: Some(vec![0.0, 1234.4, 70000.0]),
+        las: None,
+    };
+    for format in [Format::Las, Format::Laz] {
+        let bytes = write_as(&cloud, format, PlyEncoding::default());
+        assert_eq!(Format::sniff(&bytes), Some(format));
+        let back = read_as(&bytes, format);
+        assert_eq!(back.len(), 3);
+        for (p, q) in back.positions.iter().zip(&cloud.positions) {
+            for k in 0..3 {
+                assert!((p[k] - q[k]).abs() <= 0.0005, "{format:?}: {p:?} vs {q:?}");
+            }
+        }
+        assert_eq!(back.intensity, Some(vec![0.0, 1234.0, 65535.0]), "rounded and clamped to u16");
+        let meta = back.las.as_ref().expect("LAS metadata");
+        assert_eq!((meta.version, meta.point_format), ((1, 2), 0));
+        assert_eq!(meta.scale, [0.001; 3]);
+        assert_eq!(meta.offset, [512_345.0, 5_401_234.0, -13.0], "floor of the bounding-box minimum");
+        // A second pass through the same metadata reproduces the points exactly.
+        let again = read_as(&write_as(&back, format, PlyEncoding::default()), format);
+        assert_eq!(again.positions, back.positions);
+        assert_eq!(again.intensity, back.intensity);
+    }
+}
+
+#[test]
+fn las_metadata_survives_a_round_trip() {
+    let meta = LasMetadata {
+        version: (1, 4),
+        point_format: 6,
+        scale: [0.01, 0.01, 0.001],
+        offset: [500_000.0, 4_000_000.0, 0.0],
+        file_source_id: 17,
+        global_encoding: 1 | 16,
+        guid: *b"0123456789abcdef",
+        system_identifier: "test scanner".into(),
+        generating_software: "pct integration test".into(),
+        creation: Some((45, 2021)),
+        vlrs: vec![LasVlr {
+            user_id: "LASF_Projection".into(),
+            record_id: 2112,
+            description: "OGC WKT".into(),
+            data: b"PROJCS[\"test\"]\0".to_vec(),
+        }],
+        evlrs: vec![LasVlr { user_id: "pct".into(), record_id: 7, description: "an EVLR".into(), data: vec![1, 2, 3] }],
+    };
+    let cloud = PointCloud {
+        positions: vec![[500_001.25, 4_000_002.5, 10.125], [499_999.0, 3_999_999.99, -1.0]],
+        intensity: Some(vec![10.0, 20.0]),
+        las: Some(meta.clone()),
+    };
+    for format in [Format::Las, Format::Laz] {
+        let back = read_as(&write_as(&cloud, format, PlyEncoding::default()), format);
+        assert_eq!(back.positions, cloud.positions, "{format:?}");
+        assert_eq!(back.intensity, cloud.intensity);
+        let mut got = back.las.expect("metadata");
+        if format == Format::Laz {
+            // The LASzip VLR is the las crate's own; it is dropped again when writing.
+            assert!(got.vlrs.iter().any(|v| v.user_id == "laszip encoded"));
+            got.vlrs.retain(|v| v.user_id != "laszip encoded");
+        }
+        assert_eq!(got, meta, "{format:?}");
+    }
+}
+
+#[test]
+fn las_write_rejects_positions_that_do_not_fit() {
+    let spread = PointCloud { positions: vec![[0.0, 0.0, 0.0], [3e6, 0.0, 0.0]], intensity: None, las: None };
+    for format in [Format::Las, Format::Laz] {
+        let e = write(&spread, format, WriteOptions::default(), Cursor::new(Vec::new())).unwrap_err();
+        assert!(e.to_string().contains("point 1: x"), "{e}");
+        let nan = PointCloud { positions: vec![[f64::NAN, 0.0, 0.0]], intensity: None, las: None };
+        assert!(write(&nan, format, WriteOptions::default(), Cursor::new(Vec::new())).is_err());
+    }
+}
+
+#[test]
+fn real_ply_fixtures() {
+    let bunny = read_as(&testdata("ply/bun000_head2000.ply"), Format::Ply);
+    assert_eq!(bunny.len(), 2000);
+    assert_eq!(bunny.intensity, None);
+    assert_eq!(bunny.positions[0], [-0.06325, 0.0359793, 0.0420873]);
+
+    let hdl = read_as(&testdata("ply/hdl32e_head4000.ply"), Format::Ply);
+    assert_eq!(hdl.len(), 4000);
+    let intensity = hdl.intensity.as_ref().expect("scalar_intensity");
+    assert!(intensity.iter().any(|&i| i > 0.0));
+    assert!(hdl.positions.iter().all(|p| p.iter().all(|c| c.abs() < 200.0)), "a 32-beam sweep within 200 m");
+
+    if let Some(bytes) = shared("ply/bun000.ply") {
+        // 40 256 vertices followed by a 204 800-record range_grid element of list properties.
+        assert_eq!(read_as(&bytes, Format::Ply).len(), 40_256);
+    }
+    if let Some(bytes) = shared("ply/hdl32e_sweep_binary.ply") {
+        let full = read_as(&bytes, Format::Ply);
+        assert_eq!(full.len(), 69_792);
+        assert_eq!(full.positions[..4000], hdl.positions[..]);
+    }
+}
+
+#[test]
+fn real_pcd_fixtures() {
+    let car = read_as(&testdata("pcd/car6.pcd"), Format::Pcd);
+    assert_eq!(car.len(), 10_031);
+    assert!(car.positions.iter().all(|p| p.iter().all(|c| c.is_finite() && c.abs() < 1000.0)), "decompressed sanely");
+    let bunny = read_as(&testdata("pcd/bun0.pcd"), Format::Pcd);
+    assert_eq!(bunny.len(), 397);
+    // Ascii values keep the digits written, at f64 precision.
+    assert_eq!(bunny.positions[0], [0.0054215998, 0.11349, 0.040748999]);
+
+    if let Some(bytes) = shared("pcd/lamppost.pcd") {
+        assert_eq!(read_as(&bytes, Format::Pcd).len(), 1771);
+    }
+    if let Some(bytes) = shared("pcd/vlp16_ascii_000000.pcd") {
+        assert_eq!(read_as(&bytes, Format::Pcd).len(), 22_988);
+    }
+}
+
+#[test]
+fn real_las_fixtures() {
+    let color = read_as(&testdata("las/1.2-with-color.las"), Format::Las);
+    assert_eq!(color.len(), 1065);
+    let meta = color.las.as_ref().expect("metadata");
+    assert_eq!((meta.version, meta.point_format), ((1, 2), 3));
+    let fullwave = read_as(&testdata("las/fullwave.laz"), Format::Laz);
+    let meta = fullwave.las.as_ref().expect("metadata");
+    eprintln!("fullwave: {} points, {:?} PF {}, {} VLRs, {} EVLRs", fullwave.len(), meta.version, meta.point_format, meta.vlrs.len(), meta.evlrs.len());
+
+    for name in ["las/fixtures/las14_pdrf6.laz", "las/fixtures/dbh.laz"] {
+        if let Some(bytes) = shared(name) {
+            let cloud = read_as(&bytes, Format::Laz);
+            let meta = cloud.las.as_ref().expect("metadata");
+            eprintln!("{name}: {} points, {:?} PF {}, {} VLRs", cloud.len(), meta.version, meta.point_format, meta.vlrs.len());
+            assert!(!cloud.is_empty());
+        }
+    }
+}
+
+/// What writing `meta` is documented to change: the source's LASzip, extra-bytes and COPC records
+/// are dropped, and the global encoding keeps only the GPS-time, synthetic-return and WKT bits
+/// (WKT set for point formats 6 - 10).
+fn as_rewritten(meta: &LasMetadata) -> LasMetadata {
+    let keep = |v: &LasVlr| {
+        !(v.user_id == "laszip encoded" || (v.user_id == "LASF_Spec" && v.record_id == 4) || v.user_id == "copc")
+    };
+    let mut out = meta.clone();
+    out.vlrs.retain(keep);
+    out.evlrs.retain(keep);
+    out.global_encoding &= 1 | 8 | 16;
+    if meta.point_format >= 6 {
+        out.global_encoding |= 16;
+    }
+    out
+}
+
+#[test]
+fn las_fixtures_rewrite_to_equivalent_files() {
+    let mut files = vec![("1.2-with-color.las", testdata("las/1.2-with-color.las")), ("fullwave.laz", testdata("las/fullwave.laz"))];
+    for name in ["las14_pdrf6.laz", "dbh.laz"] {
+        files.extend(shared(&format!("las/fixtures/{name}")).map(|b| (name, b)));
+    }
+    for (name, bytes) in files {
+        let source = read_as(&bytes, Format::Laz);
+        let expected = as_rewritten(source.las.as_ref().expect("metadata"));
+        for format in [Format::Las, Format::Laz] {
+            let back = read_as(&write_as(&source, format, PlyEncoding::default()), format);
+            assert_eq!(back.positions, source.positions, "{name} as {format:?}");
+            assert_eq!(back.intensity, source.intensity, "{name} as {format:?}");
+            let mut got = back.las.expect("metadata");
+            got.vlrs.retain(|v| v.user_id != "laszip encoded");
+            assert_eq!(got, expected, "{name} as {format:?}");
+        }
+    }
+}
+
+#[test]
+fn las_reader_agrees_with_the_las_crate() {
+    let bytes = testdata("las/1.2-with-color.las");
+    let ours = read_as(&bytes, Format::Las);
+    let mut reader = las::Reader::new(Cursor::new(bytes)).expect("las reader");
+    let points = reader.read_all().expect("points");
+    let theirs: Vec<[f64; 3]> = points.x().zip(points.y()).zip(points.z()).map(|((x, y), z)| [x, y, z]).collect();
+    assert_eq!(ours.positions, theirs);
+    assert_eq!(ours.intensity, Some(points.intensity().map(f32::from).collect()));
+    let header = reader.header();
+    let meta = ours.las.expect("metadata");
+    assert_eq!(meta.system_identifier, header.system_identifier());
+    assert_eq!(meta.generating_software, header.generating_software());
+    assert_eq!(meta.vlrs.len(), header.vlrs().len());
+    assert_eq!(meta.guid, *header.guid().as_bytes());
+}

@@ -1,0 +1,121 @@
+//! Hostile `.pct` input: every truncation, every flipped byte (with and without re-sealed
+//! checksums), and absurd counts give an error or a valid decode, never a panic or a huge allocation.
+
+use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
+use pct::container::raw::{FILE_HEADER_SIZE, SECTION_HEADER_SIZE};
+use pct::{Limits, PointCloud};
+
+fn small_file() -> Vec<u8> {
+    let mut seed = 11u64;
+    let mut r = || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let positions: Vec<[f64; 3]> = (0..150).map(|_| [r() * 6.0, r() * 6.0, r() * 2.0]).collect();
+    let intensity = Some((0..150).map(|i| (i % 7) as f32).collect());
+    let cloud = PointCloud { positions, intensity, las: None };
+    encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap()
+}
+
+fn opts() -> DecodeOptions {
+    DecodeOptions { limits: Limits::fuzzing(), threads: 1 }
+}
+
+/// Recomputes every CRC so that a corruption reaches the parsers behind the checksums.
+fn reseal(bytes: &mut [u8]) {
+    if bytes.len() < FILE_HEADER_SIZE {
+        return;
+    }
+    let crc = crc32fast::hash(&bytes[..184]);
+    bytes[184..188].copy_from_slice(&crc.to_le_bytes());
+    let mut pos = FILE_HEADER_SIZE;
+    while pos + SECTION_HEADER_SIZE <= bytes.len() {
+        let stored = u64::from_le_bytes(bytes[pos + 8..pos + 16].try_into().unwrap());
+        let end = (pos + SECTION_HEADER_SIZE).saturating_add(stored as usize);
+        if end <= bytes.len() {
+            let payload_crc = crc32fast::hash(&bytes[pos + SECTION_HEADER_SIZE..end]);
+            bytes[pos + 24..pos + 28].copy_from_slice(&payload_crc.to_le_bytes());
+        }
+        let header_crc = crc32fast::hash(&bytes[pos..pos + 28]);
+        bytes[pos + 28..pos + 32].copy_from_slice(&header_crc.to_le_bytes());
+        pos = end;
+    }
+}
+
+#[test]
+fn valid_file_decodes() {
+    let d = decode(&small_file(), &opts()).unwrap();
+    assert_eq!(d.cloud.len(), 150);
+}
+
+#[test]
+fn every_truncation_is_an_error() {
+    let bytes = small_file();
+    for n in 0..bytes.len() {
+        let e = decode(&bytes[..n], &opts()).expect_err(&format!("prefix of {n} bytes decoded"));
+        assert!(!e.to_string().is_empty());
+    }
+}
+
+#[test]
+fn every_flipped_byte_is_caught_by_a_checksum() {
+    let bytes = small_file();
+    for i in 0..bytes.len() {
+        let mut b = bytes.clone();
+        b[i] ^= 0x10;
+        assert!(decode(&b, &opts()).is_err(), "flip at byte {i} went unnoticed");
+    }
+}
+
+#[test]
+fn every_flipped_byte_behind_resealed_checksums_is_an_error_or_a_valid_decode() {
+    let bytes = small_file();
+    let mut errors = 0;
+    for i in 0..bytes.len() {
+        for mask in [0x01u8, 0x80, 0xFF] {
+            let mut b = bytes.clone();
+            b[i] ^= mask;
+            reseal(&mut b);
+            match decode(&b, &opts()) {
+                Ok(d) => assert_eq!(d.cloud.len() as u64, d.header.point_count),
+                Err(e) => {
+                    errors += 1;
+                    assert!(!e.to_string().is_empty());
+                }
+            }
+        }
+    }
+    assert!(errors > 0);
+}
+
+#[test]
+fn counts_claiming_gigabytes_hit_limits_before_allocating() {
+    let mut bytes = small_file();
+    // point_count = 2^40 (offset 16), voxel_count = 2^30 (offset 24).
+    bytes[16..24].copy_from_slice(&(1u64 << 40).to_le_bytes());
+    bytes[24..32].copy_from_slice(&(1u64 << 30).to_le_bytes());
+    reseal(&mut bytes);
+    let e = decode(&bytes, &opts()).unwrap_err();
+    assert!(e.to_string().contains("limit exceeded"), "{e}");
+    // A section claiming 2^62 stored bytes.
+    let mut bytes = small_file();
+    let at = FILE_HEADER_SIZE + 8;
+    bytes[at..at + 8].copy_from_slice(&(1u64 << 62).to_le_bytes());
+    reseal(&mut bytes);
+    let e = decode(&bytes, &opts()).unwrap_err();
+    assert!(e.to_string().contains("limit exceeded"), "{e}");
+}
+
+#[test]
+fn random_garbage_after_a_valid_header_is_an_error() {
+    let bytes = small_file();
+    let mut seed = 5u64;
+    for len in [1usize, 31, 32, 33, 100, 1000] {
+        let mut b = bytes[..FILE_HEADER_SIZE].to_vec();
+        for _ in 0..len {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            b.push((seed >> 56) as u8);
+        }
+        assert!(decode(&b, &opts()).is_err());
+    }
+}
