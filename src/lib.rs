@@ -6,6 +6,7 @@
 //! - [`entropy`]: the adaptive binary range coder used by the voxel payloads.
 //! - [`codec`]: voxel partition and the `direct` voxel mode; encode a [`PointCloud`] to `.pct` bytes and back.
 //! - [`metrics`]: D1 PSNR, Chamfer and Hausdorff distances for evaluation.
+//! - [`learned`]: the learned voxel transform's model file format and lean f32 inference (no burn).
 //!
 //! None of these depend on the neural-network stack, so the parser builds and fuzzes in seconds.
 
@@ -15,6 +16,7 @@ pub mod codec;
 pub mod container;
 pub mod entropy;
 pub mod formats;
+pub mod learned;
 pub mod limits;
 pub mod metrics;
 pub mod output;

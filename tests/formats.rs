@@ -2,6 +2,8 @@
 //! `pct::formats` dispatch: real fixtures in `testdata/` (always run), the larger originals in
 //! `../shared/data` (skipped with a note when absent), round trips, and hostile inputs.
 
+#![allow(clippy::unwrap_used)] // a failed unwrap is a failed test
+
 use pct::formats::{read, write, Format, FormatError, PlyEncoding, WriteOptions};
 use pct::{Budget, LasMetadata, LasVlr, Limits, PointCloud};
 use std::io::{Cursor, Read, Seek, SeekFrom};
@@ -12,8 +14,8 @@ fn testdata(name: &str) -> Vec<u8> {
     std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// A file under `/work/shared/data` (or `$PCT_SHARED_DATA`), or `None` with a note when the
-/// shared data is not on this machine.
+/// A file under the project data folder `../shared/data` (or `$PCT_SHARED_DATA`), or `None` with a
+/// note when that folder is not on this machine.
 fn shared(name: &str) -> Option<Vec<u8>> {
     let root = std::env::var_os("PCT_SHARED_DATA")
         .map(PathBuf::from)
@@ -109,7 +111,11 @@ fn pcd_round_trips_at_f32_precision() {
 #[test]
 fn las_and_laz_round_trip_at_millimetres() {
     let cloud = PointCloud {
-        positions: vec![[512_345.678, 5_401_234.567, 123.456], [512_400.0, 5_401_300.001, -12.5], [512_345.0, 5_401_234.0, 0.0]],
+        positions: vec![
+            [512_345.678, 5_401_234.567, 123.456],
+            [512_400.0, 5_401_300.001, -12.5],
+            [512_345.0, 5_401_234.0, 0.0],
+        ],
         intensity: Some(vec![0.0, 1234.4, 70000.0]),
         las: None,
     };
@@ -235,15 +241,18 @@ fn real_las_fixtures() {
     let meta = color.las.as_ref().expect("metadata");
     assert_eq!((meta.version, meta.point_format), ((1, 2), 3));
     let fullwave = read_as(&testdata("las/fullwave.laz"), Format::Laz);
+    assert_eq!(fullwave.len(), 10_750);
     let meta = fullwave.las.as_ref().expect("metadata");
-    eprintln!("fullwave: {} points, {:?} PF {}, {} VLRs, {} EVLRs", fullwave.len(), meta.version, meta.point_format, meta.vlrs.len(), meta.evlrs.len());
+    assert_eq!((meta.version, meta.point_format), ((1, 4), 10));
+    assert!(meta.vlrs.iter().any(|v| v.user_id == "laszip encoded"));
 
-    for name in ["las/fixtures/las14_pdrf6.laz", "las/fixtures/dbh.laz"] {
+    // (file, points, point format): LAS 1.4 point format 6, and point format 1 with extra bytes.
+    for (name, points, point_format) in [("las/fixtures/las14_pdrf6.laz", 135, 6), ("las/fixtures/dbh.laz", 1369, 1)] {
         if let Some(bytes) = shared(name) {
             let cloud = read_as(&bytes, Format::Laz);
-            let meta = cloud.las.as_ref().expect("metadata");
-            eprintln!("{name}: {} points, {:?} PF {}, {} VLRs", cloud.len(), meta.version, meta.point_format, meta.vlrs.len());
-            assert!(!cloud.is_empty());
+            assert_eq!(cloud.len(), points, "{name}");
+            assert_eq!(cloud.las.as_ref().expect("metadata").point_format, point_format, "{name}");
+            assert!(cloud.positions.iter().all(|p| p.iter().all(|c| c.is_finite())), "{name}");
         }
     }
 }
@@ -267,7 +276,10 @@ fn as_rewritten(meta: &LasMetadata) -> LasMetadata {
 
 #[test]
 fn las_fixtures_rewrite_to_equivalent_files() {
-    let mut files = vec![("1.2-with-color.las", testdata("las/1.2-with-color.las")), ("fullwave.laz", testdata("las/fullwave.laz"))];
+    let mut files = vec![
+        ("1.2-with-color.las", testdata("las/1.2-with-color.las")),
+        ("fullwave.laz", testdata("las/fullwave.laz")),
+    ];
     for name in ["las14_pdrf6.laz", "dbh.laz"] {
         files.extend(shared(&format!("las/fixtures/{name}")).map(|b| (name, b)));
     }
@@ -300,4 +312,67 @@ fn las_reader_agrees_with_the_las_crate() {
     assert_eq!(meta.generating_software, header.generating_software());
     assert_eq!(meta.vlrs.len(), header.vlrs().len());
     assert_eq!(meta.guid, *header.guid().as_bytes());
+}
+
+/// The small fixtures in `testdata/`, with their format.
+fn fixtures() -> Vec<(&'static str, Format, Vec<u8>)> {
+    [
+        ("ply/bun000_head2000.ply", Format::Ply),
+        ("ply/hdl32e_head4000.ply", Format::Ply),
+        ("pcd/car6.pcd", Format::Pcd),
+        ("pcd/bun0.pcd", Format::Pcd),
+        ("las/1.2-with-color.las", Format::Las),
+        ("las/fullwave.laz", Format::Laz),
+    ]
+    .into_iter()
+    .map(|(name, format)| (name, format, testdata(name)))
+    .collect()
+}
+
+#[test]
+fn fixtures_are_sniffed() {
+    for (name, format, bytes) in fixtures() {
+        assert_eq!(Format::sniff(&bytes), Some(format), "{name}");
+    }
+}
+
+#[test]
+fn truncated_fixtures_are_errors() {
+    for (name, format, bytes) in fixtures() {
+        // Inside the header, in the middle of the points, and (binary bodies that end with their
+        // last point) one byte short.
+        let mut cuts = vec![40, bytes.len() / 2];
+        if name.contains("hdl32e") || format == Format::Las {
+            cuts.push(bytes.len() - 1);
+        }
+        for cut in cuts {
+            let e = match read(&bytes[..cut], format, &Budget::new(Limits::fuzzing())) {
+                Ok(cloud) => panic!("{name} cut at {cut} read as {} points", cloud.len()),
+                Err(e) => e,
+            };
+            if format != Format::Laz {
+                let at = malformed_at(&e);
+                assert!(at.starts_with("byte ") || at.starts_with("line "), "{name} cut at {cut}: {e}");
+            }
+        }
+    }
+}
+
+#[test]
+fn huge_claimed_counts_in_real_files_fail_without_allocating() {
+    let patch = |bytes: &[u8], from: &str, to: &str| {
+        let text = String::from_utf8_lossy(&bytes[..400]).into_owned();
+        let at = text.find(from).expect("header text");
+        [&bytes[..at], to.as_bytes(), &bytes[at + from.len()..]].concat()
+    };
+    let ply = patch(&testdata("ply/hdl32e_head4000.ply"), "element vertex 4000", "element vertex 4000000000");
+    let pcd = patch(&testdata("pcd/car6.pcd"), "POINTS 10031", "POINTS 4000000000");
+    let mut las = testdata("las/1.2-with-color.las");
+    las[107..111].copy_from_slice(&4_000_000_000u32.to_le_bytes());
+    for (format, bytes) in [(Format::Ply, ply), (Format::Pcd, pcd), (Format::Las, las)] {
+        let budget = Budget::new(Limits::fuzzing());
+        let e = read(&bytes, format, &budget).unwrap_err();
+        assert!(e.to_string().contains("4000000000"), "{format:?}: {e}");
+        assert!(budget.used() < 1 << 20, "{format:?} charged {} bytes", budget.used());
+    }
 }

@@ -3,10 +3,12 @@
 //! The reader accepts point formats 0 - 10, with or without extra bytes, uncompressed or LAZ. It
 //! returns the scaled f64 positions, the intensity (as f32, 0..65535) and, in
 //! [`PointCloud::las`], the header fields and every VLR and EVLR needed to write an equivalent file.
-//! The header, VLRs and EVLRs are checked against the file size here, before the `las` crate
-//! sees them, because that crate sizes buffers from them without checks. Uncompressed point
-//! records are decoded here straight from the input bytes (x, y, z and intensity lead every point
-//! format); LAZ point data goes through `las::Reader`.
+//! Uncompressed point records are decoded here straight from the input bytes (x, y, z and
+//! intensity lead every point format); LAZ point data goes through `las::Reader`. The `las` and
+//! `laz` crates size buffers from header fields without checking them against the input, so the
+//! header, VLRs and EVLRs, and for LAZ the LASzip item list, chunk table and layer sizes, are
+//! checked here first; a panic inside the LAZ decoder (it can divide by zero on corrupt data) is
+//! turned into an error.
 //!
 //! The writer writes positions and intensity; every other point attribute (classification, GPS
 //! time, colour, returns, extra bytes, waveform packets) is not kept by [`PointCloud`] and is
@@ -38,8 +40,12 @@ fn malformed(at: impl Into<String>, what: impl Into<String>) -> FormatError {
     FormatError::malformed(FORMAT, at, what)
 }
 
+/// A las-crate error; its I/O errors (a failing output) stay I/O errors.
 fn las_error(e: las::Error) -> FormatError {
-    FormatError::Las(e.to_string())
+    match e {
+        las::Error::Io(e) => FormatError::Io(e),
+        other => FormatError::Las(other.to_string()),
+    }
 }
 
 /// Reads a LAS or LAZ file (see the module documentation for what is kept).
@@ -67,14 +73,22 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
     if record_len < usize::from(format.len()) {
         return Err(malformed(
             "header field point_data_record_length",
-            format!("{record_len} bytes, less than the {} of point format {}", format.len(), raw.point_data_record_format & 0x3f),
+            format!(
+                "{record_len} bytes, less than the {} of point format {}",
+                format.len(),
+                raw.point_data_record_format & 0x3f
+            ),
         ));
     }
     let point_start = raw.offset_to_point_data as usize;
-    if point_start > bytes.len() {
+    if point_start > bytes.len() || point_start < usize::from(raw.header_size) {
         return Err(malformed(
             "header field offset_to_point_data",
-            format!("byte {point_start} is past the end of the {}-byte file", bytes.len()),
+            format!(
+                "byte {point_start} is outside the file after the {}-byte header (the file has {} bytes)",
+                raw.header_size,
+                bytes.len()
+            ),
         ));
     }
     // LAS 1.4 keeps the legacy 32-bit count at 0 when it uses the 64-bit one.
@@ -88,9 +102,8 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
     let mut vlrs = Vec::new();
     let mut pos = usize::from(raw.header_size);
     for k in 0..raw.number_of_variable_length_records {
-        let (vlr, next) = parse_vlr(bytes, pos, false, budget)?
-            .filter(|(_, next)| *next <= point_start)
-            .ok_or_else(|| {
+        let (vlr, next) =
+            parse_vlr(bytes, pos, false, budget)?.filter(|(_, next)| *next <= point_start).ok_or_else(|| {
                 malformed(
                     format!("byte {pos}"),
                     format!(
@@ -118,7 +131,13 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
     }
 
     let (positions, intensity) = if format.is_compressed {
-        read_laz_points(bytes, n, point_start, &vlrs, budget)?
+        // The point data ends where the EVLRs start, or at the end of the file.
+        let point_end = raw
+            .evlr
+            .and_then(|e| usize::try_from(e.start_of_first_evlr).ok())
+            .filter(|&e| e > point_start && e <= bytes.len())
+            .unwrap_or(bytes.len());
+        read_laz_points(bytes, n, point_start, point_end, record_len, &vlrs, budget)?
     } else {
         read_las_points(bytes, n, point_start, record_len, &raw)?
     };
@@ -229,6 +248,8 @@ fn read_laz_points(
     bytes: &[u8],
     n: u64,
     point_start: usize,
+    point_end: usize,
+    record_len: usize,
     vlrs: &[LasVlr],
     budget: &Budget,
 ) -> Result<Points, FormatError> {
@@ -236,7 +257,7 @@ fn read_laz_points(
         .iter()
         .find(|v| is_laszip(v))
         .ok_or_else(|| malformed("header", "compressed point format but no LASzip VLR"))?;
-    check_chunk_table(bytes, point_start, laszip, budget)?;
+    check_laz_structure(bytes, point_start, point_end, record_len, laszip, budget)?;
     // `las::Reader` wants an owned `'static` source.
     budget.charge("LAZ file copy", bytes.len() as u64, 1)?;
     let decode = || {
@@ -267,50 +288,145 @@ fn is_laszip(vlr: &LasVlr) -> bool {
     vlr.user_id == "laszip encoded" && vlr.record_id == 22204
 }
 
-/// The `laz` crate reserves the chunk table from the chunk count stored in the file before
-/// reading any entry. Every chunk takes at least one byte of compressed data, so a count above
-/// the size of the point data is a lie: fail here instead of reserving gigabytes. The table is
-/// found as `laz` finds it (an i64 offset at the start of the point data, or in the last 8 bytes
-/// of the file); when it is absent or out of range, `laz` reports the problem itself.
-fn check_chunk_table(bytes: &[u8], point_start: usize, laszip: &LasVlr, budget: &Budget) -> Result<(), FormatError> {
-    // Compressor 1 (point-wise, unchunked) has no chunk table.
-    if laszip.data.get(..2) == Some(&[1, 0]) {
+/// Checks the parts of LAZ point data that the `laz` crate sizes allocations from without
+/// checking them against the input (it would reserve up to 64 GiB for a hostile chunk table, or
+/// 4 GiB per layer of a layered chunk) or that make it panic (a LASzip VLR without items).
+/// `point_end` is where the point data must end at the latest (the EVLRs or the end of the file).
+fn check_laz_structure(
+    bytes: &[u8],
+    point_start: usize,
+    point_end: usize,
+    record_len: usize,
+    laszip: &LasVlr,
+    budget: &Budget,
+) -> Result<(), FormatError> {
+    let vlr_error = |what: &str| malformed("LASzip VLR", what.to_string());
+    let data = &laszip.data;
+    let u16_at = |at: usize| data.get(at..at + 2).map(|b| u16::from_le_bytes([b[0], b[1]]));
+    let compressor = u16_at(0).ok_or_else(|| vlr_error("too short"))?;
+    // 32 bytes of settings, then the item count and 6-byte items: type, size, version.
+    let item_count = u16_at(32).ok_or_else(|| vlr_error("too short"))?;
+    let items: Vec<(u16, u16, u16)> = (0..usize::from(item_count))
+        .map(|k| {
+            let at = 34 + 6 * k;
+            Some((u16_at(at)?, u16_at(at + 2)?, u16_at(at + 4)?))
+        })
+        .collect::<Option<_>>()
+        .ok_or_else(|| vlr_error("ends inside its item list"))?;
+    let Some(&(_, _, first_version)) = items.first() else { return Err(vlr_error("lists no items")) };
+    // Sizes and layer counts of the items; `laz` rejects an unknown item type itself.
+    let Some(known) = items.iter().map(|&(t, size, _)| laz_item(t, size)).collect::<Option<Vec<_>>>() else {
+        return Ok(());
+    };
+    // `laz` splits each point record by the item sizes, both those stored here and those implied
+    // by the item types, and panics when they disagree or overrun the record.
+    if let Some((k, &(t, size, _))) =
+        items.iter().enumerate().find(|&(k, &(_, size, _))| usize::from(size) != known[k].0)
+    {
+        return Err(vlr_error(&format!("item {k} of type {t} is {size} bytes, not {}", known[k].0)));
+    }
+    let total: usize = known.iter().map(|&(len, _)| len).sum();
+    if total != record_len {
+        return Err(vlr_error(&format!("items describe {total}-byte points, the header {record_len}-byte ones")));
+    }
+    // Compressor 1 (point-wise, unchunked) has neither a chunk table nor layers.
+    if compressor == 1 {
         return Ok(());
     }
+    // The chunk table is found as `laz` finds it: an i64 offset at the start of the point data,
+    // or in the last 8 bytes of the file. When it is absent or out of range `laz` reports that.
     let i64_at = |at: usize| bytes.get(at..at.checked_add(8)?).and_then(|b| b.try_into().ok()).map(i64::from_le_bytes);
     let start = point_start as i64;
-    let table = match i64_at(point_start) {
-        Some(t) if t > start => t,
-        _ => match i64_at(bytes.len() - 8) {
-            Some(t) if t > start => t,
-            _ => return Ok(()),
-        },
-    };
-    let Some(count) = usize::try_from(table)
-        .ok()
-        .and_then(|t| bytes.get(t.checked_add(4)?..t.checked_add(8)?))
-        .and_then(|b| b.try_into().ok())
-        .map(u32::from_le_bytes)
-    else {
-        return Ok(());
-    };
-    let compressed = bytes.len() - point_start;
-    if count as usize > compressed {
-        return Err(malformed(
-            format!("byte {}", table + 4),
-            format!("LAZ chunk table claims {count} chunks, more than the {compressed} bytes of point data"),
-        ));
+    let table = [i64_at(point_start), i64_at(bytes.len() - 8)]
+        .into_iter()
+        .flatten()
+        .find(|&t| t > start)
+        .and_then(|t| usize::try_from(t).ok())
+        .filter(|&t| t <= bytes.len());
+    if let Some(table) = table {
+        // Every chunk takes at least one byte, so the count is at most the size of the data.
+        if let Some(count) = bytes.get(table + 4..table + 8).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])) {
+            if count as usize > table - point_start {
+                return Err(malformed(
+                    format!("byte {}", table + 4),
+                    format!("LAZ chunk table claims {count} chunks in {} bytes of point data", table - point_start),
+                ));
+            }
+            budget.charge("LAZ chunk table", u64::from(count), 16)?;
+        }
     }
-    budget.charge("LAZ chunk table", u64::from(count), 16)?;
+    // Layered chunks (item versions 3 and 4, point formats 6 - 10) follow one another from just
+    // after the chunk-table offset: the first point raw, a u32 point count, one u32 size per
+    // layer, then the layers. Walk them and check that every chunk's layers fit.
+    if !(3..=4).contains(&first_version) {
+        return Ok(());
+    }
+    let layers: usize = known.iter().map(|&(_, layers)| layers).sum();
+    let end = table.unwrap_or(point_end).min(point_end);
+    let mut pos = point_start + 8;
+    let mut chunk = 0u64;
+    while pos < end {
+        let sizes_at = pos + record_len + 4;
+        let total: u64 = bytes
+            .get(sizes_at..sizes_at + 4 * layers)
+            .filter(|_| sizes_at + 4 * layers <= end)
+            .ok_or_else(|| {
+                malformed(
+                    format!("byte {pos}"),
+                    format!("LAZ chunk {chunk} starts too close to the end of the point data at byte {end}"),
+                )
+            })?
+            .chunks_exact(4)
+            .map(|b| u64::from(u32::from_le_bytes([b[0], b[1], b[2], b[3]])))
+            .sum();
+        let layers_at = sizes_at + 4 * layers;
+        if total > (end - layers_at) as u64 {
+            return Err(malformed(
+                format!("byte {sizes_at}"),
+                format!(
+                    "LAZ chunk {chunk} claims {total} bytes of layers, but the point data ends {} bytes later",
+                    end - layers_at
+                ),
+            ));
+        }
+        pos = layers_at + total as usize;
+        chunk += 1;
+    }
     Ok(())
+}
+
+/// Bytes of a LASzip item in the point record and, for the layered items of point formats
+/// 6 - 10, how many layers it is compressed into; `None` for a type `laz` does not know.
+fn laz_item(item_type: u16, size: u16) -> Option<(usize, usize)> {
+    Some(match item_type {
+        0 => (usize::from(size), 0),                  // Byte: extra bytes
+        6 => (20, 0),                                 // Point10
+        7 => (8, 0),                                  // GpsTime
+        8 => (6, 0),                                  // RGB12
+        9 => (29, 0),                                 // WavePacket13
+        10 => (30, 9),                                // Point14: x/y/channel/returns, z, classification, flags, ...
+        11 => (6, 1),                                 // RGB14
+        12 => (8, 2),                                 // RGBNIR14: an RGB and a NIR layer
+        13 => (29, 1),                                // WavePacket14
+        14 => (usize::from(size), usize::from(size)), // Byte14: one layer per extra byte
+        _ => return None,
+    })
 }
 
 /// Writes `cloud` as LAS, or LAZ when `laz` (see the module documentation for what is kept).
 /// Positions that are not finite or do not fit a LAS 32-bit integer at the header's scale and
 /// offset are an error; intensities are rounded and clamped to 0..65535 (NaN as 0).
-pub fn write<W: Write + Seek + Send + Sync + 'static>(cloud: &PointCloud, laz: bool, out: W) -> Result<(), FormatError> {
+pub fn write<W: Write + Seek + Send + Sync + 'static>(
+    cloud: &PointCloud,
+    laz: bool,
+    out: W,
+) -> Result<(), FormatError> {
     let intensity = intensity_for_write(cloud)?;
     let header = build_header(cloud, laz)?;
+    // Before LAS 1.4 the point count is a u32; the las crate would only find out when closing.
+    if header.version() < las::Version::new(1, 4) && cloud.len() > u32::MAX as usize {
+        return Err(FormatError::Las(format!("{} points do not fit a LAS {} file", cloud.len(), header.version())));
+    }
     let t = *header.transforms();
     // Checked up front: the las crate would store NaN as the offset (`NaN as i32` is 0), and a
     // failure half-way through would leave a truncated file.
@@ -328,6 +444,7 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(cloud: &PointCloud, laz: b
     let format = *header.point_format();
     let mut writer = las::Writer::new(io::BufWriter::new(Sticky::new(out)), header).map_err(las_error)?;
     let mut intensity = intensity.map(|v| v.iter().copied());
+    let mut written = Ok(());
     for p in &cloud.positions {
         let i = intensity.as_mut().and_then(Iterator::next).unwrap_or(0.0);
         let point = las::Point {
@@ -344,13 +461,21 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(cloud: &PointCloud, laz: b
             extra_bytes: vec![0; usize::from(format.extra_bytes)],
             ..Default::default()
         };
-        writer.write_point(point).map_err(las_error)?;
+        written = writer.write_point(point);
+        if written.is_err() {
+            break;
+        }
     }
-    let buffered = writer.into_inner().map_err(las_error)?;
-    let sticky = buffered.into_inner().map_err(|e| FormatError::Io(e.into_error()))?;
-    match sticky.failure {
-        Some((kind, what)) => Err(FormatError::Io(io::Error::new(kind, what))),
-        None => Ok(()),
+    // Close even after an error, to get the output back: its first I/O error is the one to
+    // report, however the las or laz crate wrapped it on the way.
+    let closed = writer
+        .into_inner()
+        .map_err(las_error)
+        .and_then(|buffered| buffered.into_inner().map_err(|e| FormatError::Io(e.into_error())));
+    match closed {
+        Ok(Sticky { failure: Some((kind, what)), .. }) => Err(FormatError::Io(io::Error::new(kind, what))),
+        Ok(_) => written.map_err(las_error),
+        Err(e) => Err(written.err().map_or(e, las_error)),
     }
 }
 
@@ -524,6 +649,7 @@ impl<W: Seek> Seek for Sticky<W> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // a failed unwrap is a failed test
 mod tests {
     use super::*;
     use crate::limits::Limits;
@@ -568,7 +694,8 @@ mod tests {
 
     /// A LAS 1.4 file with one VLR and one EVLR.
     fn las14(laz: bool) -> Vec<u8> {
-        let vlr = |user: &str, data: Vec<u8>| LasVlr { user_id: user.into(), record_id: 1, description: "d".into(), data };
+        let vlr =
+            |user: &str, data: Vec<u8>| LasVlr { user_id: user.into(), record_id: 1, description: "d".into(), data };
         let meta = LasMetadata {
             version: (1, 4),
             point_format: 7,
@@ -643,6 +770,39 @@ mod tests {
     }
 
     #[test]
+    fn hostile_laz_layers_and_items_are_refused() {
+        let file = las14(true);
+        let start = get_u32(&file, 96) as usize;
+        // Point format 7: Point14 (30 raw bytes) and RGB14 (6), then the point count, then the
+        // first of 10 layer sizes.
+        let mut bad = file.clone();
+        put_u32(&mut bad, start + 8 + 36 + 4, 0xFFFF_FF00);
+        let e = at(read(&bad, &budget()).unwrap_err());
+        assert!(e.contains("LAZ chunk 0 claims"), "{e}");
+        let vlr = file.windows(14).position(|w| w == b"laszip encoded").unwrap() - 2;
+        let mut bad = file.clone();
+        bad[vlr + 54 + 32..vlr + 54 + 34].copy_from_slice(&[0, 0]);
+        assert!(at(read(&bad, &budget()).unwrap_err()).contains("lists no items"));
+    }
+
+    #[test]
+    fn every_point_format_round_trips() {
+        for point_format in 0..=10u8 {
+            let meta = LasMetadata { version: (1, 4), point_format, scale: [0.001; 3], ..LasMetadata::default() };
+            // On the millimetre grid, computed as the reader computes it, so that it reads back exactly.
+            let grid = |k: i32| 0.001 * f64::from(k);
+            let positions = (0..300).map(|i| [grid(500 * i), grid(-1000 * i), grid(100_000 + i)]).collect();
+            let c = PointCloud { positions, las: Some(meta), ..cloud(300) };
+            for laz in [false, true] {
+                let back = read(&written(&c, laz), &budget()).unwrap();
+                assert_eq!(back.positions, c.positions, "PF {point_format}, laz {laz}");
+                assert_eq!(back.intensity, c.intensity);
+                assert_eq!(back.las.unwrap().point_format, point_format);
+            }
+        }
+    }
+
+    #[test]
     fn mutated_files_never_panic() {
         let mut seed = 0x1234_5678_9abc_def1u64;
         for file in [las14(false), las14(true), written(&cloud(50), true)] {
@@ -655,9 +815,7 @@ mod tests {
                     let i = (seed >> 8) as usize % f.len();
                     f[i] = (seed >> 40) as u8;
                 }
-                let t = std::time::Instant::now();
-                let r = read(&f, &budget());
-                if t.elapsed().as_millis() > 100 { eprintln!("SLOW {:?} {:?}", t.elapsed(), r.map(|c| c.len())); }
+                let _ = read(&f, &budget());
             }
         }
     }
@@ -733,7 +891,7 @@ mod tests {
             for left in [0, 100, 300, full / 3, full - 1] {
                 let out = Failing { inner: Cursor::new(Vec::new()), left };
                 let e = write(&cloud(2000), laz, out).unwrap_err();
-                assert!(e.to_string().contains("disk full"), "laz {laz}, {left} bytes: {e}");
+                assert!(matches!(&e, FormatError::Io(io) if io.to_string() == "disk full"), "laz {laz}, {left}: {e:?}");
             }
         }
     }

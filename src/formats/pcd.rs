@@ -51,6 +51,8 @@ enum Data {
 #[derive(Debug)]
 struct Header {
     fields: Vec<Field>,
+    /// Bytes of one point: the sum of SIZE * COUNT.
+    record_size: usize,
     points: u64,
     data: Data,
     /// Offset of the first body byte, just after the `DATA` line.
@@ -130,8 +132,7 @@ fn parse_header(bytes: &[u8]) -> Result<Header, FormatError> {
             }
             "COUNT" => {
                 let v = values.iter().map(|v| number(v)).collect::<Result<Vec<u64>, _>>()?;
-                // A count is at most the number of bytes in the file, which also keeps the
-                // record-size sum below from overflowing.
+                // A point holds its values, so no count exceeds the file size.
                 if let Some(bad) = v.iter().find(|&&c| c == 0 || c > bytes.len() as u64) {
                     return Err(malformed(field_at(), format!("count {bad} is out of range")));
                 }
@@ -174,15 +175,19 @@ fn parse_header(bytes: &[u8]) -> Result<Header, FormatError> {
                     }
                     fields.push(Field { name, ty, size, count });
                 }
+                let record_size = fields
+                    .iter()
+                    .try_fold(0usize, |acc, f| acc.checked_add(f.size.checked_mul(f.count)?))
+                    .ok_or_else(|| malformed("header field COUNT", "the point size overflows"))?;
                 let points = match (points, width, height) {
                     (Some(p), _, _) => p,
-                    (None, Some(w), Some(h)) => w
-                        .checked_mul(h)
-                        .ok_or_else(|| malformed("header field WIDTH", "WIDTH * HEIGHT overflows"))?,
+                    (None, Some(w), Some(h)) => {
+                        w.checked_mul(h).ok_or_else(|| malformed("header field WIDTH", "WIDTH * HEIGHT overflows"))?
+                    }
                     (None, Some(w), None) => w,
                     _ => return Err(malformed("header field POINTS", "missing, and no WIDTH to infer it from")),
                 };
-                return Ok(Header { fields, points, data, body_start: next, body_line: n + 1 });
+                return Ok(Header { fields, record_size, points, data, body_start: next, body_line: n + 1 });
             }
             other => return Err(malformed(at(), format!("unknown header line `{other}`"))),
         }
@@ -200,12 +205,6 @@ impl Header {
             xyz: [axis("x")?, axis("y")?, axis("z")?],
             intensity: ["intensity", "reflectance", "i"].into_iter().find_map(find),
         })
-    }
-
-    /// Bytes of one record (binary) or of one field column per point (compressed); the COUNT
-    /// bound in `parse_header` keeps this from overflowing.
-    fn record_size(&self) -> usize {
-        self.fields.iter().map(|f| f.size * f.count).sum()
     }
 }
 
@@ -238,8 +237,8 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         Data::Ascii => read_ascii(bytes, &header, &layout, budget),
         Data::Binary => {
             let body = &bytes[header.body_start..];
-            let record = header.record_size();
-            check_body(header.points, record, body.len(), header.body_start, "binary")?;
+            let record = header.record_size;
+            check_body(header.points, record, body.len(), header.body_start)?;
             // Field `f` of point `i` sits at `i * record + offset[f]`.
             let offsets = field_offsets(&header.fields, |f| f.size * f.count);
             decode_points(body, &header, &layout, budget, |f, i| i * record + offsets[f])
@@ -266,17 +265,16 @@ fn field_offsets(fields: &[Field], len: impl Fn(&Field) -> usize) -> Vec<usize> 
         .collect()
 }
 
-/// Fails unless `points` records of `record` bytes fit in `available` bytes.
-fn check_body(points: u64, record: usize, available: usize, body_start: usize, what: &str) -> Result<(), FormatError> {
-    let fits = points.checked_mul(record as u64).is_some_and(|need| need <= available as u64);
-    if fits {
+/// Fails unless `points` records of `record` bytes fit in the `available` bytes after the header.
+fn check_body(points: u64, record: usize, available: usize, body_start: usize) -> Result<(), FormatError> {
+    if points.checked_mul(record as u64).is_some_and(|need| need <= available as u64) {
         return Ok(());
     }
     Err(malformed(
         format!("byte {}", body_start + available),
         format!(
-            "{what} data ends early: POINTS {points} needs {points} records of {record} bytes, \
-             but only {available} bytes follow the header (room for {} points)",
+            "binary data ends early: POINTS {points} needs {record} bytes per point, but only {available} \
+             bytes follow the header (room for {} points)",
             available / record.max(1)
         ),
     ))
@@ -331,9 +329,10 @@ fn read_ascii(bytes: &[u8], header: &Header, layout: &Layout, budget: &Budget) -
     let available = bytes.len() - header.body_start + 1;
     if header.points.checked_mul(2 * tokens_per_point as u64).is_none_or(|need| need > available as u64) {
         return Err(malformed(
-            "header field POINTS",
+            format!("byte {}", bytes.len()),
             format!(
-                "POINTS {} cannot fit in the {} bytes of ascii data ({tokens_per_point} values per point)",
+                "ascii data ends early: POINTS {} cannot fit in the {} bytes after the header \
+                 ({tokens_per_point} values per point)",
                 header.points,
                 available - 1
             ),
@@ -342,8 +341,7 @@ fn read_ascii(bytes: &[u8], header: &Header, layout: &Layout, budget: &Budget) -
     // Token index of each wanted field within a line.
     let token_of = field_offsets(&header.fields, |f| f.count);
     let (mut cloud, _) = new_cloud(header.points, layout, budget)?;
-    let mut body =
-        lines(bytes, header.body_start, header.body_line).filter(|(_, l, _)| !l.trim_ascii().is_empty());
+    let mut body = lines(bytes, header.body_start, header.body_line).filter(|(_, l, _)| !l.trim_ascii().is_empty());
     for i in 0..header.points {
         let (n, line, _) = body.next().ok_or_else(|| {
             malformed(
@@ -384,7 +382,7 @@ fn decompress_body(bytes: &[u8], header: &Header, budget: &Budget) -> Result<Vec
     };
     let compressed_len = word(start)? as usize;
     let uncompressed_len = word(start + 4)? as usize;
-    let record = header.record_size();
+    let record = header.record_size;
     if header.points.checked_mul(record as u64) != Some(uncompressed_len as u64) {
         return Err(malformed(
             format!("byte {}", start + 4),
@@ -406,7 +404,8 @@ fn decompress_body(bytes: &[u8], header: &Header, budget: &Budget) -> Result<Vec
         )
     })?;
     budget.charge("PCD decompressed data", uncompressed_len as u64, 1)?;
-    lzf_decompress(compressed, uncompressed_len).map_err(|(at, what)| malformed(format!("byte {}", data_start + at), what))
+    lzf_decompress(compressed, uncompressed_len)
+        .map_err(|(at, what)| malformed(format!("byte {}", data_start + at), what))
 }
 
 /// LZF decompression (the liblzf format PCL uses): a control byte below 32 starts a run of
@@ -462,8 +461,11 @@ fn lzf_decompress(input: &[u8], expected: usize) -> Result<Vec<u8>, (usize, Stri
 pub fn write<W: Write>(cloud: &PointCloud, out: W) -> Result<(), FormatError> {
     let intensity = intensity_for_write(cloud)?;
     let mut out = std::io::BufWriter::new(out);
-    let (fields, size, ty, count) =
-        if intensity.is_some() { ("x y z intensity", "4 4 4 4", "F F F F", "1 1 1 1") } else { ("x y z", "4 4 4", "F F F", "1 1 1") };
+    let (fields, size, ty, count) = if intensity.is_some() {
+        ("x y z intensity", "4 4 4 4", "F F F F", "1 1 1 1")
+    } else {
+        ("x y z", "4 4 4", "F F F", "1 1 1")
+    };
     let n = cloud.len();
     write!(
         out,
@@ -495,6 +497,7 @@ fn intensity_for_write(cloud: &PointCloud) -> Result<Option<&[f32]>, FormatError
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // a failed unwrap is a failed test
 mod tests {
     use super::*;
     use crate::limits::Limits;

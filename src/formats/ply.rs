@@ -87,7 +87,10 @@ impl Scalar {
 enum Kind {
     Scalar(Scalar),
     /// `property list <count type> <item type> <name>`: a count, then that many items.
-    List { count: Scalar, item: Scalar },
+    List {
+        count: Scalar,
+        item: Scalar,
+    },
 }
 
 #[derive(Debug)]
@@ -271,23 +274,41 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         .iter()
         .position(|e| e.name == "vertex")
         .ok_or_else(|| malformed("header", "no `element vertex`"))?;
-    let vertex = &header.elements[vertex_index];
+    let (before, vertex) = (&header.elements[..vertex_index], &header.elements[vertex_index]);
     let layout = VertexLayout::new(vertex)?;
     match header.encoding {
-        Encoding::Binary { big_endian } => read_binary(bytes, &header, vertex_index, &layout, big_endian, budget),
-        Encoding::Ascii => read_ascii(bytes, &header, vertex_index, &layout, budget),
+        Encoding::Binary { big_endian } => {
+            read_binary(bytes, header.body_start, before, vertex, &layout, big_endian, budget)
+        }
+        Encoding::Ascii => read_ascii(bytes, &header, before, vertex, &layout, budget),
     }
 }
 
-/// Charges the budget for `count` vertices and returns the empty cloud to fill.
-fn new_cloud(count: u64, layout: &VertexLayout, budget: &Budget) -> Result<PointCloud, FormatError> {
-    budget.charge_points(count)?;
-    if layout.has_intensity {
-        budget.charge("intensity", count, 4)?;
+/// Fails unless `element.count` records of at least `min_size` bytes fit in `bytes[pos..]`
+/// (`slack` extra bytes allowed), so that a huge count fails before anything is allocated or walked.
+fn check_fits(bytes: &[u8], pos: usize, element: &Element, min_size: u64, slack: u64) -> Result<(), FormatError> {
+    let remaining = (bytes.len() - pos) as u64;
+    if element.count.checked_mul(min_size).is_some_and(|need| need <= remaining + slack) {
+        return Ok(());
     }
-    // Callers have checked `count` against the body size, so this reserves at most a small
-    // multiple of the file size.
-    let n = usize::try_from(count).map_err(|_| malformed("header", "vertex count does not fit in memory"))?;
+    Err(malformed(
+        format!("byte {}", bytes.len()),
+        format!(
+            "file ends early: element {} claims {} records of at least {min_size} bytes from byte {pos}, \
+             but only {remaining} bytes remain",
+            element.name, element.count
+        ),
+    ))
+}
+
+/// Charges the budget for the vertices and returns the empty cloud to fill. Callers have checked
+/// the count against the body size, so this reserves at most a small multiple of the file size.
+fn new_cloud(vertex: &Element, layout: &VertexLayout, budget: &Budget) -> Result<PointCloud, FormatError> {
+    budget.charge_points(vertex.count)?;
+    if layout.has_intensity {
+        budget.charge("intensity", vertex.count, 4)?;
+    }
+    let n = usize::try_from(vertex.count).map_err(|_| malformed("header", "vertex count does not fit in memory"))?;
     Ok(PointCloud {
         positions: Vec::with_capacity(n),
         intensity: layout.has_intensity.then(|| Vec::with_capacity(n)),
@@ -295,66 +316,43 @@ fn new_cloud(count: u64, layout: &VertexLayout, budget: &Budget) -> Result<Point
     })
 }
 
+/// Reads a binary body: skips the elements `before` the vertices, then reads the vertices.
 fn read_binary(
     bytes: &[u8],
-    header: &Header,
-    vertex_index: usize,
+    mut pos: usize,
+    before: &[Element],
+    vertex: &Element,
     layout: &VertexLayout,
     big_endian: bool,
     budget: &Budget,
 ) -> Result<PointCloud, FormatError> {
-    let mut pos = header.body_start;
-    for (e, element) in header.elements.iter().enumerate() {
-        // Every record takes at least `min_binary_size` bytes, so a count that cannot fit in the
-        // rest of the file fails here, before anything is allocated or walked.
-        let min_size = element.min_binary_size();
-        let remaining = (bytes.len() - pos) as u64;
-        if element.count.checked_mul(min_size).is_none_or(|need| need > remaining) {
-            return Err(malformed(
-                format!("byte {}", bytes.len()),
-                format!(
-                    "file ends early: element {} claims {} records of at least {min_size} bytes from byte \
-                     {pos}, but only {remaining} bytes remain",
-                    element.name, element.count
-                ),
-            ));
-        }
-        if e == vertex_index {
-            let mut cloud = new_cloud(element.count, layout, budget)?;
-            for i in 0..element.count {
-                let mut v = [0.0f64; 4];
-                pos = walk_binary_record(bytes, pos, element, big_endian, &layout.slot_of, &mut v)
-                    .map_err(|at| {
-                        malformed(
-                            format!("byte {at}"),
-                            format!("file ends inside vertex {i}; element vertex expects {} vertices", element.count),
-                        )
-                    })?;
-                push_vertex(&mut cloud, v);
-            }
-            return Ok(cloud);
-        }
+    let broken = |(at, why): (usize, &str), record: String| malformed(format!("byte {at}"), format!("{why} {record}"));
+    for element in before {
+        check_fits(bytes, pos, element, element.min_binary_size(), 0)?;
         if element.props.iter().all(|p| matches!(p.kind, Kind::Scalar(_))) {
-            // Fixed-size records: the size check above covers the whole element.
-            pos += (element.count * min_size) as usize;
+            // Fixed-size records: `check_fits` covered the whole element.
+            pos += (element.count * element.min_binary_size()) as usize;
         } else {
             for i in 0..element.count {
-                pos = walk_binary_record(bytes, pos, element, big_endian, &[], &mut [0.0; 4]).map_err(|at| {
-                    malformed(
-                        format!("byte {at}"),
-                        format!("file ends inside {} record {i} of {}", element.name, element.count),
-                    )
-                })?;
+                pos = walk_binary_record(bytes, pos, element, big_endian, &[], &mut [0.0; 4])
+                    .map_err(|e| broken(e, format!("{} record {i} of {}", element.name, element.count)))?;
             }
         }
     }
-    // `vertex_index` indexes `header.elements`, so the loop always reaches it.
-    Err(malformed("header", "no `element vertex`"))
+    check_fits(bytes, pos, vertex, vertex.min_binary_size(), 0)?;
+    let mut cloud = new_cloud(vertex, layout, budget)?;
+    for i in 0..vertex.count {
+        let mut v = [0.0f64; 4];
+        pos = walk_binary_record(bytes, pos, vertex, big_endian, &layout.slot_of, &mut v)
+            .map_err(|e| broken(e, format!("vertex {i}; element vertex expects {} vertices", vertex.count)))?;
+        push_vertex(&mut cloud, v);
+    }
+    Ok(cloud)
 }
 
 /// Walks one binary record starting at `pos`, storing the scalar property `k` into
 /// `v[slot_of[k]]` where `slot_of` names a slot (other elements pass an empty `slot_of`). Returns
-/// the offset after the record, or the offset where the bytes ran out.
+/// the offset after the record, or where and why it cannot be read.
 fn walk_binary_record(
     bytes: &[u8],
     mut pos: usize,
@@ -362,24 +360,24 @@ fn walk_binary_record(
     big_endian: bool,
     slot_of: &[Option<usize>],
     v: &mut [f64; 4],
-) -> Result<usize, usize> {
+) -> Result<usize, (usize, &'static str)> {
+    const ENDS: &str = "file ends inside";
     for (k, prop) in element.props.iter().enumerate() {
         match prop.kind {
             Kind::Scalar(s) => {
                 if let Some(slot) = slot_of.get(k).copied().flatten() {
-                    v[slot] = s.decode(bytes, pos, big_endian).ok_or(pos)?;
+                    v[slot] = s.decode(bytes, pos, big_endian).ok_or((pos, ENDS))?;
                 }
-                pos = pos.checked_add(s.size()).filter(|&end| end <= bytes.len()).ok_or(pos)?;
+                pos = pos.checked_add(s.size()).filter(|&end| end <= bytes.len()).ok_or((pos, ENDS))?;
             }
             Kind::List { count, item } => {
-                let n = count.decode(bytes, pos, big_endian).ok_or(pos)?;
-                // A negative count is as unreadable as a truncated one: report where it stands.
+                let n = count.decode(bytes, pos, big_endian).ok_or((pos, ENDS))?;
                 if n < 0.0 {
-                    return Err(pos);
+                    return Err((pos, "negative list count in"));
                 }
                 pos += count.size();
-                let len = (n as usize).checked_mul(item.size()).ok_or(pos)?;
-                pos = pos.checked_add(len).filter(|&end| end <= bytes.len()).ok_or(bytes.len())?;
+                let end = (n as usize).checked_mul(item.size()).and_then(|len| pos.checked_add(len));
+                pos = end.filter(|&end| end <= bytes.len()).ok_or((bytes.len(), ENDS))?;
             }
         }
     }
@@ -394,54 +392,42 @@ fn push_vertex(cloud: &mut PointCloud, v: [f64; 4]) {
     }
 }
 
+/// Reads an ascii body, one record per non-blank line: skips the lines of the elements `before`
+/// the vertices, then parses the vertices.
 fn read_ascii(
     bytes: &[u8],
     header: &Header,
-    vertex_index: usize,
+    before: &[Element],
+    vertex: &Element,
     layout: &VertexLayout,
     budget: &Budget,
 ) -> Result<PointCloud, FormatError> {
     let mut body = lines(bytes, header.body_start, header.body_line).filter(|(_, l, _)| !l.trim_ascii().is_empty());
+    let ends_early = |element: &Element, i: u64| {
+        malformed(
+            format!("byte {}", bytes.len()),
+            format!("file ends after {i} of the {} records of element {}", element.count, element.name),
+        )
+    };
+    // A record holds at least one token per property, each at least one character and a
+    // separator (the last line may lack its newline).
+    let min_size = |element: &Element| 2 * element.props.len().max(1) as u64;
     let mut pos = header.body_start;
-    for (e, element) in header.elements.iter().enumerate() {
-        // Each record is a line holding at least one token per property, each token at least one
-        // character plus a separator; a count that cannot fit fails before any allocation.
-        let min_size = 2 * element.props.len().max(1) as u64;
-        let remaining = (bytes.len() - pos) as u64 + 1;
-        if element.count.checked_mul(min_size).is_none_or(|need| need > remaining) {
-            return Err(malformed(
-                format!("byte {}", bytes.len()),
-                format!(
-                    "file ends early: element {} claims {} lines of at least {min_size} characters from byte \
-                     {pos}, but only {} bytes remain",
-                    element.name,
-                    element.count,
-                    remaining - 1
-                ),
-            ));
-        }
-        let ends_early = |i: u64| {
-            malformed(
-                format!("byte {}", bytes.len()),
-                format!("file ends after {i} of the {} records of element {}", element.count, element.name),
-            )
-        };
-        if e != vertex_index {
-            for i in 0..element.count {
-                let (_, _, next) = body.next().ok_or_else(|| ends_early(i))?;
-                pos = next;
-            }
-            continue;
-        }
-        let mut cloud = new_cloud(element.count, layout, budget)?;
+    for element in before {
+        check_fits(bytes, pos, element, min_size(element), 1)?;
         for i in 0..element.count {
-            let (n, line, _) = body.next().ok_or_else(|| ends_early(i))?;
-            let v = parse_ascii_vertex(line, element, &layout.slot_of).map_err(|what| malformed(format!("line {n}"), what))?;
-            push_vertex(&mut cloud, v);
+            (_, _, pos) = body.next().ok_or_else(|| ends_early(element, i))?;
         }
-        return Ok(cloud);
     }
-    Err(malformed("header", "no `element vertex`"))
+    check_fits(bytes, pos, vertex, min_size(vertex), 1)?;
+    let mut cloud = new_cloud(vertex, layout, budget)?;
+    for i in 0..vertex.count {
+        let (n, line, _) = body.next().ok_or_else(|| ends_early(vertex, i))?;
+        let v =
+            parse_ascii_vertex(line, vertex, &layout.slot_of).map_err(|what| malformed(format!("line {n}"), what))?;
+        push_vertex(&mut cloud, v);
+    }
+    Ok(cloud)
 }
 
 /// Parses one ascii vertex line into `[x, y, z, intensity]`.
@@ -544,6 +530,7 @@ fn intensity_for_write(cloud: &PointCloud) -> Result<Option<&[f32]>, FormatError
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // a failed unwrap is a failed test
 mod tests {
     use super::*;
     use crate::limits::Limits;
@@ -558,7 +545,7 @@ mod tests {
         out
     }
 
-    fn at(e: FormatError) -> String {
+    fn at_of(e: FormatError) -> String {
         match e {
             FormatError::Malformed { at, what, .. } => format!("{at}: {what}"),
             other => panic!("expected Malformed, got {other:?}"),
@@ -638,13 +625,20 @@ mod tests {
     fn truncated_binary_names_the_byte_and_the_count() {
         let file = binary_file(false);
         // Cut inside the last value: found while walking the records.
-        let e = at(read(&file[..file.len() - 1], &budget()).unwrap_err());
+        let e = at_of(read(&file[..file.len() - 1], &budget()).unwrap_err());
         assert!(e.starts_with(&format!("byte {}", file.len() - 2)), "{e}");
         assert!(e.contains("vertex 1") && e.contains("expects 2 vertices"), "{e}");
         // Cut shorter than the smallest records: found before reading any.
-        let e = at(read(&file[..file.len() - 3], &budget()).unwrap_err());
+        let e = at_of(read(&file[..file.len() - 3], &budget()).unwrap_err());
         assert!(e.starts_with(&format!("byte {}", file.len() - 3)), "{e}");
         assert!(e.contains("element vertex claims 2 records"), "{e}");
+        // A negative list count is named as such. Vertex 0's `tags` count sits after 18 bytes of
+        // faces and its x and y; the body is 60 bytes.
+        let mut negative = file.clone();
+        let at = file.len() - 60 + 18 + 10;
+        negative[at..at + 4].copy_from_slice(&(-1i32).to_le_bytes());
+        let e = at_of(read(&negative, &budget()).unwrap_err());
+        assert!(e.starts_with(&format!("byte {at}: negative list count in vertex 0")), "{e}");
         // Every cut is an error, never a panic.
         for len in 0..file.len() {
             let r = read(&file[..len], &budget());
@@ -662,7 +656,7 @@ mod tests {
             .into_bytes();
             file.extend_from_slice(&[b'1'; 100]);
             let b = budget();
-            let e = at(read(&file, &b).unwrap_err());
+            let e = at_of(read(&file, &b).unwrap_err());
             assert!(e.contains("4000000000") && e.contains("only 100 bytes remain"), "{e}");
             assert_eq!(b.used(), 0, "nothing charged");
             // An element before the vertices is checked the same way.
@@ -670,7 +664,7 @@ mod tests {
                 "ply\nformat {enc} 1.0\nelement face 18446744073709551615\nproperty list uchar int v\n\
                  element vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0\n"
             );
-            assert!(at(read(skipped.as_bytes(), &b).unwrap_err()).contains("element face"));
+            assert!(at_of(read(skipped.as_bytes(), &b).unwrap_err()).contains("element face"));
         }
         // A count within the body size but above the point limit is a limit error.
         let mut file =
@@ -683,7 +677,10 @@ mod tests {
     #[test]
     fn header_errors_name_the_line() {
         let cases = [
-            ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n0 0\n", "line 3"),
+            (
+                "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n0 0\n",
+                "line 3",
+            ),
             ("ply\nformat ascii 1.0\nproperty float x\nend_header\n", "line 3"),
             ("ply\nformat ascii 1.0\nelement vertex 1\nproperty half x\nend_header\n", "line 4"),
             ("ply\nformat utf16 1.0\nend_header\n", "line 2"),
@@ -693,7 +690,7 @@ mod tests {
             ("PLY\n", "line 1"),
         ];
         for (text, want) in cases {
-            let e = at(read(text.as_bytes(), &budget()).unwrap_err());
+            let e = at_of(read(text.as_bytes(), &budget()).unwrap_err());
             assert!(e.starts_with(want), "{text:?}: {e}");
         }
     }
@@ -708,7 +705,7 @@ mod tests {
             ("1 2 3\n\n\n\n\n\n\n", "file ends after 1 of the 2"),
             ("1 2 3\n", "file ends early"),
         ] {
-            let e = at(read(format!("{head}{body}").as_bytes(), &budget()).unwrap_err());
+            let e = at_of(read(format!("{head}{body}").as_bytes(), &budget()).unwrap_err());
             assert!(e.contains(want), "{body:?}: {e}");
         }
     }
@@ -736,7 +733,14 @@ mod tests {
     #[test]
     fn mutated_files_never_panic() {
         let mut seed = 0x2545_f491_4f6c_dd1du64;
-        let sources = [binary_file(false), binary_file(true), written(&PointCloud { positions: vec![[1.0, 2.0, 3.0]; 3], intensity: Some(vec![1.0; 3]), las: None }, PlyEncoding::Ascii)];
+        let sources = [
+            binary_file(false),
+            binary_file(true),
+            written(
+                &PointCloud { positions: vec![[1.0, 2.0, 3.0]; 3], intensity: Some(vec![1.0; 3]), las: None },
+                PlyEncoding::Ascii,
+            ),
+        ];
         for file in sources {
             for _ in 0..2000 {
                 let mut f = file.clone();

@@ -1,0 +1,292 @@
+//! The training loop of `pct-train`: Adam on the symmetric Chamfer distance, seeded batches and
+//! augmentation, validation through the lean path, checkpoints and resume.
+
+use crate::data::{load_training, sweep_files, Piece};
+use crate::eval::{evaluate, EvalResult};
+use crate::model::{chamfer, HostBatch, PctModel};
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::Device;
+use pct::learned::format::{self, ModelConfig, ModelFile};
+use pct::learned::{hash_hex, Model, SplitMix64};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Everything `pct-train` was asked to do.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    pub train: PathBuf,
+    pub val: PathBuf,
+    pub config: ModelConfig,
+    pub seed: u64,
+    /// Wall-clock budget; the run stops at whichever of `minutes` and `steps` comes first.
+    pub minutes: f64,
+    /// Step budget; with it the learning-rate schedule follows steps, so the run is reproducible.
+    pub steps: Option<u64>,
+    pub out: PathBuf,
+    pub lr: f64,
+    /// Padded points per batch (voxels x padded size).
+    pub batch_points: usize,
+    pub max_train_sweeps: usize,
+    pub val_sweeps: usize,
+    pub val_every: u64,
+    pub min_points: usize,
+    pub voxel: [f64; 3],
+    pub augment: bool,
+    pub resume: bool,
+}
+
+/// Mutable run state saved with each checkpoint.
+#[derive(Debug, Clone, Default)]
+struct RunState {
+    step: u64,
+    epoch: u64,
+    /// Position within the current epoch's batch list.
+    batch_in_epoch: usize,
+    elapsed_s: f64,
+    rng: u64,
+    best_val_cd: f64,
+}
+
+impl RunState {
+    fn to_text(&self) -> String {
+        format!(
+            "step={}\nepoch={}\nbatch_in_epoch={}\nelapsed_s={}\nrng={}\nbest_val_cd={}\n",
+            self.step, self.epoch, self.batch_in_epoch, self.elapsed_s, self.rng, self.best_val_cd
+        )
+    }
+    fn from_text(s: &str) -> Result<RunState, String> {
+        let mut st = RunState::default();
+        for line in s.lines() {
+            let Some((k, v)) = line.split_once('=') else { continue };
+            let bad = |e: String| format!("checkpoint state {k}: {e}");
+            match k {
+                "step" => st.step = v.parse().map_err(|e| bad(format!("{e}")))?,
+                "epoch" => st.epoch = v.parse().map_err(|e| bad(format!("{e}")))?,
+                "batch_in_epoch" => st.batch_in_epoch = v.parse().map_err(|e| bad(format!("{e}")))?,
+                "elapsed_s" => st.elapsed_s = v.parse().map_err(|e| bad(format!("{e}")))?,
+                "rng" => st.rng = v.parse().map_err(|e| bad(format!("{e}")))?,
+                "best_val_cd" => st.best_val_cd = v.parse().map_err(|e| bad(format!("{e}")))?,
+                _ => {}
+            }
+        }
+        Ok(st)
+    }
+}
+
+fn sibling(out: &Path, suffix: &str) -> PathBuf {
+    let mut s = out.as_os_str().to_owned();
+    s.push(suffix);
+    PathBuf::from(s)
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), String> {
+    let tmp = sibling(path, ".tmp");
+    std::fs::write(&tmp, bytes).map_err(|e| format!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// The batches of one epoch: pieces shuffled, grouped by size (buckets of 8 points) so padding
+/// stays small, cut into batches of about `batch_points` padded points, batch order shuffled.
+fn epoch_batches(pieces: &[Piece], batch_points: usize, rng: &mut SplitMix64) -> Vec<Vec<usize>> {
+    let mut order: Vec<usize> = (0..pieces.len()).collect();
+    for i in (1..order.len()).rev() {
+        order.swap(i, rng.below(i + 1));
+    }
+    order.sort_by_key(|&i| pieces[i].points.len().div_ceil(8)); // stable: random within a bucket
+    let mut batches = Vec::new();
+    let mut cur: Vec<usize> = Vec::new();
+    let mut cur_bucket = usize::MAX;
+    for i in order {
+        let bucket = pieces[i].points.len().div_ceil(8);
+        let np = bucket * 8;
+        if !cur.is_empty() && (bucket != cur_bucket || (cur.len() + 1) * np > batch_points) {
+            batches.push(std::mem::take(&mut cur));
+        }
+        cur_bucket = bucket;
+        cur.push(i);
+    }
+    if !cur.is_empty() {
+        batches.push(cur);
+    }
+    for i in (1..batches.len()).rev() {
+        batches.swap(i, rng.below(i + 1));
+    }
+    batches
+}
+
+/// Random rotation about z and random mirror of x: isometries, so the kNN graph still holds.
+fn augment(points: &[[f32; 3]], rng: &mut SplitMix64) -> Vec<[f32; 3]> {
+    let theta = rng.next_f32() * std::f32::consts::TAU;
+    let flip = if rng.next_u64() & 1 == 1 { -1.0 } else { 1.0 };
+    let (s, c) = theta.sin_cos();
+    points.iter().map(|p| [flip * (c * p[0] - s * p[1]), s * p[0] + c * p[1], p[2]]).collect()
+}
+
+/// Exports the current weights and evaluates them with the lean path.
+fn validate(model: &PctModel, config: &ModelConfig, files: &[PathBuf], voxel: [f64; 3]) -> Result<(Vec<u8>, EvalResult), String> {
+    let file = model.to_file(config)?;
+    let bytes = format::write(&file).map_err(|e| e.to_string())?;
+    let lean = Model::from_bytes(&bytes).map_err(|e| e.to_string())?;
+    let r = evaluate(&lean, files, voxel)?;
+    Ok((bytes, r))
+}
+
+pub fn report_line(r: &EvalResult) -> String {
+    format!(
+        "whole-sweep CD {:.4e} m^2 (orig->rec MSE {:.4e}, rec->orig {:.4e}), per-piece CD {:.4e} MSE {:.4e}, D1 PSNR {:.2} dB, Hausdorff {:.3} m, ratio {:.2}%, {} pieces / {} sweeps, lean encode {:.3} s + decode {:.3} s per sweep",
+        r.chamfer(),
+        r.mse_orig_to_rec,
+        r.mse_rec_to_orig,
+        r.piece_cd,
+        r.piece_mse,
+        r.d1_psnr,
+        r.hausdorff,
+        100.0 * r.ratio,
+        r.pieces,
+        r.sweeps,
+        r.encode_s,
+        r.decode_s
+    )
+}
+
+/// Runs training; returns the final validation result of the best model written to `out`.
+pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
+    let device = Device::flex().autodiff();
+    let config = &opts.config;
+    let t_load = Instant::now();
+    let pieces = load_training(&opts.train, opts.max_train_sweeps, opts.voxel, config.decoder_points, opts.min_points, config.k_max())?;
+    let train_points: usize = pieces.iter().map(|p| p.points.len()).sum();
+    eprintln!(
+        "loaded {} training pieces ({} points) from {} in {:.1} s",
+        pieces.len(),
+        train_points,
+        opts.train.display(),
+        t_load.elapsed().as_secs_f64()
+    );
+    if pieces.is_empty() {
+        return Err("no training pieces".into());
+    }
+    let val_files: Vec<PathBuf> = sweep_files(&opts.val)?.into_iter().take(opts.val_sweeps.max(1)).collect();
+
+    let ckpt = sibling(&opts.out, ".ckpt");
+    let ckpt_optim = sibling(&opts.out, ".ckpt.optim");
+    let ckpt_state = sibling(&opts.out, ".ckpt.state");
+    let mut optim = AdamConfig::new().init();
+    let (file, mut st) = if opts.resume && ckpt.exists() {
+        let bytes = std::fs::read(&ckpt).map_err(|e| format!("{}: {e}", ckpt.display()))?;
+        let file = format::parse(&bytes).map_err(|e| format!("{}: {e}", ckpt.display()))?;
+        if &file.config != config {
+            return Err(format!("{}: checkpoint configuration differs from the command line", ckpt.display()));
+        }
+        let text = std::fs::read_to_string(&ckpt_state).map_err(|e| format!("{}: {e}", ckpt_state.display()))?;
+        let st = RunState::from_text(&text)?;
+        if ckpt_optim.exists() {
+            optim = optim.load(&ckpt_optim).map_err(|e| format!("{}: {e:?}", ckpt_optim.display()))?;
+        }
+        eprintln!("resumed from {} at step {} ({:.1} min)", ckpt.display(), st.step, st.elapsed_s / 60.0);
+        (file, st)
+    } else {
+        let st = RunState { rng: opts.seed ^ 0x5043_545f_5452_4149, best_val_cd: f64::INFINITY, ..Default::default() };
+        (ModelFile::random(config.clone(), opts.seed), st)
+    };
+    let mut model = PctModel::from_file(&file, &device);
+    let mut rng = SplitMix64(st.rng);
+    // The epoch's batch list is regenerated from the RNG state at the epoch's start, which is
+    // saved in the checkpoint, so a resumed run continues with the same batches.
+    let mut epoch_rng_start = st.rng;
+    let mut batches = epoch_batches(&pieces, opts.batch_points, &mut rng);
+    let budget_s = opts.minutes * 60.0;
+    let started = Instant::now();
+    let base_elapsed = st.elapsed_s;
+    let mut window = (0f64, 0f64, 0usize, 0usize); // loss sum, mse sum, steps, pieces
+    let mut last_print = Instant::now();
+    let mut best_result: Option<EvalResult> = None;
+
+    let save_checkpoint = |model: &PctModel, optim: &burn::optim::ModuleOptimizer, st: &RunState| -> Result<(), String> {
+        let bytes = format::write(&model.to_file(config)?).map_err(|e| e.to_string())?;
+        write_atomic(&ckpt, &bytes)?;
+        optim.save(&ckpt_optim).map_err(|e| format!("{}: {e:?}", ckpt_optim.display()))?;
+        write_atomic(&ckpt_state, st.to_text().as_bytes())
+    };
+
+    loop {
+        st.elapsed_s = base_elapsed + started.elapsed().as_secs_f64();
+        let out_of_time = st.elapsed_s >= budget_s;
+        let out_of_steps = opts.steps.is_some_and(|s| st.step >= s);
+        let validate_now = st.step > 0 && (st.step % opts.val_every == 0 || out_of_time || out_of_steps);
+        if validate_now {
+            let (bytes, r) = validate(&model, config, &val_files, opts.voxel)?;
+            let better = r.chamfer() < st.best_val_cd;
+            eprintln!("val step {}: {}{}", st.step, report_line(&r), if better { " (best)" } else { "" });
+            if better {
+                st.best_val_cd = r.chamfer();
+                write_atomic(&opts.out, &bytes)?;
+                eprintln!("wrote {} (sha256 {})", opts.out.display(), hash_hex(&pct::learned::model_hash(&bytes)));
+                best_result = Some(r);
+            }
+            st.rng = epoch_rng_start;
+            save_checkpoint(&model, &optim, &st)?;
+        }
+        if out_of_time || out_of_steps {
+            break;
+        }
+        if st.batch_in_epoch >= batches.len() {
+            st.epoch += 1;
+            st.batch_in_epoch = 0;
+            epoch_rng_start = rng.0;
+            batches = epoch_batches(&pieces, opts.batch_points, &mut rng);
+        }
+        let members = &batches[st.batch_in_epoch];
+        // Augmentation draws from a per-step generator, so it does not depend on where a
+        // resumed run picked up.
+        let mut aug_rng = SplitMix64(opts.seed.wrapping_mul(0x9E37_79B9).wrapping_add(st.step));
+        let augmented: Vec<Vec<[f32; 3]>> = members
+            .iter()
+            .map(|&i| if opts.augment { augment(&pieces[i].points, &mut aug_rng) } else { pieces[i].points.clone() })
+            .collect();
+        let views: Vec<(&[[f32; 3]], &pct::learned::graph::Graph)> =
+            members.iter().zip(&augmented).map(|(&i, pts)| (pts.as_slice(), &pieces[i].graph)).collect();
+        let batch = HostBatch::new(&views, config.k_max());
+        let total: usize = batch.counts.iter().sum();
+        let fwd = model.forward(config, &batch, &device);
+        let (cd_sum, mse_sum) = chamfer(&batch, fwd.recon, &device);
+        let loss = cd_sum.div_scalar(total as f32);
+        let loss_value: f32 = loss.clone().into_scalar();
+        let mse_value: f32 = mse_sum.into_scalar::<f32>() / total as f32;
+        let grads = loss.backward();
+        let grads = GradientsParams::from_grads(grads, &model);
+        let frac = match opts.steps {
+            Some(s) => st.step as f64 / s.max(1) as f64,
+            None => st.elapsed_s / budget_s.max(1.0),
+        };
+        // Cosine decay to 10% of the base rate over the budget.
+        let lr = opts.lr * (0.1 + 0.45 * (1.0 + (std::f64::consts::PI * frac.min(1.0)).cos()));
+        model = optim.step(lr, model, grads);
+        st.step += 1;
+        st.batch_in_epoch += 1;
+        window.0 += loss_value as f64;
+        window.1 += mse_value as f64;
+        window.2 += 1;
+        window.3 += members.len();
+        if last_print.elapsed().as_secs_f64() >= 20.0 {
+            let secs = last_print.elapsed().as_secs_f64();
+            eprintln!(
+                "step {} epoch {} ({}/{}) loss {:.4e} m^2 (orig->rec {:.4e}) lr {:.2e} {:.2} s/step {:.0} pieces/s elapsed {:.1}/{:.1} min",
+                st.step,
+                st.epoch,
+                st.batch_in_epoch,
+                batches.len(),
+                window.0 / window.2 as f64,
+                window.1 / window.2 as f64,
+                lr,
+                secs / window.2 as f64,
+                window.3 as f64 / secs,
+                st.elapsed_s / 60.0,
+                opts.minutes
+            );
+            window = (0.0, 0.0, 0, 0);
+            last_print = Instant::now();
+        }
+    }
+    best_result.ok_or_else(|| "no validation ran (zero steps?)".to_string())
+}
