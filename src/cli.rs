@@ -105,7 +105,8 @@ impl Output {
 
 /// Parses `x,y,z` or a single value for all three axes.
 pub fn parse_triple(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = s.split(',').map(|t| t.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| format!("{s:?}: {e}"))?;
+    let v: Vec<f64> =
+        s.split(',').map(|t| t.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| format!("{s:?}: {e}"))?;
     match v[..] {
         [a] => Ok([a, a, a]),
         [a, b, c] => Ok([a, b, c]),
@@ -129,10 +130,18 @@ pub fn hash_hex(hash: &[u8; 32]) -> String {
 
 /// An input path for messages: `-` is stdin.
 pub fn input_name(path: &Path) -> String {
-    if path.as_os_str() == "-" { "stdin".into() } else { path.display().to_string() }
+    if path.as_os_str() == "-" {
+        "stdin".into()
+    } else {
+        path.display().to_string()
+    }
 }
 
 /// An output path for messages: `-` is stdout.
 pub fn output_name(path: &Path) -> String {
-    if path.as_os_str() == "-" { "stdout".into() } else { path.display().to_string() }
+    if path.as_os_str() == "-" {
+        "stdout".into()
+    } else {
+        path.display().to_string()
+    }
 }

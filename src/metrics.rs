@@ -53,7 +53,8 @@ pub fn distortion(original: &[[f64; 3]], reconstructed: &[[f64; 3]]) -> Distorti
         return Distortion { mse_orig_to_rec: d, mse_rec_to_orig: d, hausdorff: d };
     }
     let o = original[0];
-    let shift = |v: &[[f64; 3]]| -> Vec<[f64; 3]> { v.iter().map(|p| [p[0] - o[0], p[1] - o[1], p[2] - o[2]]).collect() };
+    let shift =
+        |v: &[[f64; 3]]| -> Vec<[f64; 3]> { v.iter().map(|p| [p[0] - o[0], p[1] - o[1], p[2] - o[2]]).collect() };
     let (a, b) = (shift(original), shift(reconstructed));
     let (m1, x1) = one_way(&a, &b);
     let (m2, x2) = one_way(&b, &a);

@@ -60,7 +60,8 @@ impl AtomicFile {
             }
         }
         let name = target.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let tmp = tempfile::Builder::new().prefix(&format!(".{name}.")).suffix(".tmp").tempfile_in(&dir).map_err(io_err)?;
+        let tmp =
+            tempfile::Builder::new().prefix(&format!(".{name}.")).suffix(".tmp").tempfile_in(&dir).map_err(io_err)?;
         let (file, path) = tmp.into_parts();
         Ok(AtomicFile { file, target: target.to_path_buf(), named: Some(path), force })
     }

@@ -60,7 +60,9 @@ fn encode_info_decode_every_output_format() {
     assert!(info.contains(&format!("points:          {}", sample_points())), "{info}");
     assert!(info.contains("model hash:      none"), "{info}");
     assert!(info.contains("CHNK"), "{info}");
-    for (ext, format) in [("ply", Format::Ply), ("bin", Format::Kitti), ("pcd", Format::Pcd), ("las", Format::Las), ("laz", Format::Laz)] {
+    for (ext, format) in
+        [("ply", Format::Ply), ("bin", Format::Kitti), ("pcd", Format::Pcd), ("las", Format::Las), ("laz", Format::Laz)]
+    {
         let out = dir.path().join(format!("s.{ext}"));
         ok(bin("pct-dec").arg(&pct).arg("-o").arg(&out));
         assert_eq!(points(&out, format), sample_points(), "{ext}");
@@ -73,7 +75,12 @@ fn encode_info_decode_every_output_format() {
 #[test]
 fn stdin_to_stdout_pipeline() {
     let input = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join(SAMPLE)).unwrap();
-    let mut enc = bin("pct-enc").args(["-", "-o", "-", "--format", "kitti"]).stdin(Stdio::piped()).stdout(Stdio::piped()).spawn().unwrap();
+    let mut enc = bin("pct-enc")
+        .args(["-", "-o", "-", "--format", "kitti"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
     let mut stdin = enc.stdin.take().unwrap();
     let writer = std::thread::spawn(move || std::io::Write::write_all(&mut stdin, &input));
     let out = enc.wait_with_output().unwrap();
@@ -96,7 +103,12 @@ fn precision_bounds_the_error() {
     let bin_out = dir.path().join("s.bin");
     ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args(["--precision", "0.05"]));
     ok(bin("pct-dec").arg(&pct).arg("-o").arg(&bin_out));
-    let orig = read(&std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join(SAMPLE)).unwrap(), Format::Kitti, &Budget::new(Limits::default())).unwrap();
+    let orig = read(
+        &std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join(SAMPLE)).unwrap(),
+        Format::Kitti,
+        &Budget::new(Limits::default()),
+    )
+    .unwrap();
     let back = read(&std::fs::read(&bin_out).unwrap(), Format::Kitti, &Budget::new(Limits::default())).unwrap();
     let d = pct::metrics::distortion(&orig.positions, &back.positions);
     // Half a step per axis is at most 0.025 * sqrt(3) m away; allow the f32 rounding of .bin.
@@ -153,7 +165,8 @@ fn non_finite_points_dropped_or_rejected() {
     let dir = tmp();
     let input = dir.path().join("nan.bin");
     let mut bytes = Vec::new();
-    for p in [[1.0f32, 2.0, 3.0, 0.5], [f32::NAN, 0.0, 0.0, 0.1], [4.0, f32::INFINITY, 1.0, 0.2], [0.5, 0.5, 0.5, 0.3]] {
+    for p in [[1.0f32, 2.0, 3.0, 0.5], [f32::NAN, 0.0, 0.0, 0.1], [4.0, f32::INFINITY, 1.0, 0.2], [0.5, 0.5, 0.5, 0.3]]
+    {
         for c in p {
             bytes.extend_from_slice(&c.to_le_bytes());
         }

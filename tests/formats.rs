@@ -376,3 +376,27 @@ fn huge_claimed_counts_in_real_files_fail_without_allocating() {
         assert!(budget.used() < 1 << 20, "{format:?} charged {} bytes", budget.used());
     }
 }
+
+/// Every minimised crasher the fuzzers found, fed to the reader of its target: an error, no panic.
+#[test]
+fn fuzz_regressions_are_errors() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/regressions");
+    let targets = [
+        ("read_las", Format::Las),
+        ("read_ply", Format::Ply),
+        ("read_pcd", Format::Pcd),
+        ("read_kitti", Format::Kitti),
+    ];
+    let mut seen = 0;
+    for (dir, format) in targets {
+        let Ok(entries) = std::fs::read_dir(root.join(dir)) else { continue };
+        for entry in entries {
+            let path = entry.unwrap().path();
+            let bytes = std::fs::read(&path).unwrap();
+            let result = pct::formats::read(&bytes, format, &pct::Budget::new(pct::Limits::fuzzing()));
+            assert!(result.is_err(), "{} decoded", path.display());
+            seen += 1;
+        }
+    }
+    assert!(seen >= 1, "the regression inputs are present");
+}

@@ -59,10 +59,8 @@ pub fn sweep_pieces(positions: &[[f64; 3]], voxel: [f64; 3], max_points: usize) 
     let mut out = Vec::new();
     for (key, members) in voxels {
         let vmin: [f64; 3] = std::array::from_fn(|k| lo[k] + key[k] as f64 * voxel[k]);
-        let local: Vec<[f32; 3]> = members
-            .iter()
-            .map(|&i| std::array::from_fn(|k| (positions[i][k] - vmin[k]) as f32))
-            .collect();
+        let local: Vec<[f32; 3]> =
+            members.iter().map(|&i| std::array::from_fn(|k| (positions[i][k] - vmin[k]) as f32)).collect();
         for piece in split(&local, [0.0; 3], size, max_points) {
             let offset = std::array::from_fn(|k| vmin[k] - lo[k]);
             let points = piece.indices.iter().map(|&i| local[i]).collect();

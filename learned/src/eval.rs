@@ -92,7 +92,14 @@ pub fn evaluate(model: &Model, files: &[PathBuf], voxel: [f64; 3]) -> Result<Eva
         r.pieces += pieces.len();
     }
     let s = r.sweeps.max(1) as f64;
-    for v in [&mut r.mse_orig_to_rec, &mut r.mse_rec_to_orig, &mut r.hausdorff, &mut r.d1_psnr, &mut r.encode_s, &mut r.decode_s] {
+    for v in [
+        &mut r.mse_orig_to_rec,
+        &mut r.mse_rec_to_orig,
+        &mut r.hausdorff,
+        &mut r.d1_psnr,
+        &mut r.encode_s,
+        &mut r.decode_s,
+    ] {
         *v /= s;
     }
     r.piece_cd /= r.pieces.max(1) as f64;

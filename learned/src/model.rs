@@ -156,7 +156,7 @@ impl PctModel {
         let mut values: Vec<(Vec<f32>, Vec<usize>)> = Vec::new();
         let mut push = |t: Tensor<2>| -> Result<(), String> {
             let shape = t.dims().to_vec();
-            let data = t.into_data().to_vec::<f32>().map_err(|e| format!("{e:?}"))?;
+            let data = t.into_data().try_into_vec::<f32>().map_err(|e| format!("{e:?}"))?;
             values.push((data, shape));
             Ok(())
         };

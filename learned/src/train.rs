@@ -123,7 +123,12 @@ fn augment(points: &[[f32; 3]], rng: &mut SplitMix64) -> Vec<[f32; 3]> {
 }
 
 /// Exports the current weights and evaluates them with the lean path.
-fn validate(model: &PctModel, config: &ModelConfig, files: &[PathBuf], voxel: [f64; 3]) -> Result<(Vec<u8>, EvalResult), String> {
+fn validate(
+    model: &PctModel,
+    config: &ModelConfig,
+    files: &[PathBuf],
+    voxel: [f64; 3],
+) -> Result<(Vec<u8>, EvalResult), String> {
     let file = model.to_file(config)?;
     let bytes = format::write(&file).map_err(|e| e.to_string())?;
     let lean = Model::from_bytes(&bytes).map_err(|e| e.to_string())?;
@@ -154,7 +159,14 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
     let device = Device::flex().autodiff();
     let config = &opts.config;
     let t_load = Instant::now();
-    let pieces = load_training(&opts.train, opts.max_train_sweeps, opts.voxel, config.decoder_points, opts.min_points, config.k_max())?;
+    let pieces = load_training(
+        &opts.train,
+        opts.max_train_sweeps,
+        opts.voxel,
+        config.decoder_points,
+        opts.min_points,
+        config.k_max(),
+    )?;
     let train_points: usize = pieces.iter().map(|p| p.points.len()).sum();
     eprintln!(
         "loaded {} training pieces ({} points) from {} in {:.1} s",
@@ -202,12 +214,13 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
     let mut last_print = Instant::now();
     let mut best_result: Option<EvalResult> = None;
 
-    let save_checkpoint = |model: &PctModel, optim: &burn::optim::ModuleOptimizer, st: &RunState| -> Result<(), String> {
-        let bytes = format::write(&model.to_file(config)?).map_err(|e| e.to_string())?;
-        write_atomic(&ckpt, &bytes)?;
-        optim.save(&ckpt_optim).map_err(|e| format!("{}: {e:?}", ckpt_optim.display()))?;
-        write_atomic(&ckpt_state, st.to_text().as_bytes())
-    };
+    let save_checkpoint =
+        |model: &PctModel, optim: &burn::optim::ModuleOptimizer, st: &RunState| -> Result<(), String> {
+            let bytes = format::write(&model.to_file(config)?).map_err(|e| e.to_string())?;
+            write_atomic(&ckpt, &bytes)?;
+            optim.save(&ckpt_optim).map_err(|e| format!("{}: {e:?}", ckpt_optim.display()))?;
+            write_atomic(&ckpt_state, st.to_text().as_bytes())
+        };
 
     loop {
         st.elapsed_s = base_elapsed + started.elapsed().as_secs_f64();

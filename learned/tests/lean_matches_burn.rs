@@ -66,9 +66,9 @@ fn lean_path_matches_burn_forward() {
         let views: Vec<_> = pts.iter().zip(&graphs).map(|(p, g)| (p.as_slice(), g)).collect();
         let batch = HostBatch::new(&views, cfg.k_max());
         let fwd = burn.forward(&cfg, &batch, &device);
-        let code: Vec<f32> = fwd.code.into_data().to_vec().expect("code");
-        let scale: Vec<f32> = fwd.scale.into_data().to_vec().expect("scale");
-        let recon: Vec<f32> = fwd.recon.into_data().to_vec().expect("recon");
+        let code: Vec<f32> = fwd.code.into_data().try_into_vec().expect("code");
+        let scale: Vec<f32> = fwd.scale.into_data().try_into_vec().expect("scale");
+        let recon: Vec<f32> = fwd.recon.into_data().try_into_vec().expect("recon");
         let l = cfg.code_len;
         let m = cfg.decoder_points;
         for (v, p) in raw.iter().enumerate() {
@@ -101,14 +101,15 @@ fn chamfer_loss_matches_brute_force_and_training_reduces_it() {
 
     // The loss against a brute-force Chamfer of the first n decoded points.
     let fwd = model.forward(&cfg, &batch, &device);
-    let recon: Vec<f32> = fwd.recon.clone().into_data().to_vec().expect("recon");
+    let recon: Vec<f32> = fwd.recon.clone().into_data().try_into_vec().expect("recon");
     let (cd, _) = chamfer(&batch, fwd.recon, &device);
     let cd: f32 = cd.into_scalar();
     let m = cfg.decoder_points;
     let mut want = 0f64;
     for (v, p) in pts.iter().enumerate() {
         let r: Vec<[f32; 3]> = (0..p.len()).map(|j| std::array::from_fn(|k| recon[(v * m + j) * 3 + k])).collect();
-        let d = |a: &[f32; 3], b: &[f32; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)) as f64;
+        let d =
+            |a: &[f32; 3], b: &[f32; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)) as f64;
         for a in p {
             want += r.iter().map(|b| d(a, b)).fold(f64::INFINITY, f64::min);
         }

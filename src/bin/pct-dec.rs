@@ -75,7 +75,11 @@ fn run(args: &Args) -> Result<(), String> {
 
 /// Writes into memory (for stdout). The LAS writer wants to own a `'static` seekable sink, so it
 /// gets a shared cursor whose bytes are taken back after it is done.
-fn write_to_memory(cloud: &pct::PointCloud, format: Format, opts: WriteOptions) -> Result<Vec<u8>, formats::FormatError> {
+fn write_to_memory(
+    cloud: &pct::PointCloud,
+    format: Format,
+    opts: WriteOptions,
+) -> Result<Vec<u8>, formats::FormatError> {
     let shared = std::sync::Arc::new(std::sync::Mutex::new(Cursor::new(Vec::new())));
     formats::write(cloud, format, opts, SharedCursor(shared.clone()))?;
     let bytes = shared.lock().map(|mut c| std::mem::take(c.get_mut())).unwrap_or_default();

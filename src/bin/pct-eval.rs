@@ -90,7 +90,8 @@ fn run(args: &Args) -> Result<(), String> {
     for f in &files {
         let bytes = std::fs::read(f).map_err(|e| format!("{}: {e}", f.display()))?;
         let format = Format::from_extension(f).ok_or_else(|| format!("{}: unknown extension", f.display()))?;
-        let mut cloud = formats::read(&bytes, format, &Budget::new(Limits::default())).map_err(|e| format!("{}: {e}", f.display()))?;
+        let mut cloud = formats::read(&bytes, format, &Budget::new(Limits::default()))
+            .map_err(|e| format!("{}: {e}", f.display()))?;
         cloud.drop_non_finite();
         clouds.push(cloud);
     }
@@ -100,12 +101,19 @@ fn run(args: &Args) -> Result<(), String> {
     for &step in &args.precision {
         let mut s = Sums::default();
         for (f, cloud) in files.iter().zip(&clouds) {
-            let geo = EncodeOptions { step, voxel_size: [vx, vy, vz], intensity: false, threads: args.threads, ..Default::default() };
+            let geo = EncodeOptions {
+                step,
+                voxel_size: [vx, vy, vz],
+                intensity: false,
+                threads: args.threads,
+                ..Default::default()
+            };
             let t = Instant::now();
             let bytes = encode(cloud, &geo).map_err(|e| format!("{}: {e}", f.display()))?;
             let enc_ms = t.elapsed().as_secs_f64() * 1e3;
             let t = Instant::now();
-            let dec = decode(&bytes, &DecodeOptions { threads: args.threads, ..Default::default() }).map_err(|e| format!("{}: {e}", f.display()))?;
+            let dec = decode(&bytes, &DecodeOptions { threads: args.threads, ..Default::default() })
+                .map_err(|e| format!("{}: {e}", f.display()))?;
             let dec_ms = t.elapsed().as_secs_f64() * 1e3;
             let total = if args.intensity && cloud.intensity.is_some() {
                 let with = EncodeOptions { intensity: true, ..geo.clone() };
@@ -117,7 +125,10 @@ fn run(args: &Args) -> Result<(), String> {
             let n = cloud.len() as f64;
             let (bpp, bpp_total, psnr) = (bytes.len() as f64 * 8.0 / n, total as f64 * 8.0 / n, d.d1_psnr(args.peak));
             if args.per_file {
-                println!("{} step {step}: {bpp:.3} bpp, {psnr:.2} dB, enc {enc_ms:.1} ms, dec {dec_ms:.1} ms", f.display());
+                println!(
+                    "{} step {step}: {bpp:.3} bpp, {psnr:.2} dB, enc {enc_ms:.1} ms, dec {dec_ms:.1} ms",
+                    f.display()
+                );
             }
             s.n += 1.0;
             s.bpp += bpp;

@@ -31,7 +31,8 @@ fn main() -> ExitCode {
 fn run(args: &Args) -> Result<(), String> {
     let bytes = cli::read_input(&args.input)?;
     let name = cli::input_name(&args.input);
-    let file = container::parse(&bytes, &Budget::new(Limits::default())).map_err(|e: ContainerError| format!("{name}: {e}"))?;
+    let file = container::parse(&bytes, &Budget::new(Limits::default()))
+        .map_err(|e: ContainerError| format!("{name}: {e}"))?;
     let h = &file.header;
     let n = h.point_count.max(1) as f64;
     println!("file:            {name}");
@@ -43,7 +44,10 @@ fn run(args: &Args) -> Result<(), String> {
     println!("source format:   {}", cli::source_format_name(h.source_format));
     println!("precision:       {} m", h.step);
     let vs = h.voxel_cells.map(|c| c as f64 * h.step);
-    println!("voxel size:      {} x {} x {} m ({} x {} x {} steps)", vs[0], vs[1], vs[2], h.voxel_cells[0], h.voxel_cells[1], h.voxel_cells[2]);
+    println!(
+        "voxel size:      {} x {} x {} m ({} x {} x {} steps)",
+        vs[0], vs[1], vs[2], h.voxel_cells[0], h.voxel_cells[1], h.voxel_cells[2]
+    );
     println!("origin:          {:.3} {:.3} {:.3}", h.origin[0], h.origin[1], h.origin[2]);
     println!("bbox min:        {:.3} {:.3} {:.3}", h.bbox_min[0], h.bbox_min[1], h.bbox_min[2]);
     println!("bbox max:        {:.3} {:.3} {:.3}", h.bbox_max[0], h.bbox_max[1], h.bbox_max[2]);

@@ -142,7 +142,10 @@ type Sorted = (u64, u64, u32);
 /// Encodes a cloud. All coordinates must be finite (see [`PointCloud::drop_non_finite`]).
 pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, EncodeError> {
     if !(opts.step.is_finite() && opts.step > 0.0) {
-        return Err(EncodeError::InvalidOption { option: "precision", reason: format!("{} is not a positive number", opts.step) });
+        return Err(EncodeError::InvalidOption {
+            option: "precision",
+            reason: format!("{} is not a positive number", opts.step),
+        });
     }
     let mut cells = [0u32; 3];
     for a in 0..3 {
@@ -168,7 +171,12 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     for a in 0..3 {
         let max_cells = cells[a] as u64 * MAX_VOXEL_COORD as u64;
         if ((hi[a] - lo[a]) / opts.step).round() >= max_cells as f64 {
-            return Err(EncodeError::TooLarge { axis: ['x', 'y', 'z'][a], extent: hi[a] - lo[a], step: opts.step, max_cells });
+            return Err(EncodeError::TooLarge {
+                axis: ['x', 'y', 'z'][a],
+                extent: hi[a] - lo[a],
+                step: opts.step,
+                max_cells,
+            });
         }
     }
     let shape = direct::Shape::new(cells);
@@ -187,7 +195,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
 
     let intensity = cloud.intensity.as_ref().filter(|v| opts.intensity && v.len() == cloud.len());
     let (int_min, int_step) = intensity.map_or((0.0, 0.0), |v| intensity_quantiser(v));
-    let int_q: Option<Vec<u16>> = intensity.map(|v| v.iter().map(|&x| quantise_intensity(int_min, int_step, x)).collect());
+    let int_q: Option<Vec<u16>> =
+        intensity.map(|v| v.iter().map(|&x| quantise_intensity(int_min, int_step, x)).collect());
 
     // Voxel runs, then chunks of whole voxels.
     let mut chunks: Vec<(usize, usize)> = Vec::new();
@@ -213,9 +222,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         return Err(EncodeError::TooManyPoints(cloud.len()));
     }
 
-    let coded = parallel_map(&chunks, opts.threads, |&(s, e)| {
-        encode_chunk(&order[s..e], &shape, int_q.as_deref())
-    });
+    let coded = parallel_map(&chunks, opts.threads, |&(s, e)| encode_chunk(&order[s..e], &shape, int_q.as_deref()));
     let header = Header {
         version_minor: 0,
         point_count: cloud.len() as u64,
@@ -358,7 +365,12 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
 
 type ChunkPoints = (Vec<[f64; 3]>, Option<Vec<f32>>);
 
-fn decode_chunk(index: usize, chunk: &container::Chunk, h: &Header, shape: &direct::Shape) -> Result<ChunkPoints, DecodeError> {
+fn decode_chunk(
+    index: usize,
+    chunk: &container::Chunk,
+    h: &Header,
+    shape: &direct::Shape,
+) -> Result<ChunkPoints, DecodeError> {
     let offset = chunk.entry.section_offset;
     let err = |what: String| DecodeError::Chunk { chunk: index, offset, what };
     let e = &chunk.entry;

@@ -176,7 +176,8 @@ fn read_section<'a>(
     offset: u64,
     budget: &Budget,
 ) -> Result<(SectionHeader, std::borrow::Cow<'a, [u8]>, u64), ContainerError> {
-    let start = usize::try_from(offset).map_err(|_| ContainerError::malformed(offset, "section offset", "too large"))?;
+    let start =
+        usize::try_from(offset).map_err(|_| ContainerError::malformed(offset, "section offset", "too large"))?;
     let rest = file.get(start..).unwrap_or(&[]);
     let h = SectionHeader::parse(rest, offset)?;
     let tag = String::from_utf8_lossy(&h.tag).into_owned();
@@ -208,7 +209,11 @@ fn read_section<'a>(
     let payload = match h.compression {
         0 => {
             if h.raw_len != h.stored_len {
-                return Err(ContainerError::malformed(offset + 16, "raw_len", "differs from stored_len in a stored section"));
+                return Err(ContainerError::malformed(
+                    offset + 16,
+                    "raw_len",
+                    "differs from stored_len in a stored section",
+                ));
             }
             std::borrow::Cow::Borrowed(stored)
         }
@@ -260,7 +265,11 @@ pub fn parse<'a>(file: &'a [u8], budget: &Budget) -> Result<Container<'a>, Conta
                     return Err(ContainerError::malformed(offset, "section tag", "CHNK before CIDX"));
                 };
                 let Some(entry) = idx.get(chunks.len()) else {
-                    return Err(ContainerError::malformed(offset, "section tag", "more CHNK sections than chunk_count"));
+                    return Err(ContainerError::malformed(
+                        offset,
+                        "section tag",
+                        "more CHNK sections than chunk_count",
+                    ));
                 };
                 if entry.section_offset != offset {
                     return Err(ContainerError::malformed(
@@ -495,7 +504,11 @@ fn decode_las_metadata(p: &[u8], base: u64) -> Result<LasMetadata, ContainerErro
         let n = c.u32("LASM vlr_count")? as usize;
         // Each record takes at least 9 bytes, so the count cannot exceed what is left.
         if n > (p.len() - c.pos) / 9 {
-            return Err(ContainerError::malformed(base + c.pos as u64 - 4, "LASM vlr_count", format!("{n} records cannot fit")));
+            return Err(ContainerError::malformed(
+                base + c.pos as u64 - 4,
+                "LASM vlr_count",
+                format!("{n} records cannot fit"),
+            ));
         }
         for _ in 0..n {
             let user_id = c.string("LASM vlr user_id", 16)?;
@@ -562,7 +575,12 @@ mod tests {
             scale: [0.01; 3],
             offset: [500000.0, 4e6, 0.0],
             system_identifier: "PCT test".into(),
-            vlrs: vec![LasVlr { user_id: "LASF_Projection".into(), record_id: 2112, description: "WKT".into(), data: b"PROJCS[]".to_vec() }],
+            vlrs: vec![LasVlr {
+                user_id: "LASF_Projection".into(),
+                record_id: 2112,
+                description: "WKT".into(),
+                data: b"PROJCS[]".to_vec(),
+            }],
             creation: Some((40, 2020)),
             ..LasMetadata::default()
         };

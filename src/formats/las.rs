@@ -329,7 +329,13 @@ fn check_laz_structure(
     if total != record_len {
         return Err(vlr_error(&format!("items describe {total}-byte points, the header {record_len}-byte ones")));
     }
-    // Compressor 1 (point-wise, unchunked) has neither a chunk table nor layers.
+    // Compressors 0 and 1 (none, point-wise) read no chunk table; with the variable-chunk-size
+    // marker (chunk_size 0 or u32::MAX, VLR offset 12) `laz` then panics looking for the table it
+    // never read (found by fuzz/read_las, regression `laz-pointwise-variable-chunks-panic`).
+    let chunk_size = data.get(12..16).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+    if compressor <= 1 && matches!(chunk_size, Some(0 | u32::MAX)) {
+        return Err(vlr_error("unchunked compressor with variable-size chunks"));
+    }
     if compressor == 1 {
         return Ok(());
     }

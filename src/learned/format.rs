@@ -316,7 +316,11 @@ pub fn parse(bytes: &[u8]) -> Result<ModelFile, ModelError> {
         0 => Aggregation::Mean,
         1 => Aggregation::Max,
         v => {
-            return Err(ModelError::BadField { field: "aggregation", value: v as u64, expected: "0 (mean) or 1 (max)".into() })
+            return Err(ModelError::BadField {
+                field: "aggregation",
+                value: v as u64,
+                expected: "0 (mean) or 1 (max)".into(),
+            })
         }
     };
     let normalization = flag("normalization", r.u8("normalization")?)?;
@@ -324,7 +328,11 @@ pub fn parse(bytes: &[u8]) -> Result<ModelFile, ModelError> {
         0 => DecoderKind::FullyConnected,
         1 => DecoderKind::FoldingNet,
         v => {
-            return Err(ModelError::BadField { field: "decoder", value: v as u64, expected: "0 (FC) or 1 (FoldingNet)".into() })
+            return Err(ModelError::BadField {
+                field: "decoder",
+                value: v as u64,
+                expected: "0 (FC) or 1 (FoldingNet)".into(),
+            })
         }
     };
     let flags = r.u8("flags")?;
@@ -416,7 +424,11 @@ pub fn write(file: &ModelFile) -> Result<Vec<u8>, ModelError> {
     out.extend_from_slice(&(file.tensors.len() as u32).to_le_bytes());
     for t in &file.tensors {
         if t.name.is_empty() || t.name.len() > 64 || t.shape.len() > 2 {
-            return Err(ModelError::BadTensor { index: 0, name: t.name.clone(), problem: "unwritable name or rank".into() });
+            return Err(ModelError::BadTensor {
+                index: 0,
+                name: t.name.clone(),
+                problem: "unwritable name or rank".into(),
+            });
         }
         out.push(t.name.len() as u8);
         out.extend_from_slice(t.name.as_bytes());

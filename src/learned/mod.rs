@@ -188,7 +188,12 @@ impl Model {
         // `parse` guarantees the tensors are exactly `expected_tensors(config)`, in order.
         let mut it = file.tensors.into_iter().map(|t| t.data);
         let mut next = || it.next().unwrap_or_default();
-        let lin = |d_in: usize, d_out: usize, next: &mut dyn FnMut() -> Vec<f32>| Linear { w: next(), b: next(), d_in, d_out };
+        let lin = |d_in: usize, d_out: usize, next: &mut dyn FnMut() -> Vec<f32>| Linear {
+            w: next(),
+            b: next(),
+            d_in,
+            d_out,
+        };
         let norm = config.normalization.then(|| {
             let nh = config.norm_hidden;
             NormNet {
@@ -283,10 +288,8 @@ impl Model {
         }
         let norm = self.normalize(points);
         let q: Vec<[f32; 3]> = points.iter().map(|&p| norm.to_model_frame(p)).collect();
-        let centred: Vec<[f32; 3]> = points
-            .iter()
-            .map(|p| [p[0] - norm.centre[0], p[1] - norm.centre[1], p[2] - norm.centre[2]])
-            .collect();
+        let centred: Vec<[f32; 3]> =
+            points.iter().map(|p| [p[0] - norm.centre[0], p[1] - norm.centre[1], p[2] - norm.centre[2]]).collect();
         let g = graph::knn(&centred, self.config.k_max());
         Ok((norm, self.encode_normalized(&q, &g)))
     }
@@ -340,7 +343,9 @@ impl Model {
         let l = self.config.code_len;
         match self.config.aggregation {
             Aggregation::Mean => mean_rows(&x, n, l),
-            Aggregation::Max => (0..l).map(|c| (0..n).map(|i| x[i * l + c]).fold(f32::NEG_INFINITY, f32::max)).collect(),
+            Aggregation::Max => {
+                (0..l).map(|c| (0..n).map(|i| x[i * l + c]).fold(f32::NEG_INFINITY, f32::max)).collect()
+            }
         }
     }
 
@@ -352,7 +357,9 @@ impl Model {
             input.push(n as f32 / m as f32);
         }
         let flat = match &self.decoder {
-            Decoder::Fc { fc1, fc2, out } => out.forward(&fc2.forward(&fc1.forward(&input, 1, true), 1, true), 1, false),
+            Decoder::Fc { fc1, fc2, out } => {
+                out.forward(&fc2.forward(&fc1.forward(&input, 1, true), 1, true), 1, false)
+            }
             Decoder::Folding { f1, f2 } => {
                 let grid = folding_grid(m);
                 let mut x1 = Vec::with_capacity(m * (input.len() + 2));
@@ -455,6 +462,8 @@ pub struct EmbeddedModel {
     /// File name under `models/`.
     pub name: &'static str,
     pub code_len: usize,
+    /// SHA-256 of `bytes` as recorded in `models/README.md` (checked by a test).
+    pub sha256_hex: &'static str,
     pub bytes: &'static [u8],
 }
 
@@ -482,7 +491,12 @@ pub fn embedded_for_code_len(code_len: usize) -> Option<&'static EmbeddedModel> 
     EMBEDDED.iter().find(|m| m.code_len == code_len)
 }
 
-static EMBEDDED: &[EmbeddedModel] = &[];
+static EMBEDDED: &[EmbeddedModel] = &[EmbeddedModel {
+    name: "pct-gin-l18.pctm",
+    code_len: 18,
+    sha256_hex: "8e4f866b33570bd6a9d345b8295ef5667c96ae9b8b407d39ff66d3e01124c211",
+    bytes: include_bytes!("../../models/pct-gin-l18.pctm"),
+}];
 
 #[cfg(test)]
 mod tests;

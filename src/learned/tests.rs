@@ -47,11 +47,17 @@ fn round_trip_and_hash() {
 fn encoder_is_translation_invariant() {
     for agg in [Aggregation::Mean, Aggregation::Max] {
         for normalization in [true, false] {
-            let cfg = ModelConfig { aggregation: agg, normalization, norm_hidden: if normalization { 8 } else { 0 }, ..small_config() };
+            let cfg = ModelConfig {
+                aggregation: agg,
+                normalization,
+                norm_hidden: if normalization { 8 } else { 0 },
+                ..small_config()
+            };
             let (_, m) = model(cfg, 3);
             let pts = voxel(40, 7);
             let shift = [0.75f32, -0.5, 4.0];
-            let moved: Vec<[f32; 3]> = pts.iter().map(|p| [p[0] + shift[0], p[1] + shift[1], p[2] + shift[2]]).collect();
+            let moved: Vec<[f32; 3]> =
+                pts.iter().map(|p| [p[0] + shift[0], p[1] + shift[1], p[2] + shift[2]]).collect();
             let (n0, c0) = m.encode_voxel(&pts).expect("encode");
             let (n1, c1) = m.encode_voxel(&moved).expect("encode");
             assert!(max_abs_diff(&c0, &c1) < 1e-4, "{agg:?} {normalization}: {c0:?} vs {c1:?}");
@@ -173,7 +179,8 @@ fn parser_rejects_corrupt_headers_and_tensors() {
 
 #[test]
 fn parser_never_panics_on_flipped_bytes() {
-    let (bytes, _) = model(ModelConfig { dec_hidden: [4, 4], decoder_points: 4, hidden: 4, norm_hidden: 4, ..small_config() }, 9);
+    let (bytes, _) =
+        model(ModelConfig { dec_hidden: [4, 4], decoder_points: 4, hidden: 4, norm_hidden: 4, ..small_config() }, 9);
     // Every byte of the header and first tensors, a few values each: an error or a valid model.
     for at in 0..bytes.len().min(400) {
         for v in [0u8, 1, 0x7f, 0xff] {
@@ -188,10 +195,25 @@ fn parser_never_panics_on_flipped_bytes() {
 }
 
 #[test]
-fn no_models_or_only_valid_models_are_embedded() {
+fn embedded_models_parse_and_match_their_hashes() {
+    assert!(!embedded_models().is_empty());
     for e in embedded_models() {
         let m = e.load().expect("embedded model parses");
         assert_eq!(m.code_len(), e.code_len);
+        assert_eq!(hash_hex(&m.hash()), e.sha256_hex, "{}", e.name);
+        assert!(e.bytes.len() < 5 << 20, "{} is over 5 MB", e.name);
+        assert_eq!(embedded_for_code_len(e.code_len).map(|x| x.name), Some(e.name));
+        // The trained model beats the trivial reconstruction (every point at the centroid, MSE
+        // 0.0105 m^2 for this 0.7 m x 0.7 m planar patch) by a wide margin.
+        let plane: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1, (i / 8) as f32 * 0.1, 0.2]).collect();
+        let (norm, code) = m.encode_voxel(&plane).expect("encode");
+        let dec = m.decode_voxel(&norm, &code, plane.len()).expect("decode");
+        let nearest = |p: &[f32; 3]| {
+            dec.iter().map(|q| (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f32>()).fold(f32::MAX, f32::min)
+        };
+        let mse = plane.iter().map(nearest).sum::<f32>() / plane.len() as f32;
+        let centroid_mse = 2.0 * 0.01 * 63.0 / 12.0;
+        assert!(mse < 0.5 * centroid_mse, "{}: plane MSE {mse}", e.name);
         assert_eq!(find_embedded(&m.hash()).map(|x| x.name), Some(e.name));
     }
 }

@@ -1,0 +1,117 @@
+//! Decodes every example file of spec §11 (`testdata/spec/*.pct`) and compares it with the
+//! decoded contents the spec lists next to it (`*.txt`: one `x y z [intensity]` line per point, in
+//! decoding order, after a `points N` line). `PCT_BLESS=1 cargo test --test spec_examples`
+//! re-creates the examples and their listings from the clouds below after a deliberate format change.
+
+use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
+use pct::{LasMetadata, LasVlr, PointCloud};
+use std::path::{Path, PathBuf};
+
+fn dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/spec")
+}
+
+/// The examples: name, cloud, options.
+fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
+    let opts = |step: f64| EncodeOptions { step, threads: 1, ..Default::default() };
+    vec![
+        ("empty", PointCloud::default(), opts(0.01)),
+        (
+            "three-points",
+            PointCloud {
+                positions: vec![[1.0, 2.0, 3.0], [1.004, 2.0, 3.0], [-0.5, 0.25, 0.0]],
+                intensity: Some(vec![0.5, 0.25, 1.0]),
+                las: None,
+            },
+            opts(0.01),
+        ),
+        (
+            "duplicates",
+            PointCloud {
+                positions: vec![[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.0, 0.0], [0.3, 0.3, 0.3], [0.0, 0.0, 0.01]],
+                intensity: None,
+                las: None,
+            },
+            opts(0.1),
+        ),
+        (
+            "two-voxels-two-chunks",
+            PointCloud {
+                positions: vec![[0.1, 0.1, 0.1], [0.2, 0.1, 0.1], [5.5, 0.5, 0.5], [5.6, 0.5, 0.7]],
+                intensity: Some(vec![10.0, 20.0, 30.0, 40.0]),
+                las: None,
+            },
+            EncodeOptions { step: 0.1, chunk_points: 2, threads: 1, ..Default::default() },
+        ),
+        (
+            "utm-las",
+            PointCloud {
+                positions: vec![[500_000.01, 4_000_000.02, 100.5], [500_010.0, 4_000_005.0, 101.25]],
+                intensity: Some(vec![300.0, 65535.0]),
+                las: Some(LasMetadata {
+                    version: (1, 2),
+                    point_format: 1,
+                    scale: [0.01; 3],
+                    offset: [500_000.0, 4_000_000.0, 0.0],
+                    system_identifier: "PCT spec example".into(),
+                    generating_software: "pct".into(),
+                    vlrs: vec![LasVlr {
+                        user_id: "LASF_Projection".into(),
+                        record_id: 2112,
+                        description: "OGC WKT".into(),
+                        data: b"PROJCS[\"WGS 84 / UTM zone 32N\"]".to_vec(),
+                    }],
+                    ..LasMetadata::default()
+                }),
+            },
+            opts(0.01),
+        ),
+    ]
+}
+
+fn listing(cloud: &PointCloud) -> String {
+    let mut s = format!("points {}\n", cloud.len());
+    for (i, p) in cloud.positions.iter().enumerate() {
+        s += &format!("{} {} {}", p[0], p[1], p[2]);
+        if let Some(int) = &cloud.intensity {
+            s += &format!(" {}", int[i]);
+        }
+        s.push('\n');
+    }
+    s
+}
+
+#[test]
+fn every_spec_example_decodes_to_its_listing() {
+    if std::env::var_os("PCT_BLESS").is_some() {
+        std::fs::create_dir_all(dir()).unwrap();
+        for (name, cloud, opts) in examples() {
+            let bytes = encode(&cloud, &opts).unwrap();
+            std::fs::write(dir().join(format!("{name}.pct")), &bytes).unwrap();
+            let d = decode(&bytes, &DecodeOptions::default()).unwrap();
+            std::fs::write(dir().join(format!("{name}.txt")), listing(&d.cloud)).unwrap();
+        }
+    }
+    let mut seen = 0;
+    for entry in std::fs::read_dir(dir()).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "pct") {
+            let bytes = std::fs::read(&path).unwrap();
+            let d = decode(&bytes, &DecodeOptions::default()).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            let want = std::fs::read_to_string(path.with_extension("txt")).unwrap();
+            assert_eq!(listing(&d.cloud), want, "{}", path.display());
+            seen += 1;
+        }
+    }
+    assert_eq!(seen, examples().len(), "one .pct per example");
+}
+
+#[test]
+fn examples_are_what_the_encoder_makes_today() {
+    // A format change must be deliberate: re-bless the examples and update spec §11.
+    for (name, cloud, opts) in examples() {
+        let bytes = encode(&cloud, &opts).unwrap();
+        let stored = std::fs::read(dir().join(format!("{name}.pct"))).unwrap();
+        assert!(bytes == stored, "{name}.pct differs from the encoder's output; re-bless (PCT_BLESS=1)");
+    }
+}
