@@ -191,3 +191,56 @@ fn help_lists_examples_and_nan_policy() {
     let help = String::from_utf8(ok(bin("pct-dec").arg("--help")).stdout).unwrap();
     assert!(help.contains("Examples:") && help.contains("--ascii"), "{help}");
 }
+
+#[test]
+fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
+    // The fixture has no CRS: give it a GeoTIFF key directory and a WKT record, as map tiles have.
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
+    let mut orig = read(&std::fs::read(&fixture).unwrap(), Format::Las, &Budget::new(Limits::default())).unwrap();
+    let vlr = |record_id: u16, description: &str, data: &[u8]| pct::LasVlr {
+        user_id: "LASF_Projection".into(),
+        record_id,
+        description: description.into(),
+        data: data.to_vec(),
+    };
+    let las = orig.las.as_mut().unwrap();
+    las.vlrs.push(vlr(34735, "GeoKeyDirectoryTag", &[1, 0, 1, 0, 0, 0, 1, 0, 0x0c, 0x0c, 0, 0, 1, 0, 0x7f, 0x7f]));
+    las.vlrs.push(vlr(2112, "OGC WKT", b"PROJCS[\"ETRS89 / UTM zone 32N\"]\0"));
+    let meta = orig.las.clone().unwrap();
+    let dir = tmp();
+    let src = dir.path().join("crs.las");
+    pct::formats::write(&orig, Format::Las, Default::default(), std::fs::File::create(&src).unwrap()).unwrap();
+    let pct = dir.path().join("t.pct");
+    ok(bin("pct-enc").arg(&src).arg("-o").arg(&pct).args(["--precision", &meta.scale[0].to_string()]));
+    let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
+    assert!(info.contains("LAS source:      LAS 1.2, point format 3"), "{info}");
+    assert!(info.contains("2112") && info.contains("34735"), "{info}");
+    for ext in ["las", "laz"] {
+        let out = dir.path().join(format!("t.{ext}"));
+        ok(bin("pct-dec").arg(&pct).arg("-o").arg(&out));
+        let back = read(&std::fs::read(&out).unwrap(), Format::Las, &Budget::new(Limits::default())).unwrap();
+        let m = back.las.clone().unwrap();
+        assert_eq!(
+            (m.version, m.point_format, m.scale, m.offset),
+            (meta.version, meta.point_format, meta.scale, meta.offset)
+        );
+        let crs = |v: &pct::LasMetadata| -> Vec<(u16, Vec<u8>)> {
+            v.vlrs.iter().filter(|r| r.user_id == "LASF_Projection").map(|r| (r.record_id, r.data.clone())).collect()
+        };
+        assert_eq!(crs(&m).len(), 2);
+        assert_eq!(crs(&m), crs(&meta), "CRS records survive");
+        // At the LAS file's own scale the grid is the LAS grid: the points come back exactly.
+        let mut a: Vec<[i64; 3]> =
+            orig.positions.iter().map(|p| p.map(|c| (c / meta.scale[0]).round() as i64)).collect();
+        let mut b: Vec<[i64; 3]> =
+            back.positions.iter().map(|p| p.map(|c| (c / meta.scale[0]).round() as i64)).collect();
+        a.sort();
+        b.sort();
+        assert_eq!(a, b, "{ext}");
+        let mut ia = orig.intensity.clone().unwrap();
+        let mut ib = back.intensity.clone().unwrap();
+        ia.sort_by(f32::total_cmp);
+        ib.sort_by(f32::total_cmp);
+        assert_eq!(ia, ib, "integer intensities are lossless");
+    }
+}
