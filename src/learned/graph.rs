@@ -71,7 +71,7 @@ pub fn knn(points: &[[f32; 3]], k_max: usize) -> Graph {
             .nearest_n::<SquaredEuclidean<f32>>(want)
             .execute()
             .into_iter()
-            .map(|r| (r.distance, r.item as u32))
+            .map(|r| (r.distance, r.item))
             .collect();
         found.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         match found.iter().position(|r| r.1 as usize == i) {

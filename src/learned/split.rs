@@ -83,8 +83,8 @@ mod tests {
             assert!(!p.indices.is_empty() && p.indices.len() <= 128);
             for &i in &p.indices {
                 seen[i] += 1;
-                for a in 0..3 {
-                    assert!(pts[i][a] >= p.box_min[a] && pts[i][a] <= p.box_min[a] + p.box_size[a]);
+                for (a, &v) in pts[i].iter().enumerate() {
+                    assert!(v >= p.box_min[a] && v <= p.box_min[a] + p.box_size[a]);
                 }
             }
         }

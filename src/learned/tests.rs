@@ -63,8 +63,8 @@ fn encoder_is_translation_invariant() {
             assert!(max_abs_diff(&c0, &c1) < 1e-4, "{agg:?} {normalization}: {c0:?} vs {c1:?}");
             assert!(max_abs_diff(&n0.scale, &n1.scale) < 1e-4);
             assert!(max_abs_diff(&n0.rotation, &n1.rotation) < 1e-4);
-            for a in 0..3 {
-                assert!((n1.centre[a] - n0.centre[a] - shift[a]).abs() < 1e-4);
+            for (a, &d) in shift.iter().enumerate() {
+                assert!((n1.centre[a] - n0.centre[a] - d).abs() < 1e-4);
             }
             // And the code does depend on the shape.
             let (_, c2) = m.encode_voxel(&voxel(40, 8)).expect("encode");
