@@ -257,7 +257,7 @@ fn read_laz_points(
         .iter()
         .find(|v| is_laszip(v))
         .ok_or_else(|| malformed("header", "compressed point format but no LASzip VLR"))?;
-    check_laz_structure(bytes, point_start, point_end, record_len, laszip, budget)?;
+    check_laz_structure(bytes, n, point_start, point_end, record_len, laszip, budget)?;
     // `las::Reader` wants an owned `'static` source.
     budget.charge("LAZ file copy", bytes.len() as u64, 1)?;
     let decode = || {
@@ -294,6 +294,7 @@ fn is_laszip(vlr: &LasVlr) -> bool {
 /// `point_end` is where the point data must end at the latest (the EVLRs or the end of the file).
 fn check_laz_structure(
     bytes: &[u8],
+    n: u64,
     point_start: usize,
     point_end: usize,
     record_len: usize,
@@ -359,6 +360,29 @@ fn check_laz_structure(
                 ));
             }
             budget.charge("LAZ chunk table", u64::from(count), 16)?;
+        }
+    }
+    // With variable-size chunks `laz` takes each chunk's point count from the table and indexes
+    // the table by chunk number without a bound check, so a table with fewer points than the
+    // header panics (found by fuzz/read_las, regression `laz-short-chunk-table-index-panic`).
+    if matches!(chunk_size, Some(0 | u32::MAX)) {
+        if let Ok(vlr) = laz::LazVlr::read_from(data.as_slice()) {
+            let mut src = Cursor::new(bytes);
+            src.set_position(point_start as u64);
+            if let Ok(table) = laz::laszip::ChunkTable::read_from(&mut src, &vlr) {
+                let mut total = 0u64;
+                let mut open_ended = false;
+                for e in table.as_ref() {
+                    total = total.saturating_add(e.point_count);
+                    open_ended |= e.point_count == 0;
+                }
+                if !open_ended && total < n {
+                    return Err(malformed(
+                        "LAZ chunk table",
+                        format!("its chunks hold {total} points, the header says {n}"),
+                    ));
+                }
+            }
         }
     }
     // Layered chunks (item versions 3 and 4, point formats 6 - 10) follow one another from just
