@@ -1,327 +1,522 @@
 //! The `direct` voxel mode (spec §8.3): the points of one voxel as integer grid cells inside it,
-//! coded as an octree whose nodes carry point counts, so every point (duplicates included) survives.
+//! coded as a binary trie over the bits of the cells' keys, so every point (duplicates included)
+//! survives.
 //!
-//! A node holding one point codes the rest of that point's bits directly (the common case for sparse
-//! LiDAR, where a 1 cm grid leaves most points alone in their 4 cm neighbourhood); a node holding more
-//! codes which children are occupied and, when the count exceeds the occupied children, how the
-//! points split among them.
+//! Each trie node halves its box along one axis. Nodes carry no point counts (coding exact counts
+//! cost more than it saved); a node is only known to hold exactly one point (a lone node), at least
+//! two (`Many`), or at least one (`Unknown`: the voxel's root and both halves of a node whose points
+//! fall on both sides). An `Unknown` node codes one flag, "a single point?"; a lone node codes the
+//! rest of its point's bits one by one; a `Many` node codes whether both halves hold points and, if
+//! not, which one does. A leaf cell codes how many points share it. Every decision is one adaptive
+//! binary context (spec §7), chosen by the axis, the scale and a neighbourhood feature: on which side
+//! of the split the cells already coded just beside and below the node lie (spec §8.3.3). Those cells
+//! are exact (depth-first order codes the whole -x/-y/-z side of a node first) and reach into the
+//! neighbouring voxels, so a small voxel costs little more than a large one.
 
 use crate::entropy::{BitModel, Decoder, Encoder, UIntModel};
+use std::ops::Range;
 
-/// Deepest octree: in-voxel coordinates have at most 20 bits per axis (spec §3 `voxel_cells`).
-pub const MAX_LEVELS: usize = 21;
+/// Deepest trie: in-voxel coordinates have at most 20 bits per axis (spec §3 `voxel_cells`).
+pub const MAX_DEPTH: usize = 60;
 
-/// The octree shape shared by all voxels of a file, derived from `voxel_cells` (spec §8.3.1).
+/// The trie shape shared by all voxels of a file, derived from `voxel_cells` (spec §8.3.1).
 #[derive(Debug, Clone)]
 pub struct Shape {
     cells: [u32; 3],
     /// Bits per axis: the smallest b with 2^b >= cells.
     bits: [u32; 3],
-    /// Number of levels, the largest of `bits`.
+    /// Number of trie levels: bits[0] + bits[1] + bits[2].
     depth: usize,
-    /// For level l (0 = root), which axes it splits (bit a set for axis a).
-    split: [u8; MAX_LEVELS],
-    /// For level l, how far the level's child index is shifted inside a local key.
-    shift: [u32; MAX_LEVELS],
+    /// For trie level t (0 = root), the axis it halves and which bit of that axis it decides.
+    axis: [u8; MAX_DEPTH],
+    bit: [u8; MAX_DEPTH],
 }
 
 impl Shape {
     pub fn new(cells: [u32; 3]) -> Shape {
         let bits = cells.map(|c| 32 - (c.max(1) - 1).leading_zeros());
-        let depth = *bits.iter().max().unwrap_or(&0) as usize;
-        let mut split = [0u8; MAX_LEVELS];
-        let mut shift = [0u32; MAX_LEVELS];
-        let mut below = 0;
-        for l in (0..depth).rev() {
-            for a in 0..3 {
-                if l + bits[a] as usize >= depth {
-                    split[l] |= 1 << a;
+        let top = bits.iter().copied().max().unwrap_or(0);
+        let mut axis = [0u8; MAX_DEPTH];
+        let mut bit = [0u8; MAX_DEPTH];
+        let mut t = 0;
+        // Most significant bits first; at each bit position z, then y, then x (spec §8.3.1).
+        for b in (0..top).rev() {
+            for a in (0..3).rev() {
+                if bits[a] > b {
+                    axis[t] = a as u8;
+                    bit[t] = b as u8;
+                    t += 1;
                 }
             }
-            shift[l] = below;
-            below += split[l].count_ones();
         }
-        Shape { cells, bits, depth, split, shift }
+        Shape { cells, bits, depth: t, axis, bit }
     }
 
-    /// The local key of an in-voxel cell: the child indices from root to leaf, concatenated, so that
-    /// sorting by key is the octree's depth-first order. Within a level, x is the lowest bit.
+    /// The key of an in-voxel cell: its coordinate bits in trie order, so that sorting by key is
+    /// the trie's depth-first order, which is the decoder's output order (spec §8.3.6).
     pub fn key(&self, c: [u32; 3]) -> u64 {
         let mut key = 0u64;
-        for l in 0..self.depth {
-            let bit = (self.depth - 1 - l) as u32;
-            let mut child = 0u64;
-            let mut slot = 0;
-            for a in 0..3 {
-                if self.split[l] & (1 << a) != 0 {
-                    child |= (((c[a] >> bit) & 1) as u64) << slot;
-                    slot += 1;
-                }
-            }
-            key |= child << self.shift[l];
+        for t in 0..self.depth {
+            key = (key << 1) | ((c[self.axis[t] as usize] >> self.bit[t]) & 1) as u64;
         }
         key
     }
 
-    /// Inverse of [`Shape::key`]; `None` when the cell lies outside the voxel (corrupt input).
+    /// Inverse of [`Shape::key`]; `None` when the cell lies outside the voxel.
     pub fn cell(&self, key: u64) -> Option<[u32; 3]> {
         let mut c = [0u32; 3];
-        for l in 0..self.depth {
-            let bit = (self.depth - 1 - l) as u32;
-            let child = key >> self.shift[l];
-            let mut slot = 0;
-            for (a, ca) in c.iter_mut().enumerate() {
-                if self.split[l] & (1 << a) != 0 {
-                    *ca |= (((child >> slot) & 1) as u32) << bit;
-                    slot += 1;
-                }
-            }
+        for t in 0..self.depth {
+            let b = (key >> (self.depth - 1 - t)) & 1;
+            c[self.axis[t] as usize] |= (b as u32) << self.bit[t];
         }
         (0..3).all(|a| c[a] < self.cells[a]).then_some(c)
-    }
-
-    fn arity_bits(&self, level: usize) -> u32 {
-        self.split[level].count_ones()
     }
 
     pub fn bits(&self) -> [u32; 3] {
         self.bits
     }
+
+    /// An upper bound on the cells the neighbourhood lists of one chunk of `n` points can hold at
+    /// once: the lists kept along one root-to-leaf path, where a level-t list holds distinct cells
+    /// of a box of 8 times the node's volume, and at most `n` (spec §8.3.3).
+    pub fn scratch_cells(&self, n: u64) -> u64 {
+        (0..=self.depth).map(|t| n.min(8u64 << (self.depth - t).min(56))).fold(0, u64::saturating_add)
+    }
 }
 
-/// Adaptive contexts of the direct mode, shared by all voxels of one chunk (spec §8.3.2).
+/// What a trie node is known to hold (spec §8.3.2); a node known to hold exactly one point is
+/// coded by [`Walk::lone`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    /// At least one point.
+    Unknown,
+    /// At least two points.
+    Many,
+}
+
+/// Scale classes: the bit of the axis being decided, 0 (the finest) to 11 and above (spec §8.3.4).
+const SCALES: usize = 12;
+/// Values of the neighbourhood feature (spec §8.3.4).
+const FEATURES: usize = 8;
+/// Contexts per decision kind: [axis][scale][feature].
+const CONTEXTS: usize = 3 * SCALES * FEATURES;
+
+/// The direct mode's adaptive contexts and the cells coded so far: one per chunk, shared by its
+/// voxels, created fresh for every chunk so that chunks decode independently (spec §8.3.4).
 #[derive(Debug, Clone)]
 pub struct Models {
-    count: UIntModel,
-    /// [levels from leaf][node holds 2 points, or more][child-prefix tree node 1..256]
-    occupancy: Vec<[[BitModel; 256]; 2]>,
-    /// [levels from leaf][count bucket]: extra points of an occupied child.
-    split: Vec<[UIntModel; 2]>,
-    /// [levels from leaf][slot]: the bits of a lone point.
-    lone: [[BitModel; 3]; MAX_LEVELS],
+    /// Does this `Unknown` node hold a single point?
+    single: Vec<BitModel>,
+    /// The next bit of a lone node's point: is it in the upper half?
+    lone: Vec<BitModel>,
+    /// Do both halves of this `Many` node hold points?
+    both: Vec<BitModel>,
+    /// Only one half of this `Many` node holds points: is it the upper one?
+    side: Vec<BitModel>,
+    /// Points in a leaf cell reached as `Unknown`, minus 1.
+    dup_unknown: UIntModel,
+    /// Points in a leaf cell reached as `Many`, minus 2.
+    dup_many: UIntModel,
+    /// Voxels coded so far, in coding (Morton) order: Morton key and range in `cells`.
+    voxels: Vec<(u64, Range<usize>)>,
+    /// The distinct cells of the voxels coded so far, in in-voxel coordinates.
+    cells: Vec<[u32; 3]>,
+    /// The neighbourhood lists of the nodes on the current path, in the current voxel's coordinates.
+    stack: Vec<[i32; 3]>,
 }
 
 impl Default for Models {
     fn default() -> Self {
         Models {
-            count: UIntModel::default(),
-            occupancy: vec![[[BitModel::default(); 256]; 2]; MAX_LEVELS],
-            split: vec![[UIntModel::default(), UIntModel::default()]; MAX_LEVELS],
-            lone: [[BitModel::default(); 3]; MAX_LEVELS],
+            single: vec![BitModel::default(); CONTEXTS],
+            lone: vec![BitModel::default(); CONTEXTS],
+            both: vec![BitModel::default(); CONTEXTS],
+            side: vec![BitModel::default(); CONTEXTS],
+            dup_unknown: UIntModel::default(),
+            dup_many: UIntModel::default(),
+            voxels: Vec::new(),
+            cells: Vec::new(),
+            stack: Vec::new(),
         }
-    }
-}
-
-/// Codes one voxel's points given as sorted local keys (duplicates adjacent).
-pub fn encode(enc: &mut Encoder, m: &mut Models, shape: &Shape, keys: &[u64]) {
-    debug_assert!(!keys.is_empty() && keys.windows(2).all(|w| w[0] <= w[1]));
-    m.count.encode(enc, keys.len() as u64 - 1);
-    encode_node(enc, m, shape, 0, keys);
-}
-
-fn encode_node(enc: &mut Encoder, m: &mut Models, shape: &Shape, level: usize, keys: &[u64]) {
-    if level == shape.depth {
-        return; // a leaf cell: all its points are the same cell
-    }
-    let lf = shape.depth - 1 - level;
-    if keys.len() == 1 {
-        for l in level..shape.depth {
-            let lf = shape.depth - 1 - l;
-            let child = keys[0] >> shape.shift[l];
-            for slot in 0..shape.arity_bits(l) {
-                enc.bit(&mut m.lone[lf][slot as usize], (child >> slot) & 1 != 0);
-            }
-        }
-        return;
-    }
-    let arity = 1usize << shape.arity_bits(level);
-    let mask = arity as u64 - 1;
-    // Split the sorted keys into runs per child.
-    let mut runs = [(0usize, 0usize); 8];
-    let mut start = 0;
-    while start < keys.len() {
-        let c = ((keys[start] >> shape.shift[level]) & mask) as usize;
-        let mut end = start + 1;
-        while end < keys.len() && ((keys[end] >> shape.shift[level]) & mask) as usize == c {
-            end += 1;
-        }
-        runs[c] = (start, end);
-        start = end;
-    }
-    let nb = usize::from(keys.len() > 2);
-    let ctx = &mut m.occupancy[lf][nb];
-    let mut prefix = 1usize;
-    for (c, run) in runs.iter().enumerate().take(arity) {
-        let occupied = run.1 > run.0;
-        // The last child of a node with nothing occupied so far must be occupied: not coded.
-        if !(c == arity - 1 && prefix == 1 << c) {
-            enc.bit(&mut ctx[prefix.min(255)], occupied);
-        }
-        prefix = (prefix << 1) | occupied as usize;
-        if prefix >= 256 {
-            prefix = 255;
-        }
-    }
-    let occupied: Vec<(usize, usize)> = runs[..arity].iter().copied().filter(|r| r.1 > r.0).collect();
-    let k = occupied.len();
-    if keys.len() > k {
-        let mut left = keys.len() - k; // extra points beyond one per occupied child
-        let bucket = usize::from(left > 1);
-        for r in &occupied[..k - 1] {
-            if left == 0 {
-                break;
-            }
-            let extra = r.1 - r.0 - 1;
-            m.split[lf][bucket].encode(enc, extra as u64);
-            left -= extra;
-        }
-    }
-    for r in occupied {
-        encode_node(enc, m, shape, level + 1, &keys[r.0..r.1]);
     }
 }
 
 /// Why a direct-mode voxel could not be decoded.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum DirectError {
-    /// The voxel claims more points than its chunk has left.
-    TooManyPoints { claimed: u64, left: u64 },
-    /// A child's share of points exceeds its node's.
-    BadSplit,
-    /// A decoded cell lies outside the voxel.
-    OutsideVoxel,
+    /// The voxel holds more points than its chunk has left for it.
+    TooManyPoints { left: u64 },
 }
 
-/// Decodes one voxel's keys into `out` (sorted, duplicates repeated); at most `max_points`.
+/// The coder's side of a decision: the encoder codes the value it is given, the decoder ignores
+/// it and returns what it reads. One traversal serves both, so they cannot drift apart.
+trait Io {
+    fn bit(&mut self, m: &mut BitModel, value: bool) -> bool;
+    fn uint(&mut self, m: &mut UIntModel, value: u64) -> u64;
+}
+
+impl Io for Encoder {
+    #[inline]
+    fn bit(&mut self, m: &mut BitModel, value: bool) -> bool {
+        Encoder::bit(self, m, value);
+        value
+    }
+
+    fn uint(&mut self, m: &mut UIntModel, value: u64) -> u64 {
+        m.encode(self, value);
+        value
+    }
+}
+
+impl Io for Decoder<'_> {
+    #[inline]
+    fn bit(&mut self, m: &mut BitModel, _: bool) -> bool {
+        Decoder::bit(self, m)
+    }
+
+    fn uint(&mut self, m: &mut UIntModel, _: u64) -> u64 {
+        m.decode(self)
+    }
+}
+
+/// Codes the points of the voxel at `voxel` (voxel coordinates), given as sorted in-voxel keys
+/// (duplicates adjacent). A chunk's voxels must come in increasing Morton order.
+pub fn encode(enc: &mut Encoder, m: &mut Models, shape: &Shape, voxel: [u32; 3], keys: &[u64]) {
+    debug_assert!(!keys.is_empty() && keys.windows(2).all(|w| w[0] <= w[1]));
+    let mut walk = Walk { io: enc, m, shape, keys, out: None, left: keys.len() as u64 };
+    // Valid keys never exceed their own count, so this cannot fail.
+    let coded = walk.voxel(voxel);
+    debug_assert!(coded.is_ok());
+}
+
+/// Decodes one voxel's points, appending their in-voxel cells to `out` in the order of spec §8.3.6
+/// (duplicates repeated); fails rather than produce more than `max_points`.
 pub fn decode(
     dec: &mut Decoder,
     m: &mut Models,
     shape: &Shape,
+    voxel: [u32; 3],
     max_points: u64,
-    out: &mut Vec<u64>,
+    out: &mut Vec<[u32; 3]>,
 ) -> Result<(), DirectError> {
-    let n = m.count.decode(dec).saturating_add(1);
-    if n > max_points {
-        return Err(DirectError::TooManyPoints { claimed: n, left: max_points });
-    }
-    decode_node(dec, m, shape, 0, 0, n as usize, out)
+    Walk { io: dec, m, shape, keys: &[], out: Some(out), left: max_points }.voxel(voxel)
 }
 
-fn decode_node(
-    dec: &mut Decoder,
-    m: &mut Models,
-    shape: &Shape,
-    level: usize,
-    prefix_key: u64,
-    n: usize,
-    out: &mut Vec<u64>,
-) -> Result<(), DirectError> {
-    if level == shape.depth {
-        out.extend(std::iter::repeat_n(prefix_key, n));
-        return Ok(());
-    }
-    let lf = shape.depth - 1 - level;
-    if n == 1 {
-        let mut key = prefix_key;
-        for l in level..shape.depth {
-            let lf = shape.depth - 1 - l;
-            let mut child = 0u64;
-            for slot in 0..shape.arity_bits(l) {
-                child |= (dec.bit(&mut m.lone[lf][slot as usize]) as u64) << slot;
+/// The state of coding one voxel.
+struct Walk<'a, I> {
+    io: &'a mut I,
+    m: &'a mut Models,
+    shape: &'a Shape,
+    /// Encoder: the voxel's sorted keys (empty when decoding).
+    keys: &'a [u64],
+    /// Decoder: where the points go.
+    out: Option<&'a mut Vec<[u32; 3]>>,
+    /// Points the voxel may still produce.
+    left: u64,
+}
+
+impl<I: Io> Walk<'_, I> {
+    fn voxel(&mut self, voxel: [u32; 3]) -> Result<(), DirectError> {
+        let shape = self.shape;
+        let m = &mut *self.m;
+        // The root's list (spec §8.3.3): every cell of the voxels at -x, -y, -z and their diagonals
+        // that this chunk has coded; they precede this voxel in Morton order, so they are complete.
+        m.stack.clear();
+        for d in 1..8u32 {
+            let off = [d & 1, (d >> 1) & 1, d >> 2];
+            if (0..3).any(|a| voxel[a] < off[a]) {
+                continue;
             }
-            key |= child << shape.shift[l];
-        }
-        out.push(key);
-        return Ok(());
-    }
-    let arity = 1usize << shape.arity_bits(level);
-    let nb = usize::from(n > 2);
-    let ctx = &mut m.occupancy[lf][nb];
-    let mut prefix = 1usize;
-    let mut children = [0usize; 8];
-    let mut k = 0;
-    for c in 0..arity {
-        let occupied = if c == arity - 1 && prefix == 1 << c { true } else { dec.bit(&mut ctx[prefix.min(255)]) };
-        if occupied {
-            children[k] = c;
-            k += 1;
-        }
-        prefix = ((prefix << 1) | occupied as usize).min(255);
-    }
-    if k > n {
-        return Err(DirectError::BadSplit);
-    }
-    let mut counts = [1usize; 8];
-    if n > k {
-        let mut left = n - k;
-        let bucket = usize::from(left > 1);
-        for count in counts.iter_mut().take(k - 1) {
-            if left == 0 {
-                break;
+            let key = super::morton(std::array::from_fn(|a| voxel[a] - off[a]));
+            if let Ok(i) = m.voxels.binary_search_by_key(&key, |v| v.0) {
+                let shift: [i32; 3] = std::array::from_fn(|a| (off[a] * shape.cells[a]) as i32);
+                let (cells, stack) = (&m.cells, &mut m.stack);
+                stack.extend(
+                    cells[m.voxels[i].1.clone()].iter().map(|c| std::array::from_fn(|a| c[a] as i32 - shift[a])),
+                );
             }
-            let extra = m.split[lf][bucket].decode(dec);
-            if extra > left as u64 {
-                return Err(DirectError::BadSplit);
-            }
-            *count += extra as usize;
-            left -= extra as usize;
         }
-        counts[k - 1] += left;
+        let start = m.cells.len();
+        self.node(0, [0; 3], Kind::Unknown, 0..self.keys.len(), 0)?;
+        let m = &mut *self.m;
+        m.voxels.push((super::morton(voxel), start..m.cells.len()));
+        Ok(())
     }
-    for i in 0..k {
-        let key = prefix_key | ((children[i] as u64) << shape.shift[level]);
-        decode_node(dec, m, shape, level + 1, key, counts[i], out)?;
+
+    /// Outputs `count` points in `cell` and records the cell for later lists.
+    fn emit(&mut self, cell: [u32; 3], count: u64) -> Result<(), DirectError> {
+        if count > self.left {
+            return Err(DirectError::TooManyPoints { left: self.left });
+        }
+        self.left -= count;
+        self.m.cells.push(cell);
+        if let Some(out) = self.out.as_deref_mut() {
+            out.extend(std::iter::repeat_n(cell, count as usize));
+        }
+        Ok(())
     }
-    Ok(())
+
+    /// The context index of a decision at level `t` of a node starting at `lo`, whose list is
+    /// `stack[ls..]` (spec §8.3.4).
+    fn context(&self, t: usize, lo: [u32; 3], ls: usize) -> usize {
+        let a = self.shape.axis[t] as usize;
+        let b = self.shape.bit[t] as usize;
+        let f = feature(&self.m.stack[ls..], a, lo[a] as i32, (lo[a] + (1 << b)) as i32);
+        (a * SCALES + b.min(SCALES - 1)) * FEATURES + f
+    }
+
+    /// Codes the node at trie level `t` whose box starts at `lo` (spec §8.3.2). `keys` indexes its
+    /// points' keys (encoder; the decoder passes an empty range); its list is `stack[ls..]`, which it
+    /// consumes. Returns with the stack truncated to `ls`.
+    fn node(&mut self, t: usize, lo: [u32; 3], kind: Kind, keys: Range<usize>, ls: usize) -> Result<(), DirectError> {
+        let shape = self.shape;
+        let n = keys.len() as u64;
+        if t == shape.depth {
+            // A leaf cell: how many points it holds (spec §8.3.5).
+            self.m.stack.truncate(ls);
+            let count = match kind {
+                Kind::Unknown => self.io.uint(&mut self.m.dup_unknown, n.wrapping_sub(1)).saturating_add(1),
+                Kind::Many => self.io.uint(&mut self.m.dup_many, n.wrapping_sub(2)).saturating_add(2),
+            };
+            return self.emit(lo, count);
+        }
+        let ctx = self.context(t, lo, ls);
+        if kind == Kind::Unknown && self.io.bit(&mut self.m.single[ctx], n == 1) {
+            return self.lone(t, lo, keys.start, ls);
+        }
+        // A Many node: which halves hold points.
+        let a = shape.axis[t] as usize;
+        let half = 1u32 << shape.bit[t];
+        let mid = lo[a] + half;
+        let bit = 1u64 << (shape.depth - 1 - t);
+        let split = keys.start + self.keys[keys.clone()].partition_point(|&k| k & bit == 0);
+        let (n0, n1) = (split - keys.start, keys.end - split);
+        let (low, high) = if mid >= shape.cells[a] {
+            (true, false) // the upper half lies outside the voxel: nothing to code
+        } else if self.io.bit(&mut self.m.both[ctx], n0 > 0 && n1 > 0) {
+            (true, true)
+        } else {
+            let up = self.io.bit(&mut self.m.side[ctx], n0 == 0);
+            (!up, up)
+        };
+        let mut upper = lo;
+        upper[a] = mid;
+        let (lo_a, mid_a, half_a) = (lo[a] as i32, mid as i32, half as i32);
+        if !(low && high) {
+            // One child, holding all the points: its list is the part of ours in its band.
+            let (child, k) = if low { (lo, keys.start..split) } else { (upper, split..keys.end) };
+            let c = child[a] as i32;
+            self.narrow(ls, a, c - half_a..c + half_a);
+            return self.node(t + 1, child, Kind::Many, k, ls);
+        }
+        // Both halves. The lower child's list is a copy of the part of ours in its band...
+        let end = self.m.stack.len();
+        self.m.stack.extend_from_within(ls..end);
+        self.narrow(end, a, lo_a - half_a..mid_a);
+        let mark = self.m.cells.len();
+        self.node(t + 1, lo, Kind::Unknown, keys.start..split, end)?;
+        // ...then ours shrinks to the upper child's band and gains the cells the lower child coded.
+        self.narrow(ls, a, lo_a..mid_a + half_a);
+        for i in mark..self.m.cells.len() {
+            let c = self.m.cells[i];
+            self.m.stack.push(c.map(|x| x as i32));
+        }
+        self.node(t + 1, upper, Kind::Unknown, split..keys.end, ls)
+    }
+
+    /// The remaining bits of a node at level `t0` known to hold one point, `keys[k]` (spec §8.3.5).
+    fn lone(&mut self, t0: usize, lo: [u32; 3], k: usize, ls: usize) -> Result<(), DirectError> {
+        let shape = self.shape;
+        let key = self.keys.get(k).copied().unwrap_or(0);
+        let mut lo = lo;
+        for t in t0..shape.depth {
+            let a = shape.axis[t] as usize;
+            let half = 1u32 << shape.bit[t];
+            let mid = lo[a] + half;
+            // An upper half outside the voxel cannot hold the point: nothing to code.
+            if mid < shape.cells[a] {
+                let ctx = self.context(t, lo, ls);
+                if self.io.bit(&mut self.m.lone[ctx], (key >> (shape.depth - 1 - t)) & 1 != 0) {
+                    lo[a] = mid;
+                }
+            }
+            let c = lo[a] as i32;
+            self.narrow(ls, a, c - half as i32..c + half as i32);
+        }
+        self.m.stack.truncate(ls);
+        self.emit(lo, 1)
+    }
+
+    /// Keeps in `stack[ls..]` the cells whose coordinate on axis `a` lies in `band` (spec §8.3.3).
+    fn narrow(&mut self, ls: usize, a: usize, band: Range<i32>) {
+        let s = &mut self.m.stack;
+        let mut kept = ls;
+        for i in ls..s.len() {
+            let p = s[i];
+            if band.contains(&p[a]) {
+                s[kept] = p;
+                kept += 1;
+            }
+        }
+        s.truncate(kept);
+    }
+}
+
+/// The neighbourhood feature of halving a box at `mid` on axis `a` (spec §8.3.4), from its list:
+/// bit 0, a listed cell lies in the lower half's band [lo, mid); bit 1, in the upper half's band
+/// [mid, ...); bit 2, below the box (< lo).
+fn feature(list: &[[i32; 3]], a: usize, lo: i32, mid: i32) -> usize {
+    let mut f = 0;
+    for p in list {
+        f |= if p[a] < lo {
+            4
+        } else if p[a] < mid {
+            1
+        } else {
+            2
+        };
+        if f == 7 {
+            break;
+        }
+    }
+    f
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    fn lcg(seed: &mut u64) -> u64 {
+        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *seed >> 33
+    }
+
     #[test]
     fn keys_invert_and_sort_depth_first() {
         let shape = Shape::new([100, 100, 1000]);
         assert_eq!(shape.bits(), [7, 7, 10]);
+        assert_eq!(shape.depth, 24);
         for c in [[0, 0, 0], [99, 0, 999], [5, 77, 512], [64, 63, 1]] {
             assert_eq!(shape.cell(shape.key(c)), Some(c));
         }
         assert_eq!(shape.cell(shape.key([127, 0, 0])), None, "outside the voxel");
         // z's top bit is the root split: every z >= 512 sorts after every z < 512.
         assert!(shape.key([99, 99, 511]) < shape.key([0, 0, 512]));
+        // Below z's three extra bits, levels go z, y, x.
+        assert_eq!(shape.key([0, 0, 1]), 0b100);
+        assert_eq!(shape.key([0, 1, 0]), 0b010);
+        assert_eq!(shape.key([1, 0, 0]), 0b001);
+    }
+
+    /// Random voxels (with duplicates) of `cells` at the given voxel coordinates, as sorted keys.
+    fn voxels(shape: &Shape, cells: [u32; 3], at: &[[u32; 3]], seed: &mut u64) -> Vec<([u32; 3], Vec<u64>)> {
+        let sizes = [1usize, 2, 3, 17, 300];
+        at.iter()
+            .enumerate()
+            .map(|(i, &v)| {
+                let n = sizes[i % sizes.len()];
+                // Half the voxels are clustered in a corner, so lists and duplicates are exercised.
+                let span = |a: usize| if i % 2 == 0 { cells[a] } else { cells[a].min(4) };
+                let mut keys: Vec<u64> =
+                    (0..n).map(|_| shape.key(std::array::from_fn(|a| (lcg(seed) % span(a) as u64) as u32))).collect();
+                keys.push(keys[0]); // a duplicate point
+                keys.sort_unstable();
+                (v, keys)
+            })
+            .collect()
+    }
+
+    fn code(shape: &Shape, voxels: &[([u32; 3], Vec<u64>)]) -> Vec<u8> {
+        let mut enc = Encoder::new();
+        let mut m = Models::default();
+        for (v, keys) in voxels {
+            encode(&mut enc, &mut m, shape, *v, keys);
+        }
+        enc.finish()
     }
 
     #[test]
-    fn voxel_round_trip_with_duplicates_and_flat_shapes() {
-        for cells in [[100, 100, 1000], [1, 1, 1], [2, 1, 1], [1000, 3, 1], [1 << 20, 1 << 20, 1 << 20]] {
+    fn voxel_round_trip_with_duplicates_and_odd_shapes() {
+        // Neighbouring voxels in Morton order, so the lists reach across voxel boundaries.
+        let mut at: Vec<[u32; 3]> = (0..8u32).map(|d| [d & 1, (d >> 1) & 1, d >> 2]).collect();
+        at.push([5, 0, 0]);
+        at.sort_by_key(|&v| crate::codec::morton(v));
+        for cells in [[100, 100, 1000], [1, 1, 1], [2, 1, 1], [1000, 3, 1], [5, 7, 3], [1 << 20, 1 << 20, 1 << 20]] {
             let shape = Shape::new(cells);
-            let mut seed = 1u64;
-            let mut next = |m: u32| {
-                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((seed >> 33) % m as u64) as u32
-            };
-            let mut voxels = Vec::new();
-            for n in [1usize, 2, 3, 17, 300] {
-                let mut keys: Vec<u64> =
-                    (0..n).map(|_| shape.key([next(cells[0]), next(cells[1]), next(cells[2])])).collect();
-                keys.push(keys[0]); // a duplicate point
-                keys.sort_unstable();
-                voxels.push(keys);
-            }
-            let mut enc = Encoder::new();
-            let mut m = Models::default();
-            for v in &voxels {
-                encode(&mut enc, &mut m, &shape, v);
-            }
-            let bytes = enc.finish();
+            let mut seed = 1;
+            let voxels = voxels(&shape, cells, &at, &mut seed);
+            let bytes = code(&shape, &voxels);
             let mut dec = Decoder::new(&bytes);
             let mut m = Models::default();
-            for v in &voxels {
+            for (v, keys) in &voxels {
                 let mut out = Vec::new();
-                decode(&mut dec, &mut m, &shape, 1000, &mut out).unwrap();
-                assert_eq!(&out, v, "cells {cells:?}");
+                decode(&mut dec, &mut m, &shape, *v, 1000, &mut out).unwrap();
+                let want: Vec<[u32; 3]> = keys.iter().map(|&k| shape.cell(k).unwrap()).collect();
+                assert_eq!(out, want, "cells {cells:?}, voxel {v:?}");
             }
-            assert!(!dec.overrun());
+            assert!(!dec.overrun(), "cells {cells:?}");
+        }
+    }
+
+    #[test]
+    fn spec_example_codes_the_listed_decisions() {
+        // Spec §8.3.7: voxel_cells (2, 2, 1), two points at (1, 0, 0) and one at (0, 1, 0).
+        let shape = Shape::new([2, 2, 1]);
+        let mut sorted: Vec<u64> = [[0, 1, 0], [1, 0, 0], [1, 0, 0]].iter().map(|&c| shape.key(c)).collect();
+        sorted.sort_unstable();
+        let mut enc = Encoder::new();
+        encode(&mut enc, &mut Models::default(), &shape, [0, 0, 0], &sorted);
+        // The same decisions by hand. Each context is used once, so each starts fresh; a reused
+        // context (e.g. single[0] for the upper child) would change the bytes.
+        let mut want = Encoder::new();
+        let mut bit = |v: bool| want.bit(&mut BitModel::default(), v);
+        bit(false); // single[96]: root, y split, empty list
+        bit(true); // both[96]
+        bit(false); // single[0]: lower child, x split
+        bit(false); // both[0]
+        bit(true); // side[0]
+        UIntModel::default().encode(&mut want, 0); // dup_many: 2 points
+        want.bit(&mut BitModel::default(), true); // single[2]: the listed (1, 0, 0) is above mid
+        want.bit(&mut BitModel::default(), false); // lone[2]
+        let bytes = enc.finish();
+        assert_eq!(bytes, want.finish());
+        let mut out = Vec::new();
+        decode(&mut Decoder::new(&bytes), &mut Models::default(), &shape, [0, 0, 0], 3, &mut out).unwrap();
+        assert_eq!(out, vec![[1, 0, 0], [1, 0, 0], [0, 1, 0]]);
+    }
+
+    #[test]
+    fn decoder_stops_at_the_point_limit() {
+        let shape = Shape::new([16, 16, 16]);
+        let mut seed = 2;
+        let voxels = voxels(&shape, [16; 3], &[[0, 0, 0]], &mut seed);
+        let bytes = code(&shape, &voxels);
+        let mut out = Vec::new();
+        let mut dec = Decoder::new(&bytes);
+        let r = decode(&mut dec, &mut Models::default(), &shape, [0, 0, 0], 1, &mut out);
+        assert!(matches!(r, Err(DirectError::TooManyPoints { .. })), "{r:?}");
+        assert!(out.len() <= 1);
+    }
+
+    #[test]
+    fn garbage_never_panics_and_stays_within_its_limit() {
+        let mut seed = 9;
+        for cells in [[100, 100, 1000], [1, 1, 1], [1000, 3, 1], [1 << 20, 1 << 20, 1 << 20]] {
+            let shape = Shape::new(cells);
+            for len in [0usize, 1, 7, 64, 1000] {
+                let bytes: Vec<u8> = (0..len).map(|_| lcg(&mut seed) as u8).collect();
+                let mut dec = Decoder::new(&bytes);
+                let mut m = Models::default();
+                let mut out = Vec::new();
+                for v in 0..20u32 {
+                    let before = out.len();
+                    if decode(&mut dec, &mut m, &shape, [v, 0, 0], 500, &mut out).is_err() {
+                        break;
+                    }
+                    assert!(out.len() - before <= 500);
+                    assert!(out[before..].iter().all(|c| (0..3).all(|a| c[a] < cells[a])));
+                }
+            }
         }
     }
 }

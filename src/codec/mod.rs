@@ -148,18 +148,18 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         });
     }
     let mut cells = [0u32; 3];
-    for a in 0..3 {
-        let c = (opts.voxel_size[a] / opts.step).round();
+    for (cell, &size) in cells.iter_mut().zip(&opts.voxel_size) {
+        let c = (size / opts.step).round();
         if !(c >= 1.0 && c <= MAX_VOXEL_CELLS as f64) {
             return Err(EncodeError::InvalidOption {
                 option: "voxel-size",
                 reason: format!(
                     "{} m is {} steps of {} m; it must be 1 to {} steps",
-                    opts.voxel_size[a], c, opts.step, MAX_VOXEL_CELLS
+                    size, c, opts.step, MAX_VOXEL_CELLS
                 ),
             });
         }
-        cells[a] = c as u32;
+        *cell = c as u32;
     }
     if let Some(index) = cloud.positions.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
         return Err(EncodeError::NonFinite { index, value: cloud.positions[index] });
@@ -242,10 +242,15 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     Ok(container::write(&header, cloud.las.as_ref(), &coded))
 }
 
+/// How many threads [`parallel_map`] uses for `items` items when asked for `threads` (0 = all cores).
+fn worker_count(threads: usize, items: usize) -> usize {
+    let threads = if threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { threads };
+    threads.min(items).max(1)
+}
+
 /// Runs `f` over `items` on up to `threads` threads (0 = all cores), keeping the order.
 fn parallel_map<T: Sync, R: Send>(items: &[T], threads: usize, f: impl Fn(&T) -> R + Sync) -> Vec<R> {
-    let threads = if threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { threads };
-    let threads = threads.min(items.len()).max(1);
+    let threads = worker_count(threads, items.len());
     if threads == 1 {
         return items.iter().map(f).collect();
     }
@@ -270,10 +275,56 @@ fn parallel_map<T: Sync, R: Send>(items: &[T], threads: usize, f: impl Fn(&T) ->
 /// Contexts of one chunk (spec §8): reset at every chunk so chunks decode independently.
 #[derive(Default)]
 struct ChunkModels {
+    /// Voxel key deltas (spec §8.1).
     key_delta: UIntModel,
+    /// Voxel modes (spec §8.2).
     mode: UIntModel,
+    /// The direct mode's contexts and the cells coded so far (spec §8.3).
     direct: direct::Models,
-    intensity: IntModel,
+    /// Intensity deltas (spec §8.4).
+    intensity: IntensityModels,
+}
+
+/// Intensity deltas by the size of the previous delta and of the previous value (spec §8.4): a
+/// point after a jump, or on a bright surface, tends to jump more.
+struct IntensityModels {
+    models: Vec<IntModel>,
+    prev: i64,
+    prev_delta: i64,
+}
+
+/// Classes of the previous delta (its magnitude's bit length, 0 to 5) and value (half its bit
+/// length, 0 to 3).
+const DELTA_CLASSES: usize = 6;
+const LEVEL_CLASSES: usize = 4;
+
+impl Default for IntensityModels {
+    fn default() -> Self {
+        IntensityModels { models: vec![IntModel::default(); DELTA_CLASSES * LEVEL_CLASSES], prev: 0, prev_delta: 0 }
+    }
+}
+
+impl IntensityModels {
+    fn model(&mut self) -> &mut IntModel {
+        let bits = |v: u64| (64 - v.leading_zeros()) as usize;
+        let d = bits(self.prev_delta.unsigned_abs()).min(DELTA_CLASSES - 1);
+        let l = (bits(self.prev.unsigned_abs()) / 2).min(LEVEL_CLASSES - 1);
+        &mut self.models[d * LEVEL_CLASSES + l]
+    }
+
+    fn encode(&mut self, enc: &mut Encoder, v: u16) {
+        let delta = v as i64 - self.prev;
+        self.model().encode(enc, delta);
+        (self.prev, self.prev_delta) = (v as i64, delta);
+    }
+
+    /// `None` when the decoded value leaves 0..=65535 (corrupt input).
+    fn decode(&mut self, dec: &mut Decoder) -> Option<u16> {
+        let delta = self.model().decode(dec);
+        let v = u16::try_from(self.prev.checked_add(delta)?).ok()?;
+        (self.prev, self.prev_delta) = (v as i64, delta);
+        Some(v)
+    }
 }
 
 fn encode_chunk(points: &[Sorted], shape: &direct::Shape, intensity: Option<&[u16]>) -> (IndexEntry, Vec<u8>) {
@@ -287,7 +338,6 @@ fn encode_chunk(points: &[Sorted], shape: &direct::Shape, intensity: Option<&[u1
         voxel_max: [0; 3],
     };
     let mut prev_key: Option<u64> = None;
-    let mut prev_int = 0i64;
     let mut keys = Vec::new();
     let mut i = 0;
     while i < points.len() {
@@ -296,23 +346,21 @@ fn encode_chunk(points: &[Sorted], shape: &direct::Shape, intensity: Option<&[u1
         while j < points.len() && points[j].0 == vkey {
             j += 1;
         }
+        // Spec §8.1: the first key, then each key minus its predecessor minus 1.
         m.key_delta.encode(&mut enc, prev_key.map_or(vkey, |p| vkey - p - 1));
         prev_key = Some(vkey);
         let v = unmorton(vkey);
-        for a in 0..3 {
-            entry.voxel_min[a] = entry.voxel_min[a].min(v[a]);
-            entry.voxel_max[a] = entry.voxel_max[a].max(v[a]);
-        }
+        entry.voxel_min = std::array::from_fn(|a| entry.voxel_min[a].min(v[a]));
+        entry.voxel_max = std::array::from_fn(|a| entry.voxel_max[a].max(v[a]));
         entry.voxel_count += 1;
         m.mode.encode(&mut enc, MODE_DIRECT);
         keys.clear();
         keys.extend(points[i..j].iter().map(|p| p.1));
-        direct::encode(&mut enc, &mut m.direct, shape, &keys);
+        direct::encode(&mut enc, &mut m.direct, shape, v, &keys);
+        // Spec §8.4: the voxel's intensities, in its points' order (sorted by key, as decoded).
         if let Some(q) = intensity {
             for p in &points[i..j] {
-                let v = q[p.2 as usize] as i64;
-                m.intensity.encode(&mut enc, v - prev_int);
-                prev_int = v;
+                m.intensity.encode(&mut enc, q[p.2 as usize]);
             }
         }
         i = j;
@@ -344,10 +392,13 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     if h.has_intensity() {
         budget.charge("intensity", h.point_count, 4)?;
     }
-    // Per chunk: keys (8 bytes) and cells while decoding.
-    let largest = file.chunks.iter().map(|c| c.entry.point_count as u64).max().unwrap_or(0);
-    budget.charge("chunk scratch", largest, 16 * opts.threads.max(1) as u64)?;
+    // Per chunk being decoded: its positions, intensities, one voxel's cells and the coded cells
+    // (12 bytes each), and the direct mode's neighbourhood lists (spec §8.3.3).
     let shape = direct::Shape::new(h.voxel_cells);
+    let largest = file.chunks.iter().map(|c| c.entry.point_count as u64).max().unwrap_or(0);
+    let per_chunk =
+        largest.saturating_mul(24 + 4 + 12 + 12).saturating_add(shape.scratch_cells(largest).saturating_mul(12));
+    budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, file.chunks.len()) as u64)?;
     let indexed: Vec<(usize, container::Chunk)> = file.chunks.iter().copied().enumerate().collect();
     let parts = parallel_map(&indexed, opts.threads, |(i, c)| decode_chunk(*i, c, h, &shape));
     let mut positions = Vec::with_capacity(h.point_count as usize);
@@ -379,10 +430,10 @@ fn decode_chunk(
     let mut m = ChunkModels::default();
     let mut positions = Vec::with_capacity(n);
     let mut intensity = h.has_intensity().then(|| Vec::with_capacity(n));
-    let mut keys = Vec::new();
+    let mut cells = Vec::new();
     let mut prev_key: Option<u64> = None;
-    let mut prev_int = 0i64;
     for voxel in 0..e.voxel_count {
+        // Spec §8.1.
         let delta = m.key_delta.decode(&mut dec);
         let vkey = match prev_key {
             None => Some(delta),
@@ -395,30 +446,35 @@ fn decode_chunk(
         if (0..3).any(|a| v[a] < e.voxel_min[a] || v[a] > e.voxel_max[a]) {
             return Err(err(format!("voxel {voxel} at {v:?} lies outside the chunk's indexed box")));
         }
+        // Spec §8.2.
         let mode = m.mode.decode(&mut dec);
         if mode != MODE_DIRECT {
             return Err(err(format!("voxel {voxel}: unsupported voxel mode {mode}")));
         }
+        // Spec §8.3: every later voxel of the chunk holds at least one point.
         let voxels_left = (e.voxel_count - voxel - 1) as u64;
-        let max_points = (n - positions.len()) as u64 - voxels_left;
-        keys.clear();
-        direct::decode(&mut dec, &mut m.direct, shape, max_points, &mut keys)
-            .map_err(|d| err(format!("voxel {voxel}: {d:?}")))?;
-        for &k in &keys {
-            let c = shape.cell(k).ok_or_else(|| err(format!("voxel {voxel}: a point lies outside the voxel")))?;
-            positions.push(std::array::from_fn(|a| {
+        let max_points = ((n - positions.len()) as u64).saturating_sub(voxels_left);
+        cells.clear();
+        direct::decode(&mut dec, &mut m.direct, shape, v, max_points, &mut cells).map_err(|d| match d {
+            direct::DirectError::TooManyPoints { left } => {
+                err(format!("voxel {voxel}: more points than the chunk's {n} allow ({left} were left for it)"))
+            }
+        })?;
+        positions.extend(cells.iter().map(|c| -> [f64; 3] {
+            std::array::from_fn(|a| {
+                // Spec §10.
                 let q = v[a] as u64 * h.voxel_cells[a] as u64 + c[a] as u64;
                 h.origin[a] + q as f64 * h.step
-            }));
-        }
+            })
+        }));
+        // Spec §8.4.
         if let Some(int) = &mut intensity {
-            for _ in 0..keys.len() {
-                let q = prev_int.saturating_add(m.intensity.decode(&mut dec));
-                if !(0..=65535).contains(&q) {
-                    return Err(err(format!("voxel {voxel}: intensity {q} outside 0..65535")));
-                }
-                prev_int = q;
-                int.push(dequantise_intensity(h.intensity_min, h.intensity_step, q as u16));
+            for _ in 0..cells.len() {
+                let q = m
+                    .intensity
+                    .decode(&mut dec)
+                    .ok_or_else(|| err(format!("voxel {voxel}: intensity outside 0..65535")))?;
+                int.push(dequantise_intensity(h.intensity_min, h.intensity_step, q));
             }
         }
         if dec.overrun() {
@@ -521,5 +577,118 @@ mod tests {
         cloud.positions[42][1] = f64::NAN;
         let e = encode(&cloud, &EncodeOptions::default()).unwrap_err();
         assert!(e.to_string().contains("point 42"), "{e}");
+    }
+
+    /// The multiset of (grid cell, intensity) pairs of a cloud.
+    fn cells_and_intensities(cloud: &PointCloud, origin: [f64; 3], step: f64) -> Vec<([i64; 3], u32)> {
+        let mut v: Vec<([i64; 3], u32)> = cloud
+            .positions
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let c = std::array::from_fn(|a| ((p[a] - origin[a]) / step).round() as i64);
+                (c, cloud.intensity.as_ref().map_or(0, |v| v[i].to_bits()))
+            })
+            .collect();
+        v.sort_unstable();
+        v
+    }
+
+    #[test]
+    fn odd_voxel_shapes_duplicates_and_intensity_round_trip() {
+        let mut cloud = sample();
+        // Exact duplicates with their own intensities, and a tight cluster.
+        for i in 0..300 {
+            cloud.positions.push(cloud.positions[i % 7]);
+            cloud.positions.push([1.0 + (i % 3) as f64 * 0.001, 2.0, 0.5]);
+            let int = cloud.intensity.as_mut().unwrap();
+            int.push((i % 100) as f32 / 100.0);
+            int.push(((i * 7) % 100) as f32 / 100.0);
+        }
+        let step = 0.01;
+        // Voxels of [1,1,1], [2,1,1], [1000,3,1], [100,100,1000] and [2^20; 3] cells.
+        for voxel_size in [[0.01; 3], [0.02, 0.01, 0.01], [10.0, 0.03, 0.01], [1.0, 1.0, 10.0], [10485.76; 3]] {
+            let opts = EncodeOptions { step, voxel_size, chunk_points: 900, ..Default::default() };
+            let bytes = encode(&cloud, &opts).unwrap();
+            let d = decode(&bytes, &DecodeOptions::default()).unwrap();
+            assert_eq!(d.cloud.len(), cloud.len(), "voxel {voxel_size:?}");
+            let o = d.header.origin;
+            assert_eq!(
+                cells_and_intensities(&d.cloud, o, step),
+                cells_and_intensities(&cloud, o, step),
+                "voxel {voxel_size:?}"
+            );
+        }
+    }
+
+    /// A file of several small chunks whose payloads the tests below tamper with.
+    fn one_file() -> Vec<u8> {
+        encode(&sample(), &EncodeOptions { step: 0.05, chunk_points: 300, threads: 1, ..Default::default() }).unwrap()
+    }
+
+    /// Decodes `payload` as chunk `i` of `file`; must not panic.
+    fn decode_tampered(file: &[u8], i: usize, payload: &[u8]) -> Result<ChunkPoints, DecodeError> {
+        let budget = Budget::new(Limits::default());
+        let c = container::parse(file, &budget).unwrap();
+        let shape = direct::Shape::new(c.header.voxel_cells);
+        let chunk = container::Chunk { entry: c.chunks[i].entry, payload };
+        decode_chunk(i, &chunk, &c.header, &shape)
+    }
+
+    #[test]
+    fn truncated_chunk_payloads_are_errors() {
+        let file = one_file();
+        let budget = Budget::new(Limits::default());
+        let c = container::parse(&file, &budget).unwrap();
+        assert!(c.chunks.len() >= 3);
+        for (i, chunk) in c.chunks.iter().enumerate() {
+            let full = chunk.payload;
+            let (points, _) = decode_tampered(&file, i, full).unwrap();
+            assert_eq!(points.len(), chunk.entry.point_count as usize);
+            // Cutting the flush bytes and more must be noticed (over-read or wrong counts).
+            for cut in [1usize, 5, 6, 10, full.len() / 2, full.len()] {
+                let r = decode_tampered(&file, i, &full[..full.len() - cut.min(full.len())]);
+                if cut > 4 {
+                    assert!(matches!(r, Err(DecodeError::Chunk { .. })), "chunk {i} cut {cut}: {r:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn corrupt_chunk_payloads_are_errors_or_exact_counts() {
+        let file = one_file();
+        let budget = Budget::new(Limits::default());
+        let c = container::parse(&file, &budget).unwrap();
+        let (n, payload) = (c.chunks[1].entry.point_count as usize, c.chunks[1].payload.to_vec());
+        let mut errors = 0;
+        for i in 0..payload.len() {
+            for mask in [0x01u8, 0x80, 0xFF] {
+                let mut p = payload.clone();
+                p[i] ^= mask;
+                match decode_tampered(&file, 1, &p) {
+                    Ok((points, int)) => {
+                        assert_eq!(points.len(), n);
+                        assert_eq!(int.map(|v| v.len()), Some(n));
+                    }
+                    Err(e) => {
+                        assert!(matches!(e, DecodeError::Chunk { chunk: 1, .. }), "{e}");
+                        errors += 1;
+                    }
+                }
+            }
+        }
+        assert!(errors > payload.len(), "{errors} errors");
+        // Random bytes in place of the payload.
+        let mut seed = 17u64;
+        for len in [0usize, 3, 40, 400, 4000] {
+            let p: Vec<u8> = (0..len)
+                .map(|_| {
+                    seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    (seed >> 56) as u8
+                })
+                .collect();
+            assert!(decode_tampered(&file, 0, &p).is_err(), "random payload of {len} bytes");
+        }
     }
 }
