@@ -278,10 +278,17 @@ fn read_laz_points(
         }
         Ok((positions, intensity))
     };
-    // The LAZ decoder is third-party code fed untrusted bytes; turn a panic in it into an error
-    // so that one bad file cannot take the process down.
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(decode))
-        .unwrap_or_else(|_| Err(FormatError::Las("the LAZ decoder panicked on this file".into())))
+    // The LAZ decoder is third-party code fed untrusted bytes, and its arithmetic decoder indexes
+    // out of bounds on some corrupt streams (found by fuzz/read_las, regression
+    // `laz-corrupt-stream-table-index-panic`); what checks can find before decoding is done in
+    // `check_laz_structure`. A panic left in it becomes an error, so one bad file cannot take the
+    // process down, and the panic hook is silenced meanwhile so that users see the error, not a
+    // panic message (and libFuzzer's hook does not abort on a panic that pct contains).
+    let previous_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(decode));
+    std::panic::set_hook(previous_hook);
+    result.unwrap_or_else(|_| Err(FormatError::Las("the LAZ decoder failed on corrupt compressed points".into())))
 }
 
 fn is_laszip(vlr: &LasVlr) -> bool {
