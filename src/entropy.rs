@@ -115,6 +115,16 @@ impl Encoder {
         }
     }
 
+    /// Bytes produced so far, counting those held back for carry propagation: a rate estimate
+    /// that is exact up to the final flush.
+    pub fn len(&self) -> usize {
+        self.out.len() + self.cache_size as usize
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
     /// Flushes the coder and returns the coded bytes.
     pub fn finish(mut self) -> Vec<u8> {
         for _ in 0..5 {

@@ -244,3 +244,19 @@ fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
         assert_eq!(ia, ib, "integer intensities are lossless");
     }
 }
+
+#[test]
+fn learned_mode_from_the_command_line() {
+    let dir = tmp();
+    let pct = dir.path().join("l.pct");
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args(["--code-len", "18", "--precision", "0.3"]));
+    let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
+    let hash = pct::learned::embedded_for_code_len(18).unwrap().sha256_hex;
+    assert!(info.contains(&format!("model hash:      {hash}")), "{info}");
+    assert!(info.contains("learned:"), "{info}");
+    let ply = dir.path().join("l.ply");
+    ok(bin("pct-dec").arg(&pct).arg("-o").arg(&ply));
+    assert_eq!(points(&ply, Format::Ply), sample_points());
+    let err = fails(bin("pct-enc").arg(SAMPLE).arg("-o").arg(dir.path().join("x.pct")).args(["--code-len", "5"]));
+    assert!(err.contains("no embedded model") && err.contains("18"), "{err}");
+}

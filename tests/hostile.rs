@@ -18,7 +18,7 @@ fn small_file() -> Vec<u8> {
 }
 
 fn opts() -> DecodeOptions {
-    DecodeOptions { limits: Limits::fuzzing(), threads: 1 }
+    DecodeOptions { limits: Limits::fuzzing(), threads: 1, ..Default::default() }
 }
 
 /// Recomputes every CRC so that a corruption reaches the parsers behind the checksums.

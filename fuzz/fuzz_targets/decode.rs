@@ -5,7 +5,7 @@ use pct::codec::{decode, DecodeOptions};
 use pct::Limits;
 
 fuzz_target!(|data: &[u8]| {
-    let opts = DecodeOptions { limits: Limits::fuzzing(), threads: 1 };
+    let opts = DecodeOptions { limits: Limits::fuzzing(), threads: 1, ..Default::default() };
     if let Ok(d) = decode(data, &opts) {
         assert_eq!(d.cloud.len() as u64, d.header.point_count);
     }

@@ -6,8 +6,8 @@ use pct::codec::{decode, DecodeOptions};
 use pct::{container, Budget, Limits};
 
 fuzz_target!(|data: &[u8]| {
-    let one = decode(data, &DecodeOptions { limits: Limits::fuzzing(), threads: 1 });
-    let three = decode(data, &DecodeOptions { limits: Limits::fuzzing(), threads: 3 });
+    let one = decode(data, &DecodeOptions { limits: Limits::fuzzing(), threads: 1, ..Default::default() });
+    let three = decode(data, &DecodeOptions { limits: Limits::fuzzing(), threads: 3, ..Default::default() });
     match (&one, &three) {
         (Ok(a), Ok(b)) => assert_eq!(a.cloud, b.cloud),
         (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string()),

@@ -32,6 +32,9 @@ struct Args {
     /// Overwrite the output if it exists.
     #[arg(short, long)]
     force: bool,
+    /// Model file (.pctm) for files made with a model this build does not embed.
+    #[arg(long)]
+    model: Option<PathBuf>,
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
@@ -56,7 +59,15 @@ fn run(args: &Args) -> Result<(), String> {
     let output = Output::create(&args.output, &args.input, args.force)?;
     let bytes = cli::read_input(&args.input)?;
     let name = cli::input_name(&args.input);
-    let decoded = decode(&bytes, &DecodeOptions { threads: args.threads, ..Default::default() })
+    let model = match &args.model {
+        Some(path) => {
+            let b = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+            let m = pct::learned::Model::from_bytes(&b).map_err(|e| format!("{}: {e}", path.display()))?;
+            Some(std::sync::Arc::new(m))
+        }
+        None => None,
+    };
+    let decoded = decode(&bytes, &DecodeOptions { threads: args.threads, model, ..Default::default() })
         .map_err(|e| format!("{name}: {e}"))?;
     let opts = WriteOptions { ply: if args.ascii { PlyEncoding::Ascii } else { PlyEncoding::BinaryLittleEndian } };
     let out_name = cli::output_name(&args.output);

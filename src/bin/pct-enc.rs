@@ -11,6 +11,7 @@ const EXAMPLES: &str = "Examples:
   pct-enc sweep.bin -o sweep.pct                    # KITTI sweep at 1 cm
   pct-enc tile.laz -o tile.pct --precision 0.001    # HD-map tile at 1 mm, CRS kept
   cat scan.ply | pct-enc - -o - > scan.pct          # stdin to stdout
+  pct-enc sweep.bin -o sweep.pct --code-len 18      # learned voxels where they beat direct ones
 Non-finite coordinates (NaN, inf) are dropped and counted on stderr; --strict rejects the file instead.";
 
 /// Compress a point cloud into a .pct file.
@@ -46,6 +47,13 @@ struct Args {
     /// Worker threads (0 = all cores); the output does not depend on it.
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// Use the learned transform with the embedded model of this code length (9, 18, 36 or 72):
+    /// each voxel is coded learned or direct, whichever costs less at --precision.
+    #[arg(long)]
+    code_len: Option<usize>,
+    /// Use the learned transform with this model file (.pctm) instead of an embedded one.
+    #[arg(long, conflicts_with = "code_len")]
+    model: Option<PathBuf>,
     /// Print nothing on success.
     #[arg(short, long)]
     quiet: bool,
@@ -75,12 +83,24 @@ fn run(args: &Args) -> Result<(), String> {
         cloud.drop_non_finite();
         eprintln!("pct-enc: warning: {name}: dropped {bad} points with non-finite coordinates");
     }
+    let learned = match (&args.model, args.code_len) {
+        (Some(path), _) => Some(load_model(path)?),
+        (None, Some(l)) => {
+            let shipped: Vec<usize> = pct::learned::embedded_models().iter().map(|m| m.code_len).collect();
+            let m = pct::learned::embedded_for_code_len(l).ok_or_else(|| {
+                format!("--code-len {l}: no embedded model of that code length (shipped: {shipped:?})")
+            })?;
+            Some(std::sync::Arc::new(m.load().map_err(|e| format!("embedded model {}: {e}", m.name))?))
+        }
+        (None, None) => None,
+    };
     let opts = EncodeOptions {
         step: args.precision,
         voxel_size,
         intensity: !args.no_intensity,
         threads: args.threads,
         source_format: cli::source_format_code(format),
+        learned,
         ..EncodeOptions::default()
     };
     let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {e}"))?;
@@ -98,4 +118,9 @@ fn run(args: &Args) -> Result<(), String> {
         );
     }
     Ok(())
+}
+
+fn load_model(path: &std::path::Path) -> Result<std::sync::Arc<pct::learned::Model>, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    pct::learned::Model::from_bytes(&bytes).map(std::sync::Arc::new).map_err(|e| format!("{}: {e}", path.display()))
 }

@@ -33,6 +33,12 @@ struct Args {
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// Also evaluate the learned transform with the embedded model of this code length.
+    #[arg(long)]
+    code_len: Option<usize>,
+    /// Rate-distortion trade-off of the mode decision (step² per bit).
+    #[arg(long, default_value_t = pct::codec::LAMBDA_PER_STEP2)]
+    rd_lambda: f64,
     /// Print one line per file too.
     #[arg(long)]
     per_file: bool,
@@ -86,6 +92,14 @@ struct Sums {
 fn run(args: &Args) -> Result<(), String> {
     let files = collect(&args.inputs)?;
     let [vx, vy, vz] = args.voxel_size[..] else { return Err("--voxel-size takes x,y,z".into()) };
+    let learned = match args.code_len {
+        Some(l) => {
+            let m = pct::learned::embedded_for_code_len(l).ok_or_else(|| format!("no embedded model with l = {l}"))?;
+            Some(std::sync::Arc::new(m.load().map_err(|e| e.to_string())?))
+        }
+        None => None,
+    };
+    let mut learned_voxels = [0u64; 2];
     let mut clouds = Vec::new();
     for f in &files {
         let bytes = std::fs::read(f).map_err(|e| format!("{}: {e}", f.display()))?;
@@ -106,6 +120,8 @@ fn run(args: &Args) -> Result<(), String> {
                 voxel_size: [vx, vy, vz],
                 intensity: false,
                 threads: args.threads,
+                learned: learned.clone(),
+                rd_lambda: args.rd_lambda,
                 ..Default::default()
             };
             let t = Instant::now();
@@ -115,6 +131,7 @@ fn run(args: &Args) -> Result<(), String> {
             let dec = decode(&bytes, &DecodeOptions { threads: args.threads, ..Default::default() })
                 .map_err(|e| format!("{}: {e}", f.display()))?;
             let dec_ms = t.elapsed().as_secs_f64() * 1e3;
+            learned_voxels = [learned_voxels[0] + dec.modes[0], learned_voxels[1] + dec.modes[1]];
             let total = if args.intensity && cloud.intensity.is_some() {
                 let with = EncodeOptions { intensity: true, ..geo.clone() };
                 encode(cloud, &with).map_err(|e| format!("{}: {e}", f.display()))?.len()
@@ -141,6 +158,10 @@ fn run(args: &Args) -> Result<(), String> {
             s.dec_ms += dec_ms;
         }
         let n = s.n;
+        if args.code_len.is_some() {
+            println!("(voxels direct / learned: {} / {})", learned_voxels[0], learned_voxels[1]);
+            learned_voxels = [0; 2];
+        }
         println!(
             "| {step} | {:.3} | {:.3} | {:.2} | {:.3e} | {:.3e} | {:.4} | {:.1} | {:.1} |",
             s.bpp / n,

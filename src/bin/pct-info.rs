@@ -4,6 +4,8 @@ use clap::Parser;
 use pct::cli;
 use pct::container::{self, ContainerError};
 use pct::{Budget, Limits};
+use std::fmt::Write as _;
+use std::io::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -29,36 +31,49 @@ fn main() -> ExitCode {
 }
 
 fn run(args: &Args) -> Result<(), String> {
+    // Collected and written once, so that a closed pipe (`pct-info f | head`) is not an error.
+    let mut out = String::new();
     let bytes = cli::read_input(&args.input)?;
     let name = cli::input_name(&args.input);
     let file = container::parse(&bytes, &Budget::new(Limits::default()))
         .map_err(|e: ContainerError| format!("{name}: {e}"))?;
     let h = &file.header;
     let n = h.point_count.max(1) as f64;
-    println!("file:            {name}");
-    println!("format:          .pct 1.{}", h.version_minor);
-    println!("size:            {} bytes, {:.3} bits/point", bytes.len(), bytes.len() as f64 * 8.0 / n);
-    println!("points:          {}", h.point_count);
-    println!("voxels:          {} (direct: {})", h.voxel_count, h.voxel_count);
-    println!("chunks:          {}", h.chunk_count);
-    println!("source format:   {}", cli::source_format_name(h.source_format));
-    println!("precision:       {} m", h.step);
+    let _ = writeln!(out, "file:            {name}");
+    let _ = writeln!(out, "format:          .pct 1.{}", h.version_minor);
+    let _ = writeln!(out, "size:            {} bytes, {:.3} bits/point", bytes.len(), bytes.len() as f64 * 8.0 / n);
+    let _ = writeln!(out, "points:          {}", h.point_count);
+    // The mode of each voxel is inside the range-coded chunks: decode them to count.
+    match pct::codec::decode(&bytes, &pct::codec::DecodeOptions::default()) {
+        Ok(d) => {
+            let _ =
+                writeln!(out, "voxels:          {} (direct: {}, learned: {})", h.voxel_count, d.modes[0], d.modes[1]);
+        }
+        Err(e) => {
+            let _ = writeln!(out, "voxels:          {} (modes unknown: {e})", h.voxel_count);
+        }
+    }
+    let _ = writeln!(out, "chunks:          {}", h.chunk_count);
+    let _ = writeln!(out, "source format:   {}", cli::source_format_name(h.source_format));
+    let _ = writeln!(out, "precision:       {} m", h.step);
     let vs = h.voxel_cells.map(|c| c as f64 * h.step);
-    println!(
+    let _ = writeln!(
+        out,
         "voxel size:      {} x {} x {} m ({} x {} x {} steps)",
         vs[0], vs[1], vs[2], h.voxel_cells[0], h.voxel_cells[1], h.voxel_cells[2]
     );
-    println!("origin:          {:.3} {:.3} {:.3}", h.origin[0], h.origin[1], h.origin[2]);
-    println!("bbox min:        {:.3} {:.3} {:.3}", h.bbox_min[0], h.bbox_min[1], h.bbox_min[2]);
-    println!("bbox max:        {:.3} {:.3} {:.3}", h.bbox_max[0], h.bbox_max[1], h.bbox_max[2]);
+    let _ = writeln!(out, "origin:          {:.3} {:.3} {:.3}", h.origin[0], h.origin[1], h.origin[2]);
+    let _ = writeln!(out, "bbox min:        {:.3} {:.3} {:.3}", h.bbox_min[0], h.bbox_min[1], h.bbox_min[2]);
+    let _ = writeln!(out, "bbox max:        {:.3} {:.3} {:.3}", h.bbox_max[0], h.bbox_max[1], h.bbox_max[2]);
     if h.has_intensity() {
-        println!("intensity:       yes, min {} step {}", h.intensity_min, h.intensity_step);
+        let _ = writeln!(out, "intensity:       yes, min {} step {}", h.intensity_min, h.intensity_step);
     } else {
-        println!("intensity:       no");
+        let _ = writeln!(out, "intensity:       no");
     }
-    println!("model hash:      {}", cli::hash_hex(&h.model_hash));
+    let _ = writeln!(out, "model hash:      {}", cli::hash_hex(&h.model_hash));
     if let Some(las) = &file.las {
-        println!(
+        let _ = writeln!(
+            out,
             "LAS source:      LAS {}.{}, point format {}, scale {:?}, offset {:?}, {} VLRs, {} EVLRs",
             las.version.0,
             las.version.1,
@@ -69,10 +84,11 @@ fn run(args: &Args) -> Result<(), String> {
             las.evlrs.len()
         );
         for v in las.vlrs.iter().chain(&las.evlrs) {
-            println!("  VLR {:<16} {:>6}  {} bytes  {}", v.user_id, v.record_id, v.data.len(), v.description);
+            let _ =
+                writeln!(out, "  VLR {:<16} {:>6}  {} bytes  {}", v.user_id, v.record_id, v.data.len(), v.description);
         }
     }
-    println!("sections:");
+    let _ = writeln!(out, "sections:");
     let mut by_tag: Vec<([u8; 4], u64, u64)> = Vec::new();
     for (tag, len) in &file.sections {
         match by_tag.iter_mut().find(|t| t.0 == *tag) {
@@ -83,15 +99,16 @@ fn run(args: &Args) -> Result<(), String> {
             None => by_tag.push((*tag, 1, *len)),
         }
     }
-    println!("  {:<6} {:>6} {:>12}", "header", 1, container::raw::FILE_HEADER_SIZE);
+    let _ = writeln!(out, "  {:<6} {:>6} {:>12}", "header", 1, container::raw::FILE_HEADER_SIZE);
     for (tag, count, len) in by_tag {
-        println!("  {:<6} {:>6} {:>12}", String::from_utf8_lossy(&tag), count, len);
+        let _ = writeln!(out, "  {:<6} {:>6} {:>12}", String::from_utf8_lossy(&tag), count, len);
     }
     if args.chunks {
-        println!("chunk index:");
+        let _ = writeln!(out, "chunk index:");
         for (i, c) in file.chunks.iter().enumerate() {
             let e = &c.entry;
-            println!(
+            let _ = writeln!(
+                out,
                 "  {i:>4}  byte {:>10}  {:>6} voxels {:>8} points  voxels {:?}..={:?}  {} bytes",
                 e.section_offset,
                 e.voxel_count,
@@ -102,5 +119,9 @@ fn run(args: &Args) -> Result<(), String> {
             );
         }
     }
-    Ok(())
+    let mut stdout = std::io::stdout().lock();
+    match stdout.write_all(out.as_bytes()).and_then(|_| stdout.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(format!("stdout: {e}")),
+        _ => Ok(()),
+    }
 }

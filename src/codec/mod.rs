@@ -6,12 +6,15 @@
 //! parallel; the bytes do not depend on the thread count).
 
 pub mod direct;
+pub mod learned;
 
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{self, ContainerError, Header, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD};
 use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
+use crate::learned::Model;
 use crate::limits::{Budget, Limits};
+use std::sync::Arc;
 
 /// How to encode.
 #[derive(Debug, Clone)]
@@ -28,6 +31,11 @@ pub struct EncodeOptions {
     pub threads: usize,
     /// Informative source-format code for the header (spec §3 `source_format`).
     pub source_format: u8,
+    /// The learned transform: when set, each voxel is coded in the mode (direct or learned) of
+    /// lower rate-distortion cost, and the model's hash goes into the header.
+    pub learned: Option<Arc<Model>>,
+    /// Rate-distortion trade-off of the mode decision, in units of step² per bit (spec §8.2).
+    pub rd_lambda: f64,
 }
 
 impl Default for EncodeOptions {
@@ -39,6 +47,8 @@ impl Default for EncodeOptions {
             intensity: true,
             threads: 0,
             source_format: 0,
+            learned: None,
+            rd_lambda: LAMBDA_PER_STEP2,
         }
     }
 }
@@ -73,6 +83,15 @@ impl From<crate::limits::LimitExceeded> for DecodeError {
 
 /// Voxel mode codes (spec §8.2).
 const MODE_DIRECT: u64 = 0;
+const MODE_LEARNED: u64 = 1;
+
+/// Rate-distortion trade-off of the mode decision (spec §8.2, informative): a bit is worth
+/// `LAMBDA_PER_STEP2 * step²` m² of summed squared error, the slope of the direct mode's own
+/// rate-distortion curve at that step (uniform quantiser, 3 dimensions: 2 ln 2 / 3 * step² / 4).
+pub const LAMBDA_PER_STEP2: f64 = 0.1155;
+/// Voxels with fewer points stay direct: the model was not trained on them and side information
+/// alone costs more than direct coding.
+const LEARNED_MIN_POINTS: usize = 8;
 
 /// Interleaves the low 21 bits of x, y, z into a Morton key (x lowest), spec §8.1.
 pub fn morton(v: [u32; 3]) -> u64 {
@@ -222,7 +241,11 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         return Err(EncodeError::TooManyPoints(cloud.len()));
     }
 
-    let coded = parallel_map(&chunks, opts.threads, |&(s, e)| encode_chunk(&order[s..e], &shape, int_q.as_deref()));
+    let geometry = Geometry { origin: lo, step: opts.step, cells };
+    let learned = opts.learned.as_deref();
+    let coded = parallel_map(&chunks, opts.threads, |&(s, e)| {
+        encode_chunk(&order[s..e], &shape, int_q.as_deref(), &cloud.positions, &geometry, learned, opts.rd_lambda)
+    });
     let header = Header {
         version_minor: 0,
         point_count: cloud.len() as u64,
@@ -237,8 +260,9 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         voxel_cells: cells,
         intensity_min: int_min,
         intensity_step: int_step,
-        model_hash: [0; 32],
+        model_hash: learned.map_or([0; 32], |m| m.hash()),
     };
+    let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|(e, b, _)| (e, b)).collect();
     Ok(container::write(&header, cloud.las.as_ref(), &coded))
 }
 
@@ -273,7 +297,7 @@ fn parallel_map<T: Sync, R: Send>(items: &[T], threads: usize, f: impl Fn(&T) ->
 }
 
 /// Contexts of one chunk (spec §8): reset at every chunk so chunks decode independently.
-#[derive(Default)]
+#[derive(Default, Clone)]
 struct ChunkModels {
     /// Voxel key deltas (spec §8.1).
     key_delta: UIntModel,
@@ -283,10 +307,13 @@ struct ChunkModels {
     direct: direct::Models,
     /// Intensity deltas (spec §8.4).
     intensity: IntensityModels,
+    /// The learned mode's contexts (spec §8.5), when the file has a model.
+    learned: Option<learned::Models>,
 }
 
 /// Intensity deltas by the size of the previous delta and of the previous value (spec §8.4): a
 /// point after a jump, or on a bright surface, tends to jump more.
+#[derive(Clone)]
 struct IntensityModels {
     models: Vec<IntModel>,
     prev: i64,
@@ -327,9 +354,69 @@ impl IntensityModels {
     }
 }
 
-fn encode_chunk(points: &[Sorted], shape: &direct::Shape, intensity: Option<&[u16]>) -> (IndexEntry, Vec<u8>) {
+/// The grid a chunk's voxels sit on.
+struct Geometry {
+    origin: [f64; 3],
+    step: f64,
+    cells: [u32; 3],
+}
+
+impl Geometry {
+    fn corner(&self, v: [u32; 3]) -> [f64; 3] {
+        std::array::from_fn(|a| self.origin[a] + (v[a] as u64 * self.cells[a] as u64) as f64 * self.step)
+    }
+    fn voxel_size(&self) -> [f32; 3] {
+        std::array::from_fn(|a| (self.cells[a] as f64 * self.step) as f32)
+    }
+}
+
+/// Sum of squared distances from each point of `a` to its nearest point of `b` (brute force: a
+/// piece holds at most the model's M points).
+fn nn_sse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
+    a.iter()
+        .map(|p| {
+            b.iter().map(|q| (0..3).map(|k| ((p[k] - q[k]) as f64).powi(2)).sum::<f64>()).fold(f64::INFINITY, f64::min)
+        })
+        .sum()
+}
+
+/// The learned mode's offer for one voxel: its pieces, decoded points (voxel frame), cost J.
+struct LearnedOffer {
+    pieces: Vec<learned::QuantPiece>,
+    decoded: Vec<[f32; 3]>,
+    cost: f64,
+}
+
+/// Closed loop: what the decoder would reconstruct in learned mode, its bits (coded with a copy
+/// of the chunk's contexts) and its distortion, as J = D + lambda R.
+fn learned_offer(
+    model: &Model,
+    m: &learned::Models,
+    voxel_points: &[[f32; 3]],
+    geometry: &Geometry,
+    lambda: f64,
+) -> Option<LearnedOffer> {
+    let (pieces, decoded) = learned::analyse(model, voxel_points, geometry.voxel_size(), geometry.step)?;
+    let mut scratch = Encoder::new();
+    learned::encode(&mut scratch, &mut m.clone(), &pieces);
+    let bits = scratch.finish().len() as f64 * 8.0;
+    // Symmetric distortion, each direction weighted by half (D1 takes the worse of the two).
+    let d = 0.5 * (nn_sse(voxel_points, &decoded) + nn_sse(&decoded, voxel_points));
+    Some(LearnedOffer { pieces, decoded, cost: d + lambda * bits })
+}
+
+/// Codes one chunk; also returns how many voxels went to each mode.
+fn encode_chunk(
+    points: &[Sorted],
+    shape: &direct::Shape,
+    intensity: Option<&[u16]>,
+    positions: &[[f64; 3]],
+    geometry: &Geometry,
+    model: Option<&Model>,
+    rd_lambda: f64,
+) -> (IndexEntry, Vec<u8>, [u64; 2]) {
     let mut enc = Encoder::new();
-    let mut m = ChunkModels::default();
+    let mut m = ChunkModels { learned: model.map(|mo| learned::Models::new(mo.code_len())), ..Default::default() };
     let mut entry = IndexEntry {
         section_offset: 0,
         voxel_count: 0,
@@ -337,6 +424,10 @@ fn encode_chunk(points: &[Sorted], shape: &direct::Shape, intensity: Option<&[u1
         voxel_min: [u32::MAX; 3],
         voxel_max: [0; 3],
     };
+    let lambda = rd_lambda * geometry.step * geometry.step;
+    let mut modes = [0u64; 2];
+    // Running direct-mode rate of this chunk, bits per point, for the mode decision.
+    let (mut direct_bits, mut direct_points) = (0f64, 0f64);
     let mut prev_key: Option<u64> = None;
     let mut keys = Vec::new();
     let mut i = 0;
@@ -353,19 +444,67 @@ fn encode_chunk(points: &[Sorted], shape: &direct::Shape, intensity: Option<&[u1
         entry.voxel_min = std::array::from_fn(|a| entry.voxel_min[a].min(v[a]));
         entry.voxel_max = std::array::from_fn(|a| entry.voxel_max[a].max(v[a]));
         entry.voxel_count += 1;
-        m.mode.encode(&mut enc, MODE_DIRECT);
-        keys.clear();
-        keys.extend(points[i..j].iter().map(|p| p.1));
-        direct::encode(&mut enc, &mut m.direct, shape, v, &keys);
-        // Spec §8.4: the voxel's intensities, in its points' order (sorted by key, as decoded).
-        if let Some(q) = intensity {
-            for p in &points[i..j] {
-                m.intensity.encode(&mut enc, q[p.2 as usize]);
+        let voxel = &points[i..j];
+        let offer = match (model, &m.learned) {
+            (Some(model), Some(lm)) if voxel.len() >= LEARNED_MIN_POINTS => {
+                let corner = geometry.corner(v);
+                let local: Vec<[f32; 3]> = voxel
+                    .iter()
+                    .map(|p| std::array::from_fn(|a| (positions[p.2 as usize][a] - corner[a]) as f32))
+                    .collect();
+                // Direct cost: its exact quantisation error and the chunk's running rate (a
+                // neutral 1 + log2(voxel cells) bits per point before any direct voxel).
+                let d_direct: f64 = voxel
+                    .iter()
+                    .zip(&local)
+                    .map(|(p, l)| {
+                        let c = shape.cell(p.1).unwrap_or([0; 3]);
+                        (0..3).map(|a| (l[a] as f64 - c[a] as f64 * geometry.step).powi(2)).sum::<f64>()
+                    })
+                    .sum();
+                let rate = if direct_points > 0.0 { direct_bits / direct_points } else { 12.0 };
+                let j_direct = d_direct + lambda * rate * voxel.len() as f64;
+                learned_offer(model, lm, &local, geometry, lambda).filter(|o| o.cost < j_direct).map(|o| (o, local))
+            }
+            _ => None,
+        };
+        if let (Some((offer, local)), Some(lm)) = (offer, m.learned.as_mut()) {
+            // Spec §8.5.
+            m.mode.encode(&mut enc, MODE_LEARNED);
+            learned::encode(&mut enc, lm, &offer.pieces);
+            modes[1] += 1;
+            if let Some(q) = intensity {
+                // Each decoded point takes the intensity of its nearest input point.
+                for d in &offer.decoded {
+                    let nearest = (0..local.len())
+                        .min_by(|&a, &b| {
+                            let da: f32 = (0..3).map(|k| (local[a][k] - d[k]).powi(2)).sum();
+                            let db: f32 = (0..3).map(|k| (local[b][k] - d[k]).powi(2)).sum();
+                            da.total_cmp(&db)
+                        })
+                        .unwrap_or(0);
+                    m.intensity.encode(&mut enc, q[voxel[nearest].2 as usize]);
+                }
+            }
+        } else {
+            let before = enc.len();
+            m.mode.encode(&mut enc, MODE_DIRECT);
+            keys.clear();
+            keys.extend(voxel.iter().map(|p| p.1));
+            direct::encode(&mut enc, &mut m.direct, shape, v, &keys);
+            direct_bits += (enc.len() - before) as f64 * 8.0;
+            direct_points += voxel.len() as f64;
+            modes[0] += 1;
+            // Spec §8.4: the voxel's intensities, in its points' order (sorted by key, as decoded).
+            if let Some(q) = intensity {
+                for p in voxel {
+                    m.intensity.encode(&mut enc, q[p.2 as usize]);
+                }
             }
         }
         i = j;
     }
-    (entry, enc.finish())
+    (entry, enc.finish(), modes)
 }
 
 /// How to decode.
@@ -374,6 +513,8 @@ pub struct DecodeOptions {
     pub limits: Limits,
     /// Worker threads; 0 = all cores.
     pub threads: usize,
+    /// A model to use when the file's model hash is not one of the embedded models (`--model`).
+    pub model: Option<Arc<Model>>,
 }
 
 /// A decoded file: the cloud and the header it came with.
@@ -381,6 +522,8 @@ pub struct DecodeOptions {
 pub struct Decoded {
     pub cloud: PointCloud,
     pub header: Header,
+    /// Voxels per mode: [direct, learned].
+    pub modes: [u64; 2],
 }
 
 /// Decodes a whole `.pct` file.
@@ -399,35 +542,57 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     let per_chunk =
         largest.saturating_mul(24 + 4 + 12 + 12).saturating_add(shape.scratch_cells(largest).saturating_mul(12));
     budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, file.chunks.len()) as u64)?;
+    let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
     let indexed: Vec<(usize, container::Chunk)> = file.chunks.iter().copied().enumerate().collect();
-    let parts = parallel_map(&indexed, opts.threads, |(i, c)| decode_chunk(*i, c, h, &shape));
+    let parts = parallel_map(&indexed, opts.threads, |(i, c)| decode_chunk(*i, c, h, &shape, model.as_deref()));
+    let mut modes = [0u64; 2];
     let mut positions = Vec::with_capacity(h.point_count as usize);
     let mut intensity = h.has_intensity().then(|| Vec::with_capacity(h.point_count as usize));
     for part in parts {
-        let (p, int) = part?;
+        let (p, int, m) = part?;
+        modes = [modes[0] + m[0], modes[1] + m[1]];
         positions.extend_from_slice(&p);
         if let (Some(all), Some(int)) = (&mut intensity, int) {
             all.extend_from_slice(&int);
         }
     }
     let header = file.header.clone();
-    Ok(Decoded { cloud: PointCloud { positions, intensity, las: file.las }, header })
+    Ok(Decoded { cloud: PointCloud { positions, intensity, las: file.las }, header, modes })
 }
 
-type ChunkPoints = (Vec<[f64; 3]>, Option<Vec<f32>>);
+/// The model a file names (spec §3 `model_hash`): none for a zero hash, else the `--model` one if
+/// its hash matches, else an embedded one, else an error naming the hash.
+pub fn resolve_model(hash: &[u8; 32], given: Option<&Arc<Model>>) -> Result<Option<Arc<Model>>, DecodeError> {
+    if hash.iter().all(|&b| b == 0) {
+        return Ok(None);
+    }
+    if let Some(m) = given.filter(|m| &m.hash() == hash) {
+        return Ok(Some(m.clone()));
+    }
+    let unknown = || ContainerError::UnknownModel { hash: crate::learned::hash_hex(hash) };
+    let embedded = crate::learned::find_embedded(hash).ok_or_else(unknown)?;
+    let model = embedded.load().map_err(|_| unknown())?;
+    Ok(Some(Arc::new(model)))
+}
+
+type ChunkPoints = (Vec<[f64; 3]>, Option<Vec<f32>>, [u64; 2]);
 
 fn decode_chunk(
     index: usize,
     chunk: &container::Chunk,
     h: &Header,
     shape: &direct::Shape,
+    model: Option<&Model>,
 ) -> Result<ChunkPoints, DecodeError> {
     let offset = chunk.entry.section_offset;
     let err = |what: String| DecodeError::Chunk { chunk: index, offset, what };
     let e = &chunk.entry;
     let n = e.point_count as usize;
     let mut dec = Decoder::new(chunk.payload);
-    let mut m = ChunkModels::default();
+    let mut m = ChunkModels { learned: model.map(|mo| learned::Models::new(mo.code_len())), ..Default::default() };
+    let geometry = Geometry { origin: h.origin, step: h.step, cells: h.voxel_cells };
+    let mut modes = [0u64; 2];
+    let mut learned_points = Vec::new();
     let mut positions = Vec::with_capacity(n);
     let mut intensity = h.has_intensity().then(|| Vec::with_capacity(n));
     let mut cells = Vec::new();
@@ -448,12 +613,41 @@ fn decode_chunk(
         }
         // Spec §8.2.
         let mode = m.mode.decode(&mut dec);
+        // Every later voxel of the chunk holds at least one point.
+        let voxels_left = (e.voxel_count - voxel - 1) as u64;
+        let max_points = ((n - positions.len()) as u64).saturating_sub(voxels_left);
+        if mode == MODE_LEARNED {
+            // Spec §8.5.
+            let (Some(model), Some(lm)) = (model, m.learned.as_mut()) else {
+                return Err(err(format!("voxel {voxel}: learned voxel in a file without a model hash")));
+            };
+            learned_points.clear();
+            learned::decode(&mut dec, lm, model, h.step, max_points, &mut learned_points)
+                .map_err(|d| err(format!("voxel {voxel}: learned mode: {d:?}")))?;
+            let corner = geometry.corner(v);
+            positions.extend(
+                learned_points.iter().map(|p| -> [f64; 3] { std::array::from_fn(|a| corner[a] + p[a] as f64) }),
+            );
+            if let Some(int) = &mut intensity {
+                for _ in 0..learned_points.len() {
+                    let q = m
+                        .intensity
+                        .decode(&mut dec)
+                        .ok_or_else(|| err(format!("voxel {voxel}: intensity outside 0..65535")))?;
+                    int.push(dequantise_intensity(h.intensity_min, h.intensity_step, q));
+                }
+            }
+            modes[1] += 1;
+            if dec.overrun() {
+                return Err(err(format!("voxel {voxel}: the range-coded stream ends early")));
+            }
+            continue;
+        }
         if mode != MODE_DIRECT {
             return Err(err(format!("voxel {voxel}: unsupported voxel mode {mode}")));
         }
-        // Spec §8.3: every later voxel of the chunk holds at least one point.
-        let voxels_left = (e.voxel_count - voxel - 1) as u64;
-        let max_points = ((n - positions.len()) as u64).saturating_sub(voxels_left);
+        modes[0] += 1;
+        // Spec §8.3.
         cells.clear();
         direct::decode(&mut dec, &mut m.direct, shape, v, max_points, &mut cells).map_err(|d| match d {
             direct::DirectError::TooManyPoints { left } => {
@@ -484,7 +678,7 @@ fn decode_chunk(
     if positions.len() != n {
         return Err(err(format!("decoded {} points, the index says {n}", positions.len())));
     }
-    Ok((positions, intensity))
+    Ok((positions, intensity, modes))
 }
 
 #[cfg(test)]
@@ -632,7 +826,7 @@ mod tests {
         let c = container::parse(file, &budget).unwrap();
         let shape = direct::Shape::new(c.header.voxel_cells);
         let chunk = container::Chunk { entry: c.chunks[i].entry, payload };
-        decode_chunk(i, &chunk, &c.header, &shape)
+        decode_chunk(i, &chunk, &c.header, &shape, None)
     }
 
     #[test]
@@ -643,7 +837,7 @@ mod tests {
         assert!(c.chunks.len() >= 3);
         for (i, chunk) in c.chunks.iter().enumerate() {
             let full = chunk.payload;
-            let (points, _) = decode_tampered(&file, i, full).unwrap();
+            let (points, _, _) = decode_tampered(&file, i, full).unwrap();
             assert_eq!(points.len(), chunk.entry.point_count as usize);
             // Cutting the flush bytes and more must be noticed (over-read or wrong counts).
             for cut in [1usize, 5, 6, 10, full.len() / 2, full.len()] {
@@ -667,7 +861,7 @@ mod tests {
                 let mut p = payload.clone();
                 p[i] ^= mask;
                 match decode_tampered(&file, 1, &p) {
-                    Ok((points, int)) => {
+                    Ok((points, int, _)) => {
                         assert_eq!(points.len(), n);
                         assert_eq!(int.map(|v| v.len()), Some(n));
                     }

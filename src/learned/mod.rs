@@ -491,12 +491,32 @@ pub fn embedded_for_code_len(code_len: usize) -> Option<&'static EmbeddedModel> 
     EMBEDDED.iter().find(|m| m.code_len == code_len)
 }
 
-static EMBEDDED: &[EmbeddedModel] = &[EmbeddedModel {
-    name: "pct-gin-l18.pctm",
-    code_len: 18,
-    sha256_hex: "8e4f866b33570bd6a9d345b8295ef5667c96ae9b8b407d39ff66d3e01124c211",
-    bytes: include_bytes!("../../models/pct-gin-l18.pctm"),
-}];
+static EMBEDDED: &[EmbeddedModel] = &[
+    EmbeddedModel {
+        name: "pct-gin-l9.pctm",
+        code_len: 9,
+        sha256_hex: "2b1554fb807e8d24c4a4970f81169760f7333ea1bd257c84895937427aa9b2cf",
+        bytes: include_bytes!("../../models/pct-gin-l9.pctm"),
+    },
+    EmbeddedModel {
+        name: "pct-gin-l18.pctm",
+        code_len: 18,
+        sha256_hex: "8e4f866b33570bd6a9d345b8295ef5667c96ae9b8b407d39ff66d3e01124c211",
+        bytes: include_bytes!("../../models/pct-gin-l18.pctm"),
+    },
+    EmbeddedModel {
+        name: "pct-gin-l36.pctm",
+        code_len: 36,
+        sha256_hex: "faf2cdaf19a9d0bf12f38614532f81e634f25195848acb8cc54c840141d69dba",
+        bytes: include_bytes!("../../models/pct-gin-l36.pctm"),
+    },
+    EmbeddedModel {
+        name: "pct-gin-l72.pctm",
+        code_len: 72,
+        sha256_hex: "544bda99fac5a6ca6b21f1edc401a555df1544ac88970073c23ece29e8bd8c1f",
+        bytes: include_bytes!("../../models/pct-gin-l72.pctm"),
+    },
+];
 
 #[cfg(test)]
 mod tests;

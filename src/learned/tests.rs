@@ -196,7 +196,8 @@ fn parser_never_panics_on_flipped_bytes() {
 
 #[test]
 fn embedded_models_parse_and_match_their_hashes() {
-    assert!(!embedded_models().is_empty());
+    let lengths: Vec<usize> = embedded_models().iter().map(|m| m.code_len).collect();
+    assert_eq!(lengths, [9, 18, 36, 72], "the paper's four code lengths are shipped");
     for e in embedded_models() {
         let m = e.load().expect("embedded model parses");
         assert_eq!(m.code_len(), e.code_len);
