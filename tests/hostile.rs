@@ -119,3 +119,28 @@ fn random_garbage_after_a_valid_header_is_an_error() {
         assert!(decode(&b, &opts()).is_err());
     }
 }
+
+/// Found by fuzz/decode: a header claiming points, followed by no `CIDX` and no chunks, decoded to
+/// an empty cloud. Every regression input of the decode targets must now be an error or a decode
+/// whose point count matches its header.
+#[test]
+fn fuzz_regressions_of_the_decoder() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/regressions");
+    let mut seen = 0;
+    for target in ["decode", "differential", "container"] {
+        let Ok(entries) = std::fs::read_dir(root.join(target)) else { continue };
+        for entry in entries {
+            let path = entry.unwrap().path();
+            let bytes = std::fs::read(&path).unwrap();
+            if let Ok(d) = decode(&bytes, &opts()) {
+                assert_eq!(d.cloud.len() as u64, d.header.point_count, "{}", path.display());
+            }
+            seen += 1;
+        }
+    }
+    assert!(seen >= 1);
+    // The original finding, with its checksums valid as a real file would have them.
+    let mut b = std::fs::read(root.join("decode/missing-cidx-decodes-to-zero-points")).unwrap();
+    reseal(&mut b);
+    assert!(decode(&b, &opts()).is_err());
+}

@@ -130,7 +130,7 @@ impl Header {
         if r.voxel_count > r.point_count || (r.point_count > 0 && r.voxel_count == 0) {
             return bad(24, "voxel_count", format!("{} voxels for {} points", r.voxel_count, r.point_count));
         }
-        if r.chunk_count as u64 > r.voxel_count {
+        if r.chunk_count as u64 > r.voxel_count || (r.voxel_count > 0 && r.chunk_count == 0) {
             return bad(32, "chunk_count", format!("{} chunks for {} voxels", r.chunk_count, r.voxel_count));
         }
         Ok(Header {
@@ -297,6 +297,16 @@ pub fn parse<'a>(file: &'a [u8], budget: &Budget) -> Result<Container<'a>, Conta
     }
     if header.attributes & ATTR_LAS_METADATA != 0 && las.is_none() {
         return Err(ContainerError::Truncated { what: "LASM section", offset, needed: 1, available: 0 });
+    }
+    // Without the index there is nothing to check the header's counts against (found by
+    // fuzz/decode: a header claiming 40 points, no CIDX and no chunks decoded to 0 points).
+    if index.is_none() {
+        return Err(ContainerError::Truncated {
+            what: "CIDX section (file ends before it)",
+            offset,
+            needed: 1,
+            available: 0,
+        });
     }
     if chunks.len() != header.chunk_count as usize {
         return Err(ContainerError::Truncated {
