@@ -1,4 +1,5 @@
 //! Runs the real binaries on small inputs (rav1e style).
+#![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
 
 use pct::formats::{read, Format};
 use pct::{Budget, Limits};

@@ -1,5 +1,6 @@
 //! Hostile `.pct` input: every truncation, every flipped byte (with and without re-sealed
 //! checksums), and absurd counts give an error or a valid decode, never a panic or a huge allocation.
+#![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
 
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
 use pct::container::raw::{FILE_HEADER_SIZE, SECTION_HEADER_SIZE};

@@ -1,5 +1,6 @@
 //! The `learned` voxel mode end to end: embedded model, mode decision, model hash in the header,
 //! decoding by hash, `--model` files, and errors for models a decoder does not have.
+#![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
 
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
 use pct::formats::{read, Format};

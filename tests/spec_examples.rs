@@ -2,6 +2,7 @@
 //! decoded contents the spec lists next to it (`*.txt`: one `x y z [intensity]` line per point, in
 //! decoding order, after a `points N` line). `PCT_BLESS=1 cargo test --test spec_examples`
 //! re-creates the examples and their listings from the clouds below after a deliberate format change.
+#![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
 
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
 use pct::{LasMetadata, LasVlr, PointCloud};
