@@ -2,7 +2,7 @@
 //! must come back within half a step, as the same multiset of grid cells (spec §10).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use pct::codec::{decode, encode, EncodeOptions, DecodeOptions};
+use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
 use pct::PointCloud;
 
 fuzz_target!(|data: &[u8]| {
@@ -21,7 +21,13 @@ fuzz_target!(|data: &[u8]| {
         intensity.push(p[6] as f32);
     }
     let cloud = PointCloud { positions, intensity: Some(intensity), las: None };
-    let opts = EncodeOptions { step, voxel_size: [voxel, voxel, voxel_z], chunk_points: 1 + data[0] as usize, threads: 1, ..Default::default() };
+    let opts = EncodeOptions {
+        step,
+        voxel_size: [voxel, voxel, voxel_z],
+        chunk_points: 1 + data[0] as usize,
+        threads: 1,
+        ..Default::default()
+    };
     let Ok(bytes) = encode(&cloud, &opts) else { return };
     let d = decode(&bytes, &DecodeOptions { threads: 1, ..Default::default() }).expect("decode of our own encoding");
     assert_eq!(d.cloud.len(), cloud.len());
