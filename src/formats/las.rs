@@ -284,11 +284,17 @@ fn read_laz_points(
     // `check_laz_structure`. A panic left in it becomes an error, so one bad file cannot take the
     // process down, and the panic hook is silenced meanwhile so that users see the error, not a
     // panic message (and libFuzzer's hook does not abort on a panic that pct contains).
+    contain_laz_panic(decode)
+        .unwrap_or_else(|| Err(FormatError::Las("the LAZ decoder failed on corrupt compressed points".into())))
+}
+
+/// Runs third-party LAZ code on untrusted bytes; `None` if it panicked (see [`read_laz_points`]).
+fn contain_laz_panic<T>(f: impl FnOnce() -> T) -> Option<T> {
     let previous_hook = std::panic::take_hook();
     std::panic::set_hook(Box::new(|_| {}));
-    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(decode));
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
     std::panic::set_hook(previous_hook);
-    result.unwrap_or_else(|_| Err(FormatError::Las("the LAZ decoder failed on corrupt compressed points".into())))
+    result.ok()
 }
 
 fn is_laszip(vlr: &LasVlr) -> bool {
@@ -376,7 +382,11 @@ fn check_laz_structure(
         if let Ok(vlr) = laz::LazVlr::read_from(data.as_slice()) {
             let mut src = Cursor::new(bytes);
             src.set_position(point_start as u64);
-            if let Ok(table) = laz::laszip::ChunkTable::read_from(&mut src, &vlr) {
+            // The table is itself arithmetic-coded and `laz` can panic decoding a corrupt one
+            // (found by fuzz/read_las, regression `laz-corrupt-chunk-table-panic`).
+            let table = contain_laz_panic(|| laz::laszip::ChunkTable::read_from(&mut src, &vlr))
+                .ok_or_else(|| malformed("LAZ chunk table", "corrupt (the decoder failed on it)"))?;
+            if let Ok(table) = table {
                 let mut total = 0u64;
                 let mut open_ended = false;
                 for e in table.as_ref() {
