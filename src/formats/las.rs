@@ -468,7 +468,7 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
     laz: bool,
     out: W,
 ) -> Result<(), FormatError> {
-    let intensity = intensity_for_write(cloud)?;
+    let intensity = super::intensity_for_write(cloud)?;
     let header = build_header(cloud, laz)?;
     // Before LAS 1.4 the point count is a u32; the las crate would only find out when closing.
     if header.version() < las::Version::new(1, 4) && cloud.len() > u32::MAX as usize {
@@ -607,17 +607,6 @@ fn las_bytes(s: &str) -> [u8; 32] {
     let s = truncated(s, 32);
     field[..s.len()].copy_from_slice(s.as_bytes());
     field
-}
-
-/// The cloud's intensity, checked to have one value per point.
-fn intensity_for_write(cloud: &PointCloud) -> Result<Option<&[f32]>, FormatError> {
-    match cloud.intensity.as_deref() {
-        Some(v) if v.len() != cloud.len() => Err(FormatError::Io(io::Error::new(
-            io::ErrorKind::InvalidInput,
-            format!("cloud has {} points but {} intensities", cloud.len(), v.len()),
-        ))),
-        other => Ok(other),
-    }
 }
 
 /// The output as `las::Writer` sees it. That writer closes itself when dropped and panics if the

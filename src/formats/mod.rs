@@ -141,3 +141,33 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
         Format::Laz => las::write(cloud, true, out),
     }
 }
+
+/// The cloud's intensity, checked to have one value per point.
+pub(crate) fn intensity_for_write(cloud: &PointCloud) -> Result<Option<&[f32]>, FormatError> {
+    match cloud.intensity.as_deref() {
+        Some(v) if v.len() != cloud.len() => Err(FormatError::Io(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("cloud has {} points but {} intensities", cloud.len(), v.len()),
+        ))),
+        other => Ok(other),
+    }
+}
+
+/// Splits `bytes[start..]` into lines: `(1-based line number, line without "\r\n", offset of the
+/// next line)`.
+pub(crate) fn lines(bytes: &[u8], start: usize, first_line: usize) -> impl Iterator<Item = (usize, &[u8], usize)> {
+    let mut pos = start;
+    let mut line_no = first_line;
+    std::iter::from_fn(move || {
+        let rest = bytes.get(pos..).filter(|r| !r.is_empty())?;
+        let (line, next) = match rest.iter().position(|&b| b == b'\n') {
+            Some(i) => (&rest[..i], pos + i + 1),
+            None => (rest, bytes.len()),
+        };
+        let line = line.strip_suffix(b"\r").unwrap_or(line);
+        let item = (line_no, line, next);
+        pos = next;
+        line_no += 1;
+        Some(item)
+    })
+}

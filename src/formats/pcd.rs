@@ -67,25 +67,6 @@ struct Layout {
     intensity: Option<usize>,
 }
 
-/// Splits `bytes[start..]` into lines: `(1-based line number, line without "\r\n", offset of the
-/// next line)`.
-fn lines(bytes: &[u8], start: usize, first_line: usize) -> impl Iterator<Item = (usize, &[u8], usize)> {
-    let mut pos = start;
-    let mut line_no = first_line;
-    std::iter::from_fn(move || {
-        let rest = bytes.get(pos..).filter(|r| !r.is_empty())?;
-        let (line, next) = match rest.iter().position(|&b| b == b'\n') {
-            Some(i) => (&rest[..i], pos + i + 1),
-            None => (rest, bytes.len()),
-        };
-        let line = line.strip_suffix(b"\r").unwrap_or(line);
-        let item = (line_no, line, next);
-        pos = next;
-        line_no += 1;
-        Some(item)
-    })
-}
-
 fn parse_header(bytes: &[u8]) -> Result<Header, FormatError> {
     let mut names: Option<Vec<String>> = None;
     let mut sizes: Option<Vec<usize>> = None;
@@ -94,7 +75,7 @@ fn parse_header(bytes: &[u8]) -> Result<Header, FormatError> {
     let mut width: Option<u64> = None;
     let mut height: Option<u64> = None;
     let mut points: Option<u64> = None;
-    for (n, raw, next) in lines(bytes, 0, 1) {
+    for (n, raw, next) in super::lines(bytes, 0, 1) {
         let at = || format!("line {n}");
         let text = String::from_utf8_lossy(raw);
         let mut words = text.split_ascii_whitespace();
@@ -341,7 +322,8 @@ fn read_ascii(bytes: &[u8], header: &Header, layout: &Layout, budget: &Budget) -
     // Token index of each wanted field within a line.
     let token_of = field_offsets(&header.fields, |f| f.count);
     let (mut cloud, _) = new_cloud(header.points, layout, budget)?;
-    let mut body = lines(bytes, header.body_start, header.body_line).filter(|(_, l, _)| !l.trim_ascii().is_empty());
+    let mut body =
+        super::lines(bytes, header.body_start, header.body_line).filter(|(_, l, _)| !l.trim_ascii().is_empty());
     for i in 0..header.points {
         let (n, line, _) = body.next().ok_or_else(|| {
             malformed(
@@ -459,7 +441,7 @@ fn lzf_decompress(input: &[u8], expected: usize) -> Result<Vec<u8>, (usize, Stri
 /// Writes `cloud` as binary PCD with f32 `x y z` and, when present, f32 `intensity` (see the
 /// module documentation on precision).
 pub fn write<W: Write>(cloud: &PointCloud, out: W) -> Result<(), FormatError> {
-    let intensity = intensity_for_write(cloud)?;
+    let intensity = super::intensity_for_write(cloud)?;
     let mut out = std::io::BufWriter::new(out);
     let (fields, size, ty, count) = if intensity.is_some() {
         ("x y z intensity", "4 4 4 4", "F F F F", "1 1 1 1")
@@ -483,17 +465,6 @@ pub fn write<W: Write>(cloud: &PointCloud, out: W) -> Result<(), FormatError> {
     }
     out.flush()?;
     Ok(())
-}
-
-/// The cloud's intensity, checked to have one value per point.
-fn intensity_for_write(cloud: &PointCloud) -> Result<Option<&[f32]>, FormatError> {
-    match cloud.intensity.as_deref() {
-        Some(v) if v.len() != cloud.len() => Err(FormatError::Io(std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            format!("cloud has {} points but {} intensities", cloud.len(), v.len()),
-        ))),
-        other => Ok(other),
-    }
 }
 
 #[cfg(test)]

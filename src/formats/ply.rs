@@ -136,25 +136,6 @@ struct Header {
     body_line: usize,
 }
 
-/// Splits `bytes[start..]` into lines: `(1-based line number, line without "\r\n", offset of the
-/// next line)`.
-fn lines(bytes: &[u8], start: usize, first_line: usize) -> impl Iterator<Item = (usize, &[u8], usize)> {
-    let mut pos = start;
-    let mut line_no = first_line;
-    std::iter::from_fn(move || {
-        let rest = bytes.get(pos..).filter(|r| !r.is_empty())?;
-        let (line, next) = match rest.iter().position(|&b| b == b'\n') {
-            Some(i) => (&rest[..i], pos + i + 1),
-            None => (rest, bytes.len()),
-        };
-        let line = line.strip_suffix(b"\r").unwrap_or(line);
-        let item = (line_no, line, next);
-        pos = next;
-        line_no += 1;
-        Some(item)
-    })
-}
-
 fn malformed(at: impl Into<String>, what: impl Into<String>) -> FormatError {
     FormatError::malformed(FORMAT, at, what)
 }
@@ -162,7 +143,7 @@ fn malformed(at: impl Into<String>, what: impl Into<String>) -> FormatError {
 fn parse_header(bytes: &[u8]) -> Result<Header, FormatError> {
     let mut encoding = None;
     let mut elements: Vec<Element> = Vec::new();
-    let mut it = lines(bytes, 0, 1);
+    let mut it = super::lines(bytes, 0, 1);
     match it.next() {
         Some((_, b"ply", _)) => {}
         _ => return Err(malformed("line 1", "a PLY file starts with a line `ply`")),
@@ -402,7 +383,8 @@ fn read_ascii(
     layout: &VertexLayout,
     budget: &Budget,
 ) -> Result<PointCloud, FormatError> {
-    let mut body = lines(bytes, header.body_start, header.body_line).filter(|(_, l, _)| !l.trim_ascii().is_empty());
+    let mut body =
+        super::lines(bytes, header.body_start, header.body_line).filter(|(_, l, _)| !l.trim_ascii().is_empty());
     let ends_early = |element: &Element, i: u64| {
         malformed(
             format!("byte {}", bytes.len()),
@@ -467,7 +449,7 @@ fn parse_ascii_vertex(line: &[u8], element: &Element, slot_of: &[Option<usize>])
 /// Writes `cloud` as PLY: `double x, y, z` and, when present, `float intensity`. Ascii values use
 /// Rust's shortest round-trip formatting, so reading the file back gives the same numbers.
 pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(), FormatError> {
-    let intensity = intensity_for_write(cloud)?;
+    let intensity = super::intensity_for_write(cloud)?;
     let mut out = std::io::BufWriter::new(out);
     let format = match enc {
         PlyEncoding::Ascii => "ascii",
@@ -516,17 +498,6 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
     }
     out.flush()?;
     Ok(())
-}
-
-/// The cloud's intensity, checked to have one value per point.
-fn intensity_for_write(cloud: &PointCloud) -> Result<Option<&[f32]>, FormatError> {
-    match cloud.intensity.as_deref() {
-        Some(v) if v.len() != cloud.len() => Err(FormatError::Io(std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            format!("cloud has {} points but {} intensities", cloud.len(), v.len()),
-        ))),
-        other => Ok(other),
-    }
 }
 
 #[cfg(test)]
