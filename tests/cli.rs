@@ -261,3 +261,34 @@ fn learned_mode_from_the_command_line() {
     let err = fails(bin("pct-enc").arg(SAMPLE).arg("-o").arg(dir.path().join("x.pct")).args(["--code-len", "5"]));
     assert!(err.contains("no embedded model") && err.contains("18"), "{err}");
 }
+
+#[test]
+fn a_killed_encoder_leaves_no_partial_file() {
+    let dir = tmp();
+    let input = dir.path().join("big.bin");
+    // 1.5 M points: long enough to be killed while it works on most machines.
+    let mut bytes = Vec::with_capacity(1_500_000 * 16);
+    let mut seed = 9u64;
+    for _ in 0..1_500_000 * 4 {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        bytes.extend_from_slice(&(((seed >> 40) as f32) / 1e5).to_le_bytes());
+    }
+    std::fs::write(&input, &bytes).unwrap();
+    let out = dir.path().join("big.pct");
+    let mut child = bin("pct-enc").arg(&input).arg("-o").arg(&out).args(["--threads", "1"]).spawn().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(150));
+    let _ = child.kill(); // SIGKILL: no destructor, no cleanup code runs
+    let _ = child.wait();
+    let names: Vec<String> =
+        std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    // Either the kill came first and nothing was written, or the run finished with a whole file;
+    // never a partial file or a leftover temporary.
+    if out.exists() {
+        let bytes = std::fs::read(&out).unwrap();
+        let d = pct::codec::decode(&bytes, &Default::default()).expect("a complete file");
+        assert_eq!(d.cloud.len(), 1_500_000);
+        assert_eq!(names.len(), 2, "{names:?}");
+    } else {
+        assert_eq!(names, ["big.bin"], "{names:?}");
+    }
+}
