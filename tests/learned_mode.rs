@@ -76,3 +76,14 @@ fn direct_only_files_carry_no_model_hash() {
     assert_eq!(d.header.model_hash, [0; 32]);
     assert_eq!(d.modes[1], 0);
 }
+
+#[test]
+fn a_file_without_learned_voxels_names_no_model() {
+    // With no weight on rate, the learned voxels' larger error always loses.
+    let opts = EncodeOptions { learned: Some(shipped()), rd_lambda: 0.0, ..Default::default() };
+    let bytes = encode(&sample(), &opts).unwrap();
+    let d = decode(&bytes, &DecodeOptions::default()).unwrap();
+    assert_eq!(d.modes[1], 0);
+    assert_eq!(d.header.model_hash, [0; 32]);
+    assert_eq!(bytes, encode(&sample(), &EncodeOptions::default()).unwrap(), "identical to a direct-only file");
+}

@@ -260,7 +260,9 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         voxel_cells: cells,
         intensity_min: int_min,
         intensity_step: int_step,
-        model_hash: learned.map_or([0; 32], |m| m.hash()),
+        // Only a file that holds learned voxels needs (and names) the model: a decoder without it
+        // can still read a file where every voxel chose direct coding.
+        model_hash: learned.filter(|_| coded.iter().any(|c| c.2[1] > 0)).map_or([0; 32], |m| m.hash()),
     };
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|(e, b, _)| (e, b)).collect();
     Ok(container::write(&header, cloud.las.as_ref(), &coded))
