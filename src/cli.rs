@@ -145,3 +145,9 @@ pub fn output_name(path: &Path) -> String {
         path.display().to_string()
     }
 }
+
+/// Loads a `.pctm` model file for `--model`.
+pub fn load_model(path: &Path) -> Result<std::sync::Arc<crate::learned::Model>, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    crate::learned::Model::from_bytes(&bytes).map(std::sync::Arc::new).map_err(|e| format!("{}: {e}", path.display()))
+}

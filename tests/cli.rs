@@ -292,3 +292,21 @@ fn a_killed_encoder_leaves_no_partial_file() {
         assert_eq!(names, ["big.bin"], "{names:?}");
     }
 }
+
+#[test]
+fn model_files_on_the_command_line() {
+    let dir = tmp();
+    let pct = dir.path().join("m.pct");
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args([
+        "--model",
+        "models/pct-gin-l9.pctm",
+        "--precision",
+        "0.3",
+    ]));
+    ok(bin("pct-dec").arg(&pct).arg("-o").arg(dir.path().join("m.ply")).args(["--model", "models/pct-gin-l9.pctm"]));
+    let junk = dir.path().join("junk.pctm");
+    std::fs::write(&junk, b"not a model").unwrap();
+    let err = fails(bin("pct-dec").arg(&pct).arg("-o").arg(dir.path().join("j.ply")).arg("--model").arg(&junk));
+    assert!(err.contains("junk.pctm"), "{err}");
+    assert!(!dir.path().join("j.ply").exists());
+}

@@ -59,14 +59,7 @@ fn run(args: &Args) -> Result<(), String> {
     let output = Output::create(&args.output, &args.input, args.force)?;
     let bytes = cli::read_input(&args.input)?;
     let name = cli::input_name(&args.input);
-    let model = match &args.model {
-        Some(path) => {
-            let b = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-            let m = pct::learned::Model::from_bytes(&b).map_err(|e| format!("{}: {e}", path.display()))?;
-            Some(std::sync::Arc::new(m))
-        }
-        None => None,
-    };
+    let model = args.model.as_deref().map(cli::load_model).transpose()?;
     let decoded = decode(&bytes, &DecodeOptions { threads: args.threads, model, ..Default::default() })
         .map_err(|e| format!("{name}: {e}"))?;
     let opts = WriteOptions { ply: if args.ascii { PlyEncoding::Ascii } else { PlyEncoding::BinaryLittleEndian } };

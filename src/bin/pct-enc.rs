@@ -84,7 +84,7 @@ fn run(args: &Args) -> Result<(), String> {
         eprintln!("pct-enc: warning: {name}: dropped {bad} points with non-finite coordinates");
     }
     let learned = match (&args.model, args.code_len) {
-        (Some(path), _) => Some(load_model(path)?),
+        (Some(path), _) => Some(cli::load_model(path)?),
         (None, Some(l)) => {
             let shipped: Vec<usize> = pct::learned::embedded_models().iter().map(|m| m.code_len).collect();
             let m = pct::learned::embedded_for_code_len(l).ok_or_else(|| {
@@ -118,9 +118,4 @@ fn run(args: &Args) -> Result<(), String> {
         );
     }
     Ok(())
-}
-
-fn load_model(path: &std::path::Path) -> Result<std::sync::Arc<pct::learned::Model>, String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    pct::learned::Model::from_bytes(&bytes).map(std::sync::Arc::new).map_err(|e| format!("{}: {e}", path.display()))
 }
