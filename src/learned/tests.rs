@@ -1,19 +1,8 @@
 use super::*;
 
 fn small_config() -> ModelConfig {
-    ModelConfig {
-        code_len: 9,
-        hidden: 8,
-        layers: 3,
-        norm_hidden: 8,
-        dec_hidden: [16, 16],
-        decoder_points: 32,
-        k_set: vec![1, 4, 8, 16],
-        aggregation: Aggregation::Mean,
-        normalization: true,
-        decoder: DecoderKind::FullyConnected,
-        count_input: true,
-    }
+    // The paper's configuration, narrowed so that tests run in milliseconds.
+    ModelConfig { hidden: 8, norm_hidden: 8, dec_hidden: [16, 16], decoder_points: 32, ..ModelConfig::paper(9) }
 }
 
 fn model(config: ModelConfig, seed: u64) -> (Vec<u8>, Model) {
