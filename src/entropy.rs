@@ -31,6 +31,13 @@ impl BitModel {
         ((self.p0 as u32) >> (16 - PROB_BITS)).clamp(1, (1 << PROB_BITS) - 1)
     }
 
+    /// What coding `bit` would cost now, in bits (for rate estimates; the model is not updated).
+    #[inline]
+    pub fn cost(self, bit: bool) -> f64 {
+        let p0 = self.p12() as f64 / (1u32 << PROB_BITS) as f64;
+        -(if bit { 1.0 - p0 } else { p0 }).log2()
+    }
+
     #[inline]
     fn update(&mut self, bit: bool) {
         let shift = SHIFTS[self.seen as usize];
@@ -247,6 +254,23 @@ impl UIntModel {
         }
     }
 
+    /// What coding `v` would cost now, in bits, without updating the model.
+    pub fn cost(&self, v: u64) -> f64 {
+        let x = v.saturating_add(1);
+        let nbits = 64 - x.leading_zeros();
+        let mut bits: f64 = (1..nbits).map(|i| self.len[i as usize - 1].cost(true)).sum();
+        if nbits < 64 {
+            bits += self.len[nbits as usize - 1].cost(false);
+        }
+        let rest = nbits - 1;
+        for j in 0..rest {
+            let b = (x >> (rest - 1 - j)) & 1 != 0;
+            bits +=
+                if (j as usize) < CTX_MANTISSA { self.mantissa[nbits as usize - 1][j as usize].cost(b) } else { 1.0 };
+        }
+        bits
+    }
+
     /// Decodes a value coded by [`UIntModel::encode`]; never panics on any input.
     pub fn decode(&mut self, dec: &mut Decoder) -> u64 {
         let mut nbits = 1u32;
@@ -274,6 +298,11 @@ pub struct IntModel(UIntModel);
 impl IntModel {
     pub fn encode(&mut self, enc: &mut Encoder, v: i64) {
         self.0.encode(enc, ((v << 1) ^ (v >> 63)) as u64);
+    }
+
+    /// What coding `v` would cost now, in bits, without updating the model.
+    pub fn cost(&self, v: i64) -> f64 {
+        self.0.cost(((v << 1) ^ (v >> 63)) as u64)
     }
 
     pub fn decode(&mut self, dec: &mut Decoder) -> i64 {

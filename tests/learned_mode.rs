@@ -87,3 +87,48 @@ fn a_file_without_learned_voxels_names_no_model() {
     assert_eq!(d.header.model_hash, [0; 32]);
     assert_eq!(bytes, encode(&sample(), &EncodeOptions::default()).unwrap(), "identical to a direct-only file");
 }
+
+/// Geometry bits per point and D1 PSNR (p = 59.70, as in `pct-eval`) of one encoding of `cloud`.
+fn rate_and_psnr(cloud: &PointCloud, opts: &EncodeOptions) -> (f64, f64) {
+    let bytes = encode(cloud, &EncodeOptions { intensity: false, ..opts.clone() }).unwrap();
+    let d = decode(&bytes, &DecodeOptions::default()).unwrap();
+    let dist = pct::metrics::distortion(&cloud.positions, &d.cloud.positions);
+    (bytes.len() as f64 * 8.0 / cloud.len() as f64, dist.d1_psnr(59.70))
+}
+
+#[test]
+fn learned_voxels_beat_direct_coding_at_a_coarse_step() {
+    // The property the learned mode exists for, on a sensor the models never saw (Ouster): at a
+    // 20 cm grid, offering voxels to the shipped l = 9 model gives a higher D1 PSNR than direct
+    // coding alone, at no more than 1 % more bits (measured: +1.4 dB at +0.1 %).
+    let cloud = sample();
+    let direct = EncodeOptions { step: 0.2, ..Default::default() };
+    let model = Arc::new(learned::embedded_for_code_len(9).unwrap().load().unwrap());
+    let mixed = EncodeOptions { learned: Some(model), ..direct.clone() };
+    let (bpp_direct, psnr_direct) = rate_and_psnr(&cloud, &direct);
+    let (bpp_mixed, psnr_mixed) = rate_and_psnr(&cloud, &mixed);
+    assert!(bpp_mixed <= bpp_direct * 1.01, "{bpp_mixed} bpp against {bpp_direct}");
+    assert!(psnr_mixed > psnr_direct + 0.5, "{psnr_mixed} dB against {psnr_direct}");
+}
+
+#[test]
+fn the_learned_quantisation_is_the_files_and_steers_the_rate() {
+    use pct::container::LearnedQuant;
+    let cloud = sample();
+    let model = Arc::new(learned::embedded_for_code_len(9).unwrap().load().unwrap());
+    // Every voxel of 8 or more points learned, so only the quantisation differs.
+    let base =
+        EncodeOptions { step: 0.2, learned: Some(model), rd_lambda: 1e6, intensity: false, ..Default::default() };
+    let fine = LearnedQuant { centre_log2: -1, log_scale_bits: 4, quat_bits: 7, code_bits: 5 };
+    let coarse = LearnedQuant { centre_log2: 0, log_scale_bits: 1, quat_bits: 4, code_bits: 0 };
+    let mut sizes = Vec::new();
+    for q in [fine, coarse] {
+        let bytes = encode(&cloud, &EncodeOptions { learned_quant: Some(q), ..base.clone() }).unwrap();
+        let d = decode(&bytes, &DecodeOptions::default()).unwrap();
+        assert_eq!(d.header.learned_quant, Some(q));
+        assert!(d.modes[1] > 0);
+        assert_eq!(d.cloud.len(), cloud.len());
+        sizes.push(bytes.len());
+    }
+    assert!(sizes[1] * 10 < sizes[0] * 8, "coarser steps, fewer bytes: {sizes:?}");
+}

@@ -36,6 +36,13 @@ struct Args {
     /// Also evaluate the learned transform with the embedded model of this code length.
     #[arg(long)]
     code_len: Option<usize>,
+    /// Also evaluate the learned transform with this model file (instead of --code-len).
+    #[arg(long, conflicts_with = "code_len")]
+    model: Option<std::path::PathBuf>,
+    /// Learned-mode quantisation (spec §3 `learned_quant`): centre_log2,log_scale_bits,quat_bits,code_bits.
+    /// Default: the encoder's choice for the precision.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    learned_quant: Option<Vec<i32>>,
     /// Rate-distortion trade-off of the mode decision (step² per bit).
     #[arg(long, default_value_t = pct::codec::LAMBDA_PER_STEP2)]
     rd_lambda: f64,
@@ -97,6 +104,23 @@ fn run(args: &Args) -> Result<(), String> {
             let m = pct::learned::embedded_for_code_len(l).ok_or_else(|| format!("no embedded model with l = {l}"))?;
             Some(std::sync::Arc::new(m.load().map_err(|e| e.to_string())?))
         }
+        None => match &args.model {
+            Some(path) => Some(pct::cli::load_model(path)?),
+            None => None,
+        },
+    };
+    let learned_quant = match args.learned_quant.as_deref() {
+        Some(&[c, l, q, k]) => {
+            let bits = |v: i32| u8::try_from(v).ok().filter(|&b| b <= pct::container::MAX_LEARNED_QUANT_BITS);
+            let (Some(l), Some(q), Some(k)) = (bits(l), bits(q), bits(k)) else {
+                return Err("--learned-quant: bits must be 0..=15".into());
+            };
+            let max = pct::container::MAX_CENTRE_LOG2 as i32;
+            let c =
+                i8::try_from(c).ok().filter(|_| c.abs() <= max).ok_or("--learned-quant: centre_log2 in -12..=12")?;
+            Some(pct::container::LearnedQuant { centre_log2: c, log_scale_bits: l, quat_bits: q, code_bits: k })
+        }
+        Some(_) => return Err("--learned-quant takes four numbers".into()),
         None => None,
     };
     let mut learned_voxels = [0u64; 2];
@@ -122,6 +146,7 @@ fn run(args: &Args) -> Result<(), String> {
                 threads: args.threads,
                 learned: learned.clone(),
                 rd_lambda: args.rd_lambda,
+                learned_quant,
                 ..Default::default()
             };
             let t = Instant::now();
@@ -158,7 +183,7 @@ fn run(args: &Args) -> Result<(), String> {
             s.dec_ms += dec_ms;
         }
         let n = s.n;
-        if args.code_len.is_some() {
+        if learned.is_some() {
             println!("(voxels direct / learned: {} / {})", learned_voxels[0], learned_voxels[1]);
             learned_voxels = [0; 2];
         }

@@ -71,6 +71,16 @@ fn run(args: &Args) -> Result<(), String> {
         let _ = writeln!(out, "intensity:       no");
     }
     let _ = writeln!(out, "model hash:      {}", cli::hash_hex(&h.model_hash));
+    if let Some(q) = h.learned_quant {
+        let _ = writeln!(
+            out,
+            "learned quant:   centre {} m, log-scale {}, quaternion {}, code {}",
+            q.centre_step(h.step),
+            q.log_scale_step(),
+            q.quat_step(),
+            q.code_step()
+        );
+    }
     if let Some(las) = &file.las {
         let _ = writeln!(
             out,

@@ -189,6 +189,35 @@ pub fn encode(enc: &mut Encoder, m: &mut Models, shape: &Shape, voxel: [u32; 3],
     debug_assert!(coded.is_ok());
 }
 
+/// Rate estimate for the mode decision: the bits [`encode`] would spend on this voxel with the
+/// contexts as they are now (not adapting within the voxel). Leaves `m` as it was.
+pub fn cost(m: &mut Models, shape: &Shape, voxel: [u32; 3], keys: &[u64]) -> f64 {
+    let (voxels, cells) = (m.voxels.len(), m.cells.len());
+    let mut io = Cost(0.0);
+    let mut walk = Walk { io: &mut io, m, shape, keys, out: None, left: keys.len() as u64 };
+    let coded = walk.voxel(voxel);
+    debug_assert!(coded.is_ok());
+    m.voxels.truncate(voxels);
+    m.cells.truncate(cells);
+    io.0
+}
+
+/// An [`Io`] that adds up what each decision would cost, in bits.
+struct Cost(f64);
+
+impl Io for Cost {
+    #[inline]
+    fn bit(&mut self, m: &mut BitModel, value: bool) -> bool {
+        self.0 += m.cost(value);
+        value
+    }
+
+    fn uint(&mut self, m: &mut UIntModel, value: u64) -> u64 {
+        self.0 += m.cost(value);
+        value
+    }
+}
+
 /// Decodes one voxel's points, appending their in-voxel cells to `out` in the order of spec §8.3.6
 /// (duplicates repeated); fails rather than produce more than `max_points`.
 pub fn decode(
@@ -433,6 +462,26 @@ mod tests {
             encode(&mut enc, &mut m, shape, *v, keys);
         }
         enc.finish()
+    }
+
+    #[test]
+    fn cost_estimates_the_bits_and_changes_nothing() {
+        let shape = Shape::new([100, 100, 1000]);
+        let at: Vec<[u32; 3]> = (0..40u32).map(|i| [i % 4, (i / 4) % 4, i / 16]).collect();
+        let mut seed = 3;
+        let voxels = voxels(&shape, shape.cells, &at, &mut seed);
+        let mut enc = Encoder::new();
+        let mut m = Models::default();
+        let mut estimate = 0.0;
+        for (v, keys) in &voxels {
+            estimate += cost(&mut m, &shape, *v, keys);
+            encode(&mut enc, &mut m, &shape, *v, keys);
+        }
+        let bytes = enc.finish();
+        // The estimate does not adapt within a voxel, so it may be off a little either way.
+        let actual = bytes.len() as f64 * 8.0;
+        assert!((estimate / actual - 1.0).abs() < 0.1, "estimate {estimate} bits, coded {actual}");
+        assert_eq!(bytes, code(&shape, &voxels), "estimating leaves the contexts as they were");
     }
 
     #[test]

@@ -2,19 +2,31 @@
 //! ([`crate::learned::split`]), each coded as its quantised normalisation (centre, log-scale,
 //! rotation) and its quantised GIN code, which the model's decoder turns back into points.
 
+use crate::container::LearnedQuant;
 use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
 use crate::learned::{split, Model, Normalization};
 
-/// Quantisation of the learned-mode parameters (spec §8.5.2). The centre uses the file's grid step.
-pub const LOG_SCALE_STEP: f32 = 1.0 / 16.0;
-/// Quaternion x, y, z components are coded in units of 1/128; w = sqrt(1 - x² - y² - z²).
-pub const QUAT_STEP: f32 = 1.0 / 128.0;
-/// Code values are coded in units of 1/32.
-pub const CODE_STEP: f32 = 1.0 / 32.0;
+/// The reference encoder's quantisation for a grid of `step` metres (spec §3 `learned_quant`):
+/// centres on a lattice of about 10 cm (finer costs more than it saves: the shipped models' own
+/// error is ~10 cm RMS), log-scales in 1/4, codes in 1/2, quaternion components in 1/32. Chosen by
+/// measuring rate and closed-loop distortion on two `val` sweeps (`doc/learned.md`).
+pub fn default_quant(step: f64) -> LearnedQuant {
+    let max = crate::container::MAX_CENTRE_LOG2 as f64;
+    LearnedQuant {
+        centre_log2: (0.1 / step).log2().round().clamp(-max, max) as i8,
+        log_scale_bits: 2,
+        quat_bits: 5,
+        code_bits: 1,
+    }
+}
 
-/// Contexts of the learned mode, shared by the voxels of one chunk (spec §8.5.3).
+/// Contexts of the learned mode, shared by the voxels of one chunk (spec §8.5), and the state
+/// they predict from.
 #[derive(Debug, Clone)]
 pub struct Models {
+    quant: LearnedQuant,
+    /// Centre z of the chunk's last learned piece: the prediction of a voxel's first piece.
+    last_z: i64,
     pieces: UIntModel,
     count: UIntModel,
     centre: [IntModel; 3],
@@ -24,8 +36,14 @@ pub struct Models {
 }
 
 impl Models {
-    pub fn new(code_len: usize) -> Self {
+    pub fn quant(&self) -> LearnedQuant {
+        self.quant
+    }
+
+    pub fn new(code_len: usize, quant: LearnedQuant) -> Self {
         Models {
+            quant,
+            last_z: 0,
             pieces: UIntModel::default(),
             count: UIntModel::default(),
             centre: Default::default(),
@@ -51,26 +69,29 @@ fn q(v: f32, step: f32) -> i64 {
 }
 
 impl QuantPiece {
-    fn from_float(n: usize, norm: &Normalization, code: &[f32], grid_step: f64) -> QuantPiece {
+    fn from_float(n: usize, norm: &Normalization, code: &[f32], grid_step: f64, quant: &LearnedQuant) -> QuantPiece {
+        let cs = quant.centre_step(grid_step);
+        let (qs, cds) = (quant.quat_step(), quant.code_step());
         QuantPiece {
             count: n as u32,
-            centre: norm.centre.map(|c| (c as f64 / grid_step).round().clamp(-1e9, 1e9) as i64),
-            log_scale: norm.scale.map(|s| q(s.max(1e-30).ln(), LOG_SCALE_STEP)),
-            quat: [q(norm.rotation[1], QUAT_STEP), q(norm.rotation[2], QUAT_STEP), q(norm.rotation[3], QUAT_STEP)],
-            code: code.iter().map(|&c| q(c, CODE_STEP)).collect(),
+            centre: norm.centre.map(|c| (c as f64 / cs).round().clamp(-1e9, 1e9) as i64),
+            log_scale: norm.scale.map(|s| q(s.max(1e-30).ln(), quant.log_scale_step())),
+            quat: [q(norm.rotation[1], qs), q(norm.rotation[2], qs), q(norm.rotation[3], qs)],
+            code: code.iter().map(|&c| q(c, cds)).collect(),
         }
     }
 
-    /// Spec §8.5.4: the normalisation and code a decoder uses.
-    pub fn dequantise(&self, grid_step: f64) -> (Normalization, Vec<f32>) {
-        let xyz = self.quat.map(|v| (v as f32 * QUAT_STEP).clamp(-1.0, 1.0));
+    /// Spec §8.5.2: the normalisation and code a decoder uses.
+    pub fn dequantise(&self, grid_step: f64, quant: &LearnedQuant) -> (Normalization, Vec<f32>) {
+        let xyz = self.quat.map(|v| (v as f32 * quant.quat_step()).clamp(-1.0, 1.0));
         let w = (1.0 - xyz.iter().map(|v| v * v).sum::<f32>()).max(0.0).sqrt();
+        let cs = quant.centre_step(grid_step);
         let norm = Normalization {
-            centre: self.centre.map(|c| (c as f64 * grid_step) as f32),
-            scale: self.log_scale.map(|l| (l as f32 * LOG_SCALE_STEP).clamp(-30.0, 30.0).exp()),
+            centre: self.centre.map(|c| (c as f64 * cs) as f32),
+            scale: self.log_scale.map(|l| (l as f32 * quant.log_scale_step()).clamp(-30.0, 30.0).exp()),
             rotation: [w, xyz[0], xyz[1], xyz[2]],
         };
-        (norm, self.code.iter().map(|&c| c as f32 * CODE_STEP).collect())
+        (norm, self.code.iter().map(|&c| c as f32 * quant.code_step()).collect())
     }
 }
 
@@ -81,25 +102,45 @@ pub fn analyse(
     points: &[[f32; 3]],
     voxel_size: [f32; 3],
     grid_step: f64,
+    quant: &LearnedQuant,
 ) -> Option<(Vec<QuantPiece>, Vec<[f32; 3]>)> {
     let pieces = split::split(points, [0.0; 3], voxel_size, model.max_points());
-    let mut quant = Vec::with_capacity(pieces.len());
+    let mut coded = Vec::with_capacity(pieces.len());
     let mut decoded = Vec::with_capacity(points.len());
     for piece in pieces {
         let pts: Vec<[f32; 3]> = piece.indices.iter().map(|&i| points[i]).collect();
         let (norm, code) = model.encode_voxel(&pts).ok()?;
-        let qp = QuantPiece::from_float(pts.len(), &norm, &code, grid_step);
-        let (dn, dc) = qp.dequantise(grid_step);
+        let qp = QuantPiece::from_float(pts.len(), &norm, &code, grid_step, quant);
+        let (dn, dc) = qp.dequantise(grid_step, quant);
         decoded.extend(model.decode_voxel(&dn, &dc, pts.len()).ok()?);
-        quant.push(qp);
+        coded.push(qp);
     }
-    Some((quant, decoded))
+    Some((coded, decoded))
 }
 
-/// Codes one learned voxel (spec §8.5.3).
+/// Rate estimate for the mode decision: the bits [`encode`] would spend on these pieces with the
+/// contexts as they are now (not adapting within the voxel).
+pub fn cost(m: &Models, pieces: &[QuantPiece]) -> f64 {
+    let mut bits = m.pieces.cost(pieces.len() as u64 - 1);
+    let mut prev: &[i64; 3] = &[0, 0, m.last_z];
+    let mut prev_scale: &[i64; 3] = &[0; 3];
+    for p in pieces {
+        bits += m.count.cost(p.count as u64 - 1);
+        for a in 0..3 {
+            bits += m.centre[a].cost(p.centre[a] - prev[a]);
+            bits += m.log_scale[a].cost(p.log_scale[a] - prev_scale[a]);
+            bits += m.quat[a].cost(p.quat[a]);
+        }
+        bits += p.code.iter().zip(&m.code).map(|(&c, model)| model.cost(c)).sum::<f64>();
+        (prev, prev_scale) = (&p.centre, &p.log_scale);
+    }
+    bits
+}
+
+/// Codes one learned voxel (spec §8.5.1).
 pub fn encode(enc: &mut Encoder, m: &mut Models, pieces: &[QuantPiece]) {
     m.pieces.encode(enc, pieces.len() as u64 - 1);
-    let mut prev = QuantPiece { count: 0, centre: [0; 3], log_scale: [0; 3], quat: [0; 3], code: Vec::new() };
+    let mut prev = QuantPiece { count: 0, centre: [0, 0, m.last_z], log_scale: [0; 3], quat: [0; 3], code: Vec::new() };
     for p in pieces {
         m.count.encode(enc, p.count as u64 - 1);
         for a in 0..3 {
@@ -112,6 +153,7 @@ pub fn encode(enc: &mut Encoder, m: &mut Models, pieces: &[QuantPiece]) {
         }
         prev = p.clone();
     }
+    m.last_z = prev.centre[2];
 }
 
 /// Why a learned voxel could not be decoded.
@@ -136,7 +178,7 @@ pub fn decode(
         return Err(LearnedError::TooManyPoints { claimed: pieces, left: max_points });
     }
     let mut left = max_points;
-    let mut prev = QuantPiece { count: 0, centre: [0; 3], log_scale: [0; 3], quat: [0; 3], code: Vec::new() };
+    let mut prev = QuantPiece { count: 0, centre: [0, 0, m.last_z], log_scale: [0; 3], quat: [0; 3], code: Vec::new() };
     for _ in 0..pieces {
         let n = m.count.decode(dec).saturating_add(1);
         if n > model.max_points() as u64 {
@@ -153,10 +195,52 @@ pub fn decode(
             p.quat[a] = m.quat[a].decode(dec).clamp(-1 << 20, 1 << 20);
         }
         p.code = m.code.iter_mut().map(|c| c.decode(dec).clamp(-(1 << 30), 1 << 30)).collect();
-        let (norm, code) = p.dequantise(grid_step);
+        let (norm, code) = p.dequantise(grid_step, &m.quant);
         let pts = model.decode_voxel(&norm, &code, n as usize).map_err(|e| LearnedError::Model(e.to_string()))?;
         out.extend(pts);
+        m.last_z = p.centre[2];
         prev = p;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cost_estimates_the_bits_and_quantisation_inverts() {
+        let quant = default_quant(0.2);
+        assert_eq!(quant.centre_log2, -1, "10 cm centres on a 20 cm grid");
+        let mut m = Models::new(9, quant);
+        let mut enc = Encoder::new();
+        let mut estimate = 0.0;
+        let mut seed = 1u64;
+        let mut next = |r: i64| {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((seed >> 33) as i64 % (2 * r + 1)) - r
+        };
+        for voxel in 0..200 {
+            let pieces: Vec<QuantPiece> = (0..1 + voxel % 3)
+                .map(|_| QuantPiece {
+                    count: 8 + next(5).unsigned_abs() as u32,
+                    centre: [next(5), next(5), 20 + next(3)],
+                    log_scale: [next(2), next(2), next(2)],
+                    quat: [next(3), next(3), next(3)],
+                    code: (0..9).map(|_| next(4)).collect(),
+                })
+                .collect();
+            estimate += cost(&m, &pieces);
+            encode(&mut enc, &mut m, &pieces);
+        }
+        let actual = enc.finish().len() as f64 * 8.0;
+        assert!((estimate / actual - 1.0).abs() < 0.1, "estimate {estimate} bits, coded {actual}");
+
+        let p =
+            QuantPiece { count: 9, centre: [3, -2, 40], log_scale: [-1, 0, 2], quat: [4, -3, 1], code: vec![1, -2] };
+        let (norm, code) = p.dequantise(0.2, &quant);
+        assert_eq!(code, vec![0.5, -1.0]);
+        assert!((norm.centre[2] - 4.0).abs() < 1e-6);
+        assert_eq!(QuantPiece::from_float(9, &norm, &code, 0.2, &quant), p);
+    }
 }

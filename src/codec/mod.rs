@@ -10,7 +10,7 @@ pub mod learned;
 
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
-use crate::container::{self, ContainerError, Header, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD};
+use crate::container::{self, ContainerError, Header, LearnedQuant, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD};
 use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
 use crate::learned::Model;
 use crate::limits::{Budget, Limits};
@@ -36,6 +36,8 @@ pub struct EncodeOptions {
     pub learned: Option<Arc<Model>>,
     /// Rate-distortion trade-off of the mode decision, in units of step² per bit (spec §8.2).
     pub rd_lambda: f64,
+    /// Quantisation of learned pieces; `None`: [`learned::default_quant`] for the grid step.
+    pub learned_quant: Option<LearnedQuant>,
 }
 
 impl Default for EncodeOptions {
@@ -49,6 +51,7 @@ impl Default for EncodeOptions {
             source_format: 0,
             learned: None,
             rd_lambda: LAMBDA_PER_STEP2,
+            learned_quant: None,
         }
     }
 }
@@ -243,9 +246,12 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
 
     let geometry = Geometry { origin: lo, step: opts.step, cells };
     let learned = opts.learned.as_deref();
+    let quant = opts.learned_quant.unwrap_or_else(|| learned::default_quant(opts.step));
     let coded = parallel_map(&chunks, opts.threads, |&(s, e)| {
-        encode_chunk(&order[s..e], &shape, int_q.as_deref(), &cloud.positions, &geometry, learned, opts.rd_lambda)
+        let model = learned.map(|m| (m, quant));
+        encode_chunk(&order[s..e], &shape, int_q.as_deref(), &cloud.positions, &geometry, model, opts.rd_lambda)
     });
+    let any_learned = learned.is_some() && coded.iter().any(|c| c.2[1] > 0);
     let header = Header {
         version_minor: 0,
         point_count: cloud.len() as u64,
@@ -262,7 +268,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         intensity_step: int_step,
         // Only a file that holds learned voxels needs (and names) the model: a decoder without it
         // can still read a file where every voxel chose direct coding.
-        model_hash: learned.filter(|_| coded.iter().any(|c| c.2[1] > 0)).map_or([0; 32], |m| m.hash()),
+        model_hash: learned.filter(|_| any_learned).map_or([0; 32], |m| m.hash()),
+        learned_quant: any_learned.then_some(quant),
     };
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|(e, b, _)| (e, b)).collect();
     Ok(container::write(&header, cloud.las.as_ref(), &coded))
@@ -389,19 +396,18 @@ struct LearnedOffer {
     cost: f64,
 }
 
-/// Closed loop: what the decoder would reconstruct in learned mode, its bits (coded with a copy
-/// of the chunk's contexts) and its distortion, as J = D + lambda R.
+/// Closed loop: what the decoder would reconstruct in learned mode, its bits (estimated from the
+/// chunk's contexts, as the direct offer's are) and its distortion, as J = D + lambda R.
 fn learned_offer(
     model: &Model,
-    m: &learned::Models,
+    m: &ChunkModels,
     voxel_points: &[[f32; 3]],
     geometry: &Geometry,
     lambda: f64,
 ) -> Option<LearnedOffer> {
-    let (pieces, decoded) = learned::analyse(model, voxel_points, geometry.voxel_size(), geometry.step)?;
-    let mut scratch = Encoder::new();
-    learned::encode(&mut scratch, &mut m.clone(), &pieces);
-    let bits = scratch.finish().len() as f64 * 8.0;
+    let lm = m.learned.as_ref()?;
+    let (pieces, decoded) = learned::analyse(model, voxel_points, geometry.voxel_size(), geometry.step, &lm.quant())?;
+    let bits = learned::cost(lm, &pieces) + m.mode.cost(MODE_LEARNED);
     // Symmetric distortion, each direction weighted by half (D1 takes the worse of the two).
     let d = 0.5 * (nn_sse(voxel_points, &decoded) + nn_sse(&decoded, voxel_points));
     Some(LearnedOffer { pieces, decoded, cost: d + lambda * bits })
@@ -414,11 +420,13 @@ fn encode_chunk(
     intensity: Option<&[u16]>,
     positions: &[[f64; 3]],
     geometry: &Geometry,
-    model: Option<&Model>,
+    model: Option<(&Model, LearnedQuant)>,
     rd_lambda: f64,
 ) -> (IndexEntry, Vec<u8>, [u64; 2]) {
     let mut enc = Encoder::new();
-    let mut m = ChunkModels { learned: model.map(|mo| learned::Models::new(mo.code_len())), ..Default::default() };
+    let mut m =
+        ChunkModels { learned: model.map(|(mo, q)| learned::Models::new(mo.code_len(), q)), ..Default::default() };
+    let model = model.map(|(mo, _)| mo);
     let mut entry = IndexEntry {
         section_offset: 0,
         voxel_count: 0,
@@ -428,8 +436,6 @@ fn encode_chunk(
     };
     let lambda = rd_lambda * geometry.step * geometry.step;
     let mut modes = [0u64; 2];
-    // Running direct-mode rate of this chunk, bits per point, for the mode decision.
-    let (mut direct_bits, mut direct_points) = (0f64, 0f64);
     let mut prev_key: Option<u64> = None;
     let mut keys = Vec::new();
     let mut i = 0;
@@ -447,15 +453,14 @@ fn encode_chunk(
         entry.voxel_max = std::array::from_fn(|a| entry.voxel_max[a].max(v[a]));
         entry.voxel_count += 1;
         let voxel = &points[i..j];
-        let offer = match (model, &m.learned) {
-            (Some(model), Some(lm)) if voxel.len() >= LEARNED_MIN_POINTS => {
+        let offer = match model {
+            Some(model) if voxel.len() >= LEARNED_MIN_POINTS => {
                 let corner = geometry.corner(v);
                 let local: Vec<[f32; 3]> = voxel
                     .iter()
                     .map(|p| std::array::from_fn(|a| (positions[p.2 as usize][a] - corner[a]) as f32))
                     .collect();
-                // Direct cost: its exact quantisation error and the chunk's running rate (a
-                // neutral 1 + log2(voxel cells) bits per point before any direct voxel).
+                // Direct cost: its exact quantisation error and what its cells would cost now.
                 let d_direct: f64 = voxel
                     .iter()
                     .zip(&local)
@@ -464,9 +469,11 @@ fn encode_chunk(
                         (0..3).map(|a| (l[a] as f64 - c[a] as f64 * geometry.step).powi(2)).sum::<f64>()
                     })
                     .sum();
-                let rate = if direct_points > 0.0 { direct_bits / direct_points } else { 12.0 };
-                let j_direct = d_direct + lambda * rate * voxel.len() as f64;
-                learned_offer(model, lm, &local, geometry, lambda).filter(|o| o.cost < j_direct).map(|o| (o, local))
+                keys.clear();
+                keys.extend(voxel.iter().map(|p| p.1));
+                let bits = direct::cost(&mut m.direct, shape, v, &keys) + m.mode.cost(MODE_DIRECT);
+                let j_direct = d_direct + lambda * bits;
+                learned_offer(model, &m, &local, geometry, lambda).filter(|o| o.cost < j_direct).map(|o| (o, local))
             }
             _ => None,
         };
@@ -489,13 +496,10 @@ fn encode_chunk(
                 }
             }
         } else {
-            let before = enc.len();
             m.mode.encode(&mut enc, MODE_DIRECT);
             keys.clear();
             keys.extend(voxel.iter().map(|p| p.1));
             direct::encode(&mut enc, &mut m.direct, shape, v, &keys);
-            direct_bits += (enc.len() - before) as f64 * 8.0;
-            direct_points += voxel.len() as f64;
             modes[0] += 1;
             // Spec §8.4: the voxel's intensities, in its points' order (sorted by key, as decoded).
             if let Some(q) = intensity {
@@ -591,7 +595,11 @@ fn decode_chunk(
     let e = &chunk.entry;
     let n = e.point_count as usize;
     let mut dec = Decoder::new(chunk.payload);
-    let mut m = ChunkModels { learned: model.map(|mo| learned::Models::new(mo.code_len())), ..Default::default() };
+    let learned_models = match (model, h.learned_quant) {
+        (Some(mo), Some(q)) => Some(learned::Models::new(mo.code_len(), q)),
+        _ => None,
+    };
+    let mut m = ChunkModels { learned: learned_models, ..Default::default() };
     let geometry = Geometry { origin: h.origin, step: h.step, cells: h.voxel_cells };
     let mut modes = [0u64; 2];
     let mut learned_points = Vec::new();

@@ -65,6 +65,45 @@ pub struct Header {
     pub intensity_min: f64,
     pub intensity_step: f64,
     pub model_hash: [u8; 32],
+    /// How the learned mode's parameters are quantised; `None` iff `model_hash` is zero.
+    pub learned_quant: Option<LearnedQuant>,
+}
+
+/// Quantisation of the learned mode's piece parameters (spec §3, offset 132; used by §8.5.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LearnedQuant {
+    /// Piece centres are coded in units of step x 2^centre_log2 (-12..=12).
+    pub centre_log2: i8,
+    /// Log-scales are coded in units of 2^-log_scale_bits (0..=15).
+    pub log_scale_bits: u8,
+    /// Quaternion x, y, z are coded in units of 2^-quat_bits (0..=15).
+    pub quat_bits: u8,
+    /// Code components are coded in units of 2^-code_bits (0..=15).
+    pub code_bits: u8,
+}
+
+/// Largest `*_bits` of [`LearnedQuant`].
+pub const MAX_LEARNED_QUANT_BITS: u8 = 15;
+/// Largest magnitude of [`LearnedQuant::centre_log2`].
+pub const MAX_CENTRE_LOG2: i8 = 12;
+
+impl LearnedQuant {
+    /// The centre step in metres for a grid of `step` metres.
+    pub fn centre_step(&self, step: f64) -> f64 {
+        step * (self.centre_log2 as f64).exp2()
+    }
+    pub fn log_scale_step(&self) -> f32 {
+        (-(self.log_scale_bits as f32)).exp2()
+    }
+    pub fn quat_step(&self) -> f32 {
+        (-(self.quat_bits as f32)).exp2()
+    }
+    pub fn code_step(&self) -> f32 {
+        (-(self.code_bits as f32)).exp2()
+    }
+    fn to_bytes(self) -> [u8; 4] {
+        [self.centre_log2 as u8, self.log_scale_bits, self.quat_bits, self.code_bits]
+    }
 }
 
 impl Header {
@@ -85,7 +124,7 @@ impl Header {
             attributes: self.attributes,
             source_format: self.source_format,
             reserved: 0,
-            reserved2: 0,
+            learned_quant: self.learned_quant.map_or([0; 4], LearnedQuant::to_bytes),
             origin: self.origin,
             bbox_min: self.bbox_min,
             bbox_max: self.bbox_max,
@@ -101,9 +140,34 @@ impl Header {
     /// Validates the raw header against spec §3's ranges and the limits.
     fn from_raw(r: &FileHeader, budget: &Budget) -> Result<Header, ContainerError> {
         let bad = |offset, field, reason: String| Err(ContainerError::malformed(offset, field, reason));
-        if r.reserved != 0 || r.reserved2 != 0 {
+        if r.reserved != 0 {
             return bad(39, "reserved", "must be 0".into());
         }
+        let learned_quant = if r.model_hash == [0; 32] {
+            if r.learned_quant != [0; 4] {
+                return bad(132, "learned_quant", "must be 0 in a file without a model".into());
+            }
+            None
+        } else {
+            if r.version_minor == 0 {
+                // Learned voxels changed before the first release: only pre-release encoders wrote them as 1.0.
+                return bad(10, "version_minor", "learned voxels of format 1.0 (pre-release) are not supported".into());
+            }
+            let [centre, log_scale_bits, quat_bits, code_bits] = r.learned_quant;
+            let centre_log2 = centre as i8;
+            if centre_log2.unsigned_abs() > MAX_CENTRE_LOG2 as u8 {
+                let reason = format!("{centre_log2} is outside -{MAX_CENTRE_LOG2}..={MAX_CENTRE_LOG2}");
+                return bad(132, "learned_quant.centre_log2", reason);
+            }
+            for (i, b) in [log_scale_bits, quat_bits, code_bits].into_iter().enumerate() {
+                if b > MAX_LEARNED_QUANT_BITS {
+                    let field =
+                        ["learned_quant.log_scale_bits", "learned_quant.quat_bits", "learned_quant.code_bits"][i];
+                    return bad(133 + i as u64, field, format!("{b} is outside 0..={MAX_LEARNED_QUANT_BITS}"));
+                }
+            }
+            Some(LearnedQuant { centre_log2, log_scale_bits, quat_bits, code_bits })
+        };
         if r.partition != 0 {
             return bad(36, "partition", format!("unknown partition kind {}", r.partition));
         }
@@ -148,6 +212,7 @@ impl Header {
             intensity_min: r.intensity_min,
             intensity_step: r.intensity_step,
             model_hash: r.model_hash,
+            learned_quant,
         })
     }
 }
@@ -570,6 +635,7 @@ mod tests {
             intensity_min: 0.0,
             intensity_step: 0.0,
             model_hash: [0; 32],
+            learned_quant: None,
         }
     }
 
@@ -636,9 +702,51 @@ mod tests {
         let mut bytes = write(&header(), None, &[(entry(), vec![])]);
         bytes[8] = 2;
         let e = parse(&bytes, &Budget::new(Limits::default())).unwrap_err();
-        assert!(e.to_string().contains("version 2.0"), "{e}");
+        assert!(e.to_string().contains("version 2.1"), "{e}");
         bytes[0] = b'X';
         let e = parse(&bytes, &Budget::new(Limits::default())).unwrap_err();
         assert!(matches!(e, ContainerError::BadMagic { .. }), "{e}");
+    }
+
+    /// Patches header bytes and reseals the header CRC.
+    fn patched(bytes: &[u8], at: usize, new: &[u8]) -> Vec<u8> {
+        let mut b = bytes.to_vec();
+        b[at..at + new.len()].copy_from_slice(new);
+        let crc = crc32fast::hash(&b[..184]);
+        b[184..188].copy_from_slice(&crc.to_le_bytes());
+        b
+    }
+
+    fn malformed_field(bytes: &[u8]) -> (u64, &'static str) {
+        match parse(bytes, &Budget::new(Limits::default())) {
+            Err(ContainerError::Malformed { offset, field, .. }) => (offset, field),
+            other => panic!("expected a malformed-field error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn learned_quant_round_trips_and_is_validated() {
+        let mut h = header();
+        h.model_hash = [7; 32];
+        h.learned_quant = Some(LearnedQuant { centre_log2: -3, log_scale_bits: 2, quat_bits: 5, code_bits: 15 });
+        let bytes = write(&h, None, &[(entry(), vec![])]);
+        assert_eq!(&bytes[132..136], &[0xfd, 2, 5, 15]);
+        let parsed = parse(&bytes, &Budget::new(Limits::default())).unwrap();
+        assert_eq!(parsed.header.learned_quant, h.learned_quant);
+        assert!((h.learned_quant.unwrap().centre_step(0.4) - 0.05).abs() < 1e-15);
+
+        assert_eq!(malformed_field(&patched(&bytes, 132, &[13])), (132, "learned_quant.centre_log2"));
+        assert_eq!(malformed_field(&patched(&bytes, 132, &[(-13i8) as u8])), (132, "learned_quant.centre_log2"));
+        assert_eq!(malformed_field(&patched(&bytes, 133, &[16])), (133, "learned_quant.log_scale_bits"));
+        assert_eq!(malformed_field(&patched(&bytes, 134, &[16])), (134, "learned_quant.quat_bits"));
+        assert_eq!(malformed_field(&patched(&bytes, 135, &[200])), (135, "learned_quant.code_bits"));
+        // Learned voxels of the pre-release 1.0 layout are refused, not misread.
+        assert_eq!(malformed_field(&patched(&bytes, 10, &[0, 0])), (10, "version_minor"));
+        // Without a model, the field must be zero; a 1.0 file without a model still decodes.
+        let plain = write(&header(), None, &[(entry(), vec![])]);
+        assert_eq!(malformed_field(&patched(&plain, 135, &[1])), (132, "learned_quant"));
+        let v10_bytes = patched(&plain, 10, &[0, 0]);
+        let v10 = parse(&v10_bytes, &Budget::new(Limits::default())).unwrap();
+        assert_eq!((v10.header.version_minor, v10.header.learned_quant), (0, None));
     }
 }

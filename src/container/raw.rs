@@ -7,7 +7,7 @@ use byteorder::{ByteOrder, LittleEndian as LE};
 /// `\x89PCT\r\n\x1a\n`: the high byte catches 7-bit transfers, CR LF and ^Z catch text-mode mangling (spec §3).
 pub const MAGIC: [u8; 8] = [0x89, b'P', b'C', b'T', b'\r', b'\n', 0x1a, b'\n'];
 pub const VERSION_MAJOR: u16 = 1;
-pub const VERSION_MINOR: u16 = 0;
+pub const VERSION_MINOR: u16 = 1;
 /// Size of the v1 file header, CRC included (spec §3).
 pub const FILE_HEADER_SIZE: usize = 188;
 /// Size of a section header (spec §4).
@@ -50,8 +50,9 @@ pub struct FileHeader {
     pub step: f64,
     /// Offset 120: u32 x3 voxel edge lengths in grid steps.
     pub voxel_cells: [u32; 3],
-    /// Offset 132: u32, 0.
-    pub reserved2: u32,
+    /// Offset 132: u8 x4 quantisation of the learned mode (1.1): centre log2 (i8), log-scale bits,
+    /// quaternion bits, code bits; all 0 when `model_hash` is zero (and always in 1.0).
+    pub learned_quant: [u8; 4],
     /// Offset 136: f64 intensity of quantised value 0.
     pub intensity_min: f64,
     /// Offset 144: f64 intensity step: intensity = f32(min + q * step).
@@ -124,7 +125,7 @@ impl FileHeader {
             bbox_max: f64s(&b[88..]),
             step: LE::read_f64(&b[112..]),
             voxel_cells: [LE::read_u32(&b[120..]), LE::read_u32(&b[124..]), LE::read_u32(&b[128..])],
-            reserved2: LE::read_u32(&b[132..]),
+            learned_quant: [b[132], b[133], b[134], b[135]],
             intensity_min: LE::read_f64(&b[136..]),
             intensity_step: LE::read_f64(&b[144..]),
             model_hash,
@@ -153,7 +154,7 @@ impl FileHeader {
             LE::write_u32(&mut b[120 + 4 * i..], self.voxel_cells[i]);
         }
         LE::write_f64(&mut b[112..], self.step);
-        LE::write_u32(&mut b[132..], self.reserved2);
+        b[132..136].copy_from_slice(&self.learned_quant);
         LE::write_f64(&mut b[136..], self.intensity_min);
         LE::write_f64(&mut b[144..], self.intensity_step);
         b[152..184].copy_from_slice(&self.model_hash);
