@@ -113,6 +113,14 @@ DEC = ENC.replace("pct-enc", "pct-dec")
 subprocess.run([DEC, os.path.join(tmp, "small.pct"), "-o", os.path.join(tmp, "small.laz"), "--force"], check=True)
 with open(os.path.join(tmp, "small.laz"), "rb") as f:
     put("read_las", "small-laz", f.read())
+# Learned voxels (spec §8.5): a tilted plane, dense enough that pct-enc's default model at 20 cm
+# takes some voxels (check with pct-info: "learned: N").
+prng = random.Random(2)
+plane = b""
+for _ in range(400):
+    x, y = prng.uniform(0, 3), prng.uniform(0, 3)
+    plane += struct.pack("<4f", x, y, 0.3 * x + 0.1 * y + prng.uniform(0, 0.02), prng.random())
+seeds["learned"] = enc("learned", plane, "--precision", "0.2")
 for t in ("container", "decode", "differential"):
     for name, data in seeds.items():
         put(t, name, data)

@@ -263,6 +263,28 @@ fn learned_mode_from_the_command_line() {
 }
 
 #[test]
+fn coarse_precisions_use_the_learned_transform_unless_told_not_to() {
+    let dir = tmp();
+    let info = |args: &[&str]| {
+        let pct = dir.path().join("c.pct");
+        ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).arg("--force").args(args));
+        String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap()
+    };
+    let l9 = pct::learned::embedded_for_code_len(9).unwrap().sha256_hex;
+    let coarse = info(&["--precision", "0.2"]);
+    assert!(coarse.contains(&format!("model hash:      {l9}")), "{coarse}");
+    assert!(coarse.contains("learned quant:") && !coarse.contains("learned: 0)"), "{coarse}");
+    let direct = info(&["--precision", "0.2", "--direct"]);
+    assert!(direct.contains("model hash:      none") && direct.contains("learned: 0)"), "{direct}");
+    let fine = info(&[]);
+    assert!(fine.contains("learned: 0)"), "1 cm stays direct: {fine}");
+    let out =
+        run(bin("pct-enc").arg(SAMPLE).arg("-o").arg(dir.path().join("x.pct")).args(["--direct", "--code-len", "9"]));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--direct") && err.contains("--code-len"), "{err}");
+}
+
+#[test]
 fn a_killed_encoder_leaves_no_partial_file() {
     let dir = tmp();
     let input = dir.path().join("big.bin");

@@ -145,3 +145,54 @@ fn fuzz_regressions_of_the_decoder() {
     reseal(&mut b);
     assert!(decode(&b, &opts()).is_err());
 }
+
+/// A small file with learned voxels (l = 9, every voxel of 8+ points forced learned).
+fn learned_file() -> Vec<u8> {
+    let mut seed = 5u64;
+    let mut r = || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    // A tilted plane over 2 x 2 m: 4 voxels of ~60 points.
+    let positions: Vec<[f64; 3]> = (0..240)
+        .map(|_| {
+            let (x, y) = (r() * 2.0, r() * 2.0);
+            [x, y, 0.3 * x + 0.1 * y + 0.02 * r()]
+        })
+        .collect();
+    let cloud = PointCloud { positions, intensity: None, las: None };
+    let model = std::sync::Arc::new(pct::learned::embedded_for_code_len(9).unwrap().load().unwrap());
+    let opts = EncodeOptions { step: 0.2, learned: Some(model), rd_lambda: 1e6, ..Default::default() };
+    encode(&cloud, &opts).unwrap()
+}
+
+#[test]
+fn hostile_learned_voxels_give_errors_or_finite_points() {
+    let bytes = learned_file();
+    let d = decode(&bytes, &opts()).unwrap();
+    assert!(d.modes[1] >= 4, "{:?}", d.modes);
+    let mut errors = 0;
+    for i in 0..bytes.len() {
+        for mask in [0x01u8, 0xFF] {
+            let mut b = bytes.clone();
+            b[i] ^= mask;
+            reseal(&mut b);
+            match decode(&b, &opts()) {
+                Ok(d) => {
+                    assert_eq!(d.cloud.len() as u64, d.header.point_count);
+                    assert!(d.cloud.positions.iter().flatten().all(|c| c.is_finite()), "byte {i}");
+                }
+                Err(_) => errors += 1,
+            }
+        }
+    }
+    assert!(errors > 0);
+    // A valid but enormous step and centre unit make the centres overflow f32: an error naming
+    // the voxel, not infinite coordinates.
+    let mut b = bytes.clone();
+    b[112..120].copy_from_slice(&1e36f64.to_le_bytes());
+    b[132] = 12; // centre_log2
+    reseal(&mut b);
+    let e = decode(&b, &opts()).map(|d| d.modes).unwrap_err().to_string();
+    assert!(e.contains("voxel") && e.contains("not finite"), "{e}");
+}

@@ -11,13 +11,16 @@ const EXAMPLES: &str = "Examples:
   pct-enc sweep.bin -o sweep.pct                    # KITTI sweep at 1 cm
   pct-enc tile.laz -o tile.pct --precision 0.001    # HD-map tile at 1 mm, CRS kept
   cat scan.ply | pct-enc - -o - > scan.pct          # stdin to stdout
-  pct-enc sweep.bin -o sweep.pct --code-len 18      # learned voxels where they beat direct ones
+  pct-enc sweep.bin -o sweep.pct --precision 0.2    # coarse: learned voxels (l = 9) where they win
+  pct-enc sweep.bin -o sweep.pct --precision 0.2 --direct   # the same grid, direct voxels only
 Non-finite coordinates (NaN, inf) are dropped and counted on stderr; --strict rejects the file instead.";
 
 /// Compress a point cloud into a .pct file.
 ///
-/// Every point is kept; each coordinate is rounded to a grid of --precision metres (error at most
-/// half a step). Intensity/reflectance is kept when the input has it.
+/// Every point is kept. Direct voxels round each coordinate to a grid of --precision metres (error at
+/// most half a step); at precisions of 10 cm and coarser, voxels are also offered to the shipped
+/// learned transform (l = 9) and coded that way where it costs less. Intensity/reflectance is kept
+/// when the input has it.
 #[derive(Parser)]
 #[command(version, after_help = EXAMPLES)]
 struct Args {
@@ -29,9 +32,12 @@ struct Args {
     /// Input format (kitti, ply, pcd, las, laz); default: from the magic bytes, then the extension.
     #[arg(long)]
     format: Option<String>,
-    /// Quantisation step in metres (e.g. 0.001 to 0.1).
+    /// Quantisation step in metres (e.g. 0.001 to 0.5).
     #[arg(long, default_value_t = 0.01)]
     precision: f64,
+    /// Code every voxel in direct mode, even where the learned transform would cost less.
+    #[arg(long, conflicts_with_all = ["code_len", "model"])]
+    direct: bool,
     /// Voxel size in metres: one value or x,y,z.
     #[arg(long, default_value = "1,1,10")]
     voxel_size: String,
@@ -47,8 +53,8 @@ struct Args {
     /// Worker threads (0 = all cores); the output does not depend on it.
     #[arg(long, default_value_t = 0)]
     threads: usize,
-    /// Use the learned transform with the embedded model of this code length (9, 18, 36 or 72):
-    /// each voxel is coded learned or direct, whichever costs less at --precision.
+    /// Use the learned transform with the embedded model of this code length (9, 18, 36 or 72), at
+    /// any precision: each voxel is coded learned or direct, whichever costs less.
     #[arg(long)]
     code_len: Option<usize>,
     /// Use the learned transform with this model file (.pctm) instead of an embedded one.
@@ -83,7 +89,12 @@ fn run(args: &Args) -> Result<(), String> {
         cloud.drop_non_finite();
         eprintln!("pct-enc: warning: {name}: dropped {bad} points with non-finite coordinates");
     }
-    let learned = match (&args.model, args.code_len) {
+    // By default the learned transform is offered where it wins on KITTI val (doc/learned.md).
+    let code_len = args.code_len.or_else(|| {
+        (!args.direct && args.precision >= pct::codec::LEARNED_DEFAULT_MIN_STEP)
+            .then_some(pct::codec::LEARNED_DEFAULT_CODE_LEN)
+    });
+    let learned = match (&args.model, code_len) {
         (Some(path), _) => Some(cli::load_model(path)?),
         (None, Some(l)) => {
             let shipped: Vec<usize> = pct::learned::embedded_models().iter().map(|m| m.code_len).collect();

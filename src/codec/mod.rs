@@ -16,10 +16,19 @@ use crate::learned::Model;
 use crate::limits::{Budget, Limits};
 use std::sync::Arc;
 
+/// Precisions (metres) from which `pct-enc` offers voxels to the learned transform by default: on
+/// KITTI `val` it beats direct coding from 10 cm on (+0.7 dB at 10 cm, ~+1.5 dB at 20-30 cm, at
+/// equal rate) and is never chosen at 5 cm or finer, where it would only cost encoding time.
+pub const LEARNED_DEFAULT_MIN_STEP: f64 = 0.1;
+/// The shipped model `pct-enc` uses by default: l = 9 did best on `val` (longer codes cost more
+/// bits than they save).
+pub const LEARNED_DEFAULT_CODE_LEN: usize = 9;
+
 /// How to encode.
 #[derive(Debug, Clone)]
 pub struct EncodeOptions {
-    /// Quantisation step in metres (`--precision`): every coordinate is within step / 2 of the input.
+    /// Quantisation step in metres (`--precision`): every coordinate of a direct voxel is within
+    /// step / 2 of the input.
     pub step: f64,
     /// Voxel edge lengths in metres; rounded to whole steps.
     pub voxel_size: [f64; 3],
@@ -634,6 +643,10 @@ fn decode_chunk(
             learned_points.clear();
             learned::decode(&mut dec, lm, model, h.step, max_points, &mut learned_points)
                 .map_err(|d| err(format!("voxel {voxel}: learned mode: {d:?}")))?;
+            // Hostile parameters (huge steps, codes or scales) can overflow f32: refuse, never emit.
+            if let Some(i) = learned_points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+                return Err(err(format!("voxel {voxel}: learned mode: decoded point {i} is not finite")));
+            }
             let corner = geometry.corner(v);
             positions.extend(
                 learned_points.iter().map(|p| -> [f64; 3] { std::array::from_fn(|a| corner[a] + p[a] as f64) }),
