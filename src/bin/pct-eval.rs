@@ -124,6 +124,8 @@ fn run(args: &Args) -> Result<(), String> {
         None => None,
     };
     let mut learned_voxels = [0u64; 2];
+    // The paper's ratio, code numbers / 3N: l x learned pieces over 3 x input points.
+    let (mut code_numbers, mut coords) = (0u64, 0u64);
     let mut clouds = Vec::new();
     for f in &files {
         let bytes = std::fs::read(f).map_err(|e| format!("{}: {e}", f.display()))?;
@@ -157,6 +159,8 @@ fn run(args: &Args) -> Result<(), String> {
                 .map_err(|e| format!("{}: {e}", f.display()))?;
             let dec_ms = t.elapsed().as_secs_f64() * 1e3;
             learned_voxels = [learned_voxels[0] + dec.modes[0], learned_voxels[1] + dec.modes[1]];
+            code_numbers += dec.learned_pieces * learned.as_ref().map_or(0, |m| m.code_len() as u64);
+            coords += 3 * cloud.len() as u64;
             let total = if args.intensity && cloud.intensity.is_some() {
                 let with = EncodeOptions { intensity: true, ..geo.clone() };
                 encode(cloud, &with).map_err(|e| format!("{}: {e}", f.display()))?.len()
@@ -184,8 +188,10 @@ fn run(args: &Args) -> Result<(), String> {
         }
         let n = s.n;
         if learned.is_some() {
-            println!("(voxels direct / learned: {} / {})", learned_voxels[0], learned_voxels[1]);
+            let ratio = 100.0 * code_numbers as f64 / coords.max(1) as f64;
+            println!("(voxels direct / learned: {} / {}; code numbers / 3N: {ratio:.2} %)", learned_voxels[0], learned_voxels[1]);
             learned_voxels = [0; 2];
+            (code_numbers, coords) = (0, 0);
         }
         println!(
             "| {step} | {:.3} | {:.3} | {:.2} | {:.3e} | {:.3e} | {:.4} | {:.1} | {:.1} |",

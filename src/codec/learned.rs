@@ -164,7 +164,8 @@ pub enum LearnedError {
     Model(String),
 }
 
-/// Decodes one learned voxel into points in the voxel frame (metres), at most `max_points`.
+/// Decodes one learned voxel into points in the voxel frame (metres), at most `max_points`;
+/// returns its number of pieces.
 pub fn decode(
     dec: &mut Decoder,
     m: &mut Models,
@@ -172,7 +173,7 @@ pub fn decode(
     grid_step: f64,
     max_points: u64,
     out: &mut Vec<[f32; 3]>,
-) -> Result<(), LearnedError> {
+) -> Result<u64, LearnedError> {
     let pieces = m.pieces.decode(dec).saturating_add(1);
     if pieces > max_points {
         return Err(LearnedError::TooManyPoints { claimed: pieces, left: max_points });
@@ -201,7 +202,7 @@ pub fn decode(
         m.last_z = p.centre[2];
         prev = p;
     }
-    Ok(())
+    Ok(pieces)
 }
 
 #[cfg(test)]

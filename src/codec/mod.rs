@@ -539,6 +539,8 @@ pub struct Decoded {
     pub header: Header,
     /// Voxels per mode: [direct, learned].
     pub modes: [u64; 2],
+    /// Pieces of the learned voxels (spec §8.5): the number of codes in the file.
+    pub learned_pieces: u64,
 }
 
 /// Decodes a whole `.pct` file.
@@ -561,18 +563,20 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     let indexed: Vec<(usize, container::Chunk)> = file.chunks.iter().copied().enumerate().collect();
     let parts = parallel_map(&indexed, opts.threads, |(i, c)| decode_chunk(*i, c, h, &shape, model.as_deref()));
     let mut modes = [0u64; 2];
+    let mut learned_pieces = 0;
     let mut positions = Vec::with_capacity(h.point_count as usize);
     let mut intensity = h.has_intensity().then(|| Vec::with_capacity(h.point_count as usize));
     for part in parts {
         let (p, int, m) = part?;
         modes = [modes[0] + m[0], modes[1] + m[1]];
+        learned_pieces += m[2];
         positions.extend_from_slice(&p);
         if let (Some(all), Some(int)) = (&mut intensity, int) {
             all.extend_from_slice(&int);
         }
     }
     let header = file.header.clone();
-    Ok(Decoded { cloud: PointCloud { positions, intensity, las: file.las }, header, modes })
+    Ok(Decoded { cloud: PointCloud { positions, intensity, las: file.las }, header, modes, learned_pieces })
 }
 
 /// The model a file names (spec §3 `model_hash`): none for a zero hash, else the `--model` one if
@@ -590,7 +594,8 @@ pub fn resolve_model(hash: &[u8; 32], given: Option<&Arc<Model>>) -> Result<Opti
     Ok(Some(Arc::new(model)))
 }
 
-type ChunkPoints = (Vec<[f64; 3]>, Option<Vec<f32>>, [u64; 2]);
+/// A chunk's points, intensities and counts of [direct voxels, learned voxels, learned pieces].
+type ChunkPoints = (Vec<[f64; 3]>, Option<Vec<f32>>, [u64; 3]);
 
 fn decode_chunk(
     index: usize,
@@ -610,7 +615,7 @@ fn decode_chunk(
     };
     let mut m = ChunkModels { learned: learned_models, ..Default::default() };
     let geometry = Geometry { origin: h.origin, step: h.step, cells: h.voxel_cells };
-    let mut modes = [0u64; 2];
+    let mut modes = [0u64; 3];
     let mut learned_points = Vec::new();
     let mut positions = Vec::with_capacity(n);
     let mut intensity = h.has_intensity().then(|| Vec::with_capacity(n));
@@ -641,7 +646,7 @@ fn decode_chunk(
                 return Err(err(format!("voxel {voxel}: learned voxel in a file without a model hash")));
             };
             learned_points.clear();
-            learned::decode(&mut dec, lm, model, h.step, max_points, &mut learned_points)
+            modes[2] += learned::decode(&mut dec, lm, model, h.step, max_points, &mut learned_points)
                 .map_err(|d| err(format!("voxel {voxel}: learned mode: {d:?}")))?;
             // Hostile parameters (huge steps, codes or scales) can overflow f32: refuse, never emit.
             if let Some(i) = learned_points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
