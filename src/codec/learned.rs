@@ -95,27 +95,35 @@ impl QuantPiece {
     }
 }
 
-/// Encoder side of one voxel: the pieces, quantised, and the points the decoder will produce
-/// (voxel frame, metres), for the rate-distortion decision. `points` are in the voxel frame.
+/// One piece as the encoder sees it: its quantised parameters, which of the voxel's points it
+/// holds, and the points the decoder will make of it (voxel frame, metres).
+#[derive(Debug, Clone)]
+pub struct AnalysedPiece {
+    pub quant: QuantPiece,
+    pub indices: Vec<usize>,
+    pub decoded: Vec<[f32; 3]>,
+}
+
+/// Encoder side of one voxel (`points` in the voxel frame): its pieces, for the rate-distortion
+/// decision and for coding.
 pub fn analyse(
     model: &Model,
     points: &[[f32; 3]],
     voxel_size: [f32; 3],
     grid_step: f64,
     quant: &LearnedQuant,
-) -> Option<(Vec<QuantPiece>, Vec<[f32; 3]>)> {
+) -> Option<Vec<AnalysedPiece>> {
     let pieces = split::split(points, [0.0; 3], voxel_size, model.max_points());
-    let mut coded = Vec::with_capacity(pieces.len());
-    let mut decoded = Vec::with_capacity(points.len());
+    let mut out = Vec::with_capacity(pieces.len());
     for piece in pieces {
         let pts: Vec<[f32; 3]> = piece.indices.iter().map(|&i| points[i]).collect();
         let (norm, code) = model.encode_voxel(&pts).ok()?;
         let qp = QuantPiece::from_float(pts.len(), &norm, &code, grid_step, quant);
         let (dn, dc) = qp.dequantise(grid_step, quant);
-        decoded.extend(model.decode_voxel(&dn, &dc, pts.len()).ok()?);
-        coded.push(qp);
+        let decoded = model.decode_voxel(&dn, &dc, pts.len()).ok()?;
+        out.push(AnalysedPiece { quant: qp, indices: piece.indices, decoded });
     }
-    Some((coded, decoded))
+    Some(out)
 }
 
 /// Rate estimate for the mode decision: the bits [`encode`] would spend on these pieces with the

@@ -398,10 +398,9 @@ fn nn_sse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
         .sum()
 }
 
-/// The learned mode's offer for one voxel: its pieces, decoded points (voxel frame), cost J.
+/// The learned mode's offer for one voxel: its pieces and cost J.
 struct LearnedOffer {
-    pieces: Vec<learned::QuantPiece>,
-    decoded: Vec<[f32; 3]>,
+    pieces: Vec<learned::AnalysedPiece>,
     cost: f64,
 }
 
@@ -415,11 +414,19 @@ fn learned_offer(
     lambda: f64,
 ) -> Option<LearnedOffer> {
     let lm = m.learned.as_ref()?;
-    let (pieces, decoded) = learned::analyse(model, voxel_points, geometry.voxel_size(), geometry.step, &lm.quant())?;
-    let bits = learned::cost(lm, &pieces) + m.mode.cost(MODE_LEARNED);
-    // Symmetric distortion, each direction weighted by half (D1 takes the worse of the two).
-    let d = 0.5 * (nn_sse(voxel_points, &decoded) + nn_sse(&decoded, voxel_points));
-    Some(LearnedOffer { pieces, decoded, cost: d + lambda * bits })
+    let pieces = learned::analyse(model, voxel_points, geometry.voxel_size(), geometry.step, &lm.quant())?;
+    let quant: Vec<learned::QuantPiece> = pieces.iter().map(|p| p.quant.clone()).collect();
+    let bits = learned::cost(lm, &quant) + m.mode.cost(MODE_LEARNED);
+    // Symmetric distortion, each direction weighted by half (D1 takes the worse of the two),
+    // piece by piece: a voxel may hold thousands of points, a piece at most M.
+    let d: f64 = pieces
+        .iter()
+        .map(|p| {
+            let original: Vec<[f32; 3]> = p.indices.iter().map(|&i| voxel_points[i]).collect();
+            0.5 * (nn_sse(&original, &p.decoded) + nn_sse(&p.decoded, &original))
+        })
+        .sum();
+    Some(LearnedOffer { pieces, cost: d + lambda * bits })
 }
 
 /// Codes one chunk; also returns how many voxels went to each mode.
@@ -489,19 +496,17 @@ fn encode_chunk(
         if let (Some((offer, local)), Some(lm)) = (offer, m.learned.as_mut()) {
             // Spec §8.5.
             m.mode.encode(&mut enc, MODE_LEARNED);
-            learned::encode(&mut enc, lm, &offer.pieces);
+            let quant: Vec<learned::QuantPiece> = offer.pieces.iter().map(|p| p.quant.clone()).collect();
+            learned::encode(&mut enc, lm, &quant);
             modes[1] += 1;
             if let Some(q) = intensity {
-                // Each decoded point takes the intensity of its nearest input point.
-                for d in &offer.decoded {
-                    let nearest = (0..local.len())
-                        .min_by(|&a, &b| {
-                            let da: f32 = (0..3).map(|k| (local[a][k] - d[k]).powi(2)).sum();
-                            let db: f32 = (0..3).map(|k| (local[b][k] - d[k]).powi(2)).sum();
-                            da.total_cmp(&db)
-                        })
-                        .unwrap_or(0);
-                    m.intensity.encode(&mut enc, q[voxel[nearest].2 as usize]);
+                // Each decoded point takes the intensity of its piece's nearest input point.
+                for piece in &offer.pieces {
+                    for d in &piece.decoded {
+                        let d2 = |i: usize| -> f32 { (0..3).map(|k| (local[i][k] - d[k]).powi(2)).sum() };
+                        let nearest = piece.indices.iter().copied().min_by(|&a, &b| d2(a).total_cmp(&d2(b)));
+                        m.intensity.encode(&mut enc, q[voxel[nearest.unwrap_or(0)].2 as usize]);
+                    }
                 }
             }
         } else {
