@@ -18,7 +18,7 @@ Non-finite coordinates (NaN, inf) are dropped and counted on stderr; --strict re
 /// Compress a point cloud into a .pct file.
 ///
 /// Every point is kept. Direct voxels round each coordinate to a grid of --precision metres (error at
-/// most half a step); at precisions of 10 cm and coarser, voxels are also offered to the shipped
+/// most half a step); at precisions of 15 cm and coarser, voxels are also offered to the shipped
 /// learned transform (l = 9) and coded that way where it costs less. Intensity/reflectance is kept
 /// when the input has it.
 #[derive(Parser)]

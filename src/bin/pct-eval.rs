@@ -155,7 +155,7 @@ fn run(args: &Args) -> Result<(), String> {
             let bytes = encode(cloud, &geo).map_err(|e| format!("{}: {e}", f.display()))?;
             let enc_ms = t.elapsed().as_secs_f64() * 1e3;
             let t = Instant::now();
-            let dec = decode(&bytes, &DecodeOptions { threads: args.threads, ..Default::default() })
+            let dec = decode(&bytes, &DecodeOptions { threads: args.threads, model: learned.clone(), ..Default::default() })
                 .map_err(|e| format!("{}: {e}", f.display()))?;
             let dec_ms = t.elapsed().as_secs_f64() * 1e3;
             learned_voxels = [learned_voxels[0] + dec.modes[0], learned_voxels[1] + dec.modes[1]];
@@ -189,7 +189,10 @@ fn run(args: &Args) -> Result<(), String> {
         let n = s.n;
         if learned.is_some() {
             let ratio = 100.0 * code_numbers as f64 / coords.max(1) as f64;
-            println!("(voxels direct / learned: {} / {}; code numbers / 3N: {ratio:.2} %)", learned_voxels[0], learned_voxels[1]);
+            println!(
+                "(voxels direct / learned: {} / {}; code numbers / 3N: {ratio:.2} %)",
+                learned_voxels[0], learned_voxels[1]
+            );
             learned_voxels = [0; 2];
             (code_numbers, coords) = (0, 0);
         }

@@ -8,14 +8,14 @@ use crate::learned::{split, Model, Normalization};
 
 /// The reference encoder's quantisation for a grid of `step` metres (spec §3 `learned_quant`):
 /// centres on a lattice of about 10 cm (finer costs more than it saves: the shipped models' own
-/// error is ~10 cm RMS), log-scales in 1/4, codes in 1/2, quaternion components in 1/32. Chosen by
-/// measuring rate and closed-loop distortion on two `val` sweeps (`doc/learned.md`).
+/// error is ~10 cm RMS), log-scales in 1/4, codes in 1/2, quaternion components in 1/8. Chosen
+/// on KITTI `val` by the mixed codec's rate and D1 (`pct-eval --learned-quant`, doc/learned.md).
 pub fn default_quant(step: f64) -> LearnedQuant {
     let max = crate::container::MAX_CENTRE_LOG2 as f64;
     LearnedQuant {
         centre_log2: (0.1 / step).log2().round().clamp(-max, max) as i8,
         log_scale_bits: 2,
-        quat_bits: 5,
+        quat_bits: 3,
         code_bits: 1,
     }
 }

@@ -16,10 +16,10 @@ use crate::learned::Model;
 use crate::limits::{Budget, Limits};
 use std::sync::Arc;
 
-/// Precisions (metres) from which `pct-enc` offers voxels to the learned transform by default: on
-/// KITTI `val` it beats direct coding from 10 cm on (+0.7 dB at 10 cm, ~+1.5 dB at 20-30 cm, at
-/// equal rate) and is never chosen at 5 cm or finer, where it would only cost encoding time.
-pub const LEARNED_DEFAULT_MIN_STEP: f64 = 0.1;
+/// Precisions (metres) from which `pct-enc` offers voxels to the learned transform by default. On
+/// KITTI `val`, at equal rate, it gains ~1.5 dB D1 over direct coding at 15 cm and ~2 dB at 20-30
+/// cm, but only ~0.3 dB at 10 cm (not worth 25x the encoding time) and nothing at 5 cm or finer.
+pub const LEARNED_DEFAULT_MIN_STEP: f64 = 0.15;
 /// The shipped model `pct-enc` uses by default: l = 9 did best on `val` (longer codes cost more
 /// bits than they save).
 pub const LEARNED_DEFAULT_CODE_LEN: usize = 9;
