@@ -86,8 +86,6 @@ pub const QUAT_EPS: f32 = 1e-12;
 /// The normalization network's log-scale outputs are clamped to this range (s in ~[2.5 mm, 20 m]).
 pub const LOG_SCALE_RANGE: (f32, f32) = (-6.0, 3.0);
 
-/// A linear layer `y = x W + b`, W stored `[d_in, d_out]` row major.
-
 /// Whether to run the model's loops in their AVX2 build. The loops vectorise across output
 /// elements and, without FMA, each element sees the same operations in the same order as in the
 /// baseline (SSE2) build, so both give bit-identical results: AVX2 only does 8 lanes at once.
@@ -97,6 +95,7 @@ fn use_avx2() -> bool {
     *AVX2.get_or_init(|| std::arch::is_x86_feature_detected!("avx2") && std::env::var_os("PCT_NO_AVX2").is_none())
 }
 
+/// A linear layer `y = x W + b`, W stored `[d_in, d_out]` row major.
 #[derive(Debug, Clone)]
 struct Linear {
     w: Vec<f32>,
