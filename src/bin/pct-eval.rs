@@ -155,8 +155,9 @@ fn run(args: &Args) -> Result<(), String> {
             let bytes = encode(cloud, &geo).map_err(|e| format!("{}: {e}", f.display()))?;
             let enc_ms = t.elapsed().as_secs_f64() * 1e3;
             let t = Instant::now();
-            let dec = decode(&bytes, &DecodeOptions { threads: args.threads, model: learned.clone(), ..Default::default() })
-                .map_err(|e| format!("{}: {e}", f.display()))?;
+            let dec =
+                decode(&bytes, &DecodeOptions { threads: args.threads, model: learned.clone(), ..Default::default() })
+                    .map_err(|e| format!("{}: {e}", f.display()))?;
             let dec_ms = t.elapsed().as_secs_f64() * 1e3;
             learned_voxels = [learned_voxels[0] + dec.modes[0], learned_voxels[1] + dec.modes[1]];
             code_numbers += dec.learned_pieces * learned.as_ref().map_or(0, |m| m.code_len() as u64);

@@ -131,16 +131,15 @@ pub fn analyse(
 pub fn cost(m: &Models, pieces: &[QuantPiece]) -> f64 {
     let mut bits = m.pieces.cost(pieces.len() as u64 - 1);
     let mut prev: &[i64; 3] = &[0, 0, m.last_z];
-    let mut prev_scale: &[i64; 3] = &[0; 3];
     for p in pieces {
         bits += m.count.cost(p.count as u64 - 1);
         for a in 0..3 {
             bits += m.centre[a].cost(p.centre[a] - prev[a]);
-            bits += m.log_scale[a].cost(p.log_scale[a] - prev_scale[a]);
+            bits += m.log_scale[a].cost(p.log_scale[a]);
             bits += m.quat[a].cost(p.quat[a]);
         }
         bits += p.code.iter().zip(&m.code).map(|(&c, model)| model.cost(c)).sum::<f64>();
-        (prev, prev_scale) = (&p.centre, &p.log_scale);
+        prev = &p.centre;
     }
     bits
 }
@@ -153,7 +152,7 @@ pub fn encode(enc: &mut Encoder, m: &mut Models, pieces: &[QuantPiece]) {
         m.count.encode(enc, p.count as u64 - 1);
         for a in 0..3 {
             m.centre[a].encode(enc, p.centre[a] - prev.centre[a]);
-            m.log_scale[a].encode(enc, p.log_scale[a] - prev.log_scale[a]);
+            m.log_scale[a].encode(enc, p.log_scale[a]);
             m.quat[a].encode(enc, p.quat[a]);
         }
         for (k, &c) in p.code.iter().enumerate() {
@@ -200,7 +199,7 @@ pub fn decode(
         let mut p = QuantPiece { count: n as u32, centre: [0; 3], log_scale: [0; 3], quat: [0; 3], code: Vec::new() };
         for a in 0..3 {
             p.centre[a] = prev.centre[a].saturating_add(m.centre[a].decode(dec)).clamp(-(1 << 40), 1 << 40);
-            p.log_scale[a] = prev.log_scale[a].saturating_add(m.log_scale[a].decode(dec)).clamp(-1 << 20, 1 << 20);
+            p.log_scale[a] = m.log_scale[a].decode(dec).clamp(-1 << 20, 1 << 20);
             p.quat[a] = m.quat[a].decode(dec).clamp(-1 << 20, 1 << 20);
         }
         p.code = m.code.iter_mut().map(|c| c.decode(dec).clamp(-(1 << 30), 1 << 30)).collect();
