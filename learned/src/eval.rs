@@ -1,9 +1,11 @@
 //! Evaluation of a model file through the lean inference path (`pct::learned`), exactly as the
 //! codec will run it: every piece of every sweep is encoded and decoded (no quantisation here),
-//! then the reconstruction is compared with the original sweep.
+//! then the reconstruction is compared with the original sweep. [`evaluate_quantised`] rounds
+//! the centre, log scale, quaternion and code to the codec's steps first (as `pct-enc` does,
+//! spec §8.5.2), so a model can be judged on what the decoder will really receive.
 
 use crate::data::{read_sweep, sweep_pieces};
-use pct::learned::Model;
+use pct::learned::{Model, Normalization};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -52,8 +54,67 @@ fn one_way(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
     sum / a.len().max(1) as f64
 }
 
+/// Quantisation steps applied before decoding, mirroring the codec's `QuantPiece` (centre in the
+/// voxel frame on a `centre` lattice, log scale, quaternion x, y, z with w = sqrt(1 - |xyz|^2),
+/// code components). A step of 0 leaves that part unquantised.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ValQuant {
+    pub code: f32,
+    pub log_scale: f32,
+    pub quat: f32,
+    pub centre: f32,
+}
+
+impl ValQuant {
+    /// The codec's default at 20 cm precision (`default_quant` in `src/codec/learned.rs`):
+    /// code 1/2, log scale 1/4, quaternion 1/32, centre 10 cm.
+    pub const CODEC: ValQuant = ValQuant { code: 0.5, log_scale: 0.25, quat: 1.0 / 32.0, centre: 0.1 };
+
+    fn round(v: f32, step: f32) -> f32 {
+        if step > 0.0 {
+            (v / step).round() * step
+        } else {
+            v
+        }
+    }
+
+    /// The normalization and code the decoder would receive.
+    pub fn apply(&self, norm: &Normalization, code: &[f32]) -> (Normalization, Vec<f32>) {
+        let r = &norm.rotation;
+        let rotation = if self.quat > 0.0 {
+            let xyz = [r[1], r[2], r[3]].map(|v| Self::round(v, self.quat).clamp(-1.0, 1.0));
+            let w = (1.0 - xyz.iter().map(|v| v * v).sum::<f32>()).max(0.0).sqrt();
+            [w, xyz[0], xyz[1], xyz[2]]
+        } else {
+            *r
+        };
+        let norm = Normalization {
+            centre: norm.centre.map(|c| Self::round(c, self.centre)),
+            scale: norm.scale.map(|s| {
+                if self.log_scale > 0.0 {
+                    Self::round(s.max(1e-30).ln(), self.log_scale).clamp(-30.0, 30.0).exp()
+                } else {
+                    s
+                }
+            }),
+            rotation,
+        };
+        (norm, code.iter().map(|&c| Self::round(c, self.code)).collect())
+    }
+}
+
 /// Evaluates `model` on `files` with `voxel`-metre voxels.
 pub fn evaluate(model: &Model, files: &[PathBuf], voxel: [f64; 3]) -> Result<EvalResult, String> {
+    evaluate_quantised(model, files, voxel, None)
+}
+
+/// [`evaluate`], with the decoder's inputs quantised by `quant` when given.
+pub fn evaluate_quantised(
+    model: &Model,
+    files: &[PathBuf],
+    voxel: [f64; 3],
+    quant: Option<ValQuant>,
+) -> Result<EvalResult, String> {
     let mut r = EvalResult::default();
     let mut code_numbers = 0usize;
     for path in files {
@@ -71,7 +132,14 @@ pub fn evaluate(model: &Model, files: &[PathBuf], voxel: [f64; 3]) -> Result<Eva
         let t1 = Instant::now();
         let mut decoded = Vec::with_capacity(pieces.len());
         for (p, (norm, code)) in pieces.iter().zip(&codes) {
-            decoded.push(model.decode_voxel(norm, code, p.points.len()).map_err(|e| e.to_string())?);
+            let d = match quant {
+                Some(q) => {
+                    let (qn, qc) = q.apply(norm, code);
+                    model.decode_voxel(&qn, &qc, p.points.len())
+                }
+                None => model.decode_voxel(norm, code, p.points.len()),
+            };
+            decoded.push(d.map_err(|e| e.to_string())?);
         }
         r.decode_s += t1.elapsed().as_secs_f64();
         for (p, dec) in pieces.iter().zip(&decoded) {

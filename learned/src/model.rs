@@ -98,6 +98,49 @@ pub struct Forward {
     pub recon: Tensor<3>,
 }
 
+/// Training-time noise standing in for the codec's quantisation of what the decoder receives
+/// (the additive uniform-noise proxy): host data, one draw per voxel of the batch. The encoder
+/// still sees the clean normalization; only the decoder side (code, and the scale and rotation
+/// that map the decoder's points back) gets the noise, as in the codec, which encodes, quantises,
+/// then decodes the quantised values.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Noise {
+    /// `[b * l]` added to the code.
+    pub code: Option<Vec<f32>>,
+    /// `[b * 3]` added to the (clamped) log scale.
+    pub log_scale: Option<Vec<f32>>,
+    /// `[b * 3]` added to the quaternion's x, y, z before renormalising.
+    pub quat: Option<Vec<f32>>,
+}
+
+/// Widths of the training noise: uniform in `[-w/2, w/2]`, `w = 0` off.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct NoiseWidths {
+    pub code: f32,
+    pub log_scale: f32,
+    pub quat: f32,
+}
+
+impl NoiseWidths {
+    pub fn is_off(&self) -> bool {
+        self.code == 0.0 && self.log_scale == 0.0 && self.quat == 0.0
+    }
+
+    /// Draws the noise for `b` voxels with `code_len` code components (code first, then log
+    /// scale, then quaternion, voxel by voxel). Normalization noise is only drawn when the
+    /// model has normalization networks (without them nothing of it is transmitted).
+    pub fn draw(&self, b: usize, config: &ModelConfig, rng: &mut pct::learned::SplitMix64) -> Noise {
+        let mut uniform = |w: f32, n: usize| -> Option<Vec<f32>> {
+            (w > 0.0).then(|| (0..n).map(|_| (rng.next_f32() - 0.5) * w).collect())
+        };
+        let code = uniform(self.code, b * config.code_len);
+        let (ls, qw) = if config.normalization { (self.log_scale, self.quat) } else { (0.0, 0.0) };
+        let log_scale = uniform(ls, b * 3);
+        let quat = uniform(qw, b * 3);
+        Noise { code, log_scale, quat }
+    }
+}
+
 fn tensor2(data: Vec<f32>, shape: [usize; 2], device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(data, shape), device)
 }
@@ -194,6 +237,19 @@ impl PctModel {
 
     /// Forward pass over a padded batch (see the lean path in `pct::learned` for the maths).
     pub fn forward(&self, config: &ModelConfig, batch: &HostBatch, device: &Device) -> Forward {
+        self.forward_noisy(config, batch, device, None)
+    }
+
+    /// [`PctModel::forward`] with optional training noise on the decoder side (see [`Noise`]);
+    /// `None` is exactly the clean forward. The returned code, scale and quaternion are the
+    /// encoder's (clean) ones.
+    pub fn forward_noisy(
+        &self,
+        config: &ModelConfig,
+        batch: &HostBatch,
+        device: &Device,
+        noise: Option<&Noise>,
+    ) -> Forward {
         let (b, np, kmax) = (batch.b, batch.np, batch.k_max);
         let rows = b * np;
         let h = config.hidden;
@@ -207,10 +263,12 @@ impl PctModel {
         let n_t = tensor2(counts.clone(), [b, 1], device);
 
         // Normalization networks.
-        let (scale, quat, rot) = if self.norm.is_empty() {
+        // The decoder side's scale and rotation: the encoder's, or noisy ones.
+        let (scale, quat, rot, dec_scale, dec_rot) = if self.norm.is_empty() {
             let scale = Tensor::<2>::ones([b, 3], device);
             let quat = tensor2([1.0, 0.0, 0.0, 0.0].repeat(b), [b, 4], device);
-            (scale, quat.clone(), rotation(quat))
+            let rot = rotation(quat.clone());
+            (scale.clone(), quat, rot.clone(), scale, rot)
         } else {
             let x = d.clone().reshape([rows, 3]);
             let x = relu(self.norm[0].forward(x));
@@ -218,16 +276,30 @@ impl PctModel {
             let nh = x.dims()[1];
             let pooled = (x.reshape([b, np, nh]) * pm.clone()).sum_dim(1).reshape([b, nh]) / n_t.clone();
             let o = self.norm[3].forward(relu(self.norm[2].forward(pooled)));
-            let scale = o.clone().narrow(1, 0, 3).clamp(LOG_SCALE_RANGE.0, LOG_SCALE_RANGE.1).exp();
+            let log_scale = o.clone().narrow(1, 0, 3).clamp(LOG_SCALE_RANGE.0, LOG_SCALE_RANGE.1);
+            let scale = log_scale.clone().exp();
             let bias = tensor2([1.0, 0.0, 0.0, 0.0].repeat(b), [b, 4], device);
             let raw = o.narrow(1, 3, 4) + bias;
             let norm = (raw.clone() * raw.clone()).sum_dim(1).add_scalar(QUAT_EPS).sqrt();
             let quat = raw / norm;
             let rot = rotation(quat.clone());
-            (scale, quat, rot)
+            let dec_scale = match noise.and_then(|n| n.log_scale.clone()) {
+                Some(u) => (log_scale + tensor2(u, [b, 3], device)).exp(),
+                None => scale.clone(),
+            };
+            let dec_rot = match noise.and_then(|n| n.quat.clone()) {
+                Some(u) => {
+                    let u = Tensor::cat(vec![Tensor::<2>::zeros([b, 1], device), tensor2(u, [b, 3], device)], 1);
+                    let noisy = quat.clone() + u;
+                    let len = (noisy.clone() * noisy.clone()).sum_dim(1).add_scalar(QUAT_EPS).sqrt();
+                    rotation(noisy / len)
+                }
+                None => rot.clone(),
+            };
+            (scale, quat, rot, dec_scale, dec_rot)
         };
         // q = S^-1 R^T d, as rows: (d R) / s.
-        let q = d.matmul(rot.clone()) / scale.clone().reshape([b, 1, 3]);
+        let q = d.matmul(rot) / scale.clone().reshape([b, 1, 3]);
         let qf = q.reshape([rows, 3]);
         let idx = Tensor::<1, Int>::from_data(TensorData::new(batch.idx.clone(), [rows * kmax]), device);
         let emask = Tensor::<3>::from_data(TensorData::new(batch.edge_mask.clone(), [rows, kmax, 1]), device);
@@ -272,11 +344,15 @@ impl PctModel {
 
         // Decoder.
         let m = config.decoder_points;
+        let dec_code = match noise.and_then(|n| n.code.clone()) {
+            Some(u) => code.clone() + tensor2(u, [b, l], device),
+            None => code.clone(),
+        };
         let input = if config.count_input {
             let f: Vec<f32> = batch.counts.iter().map(|&n| n as f32 / m as f32).collect();
-            Tensor::cat(vec![code.clone(), tensor2(f, [b, 1], device)], 1)
+            Tensor::cat(vec![dec_code, tensor2(f, [b, 1], device)], 1)
         } else {
-            code.clone()
+            dec_code
         };
         let din = input.dims()[1];
         let qhat = match config.decoder {
@@ -297,7 +373,7 @@ impl PctModel {
             }
         };
         // p = R (s * q) as rows: (q * s) R^T.
-        let recon = (qhat * scale.clone().reshape([b, 1, 3])).matmul(rot.swap_dims(1, 2));
+        let recon = (qhat * dec_scale.reshape([b, 1, 3])).matmul(dec_rot.swap_dims(1, 2));
         Forward { code, scale, quat, recon }
     }
 }

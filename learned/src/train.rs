@@ -2,8 +2,8 @@
 //! augmentation, validation through the lean path, checkpoints and resume.
 
 use crate::data::{load_training, sweep_files, Piece};
-use crate::eval::{evaluate, EvalResult};
-use crate::model::{chamfer, HostBatch, PctModel};
+use crate::eval::{evaluate_quantised, EvalResult, ValQuant};
+use crate::model::{chamfer, HostBatch, NoiseWidths, PctModel};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::Device;
 use pct::learned::format::{self, ModelConfig, ModelFile};
@@ -33,6 +33,28 @@ pub struct TrainOptions {
     pub voxel: [f64; 3],
     pub augment: bool,
     pub resume: bool,
+    /// Start from this model file's weights (its configuration must equal `config`); Adam
+    /// state starts fresh. Ignored when resuming from a checkpoint.
+    pub init: Option<PathBuf>,
+    /// Training-only uniform noise on the decoder's inputs (quantisation proxy); zero = off.
+    pub noise: NoiseWidths,
+    /// Quantise the decoder's inputs in validation (and so in the choice of the best model).
+    pub val_quant: Option<ValQuant>,
+    /// Weight (m^2 per bit) of a rate proxy added to the loss: per piece, the sum over code
+    /// components of 0.5 log2(1 + (c / w)^2) bits with w the code-noise width, against the
+    /// point-weighted Chamfer sum (the codec's J = D + lambda R with D = n CD / 2 gives
+    /// 2 lambda = 0.231 step^2). 0 = off; needs `noise.code > 0`.
+    pub rate_weight: f64,
+}
+
+/// Salt of the per-step noise generator (distinct from the batch and augmentation streams).
+const NOISE_SALT: u64 = 0x4E4F_4953_455F_5043;
+
+/// The noise generator of one step: a function of the seed and the step only, so a resumed run
+/// draws the same noise, and runs without noise draw nothing from it.
+fn noise_rng(seed: u64, step: u64) -> SplitMix64 {
+    let mut mix = SplitMix64(seed ^ NOISE_SALT ^ step.wrapping_mul(0xA24B_AED4_963E_E407));
+    SplitMix64(mix.next_u64())
 }
 
 /// Mutable run state saved with each checkpoint.
@@ -128,11 +150,12 @@ fn validate(
     config: &ModelConfig,
     files: &[PathBuf],
     voxel: [f64; 3],
+    quant: Option<ValQuant>,
 ) -> Result<(Vec<u8>, EvalResult), String> {
     let file = model.to_file(config)?;
     let bytes = format::write(&file).map_err(|e| e.to_string())?;
     let lean = Model::from_bytes(&bytes).map_err(|e| e.to_string())?;
-    let r = evaluate(&lean, files, voxel)?;
+    let r = evaluate_quantised(&lean, files, voxel, quant)?;
     Ok((bytes, r))
 }
 
@@ -199,9 +222,35 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
         (file, st)
     } else {
         let st = RunState { rng: opts.seed ^ 0x5043_545f_5452_4149, best_val_cd: f64::INFINITY, ..Default::default() };
-        (ModelFile::random(config.clone(), opts.seed), st)
+        let file = match &opts.init {
+            Some(path) => {
+                let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+                let file = format::parse(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+                if &file.config != config {
+                    return Err(format!(
+                        "{}: model configuration {:?} differs from the command line's {:?}",
+                        path.display(),
+                        file.config,
+                        config
+                    ));
+                }
+                eprintln!(
+                    "initialised from {} (sha256 {})",
+                    path.display(),
+                    hash_hex(&pct::learned::model_hash(&bytes))
+                );
+                file
+            }
+            None => ModelFile::random(config.clone(), opts.seed),
+        };
+        (file, st)
     };
     let mut model = PctModel::from_file(&file, &device);
+    if opts.init.is_some() && st.step == 0 {
+        // The starting point, for comparison only (it does not compete for the output file).
+        let (_, r) = validate(&model, config, &val_files, opts.voxel, opts.val_quant)?;
+        eprintln!("val step 0 (initial weights): {}", report_line(&r));
+    }
     let mut rng = SplitMix64(st.rng);
     // The epoch's batch list is regenerated from the RNG state at the epoch's start, which is
     // saved in the checkpoint, so a resumed run continues with the same batches.
@@ -211,6 +260,7 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
     let started = Instant::now();
     let base_elapsed = st.elapsed_s;
     let mut window = (0f64, 0f64, 0usize, 0usize); // loss sum, mse sum, steps, pieces
+    let mut window_rate = 0f64; // rate proxy, bits per piece, summed over the window's steps
     let mut last_print = Instant::now();
     let mut best_result: Option<EvalResult> = None;
 
@@ -228,7 +278,7 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
         let out_of_steps = opts.steps.is_some_and(|s| st.step >= s);
         let validate_now = st.step > 0 && (st.step % opts.val_every == 0 || out_of_time || out_of_steps);
         if validate_now {
-            let (bytes, r) = validate(&model, config, &val_files, opts.voxel)?;
+            let (bytes, r) = validate(&model, config, &val_files, opts.voxel, opts.val_quant)?;
             let better = r.chamfer() < st.best_val_cd;
             eprintln!("val step {}: {}{}", st.step, report_line(&r), if better { " (best)" } else { "" });
             if better {
@@ -261,9 +311,20 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
             members.iter().zip(&augmented).map(|(&i, pts)| (pts.as_slice(), &pieces[i].graph)).collect();
         let batch = HostBatch::new(&views, config.k_max());
         let total: usize = batch.counts.iter().sum();
-        let fwd = model.forward(config, &batch, &device);
+        let noise =
+            (!opts.noise.is_off()).then(|| opts.noise.draw(batch.b, config, &mut noise_rng(opts.seed, st.step)));
+        let fwd = model.forward_noisy(config, &batch, &device, noise.as_ref());
         let (cd_sum, mse_sum) = chamfer(&batch, fwd.recon, &device);
-        let loss = cd_sum.div_scalar(total as f32);
+        let (loss, rate_value) = if opts.rate_weight > 0.0 {
+            let w = opts.noise.code;
+            let c = fwd.code.div_scalar(w);
+            let bits = (c.clone() * c).add_scalar(1.0).log().sum().mul_scalar(0.5 / std::f32::consts::LN_2);
+            let rate_value: f32 = bits.clone().into_scalar();
+            let loss = (cd_sum + bits.mul_scalar(opts.rate_weight as f32)).div_scalar(total as f32);
+            (loss, rate_value as f64 / batch.b as f64)
+        } else {
+            (cd_sum.div_scalar(total as f32), 0.0)
+        };
         let loss_value: f32 = loss.clone().into_scalar();
         let mse_value: f32 = mse_sum.into_scalar::<f32>() / total as f32;
         let grads = loss.backward();
@@ -281,16 +342,22 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
         window.1 += mse_value as f64;
         window.2 += 1;
         window.3 += members.len();
+        window_rate += rate_value;
         if last_print.elapsed().as_secs_f64() >= 20.0 {
             let secs = last_print.elapsed().as_secs_f64();
             eprintln!(
-                "step {} epoch {} ({}/{}) loss {:.4e} m^2 (orig->rec {:.4e}) lr {:.2e} {:.2} s/step {:.0} pieces/s elapsed {:.1}/{:.1} min",
+                "step {} epoch {} ({}/{}) loss {:.4e} m^2 (orig->rec {:.4e}{}) lr {:.2e} {:.2} s/step {:.0} pieces/s elapsed {:.1}/{:.1} min",
                 st.step,
                 st.epoch,
                 st.batch_in_epoch,
                 batches.len(),
                 window.0 / window.2 as f64,
                 window.1 / window.2 as f64,
+                if opts.rate_weight > 0.0 {
+                    format!(", rate proxy {:.1} bits/piece", window_rate / window.2 as f64)
+                } else {
+                    String::new()
+                },
                 lr,
                 secs / window.2 as f64,
                 window.3 as f64 / secs,
@@ -298,6 +365,7 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
                 opts.minutes
             );
             window = (0.0, 0.0, 0, 0);
+            window_rate = 0.0;
             last_print = Instant::now();
         }
     }

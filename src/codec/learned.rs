@@ -133,6 +133,7 @@ pub fn cost(m: &Models, pieces: &[QuantPiece]) -> f64 {
     let mut prev: &[i64; 3] = &[0, 0, m.last_z];
     for p in pieces {
         bits += m.count.cost(p.count as u64 - 1);
+        #[allow(clippy::needless_range_loop)] // one axis of four arrays, as in `encode`
         for a in 0..3 {
             bits += m.centre[a].cost(p.centre[a] - prev[a]);
             bits += m.log_scale[a].cost(p.log_scale[a]);

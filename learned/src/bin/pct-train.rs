@@ -5,7 +5,8 @@ use clap::Parser;
 use pct::learned::format::{Aggregation, DecoderKind, ModelConfig};
 use pct::learned::{hash_hex, Model};
 use pct_learned::data::sweep_files;
-use pct_learned::eval::evaluate;
+use pct_learned::eval::{evaluate_quantised, ValQuant};
+use pct_learned::model::NoiseWidths;
 use pct_learned::train::{report_line, train, TrainOptions};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -86,6 +87,27 @@ struct Args {
     /// Continue from the checkpoint beside --out.
     #[arg(long)]
     resume: bool,
+    /// Start from this model file's weights (same configuration as the command line); Adam starts
+    /// fresh. A checkpoint taken up with --resume wins over it.
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Training only: add uniform noise in [-W/2, W/2] to every code component before the decoder
+    /// (the additive-noise proxy for quantising the code with step W). 0 = off.
+    #[arg(long, default_value_t = 0.0)]
+    code_noise: f32,
+    /// Training only: also jitter the decoder's log scale (uniform +-1/8) and quaternion x, y, z
+    /// (+-1/64, then renormalised): the codec's steps 1/4 and 1/32.
+    #[arg(long)]
+    norm_noise: bool,
+    /// Quantise the decoder's inputs in validation and --eval, as the codec does: steps
+    /// CODE,LOG_SCALE,QUAT,CENTRE (e.g. 0.5,0.25,0.03125,0.1, the codec at 20 cm); 0 = unquantised.
+    #[arg(long, value_delimiter = ',')]
+    val_quant: Option<Vec<f32>>,
+    /// Weight (m^2 per bit) of a code-rate proxy in the loss: per piece, sum over code components
+    /// of 0.5 log2(1 + (c / W)^2) bits, W = --code-noise (needed). The codec's rate-distortion
+    /// trade-off at precision s corresponds to about 0.231 s^2. 0 = off.
+    #[arg(long, default_value_t = 0.0)]
+    rate_weight: f64,
 }
 
 fn run(a: Args) -> Result<(), String> {
@@ -93,11 +115,24 @@ fn run(a: Args) -> Result<(), String> {
         return Err("--voxel needs x,y,z and --dec-hidden two widths".into());
     }
     let voxel = [a.voxel[0], a.voxel[1], a.voxel[2]];
+    let val_quant = match &a.val_quant {
+        None => None,
+        Some(v) if v.len() == 4 && v.iter().all(|s| s.is_finite() && *s >= 0.0) => {
+            Some(ValQuant { code: v[0], log_scale: v[1], quat: v[2], centre: v[3] })
+        }
+        Some(_) => return Err("--val-quant needs four steps CODE,LOG_SCALE,QUAT,CENTRE (>= 0)".into()),
+    };
+    if !(a.code_noise.is_finite() && a.code_noise >= 0.0) {
+        return Err("--code-noise needs a width >= 0".into());
+    }
+    if !(a.rate_weight.is_finite() && a.rate_weight >= 0.0) || (a.rate_weight > 0.0 && a.code_noise == 0.0) {
+        return Err("--rate-weight needs a weight >= 0, and --code-noise W > 0 when on".into());
+    }
     if let Some(path) = &a.eval {
         let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
         let model = Model::from_bytes(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
         let files = sweep_files(&a.val)?;
-        let r = evaluate(&model, &files, voxel)?;
+        let r = evaluate_quantised(&model, &files, voxel, val_quant)?;
         println!("{} (sha256 {}): {}", path.display(), hash_hex(&model.hash()), report_line(&r));
         return Ok(());
     }
@@ -134,6 +169,14 @@ fn run(a: Args) -> Result<(), String> {
         voxel,
         augment: !a.no_augment,
         resume: a.resume,
+        init: a.init,
+        noise: NoiseWidths {
+            code: a.code_noise,
+            log_scale: if a.norm_noise { 0.25 } else { 0.0 },
+            quat: if a.norm_noise { 1.0 / 32.0 } else { 0.0 },
+        },
+        val_quant,
+        rate_weight: a.rate_weight,
     };
     let r = train(&opts)?;
     println!("best: {}", report_line(&r));
