@@ -3,7 +3,7 @@
 //! Codes every piece of every voxel of 8 or more points (1 x 1 x 10 m voxels from each sweep's
 //! minimum) with a model, quantised as `learned_quant` (centre_log2, log_scale_bits, quat_bits,
 //! code_bits, at the given grid step), each field kind into its own range-coded stream with the
-//! codec's adaptive models and predictions (spec §8.5.1), and reports bits per piece per field,
+//! codec's adaptive models, contexts and predictions (spec §8.5.1), and reports bits per piece per field,
 //! the total against zstd -19 of the same integers as i16, and the within-piece distortion.
 //!
 //! cargo run --release --example learned_bits -- models/pct-gin-l9.pctm ../shared/data/kitti/val 0.3 -2,2,3,1
@@ -34,8 +34,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let names = ["count", "centre", "log_scale", "quaternion", "code"];
     let mut enc: Vec<Encoder> = (0..names.len()).map(|_| Encoder::new()).collect();
     let (mut m_count, mut m_centre, mut m_scale, mut m_quat) =
-        (UIntModel::default(), <[IntModel; 3]>::default(), <[IntModel; 3]>::default(), <[IntModel; 3]>::default());
-    let mut m_code = vec![IntModel::default(); model.code_len()];
+        (UIntModel::default(), <[[IntModel; 3]; 2]>::default(), <[IntModel; 3]>::default(), <[IntModel; 3]>::default());
+    // Per code component, by the piece's point-count class (< 16, < 48, more).
+    let mut m_code = vec![IntModel::default(); model.code_len() * 3];
     let mut raw = Vec::new();
     let (mut pieces, mut points, mut sse_a, mut sse_b) = (0usize, 0usize, 0f64, 0f64);
     let mut files: Vec<_> = std::fs::read_dir(dir)?.map(|e| e.map(|e| e.path())).collect::<Result<_, _>>()?;
@@ -53,7 +54,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut last_z = 0i64;
         for v in voxels.values().filter(|v| v.len() >= 8) {
             let mut prev = [0, 0, last_z];
-            for piece in split::split(v, [0.0; 3], size.map(|s| s as f32), model.max_points()) {
+            for (i, piece) in
+                split::split(v, [0.0; 3], size.map(|s| s as f32), model.max_points()).into_iter().enumerate()
+            {
                 let pts: Vec<[f32; 3]> = piece.indices.iter().map(|&i| v[i]).collect();
                 let (norm, code) = model.encode_voxel(&pts)?;
                 let qc = norm.centre.map(|c| (c as f64 / cs).round() as i64);
@@ -62,12 +65,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let qk: Vec<i64> = code.iter().map(|c| (c / ks).round() as i64).collect();
                 m_count.encode(&mut enc[0], pts.len() as u64 - 1);
                 for a in 0..3 {
-                    m_centre[a].encode(&mut enc[1], qc[a] - prev[a]);
+                    m_centre[usize::from(i > 0)][a].encode(&mut enc[1], qc[a] - prev[a]);
                     m_scale[a].encode(&mut enc[2], ql[a]);
                     m_quat[a].encode(&mut enc[3], qq[a]);
                 }
+                let class = match pts.len() {
+                    0..16 => 0,
+                    16..48 => 1,
+                    _ => 2,
+                };
                 for (k, &c) in qk.iter().enumerate() {
-                    m_code[k].encode(&mut enc[4], c);
+                    m_code[k * 3 + class].encode(&mut enc[4], c);
                 }
                 for x in std::iter::once(pts.len() as i64).chain(qc).chain(ql).chain(qq).chain(qk.iter().copied()) {
                     raw.extend_from_slice(&(x as i16).to_le_bytes());

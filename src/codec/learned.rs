@@ -29,10 +29,24 @@ pub struct Models {
     last_z: i64,
     pieces: UIntModel,
     count: UIntModel,
-    centre: [IntModel; 3],
+    /// Centre deltas: [the voxel's first piece, a later piece][axis].
+    centre: [[IntModel; 3]; 2],
     log_scale: [IntModel; 3],
     quat: [IntModel; 3],
+    /// Code components: `CODE_CLASSES` per component, by the piece's point count.
     code: Vec<IntModel>,
+}
+
+/// Code contexts per component: pieces of under 16, under 48, and more points.
+const CODE_CLASSES: usize = 3;
+
+/// The code context class of a piece of `n` points (spec §8.5.1).
+fn code_class(n: u32) -> usize {
+    match n {
+        0..16 => 0,
+        16..48 => 1,
+        _ => 2,
+    }
 }
 
 impl Models {
@@ -49,7 +63,7 @@ impl Models {
             centre: Default::default(),
             log_scale: Default::default(),
             quat: Default::default(),
-            code: vec![IntModel::default(); code_len],
+            code: vec![IntModel::default(); code_len * CODE_CLASSES],
         }
     }
 }
@@ -131,15 +145,17 @@ pub fn analyse(
 pub fn cost(m: &Models, pieces: &[QuantPiece]) -> f64 {
     let mut bits = m.pieces.cost(pieces.len() as u64 - 1);
     let mut prev: &[i64; 3] = &[0, 0, m.last_z];
-    for p in pieces {
+    for (i, p) in pieces.iter().enumerate() {
         bits += m.count.cost(p.count as u64 - 1);
+        let centre = &m.centre[usize::from(i > 0)];
         #[allow(clippy::needless_range_loop)] // one axis of four arrays, as in `encode`
         for a in 0..3 {
-            bits += m.centre[a].cost(p.centre[a] - prev[a]);
+            bits += centre[a].cost(p.centre[a] - prev[a]);
             bits += m.log_scale[a].cost(p.log_scale[a]);
             bits += m.quat[a].cost(p.quat[a]);
         }
-        bits += p.code.iter().zip(&m.code).map(|(&c, model)| model.cost(c)).sum::<f64>();
+        let class = code_class(p.count);
+        bits += p.code.iter().enumerate().map(|(k, &c)| m.code[k * CODE_CLASSES + class].cost(c)).sum::<f64>();
         prev = &p.centre;
     }
     bits
@@ -149,15 +165,16 @@ pub fn cost(m: &Models, pieces: &[QuantPiece]) -> f64 {
 pub fn encode(enc: &mut Encoder, m: &mut Models, pieces: &[QuantPiece]) {
     m.pieces.encode(enc, pieces.len() as u64 - 1);
     let mut prev = QuantPiece { count: 0, centre: [0, 0, m.last_z], log_scale: [0; 3], quat: [0; 3], code: Vec::new() };
-    for p in pieces {
+    for (i, p) in pieces.iter().enumerate() {
         m.count.encode(enc, p.count as u64 - 1);
         for a in 0..3 {
-            m.centre[a].encode(enc, p.centre[a] - prev.centre[a]);
+            m.centre[usize::from(i > 0)][a].encode(enc, p.centre[a] - prev.centre[a]);
             m.log_scale[a].encode(enc, p.log_scale[a]);
             m.quat[a].encode(enc, p.quat[a]);
         }
+        let class = code_class(p.count);
         for (k, &c) in p.code.iter().enumerate() {
-            m.code[k].encode(enc, c);
+            m.code[k * CODE_CLASSES + class].encode(enc, c);
         }
         prev = p.clone();
     }
@@ -188,7 +205,7 @@ pub fn decode(
     }
     let mut left = max_points;
     let mut prev = QuantPiece { count: 0, centre: [0, 0, m.last_z], log_scale: [0; 3], quat: [0; 3], code: Vec::new() };
-    for _ in 0..pieces {
+    for i in 0..pieces {
         let n = m.count.decode(dec).saturating_add(1);
         if n > model.max_points() as u64 {
             return Err(LearnedError::PieceTooLarge { claimed: n, max: model.max_points() });
@@ -199,11 +216,15 @@ pub fn decode(
         left -= n;
         let mut p = QuantPiece { count: n as u32, centre: [0; 3], log_scale: [0; 3], quat: [0; 3], code: Vec::new() };
         for a in 0..3 {
-            p.centre[a] = prev.centre[a].saturating_add(m.centre[a].decode(dec)).clamp(-(1 << 40), 1 << 40);
+            let delta = m.centre[usize::from(i > 0)][a].decode(dec);
+            p.centre[a] = prev.centre[a].saturating_add(delta).clamp(-(1 << 40), 1 << 40);
             p.log_scale[a] = m.log_scale[a].decode(dec).clamp(-1 << 20, 1 << 20);
             p.quat[a] = m.quat[a].decode(dec).clamp(-1 << 20, 1 << 20);
         }
-        p.code = m.code.iter_mut().map(|c| c.decode(dec).clamp(-(1 << 30), 1 << 30)).collect();
+        let class = code_class(n as u32);
+        p.code = (0..m.code.len() / CODE_CLASSES)
+            .map(|k| m.code[k * CODE_CLASSES + class].decode(dec).clamp(-(1 << 30), 1 << 30))
+            .collect();
         let (norm, code) = p.dequantise(grid_step, &m.quant);
         let pts = model.decode_voxel(&norm, &code, n as usize).map_err(|e| LearnedError::Model(e.to_string()))?;
         out.extend(pts);
