@@ -45,6 +45,8 @@ pub struct TrainOptions {
     /// point-weighted Chamfer sum (the codec's J = D + lambda R with D = n CD / 2 gives
     /// 2 lambda = 0.231 step^2). 0 = off; needs `noise.code > 0`.
     pub rate_weight: f64,
+    /// Where the training runs (validation always uses the lean CPU path).
+    pub backend: Backend,
 }
 
 /// Salt of the per-step noise generator (distinct from the batch and augmentation streams).
@@ -177,9 +179,50 @@ pub fn report_line(r: &EvalResult) -> String {
     )
 }
 
+/// Where training runs: burn's flex CPU backend, or a GPU backend compiled in by a cargo feature.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Backend {
+    #[default]
+    Flex,
+    Wgpu,
+    Cuda,
+}
+
+impl std::str::FromStr for Backend {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "flex" | "cpu" => Ok(Backend::Flex),
+            "wgpu" => Ok(Backend::Wgpu),
+            "cuda" => Ok(Backend::Cuda),
+            _ => Err(format!("unknown device {s:?} (flex, wgpu or cuda)")),
+        }
+    }
+}
+
+impl Backend {
+    /// The autodiff device, or why this build cannot make it.
+    pub fn device(self) -> Result<Device, String> {
+        let missing = |f: &str| {
+            format!("this pct-train was built without the `{f}` feature (cargo build --release -p pct-learned --features {f})")
+        };
+        match self {
+            Backend::Flex => Ok(Device::flex().autodiff()),
+            #[cfg(feature = "wgpu")]
+            Backend::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice).autodiff()),
+            #[cfg(not(feature = "wgpu"))]
+            Backend::Wgpu => Err(missing("wgpu")),
+            #[cfg(feature = "cuda")]
+            Backend::Cuda => Ok(Device::cuda(0).autodiff()),
+            #[cfg(not(feature = "cuda"))]
+            Backend::Cuda => Err(missing("cuda")),
+        }
+    }
+}
+
 /// Runs training; returns the final validation result of the best model written to `out`.
 pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
-    let device = Device::flex().autodiff();
+    let device = opts.backend.device()?;
     let config = &opts.config;
     let t_load = Instant::now();
     let pieces = load_training(
@@ -370,4 +413,21 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
         }
     }
     best_result.ok_or_else(|| "no validation ran (zero steps?)".to_string())
+}
+
+#[cfg(test)]
+mod backend_tests {
+    use super::Backend;
+
+    #[test]
+    fn devices_parse_and_missing_features_are_named() {
+        assert_eq!("flex".parse::<Backend>(), Ok(Backend::Flex));
+        assert_eq!("cuda".parse::<Backend>(), Ok(Backend::Cuda));
+        assert!("tpu".parse::<Backend>().unwrap_err().contains("tpu"));
+        assert!(Backend::Flex.device().is_ok());
+        #[cfg(not(feature = "wgpu"))]
+        assert!(Backend::Wgpu.device().unwrap_err().contains("--features wgpu"));
+        #[cfg(not(feature = "cuda"))]
+        assert!(Backend::Cuda.device().unwrap_err().contains("--features cuda"));
+    }
 }

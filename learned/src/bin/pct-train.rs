@@ -108,6 +108,10 @@ struct Args {
     /// trade-off at precision s corresponds to about 0.231 s^2. 0 = off.
     #[arg(long, default_value_t = 0.0)]
     rate_weight: f64,
+    /// Training backend: flex (CPU, the default), wgpu or cuda (GPU; need the cargo feature of
+    /// that name). Validation runs on the CPU's lean path either way.
+    #[arg(long, default_value = "flex")]
+    device: pct_learned::train::Backend,
 }
 
 fn run(a: Args) -> Result<(), String> {
@@ -177,6 +181,7 @@ fn run(a: Args) -> Result<(), String> {
         },
         val_quant,
         rate_weight: a.rate_weight,
+        backend: a.device,
     };
     let r = train(&opts)?;
     println!("best: {}", report_line(&r));
