@@ -86,15 +86,6 @@ pub const QUAT_EPS: f32 = 1e-12;
 /// The normalization network's log-scale outputs are clamped to this range (s in ~[2.5 mm, 20 m]).
 pub const LOG_SCALE_RANGE: (f32, f32) = (-6.0, 3.0);
 
-/// Whether to run the model's loops in their AVX2 build. The loops vectorise across output
-/// elements and, without FMA, each element sees the same operations in the same order as in the
-/// baseline (SSE2) build, so both give bit-identical results: AVX2 only does 8 lanes at once.
-#[cfg(target_arch = "x86_64")]
-fn use_avx2() -> bool {
-    static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *AVX2.get_or_init(|| std::arch::is_x86_feature_detected!("avx2") && std::env::var_os("PCT_NO_AVX2").is_none())
-}
-
 /// A linear layer `y = x W + b`, W stored `[d_in, d_out]` row major.
 #[derive(Debug, Clone)]
 struct Linear {
@@ -105,9 +96,7 @@ struct Linear {
 }
 
 impl Linear {
-    /// `x` is `n x d_in`; returns `n x d_out`. Always inlined, so that it is compiled for the
-    /// instruction set of its caller (see `use_avx2`).
-    #[inline(always)]
+    /// `x` is `n x d_in`; returns `n x d_out`.
     fn forward(&self, x: &[f32], n: usize, relu: bool) -> Vec<f32> {
         let mut out = Vec::with_capacity(n * self.d_out);
         for i in 0..n {
@@ -263,20 +252,6 @@ impl Model {
 
     /// Normalization of a voxel's points (step 1 of the module docs).
     pub fn normalize(&self, points: &[[f32; 3]]) -> Normalization {
-        #[cfg(target_arch = "x86_64")]
-        if use_avx2() {
-            #[target_feature(enable = "avx2")]
-            fn avx2(m: &Model, points: &[[f32; 3]]) -> Normalization {
-                m.normalize_impl(points)
-            }
-            // SAFETY: the CPU has AVX2 (`use_avx2`).
-            return unsafe { avx2(self, points) };
-        }
-        self.normalize_impl(points)
-    }
-
-    #[inline(always)]
-    fn normalize_impl(&self, points: &[[f32; 3]]) -> Normalization {
         let n = points.len().max(1) as f64;
         let mut sum = [0f64; 3];
         for p in points {
@@ -322,20 +297,6 @@ impl Model {
     /// The GIN encoder on model-frame points `q` with graph `g` (exposed for `pct-learned`'s
     /// lean-versus-burn test).
     pub fn encode_normalized(&self, q: &[[f32; 3]], g: &graph::Graph) -> Vec<f32> {
-        #[cfg(target_arch = "x86_64")]
-        if use_avx2() {
-            #[target_feature(enable = "avx2")]
-            fn avx2(m: &Model, q: &[[f32; 3]], g: &graph::Graph) -> Vec<f32> {
-                m.encode_normalized_impl(q, g)
-            }
-            // SAFETY: the CPU has AVX2 (`use_avx2`).
-            return unsafe { avx2(self, q, g) };
-        }
-        self.encode_normalized_impl(q, g)
-    }
-
-    #[inline(always)]
-    fn encode_normalized_impl(&self, q: &[[f32; 3]], g: &graph::Graph) -> Vec<f32> {
         let n = q.len();
         let h = self.config.hidden;
         let ks = &self.config.k_set;
@@ -390,20 +351,6 @@ impl Model {
 
     /// The decoder's M points in the model frame for a code and a point count n (1..=M).
     pub fn decode_normalized(&self, code: &[f32], n: usize) -> Vec<[f32; 3]> {
-        #[cfg(target_arch = "x86_64")]
-        if use_avx2() {
-            #[target_feature(enable = "avx2")]
-            fn avx2(m: &Model, code: &[f32], n: usize) -> Vec<[f32; 3]> {
-                m.decode_normalized_impl(code, n)
-            }
-            // SAFETY: the CPU has AVX2 (`use_avx2`).
-            return unsafe { avx2(self, code, n) };
-        }
-        self.decode_normalized_impl(code, n)
-    }
-
-    #[inline(always)]
-    fn decode_normalized_impl(&self, code: &[f32], n: usize) -> Vec<[f32; 3]> {
         let m = self.config.decoder_points;
         let mut input = code.to_vec();
         if self.config.count_input {
@@ -456,7 +403,6 @@ impl Model {
     }
 }
 
-#[inline(always)]
 fn mean_rows(x: &[f32], n: usize, width: usize) -> Vec<f32> {
     let mut out = vec![0f32; width];
     for row in x.chunks_exact(width).take(n) {
@@ -561,13 +507,13 @@ static EMBEDDED: &[EmbeddedModel] = &[
     EmbeddedModel {
         name: "pct-gin-l36.pctm",
         code_len: 36,
-        sha256_hex: "faf2cdaf19a9d0bf12f38614532f81e634f25195848acb8cc54c840141d69dba",
+        sha256_hex: "91be70088b709beedb531442f81029f42bca8dff79ceea562854c22d45a48f13",
         bytes: include_bytes!("../../models/pct-gin-l36.pctm"),
     },
     EmbeddedModel {
         name: "pct-gin-l72.pctm",
         code_len: 72,
-        sha256_hex: "544bda99fac5a6ca6b21f1edc401a555df1544ac88970073c23ece29e8bd8c1f",
+        sha256_hex: "eef6789ec1cb4d0b41edfc0d4b8169eb4ad9a7b546c7645ed2bfbf9f5180f538",
         bytes: include_bytes!("../../models/pct-gin-l72.pctm"),
     },
 ];

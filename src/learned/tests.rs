@@ -207,25 +207,3 @@ fn embedded_models_parse_and_match_their_hashes() {
         assert_eq!(find_embedded(&m.hash()).map(|x| x.name), Some(e.name));
     }
 }
-
-#[test]
-fn the_avx2_build_gives_bit_identical_results() {
-    // The public methods run the AVX2 build where the CPU has it; the `_impl` ones called from
-    // here are compiled for the baseline. Every result must be the same bits.
-    let m = embedded_for_code_len(9).expect("shipped").load().expect("parse");
-    for (i, n) in [1usize, 2, 17, 128].into_iter().enumerate() {
-        let pts = voxel(n, 40 + i as u64);
-        assert_eq!(m.normalize(&pts), m.normalize_impl(&pts));
-        let norm = m.normalize(&pts);
-        let q: Vec<[f32; 3]> = pts.iter().map(|&p| norm.to_model_frame(p)).collect();
-        let g = graph::knn(&q, m.config().k_max());
-        let code = m.encode_normalized(&q, &g);
-        assert_eq!(
-            code.iter().map(|c| c.to_bits()).collect::<Vec<_>>(),
-            m.encode_normalized_impl(&q, &g).iter().map(|c| c.to_bits()).collect::<Vec<_>>()
-        );
-        let a = m.decode_normalized(&code, n);
-        let b = m.decode_normalized_impl(&code, n);
-        assert!(a.iter().flatten().zip(b.iter().flatten()).all(|(x, y)| x.to_bits() == y.to_bits()), "n = {n}");
-    }
-}
