@@ -67,8 +67,8 @@ pub struct ValQuant {
 
 impl ValQuant {
     /// The codec's default at 20 cm precision (`default_quant` in `src/codec/learned.rs`):
-    /// code 1/2, log scale 1/4, quaternion 1/32, centre 10 cm.
-    pub const CODEC: ValQuant = ValQuant { code: 0.5, log_scale: 0.25, quat: 1.0 / 32.0, centre: 0.1 };
+    /// code 1/2, log scale 1/4, quaternion 1/8, centre 10 cm.
+    pub const CODEC: ValQuant = ValQuant { code: 0.5, log_scale: 0.25, quat: 1.0 / 8.0, centre: 0.1 };
 
     fn round(v: f32, step: f32) -> f32 {
         if step > 0.0 {

@@ -4,42 +4,12 @@
 //! magnitude of the compared quantity (f32 sums in a different order).
 
 use burn::tensor::Device;
-use pct::learned::format::{self, Aggregation, DecoderKind, ModelConfig, ModelFile};
+use pct::learned::format::{self, Aggregation, DecoderKind, ModelFile};
 use pct::learned::{graph::knn, Model, SplitMix64};
 use pct_learned::model::{chamfer, HostBatch, PctModel};
 
-fn config(k_set: Vec<usize>, aggregation: Aggregation, normalization: bool, decoder: DecoderKind) -> ModelConfig {
-    ModelConfig {
-        code_len: 9,
-        hidden: 8,
-        layers: 3,
-        norm_hidden: if normalization { 8 } else { 0 },
-        dec_hidden: [16, 12],
-        decoder_points: 24,
-        k_set,
-        aggregation,
-        normalization,
-        decoder,
-        count_input: true,
-    }
-}
-
-fn voxel(n: usize, rng: &mut SplitMix64) -> Vec<[f32; 3]> {
-    (0..n).map(|_| [rng.next_f32() * 0.8, rng.next_f32() * 0.6, rng.next_f32() * 2.0]).collect()
-}
-
-fn centred(p: &[[f32; 3]]) -> Vec<[f32; 3]> {
-    let n = p.len() as f64;
-    let c: [f32; 3] = std::array::from_fn(|k| (p.iter().map(|v| v[k] as f64).sum::<f64>() / n) as f32);
-    p.iter().map(|v| [v[0] - c[0], v[1] - c[1], v[2] - c[2]]).collect()
-}
-
-fn close(what: &str, lean: &[f32], burn: &[f32]) {
-    assert_eq!(lean.len(), burn.len(), "{what}: lengths");
-    let scale = lean.iter().chain(burn).fold(1e-3f32, |m, v| m.max(v.abs()));
-    let worst = lean.iter().zip(burn).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
-    assert!(worst <= 1e-4 * scale, "{what}: max difference {worst} (scale {scale})\nlean {lean:?}\nburn {burn:?}");
-}
+mod common;
+use common::{centred, close, small_config as config, voxel};
 
 #[test]
 fn lean_path_matches_burn_forward() {

@@ -9,33 +9,15 @@ use pct::learned::{graph::knn, Model, Normalization, SplitMix64};
 use pct_learned::eval::ValQuant;
 use pct_learned::model::{HostBatch, Noise, NoiseWidths, PctModel};
 
+mod common;
+use common::close;
+
 fn config(normalization: bool) -> ModelConfig {
-    ModelConfig {
-        code_len: 9,
-        hidden: 8,
-        layers: 3,
-        norm_hidden: if normalization { 8 } else { 0 },
-        dec_hidden: [16, 12],
-        decoder_points: 24,
-        k_set: vec![1, 4, 8, 16],
-        aggregation: Aggregation::Mean,
-        normalization,
-        decoder: DecoderKind::FullyConnected,
-        count_input: true,
-    }
+    common::small_config(vec![1, 4, 8, 16], Aggregation::Mean, normalization, DecoderKind::FullyConnected)
 }
 
 fn centred_voxel(n: usize, rng: &mut SplitMix64) -> Vec<[f32; 3]> {
-    let p: Vec<[f32; 3]> = (0..n).map(|_| [rng.next_f32() * 0.8, rng.next_f32() * 0.6, rng.next_f32() * 2.0]).collect();
-    let c: [f32; 3] = std::array::from_fn(|k| (p.iter().map(|v| v[k] as f64).sum::<f64>() / n as f64) as f32);
-    p.iter().map(|v| [v[0] - c[0], v[1] - c[1], v[2] - c[2]]).collect()
-}
-
-fn close(what: &str, a: &[f32], b: &[f32]) {
-    assert_eq!(a.len(), b.len(), "{what}: lengths");
-    let scale = a.iter().chain(b).fold(1e-3f32, |m, v| m.max(v.abs()));
-    let worst = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
-    assert!(worst <= 1e-4 * scale, "{what}: max difference {worst} (scale {scale})");
+    common::centred(&common::voxel(n, rng))
 }
 
 fn vec_of<const D: usize>(t: burn::tensor::Tensor<D>) -> Vec<f32> {

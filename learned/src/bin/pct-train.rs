@@ -96,11 +96,11 @@ struct Args {
     #[arg(long, default_value_t = 0.0)]
     code_noise: f32,
     /// Training only: also jitter the decoder's log scale (uniform +-1/8) and quaternion x, y, z
-    /// (+-1/64, then renormalised): the codec's steps 1/4 and 1/32.
+    /// (+-1/16, then renormalised): the codec's steps 1/4 and 1/8.
     #[arg(long)]
     norm_noise: bool,
     /// Quantise the decoder's inputs in validation and --eval, as the codec does: steps
-    /// CODE,LOG_SCALE,QUAT,CENTRE (e.g. 0.5,0.25,0.03125,0.1, the codec at 20 cm); 0 = unquantised.
+    /// CODE,LOG_SCALE,QUAT,CENTRE (e.g. 0.5,0.25,0.125,0.1, the codec at 20 cm); 0 = unquantised.
     #[arg(long, value_delimiter = ',')]
     val_quant: Option<Vec<f32>>,
     /// Weight (m^2 per bit) of a code-rate proxy in the loss: per piece, sum over code components
@@ -177,7 +177,7 @@ fn run(a: Args) -> Result<(), String> {
         noise: NoiseWidths {
             code: a.code_noise,
             log_scale: if a.norm_noise { 0.25 } else { 0.0 },
-            quat: if a.norm_noise { 1.0 / 32.0 } else { 0.0 },
+            quat: if a.norm_noise { 1.0 / 8.0 } else { 0.0 },
         },
         val_quant,
         rate_weight: a.rate_weight,
