@@ -67,6 +67,29 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             },
             opts(0.01),
         ),
+        (
+            // Learned voxels (spec §8.5, §12): a tilted plane of 40 points in one voxel, coded with
+            // the shipped l = 9 model (every voxel of 8+ points forced learned), plus one direct voxel.
+            "learned-plane",
+            PointCloud {
+                positions: (0..40)
+                    .map(|i| {
+                        let (x, y) = (0.05 + 0.1 * (i % 8) as f64, 0.1 + 0.2 * (i / 8) as f64);
+                        [x, y, 0.3 * x + 0.1 * y]
+                    })
+                    .chain([[3.0, 0.5, 0.0]])
+                    .collect(),
+                intensity: None,
+                las: None,
+            },
+            EncodeOptions {
+                step: 0.2,
+                threads: 1,
+                learned: Some(std::sync::Arc::new(pct::learned::embedded_for_code_len(9).unwrap().load().unwrap())),
+                rd_lambda: 1e6,
+                ..Default::default()
+            },
+        ),
     ]
 }
 
