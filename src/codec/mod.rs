@@ -645,7 +645,7 @@ fn decode_chunk(
         // Every later voxel of the chunk holds at least one point.
         let voxels_left = (e.voxel_count - voxel - 1) as u64;
         let max_points = ((n - positions.len()) as u64).saturating_sub(voxels_left);
-        if mode == MODE_LEARNED {
+        let count = if mode == MODE_LEARNED {
             // Spec §8.5.
             let (Some(model), Some(lm)) = (model, m.learned.as_mut()) else {
                 return Err(err(format!("voxel {voxel}: learned voxel in a file without a model hash")));
@@ -661,42 +661,31 @@ fn decode_chunk(
             positions.extend(
                 learned_points.iter().map(|p| -> [f64; 3] { std::array::from_fn(|a| corner[a] + p[a] as f64) }),
             );
-            if let Some(int) = &mut intensity {
-                for _ in 0..learned_points.len() {
-                    let q = m
-                        .intensity
-                        .decode(&mut dec)
-                        .ok_or_else(|| err(format!("voxel {voxel}: intensity outside 0..65535")))?;
-                    int.push(dequantise_intensity(h.intensity_min, h.intensity_step, q));
-                }
-            }
             modes[1] += 1;
-            if dec.overrun() {
-                return Err(err(format!("voxel {voxel}: the range-coded stream ends early")));
-            }
-            continue;
-        }
-        if mode != MODE_DIRECT {
+            learned_points.len()
+        } else if mode == MODE_DIRECT {
+            // Spec §8.3.
+            cells.clear();
+            direct::decode(&mut dec, &mut m.direct, shape, v, max_points, &mut cells).map_err(|d| match d {
+                direct::DirectError::TooManyPoints { left } => {
+                    err(format!("voxel {voxel}: more points than the chunk's {n} allow ({left} were left for it)"))
+                }
+            })?;
+            positions.extend(cells.iter().map(|c| -> [f64; 3] {
+                std::array::from_fn(|a| {
+                    // Spec §10.
+                    let q = v[a] as u64 * h.voxel_cells[a] as u64 + c[a] as u64;
+                    h.origin[a] + q as f64 * h.step
+                })
+            }));
+            modes[0] += 1;
+            cells.len()
+        } else {
             return Err(err(format!("voxel {voxel}: unsupported voxel mode {mode}")));
-        }
-        modes[0] += 1;
-        // Spec §8.3.
-        cells.clear();
-        direct::decode(&mut dec, &mut m.direct, shape, v, max_points, &mut cells).map_err(|d| match d {
-            direct::DirectError::TooManyPoints { left } => {
-                err(format!("voxel {voxel}: more points than the chunk's {n} allow ({left} were left for it)"))
-            }
-        })?;
-        positions.extend(cells.iter().map(|c| -> [f64; 3] {
-            std::array::from_fn(|a| {
-                // Spec §10.
-                let q = v[a] as u64 * h.voxel_cells[a] as u64 + c[a] as u64;
-                h.origin[a] + q as f64 * h.step
-            })
-        }));
-        // Spec §8.4.
+        };
+        // Spec §8.4: the voxel's intensities, one per decoded point.
         if let Some(int) = &mut intensity {
-            for _ in 0..cells.len() {
+            for _ in 0..count {
                 let q = m
                     .intensity
                     .decode(&mut dec)
