@@ -8,8 +8,10 @@
 //!
 //! cargo run --release --example learned_bits -- models/pct-gin-l9.pctm ../shared/data/kitti/val 0.3 -2,2,3,1
 
+use pct::codec::learned::{analyse, code_class, CODE_CLASSES};
+use pct::container::LearnedQuant;
 use pct::entropy::{Encoder, IntModel, UIntModel};
-use pct::learned::{split, Model, Normalization};
+use pct::learned::Model;
 use std::collections::BTreeMap;
 
 fn nn_sse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
@@ -28,15 +30,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let step: f64 = step.parse()?;
     let q: Vec<i32> = quant.split(',').map(str::parse).collect::<Result<_, _>>()?;
     let [c_log2, ls_bits, q_bits, code_bits] = q[..] else { return Err("learned_quant takes four numbers".into()) };
-    let (cs, ls, qs, ks) =
-        (step * (c_log2 as f64).exp2(), (-ls_bits as f32).exp2(), (-q_bits as f32).exp2(), (-code_bits as f32).exp2());
+    let quant = LearnedQuant {
+        centre_log2: c_log2.try_into()?,
+        log_scale_bits: ls_bits.try_into()?,
+        quat_bits: q_bits.try_into()?,
+        code_bits: code_bits.try_into()?,
+    };
 
     let names = ["count", "centre", "log_scale", "quaternion", "code"];
     let mut enc: Vec<Encoder> = (0..names.len()).map(|_| Encoder::new()).collect();
     let (mut m_count, mut m_centre, mut m_scale, mut m_quat) =
         (UIntModel::default(), <[[IntModel; 3]; 2]>::default(), <[IntModel; 3]>::default(), <[IntModel; 3]>::default());
-    // Per code component, by the piece's point-count class (< 16, < 48, more).
-    let mut m_code = vec![IntModel::default(); model.code_len() * 3];
+    let mut m_code = vec![IntModel::default(); model.code_len() * CODE_CLASSES];
     let mut raw = Vec::new();
     let (mut pieces, mut points, mut sse_a, mut sse_b) = (0usize, 0usize, 0f64, 0f64);
     let mut files: Vec<_> = std::fs::read_dir(dir)?.map(|e| e.map(|e| e.path())).collect::<Result<_, _>>()?;
@@ -54,43 +59,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut last_z = 0i64;
         for v in voxels.values().filter(|v| v.len() >= 8) {
             let mut prev = [0, 0, last_z];
-            for (i, piece) in
-                split::split(v, [0.0; 3], size.map(|s| s as f32), model.max_points()).into_iter().enumerate()
-            {
-                let pts: Vec<[f32; 3]> = piece.indices.iter().map(|&i| v[i]).collect();
-                let (norm, code) = model.encode_voxel(&pts)?;
-                let qc = norm.centre.map(|c| (c as f64 / cs).round() as i64);
-                let ql = norm.scale.map(|s| (s.ln() / ls).round() as i64);
-                let qq = [1, 2, 3].map(|k| (norm.rotation[k] / qs).round() as i64);
-                let qk: Vec<i64> = code.iter().map(|c| (c / ks).round() as i64).collect();
-                m_count.encode(&mut enc[0], pts.len() as u64 - 1);
+            let analysed =
+                analyse(&model, v, size.map(|s| s as f32), step, &quant).ok_or("the model failed on a voxel")?;
+            for (i, piece) in analysed.iter().enumerate() {
+                let p = &piece.quant;
+                m_count.encode(&mut enc[0], p.count as u64 - 1);
                 for a in 0..3 {
-                    m_centre[usize::from(i > 0)][a].encode(&mut enc[1], qc[a] - prev[a]);
-                    m_scale[a].encode(&mut enc[2], ql[a]);
-                    m_quat[a].encode(&mut enc[3], qq[a]);
+                    m_centre[usize::from(i > 0)][a].encode(&mut enc[1], p.centre[a] - prev[a]);
+                    m_scale[a].encode(&mut enc[2], p.log_scale[a]);
+                    m_quat[a].encode(&mut enc[3], p.quat[a]);
                 }
-                let class = match pts.len() {
-                    0..16 => 0,
-                    16..48 => 1,
-                    _ => 2,
-                };
-                for (k, &c) in qk.iter().enumerate() {
-                    m_code[k * 3 + class].encode(&mut enc[4], c);
+                for (k, &c) in p.code.iter().enumerate() {
+                    m_code[k * CODE_CLASSES + code_class(p.count)].encode(&mut enc[4], c);
                 }
-                for x in std::iter::once(pts.len() as i64).chain(qc).chain(ql).chain(qq).chain(qk.iter().copied()) {
+                let fields = [p.count as i64].into_iter().chain(p.centre).chain(p.log_scale).chain(p.quat);
+                for x in fields.chain(p.code.iter().copied()) {
                     raw.extend_from_slice(&(x as i16).to_le_bytes());
                 }
-                (prev, last_z) = (qc, qc[2]);
-                let xyz = qq.map(|x| (x as f32 * qs).clamp(-1.0, 1.0));
-                let w = (1.0 - xyz.iter().map(|x| x * x).sum::<f32>()).max(0.0).sqrt();
-                let dn = Normalization {
-                    centre: qc.map(|c| (c as f64 * cs) as f32),
-                    scale: ql.map(|l| (l as f32 * ls).exp()),
-                    rotation: [w, xyz[0], xyz[1], xyz[2]],
-                };
-                let dc: Vec<f32> = qk.iter().map(|&c| c as f32 * ks).collect();
-                let dec = model.decode_voxel(&dn, &dc, pts.len())?;
-                (sse_a, sse_b) = (sse_a + nn_sse(&pts, &dec), sse_b + nn_sse(&dec, &pts));
+                (prev, last_z) = (p.centre, p.centre[2]);
+                let pts: Vec<[f32; 3]> = piece.indices.iter().map(|&i| v[i]).collect();
+                (sse_a, sse_b) = (sse_a + nn_sse(&pts, &piece.decoded), sse_b + nn_sse(&piece.decoded, &pts));
                 (pieces, points) = (pieces + 1, points + pts.len());
             }
         }

@@ -38,10 +38,10 @@ pub struct Models {
 }
 
 /// Code contexts per component: pieces of under 16, under 48, and more points.
-const CODE_CLASSES: usize = 3;
+pub const CODE_CLASSES: usize = 3;
 
 /// The code context class of a piece of `n` points (spec §8.5.1).
-fn code_class(n: u32) -> usize {
+pub fn code_class(n: u32) -> usize {
     match n {
         0..16 => 0,
         16..48 => 1,

@@ -398,9 +398,10 @@ fn nn_sse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
         .sum()
 }
 
-/// The learned mode's offer for one voxel: its pieces and cost J.
+/// The learned mode's offer for one voxel: its pieces, their coded parameters, and cost J.
 struct LearnedOffer {
     pieces: Vec<learned::AnalysedPiece>,
+    quant: Vec<learned::QuantPiece>,
     cost: f64,
 }
 
@@ -426,7 +427,7 @@ fn learned_offer(
             0.5 * (nn_sse(&original, &p.decoded) + nn_sse(&p.decoded, &original))
         })
         .sum();
-    Some(LearnedOffer { pieces, cost: d + lambda * bits })
+    Some(LearnedOffer { pieces, quant, cost: d + lambda * bits })
 }
 
 /// Codes one chunk; also returns how many voxels went to each mode.
@@ -496,8 +497,7 @@ fn encode_chunk(
         if let (Some((offer, local)), Some(lm)) = (offer, m.learned.as_mut()) {
             // Spec §8.5.
             m.mode.encode(&mut enc, MODE_LEARNED);
-            let quant: Vec<learned::QuantPiece> = offer.pieces.iter().map(|p| p.quant.clone()).collect();
-            learned::encode(&mut enc, lm, &quant);
+            learned::encode(&mut enc, lm, &offer.quant);
             modes[1] += 1;
             if let Some(q) = intensity {
                 // Each decoded point takes the intensity of its piece's nearest input point.
