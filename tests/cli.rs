@@ -285,6 +285,28 @@ fn coarse_precisions_use_the_learned_transform_unless_told_not_to() {
 }
 
 #[test]
+fn merging_duplicates_keeps_one_point_per_cell_and_stays_direct() {
+    let dir = tmp();
+    let (pct, ply) = (dir.path().join("m.pct"), dir.path().join("m.ply"));
+    let out = ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args(["--precision", "0.2", "--merge-duplicates"]));
+    let msg = String::from_utf8_lossy(&out.stderr);
+    assert!(msg.contains("kept after merging duplicates"), "{msg}");
+    let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
+    // With merging, direct coding beats the shipped models (doc/learned.md): no model by default.
+    assert!(info.contains("model hash:      none"), "{info}");
+    ok(bin("pct-dec").arg(&pct).arg("-o").arg(&ply));
+    let kept = points(&ply, Format::Ply);
+    assert!(kept > 0 && kept < sample_points() * 3 / 4, "{kept} of {} points kept", sample_points());
+    // Still one point per occupied 20 cm cell: none closer than a step on every axis.
+    let cloud = read(&std::fs::read(&ply).unwrap(), Format::Ply, &Budget::new(Limits::default())).unwrap();
+    let mut cells: Vec<[i64; 3]> =
+        cloud.positions.iter().map(|p| std::array::from_fn(|a| (p[a] / 0.2).round() as i64)).collect();
+    cells.sort_unstable();
+    cells.dedup();
+    assert_eq!(cells.len(), kept, "no two decoded points share a cell");
+}
+
+#[test]
 fn a_killed_encoder_leaves_no_partial_file() {
     let dir = tmp();
     let input = dir.path().join("big.bin");

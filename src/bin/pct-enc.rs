@@ -41,6 +41,10 @@ struct Args {
     /// Voxel size in metres: one value or x,y,z.
     #[arg(long, default_value = "1,1,10")]
     voxel_size: String,
+    /// Keep one point per occupied cell (mean position and intensity), as G-PCC does: fewer bits,
+    /// same geometric error, but fewer points than the input.
+    #[arg(long)]
+    merge_duplicates: bool,
     /// Drop intensity/reflectance even if the input has it.
     #[arg(long)]
     no_intensity: bool,
@@ -89,9 +93,10 @@ fn run(args: &Args) -> Result<(), String> {
         cloud.drop_non_finite();
         eprintln!("pct-enc: warning: {name}: dropped {bad} points with non-finite coordinates");
     }
-    // By default the learned transform is offered where it wins on KITTI val (doc/learned.md).
+    // By default the learned transform is offered where it wins on KITTI val (doc/learned.md):
+    // at coarse steps, and only when duplicates are kept (with merging, direct coding wins).
     let code_len = args.code_len.or_else(|| {
-        (!args.direct && args.precision >= pct::codec::LEARNED_DEFAULT_MIN_STEP)
+        (!args.direct && !args.merge_duplicates && args.precision >= pct::codec::LEARNED_DEFAULT_MIN_STEP)
             .then_some(pct::codec::LEARNED_DEFAULT_CODE_LEN)
     });
     let learned = match (&args.model, code_len) {
@@ -112,14 +117,19 @@ fn run(args: &Args) -> Result<(), String> {
         threads: args.threads,
         source_format: cli::source_format_code(format),
         learned,
+        merge_duplicates: args.merge_duplicates,
         ..EncodeOptions::default()
     };
     let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {e}"))?;
     output.write_all(&pct, &args.output)?;
     if !args.quiet && args.output.as_os_str() != "-" {
         let n = cloud.len().max(1) as f64;
+        // The header's point count (spec §3, offset 16): fewer than the input's when merging.
+        let kept = pct.get(16..24).and_then(|b| b.try_into().ok()).map_or(0, u64::from_le_bytes);
+        let merged =
+            if kept != cloud.len() as u64 { format!(", {kept} kept after merging duplicates") } else { String::new() };
         eprintln!(
-            "{} -> {}: {} points ({}), {} bytes, {:.3} bits/point",
+            "{} -> {}: {} points ({}{merged}), {} bytes, {:.3} bits/point",
             name,
             args.output.display(),
             cloud.len(),

@@ -46,6 +46,9 @@ struct Args {
     /// Rate-distortion trade-off of the mode decision (step² per bit).
     #[arg(long, default_value_t = pct::codec::LAMBDA_PER_STEP2)]
     rd_lambda: f64,
+    /// Keep one point per occupied cell (pct-enc --merge-duplicates), as G-PCC does.
+    #[arg(long)]
+    merge_duplicates: bool,
     /// Print one line per file too.
     #[arg(long)]
     per_file: bool,
@@ -149,6 +152,7 @@ fn run(args: &Args) -> Result<(), String> {
                 learned: learned.clone(),
                 rd_lambda: args.rd_lambda,
                 learned_quant,
+                merge_duplicates: args.merge_duplicates,
                 ..Default::default()
             };
             let t = Instant::now();

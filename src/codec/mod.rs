@@ -47,6 +47,11 @@ pub struct EncodeOptions {
     pub rd_lambda: f64,
     /// Quantisation of learned pieces; `None`: [`learned::default_quant`] for the grid step.
     pub learned_quant: Option<LearnedQuant>,
+    /// Keep one point per occupied cell (at the mean of the cell's input points, with their mean
+    /// intensity), as G-PCC does by default, instead of coding how many points share each cell.
+    /// The file then holds fewer points than the input; D1 and Chamfer do not change for direct
+    /// voxels, and at coarse steps most points are duplicates (74 % at 20 cm on KITTI).
+    pub merge_duplicates: bool,
 }
 
 impl Default for EncodeOptions {
@@ -61,6 +66,7 @@ impl Default for EncodeOptions {
             learned: None,
             rd_lambda: LAMBDA_PER_STEP2,
             learned_quant: None,
+            merge_duplicates: false,
         }
     }
 }
@@ -226,8 +232,17 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
 
     let intensity = cloud.intensity.as_ref().filter(|v| opts.intensity && v.len() == cloud.len());
     let (int_min, int_step) = intensity.map_or((0.0, 0.0), |v| intensity_quantiser(v));
-    let int_q: Option<Vec<u16>> =
+    let mut int_q: Option<Vec<u16>> =
         intensity.map(|v| v.iter().map(|&x| quantise_intensity(int_min, int_step, x)).collect());
+    let merged;
+    let positions: &[[f64; 3]] = if opts.merge_duplicates {
+        let (m, q) = merge_duplicates(&mut order, &cloud.positions, int_q.as_deref());
+        merged = m;
+        int_q = q;
+        &merged
+    } else {
+        &cloud.positions
+    };
 
     // Voxel runs, then chunks of whole voxels.
     let mut chunks: Vec<(usize, usize)> = Vec::new();
@@ -258,12 +273,12 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let quant = opts.learned_quant.unwrap_or_else(|| learned::default_quant(opts.step));
     let coded = parallel_map(&chunks, opts.threads, |&(s, e)| {
         let model = learned.map(|m| (m, quant));
-        encode_chunk(&order[s..e], &shape, int_q.as_deref(), &cloud.positions, &geometry, model, opts.rd_lambda)
+        encode_chunk(&order[s..e], &shape, int_q.as_deref(), positions, &geometry, model, opts.rd_lambda)
     });
     let any_learned = learned.is_some() && coded.iter().any(|c| c.2[1] > 0);
     let header = Header {
         version_minor: 0,
-        point_count: cloud.len() as u64,
+        point_count: order.len() as u64,
         voxel_count,
         chunk_count: chunks.len() as u32,
         attributes: if int_q.is_some() { ATTR_INTENSITY } else { 0 },
@@ -282,6 +297,73 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     };
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|(e, b, _)| (e, b)).collect();
     Ok(container::write(&header, cloud.las.as_ref(), &coded))
+}
+
+/// The points `encode` keeps with [`EncodeOptions::merge_duplicates`] at this `step`: one per
+/// occupied cell of the grid anchored at the bounding-box minimum, at the mean of the cell's points
+/// (summed in input order, as the encoder does), in increasing cell order. Training uses it to
+/// see the pieces the encoder will offer the model.
+pub fn merged_positions(positions: &[[f64; 3]], step: f64) -> Vec<[f64; 3]> {
+    let Some(&first) = positions.first() else { return Vec::new() };
+    let lo = positions.iter().fold(first, |lo, p| std::array::from_fn(|a| lo[a].min(p[a])));
+    let mut cells: Vec<([u32; 3], u32)> = positions
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (std::array::from_fn(|a| ((p[a] - lo[a]) / step).round() as u32), i as u32))
+        .collect();
+    cells.sort_unstable();
+    let mut out = Vec::new();
+    for run in cells.chunk_by(|a, b| a.0 == b.0) {
+        let n = run.len() as f64;
+        let mut mean = [0.0; 3];
+        for &(_, i) in run {
+            for (m, c) in mean.iter_mut().zip(&positions[i as usize]) {
+                *m += c / n;
+            }
+        }
+        out.push(mean);
+    }
+    out
+}
+
+/// Replaces each run of points in one cell (equal voxel and in-voxel key in the sorted `order`) by
+/// one point at their mean position with their mean quantised intensity; returns the new positions
+/// and intensities, which `order`'s indices now refer to.
+fn merge_duplicates(
+    order: &mut Vec<Sorted>,
+    positions: &[[f64; 3]],
+    intensity: Option<&[u16]>,
+) -> (Vec<[f64; 3]>, Option<Vec<u16>>) {
+    let mut merged_positions = Vec::new();
+    let mut merged_intensity = intensity.map(|_| Vec::new());
+    let mut kept = 0;
+    let mut i = 0;
+    while i < order.len() {
+        let mut j = i + 1;
+        while j < order.len() && order[j].0 == order[i].0 && order[j].1 == order[i].1 {
+            j += 1;
+        }
+        let run = &order[i..j];
+        let n = run.len() as f64;
+        let mut mean = [0.0; 3];
+        for p in run {
+            for (m, c) in mean.iter_mut().zip(&positions[p.2 as usize]) {
+                *m += c / n;
+            }
+        }
+        // The mean of points that round to one cell rounds to it too, up to the last bit; the cell
+        // is taken from the key, so that bit cannot move the point to another cell.
+        merged_positions.push(mean);
+        if let (Some(q), Some(out)) = (intensity, merged_intensity.as_mut()) {
+            let sum: u64 = run.iter().map(|p| q[p.2 as usize] as u64).sum();
+            out.push(((sum + run.len() as u64 / 2) / run.len() as u64) as u16);
+        }
+        order[kept] = (order[i].0, order[i].1, kept as u32);
+        kept += 1;
+        i = j;
+    }
+    order.truncate(kept);
+    (merged_positions, merged_intensity)
 }
 
 /// How many threads [`parallel_map`] uses for `items` items when asked for `threads` (0 = all cores).
@@ -834,6 +916,40 @@ mod tests {
                 cells_and_intensities(&cloud, o, step),
                 "voxel {voxel_size:?}"
             );
+        }
+    }
+
+    #[test]
+    fn merging_keeps_one_point_per_cell_with_the_mean_intensity() {
+        let cloud = sample();
+        let (step, voxel_size) = (2.0, [8.0, 8.0, 10.0]);
+        let plain =
+            encode(&cloud, &EncodeOptions { step, voxel_size, chunk_points: 400, ..Default::default() }).unwrap();
+        let opts = EncodeOptions { step, voxel_size, chunk_points: 400, merge_duplicates: true, ..Default::default() };
+        let merged = encode(&cloud, &opts).unwrap();
+        assert_eq!(merged, encode(&cloud, &EncodeOptions { threads: 1, ..opts.clone() }).unwrap());
+        let d = decode(&merged, &DecodeOptions::default()).unwrap();
+        let o = d.header.origin;
+        let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - o[a]) / step).round() as i64) };
+        let mut want: Vec<[i64; 3]> = cloud.positions.iter().map(cell).collect();
+        want.sort_unstable();
+        want.dedup();
+        let mut got: Vec<[i64; 3]> = d.cloud.positions.iter().map(cell).collect();
+        got.sort_unstable();
+        assert_eq!(got, want, "one decoded point per occupied input cell");
+        assert!(want.len() < cloud.len() / 2, "the sample must have duplicates to merge");
+        assert_eq!(merged_positions(&cloud.positions, step).len(), want.len());
+        assert!(merged.len() * 2 < plain.len(), "{} vs {} bytes", merged.len(), plain.len());
+        // Each kept point carries its cell's mean intensity, up to the intensity quantiser.
+        let (ints, got_ints) = (cloud.intensity.as_ref().unwrap(), d.cloud.intensity.as_ref().unwrap());
+        let mut sums: std::collections::HashMap<[i64; 3], (f64, f64)> = Default::default();
+        for (p, &i) in cloud.positions.iter().zip(ints) {
+            let e = sums.entry(cell(p)).or_default();
+            *e = (e.0 + i as f64, e.1 + 1.0);
+        }
+        for (p, &i) in d.cloud.positions.iter().zip(got_ints) {
+            let (sum, n) = sums[&cell(p)];
+            assert!((i as f64 - sum / n).abs() <= d.header.intensity_step + 1e-6, "{i} vs {}", sum / n);
         }
     }
 
