@@ -95,25 +95,49 @@ struct Linear {
     d_out: usize,
 }
 
+/// Output columns one pass of [`Linear::forward`] keeps in registers.
+const COLUMN_BLOCK: usize = 32;
+
 impl Linear {
     /// `x` is `n x d_in`; returns `n x d_out`.
+    ///
+    /// Each output is `b[o]` plus `x[k] * w[k][o]` summed in increasing k, skipping zero inputs;
+    /// the column blocks only keep 32 running sums in registers instead of memory, and leave that
+    /// order (so the results) unchanged.
     fn forward(&self, x: &[f32], n: usize, relu: bool) -> Vec<f32> {
-        let mut out = Vec::with_capacity(n * self.d_out);
-        for i in 0..n {
-            out.extend_from_slice(&self.b);
-            let row = &mut out[i * self.d_out..];
-            let xi = &x[i * self.d_in..(i + 1) * self.d_in];
-            for (k, &xv) in xi.iter().enumerate() {
-                if xv == 0.0 {
-                    continue; // ReLU outputs are often zero: skip their rows of W
+        let mut out = vec![0f32; n * self.d_out];
+        for (xi, row) in x.chunks_exact(self.d_in).zip(out.chunks_exact_mut(self.d_out)).take(n) {
+            let mut o0 = 0;
+            while o0 + COLUMN_BLOCK <= self.d_out {
+                let mut acc = [0f32; COLUMN_BLOCK];
+                acc.copy_from_slice(&self.b[o0..o0 + COLUMN_BLOCK]);
+                for (k, &xv) in xi.iter().enumerate() {
+                    if xv == 0.0 {
+                        continue; // ReLU outputs are often zero: skip their rows of W
+                    }
+                    let wk = &self.w[k * self.d_out + o0..k * self.d_out + o0 + COLUMN_BLOCK];
+                    for (a, &wv) in acc.iter_mut().zip(wk) {
+                        *a += xv * wv;
+                    }
                 }
-                let wk = &self.w[k * self.d_out..(k + 1) * self.d_out];
-                for (o, &wv) in row.iter_mut().zip(wk) {
-                    *o += xv * wv;
+                row[o0..o0 + COLUMN_BLOCK].copy_from_slice(&acc);
+                o0 += COLUMN_BLOCK;
+            }
+            if o0 < self.d_out {
+                // The last columns (d_out not a multiple of the block, e.g. 3 coordinates).
+                let tail = &mut row[o0..];
+                tail.copy_from_slice(&self.b[o0..]);
+                for (k, &xv) in xi.iter().enumerate() {
+                    if xv == 0.0 {
+                        continue;
+                    }
+                    for (a, &wv) in tail.iter_mut().zip(&self.w[k * self.d_out + o0..(k + 1) * self.d_out]) {
+                        *a += xv * wv;
+                    }
                 }
             }
             if relu {
-                for o in row[..self.d_out].iter_mut() {
+                for o in row.iter_mut() {
                     *o = o.max(0.0);
                 }
             }
