@@ -52,6 +52,32 @@ fn learned_encoding_does_not_depend_on_threads() {
 }
 
 #[test]
+fn merged_files_code_learned_voxels_from_every_input_point() {
+    // With merging, direct voxels keep one point per cell but a learned voxel codes (and decodes
+    // to) all of its input points: the header and the index count what the decoder produces.
+    let cloud = sample();
+    // A steep rate weight, so that some voxels go learned despite cheap merged direct coding.
+    let opts = EncodeOptions { merge_duplicates: true, rd_lambda: 50.0, ..learned_opts(shipped(), 1) };
+    let bytes = encode(&cloud, &opts).unwrap();
+    assert_eq!(bytes, encode(&cloud, &EncodeOptions { threads: 2, ..opts.clone() }).unwrap());
+    let d = decode(&bytes, &DecodeOptions::default()).unwrap();
+    assert!(d.modes[1] > 0 && d.modes[0] > 0, "{:?}", d.modes);
+    assert_eq!(d.cloud.len() as u64, d.header.point_count);
+    let merged_only =
+        decode(&encode(&cloud, &EncodeOptions { learned: None, ..opts.clone() }).unwrap(), &DecodeOptions::default())
+            .unwrap();
+    assert!(merged_only.cloud.len() < cloud.len(), "the sample has duplicates at 30 cm");
+    assert!(
+        d.cloud.len() > merged_only.cloud.len() && d.cloud.len() < cloud.len(),
+        "learned voxels add their duplicates back: {} between {} and {}",
+        d.cloud.len(),
+        merged_only.cloud.len(),
+        cloud.len()
+    );
+    assert_eq!(d.cloud.intensity.as_ref().map(Vec::len), Some(d.cloud.len()));
+}
+
+#[test]
 fn a_model_the_decoder_lacks_is_named_and_model_files_work() {
     // A model that is not embedded: random weights of the paper's configuration.
     let file = ModelFile::random(ModelConfig::paper(9), 7);

@@ -234,8 +234,15 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let (int_min, int_step) = intensity.map_or((0.0, 0.0), |v| intensity_quantiser(v));
     let mut int_q: Option<Vec<u16>> =
         intensity.map(|v| v.iter().map(|&x| quantise_intensity(int_min, int_step, x)).collect());
+    // Merging: direct voxels code the merged cells, learned offers still see every input point
+    // (a learned piece costs the same whatever its point count, and the model was trained on raw
+    // sweeps), so keep the unmerged order too.
+    let mut unmerged: Option<(Vec<Sorted>, Option<Vec<u16>>)> = None;
     let merged;
     let positions: &[[f64; 3]] = if opts.merge_duplicates {
+        if opts.learned.is_some() {
+            unmerged = Some((order.clone(), int_q.clone()));
+        }
         let (m, q) = merge_duplicates(&mut order, &cloud.positions, int_q.as_deref());
         merged = m;
         int_q = q;
@@ -273,12 +280,20 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let quant = opts.learned_quant.unwrap_or_else(|| learned::default_quant(opts.step));
     let coded = parallel_map(&chunks, opts.threads, |&(s, e)| {
         let model = learned.map(|m| (m, quant));
-        encode_chunk(&order[s..e], &shape, int_q.as_deref(), positions, &geometry, model, opts.rd_lambda)
+        let input = ChunkInput { points: &order[s..e], positions, intensity: int_q.as_deref() };
+        let unmerged = unmerged.as_ref().map(|(raw, raw_q)| {
+            // The same voxels' points before merging: both orders sort by voxel key first.
+            let from = raw.partition_point(|p| p.0 < order[s].0);
+            let to = raw.partition_point(|p| p.0 <= order[e - 1].0);
+            ChunkInput { points: &raw[from..to], positions: &cloud.positions, intensity: raw_q.as_deref() }
+        });
+        encode_chunk(&input, unmerged.as_ref(), &shape, &geometry, model, opts.rd_lambda)
     });
     let any_learned = learned.is_some() && coded.iter().any(|c| c.2[1] > 0);
     let header = Header {
         version_minor: 0,
-        point_count: order.len() as u64,
+        // Learned voxels of a merged file decode to their unmerged point count.
+        point_count: coded.iter().map(|c| c.0.point_count as u64).sum(),
         voxel_count,
         chunk_count: chunks.len() as u32,
         attributes: if int_q.is_some() { ATTR_INTENSITY } else { 0 },
@@ -512,32 +527,37 @@ fn learned_offer(
     Some(LearnedOffer { pieces, quant, cost: d + lambda * bits })
 }
 
-/// Codes one chunk; also returns how many voxels went to each mode.
+/// The points of one chunk: sorted entries whose indices refer to `positions` and `intensity`.
+struct ChunkInput<'a> {
+    points: &'a [Sorted],
+    positions: &'a [[f64; 3]],
+    intensity: Option<&'a [u16]>,
+}
+
+/// Codes one chunk; also returns how many voxels went to each mode. With merged duplicates,
+/// `unmerged` holds the same voxels' input points, which the learned offers code instead.
 fn encode_chunk(
-    points: &[Sorted],
+    input: &ChunkInput,
+    unmerged: Option<&ChunkInput>,
     shape: &direct::Shape,
-    intensity: Option<&[u16]>,
-    positions: &[[f64; 3]],
     geometry: &Geometry,
     model: Option<(&Model, LearnedQuant)>,
     rd_lambda: f64,
 ) -> (IndexEntry, Vec<u8>, [u64; 2]) {
+    let (points, positions, intensity) = (input.points, input.positions, input.intensity);
     let mut enc = Encoder::new();
     let mut m =
         ChunkModels { learned: model.map(|(mo, q)| learned::Models::new(mo.code_len(), q)), ..Default::default() };
     let model = model.map(|(mo, _)| mo);
-    let mut entry = IndexEntry {
-        section_offset: 0,
-        voxel_count: 0,
-        point_count: points.len() as u32,
-        voxel_min: [u32::MAX; 3],
-        voxel_max: [0; 3],
-    };
+    let mut entry =
+        IndexEntry { section_offset: 0, voxel_count: 0, point_count: 0, voxel_min: [u32::MAX; 3], voxel_max: [0; 3] };
     let lambda = rd_lambda * geometry.step * geometry.step;
     let mut modes = [0u64; 2];
     let mut prev_key: Option<u64> = None;
     let mut keys = Vec::new();
     let mut i = 0;
+    // Cursor into `unmerged`, which holds the same voxels in the same order.
+    let mut r = 0;
     while i < points.len() {
         let vkey = points[i].0;
         let mut j = i + 1;
@@ -552,22 +572,57 @@ fn encode_chunk(
         entry.voxel_max = std::array::from_fn(|a| entry.voxel_max[a].max(v[a]));
         entry.voxel_count += 1;
         let voxel = &points[i..j];
+        // The points a learned offer codes: the voxel's unmerged input points when merging.
+        let offered = match unmerged {
+            Some(u) => {
+                while r < u.points.len() && u.points[r].0 < vkey {
+                    r += 1;
+                }
+                let from = r;
+                while r < u.points.len() && u.points[r].0 == vkey {
+                    r += 1;
+                }
+                ChunkInput { points: &u.points[from..r], positions: u.positions, intensity: u.intensity }
+            }
+            None => ChunkInput { points: voxel, positions, intensity },
+        };
         let offer = match model {
-            Some(model) if voxel.len() >= LEARNED_MIN_POINTS => {
+            Some(model) if offered.points.len() >= LEARNED_MIN_POINTS => {
                 let corner = geometry.corner(v);
-                let local: Vec<[f32; 3]> = voxel
+                let local: Vec<[f32; 3]> = offered
+                    .points
                     .iter()
-                    .map(|p| std::array::from_fn(|a| (positions[p.2 as usize][a] - corner[a]) as f32))
+                    .map(|p| std::array::from_fn(|a| (offered.positions[p.2 as usize][a] - corner[a]) as f32))
                     .collect();
                 // Direct cost: its exact quantisation error and what its cells would cost now.
-                let d_direct: f64 = voxel
+                let err: Vec<f64> = offered
+                    .points
                     .iter()
                     .zip(&local)
                     .map(|(p, l)| {
                         let c = shape.cell(p.1).unwrap_or([0; 3]);
                         (0..3).map(|a| (l[a] as f64 - c[a] as f64 * geometry.step).powi(2)).sum::<f64>()
                     })
-                    .sum();
+                    .collect();
+                let d_direct: f64 = if unmerged.is_some() {
+                    // Both directions, as for the learned offer: input points to their cell's
+                    // point, and each cell's point to its nearest input point.
+                    let to_cells: f64 = err.iter().sum();
+                    let mut from_cells = 0.0;
+                    let mut k = 0;
+                    while k < err.len() {
+                        let key = offered.points[k].1;
+                        let mut nearest = f64::INFINITY;
+                        while k < err.len() && offered.points[k].1 == key {
+                            nearest = nearest.min(err[k]);
+                            k += 1;
+                        }
+                        from_cells += nearest;
+                    }
+                    0.5 * (to_cells + from_cells)
+                } else {
+                    err.iter().sum()
+                };
                 keys.clear();
                 keys.extend(voxel.iter().map(|p| p.1));
                 let bits = direct::cost(&mut m.direct, shape, v, &keys) + m.mode.cost(MODE_DIRECT);
@@ -581,13 +636,14 @@ fn encode_chunk(
             m.mode.encode(&mut enc, MODE_LEARNED);
             learned::encode(&mut enc, lm, &offer.quant);
             modes[1] += 1;
-            if let Some(q) = intensity {
+            entry.point_count += local.len() as u32;
+            if let Some(q) = offered.intensity {
                 // Each decoded point takes the intensity of its piece's nearest input point.
                 for piece in &offer.pieces {
                     for d in &piece.decoded {
                         let d2 = |i: usize| -> f32 { (0..3).map(|k| (local[i][k] - d[k]).powi(2)).sum() };
                         let nearest = piece.indices.iter().copied().min_by(|&a, &b| d2(a).total_cmp(&d2(b)));
-                        m.intensity.encode(&mut enc, q[voxel[nearest.unwrap_or(0)].2 as usize]);
+                        m.intensity.encode(&mut enc, q[offered.points[nearest.unwrap_or(0)].2 as usize]);
                     }
                 }
             }
@@ -597,6 +653,7 @@ fn encode_chunk(
             keys.extend(voxel.iter().map(|p| p.1));
             direct::encode(&mut enc, &mut m.direct, shape, v, &keys);
             modes[0] += 1;
+            entry.point_count += voxel.len() as u32;
             // Spec §8.4: the voxel's intensities, in its points' order (sorted by key, as decoded).
             if let Some(q) = intensity {
                 for p in voxel {
