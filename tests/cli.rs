@@ -278,6 +278,10 @@ fn coarse_precisions_use_the_learned_transform_unless_told_not_to() {
     assert!(direct.contains("model hash:      none") && direct.contains("learned: 0)"), "{direct}");
     let fine = info(&[]);
     assert!(fine.contains("learned: 0)"), "1 cm stays direct: {fine}");
+    // Voxels: the models' 1 x 1 x 10 m when they are offered voxels, larger ones for direct alone.
+    assert!(coarse.contains("voxel size:      1 x 1 x 10 m"), "{coarse}");
+    assert!(fine.contains("voxel size:      8 x 8 x 40 m") && direct.contains("8 x 8 x 40 m"), "{fine}");
+    assert!(info(&["--voxel-size", "2"]).contains("voxel size:      2 x 2 x 2 m"));
     let out =
         run(bin("pct-enc").arg(SAMPLE).arg("-o").arg(dir.path().join("x.pct")).args(["--direct", "--code-len", "9"]));
     let err = String::from_utf8_lossy(&out.stderr);

@@ -111,7 +111,8 @@ fn a_file_without_learned_voxels_names_no_model() {
     let d = decode(&bytes, &DecodeOptions::default()).unwrap();
     assert_eq!(d.modes[1], 0);
     assert_eq!(d.header.model_hash, [0; 32]);
-    assert_eq!(bytes, encode(&sample(), &EncodeOptions::default()).unwrap(), "identical to a direct-only file");
+    let direct = EncodeOptions { voxel_size: Some(pct::codec::LEARNED_VOXEL_SIZE), ..Default::default() };
+    assert_eq!(bytes, encode(&sample(), &direct).unwrap(), "identical to a direct-only file with the same voxels");
 }
 
 /// Geometry bits per point and D1 PSNR (p = 59.70, as in `pct-eval`) of one encoding of `cloud`.
@@ -126,7 +127,8 @@ fn rate_and_psnr(cloud: &PointCloud, opts: &EncodeOptions) -> (f64, f64) {
 fn learned_voxels_beat_direct_coding_at_a_coarse_step() {
     // The property the learned mode exists for, on a sensor the models never saw (Ouster): at a
     // 20 cm grid, offering voxels to the shipped l = 9 model gives a higher D1 PSNR than direct
-    // coding alone, at no more than 1 % more bits (measured: +1.4 dB at +0.1 %).
+    // coding alone (in its own, larger default voxels), at no more than 1 % more bits (measured:
+    // +1.4 dB at 0.2 % fewer bits).
     let cloud = sample();
     let direct = EncodeOptions { step: 0.2, ..Default::default() };
     let model = Arc::new(learned::embedded_for_code_len(9).unwrap().load().unwrap());

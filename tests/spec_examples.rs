@@ -14,7 +14,12 @@ fn dir() -> PathBuf {
 
 /// The examples: name, cloud, options.
 fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
-    let opts = |step: f64| EncodeOptions { step, threads: 1, ..Default::default() };
+    let opts = |step: f64| EncodeOptions {
+        step,
+        threads: 1,
+        voxel_size: Some(pct::codec::LEARNED_VOXEL_SIZE),
+        ..Default::default()
+    };
     vec![
         ("empty", PointCloud::default(), opts(0.01)),
         (
@@ -42,7 +47,13 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 intensity: Some(vec![10.0, 20.0, 30.0, 40.0]),
                 las: None,
             },
-            EncodeOptions { step: 0.1, chunk_points: 2, threads: 1, ..Default::default() },
+            EncodeOptions {
+                step: 0.1,
+                chunk_points: 2,
+                threads: 1,
+                voxel_size: Some(pct::codec::LEARNED_VOXEL_SIZE),
+                ..Default::default()
+            },
         ),
         (
             "utm-las",
@@ -85,6 +96,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             EncodeOptions {
                 step: 0.2,
                 threads: 1,
+                voxel_size: Some(pct::codec::LEARNED_VOXEL_SIZE),
                 learned: Some(std::sync::Arc::new(pct::learned::embedded_for_code_len(9).unwrap().load().unwrap())),
                 rd_lambda: 1e6,
                 ..Default::default()

@@ -1,5 +1,6 @@
 //! Structured round trip: points made from the input bytes -> encode -> decode; every point
-//! must come back within half a step, as the same multiset of grid cells (spec §10).
+//! must come back within half a step, as the same multiset of grid cells (spec §10), or with
+//! merged duplicates as the same set of cells, one point each.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -9,10 +10,11 @@ fuzz_target!(|data: &[u8]| {
     if data.len() < 4 {
         return;
     }
-    // Byte 0 picks the step, bytes 1-2 the voxel size, then 7 bytes per point.
+    // Byte 0 picks the step, bytes 1-2 the voxel size (and byte 2 merging), then 7 bytes per point.
     let step: f64 = [0.001, 0.01, 0.05, 0.1, 0.37][data[0] as usize % 5];
     let voxel: f64 = [step, 0.05, 1.0, 3.3, 16.0][data[1] as usize % 5].max(step);
     let voxel_z: f64 = [voxel, 10.0, step][data[2] as usize % 3].max(step);
+    let merge_duplicates = (data[2] / 3) % 2 == 1;
     let mut positions = Vec::new();
     let mut intensity = Vec::new();
     for p in data[3..].chunks_exact(7) {
@@ -23,20 +25,27 @@ fuzz_target!(|data: &[u8]| {
     let cloud = PointCloud { positions, intensity: Some(intensity), las: None };
     let opts = EncodeOptions {
         step,
-        voxel_size: [voxel, voxel, voxel_z],
+        voxel_size: Some([voxel, voxel, voxel_z]),
         chunk_points: 1 + data[0] as usize,
         threads: 1,
+        merge_duplicates,
         ..Default::default()
     };
     let Ok(bytes) = encode(&cloud, &opts) else { return };
     let d = decode(&bytes, &DecodeOptions { threads: 1, ..Default::default() }).expect("decode of our own encoding");
-    assert_eq!(d.cloud.len(), cloud.len());
     let o = d.header.origin;
     let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - o[a]) / step).round() as i64) };
     let mut want: Vec<_> = cloud.positions.iter().map(cell).collect();
     let mut got: Vec<_> = d.cloud.positions.iter().map(cell).collect();
     want.sort();
     got.sort();
+    if merge_duplicates {
+        want.dedup();
+        assert_eq!(want, got, "one point per occupied cell");
+        assert_eq!(d.cloud.intensity.map(|v| v.len()), Some(got.len()));
+        return;
+    }
+    assert_eq!(d.cloud.len(), cloud.len());
     assert_eq!(want, got);
     let mut wi: Vec<u32> = cloud.intensity.unwrap().iter().map(|&v| v as u32).collect();
     let mut gi: Vec<u32> = d.cloud.intensity.unwrap().iter().map(|&v| v as u32).collect();

@@ -38,9 +38,10 @@ struct Args {
     /// Code every voxel in direct mode, even where the learned transform would cost less.
     #[arg(long, conflicts_with_all = ["code_len", "model"])]
     direct: bool,
-    /// Voxel size in metres: one value or x,y,z.
-    #[arg(long, default_value = "1,1,10")]
-    voxel_size: String,
+    /// Voxel size in metres: one value or x,y,z [default: 1,1,10 with the learned transform (the
+    /// models' voxel), else 8,8,40].
+    #[arg(long)]
+    voxel_size: Option<String>,
     /// Keep one point per occupied cell (mean position and intensity), as G-PCC does: fewer bits,
     /// same geometric error, but fewer points than the input.
     #[arg(long)]
@@ -78,7 +79,8 @@ fn main() -> ExitCode {
 }
 
 fn run(args: &Args) -> Result<(), String> {
-    let voxel_size = cli::parse_triple(&args.voxel_size).map_err(|e| format!("--voxel-size {e}"))?;
+    let voxel_size =
+        args.voxel_size.as_deref().map(cli::parse_triple).transpose().map_err(|e| format!("--voxel-size {e}"))?;
     let output = Output::create(&args.output, &args.input, args.force)?;
     let bytes = cli::read_input(&args.input)?;
     let format = cli::input_format(&args.input, &bytes, args.format.as_deref())?;

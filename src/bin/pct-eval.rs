@@ -21,9 +21,9 @@ struct Args {
     /// Comma-separated quantisation steps in metres.
     #[arg(long, value_delimiter = ',', default_value = "0.001,0.01,0.05,0.1")]
     precision: Vec<f64>,
-    /// Voxel size in metres, x,y,z.
-    #[arg(long, value_delimiter = ',', default_value = "1,1,10")]
-    voxel_size: Vec<f64>,
+    /// Voxel size in metres, x,y,z [default: pct-enc's, 1,1,10 with a model, else 8,8,40].
+    #[arg(long, value_delimiter = ',')]
+    voxel_size: Option<Vec<f64>>,
     /// Also code intensity (reported as a separate bpp column).
     #[arg(long)]
     intensity: bool,
@@ -101,7 +101,11 @@ struct Sums {
 
 fn run(args: &Args) -> Result<(), String> {
     let files = collect(&args.inputs)?;
-    let [vx, vy, vz] = args.voxel_size[..] else { return Err("--voxel-size takes x,y,z".into()) };
+    let voxel_size = match args.voxel_size.as_deref() {
+        None => None,
+        Some(&[x, y, z]) => Some([x, y, z]),
+        Some(_) => return Err("--voxel-size takes x,y,z".into()),
+    };
     let learned = match args.code_len {
         Some(l) => {
             let m = pct::learned::embedded_for_code_len(l).ok_or_else(|| format!("no embedded model with l = {l}"))?;
@@ -138,6 +142,11 @@ fn run(args: &Args) -> Result<(), String> {
         cloud.drop_non_finite();
         clouds.push(cloud);
     }
+    let [vx, vy, vz] = voxel_size.unwrap_or(if learned.is_some() {
+        pct::codec::LEARNED_VOXEL_SIZE
+    } else {
+        pct::codec::DIRECT_VOXEL_SIZE
+    });
     println!("{} files, voxel {vx}x{vy}x{vz} m, PSNR peak {}", files.len(), args.peak);
     println!("| precision (m) | geometry bpp | total bpp (with intensity) | D1 PSNR (dB) | MSE orig->rec (m²) | Chamfer (m²) | Hausdorff (m) | encode ms | decode ms |");
     println!("|---|---|---|---|---|---|---|---|---|");
@@ -146,7 +155,7 @@ fn run(args: &Args) -> Result<(), String> {
         for (f, cloud) in files.iter().zip(&clouds) {
             let geo = EncodeOptions {
                 step,
-                voxel_size: [vx, vy, vz],
+                voxel_size,
                 intensity: false,
                 threads: args.threads,
                 learned: learned.clone(),

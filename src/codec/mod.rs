@@ -30,8 +30,9 @@ pub struct EncodeOptions {
     /// Quantisation step in metres (`--precision`): every coordinate of a direct voxel is within
     /// step / 2 of the input.
     pub step: f64,
-    /// Voxel edge lengths in metres; rounded to whole steps.
-    pub voxel_size: [f64; 3],
+    /// Voxel edge lengths in metres, rounded to whole steps; `None`: [`LEARNED_VOXEL_SIZE`] when
+    /// voxels are offered to a model, else [`DIRECT_VOXEL_SIZE`].
+    pub voxel_size: Option<[f64; 3]>,
     /// Target points per chunk (the unit of parallelism and of random access).
     pub chunk_points: usize,
     /// Code intensity when the cloud has it.
@@ -58,7 +59,7 @@ impl Default for EncodeOptions {
     fn default() -> Self {
         EncodeOptions {
             step: 0.01,
-            voxel_size: [1.0, 1.0, 10.0],
+            voxel_size: None,
             chunk_points: 32768,
             intensity: true,
             threads: 0,
@@ -98,6 +99,14 @@ impl From<crate::limits::LimitExceeded> for DecodeError {
         DecodeError::Container(ContainerError::Limit(e))
     }
 }
+
+/// The paper's voxel (1 x 1 x 10 m), which the shipped models were trained on.
+pub const LEARNED_VOXEL_SIZE: [f64; 3] = [1.0, 1.0, 10.0];
+/// The voxel for direct coding alone: larger voxels spend fewer bits on voxel keys and on the
+/// top levels of each trie (KITTI `val`: -1.3 % at 1 cm, -4.5 % at 20 cm, -10 to -13 % merged
+/// at 20-40 cm against 1 x 1 x 10 m; 32 m voxels gain under 1 % more), while a voxel stays small
+/// enough that a chunk, which holds whole voxels, stays near `chunk_points`.
+pub const DIRECT_VOXEL_SIZE: [f64; 3] = [8.0, 8.0, 40.0];
 
 /// Voxel mode codes (spec §8.2).
 const MODE_DIRECT: u64 = 0;
@@ -185,7 +194,9 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         });
     }
     let mut cells = [0u32; 3];
-    for (cell, &size) in cells.iter_mut().zip(&opts.voxel_size) {
+    let voxel_size =
+        opts.voxel_size.unwrap_or(if opts.learned.is_some() { LEARNED_VOXEL_SIZE } else { DIRECT_VOXEL_SIZE });
+    for (cell, &size) in cells.iter_mut().zip(&voxel_size) {
         let c = (size / opts.step).round();
         if !(c >= 1.0 && c <= MAX_VOXEL_CELLS as f64) {
             return Err(EncodeError::InvalidOption {
@@ -963,7 +974,7 @@ mod tests {
         let step = 0.01;
         // Voxels of [1,1,1], [2,1,1], [1000,3,1], [100,100,1000] and [2^20; 3] cells.
         for voxel_size in [[0.01; 3], [0.02, 0.01, 0.01], [10.0, 0.03, 0.01], [1.0, 1.0, 10.0], [10485.76; 3]] {
-            let opts = EncodeOptions { step, voxel_size, chunk_points: 900, ..Default::default() };
+            let opts = EncodeOptions { step, voxel_size: Some(voxel_size), chunk_points: 900, ..Default::default() };
             let bytes = encode(&cloud, &opts).unwrap();
             let d = decode(&bytes, &DecodeOptions::default()).unwrap();
             assert_eq!(d.cloud.len(), cloud.len(), "voxel {voxel_size:?}");
@@ -979,7 +990,7 @@ mod tests {
     #[test]
     fn merging_keeps_one_point_per_cell_with_the_mean_intensity() {
         let cloud = sample();
-        let (step, voxel_size) = (2.0, [8.0, 8.0, 10.0]);
+        let (step, voxel_size) = (2.0, Some([8.0, 8.0, 10.0]));
         let plain =
             encode(&cloud, &EncodeOptions { step, voxel_size, chunk_points: 400, ..Default::default() }).unwrap();
         let opts = EncodeOptions { step, voxel_size, chunk_points: 400, merge_duplicates: true, ..Default::default() };
