@@ -1,7 +1,7 @@
 //! The training loop of `pct-train`: Adam on the symmetric Chamfer distance, seeded batches and
 //! augmentation, validation through the lean path, checkpoints and resume.
 
-use crate::data::{load_training, sweep_files, Piece};
+use crate::data::{load_training, sweep_files, validation_sets, Piece, ValSet};
 use crate::eval::{evaluate_quantised, EvalResult, ValQuant};
 use crate::model::{chamfer, HostBatch, NoiseWidths, PctModel};
 use burn::optim::{AdamConfig, GradientsParams};
@@ -47,6 +47,11 @@ pub struct TrainOptions {
     pub rate_weight: f64,
     /// Where the training runs (validation always uses the lean CPU path).
     pub backend: Backend,
+    /// Train and validate on merged sweeps (`pct-enc --merge-duplicates`): every training and
+    /// validation sweep once per step, merged at that step and cut with the codec's voxel at it
+    /// (`crate::data::sweep_copies`). Empty = the raw sweeps (the behaviour before merging).
+    /// Merged validation copies are written beside `out` (`.val-merged/`).
+    pub merge_steps: Vec<f64>,
 }
 
 /// Salt of the per-step noise generator (distinct from the batch and augmentation streams).
@@ -146,18 +151,59 @@ fn augment(points: &[[f32; 3]], rng: &mut SplitMix64) -> Vec<[f32; 3]> {
     points.iter().map(|p| [flip * (c * p[0] - s * p[1]), s * p[0] + c * p[1], p[2]]).collect()
 }
 
+/// Evaluates `model` on every validation set and pools the results as if all their sweeps were
+/// one set: per-sweep averages weighted by sweeps, per-piece ones by pieces, the ratio by points.
+/// A single set (no merge steps) is returned exactly as `evaluate_quantised` gives it.
+pub fn evaluate_sets(model: &Model, sets: &[ValSet], quant: Option<ValQuant>) -> Result<EvalResult, String> {
+    if let [set] = sets {
+        return evaluate_quantised(model, &set.files, set.voxel, quant);
+    }
+    let mut all = EvalResult::default();
+    let mut code_numbers = 0f64;
+    for set in sets {
+        let r = evaluate_quantised(model, &set.files, set.voxel, quant)?;
+        let (s, p) = (r.sweeps as f64, r.pieces as f64);
+        all.mse_orig_to_rec += s * r.mse_orig_to_rec;
+        all.mse_rec_to_orig += s * r.mse_rec_to_orig;
+        all.hausdorff += s * r.hausdorff;
+        all.d1_psnr += s * r.d1_psnr;
+        all.encode_s += s * r.encode_s;
+        all.decode_s += s * r.decode_s;
+        all.piece_cd += p * r.piece_cd;
+        all.piece_mse += p * r.piece_mse;
+        code_numbers += r.ratio * 3.0 * r.points as f64;
+        all.sweeps += r.sweeps;
+        all.points += r.points;
+        all.pieces += r.pieces;
+    }
+    let s = all.sweeps.max(1) as f64;
+    for v in [
+        &mut all.mse_orig_to_rec,
+        &mut all.mse_rec_to_orig,
+        &mut all.hausdorff,
+        &mut all.d1_psnr,
+        &mut all.encode_s,
+        &mut all.decode_s,
+    ] {
+        *v /= s;
+    }
+    all.piece_cd /= all.pieces.max(1) as f64;
+    all.piece_mse /= all.pieces.max(1) as f64;
+    all.ratio = code_numbers / (3.0 * all.points.max(1) as f64);
+    Ok(all)
+}
+
 /// Exports the current weights and evaluates them with the lean path.
 fn validate(
     model: &PctModel,
     config: &ModelConfig,
-    files: &[PathBuf],
-    voxel: [f64; 3],
+    sets: &[ValSet],
     quant: Option<ValQuant>,
 ) -> Result<(Vec<u8>, EvalResult), String> {
     let file = model.to_file(config)?;
     let bytes = format::write(&file).map_err(|e| e.to_string())?;
     let lean = Model::from_bytes(&bytes).map_err(|e| e.to_string())?;
-    let r = evaluate_quantised(&lean, files, voxel, quant)?;
+    let r = evaluate_sets(&lean, sets, quant)?;
     Ok((bytes, r))
 }
 
@@ -232,6 +278,7 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
         config.decoder_points,
         opts.min_points,
         config.k_max(),
+        &opts.merge_steps,
     )?;
     let train_points: usize = pieces.iter().map(|p| p.points.len()).sum();
     eprintln!(
@@ -245,6 +292,15 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
         return Err("no training pieces".into());
     }
     let val_files: Vec<PathBuf> = sweep_files(&opts.val)?.into_iter().take(opts.val_sweeps.max(1)).collect();
+    let val_sets = validation_sets(&val_files, opts.voxel, &opts.merge_steps, &sibling(&opts.out, ".val-merged"))?;
+    if !opts.merge_steps.is_empty() {
+        eprintln!(
+            "merge steps {:?}: training and validating on merged sweeps (voxels {:?}); merged validation copies in {}",
+            opts.merge_steps,
+            val_sets.iter().map(|s| s.voxel).collect::<Vec<_>>(),
+            sibling(&opts.out, ".val-merged").display()
+        );
+    }
 
     let ckpt = sibling(&opts.out, ".ckpt");
     let ckpt_optim = sibling(&opts.out, ".ckpt.optim");
@@ -291,7 +347,7 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
     let mut model = PctModel::from_file(&file, &device);
     if opts.init.is_some() && st.step == 0 {
         // The starting point, for comparison only (it does not compete for the output file).
-        let (_, r) = validate(&model, config, &val_files, opts.voxel, opts.val_quant)?;
+        let (_, r) = validate(&model, config, &val_sets, opts.val_quant)?;
         eprintln!("val step 0 (initial weights): {}", report_line(&r));
     }
     let mut rng = SplitMix64(st.rng);
@@ -321,7 +377,7 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
         let out_of_steps = opts.steps.is_some_and(|s| st.step >= s);
         let validate_now = st.step > 0 && (st.step % opts.val_every == 0 || out_of_time || out_of_steps);
         if validate_now {
-            let (bytes, r) = validate(&model, config, &val_files, opts.voxel, opts.val_quant)?;
+            let (bytes, r) = validate(&model, config, &val_sets, opts.val_quant)?;
             let better = r.chamfer() < st.best_val_cd;
             eprintln!("val step {}: {}{}", st.step, report_line(&r), if better { " (best)" } else { "" });
             if better {

@@ -4,10 +4,10 @@
 use clap::Parser;
 use pct::learned::format::{Aggregation, DecoderKind, ModelConfig};
 use pct::learned::{hash_hex, Model};
-use pct_learned::data::sweep_files;
-use pct_learned::eval::{evaluate_quantised, ValQuant};
+use pct_learned::data::{sweep_files, validation_sets};
+use pct_learned::eval::ValQuant;
 use pct_learned::model::NoiseWidths;
-use pct_learned::train::{report_line, train, TrainOptions};
+use pct_learned::train::{evaluate_sets, report_line, train, TrainOptions};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -112,6 +112,12 @@ struct Args {
     /// that name). Validation runs on the CPU's lean path either way.
     #[arg(long, default_value = "flex")]
     device: pct_learned::train::Backend,
+    /// Train and validate (and --eval) on merged sweeps, as `pct-enc --merge-duplicates` codes
+    /// them: every sweep once per step S, reduced to one point per occupied S-metre cell (at the
+    /// cells' means) and cut into the codec's voxels at S (each axis round(voxel / S) * S). A
+    /// model used with merging only sees such voxels. E.g. 0.15,0.2,0.3; unset = raw sweeps.
+    #[arg(long, value_delimiter = ',')]
+    merge_steps: Vec<f64>,
 }
 
 fn run(a: Args) -> Result<(), String> {
@@ -132,12 +138,21 @@ fn run(a: Args) -> Result<(), String> {
     if !(a.rate_weight.is_finite() && a.rate_weight >= 0.0) || (a.rate_weight > 0.0 && a.code_noise == 0.0) {
         return Err("--rate-weight needs a weight >= 0, and --code-noise W > 0 when on".into());
     }
+    if let Some(s) = a.merge_steps.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+        return Err(format!("--merge-steps needs positive steps in metres, not {s}"));
+    }
     if let Some(path) = &a.eval {
         let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
         let model = Model::from_bytes(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
         let files = sweep_files(&a.val)?;
-        let r = evaluate_quantised(&model, &files, voxel, val_quant)?;
-        println!("{} (sha256 {}): {}", path.display(), hash_hex(&model.hash()), report_line(&r));
+        // Merged copies of the sweeps go to a scratch directory, removed afterwards.
+        let scratch = std::env::temp_dir().join(format!("pct-train-eval-merged-{}", std::process::id()));
+        let sets = validation_sets(&files, voxel, &a.merge_steps, &scratch);
+        let r = sets.and_then(|sets| evaluate_sets(&model, &sets, val_quant));
+        if !a.merge_steps.is_empty() {
+            std::fs::remove_dir_all(&scratch).ok();
+        }
+        println!("{} (sha256 {}): {}", path.display(), hash_hex(&model.hash()), report_line(&r?));
         return Ok(());
     }
     let (Some(train_dir), Some(out)) = (a.train, a.out) else {
@@ -182,6 +197,7 @@ fn run(a: Args) -> Result<(), String> {
         val_quant,
         rate_weight: a.rate_weight,
         backend: a.device,
+        merge_steps: a.merge_steps,
     };
     let r = train(&opts)?;
     println!("best: {}", report_line(&r));
