@@ -97,7 +97,9 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 step: 0.2,
                 threads: 1,
                 voxel_size: Some(pct::codec::LEARNED_VOXEL_SIZE),
-                learned: Some(std::sync::Arc::new(pct::learned::embedded_for_code_len(9).unwrap().load().unwrap())),
+                learned: Some(std::sync::Arc::new(
+                    pct::learned::embedded_named("pct-gin-l9.pctm").unwrap().load().unwrap(),
+                )),
                 rd_lambda: 1e6,
                 ..Default::default()
             },

@@ -510,9 +510,15 @@ pub fn find_embedded(hash: &[u8; 32]) -> Option<&'static EmbeddedModel> {
     EMBEDDED.iter().find(|m| &m.hash() == hash)
 }
 
-/// The shipped model of this code length, if any.
+/// The current shipped model of this code length, if any: the first listed. Models they replaced
+/// stay embedded, so that files made with them still decode.
 pub fn embedded_for_code_len(code_len: usize) -> Option<&'static EmbeddedModel> {
     EMBEDDED.iter().find(|m| m.code_len == code_len)
+}
+
+/// The shipped model with this file name under `models/`, if any.
+pub fn embedded_named(name: &str) -> Option<&'static EmbeddedModel> {
+    EMBEDDED.iter().find(|m| m.name == name)
 }
 
 static EMBEDDED: &[EmbeddedModel] = &[

@@ -185,14 +185,20 @@ fn parser_never_panics_on_flipped_bytes() {
 
 #[test]
 fn embedded_models_parse_and_match_their_hashes() {
-    let lengths: Vec<usize> = embedded_models().iter().map(|m| m.code_len).collect();
-    assert_eq!(lengths, [9, 18, 36, 72], "the paper's four code lengths are shipped");
+    let mut lengths: Vec<usize> = embedded_models().iter().map(|m| m.code_len).collect();
+    lengths.dedup();
+    assert_eq!(lengths, [9, 18, 36, 72], "the paper's four code lengths are shipped, grouped by length");
     for e in embedded_models() {
         let m = e.load().expect("embedded model parses");
         assert_eq!(m.code_len(), e.code_len);
         assert_eq!(hash_hex(&m.hash()), e.sha256_hex, "{}", e.name);
         assert!(e.bytes.len() < 5 << 20, "{} is over 5 MB", e.name);
-        assert_eq!(embedded_for_code_len(e.code_len).map(|x| x.name), Some(e.name));
+        assert_eq!(embedded_named(e.name).map(|x| x.sha256_hex), Some(e.sha256_hex));
+        let current = embedded_for_code_len(e.code_len).expect("a current model per length");
+        assert!(
+            embedded_models().iter().position(|x| x.name == current.name)
+                <= embedded_models().iter().position(|x| x.name == e.name)
+        );
         // The trained model beats the trivial reconstruction (every point at the centroid, MSE
         // 0.0105 m^2 for this 0.7 m x 0.7 m planar patch) by a wide margin.
         let plane: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 * 0.1, (i / 8) as f32 * 0.1, 0.2]).collect();
