@@ -523,6 +523,13 @@ pub fn embedded_named(name: &str) -> Option<&'static EmbeddedModel> {
 
 static EMBEDDED: &[EmbeddedModel] = &[
     EmbeddedModel {
+        name: "pct-gin-l9-v2.pctm",
+        code_len: 9,
+        sha256_hex: "f24fa6989c7694bc602ee01893c19e35e12d77b54eac2b83e399b95be7a24b96",
+        bytes: include_bytes!("../../models/pct-gin-l9-v2.pctm"),
+    },
+    // Replaced by v2 (trained 7x longer, then for rate): kept so that its files still decode.
+    EmbeddedModel {
         name: "pct-gin-l9.pctm",
         code_len: 9,
         sha256_hex: "2b1554fb807e8d24c4a4970f81169760f7333ea1bd257c84895937427aa9b2cf",
