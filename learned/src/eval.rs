@@ -159,19 +159,27 @@ pub fn evaluate_quantised(
         r.points += positions.len();
         r.pieces += pieces.len();
     }
-    let s = r.sweeps.max(1) as f64;
-    for v in [
-        &mut r.mse_orig_to_rec,
-        &mut r.mse_rec_to_orig,
-        &mut r.hausdorff,
-        &mut r.d1_psnr,
-        &mut r.encode_s,
-        &mut r.decode_s,
-    ] {
-        *v /= s;
-    }
-    r.piece_cd /= r.pieces.max(1) as f64;
-    r.piece_mse /= r.pieces.max(1) as f64;
-    r.ratio = code_numbers as f64 / (3.0 * r.points.max(1) as f64);
+    r.average(code_numbers as f64);
     Ok(r)
+}
+
+impl EvalResult {
+    /// Turns sums into means: per-sweep fields over sweeps, per-piece ones over pieces, and
+    /// `code_numbers` (summed code components) into the paper's ratio over 3 x points.
+    pub(crate) fn average(&mut self, code_numbers: f64) {
+        let s = self.sweeps.max(1) as f64;
+        for v in [
+            &mut self.mse_orig_to_rec,
+            &mut self.mse_rec_to_orig,
+            &mut self.hausdorff,
+            &mut self.d1_psnr,
+            &mut self.encode_s,
+            &mut self.decode_s,
+        ] {
+            *v /= s;
+        }
+        self.piece_cd /= self.pieces.max(1) as f64;
+        self.piece_mse /= self.pieces.max(1) as f64;
+        self.ratio = code_numbers / (3.0 * self.points.max(1) as f64);
+    }
 }

@@ -176,20 +176,7 @@ pub fn evaluate_sets(model: &Model, sets: &[ValSet], quant: Option<ValQuant>) ->
         all.points += r.points;
         all.pieces += r.pieces;
     }
-    let s = all.sweeps.max(1) as f64;
-    for v in [
-        &mut all.mse_orig_to_rec,
-        &mut all.mse_rec_to_orig,
-        &mut all.hausdorff,
-        &mut all.d1_psnr,
-        &mut all.encode_s,
-        &mut all.decode_s,
-    ] {
-        *v /= s;
-    }
-    all.piece_cd /= all.pieces.max(1) as f64;
-    all.piece_mse /= all.pieces.max(1) as f64;
-    all.ratio = code_numbers / (3.0 * all.points.max(1) as f64);
+    all.average(code_numbers);
     Ok(all)
 }
 
