@@ -332,24 +332,12 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
 pub fn merged_positions(positions: &[[f64; 3]], step: f64) -> Vec<[f64; 3]> {
     let Some(&first) = positions.first() else { return Vec::new() };
     let lo = positions.iter().fold(first, |lo, p| std::array::from_fn(|a| lo[a].min(p[a])));
-    let mut cells: Vec<([u32; 3], u32)> = positions
-        .iter()
-        .enumerate()
-        .map(|(i, p)| (std::array::from_fn(|a| ((p[a] - lo[a]) / step).round() as u32), i as u32))
-        .collect();
-    cells.sort_unstable();
-    let mut out = Vec::new();
-    for run in cells.chunk_by(|a, b| a.0 == b.0) {
-        let n = run.len() as f64;
-        let mut mean = [0.0; 3];
-        for &(_, i) in run {
-            for (m, c) in mean.iter_mut().zip(&positions[i as usize]) {
-                *m += c / n;
-            }
-        }
-        out.push(mean);
-    }
-    out
+    let cell = |p: &[f64; 3], a: usize| ((p[a] - lo[a]) / step).round() as u32 as u64;
+    // Any key that is equal exactly for equal cells will do: the cell itself.
+    let mut order: Vec<Sorted> =
+        positions.iter().enumerate().map(|(i, p)| (cell(p, 0) << 32 | cell(p, 1), cell(p, 2), i as u32)).collect();
+    order.sort_unstable();
+    merge_duplicates(&mut order, positions, None).0
 }
 
 /// Replaces each run of points in one cell (equal voxel and in-voxel key in the sorted `order`) by
