@@ -17,7 +17,7 @@ Non-finite coordinates (NaN, inf) are dropped and counted on stderr; --strict re
 
 /// Compress a point cloud into a .pct file.
 ///
-/// Every point is kept. Direct voxels round each coordinate to a grid of --precision metres (error at
+/// Every point is kept (with --merge-duplicates, one per occupied grid cell). Direct voxels round each coordinate to a grid of --precision metres (error at
 /// most half a step); at precisions of 15 cm and coarser, voxels are also offered to the shipped
 /// learned transform (l = 9) and coded that way where it costs less. Intensity/reflectance is kept
 /// when the input has it.
@@ -126,8 +126,8 @@ fn run(args: &Args) -> Result<(), String> {
     output.write_all(&pct, &args.output)?;
     if !args.quiet && args.output.as_os_str() != "-" {
         let n = cloud.len().max(1) as f64;
-        // The header's point count (spec §3, offset 16): fewer than the input's when merging.
-        let kept = pct.get(16..24).and_then(|b| b.try_into().ok()).map_or(0, u64::from_le_bytes);
+        // The header's point count: fewer than the input's when merging.
+        let kept = pct::container::raw::FileHeader::parse(&pct).map_or(0, |h| h.point_count);
         let merged =
             if kept != cloud.len() as u64 { format!(", {kept} kept after merging duplicates") } else { String::new() };
         eprintln!(

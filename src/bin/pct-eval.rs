@@ -142,11 +142,7 @@ fn run(args: &Args) -> Result<(), String> {
         cloud.drop_non_finite();
         clouds.push(cloud);
     }
-    let [vx, vy, vz] = voxel_size.unwrap_or(if learned.is_some() {
-        pct::codec::LEARNED_VOXEL_SIZE
-    } else {
-        pct::codec::DIRECT_VOXEL_SIZE
-    });
+    let [vx, vy, vz] = EncodeOptions { voxel_size, learned: learned.clone(), ..Default::default() }.voxel_metres();
     println!("{} files, voxel {vx}x{vy}x{vz} m, PSNR peak {}", files.len(), args.peak);
     println!("| precision (m) | geometry bpp | total bpp (with intensity) | D1 PSNR (dB) | MSE orig->rec (m²) | Chamfer (m²) | Hausdorff (m) | encode ms | decode ms |");
     println!("|---|---|---|---|---|---|---|---|---|");

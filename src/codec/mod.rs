@@ -55,6 +55,13 @@ pub struct EncodeOptions {
     pub merge_duplicates: bool,
 }
 
+impl EncodeOptions {
+    /// The voxel edge lengths `encode` uses: `voxel_size`, or the default for the mode.
+    pub fn voxel_metres(&self) -> [f64; 3] {
+        self.voxel_size.unwrap_or(if self.learned.is_some() { LEARNED_VOXEL_SIZE } else { DIRECT_VOXEL_SIZE })
+    }
+}
+
 impl Default for EncodeOptions {
     fn default() -> Self {
         EncodeOptions {
@@ -194,9 +201,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         });
     }
     let mut cells = [0u32; 3];
-    let voxel_size =
-        opts.voxel_size.unwrap_or(if opts.learned.is_some() { LEARNED_VOXEL_SIZE } else { DIRECT_VOXEL_SIZE });
-    for (cell, &size) in cells.iter_mut().zip(&voxel_size) {
+    for (cell, &size) in cells.iter_mut().zip(&opts.voxel_metres()) {
         let c = (size / opts.step).round();
         if !(c >= 1.0 && c <= MAX_VOXEL_CELLS as f64) {
             return Err(EncodeError::InvalidOption {
