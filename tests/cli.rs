@@ -100,20 +100,30 @@ fn stdin_to_stdout_pipeline() {
 #[test]
 fn precision_bounds_the_error() {
     let dir = tmp();
-    let pct = dir.path().join("s.pct");
-    let bin_out = dir.path().join("s.bin");
-    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args(["--precision", "0.05"]));
-    ok(bin("pct-dec").arg(&pct).arg("-o").arg(&bin_out));
     let orig = read(
         &std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join(SAMPLE)).unwrap(),
         Format::Kitti,
         &Budget::new(Limits::default()),
     )
     .unwrap();
-    let back = read(&std::fs::read(&bin_out).unwrap(), Format::Kitti, &Budget::new(Limits::default())).unwrap();
-    let d = pct::metrics::distortion(&orig.positions, &back.positions);
-    // Half a step per axis is at most 0.025 * sqrt(3) m away; allow the f32 rounding of .bin.
-    assert!(d.hausdorff <= 0.025 * 3f64.sqrt() + 1e-4, "hausdorff {}", d.hausdorff);
+    let decoded = |extra: &[&str]| {
+        let (pct, bin_out) = (dir.path().join("s.pct"), dir.path().join("s.bin"));
+        ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args(["--precision", "0.05", "--force"]).args(extra));
+        let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
+        ok(bin("pct-dec").arg(&pct).arg("-o").arg(&bin_out).arg("--force"));
+        let back = read(&std::fs::read(&bin_out).unwrap(), Format::Kitti, &Budget::new(Limits::default())).unwrap();
+        (pct::metrics::distortion(&orig.positions, &back.positions), info)
+    };
+    // Without refinement every point is its cell's centre: half a step per axis is at most
+    // 0.025 * sqrt(3) m away; allow the f32 rounding of .bin.
+    let (plain, info) = decoded(&["--no-refine"]);
+    assert!(plain.hausdorff <= 0.025 * 3f64.sqrt() + 1e-4, "hausdorff {}", plain.hausdorff);
+    assert!(info.contains("refinement:      none"), "{info}");
+    // Refinement (spec §10.1) moves a point by up to half a cell more, and brings the cloud closer.
+    let (refined, info) = decoded(&[]);
+    assert!(refined.hausdorff <= 0.05 * 3f64.sqrt() + 1e-4, "hausdorff {}", refined.hausdorff);
+    assert!(info.contains("refinement:      filter 1"), "{info}");
+    assert!(refined.d1_mse() < plain.d1_mse() * 0.95, "refined {refined:?}, plain {plain:?}");
 }
 
 #[test]
@@ -292,7 +302,13 @@ fn coarse_precisions_use_the_learned_transform_unless_told_not_to() {
 fn merging_duplicates_keeps_one_point_per_cell_and_stays_direct() {
     let dir = tmp();
     let (pct, ply) = (dir.path().join("m.pct"), dir.path().join("m.ply"));
-    let out = ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args(["--precision", "0.2", "--merge-duplicates"]));
+    // Without refinement, so that each decoded point is its cell's centre (checked below).
+    let out = ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args([
+        "--precision",
+        "0.2",
+        "--merge-duplicates",
+        "--no-refine",
+    ]));
     let msg = String::from_utf8_lossy(&out.stderr);
     assert!(msg.contains("kept after merging duplicates"), "{msg}");
     let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();

@@ -14,10 +14,12 @@ fn dir() -> PathBuf {
 
 /// The examples: name, cloud, options.
 fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
+    // The 1.1 examples name no refinement filter, so they stay 1.1 files.
     let opts = |step: f64| EncodeOptions {
         step,
         threads: 1,
         voxel_size: Some(pct::codec::LEARNED_VOXEL_SIZE),
+        refine: false,
         ..Default::default()
     };
     vec![
@@ -52,6 +54,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 chunk_points: 2,
                 threads: 1,
                 voxel_size: Some(pct::codec::LEARNED_VOXEL_SIZE),
+                refine: false,
                 ..Default::default()
             },
         ),
@@ -101,8 +104,26 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                     pct::learned::embedded_named("pct-gin-l9.pctm").unwrap().load().unwrap(),
                 )),
                 rd_lambda: 1e6,
+                refine: false,
                 ..Default::default()
             },
+        ),
+        (
+            // Refinement (spec §10.1): a 1 x 1 m patch of sloping ground (z = 0.25 x + 0.12 y) at
+            // step 0.1, 4 points a cell. The cells form a staircase; the filter moves each cell's
+            // point towards the slope its neighbours show, and the file is 1.2.
+            "refined-slope",
+            PointCloud {
+                positions: (0..400)
+                    .map(|i| {
+                        let (x, y) = (0.05 * (i % 20) as f64, 0.05 * (i / 20) as f64);
+                        [x, y, 0.25 * x + 0.12 * y]
+                    })
+                    .collect(),
+                intensity: None,
+                las: None,
+            },
+            EncodeOptions { step: 0.1, threads: 1, voxel_size: Some([8.0, 8.0, 40.0]), ..Default::default() },
         ),
     ]
 }

@@ -46,6 +46,10 @@ struct Args {
     /// same geometric error, but fewer points than the input.
     #[arg(long)]
     merge_duplicates: bool,
+    /// Put every direct point back at its cell's centre: no refinement filter (spec §10.1), a file
+    /// any 1.x reader decodes to the same points.
+    #[arg(long)]
+    no_refine: bool,
     /// Drop intensity/reflectance even if the input has it.
     #[arg(long)]
     no_intensity: bool,
@@ -120,6 +124,7 @@ fn run(args: &Args) -> Result<(), String> {
         source_format: cli::source_format_code(format),
         learned,
         merge_duplicates: args.merge_duplicates,
+        refine: !args.no_refine,
         ..EncodeOptions::default()
     };
     let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {e}"))?;

@@ -49,6 +49,10 @@ struct Args {
     /// Keep one point per occupied cell (pct-enc --merge-duplicates), as G-PCC does.
     #[arg(long)]
     merge_duplicates: bool,
+    /// Put every direct point back at its cell's centre: no refinement filter (spec §10.1), a file
+    /// any 1.x reader decodes to the same points.
+    #[arg(long)]
+    no_refine: bool,
     /// Print one line per file too.
     #[arg(long)]
     per_file: bool,
@@ -158,6 +162,7 @@ fn run(args: &Args) -> Result<(), String> {
                 rd_lambda: args.rd_lambda,
                 learned_quant,
                 merge_duplicates: args.merge_duplicates,
+                refine: !args.no_refine,
                 ..Default::default()
             };
             let t = Instant::now();

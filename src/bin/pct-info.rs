@@ -71,6 +71,12 @@ fn run(args: &Args) -> Result<(), String> {
         let _ = writeln!(out, "intensity:       no");
     }
     let _ = writeln!(out, "model hash:      {}", cli::hash_hex(&h.model_hash));
+    let refinement = match file.refine {
+        None => "none (points at their cells' centres)".to_string(),
+        Some(id) if pct::codec::refine::Filter::get(id).is_some() => format!("filter {id} (spec §10.1)"),
+        Some(id) => format!("filter {id}, unknown to this build: ignored"),
+    };
+    let _ = writeln!(out, "refinement:      {refinement}");
     if let Some(q) = h.learned_quant {
         let _ = writeln!(
             out,

@@ -7,6 +7,7 @@
 
 pub mod direct;
 pub mod learned;
+pub mod refine;
 
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
@@ -53,6 +54,9 @@ pub struct EncodeOptions {
     /// The file then holds fewer points than the input; D1 and Chamfer do not change for direct
     /// voxels, and at coarse steps most points are duplicates (74 % at 20 cm on KITTI).
     pub merge_duplicates: bool,
+    /// Name the refinement filter (spec §10.1) when it brings the direct voxels' points closer to
+    /// the input than their cells' centres do (measured by the encoder on this cloud).
+    pub refine: bool,
 }
 
 impl EncodeOptions {
@@ -75,6 +79,7 @@ impl Default for EncodeOptions {
             rd_lambda: LAMBDA_PER_STEP2,
             learned_quant: None,
             merge_duplicates: false,
+            refine: true,
         }
     }
 }
@@ -303,8 +308,13 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             let to = raw.partition_point(|p| p.0 <= order[e - 1].0);
             ChunkInput { points: &raw[from..to], positions: &cloud.positions, intensity: raw_q.as_deref() }
         });
-        encode_chunk(&input, unmerged.as_ref(), &shape, &geometry, model, opts.rd_lambda)
+        let filter = opts.refine.then(|| refine::Filter::get(refine::FILTER_LINEAR_1)).flatten();
+        encode_chunk(&input, unmerged.as_ref(), &shape, &geometry, model, opts.rd_lambda, filter)
     });
+    // Spec §10.1: refine when, over the whole cloud, the coded points' squared distance to their
+    // refined positions is smaller than to their cells' centres.
+    let (centre_sse, refined_sse) = coded.iter().fold((0.0, 0.0), |(c, r), x| (c + x.3[0], r + x.3[1]));
+    let refine = (opts.refine && refined_sse < centre_sse).then_some(refine::FILTER_LINEAR_1);
     let any_learned = learned.is_some() && coded.iter().any(|c| c.2[1] > 0);
     let header = Header {
         version_minor: 0,
@@ -326,8 +336,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         model_hash: learned.filter(|_| any_learned).map_or([0; 32], |m| m.hash()),
         learned_quant: any_learned.then_some(quant),
     };
-    let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|(e, b, _)| (e, b)).collect();
-    Ok(container::write(&header, cloud.las.as_ref(), &coded))
+    let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|(e, b, _, _)| (e, b)).collect();
+    Ok(container::write(&header, cloud.las.as_ref(), refine, &coded))
 }
 
 /// The points `encode` keeps with [`EncodeOptions::merge_duplicates`] at this `step`: one per
@@ -538,8 +548,10 @@ struct ChunkInput<'a> {
     intensity: Option<&'a [u16]>,
 }
 
-/// Codes one chunk; also returns how many voxels went to each mode. With merged duplicates,
-/// `unmerged` holds the same voxels' input points, which the learned offers code instead.
+/// Codes one chunk; also returns how many voxels went to each mode and, with a refinement
+/// `filter`, the summed squared distance of its direct points to their cells' centres and to their
+/// refined positions (spec §10.1). With merged duplicates, `unmerged` holds the same voxels' input
+/// points, which the learned offers code instead.
 fn encode_chunk(
     input: &ChunkInput,
     unmerged: Option<&ChunkInput>,
@@ -547,7 +559,8 @@ fn encode_chunk(
     geometry: &Geometry,
     model: Option<(&Model, LearnedQuant)>,
     rd_lambda: f64,
-) -> (IndexEntry, Vec<u8>, [u64; 2]) {
+    filter: Option<&refine::Filter>,
+) -> (IndexEntry, Vec<u8>, [u64; 2], [f64; 2]) {
     let (points, positions, intensity) = (input.points, input.positions, input.intensity);
     let mut enc = Encoder::new();
     let mut m =
@@ -559,6 +572,8 @@ fn encode_chunk(
     let mut modes = [0u64; 2];
     let mut prev_key: Option<u64> = None;
     let mut keys = Vec::new();
+    // The direct points' grid cells and input indices, for the refinement's measurement.
+    let mut direct_points: Vec<([u64; 3], u32)> = Vec::new();
     let mut i = 0;
     // Cursor into `unmerged`, which holds the same voxels in the same order.
     let mut r = 0;
@@ -656,6 +671,13 @@ fn encode_chunk(
             keys.clear();
             keys.extend(voxel.iter().map(|p| p.1));
             direct::encode(&mut enc, &mut m.direct, shape, v, &keys);
+            if filter.is_some() {
+                let corner: [u64; 3] = std::array::from_fn(|a| v[a] as u64 * geometry.cells[a] as u64);
+                direct_points.extend(voxel.iter().map(|p| {
+                    let c = shape.cell(p.1).unwrap_or([0; 3]);
+                    (std::array::from_fn(|a| corner[a] + c[a] as u64), p.2)
+                }));
+            }
             modes[0] += 1;
             entry.point_count += voxel.len() as u32;
             // Spec §8.4: the voxel's intensities, in its points' order (sorted by key, as decoded).
@@ -667,7 +689,40 @@ fn encode_chunk(
         }
         i = j;
     }
-    (entry, enc.finish(), modes)
+    let sse = filter.map_or([0.0; 2], |f| refine_sse(f, &direct_points, positions, geometry));
+    (entry, enc.finish(), modes, sse)
+}
+
+/// The squared distance of `points` (grid cell, index into `positions`) to their cells' centres
+/// and to their refined positions (spec §10.1).
+fn refine_sse(filter: &refine::Filter, points: &[([u64; 3], u32)], positions: &[[f64; 3]], g: &Geometry) -> [f64; 2] {
+    let (cells, of_point) = distinct_cells(points.iter().map(|p| p.0));
+    let offsets = filter.offsets(&cells);
+    let mut sse = [0.0; 2];
+    for (p, &k) in points.iter().zip(&of_point) {
+        let x = positions[p.1 as usize];
+        for a in 0..3 {
+            let q = p.0[a];
+            sse[0] += (x[a] - refine::coordinate(g.origin[a], q, 0, g.step)).powi(2);
+            sse[1] += (x[a] - refine::coordinate(g.origin[a], q, offsets[k][a], g.step)).powi(2);
+        }
+    }
+    sse
+}
+
+/// The distinct cells of a sequence in which equal cells are adjacent (a chunk's direct points in
+/// decoding order), and the index of each point's cell among them.
+fn distinct_cells(cells: impl Iterator<Item = [u64; 3]>) -> (Vec<[u64; 3]>, Vec<usize>) {
+    let mut distinct: Vec<[u64; 3]> = Vec::new();
+    let of_point = cells
+        .map(|c| {
+            if distinct.last() != Some(&c) {
+                distinct.push(c);
+            }
+            distinct.len() - 1
+        })
+        .collect();
+    (distinct, of_point)
 }
 
 /// How to decode.
@@ -704,12 +759,17 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     // (12 bytes each), and the direct mode's neighbourhood lists (spec §8.3.3).
     let shape = direct::Shape::new(h.voxel_cells);
     let largest = file.chunks.iter().map(|c| c.entry.point_count as u64).max().unwrap_or(0);
-    let per_chunk =
-        largest.saturating_mul(24 + 4 + 12 + 12).saturating_add(shape.scratch_cells(largest).saturating_mul(12));
+    // Spec §10.1: a filter this build does not know is ignored, as the ancillary section may be.
+    let filter = file.refine.and_then(refine::Filter::get);
+    // With a filter, also each direct point's cell and its cell's index, and the filter's scratch.
+    let refine_bytes = if filter.is_some() { 12 + 8 + refine::SCRATCH_BYTES_PER_CELL } else { 0 };
+    let per_chunk = largest
+        .saturating_mul(24 + 4 + 12 + 12 + refine_bytes)
+        .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
     budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, file.chunks.len()) as u64)?;
     let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
     let indexed: Vec<(usize, container::Chunk)> = file.chunks.iter().copied().enumerate().collect();
-    let parts = parallel_map(&indexed, opts.threads, |(i, c)| decode_chunk(*i, c, h, &shape, model.as_deref()));
+    let parts = parallel_map(&indexed, opts.threads, |(i, c)| decode_chunk(*i, c, h, &shape, model.as_deref(), filter));
     let mut modes = [0u64; 2];
     let mut learned_pieces = 0;
     let mut positions = Vec::with_capacity(h.point_count as usize);
@@ -751,6 +811,7 @@ fn decode_chunk(
     h: &Header,
     shape: &direct::Shape,
     model: Option<&Model>,
+    filter: Option<&refine::Filter>,
 ) -> Result<ChunkPoints, DecodeError> {
     let offset = chunk.entry.section_offset;
     let err = |what: String| DecodeError::Chunk { chunk: index, offset, what };
@@ -768,6 +829,8 @@ fn decode_chunk(
     let mut positions = Vec::with_capacity(n);
     let mut intensity = h.has_intensity().then(|| Vec::with_capacity(n));
     let mut cells = Vec::new();
+    // With a refinement filter: each direct point's grid cell and its index in `positions`.
+    let mut direct_points: Vec<([u64; 3], usize)> = Vec::new();
     let mut prev_key: Option<u64> = None;
     for voxel in 0..e.voxel_count {
         // Spec §8.1.
@@ -814,6 +877,13 @@ fn decode_chunk(
                     err(format!("voxel {voxel}: more points than the chunk's {n} allow ({left} were left for it)"))
                 }
             })?;
+            if filter.is_some() {
+                let at = positions.len();
+                direct_points.extend(cells.iter().enumerate().map(|(k, c)| {
+                    let q: [u64; 3] = std::array::from_fn(|a| v[a] as u64 * h.voxel_cells[a] as u64 + c[a] as u64);
+                    (q, at + k)
+                }));
+            }
             positions.extend(cells.iter().map(|c| -> [f64; 3] {
                 std::array::from_fn(|a| {
                     // Spec §10.
@@ -842,6 +912,14 @@ fn decode_chunk(
     }
     if positions.len() != n {
         return Err(err(format!("decoded {} points, the index says {n}", positions.len())));
+    }
+    if let Some(f) = filter {
+        // Spec §10.1: every direct point moves by its cell's offset.
+        let (distinct, of_point) = distinct_cells(direct_points.iter().map(|p| p.0));
+        let offsets = f.offsets(&distinct);
+        for (&(q, i), &k) in direct_points.iter().zip(&of_point) {
+            positions[i] = std::array::from_fn(|a| refine::coordinate(h.origin[a], q[a], offsets[k][a], h.step));
+        }
     }
     Ok((positions, intensity, modes))
 }
@@ -1025,7 +1103,7 @@ mod tests {
         let c = container::parse(file, &budget).unwrap();
         let shape = direct::Shape::new(c.header.voxel_cells);
         let chunk = container::Chunk { entry: c.chunks[i].entry, payload };
-        decode_chunk(i, &chunk, &c.header, &shape, None)
+        decode_chunk(i, &chunk, &c.header, &shape, None, c.refine.and_then(refine::Filter::get))
     }
 
     #[test]

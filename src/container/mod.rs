@@ -42,6 +42,8 @@ pub const ATTR_LAS_METADATA: u8 = 2;
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
 pub const TAG_INDEX: [u8; 4] = *b"CIDX";
 pub const TAG_CHUNK: [u8; 4] = *b"CHNK";
+/// Ancillary: the refinement filter of direct-mode points (spec §10.1), since 1.2.
+pub const TAG_REFINE: [u8; 4] = *b"rfin";
 
 /// Largest voxel edge in grid steps (spec §3): keeps in-voxel coordinates within 20 bits.
 pub const MAX_VOXEL_CELLS: u32 = 1 << 20;
@@ -115,7 +117,7 @@ impl Header {
         FileHeader {
             magic: raw::MAGIC,
             version_major: raw::VERSION_MAJOR,
-            version_minor: raw::VERSION_MINOR,
+            version_minor: self.version_minor,
             header_size: FILE_HEADER_SIZE as u32,
             point_count: self.point_count,
             voxel_count: self.voxel_count,
@@ -230,6 +232,8 @@ pub struct Container<'a> {
     pub header: Header,
     pub las: Option<LasMetadata>,
     pub chunks: Vec<Chunk<'a>>,
+    /// The refinement filter an `rfin` section names (spec §10.1), known to this build or not.
+    pub refine: Option<u8>,
     /// (tag, stored bytes including section header) of every section, in file order, for `pct-info`.
     pub sections: Vec<([u8; 4], u64)>,
 }
@@ -311,6 +315,7 @@ pub fn parse<'a>(file: &'a [u8], budget: &Budget) -> Result<Container<'a>, Conta
     let mut las = None;
     let mut index: Option<Vec<IndexEntry>> = None;
     let mut chunks = Vec::new();
+    let mut refine = None;
     let mut sections = Vec::new();
     while (offset as usize) < file.len() {
         let (h, payload, next) = read_section(file, offset, budget)?;
@@ -349,6 +354,16 @@ pub fn parse<'a>(file: &'a [u8], budget: &Budget) -> Result<Container<'a>, Conta
                 let start = offset as usize + SECTION_HEADER_SIZE;
                 chunks.push(Chunk { entry: *entry, payload: &file[start..start + h.stored_len as usize] });
             }
+            TAG_REFINE => {
+                let at = offset + SECTION_HEADER_SIZE as u64;
+                if refine.is_some() || index.is_some() {
+                    return Err(ContainerError::malformed(offset, "section tag", "rfin repeated or after CIDX"));
+                }
+                let [id] = payload[..] else {
+                    return Err(ContainerError::malformed(at, "rfin", format!("{} bytes, expected 1", payload.len())));
+                };
+                refine = Some(id);
+            }
             tag if tag[0].is_ascii_lowercase() => {}
             tag => {
                 return Err(ContainerError::malformed(
@@ -381,7 +396,7 @@ pub fn parse<'a>(file: &'a [u8], budget: &Budget) -> Result<Container<'a>, Conta
             available: chunks.len() as u64,
         });
     }
-    Ok(Container { header, las, chunks, sections })
+    Ok(Container { header, las, chunks, refine, sections })
 }
 
 /// Spec §6: the chunk index, checked against the header's totals.
@@ -425,11 +440,20 @@ fn decode_index(p: &[u8], header: &Header, at: u64, budget: &Budget) -> Result<V
     Ok(entries)
 }
 
-/// Writes a complete file (spec §2) from its header, optional LAS metadata and chunk payloads.
-/// `header.chunk_count` and the index offsets are filled in here.
-pub fn write(header: &Header, las: Option<&LasMetadata>, chunks: &[(IndexEntry, Vec<u8>)]) -> Vec<u8> {
+/// Writes a complete file (spec §2) from its header, optional LAS metadata, optional refinement
+/// filter (spec §10.1) and chunk payloads. `header.chunk_count` and the index offsets are filled in
+/// here.
+pub fn write(
+    header: &Header,
+    las: Option<&LasMetadata>,
+    refine: Option<u8>,
+    chunks: &[(IndexEntry, Vec<u8>)],
+) -> Vec<u8> {
     let mut h = header.clone();
     h.chunk_count = chunks.len() as u32;
+    // The oldest minor version that has everything the file uses, so a file without `rfin` is
+    // byte for byte a 1.1 file.
+    h.version_minor = if refine.is_some() { raw::VERSION_MINOR } else { 1 };
     h.attributes = (h.attributes & !ATTR_LAS_METADATA) | if las.is_some() { ATTR_LAS_METADATA } else { 0 };
     let mut out = Vec::with_capacity(FILE_HEADER_SIZE + chunks.iter().map(|c| c.1.len() + 32).sum::<usize>() + 4096);
     out.extend_from_slice(&h.to_raw().to_bytes());
@@ -442,6 +466,9 @@ pub fn write(header: &Header, las: Option<&LasMetadata>, chunks: &[(IndexEntry, 
         } else {
             push_section(&mut out, TAG_LAS_METADATA, 1, &packed, raw.len());
         }
+    }
+    if let Some(id) = refine {
+        push_section(&mut out, TAG_REFINE, 0, &[id], 1);
     }
     let index_start = out.len() + SECTION_HEADER_SIZE + chunks.len() * INDEX_ENTRY_SIZE;
     let mut index = Vec::with_capacity(chunks.len() * INDEX_ENTRY_SIZE);
@@ -660,7 +687,7 @@ mod tests {
             creation: Some((40, 2020)),
             ..LasMetadata::default()
         };
-        let bytes = write(&header(), Some(&las), &[(entry(), vec![1, 2, 3, 4])]);
+        let bytes = write(&header(), Some(&las), None, &[(entry(), vec![1, 2, 3, 4])]);
         let c = parse(&bytes, &Budget::new(Limits::default())).unwrap();
         assert_eq!(c.las.as_ref(), Some(&las));
         assert_eq!(c.chunks.len(), 1);
@@ -670,8 +697,27 @@ mod tests {
     }
 
     #[test]
+    fn refinement_section_is_read_once_before_the_index() {
+        let bytes = write(&header(), None, Some(1), &[(entry(), vec![9; 10])]);
+        let c = parse(&bytes, &Budget::new(Limits::default())).unwrap();
+        assert_eq!(c.refine, Some(1));
+        assert_eq!(c.sections[0].0, TAG_REFINE);
+        // A filter this build does not know is still parsed; the codec ignores it (spec §10.1).
+        let future = write(&header(), None, Some(200), &[(entry(), vec![9; 10])]);
+        assert_eq!(parse(&future, &Budget::new(Limits::default())).unwrap().refine, Some(200));
+        let plain = write(&header(), None, None, &[(entry(), vec![9; 10])]);
+        assert_eq!(parse(&plain, &Budget::new(Limits::default())).unwrap().refine, None);
+        // Two bytes of payload: a malformed rfin names itself.
+        let mut two = plain[..FILE_HEADER_SIZE].to_vec();
+        push_section(&mut two, TAG_REFINE, 0, &[1, 1], 2);
+        two.extend_from_slice(&write(&header(), None, None, &[(entry(), vec![9; 10])])[FILE_HEADER_SIZE..]);
+        let e = parse(&two, &Budget::new(Limits::default())).unwrap_err();
+        assert!(matches!(e, ContainerError::Malformed { field: "rfin", .. }), "{e}");
+    }
+
+    #[test]
     fn every_truncation_is_an_error() {
-        let bytes = write(&header(), None, &[(entry(), vec![9; 10])]);
+        let bytes = write(&header(), None, None, &[(entry(), vec![9; 10])]);
         for n in 0..bytes.len() {
             assert!(parse(&bytes[..n], &Budget::new(Limits::default())).is_err(), "prefix {n} parsed");
         }
@@ -679,7 +725,7 @@ mod tests {
 
     #[test]
     fn flipped_payload_byte_is_a_checksum_error() {
-        let mut bytes = write(&header(), None, &[(entry(), vec![9; 10])]);
+        let mut bytes = write(&header(), None, None, &[(entry(), vec![9; 10])]);
         let last = bytes.len() - 1;
         bytes[last] ^= 1;
         let e = parse(&bytes, &Budget::new(Limits::default())).unwrap_err();
@@ -692,14 +738,14 @@ mod tests {
         let mut h = header();
         h.point_count = 1 << 40;
         h.voxel_count = 1 << 30;
-        let bytes = write(&h, None, &[]);
+        let bytes = write(&h, None, None, &[]);
         let e = parse(&bytes, &Budget::new(Limits::default())).unwrap_err();
         assert!(matches!(e, ContainerError::Limit(_)), "{e}");
     }
 
     #[test]
     fn wrong_magic_and_version_are_named() {
-        let mut bytes = write(&header(), None, &[(entry(), vec![])]);
+        let mut bytes = write(&header(), None, None, &[(entry(), vec![])]);
         bytes[8] = 2;
         let e = parse(&bytes, &Budget::new(Limits::default())).unwrap_err();
         assert!(e.to_string().contains("version 2.1"), "{e}");
@@ -729,7 +775,7 @@ mod tests {
         let mut h = header();
         h.model_hash = [7; 32];
         h.learned_quant = Some(LearnedQuant { centre_log2: -3, log_scale_bits: 2, quat_bits: 5, code_bits: 15 });
-        let bytes = write(&h, None, &[(entry(), vec![])]);
+        let bytes = write(&h, None, None, &[(entry(), vec![])]);
         assert_eq!(&bytes[132..136], &[0xfd, 2, 5, 15]);
         let parsed = parse(&bytes, &Budget::new(Limits::default())).unwrap();
         assert_eq!(parsed.header.learned_quant, h.learned_quant);
@@ -743,7 +789,7 @@ mod tests {
         // Learned voxels of the pre-release 1.0 layout are refused, not misread.
         assert_eq!(malformed_field(&patched(&bytes, 10, &[0, 0])), (10, "version_minor"));
         // Without a model, the field must be zero; a 1.0 file without a model still decodes.
-        let plain = write(&header(), None, &[(entry(), vec![])]);
+        let plain = write(&header(), None, None, &[(entry(), vec![])]);
         assert_eq!(malformed_field(&patched(&plain, 135, &[1])), (132, "learned_quant"));
         let v10_bytes = patched(&plain, 10, &[0, 0]);
         let v10 = parse(&v10_bytes, &Budget::new(Limits::default())).unwrap();
