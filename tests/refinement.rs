@@ -76,3 +76,54 @@ fn refined_files_do_not_depend_on_threads() {
     let d2 = decode(&one, &DecodeOptions { threads: 2, ..Default::default() }).unwrap();
     assert_eq!(d1.cloud.positions, d2.cloud.positions);
 }
+
+/// Spec §10.1 written out the slow way (a hash set and all 124 offsets, the table read from the
+/// spec's text) must give the decoder's coordinates bit for bit.
+#[test]
+fn decoder_matches_the_spec_text_bit_for_bit() {
+    let table = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/spec/tables/rfin-1.txt")).unwrap();
+    let mut w = std::collections::HashMap::new();
+    for line in table.lines().filter(|l| !l.starts_with('#')) {
+        let v: Vec<i64> = line.split_whitespace().map(|t| t.parse().unwrap()).collect();
+        w.insert([v[0], v[1], v[2]], [v[3], v[4], v[5]]);
+    }
+    assert_eq!(w.len(), 125);
+    let cloud = sample();
+    let o = EncodeOptions { chunk_points: 1000, voxel_size: Some([2.0, 2.0, 10.0]), ..opts(0.2, true, true) };
+    let refined = encode(&cloud, &o).unwrap();
+    let plain =
+        decode(&encode(&cloud, &EncodeOptions { refine: false, ..o }).unwrap(), &DecodeOptions::default()).unwrap();
+    let r = decode(&refined, &DecodeOptions::default()).unwrap();
+    let h = &plain.header;
+    let file = container::parse(&refined, &Budget::new(Limits::default())).unwrap();
+    assert!(file.chunks.len() > 3, "several chunks, so their independence is exercised");
+    let mut start = 0;
+    for chunk in &file.chunks {
+        let end = start + chunk.entry.point_count as usize;
+        // Unrefined coordinates are origin + q * step exactly, so q comes back by rounding.
+        let q: Vec<[i64; 3]> = plain.cloud.positions[start..end]
+            .iter()
+            .map(|p| std::array::from_fn(|a| ((p[a] - h.origin[a]) / h.step).round() as i64))
+            .collect();
+        let cells: std::collections::HashSet<[i64; 3]> = q.iter().copied().collect();
+        for (k, c) in q.iter().enumerate() {
+            let mut s = w[&[0, 0, 0]];
+            for dz in -2..=2 {
+                for dy in -2..=2 {
+                    for dx in -2..=2 {
+                        if (dx, dy, dz) != (0, 0, 0) && cells.contains(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
+                            let wd = w[&[dx, dy, dz]];
+                            (0..3).for_each(|a| s[a] += wd[a]);
+                        }
+                    }
+                }
+            }
+            let want: [f64; 3] = std::array::from_fn(|a| {
+                let o = s[a].clamp(-32768, 32768);
+                h.origin[a] + (c[a] as f64 + o as f64 / 65536.0) * h.step
+            });
+            assert_eq!(r.cloud.positions[start + k], want, "chunk point {k}, cell {c:?}");
+        }
+        start = end;
+    }
+}

@@ -761,8 +761,9 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     let largest = file.chunks.iter().map(|c| c.entry.point_count as u64).max().unwrap_or(0);
     // Spec §10.1: a filter this build does not know is ignored, as the ancillary section may be.
     let filter = file.refine.and_then(refine::Filter::get);
-    // With a filter, also each direct point's cell and its cell's index, and the filter's scratch.
-    let refine_bytes = if filter.is_some() { 12 + 8 + refine::SCRATCH_BYTES_PER_CELL } else { 0 };
+    // With a filter, also each direct point's cell and position index (32 bytes), the distinct
+    // cells (24) and each point's cell number (8), and the filter's scratch.
+    let refine_bytes = if filter.is_some() { 32 + 24 + 8 + refine::SCRATCH_BYTES_PER_CELL } else { 0 };
     let per_chunk = largest
         .saturating_mul(24 + 4 + 12 + 12 + refine_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));

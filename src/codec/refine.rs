@@ -122,9 +122,9 @@ pub fn coordinate(origin: f64, q: u64, offset: i32, step: f64) -> f64 {
 }
 
 /// Bytes per cell [`Filter::offsets`] holds while it runs, for the allocation budget: the sorted
-/// order (4) and z values (8), the column map (twice the cells, 40 bytes a slot) and the offsets
-/// (12).
-pub const SCRATCH_BYTES_PER_CELL: u64 = 4 + 8 + 2 * 40 + 12;
+/// order (4) and z values (8), the column map (at most four slots a cell, 40 bytes each) and the
+/// offsets (12).
+pub const SCRATCH_BYTES_PER_CELL: u64 = 4 + 8 + 4 * 40 + 12;
 
 /// Open-addressing map from a column (x, y) to its range in the (x, y, z)-sorted cells, sized to
 /// twice the cells.
