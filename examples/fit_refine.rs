@@ -5,7 +5,7 @@
 //! weights are written in units of 2^-16 cell as the table `spec/tables/rfin-1.txt`.
 //!
 //! `cargo run --release --example fit_refine -- ../shared/data/kitti/train 0.1,0.2,0.4 > spec/tables/rfin-1.txt`
-#![allow(clippy::unwrap_used)]
+#![allow(clippy::unwrap_used, clippy::needless_range_loop)] // a training tool: index loops over several arrays
 
 use pct::formats::{self, Format};
 use std::collections::HashMap;

@@ -122,7 +122,7 @@ fn precision_bounds_the_error() {
     // Refinement (spec §10.1) moves a point by up to half a cell more, and brings the cloud closer.
     let (refined, info) = decoded(&[]);
     assert!(refined.hausdorff <= 0.05 * 3f64.sqrt() + 1e-4, "hausdorff {}", refined.hausdorff);
-    assert!(info.contains("refinement:      filter 1"), "{info}");
+    assert!(info.contains("refinement:      filter 2"), "{info}");
     assert!(refined.d1_mse() < plain.d1_mse() * 0.95, "refined {refined:?}, plain {plain:?}");
 }
 

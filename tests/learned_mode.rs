@@ -128,8 +128,9 @@ fn learned_voxels_beat_direct_coding_at_a_coarse_step() {
     // The property the learned mode exists for, on a sensor the models never saw (Ouster): at a
     // 20 cm grid, offering voxels to the current l = 9 model beats direct coding alone (in its own,
     // larger default voxels) in rate and distortion together: fewer bits than direct coding at a
-    // 19 cm grid and a higher D1 PSNR (measured: 1.820 bpp @ 61.90 dB against 1.868 bpp @ 60.75
-    // dB; 20 cm direct is 1.789 @ 60.16).
+    // 19 cm grid and a higher D1 PSNR (measured, both with refinement, spec §10.1: 1.832 bpp @
+    // 62.54 dB against 1.881 bpp @ 62.05 dB; without it 1.820 @ 61.90 against 1.868 @ 60.75: the
+    // refinement moves direct points only, so it narrows the learned mode's lead).
     let cloud = sample();
     let direct = EncodeOptions { step: 0.19, ..Default::default() };
     let model = Arc::new(learned::embedded_for_code_len(9).unwrap().load().unwrap());
@@ -137,7 +138,7 @@ fn learned_voxels_beat_direct_coding_at_a_coarse_step() {
     let (bpp_direct, psnr_direct) = rate_and_psnr(&cloud, &direct);
     let (bpp_mixed, psnr_mixed) = rate_and_psnr(&cloud, &mixed);
     assert!(bpp_mixed < bpp_direct, "{bpp_mixed} bpp against {bpp_direct}");
-    assert!(psnr_mixed > psnr_direct + 0.5, "{psnr_mixed} dB against {psnr_direct}");
+    assert!(psnr_mixed > psnr_direct + 0.25, "{psnr_mixed} dB against {psnr_direct}");
 }
 
 #[test]

@@ -15,44 +15,50 @@ fn sample() -> PointCloud {
     read(&bytes, Format::Kitti, &Budget::new(Limits::default())).unwrap()
 }
 
-fn opts(step: f64, merge: bool, refine: bool) -> EncodeOptions {
+fn opts(step: f64, merge: bool, refine: Option<u8>) -> EncodeOptions {
     EncodeOptions { step, merge_duplicates: merge, refine, chunk_points: 8192, ..Default::default() }
 }
 
 #[test]
 fn refinement_moves_points_within_their_cells_and_closer_to_the_input() {
     let cloud = sample();
-    for (step, merge) in [(0.1, false), (0.2, true), (0.4, false)] {
-        let refined = encode(&cloud, &opts(step, merge, true)).unwrap();
-        let plain = encode(&cloud, &opts(step, merge, false)).unwrap();
-        let budget = Budget::new(Limits::default());
-        assert_eq!(container::parse(&refined, &budget).unwrap().refine, Some(1), "step {step}");
-        assert_eq!(container::parse(&plain, &budget).unwrap().refine, None);
-        // The filter costs 33 bytes (its section) and nothing in the chunks.
-        assert_eq!(refined.len(), plain.len() + 33, "step {step}");
-        let (r, p) =
-            (decode(&refined, &DecodeOptions::default()).unwrap(), decode(&plain, &DecodeOptions::default()).unwrap());
-        assert_eq!(r.header.version_minor, 2);
-        assert_eq!(p.header.version_minor, 1, "a file without rfin is a 1.1 file");
-        assert_eq!(r.cloud.len(), p.cloud.len());
-        let mut moved = 0;
-        for (a, b) in r.cloud.positions.iter().zip(&p.cloud.positions) {
-            assert!((0..3).all(|k| (a[k] - b[k]).abs() <= step / 2.0 + 1e-9), "{a:?} vs centre {b:?}");
-            moved += (a != b) as usize;
+    // Measured on this sweep, D1 error refined / centres: filter 1 x 0.88 at 10 cm, x 0.84 merged
+    // at 20 cm, x 0.94 at 40 cm; filter 2 x 0.79, x 0.77, x 0.85.
+    for (id, bound) in [(1, 0.96), (2, 0.88)] {
+        for (step, merge) in [(0.1, false), (0.2, true), (0.4, false)] {
+            let refined = encode(&cloud, &opts(step, merge, Some(id))).unwrap();
+            let plain = encode(&cloud, &opts(step, merge, None)).unwrap();
+            let budget = Budget::new(Limits::default());
+            assert_eq!(container::parse(&refined, &budget).unwrap().refine, Some(id), "step {step}");
+            assert_eq!(container::parse(&plain, &budget).unwrap().refine, None);
+            // The filter costs 33 bytes (its section) and nothing in the chunks.
+            assert_eq!(refined.len(), plain.len() + 33, "step {step}");
+            let (r, p) = (
+                decode(&refined, &DecodeOptions::default()).unwrap(),
+                decode(&plain, &DecodeOptions::default()).unwrap(),
+            );
+            assert_eq!(r.header.version_minor, 2);
+            assert_eq!(p.header.version_minor, 1, "a file without rfin is a 1.1 file");
+            assert_eq!(r.cloud.len(), p.cloud.len());
+            let mut moved = 0;
+            for (a, b) in r.cloud.positions.iter().zip(&p.cloud.positions) {
+                assert!((0..3).all(|k| (a[k] - b[k]).abs() <= step / 2.0 + 1e-9), "{a:?} vs centre {b:?}");
+                moved += (a != b) as usize;
+            }
+            assert!(moved * 2 > r.cloud.len(), "step {step}: only {moved} points moved");
+            let (dr, dp) =
+                (distortion(&cloud.positions, &r.cloud.positions), distortion(&cloud.positions, &p.cloud.positions));
+            eprintln!("filter {id} step {step}: x {:.3}", dr.d1_mse() / dp.d1_mse());
+            assert!(dr.d1_mse() < bound * dp.d1_mse(), "filter {id}, step {step}: refined {dr:?}, centres {dp:?}");
         }
-        assert!(moved * 2 > r.cloud.len(), "step {step}: only {moved} points moved");
-        let (dr, dp) =
-            (distortion(&cloud.positions, &r.cloud.positions), distortion(&cloud.positions, &p.cloud.positions));
-        // Measured on this sweep: x 0.88 at 10 cm, x 0.84 merged at 20 cm, x 0.94 at 40 cm.
-        assert!(dr.d1_mse() < 0.96 * dp.d1_mse(), "step {step}: refined {dr:?}, centres {dp:?}");
     }
 }
 
 #[test]
 fn an_unknown_filter_is_ignored() {
     let cloud = sample();
-    let refined = encode(&cloud, &opts(0.2, false, true)).unwrap();
-    let plain = decode(&encode(&cloud, &opts(0.2, false, false)).unwrap(), &DecodeOptions::default()).unwrap();
+    let refined = encode(&cloud, &opts(0.2, false, Some(2))).unwrap();
+    let plain = decode(&encode(&cloud, &opts(0.2, false, None)).unwrap(), &DecodeOptions::default()).unwrap();
     // The rfin section follows the header (no LASM here); name filter 200 and fix its CRCs.
     let at = container::raw::FILE_HEADER_SIZE;
     assert_eq!(refined[at..at + 4], TAG_REFINE);
@@ -69,18 +75,16 @@ fn an_unknown_filter_is_ignored() {
 #[test]
 fn refined_files_do_not_depend_on_threads() {
     let cloud = sample();
-    let one = encode(&cloud, &EncodeOptions { threads: 1, chunk_points: 2000, ..opts(0.1, false, true) }).unwrap();
-    let two = encode(&cloud, &EncodeOptions { threads: 2, chunk_points: 2000, ..opts(0.1, false, true) }).unwrap();
+    let one = encode(&cloud, &EncodeOptions { threads: 1, chunk_points: 2000, ..opts(0.1, false, Some(2)) }).unwrap();
+    let two = encode(&cloud, &EncodeOptions { threads: 2, chunk_points: 2000, ..opts(0.1, false, Some(2)) }).unwrap();
     assert!(one == two);
     let d1 = decode(&one, &DecodeOptions { threads: 1, ..Default::default() }).unwrap();
     let d2 = decode(&one, &DecodeOptions { threads: 2, ..Default::default() }).unwrap();
     assert_eq!(d1.cloud.positions, d2.cloud.positions);
 }
 
-/// Spec §10.1 written out the slow way (a hash set and all 124 offsets, the table read from the
-/// spec's text) must give the decoder's coordinates bit for bit.
-#[test]
-fn decoder_matches_the_spec_text_bit_for_bit() {
+/// Spec §10.1's filter 1: the weights of the table, by offset.
+fn linear_table() -> std::collections::HashMap<[i64; 3], [i64; 3]> {
     let table = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/spec/tables/rfin-1.txt")).unwrap();
     let mut w = std::collections::HashMap::new();
     for line in table.lines().filter(|l| !l.starts_with('#')) {
@@ -88,42 +92,102 @@ fn decoder_matches_the_spec_text_bit_for_bit() {
         w.insert([v[0], v[1], v[2]], [v[3], v[4], v[5]]);
     }
     assert_eq!(w.len(), 125);
+    w
+}
+
+/// Spec §10.1's filter 2: the table's blocks of rows, each a Vec of rows.
+fn mlp_table() -> Vec<Vec<Vec<f32>>> {
+    let table = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/spec/tables/rfin-2.txt")).unwrap();
+    let mut lines = table.lines().filter(|l| !l.starts_with('#'));
+    let head: Vec<usize> = lines.next().unwrap().split_whitespace().skip(1).map(|t| t.parse().unwrap()).collect();
+    let rows: Vec<Vec<f32>> = lines.map(|l| l.split_whitespace().map(|t| t.parse().unwrap()).collect()).collect();
+    let (h1, h2) = (head[1], head[2]);
+    assert_eq!(rows.len(), 125 + h1 + 1 + h2 + 1);
+    vec![rows[..125].to_vec(), rows[125..126 + h1].to_vec(), rows[126 + h1..].to_vec()]
+}
+
+/// The offset of a cell with the occupied neighbour offsets `nb` (increasing row order), as the
+/// spec's text computes it.
+fn spec_offset(
+    id: u8,
+    nb: &[[i64; 3]],
+    w: &std::collections::HashMap<[i64; 3], [i64; 3]>,
+    t: &[Vec<Vec<f32>>],
+) -> [i64; 3] {
+    let row = |d: &[i64; 3]| (((d[2] + 2) * 5 + d[1] + 2) * 5 + d[0] + 2) as usize;
+    if id == 1 {
+        let mut s = w[&[0, 0, 0]];
+        for d in nb {
+            (0..3).for_each(|a| s[a] += w[d][a]);
+        }
+        return s.map(|v| v.clamp(-32768, 32768));
+    }
+    let mut h1 = t[0][62].clone();
+    for d in nb {
+        for (j, v) in h1.iter_mut().enumerate() {
+            *v += t[0][row(d)][j];
+        }
+    }
+    let (l2, l3) = (&t[1], &t[2]);
+    let mut h2 = l2[l2.len() - 1].clone();
+    for (i, x) in h1.iter().enumerate().filter(|(_, &x)| x > 0.0) {
+        for (j, v) in h2.iter_mut().enumerate() {
+            *v += x * l2[i][j];
+        }
+    }
+    let mut o = l3[l3.len() - 1].clone();
+    for (i, x) in h2.iter().enumerate().filter(|(_, &x)| x > 0.0) {
+        for (a, v) in o.iter_mut().enumerate() {
+            *v += x * l3[i][a];
+        }
+    }
+    std::array::from_fn(|a| (o[a].clamp(-0.5, 0.5) * 65536.0).round() as i64)
+}
+
+/// Spec §10.1 written out the slow way (a hash set, all 124 offsets, the tables read from the
+/// spec's text) must give the decoder's coordinates bit for bit, for both filters.
+#[test]
+fn decoder_matches_the_spec_text_bit_for_bit() {
     let cloud = sample();
-    let o = EncodeOptions { chunk_points: 1000, voxel_size: Some([2.0, 2.0, 10.0]), ..opts(0.2, true, true) };
-    let refined = encode(&cloud, &o).unwrap();
-    let plain =
-        decode(&encode(&cloud, &EncodeOptions { refine: false, ..o }).unwrap(), &DecodeOptions::default()).unwrap();
-    let r = decode(&refined, &DecodeOptions::default()).unwrap();
-    let h = &plain.header;
-    let file = container::parse(&refined, &Budget::new(Limits::default())).unwrap();
-    assert!(file.chunks.len() > 3, "several chunks, so their independence is exercised");
-    let mut start = 0;
-    for chunk in &file.chunks {
-        let end = start + chunk.entry.point_count as usize;
-        // Unrefined coordinates are origin + q * step exactly, so q comes back by rounding.
-        let q: Vec<[i64; 3]> = plain.cloud.positions[start..end]
-            .iter()
-            .map(|p| std::array::from_fn(|a| ((p[a] - h.origin[a]) / h.step).round() as i64))
-            .collect();
-        let cells: std::collections::HashSet<[i64; 3]> = q.iter().copied().collect();
-        for (k, c) in q.iter().enumerate() {
-            let mut s = w[&[0, 0, 0]];
-            for dz in -2..=2 {
-                for dy in -2..=2 {
-                    for dx in -2..=2 {
-                        if (dx, dy, dz) != (0, 0, 0) && cells.contains(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                            let wd = w[&[dx, dy, dz]];
-                            (0..3).for_each(|a| s[a] += wd[a]);
+    let (w, t) = (linear_table(), mlp_table());
+    for id in [1u8, 2] {
+        let o = EncodeOptions { chunk_points: 1000, voxel_size: Some([2.0, 2.0, 10.0]), ..opts(0.2, true, Some(id)) };
+        let refined = encode(&cloud, &o).unwrap();
+        let plain =
+            decode(&encode(&cloud, &EncodeOptions { refine: None, ..o }).unwrap(), &DecodeOptions::default()).unwrap();
+        let r = decode(&refined, &DecodeOptions::default()).unwrap();
+        let h = &plain.header;
+        let file = container::parse(&refined, &Budget::new(Limits::default())).unwrap();
+        assert_eq!(file.refine, Some(id));
+        assert!(file.chunks.len() > 3, "several chunks, so their independence is exercised");
+        let mut start = 0;
+        // Cache by neighbourhood: the MLP by hand is slow in a debug build.
+        let mut memo = std::collections::HashMap::new();
+        for chunk in &file.chunks {
+            let end = start + chunk.entry.point_count as usize;
+            // Unrefined coordinates are origin + q * step exactly, so q comes back by rounding.
+            let q: Vec<[i64; 3]> = plain.cloud.positions[start..end]
+                .iter()
+                .map(|p| std::array::from_fn(|a| ((p[a] - h.origin[a]) / h.step).round() as i64))
+                .collect();
+            let cells: std::collections::HashSet<[i64; 3]> = q.iter().copied().collect();
+            for (k, c) in q.iter().enumerate() {
+                let mut nb = Vec::new();
+                for dz in -2..=2 {
+                    for dy in -2..=2 {
+                        for dx in -2..=2 {
+                            if (dx, dy, dz) != (0, 0, 0) && cells.contains(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
+                                nb.push([dx, dy, dz]);
+                            }
                         }
                     }
                 }
+                let s = *memo.entry(nb.clone()).or_insert_with(|| spec_offset(id, &nb, &w, &t));
+                let want: [f64; 3] =
+                    std::array::from_fn(|a| h.origin[a] + (c[a] as f64 + s[a] as f64 / 65536.0) * h.step);
+                assert_eq!(r.cloud.positions[start + k], want, "filter {id}, chunk point {k}, cell {c:?}");
             }
-            let want: [f64; 3] = std::array::from_fn(|a| {
-                let o = s[a].clamp(-32768, 32768);
-                h.origin[a] + (c[a] as f64 + o as f64 / 65536.0) * h.step
-            });
-            assert_eq!(r.cloud.positions[start + k], want, "chunk point {k}, cell {c:?}");
+            start = end;
         }
-        start = end;
     }
 }

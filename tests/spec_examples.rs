@@ -19,7 +19,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
         step,
         threads: 1,
         voxel_size: Some(pct::codec::LEARNED_VOXEL_SIZE),
-        refine: false,
+        refine: None,
         ..Default::default()
     };
     vec![
@@ -54,7 +54,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 chunk_points: 2,
                 threads: 1,
                 voxel_size: Some(pct::codec::LEARNED_VOXEL_SIZE),
-                refine: false,
+                refine: None,
                 ..Default::default()
             },
         ),
@@ -104,7 +104,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                     pct::learned::embedded_named("pct-gin-l9.pctm").unwrap().load().unwrap(),
                 )),
                 rd_lambda: 1e6,
-                refine: false,
+                refine: None,
                 ..Default::default()
             },
         ),

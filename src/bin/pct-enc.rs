@@ -124,7 +124,7 @@ fn run(args: &Args) -> Result<(), String> {
         source_format: cli::source_format_code(format),
         learned,
         merge_duplicates: args.merge_duplicates,
-        refine: !args.no_refine,
+        refine: (!args.no_refine).then_some(pct::codec::refine::FILTER_MLP_2),
         ..EncodeOptions::default()
     };
     let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {e}"))?;

@@ -162,7 +162,7 @@ fn run(args: &Args) -> Result<(), String> {
                 rd_lambda: args.rd_lambda,
                 learned_quant,
                 merge_duplicates: args.merge_duplicates,
-                refine: !args.no_refine,
+                refine: (!args.no_refine).then_some(pct::codec::refine::FILTER_MLP_2),
                 ..Default::default()
             };
             let t = Instant::now();

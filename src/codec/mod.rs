@@ -54,9 +54,10 @@ pub struct EncodeOptions {
     /// The file then holds fewer points than the input; D1 and Chamfer do not change for direct
     /// voxels, and at coarse steps most points are duplicates (74 % at 20 cm on KITTI).
     pub merge_duplicates: bool,
-    /// Name the refinement filter (spec §10.1) when it brings the direct voxels' points closer to
-    /// the input than their cells' centres do (measured by the encoder on this cloud).
-    pub refine: bool,
+    /// The refinement filter (spec §10.1) to name when it brings the direct voxels' points closer
+    /// to the input than their cells' centres do (measured by the encoder on this cloud); `None`:
+    /// never refine. Default: filter 2, the better one.
+    pub refine: Option<u8>,
 }
 
 impl EncodeOptions {
@@ -79,7 +80,7 @@ impl Default for EncodeOptions {
             rd_lambda: LAMBDA_PER_STEP2,
             learned_quant: None,
             merge_duplicates: false,
-            refine: true,
+            refine: Some(refine::FILTER_MLP_2),
         }
     }
 }
@@ -308,13 +309,13 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             let to = raw.partition_point(|p| p.0 <= order[e - 1].0);
             ChunkInput { points: &raw[from..to], positions: &cloud.positions, intensity: raw_q.as_deref() }
         });
-        let filter = opts.refine.then(|| refine::Filter::get(refine::FILTER_LINEAR_1)).flatten();
+        let filter = opts.refine.and_then(refine::Filter::get);
         encode_chunk(&input, unmerged.as_ref(), &shape, &geometry, model, opts.rd_lambda, filter)
     });
     // Spec §10.1: refine when, over the whole cloud, the coded points' squared distance to their
     // refined positions is smaller than to their cells' centres.
     let (centre_sse, refined_sse) = coded.iter().fold((0.0, 0.0), |(c, r), x| (c + x.3[0], r + x.3[1]));
-    let refine = (opts.refine && refined_sse < centre_sse).then_some(refine::FILTER_LINEAR_1);
+    let refine = opts.refine.filter(|&id| refine::Filter::get(id).is_some() && refined_sse < centre_sse);
     let any_learned = learned.is_some() && coded.iter().any(|c| c.2[1] > 0);
     let header = Header {
         version_minor: 0,

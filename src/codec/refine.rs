@@ -1,114 +1,229 @@
-//! The refinement filter of spec §10.1: where inside its cell a direct-mode point is put back.
+//! The refinement filters of spec §10.1: where inside its cell a direct-mode point is put back.
 //!
 //! A cell's input points rarely sit at its centre: LiDAR points lie on surfaces, and which of a
-//! cell's neighbours are occupied says on which side of the cell the surface passes. Filter 1 is a
-//! linear prediction of that in-cell offset from the occupancy of the 124 cells around it
-//! (5 × 5 × 5), fitted once on KITTI `train` (`examples/fit_refine.rs`) and fixed by the table
-//! `spec/tables/rfin-1.txt`, in integers so every decoder computes the same offsets. It costs no
-//! bits: the file only names the filter (an ancillary `rfin` section), and a reader that ignores
-//! the section still gets every point within step / 2 of its cell's centre.
+//! cell's neighbours are occupied says on which side of the cell the surface passes. A filter
+//! predicts that in-cell offset from the occupancy of the 124 cells around it (5 × 5 × 5), with
+//! weights fixed by a table of the spec (`spec/tables/`), fitted once on KITTI `train`:
+//! - filter 1, linear, integer weights (`examples/fit_refine.rs`);
+//! - filter 2, a small multilayer perceptron in f32 with a fixed order of operations
+//!   (`examples/train_refine.rs`), which gains about twice as much.
+//!
+//! It costs no bits: the file only names the filter (an ancillary `rfin` section), and a reader that
+//! ignores the section still gets every point within step / 2 of its cell's centre.
 
 use std::sync::OnceLock;
 
-/// The filter the `rfin` payload names (spec §10.1).
+/// The filters an `rfin` payload names (spec §10.1).
 pub const FILTER_LINEAR_1: u8 = 1;
+pub const FILTER_MLP_2: u8 = 2;
 
 /// Neighbourhood radius in cells: offsets -R..=R on each axis.
 const R: i32 = 2;
 const SIDE: usize = (2 * R + 1) as usize;
 /// Table rows: one per offset, the centre row being the constant term.
 const ROWS: usize = SIDE * SIDE * SIDE;
+/// Row of the centre, d = (0, 0, 0).
+const CENTRE: usize = ROWS / 2;
 /// Offsets are in units of 2^-16 cell and clamped to half a cell either way.
 pub const OFFSET_ONE: i64 = 1 << 16;
 const OFFSET_MAX: i64 = OFFSET_ONE / 2;
 
 const TABLE_1: &str = include_str!("../../spec/tables/rfin-1.txt");
+const TABLE_2: &str = include_str!("../../spec/tables/rfin-2.txt");
 
-/// A refinement filter: for each neighbour offset d (row index from [`row`]), the weight it adds
-/// to the x, y and z offset of a cell when the cell at d is occupied.
+/// A refinement filter (spec §10.1).
 #[derive(Debug, Clone)]
-pub struct Filter {
-    weights: Vec<[i32; 3]>,
+pub enum Filter {
+    /// Filter 1: for each neighbour offset d (row from [`row`]), the integer weights it adds to the
+    /// x, y and z offset of a cell when the cell at d is occupied.
+    Linear(Vec<[i32; 3]>),
+    /// Filter 2: a perceptron over the occupied neighbours.
+    Mlp(Mlp),
 }
 
-/// Row of offset d: z slowest, x fastest, as the table lists them.
+/// Filter 2's network: h1 = relu(sum of the rows of `w1` of the occupied neighbours and the
+/// centre row), h2 = relu(w2 h1 + b2), offset = w3 h2 + b3, in f32, in the order of spec §10.1.
+#[derive(Debug, Clone)]
+pub struct Mlp {
+    h1: usize,
+    h2: usize,
+    /// ROWS x h1, row-major.
+    w1: Vec<f32>,
+    /// h1 x h2, then the bias b2 (h2).
+    w2: Vec<f32>,
+    /// h2 x 3, then the bias b3 (3).
+    w3: Vec<f32>,
+}
+
+/// Row of offset d: z slowest, x fastest, as the tables list them.
 fn row(d: [i32; 3]) -> usize {
     (((d[2] + R) as usize * SIDE) + (d[1] + R) as usize) * SIDE + (d[0] + R) as usize
 }
 
+/// The data lines of a table: without `#` comments and blank lines.
+fn data_lines(text: &str) -> impl Iterator<Item = &str> {
+    text.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+}
+
 impl Filter {
-    /// Parses a table of spec §10.1: `#` comment lines, then `ROWS` lines `dx dy dz wx wy wz` in
-    /// row order. `None` if it is not exactly that.
-    fn parse(text: &str) -> Option<Filter> {
+    /// Parses filter 1's table: `ROWS` lines `dx dy dz wx wy wz` in row order. `None` if it is not
+    /// exactly that.
+    fn parse_linear(text: &str) -> Option<Filter> {
         let mut weights = Vec::with_capacity(ROWS);
-        for line in text.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()) {
+        for line in data_lines(text) {
             let v: Vec<i32> = line.split_whitespace().map(|t| t.parse().ok()).collect::<Option<_>>()?;
             let [dx, dy, dz, wx, wy, wz] = v[..] else { return None };
-            if row([dx, dy, dz]) != weights.len() || [dx, dy, dz].iter().any(|c| c.abs() > R) {
+            if [dx, dy, dz].iter().any(|c| c.abs() > R) || row([dx, dy, dz]) != weights.len() {
                 return None;
             }
             weights.push([wx, wy, wz]);
         }
-        (weights.len() == ROWS).then_some(Filter { weights })
+        (weights.len() == ROWS).then_some(Filter::Linear(weights))
     }
 
-    /// The filter a `rfin` section names; `None` for a filter this build does not know, which a
+    /// Parses filter 2's table: a line `mlp ROWS H1 H2 3`, then the rows of w1 (ROWS lines of H1
+    /// numbers), of w2 and b2 (H1 + 1 lines of H2), of w3 and b3 (H2 + 1 lines of 3). `None` if it
+    /// is not exactly that.
+    fn parse_mlp(text: &str) -> Option<Filter> {
+        let mut lines = data_lines(text);
+        let head: Vec<&str> = lines.next()?.split_whitespace().collect();
+        let ["mlp", rows, h1, h2, "3"] = head[..] else { return None };
+        let (h1, h2): (usize, usize) = (h1.parse().ok()?, h2.parse().ok()?);
+        if rows.parse::<usize>().ok()? != ROWS || !(1..=1024).contains(&h1) || !(1..=1024).contains(&h2) {
+            return None;
+        }
+        let mut block = |n: usize, width: usize| -> Option<Vec<f32>> {
+            let mut v = Vec::with_capacity(n * width);
+            for _ in 0..n {
+                let r: Vec<f32> = lines.next()?.split_whitespace().map(|t| t.parse().ok()).collect::<Option<_>>()?;
+                (r.len() == width && r.iter().all(|x| x.is_finite())).then_some(())?;
+                v.extend(r);
+            }
+            Some(v)
+        };
+        let mlp = Mlp { h1, h2, w1: block(ROWS, h1)?, w2: block(h1 + 1, h2)?, w3: block(h2 + 1, 3)? };
+        lines.next().is_none().then_some(Filter::Mlp(mlp))
+    }
+
+    /// The filter an `rfin` section names; `None` for a filter this build does not know, which a
     /// decoder then ignores (spec §10.1).
     pub fn get(id: u8) -> Option<&'static Filter> {
         static LINEAR_1: OnceLock<Option<Filter>> = OnceLock::new();
+        static MLP_2: OnceLock<Option<Filter>> = OnceLock::new();
         match id {
-            FILTER_LINEAR_1 => LINEAR_1.get_or_init(|| Filter::parse(TABLE_1)).as_ref(),
+            FILTER_LINEAR_1 => LINEAR_1.get_or_init(|| Filter::parse_linear(TABLE_1)).as_ref(),
+            FILTER_MLP_2 => MLP_2.get_or_init(|| Filter::parse_mlp(TABLE_2)).as_ref(),
             _ => None,
+        }
+    }
+
+    /// The offset of a cell whose occupied neighbours have the rows `occupied` (increasing), in
+    /// units of 2^-16 cell, each component within ±1/2 cell.
+    fn offset(&self, occupied: &[usize], h1: &mut Vec<f32>, h2: &mut Vec<f32>) -> [i32; 3] {
+        match self {
+            Filter::Linear(w) => {
+                let mut s = w[CENTRE].map(i64::from);
+                for &r in occupied {
+                    (0..3).for_each(|a| s[a] += w[r][a] as i64);
+                }
+                s.map(|v| v.clamp(-OFFSET_MAX, OFFSET_MAX) as i32)
+            }
+            Filter::Mlp(m) => {
+                h1.clear();
+                h1.extend_from_slice(&m.w1[CENTRE * m.h1..(CENTRE + 1) * m.h1]);
+                for &r in occupied {
+                    for (acc, w) in h1.iter_mut().zip(&m.w1[r * m.h1..(r + 1) * m.h1]) {
+                        *acc += *w;
+                    }
+                }
+                h2.clear();
+                h2.extend_from_slice(&m.w2[m.h1 * m.h2..]);
+                // ReLU: units at or below zero add nothing (spec §10.1 skips them).
+                for (i, &x) in h1.iter().enumerate().filter(|(_, &x)| x > 0.0) {
+                    for (acc, w) in h2.iter_mut().zip(&m.w2[i * m.h2..(i + 1) * m.h2]) {
+                        *acc += x * *w;
+                    }
+                }
+                let mut o = [m.w3[m.h2 * 3], m.w3[m.h2 * 3 + 1], m.w3[m.h2 * 3 + 2]];
+                for (i, &x) in h2.iter().enumerate().filter(|(_, &x)| x > 0.0) {
+                    (0..3).for_each(|a| o[a] += x * m.w3[i * 3 + a]);
+                }
+                // f32 to 2^-16 cell: clamp, scale by a power of two (exact), round half away.
+                o.map(|v| (v.clamp(-0.5, 0.5) * OFFSET_ONE as f32).round() as i32)
+            }
         }
     }
 
     /// The offset of every cell of `cells` (distinct grid cells of one chunk's direct voxels), in
     /// units of 2^-16 cell, each component within ±1/2 cell (spec §10.1).
     pub fn offsets(&self, cells: &[[u64; 3]]) -> Vec<[i32; 3]> {
-        // Cells sorted by (x, y, z) form columns of equal (x, y); each column looks up its 25
-        // neighbouring columns once and then finds the neighbours of each of its cells by z.
+        // Cells sorted by (x, y, z) form columns of equal (x, y), and columns of equal x form
+        // slabs sorted by y. Walking one slab's columns in y order, a cursor per neighbouring slab
+        // (x - 2 ..= x + 2) only moves forward, so each column finds its up to 25 neighbouring
+        // columns without a lookup; each of its cells then finds its neighbours by z.
         let mut order: Vec<u32> = (0..cells.len() as u32).collect();
         order.sort_unstable_by_key(|&i| cells[i as usize]);
         let z: Vec<u64> = order.iter().map(|&i| cells[i as usize][2]).collect();
-        let columns = ColumnMap::new(cells, &order);
-        let centre = self.weights[row([0, 0, 0])].map(i64::from);
+        // Columns as (x, y, range in `order`); slabs as (x, range in `columns`).
+        let mut columns: Vec<(u64, u64, std::ops::Range<usize>)> = Vec::new();
+        for (k, &i) in order.iter().enumerate() {
+            let c = cells[i as usize];
+            match columns.last_mut() {
+                Some(col) if (col.0, col.1) == (c[0], c[1]) => col.2.end = k + 1,
+                _ => columns.push((c[0], c[1], k..k + 1)),
+            }
+        }
+        let mut slabs: Vec<(u64, std::ops::Range<usize>)> = Vec::new();
+        for (k, col) in columns.iter().enumerate() {
+            match slabs.last_mut() {
+                Some(slab) if slab.0 == col.0 => slab.1.end = k + 1,
+                _ => slabs.push((col.0, k..k + 1)),
+            }
+        }
         let mut out = vec![[0i32; 3]; cells.len()];
         let mut near: Vec<(i32, i32, &[u64])> = Vec::with_capacity(SIDE * SIDE);
-        let mut start = 0;
-        while start < order.len() {
-            let c = cells[order[start] as usize];
-            let mut end = start + 1;
-            while end < order.len() && cells[order[end] as usize][..2] == c[..2] {
-                end += 1;
-            }
-            near.clear();
-            for dy in -R..=R {
-                for dx in -R..=R {
-                    let (x, y) = (c[0] as i64 + dx as i64, c[1] as i64 + dy as i64);
-                    if x < 0 || y < 0 {
-                        continue;
+        let (mut occupied, mut h1, mut h2) = (Vec::with_capacity(ROWS), Vec::new(), Vec::new());
+        let mut alone: Option<[i32; 3]> = None;
+        for (s, slab) in slabs.iter().enumerate() {
+            // The neighbouring slabs (dx, cursor, end); they lie within two places of this one.
+            let mut cursors: Vec<(i32, usize, usize)> = slabs[s.saturating_sub(2)..(s + 3).min(slabs.len())]
+                .iter()
+                .filter(|n| n.0.abs_diff(slab.0) <= R as u64)
+                .map(|n| ((n.0 as i64 - slab.0 as i64) as i32, n.1.start, n.1.end))
+                .collect();
+            for col in &columns[slab.1.clone()] {
+                near.clear();
+                for (dx, cursor, end) in cursors.iter_mut() {
+                    while *cursor < *end && columns[*cursor].1 + (R as u64) < col.1 {
+                        *cursor += 1;
                     }
-                    if let Some(r) = columns.get([x as u64, y as u64]) {
-                        near.push((dx, dy, &z[r]));
+                    for n in columns[*cursor..*end].iter().take_while(|n| n.1 <= col.1 + R as u64) {
+                        near.push((*dx, (n.1 as i64 - col.1 as i64) as i32, &z[n.2.clone()]));
                     }
                 }
-            }
-            for k in start..end {
-                let cz = z[k];
-                let mut s = centre;
-                for &(dx, dy, col) in &near {
-                    let from = col.partition_point(|&v| v + (R as u64) < cz);
-                    for &nz in col[from..].iter().take_while(|&&v| v <= cz + R as u64) {
-                        let dz = (nz as i64 - cz as i64) as i32;
-                        if (dx, dy, dz) != (0, 0, 0) {
-                            let w = self.weights[row([dx, dy, dz])];
-                            (0..3).for_each(|a| s[a] += w[a] as i64);
+                let (start, end) = (col.2.start, col.2.end);
+                for k in start..end {
+                    let cz = z[k];
+                    occupied.clear();
+                    for &(dx, dy, col) in &near {
+                        let from = col.partition_point(|&v| v + (R as u64) < cz);
+                        for &nz in col[from..].iter().take_while(|&&v| v <= cz + R as u64) {
+                            let dz = (nz as i64 - cz as i64) as i32;
+                            if (dx, dy, dz) != (0, 0, 0) {
+                                occupied.push(row([dx, dy, dz]));
+                            }
                         }
                     }
+                    // Spec §10.1 sums in increasing row order (it matters for filter 2's f32 sums).
+                    occupied.sort_unstable();
+                    // A cell without neighbours (most of them at fine steps) always gets the same offset.
+                    out[order[k] as usize] = if occupied.is_empty() {
+                        *alone.get_or_insert_with(|| self.offset(&[], &mut h1, &mut h2))
+                    } else {
+                        self.offset(&occupied, &mut h1, &mut h2)
+                    };
                 }
-                out[order[k] as usize] = s.map(|v| v.clamp(-OFFSET_MAX, OFFSET_MAX) as i32);
             }
-            start = end;
         }
         out
     }
@@ -122,57 +237,9 @@ pub fn coordinate(origin: f64, q: u64, offset: i32, step: f64) -> f64 {
 }
 
 /// Bytes per cell [`Filter::offsets`] holds while it runs, for the allocation budget: the sorted
-/// order (4) and z values (8), the column map (at most four slots a cell, 40 bytes each) and the
-/// offsets (12).
-pub const SCRATCH_BYTES_PER_CELL: u64 = 4 + 8 + 4 * 40 + 12;
-
-/// Open-addressing map from a column (x, y) to its range in the (x, y, z)-sorted cells, sized to
-/// twice the cells.
-struct ColumnMap {
-    slots: Vec<Option<([u64; 2], std::ops::Range<usize>)>>,
-    mask: usize,
-}
-
-impl ColumnMap {
-    fn new(cells: &[[u64; 3]], order: &[u32]) -> ColumnMap {
-        let size = (cells.len() * 2).next_power_of_two().max(16);
-        let mut map = ColumnMap { slots: vec![None; size], mask: size - 1 };
-        let mut start = 0;
-        while start < order.len() {
-            let c = cells[order[start] as usize];
-            let mut end = start + 1;
-            while end < order.len() && cells[order[end] as usize][..2] == c[..2] {
-                end += 1;
-            }
-            // Columns are distinct, so each takes the first free slot of its probe sequence.
-            let mut i = map.slot([c[0], c[1]]);
-            while map.slots[i].is_some() {
-                i = (i + 1) & map.mask;
-            }
-            map.slots[i] = Some(([c[0], c[1]], start..end));
-            start = end;
-        }
-        map
-    }
-
-    #[inline]
-    fn slot(&self, c: [u64; 2]) -> usize {
-        let h = c[0].wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ c[1].wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
-        (h >> 32) as usize & self.mask
-    }
-
-    #[inline]
-    fn get(&self, c: [u64; 2]) -> Option<std::ops::Range<usize>> {
-        let mut i = self.slot(c);
-        while let Some((k, r)) = &self.slots[i] {
-            if *k == c {
-                return Some(r.clone());
-            }
-            i = (i + 1) & self.mask;
-        }
-        None
-    }
-}
+/// order (4) and z values (8), the columns and slabs (at most one of each a cell, 40 + 24 bytes)
+/// and the offsets (12).
+pub const SCRATCH_BYTES_PER_CELL: u64 = 4 + 8 + 40 + 24 + 12;
 
 #[cfg(test)]
 mod tests {
@@ -180,22 +247,25 @@ mod tests {
 
     #[test]
     fn table_parses_and_is_symmetric_in_x_and_y() {
-        let f = Filter::get(FILTER_LINEAR_1).expect("the shipped table parses");
-        assert!(Filter::get(0).is_none() && Filter::get(2).is_none());
+        let Some(Filter::Linear(w)) = Filter::get(FILTER_LINEAR_1) else { panic!("the shipped table parses") };
+        assert!(matches!(Filter::get(FILTER_MLP_2), Some(Filter::Mlp(_))), "so does filter 2's");
+        assert!(Filter::get(0).is_none() && Filter::get(3).is_none());
         // Fitted with every mirroring and swap of x and y: mirroring x negates wx, keeps wy, wz.
         for dz in -R..=R {
             for dy in -R..=R {
                 for dx in -R..=R {
-                    let w = f.weights[row([dx, dy, dz])];
-                    let m = f.weights[row([-dx, dy, dz])];
+                    let (m, s) = (w[row([-dx, dy, dz])], w[row([dy, dx, dz])]);
+                    let w = w[row([dx, dy, dz])];
                     assert_eq!([w[0], w[1], w[2]], [-m[0], m[1], m[2]], "d = {:?}", [dx, dy, dz]);
-                    let s = f.weights[row([dy, dx, dz])];
                     assert_eq!([w[0], w[2]], [s[1], s[2]], "swap at d = {:?}", [dx, dy, dz]);
                 }
             }
         }
-        assert!(Filter::parse("0 0 0 1 2 3").is_none(), "too few rows");
-        assert!(Filter::parse(&TABLE_1.replace("-2 -2 -2", "-2 -2 -3")).is_none());
+        assert!(Filter::parse_linear("0 0 0 1 2 3").is_none(), "too few rows");
+        assert!(Filter::parse_linear(&TABLE_1.replace("-2 -2 -2", "-2 -2 -3")).is_none());
+        assert!(Filter::parse_mlp(&TABLE_2.replacen("\nmlp 125 ", "\nmlp 124 ", 1)).is_none());
+        assert!(Filter::parse_mlp(&TABLE_2.replacen("\nmlp 125 ", "\nmlp 125 1", 1)).is_none(), "wrong width");
+        assert!(Filter::parse_mlp(&format!("{TABLE_2}\n1 2 3")).is_none(), "a line too many");
     }
 
     #[test]
@@ -211,24 +281,33 @@ mod tests {
                 }
             }
         }
-        let f = Filter::get(FILTER_LINEAR_1).unwrap();
-        let o = f.offsets(&cells);
-        let at = |c: [u64; 3]| o[cells.iter().position(|&x| x == c).unwrap()];
-        assert!(at([5, 5, 11])[2] < 0, "{:?}", at([5, 5, 11]));
-        assert!(at([5, 5, 10])[2] > 0, "{:?}", at([5, 5, 10]));
-        assert!(o.iter().all(|v| v.iter().all(|&c| (c as i64).abs() <= OFFSET_MAX)));
-        // The upper layer ends at x = 9: its last cells lean back towards it.
-        assert!(at([9, 5, 11])[0] < 0, "{:?}", at([9, 5, 11]));
+        for id in [FILTER_LINEAR_1, FILTER_MLP_2] {
+            let o = Filter::get(id).unwrap().offsets(&cells);
+            let at = |c: [u64; 3]| o[cells.iter().position(|&x| x == c).unwrap()];
+            assert!(at([5, 5, 11])[2] < 0, "filter {id}: {:?}", at([5, 5, 11]));
+            assert!(at([5, 5, 10])[2] > 0, "filter {id}: {:?}", at([5, 5, 10]));
+            assert!(o.iter().all(|v| v.iter().all(|&c| (c as i64).abs() <= OFFSET_MAX)));
+            // The upper layer ends at x = 9: its last cells lean back towards it.
+            assert!(at([9, 5, 11])[0] < 0, "filter {id}: {:?}", at([9, 5, 11]));
+        }
         assert_eq!(coordinate(1.5, 7, 0, 0.25), 1.5 + 7.0 * 0.25);
         assert_eq!(coordinate(0.0, 4, -(OFFSET_ONE as i32) / 2, 1.0), 3.5);
     }
 
     #[test]
     fn cells_at_the_grid_edge_have_no_outside_neighbours() {
-        let cells = [[0, 0, 0], [1 << 41, 1 << 41, 1 << 41], [1, 0, 0]];
-        let f = Filter::get(FILTER_LINEAR_1).unwrap();
-        let o = f.offsets(&cells);
-        assert_eq!(o.len(), 3);
-        assert!(o[1][0] == o[1][1], "a lone cell only gets the constant term: {:?}", o[1]);
+        // Two lone cells, one at the far corner of the grid, and a pair at the origin whose
+        // neighbourhoods reach below 0.
+        let cells = [[0, 0, 0], [1 << 41, 1 << 41, 1 << 41], [1, 0, 0], [50, 50, 50]];
+        for id in [FILTER_LINEAR_1, FILTER_MLP_2] {
+            let o = Filter::get(id).unwrap().offsets(&cells);
+            assert_eq!(o.len(), 4);
+            assert_eq!(o[1], o[3], "filter {id}: lone cells get the same offset wherever they are");
+            assert_ne!(o[0], o[1], "filter {id}: a neighbour changes the offset");
+            // The pair is mirrored in x: their x offsets point at each other.
+            assert!(o[0][0] > 0 && o[2][0] < 0, "filter {id}: {:?}", [o[0], o[2]]);
+        }
+        let Some(Filter::Linear(w)) = Filter::get(FILTER_LINEAR_1) else { panic!() };
+        assert_eq!(w[CENTRE][0], w[CENTRE][1], "filter 1 is symmetric in x and y");
     }
 }
