@@ -106,24 +106,27 @@ fn precision_bounds_the_error() {
         &Budget::new(Limits::default()),
     )
     .unwrap();
-    let decoded = |extra: &[&str]| {
+    let decoded = |extra: &[&str], dec_extra: &[&str]| {
         let (pct, bin_out) = (dir.path().join("s.pct"), dir.path().join("s.bin"));
         ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args(["--precision", "0.05", "--force"]).args(extra));
         let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
-        ok(bin("pct-dec").arg(&pct).arg("-o").arg(&bin_out).arg("--force"));
+        ok(bin("pct-dec").arg(&pct).arg("-o").arg(&bin_out).arg("--force").args(dec_extra));
         let back = read(&std::fs::read(&bin_out).unwrap(), Format::Kitti, &Budget::new(Limits::default())).unwrap();
         (pct::metrics::distortion(&orig.positions, &back.positions), info)
     };
     // Without refinement every point is its cell's centre: half a step per axis is at most
     // 0.025 * sqrt(3) m away; allow the f32 rounding of .bin.
-    let (plain, info) = decoded(&["--no-refine"]);
+    let (plain, info) = decoded(&["--no-refine"], &[]);
     assert!(plain.hausdorff <= 0.025 * 3f64.sqrt() + 1e-4, "hausdorff {}", plain.hausdorff);
     assert!(info.contains("refinement:      none"), "{info}");
     // Refinement (spec §10.1) moves a point by up to half a cell more, and brings the cloud closer.
-    let (refined, info) = decoded(&[]);
+    let (refined, info) = decoded(&[], &[]);
     assert!(refined.hausdorff <= 0.05 * 3f64.sqrt() + 1e-4, "hausdorff {}", refined.hausdorff);
     assert!(info.contains("refinement:      filter 2"), "{info}");
     assert!(refined.d1_mse() < plain.d1_mse() * 0.95, "refined {refined:?}, plain {plain:?}");
+    // pct-dec --no-refine reads the same file as a 1.1 decoder would: the cells' centres.
+    let (centres, _) = decoded(&[], &["--no-refine"]);
+    assert_eq!(centres, plain);
 }
 
 #[test]

@@ -1,6 +1,7 @@
-//! Structured round trip: points made from the input bytes -> encode -> decode; every point
-//! must come back within half a step, as the same multiset of grid cells (spec §10), or with
-//! merged duplicates as the same set of cells, one point each.
+//! Structured round trip: points made from the input bytes -> encode -> decode; without the
+//! refinement filter every point must come back within half a step, as the same multiset of grid
+//! cells (spec §10), or with merged duplicates as the same set of cells, one point each; with it
+//! (spec §10.1), each point within half a step of its cell's centre.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -15,6 +16,7 @@ fuzz_target!(|data: &[u8]| {
     let voxel: f64 = [step, 0.05, 1.0, 3.3, 16.0][data[1] as usize % 5].max(step);
     let voxel_z: f64 = [voxel, 10.0, step][data[2] as usize % 3].max(step);
     let merge_duplicates = (data[2] / 3) % 2 == 1;
+    let refine = [None, Some(1), Some(2)][(data[1] / 5) as usize % 3];
     let mut positions = Vec::new();
     let mut intensity = Vec::new();
     for p in data[3..].chunks_exact(7) {
@@ -29,10 +31,17 @@ fuzz_target!(|data: &[u8]| {
         chunk_points: 1 + data[0] as usize,
         threads: 1,
         merge_duplicates,
+        refine,
         ..Default::default()
     };
     let Ok(bytes) = encode(&cloud, &opts) else { return };
-    let d = decode(&bytes, &DecodeOptions { threads: 1, ..Default::default() }).expect("decode of our own encoding");
+    let d = decode(&bytes, &DecodeOptions { threads: 1, skip_refinement: true, ..Default::default() })
+        .expect("decode of our own encoding");
+    let refined = decode(&bytes, &DecodeOptions { threads: 1, ..Default::default() }).expect("refined decode");
+    assert_eq!(refined.cloud.len(), d.cloud.len());
+    for (r, c) in refined.cloud.positions.iter().zip(&d.cloud.positions) {
+        assert!((0..3).all(|a| (r[a] - c[a]).abs() <= step * (0.5 + 1e-9)), "{r:?} from centre {c:?}");
+    }
     let o = d.header.origin;
     let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - o[a]) / step).round() as i64) };
     let mut want: Vec<_> = cloud.positions.iter().map(cell).collect();

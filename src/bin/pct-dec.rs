@@ -35,6 +35,10 @@ struct Args {
     /// Model file (.pctm) for files made with a model this build does not embed.
     #[arg(long)]
     model: Option<PathBuf>,
+    /// Ignore the file's refinement filter (spec §10.1): points at their cells' centres, as a 1.1
+    /// decoder gives them (faster, each coordinate within step / 2 of its cell's centre).
+    #[arg(long)]
+    no_refine: bool,
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
@@ -60,8 +64,11 @@ fn run(args: &Args) -> Result<(), String> {
     let bytes = cli::read_input(&args.input)?;
     let name = cli::input_name(&args.input);
     let model = args.model.as_deref().map(cli::load_model).transpose()?;
-    let decoded = decode(&bytes, &DecodeOptions { threads: args.threads, model, ..Default::default() })
-        .map_err(|e| format!("{name}: {e}"))?;
+    let decoded = decode(
+        &bytes,
+        &DecodeOptions { threads: args.threads, model, skip_refinement: args.no_refine, ..Default::default() },
+    )
+    .map_err(|e| format!("{name}: {e}"))?;
     let opts = WriteOptions { ply: if args.ascii { PlyEncoding::Ascii } else { PlyEncoding::BinaryLittleEndian } };
     let out_name = cli::output_name(&args.output);
     match output {

@@ -121,6 +121,11 @@ pub const LEARNED_VOXEL_SIZE: [f64; 3] = [1.0, 1.0, 10.0];
 /// enough that a chunk, which holds whole voxels, stays near `chunk_points`.
 pub const DIRECT_VOXEL_SIZE: [f64; 3] = [8.0, 8.0, 40.0];
 
+/// Squared error of refined direct points (filter 2, spec §10.1) relative to their cells' centres,
+/// for the mode decision: 0.78 to 0.79 on KITTI `val` at 15, 20 and 40 cm. Counting it lets direct
+/// voxels win where they should (+0.1 dB at equal rate for the l = 9 model at 20-40 cm).
+const REFINED_DIRECT_ERROR: f64 = 0.78;
+
 /// Voxel mode codes (spec §8.2).
 const MODE_DIRECT: u64 = 0;
 const MODE_LEARNED: u64 = 1;
@@ -646,7 +651,10 @@ fn encode_chunk(
                 keys.clear();
                 keys.extend(voxel.iter().map(|p| p.1));
                 let bits = direct::cost(&mut m.direct, shape, v, &keys) + m.mode.cost(MODE_DIRECT);
-                let j_direct = d_direct + lambda * bits;
+                // A refined direct voxel will be closer than its cells' centres (spec §10.1); its
+                // neighbours are not all known yet, so count the typical gain.
+                let refined = if filter.is_some() { REFINED_DIRECT_ERROR } else { 1.0 };
+                let j_direct = d_direct * refined + lambda * bits;
                 learned_offer(model, &m, &local, geometry, lambda).filter(|o| o.cost < j_direct).map(|o| (o, local))
             }
             _ => None,
@@ -734,6 +742,9 @@ pub struct DecodeOptions {
     pub threads: usize,
     /// A model to use when the file's model hash is not one of the embedded models (`--model`).
     pub model: Option<Arc<Model>>,
+    /// Ignore the file's refinement filter (spec §10.1): direct points at their cells' centres,
+    /// as a 1.1 decoder gives them, and faster.
+    pub skip_refinement: bool,
 }
 
 /// A decoded file: the cloud and the header it came with.
@@ -761,7 +772,7 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     let shape = direct::Shape::new(h.voxel_cells);
     let largest = file.chunks.iter().map(|c| c.entry.point_count as u64).max().unwrap_or(0);
     // Spec §10.1: a filter this build does not know is ignored, as the ancillary section may be.
-    let filter = file.refine.and_then(refine::Filter::get);
+    let filter = file.refine.filter(|_| !opts.skip_refinement).and_then(refine::Filter::get);
     // With a filter, also each direct point's cell and position index (32 bytes), the distinct
     // cells (24) and each point's cell number (8), and the filter's scratch.
     let refine_bytes = if filter.is_some() { 32 + 24 + 8 + refine::SCRATCH_BYTES_PER_CELL } else { 0 };
