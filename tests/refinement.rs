@@ -23,9 +23,12 @@ fn opts(step: f64, merge: bool, refine: Option<u8>) -> EncodeOptions {
 fn refinement_moves_points_within_their_cells_and_closer_to_the_input() {
     let cloud = sample();
     // Measured on this sweep, D1 error refined / centres: filter 1 x 0.88 at 10 cm, x 0.84 merged
-    // at 20 cm, x 0.94 at 40 cm; filter 2 x 0.79, x 0.77, x 0.85.
-    for (id, bound) in [(1, 0.96), (2, 0.88)] {
-        for (step, merge) in [(0.1, false), (0.2, true), (0.4, false)] {
+    // at 20 cm (at 40 cm it gains under the encoder's 5 % and is not named); filter 2 x 0.79,
+    // x 0.77, x 0.85.
+    for (id, bound, cases) in
+        [(1, 0.92, &[(0.1, false), (0.2, true)][..]), (2, 0.88, &[(0.1, false), (0.2, true), (0.4, false)])]
+    {
+        for &(step, merge) in cases {
             let refined = encode(&cloud, &opts(step, merge, Some(id))).unwrap();
             let plain = encode(&cloud, &opts(step, merge, None)).unwrap();
             let budget = Budget::new(Limits::default());
@@ -52,6 +55,15 @@ fn refinement_moves_points_within_their_cells_and_closer_to_the_input() {
             assert!(dr.d1_mse() < bound * dp.d1_mse(), "filter {id}, step {step}: refined {dr:?}, centres {dp:?}");
         }
     }
+}
+
+#[test]
+fn no_filter_where_it_gains_little() {
+    // At 1 cm the cells of a sweep hold single points with few neighbours: the filter would cut the
+    // error by under 5 %, so the file stays 1.1 and decodes at full speed.
+    let bytes = encode(&sample(), &opts(0.01, false, Some(2))).unwrap();
+    let file = container::parse(&bytes, &Budget::new(Limits::default())).unwrap();
+    assert_eq!((file.refine, file.header.version_minor), (None, 1));
 }
 
 #[test]

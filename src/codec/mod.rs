@@ -126,6 +126,14 @@ pub const DIRECT_VOXEL_SIZE: [f64; 3] = [8.0, 8.0, 40.0];
 /// voxels win where they should (+0.1 dB at equal rate for the l = 9 model at 20-40 cm).
 const REFINED_DIRECT_ERROR: f64 = 0.78;
 
+/// The encoder measures the refinement on every this many chunks (the first included): the
+/// decision needs a sample, not the whole cloud, and the measurement costs as much as the filter.
+const REFINE_SAMPLE_CHUNKS: usize = 4;
+/// The encoder names a refinement filter only when it cuts the measured squared error by this
+/// much: below it (fine steps, where cells hold single points: 2.5 % at 1 cm on KITTI) the gain
+/// (0.1 dB) is not worth the decoding time (+30 ms a sweep) and a file that needs 1.2.
+const REFINE_MIN_GAIN: f64 = 0.05;
+
 /// Voxel mode codes (spec §8.2).
 const MODE_DIRECT: u64 = 0;
 const MODE_LEARNED: u64 = 1;
@@ -305,7 +313,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let geometry = Geometry { origin: lo, step: opts.step, cells };
     let learned = opts.learned.as_deref();
     let quant = opts.learned_quant.unwrap_or_else(|| learned::default_quant(opts.step));
-    let coded = parallel_map(&chunks, opts.threads, |&(s, e)| {
+    let indexed: Vec<(usize, (usize, usize))> = chunks.iter().copied().enumerate().collect();
+    let coded = parallel_map(&indexed, opts.threads, |&(k, (s, e))| {
         let model = learned.map(|m| (m, quant));
         let input = ChunkInput { points: &order[s..e], positions, intensity: int_q.as_deref() };
         let unmerged = unmerged.as_ref().map(|(raw, raw_q)| {
@@ -314,13 +323,14 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             let to = raw.partition_point(|p| p.0 <= order[e - 1].0);
             ChunkInput { points: &raw[from..to], positions: &cloud.positions, intensity: raw_q.as_deref() }
         });
-        let filter = opts.refine.and_then(refine::Filter::get);
+        let filter = opts.refine.and_then(refine::Filter::get).map(|f| (f, k % REFINE_SAMPLE_CHUNKS == 0));
         encode_chunk(&input, unmerged.as_ref(), &shape, &geometry, model, opts.rd_lambda, filter)
     });
-    // Spec §10.1: refine when, over the whole cloud, the coded points' squared distance to their
-    // refined positions is smaller than to their cells' centres.
+    // Spec §10.1: refine when, over the chunks measured, the refined positions of the coded points
+    // are clearly closer to them than their cells' centres.
     let (centre_sse, refined_sse) = coded.iter().fold((0.0, 0.0), |(c, r), x| (c + x.3[0], r + x.3[1]));
-    let refine = opts.refine.filter(|&id| refine::Filter::get(id).is_some() && refined_sse < centre_sse);
+    let helps = refined_sse < (1.0 - REFINE_MIN_GAIN) * centre_sse;
+    let refine = opts.refine.filter(|&id| refine::Filter::get(id).is_some() && helps);
     let any_learned = learned.is_some() && coded.iter().any(|c| c.2[1] > 0);
     let header = Header {
         version_minor: 0,
@@ -555,8 +565,8 @@ struct ChunkInput<'a> {
 }
 
 /// Codes one chunk; also returns how many voxels went to each mode and, with a refinement
-/// `filter`, the summed squared distance of its direct points to their cells' centres and to their
-/// refined positions (spec §10.1). With merged duplicates, `unmerged` holds the same voxels' input
+/// `filter` (offered, and whether to measure it here), the summed squared distance of its direct points to their cells' centres
+/// and to their refined positions (spec §10.1). With merged duplicates, `unmerged` holds the same voxels' input
 /// points, which the learned offers code instead.
 fn encode_chunk(
     input: &ChunkInput,
@@ -565,7 +575,7 @@ fn encode_chunk(
     geometry: &Geometry,
     model: Option<(&Model, LearnedQuant)>,
     rd_lambda: f64,
-    filter: Option<&refine::Filter>,
+    filter: Option<(&refine::Filter, bool)>,
 ) -> (IndexEntry, Vec<u8>, [u64; 2], [f64; 2]) {
     let (points, positions, intensity) = (input.points, input.positions, input.intensity);
     let mut enc = Encoder::new();
@@ -680,7 +690,7 @@ fn encode_chunk(
             keys.clear();
             keys.extend(voxel.iter().map(|p| p.1));
             direct::encode(&mut enc, &mut m.direct, shape, v, &keys);
-            if filter.is_some() {
+            if let Some((_, true)) = filter {
                 let corner: [u64; 3] = std::array::from_fn(|a| v[a] as u64 * geometry.cells[a] as u64);
                 direct_points.extend(voxel.iter().map(|p| {
                     let c = shape.cell(p.1).unwrap_or([0; 3]);
@@ -698,7 +708,10 @@ fn encode_chunk(
         }
         i = j;
     }
-    let sse = filter.map_or([0.0; 2], |f| refine_sse(f, &direct_points, positions, geometry));
+    let sse = match filter {
+        Some((f, true)) => refine_sse(f, &direct_points, positions, geometry),
+        _ => [0.0; 2],
+    };
     (entry, enc.finish(), modes, sse)
 }
 
