@@ -41,18 +41,21 @@ pub enum Filter {
     Mlp(Mlp),
 }
 
+/// Filter 2's hidden widths (its table's header must say so).
+const H1: usize = 48;
+const H2: usize = 16;
+
 /// Filter 2's network: h1 = relu(sum of the rows of `w1` of the occupied neighbours and the
 /// centre row), h2 = relu(w2 h1 + b2), offset = w3 h2 + b3, in f32, in the order of spec §10.1.
+/// Fixed widths let the compiler keep the layers in registers.
 #[derive(Debug, Clone)]
 pub struct Mlp {
-    h1: usize,
-    h2: usize,
-    /// ROWS x h1, row-major.
-    w1: Vec<f32>,
-    /// h1 x h2, then the bias b2 (h2).
-    w2: Vec<f32>,
-    /// h2 x 3, then the bias b3 (3).
-    w3: Vec<f32>,
+    /// One row per neighbour offset, the centre row being the bias.
+    w1: Vec<[f32; H1]>,
+    w2: Vec<[f32; H2]>,
+    b2: [f32; H2],
+    w3: Vec<[f32; 3]>,
+    b3: [f32; 3],
 }
 
 /// Row of offset d: z slowest, x fastest, as the tables list them.
@@ -81,28 +84,31 @@ impl Filter {
         (weights.len() == ROWS).then_some(Filter::Linear(weights))
     }
 
-    /// Parses filter 2's table: a line `mlp ROWS H1 H2 3`, then the rows of w1 (ROWS lines of H1
-    /// numbers), of w2 and b2 (H1 + 1 lines of H2), of w3 and b3 (H2 + 1 lines of 3). `None` if it
-    /// is not exactly that.
+    /// Parses filter 2's table: a line `mlp 125 48 16 3`, then the rows of w1 (125 lines of 48
+    /// numbers), of w2 and b2 (49 lines of 16), of w3 and b3 (17 lines of 3). `None` if it is not
+    /// exactly that.
     fn parse_mlp(text: &str) -> Option<Filter> {
+        fn rows<const W: usize>(lines: &mut dyn Iterator<Item = &str>, n: usize) -> Option<Vec<[f32; W]>> {
+            (0..n)
+                .map(|_| {
+                    let r: Vec<f32> =
+                        lines.next()?.split_whitespace().map(|t| t.parse().ok()).collect::<Option<_>>()?;
+                    r.iter().all(|x| x.is_finite()).then_some(())?;
+                    r.try_into().ok()
+                })
+                .collect()
+        }
         let mut lines = data_lines(text);
         let head: Vec<&str> = lines.next()?.split_whitespace().collect();
-        let ["mlp", rows, h1, h2, "3"] = head[..] else { return None };
-        let (h1, h2): (usize, usize) = (h1.parse().ok()?, h2.parse().ok()?);
-        if rows.parse::<usize>().ok()? != ROWS || !(1..=1024).contains(&h1) || !(1..=1024).contains(&h2) {
+        if head != ["mlp", "125", "48", "16", "3"] {
             return None;
         }
-        let mut block = |n: usize, width: usize| -> Option<Vec<f32>> {
-            let mut v = Vec::with_capacity(n * width);
-            for _ in 0..n {
-                let r: Vec<f32> = lines.next()?.split_whitespace().map(|t| t.parse().ok()).collect::<Option<_>>()?;
-                (r.len() == width && r.iter().all(|x| x.is_finite())).then_some(())?;
-                v.extend(r);
-            }
-            Some(v)
-        };
-        let mlp = Mlp { h1, h2, w1: block(ROWS, h1)?, w2: block(h1 + 1, h2)?, w3: block(h2 + 1, 3)? };
-        lines.next().is_none().then_some(Filter::Mlp(mlp))
+        let w1 = rows::<H1>(&mut lines, ROWS)?;
+        let mut w2 = rows::<H2>(&mut lines, H1 + 1)?;
+        let b2 = w2.pop()?;
+        let mut w3 = rows::<3>(&mut lines, H2 + 1)?;
+        let b3 = w3.pop()?;
+        lines.next().is_none().then_some(Filter::Mlp(Mlp { w1, w2, b2, w3, b3 }))
     }
 
     /// The filter an `rfin` section names; `None` for a filter this build does not know, which a
@@ -117,36 +123,36 @@ impl Filter {
         }
     }
 
-    /// The offset of a cell whose occupied neighbours have the rows `occupied` (increasing), in
-    /// units of 2^-16 cell, each component within ±1/2 cell.
-    fn offset(&self, occupied: &[usize], h1: &mut Vec<f32>, h2: &mut Vec<f32>) -> [i32; 3] {
+    /// The offset of a cell whose occupied neighbours' rows are the set bits of `mask`, in units
+    /// of 2^-16 cell, each component within ±1/2 cell.
+    fn offset(&self, mask: u128) -> [i32; 3] {
+        // Set bits in increasing order: the row order in which spec §10.1 sums.
+        let occupied = SetBits(mask);
         match self {
             Filter::Linear(w) => {
                 let mut s = w[CENTRE].map(i64::from);
-                for &r in occupied {
+                for r in occupied {
                     (0..3).for_each(|a| s[a] += w[r][a] as i64);
                 }
                 s.map(|v| v.clamp(-OFFSET_MAX, OFFSET_MAX) as i32)
             }
             Filter::Mlp(m) => {
-                h1.clear();
-                h1.extend_from_slice(&m.w1[CENTRE * m.h1..(CENTRE + 1) * m.h1]);
-                for &r in occupied {
-                    for (acc, w) in h1.iter_mut().zip(&m.w1[r * m.h1..(r + 1) * m.h1]) {
+                let mut h1 = m.w1[CENTRE];
+                for r in occupied {
+                    for (acc, w) in h1.iter_mut().zip(&m.w1[r]) {
                         *acc += *w;
                     }
                 }
-                h2.clear();
-                h2.extend_from_slice(&m.w2[m.h1 * m.h2..]);
+                let mut h2 = m.b2;
                 // ReLU: units at or below zero add nothing (spec §10.1 skips them).
-                for (i, &x) in h1.iter().enumerate().filter(|(_, &x)| x > 0.0) {
-                    for (acc, w) in h2.iter_mut().zip(&m.w2[i * m.h2..(i + 1) * m.h2]) {
+                for (x, w) in h1.iter().zip(&m.w2).filter(|(&x, _)| x > 0.0) {
+                    for (acc, w) in h2.iter_mut().zip(w) {
                         *acc += x * *w;
                     }
                 }
-                let mut o = [m.w3[m.h2 * 3], m.w3[m.h2 * 3 + 1], m.w3[m.h2 * 3 + 2]];
-                for (i, &x) in h2.iter().enumerate().filter(|(_, &x)| x > 0.0) {
-                    (0..3).for_each(|a| o[a] += x * m.w3[i * 3 + a]);
+                let mut o = m.b3;
+                for (x, w) in h2.iter().zip(&m.w3).filter(|(&x, _)| x > 0.0) {
+                    (0..3).for_each(|a| o[a] += x * w[a]);
                 }
                 // f32 to 2^-16 cell: clamp, scale by a power of two (exact), round half away.
                 o.map(|v| (v.clamp(-0.5, 0.5) * OFFSET_ONE as f32).round() as i32)
@@ -182,8 +188,8 @@ impl Filter {
         }
         let mut out = vec![[0i32; 3]; cells.len()];
         let mut near: Vec<(i32, i32, &[u64])> = Vec::with_capacity(SIDE * SIDE);
-        let (mut occupied, mut h1, mut h2) = (Vec::with_capacity(ROWS), Vec::new(), Vec::new());
-        let mut alone: Option<[i32; 3]> = None;
+        // Neighbourhoods repeat (flat ground, walls, empty space): each is evaluated once per call.
+        let mut known: std::collections::HashMap<u128, [i32; 3], MaskHash> = Default::default();
         for (s, slab) in slabs.iter().enumerate() {
             // The neighbouring slabs (dx, cursor, end); they lie within two places of this one.
             let mut cursors: Vec<(i32, usize, usize)> = slabs[s.saturating_sub(2)..(s + 3).min(slabs.len())]
@@ -204,30 +210,63 @@ impl Filter {
                 let (start, end) = (col.2.start, col.2.end);
                 for k in start..end {
                     let cz = z[k];
-                    occupied.clear();
+                    let mut mask = 0u128;
                     for &(dx, dy, col) in &near {
                         let from = col.partition_point(|&v| v + (R as u64) < cz);
                         for &nz in col[from..].iter().take_while(|&&v| v <= cz + R as u64) {
                             let dz = (nz as i64 - cz as i64) as i32;
                             if (dx, dy, dz) != (0, 0, 0) {
-                                occupied.push(row([dx, dy, dz]));
+                                mask |= 1 << row([dx, dy, dz]);
                             }
                         }
                     }
-                    // Spec §10.1 sums in increasing row order (it matters for filter 2's f32 sums).
-                    occupied.sort_unstable();
-                    // A cell without neighbours (most of them at fine steps) always gets the same offset.
-                    out[order[k] as usize] = if occupied.is_empty() {
-                        *alone.get_or_insert_with(|| self.offset(&[], &mut h1, &mut h2))
-                    } else {
-                        self.offset(&occupied, &mut h1, &mut h2)
-                    };
+                    out[order[k] as usize] = *known.entry(mask).or_insert_with(|| self.offset(mask));
                 }
             }
         }
         out
     }
 }
+
+/// The set bits of a mask, lowest first.
+struct SetBits(u128);
+
+impl Iterator for SetBits {
+    type Item = usize;
+
+    #[inline]
+    fn next(&mut self) -> Option<usize> {
+        (self.0 != 0).then(|| {
+            let r = self.0.trailing_zeros() as usize;
+            self.0 &= self.0 - 1;
+            r
+        })
+    }
+}
+
+/// Hashes a neighbourhood mask for [`Filter::offsets`]' memo: a multiply-fold, enough for keys
+/// that are not chosen against it (a hostile file can at worst slow its own decoding).
+#[derive(Default, Clone, Copy)]
+struct MaskHasher(u64);
+
+impl std::hash::Hasher for MaskHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(8) ^ b as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        }
+    }
+
+    fn write_u128(&mut self, v: u128) {
+        let folded = (v as u64) ^ ((v >> 64) as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+        self.0 = (folded ^ folded >> 29).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+}
+
+type MaskHash = std::hash::BuildHasherDefault<MaskHasher>;
 
 /// A point's coordinate from its grid cell and refinement offset (spec §10.1): exact in f64 up
 /// to the final multiply and add, and equal to the unrefined §10 coordinate for a zero offset.
@@ -237,9 +276,10 @@ pub fn coordinate(origin: f64, q: u64, offset: i32, step: f64) -> f64 {
 }
 
 /// Bytes per cell [`Filter::offsets`] holds while it runs, for the allocation budget: the sorted
-/// order (4) and z values (8), the columns and slabs (at most one of each a cell, 40 + 24 bytes)
-/// and the offsets (12).
-pub const SCRATCH_BYTES_PER_CELL: u64 = 4 + 8 + 40 + 24 + 12;
+/// order (4) and z values (8), the columns and slabs (at most one of each a cell, 40 + 24 bytes),
+/// the memo of neighbourhoods (at most one a cell, 28 bytes and a control byte, at most twice
+/// over) and the offsets (12).
+pub const SCRATCH_BYTES_PER_CELL: u64 = 4 + 8 + 40 + 24 + 2 * 32 + 12;
 
 #[cfg(test)]
 mod tests {
@@ -264,7 +304,7 @@ mod tests {
         assert!(Filter::parse_linear("0 0 0 1 2 3").is_none(), "too few rows");
         assert!(Filter::parse_linear(&TABLE_1.replace("-2 -2 -2", "-2 -2 -3")).is_none());
         assert!(Filter::parse_mlp(&TABLE_2.replacen("\nmlp 125 ", "\nmlp 124 ", 1)).is_none());
-        assert!(Filter::parse_mlp(&TABLE_2.replacen("\nmlp 125 ", "\nmlp 125 1", 1)).is_none(), "wrong width");
+        assert!(Filter::parse_mlp(&TABLE_2.replacen("\nmlp 125 48", "\nmlp 125 47", 1)).is_none(), "wrong width");
         assert!(Filter::parse_mlp(&format!("{TABLE_2}\n1 2 3")).is_none(), "a line too many");
     }
 
