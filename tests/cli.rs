@@ -121,8 +121,10 @@ fn precision_bounds_the_error() {
     assert!(info.contains("refinement:      none"), "{info}");
     // Refinement (spec §10.1) moves a point by up to half a cell more, and brings the cloud closer.
     let (refined, info) = decoded(&[], &[]);
-    assert!(refined.hausdorff <= 0.05 * 3f64.sqrt() + 1e-4, "hausdorff {}", refined.hausdorff);
-    assert!(info.contains("refinement:      filter 2"), "{info}");
+    // Filter 3: up to half a cell of offset and 0.3 x sqrt 2 of spread per axis from the centre.
+    let reach = 0.025 + 0.05 * (0.5 + 0.3 * 2f64.sqrt());
+    assert!(refined.hausdorff <= reach * 3f64.sqrt() + 1e-4, "hausdorff {}", refined.hausdorff);
+    assert!(info.contains("refinement:      filter 3"), "{info}");
     assert!(refined.d1_mse() < plain.d1_mse() * 0.95, "refined {refined:?}, plain {plain:?}");
     // pct-dec --no-refine reads the same file as a 1.1 decoder would: the cells' centres.
     let (centres, _) = decoded(&[], &["--no-refine"]);
@@ -263,7 +265,9 @@ fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
 fn learned_mode_from_the_command_line() {
     let dir = tmp();
     let pct = dir.path().join("l.pct");
-    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args(["--code-len", "18", "--precision", "0.3"]));
+    // Without refinement, where the mode decision picks learned voxels (with filter 3 it picks
+    // hardly any: direct coding is ahead, doc/learned.md).
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args(["--code-len", "18", "--precision", "0.3", "--no-refine"]));
     let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
     let hash = pct::learned::embedded_for_code_len(18).unwrap().sha256_hex;
     assert!(info.contains(&format!("model hash:      {hash}")), "{info}");
@@ -276,7 +280,7 @@ fn learned_mode_from_the_command_line() {
 }
 
 #[test]
-fn coarse_precisions_use_the_learned_transform_unless_told_not_to() {
+fn coarse_precisions_use_the_learned_transform_only_without_refinement() {
     let dir = tmp();
     let info = |args: &[&str]| {
         let pct = dir.path().join("c.pct");
@@ -284,10 +288,15 @@ fn coarse_precisions_use_the_learned_transform_unless_told_not_to() {
         String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap()
     };
     let l9 = pct::learned::embedded_for_code_len(9).unwrap().sha256_hex;
-    let coarse = info(&["--precision", "0.2"]);
+    // By default a coarse step is coded directly and refined with filter 3, which beats the models.
+    let default = info(&["--precision", "0.2"]);
+    assert!(default.contains("model hash:      none") && default.contains("refinement:      filter 3"), "{default}");
+    assert!(default.contains("voxel size:      8 x 8 x 40 m"), "{default}");
+    // Without refinement the l = 9 model is offered voxels, as it wins there.
+    let coarse = info(&["--precision", "0.2", "--no-refine"]);
     assert!(coarse.contains(&format!("model hash:      {l9}")), "{coarse}");
     assert!(coarse.contains("learned quant:") && !coarse.contains("learned: 0)"), "{coarse}");
-    let direct = info(&["--precision", "0.2", "--direct"]);
+    let direct = info(&["--precision", "0.2", "--direct", "--no-refine"]);
     assert!(direct.contains("model hash:      none") && direct.contains("learned: 0)"), "{direct}");
     let fine = info(&[]);
     assert!(fine.contains("learned: 0)"), "1 cm stays direct: {fine}");

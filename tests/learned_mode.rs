@@ -128,17 +128,37 @@ fn learned_voxels_beat_direct_coding_at_a_coarse_step() {
     // The property the learned mode exists for, on a sensor the models never saw (Ouster): at a
     // 20 cm grid, offering voxels to the current l = 9 model beats direct coding alone (in its own,
     // larger default voxels) in rate and distortion together: fewer bits than direct coding at a
-    // 19 cm grid and a higher D1 PSNR (measured, both with refinement, spec §10.1: 1.832 bpp @
-    // 62.54 dB against 1.881 bpp @ 62.05 dB; without it 1.820 @ 61.90 against 1.868 @ 60.75: the
-    // refinement moves direct points only, so it narrows the learned mode's lead).
+    // 19 cm grid and a higher D1 PSNR (measured, both with refinement filter 2, spec §10.1: 1.832
+    // bpp @ 62.54 dB against 1.881 bpp @ 62.05 dB; without refinement 1.820 @ 61.90 against 1.868
+    // @ 60.75: the refinement moves direct points only, so it narrows the learned mode's lead).
     let cloud = sample();
-    let direct = EncodeOptions { step: 0.19, ..Default::default() };
+    let f2 = Some(pct::codec::refine::FILTER_MLP_2);
+    let direct = EncodeOptions { step: 0.19, refine: f2, ..Default::default() };
     let model = Arc::new(learned::embedded_for_code_len(9).unwrap().load().unwrap());
-    let mixed = EncodeOptions { step: 0.2, learned: Some(model), ..Default::default() };
+    let mixed = EncodeOptions { step: 0.2, learned: Some(model), refine: f2, ..Default::default() };
     let (bpp_direct, psnr_direct) = rate_and_psnr(&cloud, &direct);
     let (bpp_mixed, psnr_mixed) = rate_and_psnr(&cloud, &mixed);
     assert!(bpp_mixed < bpp_direct, "{bpp_mixed} bpp against {bpp_direct}");
     assert!(psnr_mixed > psnr_direct + 0.25, "{psnr_mixed} dB against {psnr_direct}");
+}
+
+#[test]
+fn with_spreading_direct_coding_beats_the_learned_mode() {
+    // Why pct-enc offers no model by default: refinement filter 3 spreads a cell's duplicates, which
+    // a learned piece never needed, and direct coding then beats offering voxels to the l = 9
+    // model on this sensor in rate and D1 together (measured: 20 cm direct 1.801 bpp @ 63.15 dB,
+    // against 1.829 @ 62.83 with the model offered; KITTI val likewise, README).
+    let cloud = sample();
+    let model = Arc::new(learned::embedded_for_code_len(9).unwrap().load().unwrap());
+    let direct = EncodeOptions { step: 0.2, ..Default::default() };
+    let mixed = EncodeOptions { step: 0.2, learned: Some(model), ..Default::default() };
+    let (bpp_direct, psnr_direct) = rate_and_psnr(&cloud, &direct);
+    let (bpp_mixed, psnr_mixed) = rate_and_psnr(&cloud, &mixed);
+    eprintln!("{bpp_direct} {psnr_direct} {bpp_mixed} {psnr_mixed}");
+    assert!(
+        bpp_direct < bpp_mixed * 1.05 && psnr_direct > psnr_mixed + 0.3,
+        "direct {bpp_direct} @ {psnr_direct}, mixed {bpp_mixed} @ {psnr_mixed}"
+    );
 }
 
 #[test]

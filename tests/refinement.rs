@@ -24,10 +24,9 @@ fn refinement_moves_points_within_their_cells_and_closer_to_the_input() {
     let cloud = sample();
     // Measured on this sweep, D1 error refined / centres: filter 1 x 0.88 at 10 cm, x 0.84 merged
     // at 20 cm (at 40 cm it gains under the encoder's 5 % and is not named); filter 2 x 0.79,
-    // x 0.77, x 0.85.
-    for (id, bound, cases) in
-        [(1, 0.92, &[(0.1, false), (0.2, true)][..]), (2, 0.88, &[(0.1, false), (0.2, true), (0.4, false)])]
-    {
+    // x 0.77, x 0.85; filter 3 spreads duplicates, so it gains more where a cell holds several.
+    let all = &[(0.1, false), (0.2, true), (0.4, false)][..];
+    for (id, bound, cases) in [(1, 0.92, &all[..2]), (2, 0.88, all), (3, 0.88, all)] {
         for &(step, merge) in cases {
             let refined = encode(&cloud, &opts(step, merge, Some(id))).unwrap();
             let plain = encode(&cloud, &opts(step, merge, None)).unwrap();
@@ -43,15 +42,16 @@ fn refinement_moves_points_within_their_cells_and_closer_to_the_input() {
             assert_eq!(r.header.version_minor, 2);
             assert_eq!(p.header.version_minor, 1, "a file without rfin is a 1.1 file");
             assert_eq!(r.cloud.len(), p.cloud.len());
+            // Half a cell of offset, and filter 3's square of half side 0.3 in a tilted plane.
+            let reach = if id == 3 { 0.5 + 0.3 * 2f64.sqrt() } else { 0.5 };
             let mut moved = 0;
             for (a, b) in r.cloud.positions.iter().zip(&p.cloud.positions) {
-                assert!((0..3).all(|k| (a[k] - b[k]).abs() <= step / 2.0 + 1e-9), "{a:?} vs centre {b:?}");
+                assert!((0..3).all(|k| (a[k] - b[k]).abs() <= step * reach + 1e-9), "{a:?} vs centre {b:?}");
                 moved += (a != b) as usize;
             }
             assert!(moved * 2 > r.cloud.len(), "step {step}: only {moved} points moved");
             let (dr, dp) =
                 (distortion(&cloud.positions, &r.cloud.positions), distortion(&cloud.positions, &p.cloud.positions));
-            eprintln!("filter {id} step {step}: x {:.3}", dr.d1_mse() / dp.d1_mse());
             assert!(dr.d1_mse() < bound * dp.d1_mse(), "filter {id}, step {step}: refined {dr:?}, centres {dp:?}");
         }
     }
@@ -156,14 +156,66 @@ fn spec_offset(
     std::array::from_fn(|a| (o[a].clamp(-0.5, 0.5) * 65536.0).round() as i64)
 }
 
+/// Filter 3's plane (spec §10.1) for a cell with occupied neighbour offsets `nb`: its basis (u, v).
+fn spec_plane(nb: &[[i64; 3]]) -> Option<([f64; 3], [f64; 3])> {
+    let normals: [[i64; 3]; 13] = [
+        [1, 0, 0],
+        [0, 1, 0],
+        [0, 0, 1],
+        [1, 1, 0],
+        [1, -1, 0],
+        [1, 0, 1],
+        [1, 0, -1],
+        [0, 1, 1],
+        [0, 1, -1],
+        [1, 1, 1],
+        [1, 1, -1],
+        [1, -1, 1],
+        [-1, 1, 1],
+    ];
+    let mut d = nb.to_vec();
+    d.push([0, 0, 0]);
+    let n = d.len() as i64;
+    if n < 3 {
+        return None;
+    }
+    // Least (n Σ (c·d)² − (Σ c·d)²) / |c|², compared exactly; the first such candidate.
+    let score = |c: &[i64; 3]| {
+        let dots: Vec<i64> = d.iter().map(|p| c[0] * p[0] + c[1] * p[1] + c[2] * p[2]).collect();
+        let s: i64 = dots.iter().sum();
+        let q: i64 = dots.iter().map(|x| x * x).sum();
+        (n * q - s * s, c.iter().map(|x| x * x).sum::<i64>())
+    };
+    let best = (0..13).fold(0, |b, i| {
+        let (sb, si) = (score(&normals[b]), score(&normals[i]));
+        if si.0 * sb.1 < sb.0 * si.1 {
+            i
+        } else {
+            b
+        }
+    });
+    let unit = |a: [f64; 3]| {
+        let l = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+        [a[0] / l, a[1] / l, a[2] / l]
+    };
+    let cross =
+        |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let nn = unit(normals[best].map(|x| x as f64));
+    let e = if nn[0].abs() < 0.5 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+    let u = unit(cross(nn, e));
+    Some((u, cross(nn, u)))
+}
+
 /// Spec §10.1 written out the slow way (a hash set, all 124 offsets, the tables read from the
-/// spec's text) must give the decoder's coordinates bit for bit, for both filters.
+/// spec's text) must give the decoder's coordinates bit for bit, for every filter.
 #[test]
 fn decoder_matches_the_spec_text_bit_for_bit() {
     let cloud = sample();
     let (w, t) = (linear_table(), mlp_table());
-    for id in [1u8, 2] {
-        let o = EncodeOptions { chunk_points: 1000, voxel_size: Some([2.0, 2.0, 10.0]), ..opts(0.2, true, Some(id)) };
+    for id in [1u8, 2, 3] {
+        // Filter 3 spreads duplicates, so keep them.
+        let merge = id != 3;
+        let o = EncodeOptions { chunk_points: 1000, voxel_size: Some([2.0, 2.0, 10.0]), ..opts(0.2, merge, Some(id)) };
         let refined = encode(&cloud, &o).unwrap();
         let plain =
             decode(&encode(&cloud, &EncodeOptions { refine: None, ..o }).unwrap(), &DecodeOptions::default()).unwrap();
@@ -194,9 +246,25 @@ fn decoder_matches_the_spec_text_bit_for_bit() {
                         }
                     }
                 }
-                let s = *memo.entry(nb.clone()).or_insert_with(|| spec_offset(id, &nb, &w, &t));
-                let want: [f64; 3] =
-                    std::array::from_fn(|a| h.origin[a] + (c[a] as f64 + s[a] as f64 / 65536.0) * h.step);
+                let s = *memo.entry(nb.clone()).or_insert_with(|| spec_offset(id.min(2), &nb, &w, &t));
+                // The run of equal cells this point is in: its index j and length n (§8.3.6 order).
+                let j = q[..k].iter().rev().take_while(|x| *x == c).count() as u64;
+                let n = j + q[k..].iter().take_while(|x| *x == c).count() as u64;
+                let plane = (id == 3 && n >= 2).then(|| spec_plane(&nb)).flatten();
+                let want: [f64; 3] = match plane {
+                    None => std::array::from_fn(|a| h.origin[a] + (c[a] as f64 + s[a] as f64 / 65536.0) * h.step),
+                    Some((u, v)) => {
+                        let x = 0.3 * (2.0 * (j as f64 + 0.5) / n as f64 - 1.0);
+                        let tt = j as f64 * 0.6180339887498949;
+                        let y = 0.3 * (2.0 * (tt - tt.floor()) - 1.0);
+                        std::array::from_fn(|a| {
+                            let mut cc = c[a] as f64 + s[a] as f64 / 65536.0;
+                            cc += x * u[a];
+                            cc += y * v[a];
+                            h.origin[a] + cc * h.step
+                        })
+                    }
+                };
                 assert_eq!(r.cloud.positions[start + k], want, "filter {id}, chunk point {k}, cell {c:?}");
             }
             start = end;

@@ -1,7 +1,7 @@
 //! Structured round trip: points made from the input bytes -> encode -> decode; without the
 //! refinement filter every point must come back within half a step, as the same multiset of grid
 //! cells (spec §10), or with merged duplicates as the same set of cells, one point each; with it
-//! (spec §10.1), each point within half a step of its cell's centre.
+//! (spec §10.1), each point within half a step of its cell's centre (filter 3: 0.92 step).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -16,7 +16,7 @@ fuzz_target!(|data: &[u8]| {
     let voxel: f64 = [step, 0.05, 1.0, 3.3, 16.0][data[1] as usize % 5].max(step);
     let voxel_z: f64 = [voxel, 10.0, step][data[2] as usize % 3].max(step);
     let merge_duplicates = (data[2] / 3) % 2 == 1;
-    let refine = [None, Some(1), Some(2)][(data[1] / 5) as usize % 3];
+    let refine = [None, Some(1), Some(2), Some(3)][(data[1] / 5) as usize % 4];
     let mut positions = Vec::new();
     let mut intensity = Vec::new();
     for p in data[3..].chunks_exact(7) {
@@ -39,8 +39,10 @@ fuzz_target!(|data: &[u8]| {
         .expect("decode of our own encoding");
     let refined = decode(&bytes, &DecodeOptions { threads: 1, ..Default::default() }).expect("refined decode");
     assert_eq!(refined.cloud.len(), d.cloud.len());
+    // Half a cell of offset; filter 3 also spreads duplicates over a square of half side 0.3.
+    let reach = if refine == Some(3) { 0.5 + 0.3 * 2f64.sqrt() } else { 0.5 };
     for (r, c) in refined.cloud.positions.iter().zip(&d.cloud.positions) {
-        assert!((0..3).all(|a| (r[a] - c[a]).abs() <= step * (0.5 + 1e-9)), "{r:?} from centre {c:?}");
+        assert!((0..3).all(|a| (r[a] - c[a]).abs() <= step * (reach + 1e-9)), "{r:?} from centre {c:?}");
     }
     let o = d.header.origin;
     let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - o[a]) / step).round() as i64) };

@@ -99,10 +99,14 @@ fn run(args: &Args) -> Result<(), String> {
         cloud.drop_non_finite();
         eprintln!("pct-enc: warning: {name}: dropped {bad} points with non-finite coordinates");
     }
-    // By default the learned transform is offered where it wins on KITTI val (doc/learned.md):
-    // at coarse steps, and only when duplicates are kept (with merging, direct coding wins).
+    // The learned transform only when asked for: with refinement filter 3 (the default) direct
+    // coding is ahead of it at every step on KITTI val and Ouster (doc/learned.md). Without
+    // refinement it still wins at coarse steps when duplicates are kept, so it is offered there.
     let code_len = args.code_len.or_else(|| {
-        (!args.direct && !args.merge_duplicates && args.precision >= pct::codec::LEARNED_DEFAULT_MIN_STEP)
+        (!args.direct
+            && !args.merge_duplicates
+            && args.no_refine
+            && args.precision >= pct::codec::LEARNED_DEFAULT_MIN_STEP)
             .then_some(pct::codec::LEARNED_DEFAULT_CODE_LEN)
     });
     let learned = match (&args.model, code_len) {
@@ -124,7 +128,7 @@ fn run(args: &Args) -> Result<(), String> {
         source_format: cli::source_format_code(format),
         learned,
         merge_duplicates: args.merge_duplicates,
-        refine: (!args.no_refine).then_some(pct::codec::refine::FILTER_MLP_2),
+        refine: (!args.no_refine).then_some(pct::codec::DEFAULT_REFINE_FILTER),
         ..EncodeOptions::default()
     };
     let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {e}"))?;

@@ -53,6 +53,9 @@ struct Args {
     /// any 1.x reader decodes to the same points.
     #[arg(long)]
     no_refine: bool,
+    /// The refinement filter to offer (spec §10.1): 1, 2 or 3 [default: pct-enc's].
+    #[arg(long)]
+    refine_filter: Option<u8>,
     /// Print one line per file too.
     #[arg(long)]
     per_file: bool,
@@ -162,7 +165,7 @@ fn run(args: &Args) -> Result<(), String> {
                 rd_lambda: args.rd_lambda,
                 learned_quant,
                 merge_duplicates: args.merge_duplicates,
-                refine: (!args.no_refine).then_some(pct::codec::refine::FILTER_MLP_2),
+                refine: (!args.no_refine).then(|| args.refine_filter.unwrap_or(pct::codec::DEFAULT_REFINE_FILTER)),
                 ..Default::default()
             };
             let t = Instant::now();

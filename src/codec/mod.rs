@@ -80,7 +80,7 @@ impl Default for EncodeOptions {
             rd_lambda: LAMBDA_PER_STEP2,
             learned_quant: None,
             merge_duplicates: false,
-            refine: Some(refine::FILTER_MLP_2),
+            refine: Some(DEFAULT_REFINE_FILTER),
         }
     }
 }
@@ -125,6 +125,11 @@ pub const DIRECT_VOXEL_SIZE: [f64; 3] = [8.0, 8.0, 40.0];
 /// for the mode decision: 0.78 to 0.79 on KITTI `val` at 15, 20 and 40 cm. Counting it lets direct
 /// voxels win where they should (+0.1 dB at equal rate for the l = 9 model at 20-40 cm).
 const REFINED_DIRECT_ERROR: f64 = 0.78;
+/// The same for filter 3, which also spreads duplicates: 0.53 / 0.40 / 0.30 at 10 / 20 / 40 cm.
+const SPREAD_DIRECT_ERROR: f64 = 0.4;
+
+/// The refinement filter the encoder offers by default (spec §10.1).
+pub const DEFAULT_REFINE_FILTER: u8 = refine::FILTER_SPREAD_3;
 
 /// The encoder measures the refinement on every this many chunks (the first included): the
 /// decision needs a sample, not the whole cloud, and the measurement costs as much as the filter.
@@ -663,7 +668,11 @@ fn encode_chunk(
                 let bits = direct::cost(&mut m.direct, shape, v, &keys) + m.mode.cost(MODE_DIRECT);
                 // A refined direct voxel will be closer than its cells' centres (spec §10.1); its
                 // neighbours are not all known yet, so count the typical gain.
-                let refined = if filter.is_some() { REFINED_DIRECT_ERROR } else { 1.0 };
+                let refined = match filter {
+                    Some((f, _)) if f.spreads() => SPREAD_DIRECT_ERROR,
+                    Some(_) => REFINED_DIRECT_ERROR,
+                    None => 1.0,
+                };
                 let j_direct = d_direct * refined + lambda * bits;
                 learned_offer(model, &m, &local, geometry, lambda).filter(|o| o.cost < j_direct).map(|o| (o, local))
             }
@@ -716,20 +725,56 @@ fn encode_chunk(
 }
 
 /// The squared distance of `points` (grid cell, index into `positions`) to their cells' centres
-/// and to their refined positions (spec §10.1).
+/// and to their refined positions (spec §10.1): with duplicates spread, each point's distance to
+/// the nearest of its cell's first 32 decoded points (D1 pairs points by distance, not by order).
 fn refine_sse(filter: &refine::Filter, points: &[([u64; 3], u32)], positions: &[[f64; 3]], g: &Geometry) -> [f64; 2] {
-    let (cells, of_point) = distinct_cells(points.iter().map(|p| p.0));
-    let offsets = filter.offsets(&cells);
+    let decoded = refined_positions(filter, &points.iter().map(|p| p.0).collect::<Vec<_>>(), g.origin, g.step);
+    let d2 = |x: &[f64; 3], y: &[f64; 3]| (0..3).map(|a| (x[a] - y[a]).powi(2)).sum::<f64>();
     let mut sse = [0.0; 2];
-    for (p, &k) in points.iter().zip(&of_point) {
-        let x = positions[p.1 as usize];
-        for a in 0..3 {
-            let q = p.0[a];
-            sse[0] += (x[a] - refine::coordinate(g.origin[a], q, 0, g.step)).powi(2);
-            sse[1] += (x[a] - refine::coordinate(g.origin[a], q, offsets[k][a], g.step)).powi(2);
+    let mut start = 0;
+    while start < points.len() {
+        let cell = points[start].0;
+        let end = start + points[start..].iter().take_while(|p| p.0 == cell).count();
+        let centre: [f64; 3] = std::array::from_fn(|a| refine::coordinate(g.origin[a], cell[a], 0, g.step));
+        let near = &decoded[start..end.min(start + 32)];
+        for p in &points[start..end] {
+            let x = &positions[p.1 as usize];
+            sse[0] += d2(x, &centre);
+            sse[1] += near.iter().map(|r| d2(x, r)).fold(f64::INFINITY, f64::min);
         }
+        start = end;
     }
     sse
+}
+
+/// Spec §10.1: where a chunk's direct points go, given their grid cells in decoding order (the
+/// points of a cell adjacent): each at its cell's refined position, or with filter 3 a cell's
+/// points spread over a square in its plane.
+fn refined_positions(filter: &refine::Filter, cells: &[[u64; 3]], origin: [f64; 3], step: f64) -> Vec<[f64; 3]> {
+    let (distinct, of_point) = distinct_cells(cells.iter().copied());
+    let refined = filter.offsets(&distinct);
+    let mut count = vec![0u64; distinct.len()];
+    of_point.iter().for_each(|&k| count[k] += 1);
+    let mut seen = vec![0u64; distinct.len()];
+    cells
+        .iter()
+        .zip(&of_point)
+        .map(|(q, &k)| {
+            let r = refined[k];
+            let j = seen[k];
+            seen[k] += 1;
+            match r.plane {
+                Some(plane) if count[k] >= 2 => {
+                    let (u, v) = refine::plane_basis(plane);
+                    let xy = refine::lattice(j, count[k]);
+                    std::array::from_fn(|a| {
+                        refine::spread_coordinate(origin[a], q[a], r.offset[a], step, xy, [u[a], v[a]])
+                    })
+                }
+                _ => std::array::from_fn(|a| refine::coordinate(origin[a], q[a], r.offset[a], step)),
+            }
+        })
+        .collect()
 }
 
 /// The distinct cells of a sequence in which equal cells are adjacent (a chunk's direct points in
@@ -786,9 +831,10 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     let largest = file.chunks.iter().map(|c| c.entry.point_count as u64).max().unwrap_or(0);
     // Spec §10.1: a filter this build does not know is ignored, as the ancillary section may be.
     let filter = file.refine.filter(|_| !opts.skip_refinement).and_then(refine::Filter::get);
-    // With a filter, also each direct point's cell and position index (32 bytes), the distinct
-    // cells (24) and each point's cell number (8), and the filter's scratch.
-    let refine_bytes = if filter.is_some() { 32 + 24 + 8 + refine::SCRATCH_BYTES_PER_CELL } else { 0 };
+    // With a filter, also each direct point's cell and position index (32 bytes), a copy of the
+    // cell (24), the distinct cells (24), each point's cell number (8), the per-cell counts (16),
+    // the decoded position (24), and the filter's scratch: 286 bytes in all (spec §9.2).
+    let refine_bytes = if filter.is_some() { 32 + 24 + 24 + 8 + 16 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 };
     let per_chunk = largest
         .saturating_mul(24 + 4 + 12 + 12 + refine_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
@@ -940,11 +986,11 @@ fn decode_chunk(
         return Err(err(format!("decoded {} points, the index says {n}", positions.len())));
     }
     if let Some(f) = filter {
-        // Spec §10.1: every direct point moves by its cell's offset.
-        let (distinct, of_point) = distinct_cells(direct_points.iter().map(|p| p.0));
-        let offsets = f.offsets(&distinct);
-        for (&(q, i), &k) in direct_points.iter().zip(&of_point) {
-            positions[i] = std::array::from_fn(|a| refine::coordinate(h.origin[a], q[a], offsets[k][a], h.step));
+        // Spec §10.1: every direct point moves by its cell's offset (and filter 3 spreads a cell's
+        // points).
+        let cells: Vec<[u64; 3]> = direct_points.iter().map(|p| p.0).collect();
+        for (p, &(_, i)) in refined_positions(f, &cells, h.origin, h.step).into_iter().zip(&direct_points) {
+            positions[i] = p;
         }
     }
     Ok((positions, intensity, modes))

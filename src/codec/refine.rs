@@ -16,6 +16,7 @@ use std::sync::OnceLock;
 /// The filters an `rfin` payload names (spec §10.1).
 pub const FILTER_LINEAR_1: u8 = 1;
 pub const FILTER_MLP_2: u8 = 2;
+pub const FILTER_SPREAD_3: u8 = 3;
 
 /// Neighbourhood radius in cells: offsets -R..=R on each axis.
 const R: i32 = 2;
@@ -39,6 +40,113 @@ pub enum Filter {
     Linear(Vec<[i32; 3]>),
     /// Filter 2: a perceptron over the occupied neighbours.
     Mlp(Mlp),
+    /// Filter 3: filter 2's offsets, and a cell's duplicate points spread over a small square in
+    /// the plane its neighbourhood lies in.
+    Spread(Mlp),
+}
+
+/// What a filter does to one cell: its offset (2^-16 cell units) and, for filter 3, the plane
+/// (index into [`NORMALS`]) its duplicate points are spread in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Refined {
+    pub offset: [i32; 3],
+    pub plane: Option<u8>,
+}
+
+/// Filter 3's candidate plane normals (spec §10.1), in this order: the axes, the face diagonals,
+/// the body diagonals.
+pub const NORMALS: [[i64; 3]; 13] = [
+    [1, 0, 0],
+    [0, 1, 0],
+    [0, 0, 1],
+    [1, 1, 0],
+    [1, -1, 0],
+    [1, 0, 1],
+    [1, 0, -1],
+    [0, 1, 1],
+    [0, 1, -1],
+    [1, 1, 1],
+    [1, 1, -1],
+    [1, -1, 1],
+    [-1, 1, 1],
+];
+
+/// Half the side of filter 3's square, in cells.
+pub const SPREAD_HALF_SIDE: f64 = 0.3;
+
+/// The golden ratio's fractional part, filter 3's second lattice coordinate step.
+const GOLDEN_FRACTION: f64 = 0.6180339887498949;
+
+/// The orthonormal basis (u, v) of the plane of normal `NORMALS[i]` (spec §10.1): n the unit
+/// normal, e the x axis if |n_x| < 0.5 else the y axis, u = (n × e) / |n × e|, v = n × u.
+pub fn plane_basis(i: u8) -> ([f64; 3], [f64; 3]) {
+    static BASES: OnceLock<Vec<([f64; 3], [f64; 3])>> = OnceLock::new();
+    BASES.get_or_init(|| (0..NORMALS.len() as u8).map(compute_basis).collect())[i as usize % NORMALS.len()]
+}
+
+fn compute_basis(i: u8) -> ([f64; 3], [f64; 3]) {
+    let cross =
+        |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let unit = |a: [f64; 3]| {
+        let l = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+        [a[0] / l, a[1] / l, a[2] / l]
+    };
+    let n = unit(NORMALS[i as usize % NORMALS.len()].map(|c| c as f64));
+    let e = if n[0].abs() < 0.5 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+    let u = unit(cross(n, e));
+    (u, cross(n, u))
+}
+
+/// Where the j-th of a cell's k points (k ≥ 2) goes in its plane, in cells along (u, v): a
+/// lattice over the square of half side [`SPREAD_HALF_SIDE`] (spec §10.1).
+pub fn lattice(j: u64, k: u64) -> [f64; 2] {
+    let x = SPREAD_HALF_SIDE * (2.0 * (j as f64 + 0.5) / k as f64 - 1.0);
+    let t = j as f64 * GOLDEN_FRACTION;
+    let y = SPREAD_HALF_SIDE * (2.0 * (t - t.floor()) - 1.0);
+    [x, y]
+}
+
+/// A spread point's coordinate on one axis (spec §10.1), `uv` being (u_a, v_a).
+#[inline]
+pub fn spread_coordinate(origin: f64, q: u64, offset: i32, step: f64, xy: [f64; 2], uv: [f64; 2]) -> f64 {
+    let mut c = q as f64 + offset as f64 / OFFSET_ONE as f64;
+    c += xy[0] * uv[0];
+    c += xy[1] * uv[1];
+    origin + c * step
+}
+
+/// Filter 3's plane for a neighbourhood: the candidate normal along which the offsets of the
+/// occupied neighbours and of the cell itself vary least; none with fewer than 3 such cells.
+fn spread_plane(mask: u128) -> Option<u8> {
+    let mut d: Vec<[i64; 3]> = SetBits(mask).map(offset_of_row).collect();
+    d.push([0, 0, 0]);
+    let n = d.len() as i64;
+    if n < 3 {
+        return None;
+    }
+    // n × the variance along c, times |c|²: exact in i64, compared by cross-multiplication.
+    let score = |c: &[i64; 3]| -> (i64, i64) {
+        let dot = |p: &[i64; 3]| c[0] * p[0] + c[1] * p[1] + c[2] * p[2];
+        let (s, q) = d.iter().fold((0, 0), |(s, q), p| (s + dot(p), q + dot(p) * dot(p)));
+        (n * q - s * s, c.iter().map(|x| x * x).sum())
+    };
+    let mut best = 0usize;
+    let mut best_score = score(&NORMALS[0]);
+    for (i, c) in NORMALS.iter().enumerate().skip(1) {
+        let sc = score(c);
+        if sc.0 * best_score.1 < best_score.0 * sc.1 {
+            best = i;
+            best_score = sc;
+        }
+    }
+    Some(best as u8)
+}
+
+/// The offset d of a table row (inverse of [`row`]).
+fn offset_of_row(r: usize) -> [i64; 3] {
+    let s = SIDE as i64;
+    let r = r as i64;
+    [r % s - R as i64, (r / s) % s - R as i64, r / (s * s) - R as i64]
 }
 
 /// Filter 2's hidden widths (its table's header must say so).
@@ -111,14 +219,26 @@ impl Filter {
         lines.next().is_none().then_some(Filter::Mlp(Mlp { w1, w2, b2, w3, b3 }))
     }
 
+    /// Whether the filter spreads a cell's duplicate points (filter 3).
+    pub fn spreads(&self) -> bool {
+        matches!(self, Filter::Spread(_))
+    }
+
     /// The filter an `rfin` section names; `None` for a filter this build does not know, which a
     /// decoder then ignores (spec §10.1).
     pub fn get(id: u8) -> Option<&'static Filter> {
         static LINEAR_1: OnceLock<Option<Filter>> = OnceLock::new();
         static MLP_2: OnceLock<Option<Filter>> = OnceLock::new();
+        static SPREAD_3: OnceLock<Option<Filter>> = OnceLock::new();
         match id {
             FILTER_LINEAR_1 => LINEAR_1.get_or_init(|| Filter::parse_linear(TABLE_1)).as_ref(),
             FILTER_MLP_2 => MLP_2.get_or_init(|| Filter::parse_mlp(TABLE_2)).as_ref(),
+            FILTER_SPREAD_3 => SPREAD_3
+                .get_or_init(|| match Filter::parse_mlp(TABLE_2) {
+                    Some(Filter::Mlp(m)) => Some(Filter::Spread(m)),
+                    _ => None,
+                })
+                .as_ref(),
             _ => None,
         }
     }
@@ -136,7 +256,7 @@ impl Filter {
                 }
                 s.map(|v| v.clamp(-OFFSET_MAX, OFFSET_MAX) as i32)
             }
-            Filter::Mlp(m) => {
+            Filter::Mlp(m) | Filter::Spread(m) => {
                 let mut h1 = m.w1[CENTRE];
                 for r in occupied {
                     for (acc, w) in h1.iter_mut().zip(&m.w1[r]) {
@@ -162,7 +282,7 @@ impl Filter {
 
     /// The offset of every cell of `cells` (distinct grid cells of one chunk's direct voxels), in
     /// units of 2^-16 cell, each component within ±1/2 cell (spec §10.1).
-    pub fn offsets(&self, cells: &[[u64; 3]]) -> Vec<[i32; 3]> {
+    pub fn offsets(&self, cells: &[[u64; 3]]) -> Vec<Refined> {
         // Cells sorted by (x, y, z) form columns of equal (x, y), and columns of equal x form
         // slabs sorted by y. Walking one slab's columns in y order, a cursor per neighbouring slab
         // (x - 2 ..= x + 2) only moves forward, so each column finds its up to 25 neighbouring
@@ -186,10 +306,11 @@ impl Filter {
                 _ => slabs.push((col.0, k..k + 1)),
             }
         }
-        let mut out = vec![[0i32; 3]; cells.len()];
+        let mut out = vec![Refined { offset: [0; 3], plane: None }; cells.len()];
+        let spreads = matches!(self, Filter::Spread(_));
         let mut near: Vec<(i32, i32, &[u64])> = Vec::with_capacity(SIDE * SIDE);
         // Neighbourhoods repeat (flat ground, walls, empty space): each is evaluated once per call.
-        let mut known: std::collections::HashMap<u128, [i32; 3], MaskHash> = Default::default();
+        let mut known: std::collections::HashMap<u128, Refined, MaskHash> = Default::default();
         for (s, slab) in slabs.iter().enumerate() {
             // The neighbouring slabs (dx, cursor, end); they lie within two places of this one.
             let mut cursors: Vec<(i32, usize, usize)> = slabs[s.saturating_sub(2)..(s + 3).min(slabs.len())]
@@ -220,7 +341,10 @@ impl Filter {
                             }
                         }
                     }
-                    out[order[k] as usize] = *known.entry(mask).or_insert_with(|| self.offset(mask));
+                    out[order[k] as usize] = *known.entry(mask).or_insert_with(|| Refined {
+                        offset: self.offset(mask),
+                        plane: if spreads { spread_plane(mask) } else { None },
+                    });
                 }
             }
         }
@@ -277,9 +401,9 @@ pub fn coordinate(origin: f64, q: u64, offset: i32, step: f64) -> f64 {
 
 /// Bytes per cell [`Filter::offsets`] holds while it runs, for the allocation budget: the sorted
 /// order (4) and z values (8), the columns and slabs (at most one of each a cell, 40 + 24 bytes),
-/// the memo of neighbourhoods (at most one a cell, 28 bytes and a control byte, at most twice
-/// over) and the offsets (12).
-pub const SCRATCH_BYTES_PER_CELL: u64 = 4 + 8 + 40 + 24 + 2 * 32 + 12;
+/// the memo of neighbourhoods (at most one a cell, 32 bytes and a control byte, at most twice
+/// over) and the results (16).
+pub const SCRATCH_BYTES_PER_CELL: u64 = 4 + 8 + 40 + 24 + 2 * 33 + 16;
 
 #[cfg(test)]
 mod tests {
@@ -289,7 +413,8 @@ mod tests {
     fn table_parses_and_is_symmetric_in_x_and_y() {
         let Some(Filter::Linear(w)) = Filter::get(FILTER_LINEAR_1) else { panic!("the shipped table parses") };
         assert!(matches!(Filter::get(FILTER_MLP_2), Some(Filter::Mlp(_))), "so does filter 2's");
-        assert!(Filter::get(0).is_none() && Filter::get(3).is_none());
+        assert!(Filter::get(0).is_none() && Filter::get(4).is_none());
+        assert!(matches!(Filter::get(FILTER_SPREAD_3), Some(Filter::Spread(_))));
         // Fitted with every mirroring and swap of x and y: mirroring x negates wx, keeps wy, wz.
         for dz in -R..=R {
             for dy in -R..=R {
@@ -322,7 +447,7 @@ mod tests {
             }
         }
         for id in [FILTER_LINEAR_1, FILTER_MLP_2] {
-            let o = Filter::get(id).unwrap().offsets(&cells);
+            let o: Vec<[i32; 3]> = Filter::get(id).unwrap().offsets(&cells).iter().map(|r| r.offset).collect();
             let at = |c: [u64; 3]| o[cells.iter().position(|&x| x == c).unwrap()];
             assert!(at([5, 5, 11])[2] < 0, "filter {id}: {:?}", at([5, 5, 11]));
             assert!(at([5, 5, 10])[2] > 0, "filter {id}: {:?}", at([5, 5, 10]));
@@ -335,12 +460,38 @@ mod tests {
     }
 
     #[test]
+    fn filter_3_spreads_in_the_plane_of_the_neighbourhood() {
+        // Neighbours in the z = 0 layer only: the plane is horizontal (normal z, index 2).
+        let flat: u128 = [[-1, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]].iter().fold(0, |m, d| m | 1 << row(*d));
+        assert_eq!(spread_plane(flat), Some(2));
+        // A wall x = 0: normal x.
+        let wall: u128 = [[0, 1, 0], [0, -1, 1], [0, 2, -1], [0, 0, 1]].iter().fold(0, |m, d| m | 1 << row(*d));
+        assert_eq!(spread_plane(wall), Some(0));
+        assert_eq!(spread_plane(1 << row([1, 0, 0])), None, "two cells make no plane");
+        for i in 0..NORMALS.len() as u8 {
+            let (u, v) = plane_basis(i);
+            let n = NORMALS[i as usize].map(|c| c as f64);
+            let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+            assert!((dot(u, u) - 1.0).abs() < 1e-12 && (dot(v, v) - 1.0).abs() < 1e-12);
+            assert!(dot(u, v).abs() < 1e-12 && dot(u, n).abs() < 1e-12 && dot(v, n).abs() < 1e-12);
+        }
+        for k in 2..40 {
+            let pts: Vec<[f64; 2]> = (0..k).map(|j| lattice(j, k)).collect();
+            assert!(pts.iter().all(|p| p.iter().all(|c| c.abs() <= SPREAD_HALF_SIDE)));
+            let mut xs: Vec<u64> = pts.iter().map(|p| p[0].to_bits()).collect();
+            xs.dedup();
+            assert_eq!(xs.len(), k as usize, "k = {k}: distinct positions");
+        }
+        assert_eq!(offset_of_row(row([-2, 1, 2])), [-2, 1, 2]);
+    }
+
+    #[test]
     fn cells_at_the_grid_edge_have_no_outside_neighbours() {
         // Two lone cells, one at the far corner of the grid, and a pair at the origin whose
         // neighbourhoods reach below 0.
         let cells = [[0, 0, 0], [1 << 41, 1 << 41, 1 << 41], [1, 0, 0], [50, 50, 50]];
-        for id in [FILTER_LINEAR_1, FILTER_MLP_2] {
-            let o = Filter::get(id).unwrap().offsets(&cells);
+        for id in [FILTER_LINEAR_1, FILTER_MLP_2, FILTER_SPREAD_3] {
+            let o: Vec<[i32; 3]> = Filter::get(id).unwrap().offsets(&cells).iter().map(|r| r.offset).collect();
             assert_eq!(o.len(), 4);
             assert_eq!(o[1], o[3], "filter {id}: lone cells get the same offset wherever they are");
             assert_ne!(o[0], o[1], "filter {id}: a neighbour changes the offset");
