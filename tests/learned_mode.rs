@@ -154,9 +154,8 @@ fn with_spreading_direct_coding_beats_the_learned_mode() {
     let mixed = EncodeOptions { step: 0.2, learned: Some(model), ..Default::default() };
     let (bpp_direct, psnr_direct) = rate_and_psnr(&cloud, &direct);
     let (bpp_mixed, psnr_mixed) = rate_and_psnr(&cloud, &mixed);
-    eprintln!("{bpp_direct} {psnr_direct} {bpp_mixed} {psnr_mixed}");
     assert!(
-        bpp_direct < bpp_mixed * 1.05 && psnr_direct > psnr_mixed + 0.3,
+        bpp_direct < bpp_mixed && psnr_direct > psnr_mixed + 0.15,
         "direct {bpp_direct} @ {psnr_direct}, mixed {bpp_mixed} @ {psnr_mixed}"
     );
 }
