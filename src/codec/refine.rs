@@ -118,17 +118,28 @@ pub fn spread_coordinate(origin: f64, q: u64, offset: i32, step: f64, xy: [f64; 
 /// Filter 3's plane for a neighbourhood: the candidate normal along which the offsets of the
 /// occupied neighbours and of the cell itself vary least; none with fewer than 3 such cells.
 fn spread_plane(mask: u128) -> Option<u8> {
-    let mut d: Vec<[i64; 3]> = SetBits(mask).map(offset_of_row).collect();
-    d.push([0, 0, 0]);
-    let n = d.len() as i64;
+    // First and second moments of the offsets (the cell's own, 0, adds nothing but its count):
+    // sum of c·d is c·S and sum of (c·d)² is c^T M c, so each candidate costs a few products.
+    let mut n = 1i64;
+    let mut s = [0i64; 3];
+    let mut m = [[0i64; 3]; 3];
+    for d in SetBits(mask).map(offset_of_row) {
+        n += 1;
+        for i in 0..3 {
+            s[i] += d[i];
+            for j in 0..3 {
+                m[i][j] += d[i] * d[j];
+            }
+        }
+    }
     if n < 3 {
         return None;
     }
     // n × the variance along c, times |c|²: exact in i64, compared by cross-multiplication.
     let score = |c: &[i64; 3]| -> (i64, i64) {
-        let dot = |p: &[i64; 3]| c[0] * p[0] + c[1] * p[1] + c[2] * p[2];
-        let (s, q) = d.iter().fold((0, 0), |(s, q), p| (s + dot(p), q + dot(p) * dot(p)));
-        (n * q - s * s, c.iter().map(|x| x * x).sum())
+        let cs = c[0] * s[0] + c[1] * s[1] + c[2] * s[2];
+        let cmc: i64 = (0..3).map(|i| (0..3).map(|j| c[i] * m[i][j] * c[j]).sum::<i64>()).sum();
+        (n * cmc - cs * cs, c.iter().map(|x| x * x).sum())
     };
     let mut best = 0usize;
     let mut best_score = score(&NORMALS[0]);
