@@ -8,9 +8,10 @@
 #![allow(clippy::unwrap_used, clippy::needless_range_loop)] // a training tool: index loops over several arrays
 
 use pct::formats::{self, Format};
-use std::collections::HashMap;
+#[path = "common/refine_cells.rs"]
+mod refine_cells;
 
-const R: i32 = 2;
+use refine_cells::R;
 const SIDE: usize = (2 * R + 1) as usize;
 const N: usize = SIDE * SIDE * SIDE;
 
@@ -63,28 +64,10 @@ fn main() {
             formats::read(&bytes, Format::from_extension(f).unwrap(), &pct::Budget::new(pct::Limits::default()))
                 .unwrap();
         let pts = &cloud.positions;
-        let lo = pts.iter().fold(pts[0], |l, p| std::array::from_fn(|a| l[a].min(p[a])));
         for &step in &steps {
-            let mut cells: HashMap<[i32; 3], ([f64; 3], u32)> = HashMap::new();
-            for p in pts {
-                let c: [i32; 3] = std::array::from_fn(|a| ((p[a] - lo[a]) / step).round() as i32);
-                let e = cells.entry(c).or_insert(([0.0; 3], 0));
-                (0..3).for_each(|a| e.0[a] += p[a]);
-                e.1 += 1;
-            }
-            let mut nb = Vec::new();
-            for (c, e) in &cells {
-                nb.clear();
-                for dz in -R..=R {
-                    for dy in -R..=R {
-                        for dx in -R..=R {
-                            if (dx, dy, dz) != (0, 0, 0) && cells.contains_key(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                                nb.push([dx as f64, dy as f64, dz as f64]);
-                            }
-                        }
-                    }
-                }
-                let t: [f64; 3] = std::array::from_fn(|a| (e.0[a] / e.1 as f64 - lo[a]) / step - c[a] as f64);
+            for sample in refine_cells::cell_samples(pts, step).1 {
+                let nb: Vec<[f64; 3]> = sample.neighbours.iter().map(|d| d.map(f64::from)).collect();
+                let t = sample.target;
                 for &g in &maps {
                     let mut idx: Vec<usize> = nb
                         .iter()

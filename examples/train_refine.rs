@@ -11,9 +11,10 @@
 
 use pct::formats::{self, Format};
 use pct::metrics::{distortion, KITTI_PSNR_PEAK};
-use std::collections::HashMap;
+#[path = "common/refine_cells.rs"]
+mod refine_cells;
 
-const R: i32 = 2;
+use refine_cells::R;
 const SIDE: i32 = 2 * R + 1;
 const NIN: usize = 124;
 const H1: usize = 48;
@@ -41,36 +42,15 @@ type Sample = (Vec<u8>, [f32; 3]);
 
 /// The occupied cells of a sweep at `step`: their neighbours' rows and mean offset, and centres.
 fn samples(pts: &[[f64; 3]], step: f64) -> (Vec<Sample>, Vec<[f64; 3]>) {
-    let lo = pts.iter().fold(pts[0], |l, p| std::array::from_fn(|a| l[a].min(p[a])));
-    let mut cells: HashMap<[i32; 3], ([f64; 3], u32)> = HashMap::new();
-    for p in pts {
-        let c: [i32; 3] = std::array::from_fn(|a| ((p[a] - lo[a]) / step).round() as i32);
-        let e = cells.entry(c).or_insert(([0.0; 3], 0));
-        (0..3).for_each(|a| e.0[a] += p[a]);
-        e.1 += 1;
-    }
-    let mut out = Vec::new();
-    let mut centres = Vec::new();
-    // In cell order: a HashMap's own order differs from run to run.
-    let mut keys: Vec<[i32; 3]> = cells.keys().copied().collect();
-    keys.sort_unstable();
-    for c in &keys {
-        let e = &cells[c];
-        let mut nb = Vec::new();
-        for dz in -R..=R {
-            for dy in -R..=R {
-                for dx in -R..=R {
-                    if (dx, dy, dz) != (0, 0, 0) && cells.contains_key(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                        nb.push(idx([dx, dy, dz]) as u8);
-                    }
-                }
-            }
-        }
-        let t: [f32; 3] = std::array::from_fn(|a| ((e.0[a] / e.1 as f64 - lo[a]) / step - c[a] as f64) as f32);
-        out.push((nb, t));
-        centres.push(std::array::from_fn(|a| lo[a] + c[a] as f64 * step));
-    }
-    (out, centres)
+    let (lo, cells) = refine_cells::cell_samples(pts, step);
+    cells
+        .iter()
+        .map(|s| {
+            let rows = s.neighbours.iter().map(|&d| idx(d) as u8).collect();
+            let centre = std::array::from_fn(|a| lo[a] + s.cell[a] as f64 * step);
+            ((rows, s.target.map(|t| t as f32)), centre)
+        })
+        .unzip()
 }
 
 struct Mlp {
