@@ -18,6 +18,22 @@ fn small_file() -> Vec<u8> {
     encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap()
 }
 
+/// A small file whose direct points are refined with filter 3 (spec §10.1): a sloping patch with
+/// several points a cell, in chunks of 40 points.
+fn refined_file() -> Vec<u8> {
+    let positions: Vec<[f64; 3]> = (0..160)
+        .map(|i| {
+            let (x, y) = (0.021 * (i % 16) as f64, 0.021 * (i / 16) as f64);
+            [x, y, 0.3 * x + 0.1 * y]
+        })
+        .collect();
+    let cloud = PointCloud { positions, intensity: None, las: None };
+    let bytes = encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap();
+    let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
+    assert_eq!(file.refine, Some(3), "the fixture must exercise the refinement");
+    bytes
+}
+
 fn opts() -> DecodeOptions {
     DecodeOptions { limits: Limits::fuzzing(), threads: 1, ..Default::default() }
 }
@@ -51,10 +67,11 @@ fn valid_file_decodes() {
 
 #[test]
 fn every_truncation_is_an_error() {
-    let bytes = small_file();
-    for n in 0..bytes.len() {
-        let e = decode(&bytes[..n], &opts()).expect_err(&format!("prefix of {n} bytes decoded"));
-        assert!(!e.to_string().is_empty());
+    for bytes in [small_file(), refined_file()] {
+        for n in 0..bytes.len() {
+            let e = decode(&bytes[..n], &opts()).expect_err(&format!("prefix of {n} bytes decoded"));
+            assert!(!e.to_string().is_empty());
+        }
     }
 }
 
@@ -70,11 +87,16 @@ fn every_flipped_byte_is_caught_by_a_checksum() {
 
 #[test]
 fn every_flipped_byte_behind_resealed_checksums_is_an_error_or_a_valid_decode() {
-    let bytes = small_file();
+    for bytes in [small_file(), refined_file()] {
+        flips_behind_resealed_checksums(&bytes);
+    }
+}
+
+fn flips_behind_resealed_checksums(bytes: &[u8]) {
     let mut errors = 0;
     for i in 0..bytes.len() {
         for mask in [0x01u8, 0x80, 0xFF] {
-            let mut b = bytes.clone();
+            let mut b = bytes.to_vec();
             b[i] ^= mask;
             reseal(&mut b);
             match decode(&b, &opts()) {
