@@ -6,7 +6,10 @@
 //! weights fixed by a table of the spec (`spec/tables/`), fitted once on KITTI `train`:
 //! - filter 1, linear, integer weights (`examples/fit_refine.rs`);
 //! - filter 2, a small multilayer perceptron in f32 with a fixed order of operations
-//!   (`examples/train_refine.rs`), which gains about twice as much.
+//!   (`examples/train_refine.rs`), which gains about twice as much;
+//! - filter 3 (the encoder's default), filter 2's offsets plus a fixed rule for duplicates: a
+//!   cell's k points are spread over a small square in the plane of its neighbourhood instead of
+//!   stacked, since D1 pairs each input point with its nearest decoded one.
 //!
 //! It costs no bits: the file only names the filter (an ancillary `rfin` section), and a reader that
 //! ignores the section still gets every point within step / 2 of its cell's centre.
