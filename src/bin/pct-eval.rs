@@ -56,6 +56,9 @@ struct Args {
     /// The refinement filter to offer (spec §10.1): 1, 2 or 3 [default: pct-enc's].
     #[arg(long)]
     refine_filter: Option<u8>,
+    /// Target points per chunk (pct-enc's default: 32768).
+    #[arg(long, default_value_t = 32768)]
+    chunk_points: usize,
     /// Print one line per file too.
     #[arg(long)]
     per_file: bool,
@@ -166,6 +169,7 @@ fn run(args: &Args) -> Result<(), String> {
                 learned_quant,
                 merge_duplicates: args.merge_duplicates,
                 refine: (!args.no_refine).then(|| args.refine_filter.unwrap_or(pct::codec::DEFAULT_REFINE_FILTER)),
+                chunk_points: args.chunk_points,
                 ..Default::default()
             };
             let t = Instant::now();
