@@ -728,7 +728,7 @@ fn encode_chunk(
 /// and to their refined positions (spec §10.1): with duplicates spread, each point's distance to
 /// the nearest of its cell's first 32 decoded points (D1 pairs points by distance, not by order).
 fn refine_sse(filter: &refine::Filter, points: &[([u64; 3], u32)], positions: &[[f64; 3]], g: &Geometry) -> [f64; 2] {
-    let decoded = refined_positions(filter, &points.iter().map(|p| p.0).collect::<Vec<_>>(), g.origin, g.step);
+    let decoded = refined_positions(filter, &points.iter().map(|p| p.0).collect::<Vec<_>>(), g.origin, g.step, 1);
     let d2 = |x: &[f64; 3], y: &[f64; 3]| (0..3).map(|a| (x[a] - y[a]).powi(2)).sum::<f64>();
     let mut sse = [0.0; 2];
     let mut start = 0;
@@ -750,9 +750,16 @@ fn refine_sse(filter: &refine::Filter, points: &[([u64; 3], u32)], positions: &[
 /// Spec §10.1: where a chunk's direct points go, given their grid cells in decoding order (the
 /// points of a cell adjacent): each at its cell's refined position, or with filter 3 a cell's
 /// points spread over a square in its plane.
-fn refined_positions(filter: &refine::Filter, cells: &[[u64; 3]], origin: [f64; 3], step: f64) -> Vec<[f64; 3]> {
+/// `threads` may compute the offsets (the result is the same).
+fn refined_positions(
+    filter: &refine::Filter,
+    cells: &[[u64; 3]],
+    origin: [f64; 3],
+    step: f64,
+    threads: usize,
+) -> Vec<[f64; 3]> {
     let (distinct, of_point) = distinct_cells(cells.iter().copied());
-    let refined = filter.offsets(&distinct);
+    let refined = filter.offsets_on(&distinct, threads);
     let mut count = vec![0u64; distinct.len()];
     of_point.iter().for_each(|&k| count[k] += 1);
     let mut seen = vec![0u64; distinct.len()];
@@ -841,7 +848,12 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, file.chunks.len()) as u64)?;
     let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
     let indexed: Vec<(usize, container::Chunk)> = file.chunks.iter().copied().enumerate().collect();
-    let parts = parallel_map(&indexed, opts.threads, |(i, c)| decode_chunk(*i, c, h, &shape, model.as_deref(), filter));
+    // Fewer chunks than threads (a merged sweep is often one chunk): the refinement of each chunk
+    // gets the threads its chunk-level parallelism leaves idle.
+    let refine_threads = (worker_count(opts.threads, usize::MAX) / file.chunks.len().max(1)).max(1);
+    let parts = parallel_map(&indexed, opts.threads, |(i, c)| {
+        decode_chunk(*i, c, h, &shape, model.as_deref(), filter, refine_threads)
+    });
     let mut modes = [0u64; 2];
     let mut learned_pieces = 0;
     let mut positions = Vec::with_capacity(h.point_count as usize);
@@ -884,6 +896,7 @@ fn decode_chunk(
     shape: &direct::Shape,
     model: Option<&Model>,
     filter: Option<&refine::Filter>,
+    refine_threads: usize,
 ) -> Result<ChunkPoints, DecodeError> {
     let offset = chunk.entry.section_offset;
     let err = |what: String| DecodeError::Chunk { chunk: index, offset, what };
@@ -989,7 +1002,9 @@ fn decode_chunk(
         // Spec §10.1: every direct point moves by its cell's offset (and filter 3 spreads a cell's
         // points).
         let cells: Vec<[u64; 3]> = direct_points.iter().map(|p| p.0).collect();
-        for (p, &(_, i)) in refined_positions(f, &cells, h.origin, h.step).into_iter().zip(&direct_points) {
+        for (p, &(_, i)) in
+            refined_positions(f, &cells, h.origin, h.step, refine_threads).into_iter().zip(&direct_points)
+        {
             positions[i] = p;
         }
     }
@@ -1175,7 +1190,7 @@ mod tests {
         let c = container::parse(file, &budget).unwrap();
         let shape = direct::Shape::new(c.header.voxel_cells);
         let chunk = container::Chunk { entry: c.chunks[i].entry, payload };
-        decode_chunk(i, &chunk, &c.header, &shape, None, c.refine.and_then(refine::Filter::get))
+        decode_chunk(i, &chunk, &c.header, &shape, None, c.refine.and_then(refine::Filter::get), 1)
     }
 
     #[test]

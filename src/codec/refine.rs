@@ -295,8 +295,14 @@ impl Filter {
     }
 
     /// The offset of every cell of `cells` (distinct grid cells of one chunk's direct voxels), in
-    /// units of 2^-16 cell, each component within ±1/2 cell (spec §10.1).
+    /// units of 2^-16 cell, each component within ±1/2 cell, and its plane for filter 3 (spec
+    /// §10.1).
     pub fn offsets(&self, cells: &[[u64; 3]]) -> Vec<Refined> {
+        self.offsets_on(cells, 1)
+    }
+
+    /// [`Filter::offsets`] on up to `threads` threads; the result is the same.
+    pub fn offsets_on(&self, cells: &[[u64; 3]], threads: usize) -> Vec<Refined> {
         // Cells sorted by (x, y, z) form columns of equal (x, y), and columns of equal x form
         // slabs sorted by y. Walking one slab's columns in y order, a cursor per neighbouring slab
         // (x - 2 ..= x + 2) only moves forward, so each column finds its up to 25 neighbouring
@@ -320,12 +326,58 @@ impl Filter {
                 _ => slabs.push((col.0, k..k + 1)),
             }
         }
+        // Slabs in groups of about equal cell counts, one group a thread; each group's cells are a
+        // contiguous run of `order`, and every cell's result depends only on its neighbourhood,
+        // so the output does not depend on the thread count.
+        let threads = threads.clamp(1, slabs.len().max(1));
+        let per = cells.len().div_ceil(threads).max(1);
+        let mut groups: Vec<std::ops::Range<usize>> = Vec::new();
+        let mut first = 0;
+        for (s, slab) in slabs.iter().enumerate() {
+            let last_k = columns[slab.1.end - 1].2.end;
+            let first_k = columns[slabs[first].1.start].2.start;
+            if last_k - first_k >= per || s + 1 == slabs.len() {
+                groups.push(first..s + 1);
+                first = s + 1;
+            }
+        }
+        let parts: Vec<Vec<Refined>> = if groups.len() <= 1 {
+            groups.iter().map(|g| self.refine_slabs(&slabs, &columns, &z, g.clone())).collect()
+        } else {
+            std::thread::scope(|scope| {
+                let handles: Vec<_> = groups
+                    .iter()
+                    .map(|g| {
+                        let (slabs, columns, z) = (&slabs, &columns, &z);
+                        scope.spawn(move || self.refine_slabs(slabs, columns, z, g.clone()))
+                    })
+                    .collect();
+                // A worker only panics on a bug; then so does the caller, as with one thread.
+                handles.into_iter().map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
+            })
+        };
         let mut out = vec![Refined { offset: [0; 3], plane: None }; cells.len()];
+        for (k, r) in parts.into_iter().flatten().enumerate() {
+            out[order[k] as usize] = r;
+        }
+        out
+    }
+
+    /// The results of the cells of `slabs[range]`, in their order in the sorted cells.
+    fn refine_slabs(
+        &self,
+        slabs: &[(u64, std::ops::Range<usize>)],
+        columns: &[(u64, u64, std::ops::Range<usize>)],
+        z: &[u64],
+        range: std::ops::Range<usize>,
+    ) -> Vec<Refined> {
         let spreads = matches!(self, Filter::Spread(_));
+        let mut out = Vec::new();
         let mut near: Vec<(i32, i32, &[u64])> = Vec::with_capacity(SIDE * SIDE);
         // Neighbourhoods repeat (flat ground, walls, empty space): each is evaluated once per call.
         let mut known: std::collections::HashMap<u128, Refined, MaskHash> = Default::default();
-        for (s, slab) in slabs.iter().enumerate() {
+        for s in range {
+            let slab = &slabs[s];
             // The neighbouring slabs (dx, cursor, end); they lie within two places of this one.
             let mut cursors: Vec<(i32, usize, usize)> = slabs[s.saturating_sub(2)..(s + 3).min(slabs.len())]
                 .iter()
@@ -342,9 +394,7 @@ impl Filter {
                         near.push((*dx, (n.1 as i64 - col.1 as i64) as i32, &z[n.2.clone()]));
                     }
                 }
-                let (start, end) = (col.2.start, col.2.end);
-                for k in start..end {
-                    let cz = z[k];
+                for &cz in &z[col.2.clone()] {
                     let mut mask = 0u128;
                     for &(dx, dy, col) in &near {
                         let from = col.partition_point(|&v| v + (R as u64) < cz);
@@ -355,10 +405,10 @@ impl Filter {
                             }
                         }
                     }
-                    out[order[k] as usize] = *known.entry(mask).or_insert_with(|| Refined {
+                    out.push(*known.entry(mask).or_insert_with(|| Refined {
                         offset: self.offset(mask),
                         plane: if spreads { spread_plane(mask) } else { None },
-                    });
+                    }));
                 }
             }
         }
@@ -497,6 +547,27 @@ mod tests {
             assert_eq!(xs.len(), k as usize, "k = {k}: distinct positions");
         }
         assert_eq!(offset_of_row(row([-2, 1, 2])), [-2, 1, 2]);
+    }
+
+    #[test]
+    fn the_thread_count_changes_nothing() {
+        // A wavy surface of cells with gaps, over many slabs.
+        let mut cells: Vec<[u64; 3]> = Vec::new();
+        for x in 0..60u64 {
+            for y in 0..40u64 {
+                if (x * 7 + y * 3) % 11 != 0 {
+                    cells.push([x, y, 20 + (x / 7 + y / 5) % 3]);
+                }
+            }
+        }
+        for id in [FILTER_LINEAR_1, FILTER_MLP_2, FILTER_SPREAD_3] {
+            let f = Filter::get(id).unwrap();
+            let one = f.offsets(&cells);
+            for threads in [2, 3, 7, 1000] {
+                assert_eq!(f.offsets_on(&cells, threads), one, "filter {id}, {threads} threads");
+            }
+        }
+        assert!(Filter::get(FILTER_MLP_2).unwrap().offsets_on(&[], 4).is_empty());
     }
 
     #[test]
