@@ -319,6 +319,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let learned = opts.learned.as_deref();
     let quant = opts.learned_quant.unwrap_or_else(|| learned::default_quant(opts.step));
     let indexed: Vec<(usize, (usize, usize))> = chunks.iter().copied().enumerate().collect();
+    let refine_threads = (worker_count(opts.threads, usize::MAX) / chunks.len().max(1)).max(1);
     let coded = parallel_map(&indexed, opts.threads, |&(k, (s, e))| {
         let model = learned.map(|m| (m, quant));
         let input = ChunkInput { points: &order[s..e], positions, intensity: int_q.as_deref() };
@@ -328,7 +329,9 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             let to = raw.partition_point(|p| p.0 <= order[e - 1].0);
             ChunkInput { points: &raw[from..to], positions: &cloud.positions, intensity: raw_q.as_deref() }
         });
-        let filter = opts.refine.and_then(refine::Filter::get).map(|f| (f, k % REFINE_SAMPLE_CHUNKS == 0));
+        // Measure on every fourth chunk, on the threads the chunks leave idle.
+        let measure = (k % REFINE_SAMPLE_CHUNKS == 0).then_some(refine_threads);
+        let filter = opts.refine.and_then(refine::Filter::get).map(|f| (f, measure));
         encode_chunk(&input, unmerged.as_ref(), &shape, &geometry, model, opts.rd_lambda, filter)
     });
     // Spec §10.1: refine when, over the chunks measured, the refined positions of the coded points
@@ -570,9 +573,10 @@ struct ChunkInput<'a> {
 }
 
 /// Codes one chunk; also returns how many voxels went to each mode and, with a refinement
-/// `filter` (offered, and whether to measure it here), the summed squared distance of its direct points to their cells' centres
-/// and to their refined positions (spec §10.1). With merged duplicates, `unmerged` holds the same voxels' input
-/// points, which the learned offers code instead.
+/// `filter` (offered, and the threads to measure it with here, if at all), the summed squared
+/// distance of its direct points to their cells' centres and to their refined positions (spec
+/// §10.1). With merged duplicates, `unmerged` holds the same voxels' input points, which the
+/// learned offers code instead.
 fn encode_chunk(
     input: &ChunkInput,
     unmerged: Option<&ChunkInput>,
@@ -580,7 +584,7 @@ fn encode_chunk(
     geometry: &Geometry,
     model: Option<(&Model, LearnedQuant)>,
     rd_lambda: f64,
-    filter: Option<(&refine::Filter, bool)>,
+    filter: Option<(&refine::Filter, Option<usize>)>,
 ) -> (IndexEntry, Vec<u8>, [u64; 2], [f64; 2]) {
     let (points, positions, intensity) = (input.points, input.positions, input.intensity);
     let mut enc = Encoder::new();
@@ -699,7 +703,7 @@ fn encode_chunk(
             keys.clear();
             keys.extend(voxel.iter().map(|p| p.1));
             direct::encode(&mut enc, &mut m.direct, shape, v, &keys);
-            if let Some((_, true)) = filter {
+            if let Some((_, Some(_))) = filter {
                 let corner: [u64; 3] = std::array::from_fn(|a| v[a] as u64 * geometry.cells[a] as u64);
                 direct_points.extend(voxel.iter().map(|p| {
                     let c = shape.cell(p.1).unwrap_or([0; 3]);
@@ -718,7 +722,7 @@ fn encode_chunk(
         i = j;
     }
     let sse = match filter {
-        Some((f, true)) => refine_sse(f, &direct_points, positions, geometry),
+        Some((f, Some(threads))) => refine_sse(f, &direct_points, positions, geometry, threads),
         _ => [0.0; 2],
     };
     (entry, enc.finish(), modes, sse)
@@ -727,8 +731,15 @@ fn encode_chunk(
 /// The squared distance of `points` (grid cell, index into `positions`) to their cells' centres
 /// and to their refined positions (spec §10.1): with duplicates spread, each point's distance to
 /// the nearest of its cell's first 32 decoded points (D1 pairs points by distance, not by order).
-fn refine_sse(filter: &refine::Filter, points: &[([u64; 3], u32)], positions: &[[f64; 3]], g: &Geometry) -> [f64; 2] {
-    let decoded = refined_positions(filter, &points.iter().map(|p| p.0).collect::<Vec<_>>(), g.origin, g.step, 1);
+fn refine_sse(
+    filter: &refine::Filter,
+    points: &[([u64; 3], u32)],
+    positions: &[[f64; 3]],
+    g: &Geometry,
+    threads: usize,
+) -> [f64; 2] {
+    let cells: Vec<[u64; 3]> = points.iter().map(|p| p.0).collect();
+    let decoded = refined_positions(filter, &cells, g.origin, g.step, threads);
     let d2 = |x: &[f64; 3], y: &[f64; 3]| (0..3).map(|a| (x[a] - y[a]).powi(2)).sum::<f64>();
     let mut sse = [0.0; 2];
     let mut start = 0;
