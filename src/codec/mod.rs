@@ -56,7 +56,7 @@ pub struct EncodeOptions {
     pub merge_duplicates: bool,
     /// The refinement filter (spec §10.1) to name when it brings the direct voxels' points closer
     /// to the input than their cells' centres do (measured by the encoder on this cloud); `None`:
-    /// never refine. Default: filter 2, the better one.
+    /// never refine. Default: [`DEFAULT_REFINE_FILTER`] (filter 3).
     pub refine: Option<u8>,
 }
 
@@ -598,7 +598,7 @@ fn encode_chunk(
     let mut prev_key: Option<u64> = None;
     let mut keys = Vec::new();
     // The direct points' grid cells and input indices, for the refinement's measurement.
-    let mut direct_points: Vec<([u64; 3], u32)> = Vec::new();
+    let (mut direct_cells, mut direct_inputs): (Vec<[u64; 3]>, Vec<u32>) = (Vec::new(), Vec::new());
     let mut i = 0;
     // Cursor into `unmerged`, which holds the same voxels in the same order.
     let mut r = 0;
@@ -705,10 +705,11 @@ fn encode_chunk(
             direct::encode(&mut enc, &mut m.direct, shape, v, &keys);
             if let Some((_, Some(_))) = filter {
                 let corner: [u64; 3] = std::array::from_fn(|a| v[a] as u64 * geometry.cells[a] as u64);
-                direct_points.extend(voxel.iter().map(|p| {
+                for p in voxel {
                     let c = shape.cell(p.1).unwrap_or([0; 3]);
-                    (std::array::from_fn(|a| corner[a] + c[a] as u64), p.2)
-                }));
+                    direct_cells.push(std::array::from_fn(|a| corner[a] + c[a] as u64));
+                    direct_inputs.push(p.2);
+                }
             }
             modes[0] += 1;
             entry.point_count += voxel.len() as u32;
@@ -722,34 +723,35 @@ fn encode_chunk(
         i = j;
     }
     let sse = match filter {
-        Some((f, Some(threads))) => refine_sse(f, &direct_points, positions, geometry, threads),
+        Some((f, Some(threads))) => refine_sse(f, &direct_cells, &direct_inputs, positions, geometry, threads),
         _ => [0.0; 2],
     };
     (entry, enc.finish(), modes, sse)
 }
 
-/// The squared distance of `points` (grid cell, index into `positions`) to their cells' centres
-/// and to their refined positions (spec §10.1): with duplicates spread, each point's distance to
-/// the nearest of its cell's first 32 decoded points (D1 pairs points by distance, not by order).
+/// The squared distance of the points in `cells` (their grid cells) and `inputs` (their indices
+/// into `positions`) to their cells' centres and to their refined positions (spec §10.1): with
+/// duplicates spread, each point's distance to the nearest of its cell's first 32 decoded points
+/// (D1 pairs points by distance, not by order).
 fn refine_sse(
     filter: &refine::Filter,
-    points: &[([u64; 3], u32)],
+    cells: &[[u64; 3]],
+    inputs: &[u32],
     positions: &[[f64; 3]],
     g: &Geometry,
     threads: usize,
 ) -> [f64; 2] {
-    let cells: Vec<[u64; 3]> = points.iter().map(|p| p.0).collect();
-    let decoded = refined_positions(filter, &cells, g.origin, g.step, threads);
+    let decoded = refined_positions(filter, cells, g.origin, g.step, threads);
     let d2 = |x: &[f64; 3], y: &[f64; 3]| (0..3).map(|a| (x[a] - y[a]).powi(2)).sum::<f64>();
     let mut sse = [0.0; 2];
     let mut start = 0;
-    while start < points.len() {
-        let cell = points[start].0;
-        let end = start + points[start..].iter().take_while(|p| p.0 == cell).count();
+    while start < cells.len() {
+        let cell = cells[start];
+        let end = start + cells[start..].iter().take_while(|&&c| c == cell).count();
         let centre: [f64; 3] = std::array::from_fn(|a| refine::coordinate(g.origin[a], cell[a], 0, g.step));
         let near = &decoded[start..end.min(start + 32)];
-        for p in &points[start..end] {
-            let x = &positions[p.1 as usize];
+        for &i in &inputs[start..end] {
+            let x = &positions[i as usize];
             sse[0] += d2(x, &centre);
             sse[1] += near.iter().map(|r| d2(x, r)).fold(f64::INFINITY, f64::min);
         }
@@ -849,10 +851,10 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     let largest = file.chunks.iter().map(|c| c.entry.point_count as u64).max().unwrap_or(0);
     // Spec §10.1: a filter this build does not know is ignored, as the ancillary section may be.
     let filter = file.refine.filter(|_| !opts.skip_refinement).and_then(refine::Filter::get);
-    // With a filter, also each direct point's cell and position index (32 bytes), a copy of the
-    // cell (24), the distinct cells (24), each point's cell number (8), the per-cell counts (16),
-    // the decoded position (24), and the filter's scratch: 286 bytes in all (spec §9.2).
-    let refine_bytes = if filter.is_some() { 32 + 24 + 24 + 8 + 16 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 };
+    // With a filter, also each direct point's cell and position index (32 bytes), the distinct
+    // cells (24), each point's cell number (8), the per-cell counts (16), the decoded position
+    // (24), and the filter's scratch: 262 bytes in all (spec §9.2).
+    let refine_bytes = if filter.is_some() { 32 + 24 + 8 + 16 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 };
     let per_chunk = largest
         .saturating_mul(24 + 4 + 12 + 12 + refine_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
@@ -926,7 +928,7 @@ fn decode_chunk(
     let mut intensity = h.has_intensity().then(|| Vec::with_capacity(n));
     let mut cells = Vec::new();
     // With a refinement filter: each direct point's grid cell and its index in `positions`.
-    let mut direct_points: Vec<([u64; 3], usize)> = Vec::new();
+    let (mut direct_cells, mut direct_at): (Vec<[u64; 3]>, Vec<usize>) = (Vec::new(), Vec::new());
     let mut prev_key: Option<u64> = None;
     for voxel in 0..e.voxel_count {
         // Spec §8.1.
@@ -975,9 +977,9 @@ fn decode_chunk(
             })?;
             if filter.is_some() {
                 let at = positions.len();
-                direct_points.extend(cells.iter().enumerate().map(|(k, c)| {
-                    let q: [u64; 3] = std::array::from_fn(|a| v[a] as u64 * h.voxel_cells[a] as u64 + c[a] as u64);
-                    (q, at + k)
+                direct_at.extend(at..at + cells.len());
+                direct_cells.extend(cells.iter().map(|c| -> [u64; 3] {
+                    std::array::from_fn(|a| v[a] as u64 * h.voxel_cells[a] as u64 + c[a] as u64)
                 }));
             }
             positions.extend(cells.iter().map(|c| -> [f64; 3] {
@@ -1012,10 +1014,8 @@ fn decode_chunk(
     if let Some(f) = filter {
         // Spec §10.1: every direct point moves by its cell's offset (and filter 3 spreads a cell's
         // points).
-        let cells: Vec<[u64; 3]> = direct_points.iter().map(|p| p.0).collect();
-        for (p, &(_, i)) in
-            refined_positions(f, &cells, h.origin, h.step, refine_threads).into_iter().zip(&direct_points)
-        {
+        let refined = refined_positions(f, &direct_cells, h.origin, h.step, refine_threads);
+        for (p, &i) in refined.into_iter().zip(&direct_at) {
             positions[i] = p;
         }
     }
