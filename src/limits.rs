@@ -84,6 +84,46 @@ impl Budget {
     }
 }
 
+/// What is left of the limits for allocations that parallel workers make after the [`Budget`]
+/// was last charged (spec §10.3's added points, known only as each chunk is decoded): each worker
+/// reserves before it allocates, whatever the order, so the total stays within the limits.
+#[derive(Debug)]
+pub struct SharedReserve {
+    points: std::sync::atomic::AtomicU64,
+    bytes: std::sync::atomic::AtomicU64,
+    limits: Limits,
+}
+
+impl SharedReserve {
+    /// What `budget`'s limits leave beside its charges and the `points` already counted.
+    pub fn left_by(budget: &Budget, points: u64) -> Self {
+        let l = budget.limits;
+        SharedReserve {
+            points: l.max_points.saturating_sub(points).into(),
+            bytes: l.max_alloc_bytes.saturating_sub(budget.used()).into(),
+            limits: l,
+        }
+    }
+
+    /// Reserves `count` more points of `elem_size` bytes each, or fails naming `what`.
+    pub fn reserve(&self, what: &'static str, count: u64, elem_size: u64) -> Result<(), LimitExceeded> {
+        use std::sync::atomic::Ordering::Relaxed;
+        let take =
+            |left: &std::sync::atomic::AtomicU64, n: u64| left.fetch_update(Relaxed, Relaxed, |v| v.checked_sub(n));
+        take(&self.points, count).map_err(|_| LimitExceeded {
+            what,
+            requested: count,
+            limit: self.limits.max_points,
+        })?;
+        let bytes = count.saturating_mul(elem_size);
+        if take(&self.bytes, bytes).is_err() {
+            self.points.fetch_add(count, Relaxed);
+            return Err(LimitExceeded { what, requested: bytes, limit: self.limits.max_alloc_bytes });
+        }
+        Ok(())
+    }
+}
+
 /// `Err` when `value > limit`.
 pub fn check(what: &'static str, value: u64, limit: u64) -> Result<(), LimitExceeded> {
     if value > limit {

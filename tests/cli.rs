@@ -339,6 +339,22 @@ fn merging_duplicates_keeps_one_point_per_cell_and_stays_direct() {
 }
 
 #[test]
+fn merged_files_carry_a_density_table_that_pct_dec_applies() {
+    let dir = tmp();
+    let (pct, ply, plain) = (dir.path().join("d.pct"), dir.path().join("d.ply"), dir.path().join("p.ply"));
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args(["--precision", "0.3", "--merge-duplicates"]));
+    let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
+    assert!(info.contains("refinement:      filter 3") && info.contains("density:         "), "{info}");
+    assert!(info.contains("range bins around 0.000 0.000 0.000"), "{info}");
+    ok(bin("pct-dec").arg(&pct).arg("-o").arg(&ply));
+    ok(bin("pct-dec").arg(&pct).arg("-o").arg(&plain).arg("--no-refine"));
+    let (dense, coded, input) = (points(&ply, Format::Ply), points(&plain, Format::Ply), sample_points());
+    // One point a merged cell without the table; about the input's count with it.
+    assert!(coded * 2 < input, "{coded} of {input}");
+    assert!(dense * 10 > input * 8 && dense * 10 < input * 12, "{dense} decoded for {input} input points");
+}
+
+#[test]
 fn a_killed_encoder_leaves_no_partial_file() {
     let dir = tmp();
     let input = dir.path().join("big.bin");

@@ -34,6 +34,22 @@ fn refined_file() -> Vec<u8> {
     bytes
 }
 
+/// A merged file with a density table (spec §10.3): the same patch, several points a cell merged.
+fn dense_file() -> Vec<u8> {
+    let positions: Vec<[f64; 3]> = (0..160)
+        .map(|i| {
+            let (x, y) = (0.021 * (i % 16) as f64, 0.021 * (i / 16) as f64);
+            [x, y, 0.3 * x + 0.1 * y]
+        })
+        .collect();
+    let cloud = PointCloud { positions, intensity: Some((0..160).map(|i| (i % 5) as f32).collect()), las: None };
+    let o = EncodeOptions { step: 0.05, chunk_points: 10, merge_duplicates: true, ..Default::default() };
+    let bytes = encode(&cloud, &o).unwrap();
+    let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
+    assert!(file.density.is_some(), "the fixture must exercise the density table");
+    bytes
+}
+
 fn opts() -> DecodeOptions {
     DecodeOptions { limits: Limits::fuzzing(), threads: 1, ..Default::default() }
 }
@@ -67,7 +83,7 @@ fn valid_file_decodes() {
 
 #[test]
 fn every_truncation_is_an_error() {
-    for bytes in [small_file(), refined_file()] {
+    for bytes in [small_file(), refined_file(), dense_file()] {
         for n in 0..bytes.len() {
             let e = decode(&bytes[..n], &opts()).expect_err(&format!("prefix of {n} bytes decoded"));
             assert!(!e.to_string().is_empty());
@@ -87,7 +103,7 @@ fn every_flipped_byte_is_caught_by_a_checksum() {
 
 #[test]
 fn every_flipped_byte_behind_resealed_checksums_is_an_error_or_a_valid_decode() {
-    for bytes in [small_file(), refined_file()] {
+    for bytes in [small_file(), refined_file(), dense_file()] {
         flips_behind_resealed_checksums(&bytes);
     }
 }
@@ -100,7 +116,16 @@ fn flips_behind_resealed_checksums(bytes: &[u8]) {
             b[i] ^= mask;
             reseal(&mut b);
             match decode(&b, &opts()) {
-                Ok(d) => assert_eq!(d.cloud.len() as u64, d.header.point_count),
+                Ok(d) => {
+                    // A density table (spec §10.3) adds points; nothing else may change the count.
+                    let dens = pct::container::parse(&b, &pct::Budget::new(Limits::default())).unwrap().density;
+                    let n = d.cloud.len() as u64;
+                    match dens {
+                        None => assert_eq!(n, d.header.point_count),
+                        Some(_) => assert!(n >= d.header.point_count && n <= 255 * d.header.point_count),
+                    }
+                    assert_eq!(d.cloud.intensity.map_or(n as usize, |i| i.len()), n as usize);
+                }
                 Err(e) => {
                     errors += 1;
                     assert!(!e.to_string().is_empty());
@@ -127,6 +152,28 @@ fn counts_claiming_gigabytes_hit_limits_before_allocating() {
     reseal(&mut bytes);
     let e = decode(&bytes, &opts()).unwrap_err();
     assert!(e.to_string().contains("limit exceeded"), "{e}");
+}
+
+#[test]
+fn a_density_table_claiming_too_many_points_hits_the_point_limit() {
+    let bytes = dense_file();
+    let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
+    let n = file.header.point_count;
+    // Every bin at 255 points a cell, against a limit of 20 points per coded one.
+    let at = file.sections.iter().take_while(|s| s.0 != *b"dens").map(|s| s.1 as usize).sum::<usize>()
+        + FILE_HEADER_SIZE
+        + SECTION_HEADER_SIZE;
+    let bins = bytes[at + 25] as usize;
+    let mut b = bytes.clone();
+    b[at + 26..at + 26 + bins].fill(255);
+    reseal(&mut b);
+    let limits = Limits { max_points: 20 * n, ..Limits::fuzzing() };
+    let e = decode(&b, &DecodeOptions { limits, threads: 2, ..Default::default() }).unwrap_err();
+    assert!(e.to_string().contains("density table") && e.to_string().contains("limit exceeded"), "{e}");
+    // Within the limits the same file decodes, every cell at 255 points.
+    let d =
+        decode(&b, &DecodeOptions { limits: Limits { max_points: 300 * n, ..Limits::fuzzing() }, ..opts() }).unwrap();
+    assert_eq!(d.cloud.len() as u64, 255 * n);
 }
 
 #[test]

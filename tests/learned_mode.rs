@@ -57,7 +57,8 @@ fn merged_files_code_learned_voxels_from_every_input_point() {
     // to) all of its input points: the header and the index count what the decoder produces.
     let cloud = sample();
     // A steep rate weight, so that some voxels go learned despite cheap merged direct coding.
-    let opts = EncodeOptions { merge_duplicates: true, rd_lambda: 50.0, ..learned_opts(shipped(), 1) };
+    // No density table (spec §10.3), which would add points that no count in the file names.
+    let opts = EncodeOptions { merge_duplicates: true, rd_lambda: 50.0, density: false, ..learned_opts(shipped(), 1) };
     let bytes = encode(&cloud, &opts).unwrap();
     assert_eq!(bytes, encode(&cloud, &EncodeOptions { threads: 2, ..opts.clone() }).unwrap());
     let d = decode(&bytes, &DecodeOptions::default()).unwrap();

@@ -5,7 +5,7 @@
 #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
 
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
-use pct::container::{self, TAG_REFINE};
+use pct::container::{self, TAG_DENSITY, TAG_REFINE};
 use pct::formats::{read, Format};
 use pct::metrics::distortion;
 use pct::{Budget, Limits, PointCloud};
@@ -15,8 +15,9 @@ fn sample() -> PointCloud {
     read(&bytes, Format::Kitti, &Budget::new(Limits::default())).unwrap()
 }
 
+/// Without the density table (spec §10.3), which the density tests below turn on.
 fn opts(step: f64, merge: bool, refine: Option<u8>) -> EncodeOptions {
-    EncodeOptions { step, merge_duplicates: merge, refine, chunk_points: 8192, ..Default::default() }
+    EncodeOptions { step, merge_duplicates: merge, refine, chunk_points: 8192, density: false, ..Default::default() }
 }
 
 #[test]
@@ -270,4 +271,126 @@ fn decoder_matches_the_spec_text_bit_for_bit() {
             start = end;
         }
     }
+}
+
+#[test]
+fn a_density_table_gives_merged_cells_the_points_they_merged() {
+    let cloud = sample();
+    // D1 error against one point a cell, measured x 0.80 / x 0.60 at 20 / 40 cm.
+    for (step, bound) in [(0.2, 0.88), (0.4, 0.7)] {
+        let with = EncodeOptions { density: true, ..opts(step, true, Some(3)) };
+        let bytes = encode(&cloud, &with).unwrap();
+        assert!(bytes == encode(&cloud, &EncodeOptions { threads: 1, ..with.clone() }).unwrap());
+        let without = encode(&cloud, &opts(step, true, Some(3))).unwrap();
+        let file = container::parse(&bytes, &Budget::new(Limits::default())).unwrap();
+        let table = file.density.clone().expect("a dens section");
+        assert_eq!(table.centre, [0.0; 3]);
+        assert!(table.counts.iter().all(|&c| c >= 1) && table.counts.iter().any(|&c| c > 1));
+        assert_eq!(file.header.version_minor, 3);
+        assert!(file.sections.iter().any(|s| s.0 == TAG_DENSITY));
+        // The table is the file's only difference: a section of 32 + 26 + n bytes.
+        assert_eq!(bytes.len(), without.len() + 32 + 26 + table.counts.len(), "step {step}");
+        let (d, one) =
+            (decode(&bytes, &DecodeOptions::default()).unwrap(), decode(&without, &DecodeOptions::default()).unwrap());
+        assert_eq!(d.header.point_count, one.header.point_count);
+        assert_eq!(one.cloud.len() as u64, one.header.point_count);
+        // About as many points as the input (measured: 0.98 / 0.99 at 20 / 40 cm), where one a
+        // cell keeps under half.
+        let ratio = d.cloud.len() as f64 / cloud.len() as f64;
+        assert!((0.8..1.2).contains(&ratio), "step {step}: {ratio}");
+        assert!(one.cloud.len() * 2 < cloud.len());
+        assert_eq!(d.cloud.intensity.as_ref().map(Vec::len), Some(d.cloud.len()));
+        let (dd, d1) =
+            (distortion(&cloud.positions, &d.cloud.positions), distortion(&cloud.positions, &one.cloud.positions));
+        assert!(dd.d1_mse() < bound * d1.d1_mse(), "step {step}: {dd:?} vs {d1:?}");
+        let two = decode(&bytes, &DecodeOptions { threads: 2, ..Default::default() }).unwrap();
+        assert_eq!(two.cloud, d.cloud);
+        // Without refinement the table does not apply: one point a cell at its centre.
+        let plain = decode(&bytes, &DecodeOptions { skip_refinement: true, ..Default::default() }).unwrap();
+        assert_eq!(plain.cloud.len() as u64, plain.header.point_count);
+    }
+    // Not with a filter that does not spread, nor without merging.
+    for o in [
+        EncodeOptions { density: true, ..opts(0.2, true, Some(2)) },
+        EncodeOptions { density: true, ..opts(0.2, false, Some(3)) },
+    ] {
+        let file = encode(&cloud, &o).unwrap();
+        assert!(container::parse(&file, &Budget::new(Limits::default())).unwrap().density.is_none());
+    }
+}
+
+/// Spec §10.3 written out the slow way must give the decoder's points and intensities bit for bit.
+#[test]
+fn decoder_matches_the_density_spec_text_bit_for_bit() {
+    let cloud = sample();
+    let (w, t) = (linear_table(), mlp_table());
+    let o = EncodeOptions {
+        chunk_points: 1000,
+        voxel_size: Some([2.0, 2.0, 10.0]),
+        density: true,
+        ..opts(0.3, true, Some(3))
+    };
+    let bytes = encode(&cloud, &o).unwrap();
+    let file = container::parse(&bytes, &Budget::new(Limits::default())).unwrap();
+    let table = file.density.clone().unwrap();
+    assert!(file.chunks.len() > 3);
+    let plain = decode(&bytes, &DecodeOptions { skip_refinement: true, ..Default::default() }).unwrap();
+    let got = decode(&bytes, &DecodeOptions::default()).unwrap();
+    let h = &plain.header;
+    let centre: [i64; 3] = std::array::from_fn(|a| ((table.centre[a] - h.origin[a]) / h.step).round() as i64);
+    let (mut start, mut out, mut out_int) = (0, Vec::new(), Vec::new());
+    let ints = plain.cloud.intensity.as_ref().unwrap();
+    for chunk in &file.chunks {
+        let end = start + chunk.entry.point_count as usize;
+        let q: Vec<[i64; 3]> = plain.cloud.positions[start..end]
+            .iter()
+            .map(|p| std::array::from_fn(|a| ((p[a] - h.origin[a]) / h.step).round() as i64))
+            .collect();
+        let cells: std::collections::HashSet<[i64; 3]> = q.iter().copied().collect();
+        assert_eq!(cells.len(), q.len(), "merged: one point a cell");
+        for (k, c) in q.iter().enumerate() {
+            let mut nb = Vec::new();
+            for dz in -2..=2 {
+                for dy in -2..=2 {
+                    for dx in -2..=2 {
+                        if (dx, dy, dz) != (0, 0, 0) && cells.contains(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
+                            nb.push([dx, dy, dz]);
+                        }
+                    }
+                }
+            }
+            let s = spec_offset(2, &nb, &w, &t);
+            let d: u128 =
+                (0..3).map(|a| ((c[a] - centre[a]) as i128 * (c[a] - centre[a]) as i128) as u128).sum::<u128>().max(1);
+            let b = 128 - d.leading_zeros() as usize;
+            let bin = 2 * (b - 1) + if b >= 2 { ((d >> (b - 2)) & 1) as usize } else { 0 };
+            let n = table.counts[bin.min(table.counts.len() - 1)].max(1) as u64;
+            let plane = if n >= 2 { spec_plane(&nb) } else { None };
+            for j in 0..n {
+                let p: [f64; 3] = match plane {
+                    None => std::array::from_fn(|a| h.origin[a] + (c[a] as f64 + s[a] as f64 / 65536.0) * h.step),
+                    Some((u, v)) => {
+                        let x = 0.3 * (2.0 * (j as f64 + 0.5) / n as f64 - 1.0);
+                        let tt = j as f64 * 0.6180339887498949;
+                        let y = 0.3 * (2.0 * (tt - tt.floor()) - 1.0);
+                        std::array::from_fn(|a| {
+                            let mut cc = c[a] as f64 + s[a] as f64 / 65536.0;
+                            cc += x * u[a];
+                            cc += y * v[a];
+                            h.origin[a] + cc * h.step
+                        })
+                    }
+                };
+                out.push(p);
+                out_int.push(ints[start + k]);
+            }
+        }
+        start = end;
+    }
+    assert!(out.len() > 2 * plain.cloud.len(), "the table adds points: {} from {}", out.len(), plain.cloud.len());
+    assert_eq!(got.cloud.positions.len(), out.len());
+    for (i, (g, w)) in got.cloud.positions.iter().zip(&out).enumerate() {
+        assert_eq!(g, w, "point {i}");
+    }
+    assert_eq!(got.cloud.intensity.as_ref().unwrap(), &out_int);
 }

@@ -53,6 +53,9 @@ struct Args {
     /// any 1.x reader decodes to the same points.
     #[arg(long)]
     no_refine: bool,
+    /// With --merge-duplicates, write no density table (spec §10.3): one decoded point per cell.
+    #[arg(long)]
+    no_density: bool,
     /// The refinement filter to offer (spec §10.1): 1, 2 or 3 [default: pct-enc's].
     #[arg(long)]
     refine_filter: Option<u8>,
@@ -170,6 +173,7 @@ fn run(args: &Args) -> Result<(), String> {
                 merge_duplicates: args.merge_duplicates,
                 refine: (!args.no_refine).then(|| args.refine_filter.unwrap_or(pct::codec::DEFAULT_REFINE_FILTER)),
                 chunk_points: args.chunk_points,
+                density: !args.no_density,
                 ..Default::default()
             };
             let t = Instant::now();

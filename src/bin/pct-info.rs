@@ -77,6 +77,17 @@ fn run(args: &Args) -> Result<(), String> {
         Some(id) => format!("filter {id}, unknown to this build: ignored"),
     };
     let _ = writeln!(out, "refinement:      {refinement}");
+    if let Some(d) = &file.density {
+        let (lo, hi) = d.counts.iter().fold((u8::MAX, 0), |(lo, hi), &c| (lo.min(c), hi.max(c)));
+        let _ = writeln!(
+            out,
+            "density:         {} range bins around {:.3} {:.3} {:.3}, {lo} to {hi} points a cell (spec §10.3)",
+            d.counts.len(),
+            d.centre[0],
+            d.centre[1],
+            d.centre[2]
+        );
+    }
     if let Some(q) = h.learned_quant {
         let _ = writeln!(
             out,

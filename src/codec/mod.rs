@@ -14,7 +14,7 @@ use crate::container::raw::IndexEntry;
 use crate::container::{self, ContainerError, Header, LearnedQuant, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD};
 use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
 use crate::learned::Model;
-use crate::limits::{Budget, Limits};
+use crate::limits::{Budget, Limits, SharedReserve};
 use std::sync::Arc;
 
 /// Precisions (metres) from which `pct-enc` offers voxels to the learned transform by default. On
@@ -58,6 +58,10 @@ pub struct EncodeOptions {
     /// to the input than their cells' centres do (measured by the encoder on this cloud); `None`:
     /// never refine. Default: [`DEFAULT_REFINE_FILTER`] (filter 3).
     pub refine: Option<u8>,
+    /// With `merge_duplicates` and filter 3 named, write a density table (spec §10.3) so that each
+    /// merged cell decodes to about as many points as it merged, spread over its plane: D1 weighs
+    /// every input point, so the decoded cloud should be as dense as the input where it was dense.
+    pub density: bool,
 }
 
 impl EncodeOptions {
@@ -81,6 +85,7 @@ impl Default for EncodeOptions {
             learned_quant: None,
             merge_duplicates: false,
             refine: Some(DEFAULT_REFINE_FILTER),
+            density: true,
         }
     }
 }
@@ -279,13 +284,16 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     // sweeps), so keep the unmerged order too.
     let mut unmerged: Option<(Vec<Sorted>, Option<Vec<u16>>)> = None;
     let merged;
+    // With merging: each kept point's first input point and how many it merged.
+    let mut merged_runs: Vec<(u32, u32)> = Vec::new();
     let positions: &[[f64; 3]] = if opts.merge_duplicates {
         if opts.learned.is_some() {
             unmerged = Some((order.clone(), int_q.clone()));
         }
-        let (m, q) = merge_duplicates(&mut order, &cloud.positions, int_q.as_deref());
+        let (m, q, runs) = merge_duplicates(&mut order, &cloud.positions, int_q.as_deref());
         merged = m;
         int_q = q;
+        merged_runs = runs;
         &merged
     } else {
         &cloud.positions
@@ -361,7 +369,19 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         learned_quant: any_learned.then_some(quant),
     };
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|(e, b, _, _)| (e, b)).collect();
-    Ok(container::write(&header, cloud.las.as_ref(), refine, &coded))
+    // Spec §10.3: ranges from the coordinates' origin, where a sweep's sensor is. The cells of
+    // learned voxels count too; they are few and merge like their neighbours.
+    let spreads = refine.and_then(refine::Filter::get).is_some_and(|f| f.spreads());
+    let density = (opts.density && spreads && !merged_runs.is_empty())
+        .then(|| {
+            let cell = |i: u32| -> [u64; 3] {
+                let p = &cloud.positions[i as usize];
+                std::array::from_fn(|a| ((p[a] - lo[a]) / opts.step).round() as u32 as u64)
+            };
+            refine::fit_density(merged_runs.iter().map(|&(i, n)| (cell(i), n as u64)), [0.0; 3], lo, opts.step)
+        })
+        .flatten();
+    Ok(container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &coded))
 }
 
 /// The points `encode` keeps with [`EncodeOptions::merge_duplicates`] at this `step`: one per
@@ -379,14 +399,15 @@ pub fn merged_positions(positions: &[[f64; 3]], step: f64) -> Vec<[f64; 3]> {
     merge_duplicates(&mut order, positions, None).0
 }
 
+/// Merged points: their positions, intensities, and for each its first input point and how many
+/// input points it merged.
+type Merged = (Vec<[f64; 3]>, Option<Vec<u16>>, Vec<(u32, u32)>);
+
 /// Replaces each run of points in one cell (equal voxel and in-voxel key in the sorted `order`) by
 /// one point at their mean position with their mean quantised intensity; returns the new positions
-/// and intensities, which `order`'s indices now refer to.
-fn merge_duplicates(
-    order: &mut Vec<Sorted>,
-    positions: &[[f64; 3]],
-    intensity: Option<&[u16]>,
-) -> (Vec<[f64; 3]>, Option<Vec<u16>>) {
+/// and intensities, which `order`'s indices now refer to, and each one's run.
+fn merge_duplicates(order: &mut Vec<Sorted>, positions: &[[f64; 3]], intensity: Option<&[u16]>) -> Merged {
+    let mut runs = Vec::new();
     let mut merged_positions = Vec::new();
     let mut merged_intensity = intensity.map(|_| Vec::new());
     let mut kept = 0;
@@ -407,6 +428,7 @@ fn merge_duplicates(
         // The mean of points that round to one cell rounds to it too, up to the last bit; the cell
         // is taken from the key, so that bit cannot move the point to another cell.
         merged_positions.push(mean);
+        runs.push((run[0].2, run.len() as u32));
         if let (Some(q), Some(out)) = (intensity, merged_intensity.as_mut()) {
             let sum: u64 = run.iter().map(|p| q[p.2 as usize] as u64).sum();
             out.push(((sum + run.len() as u64 / 2) / run.len() as u64) as u16);
@@ -416,7 +438,7 @@ fn merge_duplicates(
         i = j;
     }
     order.truncate(kept);
-    (merged_positions, merged_intensity)
+    (merged_positions, merged_intensity, runs)
 }
 
 /// How many threads [`parallel_map`] uses for `items` items when asked for `threads` (0 = all cores).
@@ -760,10 +782,72 @@ fn refine_sse(
     sse
 }
 
-/// Spec §10.1: where a chunk's direct points go, given their grid cells in decoding order (the
-/// points of a cell adjacent): each at its cell's refined position, or with filter 3 a cell's
-/// points spread over a square in its plane.
-/// `threads` may compute the offsets (the result is the same).
+/// Spec §10.1 and §10.3 for a chunk's direct points, given their grid cells in decoding order
+/// (the points of a cell adjacent): each cell's refined offset and plane, its coded point count
+/// and the count it decodes to (raised by a density table).
+struct Placement {
+    distinct: Vec<[u64; 3]>,
+    of_point: Vec<usize>,
+    refined: Vec<refine::Refined>,
+    count: Vec<u64>,
+    target: Vec<u64>,
+}
+
+impl Placement {
+    /// `threads` may compute the offsets (the result is the same).
+    fn new(filter: &refine::Filter, cells: &[[u64; 3]], threads: usize, expansion: Option<&refine::Expansion>) -> Self {
+        let (distinct, of_point) = distinct_cells(cells.iter().copied());
+        let refined = filter.offsets_on(&distinct, threads);
+        let mut count = vec![0u64; distinct.len()];
+        of_point.iter().for_each(|&k| count[k] += 1);
+        let target = match expansion {
+            Some(x) => distinct.iter().zip(&count).map(|(&q, &c)| x.target(q, c)).collect(),
+            None => count.clone(),
+        };
+        Placement { distinct, of_point, refined, count, target }
+    }
+
+    /// Points the density table adds to the coded ones.
+    fn extra(&self) -> u64 {
+        self.target.iter().zip(&self.count).map(|(t, c)| t - c).sum()
+    }
+
+    /// Where the points go: each coded point at its cell's refined position, or spread over a
+    /// square in the cell's plane with filter 3, and after a cell's last coded point the points
+    /// the density table adds to it. Also, for each coded point followed by added ones, its
+    /// index and how many follow.
+    fn positions(&self, origin: [f64; 3], step: f64) -> (Vec<[f64; 3]>, Vec<(usize, u32)>) {
+        let place = |k: usize, j: u64| -> [f64; 3] {
+            let (q, r) = (self.distinct[k], self.refined[k]);
+            match r.plane {
+                Some(plane) if self.target[k] >= 2 => {
+                    let (u, v) = refine::plane_basis(plane);
+                    let xy = refine::lattice(j, self.target[k]);
+                    std::array::from_fn(|a| {
+                        refine::spread_coordinate(origin[a], q[a], r.offset[a], step, xy, [u[a], v[a]])
+                    })
+                }
+                _ => std::array::from_fn(|a| refine::coordinate(origin[a], q[a], r.offset[a], step)),
+            }
+        };
+        let mut out = Vec::with_capacity(self.of_point.len() + self.extra() as usize);
+        let mut added = Vec::new();
+        let mut seen = vec![0u64; self.distinct.len()];
+        for (i, &k) in self.of_point.iter().enumerate() {
+            out.push(place(k, seen[k]));
+            seen[k] += 1;
+            if seen[k] == self.count[k] && self.target[k] > self.count[k] {
+                out.extend((self.count[k]..self.target[k]).map(|j| place(k, j)));
+                added.push((i, (self.target[k] - self.count[k]) as u32));
+            }
+        }
+        (out, added)
+    }
+}
+
+/// Spec §10.1: where a chunk's direct points go, given their grid cells in decoding order: each
+/// at its cell's refined position, or with filter 3 a cell's points spread over a square in its
+/// plane. `threads` may compute the offsets (the result is the same).
 fn refined_positions(
     filter: &refine::Filter,
     cells: &[[u64; 3]],
@@ -771,30 +855,7 @@ fn refined_positions(
     step: f64,
     threads: usize,
 ) -> Vec<[f64; 3]> {
-    let (distinct, of_point) = distinct_cells(cells.iter().copied());
-    let refined = filter.offsets_on(&distinct, threads);
-    let mut count = vec![0u64; distinct.len()];
-    of_point.iter().for_each(|&k| count[k] += 1);
-    let mut seen = vec![0u64; distinct.len()];
-    cells
-        .iter()
-        .zip(&of_point)
-        .map(|(q, &k)| {
-            let r = refined[k];
-            let j = seen[k];
-            seen[k] += 1;
-            match r.plane {
-                Some(plane) if count[k] >= 2 => {
-                    let (u, v) = refine::plane_basis(plane);
-                    let xy = refine::lattice(j, count[k]);
-                    std::array::from_fn(|a| {
-                        refine::spread_coordinate(origin[a], q[a], r.offset[a], step, xy, [u[a], v[a]])
-                    })
-                }
-                _ => std::array::from_fn(|a| refine::coordinate(origin[a], q[a], r.offset[a], step)),
-            }
-        })
-        .collect()
+    Placement::new(filter, cells, threads, None).positions(origin, step).0
 }
 
 /// The distinct cells of a sequence in which equal cells are adjacent (a chunk's direct points in
@@ -860,19 +921,27 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
     budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, file.chunks.len()) as u64)?;
     let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
+    // Spec §10.3: the density table applies with filter 3 only; the points it adds are known
+    // chunk by chunk, so each chunk reserves them from what the limits leave.
+    let density = file.density.as_ref().filter(|_| filter.is_some_and(|f| f.spreads()));
+    let expansion = density.map(|d| refine::Expansion::new(d, h.origin, h.step));
+    let reserve = SharedReserve::left_by(&budget, h.point_count);
     let indexed: Vec<(usize, container::Chunk)> = file.chunks.iter().copied().enumerate().collect();
     // Fewer chunks than threads (a merged sweep is often one chunk): the refinement of each chunk
     // gets the threads its chunk-level parallelism leaves idle.
     let refine_threads = (worker_count(opts.threads, usize::MAX) / file.chunks.len().max(1)).max(1);
+    let refinement = filter.map(|f| ChunkRefinement { filter: f, expansion: expansion.as_ref(), reserve: &reserve });
     let parts = parallel_map(&indexed, opts.threads, |(i, c)| {
-        decode_chunk(*i, c, h, &shape, model.as_deref(), filter, refine_threads)
+        decode_chunk(*i, c, h, &shape, model.as_deref(), refinement.as_ref(), refine_threads)
     });
     let mut modes = [0u64; 2];
     let mut learned_pieces = 0;
-    let mut positions = Vec::with_capacity(h.point_count as usize);
-    let mut intensity = h.has_intensity().then(|| Vec::with_capacity(h.point_count as usize));
+    let parts: Vec<ChunkPoints> = parts.into_iter().collect::<Result<_, _>>()?;
+    let total: usize = parts.iter().map(|p| p.0.len()).sum();
+    let mut positions = Vec::with_capacity(total);
+    let mut intensity = h.has_intensity().then(|| Vec::with_capacity(total));
     for part in parts {
-        let (p, int, m) = part?;
+        let (p, int, m) = part;
         modes = [modes[0] + m[0], modes[1] + m[1]];
         learned_pieces += m[2];
         positions.extend_from_slice(&p);
@@ -902,13 +971,26 @@ pub fn resolve_model(hash: &[u8; 32], given: Option<&Arc<Model>>) -> Result<Opti
 /// A chunk's points, intensities and counts of [direct voxels, learned voxels, learned pieces].
 type ChunkPoints = (Vec<[f64; 3]>, Option<Vec<f32>>, [u64; 3]);
 
+/// How a chunk's direct points are placed (spec §10.1, §10.3).
+struct ChunkRefinement<'a> {
+    filter: &'a refine::Filter,
+    expansion: Option<&'a refine::Expansion<'a>>,
+    /// What the limits leave for the points the density table adds.
+    reserve: &'a SharedReserve,
+}
+
+/// Bytes a point added by the density table costs while its chunk is placed: its position in
+/// the placement, in the chunk's new list and in the output (24 each), and its intensity in the
+/// chunk's list and the output (4 each).
+const ADDED_POINT_BYTES: u64 = 3 * 24 + 2 * 4;
+
 fn decode_chunk(
     index: usize,
     chunk: &container::Chunk,
     h: &Header,
     shape: &direct::Shape,
     model: Option<&Model>,
-    filter: Option<&refine::Filter>,
+    refinement: Option<&ChunkRefinement>,
     refine_threads: usize,
 ) -> Result<ChunkPoints, DecodeError> {
     let offset = chunk.entry.section_offset;
@@ -975,7 +1057,7 @@ fn decode_chunk(
                     err(format!("voxel {voxel}: more points than the chunk's {n} allow ({left} were left for it)"))
                 }
             })?;
-            if filter.is_some() {
+            if refinement.is_some() {
                 let at = positions.len();
                 direct_at.extend(at..at + cells.len());
                 direct_cells.extend(cells.iter().map(|c| -> [u64; 3] {
@@ -1011,15 +1093,59 @@ fn decode_chunk(
     if positions.len() != n {
         return Err(err(format!("decoded {} points, the index says {n}", positions.len())));
     }
-    if let Some(f) = filter {
+    if let Some(r) = refinement {
         // Spec §10.1: every direct point moves by its cell's offset (and filter 3 spreads a cell's
-        // points).
-        let refined = refined_positions(f, &direct_cells, h.origin, h.step, refine_threads);
-        for (p, &i) in refined.into_iter().zip(&direct_at) {
-            positions[i] = p;
+        // points); spec §10.3: a density table adds points to cells after their last coded one.
+        let placement = Placement::new(r.filter, &direct_cells, refine_threads, r.expansion);
+        let extra = placement.extra();
+        if extra > 0 {
+            r.reserve
+                .reserve("points added by the density table", extra, ADDED_POINT_BYTES)
+                .map_err(|e| err(format!("density table: {e}")))?;
+        }
+        let (refined, added) = placement.positions(h.origin, h.step);
+        drop(placement);
+        if added.is_empty() {
+            for (p, &i) in refined.into_iter().zip(&direct_at) {
+                positions[i] = p;
+            }
+        } else {
+            (positions, intensity) = with_added_points(&positions, intensity.as_deref(), &direct_at, &refined, &added);
         }
     }
     Ok((positions, intensity, modes))
+}
+
+/// A chunk's points with its direct points replaced by their placement (`refined`, coded and
+/// added points in order) and each point listed in `added` followed by the points added after it,
+/// which take its intensity.
+fn with_added_points(
+    positions: &[[f64; 3]],
+    intensity: Option<&[f32]>,
+    direct_at: &[usize],
+    refined: &[[f64; 3]],
+    added: &[(usize, u32)],
+) -> (Vec<[f64; 3]>, Option<Vec<f32>>) {
+    let mut out = Vec::with_capacity(refined.len() + positions.len() - direct_at.len());
+    let mut out_int = intensity.map(|_| Vec::with_capacity(out.capacity()));
+    let (mut next_direct, mut next_added, mut r) = (0, 0, 0);
+    for (i, p) in positions.iter().enumerate() {
+        let mut copies = 1;
+        if direct_at.get(next_direct) == Some(&i) {
+            let after = added.get(next_added).filter(|a| a.0 == next_direct).map_or(0, |a| a.1 as usize);
+            next_added += (after > 0) as usize;
+            out.extend_from_slice(&refined[r..r + 1 + after]);
+            r += 1 + after;
+            copies += after;
+            next_direct += 1;
+        } else {
+            out.push(*p);
+        }
+        if let (Some(all), Some(int)) = (&mut out_int, intensity) {
+            all.extend(std::iter::repeat_n(int[i], copies));
+        }
+    }
+    (out, out_int)
 }
 
 #[cfg(test)]
@@ -1201,7 +1327,13 @@ mod tests {
         let c = container::parse(file, &budget).unwrap();
         let shape = direct::Shape::new(c.header.voxel_cells);
         let chunk = container::Chunk { entry: c.chunks[i].entry, payload };
-        decode_chunk(i, &chunk, &c.header, &shape, None, c.refine.and_then(refine::Filter::get), 1)
+        let reserve = SharedReserve::left_by(&budget, c.header.point_count);
+        let refinement = c.refine.and_then(refine::Filter::get).map(|filter| ChunkRefinement {
+            filter,
+            expansion: None,
+            reserve: &reserve,
+        });
+        decode_chunk(i, &chunk, &c.header, &shape, None, refinement.as_ref(), 1)
     }
 
     #[test]

@@ -44,6 +44,69 @@ pub const TAG_INDEX: [u8; 4] = *b"CIDX";
 pub const TAG_CHUNK: [u8; 4] = *b"CHNK";
 /// Ancillary: the refinement filter of direct-mode points (spec §10.1), since 1.2.
 pub const TAG_REFINE: [u8; 4] = *b"rfin";
+/// Ancillary: the density table of merged direct-mode cells (spec §10.3), since 1.3.
+pub const TAG_DENSITY: [u8; 4] = *b"dens";
+
+/// The `dens` payload's only kind so far (spec §10.3): a table of point counts by range bin.
+pub const DENSITY_KIND_RANGE: u8 = 1;
+/// Bytes of a kind-1 `dens` payload before its counts: kind, centre (3 × f64), bin count.
+pub const DENSITY_FIXED_BYTES: usize = 1 + 24 + 1;
+
+/// A `dens` section of kind 1 (spec §10.3): how many points a direct cell decodes to, by its range
+/// bin around `centre`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Density {
+    /// The point ranges are measured from, in the file's coordinates (metres); finite.
+    pub centre: [f64; 3],
+    /// `counts[b]`: the points of a cell in range bin b (the last entry for every later bin);
+    /// 1 to 255 entries, each at least 1.
+    pub counts: Vec<u8>,
+}
+
+impl Density {
+    /// The payload bytes (spec §10.3).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = vec![DENSITY_KIND_RANGE];
+        self.centre.iter().for_each(|c| out.extend_from_slice(&c.to_le_bytes()));
+        out.push(self.counts.len() as u8);
+        out.extend_from_slice(&self.counts);
+        out
+    }
+
+    /// Parses a payload found at byte `at`: `Ok(None)` for a kind this reader does not know
+    /// (ignored like an unknown ancillary section), an error for a malformed kind 1.
+    pub fn parse(p: &[u8], at: u64) -> Result<Option<Density>, ContainerError> {
+        match p.first() {
+            None => return Err(ContainerError::malformed(at, "dens", "empty payload")),
+            Some(&DENSITY_KIND_RANGE) => {}
+            Some(_) => return Ok(None),
+        }
+        let Some(&n) = p.get(DENSITY_FIXED_BYTES - 1) else {
+            return Err(ContainerError::malformed(at, "dens", format!("{} bytes, too short for kind 1", p.len())));
+        };
+        if n == 0 || p.len() != DENSITY_FIXED_BYTES + n as usize {
+            return Err(ContainerError::malformed(
+                at + 25,
+                "dens bin_count",
+                format!("{n} bins in a payload of {} bytes (expected {})", p.len(), DENSITY_FIXED_BYTES + n as usize),
+            ));
+        }
+        let centre: [f64; 3] =
+            std::array::from_fn(|a| f64::from_le_bytes(p[1 + 8 * a..9 + 8 * a].try_into().unwrap_or_default()));
+        if !centre.iter().all(|c| c.is_finite()) {
+            return Err(ContainerError::malformed(at + 1, "dens centre", format!("{centre:?} is not finite")));
+        }
+        let counts = p[DENSITY_FIXED_BYTES..].to_vec();
+        if let Some(b) = counts.iter().position(|&c| c == 0) {
+            return Err(ContainerError::malformed(
+                at + (DENSITY_FIXED_BYTES + b) as u64,
+                "dens counts",
+                format!("bin {b} has count 0"),
+            ));
+        }
+        Ok(Some(Density { centre, counts }))
+    }
+}
 
 /// Largest voxel edge in grid steps (spec §3): keeps in-voxel coordinates within 20 bits.
 pub const MAX_VOXEL_CELLS: u32 = 1 << 20;
@@ -234,6 +297,8 @@ pub struct Container<'a> {
     pub chunks: Vec<Chunk<'a>>,
     /// The refinement filter an `rfin` section names (spec §10.1), known to this build or not.
     pub refine: Option<u8>,
+    /// The density table of a `dens` section of a kind this build knows (spec §10.3).
+    pub density: Option<Density>,
     /// (tag, stored bytes including section header) of every section, in file order, for `pct-info`.
     pub sections: Vec<([u8; 4], u64)>,
 }
@@ -316,6 +381,8 @@ pub fn parse<'a>(file: &'a [u8], budget: &Budget) -> Result<Container<'a>, Conta
     let mut index: Option<Vec<IndexEntry>> = None;
     let mut chunks = Vec::new();
     let mut refine = None;
+    let mut density_seen = false;
+    let mut density = None;
     let mut sections = Vec::new();
     while (offset as usize) < file.len() {
         let (h, payload, next) = read_section(file, offset, budget)?;
@@ -364,6 +431,13 @@ pub fn parse<'a>(file: &'a [u8], budget: &Budget) -> Result<Container<'a>, Conta
                 };
                 refine = Some(id);
             }
+            TAG_DENSITY => {
+                if density_seen || index.is_some() {
+                    return Err(ContainerError::malformed(offset, "section tag", "dens repeated or after CIDX"));
+                }
+                density_seen = true;
+                density = Density::parse(&payload, offset + SECTION_HEADER_SIZE as u64)?;
+            }
             tag if tag[0].is_ascii_lowercase() => {}
             tag => {
                 return Err(ContainerError::malformed(
@@ -396,7 +470,7 @@ pub fn parse<'a>(file: &'a [u8], budget: &Budget) -> Result<Container<'a>, Conta
             available: chunks.len() as u64,
         });
     }
-    Ok(Container { header, las, chunks, refine, sections })
+    Ok(Container { header, las, chunks, refine, density, sections })
 }
 
 /// Spec §6: the chunk index, checked against the header's totals.
@@ -441,19 +515,26 @@ fn decode_index(p: &[u8], header: &Header, at: u64, budget: &Budget) -> Result<V
 }
 
 /// Writes a complete file (spec §2) from its header, optional LAS metadata, optional refinement
-/// filter (spec §10.1) and chunk payloads. `header.chunk_count` and the index offsets are filled in
+/// filter (spec §10.1), optional density table (spec §10.3) and chunk payloads. `header.chunk_count` and the index offsets are filled in
 /// here.
 pub fn write(
     header: &Header,
     las: Option<&LasMetadata>,
     refine: Option<u8>,
+    density: Option<&Density>,
     chunks: &[(IndexEntry, Vec<u8>)],
 ) -> Vec<u8> {
     let mut h = header.clone();
     h.chunk_count = chunks.len() as u32;
     // The oldest minor version that has everything the file uses, so a file without `rfin` is
-    // byte for byte a 1.1 file.
-    h.version_minor = if refine.is_some() { raw::VERSION_MINOR } else { 1 };
+    // byte for byte a 1.1 file, and one without `dens` a 1.2 file.
+    h.version_minor = if density.is_some() {
+        3
+    } else if refine.is_some() {
+        2
+    } else {
+        1
+    };
     h.attributes = (h.attributes & !ATTR_LAS_METADATA) | if las.is_some() { ATTR_LAS_METADATA } else { 0 };
     let mut out = Vec::with_capacity(FILE_HEADER_SIZE + chunks.iter().map(|c| c.1.len() + 32).sum::<usize>() + 4096);
     out.extend_from_slice(&h.to_raw().to_bytes());
@@ -469,6 +550,10 @@ pub fn write(
     }
     if let Some(id) = refine {
         push_section(&mut out, TAG_REFINE, 0, &[id], 1);
+    }
+    if let Some(d) = density {
+        let payload = d.to_bytes();
+        push_section(&mut out, TAG_DENSITY, 0, &payload, payload.len());
     }
     let index_start = out.len() + SECTION_HEADER_SIZE + chunks.len() * INDEX_ENTRY_SIZE;
     let mut index = Vec::with_capacity(chunks.len() * INDEX_ENTRY_SIZE);
@@ -687,7 +772,7 @@ mod tests {
             creation: Some((40, 2020)),
             ..LasMetadata::default()
         };
-        let bytes = write(&header(), Some(&las), None, &[(entry(), vec![1, 2, 3, 4])]);
+        let bytes = write(&header(), Some(&las), None, None, &[(entry(), vec![1, 2, 3, 4])]);
         let c = parse(&bytes, &Budget::new(Limits::default())).unwrap();
         assert_eq!(c.las.as_ref(), Some(&las));
         assert_eq!(c.chunks.len(), 1);
@@ -698,26 +783,72 @@ mod tests {
 
     #[test]
     fn refinement_section_is_read_once_before_the_index() {
-        let bytes = write(&header(), None, Some(1), &[(entry(), vec![9; 10])]);
+        let bytes = write(&header(), None, Some(1), None, &[(entry(), vec![9; 10])]);
         let c = parse(&bytes, &Budget::new(Limits::default())).unwrap();
         assert_eq!(c.refine, Some(1));
         assert_eq!(c.sections[0].0, TAG_REFINE);
         // A filter this build does not know is still parsed; the codec ignores it (spec §10.1).
-        let future = write(&header(), None, Some(200), &[(entry(), vec![9; 10])]);
+        let future = write(&header(), None, Some(200), None, &[(entry(), vec![9; 10])]);
         assert_eq!(parse(&future, &Budget::new(Limits::default())).unwrap().refine, Some(200));
-        let plain = write(&header(), None, None, &[(entry(), vec![9; 10])]);
+        let plain = write(&header(), None, None, None, &[(entry(), vec![9; 10])]);
         assert_eq!(parse(&plain, &Budget::new(Limits::default())).unwrap().refine, None);
         // Two bytes of payload: a malformed rfin names itself.
         let mut two = plain[..FILE_HEADER_SIZE].to_vec();
         push_section(&mut two, TAG_REFINE, 0, &[1, 1], 2);
-        two.extend_from_slice(&write(&header(), None, None, &[(entry(), vec![9; 10])])[FILE_HEADER_SIZE..]);
+        two.extend_from_slice(&write(&header(), None, None, None, &[(entry(), vec![9; 10])])[FILE_HEADER_SIZE..]);
         let e = parse(&two, &Budget::new(Limits::default())).unwrap_err();
         assert!(matches!(e, ContainerError::Malformed { field: "rfin", .. }), "{e}");
     }
 
     #[test]
+    fn density_section_is_read_once_before_the_index() {
+        let d = Density { centre: [0.5, -1.0, 2.0], counts: vec![1, 7, 3] };
+        let bytes = write(&header(), None, Some(3), Some(&d), &[(entry(), vec![9; 10])]);
+        let c = parse(&bytes, &Budget::new(Limits::default())).unwrap();
+        assert_eq!(c.density.as_ref(), Some(&d));
+        assert_eq!((c.header.version_minor, c.sections[1].0), (3, TAG_DENSITY));
+        let good = d.to_bytes();
+        // The file with another dens payload: in place when as long (the index stays right), else
+        // in a file whose index is off, which must fail at the dens section first.
+        let dens_at = bytes.len() - (32 + 10) - (32 + INDEX_ENTRY_SIZE) - (32 + good.len());
+        let section = |payload: &[u8]| {
+            let mut f = bytes[..dens_at].to_vec();
+            push_section(&mut f, TAG_DENSITY, 0, payload, payload.len());
+            f.extend_from_slice(&bytes[dens_at + 32 + good.len()..]);
+            parse(&f, &Budget::new(Limits::default())).map(|c| c.density)
+        };
+        let mut other_kind = good.clone();
+        other_kind[0] = 2;
+        // A kind this build does not know is ignored; a malformed kind 1 names its field.
+        assert_eq!(section(&other_kind).unwrap(), None);
+        assert_eq!(section(&good).unwrap(), Some(d.clone()));
+        let field = |p: &[u8]| match section(p) {
+            Err(ContainerError::Malformed { field, .. }) => field,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(field(&[]), "dens");
+        assert_eq!(field(&good[..20]), "dens");
+        assert_eq!(field(&good[..good.len() - 1]), "dens bin_count");
+        let mut zero_bins = good[..26].to_vec();
+        zero_bins[25] = 0;
+        assert_eq!(field(&zero_bins), "dens bin_count");
+        let mut zero = good.clone();
+        zero[27] = 0;
+        assert_eq!(field(&zero), "dens counts");
+        let mut nan = good.clone();
+        nan[1..9].copy_from_slice(&f64::NAN.to_le_bytes());
+        assert_eq!(field(&nan), "dens centre");
+        // Twice, or after the index: out of order.
+        let mut twice = bytes[..FILE_HEADER_SIZE].to_vec();
+        push_section(&mut twice, TAG_DENSITY, 0, &good, good.len());
+        twice.extend_from_slice(&bytes[FILE_HEADER_SIZE..]);
+        let e = parse(&twice, &Budget::new(Limits::default())).unwrap_err();
+        assert!(e.to_string().contains("dens repeated"), "{e}");
+    }
+
+    #[test]
     fn every_truncation_is_an_error() {
-        let bytes = write(&header(), None, None, &[(entry(), vec![9; 10])]);
+        let bytes = write(&header(), None, None, None, &[(entry(), vec![9; 10])]);
         for n in 0..bytes.len() {
             assert!(parse(&bytes[..n], &Budget::new(Limits::default())).is_err(), "prefix {n} parsed");
         }
@@ -725,7 +856,7 @@ mod tests {
 
     #[test]
     fn flipped_payload_byte_is_a_checksum_error() {
-        let mut bytes = write(&header(), None, None, &[(entry(), vec![9; 10])]);
+        let mut bytes = write(&header(), None, None, None, &[(entry(), vec![9; 10])]);
         let last = bytes.len() - 1;
         bytes[last] ^= 1;
         let e = parse(&bytes, &Budget::new(Limits::default())).unwrap_err();
@@ -738,14 +869,14 @@ mod tests {
         let mut h = header();
         h.point_count = 1 << 40;
         h.voxel_count = 1 << 30;
-        let bytes = write(&h, None, None, &[]);
+        let bytes = write(&h, None, None, None, &[]);
         let e = parse(&bytes, &Budget::new(Limits::default())).unwrap_err();
         assert!(matches!(e, ContainerError::Limit(_)), "{e}");
     }
 
     #[test]
     fn wrong_magic_and_version_are_named() {
-        let mut bytes = write(&header(), None, None, &[(entry(), vec![])]);
+        let mut bytes = write(&header(), None, None, None, &[(entry(), vec![])]);
         bytes[8] = 2;
         let e = parse(&bytes, &Budget::new(Limits::default())).unwrap_err();
         assert!(e.to_string().contains("version 2.1"), "{e}");
@@ -775,7 +906,7 @@ mod tests {
         let mut h = header();
         h.model_hash = [7; 32];
         h.learned_quant = Some(LearnedQuant { centre_log2: -3, log_scale_bits: 2, quat_bits: 5, code_bits: 15 });
-        let bytes = write(&h, None, None, &[(entry(), vec![])]);
+        let bytes = write(&h, None, None, None, &[(entry(), vec![])]);
         assert_eq!(&bytes[132..136], &[0xfd, 2, 5, 15]);
         let parsed = parse(&bytes, &Budget::new(Limits::default())).unwrap();
         assert_eq!(parsed.header.learned_quant, h.learned_quant);
@@ -789,7 +920,7 @@ mod tests {
         // Learned voxels of the pre-release 1.0 layout are refused, not misread.
         assert_eq!(malformed_field(&patched(&bytes, 10, &[0, 0])), (10, "version_minor"));
         // Without a model, the field must be zero; a 1.0 file without a model still decodes.
-        let plain = write(&header(), None, None, &[(entry(), vec![])]);
+        let plain = write(&header(), None, None, None, &[(entry(), vec![])]);
         assert_eq!(malformed_field(&patched(&plain, 135, &[1])), (132, "learned_quant"));
         let v10_bytes = patched(&plain, 10, &[0, 0]);
         let v10 = parse(&v10_bytes, &Budget::new(Limits::default())).unwrap();
