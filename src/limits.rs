@@ -84,43 +84,67 @@ impl Budget {
     }
 }
 
-/// What is left of the limits for allocations that parallel workers make after the [`Budget`]
-/// was last charged (spec §10.3's added points, known only as each chunk is decoded): each worker
-/// reserves before it allocates, whatever the order, so the total stays within the limits.
+/// What is left of the limits for points that parallel workers add after the [`Budget`] was last
+/// charged (spec §10.3's added points, known only as each chunk is decoded): each worker reserves
+/// before it allocates. Whether the total fits does not depend on the order, and neither does
+/// [`SharedReserve::exceeded`], which the caller reports instead of the worker that hit the limit.
 #[derive(Debug)]
 pub struct SharedReserve {
-    points: std::sync::atomic::AtomicU64,
-    bytes: std::sync::atomic::AtomicU64,
+    what: &'static str,
+    elem_size: u64,
+    /// Points counted before (the ones the budget knows of), and the limits' room beside them.
+    base_points: u64,
+    base_bytes: u64,
+    points_left: std::sync::atomic::AtomicU64,
+    bytes_left: std::sync::atomic::AtomicU64,
+    /// Every count asked for, granted or not.
+    asked: std::sync::atomic::AtomicU64,
     limits: Limits,
 }
 
 impl SharedReserve {
-    /// What `budget`'s limits leave beside its charges and the `points` already counted.
-    pub fn left_by(budget: &Budget, points: u64) -> Self {
+    /// Room for points of `elem_size` bytes each (named `what` in errors) beside `budget`'s
+    /// charges and the `points` it already counted.
+    pub fn left_by(budget: &Budget, points: u64, what: &'static str, elem_size: u64) -> Self {
         let l = budget.limits;
         SharedReserve {
-            points: l.max_points.saturating_sub(points).into(),
-            bytes: l.max_alloc_bytes.saturating_sub(budget.used()).into(),
+            what,
+            elem_size,
+            base_points: points,
+            base_bytes: budget.used(),
+            points_left: l.max_points.saturating_sub(points).into(),
+            bytes_left: l.max_alloc_bytes.saturating_sub(budget.used()).into(),
+            asked: 0.into(),
             limits: l,
         }
     }
 
-    /// Reserves `count` more points of `elem_size` bytes each, or fails naming `what`.
-    pub fn reserve(&self, what: &'static str, count: u64, elem_size: u64) -> Result<(), LimitExceeded> {
+    /// Reserves `count` more points; `Err(())` when they do not fit (see [`Self::exceeded`]).
+    pub fn reserve(&self, count: u64) -> Result<(), ()> {
         use std::sync::atomic::Ordering::Relaxed;
+        self.asked.fetch_add(count, Relaxed);
         let take =
             |left: &std::sync::atomic::AtomicU64, n: u64| left.fetch_update(Relaxed, Relaxed, |v| v.checked_sub(n));
-        take(&self.points, count).map_err(|_| LimitExceeded {
-            what,
-            requested: count,
-            limit: self.limits.max_points,
-        })?;
-        let bytes = count.saturating_mul(elem_size);
-        if take(&self.bytes, bytes).is_err() {
-            self.points.fetch_add(count, Relaxed);
-            return Err(LimitExceeded { what, requested: bytes, limit: self.limits.max_alloc_bytes });
+        take(&self.points_left, count).map_err(|_| ())?;
+        if take(&self.bytes_left, count.saturating_mul(self.elem_size)).is_err() {
+            self.points_left.fetch_add(count, Relaxed);
+            return Err(());
         }
         Ok(())
+    }
+
+    /// Once every worker has asked: the limit all they asked for passes, if any.
+    pub fn exceeded(&self) -> Option<LimitExceeded> {
+        let asked = self.asked.load(std::sync::atomic::Ordering::Relaxed);
+        let points = self.base_points.saturating_add(asked);
+        let bytes = self.base_bytes.saturating_add(asked.saturating_mul(self.elem_size));
+        if points > self.limits.max_points {
+            Some(LimitExceeded { what: self.what, requested: points, limit: self.limits.max_points })
+        } else if bytes > self.limits.max_alloc_bytes {
+            Some(LimitExceeded { what: self.what, requested: bytes, limit: self.limits.max_alloc_bytes })
+        } else {
+            None
+        }
     }
 }
 
@@ -136,6 +160,23 @@ pub fn check(what: &'static str, value: u64, limit: u64) -> Result<(), LimitExce
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn shared_reserves_fail_by_the_total_whatever_the_order() {
+        let b = Budget::new(Limits { max_points: 100, max_alloc_bytes: 10_000, ..Limits::default() });
+        b.charge("x", 1, 1000).unwrap();
+        for order in [[30u64, 40, 20], [20, 40, 30]] {
+            let r = SharedReserve::left_by(&b, 10, "added", 10);
+            assert!(order.iter().all(|&n| r.reserve(n).is_ok()), "90 of 90 fit");
+            assert!(r.exceeded().is_none());
+            assert!(r.reserve(1).is_err());
+            assert_eq!(r.exceeded(), Some(LimitExceeded { what: "added", requested: 101, limit: 100 }));
+        }
+        // Bytes: 9000 left at 100 a point, so 90 points, whatever the point limit leaves.
+        let r = SharedReserve::left_by(&b, 0, "added", 100);
+        assert!(r.reserve(90).is_ok() && r.reserve(1).is_err());
+        assert_eq!(r.exceeded(), Some(LimitExceeded { what: "added", requested: 10_100, limit: 10_000 }));
+    }
 
     #[test]
     fn budget_rejects_overflow_and_excess() {

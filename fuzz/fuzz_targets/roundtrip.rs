@@ -1,7 +1,8 @@
 //! Structured round trip: points made from the input bytes -> encode -> decode; without the
 //! refinement filter every point must come back within half a step, as the same multiset of grid
 //! cells (spec §10), or with merged duplicates as the same set of cells, one point each; with it
-//! (spec §10.1), each point within half a step of its cell's centre (filter 3: 0.92 step).
+//! (spec §10.1), each point within half a step of its cell's centre (filter 3: 0.92 step), and with
+//! a density table (spec §10.3) each added point near a coded cell.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -38,14 +39,32 @@ fuzz_target!(|data: &[u8]| {
     let d = decode(&bytes, &DecodeOptions { threads: 1, skip_refinement: true, ..Default::default() })
         .expect("decode of our own encoding");
     let refined = decode(&bytes, &DecodeOptions { threads: 1, ..Default::default() }).expect("refined decode");
-    assert_eq!(refined.cloud.len(), d.cloud.len());
-    // Half a cell of offset; filter 3 also spreads duplicates over a square of half side 0.3.
-    let reach = if refine == Some(3) { 0.5 + 0.3 * 2f64.sqrt() } else { 0.5 };
-    for (r, c) in refined.cloud.positions.iter().zip(&d.cloud.positions) {
-        assert!((0..3).all(|a| (r[a] - c[a]).abs() <= step * (reach + 1e-9)), "{r:?} from centre {c:?}");
-    }
     let o = d.header.origin;
     let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - o[a]) / step).round() as i64) };
+    let dense = pct::container::parse(&bytes, &pct::Budget::new(pct::Limits::default())).unwrap().density.is_some();
+    assert_eq!(refined.cloud.intensity.as_ref().map(|v| v.len()), Some(refined.cloud.len()));
+    if dense {
+        // Spec §10.3 (merged cells, filter 3): each cell's points, then the ones the table adds,
+        // all spread within 0.92 step of the cell's centre, so within one cell of a coded one.
+        assert!(merge_duplicates && refine == Some(3));
+        assert!(refined.cloud.len() >= d.cloud.len() && refined.cloud.len() <= 255 * d.cloud.len());
+        let coded: std::collections::HashSet<[i64; 3]> = d.cloud.positions.iter().map(cell).collect();
+        for r in &refined.cloud.positions {
+            let c = cell(r);
+            let near = (0..27).any(|k| {
+                let d = [k % 3 - 1, k / 3 % 3 - 1, k / 9 - 1];
+                coded.contains(&[c[0] + d[0], c[1] + d[1], c[2] + d[2]])
+            });
+            assert!(near, "{r:?} is not near a coded cell");
+        }
+    } else {
+        assert_eq!(refined.cloud.len(), d.cloud.len());
+        // Half a cell of offset; filter 3 also spreads duplicates over a square of half side 0.3.
+        let reach = if refine == Some(3) { 0.5 + 0.3 * 2f64.sqrt() } else { 0.5 };
+        for (r, c) in refined.cloud.positions.iter().zip(&d.cloud.positions) {
+            assert!((0..3).all(|a| (r[a] - c[a]).abs() <= step * (reach + 1e-9)), "{r:?} from centre {c:?}");
+        }
+    }
     let mut want: Vec<_> = cloud.positions.iter().map(cell).collect();
     let mut got: Vec<_> = d.cloud.positions.iter().map(cell).collect();
     want.sort();

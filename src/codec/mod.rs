@@ -925,7 +925,8 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     // chunk by chunk, so each chunk reserves them from what the limits leave.
     let density = file.density.as_ref().filter(|_| filter.is_some_and(|f| f.spreads()));
     let expansion = density.map(|d| refine::Expansion::new(d, h.origin, h.step));
-    let reserve = SharedReserve::left_by(&budget, h.point_count);
+    let reserve =
+        SharedReserve::left_by(&budget, h.point_count, "points with those the density table adds", ADDED_POINT_BYTES);
     let indexed: Vec<(usize, container::Chunk)> = file.chunks.iter().copied().enumerate().collect();
     // Fewer chunks than threads (a merged sweep is often one chunk): the refinement of each chunk
     // gets the threads its chunk-level parallelism leaves idle.
@@ -936,7 +937,16 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     });
     let mut modes = [0u64; 2];
     let mut learned_pieces = 0;
-    let parts: Vec<ChunkPoints> = parts.into_iter().collect::<Result<_, _>>()?;
+    // A chunk that found no room for its added points stopped early; whether any did does not
+    // depend on the order they ran in, and the error names the whole file's total, so the outcome
+    // is the same for any thread count. Corrupt chunks (found in chunk order) come first.
+    let parts: Vec<ChunkPoints> = match parts.into_iter().filter_map(|p| p.transpose()).collect() {
+        Ok(parts) => parts,
+        Err(e) => return Err(e),
+    };
+    if let Some(e) = reserve.exceeded() {
+        return Err(e.into());
+    }
     let total: usize = parts.iter().map(|p| p.0.len()).sum();
     let mut positions = Vec::with_capacity(total);
     let mut intensity = h.has_intensity().then(|| Vec::with_capacity(total));
@@ -984,6 +994,8 @@ struct ChunkRefinement<'a> {
 /// chunk's list and the output (4 each).
 const ADDED_POINT_BYTES: u64 = 3 * 24 + 2 * 4;
 
+/// Decodes chunk `index`: its points, or `None` when the points its density table adds find no
+/// room in `refinement.reserve` (the caller reports the limit).
 fn decode_chunk(
     index: usize,
     chunk: &container::Chunk,
@@ -992,7 +1004,7 @@ fn decode_chunk(
     model: Option<&Model>,
     refinement: Option<&ChunkRefinement>,
     refine_threads: usize,
-) -> Result<ChunkPoints, DecodeError> {
+) -> Result<Option<ChunkPoints>, DecodeError> {
     let offset = chunk.entry.section_offset;
     let err = |what: String| DecodeError::Chunk { chunk: index, offset, what };
     let e = &chunk.entry;
@@ -1098,10 +1110,8 @@ fn decode_chunk(
         // points); spec §10.3: a density table adds points to cells after their last coded one.
         let placement = Placement::new(r.filter, &direct_cells, refine_threads, r.expansion);
         let extra = placement.extra();
-        if extra > 0 {
-            r.reserve
-                .reserve("points added by the density table", extra, ADDED_POINT_BYTES)
-                .map_err(|e| err(format!("density table: {e}")))?;
+        if extra > 0 && r.reserve.reserve(extra).is_err() {
+            return Ok(None);
         }
         let (refined, added) = placement.positions(h.origin, h.step);
         drop(placement);
@@ -1113,7 +1123,7 @@ fn decode_chunk(
             (positions, intensity) = with_added_points(&positions, intensity.as_deref(), &direct_at, &refined, &added);
         }
     }
-    Ok((positions, intensity, modes))
+    Ok(Some((positions, intensity, modes)))
 }
 
 /// A chunk's points with its direct points replaced by their placement (`refined`, coded and
@@ -1327,13 +1337,14 @@ mod tests {
         let c = container::parse(file, &budget).unwrap();
         let shape = direct::Shape::new(c.header.voxel_cells);
         let chunk = container::Chunk { entry: c.chunks[i].entry, payload };
-        let reserve = SharedReserve::left_by(&budget, c.header.point_count);
+        let reserve = SharedReserve::left_by(&budget, c.header.point_count, "added points", ADDED_POINT_BYTES);
         let refinement = c.refine.and_then(refine::Filter::get).map(|filter| ChunkRefinement {
             filter,
             expansion: None,
             reserve: &reserve,
         });
-        decode_chunk(i, &chunk, &c.header, &shape, None, refinement.as_ref(), 1)
+        // No density table here, so no chunk runs out of room.
+        decode_chunk(i, &chunk, &c.header, &shape, None, refinement.as_ref(), 1).map(|p| p.unwrap())
     }
 
     #[test]
