@@ -163,9 +163,9 @@ fn a_density_table_claiming_too_many_points_hits_the_point_limit() {
     let at = file.sections.iter().take_while(|s| s.0 != *b"dens").map(|s| s.1 as usize).sum::<usize>()
         + FILE_HEADER_SIZE
         + SECTION_HEADER_SIZE;
-    let bins = bytes[at + 25] as usize;
+    let bins = bytes[at + 26] as usize;
     let mut b = bytes.clone();
-    b[at + 26..at + 26 + bins].fill(255);
+    b[at + 27..at + 27 + bins].fill(255);
     reseal(&mut b);
     let limits = Limits { max_points: 20 * n, ..Limits::fuzzing() };
     let e = decode(&b, &DecodeOptions { limits, threads: 2, ..Default::default() }).unwrap_err();

@@ -288,8 +288,9 @@ fn a_density_table_gives_merged_cells_the_points_they_merged() {
         assert!(table.counts.iter().all(|&c| c >= 1) && table.counts.iter().any(|&c| c > 1));
         assert_eq!(file.header.version_minor, 3);
         assert!(file.sections.iter().any(|s| s.0 == TAG_DENSITY));
-        // The table is the file's only difference: a section of 32 + 26 + n bytes.
-        assert_eq!(bytes.len(), without.len() + 32 + 26 + table.counts.len(), "step {step}");
+        // The table is the file's only difference: a section of 32 + 27 + n bytes.
+        assert_eq!(bytes.len(), without.len() + 32 + 27 + table.counts.len(), "step {step}");
+        assert_eq!(table.half_side, 20);
         let (d, one) =
             (decode(&bytes, &DecodeOptions::default()).unwrap(), decode(&without, &DecodeOptions::default()).unwrap());
         assert_eq!(d.header.point_count, one.header.point_count);
@@ -370,9 +371,10 @@ fn decoder_matches_the_density_spec_text_bit_for_bit() {
                 let p: [f64; 3] = match plane {
                     None => std::array::from_fn(|a| h.origin[a] + (c[a] as f64 + s[a] as f64 / 65536.0) * h.step),
                     Some((u, v)) => {
-                        let x = 0.3 * (2.0 * (j as f64 + 0.5) / n as f64 - 1.0);
+                        let half = table.half_side as f64 / 100.0;
+                        let x = half * (2.0 * (j as f64 + 0.5) / n as f64 - 1.0);
                         let tt = j as f64 * 0.6180339887498949;
-                        let y = 0.3 * (2.0 * (tt - tt.floor()) - 1.0);
+                        let y = half * (2.0 * (tt - tt.floor()) - 1.0);
                         std::array::from_fn(|a| {
                             let mut cc = c[a] as f64 + s[a] as f64 / 65536.0;
                             cc += x * u[a];

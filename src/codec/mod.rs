@@ -791,6 +791,8 @@ struct Placement {
     refined: Vec<refine::Refined>,
     count: Vec<u64>,
     target: Vec<u64>,
+    /// Filter 3's half side, in cells.
+    half_side: f64,
 }
 
 impl Placement {
@@ -804,7 +806,8 @@ impl Placement {
             Some(x) => distinct.iter().zip(&count).map(|(&q, &c)| x.target(q, c)).collect(),
             None => count.clone(),
         };
-        Placement { distinct, of_point, refined, count, target }
+        let half_side = expansion.map_or(refine::SPREAD_HALF_SIDE, |x| x.half_side);
+        Placement { distinct, of_point, refined, count, target, half_side }
     }
 
     /// Points the density table adds to the coded ones.
@@ -822,7 +825,7 @@ impl Placement {
             match r.plane {
                 Some(plane) if self.target[k] >= 2 => {
                     let (u, v) = refine::plane_basis(plane);
-                    let xy = refine::lattice(j, self.target[k]);
+                    let xy = refine::lattice(j, self.target[k], self.half_side);
                     std::array::from_fn(|a| {
                         refine::spread_coordinate(origin[a], q[a], r.offset[a], step, xy, [u[a], v[a]])
                     })

@@ -101,11 +101,12 @@ fn compute_basis(i: u8) -> ([f64; 3], [f64; 3]) {
 }
 
 /// Where the j-th of a cell's k points (k ≥ 2) goes in its plane, in cells along (u, v): a
-/// lattice over the square of half side [`SPREAD_HALF_SIDE`] (spec §10.1).
-pub fn lattice(j: u64, k: u64) -> [f64; 2] {
-    let x = SPREAD_HALF_SIDE * (2.0 * (j as f64 + 0.5) / k as f64 - 1.0);
+/// lattice over the square of half side `half` ([`SPREAD_HALF_SIDE`], or a density table's,
+/// spec §10.1 and §10.3).
+pub fn lattice(j: u64, k: u64, half: f64) -> [f64; 2] {
+    let x = half * (2.0 * (j as f64 + 0.5) / k as f64 - 1.0);
     let t = j as f64 * GOLDEN_FRACTION;
-    let y = SPREAD_HALF_SIDE * (2.0 * (t - t.floor()) - 1.0);
+    let y = half * (2.0 * (t - t.floor()) - 1.0);
     [x, y]
 }
 
@@ -485,11 +486,14 @@ pub fn centre_cell(centre: [f64; 3], origin: [f64; 3], step: f64) -> [i64; 3] {
 pub struct Expansion<'a> {
     counts: &'a [u8],
     centre: [i64; 3],
+    /// Filter 3's half side in this file, in cells.
+    pub half_side: f64,
 }
 
 impl<'a> Expansion<'a> {
     pub fn new(d: &'a crate::container::Density, origin: [f64; 3], step: f64) -> Self {
-        Expansion { counts: &d.counts, centre: centre_cell(d.centre, origin, step) }
+        let half_side = d.half_side as f64 / 100.0;
+        Expansion { counts: &d.counts, centre: centre_cell(d.centre, origin, step), half_side }
     }
 
     /// The points a cell of `coded` decoded points becomes: at least its table count.
@@ -499,6 +503,12 @@ impl<'a> Expansion<'a> {
         coded.max(self.counts.get(bin).map_or(1, |&c| c as u64))
     }
 }
+
+/// The half side the encoder writes in a density table, in hundredths of a cell: spreading a
+/// cell's points less than filter 3 does balances D1's two directions once cells hold their full
+/// counts (KITTI `val`, against 0.3: +0.05 / +0.26 / +0.24 / +0.25 dB at 5 / 10 / 20 / 40 cm;
+/// 0.15 and 0.25 do less, and so does scaling the counts by 0.7 or 1.5).
+pub const DENSITY_HALF_SIDE: u8 = 20;
 
 /// The density table the encoder writes for merged cells (spec §10.3, informative): for each
 /// range bin around `centre`, the mean number of input points its cells merged, rounded, 1 to 255;
@@ -525,7 +535,7 @@ pub fn fit_density(
         }
         counts.push(last);
     }
-    counts.iter().any(|&n| n > 1).then_some(crate::container::Density { centre, counts })
+    counts.iter().any(|&n| n > 1).then_some(crate::container::Density { centre, half_side: DENSITY_HALF_SIDE, counts })
 }
 
 /// Bytes per cell [`Filter::offsets`] holds while it runs, for the allocation budget: the sorted
@@ -605,7 +615,7 @@ mod tests {
             assert!(dot(u, v).abs() < 1e-12 && dot(u, n).abs() < 1e-12 && dot(v, n).abs() < 1e-12);
         }
         for k in 2..40 {
-            let pts: Vec<[f64; 2]> = (0..k).map(|j| lattice(j, k)).collect();
+            let pts: Vec<[f64; 2]> = (0..k).map(|j| lattice(j, k, SPREAD_HALF_SIDE)).collect();
             assert!(pts.iter().all(|p| p.iter().all(|c| c.abs() <= SPREAD_HALF_SIDE)));
             let mut xs: Vec<u64> = pts.iter().map(|p| p[0].to_bits()).collect();
             xs.dedup();

@@ -49,8 +49,10 @@ pub const TAG_DENSITY: [u8; 4] = *b"dens";
 
 /// The `dens` payload's only kind so far (spec §10.3): a table of point counts by range bin.
 pub const DENSITY_KIND_RANGE: u8 = 1;
-/// Bytes of a kind-1 `dens` payload before its counts: kind, centre (3 × f64), bin count.
-pub const DENSITY_FIXED_BYTES: usize = 1 + 24 + 1;
+/// Bytes of a kind-1 `dens` payload before its counts: kind, centre (3 × f64), half side, bin count.
+pub const DENSITY_FIXED_BYTES: usize = 1 + 24 + 1 + 1;
+/// Largest `half_side` of a `dens` payload, in hundredths of a cell (spec §10.3).
+pub const DENSITY_MAX_HALF_SIDE: u8 = 50;
 
 /// A `dens` section of kind 1 (spec §10.3): how many points a direct cell decodes to, by its range
 /// bin around `centre`.
@@ -58,6 +60,9 @@ pub const DENSITY_FIXED_BYTES: usize = 1 + 24 + 1;
 pub struct Density {
     /// The point ranges are measured from, in the file's coordinates (metres); finite.
     pub centre: [f64; 3],
+    /// Half the side of filter 3's square (spec §10.1) in this file, in hundredths of a cell,
+    /// 1..=[`DENSITY_MAX_HALF_SIDE`].
+    pub half_side: u8,
     /// `counts[b]`: the points of a cell in range bin b (the last entry for every later bin);
     /// 1 to 255 entries, each at least 1.
     pub counts: Vec<u8>,
@@ -68,6 +73,7 @@ impl Density {
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = vec![DENSITY_KIND_RANGE];
         self.centre.iter().for_each(|c| out.extend_from_slice(&c.to_le_bytes()));
+        out.push(self.half_side);
         out.push(self.counts.len() as u8);
         out.extend_from_slice(&self.counts);
         out
@@ -86,7 +92,7 @@ impl Density {
         };
         if n == 0 || p.len() != DENSITY_FIXED_BYTES + n as usize {
             return Err(ContainerError::malformed(
-                at + 25,
+                at + 26,
                 "dens bin_count",
                 format!("{n} bins in a payload of {} bytes (expected {})", p.len(), DENSITY_FIXED_BYTES + n as usize),
             ));
@@ -96,6 +102,14 @@ impl Density {
         if !centre.iter().all(|c| c.is_finite()) {
             return Err(ContainerError::malformed(at + 1, "dens centre", format!("{centre:?} is not finite")));
         }
+        let half_side = p[25];
+        if !(1..=DENSITY_MAX_HALF_SIDE).contains(&half_side) {
+            return Err(ContainerError::malformed(
+                at + 25,
+                "dens half_side",
+                format!("{half_side} hundredths of a cell, expected 1..={DENSITY_MAX_HALF_SIDE}"),
+            ));
+        }
         let counts = p[DENSITY_FIXED_BYTES..].to_vec();
         if let Some(b) = counts.iter().position(|&c| c == 0) {
             return Err(ContainerError::malformed(
@@ -104,7 +118,7 @@ impl Density {
                 format!("bin {b} has count 0"),
             ));
         }
-        Ok(Some(Density { centre, counts }))
+        Ok(Some(Density { centre, half_side, counts }))
     }
 }
 
@@ -802,7 +816,7 @@ mod tests {
 
     #[test]
     fn density_section_is_read_once_before_the_index() {
-        let d = Density { centre: [0.5, -1.0, 2.0], counts: vec![1, 7, 3] };
+        let d = Density { centre: [0.5, -1.0, 2.0], half_side: 20, counts: vec![1, 7, 3] };
         let bytes = write(&header(), None, Some(3), Some(&d), &[(entry(), vec![9; 10])]);
         let c = parse(&bytes, &Budget::new(Limits::default())).unwrap();
         assert_eq!(c.density.as_ref(), Some(&d));
@@ -829,11 +843,16 @@ mod tests {
         assert_eq!(field(&[]), "dens");
         assert_eq!(field(&good[..20]), "dens");
         assert_eq!(field(&good[..good.len() - 1]), "dens bin_count");
-        let mut zero_bins = good[..26].to_vec();
-        zero_bins[25] = 0;
+        let mut zero_bins = good[..27].to_vec();
+        zero_bins[26] = 0;
         assert_eq!(field(&zero_bins), "dens bin_count");
+        for bad in [0, 51, 255] {
+            let mut half = good.clone();
+            half[25] = bad;
+            assert_eq!(field(&half), "dens half_side");
+        }
         let mut zero = good.clone();
-        zero[27] = 0;
+        zero[28] = 0;
         assert_eq!(field(&zero), "dens counts");
         let mut nan = good.clone();
         nan[1..9].copy_from_slice(&f64::NAN.to_le_bytes());
