@@ -125,6 +125,29 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             },
             EncodeOptions { step: 0.1, threads: 1, voxel_size: Some([8.0, 8.0, 40.0]), ..Default::default() },
         ),
+        (
+            // Density (spec §10.3): ground 1.5 m below a sensor at the origin, 2 to 3 m ahead,
+            // sampled more densely near it (x = 2 + 0.002 k²), merged at step 0.2. Each cell
+            // decodes to the mean count of its range bin, spread over its plane; the file is 1.3.
+            "dense-ground",
+            PointCloud {
+                positions: (0..460)
+                    .map(|i| {
+                        let (k, j) = ((i % 23) as f64, (i / 23) as f64);
+                        [2.0 + 0.002 * k * k, 0.05 * j, -1.5]
+                    })
+                    .collect(),
+                intensity: None,
+                las: None,
+            },
+            EncodeOptions {
+                step: 0.2,
+                threads: 1,
+                voxel_size: Some([8.0, 8.0, 40.0]),
+                merge_duplicates: true,
+                ..Default::default()
+            },
+        ),
     ]
 }
 

@@ -1,12 +1,23 @@
-//! Full decode of a `.pct`: container plus every chunk payload (spec §2–§10).
+//! Full decode of a `.pct`: container plus every chunk payload (spec §2–§10). A decoded cloud has
+//! the header's point count, or with a density table (spec §10.3) at least that and at most 255
+//! points per coded one, and one intensity per point.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use pct::codec::{decode, DecodeOptions};
-use pct::Limits;
+use pct::{container, Budget, Limits};
 
 fuzz_target!(|data: &[u8]| {
     let opts = DecodeOptions { limits: Limits::fuzzing(), threads: 1, ..Default::default() };
     if let Ok(d) = decode(data, &opts) {
-        assert_eq!(d.cloud.len() as u64, d.header.point_count);
+        let n = d.cloud.len() as u64;
+        let dens = container::parse(data, &Budget::new(Limits::fuzzing())).expect("decoded, so it parses").density;
+        if dens.is_some() {
+            assert!(n >= d.header.point_count && n <= 255 * d.header.point_count, "{n} of {}", d.header.point_count);
+        } else {
+            assert_eq!(n, d.header.point_count);
+        }
+        if let Some(i) = &d.cloud.intensity {
+            assert_eq!(i.len() as u64, n);
+        }
     }
 });
