@@ -42,12 +42,13 @@ struct Args {
     /// models' voxel), else 8,8,40].
     #[arg(long)]
     voxel_size: Option<String>,
-    /// Keep one point per occupied cell (mean position and intensity), as G-PCC does: fewer bits,
-    /// same geometric error, but fewer points than the input.
+    /// Code one point per occupied cell (mean position and intensity), as G-PCC does: far fewer
+    /// bits at coarse precisions. With refinement, a density table (spec §10.3) lets the decoder
+    /// give each cell about as many points as it merged, spread over its surface.
     #[arg(long)]
     merge_duplicates: bool,
-    /// Put every direct point back at its cell's centre: no refinement filter (spec §10.1), a file
-    /// any 1.x reader decodes to the same points.
+    /// Put every direct point back at its cell's centre: no refinement filter (spec §10.1) and no
+    /// density table (§10.3), a file any 1.x reader decodes to the same points.
     #[arg(long)]
     no_refine: bool,
     /// Drop intensity/reflectance even if the input has it.
