@@ -119,18 +119,20 @@ impl SharedReserve {
         }
     }
 
-    /// Reserves `count` more points; `Err(())` when they do not fit (see [`Self::exceeded`]).
-    pub fn reserve(&self, count: u64) -> Result<(), ()> {
+    /// Reserves `count` more points; `false` when they do not fit (see [`Self::exceeded`]).
+    pub fn reserve(&self, count: u64) -> bool {
         use std::sync::atomic::Ordering::Relaxed;
         self.asked.fetch_add(count, Relaxed);
         let take =
             |left: &std::sync::atomic::AtomicU64, n: u64| left.fetch_update(Relaxed, Relaxed, |v| v.checked_sub(n));
-        take(&self.points_left, count).map_err(|_| ())?;
+        if take(&self.points_left, count).is_err() {
+            return false;
+        }
         if take(&self.bytes_left, count.saturating_mul(self.elem_size)).is_err() {
             self.points_left.fetch_add(count, Relaxed);
-            return Err(());
+            return false;
         }
-        Ok(())
+        true
     }
 
     /// Once every worker has asked: the limit all they asked for passes, if any.
@@ -167,14 +169,14 @@ mod tests {
         b.charge("x", 1, 1000).unwrap();
         for order in [[30u64, 40, 20], [20, 40, 30]] {
             let r = SharedReserve::left_by(&b, 10, "added", 10);
-            assert!(order.iter().all(|&n| r.reserve(n).is_ok()), "90 of 90 fit");
+            assert!(order.iter().all(|&n| r.reserve(n)), "90 of 90 fit");
             assert!(r.exceeded().is_none());
-            assert!(r.reserve(1).is_err());
+            assert!(!r.reserve(1));
             assert_eq!(r.exceeded(), Some(LimitExceeded { what: "added", requested: 101, limit: 100 }));
         }
         // Bytes: 9000 left at 100 a point, so 90 points, whatever the point limit leaves.
         let r = SharedReserve::left_by(&b, 0, "added", 100);
-        assert!(r.reserve(90).is_ok() && r.reserve(1).is_err());
+        assert!(r.reserve(90) && !r.reserve(1));
         assert_eq!(r.exceeded(), Some(LimitExceeded { what: "added", requested: 10_100, limit: 10_000 }));
     }
 

@@ -915,21 +915,24 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     let largest = file.chunks.iter().map(|c| c.entry.point_count as u64).max().unwrap_or(0);
     // Spec §10.1: a filter this build does not know is ignored, as the ancillary section may be.
     let filter = file.refine.filter(|_| !opts.skip_refinement).and_then(refine::Filter::get);
+    // Spec §10.3: the density table applies with filter 3 only.
+    let density = file.density.as_ref().filter(|_| filter.is_some_and(|f| f.spreads()));
     // With a filter, also each direct point's cell and position index (32 bytes), the distinct
-    // cells (24), each point's cell number (8), the per-cell counts (16), the decoded position
-    // (24), and the filter's scratch: 262 bytes in all (spec §9.2).
-    let refine_bytes = if filter.is_some() { 32 + 24 + 8 + 16 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 };
+    // cells (24), each point's cell number (8), the per-cell counts coded, decoded and placed so
+    // far (24), the decoded position (24), and the filter's scratch: 270 bytes in all; with a
+    // density table the chunk's points and intensities are copied once more (28): 298 (spec §9.2).
+    let refine_bytes = if filter.is_some() { 32 + 24 + 8 + 24 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 }
+        + if density.is_some() { 24 + 4 } else { 0 };
     let per_chunk = largest
         .saturating_mul(24 + 4 + 12 + 12 + refine_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
     budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, file.chunks.len()) as u64)?;
     let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
-    // Spec §10.3: the density table applies with filter 3 only; the points it adds are known
-    // chunk by chunk, so each chunk reserves them from what the limits leave.
-    let density = file.density.as_ref().filter(|_| filter.is_some_and(|f| f.spreads()));
+    // The points a density table adds are known chunk by chunk, so each chunk reserves them from
+    // what the limits leave.
     let expansion = density.map(|d| refine::Expansion::new(d, h.origin, h.step));
     let reserve =
-        SharedReserve::left_by(&budget, h.point_count, "points with those the density table adds", ADDED_POINT_BYTES);
+        SharedReserve::left_by(&budget, h.point_count, "points, with those the density table adds", ADDED_POINT_BYTES);
     let indexed: Vec<(usize, container::Chunk)> = file.chunks.iter().copied().enumerate().collect();
     // Fewer chunks than threads (a merged sweep is often one chunk): the refinement of each chunk
     // gets the threads its chunk-level parallelism leaves idle.
@@ -943,10 +946,7 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     // A chunk that found no room for its added points stopped early; whether any did does not
     // depend on the order they ran in, and the error names the whole file's total, so the outcome
     // is the same for any thread count. Corrupt chunks (found in chunk order) come first.
-    let parts: Vec<ChunkPoints> = match parts.into_iter().filter_map(|p| p.transpose()).collect() {
-        Ok(parts) => parts,
-        Err(e) => return Err(e),
-    };
+    let parts: Vec<ChunkPoints> = parts.into_iter().filter_map(Result::transpose).collect::<Result<_, _>>()?;
     if let Some(e) = reserve.exceeded() {
         return Err(e.into());
     }
@@ -1113,7 +1113,7 @@ fn decode_chunk(
         // points); spec §10.3: a density table adds points to cells after their last coded one.
         let placement = Placement::new(r.filter, &direct_cells, refine_threads, r.expansion);
         let extra = placement.extra();
-        if extra > 0 && r.reserve.reserve(extra).is_err() {
+        if extra > 0 && !r.reserve.reserve(extra) {
             return Ok(None);
         }
         let (refined, added) = placement.positions(h.origin, h.step);
