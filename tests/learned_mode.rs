@@ -76,6 +76,16 @@ fn merged_files_code_learned_voxels_from_every_input_point() {
         cloud.len()
     );
     assert_eq!(d.cloud.intensity.as_ref().map(Vec::len), Some(d.cloud.len()));
+    // With the density table (spec §10.3) the same voxels go learned and direct, the direct cells
+    // gain points, and the file decodes the same on any thread count.
+    let dense_bytes = encode(&cloud, &EncodeOptions { density: true, ..opts.clone() }).unwrap();
+    let dense = decode(&dense_bytes, &DecodeOptions::default()).unwrap();
+    assert_eq!(dense.modes, d.modes);
+    assert!(dense.cloud.len() > d.cloud.len(), "{} vs {}", dense.cloud.len(), d.cloud.len());
+    let two = decode(&dense_bytes, &DecodeOptions { threads: 2, ..Default::default() }).unwrap();
+    assert_eq!(two.cloud, dense.cloud);
+    let plain = decode(&dense_bytes, &DecodeOptions { skip_refinement: true, ..Default::default() }).unwrap();
+    assert_eq!(plain.cloud.len() as u64, plain.header.point_count);
 }
 
 #[test]
