@@ -18,16 +18,20 @@ fn small_file() -> Vec<u8> {
     encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap()
 }
 
-/// A small file whose direct points are refined with filter 3 (spec §10.1): a sloping patch with
-/// several points a cell, in chunks of 40 points.
-fn refined_file() -> Vec<u8> {
-    let positions: Vec<[f64; 3]> = (0..160)
+/// 160 points of a sloping patch, several a 5 cm cell.
+fn slope_patch() -> Vec<[f64; 3]> {
+    (0..160)
         .map(|i| {
             let (x, y) = (0.021 * (i % 16) as f64, 0.021 * (i / 16) as f64);
             [x, y, 0.3 * x + 0.1 * y]
         })
-        .collect();
-    let cloud = PointCloud { positions, intensity: None, las: None };
+        .collect()
+}
+
+/// A small file whose direct points are refined with filter 3 (spec §10.1): the sloping patch in
+/// chunks of 40 points.
+fn refined_file() -> Vec<u8> {
+    let cloud = PointCloud { positions: slope_patch(), intensity: None, las: None };
     let bytes = encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap();
     let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
     assert_eq!(file.refine, Some(3), "the fixture must exercise the refinement");
@@ -36,13 +40,8 @@ fn refined_file() -> Vec<u8> {
 
 /// A merged file with a density table (spec §10.3): the same patch, several points a cell merged.
 fn dense_file() -> Vec<u8> {
-    let positions: Vec<[f64; 3]> = (0..160)
-        .map(|i| {
-            let (x, y) = (0.021 * (i % 16) as f64, 0.021 * (i / 16) as f64);
-            [x, y, 0.3 * x + 0.1 * y]
-        })
-        .collect();
-    let cloud = PointCloud { positions, intensity: Some((0..160).map(|i| (i % 5) as f32).collect()), las: None };
+    let intensity = Some((0..160).map(|i| (i % 5) as f32).collect());
+    let cloud = PointCloud { positions: slope_patch(), intensity, las: None };
     let o = EncodeOptions { step: 0.05, chunk_points: 10, merge_duplicates: true, ..Default::default() };
     let bytes = encode(&cloud, &o).unwrap();
     let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();

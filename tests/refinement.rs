@@ -207,6 +207,53 @@ fn spec_plane(nb: &[[i64; 3]]) -> Option<([f64; 3], [f64; 3])> {
     Some((u, cross(nn, u)))
 }
 
+/// The grid cells of unrefined points: their coordinates are origin + q * step exactly (§10), so q
+/// comes back by rounding.
+fn spec_cells(points: &[[f64; 3]], h: &container::Header) -> Vec<[i64; 3]> {
+    points.iter().map(|p| std::array::from_fn(|a| ((p[a] - h.origin[a]) / h.step).round() as i64)).collect()
+}
+
+/// Spec §10.1's N(q): the offsets of the occupied cells around `c`, in increasing row order.
+fn spec_neighbours(cells: &std::collections::HashSet<[i64; 3]>, c: &[i64; 3]) -> Vec<[i64; 3]> {
+    let mut nb = Vec::new();
+    for dz in -2..=2 {
+        for dy in -2..=2 {
+            for dx in -2..=2 {
+                if (dx, dy, dz) != (0, 0, 0) && cells.contains(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
+                    nb.push([dx, dy, dz]);
+                }
+            }
+        }
+    }
+    nb
+}
+
+/// Spec §10.1: the j-th of a cell's n points, for cell `c` with offset `s`, spread over `plane`
+/// (when it has one) on the lattice of half side `half`.
+fn spec_point(
+    h: &container::Header,
+    c: &[i64; 3],
+    s: &[i64; 3],
+    plane: Option<([f64; 3], [f64; 3])>,
+    (j, n): (u64, u64),
+    half: f64,
+) -> [f64; 3] {
+    match plane {
+        None => std::array::from_fn(|a| h.origin[a] + (c[a] as f64 + s[a] as f64 / 65536.0) * h.step),
+        Some((u, v)) => {
+            let x = half * (2.0 * (j as f64 + 0.5) / n as f64 - 1.0);
+            let tt = j as f64 * 0.6180339887498949;
+            let y = half * (2.0 * (tt - tt.floor()) - 1.0);
+            std::array::from_fn(|a| {
+                let mut cc = c[a] as f64 + s[a] as f64 / 65536.0;
+                cc += x * u[a];
+                cc += y * v[a];
+                h.origin[a] + cc * h.step
+            })
+        }
+    }
+}
+
 /// Spec §10.1 written out the slow way (a hash set, all 124 offsets, the tables read from the
 /// spec's text) must give the decoder's coordinates bit for bit, for every filter.
 #[test]
@@ -230,42 +277,16 @@ fn decoder_matches_the_spec_text_bit_for_bit() {
         let mut memo = std::collections::HashMap::new();
         for chunk in &file.chunks {
             let end = start + chunk.entry.point_count as usize;
-            // Unrefined coordinates are origin + q * step exactly, so q comes back by rounding.
-            let q: Vec<[i64; 3]> = plain.cloud.positions[start..end]
-                .iter()
-                .map(|p| std::array::from_fn(|a| ((p[a] - h.origin[a]) / h.step).round() as i64))
-                .collect();
+            let q = spec_cells(&plain.cloud.positions[start..end], h);
             let cells: std::collections::HashSet<[i64; 3]> = q.iter().copied().collect();
             for (k, c) in q.iter().enumerate() {
-                let mut nb = Vec::new();
-                for dz in -2..=2 {
-                    for dy in -2..=2 {
-                        for dx in -2..=2 {
-                            if (dx, dy, dz) != (0, 0, 0) && cells.contains(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                                nb.push([dx, dy, dz]);
-                            }
-                        }
-                    }
-                }
+                let nb = spec_neighbours(&cells, c);
                 let s = *memo.entry(nb.clone()).or_insert_with(|| spec_offset(id.min(2), &nb, &w, &t));
                 // The run of equal cells this point is in: its index j and length n (§8.3.6 order).
                 let j = q[..k].iter().rev().take_while(|x| *x == c).count() as u64;
                 let n = j + q[k..].iter().take_while(|x| *x == c).count() as u64;
                 let plane = (id == 3 && n >= 2).then(|| spec_plane(&nb)).flatten();
-                let want: [f64; 3] = match plane {
-                    None => std::array::from_fn(|a| h.origin[a] + (c[a] as f64 + s[a] as f64 / 65536.0) * h.step),
-                    Some((u, v)) => {
-                        let x = 0.3 * (2.0 * (j as f64 + 0.5) / n as f64 - 1.0);
-                        let tt = j as f64 * 0.6180339887498949;
-                        let y = 0.3 * (2.0 * (tt - tt.floor()) - 1.0);
-                        std::array::from_fn(|a| {
-                            let mut cc = c[a] as f64 + s[a] as f64 / 65536.0;
-                            cc += x * u[a];
-                            cc += y * v[a];
-                            h.origin[a] + cc * h.step
-                        })
-                    }
-                };
+                let want = spec_point(h, c, &s, plane, (j, n), 0.3);
                 assert_eq!(r.cloud.positions[start + k], want, "filter {id}, chunk point {k}, cell {c:?}");
             }
             start = end;
@@ -343,23 +364,11 @@ fn decoder_matches_the_density_spec_text_bit_for_bit() {
     let ints = plain.cloud.intensity.as_ref().unwrap();
     for chunk in &file.chunks {
         let end = start + chunk.entry.point_count as usize;
-        let q: Vec<[i64; 3]> = plain.cloud.positions[start..end]
-            .iter()
-            .map(|p| std::array::from_fn(|a| ((p[a] - h.origin[a]) / h.step).round() as i64))
-            .collect();
+        let q = spec_cells(&plain.cloud.positions[start..end], h);
         let cells: std::collections::HashSet<[i64; 3]> = q.iter().copied().collect();
         assert_eq!(cells.len(), q.len(), "merged: one point a cell");
         for (k, c) in q.iter().enumerate() {
-            let mut nb = Vec::new();
-            for dz in -2..=2 {
-                for dy in -2..=2 {
-                    for dx in -2..=2 {
-                        if (dx, dy, dz) != (0, 0, 0) && cells.contains(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                            nb.push([dx, dy, dz]);
-                        }
-                    }
-                }
-            }
+            let nb = spec_neighbours(&cells, c);
             let s = spec_offset(2, &nb, &w, &t);
             let d: u128 =
                 (0..3).map(|a| ((c[a] - centre[a]) as i128 * (c[a] - centre[a]) as i128) as u128).sum::<u128>().max(1);
@@ -368,21 +377,7 @@ fn decoder_matches_the_density_spec_text_bit_for_bit() {
             let n = table.counts[bin.min(table.counts.len() - 1)].max(1) as u64;
             let plane = if n >= 2 { spec_plane(&nb) } else { None };
             for j in 0..n {
-                let p: [f64; 3] = match plane {
-                    None => std::array::from_fn(|a| h.origin[a] + (c[a] as f64 + s[a] as f64 / 65536.0) * h.step),
-                    Some((u, v)) => {
-                        let half = table.half_side as f64 / 100.0;
-                        let x = half * (2.0 * (j as f64 + 0.5) / n as f64 - 1.0);
-                        let tt = j as f64 * 0.6180339887498949;
-                        let y = half * (2.0 * (tt - tt.floor()) - 1.0);
-                        std::array::from_fn(|a| {
-                            let mut cc = c[a] as f64 + s[a] as f64 / 65536.0;
-                            cc += x * u[a];
-                            cc += y * v[a];
-                            h.origin[a] + cc * h.step
-                        })
-                    }
-                };
+                let p = spec_point(h, c, &s, plane, (j, n), table.half_side as f64 / 100.0);
                 out.push(p);
                 out_int.push(ints[start + k]);
             }
