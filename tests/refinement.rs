@@ -305,7 +305,8 @@ fn a_density_table_gives_merged_cells_the_points_they_merged() {
         let without = encode(&cloud, &opts(step, true, Some(3))).unwrap();
         let file = container::parse(&bytes, &Budget::new(Limits::default())).unwrap();
         let table = file.density.clone().expect("a dens section");
-        assert_eq!(table.centre, [0.0; 3]);
+        // The sensor, or near it (the centre that predicts the counts best, spec §10.3).
+        assert!(table.centre[0].hypot(table.centre[1]) < 5.0, "{:?}", table.centre);
         assert!(table.counts.iter().all(|&c| c >= 1) && table.counts.iter().any(|&c| c > 1));
         assert_eq!(file.header.version_minor, 3);
         assert!(file.sections.iter().any(|s| s.0 == TAG_DENSITY));
@@ -390,4 +391,25 @@ fn decoder_matches_the_density_spec_text_bit_for_bit() {
         assert_eq!(g, w, "point {i}");
     }
     assert_eq!(got.cloud.intensity.as_ref().unwrap(), &out_int);
+}
+
+#[test]
+fn a_sweep_moved_out_of_its_sensor_frame_keeps_its_density_table() {
+    // In a map frame the sensor is not at the origin: the encoder measures ranges from the
+    // centre that predicts the counts best (spec §10.3, informative), here the densest cells'.
+    let cloud = sample();
+    let mut moved = cloud.clone();
+    moved.positions.iter_mut().for_each(|p| *p = [p[0] + 350.0, p[1] - 120.0, p[2] + 4.0]);
+    let o = EncodeOptions { density: true, ..opts(0.2, true, Some(3)) };
+    let (here, there) = (encode(&cloud, &o).unwrap(), encode(&moved, &o).unwrap());
+    let centre = |b: &[u8]| container::parse(b, &Budget::new(Limits::default())).unwrap().density.unwrap().centre;
+    // Within a few metres of the sensor, horizontally (here or the densest cells' centroid).
+    let near = |c: [f64; 3], x: f64, y: f64| ((c[0] - x).powi(2) + (c[1] - y).powi(2)).sqrt() < 5.0;
+    assert!(near(centre(&here), 0.0, 0.0), "{:?}", centre(&here));
+    assert!(near(centre(&there), 350.0, -120.0), "{:?}", centre(&there));
+    let psnr = |c: &PointCloud, b: &[u8]| {
+        distortion(&c.positions, &decode(b, &DecodeOptions::default()).unwrap().cloud.positions).d1_psnr(59.7)
+    };
+    let (a, b) = (psnr(&cloud, &here), psnr(&moved, &there));
+    assert!((a - b).abs() < 0.3, "{a} dB in the sensor frame, {b} dB moved");
 }

@@ -369,19 +369,44 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         learned_quant: any_learned.then_some(quant),
     };
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|(e, b, _, _)| (e, b)).collect();
-    // Spec §10.3: ranges from the coordinates' origin, where a sweep's sensor is. The cells of
-    // learned voxels count too; they are few and merge like their neighbours.
     let spreads = refine.and_then(refine::Filter::get).is_some_and(|f| f.spreads());
     let density = (opts.density && spreads && !merged_runs.is_empty())
-        .then(|| {
-            let cell = |i: u32| -> [u64; 3] {
-                let p = &cloud.positions[i as usize];
-                std::array::from_fn(|a| ((p[a] - lo[a]) / opts.step).round() as u32 as u64)
-            };
-            refine::fit_density(merged_runs.iter().map(|&(i, n)| (cell(i), n as u64)), [0.0; 3], lo, opts.step)
-        })
+        .then(|| density_table(&cloud.positions, &merged_runs, lo, hi, opts.step))
         .flatten();
     Ok(container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &coded))
+}
+
+/// Spec §10.3: the density table of the merged cells (`runs`: each one's first input point and
+/// count; the cells of learned voxels count too, they are few and merge like their neighbours).
+/// Ranges are measured from the centre that predicts the counts best of: the coordinates' origin,
+/// where a sweep in its sensor's frame has its sensor; the middle of the bounding box; and the
+/// centroid of the densest 1 % of cells, which for a sweep moved into a map frame lie around the
+/// sensor.
+fn density_table(
+    positions: &[[f64; 3]],
+    runs: &[(u32, u32)],
+    lo: [f64; 3],
+    hi: [f64; 3],
+    step: f64,
+) -> Option<container::Density> {
+    let cell = |i: u32| -> [u64; 3] {
+        let p = &positions[i as usize];
+        std::array::from_fn(|a| ((p[a] - lo[a]) / step).round() as u32 as u64)
+    };
+    let cells: Vec<([u64; 3], u64)> = runs.iter().map(|&(i, n)| (cell(i), n as u64)).collect();
+    let mut counts: Vec<u64> = cells.iter().map(|c| c.1).collect();
+    let top = counts.len() - 1 - (counts.len() - 1) / 100;
+    let threshold = *counts.select_nth_unstable(top).1;
+    let (mut sum, mut n) = ([0.0; 3], 0.0);
+    for &(i, count) in runs {
+        if count as u64 >= threshold {
+            (0..3).for_each(|a| sum[a] += positions[i as usize][a]);
+            n += 1.0;
+        }
+    }
+    let dense = sum.map(|s| s / n);
+    let middle = std::array::from_fn(|a| (lo[a] + hi[a]) / 2.0);
+    refine::choose_density(&cells, &[[0.0; 3], middle, dense], lo, step)
 }
 
 /// The points `encode` keeps with [`EncodeOptions::merge_duplicates`] at this `step`: one per

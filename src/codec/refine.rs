@@ -510,7 +510,29 @@ impl<'a> Expansion<'a> {
 /// 0.15 and 0.25 do less, and so does scaling the counts by 0.7 or 1.5).
 pub const DENSITY_HALF_SIDE: u8 = 20;
 
-/// The density table the encoder writes for merged cells (spec §10.3, informative): for each
+/// The density table the encoder writes (spec §10.3, informative): [`fit_density`] around each of
+/// the `centres`, keeping the one whose table predicts the cells' counts best (least squared error;
+/// the first of equals). A sweep in its sensor's frame has the sensor at the origin, but one moved
+/// into a map frame does not; the caller offers a few guesses.
+pub fn choose_density(
+    cells: &[([u64; 3], u64)],
+    centres: &[[f64; 3]],
+    origin: [f64; 3],
+    step: f64,
+) -> Option<crate::container::Density> {
+    let error = |d: &crate::container::Density| {
+        let x = Expansion::new(d, origin, step);
+        cells.iter().map(|&(q, n)| (n as f64 - x.target(q, 1) as f64).powi(2)).sum::<f64>()
+    };
+    centres
+        .iter()
+        .filter_map(|&c| fit_density(cells.iter().copied(), c, origin, step))
+        .map(|d| (error(&d), d))
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, d)| d)
+}
+
+/// The density table the encoder writes for merged cells around one centre: for each
 /// range bin around `centre`, the mean number of input points its cells merged, rounded, 1 to 255;
 /// bins without cells repeat the bin before (1 before the first). `None` when every bin says 1,
 /// where the table would change nothing.
