@@ -297,7 +297,7 @@ fn decoder_matches_the_spec_text_bit_for_bit() {
 #[test]
 fn a_density_table_gives_merged_cells_the_points_they_merged() {
     let cloud = sample();
-    // D1 error against one point a cell, measured x 0.80 / x 0.60 at 20 / 40 cm.
+    // D1 error against one point a cell, measured x 0.74 / x 0.56 at 20 / 40 cm.
     for (step, bound) in [(0.2, 0.88), (0.4, 0.7)] {
         let with = EncodeOptions { density: true, ..opts(step, true, Some(3)) };
         let bytes = encode(&cloud, &with).unwrap();
@@ -317,7 +317,7 @@ fn a_density_table_gives_merged_cells_the_points_they_merged() {
             (decode(&bytes, &DecodeOptions::default()).unwrap(), decode(&without, &DecodeOptions::default()).unwrap());
         assert_eq!(d.header.point_count, one.header.point_count);
         assert_eq!(one.cloud.len() as u64, one.header.point_count);
-        // About as many points as the input (measured: 0.98 / 0.99 at 20 / 40 cm), where one a
+        // About as many points as the input (measured: 0.96 / 0.99 at 20 / 40 cm), where one a
         // cell keeps under half.
         let ratio = d.cloud.len() as f64 / cloud.len() as f64;
         assert!((0.8..1.2).contains(&ratio), "step {step}: {ratio}");
