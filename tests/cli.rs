@@ -342,7 +342,9 @@ fn merging_duplicates_keeps_one_point_per_cell_and_stays_direct() {
 fn merged_files_carry_a_density_table_that_pct_dec_applies() {
     let dir = tmp();
     let (pct, ply, plain) = (dir.path().join("d.pct"), dir.path().join("d.ply"), dir.path().join("p.ply"));
-    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args(["--precision", "0.3", "--merge-duplicates"]));
+    let out = ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct).args(["--precision", "0.3", "--merge-duplicates"]));
+    let msg = String::from_utf8_lossy(&out.stderr);
+    assert!(msg.contains("coded after merging duplicates; the density table decodes about the input's count"), "{msg}");
     let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
     assert!(info.contains("refinement:      filter 3") && info.contains("density:         "), "{info}");
     assert!(info.contains("range bins around "), "{info}");

@@ -136,10 +136,17 @@ fn run(args: &Args) -> Result<(), String> {
     output.write_all(&pct, &args.output)?;
     if !args.quiet && args.output.as_os_str() != "-" {
         let n = cloud.len().max(1) as f64;
-        // The header's point count: fewer than the input's when merging.
-        let kept = pct::container::raw::FileHeader::parse(&pct).map_or(0, |h| h.point_count);
-        let merged =
-            if kept != cloud.len() as u64 { format!(", {kept} kept after merging duplicates") } else { String::new() };
+        // The header's point count: fewer than the input's when merging, though a density table
+        // (spec §10.3) gives the decoded cloud about the input's count back.
+        let file = pct::container::parse(&pct, &pct::Budget::new(pct::Limits::default())).ok();
+        let kept = file.as_ref().map_or(0, |f| f.header.point_count);
+        let merged = match file.as_ref().map(|f| f.density.is_some()) {
+            _ if kept == cloud.len() as u64 => String::new(),
+            Some(true) => {
+                format!(", {kept} coded after merging duplicates; the density table decodes about the input's count")
+            }
+            _ => format!(", {kept} kept after merging duplicates"),
+        };
         eprintln!(
             "{} -> {}: {} points ({}{merged}), {} bytes, {:.3} bits/point",
             name,
