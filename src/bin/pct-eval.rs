@@ -110,6 +110,8 @@ struct Sums {
     hausdorff: f64,
     enc_ms: f64,
     dec_ms: f64,
+    /// Decoded points over input points (below 1 with merging, about 1 with a density table).
+    points_ratio: f64,
 }
 
 fn run(args: &Args) -> Result<(), String> {
@@ -157,8 +159,8 @@ fn run(args: &Args) -> Result<(), String> {
     }
     let [vx, vy, vz] = EncodeOptions { voxel_size, learned: learned.clone(), ..Default::default() }.voxel_metres();
     println!("{} files, voxel {vx}x{vy}x{vz} m, PSNR peak {}", files.len(), args.peak);
-    println!("| precision (m) | geometry bpp | total bpp (with intensity) | D1 PSNR (dB) | MSE orig->rec (m²) | Chamfer (m²) | Hausdorff (m) | encode ms | decode ms |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("| precision (m) | geometry bpp | total bpp (with intensity) | D1 PSNR (dB) | MSE orig->rec (m²) | Chamfer (m²) | Hausdorff (m) | encode ms | decode ms | points decoded / input |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     for &step in &args.precision {
         let mut s = Sums::default();
         for (f, cloud) in files.iter().zip(&clouds) {
@@ -211,6 +213,7 @@ fn run(args: &Args) -> Result<(), String> {
             s.hausdorff += d.hausdorff;
             s.enc_ms += enc_ms;
             s.dec_ms += dec_ms;
+            s.points_ratio += dec.cloud.len() as f64 / n;
         }
         let n = s.n;
         if learned.is_some() {
@@ -223,7 +226,7 @@ fn run(args: &Args) -> Result<(), String> {
             (code_numbers, coords) = (0, 0);
         }
         println!(
-            "| {step} | {:.3} | {:.3} | {:.2} | {:.3e} | {:.3e} | {:.4} | {:.1} | {:.1} |",
+            "| {step} | {:.3} | {:.3} | {:.2} | {:.3e} | {:.3e} | {:.4} | {:.1} | {:.1} | {:.3} |",
             s.bpp / n,
             s.bpp_total / n,
             s.psnr / n,
@@ -231,7 +234,8 @@ fn run(args: &Args) -> Result<(), String> {
             s.chamfer / n,
             s.hausdorff / n,
             s.enc_ms / n,
-            s.dec_ms / n
+            s.dec_ms / n,
+            s.points_ratio / n
         );
     }
     Ok(())
