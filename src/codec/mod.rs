@@ -816,6 +816,8 @@ struct Placement {
     refined: Vec<refine::Refined>,
     count: Vec<u64>,
     target: Vec<u64>,
+    /// Points the density table adds to the coded ones.
+    extra: u64,
     /// Filter 3's half side, in cells.
     half_side: f64,
 }
@@ -831,13 +833,9 @@ impl Placement {
             Some(x) => distinct.iter().zip(&count).map(|(&q, &c)| x.target(q, c)).collect(),
             None => count.clone(),
         };
+        let extra = target.iter().zip(&count).map(|(t, c)| t - c).sum();
         let half_side = expansion.map_or(refine::SPREAD_HALF_SIDE, |x| x.half_side);
-        Placement { distinct, of_point, refined, count, target, half_side }
-    }
-
-    /// Points the density table adds to the coded ones.
-    fn extra(&self) -> u64 {
-        self.target.iter().zip(&self.count).map(|(t, c)| t - c).sum()
+        Placement { distinct, of_point, refined, count, target, extra, half_side }
     }
 
     /// Where the points go: each coded point at its cell's refined position, or spread over a
@@ -858,7 +856,7 @@ impl Placement {
                 _ => std::array::from_fn(|a| refine::coordinate(origin[a], q[a], r.offset[a], step)),
             }
         };
-        let mut out = Vec::with_capacity(self.of_point.len() + self.extra() as usize);
+        let mut out = Vec::with_capacity(self.of_point.len() + self.extra as usize);
         let mut added = Vec::new();
         let mut seen = vec![0u64; self.distinct.len()];
         for (i, &k) in self.of_point.iter().enumerate() {
@@ -1137,7 +1135,7 @@ fn decode_chunk(
         // Spec §10.1: every direct point moves by its cell's offset (and filter 3 spreads a cell's
         // points); spec §10.3: a density table adds points to cells after their last coded one.
         let placement = Placement::new(r.filter, &direct_cells, refine_threads, r.expansion);
-        let extra = placement.extra();
+        let extra = placement.extra;
         if extra > 0 && !r.reserve.reserve(extra) {
             return Ok(None);
         }
