@@ -40,8 +40,10 @@ fn refinement_moves_points_within_their_cells_and_closer_to_the_input() {
                 decode(&refined, &DecodeOptions::default()).unwrap(),
                 decode(&plain, &DecodeOptions::default()).unwrap(),
             );
-            assert_eq!(r.header.version_minor, 2);
-            assert_eq!(p.header.version_minor, 1, "a file without rfin is a 1.1 file");
+            // A file without rfin is a 1.1 file, or a 1.4 one for its intensities by cell (§8.4).
+            let base = if p.header.intensity_by_cell() { 4 } else { 1 };
+            assert_eq!(p.header.version_minor, base);
+            assert_eq!(r.header.version_minor, base.max(2));
             assert_eq!(r.cloud.len(), p.cloud.len());
             // Half a cell of offset, and filter 3's square of half side 0.3 in a tilted plane.
             let reach = if id == 3 { 0.5 + 0.3 * 2f64.sqrt() } else { 0.5 };
@@ -61,10 +63,11 @@ fn refinement_moves_points_within_their_cells_and_closer_to_the_input() {
 #[test]
 fn no_filter_where_it_gains_little() {
     // At 1 cm the cells of a sweep hold single points with few neighbours: the filter would cut the
-    // error by under 5 %, so the file stays 1.1 and decodes at full speed.
+    // error by under 5 %, so the file names none and decodes at full speed.
     let bytes = encode(&sample(), &opts(0.01, false, Some(2))).unwrap();
     let file = container::parse(&bytes, &Budget::new(Limits::default())).unwrap();
-    assert_eq!((file.refine, file.header.version_minor), (None, 1));
+    assert_eq!(file.refine, None);
+    assert_eq!(file.header.version_minor, if file.header.intensity_by_cell() { 4 } else { 1 });
 }
 
 #[test]

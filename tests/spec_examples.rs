@@ -189,6 +189,25 @@ fn every_spec_example_decodes_to_its_listing() {
 }
 
 #[test]
+fn files_of_older_versions_still_decode() {
+    // `testdata/compat/`: files the encoder of an older minor version wrote, kept as they were
+    // (never re-blessed), each with the listing it decoded to then.
+    let compat = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/compat");
+    let mut seen = 0;
+    for entry in std::fs::read_dir(&compat).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "pct") {
+            let bytes = std::fs::read(&path).unwrap();
+            let d = decode(&bytes, &DecodeOptions::default()).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            let want = std::fs::read_to_string(path.with_extension("txt")).unwrap();
+            assert_eq!(listing(&d.cloud), want, "{}", path.display());
+            seen += 1;
+        }
+    }
+    assert!(seen > 0, "no files in {}", compat.display());
+}
+
+#[test]
 fn examples_are_what_the_encoder_makes_today() {
     // A format change must be deliberate: re-bless the examples and update spec §11.
     for (name, cloud, opts) in examples() {

@@ -66,7 +66,8 @@ fn run(args: &Args) -> Result<(), String> {
     let _ = writeln!(out, "bbox min:        {:.3} {:.3} {:.3}", h.bbox_min[0], h.bbox_min[1], h.bbox_min[2]);
     let _ = writeln!(out, "bbox max:        {:.3} {:.3} {:.3}", h.bbox_max[0], h.bbox_max[1], h.bbox_max[2]);
     if h.has_intensity() {
-        let _ = writeln!(out, "intensity:       yes, min {} step {}", h.intensity_min, h.intensity_step);
+        let by_cell = if h.intensity_by_cell() { ", by cell (§8.4)" } else { "" };
+        let _ = writeln!(out, "intensity:       yes, min {} step {}{by_cell}", h.intensity_min, h.intensity_step);
     } else {
         let _ = writeln!(out, "intensity:       no");
     }

@@ -11,7 +11,9 @@ pub mod refine;
 
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
-use crate::container::{self, ContainerError, Header, LearnedQuant, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD};
+use crate::container::{
+    self, ContainerError, Header, LearnedQuant, ATTR_INTENSITY, ATTR_INTENSITY_BY_CELL, MAX_VOXEL_CELLS, MAX_VOXEL_COORD,
+};
 use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
 use crate::learned::Model;
 use crate::limits::{Budget, Limits, SharedReserve};
@@ -273,12 +275,20 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             (morton(v), shape.key(local), i as u32)
         })
         .collect();
-    order.sort_unstable();
-
     let intensity = cloud.intensity.as_ref().filter(|v| opts.intensity && v.len() == cloud.len());
     let (int_min, int_step) = intensity.map_or((0.0, 0.0), |v| intensity_quantiser(v));
     let mut int_q: Option<Vec<u16>> =
         intensity.map(|v| v.iter().map(|&x| quantise_intensity(int_min, int_step, x)).collect());
+    // A cell's points in increasing intensity (spec §8.4): which of them had which value is lost
+    // anyway (they decode to one cell), and their deltas are then small and never negative.
+    match &int_q {
+        Some(q) => order.sort_unstable_by_key(|&(v, k, i)| (v, k, q[i as usize], i)),
+        None => order.sort_unstable(),
+    }
+    // Attribute bit 2 only where a cell holds several points, so other files stay 1.3 files.
+    let by_cell = int_q.is_some()
+        && !opts.merge_duplicates
+        && order.windows(2).any(|w| (w[0].0, w[0].1) == (w[1].0, w[1].1));
     // Merging: direct voxels code the merged cells, learned offers still see every input point
     // (a learned piece costs the same whatever its point count, and the model was trained on raw
     // sweeps), so keep the unmerged order too.
@@ -330,12 +340,12 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let refine_threads = (worker_count(opts.threads, usize::MAX) / chunks.len().max(1)).max(1);
     let coded = parallel_map(&indexed, opts.threads, |&(k, (s, e))| {
         let model = learned.map(|m| (m, quant));
-        let input = ChunkInput { points: &order[s..e], positions, intensity: int_q.as_deref() };
+        let input = ChunkInput { points: &order[s..e], positions, intensity: int_q.as_deref(), by_cell };
         let unmerged = unmerged.as_ref().map(|(raw, raw_q)| {
             // The same voxels' points before merging: both orders sort by voxel key first.
             let from = raw.partition_point(|p| p.0 < order[s].0);
             let to = raw.partition_point(|p| p.0 <= order[e - 1].0);
-            ChunkInput { points: &raw[from..to], positions: &cloud.positions, intensity: raw_q.as_deref() }
+            ChunkInput { points: &raw[from..to], positions: &cloud.positions, intensity: raw_q.as_deref(), by_cell }
         });
         // Measure on every fourth chunk, on the threads the chunks leave idle.
         let measure = (k % REFINE_SAMPLE_CHUNKS == 0).then_some(refine_threads);
@@ -354,7 +364,11 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         point_count: coded.iter().map(|c| c.0.point_count as u64).sum(),
         voxel_count,
         chunk_count: chunks.len() as u32,
-        attributes: if int_q.is_some() { ATTR_INTENSITY } else { 0 },
+        attributes: match (int_q.is_some(), by_cell) {
+            (true, true) => ATTR_INTENSITY | ATTR_INTENSITY_BY_CELL,
+            (true, false) => ATTR_INTENSITY,
+            _ => 0,
+        },
         source_format: opts.source_format,
         origin: lo,
         bbox_min: lo,
@@ -512,7 +526,9 @@ struct ChunkModels {
 }
 
 /// Intensity deltas by the size of the previous delta and of the previous value (spec §8.4): a
-/// point after a jump, or on a bright surface, tends to jump more.
+/// point after a jump, or on a bright surface, tends to jump more; and, with attribute bit 2, by
+/// whether the point shares its predecessor's cell (the encoder sorts a cell's points by
+/// intensity, so such a delta is small and not negative).
 #[derive(Clone)]
 struct IntensityModels {
     models: Vec<IntModel>,
@@ -521,33 +537,38 @@ struct IntensityModels {
 }
 
 /// Classes of the previous delta (its magnitude's bit length, 0 to 5) and value (half its bit
-/// length, 0 to 3).
+/// length, 0 to 3), for a point starting a cell and for one continuing it.
 const DELTA_CLASSES: usize = 6;
 const LEVEL_CLASSES: usize = 4;
+const CELL_CLASSES: usize = 2;
 
 impl Default for IntensityModels {
     fn default() -> Self {
-        IntensityModels { models: vec![IntModel::default(); DELTA_CLASSES * LEVEL_CLASSES], prev: 0, prev_delta: 0 }
+        IntensityModels {
+            models: vec![IntModel::default(); CELL_CLASSES * DELTA_CLASSES * LEVEL_CLASSES],
+            prev: 0,
+            prev_delta: 0,
+        }
     }
 }
 
 impl IntensityModels {
-    fn model(&mut self) -> &mut IntModel {
+    fn model(&mut self, same_cell: bool) -> &mut IntModel {
         let bits = |v: u64| (64 - v.leading_zeros()) as usize;
         let d = bits(self.prev_delta.unsigned_abs()).min(DELTA_CLASSES - 1);
         let l = (bits(self.prev.unsigned_abs()) / 2).min(LEVEL_CLASSES - 1);
-        &mut self.models[d * LEVEL_CLASSES + l]
+        &mut self.models[(same_cell as usize * DELTA_CLASSES + d) * LEVEL_CLASSES + l]
     }
 
-    fn encode(&mut self, enc: &mut Encoder, v: u16) {
+    fn encode(&mut self, enc: &mut Encoder, v: u16, same_cell: bool) {
         let delta = v as i64 - self.prev;
-        self.model().encode(enc, delta);
+        self.model(same_cell).encode(enc, delta);
         (self.prev, self.prev_delta) = (v as i64, delta);
     }
 
     /// `None` when the decoded value leaves 0..=65535 (corrupt input).
-    fn decode(&mut self, dec: &mut Decoder) -> Option<u16> {
-        let delta = self.model().decode(dec);
+    fn decode(&mut self, dec: &mut Decoder, same_cell: bool) -> Option<u16> {
+        let delta = self.model(same_cell).decode(dec);
         let v = u16::try_from(self.prev.checked_add(delta)?).ok()?;
         (self.prev, self.prev_delta) = (v as i64, delta);
         Some(v)
@@ -617,6 +638,8 @@ struct ChunkInput<'a> {
     points: &'a [Sorted],
     positions: &'a [[f64; 3]],
     intensity: Option<&'a [u16]>,
+    /// Spec §8.4, attribute bit 2: a direct point in its predecessor's cell has its own contexts.
+    by_cell: bool,
 }
 
 /// Codes one chunk; also returns how many voxels went to each mode and, with a refinement
@@ -673,9 +696,9 @@ fn encode_chunk(
                 while r < u.points.len() && u.points[r].0 == vkey {
                     r += 1;
                 }
-                ChunkInput { points: &u.points[from..r], positions: u.positions, intensity: u.intensity }
+                ChunkInput { points: &u.points[from..r], positions: u.positions, intensity: u.intensity, by_cell: u.by_cell }
             }
-            None => ChunkInput { points: voxel, positions, intensity },
+            None => ChunkInput { points: voxel, positions, intensity, by_cell: input.by_cell },
         };
         let offer = match model {
             Some(model) if offered.points.len() >= LEARNED_MIN_POINTS => {
@@ -741,7 +764,7 @@ fn encode_chunk(
                     for d in &piece.decoded {
                         let d2 = |i: usize| -> f32 { (0..3).map(|k| (local[i][k] - d[k]).powi(2)).sum() };
                         let nearest = piece.indices.iter().copied().min_by(|&a, &b| d2(a).total_cmp(&d2(b)));
-                        m.intensity.encode(&mut enc, q[offered.points[nearest.unwrap_or(0)].2 as usize]);
+                        m.intensity.encode(&mut enc, q[offered.points[nearest.unwrap_or(0)].2 as usize], false);
                     }
                 }
             }
@@ -762,8 +785,9 @@ fn encode_chunk(
             entry.point_count += voxel.len() as u32;
             // Spec §8.4: the voxel's intensities, in its points' order (sorted by key, as decoded).
             if let Some(q) = intensity {
-                for p in voxel {
-                    m.intensity.encode(&mut enc, q[p.2 as usize]);
+                for (k, p) in voxel.iter().enumerate() {
+                    let same = input.by_cell && k > 0 && voxel[k - 1].1 == p.1;
+                    m.intensity.encode(&mut enc, q[p.2 as usize], same);
                 }
             }
         }
@@ -1116,10 +1140,13 @@ fn decode_chunk(
         };
         // Spec §8.4: the voxel's intensities, one per decoded point.
         if let Some(int) = &mut intensity {
-            for _ in 0..count {
+            // Spec §8.4: `cells` holds this voxel's direct points, none for a learned voxel.
+            let by_cell = h.intensity_by_cell() && mode == MODE_DIRECT;
+            for k in 0..count {
+                let same = by_cell && k > 0 && cells[k - 1] == cells[k];
                 let q = m
                     .intensity
-                    .decode(&mut dec)
+                    .decode(&mut dec, same)
                     .ok_or_else(|| err(format!("voxel {voxel}: intensity outside 0..65535")))?;
                 int.push(dequantise_intensity(h.intensity_min, h.intensity_step, q));
             }
@@ -1316,6 +1343,40 @@ mod tests {
                 "voxel {voxel_size:?}"
             );
         }
+    }
+
+    #[test]
+    fn a_cells_points_come_in_increasing_intensity_whatever_the_input_order() {
+        let cloud = sample();
+        // 2 m cells: about six points a cell. Unrefined, so a cell's points decode to one position.
+        let opts = EncodeOptions { step: 2.0, refine: None, chunk_points: 700, ..Default::default() };
+        let bytes = encode(&cloud, &opts).unwrap();
+        let mut reversed = cloud.clone();
+        reversed.positions.reverse();
+        reversed.intensity.as_mut().unwrap().reverse();
+        assert_eq!(encode(&reversed, &opts).unwrap(), bytes, "the file does not depend on the input's order");
+        let d = decode(&bytes, &DecodeOptions::default()).unwrap();
+        assert!(d.header.intensity_by_cell());
+        assert_eq!(d.header.version_minor, 4);
+        let (p, int) = (&d.cloud.positions, d.cloud.intensity.as_ref().unwrap());
+        let mut continued = 0;
+        for i in 1..p.len() {
+            if p[i] == p[i - 1] {
+                continued += 1;
+                assert!(int[i] >= int[i - 1], "point {i}: {} after {} in one cell", int[i], int[i - 1]);
+            }
+        }
+        assert!(continued * 2 > p.len(), "{continued} of {} points continue a cell", p.len());
+        let o = d.header.origin;
+        assert_eq!(cells_and_intensities(&d.cloud, o, 2.0), cells_and_intensities(&cloud, o, 2.0));
+        // Without a cell of several points, or without intensity, the bit would say nothing: unset.
+        let no_bit = |opts: &EncodeOptions| {
+            let h = decode(&encode(&cloud, opts).unwrap(), &DecodeOptions::default()).unwrap().header;
+            !h.intensity_by_cell() && h.version_minor < 4
+        };
+        assert!(no_bit(&EncodeOptions { merge_duplicates: true, ..opts.clone() }));
+        assert!(no_bit(&EncodeOptions { intensity: false, ..opts.clone() }));
+        assert!(no_bit(&EncodeOptions { step: 0.001, ..opts.clone() }));
     }
 
     #[test]

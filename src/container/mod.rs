@@ -37,6 +37,9 @@ impl ContainerError {
 /// Attribute flag bits of the file header (spec §3).
 pub const ATTR_INTENSITY: u8 = 1;
 pub const ATTR_LAS_METADATA: u8 = 2;
+/// Since 1.4: a direct point that shares its cell with the point before it codes its intensity
+/// with contexts of its own (spec §8.4). Only with [`ATTR_INTENSITY`].
+pub const ATTR_INTENSITY_BY_CELL: u8 = 4;
 
 /// Section tags (spec §4).
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
@@ -190,6 +193,12 @@ impl Header {
         self.attributes & ATTR_INTENSITY != 0
     }
 
+    /// Whether a direct point in the same cell as the point before it has intensity contexts of
+    /// its own (spec §8.4, attribute bit 2).
+    pub fn intensity_by_cell(&self) -> bool {
+        self.attributes & ATTR_INTENSITY_BY_CELL != 0
+    }
+
     fn to_raw(&self) -> FileHeader {
         FileHeader {
             magic: raw::MAGIC,
@@ -250,8 +259,11 @@ impl Header {
         if r.partition != 0 {
             return bad(36, "partition", format!("unknown partition kind {}", r.partition));
         }
-        if r.attributes & !(ATTR_INTENSITY | ATTR_LAS_METADATA) != 0 {
+        if r.attributes & !(ATTR_INTENSITY | ATTR_LAS_METADATA | ATTR_INTENSITY_BY_CELL) != 0 {
             return bad(37, "attributes", format!("unknown attribute bits {:#04x}", r.attributes));
+        }
+        if r.attributes & (ATTR_INTENSITY | ATTR_INTENSITY_BY_CELL) == ATTR_INTENSITY_BY_CELL {
+            return bad(37, "attributes", format!("bit 2 (intensities by cell) without bit 0 (intensity): {:#04x}", r.attributes));
         }
         if !(r.step.is_finite() && r.step > 0.0) {
             return bad(112, "step", format!("{} is not a positive finite number", r.step));
@@ -541,8 +553,11 @@ pub fn write(
     let mut h = header.clone();
     h.chunk_count = chunks.len() as u32;
     // The oldest minor version that has everything the file uses, so a file without `rfin` is
-    // byte for byte a 1.1 file, and one without `dens` a 1.2 file.
-    h.version_minor = if density.is_some() {
+    // byte for byte a 1.1 file, one without `dens` a 1.2 file, and one without attribute bit 2 a
+    // 1.3 file.
+    h.version_minor = if h.attributes & ATTR_INTENSITY_BY_CELL != 0 {
+        4
+    } else if density.is_some() {
         3
     } else if refine.is_some() {
         2
@@ -944,5 +959,21 @@ mod tests {
         let v10_bytes = patched(&plain, 10, &[0, 0]);
         let v10 = parse(&v10_bytes, &Budget::new(Limits::default())).unwrap();
         assert_eq!((v10.header.version_minor, v10.header.learned_quant), (0, None));
+    }
+
+    #[test]
+    fn intensities_by_cell_need_intensity_and_make_a_1_4_file() {
+        let mut h = header();
+        h.attributes = ATTR_INTENSITY | ATTR_INTENSITY_BY_CELL;
+        let bytes = write(&h, None, None, None, &[(entry(), vec![])]);
+        let parsed = parse(&bytes, &Budget::new(Limits::default())).unwrap();
+        assert!(parsed.header.has_intensity() && parsed.header.intensity_by_cell());
+        assert_eq!(parsed.header.version_minor, 4, "the oldest minor version with bit 2");
+        h.attributes = ATTR_INTENSITY;
+        let plain = write(&h, None, None, None, &[(entry(), vec![])]);
+        assert_eq!(parse(&plain, &Budget::new(Limits::default())).unwrap().header.version_minor, 1);
+        // Bit 2 alone means nothing to code it with; bit 3 is unknown.
+        assert_eq!(malformed_field(&patched(&bytes, 37, &[ATTR_INTENSITY_BY_CELL])), (37, "attributes"));
+        assert_eq!(malformed_field(&patched(&bytes, 37, &[ATTR_INTENSITY | 8])), (37, "attributes"));
     }
 }
