@@ -311,7 +311,8 @@ fn a_density_table_gives_merged_cells_the_points_they_merged() {
         // The sensor, or near it (the centre that predicts the counts best, spec §10.3).
         assert!(table.centre[0].hypot(table.centre[1]) < 5.0, "{:?}", table.centre);
         assert!(table.counts.iter().all(|&c| c >= 1) && table.counts.iter().any(|&c| c > 1));
-        assert_eq!(file.header.version_minor, 3);
+        // 1.3 for the table, or 1.4 for the intensities (spec §8.4).
+        assert_eq!(file.header.version_minor, if file.header.intensity_by_cell() { 4 } else { 3 });
         assert!(file.sections.iter().any(|s| s.0 == TAG_DENSITY));
         // The table is the file's only difference: a section of 32 + 27 + n bytes.
         assert_eq!(bytes.len(), without.len() + 32 + 27 + table.counts.len(), "step {step}");

@@ -77,9 +77,12 @@ fuzz_target!(|data: &[u8]| {
     }
     assert_eq!(d.cloud.len(), cloud.len());
     assert_eq!(want, got);
-    let mut wi: Vec<u32> = cloud.intensity.unwrap().iter().map(|&v| v as u32).collect();
-    let mut gi: Vec<u32> = d.cloud.intensity.unwrap().iter().map(|&v| v as u32).collect();
-    wi.sort();
-    gi.sort();
-    assert_eq!(wi, gi, "integer intensities are lossless");
+    // Integer intensities are lossless, each with its cell (spec §8.4 reorders a cell's points).
+    let pairs = |c: &PointCloud| -> Vec<([i64; 3], u32)> {
+        let mut v: Vec<_> =
+            c.positions.iter().map(cell).zip(c.intensity.iter().flatten().map(|&i| i as u32)).collect();
+        v.sort();
+        v
+    };
+    assert_eq!(pairs(&cloud), pairs(&d.cloud), "integer intensities are lossless, with their cells");
 });

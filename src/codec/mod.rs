@@ -285,10 +285,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         Some(q) => order.sort_unstable_by_key(|&(v, k, i)| (v, k, q[i as usize], i)),
         None => order.sort_unstable(),
     }
-    // Attribute bit 2 only where a cell holds several points, so other files stay 1.3 files.
-    let by_cell = int_q.is_some()
-        && !opts.merge_duplicates
-        && order.windows(2).any(|w| (w[0].0, w[0].1) == (w[1].0, w[1].1));
+    // Attribute bit 2 (spec §8.4) whenever intensity is coded.
+    let by_cell = int_q.is_some();
     // Merging: direct voxels code the merged cells, learned offers still see every input point
     // (a learned piece costs the same whatever its point count, and the model was trained on raw
     // sweeps), so keep the unmerged order too.
@@ -525,52 +523,122 @@ struct ChunkModels {
     learned: Option<learned::Models>,
 }
 
-/// Intensity deltas by the size of the previous delta and of the previous value (spec §8.4): a
-/// point after a jump, or on a bright surface, tends to jump more; and, with attribute bit 2, by
-/// whether the point shares its predecessor's cell (the encoder sorts a cell's points by
-/// intensity, so such a delta is small and not negative).
+/// How a point's intensity is coded (spec §8.4).
+#[derive(Clone, Copy)]
+enum IntensityPoint {
+    /// A learned point, or any point of a file without attribute bit 2: the delta from the
+    /// previous value, by the size of the previous delta and of the previous value.
+    Plain,
+    /// Attribute bit 2, a direct point in the same cell as the point before it: the delta from the
+    /// previous value, in contexts of its own (the encoder sorts a cell's points by intensity, so
+    /// such a delta is small and not negative). The point's global grid cell.
+    Continues([u64; 3]),
+    /// Attribute bit 2, a direct point starting a cell: the delta from the median of its nearest
+    /// neighbours among the chunk's last direct points, by how much those neighbours disagree.
+    Starts([u64; 3]),
+}
+
+/// The direct points a cell-starting point is predicted from: the chunk's last ones (spec §8.4).
+const INTENSITY_WINDOW: usize = 32;
+
+/// Context classes (spec §8.4): the previous delta (its magnitude's bit length, 0 to 5) and value
+/// (half its bit length, 0 to 3) for `Plain` and `Continues` points; the neighbours' spread (its
+/// bit length, 0 to 7, or 8 without neighbours) and the prediction (half its bit length) for
+/// `Starts` points.
+const DELTA_CLASSES: usize = 6;
+const LEVEL_CLASSES: usize = 4;
+const SPREAD_CLASSES: usize = 9;
+const CONTINUES_BASE: usize = DELTA_CLASSES * LEVEL_CLASSES;
+const STARTS_BASE: usize = 2 * CONTINUES_BASE;
+const INTENSITY_MODELS: usize = STARTS_BASE + SPREAD_CLASSES * LEVEL_CLASSES;
+
+/// The intensity models of a chunk and what they predict from (spec §8.4).
 #[derive(Clone)]
 struct IntensityModels {
     models: Vec<IntModel>,
     prev: i64,
     prev_delta: i64,
+    /// The chunk's last direct points (with attribute bit 2): global cell and value, a ring
+    /// buffer whose newest entry is at `(next + INTENSITY_WINDOW - 1) % INTENSITY_WINDOW`.
+    window: [([u64; 3], u16); INTENSITY_WINDOW],
+    len: usize,
+    next: usize,
 }
-
-/// Classes of the previous delta (its magnitude's bit length, 0 to 5) and value (half its bit
-/// length, 0 to 3), for a point starting a cell and for one continuing it.
-const DELTA_CLASSES: usize = 6;
-const LEVEL_CLASSES: usize = 4;
-const CELL_CLASSES: usize = 2;
 
 impl Default for IntensityModels {
     fn default() -> Self {
         IntensityModels {
-            models: vec![IntModel::default(); CELL_CLASSES * DELTA_CLASSES * LEVEL_CLASSES],
+            models: vec![IntModel::default(); INTENSITY_MODELS],
             prev: 0,
             prev_delta: 0,
+            window: [([0; 3], 0); INTENSITY_WINDOW],
+            len: 0,
+            next: 0,
         }
     }
 }
 
+fn bit_length(v: u64) -> usize {
+    (64 - v.leading_zeros()) as usize
+}
+
 impl IntensityModels {
-    fn model(&mut self, same_cell: bool) -> &mut IntModel {
-        let bits = |v: u64| (64 - v.leading_zeros()) as usize;
-        let d = bits(self.prev_delta.unsigned_abs()).min(DELTA_CLASSES - 1);
-        let l = (bits(self.prev.unsigned_abs()) / 2).min(LEVEL_CLASSES - 1);
-        &mut self.models[(same_cell as usize * DELTA_CLASSES + d) * LEVEL_CLASSES + l]
+    /// The prediction and the model index of a point (spec §8.4).
+    fn predict(&self, point: IntensityPoint) -> (i64, usize) {
+        let level = |v: i64| (bit_length(v.unsigned_abs()) / 2).min(LEVEL_CLASSES - 1);
+        let d = bit_length(self.prev_delta.unsigned_abs()).min(DELTA_CLASSES - 1);
+        let by_prev = d * LEVEL_CLASSES + level(self.prev);
+        match point {
+            IntensityPoint::Plain => (self.prev, by_prev),
+            IntensityPoint::Continues(_) => (self.prev, CONTINUES_BASE + by_prev),
+            IntensityPoint::Starts(cell) => {
+                // The three nearest (squared distance in cells, exact; ties: the newer first).
+                let mut nearest: [(u128, u16); 3] = [(u128::MAX, 0); 3];
+                let mut found = 0;
+                for age in 0..self.len {
+                    let (c, v) = self.window[(self.next + INTENSITY_WINDOW - 1 - age) % INTENSITY_WINDOW];
+                    let d2: u128 = (0..3).map(|a| (c[a].abs_diff(cell[a]) as u128).pow(2)).sum();
+                    if let Some(at) = nearest.iter().position(|n| d2 < n.0) {
+                        nearest.copy_within(at..2, at + 1);
+                        nearest[at] = (d2, v);
+                        found += 1;
+                    }
+                }
+                if found == 0 {
+                    return (self.prev, STARTS_BASE + (SPREAD_CLASSES - 1) * LEVEL_CLASSES + level(self.prev));
+                }
+                // Fewer than three: the missing ones repeat the last one found.
+                let n1 = nearest[0].1 as i64;
+                let n2 = if found > 1 { nearest[1].1 as i64 } else { n1 };
+                let n3 = if found > 2 { nearest[2].1 as i64 } else { n2 };
+                let median = n1.max(n2).min(n1.min(n2).max(n3));
+                let spread = n1.abs_diff(n2).max(n1.abs_diff(n3));
+                let s = bit_length(spread).min(SPREAD_CLASSES - 2);
+                (median, STARTS_BASE + s * LEVEL_CLASSES + level(median))
+            }
+        }
     }
 
-    fn encode(&mut self, enc: &mut Encoder, v: u16, same_cell: bool) {
-        let delta = v as i64 - self.prev;
-        self.model(same_cell).encode(enc, delta);
-        (self.prev, self.prev_delta) = (v as i64, delta);
+    fn update(&mut self, point: IntensityPoint, v: u16) {
+        (self.prev, self.prev_delta) = (v as i64, v as i64 - self.prev);
+        if let IntensityPoint::Continues(cell) | IntensityPoint::Starts(cell) = point {
+            self.window[self.next] = (cell, v);
+            self.next = (self.next + 1) % INTENSITY_WINDOW;
+            self.len = (self.len + 1).min(INTENSITY_WINDOW);
+        }
+    }
+
+    fn encode(&mut self, enc: &mut Encoder, v: u16, point: IntensityPoint) {
+        let (pred, i) = self.predict(point);
+        self.models[i].encode(enc, v as i64 - pred);
+        self.update(point, v);
     }
 
     /// `None` when the decoded value leaves 0..=65535 (corrupt input).
-    fn decode(&mut self, dec: &mut Decoder, same_cell: bool) -> Option<u16> {
-        let delta = self.model(same_cell).decode(dec);
-        let v = u16::try_from(self.prev.checked_add(delta)?).ok()?;
-        (self.prev, self.prev_delta) = (v as i64, delta);
+    fn decode(&mut self, dec: &mut Decoder, point: IntensityPoint) -> Option<u16> {
+        let (pred, i) = self.predict(point);
+        let v = u16::try_from(pred.checked_add(self.models[i].decode(dec))?).ok()?;
+        self.update(point, v);
         Some(v)
     }
 }
@@ -764,7 +832,8 @@ fn encode_chunk(
                     for d in &piece.decoded {
                         let d2 = |i: usize| -> f32 { (0..3).map(|k| (local[i][k] - d[k]).powi(2)).sum() };
                         let nearest = piece.indices.iter().copied().min_by(|&a, &b| d2(a).total_cmp(&d2(b)));
-                        m.intensity.encode(&mut enc, q[offered.points[nearest.unwrap_or(0)].2 as usize], false);
+                        let v = q[offered.points[nearest.unwrap_or(0)].2 as usize];
+                        m.intensity.encode(&mut enc, v, IntensityPoint::Plain);
                     }
                 }
             }
@@ -785,9 +854,20 @@ fn encode_chunk(
             entry.point_count += voxel.len() as u32;
             // Spec §8.4: the voxel's intensities, in its points' order (sorted by key, as decoded).
             if let Some(q) = intensity {
+                let corner: [u64; 3] = std::array::from_fn(|a| v[a] as u64 * geometry.cells[a] as u64);
                 for (k, p) in voxel.iter().enumerate() {
-                    let same = input.by_cell && k > 0 && voxel[k - 1].1 == p.1;
-                    m.intensity.encode(&mut enc, q[p.2 as usize], same);
+                    let point = if input.by_cell {
+                        let c = shape.cell(p.1).unwrap_or([0; 3]);
+                        let cell = std::array::from_fn(|a| corner[a] + c[a] as u64);
+                        if k > 0 && voxel[k - 1].1 == p.1 {
+                            IntensityPoint::Continues(cell)
+                        } else {
+                            IntensityPoint::Starts(cell)
+                        }
+                    } else {
+                        IntensityPoint::Plain
+                    };
+                    m.intensity.encode(&mut enc, q[p.2 as usize], point);
                 }
             }
         }
@@ -1142,11 +1222,21 @@ fn decode_chunk(
         if let Some(int) = &mut intensity {
             // Spec §8.4: `cells` holds this voxel's direct points, none for a learned voxel.
             let by_cell = h.intensity_by_cell() && mode == MODE_DIRECT;
+            let corner: [u64; 3] = std::array::from_fn(|a| v[a] as u64 * h.voxel_cells[a] as u64);
             for k in 0..count {
-                let same = by_cell && k > 0 && cells[k - 1] == cells[k];
+                let point = if by_cell {
+                    let cell = std::array::from_fn(|a| corner[a] + cells[k][a] as u64);
+                    if k > 0 && cells[k - 1] == cells[k] {
+                        IntensityPoint::Continues(cell)
+                    } else {
+                        IntensityPoint::Starts(cell)
+                    }
+                } else {
+                    IntensityPoint::Plain
+                };
                 let q = m
                     .intensity
-                    .decode(&mut dec, same)
+                    .decode(&mut dec, point)
                     .ok_or_else(|| err(format!("voxel {voxel}: intensity outside 0..65535")))?;
                 int.push(dequantise_intensity(h.intensity_min, h.intensity_step, q));
             }
@@ -1369,14 +1459,12 @@ mod tests {
         assert!(continued * 2 > p.len(), "{continued} of {} points continue a cell", p.len());
         let o = d.header.origin;
         assert_eq!(cells_and_intensities(&d.cloud, o, 2.0), cells_and_intensities(&cloud, o, 2.0));
-        // Without a cell of several points, or without intensity, the bit would say nothing: unset.
-        let no_bit = |opts: &EncodeOptions| {
-            let h = decode(&encode(&cloud, opts).unwrap(), &DecodeOptions::default()).unwrap().header;
-            !h.intensity_by_cell() && h.version_minor < 4
-        };
-        assert!(no_bit(&EncodeOptions { merge_duplicates: true, ..opts.clone() }));
-        assert!(no_bit(&EncodeOptions { intensity: false, ..opts.clone() }));
-        assert!(no_bit(&EncodeOptions { step: 0.001, ..opts.clone() }));
+        // Bit 2 goes with intensity, merged or not; without intensity the file stays 1.1.
+        let header = |opts: &EncodeOptions| decode(&encode(&cloud, opts).unwrap(), &DecodeOptions::default()).unwrap().header;
+        let merged = header(&EncodeOptions { merge_duplicates: true, ..opts.clone() });
+        assert!(merged.intensity_by_cell() && merged.version_minor == 4);
+        let plain = header(&EncodeOptions { intensity: false, ..opts.clone() });
+        assert!(!plain.intensity_by_cell() && plain.version_minor == 1);
     }
 
     #[test]
