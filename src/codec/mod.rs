@@ -540,6 +540,8 @@ enum IntensityPoint {
 
 /// The direct points a cell-starting point is predicted from: the chunk's last ones (spec §8.4).
 const INTENSITY_WINDOW: usize = 32;
+/// Spec §8.4: a larger per-axis cell difference counts as this, so three squares fit a u64.
+const MAX_AXIS_DISTANCE: u64 = (1 << 31) - 1;
 
 /// Context classes (spec §8.4): the previous delta (its magnitude's bit length, 0 to 5) and value
 /// (half its bit length, 0 to 3) for `Plain` and `Continues` points; the neighbours' spread (its
@@ -592,17 +594,23 @@ impl IntensityModels {
             IntensityPoint::Plain => (self.prev, by_prev),
             IntensityPoint::Continues(_) => (self.prev, CONTINUES_BASE + by_prev),
             IntensityPoint::Starts(cell) => {
-                // The three nearest (squared distance in cells, exact; ties: the newer first).
-                let mut nearest: [(u128, u16); 3] = [(u128::MAX, 0); 3];
+                // The three nearest by squared distance in cells, each axis's difference capped at
+                // 2^31 - 1 so that the sum fits a u64 exactly; ties: the newer first.
+                let mut nearest: [(u64, u16); 3] = [(u64::MAX, 0); 3];
                 let mut found = 0;
-                for age in 0..self.len {
-                    let (c, v) = self.window[(self.next + INTENSITY_WINDOW - 1 - age) % INTENSITY_WINDOW];
-                    let d2: u128 = (0..3).map(|a| (c[a].abs_diff(cell[a]) as u128).pow(2)).sum();
-                    if let Some(at) = nearest.iter().position(|n| d2 < n.0) {
-                        nearest.copy_within(at..2, at + 1);
-                        nearest[at] = (d2, v);
-                        found += 1;
+                // Newest first: the ring from `next - 1` down to 0, then from the end down to `next`.
+                let (recent, earlier) = self.window[..self.len].split_at(self.next.min(self.len));
+                for &(c, v) in recent.iter().rev().chain(earlier.iter().rev()) {
+                    let axis = |a: usize| c[a].abs_diff(cell[a]).min(MAX_AXIS_DISTANCE);
+                    let (dx, dy, dz) = (axis(0), axis(1), axis(2));
+                    let d2 = dx * dx + dy * dy + dz * dz;
+                    if d2 >= nearest[2].0 {
+                        continue;
                     }
+                    let at = nearest.iter().position(|n| d2 < n.0).unwrap_or(2);
+                    nearest.copy_within(at..2, at + 1);
+                    nearest[at] = (d2, v);
+                    found += 1;
                 }
                 if found == 0 {
                     return (self.prev, STARTS_BASE + (SPREAD_CLASSES - 1) * LEVEL_CLASSES + level(self.prev));
@@ -1432,6 +1440,51 @@ mod tests {
                 cells_and_intensities(&cloud, o, step),
                 "voxel {voxel_size:?}"
             );
+        }
+    }
+
+    #[test]
+    fn intensity_prediction_follows_the_spec_ranking() {
+        // Spec §8.4 as written: rank the window by (D, age), take three, repeat the last if short.
+        fn spec(window: &[([u64; 3], u16)], cell: [u64; 3], prev: i64) -> (i64, usize) {
+            let lv = |v: i64| ((64 - v.unsigned_abs().leading_zeros()) as usize >> 1).min(3);
+            if window.is_empty() {
+                return (prev, 48 + 8 * 4 + lv(prev));
+            }
+            let mut ranked: Vec<(u64, usize, i64)> = window
+                .iter()
+                .rev()
+                .enumerate()
+                .map(|(age, (c, v))| {
+                    let d: u64 = (0..3).map(|a| c[a].abs_diff(cell[a]).min((1 << 31) - 1).pow(2)).sum();
+                    (d, age, *v as i64)
+                })
+                .collect();
+            ranked.sort();
+            let n: Vec<i64> = (0..3).map(|k| ranked[k.min(ranked.len() - 1)].2).collect();
+            let mut m = n.clone();
+            m.sort();
+            let spread = n[0].abs_diff(n[1]).max(n[0].abs_diff(n[2]));
+            let s = ((64 - spread.leading_zeros()) as usize).min(7);
+            (m[1], 48 + s * 4 + lv(m[1]))
+        }
+        let mut seed = 11u64;
+        let mut r = |m: u64| {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 33) % m
+        };
+        let mut models = IntensityModels::default();
+        let mut all: Vec<([u64; 3], u16)> = Vec::new();
+        for i in 0..3000 {
+            // Small coordinates (many ties), sometimes far ones (the 2^31 cap).
+            let far = if i % 97 == 0 { 1 << 40 } else { 0 };
+            let cell = [r(6) + far, r(6), r(3)];
+            let window = &all[all.len().saturating_sub(INTENSITY_WINDOW)..];
+            let got = models.predict(IntensityPoint::Starts(cell));
+            assert_eq!(got, spec(window, cell, models.prev), "point {i}");
+            let v = r(300) as u16;
+            models.update(IntensityPoint::Starts(cell), v);
+            all.push((cell, v));
         }
     }
 
