@@ -227,7 +227,10 @@ fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
     let src = dir.path().join("crs.las");
     pct::formats::write(&orig, Format::Las, Default::default(), std::fs::File::create(&src).unwrap()).unwrap();
     let pct = dir.path().join("t.pct");
-    ok(bin("pct-enc").arg(&src).arg("-o").arg(&pct).args(["--precision", &meta.scale[0].to_string()]));
+    let enc = ok(bin("pct-enc").arg(&src).arg("-o").arg(&pct).args(["--precision", &meta.scale[0].to_string()]));
+    // The user learns what an archive of this tile would lose.
+    let said = String::from_utf8_lossy(&enc.stderr);
+    assert!(said.contains("classification") && said.contains("are not"), "{said}");
     let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
     assert!(info.contains("LAS source:      LAS 1.2, point format 3"), "{info}");
     assert!(info.contains("2112") && info.contains("34735"), "{info}");

@@ -11,16 +11,19 @@ const EXAMPLES: &str = "Examples:
   pct-enc sweep.bin -o sweep.pct                    # KITTI sweep at 1 cm
   pct-enc tile.laz -o tile.pct --precision 0.001    # HD-map tile at 1 mm, CRS kept
   cat scan.ply | pct-enc - -o - > scan.pct          # stdin to stdout
-  pct-enc sweep.bin -o sweep.pct --precision 0.2    # coarse: learned voxels (l = 9) where they win
-  pct-enc sweep.bin -o sweep.pct --precision 0.2 --direct   # the same grid, direct voxels only
+  pct-enc sweep.bin -o sweep.pct --precision 0.2    # coarse, every point kept, refined
+  pct-enc sweep.bin -o sweep.pct --precision 0.2 --merge-duplicates   # smallest for its D1
+  pct-enc sweep.bin -o sweep.pct --precision 0.2 --code-len 9   # voxels offered to the learned transform
 Non-finite coordinates (NaN, inf) are dropped and counted on stderr; --strict rejects the file instead.";
 
 /// Compress a point cloud into a .pct file.
 ///
-/// Every point is kept (with --merge-duplicates, one per occupied grid cell). Direct voxels round each coordinate to a grid of --precision metres (error at
-/// most half a step); at precisions of 15 cm and coarser, voxels are also offered to the shipped
-/// learned transform (l = 9) and coded that way where it costs less. Intensity/reflectance is kept
-/// when the input has it.
+/// Every point is kept (with --merge-duplicates, one per occupied grid cell, and a density table
+/// that gives the decoded cloud about the input's count back). Direct voxels round each coordinate
+/// to a grid of --precision metres and are refined where that helps (spec §10.1). With --code-len
+/// or --model, voxels are also offered to a learned transform and coded that way where it costs
+/// less. Intensity/reflectance is kept when the input has it; of a LAS/LAZ point's other
+/// attributes (classification, returns, GPS time, colour, ...) none is kept.
 #[derive(Parser)]
 #[command(version, after_help = EXAMPLES)]
 struct Args {
@@ -99,6 +102,14 @@ fn run(args: &Args) -> Result<(), String> {
         }
         cloud.drop_non_finite();
         eprintln!("pct-enc: warning: {name}: dropped {bad} points with non-finite coordinates");
+    }
+    if !args.quiet && cloud.las.is_some() {
+        // Said every time: an archive that silently lost its classifications would be found out
+        // too late.
+        eprintln!(
+            "pct-enc: note: {name}: positions, intensity, the LAS header and its VLRs are kept; the points' \
+             other LAS attributes (classification, returns, GPS time, colour, extra bytes) are not"
+        );
     }
     // The learned transform only when asked for: with refinement filter 3 (the default) direct
     // coding is ahead of it at every step on KITTI val and Ouster (doc/learned.md). Without
