@@ -281,9 +281,11 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         intensity.map(|v| v.iter().map(|&x| quantise_intensity(int_min, int_step, x)).collect());
     // A cell's points in increasing intensity (spec §8.4): which of them had which value is lost
     // anyway (they decode to one cell), and their deltas are then small and never negative.
-    match &int_q {
-        Some(q) => order.sort_unstable_by_key(|&(v, k, i)| (v, k, q[i as usize], i)),
-        None => order.sort_unstable(),
+    order.sort_unstable();
+    if let Some(q) = &int_q {
+        for run in order.chunk_by_mut(|a, b| (a.0, a.1) == (b.0, b.1)).filter(|r| r.len() > 1) {
+            run.sort_unstable_by_key(|&(_, _, i)| (q[i as usize], i));
+        }
     }
     // Attribute bit 2 (spec §8.4) whenever intensity is coded.
     let by_cell = int_q.is_some();
