@@ -542,8 +542,10 @@ enum IntensityPoint {
 
 /// The direct points a cell-starting point is predicted from: the chunk's last ones (spec §8.4).
 const INTENSITY_WINDOW: usize = 32;
-/// Spec §8.4: a larger per-axis cell difference counts as this, so three squares fit a u64.
-const MAX_AXIS_DISTANCE: u64 = (1 << 31) - 1;
+const _: () = assert!(INTENSITY_WINDOW == 32, "the prediction keys hold an age in 5 bits");
+/// Spec §8.4: a larger per-axis cell difference counts as this, so that a distance (three squares,
+/// under 2^42) and an age (under 32) fit one u64 key.
+const MAX_AXIS_DISTANCE: u64 = (1 << 20) - 1;
 
 /// Context classes (spec §8.4): the previous delta (its magnitude's bit length, 0 to 5) and value
 /// (half its bit length, 0 to 3) for `Plain` and `Continues` points; the neighbours' spread (its
@@ -596,31 +598,29 @@ impl IntensityModels {
             IntensityPoint::Plain => (self.prev, by_prev),
             IntensityPoint::Continues(_) => (self.prev, CONTINUES_BASE + by_prev),
             IntensityPoint::Starts(cell) => {
-                // The three nearest by squared distance in cells, each axis's difference capped at
-                // 2^31 - 1 so that the sum fits a u64 exactly; ties: the newer first.
-                let mut nearest: [(u64, u16); 3] = [(u64::MAX, 0); 3];
-                let mut found = 0;
-                // Newest first: the ring from `next - 1` down to 0, then from the end down to `next`.
-                let (recent, earlier) = self.window[..self.len].split_at(self.next.min(self.len));
-                for &(c, v) in recent.iter().rev().chain(earlier.iter().rev()) {
+                // The three nearest by squared distance in cells (each axis's difference capped at
+                // 2^20 - 1), ties to the newer: the three smallest keys D × 32 + age, which are
+                // distinct, kept sorted without branches.
+                let mut k = [u64::MAX; 3];
+                for age in 0..self.len {
+                    let c = &self.window[(self.next + INTENSITY_WINDOW - 1 - age) % INTENSITY_WINDOW].0;
                     let axis = |a: usize| c[a].abs_diff(cell[a]).min(MAX_AXIS_DISTANCE);
                     let (dx, dy, dz) = (axis(0), axis(1), axis(2));
-                    let d2 = dx * dx + dy * dy + dz * dz;
-                    if d2 >= nearest[2].0 {
-                        continue;
-                    }
-                    let at = nearest.iter().position(|n| d2 < n.0).unwrap_or(2);
-                    nearest.copy_within(at..2, at + 1);
-                    nearest[at] = (d2, v);
-                    found += 1;
+                    let key = (dx * dx + dy * dy + dz * dz) << 5 | age as u64;
+                    k = [k[0].min(key), k[1].min(k[0].max(key)), k[2].min(k[1].max(key))];
                 }
+                let found = k.iter().filter(|&&x| x != u64::MAX).count();
                 if found == 0 {
                     return (self.prev, STARTS_BASE + (SPREAD_CLASSES - 1) * LEVEL_CLASSES + level(self.prev));
                 }
+                let value = |key: u64| {
+                    let age = (key & 31) as usize;
+                    self.window[(self.next + INTENSITY_WINDOW - 1 - age) % INTENSITY_WINDOW].1
+                };
                 // Fewer than three: the missing ones repeat the last one found.
-                let n1 = nearest[0].1 as i64;
-                let n2 = if found > 1 { nearest[1].1 as i64 } else { n1 };
-                let n3 = if found > 2 { nearest[2].1 as i64 } else { n2 };
+                let n1 = value(k[0]) as i64;
+                let n2 = if found > 1 { value(k[1]) as i64 } else { n1 };
+                let n3 = if found > 2 { value(k[2]) as i64 } else { n2 };
                 let median = n1.max(n2).min(n1.min(n2).max(n3));
                 let spread = n1.abs_diff(n2).max(n1.abs_diff(n3));
                 let s = bit_length(spread).min(SPREAD_CLASSES - 2);
@@ -1458,7 +1458,7 @@ mod tests {
                 .rev()
                 .enumerate()
                 .map(|(age, (c, v))| {
-                    let d: u64 = (0..3).map(|a| c[a].abs_diff(cell[a]).min((1 << 31) - 1).pow(2)).sum();
+                    let d: u64 = (0..3).map(|a| c[a].abs_diff(cell[a]).min((1 << 20) - 1).pow(2)).sum();
                     (d, age, *v as i64)
                 })
                 .collect();
