@@ -201,6 +201,29 @@ fn non_finite_points_dropped_or_rejected() {
 }
 
 #[test]
+fn max_version_writes_files_older_readers_read() {
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/ouster-os0-32.bin");
+    let dir = tmp();
+    let format = |extra: &[&str]| -> (String, usize) {
+        let out = dir.path().join("v.pct");
+        ok(bin("pct-enc").arg(&sample).arg("-o").arg(&out).args(["--precision", "0.2", "--merge-duplicates", "-f"]).args(extra));
+        let info = String::from_utf8(ok(bin("pct-info").arg(&out)).stdout).unwrap();
+        let line = info.lines().find(|l| l.starts_with("format:")).unwrap().to_string();
+        ok(bin("pct-dec").arg(&out).arg("-o").arg(dir.path().join("v.ply")).arg("-f"));
+        (line, std::fs::metadata(&out).unwrap().len() as usize)
+    };
+    let (newest, size) = format(&[]);
+    assert!(newest.ends_with(".pct 1.4"), "{newest}");
+    // 1.3: the density table stays, the intensities are coded as 1.3 did (larger).
+    let (v13, size13) = format(&["--max-version", "1.3"]);
+    assert!(v13.ends_with(".pct 1.3") && size13 > size, "{v13}: {size13} vs {size} bytes");
+    assert!(format(&["--max-version", "1.2"]).0.ends_with(".pct 1.2"));
+    assert!(format(&["--max-version", "1.1"]).0.ends_with(".pct 1.1"));
+    let err = fails(bin("pct-enc").arg(&sample).arg("-o").arg(dir.path().join("x.pct")).args(["--max-version", "2.0"]));
+    assert!(err.contains("--max-version 2.0"), "{err}");
+}
+
+#[test]
 fn help_lists_examples_and_nan_policy() {
     let help = String::from_utf8(ok(bin("pct-enc").arg("--help")).stdout).unwrap();
     assert!(help.contains("Examples:") && help.contains("--strict") && help.contains("non-finite"), "{help}");

@@ -54,6 +54,12 @@ struct Args {
     /// density table (§10.3), a file any 1.x reader decodes to the same points.
     #[arg(long)]
     no_refine: bool,
+    /// The newest format version to write, for readers that know no newer one: 1.3 codes
+    /// intensities as 1.3 did (larger), 1.2 also writes no density table, 1.1 also no refinement
+    /// filter. Default: 1.4 (the encoder still writes the oldest version that has what a file
+    /// uses).
+    #[arg(long, value_name = "1.N")]
+    max_version: Option<String>,
     /// Drop intensity/reflectance even if the input has it.
     #[arg(long)]
     no_intensity: bool,
@@ -87,6 +93,15 @@ fn main() -> ExitCode {
 }
 
 fn run(args: &Args) -> Result<(), String> {
+    let newest = pct::container::raw::VERSION_MINOR;
+    let max_minor = match args.max_version.as_deref() {
+        None => newest,
+        Some(v) => v
+            .strip_prefix("1.")
+            .and_then(|m| m.parse::<u16>().ok())
+            .filter(|m| (1..=newest).contains(m))
+            .ok_or_else(|| format!("--max-version {v}: expected 1.1 to 1.{newest}"))?,
+    };
     let voxel_size =
         args.voxel_size.as_deref().map(cli::parse_triple).transpose().map_err(|e| format!("--voxel-size {e}"))?;
     let output = Output::create(&args.output, &args.input, args.force)?;
@@ -117,7 +132,7 @@ fn run(args: &Args) -> Result<(), String> {
     let code_len = args.code_len.or_else(|| {
         (!args.direct
             && !args.merge_duplicates
-            && args.no_refine
+            && (args.no_refine || max_minor < 2)
             && args.precision >= pct::codec::LEARNED_DEFAULT_MIN_STEP)
             .then_some(pct::codec::LEARNED_DEFAULT_CODE_LEN)
     });
@@ -140,7 +155,10 @@ fn run(args: &Args) -> Result<(), String> {
         source_format: cli::source_format_code(format),
         learned,
         merge_duplicates: args.merge_duplicates,
-        refine: (!args.no_refine).then_some(pct::codec::DEFAULT_REFINE_FILTER),
+        // Spec §3: rfin came with 1.2, dens with 1.3, intensities by cell with 1.4.
+        refine: (!args.no_refine && max_minor >= 2).then_some(pct::codec::DEFAULT_REFINE_FILTER),
+        density: max_minor >= 3,
+        intensity_by_cell: max_minor >= 4,
         ..EncodeOptions::default()
     };
     let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {e}"))?;

@@ -64,6 +64,9 @@ pub struct EncodeOptions {
     /// merged cell decodes to about as many points as it merged, spread over its plane: D1 weighs
     /// every input point, so the decoded cloud should be as dense as the input where it was dense.
     pub density: bool,
+    /// Code intensities by cell (spec §8.4, attribute bit 2, format 1.4); off: as 1.3 did, so
+    /// that a 1.3 reader can read the file.
+    pub intensity_by_cell: bool,
 }
 
 impl EncodeOptions {
@@ -88,6 +91,7 @@ impl Default for EncodeOptions {
             merge_duplicates: false,
             refine: Some(DEFAULT_REFINE_FILTER),
             density: true,
+            intensity_by_cell: true,
         }
     }
 }
@@ -287,8 +291,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             run.sort_unstable_by_key(|&(_, _, i)| (q[i as usize], i));
         }
     }
-    // Attribute bit 2 (spec §8.4) whenever intensity is coded.
-    let by_cell = int_q.is_some();
+    // Attribute bit 2 (spec §8.4) whenever intensity is coded, unless the caller needs a 1.3 file.
+    let by_cell = int_q.is_some() && opts.intensity_by_cell;
     // Merging: direct voxels code the merged cells, learned offers still see every input point
     // (a learned piece costs the same whatever its point count, and the model was trained on raw
     // sweeps), so keep the unmerged order too.
