@@ -206,7 +206,12 @@ fn max_version_writes_files_older_readers_read() {
     let dir = tmp();
     let format = |extra: &[&str]| -> (String, usize) {
         let out = dir.path().join("v.pct");
-        ok(bin("pct-enc").arg(&sample).arg("-o").arg(&out).args(["--precision", "0.2", "--merge-duplicates", "-f"]).args(extra));
+        ok(bin("pct-enc")
+            .arg(&sample)
+            .arg("-o")
+            .arg(&out)
+            .args(["--precision", "0.2", "--merge-duplicates", "-f"])
+            .args(extra));
         let info = String::from_utf8(ok(bin("pct-info").arg(&out)).stdout).unwrap();
         let line = info.lines().find(|l| l.starts_with("format:")).unwrap().to_string();
         ok(bin("pct-dec").arg(&out).arg("-o").arg(dir.path().join("v.ply")).arg("-f"));

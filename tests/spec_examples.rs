@@ -174,8 +174,14 @@ fn every_spec_example_decodes_to_its_listing() {
             std::fs::write(dir().join(format!("{name}.txt")), listing(&d.cloud)).unwrap();
         }
     }
+    assert_eq!(decode_against_listings(&dir()), examples().len(), "one .pct per example");
+}
+
+/// Decodes every `.pct` in `folder` and compares it with the `.txt` listing beside it; returns
+/// how many there were.
+fn decode_against_listings(folder: &Path) -> usize {
     let mut seen = 0;
-    for entry in std::fs::read_dir(dir()).unwrap() {
+    for entry in std::fs::read_dir(folder).unwrap() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "pct") {
             let bytes = std::fs::read(&path).unwrap();
@@ -185,7 +191,7 @@ fn every_spec_example_decodes_to_its_listing() {
             seen += 1;
         }
     }
-    assert_eq!(seen, examples().len(), "one .pct per example");
+    seen
 }
 
 #[test]
@@ -193,18 +199,7 @@ fn files_of_older_versions_still_decode() {
     // `testdata/compat/`: files the encoder of an older minor version wrote, kept as they were
     // (never re-blessed), each with the listing it decoded to then.
     let compat = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/compat");
-    let mut seen = 0;
-    for entry in std::fs::read_dir(&compat).unwrap() {
-        let path = entry.unwrap().path();
-        if path.extension().is_some_and(|e| e == "pct") {
-            let bytes = std::fs::read(&path).unwrap();
-            let d = decode(&bytes, &DecodeOptions::default()).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-            let want = std::fs::read_to_string(path.with_extension("txt")).unwrap();
-            assert_eq!(listing(&d.cloud), want, "{}", path.display());
-            seen += 1;
-        }
-    }
-    assert!(seen > 0, "no files in {}", compat.display());
+    assert!(decode_against_listings(&compat) > 0, "no files in {}", compat.display());
 }
 
 #[test]

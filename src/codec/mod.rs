@@ -12,7 +12,8 @@ pub mod refine;
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
-    self, ContainerError, Header, LearnedQuant, ATTR_INTENSITY, ATTR_INTENSITY_BY_CELL, MAX_VOXEL_CELLS, MAX_VOXEL_COORD,
+    self, ContainerError, Header, LearnedQuant, ATTR_INTENSITY, ATTR_INTENSITY_BY_CELL, MAX_VOXEL_CELLS,
+    MAX_VOXEL_COORD,
 };
 use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
 use crate::learned::Model;
@@ -778,7 +779,12 @@ fn encode_chunk(
                 while r < u.points.len() && u.points[r].0 == vkey {
                     r += 1;
                 }
-                ChunkInput { points: &u.points[from..r], positions: u.positions, intensity: u.intensity, by_cell: u.by_cell }
+                ChunkInput {
+                    points: &u.points[from..r],
+                    positions: u.positions,
+                    intensity: u.intensity,
+                    by_cell: u.by_cell,
+                }
             }
             None => ChunkInput { points: voxel, positions, intensity, by_cell: input.by_cell },
         };
@@ -1519,7 +1525,8 @@ mod tests {
         let o = d.header.origin;
         assert_eq!(cells_and_intensities(&d.cloud, o, 2.0), cells_and_intensities(&cloud, o, 2.0));
         // Bit 2 goes with intensity, merged or not; without intensity the file stays 1.1.
-        let header = |opts: &EncodeOptions| decode(&encode(&cloud, opts).unwrap(), &DecodeOptions::default()).unwrap().header;
+        let header =
+            |opts: &EncodeOptions| decode(&encode(&cloud, opts).unwrap(), &DecodeOptions::default()).unwrap().header;
         let merged = header(&EncodeOptions { merge_duplicates: true, ..opts.clone() });
         assert!(merged.intensity_by_cell() && merged.version_minor == 4);
         let plain = header(&EncodeOptions { intensity: false, ..opts.clone() });

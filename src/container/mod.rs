@@ -263,7 +263,11 @@ impl Header {
             return bad(37, "attributes", format!("unknown attribute bits {:#04x}", r.attributes));
         }
         if r.attributes & (ATTR_INTENSITY | ATTR_INTENSITY_BY_CELL) == ATTR_INTENSITY_BY_CELL {
-            return bad(37, "attributes", format!("bit 2 (intensities by cell) without bit 0 (intensity): {:#04x}", r.attributes));
+            return bad(
+                37,
+                "attributes",
+                format!("bit 2 (intensities by cell) without bit 0 (intensity): {:#04x}", r.attributes),
+            );
         }
         if !(r.step.is_finite() && r.step > 0.0) {
             return bad(112, "step", format!("{} is not a positive finite number", r.step));
