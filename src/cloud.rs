@@ -9,6 +9,10 @@ pub struct PointCloud {
     /// Per-point intensity / reflectance in the source file's units (KITTI reflectance 0..1, LAS
     /// intensity 0..65535, Ouster reflectivity 0..255, PLY `intensity`). `None` when the source had none.
     pub intensity: Option<Vec<f32>>,
+    /// Per-point classification (the ASPRS LAS classes: 2 ground, 6 building, ...; LAS point
+    /// formats 0-5 hold 0..=31, 6-10 all of 0..=255; PLY `classification`). `None` when the
+    /// source had none.
+    pub classification: Option<Vec<u8>>,
     /// LAS header fields and VLRs of a LAS/LAZ source, kept so `pct-dec -o x.las` writes an equivalent file.
     pub las: Option<LasMetadata>,
 }
@@ -36,7 +40,7 @@ impl PointCloud {
         Some((lo, hi))
     }
 
-    /// Drops points with a NaN or infinite coordinate (and their intensity); returns how many were dropped.
+    /// Drops points with a NaN or infinite coordinate (and their attributes); returns how many were dropped.
     pub fn drop_non_finite(&mut self) -> usize {
         let keep: Vec<bool> = self.positions.iter().map(|p| p.iter().all(|c| c.is_finite())).collect();
         let dropped = keep.iter().filter(|k| !**k).count();
@@ -55,6 +59,13 @@ impl PointCloud {
                 keep[i - 1]
             });
         }
+        if let Some(class) = &mut self.classification {
+            let mut i = 0;
+            class.retain(|_| {
+                i += 1;
+                keep[i - 1]
+            });
+        }
         dropped
     }
 
@@ -65,7 +76,8 @@ impl PointCloud {
 }
 
 /// The LAS header fields and variable-length records a `.pct` keeps for LAS/LAZ input
-/// (spec §5, section `LASM`). Point records themselves are rebuilt from positions and intensity.
+/// (spec §5, section `LASM`). Point records themselves are rebuilt from positions, intensity and
+/// classification.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct LasMetadata {
     /// LAS version, e.g. (1, 2) or (1, 4).

@@ -66,6 +66,7 @@ fn utm_cloud() -> PointCloud {
         ],
         intensity: Some(vec![0.0, 1.5, f32::NAN, 65535.0, 0.1]),
         las: None,
+        classification: None,
     }
 }
 
@@ -118,6 +119,7 @@ fn las_and_laz_round_trip_at_millimetres() {
         ],
         intensity: Some(vec![0.0, 1234.4, 70000.0]),
         las: None,
+        classification: None,
     };
     for format in [Format::Las, Format::Laz] {
         let bytes = write_as(&cloud, format, PlyEncoding::default());
@@ -165,6 +167,7 @@ fn las_metadata_survives_a_round_trip() {
     let cloud = PointCloud {
         positions: vec![[500_001.25, 4_000_002.5, 10.125], [499_999.0, 3_999_999.99, -1.0]],
         intensity: Some(vec![10.0, 20.0]),
+        classification: None,
         las: Some(meta.clone()),
     };
     for format in [Format::Las, Format::Laz] {
@@ -183,11 +186,17 @@ fn las_metadata_survives_a_round_trip() {
 
 #[test]
 fn las_write_rejects_positions_that_do_not_fit() {
-    let spread = PointCloud { positions: vec![[0.0, 0.0, 0.0], [3e6, 0.0, 0.0]], intensity: None, las: None };
+    let spread = PointCloud {
+        positions: vec![[0.0, 0.0, 0.0], [3e6, 0.0, 0.0]],
+        intensity: None,
+        las: None,
+        classification: None,
+    };
     for format in [Format::Las, Format::Laz] {
         let e = write(&spread, format, WriteOptions::default(), Cursor::new(Vec::new())).unwrap_err();
         assert!(e.to_string().contains("point 1: x"), "{e}");
-        let nan = PointCloud { positions: vec![[f64::NAN, 0.0, 0.0]], intensity: None, las: None };
+        let nan =
+            PointCloud { positions: vec![[f64::NAN, 0.0, 0.0]], intensity: None, las: None, classification: None };
         assert!(write(&nan, format, WriteOptions::default(), Cursor::new(Vec::new())).is_err());
     }
 }

@@ -14,7 +14,7 @@ fn small_file() -> Vec<u8> {
     };
     let positions: Vec<[f64; 3]> = (0..150).map(|_| [r() * 6.0, r() * 6.0, r() * 2.0]).collect();
     let intensity = Some((0..150).map(|i| (i % 7) as f32).collect());
-    let cloud = PointCloud { positions, intensity, las: None };
+    let cloud = PointCloud { positions, intensity, las: None, classification: None };
     encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap()
 }
 
@@ -31,7 +31,7 @@ fn slope_patch() -> Vec<[f64; 3]> {
 /// A small file whose direct points are refined with filter 3 (spec §10.1): the sloping patch in
 /// chunks of 40 points.
 fn refined_file() -> Vec<u8> {
-    let cloud = PointCloud { positions: slope_patch(), intensity: None, las: None };
+    let cloud = PointCloud { positions: slope_patch(), intensity: None, las: None, classification: None };
     let bytes = encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap();
     let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
     assert_eq!(file.refine, Some(3), "the fixture must exercise the refinement");
@@ -41,7 +41,7 @@ fn refined_file() -> Vec<u8> {
 /// A merged file with a density table (spec §10.3): the same patch, several points a cell merged.
 fn dense_file() -> Vec<u8> {
     let intensity = Some((0..160).map(|i| (i % 5) as f32).collect());
-    let cloud = PointCloud { positions: slope_patch(), intensity, las: None };
+    let cloud = PointCloud { positions: slope_patch(), intensity, las: None, classification: None };
     let o = EncodeOptions { step: 0.05, chunk_points: 10, merge_duplicates: true, ..Default::default() };
     let bytes = encode(&cloud, &o).unwrap();
     let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
@@ -228,7 +228,7 @@ fn learned_file() -> Vec<u8> {
             [x, y, 0.3 * x + 0.1 * y + 0.02 * r()]
         })
         .collect();
-    let cloud = PointCloud { positions, intensity: None, las: None };
+    let cloud = PointCloud { positions, intensity: None, las: None, classification: None };
     let model = std::sync::Arc::new(pct::learned::embedded_for_code_len(9).unwrap().load().unwrap());
     let opts = EncodeOptions { step: 0.2, learned: Some(model), rd_lambda: 1e6, ..Default::default() };
     encode(&cloud, &opts).unwrap()

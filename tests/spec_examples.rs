@@ -30,6 +30,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 positions: vec![[1.0, 2.0, 3.0], [1.004, 2.0, 3.0], [-0.5, 0.25, 0.0]],
                 intensity: Some(vec![0.5, 0.25, 1.0]),
                 las: None,
+                classification: None,
             },
             opts(0.01),
         ),
@@ -39,6 +40,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 positions: vec![[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.0, 0.0], [0.3, 0.3, 0.3], [0.0, 0.0, 0.01]],
                 intensity: None,
                 las: None,
+                classification: None,
             },
             opts(0.1),
         ),
@@ -48,6 +50,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 positions: vec![[0.1, 0.1, 0.1], [0.2, 0.1, 0.1], [5.5, 0.5, 0.5], [5.6, 0.5, 0.7]],
                 intensity: Some(vec![10.0, 20.0, 30.0, 40.0]),
                 las: None,
+                classification: None,
             },
             EncodeOptions {
                 step: 0.1,
@@ -63,6 +66,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             PointCloud {
                 positions: vec![[500_000.01, 4_000_000.02, 100.5], [500_010.0, 4_000_005.0, 101.25]],
                 intensity: Some(vec![300.0, 65535.0]),
+                classification: None,
                 las: Some(LasMetadata {
                     version: (1, 2),
                     point_format: 1,
@@ -94,6 +98,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                     .chain([[3.0, 0.5, 0.0]])
                     .collect(),
                 intensity: None,
+                classification: None,
                 las: None,
             },
             EncodeOptions {
@@ -121,6 +126,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                     })
                     .collect(),
                 intensity: None,
+                classification: None,
                 las: None,
             },
             EncodeOptions { step: 0.1, threads: 1, voxel_size: Some([8.0, 8.0, 40.0]), ..Default::default() },
@@ -138,6 +144,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                     })
                     .collect(),
                 intensity: None,
+                classification: None,
                 las: None,
             },
             EncodeOptions {

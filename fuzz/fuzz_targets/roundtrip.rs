@@ -25,7 +25,7 @@ fuzz_target!(|data: &[u8]| {
         positions.push([c(0), c(1), c(2)]);
         intensity.push(p[6] as f32);
     }
-    let cloud = PointCloud { positions, intensity: Some(intensity), las: None };
+    let cloud = PointCloud { positions, intensity: Some(intensity), las: None, classification: None };
     let opts = EncodeOptions {
         step,
         voxel_size: Some([voxel, voxel, voxel_z]),

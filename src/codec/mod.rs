@@ -12,10 +12,10 @@ pub mod refine;
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
-    self, ContainerError, Header, LearnedQuant, ATTR_INTENSITY, ATTR_INTENSITY_BY_CELL, MAX_VOXEL_CELLS,
-    MAX_VOXEL_COORD,
+    self, ContainerError, Header, LearnedQuant, ATTR_CLASSIFICATION, ATTR_INTENSITY, ATTR_INTENSITY_BY_CELL,
+    MAX_VOXEL_CELLS, MAX_VOXEL_COORD,
 };
-use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
+use crate::entropy::{BitModel, Decoder, Encoder, IntModel, UIntModel};
 use crate::learned::Model;
 use crate::limits::{Budget, Limits, SharedReserve};
 use std::sync::Arc;
@@ -68,6 +68,9 @@ pub struct EncodeOptions {
     /// Code intensities by cell (spec §8.4, attribute bit 2, format 1.4); off: as 1.3 did, so
     /// that a 1.3 reader can read the file.
     pub intensity_by_cell: bool,
+    /// Code classification when the cloud has it (spec §8.6, attribute bit 3, format 1.5); off:
+    /// drop it, so that a 1.4 reader can read the file.
+    pub classification: bool,
 }
 
 impl EncodeOptions {
@@ -93,6 +96,7 @@ impl Default for EncodeOptions {
             refine: Some(DEFAULT_REFINE_FILTER),
             density: true,
             intensity_by_cell: true,
+            classification: true,
         }
     }
 }
@@ -284,31 +288,43 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let (int_min, int_step) = intensity.map_or((0.0, 0.0), |v| intensity_quantiser(v));
     let mut int_q: Option<Vec<u16>> =
         intensity.map(|v| v.iter().map(|&x| quantise_intensity(int_min, int_step, x)).collect());
-    // A cell's points in increasing intensity (spec §8.4): which of them had which value is lost
-    // anyway (they decode to one cell), and their deltas are then small and never negative.
+    let class = cloud.classification.as_ref().filter(|v| opts.classification && v.len() == cloud.len());
+    let mut class_q: Option<Vec<u8>> = class.cloned();
+    // A cell's points in increasing intensity, then class (spec §8.4, §8.6): which of them had
+    // which value is lost anyway (they decode to one cell), and their intensity deltas are then
+    // small and never negative, their classes mostly the previous one.
     order.sort_unstable();
-    if let Some(q) = &int_q {
+    if int_q.is_some() || class_q.is_some() {
+        let (q, c) = (int_q.as_deref(), class_q.as_deref());
         for run in order.chunk_by_mut(|a, b| (a.0, a.1) == (b.0, b.1)).filter(|r| r.len() > 1) {
-            run.sort_unstable_by_key(|&(_, _, i)| (q[i as usize], i));
+            run.sort_unstable_by_key(|&(_, _, i)| {
+                let i = i as usize;
+                (q.map_or(0, |q| q[i]), c.map_or(0, |c| c[i]), i)
+            });
         }
     }
     // Attribute bit 2 (spec §8.4) whenever intensity is coded, unless the caller needs a 1.3 file.
-    let by_cell = int_q.is_some() && opts.intensity_by_cell;
+    let attributes = Attributes {
+        intensity: int_q.is_some(),
+        by_cell: int_q.is_some() && opts.intensity_by_cell,
+        class: class_q.is_some(),
+    };
     // Merging: direct voxels code the merged cells, learned offers still see every input point
     // (a learned piece costs the same whatever its point count, and the model was trained on raw
     // sweeps), so keep the unmerged order too.
-    let mut unmerged: Option<(Vec<Sorted>, Option<Vec<u16>>)> = None;
+    let mut unmerged: Option<(Vec<Sorted>, Option<Vec<u16>>, Option<Vec<u8>>)> = None;
     let merged;
     // With merging: each kept point's first input point and how many it merged.
     let mut merged_runs: Vec<(u32, u32)> = Vec::new();
     let positions: &[[f64; 3]] = if opts.merge_duplicates {
         if opts.learned.is_some() {
-            unmerged = Some((order.clone(), int_q.clone()));
+            unmerged = Some((order.clone(), int_q.clone(), class_q.clone()));
         }
-        let (m, q, runs) = merge_duplicates(&mut order, &cloud.positions, int_q.as_deref());
-        merged = m;
-        int_q = q;
-        merged_runs = runs;
+        let m = merge_duplicates(&mut order, &cloud.positions, int_q.as_deref(), class_q.as_deref());
+        merged = m.positions;
+        int_q = m.intensity;
+        class_q = m.class;
+        merged_runs = m.runs;
         &merged
     } else {
         &cloud.positions
@@ -345,12 +361,24 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let refine_threads = (worker_count(opts.threads, usize::MAX) / chunks.len().max(1)).max(1);
     let coded = parallel_map(&indexed, opts.threads, |&(k, (s, e))| {
         let model = learned.map(|m| (m, quant));
-        let input = ChunkInput { points: &order[s..e], positions, intensity: int_q.as_deref(), by_cell };
-        let unmerged = unmerged.as_ref().map(|(raw, raw_q)| {
+        let input = ChunkInput {
+            points: &order[s..e],
+            positions,
+            intensity: int_q.as_deref(),
+            class: class_q.as_deref(),
+            attributes,
+        };
+        let unmerged = unmerged.as_ref().map(|(raw, raw_q, raw_c)| {
             // The same voxels' points before merging: both orders sort by voxel key first.
             let from = raw.partition_point(|p| p.0 < order[s].0);
             let to = raw.partition_point(|p| p.0 <= order[e - 1].0);
-            ChunkInput { points: &raw[from..to], positions: &cloud.positions, intensity: raw_q.as_deref(), by_cell }
+            ChunkInput {
+                points: &raw[from..to],
+                positions: &cloud.positions,
+                intensity: raw_q.as_deref(),
+                class: raw_c.as_deref(),
+                attributes,
+            }
         });
         // Measure on every fourth chunk, on the threads the chunks leave idle.
         let measure = (k % REFINE_SAMPLE_CHUNKS == 0).then_some(refine_threads);
@@ -369,11 +397,9 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         point_count: coded.iter().map(|c| c.0.point_count as u64).sum(),
         voxel_count,
         chunk_count: chunks.len() as u32,
-        attributes: match (int_q.is_some(), by_cell) {
-            (true, true) => ATTR_INTENSITY | ATTR_INTENSITY_BY_CELL,
-            (true, false) => ATTR_INTENSITY,
-            _ => 0,
-        },
+        attributes: if attributes.intensity { ATTR_INTENSITY } else { 0 }
+            | if attributes.by_cell { ATTR_INTENSITY_BY_CELL } else { 0 }
+            | if attributes.class { ATTR_CLASSIFICATION } else { 0 },
         source_format: opts.source_format,
         origin: lo,
         bbox_min: lo,
@@ -440,20 +466,32 @@ pub fn merged_positions(positions: &[[f64; 3]], step: f64) -> Vec<[f64; 3]> {
     let mut order: Vec<Sorted> =
         positions.iter().enumerate().map(|(i, p)| (cell(p, 0) << 32 | cell(p, 1), cell(p, 2), i as u32)).collect();
     order.sort_unstable();
-    merge_duplicates(&mut order, positions, None).0
+    merge_duplicates(&mut order, positions, None, None).positions
 }
 
-/// Merged points: their positions, intensities, and for each its first input point and how many
-/// input points it merged.
-type Merged = (Vec<[f64; 3]>, Option<Vec<u16>>, Vec<(u32, u32)>);
+/// Merged points, which the merged `order`'s indices refer to.
+struct Merged {
+    positions: Vec<[f64; 3]>,
+    intensity: Option<Vec<u16>>,
+    class: Option<Vec<u8>>,
+    /// For each merged point, its first input point and how many input points it merged.
+    runs: Vec<(u32, u32)>,
+}
 
 /// Replaces each run of points in one cell (equal voxel and in-voxel key in the sorted `order`) by
-/// one point at their mean position with their mean quantised intensity; returns the new positions
-/// and intensities, which `order`'s indices now refer to, and each one's run.
-fn merge_duplicates(order: &mut Vec<Sorted>, positions: &[[f64; 3]], intensity: Option<&[u16]>) -> Merged {
+/// one point at their mean position with their mean quantised intensity and their most frequent
+/// class (the smallest of the most frequent).
+fn merge_duplicates(
+    order: &mut Vec<Sorted>,
+    positions: &[[f64; 3]],
+    intensity: Option<&[u16]>,
+    class: Option<&[u8]>,
+) -> Merged {
     let mut runs = Vec::new();
     let mut merged_positions = Vec::new();
     let mut merged_intensity = intensity.map(|_| Vec::new());
+    let mut merged_class = class.map(|_| Vec::new());
+    let mut votes = [0u32; 256];
     let mut kept = 0;
     let mut i = 0;
     while i < order.len() {
@@ -477,12 +515,18 @@ fn merge_duplicates(order: &mut Vec<Sorted>, positions: &[[f64; 3]], intensity: 
             let sum: u64 = run.iter().map(|p| q[p.2 as usize] as u64).sum();
             out.push(((sum + run.len() as u64 / 2) / run.len() as u64) as u16);
         }
+        if let (Some(c), Some(out)) = (class, merged_class.as_mut()) {
+            run.iter().for_each(|p| votes[c[p.2 as usize] as usize] += 1);
+            let most = run.iter().map(|p| c[p.2 as usize]).max_by_key(|&k| (votes[k as usize], std::cmp::Reverse(k)));
+            out.push(most.unwrap_or(0));
+            run.iter().for_each(|p| votes[c[p.2 as usize] as usize] = 0);
+        }
         order[kept] = (order[i].0, order[i].1, kept as u32);
         kept += 1;
         i = j;
     }
     order.truncate(kept);
-    (merged_positions, merged_intensity, runs)
+    Merged { positions: merged_positions, intensity: merged_intensity, class: merged_class, runs }
 }
 
 /// How many threads [`parallel_map`] uses for `items` items when asked for `threads` (0 = all cores).
@@ -526,23 +570,25 @@ struct ChunkModels {
     direct: direct::Models,
     /// Intensity deltas (spec §8.4).
     intensity: IntensityModels,
+    /// Classes (spec §8.6).
+    class: ClassModels,
+    /// The chunk's last direct points, which predict a starting point's attributes (§8.4, §8.6).
+    window: Window,
     /// The learned mode's contexts (spec §8.5), when the file has a model.
     learned: Option<learned::Models>,
 }
 
-/// How a point's intensity is coded (spec §8.4).
-#[derive(Clone, Copy)]
-enum IntensityPoint {
-    /// A learned point, or any point of a file without attribute bit 2: the delta from the
-    /// previous value, by the size of the previous delta and of the previous value.
+/// What a point's attributes are predicted from (spec §8.4, §8.6).
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum PointKind {
+    /// A learned point: from the previous point.
     Plain,
-    /// Attribute bit 2, a direct point in the same cell as the point before it: the delta from the
-    /// previous value, in contexts of its own (the encoder sorts a cell's points by intensity, so
-    /// such a delta is small and not negative). The point's global grid cell.
-    Continues([u64; 3]),
-    /// Attribute bit 2, a direct point starting a cell: the delta from the median of its nearest
-    /// neighbours among the chunk's last direct points, by how much those neighbours disagree.
-    Starts([u64; 3]),
+    /// A direct point in the same cell as the voxel's point before it: from that point, in
+    /// contexts of its own (the encoder sorts a cell's points by intensity and class, so such a
+    /// point's intensity delta is small and not negative, and its class usually the same).
+    Continues,
+    /// Any other direct point: from its nearest neighbours among the chunk's last direct points.
+    Starts,
 }
 
 /// The direct points a cell-starting point is predicted from: the chunk's last ones (spec §8.4).
@@ -552,10 +598,79 @@ const _: () = assert!(INTENSITY_WINDOW == 32, "the prediction keys hold an age i
 /// under 2^42) and an age (under 32) fit one u64 key.
 const MAX_AXIS_DISTANCE: u64 = (1 << 20) - 1;
 
+/// The chunk's last direct points (spec §8.4, §8.6): global cell, quantised intensity and class,
+/// a ring buffer whose newest entry is at `(next + INTENSITY_WINDOW - 1) % INTENSITY_WINDOW`.
+#[derive(Clone)]
+struct Window {
+    cells: [[u64; 3]; INTENSITY_WINDOW],
+    intensity: [u16; INTENSITY_WINDOW],
+    class: [u8; INTENSITY_WINDOW],
+    len: usize,
+    next: usize,
+}
+
+impl Default for Window {
+    fn default() -> Self {
+        Window {
+            cells: [[0; 3]; INTENSITY_WINDOW],
+            intensity: [0; INTENSITY_WINDOW],
+            class: [0; INTENSITY_WINDOW],
+            len: 0,
+            next: 0,
+        }
+    }
+}
+
+/// The (up to) three entries of the window nearest a point, nearest first, as slot indices.
+#[derive(Clone, Copy, Default)]
+struct Nearest {
+    found: usize,
+    slots: [usize; 3],
+}
+
+impl Nearest {
+    /// The first three values, a missing one repeating the one before it (spec §8.4); `None`
+    /// without neighbours.
+    fn values<T: Copy>(&self, of: &[T; INTENSITY_WINDOW]) -> Option<[T; 3]> {
+        let n1 = of[*self.slots.first().filter(|_| self.found > 0)?];
+        let n2 = if self.found > 1 { of[self.slots[1]] } else { n1 };
+        let n3 = if self.found > 2 { of[self.slots[2]] } else { n2 };
+        Some([n1, n2, n3])
+    }
+}
+
+impl Window {
+    fn slot(&self, age: usize) -> usize {
+        (self.next + INTENSITY_WINDOW - 1 - age) % INTENSITY_WINDOW
+    }
+
+    /// The three nearest by squared distance in cells (each axis's difference capped at 2^20 - 1),
+    /// ties to the newer: the three smallest keys D × 32 + age, which are distinct, kept sorted
+    /// without branches.
+    fn nearest(&self, cell: [u64; 3]) -> Nearest {
+        let mut k = [u64::MAX; 3];
+        for age in 0..self.len {
+            let c = &self.cells[self.slot(age)];
+            let axis = |a: usize| c[a].abs_diff(cell[a]).min(MAX_AXIS_DISTANCE);
+            let (dx, dy, dz) = (axis(0), axis(1), axis(2));
+            let key = (dx * dx + dy * dy + dz * dz) << 5 | age as u64;
+            k = [k[0].min(key), k[1].min(k[0].max(key)), k[2].min(k[1].max(key))];
+        }
+        let found = k.iter().filter(|&&x| x != u64::MAX).count();
+        Nearest { found, slots: k.map(|key| self.slot((key & 31) as usize)) }
+    }
+
+    fn push(&mut self, cell: [u64; 3], intensity: u16, class: u8) {
+        (self.cells[self.next], self.intensity[self.next], self.class[self.next]) = (cell, intensity, class);
+        self.next = (self.next + 1) % INTENSITY_WINDOW;
+        self.len = (self.len + 1).min(INTENSITY_WINDOW);
+    }
+}
+
 /// Context classes (spec §8.4): the previous delta (its magnitude's bit length, 0 to 5) and value
-/// (half its bit length, 0 to 3) for `Plain` and `Continues` points; the neighbours' spread (its
+/// (half its bit length, 0 to 3) for plain and continuing points; the neighbours' spread (its
 /// bit length, 0 to 7, or 8 without neighbours) and the prediction (half its bit length) for
-/// `Starts` points.
+/// starting points.
 const DELTA_CLASSES: usize = 6;
 const LEVEL_CLASSES: usize = 4;
 const SPREAD_CLASSES: usize = 9;
@@ -569,23 +684,11 @@ struct IntensityModels {
     models: Vec<IntModel>,
     prev: i64,
     prev_delta: i64,
-    /// The chunk's last direct points (with attribute bit 2): global cell and value, a ring
-    /// buffer whose newest entry is at `(next + INTENSITY_WINDOW - 1) % INTENSITY_WINDOW`.
-    window: [([u64; 3], u16); INTENSITY_WINDOW],
-    len: usize,
-    next: usize,
 }
 
 impl Default for IntensityModels {
     fn default() -> Self {
-        IntensityModels {
-            models: vec![IntModel::default(); INTENSITY_MODELS],
-            prev: 0,
-            prev_delta: 0,
-            window: [([0; 3], 0); INTENSITY_WINDOW],
-            len: 0,
-            next: 0,
-        }
+        IntensityModels { models: vec![IntModel::default(); INTENSITY_MODELS], prev: 0, prev_delta: 0 }
     }
 }
 
@@ -594,38 +697,19 @@ fn bit_length(v: u64) -> usize {
 }
 
 impl IntensityModels {
-    /// The prediction and the model index of a point (spec §8.4).
-    fn predict(&self, point: IntensityPoint) -> (i64, usize) {
+    /// The prediction and the model index of a point (spec §8.4); `near` and `window` are used
+    /// for a starting point only.
+    fn predict(&self, kind: PointKind, near: &Nearest, window: &Window) -> (i64, usize) {
         let level = |v: i64| (bit_length(v.unsigned_abs()) / 2).min(LEVEL_CLASSES - 1);
         let d = bit_length(self.prev_delta.unsigned_abs()).min(DELTA_CLASSES - 1);
         let by_prev = d * LEVEL_CLASSES + level(self.prev);
-        match point {
-            IntensityPoint::Plain => (self.prev, by_prev),
-            IntensityPoint::Continues(_) => (self.prev, CONTINUES_BASE + by_prev),
-            IntensityPoint::Starts(cell) => {
-                // The three nearest by squared distance in cells (each axis's difference capped at
-                // 2^20 - 1), ties to the newer: the three smallest keys D × 32 + age, which are
-                // distinct, kept sorted without branches.
-                let mut k = [u64::MAX; 3];
-                for age in 0..self.len {
-                    let c = &self.window[(self.next + INTENSITY_WINDOW - 1 - age) % INTENSITY_WINDOW].0;
-                    let axis = |a: usize| c[a].abs_diff(cell[a]).min(MAX_AXIS_DISTANCE);
-                    let (dx, dy, dz) = (axis(0), axis(1), axis(2));
-                    let key = (dx * dx + dy * dy + dz * dz) << 5 | age as u64;
-                    k = [k[0].min(key), k[1].min(k[0].max(key)), k[2].min(k[1].max(key))];
-                }
-                let found = k.iter().filter(|&&x| x != u64::MAX).count();
-                if found == 0 {
+        match kind {
+            PointKind::Plain => (self.prev, by_prev),
+            PointKind::Continues => (self.prev, CONTINUES_BASE + by_prev),
+            PointKind::Starts => {
+                let Some([n1, n2, n3]) = near.values(&window.intensity).map(|v| v.map(i64::from)) else {
                     return (self.prev, STARTS_BASE + (SPREAD_CLASSES - 1) * LEVEL_CLASSES + level(self.prev));
-                }
-                let value = |key: u64| {
-                    let age = (key & 31) as usize;
-                    self.window[(self.next + INTENSITY_WINDOW - 1 - age) % INTENSITY_WINDOW].1
                 };
-                // Fewer than three: the missing ones repeat the last one found.
-                let n1 = value(k[0]) as i64;
-                let n2 = if found > 1 { value(k[1]) as i64 } else { n1 };
-                let n3 = if found > 2 { value(k[2]) as i64 } else { n2 };
                 let median = n1.max(n2).min(n1.min(n2).max(n3));
                 let spread = n1.abs_diff(n2).max(n1.abs_diff(n3));
                 let s = bit_length(spread).min(SPREAD_CLASSES - 2);
@@ -634,28 +718,152 @@ impl IntensityModels {
         }
     }
 
-    fn update(&mut self, point: IntensityPoint, v: u16) {
+    fn update(&mut self, v: u16) {
         (self.prev, self.prev_delta) = (v as i64, v as i64 - self.prev);
-        if let IntensityPoint::Continues(cell) | IntensityPoint::Starts(cell) = point {
-            self.window[self.next] = (cell, v);
-            self.next = (self.next + 1) % INTENSITY_WINDOW;
-            self.len = (self.len + 1).min(INTENSITY_WINDOW);
-        }
     }
 
-    fn encode(&mut self, enc: &mut Encoder, v: u16, point: IntensityPoint) {
-        let (pred, i) = self.predict(point);
+    fn encode(&mut self, enc: &mut Encoder, v: u16, kind: PointKind, near: &Nearest, window: &Window) {
+        let (pred, i) = self.predict(kind, near, window);
         self.models[i].encode(enc, v as i64 - pred);
-        self.update(point, v);
+        self.update(v);
     }
 
     /// `None` when the decoded value leaves 0..=65535 (corrupt input).
-    fn decode(&mut self, dec: &mut Decoder, point: IntensityPoint) -> Option<u16> {
-        let (pred, i) = self.predict(point);
+    fn decode(&mut self, dec: &mut Decoder, kind: PointKind, near: &Nearest, window: &Window) -> Option<u16> {
+        let (pred, i) = self.predict(kind, near, window);
         let v = u16::try_from(pred.checked_add(self.models[i].decode(dec))?).ok()?;
-        self.update(point, v);
+        self.update(v);
         Some(v)
     }
+}
+
+/// Context groups of the class flag (spec §8.6): plain, continuing, starting without neighbours,
+/// and starting with one, two or three distinct classes among the three nearest.
+const CLASS_GROUPS: usize = 6;
+
+/// The classification models of a chunk (spec §8.6): whether a point's class is the predicted
+/// one, by context group, and otherwise the class as 8 bits down a binary tree of contexts.
+#[derive(Clone)]
+struct ClassModels {
+    same: [BitModel; CLASS_GROUPS],
+    tree: [BitModel; 255],
+    prev: u8,
+}
+
+impl Default for ClassModels {
+    fn default() -> Self {
+        ClassModels { same: [BitModel::default(); CLASS_GROUPS], tree: [BitModel::default(); 255], prev: 0 }
+    }
+}
+
+impl ClassModels {
+    /// The predicted class and the context group of a point (spec §8.6).
+    fn predict(&self, kind: PointKind, near: &Nearest, window: &Window) -> (u8, usize) {
+        match kind {
+            PointKind::Plain => (self.prev, 0),
+            PointKind::Continues => (self.prev, 1),
+            PointKind::Starts => match near.values(&window.class) {
+                None => (self.prev, 2),
+                // The majority of the three nearest, else the nearest.
+                Some([n1, n2, n3]) => {
+                    let distinct = 1 + (n2 != n1) as usize + (n3 != n1 && n3 != n2) as usize;
+                    (if n2 == n3 { n2 } else { n1 }, 2 + distinct)
+                }
+            },
+        }
+    }
+
+    fn encode(&mut self, enc: &mut Encoder, c: u8, kind: PointKind, near: &Nearest, window: &Window) {
+        let (pred, g) = self.predict(kind, near, window);
+        enc.bit(&mut self.same[g], c == pred);
+        if c != pred {
+            let mut node = 1usize;
+            for b in (0..8).rev() {
+                let bit = (c >> b) & 1 == 1;
+                enc.bit(&mut self.tree[node - 1], bit);
+                node = 2 * node + bit as usize;
+            }
+        }
+        self.prev = c;
+    }
+
+    fn decode(&mut self, dec: &mut Decoder, kind: PointKind, near: &Nearest, window: &Window) -> u8 {
+        let (pred, g) = self.predict(kind, near, window);
+        let c = if dec.bit(&mut self.same[g]) {
+            pred
+        } else {
+            let mut node = 1usize;
+            for _ in 0..8 {
+                node = 2 * node + dec.bit(&mut self.tree[node - 1]) as usize;
+            }
+            (node - 256) as u8
+        };
+        self.prev = c;
+        c
+    }
+}
+
+/// Which per-point attributes a chunk codes (spec §3 attribute bits 0, 2 and 3).
+#[derive(Clone, Copy)]
+struct Attributes {
+    intensity: bool,
+    /// Attribute bit 2: direct points' intensities are predicted by cell and neighbours.
+    by_cell: bool,
+    class: bool,
+}
+
+impl Attributes {
+    /// Whether the chunk keeps the window of its last direct points (spec §8.4, §8.6).
+    fn window(self) -> bool {
+        (self.intensity && self.by_cell) || self.class
+    }
+}
+
+/// Codes one point's attributes (spec §8, step 4): its intensity, then its class; `cell` is the
+/// global cell of a direct point (`kind` not plain).
+fn encode_attributes(
+    enc: &mut Encoder,
+    m: &mut ChunkModels,
+    a: Attributes,
+    kind: PointKind,
+    cell: [u64; 3],
+    values: (u16, u8),
+) {
+    let near = if kind == PointKind::Starts && a.window() { m.window.nearest(cell) } else { Nearest::default() };
+    if a.intensity {
+        let k = if a.by_cell { kind } else { PointKind::Plain };
+        m.intensity.encode(enc, values.0, k, &near, &m.window);
+    }
+    if a.class {
+        m.class.encode(enc, values.1, kind, &near, &m.window);
+    }
+    if kind != PointKind::Plain && a.window() {
+        m.window.push(cell, values.0, values.1);
+    }
+}
+
+/// Decodes one point's attributes (see [`encode_attributes`]); `None` for an intensity outside
+/// 0..=65535 (corrupt input).
+fn decode_attributes(
+    dec: &mut Decoder,
+    m: &mut ChunkModels,
+    a: Attributes,
+    kind: PointKind,
+    cell: [u64; 3],
+) -> Option<(u16, u8)> {
+    let near = if kind == PointKind::Starts && a.window() { m.window.nearest(cell) } else { Nearest::default() };
+    let mut values = (0, 0);
+    if a.intensity {
+        let k = if a.by_cell { kind } else { PointKind::Plain };
+        values.0 = m.intensity.decode(dec, k, &near, &m.window)?;
+    }
+    if a.class {
+        values.1 = m.class.decode(dec, kind, &near, &m.window);
+    }
+    if kind != PointKind::Plain && a.window() {
+        m.window.push(cell, values.0, values.1);
+    }
+    Some(values)
 }
 
 /// The grid a chunk's voxels sit on.
@@ -716,13 +924,14 @@ fn learned_offer(
     Some(LearnedOffer { pieces, quant, cost: d + lambda * bits })
 }
 
-/// The points of one chunk: sorted entries whose indices refer to `positions` and `intensity`.
+/// The points of one chunk: sorted entries whose indices refer to `positions`, `intensity` and
+/// `class`.
 struct ChunkInput<'a> {
     points: &'a [Sorted],
     positions: &'a [[f64; 3]],
     intensity: Option<&'a [u16]>,
-    /// Spec §8.4, attribute bit 2: a direct point in its predecessor's cell has its own contexts.
-    by_cell: bool,
+    class: Option<&'a [u8]>,
+    attributes: Attributes,
 }
 
 /// Codes one chunk; also returns how many voxels went to each mode and, with a refinement
@@ -739,7 +948,9 @@ fn encode_chunk(
     rd_lambda: f64,
     filter: Option<(&refine::Filter, Option<usize>)>,
 ) -> (IndexEntry, Vec<u8>, [u64; 2], [f64; 2]) {
-    let (points, positions, intensity) = (input.points, input.positions, input.intensity);
+    let (points, positions) = (input.points, input.positions);
+    let values =
+        |i: u32, q: Option<&[u16]>, c: Option<&[u8]>| (q.map_or(0, |q| q[i as usize]), c.map_or(0, |c| c[i as usize]));
     let mut enc = Encoder::new();
     let mut m =
         ChunkModels { learned: model.map(|(mo, q)| learned::Models::new(mo.code_len(), q)), ..Default::default() };
@@ -779,14 +990,9 @@ fn encode_chunk(
                 while r < u.points.len() && u.points[r].0 == vkey {
                     r += 1;
                 }
-                ChunkInput {
-                    points: &u.points[from..r],
-                    positions: u.positions,
-                    intensity: u.intensity,
-                    by_cell: u.by_cell,
-                }
+                ChunkInput { points: &u.points[from..r], ..*u }
             }
-            None => ChunkInput { points: voxel, positions, intensity, by_cell: input.by_cell },
+            None => ChunkInput { points: voxel, ..*input },
         };
         let offer = match model {
             Some(model) if offered.points.len() >= LEARNED_MIN_POINTS => {
@@ -846,14 +1052,15 @@ fn encode_chunk(
             learned::encode(&mut enc, lm, &offer.quant);
             modes[1] += 1;
             entry.point_count += local.len() as u32;
-            if let Some(q) = offered.intensity {
-                // Each decoded point takes the intensity of its piece's nearest input point.
+            if input.attributes.intensity || input.attributes.class {
+                // Each decoded point takes the attributes of its piece's nearest input point.
                 for piece in &offer.pieces {
                     for d in &piece.decoded {
                         let d2 = |i: usize| -> f32 { (0..3).map(|k| (local[i][k] - d[k]).powi(2)).sum() };
                         let nearest = piece.indices.iter().copied().min_by(|&a, &b| d2(a).total_cmp(&d2(b)));
-                        let v = q[offered.points[nearest.unwrap_or(0)].2 as usize];
-                        m.intensity.encode(&mut enc, v, IntensityPoint::Plain);
+                        let i = offered.points[nearest.unwrap_or(0)].2;
+                        let v = values(i, offered.intensity, offered.class);
+                        encode_attributes(&mut enc, &mut m, input.attributes, PointKind::Plain, [0; 3], v);
                     }
                 }
             }
@@ -872,22 +1079,16 @@ fn encode_chunk(
             }
             modes[0] += 1;
             entry.point_count += voxel.len() as u32;
-            // Spec §8.4: the voxel's intensities, in its points' order (sorted by key, as decoded).
-            if let Some(q) = intensity {
+            // Spec §8.4, §8.6: the voxel's attributes, in its points' order (sorted by key, as
+            // decoded).
+            if input.attributes.intensity || input.attributes.class {
                 let corner: [u64; 3] = std::array::from_fn(|a| v[a] as u64 * geometry.cells[a] as u64);
                 for (k, p) in voxel.iter().enumerate() {
-                    let point = if input.by_cell {
-                        let c = shape.cell(p.1).unwrap_or([0; 3]);
-                        let cell = std::array::from_fn(|a| corner[a] + c[a] as u64);
-                        if k > 0 && voxel[k - 1].1 == p.1 {
-                            IntensityPoint::Continues(cell)
-                        } else {
-                            IntensityPoint::Starts(cell)
-                        }
-                    } else {
-                        IntensityPoint::Plain
-                    };
-                    m.intensity.encode(&mut enc, q[p.2 as usize], point);
+                    let c = shape.cell(p.1).unwrap_or([0; 3]);
+                    let cell = std::array::from_fn(|a| corner[a] + c[a] as u64);
+                    let kind = if k > 0 && voxel[k - 1].1 == p.1 { PointKind::Continues } else { PointKind::Starts };
+                    let v = values(p.2, input.intensity, input.class);
+                    encode_attributes(&mut enc, &mut m, input.attributes, kind, cell, v);
                 }
             }
         }
@@ -1056,8 +1257,11 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     if h.has_intensity() {
         budget.charge("intensity", h.point_count, 4)?;
     }
-    // Per chunk being decoded: its positions, intensities, one voxel's cells and the coded cells
-    // (12 bytes each), and the direct mode's neighbourhood lists (spec §8.3.3).
+    if h.has_classification() {
+        budget.charge("classification", h.point_count, 1)?;
+    }
+    // Per chunk being decoded: its positions, intensities, classes, one voxel's cells and the
+    // coded cells (12 bytes each), and the direct mode's neighbourhood lists (spec §8.3.3).
     let shape = direct::Shape::new(h.voxel_cells);
     let largest = file.chunks.iter().map(|c| c.entry.point_count as u64).max().unwrap_or(0);
     // Spec §10.1: a filter this build does not know is ignored, as the ancillary section may be.
@@ -1067,11 +1271,11 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     // With a filter, also each direct point's cell and position index (32 bytes), the distinct
     // cells (24), each point's cell number (8), the per-cell counts coded, decoded and placed so
     // far (24), the decoded position (24), and the filter's scratch: 270 bytes in all; with a
-    // density table the chunk's points and intensities are copied once more (28): 298 (spec §9.2).
+    // density table the chunk's points and attributes are copied once more (29): 299 (spec §9.2).
     let refine_bytes = if filter.is_some() { 32 + 24 + 8 + 24 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 }
-        + if density.is_some() { 24 + 4 } else { 0 };
+        + if density.is_some() { 24 + 4 + 1 } else { 0 };
     let per_chunk = largest
-        .saturating_mul(24 + 4 + 12 + 12 + refine_bytes)
+        .saturating_mul(24 + 4 + 1 + 12 + 12 + refine_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
     budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, file.chunks.len()) as u64)?;
     let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
@@ -1097,20 +1301,25 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     if let Some(e) = reserve.exceeded() {
         return Err(e.into());
     }
-    let total: usize = parts.iter().map(|p| p.0.len()).sum();
+    let total: usize = parts.iter().map(|p| p.positions.len()).sum();
     let mut positions = Vec::with_capacity(total);
     let mut intensity = h.has_intensity().then(|| Vec::with_capacity(total));
+    let mut classification = h.has_classification().then(|| Vec::with_capacity(total));
     for part in parts {
-        let (p, int, m) = part;
+        let m = part.modes;
         modes = [modes[0] + m[0], modes[1] + m[1]];
         learned_pieces += m[2];
-        positions.extend_from_slice(&p);
-        if let (Some(all), Some(int)) = (&mut intensity, int) {
+        positions.extend_from_slice(&part.positions);
+        if let (Some(all), Some(int)) = (&mut intensity, part.intensity) {
             all.extend_from_slice(&int);
+        }
+        if let (Some(all), Some(class)) = (&mut classification, part.class) {
+            all.extend_from_slice(&class);
         }
     }
     let header = file.header.clone();
-    Ok(Decoded { cloud: PointCloud { positions, intensity, las: file.las }, header, modes, learned_pieces })
+    let cloud = PointCloud { positions, intensity, classification, las: file.las };
+    Ok(Decoded { cloud, header, modes, learned_pieces })
 }
 
 /// The model a file names (spec §3 `model_hash`): none for a zero hash, else the `--model` one if
@@ -1128,8 +1337,15 @@ pub fn resolve_model(hash: &[u8; 32], given: Option<&Arc<Model>>) -> Result<Opti
     Ok(Some(Arc::new(model)))
 }
 
-/// A chunk's points, intensities and counts of [direct voxels, learned voxels, learned pieces].
-type ChunkPoints = (Vec<[f64; 3]>, Option<Vec<f32>>, [u64; 3]);
+/// A chunk's decoded points.
+#[derive(Debug)]
+struct ChunkPoints {
+    positions: Vec<[f64; 3]>,
+    intensity: Option<Vec<f32>>,
+    class: Option<Vec<u8>>,
+    /// [direct voxels, learned voxels, learned pieces].
+    modes: [u64; 3],
+}
 
 /// How a chunk's direct points are placed (spec §10.1, §10.3).
 struct ChunkRefinement<'a> {
@@ -1140,9 +1356,9 @@ struct ChunkRefinement<'a> {
 }
 
 /// Bytes a point added by the density table costs while its chunk is placed: its position in
-/// the placement, in the chunk's new list and in the output (24 each), and its intensity in the
-/// chunk's list and the output (4 each).
-const ADDED_POINT_BYTES: u64 = 3 * 24 + 2 * 4;
+/// the placement, in the chunk's new list and in the output (24 each), its intensity (4 each) and
+/// class (1 each) in the chunk's list and the output.
+const ADDED_POINT_BYTES: u64 = 3 * 24 + 2 * 4 + 2;
 
 /// Decodes chunk `index`: its points, or `None` when the points its density table adds find no
 /// room in `refinement.reserve` (the caller reports the limit).
@@ -1170,6 +1386,9 @@ fn decode_chunk(
     let mut learned_points = Vec::new();
     let mut positions = Vec::with_capacity(n);
     let mut intensity = h.has_intensity().then(|| Vec::with_capacity(n));
+    let mut class = h.has_classification().then(|| Vec::with_capacity(n));
+    let attributes =
+        Attributes { intensity: h.has_intensity(), by_cell: h.intensity_by_cell(), class: h.has_classification() };
     let mut cells = Vec::new();
     // With a refinement filter: each direct point's grid cell and its index in `positions`.
     let (mut direct_cells, mut direct_at): (Vec<[u64; 3]>, Vec<usize>) = (Vec::new(), Vec::new());
@@ -1238,27 +1457,26 @@ fn decode_chunk(
         } else {
             return Err(err(format!("voxel {voxel}: unsupported voxel mode {mode}")));
         };
-        // Spec §8.4: the voxel's intensities, one per decoded point.
-        if let Some(int) = &mut intensity {
-            // Spec §8.4: `cells` holds this voxel's direct points, none for a learned voxel.
-            let by_cell = h.intensity_by_cell() && mode == MODE_DIRECT;
+        // Spec §8.4, §8.6: the voxel's attributes, one set per decoded point.
+        if attributes.intensity || attributes.class {
+            // `cells` holds this voxel's direct points, none for a learned voxel.
             let corner: [u64; 3] = std::array::from_fn(|a| v[a] as u64 * h.voxel_cells[a] as u64);
             for k in 0..count {
-                let point = if by_cell {
+                let (kind, cell) = if mode == MODE_DIRECT {
                     let cell = std::array::from_fn(|a| corner[a] + cells[k][a] as u64);
-                    if k > 0 && cells[k - 1] == cells[k] {
-                        IntensityPoint::Continues(cell)
-                    } else {
-                        IntensityPoint::Starts(cell)
-                    }
+                    let same = k > 0 && cells[k - 1] == cells[k];
+                    (if same { PointKind::Continues } else { PointKind::Starts }, cell)
                 } else {
-                    IntensityPoint::Plain
+                    (PointKind::Plain, [0; 3])
                 };
-                let q = m
-                    .intensity
-                    .decode(&mut dec, point)
+                let (q, c) = decode_attributes(&mut dec, &mut m, attributes, kind, cell)
                     .ok_or_else(|| err(format!("voxel {voxel}: intensity outside 0..65535")))?;
-                int.push(dequantise_intensity(h.intensity_min, h.intensity_step, q));
+                if let Some(int) = &mut intensity {
+                    int.push(dequantise_intensity(h.intensity_min, h.intensity_step, q));
+                }
+                if let Some(class) = &mut class {
+                    class.push(c);
+                }
             }
         }
         if dec.overrun() {
@@ -1283,24 +1501,27 @@ fn decode_chunk(
                 positions[i] = p;
             }
         } else {
-            (positions, intensity) = with_added_points(&positions, intensity.as_deref(), &direct_at, &refined, &added);
+            (positions, intensity, class) =
+                with_added_points(&positions, intensity.as_deref(), class.as_deref(), &direct_at, &refined, &added);
         }
     }
-    Ok(Some((positions, intensity, modes)))
+    Ok(Some(ChunkPoints { positions, intensity, class, modes }))
 }
 
 /// A chunk's points with its direct points replaced by their placement (`refined`, coded and
 /// added points in order) and each point listed in `added` followed by the points added after it,
-/// which take its intensity.
+/// which take its intensity and class.
 fn with_added_points(
     positions: &[[f64; 3]],
     intensity: Option<&[f32]>,
+    class: Option<&[u8]>,
     direct_at: &[usize],
     refined: &[[f64; 3]],
     added: &[(usize, u32)],
-) -> (Vec<[f64; 3]>, Option<Vec<f32>>) {
+) -> (Vec<[f64; 3]>, Option<Vec<f32>>, Option<Vec<u8>>) {
     let mut out = Vec::with_capacity(refined.len() + positions.len() - direct_at.len());
     let mut out_int = intensity.map(|_| Vec::with_capacity(out.capacity()));
+    let mut out_class = class.map(|_| Vec::with_capacity(out.capacity()));
     let (mut next_direct, mut next_added, mut r) = (0, 0, 0);
     for (i, p) in positions.iter().enumerate() {
         let mut copies = 1;
@@ -1317,8 +1538,11 @@ fn with_added_points(
         if let (Some(all), Some(int)) = (&mut out_int, intensity) {
             all.extend(std::iter::repeat_n(int[i], copies));
         }
+        if let (Some(all), Some(c)) = (&mut out_class, class) {
+            all.extend(std::iter::repeat_n(c[i], copies));
+        }
     }
-    (out, out_int)
+    (out, out_int, out_class)
 }
 
 #[cfg(test)]
@@ -1359,7 +1583,7 @@ mod tests {
         };
         let positions: Vec<[f64; 3]> = (0..5000).map(|_| [r() * 40.0 - 20.0, r() * 40.0 - 20.0, r() * 3.0]).collect();
         let intensity = Some((0..5000).map(|i| (i % 100) as f32 / 100.0).collect());
-        PointCloud { positions, intensity, las: None }
+        PointCloud { positions, intensity, las: None, classification: None }
     }
 
     #[test]
@@ -1413,23 +1637,37 @@ mod tests {
         assert!(e.to_string().contains("point 42"), "{e}");
     }
 
-    /// The multiset of (grid cell, intensity) pairs of a cloud.
-    fn cells_and_intensities(cloud: &PointCloud, origin: [f64; 3], step: f64) -> Vec<([i64; 3], u32)> {
-        let mut v: Vec<([i64; 3], u32)> = cloud
+    /// The multiset of (grid cell, intensity, class) triples of a cloud.
+    fn cells_and_intensities(cloud: &PointCloud, origin: [f64; 3], step: f64) -> Vec<([i64; 3], u32, u8)> {
+        let mut v: Vec<([i64; 3], u32, u8)> = cloud
             .positions
             .iter()
             .enumerate()
             .map(|(i, p)| {
                 let c = std::array::from_fn(|a| ((p[a] - origin[a]) / step).round() as i64);
-                (c, cloud.intensity.as_ref().map_or(0, |v| v[i].to_bits()))
+                let class = cloud.classification.as_ref().map_or(0, |v| v[i]);
+                (c, cloud.intensity.as_ref().map_or(0, |v| v[i].to_bits()), class)
             })
             .collect();
         v.sort_unstable();
         v
     }
 
+    /// `cloud` with classes that follow its height (2 ground, 5 vegetation, 6 building), and on
+    /// every 53rd point an odd one (12 overlap, 200, 0).
+    fn classified(mut cloud: PointCloud) -> PointCloud {
+        let classes = cloud.positions.iter().enumerate().map(|(i, p)| match i {
+            _ if i % 53 == 0 => [12, 200, 0][i % 3],
+            _ if p[2] < 1.0 => 2,
+            _ if p[2] < 2.0 => 5,
+            _ => 6,
+        });
+        cloud.classification = Some(classes.collect());
+        cloud
+    }
+
     #[test]
-    fn odd_voxel_shapes_duplicates_and_intensity_round_trip() {
+    fn odd_voxel_shapes_duplicates_intensity_and_classes_round_trip() {
         let mut cloud = sample();
         // Exact duplicates with their own intensities, and a tight cluster.
         for i in 0..300 {
@@ -1439,6 +1677,7 @@ mod tests {
             int.push((i % 100) as f32 / 100.0);
             int.push(((i * 7) % 100) as f32 / 100.0);
         }
+        let cloud = classified(cloud);
         let step = 0.01;
         // Voxels of [1,1,1], [2,1,1], [1000,3,1], [100,100,1000] and [2^20; 3] cells.
         for voxel_size in [[0.01; 3], [0.02, 0.01, 0.01], [10.0, 0.03, 0.01], [1.0, 1.0, 10.0], [10485.76; 3]] {
@@ -1486,16 +1725,18 @@ mod tests {
             (seed >> 33) % m
         };
         let mut models = IntensityModels::default();
+        let mut w = Window::default();
         let mut all: Vec<([u64; 3], u16)> = Vec::new();
         for i in 0..3000 {
             // Small coordinates (many ties), sometimes far ones (the 2^31 cap).
             let far = if i % 97 == 0 { 1 << 40 } else { 0 };
             let cell = [r(6) + far, r(6), r(3)];
             let window = &all[all.len().saturating_sub(INTENSITY_WINDOW)..];
-            let got = models.predict(IntensityPoint::Starts(cell));
+            let got = models.predict(PointKind::Starts, &w.nearest(cell), &w);
             assert_eq!(got, spec(window, cell, models.prev), "point {i}");
             let v = r(300) as u16;
-            models.update(IntensityPoint::Starts(cell), v);
+            models.update(v);
+            w.push(cell, v, 0);
             all.push((cell, v));
         }
     }
@@ -1534,6 +1775,89 @@ mod tests {
     }
 
     #[test]
+    fn classes_make_a_1_5_file_unless_dropped_and_follow_intensity_in_a_cell() {
+        let cloud = classified(sample());
+        let opts = EncodeOptions { step: 2.0, voxel_size: Some([8.0, 8.0, 10.0]), refine: None, ..Default::default() };
+        let d = decode(&encode(&cloud, &opts).unwrap(), &DecodeOptions::default()).unwrap();
+        assert!(d.header.has_classification() && d.header.version_minor == 5);
+        let o = d.header.origin;
+        assert_eq!(cells_and_intensities(&d.cloud, o, 2.0), cells_and_intensities(&cloud, o, 2.0));
+        // Within a cell: by intensity, then class.
+        let (p, int, class) =
+            (&d.cloud.positions, d.cloud.intensity.as_ref().unwrap(), d.cloud.classification.as_ref().unwrap());
+        for i in 1..p.len() {
+            if p[i] == p[i - 1] {
+                assert!((int[i - 1], class[i - 1]) <= (int[i], class[i]), "point {i}");
+            }
+        }
+        // The same cloud in reverse order gives the same file.
+        let mut reversed = cloud.clone();
+        reversed.positions.reverse();
+        reversed.intensity.as_mut().unwrap().reverse();
+        reversed.classification.as_mut().unwrap().reverse();
+        assert_eq!(encode(&reversed, &opts).unwrap(), encode(&cloud, &opts).unwrap());
+        // Classes alone (no intensity), and dropped on request: then the file is what 1.4 made.
+        let no_int = decode(
+            &encode(&cloud, &EncodeOptions { intensity: false, ..opts.clone() }).unwrap(),
+            &DecodeOptions::default(),
+        )
+        .unwrap();
+        assert!(!no_int.header.has_intensity() && no_int.header.version_minor == 5);
+        assert_eq!(cells_and_intensities(&no_int.cloud, o, 2.0), {
+            let mut c = cloud.clone();
+            c.intensity = None;
+            cells_and_intensities(&c, o, 2.0)
+        });
+        let dropped = EncodeOptions { classification: false, ..opts.clone() };
+        let without = PointCloud { classification: None, ..cloud.clone() };
+        assert_eq!(encode(&cloud, &dropped).unwrap(), encode(&without, &opts).unwrap());
+        let header = decode(&encode(&cloud, &dropped).unwrap(), &DecodeOptions::default()).unwrap().header;
+        assert!(!header.has_classification() && header.version_minor == 4);
+    }
+
+    #[test]
+    fn class_prediction_follows_the_spec() {
+        // Spec §8.6 as written: the majority of the three nearest (missing ones repeat the one
+        // before), else the nearest; the group by how many distinct classes they hold.
+        let mut seed = 5u64;
+        let mut r = |m: u64| {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 33) % m
+        };
+        let mut models = ClassModels::default();
+        let mut w = Window::default();
+        let mut all: Vec<([u64; 3], u8)> = Vec::new();
+        for i in 0..2000 {
+            let cell = [r(5), r(5), r(2)];
+            let window = &all[all.len().saturating_sub(INTENSITY_WINDOW)..];
+            let want = if window.is_empty() {
+                (models.prev, 2)
+            } else {
+                let mut ranked: Vec<(u64, usize, u8)> = window
+                    .iter()
+                    .rev()
+                    .enumerate()
+                    .map(|(age, (c, v))| ((0..3).map(|a| c[a].abs_diff(cell[a]).pow(2)).sum(), age, *v))
+                    .collect();
+                ranked.sort();
+                let n: Vec<u8> = (0..3).map(|k| ranked[k.min(ranked.len() - 1)].2).collect();
+                let mut distinct = n.clone();
+                distinct.sort();
+                distinct.dedup();
+                let majority = if n[1] == n[2] { n[1] } else { n[0] };
+                (majority, 2 + distinct.len())
+            };
+            assert_eq!(models.predict(PointKind::Starts, &w.nearest(cell), &w), want, "point {i}");
+            let c = [1u8, 2, 2, 6, 200][r(5) as usize];
+            models.prev = c;
+            w.push(cell, 0, c);
+            all.push((cell, c));
+        }
+        assert_eq!(models.predict(PointKind::Continues, &Nearest::default(), &w), (models.prev, 1));
+        assert_eq!(models.predict(PointKind::Plain, &Nearest::default(), &w), (models.prev, 0));
+    }
+
+    #[test]
     fn merging_keeps_one_point_per_cell_with_the_mean_intensity() {
         let cloud = sample();
         let (step, voxel_size) = (2.0, Some([8.0, 8.0, 10.0]));
@@ -1567,6 +1891,28 @@ mod tests {
         }
     }
 
+    #[test]
+    fn merging_keeps_each_cells_most_frequent_class() {
+        let cloud = classified(sample());
+        let (step, voxel_size) = (2.0, Some([8.0, 8.0, 10.0]));
+        let opts = EncodeOptions { step, voxel_size, merge_duplicates: true, refine: None, ..Default::default() };
+        let d = decode(&encode(&cloud, &opts).unwrap(), &DecodeOptions::default()).unwrap();
+        let o = d.header.origin;
+        let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - o[a]) / step).round() as i64) };
+        let mut votes: std::collections::HashMap<[i64; 3], [u32; 256]> = Default::default();
+        for (p, &c) in cloud.positions.iter().zip(cloud.classification.as_ref().unwrap()) {
+            votes.entry(cell(p)).or_insert([0; 256])[c as usize] += 1;
+        }
+        let mut mixed = 0;
+        for (p, &c) in d.cloud.positions.iter().zip(d.cloud.classification.as_ref().unwrap()) {
+            let v = &votes[&cell(p)];
+            let best = (0..256).max_by_key(|&k| (v[k], std::cmp::Reverse(k))).unwrap();
+            assert_eq!(c as usize, best, "cell {:?}", cell(p));
+            mixed += (v.iter().filter(|&&n| n > 0).count() > 1) as usize;
+        }
+        assert!(mixed > 10, "only {mixed} cells hold more than one class");
+    }
+
     /// A file of several small chunks whose payloads the tests below tamper with.
     fn one_file() -> Vec<u8> {
         encode(&sample(), &EncodeOptions { step: 0.05, chunk_points: 300, threads: 1, ..Default::default() }).unwrap()
@@ -1596,7 +1942,7 @@ mod tests {
         assert!(c.chunks.len() >= 3);
         for (i, chunk) in c.chunks.iter().enumerate() {
             let full = chunk.payload;
-            let (points, _, _) = decode_tampered(&file, i, full).unwrap();
+            let points = decode_tampered(&file, i, full).unwrap().positions;
             assert_eq!(points.len(), chunk.entry.point_count as usize);
             // Cutting the flush bytes and more must be noticed (over-read or wrong counts).
             for cut in [1usize, 5, 6, 10, full.len() / 2, full.len()] {
@@ -1620,9 +1966,9 @@ mod tests {
                 let mut p = payload.clone();
                 p[i] ^= mask;
                 match decode_tampered(&file, 1, &p) {
-                    Ok((points, int, _)) => {
-                        assert_eq!(points.len(), n);
-                        assert_eq!(int.map(|v| v.len()), Some(n));
+                    Ok(ChunkPoints { positions, intensity, .. }) => {
+                        assert_eq!(positions.len(), n);
+                        assert_eq!(intensity.map(|v| v.len()), Some(n));
                     }
                     Err(e) => {
                         assert!(matches!(e, DecodeError::Chunk { chunk: 1, .. }), "{e}");

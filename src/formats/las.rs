@@ -158,7 +158,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         vlrs,
         evlrs,
     };
-    Ok(PointCloud { positions, intensity: Some(intensity), las: Some(las) })
+    Ok(PointCloud { positions, intensity: Some(intensity), las: Some(las), classification: None })
 }
 
 /// Parses the (E)VLR at `pos`: returns it and the offset after it, or `None` when it runs past
@@ -717,6 +717,7 @@ mod tests {
             positions: (0..n).map(|i| [i as f64 * 0.5, -(i as f64), 100.0 + i as f64 * 0.001]).collect(),
             intensity: Some((0..n).map(|i| i as f32).collect()),
             las: None,
+            classification: None,
         }
     }
 

@@ -299,6 +299,7 @@ fn new_cloud(points: u64, layout: &Layout, budget: &Budget) -> Result<(PointClou
         positions: Vec::with_capacity(n),
         intensity: layout.intensity.map(|_| Vec::with_capacity(n)),
         las: None,
+        classification: None,
     };
     Ok((cloud, n))
 }
@@ -644,6 +645,7 @@ mod tests {
             positions: vec![[1.5, -2.0, 1e6 + 0.03], [f64::NAN, 0.0, 0.0]],
             intensity: Some(vec![3.0, 0.5]),
             las: None,
+            classification: None,
         };
         let mut out = Vec::new();
         write(&cloud, &mut out).unwrap();

@@ -294,6 +294,7 @@ fn new_cloud(vertex: &Element, layout: &VertexLayout, budget: &Budget) -> Result
         positions: Vec::with_capacity(n),
         intensity: layout.has_intensity.then(|| Vec::with_capacity(n)),
         las: None,
+        classification: None,
     })
 }
 
@@ -687,6 +688,7 @@ mod tests {
             positions: vec![[512_345.678_901_234_5, -5_401_234.000_000_1, f64::MIN_POSITIVE], [f64::NAN, 0.0, 1.0]],
             intensity: Some(vec![0.1, 255.0]),
             las: None,
+            classification: None,
         };
         for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian, PlyEncoding::BinaryBigEndian] {
             let bytes = written(&cloud, enc);
@@ -708,7 +710,12 @@ mod tests {
             binary_file(false),
             binary_file(true),
             written(
-                &PointCloud { positions: vec![[1.0, 2.0, 3.0]; 3], intensity: Some(vec![1.0; 3]), las: None },
+                &PointCloud {
+                    positions: vec![[1.0, 2.0, 3.0]; 3],
+                    intensity: Some(vec![1.0; 3]),
+                    las: None,
+                    classification: None,
+                },
                 PlyEncoding::Ascii,
             ),
         ];
