@@ -255,13 +255,27 @@ fn real_las_fixtures() {
     assert_eq!((meta.version, meta.point_format), ((1, 4), 10));
     assert!(meta.vlrs.iter().any(|v| v.user_id == "laszip encoded"));
 
-    // (file, points, point format): LAS 1.4 point format 6, and point format 1 with extra bytes.
-    for (name, points, point_format) in [("las/fixtures/las14_pdrf6.laz", 135, 6), ("las/fixtures/dbh.laz", 1369, 1)] {
+    // Their classes, as counted with the las crate (ground 2 and unclassified 1; never classified).
+    let histogram = |c: &PointCloud| {
+        let mut h = std::collections::BTreeMap::new();
+        c.classification.as_ref().expect("classes").iter().for_each(|&k| *h.entry(k).or_insert(0) += 1);
+        h.into_iter().collect::<Vec<(u8, usize)>>()
+    };
+    assert_eq!(histogram(&color), [(1, 789), (2, 276)]);
+    assert_eq!(histogram(&fullwave), [(0, 10_750)]);
+
+    // (file, points, point format, classes): LAS 1.4 point format 6 (classes over 31), and point
+    // format 1 with extra bytes.
+    for (name, points, point_format, classes) in [
+        ("las/fixtures/las14_pdrf6.laz", 135, 6, vec![(1, 113), (129, 21), (143, 1)]),
+        ("las/fixtures/dbh.laz", 1369, 1, vec![(1, 1369)]),
+    ] {
         if let Some(bytes) = shared(name) {
             let cloud = read_as(&bytes, Format::Laz);
             assert_eq!(cloud.len(), points, "{name}");
             assert_eq!(cloud.las.as_ref().expect("metadata").point_format, point_format, "{name}");
             assert!(cloud.positions.iter().all(|p| p.iter().all(|c| c.is_finite())), "{name}");
+            assert_eq!(histogram(&cloud), classes, "{name}");
         }
     }
 }
@@ -299,6 +313,7 @@ fn las_fixtures_rewrite_to_equivalent_files() {
             let back = read_as(&write_as(&source, format, PlyEncoding::default()), format);
             assert_eq!(back.positions, source.positions, "{name} as {format:?}");
             assert_eq!(back.intensity, source.intensity, "{name} as {format:?}");
+            assert_eq!(back.classification, source.classification, "{name} as {format:?}");
             let mut got = back.las.expect("metadata");
             got.vlrs.retain(|v| v.user_id != "laszip encoded");
             assert_eq!(got, expected, "{name} as {format:?}");
@@ -315,6 +330,7 @@ fn las_reader_agrees_with_the_las_crate() {
     let theirs: Vec<[f64; 3]> = points.x().zip(points.y()).zip(points.z()).map(|((x, y), z)| [x, y, z]).collect();
     assert_eq!(ours.positions, theirs);
     assert_eq!(ours.intensity, Some(points.intensity().map(f32::from).collect()));
+    assert_eq!(ours.classification, Some(points.classification().collect()));
     let header = reader.header();
     let meta = ours.las.expect("metadata");
     assert_eq!(meta.system_identifier, header.system_identifier());

@@ -72,6 +72,13 @@ fn run(args: &Args) -> Result<(), String> {
     .map_err(|e| format!("{name}: {e}"))?;
     let opts = WriteOptions { ply: if args.ascii { PlyEncoding::Ascii } else { PlyEncoding::BinaryLittleEndian } };
     let out_name = cli::output_name(&args.output);
+    if decoded.cloud.classification.is_some() && matches!(format, Format::Kitti | Format::Pcd) {
+        eprintln!(
+            "pct-dec: note: {name}: {} has no classification field, so the points' classes are not written \
+             (write .ply, .las or .laz to keep them)",
+            format.name()
+        );
+    }
     match output {
         Output::Stdout => {
             let bytes = write_to_memory(&decoded.cloud, format, opts).map_err(|e| format!("{out_name}: {e}"))?;

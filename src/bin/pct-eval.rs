@@ -24,9 +24,12 @@ struct Args {
     /// Voxel size in metres, x,y,z [default: pct-enc's, 1,1,10 with a model, else 8,8,40].
     #[arg(long, value_delimiter = ',')]
     voxel_size: Option<Vec<f64>>,
-    /// Also code intensity (reported as a separate bpp column).
+    /// Also code intensity (in the total bpp column).
     #[arg(long)]
     intensity: bool,
+    /// Also code classification, where the input has it (in the total bpp column).
+    #[arg(long)]
+    classification: bool,
     /// PSNR peak p in 10 log10(3 p² / mse).
     #[arg(long, default_value_t = KITTI_PSNR_PEAK)]
     peak: f64,
@@ -159,7 +162,7 @@ fn run(args: &Args) -> Result<(), String> {
     }
     let [vx, vy, vz] = EncodeOptions { voxel_size, learned: learned.clone(), ..Default::default() }.voxel_metres();
     println!("{} files, voxel {vx}x{vy}x{vz} m, PSNR peak {}", files.len(), args.peak);
-    println!("| precision (m) | geometry bpp | total bpp (with intensity) | D1 PSNR (dB) | MSE orig->rec (m²) | Chamfer (m²) | Hausdorff (m) | encode ms | decode ms | points decoded / input |");
+    println!("| precision (m) | geometry bpp | total bpp (with the attributes asked for) | D1 PSNR (dB) | MSE orig->rec (m²) | Chamfer (m²) | Hausdorff (m) | encode ms | decode ms | points decoded / input |");
     println!("|---|---|---|---|---|---|---|---|---|---|");
     for &step in &args.precision {
         let mut s = Sums::default();
@@ -168,6 +171,7 @@ fn run(args: &Args) -> Result<(), String> {
                 step,
                 voxel_size,
                 intensity: false,
+                classification: false,
                 threads: args.threads,
                 learned: learned.clone(),
                 rd_lambda: args.rd_lambda,
@@ -189,8 +193,10 @@ fn run(args: &Args) -> Result<(), String> {
             learned_voxels = [learned_voxels[0] + dec.modes[0], learned_voxels[1] + dec.modes[1]];
             code_numbers += dec.learned_pieces * learned.as_ref().map_or(0, |m| m.code_len() as u64);
             coords += 3 * cloud.len() as u64;
-            let total = if args.intensity && cloud.intensity.is_some() {
-                let with = EncodeOptions { intensity: true, ..geo.clone() };
+            let intensity = args.intensity && cloud.intensity.is_some();
+            let classification = args.classification && cloud.classification.is_some();
+            let total = if intensity || classification {
+                let with = EncodeOptions { intensity, classification, ..geo.clone() };
                 encode(cloud, &with).map_err(|e| format!("{}: {e}", f.display()))?.len()
             } else {
                 bytes.len()

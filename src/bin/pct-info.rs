@@ -71,6 +71,8 @@ fn run(args: &Args) -> Result<(), String> {
     } else {
         let _ = writeln!(out, "intensity:       no");
     }
+    let classes = if h.has_classification() { "yes (§8.6)" } else { "no" };
+    let _ = writeln!(out, "classification:  {classes}");
     let _ = writeln!(out, "model hash:      {}", cli::hash_hex(&h.model_hash));
     let refinement = match file.refine {
         None => "none (points at their cells' centres)".to_string(),

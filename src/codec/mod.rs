@@ -740,19 +740,28 @@ impl IntensityModels {
 /// Context groups of the class flag (spec §8.6): plain, continuing, starting without neighbours,
 /// and starting with one, two or three distinct classes among the three nearest.
 const CLASS_GROUPS: usize = 6;
+/// Spec §8.6: where a starting point lies against its nearest neighbours in z (below all, between,
+/// above all); 1 for the other points.
+const CLASS_HEIGHTS: usize = 3;
 
 /// The classification models of a chunk (spec §8.6): whether a point's class is the predicted
-/// one, by context group, and otherwise the class as 8 bits down a binary tree of contexts.
+/// one, by context group, height class and predicted class, and otherwise the class as 8 bits
+/// down a binary tree of contexts, one tree per predicted class (a miss is mostly the other
+/// class of a pair, such as ground beside vegetation).
 #[derive(Clone)]
 struct ClassModels {
-    same: [BitModel; CLASS_GROUPS],
-    tree: [BitModel; 255],
+    same: Vec<BitModel>,
+    tree: Vec<BitModel>,
     prev: u8,
 }
 
 impl Default for ClassModels {
     fn default() -> Self {
-        ClassModels { same: [BitModel::default(); CLASS_GROUPS], tree: [BitModel::default(); 255], prev: 0 }
+        ClassModels {
+            same: vec![BitModel::default(); CLASS_GROUPS * CLASS_HEIGHTS * 256],
+            tree: vec![BitModel::default(); 256 * 255],
+            prev: 0,
+        }
     }
 }
 
@@ -773,28 +782,48 @@ impl ClassModels {
         }
     }
 
-    fn encode(&mut self, enc: &mut Encoder, c: u8, kind: PointKind, near: &Nearest, window: &Window) {
+    /// The index of the `same` context (spec §8.6): a starting point's height class counts how
+    /// many of the neighbours found lie in a lower z cell (none: 0, all: 2, some: 1).
+    fn context(kind: PointKind, group: usize, pred: u8, near: &Nearest, window: &Window, cell: [u64; 3]) -> usize {
+        let height = if kind == PointKind::Starts && near.found > 0 {
+            let below = near.slots[..near.found].iter().filter(|&&s| window.cells[s][2] < cell[2]).count();
+            if below == 0 {
+                0
+            } else if below == near.found {
+                2
+            } else {
+                1
+            }
+        } else {
+            1
+        };
+        (group * CLASS_HEIGHTS + height) * 256 + pred as usize
+    }
+
+    fn encode(&mut self, enc: &mut Encoder, c: u8, kind: PointKind, near: &Nearest, window: &Window, cell: [u64; 3]) {
         let (pred, g) = self.predict(kind, near, window);
-        enc.bit(&mut self.same[g], c == pred);
+        enc.bit(&mut self.same[Self::context(kind, g, pred, near, window, cell)], c == pred);
         if c != pred {
+            let tree = &mut self.tree[pred as usize * 255..][..255];
             let mut node = 1usize;
             for b in (0..8).rev() {
                 let bit = (c >> b) & 1 == 1;
-                enc.bit(&mut self.tree[node - 1], bit);
+                enc.bit(&mut tree[node - 1], bit);
                 node = 2 * node + bit as usize;
             }
         }
         self.prev = c;
     }
 
-    fn decode(&mut self, dec: &mut Decoder, kind: PointKind, near: &Nearest, window: &Window) -> u8 {
+    fn decode(&mut self, dec: &mut Decoder, kind: PointKind, near: &Nearest, window: &Window, cell: [u64; 3]) -> u8 {
         let (pred, g) = self.predict(kind, near, window);
-        let c = if dec.bit(&mut self.same[g]) {
+        let c = if dec.bit(&mut self.same[Self::context(kind, g, pred, near, window, cell)]) {
             pred
         } else {
+            let tree = &mut self.tree[pred as usize * 255..][..255];
             let mut node = 1usize;
             for _ in 0..8 {
-                node = 2 * node + dec.bit(&mut self.tree[node - 1]) as usize;
+                node = 2 * node + dec.bit(&mut tree[node - 1]) as usize;
             }
             (node - 256) as u8
         };
@@ -835,7 +864,7 @@ fn encode_attributes(
         m.intensity.encode(enc, values.0, k, &near, &m.window);
     }
     if a.class {
-        m.class.encode(enc, values.1, kind, &near, &m.window);
+        m.class.encode(enc, values.1, kind, &near, &m.window, cell);
     }
     if kind != PointKind::Plain && a.window() {
         m.window.push(cell, values.0, values.1);
@@ -858,7 +887,7 @@ fn decode_attributes(
         values.0 = m.intensity.decode(dec, k, &near, &m.window)?;
     }
     if a.class {
-        values.1 = m.class.decode(dec, kind, &near, &m.window);
+        values.1 = m.class.decode(dec, kind, &near, &m.window, cell);
     }
     if kind != PointKind::Plain && a.window() {
         m.window.push(cell, values.0, values.1);

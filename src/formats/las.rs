@@ -1,8 +1,9 @@
 //! LAS 1.0 - 1.4 and LAZ (LASzip-compressed LAS) reader and writer, on top of the `las` crate.
 //!
 //! The reader accepts point formats 0 - 10, with or without extra bytes, uncompressed or LAZ. It
-//! returns the scaled f64 positions, the intensity (as f32, 0..65535) and, in
-//! [`PointCloud::las`], the header fields and every VLR and EVLR needed to write an equivalent file.
+//! returns the scaled f64 positions, the intensity (as f32, 0..65535), the classification (the
+//! low five bits of byte 15 in point formats 0 - 5, byte 16 in 6 - 10) and, in
+//! [`PointCloud::las`], the header fields and the VLRs and EVLRs needed to write the file back.
 //! Uncompressed point records are decoded here straight from the input bytes (x, y, z and
 //! intensity lead every point format); LAZ point data goes through `las::Reader`. The `las` and
 //! `laz` crates size buffers from header fields without checking them against the input, so the
@@ -10,9 +11,10 @@
 //! checked here first; a panic inside the LAZ decoder (it can divide by zero on corrupt data) is
 //! turned into an error.
 //!
-//! The writer writes positions and intensity; every other point attribute (classification, GPS
-//! time, colour, returns, extra bytes, waveform packets) is not kept by [`PointCloud`] and is
-//! written as zero (return number and number of returns as 1). With [`PointCloud::las`] it keeps
+//! The writer writes positions, intensity and classification; every other point attribute (the
+//! classification flags, GPS time, colour, returns, scan angle, user data, point source id, extra
+//! bytes, waveform packets) is not kept by [`PointCloud`] and is written as zero (return number and
+//! number of returns as 1). Class 12 (overlap in point formats 0 - 5) is written as class 12. With [`PointCloud::las`] it keeps
 //! the source's version, point format, scale and offset, file source id, GUID, system identifier,
 //! generating software, creation date and global encoding (GPS time type, synthetic returns, WKT;
 //! the `las` crate does not write the waveform bits, and sets the WKT bit for point formats 6 - 10
@@ -20,7 +22,8 @@
 //! writer does not reproduce: the LASzip VLR (the `las` crate writes its own), the extra-bytes
 //! VLR (no extra bytes are written) and COPC records (the points are no longer a COPC octree).
 //! Without it, it writes LAS 1.2 point format 0 at scale 0.001 with the offset at the floor of
-//! the bounding-box minimum.
+//! the bounding-box minimum, or LAS 1.4 point format 6 when a class does not fit format 0's five
+//! bits.
 
 use super::FormatError;
 use crate::cloud::{LasMetadata, LasVlr, PointCloud};
@@ -98,6 +101,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
     };
     budget.charge_points(n)?;
     budget.charge("intensity", n, 4)?;
+    budget.charge("classification", n, 1)?;
 
     let mut vlrs = Vec::new();
     let mut pos = usize::from(raw.header_size);
@@ -130,7 +134,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         }
     }
 
-    let (positions, intensity) = if format.is_compressed {
+    let (positions, intensity, classification) = if format.is_compressed {
         // The point data ends where the EVLRs start, or at the end of the file.
         let point_end = raw
             .evlr
@@ -139,7 +143,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
             .unwrap_or(bytes.len());
         read_laz_points(bytes, n, point_start, point_end, record_len, &vlrs, budget)?
     } else {
-        read_las_points(bytes, n, point_start, record_len, &raw)?
+        read_las_points(bytes, n, point_start, record_len, format.is_extended, &raw)?
     };
     let las = LasMetadata {
         version: (version.major, version.minor),
@@ -158,7 +162,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         vlrs,
         evlrs,
     };
-    Ok(PointCloud { positions, intensity: Some(intensity), las: Some(las), classification: None })
+    Ok(PointCloud { positions, intensity: Some(intensity), classification: Some(classification), las: Some(las) })
 }
 
 /// Parses the (E)VLR at `pos`: returns it and the offset after it, or `None` when it runs past
@@ -202,7 +206,18 @@ fn las_string(field: &[u8]) -> String {
     String::from_utf8_lossy(&field[..end]).into_owned()
 }
 
-type Points = (Vec<[f64; 3]>, Vec<f32>);
+/// Positions, intensities and classes.
+type Points = (Vec<[f64; 3]>, Vec<f32>, Vec<u8>);
+
+/// Where a point record's classification is: the low five bits of byte 15 in the legacy point
+/// formats 0 - 5 (whose top three bits are flags), byte 16 in the extended formats 6 - 10.
+fn record_class(rec: &[u8], extended: bool) -> u8 {
+    if extended {
+        rec[16]
+    } else {
+        rec[15] & 0x1f
+    }
+}
 
 /// Decodes uncompressed point records: x, y, z as i32 and intensity as u16 lead every format.
 fn read_las_points(
@@ -210,6 +225,7 @@ fn read_las_points(
     n: u64,
     point_start: usize,
     record_len: usize,
+    extended: bool,
     raw: &las::raw::Header,
 ) -> Result<Points, FormatError> {
     let available = bytes.len() - point_start;
@@ -231,7 +247,9 @@ fn read_las_points(
     let offset = [raw.x_offset, raw.y_offset, raw.z_offset];
     let mut positions = Vec::with_capacity(body.len() / record_len);
     let mut intensity = Vec::with_capacity(body.len() / record_len);
-    // `record_len` is at least the 20 bytes of point format 0, so these offsets are in bounds.
+    let mut classification = Vec::with_capacity(body.len() / record_len);
+    // `record_len` is at least the 20 bytes of point format 0 (30 of format 6 when `extended`), so
+    // these offsets are in bounds.
     for rec in body.chunks_exact(record_len) {
         let coord = |a: usize| {
             let k = 4 * a;
@@ -239,8 +257,9 @@ fn read_las_points(
         };
         positions.push([coord(0), coord(1), coord(2)]);
         intensity.push(f32::from(u16::from_le_bytes([rec[12], rec[13]])));
+        classification.push(record_class(rec, extended));
     }
-    Ok((positions, intensity))
+    Ok((positions, intensity, classification))
 }
 
 /// Decompresses LAZ point data with `las::Reader`.
@@ -265,6 +284,7 @@ fn read_laz_points(
         let cap = n.min(LAZ_BATCH) as usize;
         let mut positions = Vec::with_capacity(cap);
         let mut intensity = Vec::with_capacity(cap);
+        let mut classification = Vec::with_capacity(cap);
         while (positions.len() as u64) < n {
             let done = positions.len() as u64;
             let batch = reader
@@ -275,8 +295,9 @@ fn read_laz_points(
             }
             positions.extend(batch.x().zip(batch.y()).zip(batch.z()).map(|((x, y), z)| [x, y, z]));
             intensity.extend(batch.intensity().map(f32::from));
+            classification.extend(batch.classification());
         }
-        Ok((positions, intensity))
+        Ok((positions, intensity, classification))
     };
     // The LAZ decoder is third-party code fed untrusted bytes, and its arithmetic decoder indexes
     // out of bounds on some corrupt streams (found by fuzz/read_las, regression
@@ -462,13 +483,15 @@ fn laz_item(item_type: u16, size: u16) -> Option<(usize, usize)> {
 
 /// Writes `cloud` as LAS, or LAZ when `laz` (see the module documentation for what is kept).
 /// Positions that are not finite or do not fit a LAS 32-bit integer at the header's scale and
-/// offset are an error; intensities are rounded and clamped to 0..65535 (NaN as 0).
+/// offset are an error, and so are classes over 31 in point formats 0 - 5; intensities are
+/// rounded and clamped to 0..65535 (NaN as 0).
 pub fn write<W: Write + Seek + Send + Sync + 'static>(
     cloud: &PointCloud,
     laz: bool,
     out: W,
 ) -> Result<(), FormatError> {
     let intensity = super::intensity_for_write(cloud)?;
+    let classification = super::classification_for_write(cloud)?;
     let header = build_header(cloud, laz)?;
     // Before LAS 1.4 the point count is a u32; the las crate would only find out when closing.
     if header.version() < las::Version::new(1, 4) && cloud.len() > u32::MAX as usize {
@@ -489,16 +512,28 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
         }
     }
     let format = *header.point_format();
+    if let Some(k) = classification.filter(|_| !format.is_extended).and_then(|c| c.iter().position(|&c| c > 31)) {
+        return Err(FormatError::Las(format!(
+            "point {k}: class {} does not fit LAS point format {} (0 to 31; formats 6 to 10 hold 0 to 255)",
+            classification.map_or(0, |c| c[k]),
+            format.to_u8().unwrap_or(0)
+        )));
+    }
     let mut writer = las::Writer::new(io::BufWriter::new(Sticky::new(out)), header).map_err(las_error)?;
     let mut intensity = intensity.map(|v| v.iter().copied());
+    let mut classification = classification.map(|v| v.iter().copied());
     let mut written = Ok(());
     for p in &cloud.positions {
         let i = intensity.as_mut().and_then(Iterator::next).unwrap_or(0.0);
+        let c = classification.as_mut().and_then(Iterator::next).unwrap_or(0);
         let point = las::Point {
             x: p[0],
             y: p[1],
             z: p[2],
             intensity: i.round().clamp(0.0, 65535.0) as u16,
+            // The las crate refuses 12 in `new` (it wants the overlap flag instead), but writes it
+            // as any other reserved class.
+            classification: las::point::Classification::new(c).unwrap_or(las::point::Classification::Reserved(c)),
             return_number: 1,
             number_of_returns: 1,
             gps_time: format.has_gps_time.then_some(0.0),
@@ -564,7 +599,11 @@ fn build_header(cloud: &PointCloud, laz: bool) -> Result<las::Header, FormatErro
             builder
         }
         None => {
-            let mut builder = las::Builder::from((1, 2));
+            let wide = cloud.classification.as_ref().is_some_and(|c| c.iter().any(|&c| c > 31));
+            let mut builder = las::Builder::from(if wide { (1, 4) } else { (1, 2) });
+            if wide {
+                builder.point_format = las::point::Format::new(6).map_err(las_error)?;
+            }
             builder.system_identifier = "OTHER".into();
             builder.generating_software = format!("PCT {}", env!("CARGO_PKG_VERSION"));
             let lo = cloud.bounds().map_or([0.0; 3], |(lo, _)| lo);
@@ -829,14 +868,39 @@ mod tests {
             // On the millimetre grid, computed as the reader computes it, so that it reads back exactly.
             let grid = |k: i32| 0.001 * f64::from(k);
             let positions = (0..300).map(|i| [grid(500 * i), grid(-1000 * i), grid(100_000 + i)]).collect();
-            let c = PointCloud { positions, las: Some(meta), ..cloud(300) };
+            // Every class the format holds, 12 (overlap in formats 0 - 5) included.
+            let top = if point_format >= 6 { 256 } else { 32 };
+            let classification = Some((0..300).map(|i| (i * 7 % top) as u8).collect());
+            let c = PointCloud { positions, las: Some(meta), classification, ..cloud(300) };
             for laz in [false, true] {
                 let back = read(&written(&c, laz), &budget()).unwrap();
                 assert_eq!(back.positions, c.positions, "PF {point_format}, laz {laz}");
                 assert_eq!(back.intensity, c.intensity);
+                assert_eq!(back.classification, c.classification, "PF {point_format}, laz {laz}");
                 assert_eq!(back.las.unwrap().point_format, point_format);
             }
         }
+    }
+
+    #[test]
+    fn classes_that_do_not_fit_the_point_format_are_errors_or_widen_it() {
+        let mut c = cloud(3);
+        c.classification = Some(vec![2, 32, 6]);
+        // Without LAS metadata the writer picks a format that holds every class.
+        let back = read(&written(&c, false), &budget()).unwrap();
+        assert_eq!(back.classification, c.classification);
+        assert_eq!(back.las.map(|m| (m.version, m.point_format)), Some(((1, 4), 6)));
+        c.classification = Some(vec![2, 31, 6]);
+        let back = read(&written(&c, true), &budget()).unwrap();
+        assert_eq!(back.las.map(|m| (m.version, m.point_format)), Some(((1, 2), 0)));
+        // A format 1 header (from a .pct's LASM) with a class over 31: an error naming the point.
+        c.classification = Some(vec![2, 6, 200]);
+        c.las = Some(LasMetadata { version: (1, 2), point_format: 1, scale: [0.001; 3], ..LasMetadata::default() });
+        let e = write(&c, false, Cursor::new(Vec::new())).unwrap_err().to_string();
+        assert!(e.contains("point 2: class 200 does not fit LAS point format 1"), "{e}");
+        c.classification = Some(vec![2]);
+        let e = write(&c, false, Cursor::new(Vec::new())).unwrap_err().to_string();
+        assert!(e.contains("3 points but 1 classes"), "{e}");
     }
 
     #[test]

@@ -144,10 +144,23 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
 
 /// The cloud's intensity, checked to have one value per point.
 pub(crate) fn intensity_for_write(cloud: &PointCloud) -> Result<Option<&[f32]>, FormatError> {
-    match cloud.intensity.as_deref() {
+    one_per_point(cloud, cloud.intensity.as_deref(), "intensities")
+}
+
+/// The cloud's classification, checked to have one value per point.
+pub(crate) fn classification_for_write(cloud: &PointCloud) -> Result<Option<&[u8]>, FormatError> {
+    one_per_point(cloud, cloud.classification.as_deref(), "classes")
+}
+
+fn one_per_point<'a, T>(
+    cloud: &PointCloud,
+    values: Option<&'a [T]>,
+    what: &str,
+) -> Result<Option<&'a [T]>, FormatError> {
+    match values {
         Some(v) if v.len() != cloud.len() => Err(FormatError::Io(std::io::Error::new(
             std::io::ErrorKind::InvalidInput,
-            format!("cloud has {} points but {} intensities", cloud.len(), v.len()),
+            format!("cloud has {} points but {} {what}", cloud.len(), v.len()),
         ))),
         other => Ok(other),
     }

@@ -4,14 +4,16 @@
 //! files with a `vertex` element holding scalar properties `x`, `y` and `z` of any PLY scalar type
 //! (`char uchar short ushort int uint float double` or their `int8 .. float64` aliases). The
 //! intensity comes from the first scalar vertex property named `intensity`, `reflectance` or
-//! `scalar_intensity` (case-insensitive; CloudCompare writes `scalar_Intensity`). Every other
+//! `scalar_intensity` (case-insensitive; CloudCompare writes `scalar_Intensity`), and the
+//! classification from the first named `classification`, `class` or `scalar_classification`
+//! (PDAL writes `classification`), whose values must be whole numbers 0..=255. Every other
 //! property, list properties included, and every other element (faces, range grids, ...) is
 //! skipped rather than rejected. `comment` and `obj_info` lines are ignored. Nothing after the
 //! vertex element is read, so a file whose trailing elements are damaged still yields its points.
 //!
 //! The writer writes a `vertex` element with `double x, y, z` (positions are f64 and may be UTM
-//! coordinates near 1e6 m, where f32 would lose centimetres) and `float intensity` when the cloud
-//! has one.
+//! coordinates near 1e6 m, where f32 would lose centimetres), `float intensity` and `uchar
+//! classification` when the cloud has them.
 
 use super::{FormatError, PlyEncoding};
 use crate::cloud::PointCloud;
@@ -218,11 +220,16 @@ fn parse_header(bytes: &[u8]) -> Result<Header, FormatError> {
     Err(malformed(format!("byte {}", bytes.len()), "file ends before `end_header`"))
 }
 
-/// Where each wanted value of a vertex lands: slots 0..3 are x, y, z and slot 3 the intensity.
+/// Where each wanted value of a vertex lands: slots 0..3 are x, y, z, slot 3 the intensity and
+/// slot 4 the classification.
 struct VertexLayout {
     slot_of: Vec<Option<usize>>,
     has_intensity: bool,
+    has_classification: bool,
 }
+
+/// The wanted values of one vertex: x, y, z, intensity, classification.
+type Vertex = [f64; 5];
 
 impl VertexLayout {
     fn new(vertex: &Element) -> Result<VertexLayout, FormatError> {
@@ -242,7 +249,13 @@ impl VertexLayout {
         if let Some(i) = intensity {
             slot_of[i] = Some(3);
         }
-        Ok(VertexLayout { slot_of, has_intensity: intensity.is_some() })
+        let classification = scalar_index(&|name| {
+            ["classification", "class", "scalar_classification"].iter().any(|w| name.eq_ignore_ascii_case(w))
+        });
+        if let Some(i) = classification {
+            slot_of[i] = Some(4);
+        }
+        Ok(VertexLayout { slot_of, has_intensity: intensity.is_some(), has_classification: classification.is_some() })
     }
 }
 
@@ -289,12 +302,15 @@ fn new_cloud(vertex: &Element, layout: &VertexLayout, budget: &Budget) -> Result
     if layout.has_intensity {
         budget.charge("intensity", vertex.count, 4)?;
     }
+    if layout.has_classification {
+        budget.charge("classification", vertex.count, 1)?;
+    }
     let n = usize::try_from(vertex.count).map_err(|_| malformed("header", "vertex count does not fit in memory"))?;
     Ok(PointCloud {
         positions: Vec::with_capacity(n),
         intensity: layout.has_intensity.then(|| Vec::with_capacity(n)),
+        classification: layout.has_classification.then(|| Vec::with_capacity(n)),
         las: None,
-        classification: None,
     })
 }
 
@@ -316,7 +332,7 @@ fn read_binary(
             pos += (element.count * element.min_binary_size()) as usize;
         } else {
             for i in 0..element.count {
-                pos = walk_binary_record(bytes, pos, element, big_endian, &[], &mut [0.0; 4])
+                pos = walk_binary_record(bytes, pos, element, big_endian, &[], &mut [0.0; 5])
                     .map_err(|e| broken(e, format!("{} record {i} of {}", element.name, element.count)))?;
             }
         }
@@ -324,10 +340,11 @@ fn read_binary(
     check_fits(bytes, pos, vertex, vertex.min_binary_size(), 0)?;
     let mut cloud = new_cloud(vertex, layout, budget)?;
     for i in 0..vertex.count {
-        let mut v = [0.0f64; 4];
+        let mut v = [0.0f64; 5];
+        let start = pos;
         pos = walk_binary_record(bytes, pos, vertex, big_endian, &layout.slot_of, &mut v)
             .map_err(|e| broken(e, format!("vertex {i}; element vertex expects {} vertices", vertex.count)))?;
-        push_vertex(&mut cloud, v);
+        push_vertex(&mut cloud, v).map_err(|what| malformed(format!("byte {start}"), format!("vertex {i}: {what}")))?;
     }
     Ok(cloud)
 }
@@ -341,7 +358,7 @@ fn walk_binary_record(
     element: &Element,
     big_endian: bool,
     slot_of: &[Option<usize>],
-    v: &mut [f64; 4],
+    v: &mut Vertex,
 ) -> Result<usize, (usize, &'static str)> {
     const ENDS: &str = "file ends inside";
     for (k, prop) in element.props.iter().enumerate() {
@@ -366,12 +383,19 @@ fn walk_binary_record(
     Ok(pos)
 }
 
-/// Appends one vertex `[x, y, z, intensity]`.
-fn push_vertex(cloud: &mut PointCloud, v: [f64; 4]) {
+/// Appends one vertex; a classification that is not a whole number 0..=255 is an error.
+fn push_vertex(cloud: &mut PointCloud, v: Vertex) -> Result<(), String> {
+    if let Some(class) = &mut cloud.classification {
+        if !(v[4] >= 0.0 && v[4] <= 255.0 && v[4].fract() == 0.0) {
+            return Err(format!("classification {} is not a whole number 0 to 255", v[4]));
+        }
+        class.push(v[4] as u8);
+    }
     cloud.positions.push([v[0], v[1], v[2]]);
     if let Some(int) = &mut cloud.intensity {
         int.push(v[3] as f32);
     }
+    Ok(())
 }
 
 /// Reads an ascii body, one record per non-blank line: skips the lines of the elements `before`
@@ -408,16 +432,16 @@ fn read_ascii(
         let (n, line, _) = body.next().ok_or_else(|| ends_early(vertex, i))?;
         let v =
             parse_ascii_vertex(line, vertex, &layout.slot_of).map_err(|what| malformed(format!("line {n}"), what))?;
-        push_vertex(&mut cloud, v);
+        push_vertex(&mut cloud, v).map_err(|what| malformed(format!("line {n}"), what))?;
     }
     Ok(cloud)
 }
 
-/// Parses one ascii vertex line into `[x, y, z, intensity]`.
-fn parse_ascii_vertex(line: &[u8], element: &Element, slot_of: &[Option<usize>]) -> Result<[f64; 4], String> {
+/// Parses one ascii vertex line into its wanted values.
+fn parse_ascii_vertex(line: &[u8], element: &Element, slot_of: &[Option<usize>]) -> Result<Vertex, String> {
     let text = std::str::from_utf8(line).map_err(|_| "vertex line is not text".to_string())?;
     let mut tokens = text.split_ascii_whitespace();
-    let mut v = [0.0f64; 4];
+    let mut v = [0.0f64; 5];
     for (k, prop) in element.props.iter().enumerate() {
         let mut next = |what: &str| {
             let tok = tokens.next().ok_or_else(|| format!("line ends before {what} of property {}", prop.name))?;
@@ -447,10 +471,12 @@ fn parse_ascii_vertex(line: &[u8], element: &Element, slot_of: &[Option<usize>])
     }
 }
 
-/// Writes `cloud` as PLY: `double x, y, z` and, when present, `float intensity`. Ascii values use
-/// Rust's shortest round-trip formatting, so reading the file back gives the same numbers.
+/// Writes `cloud` as PLY: `double x, y, z` and, when present, `float intensity` and `uchar
+/// classification`. Ascii values use Rust's shortest round-trip formatting, so reading the file
+/// back gives the same numbers.
 pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(), FormatError> {
     let intensity = super::intensity_for_write(cloud)?;
+    let classification = super::classification_for_write(cloud)?;
     let mut out = std::io::BufWriter::new(out);
     let format = match enc {
         PlyEncoding::Ascii => "ascii",
@@ -467,15 +493,23 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
     if intensity.is_some() {
         writeln!(out, "property float intensity")?;
     }
+    if classification.is_some() {
+        writeln!(out, "property uchar classification")?;
+    }
     writeln!(out, "end_header")?;
     let mut intensity = intensity.map(|v| v.iter().copied());
+    let mut classification = classification.map(|v| v.iter().copied());
     for p in &cloud.positions {
         let i = intensity.as_mut().and_then(Iterator::next);
+        let class = classification.as_mut().and_then(Iterator::next);
         match enc {
             PlyEncoding::Ascii => {
                 write!(out, "{} {} {}", p[0], p[1], p[2])?;
                 if let Some(i) = i {
                     write!(out, " {i}")?;
+                }
+                if let Some(c) = class {
+                    write!(out, " {c}")?;
                 }
                 writeln!(out)?;
             }
@@ -486,6 +520,7 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
                 if let Some(i) = i {
                     out.write_all(&i.to_le_bytes())?;
                 }
+                out.write_all(class.as_slice())?;
             }
             PlyEncoding::BinaryBigEndian => {
                 for c in p {
@@ -494,6 +529,7 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
                 if let Some(i) = i {
                     out.write_all(&i.to_be_bytes())?;
                 }
+                out.write_all(class.as_slice())?;
             }
         }
     }
@@ -668,6 +704,31 @@ mod tests {
     }
 
     #[test]
+    fn classification_is_read_from_its_usual_names_and_must_be_a_byte() {
+        let head = |name: &str, ty: &str, n: usize| {
+            format!("ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nproperty {ty} {name}\nend_header\n")
+        };
+        for (name, ty) in [("classification", "uchar"), ("Class", "int"), ("scalar_Classification", "float")] {
+            let cloud = read(format!("{}1 2 3 6\n4 5 6 0\n", head(name, ty, 2)).as_bytes(), &budget()).unwrap();
+            assert_eq!(cloud.classification, Some(vec![6, 0]), "{name}");
+            assert_eq!(cloud.intensity, None);
+        }
+        for bad in ["2.5", "256", "-1", "nan"] {
+            let text = format!("{}1 2 3 1\n1 2 3 {bad}\n", head("scalar_Classification", "float", 2));
+            let e = at_of(read(text.as_bytes(), &budget()).unwrap_err());
+            assert!(e.starts_with("line 10: classification") && e.contains("not a whole number 0 to 255"), "{e}");
+        }
+        // Binary: the error names the record's byte.
+        let mut bin = b"ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nproperty float classification\nend_header\n".to_vec();
+        let start = bin.len();
+        for v in [1.0f32, 2.0, 3.0, 1.5] {
+            bin.extend_from_slice(&v.to_le_bytes());
+        }
+        let e = at_of(read(&bin, &budget()).unwrap_err());
+        assert!(e.starts_with(&format!("byte {start}: vertex 0: classification 1.5")), "{e}");
+    }
+
+    #[test]
     fn ascii_body_errors_name_the_line() {
         let head = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n";
         for (body, want) in [
@@ -688,17 +749,21 @@ mod tests {
             positions: vec![[512_345.678_901_234_5, -5_401_234.000_000_1, f64::MIN_POSITIVE], [f64::NAN, 0.0, 1.0]],
             intensity: Some(vec![0.1, 255.0]),
             las: None,
-            classification: None,
+            classification: Some(vec![2, 255]),
         };
         for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian, PlyEncoding::BinaryBigEndian] {
             let bytes = written(&cloud, enc);
             let text = String::from_utf8_lossy(&bytes);
             assert!(text.contains("property double x\n") && text.contains("property float intensity\n"));
+            assert!(text.contains("property float intensity\nproperty uchar classification\nend_header\n"));
             let back = read(&bytes, &budget()).unwrap();
             assert_eq!(back.positions[0], cloud.positions[0], "{enc:?}");
             assert!(back.positions[1][0].is_nan());
             assert_eq!(back.intensity, cloud.intensity);
+            assert_eq!(back.classification, cloud.classification, "{enc:?}");
         }
+        let without = PointCloud { classification: None, ..cloud.clone() };
+        assert!(!String::from_utf8_lossy(&written(&without, PlyEncoding::Ascii)).contains("classification"));
         let bad = PointCloud { intensity: Some(vec![1.0]), ..cloud };
         assert!(write(&bad, PlyEncoding::Ascii, Vec::new()).is_err(), "one intensity per point");
     }
