@@ -312,13 +312,13 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     // Merging: direct voxels code the merged cells, learned offers still see every input point
     // (a learned piece costs the same whatever its point count, and the model was trained on raw
     // sweeps), so keep the unmerged order too.
-    let mut unmerged: Option<(Vec<Sorted>, Option<Vec<u16>>, Option<Vec<u8>>)> = None;
+    let mut unmerged: Option<(Vec<Sorted>, QuantisedAttributes)> = None;
     let merged;
     // With merging: each kept point's first input point and how many it merged.
     let mut merged_runs: Vec<(u32, u32)> = Vec::new();
     let positions: &[[f64; 3]] = if opts.merge_duplicates {
         if opts.learned.is_some() {
-            unmerged = Some((order.clone(), int_q.clone(), class_q.clone()));
+            unmerged = Some((order.clone(), (int_q.clone(), class_q.clone())));
         }
         let m = merge_duplicates(&mut order, &cloud.positions, int_q.as_deref(), class_q.as_deref());
         merged = m.positions;
@@ -368,7 +368,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             class: class_q.as_deref(),
             attributes,
         };
-        let unmerged = unmerged.as_ref().map(|(raw, raw_q, raw_c)| {
+        let unmerged = unmerged.as_ref().map(|(raw, (raw_q, raw_c))| {
             // The same voxels' points before merging: both orders sort by voxel key first.
             let from = raw.partition_point(|p| p.0 < order[s].0);
             let to = raw.partition_point(|p| p.0 <= order[e - 1].0);
@@ -468,6 +468,11 @@ pub fn merged_positions(positions: &[[f64; 3]], step: f64) -> Vec<[f64; 3]> {
     order.sort_unstable();
     merge_duplicates(&mut order, positions, None, None).positions
 }
+
+/// Per-point quantised intensities and classes, as the encoder codes them.
+type QuantisedAttributes = (Option<Vec<u16>>, Option<Vec<u8>>);
+/// Per-point intensities and classes, as decoded.
+type DecodedAttributes = (Option<Vec<f32>>, Option<Vec<u8>>);
 
 /// Merged points, which the merged `order`'s indices refer to.
 struct Merged {
@@ -1530,7 +1535,7 @@ fn decode_chunk(
                 positions[i] = p;
             }
         } else {
-            (positions, intensity, class) =
+            (positions, (intensity, class)) =
                 with_added_points(&positions, intensity.as_deref(), class.as_deref(), &direct_at, &refined, &added);
         }
     }
@@ -1547,7 +1552,7 @@ fn with_added_points(
     direct_at: &[usize],
     refined: &[[f64; 3]],
     added: &[(usize, u32)],
-) -> (Vec<[f64; 3]>, Option<Vec<f32>>, Option<Vec<u8>>) {
+) -> (Vec<[f64; 3]>, DecodedAttributes) {
     let mut out = Vec::with_capacity(refined.len() + positions.len() - direct_at.len());
     let mut out_int = intensity.map(|_| Vec::with_capacity(out.capacity()));
     let mut out_class = class.map(|_| Vec::with_capacity(out.capacity()));
@@ -1571,7 +1576,7 @@ fn with_added_points(
             all.extend(std::iter::repeat_n(c[i], copies));
         }
     }
-    (out, out_int, out_class)
+    (out, (out_int, out_class))
 }
 
 #[cfg(test)]
