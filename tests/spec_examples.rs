@@ -1,5 +1,5 @@
 //! Decodes every example file of spec §11 (`testdata/spec/*.pct`) and compares it with the
-//! decoded contents the spec lists next to it (`*.txt`: one `x y z [intensity]` line per point, in
+//! decoded contents the spec lists next to it (`*.txt`: one `x y z [intensity] [class C]` line per point, in
 //! decoding order, after a `points N` line). `PCT_BLESS=1 cargo test --test spec_examples`
 //! re-creates the examples and their listings from the clouds below after a deliberate format change.
 #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
@@ -66,7 +66,8 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             PointCloud {
                 positions: vec![[500_000.01, 4_000_000.02, 100.5], [500_010.0, 4_000_005.0, 101.25]],
                 intensity: Some(vec![300.0, 65535.0]),
-                classification: None,
+                // Ground and building (ASPRS classes 2 and 6).
+                classification: Some(vec![2, 6]),
                 las: Some(LasMetadata {
                     version: (1, 2),
                     point_format: 1,
@@ -164,6 +165,9 @@ fn listing(cloud: &PointCloud) -> String {
         s += &format!("{} {} {}", p[0], p[1], p[2]);
         if let Some(int) = &cloud.intensity {
             s += &format!(" {}", int[i]);
+        }
+        if let Some(class) = &cloud.classification {
+            s += &format!(" class {}", class[i]);
         }
         s.push('\n');
     }
