@@ -46,6 +46,7 @@ put("read_ply", "le", ply("binary_little_endian", 5))
 put("read_ply", "be", ply("binary_big_endian", 5))
 put("read_ply", "double", b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty double x\nproperty double y\nproperty double z\nproperty uchar red\nproperty list uchar int idx\nend_header\n"
     + struct.pack("<3dBBi", 1, 2, 3, 4, 1, 7) + struct.pack("<3dBBii", 5, 6, 7, 8, 2, 1, 2))
+put("read_ply", "classes", b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nproperty uchar intensity\nproperty uchar classification\nend_header\n1 2 3 4 2\n5 6 7 8 6\n0 0 0 1 12\n")
 put("read_ply", "face-first", b"ply\nformat ascii 1.0\nelement face 1\nproperty list uchar int vertex_indices\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n3 0 1 1\n1 2 3\n4 5 6\n")
 with open(os.path.join(ROOT, "testdata/ply/hdl32e_head4000.ply"), "rb") as f:
     data = f.read()
@@ -131,6 +132,10 @@ put("entropy", "zeros", bytes(64))
 put("entropy", "ones", bytes([0xFF]) * 64)
 for i in range(4):
     put("roundtrip", "r%d" % i, bytes(rng.randrange(256) for _ in range(3 + 7 * (1 + 9 * i))))
+# Byte 2 = 6 + 12 i: with classes (spec §8.6), not merged.
+for i in range(3):
+    put("roundtrip", "classes%d" % i, bytes([rng.randrange(256), rng.randrange(256), 6 + 12 * i])
+        + bytes(rng.randrange(256) for _ in range(7 * (5 + 20 * i))))
 for f in os.listdir(tmp):
     os.remove(os.path.join(tmp, f))
 os.rmdir(tmp)

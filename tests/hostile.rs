@@ -14,7 +14,11 @@ fn small_file() -> Vec<u8> {
     };
     let positions: Vec<[f64; 3]> = (0..150).map(|_| [r() * 6.0, r() * 6.0, r() * 2.0]).collect();
     let intensity = Some((0..150).map(|i| (i % 7) as f32).collect());
-    let cloud = PointCloud { positions, intensity, las: None, classification: None };
+    // Classes (spec §8.6) by height, with some odd ones.
+    let classification = Some(
+        positions.iter().enumerate().map(|(i, p)| if i % 9 == 0 { 200 } else { 2 + (p[2] > 1.0) as u8 * 4 }).collect(),
+    );
+    let cloud = PointCloud { positions, intensity, las: None, classification };
     encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap()
 }
 
@@ -41,7 +45,8 @@ fn refined_file() -> Vec<u8> {
 /// A merged file with a density table (spec §10.3): the same patch, several points a cell merged.
 fn dense_file() -> Vec<u8> {
     let intensity = Some((0..160).map(|i| (i % 5) as f32).collect());
-    let cloud = PointCloud { positions: slope_patch(), intensity, las: None, classification: None };
+    let classification = Some((0..160).map(|i| [2, 2, 3, 12][i % 4]).collect());
+    let cloud = PointCloud { positions: slope_patch(), intensity, las: None, classification };
     let o = EncodeOptions { step: 0.05, chunk_points: 10, merge_duplicates: true, ..Default::default() };
     let bytes = encode(&cloud, &o).unwrap();
     let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
@@ -78,6 +83,9 @@ fn reseal(bytes: &mut [u8]) {
 fn valid_file_decodes() {
     let d = decode(&small_file(), &opts()).unwrap();
     assert_eq!(d.cloud.len(), 150);
+    assert_eq!(d.cloud.classification.map(|c| c.len()), Some(150));
+    let dense = decode(&dense_file(), &opts()).unwrap();
+    assert_eq!(dense.cloud.classification.map(|c| c.len()), Some(dense.cloud.positions.len()));
 }
 
 #[test]
@@ -124,6 +132,7 @@ fn flips_behind_resealed_checksums(bytes: &[u8]) {
                         Some(_) => assert!(n >= d.header.point_count && n <= 255 * d.header.point_count),
                     }
                     assert_eq!(d.cloud.intensity.map_or(n as usize, |i| i.len()), n as usize);
+                    assert_eq!(d.cloud.classification.map_or(n as usize, |c| c.len()), n as usize);
                 }
                 Err(e) => {
                     errors += 1;

@@ -40,6 +40,28 @@ fn learned_voxels_round_trip_with_the_model_hash() {
 }
 
 #[test]
+fn learned_points_take_the_class_of_their_nearest_input_point() {
+    // Classes by height (ground below 0.5 m above the lowest point, else 1): learned voxels code
+    // one class per decoded point (spec §8.6), each its piece's nearest input point's.
+    let mut cloud = sample();
+    let lo = cloud.positions.iter().map(|p| p[2]).fold(f64::INFINITY, f64::min);
+    cloud.classification = Some(cloud.positions.iter().map(|p| if p[2] < lo + 0.5 { 2 } else { 1 }).collect());
+    let bytes = encode(&cloud, &learned_opts(shipped(), 1)).unwrap();
+    let d = decode(&bytes, &DecodeOptions::default()).unwrap();
+    assert!(d.modes[1] > 0 && d.header.has_classification(), "{:?}", d.modes);
+    let classes = d.cloud.classification.as_ref().unwrap();
+    assert_eq!(classes.len(), d.cloud.len());
+    // Each decoded point's class is that of an input point within a few voxel sizes: the
+    // majority agree with their nearest input point.
+    let tree = kiddo::ImmutableKdTree::<f64, 3>::new_from_slice(&cloud.positions).unwrap();
+    let nearest = tree.query_batch(&d.cloud.positions).nearest_one::<kiddo::SquaredEuclidean<f64>>().execute();
+    let want = cloud.classification.as_ref().unwrap();
+    let agree = nearest.iter().zip(classes).filter(|(r, &c)| want[r.item as usize] == c).count();
+    assert!(agree * 100 > 95 * classes.len(), "{agree} of {}", classes.len());
+    assert!(classes.contains(&2) && classes.contains(&1));
+}
+
+#[test]
 fn learned_encoding_does_not_depend_on_threads() {
     let cloud = sample();
     let model = shipped();

@@ -2,7 +2,8 @@
 //! refinement filter every point must come back within half a step, as the same multiset of grid
 //! cells (spec §10), or with merged duplicates as the same set of cells, one point each; with it
 //! (spec §10.1), each point within half a step of its cell's centre (filter 3: 0.92 step), and with
-//! a density table (spec §10.3) each added point near a coded cell.
+//! a density table (spec §10.3) each added point near a coded cell. Intensities and classes come
+//! back with their cells (spec §8.4, §8.6).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -17,15 +18,20 @@ fuzz_target!(|data: &[u8]| {
     let voxel: f64 = [step, 0.05, 1.0, 3.3, 16.0][data[1] as usize % 5].max(step);
     let voxel_z: f64 = [voxel, 10.0, step][data[2] as usize % 3].max(step);
     let merge_duplicates = (data[2] / 3) % 2 == 1;
+    let classes = (data[2] / 6) % 2 == 1;
     let refine = [None, Some(1), Some(2), Some(3)][(data[1] / 5) as usize % 4];
     let mut positions = Vec::new();
     let mut intensity = Vec::new();
+    let mut classification = Vec::new();
     for p in data[3..].chunks_exact(7) {
         let c = |i: usize| i16::from_le_bytes([p[2 * i], p[2 * i + 1]]) as f64 * 0.0123;
         positions.push([c(0), c(1), c(2)]);
         intensity.push(p[6] as f32);
+        // A few classes, partly independent of the intensity, and now and then any byte.
+        classification.push(if p[0] == 0xff { p[6] } else { (p[6] >> 5) ^ (p[0] & 3) });
     }
-    let cloud = PointCloud { positions, intensity: Some(intensity), las: None, classification: None };
+    let classification = classes.then_some(classification);
+    let cloud = PointCloud { positions, intensity: Some(intensity), las: None, classification };
     let opts = EncodeOptions {
         step,
         voxel_size: Some([voxel, voxel, voxel_z]),
@@ -43,6 +49,7 @@ fuzz_target!(|data: &[u8]| {
     let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - o[a]) / step).round() as i64) };
     let dense = pct::container::parse(&bytes, &pct::Budget::new(pct::Limits::default())).unwrap().density.is_some();
     assert_eq!(refined.cloud.intensity.as_ref().map(|v| v.len()), Some(refined.cloud.len()));
+    assert_eq!(refined.cloud.classification.as_ref().map(|v| v.len()), classes.then_some(refined.cloud.len()));
     if dense {
         // Spec §10.3 (merged cells, filter 3): each cell's points, then the ones the table adds,
         // all spread within 0.92 step of the cell's centre, so within one cell of a coded one.
@@ -73,16 +80,19 @@ fuzz_target!(|data: &[u8]| {
         want.dedup();
         assert_eq!(want, got, "one point per occupied cell");
         assert_eq!(d.cloud.intensity.map(|v| v.len()), Some(got.len()));
+        assert_eq!(d.cloud.classification.map(|v| v.len()), classes.then_some(got.len()));
         return;
     }
     assert_eq!(d.cloud.len(), cloud.len());
     assert_eq!(want, got);
-    // Integer intensities are lossless, each with its cell (spec §8.4 reorders a cell's points).
-    let pairs = |c: &PointCloud| -> Vec<([i64; 3], u32)> {
-        let mut v: Vec<_> =
-            c.positions.iter().map(cell).zip(c.intensity.iter().flatten().map(|&i| i as u32)).collect();
+    // Integer intensities and classes are lossless, each with its cell (spec §8.4 reorders a
+    // cell's points).
+    let triples = |c: &PointCloud| -> Vec<([i64; 3], u32, u8)> {
+        let class = |i: usize| c.classification.as_ref().map_or(0, |v| v[i]);
+        let int = |i: usize| c.intensity.as_ref().map_or(0, |v| v[i] as u32);
+        let mut v: Vec<_> = c.positions.iter().enumerate().map(|(i, p)| (cell(p), int(i), class(i))).collect();
         v.sort();
         v
     };
-    assert_eq!(pairs(&cloud), pairs(&d.cloud), "integer intensities are lossless, with their cells");
+    assert_eq!(triples(&cloud), triples(&d.cloud), "intensities and classes are lossless, with their cells");
 });
