@@ -46,7 +46,8 @@ struct Args {
     /// models' voxel), else 8,8,40].
     #[arg(long)]
     voxel_size: Option<String>,
-    /// Code one point per occupied cell (mean position and intensity), as G-PCC does: far fewer
+    /// Code one point per occupied cell (mean position and intensity, most frequent class), as
+    /// G-PCC does: far fewer
     /// bits at coarse precisions. With refinement, a density table (spec §10.3) lets the decoder
     /// give each cell about as many points as it merged, spread over its surface.
     #[arg(long)]
