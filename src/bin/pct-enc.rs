@@ -47,9 +47,9 @@ struct Args {
     #[arg(long)]
     voxel_size: Option<String>,
     /// Code one point per occupied cell (mean position and intensity, most frequent class), as
-    /// G-PCC does: far fewer
-    /// bits at coarse precisions. With refinement, a density table (spec §10.3) lets the decoder
-    /// give each cell about as many points as it merged, spread over its surface.
+    /// G-PCC does: far fewer bits at coarse precisions. With refinement, a density table (spec
+    /// §10.3) lets the decoder give each cell about as many points as it merged, spread over its
+    /// surface.
     #[arg(long)]
     merge_duplicates: bool,
     /// Put every direct point back at its cell's centre: no refinement filter (spec §10.1) and no
