@@ -240,6 +240,9 @@ fn classes_are_kept_unless_a_1_4_file_is_asked_for() {
     };
     let (_, info, size) = encode(&[]);
     assert!(info.contains(".pct 1.5") && info.contains("classification:  yes"), "{info}");
+    // pct-info counts the decoded classes, with their ASPRS names.
+    assert!(info.contains("class   1 unclassified") && info.contains("789\n"), "{info}");
+    assert!(info.contains("class   2 ground") && info.contains("276\n"), "{info}");
     for extra in [&["--max-version", "1.4"][..], &["--no-classification"]] {
         let (said, info, smaller) = encode(extra);
         assert!(info.contains(".pct 1.4") && info.contains("classification:  no"), "{extra:?}: {info}");

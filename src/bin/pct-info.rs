@@ -22,6 +22,36 @@ struct Args {
     chunks: bool,
 }
 
+/// The ASPRS name of a LAS class (LAS 1.4 R15, table 17).
+fn class_name(c: u8) -> &'static str {
+    const NAMES: [&str; 19] = [
+        "never classified",
+        "unclassified",
+        "ground",
+        "low vegetation",
+        "medium vegetation",
+        "high vegetation",
+        "building",
+        "low point (noise)",
+        "model key point / reserved",
+        "water",
+        "rail",
+        "road surface",
+        "overlap / reserved",
+        "wire guard (shield)",
+        "wire conductor (phase)",
+        "transmission tower",
+        "wire-structure connector",
+        "bridge deck",
+        "high noise",
+    ];
+    match c {
+        0..=18 => NAMES[c as usize],
+        19..=63 => "reserved",
+        _ => "user definable",
+    }
+}
+
 fn main() -> ExitCode {
     let args = Args::parse();
     match run(&args) {
@@ -44,7 +74,8 @@ fn run(args: &Args) -> Result<(), String> {
     let _ = writeln!(out, "size:            {} bytes, {:.3} bits/point", bytes.len(), bytes.len() as f64 * 8.0 / n);
     let _ = writeln!(out, "points:          {}", h.point_count);
     // The mode of each voxel is inside the range-coded chunks: decode them to count.
-    match pct::codec::decode(&bytes, &pct::codec::DecodeOptions::default()) {
+    let decoded = pct::codec::decode(&bytes, &pct::codec::DecodeOptions::default());
+    match &decoded {
         Ok(d) => {
             let _ =
                 writeln!(out, "voxels:          {} (direct: {}, learned: {})", h.voxel_count, d.modes[0], d.modes[1]);
@@ -71,8 +102,19 @@ fn run(args: &Args) -> Result<(), String> {
     } else {
         let _ = writeln!(out, "intensity:       no");
     }
-    let classes = if h.has_classification() { "yes (§8.6)" } else { "no" };
-    let _ = writeln!(out, "classification:  {classes}");
+    if h.has_classification() {
+        let _ = writeln!(out, "classification:  yes (§8.6)");
+        // How many decoded points have each class, as lasinfo lists them.
+        if let Some(classes) = decoded.as_ref().ok().and_then(|d| d.cloud.classification.as_ref()) {
+            let mut counts = [0u64; 256];
+            classes.iter().for_each(|&c| counts[c as usize] += 1);
+            for (c, &k) in counts.iter().enumerate().filter(|(_, &k)| k > 0) {
+                let _ = writeln!(out, "  class {c:>3} {:<26} {k:>12}", class_name(c as u8));
+            }
+        }
+    } else {
+        let _ = writeln!(out, "classification:  no");
+    }
     let _ = writeln!(out, "model hash:      {}", cli::hash_hex(&h.model_hash));
     let refinement = match file.refine {
         None => "none (points at their cells' centres)".to_string(),
