@@ -1861,17 +1861,19 @@ mod tests {
         let mut models = ClassModels::default();
         let mut w = Window::default();
         let mut all: Vec<([u64; 3], u8)> = Vec::new();
+        let mut heights = [0; 3];
         for i in 0..2000 {
-            let cell = [r(5), r(5), r(2)];
+            let cell = [r(5), r(5), r(3)];
             let window = &all[all.len().saturating_sub(INTENSITY_WINDOW)..];
+            // The prediction, the group and the `same` context.
             let want = if window.is_empty() {
-                (models.prev, 2)
+                (models.prev, 2, (2 * 3 + 1) * 256 + models.prev as usize)
             } else {
-                let mut ranked: Vec<(u64, usize, u8)> = window
+                let mut ranked: Vec<(u64, usize, u8, u64)> = window
                     .iter()
                     .rev()
                     .enumerate()
-                    .map(|(age, (c, v))| ((0..3).map(|a| c[a].abs_diff(cell[a]).pow(2)).sum(), age, *v))
+                    .map(|(age, (c, v))| ((0..3).map(|a| c[a].abs_diff(cell[a]).pow(2)).sum(), age, *v, c[2]))
                     .collect();
                 ranked.sort();
                 let n: Vec<u8> = (0..3).map(|k| ranked[k.min(ranked.len() - 1)].2).collect();
@@ -1879,16 +1881,38 @@ mod tests {
                 distinct.sort();
                 distinct.dedup();
                 let majority = if n[1] == n[2] { n[1] } else { n[0] };
-                (majority, 2 + distinct.len())
+                let found = ranked.len().min(3);
+                let below = ranked[..found].iter().filter(|e| e.3 < cell[2]).count();
+                let height = if below == 0 {
+                    0
+                } else if below == found {
+                    2
+                } else {
+                    1
+                };
+                heights[height] += 1;
+                let group = 2 + distinct.len();
+                (majority, group, (group * 3 + height) * 256 + majority as usize)
             };
-            assert_eq!(models.predict(PointKind::Starts, &w.nearest(cell), &w), want, "point {i}");
+            let near = w.nearest(cell);
+            let (pred, group) = models.predict(PointKind::Starts, &near, &w);
+            let context = ClassModels::context(PointKind::Starts, group, pred, &near, &w, cell);
+            assert_eq!((pred, group, context), want, "point {i}");
             let c = [1u8, 2, 2, 6, 200][r(5) as usize];
             models.prev = c;
             w.push(cell, 0, c);
             all.push((cell, c));
         }
+        assert!(heights.iter().all(|&h| h > 20), "every height class is exercised: {heights:?}");
         assert_eq!(models.predict(PointKind::Continues, &Nearest::default(), &w), (models.prev, 1));
         assert_eq!(models.predict(PointKind::Plain, &Nearest::default(), &w), (models.prev, 0));
+        // Other points take height class 1.
+        let prev = models.prev as usize;
+        let near = w.nearest([0, 0, 9]);
+        assert_eq!(
+            ClassModels::context(PointKind::Continues, 1, models.prev, &near, &w, [0, 0, 9]),
+            (3 + 1) * 256 + prev
+        );
     }
 
     #[test]
