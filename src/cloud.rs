@@ -110,3 +110,24 @@ pub struct LasVlr {
     pub description: String,
     pub data: Vec<u8>,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dropping_non_finite_points_drops_their_attributes() {
+        let mut c = PointCloud {
+            positions: vec![[0.0; 3], [f64::NAN, 0.0, 0.0], [1.0, 2.0, 3.0], [0.0, f64::INFINITY, 0.0]],
+            intensity: Some(vec![1.0, 2.0, 3.0, 4.0]),
+            classification: Some(vec![2, 6, 5, 9]),
+            las: None,
+        };
+        assert_eq!(c.count_non_finite(), 2);
+        assert_eq!(c.drop_non_finite(), 2);
+        assert_eq!(c.positions, vec![[0.0; 3], [1.0, 2.0, 3.0]]);
+        assert_eq!(c.intensity, Some(vec![1.0, 3.0]));
+        assert_eq!(c.classification, Some(vec![2, 5]));
+        assert_eq!(c.drop_non_finite(), 0);
+    }
+}
