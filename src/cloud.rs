@@ -13,6 +13,9 @@ pub struct PointCloud {
     /// formats 0-5 hold 0..=31, 6-10 all of 0..=255; PLY `classification`). `None` when the
     /// source had none.
     pub classification: Option<Vec<u8>>,
+    /// Per-point LAS returns: `[return number, number of returns]` of the pulse the point came
+    /// from, each 0..=15 (LAS point formats 0-5 hold 0..=7). `None` when the source had none.
+    pub returns: Option<Vec<[u8; 2]>>,
     /// LAS header fields and VLRs of a LAS/LAZ source, kept so `pct-dec -o x.las` writes an equivalent file.
     pub las: Option<LasMetadata>,
 }
@@ -52,20 +55,9 @@ impl PointCloud {
             i += 1;
             keep[i - 1]
         });
-        if let Some(int) = &mut self.intensity {
-            let mut i = 0;
-            int.retain(|_| {
-                i += 1;
-                keep[i - 1]
-            });
-        }
-        if let Some(class) = &mut self.classification {
-            let mut i = 0;
-            class.retain(|_| {
-                i += 1;
-                keep[i - 1]
-            });
-        }
+        retain_kept(&mut self.intensity, &keep);
+        retain_kept(&mut self.classification, &keep);
+        retain_kept(&mut self.returns, &keep);
         dropped
     }
 
@@ -75,9 +67,20 @@ impl PointCloud {
     }
 }
 
+/// Keeps the values of an attribute whose point is kept.
+fn retain_kept<T>(values: &mut Option<Vec<T>>, keep: &[bool]) {
+    if let Some(v) = values {
+        let mut i = 0;
+        v.retain(|_| {
+            i += 1;
+            keep[i - 1]
+        });
+    }
+}
+
 /// The LAS header fields and variable-length records a `.pct` keeps for LAS/LAZ input
-/// (spec §5, section `LASM`). Point records themselves are rebuilt from positions, intensity and
-/// classification.
+/// (spec §5, section `LASM`). Point records themselves are rebuilt from positions, intensity,
+/// classification and returns.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct LasMetadata {
     /// LAS version, e.g. (1, 2) or (1, 4).
@@ -121,6 +124,7 @@ mod tests {
             positions: vec![[0.0; 3], [f64::NAN, 0.0, 0.0], [1.0, 2.0, 3.0], [0.0, f64::INFINITY, 0.0]],
             intensity: Some(vec![1.0, 2.0, 3.0, 4.0]),
             classification: Some(vec![2, 6, 5, 9]),
+            returns: Some(vec![[1, 1], [1, 2], [2, 2], [1, 3]]),
             las: None,
         };
         assert_eq!(c.count_non_finite(), 2);
@@ -128,6 +132,7 @@ mod tests {
         assert_eq!(c.positions, vec![[0.0; 3], [1.0, 2.0, 3.0]]);
         assert_eq!(c.intensity, Some(vec![1.0, 3.0]));
         assert_eq!(c.classification, Some(vec![2, 5]));
+        assert_eq!(c.returns, Some(vec![[1, 1], [2, 2]]));
         assert_eq!(c.drop_non_finite(), 0);
     }
 }

@@ -229,7 +229,7 @@ fn max_version_writes_files_older_readers_read() {
 }
 
 #[test]
-fn classes_are_kept_unless_a_1_4_file_is_asked_for() {
+fn classes_and_returns_are_kept_unless_a_1_4_file_is_asked_for() {
     let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
     let dir = tmp();
     let encode = |extra: &[&str]| -> (String, String, u64) {
@@ -239,22 +239,34 @@ fn classes_are_kept_unless_a_1_4_file_is_asked_for() {
         (String::from_utf8_lossy(&enc.stderr).into_owned(), info, std::fs::metadata(&out).unwrap().len())
     };
     let (_, info, size) = encode(&[]);
-    assert!(info.contains(".pct 1.5") && info.contains("classification:  yes"), "{info}");
+    assert!(
+        info.contains(".pct 1.5") && info.contains("classification:  yes") && info.contains("returns:         yes"),
+        "{info}"
+    );
     // pct-info counts the decoded classes, with their ASPRS names.
     assert!(info.contains("class   1 unclassified") && info.contains("789\n"), "{info}");
     assert!(info.contains("class   2 ground") && info.contains("276\n"), "{info}");
-    for extra in [&["--max-version", "1.4"][..], &["--no-classification"]] {
+    for extra in [&["--max-version", "1.4"][..], &["--no-classification", "--no-returns"]] {
         let (said, info, smaller) = encode(extra);
         assert!(info.contains(".pct 1.4") && info.contains("classification:  no"), "{extra:?}: {info}");
+        assert!(info.contains("returns:         no"), "{extra:?}: {info}");
         assert!(smaller < size, "{extra:?}: {smaller} vs {size} bytes");
-        assert!(said.contains("(classification, classification flags,"), "{extra:?}: {said}");
+        assert!(said.contains("(classification, returns, classification flags,"), "{extra:?}: {said}");
+    }
+    for (extra, lost) in [
+        ("--no-classification", "(classification, classification flags"),
+        ("--no-returns", "(returns, classification flags"),
+    ] {
+        let (said, info, _) = encode(&[extra]);
+        assert!(info.contains(".pct 1.5"), "{extra}: {info}");
+        assert!(said.contains(lost), "{extra}: {said}");
     }
     // A decoded file that has classes, written where they have no field: said, not silent.
     ok(bin("pct-enc").arg(&fixture).arg("-o").arg(dir.path().join("c.pct")).arg("-f"));
     for (ext, noted) in [("bin", true), ("pcd", true), ("ply", false), ("laz", false)] {
         let dec = ok(bin("pct-dec").arg(dir.path().join("c.pct")).arg("-o").arg(dir.path().join(format!("c.{ext}"))));
         let said = String::from_utf8_lossy(&dec.stderr);
-        assert_eq!(said.contains("classes are not written"), noted, "{ext}: {said}");
+        assert_eq!(said.contains("classes and returns are not written"), noted, "{ext}: {said}");
     }
     let ply = read(&std::fs::read(dir.path().join("c.ply")).unwrap(), Format::Ply, &Budget::new(Limits::default()));
     let classes = ply.unwrap().classification.unwrap();
@@ -291,8 +303,8 @@ fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
     let enc = ok(bin("pct-enc").arg(&src).arg("-o").arg(&pct).args(["--precision", &meta.scale[0].to_string()]));
     // The user learns what an archive of this tile would lose.
     let said = String::from_utf8_lossy(&enc.stderr);
-    assert!(said.contains("intensity, classification, the LAS header and its VLRs are kept"), "{said}");
-    assert!(said.contains("(classification flags, returns, GPS time") && said.contains("are not"), "{said}");
+    assert!(said.contains("intensity, classification, returns, the LAS header and its VLRs are kept"), "{said}");
+    assert!(said.contains("(classification flags, GPS time") && said.contains("are not"), "{said}");
     let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
     assert!(info.contains("LAS source:      LAS 1.2, point format 3"), "{info}");
     assert!(info.contains("2112") && info.contains("34735"), "{info}");
@@ -311,11 +323,15 @@ fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
         assert_eq!(crs(&m).len(), 2);
         assert_eq!(crs(&m), crs(&meta), "CRS records survive");
         // At the LAS file's own scale the grid is the LAS grid: the points come back exactly,
-        // each with its intensity and class.
+        // each with its intensity, class and returns.
         let points = |c: &pct::PointCloud| {
             let (int, class) = (c.intensity.as_ref().unwrap(), c.classification.as_ref().unwrap());
-            let mut v: Vec<([i64; 3], u32, u8)> = (0..c.len())
-                .map(|i| (c.positions[i].map(|x| (x / meta.scale[0]).round() as i64), int[i].to_bits(), class[i]))
+            let returns = c.returns.as_ref().unwrap();
+            let mut v: Vec<([i64; 3], u32, u8, [u8; 2])> = (0..c.len())
+                .map(|i| {
+                    let q = c.positions[i].map(|x| (x / meta.scale[0]).round() as i64);
+                    (q, int[i].to_bits(), class[i], returns[i])
+                })
                 .collect();
             v.sort();
             v

@@ -67,6 +67,7 @@ fn utm_cloud() -> PointCloud {
         intensity: Some(vec![0.0, 1.5, f32::NAN, 65535.0, 0.1]),
         las: None,
         classification: None,
+        returns: None,
     }
 }
 
@@ -120,6 +121,7 @@ fn las_and_laz_round_trip_at_millimetres() {
         intensity: Some(vec![0.0, 1234.4, 70000.0]),
         las: None,
         classification: None,
+        returns: None,
     };
     for format in [Format::Las, Format::Laz] {
         let bytes = write_as(&cloud, format, PlyEncoding::default());
@@ -168,6 +170,7 @@ fn las_metadata_survives_a_round_trip() {
         positions: vec![[500_001.25, 4_000_002.5, 10.125], [499_999.0, 3_999_999.99, -1.0]],
         intensity: Some(vec![10.0, 20.0]),
         classification: None,
+        returns: None,
         las: Some(meta.clone()),
     };
     for format in [Format::Las, Format::Laz] {
@@ -191,12 +194,18 @@ fn las_write_rejects_positions_that_do_not_fit() {
         intensity: None,
         las: None,
         classification: None,
+        returns: None,
     };
     for format in [Format::Las, Format::Laz] {
         let e = write(&spread, format, WriteOptions::default(), Cursor::new(Vec::new())).unwrap_err();
         assert!(e.to_string().contains("point 1: x"), "{e}");
-        let nan =
-            PointCloud { positions: vec![[f64::NAN, 0.0, 0.0]], intensity: None, las: None, classification: None };
+        let nan = PointCloud {
+            positions: vec![[f64::NAN, 0.0, 0.0]],
+            intensity: None,
+            las: None,
+            classification: None,
+            returns: None,
+        };
         assert!(write(&nan, format, WriteOptions::default(), Cursor::new(Vec::new())).is_err());
     }
 }
@@ -314,6 +323,7 @@ fn las_fixtures_rewrite_to_equivalent_files() {
             assert_eq!(back.positions, source.positions, "{name} as {format:?}");
             assert_eq!(back.intensity, source.intensity, "{name} as {format:?}");
             assert_eq!(back.classification, source.classification, "{name} as {format:?}");
+            assert_eq!(back.returns, source.returns, "{name} as {format:?}");
             let mut got = back.las.expect("metadata");
             got.vlrs.retain(|v| v.user_id != "laszip encoded");
             assert_eq!(got, expected, "{name} as {format:?}");
@@ -331,6 +341,9 @@ fn las_reader_agrees_with_the_las_crate() {
     assert_eq!(ours.positions, theirs);
     assert_eq!(ours.intensity, Some(points.intensity().map(f32::from).collect()));
     assert_eq!(ours.classification, Some(points.classification().collect()));
+    let returns = points.return_number().zip(points.number_of_returns()).map(|(r, n)| [r, n]).collect();
+    assert_eq!(ours.returns, Some(returns));
+    assert!(ours.returns.as_ref().unwrap().iter().any(|r| r[1] > 1), "the fixture has multiple returns");
     let header = reader.header();
     let meta = ours.las.expect("metadata");
     assert_eq!(meta.system_identifier, header.system_identifier());

@@ -18,7 +18,8 @@ fn small_file() -> Vec<u8> {
     let classification = Some(
         positions.iter().enumerate().map(|(i, p)| if i % 9 == 0 { 200 } else { 2 + (p[2] > 1.0) as u8 * 4 }).collect(),
     );
-    let cloud = PointCloud { positions, intensity, las: None, classification };
+    let returns = Some((0..150).map(|i| [1 + (i % 3) as u8, 3]).collect());
+    let cloud = PointCloud { positions, intensity, las: None, classification, returns };
     encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap()
 }
 
@@ -35,7 +36,8 @@ fn slope_patch() -> Vec<[f64; 3]> {
 /// A small file whose direct points are refined with filter 3 (spec §10.1): the sloping patch in
 /// chunks of 40 points.
 fn refined_file() -> Vec<u8> {
-    let cloud = PointCloud { positions: slope_patch(), intensity: None, las: None, classification: None };
+    let cloud =
+        PointCloud { positions: slope_patch(), intensity: None, las: None, classification: None, returns: None };
     let bytes = encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap();
     let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
     assert_eq!(file.refine, Some(3), "the fixture must exercise the refinement");
@@ -46,7 +48,7 @@ fn refined_file() -> Vec<u8> {
 fn dense_file() -> Vec<u8> {
     let intensity = Some((0..160).map(|i| (i % 5) as f32).collect());
     let classification = Some((0..160).map(|i| [2, 2, 3, 12][i % 4]).collect());
-    let cloud = PointCloud { positions: slope_patch(), intensity, las: None, classification };
+    let cloud = PointCloud { positions: slope_patch(), intensity, las: None, classification, returns: None };
     let o = EncodeOptions { step: 0.05, chunk_points: 10, merge_duplicates: true, ..Default::default() };
     let bytes = encode(&cloud, &o).unwrap();
     let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
@@ -84,6 +86,7 @@ fn valid_file_decodes() {
     let d = decode(&small_file(), &opts()).unwrap();
     assert_eq!(d.cloud.len(), 150);
     assert_eq!(d.cloud.classification.map(|c| c.len()), Some(150));
+    assert_eq!(d.cloud.returns.map(|r| r.len()), Some(150));
     let dense = decode(&dense_file(), &opts()).unwrap();
     assert_eq!(dense.cloud.classification.map(|c| c.len()), Some(dense.cloud.positions.len()));
 }
@@ -133,6 +136,7 @@ fn flips_behind_resealed_checksums(bytes: &[u8]) {
                     }
                     assert_eq!(d.cloud.intensity.map_or(n as usize, |i| i.len()), n as usize);
                     assert_eq!(d.cloud.classification.map_or(n as usize, |c| c.len()), n as usize);
+                    assert_eq!(d.cloud.returns.map_or(n as usize, |r| r.len()), n as usize);
                 }
                 Err(e) => {
                     errors += 1;
@@ -237,7 +241,7 @@ fn learned_file() -> Vec<u8> {
             [x, y, 0.3 * x + 0.1 * y + 0.02 * r()]
         })
         .collect();
-    let cloud = PointCloud { positions, intensity: None, las: None, classification: None };
+    let cloud = PointCloud { positions, intensity: None, las: None, classification: None, returns: None };
     let model = std::sync::Arc::new(pct::learned::embedded_for_code_len(9).unwrap().load().unwrap());
     let opts = EncodeOptions { step: 0.2, learned: Some(model), rd_lambda: 1e6, ..Default::default() };
     encode(&cloud, &opts).unwrap()

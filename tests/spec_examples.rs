@@ -1,7 +1,8 @@
 //! Decodes every example file of spec §11 (`testdata/spec/*.pct`) and compares it with the
-//! decoded contents the spec lists next to it (`*.txt`: one `x y z [intensity] [class C]` line per point, in
-//! decoding order, after a `points N` line). `PCT_BLESS=1 cargo test --test spec_examples`
-//! re-creates the examples and their listings from the clouds below after a deliberate format change.
+//! decoded contents the spec lists next to it (`*.txt`: one `x y z [intensity] [class C] [return R
+//! of N]` line per point, in decoding order, after a `points N` line). `PCT_BLESS=1 cargo test
+//! --test spec_examples` re-creates the examples and their listings from the clouds below after a
+//! deliberate format change.
 #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
 
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -31,6 +32,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 intensity: Some(vec![0.5, 0.25, 1.0]),
                 las: None,
                 classification: None,
+                returns: None,
             },
             opts(0.01),
         ),
@@ -41,6 +43,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 intensity: None,
                 las: None,
                 classification: None,
+                returns: None,
             },
             opts(0.1),
         ),
@@ -51,6 +54,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 intensity: Some(vec![10.0, 20.0, 30.0, 40.0]),
                 las: None,
                 classification: None,
+                returns: None,
             },
             EncodeOptions {
                 step: 0.1,
@@ -66,8 +70,10 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             PointCloud {
                 positions: vec![[500_000.01, 4_000_000.02, 100.5], [500_010.0, 4_000_005.0, 101.25]],
                 intensity: Some(vec![300.0, 65535.0]),
-                // Ground and building (ASPRS classes 2 and 6).
+                // Ground and building (ASPRS classes 2 and 6): the ground point the last of two
+                // returns, the roof the only one of its pulse.
                 classification: Some(vec![2, 6]),
+                returns: Some(vec![[2, 2], [1, 1]]),
                 las: Some(LasMetadata {
                     version: (1, 2),
                     point_format: 1,
@@ -100,6 +106,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                     .collect(),
                 intensity: None,
                 classification: None,
+                returns: None,
                 las: None,
             },
             EncodeOptions {
@@ -128,6 +135,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                     .collect(),
                 intensity: None,
                 classification: None,
+                returns: None,
                 las: None,
             },
             EncodeOptions { step: 0.1, threads: 1, voxel_size: Some([8.0, 8.0, 40.0]), ..Default::default() },
@@ -146,6 +154,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                     .collect(),
                 intensity: None,
                 classification: None,
+                returns: None,
                 las: None,
             },
             EncodeOptions {
@@ -168,6 +177,9 @@ fn listing(cloud: &PointCloud) -> String {
         }
         if let Some(class) = &cloud.classification {
             s += &format!(" class {}", class[i]);
+        }
+        if let Some(r) = &cloud.returns {
+            s += &format!(" return {} of {}", r[i][0], r[i][1]);
         }
         s.push('\n');
     }

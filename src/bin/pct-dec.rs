@@ -72,10 +72,11 @@ fn run(args: &Args) -> Result<(), String> {
     .map_err(|e| format!("{name}: {e}"))?;
     let opts = WriteOptions { ply: if args.ascii { PlyEncoding::Ascii } else { PlyEncoding::BinaryLittleEndian } };
     let out_name = cli::output_name(&args.output);
-    if decoded.cloud.classification.is_some() && matches!(format, Format::Kitti | Format::Pcd) {
+    let c = &decoded.cloud;
+    if (c.classification.is_some() || c.returns.is_some()) && matches!(format, Format::Kitti | Format::Pcd) {
         eprintln!(
-            "pct-dec: note: {name}: {} has no classification field, so the points' classes are not written \
-             (write .ply, .las or .laz to keep them)",
+            "pct-dec: note: {name}: {} has no classification or returns fields, so the points' classes and \
+             returns are not written (write .ply, .las or .laz to keep them)",
             format.name()
         );
     }

@@ -22,9 +22,9 @@ Non-finite coordinates (NaN, inf) are dropped and counted on stderr; --strict re
 /// that gives the decoded cloud about the input's count back). Direct voxels round each coordinate
 /// to a grid of --precision metres and are refined where that helps (spec §10.1). With --code-len
 /// or --model, voxels are also offered to a learned transform and coded that way where it costs
-/// less. Intensity/reflectance and classification are kept when the input has them (LAS/LAZ, PLY
-/// `classification`); of a LAS/LAZ point's other attributes (returns, GPS time, colour, ...) none
-/// is kept.
+/// less. Intensity/reflectance, classification and LAS returns are kept when the input has them
+/// (LAS/LAZ, PLY `classification`, `return_number`, `number_of_returns`); of a LAS/LAZ point's
+/// other attributes (GPS time, colour, scan angle, ...) none is kept.
 #[derive(Parser)]
 #[command(version, after_help = EXAMPLES)]
 struct Args {
@@ -57,7 +57,7 @@ struct Args {
     #[arg(long)]
     no_refine: bool,
     /// The newest format version to write, for readers that know no newer one: 1.4 drops the
-    /// classification, 1.3 also codes intensities as 1.3 did (larger), 1.2 also writes no density
+    /// classification and returns, 1.3 also codes intensities as 1.3 did (larger), 1.2 also writes no density
     /// table, 1.1 also no refinement filter. Default: 1.5 (the encoder still writes the oldest
     /// version that has what a file uses).
     #[arg(long, value_name = "1.N")]
@@ -68,6 +68,9 @@ struct Args {
     /// Drop the classification even if the input has it.
     #[arg(long)]
     no_classification: bool,
+    /// Drop the LAS return numbers and numbers of returns even if the input has them.
+    #[arg(long)]
+    no_returns: bool,
     /// Reject input with non-finite coordinates instead of dropping those points.
     #[arg(long)]
     strict: bool,
@@ -124,17 +127,20 @@ fn run(args: &Args) -> Result<(), String> {
         eprintln!("pct-enc: warning: {name}: dropped {bad} points with non-finite coordinates");
     }
     let keeps_classes = !args.no_classification && max_minor >= 5;
+    let keeps_returns = !args.no_returns && max_minor >= 5;
     if !args.quiet && cloud.las.is_some() {
         // Said every time: an archive that silently lost attributes would be found out too late.
-        let classes = if keeps_classes { "classification, " } else { "" };
-        let lost = if keeps_classes { "" } else { "classification, " };
+        let (mut kept, mut lost) = (String::new(), String::new());
+        for (keeps, what) in [(keeps_classes, "classification, "), (keeps_returns, "returns, ")] {
+            if keeps { &mut kept } else { &mut lost }.push_str(what);
+        }
         eprintln!(
-            "pct-enc: note: {name}: positions, intensity, {classes}the LAS header and its VLRs are kept; the \
-             points' other LAS attributes ({lost}classification flags, returns, GPS time, colour, scan angle, \
-             user data, point source, extra bytes) are not"
+            "pct-enc: note: {name}: positions, intensity, {kept}the LAS header and its VLRs are kept; the \
+             points' other LAS attributes ({lost}classification flags, GPS time, colour, scan angle, user data, \
+             point source, extra bytes) are not"
         );
-    } else if !args.quiet && !keeps_classes && cloud.classification.is_some() && !args.no_classification {
-        eprintln!("pct-enc: note: {name}: the points' classification is not kept (--max-version 1.{max_minor})");
+    } else if !args.quiet && max_minor < 5 && (cloud.classification.is_some() || cloud.returns.is_some()) {
+        eprintln!("pct-enc: note: {name}: the points' classes and returns are not kept (--max-version 1.{max_minor})");
     }
     // The learned transform only when asked for: with refinement filter 3 (the default) direct
     // coding is ahead of it at every step on KITTI val and Ouster (doc/learned.md). Without
@@ -170,6 +176,7 @@ fn run(args: &Args) -> Result<(), String> {
         density: max_minor >= 3,
         intensity_by_cell: max_minor >= 4,
         classification: keeps_classes,
+        returns: keeps_returns,
         ..EncodeOptions::default()
     };
     let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {e}"))?;

@@ -30,6 +30,9 @@ struct Args {
     /// Also code classification, where the input has it (in the total bpp column).
     #[arg(long)]
     classification: bool,
+    /// Also code LAS returns, where the input has them (in the total bpp column).
+    #[arg(long)]
+    returns: bool,
     /// PSNR peak p in 10 log10(3 p² / mse).
     #[arg(long, default_value_t = KITTI_PSNR_PEAK)]
     peak: f64,
@@ -172,6 +175,7 @@ fn run(args: &Args) -> Result<(), String> {
                 voxel_size,
                 intensity: false,
                 classification: false,
+                returns: false,
                 threads: args.threads,
                 learned: learned.clone(),
                 rd_lambda: args.rd_lambda,
@@ -195,8 +199,9 @@ fn run(args: &Args) -> Result<(), String> {
             coords += 3 * cloud.len() as u64;
             let intensity = args.intensity && cloud.intensity.is_some();
             let classification = args.classification && cloud.classification.is_some();
-            let total = if intensity || classification {
-                let with = EncodeOptions { intensity, classification, ..geo.clone() };
+            let returns = args.returns && cloud.returns.is_some();
+            let total = if intensity || classification || returns {
+                let with = EncodeOptions { intensity, classification, returns, ..geo.clone() };
                 encode(cloud, &with).map_err(|e| format!("{}: {e}", f.display()))?.len()
             } else {
                 bytes.len()

@@ -115,6 +115,8 @@ fn run(args: &Args) -> Result<(), String> {
     } else {
         let _ = writeln!(out, "classification:  no");
     }
+    let returns = if h.has_returns() { "yes, return number and number of returns (§8.7)" } else { "no" };
+    let _ = writeln!(out, "returns:         {returns}");
     let _ = writeln!(out, "model hash:      {}", cli::hash_hex(&h.model_hash));
     let refinement = match file.refine {
         None => "none (points at their cells' centres)".to_string(),

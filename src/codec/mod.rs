@@ -13,7 +13,7 @@ use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
     self, ContainerError, Header, LearnedQuant, ATTR_CLASSIFICATION, ATTR_INTENSITY, ATTR_INTENSITY_BY_CELL,
-    MAX_VOXEL_CELLS, MAX_VOXEL_COORD,
+    ATTR_RETURNS, MAX_VOXEL_CELLS, MAX_VOXEL_COORD,
 };
 use crate::entropy::{BitModel, Decoder, Encoder, IntModel, UIntModel};
 use crate::learned::Model;
@@ -71,6 +71,8 @@ pub struct EncodeOptions {
     /// Code classification when the cloud has it (spec §8.6, attribute bit 3, format 1.5); off:
     /// drop it, so that a 1.4 reader can read the file.
     pub classification: bool,
+    /// Code LAS returns when the cloud has them (spec §8.7, attribute bit 4, format 1.5).
+    pub returns: bool,
 }
 
 impl EncodeOptions {
@@ -97,6 +99,7 @@ impl Default for EncodeOptions {
             density: true,
             intensity_by_cell: true,
             classification: true,
+            returns: true,
         }
     }
 }
@@ -286,44 +289,51 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         .collect();
     let intensity = cloud.intensity.as_ref().filter(|v| opts.intensity && v.len() == cloud.len());
     let (int_min, int_step) = intensity.map_or((0.0, 0.0), |v| intensity_quantiser(v));
-    let mut int_q: Option<Vec<u16>> =
-        intensity.map(|v| v.iter().map(|&x| quantise_intensity(int_min, int_step, x)).collect());
-    let class = cloud.classification.as_ref().filter(|v| opts.classification && v.len() == cloud.len());
-    let mut class_q: Option<Vec<u8>> = class.cloned();
-    // A cell's points in increasing intensity, then class (spec §8.4, §8.6): which of them had
-    // which value is lost anyway (they decode to one cell), and their intensity deltas are then
-    // small and never negative, their classes mostly the previous one.
+    let one_each = |v: &&Vec<_>| v.len() == cloud.len();
+    let mut values = Quantised {
+        intensity: intensity.map(|v| v.iter().map(|&x| quantise_intensity(int_min, int_step, x)).collect()),
+        class: cloud.classification.as_ref().filter(|_| opts.classification).filter(one_each).cloned(),
+        // Spec §8.7: number of returns × 16 + return number.
+        returns: cloud
+            .returns
+            .as_ref()
+            .filter(|_| opts.returns)
+            .filter(|v| v.len() == cloud.len())
+            .map(|v| v.iter().map(|r| r[1].min(15) << 4 | r[0].min(15)).collect()),
+    };
+    // A cell's points in increasing intensity, then class, then returns (spec §8.4, §8.6): which
+    // of them had which value is lost anyway (they decode to one cell), and their intensity
+    // deltas are then small and never negative, their other values mostly the previous one's.
     order.sort_unstable();
-    if int_q.is_some() || class_q.is_some() {
-        let (q, c) = (int_q.as_deref(), class_q.as_deref());
+    if values.intensity.is_some() || values.class.is_some() || values.returns.is_some() {
         for run in order.chunk_by_mut(|a, b| (a.0, a.1) == (b.0, b.1)).filter(|r| r.len() > 1) {
             run.sort_unstable_by_key(|&(_, _, i)| {
-                let i = i as usize;
-                (q.map_or(0, |q| q[i]), c.map_or(0, |c| c[i]), i)
+                let v = values.at(i);
+                (v.intensity, v.class, v.returns, i)
             });
         }
     }
     // Attribute bit 2 (spec §8.4) whenever intensity is coded, unless the caller needs a 1.3 file.
     let attributes = Attributes {
-        intensity: int_q.is_some(),
-        by_cell: int_q.is_some() && opts.intensity_by_cell,
-        class: class_q.is_some(),
+        intensity: values.intensity.is_some(),
+        by_cell: values.intensity.is_some() && opts.intensity_by_cell,
+        class: values.class.is_some(),
+        returns: values.returns.is_some(),
     };
     // Merging: direct voxels code the merged cells, learned offers still see every input point
     // (a learned piece costs the same whatever its point count, and the model was trained on raw
     // sweeps), so keep the unmerged order too.
-    let mut unmerged: Option<(Vec<Sorted>, QuantisedAttributes)> = None;
+    let mut unmerged: Option<(Vec<Sorted>, Quantised)> = None;
     let merged;
     // With merging: each kept point's first input point and how many it merged.
     let mut merged_runs: Vec<(u32, u32)> = Vec::new();
     let positions: &[[f64; 3]] = if opts.merge_duplicates {
         if opts.learned.is_some() {
-            unmerged = Some((order.clone(), (int_q.clone(), class_q.clone())));
+            unmerged = Some((order.clone(), values.clone()));
         }
-        let m = merge_duplicates(&mut order, &cloud.positions, int_q.as_deref(), class_q.as_deref());
+        let m = merge_duplicates(&mut order, &cloud.positions, &values);
         merged = m.positions;
-        int_q = m.intensity;
-        class_q = m.class;
+        values = m.values;
         merged_runs = m.runs;
         &merged
     } else {
@@ -361,24 +371,12 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let refine_threads = (worker_count(opts.threads, usize::MAX) / chunks.len().max(1)).max(1);
     let coded = parallel_map(&indexed, opts.threads, |&(k, (s, e))| {
         let model = learned.map(|m| (m, quant));
-        let input = ChunkInput {
-            points: &order[s..e],
-            positions,
-            intensity: int_q.as_deref(),
-            class: class_q.as_deref(),
-            attributes,
-        };
-        let unmerged = unmerged.as_ref().map(|(raw, (raw_q, raw_c))| {
+        let input = ChunkInput { points: &order[s..e], positions, values: &values, attributes };
+        let unmerged = unmerged.as_ref().map(|(raw, raw_values)| {
             // The same voxels' points before merging: both orders sort by voxel key first.
             let from = raw.partition_point(|p| p.0 < order[s].0);
             let to = raw.partition_point(|p| p.0 <= order[e - 1].0);
-            ChunkInput {
-                points: &raw[from..to],
-                positions: &cloud.positions,
-                intensity: raw_q.as_deref(),
-                class: raw_c.as_deref(),
-                attributes,
-            }
+            ChunkInput { points: &raw[from..to], positions: &cloud.positions, values: raw_values, attributes }
         });
         // Measure on every fourth chunk, on the threads the chunks leave idle.
         let measure = (k % REFINE_SAMPLE_CHUNKS == 0).then_some(refine_threads);
@@ -399,7 +397,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         chunk_count: chunks.len() as u32,
         attributes: if attributes.intensity { ATTR_INTENSITY } else { 0 }
             | if attributes.by_cell { ATTR_INTENSITY_BY_CELL } else { 0 }
-            | if attributes.class { ATTR_CLASSIFICATION } else { 0 },
+            | if attributes.class { ATTR_CLASSIFICATION } else { 0 }
+            | if attributes.returns { ATTR_RETURNS } else { 0 },
         source_format: opts.source_format,
         origin: lo,
         bbox_min: lo,
@@ -466,36 +465,58 @@ pub fn merged_positions(positions: &[[f64; 3]], step: f64) -> Vec<[f64; 3]> {
     let mut order: Vec<Sorted> =
         positions.iter().enumerate().map(|(i, p)| (cell(p, 0) << 32 | cell(p, 1), cell(p, 2), i as u32)).collect();
     order.sort_unstable();
-    merge_duplicates(&mut order, positions, None, None).positions
+    merge_duplicates(&mut order, positions, &Quantised::default()).positions
 }
 
-/// Per-point quantised intensities and classes, as the encoder codes them.
-type QuantisedAttributes = (Option<Vec<u16>>, Option<Vec<u8>>);
-/// Per-point intensities and classes, as decoded.
-type DecodedAttributes = (Option<Vec<f32>>, Option<Vec<u8>>);
+/// Per-point attribute values as the encoder codes them (spec §8.4, §8.6, §8.7), each `None` when
+/// not coded.
+#[derive(Clone, Default)]
+struct Quantised {
+    intensity: Option<Vec<u16>>,
+    class: Option<Vec<u8>>,
+    /// Spec §8.7 symbols: number of returns × 16 + return number.
+    returns: Option<Vec<u8>>,
+}
+
+impl Quantised {
+    /// Point `i`'s values, 0 for attributes not coded.
+    fn at(&self, i: u32) -> PointValues {
+        let i = i as usize;
+        PointValues {
+            intensity: self.intensity.as_ref().map_or(0, |v| v[i]),
+            class: self.class.as_ref().map_or(0, |v| v[i]),
+            returns: self.returns.as_ref().map_or(0, |v| v[i]),
+        }
+    }
+}
 
 /// Merged points, which the merged `order`'s indices refer to.
 struct Merged {
     positions: Vec<[f64; 3]>,
-    intensity: Option<Vec<u16>>,
-    class: Option<Vec<u8>>,
+    values: Quantised,
     /// For each merged point, its first input point and how many input points it merged.
     runs: Vec<(u32, u32)>,
 }
 
+/// The most frequent of `values` (the smallest of those tied); `votes` is all zero before and after.
+fn most_frequent(values: impl Iterator<Item = u8> + Clone, votes: &mut [u32; 256]) -> u8 {
+    values.clone().for_each(|k| votes[k as usize] += 1);
+    let most = values.clone().max_by_key(|&k| (votes[k as usize], std::cmp::Reverse(k)));
+    values.for_each(|k| votes[k as usize] = 0);
+    most.unwrap_or(0)
+}
+
 /// Replaces each run of points in one cell (equal voxel and in-voxel key in the sorted `order`) by
 /// one point at their mean position with their mean quantised intensity and their most frequent
-/// class (the smallest of the most frequent).
-fn merge_duplicates(
-    order: &mut Vec<Sorted>,
-    positions: &[[f64; 3]],
-    intensity: Option<&[u16]>,
-    class: Option<&[u8]>,
-) -> Merged {
+/// class and returns (the smallest of the most frequent).
+fn merge_duplicates(order: &mut Vec<Sorted>, positions: &[[f64; 3]], values: &Quantised) -> Merged {
     let mut runs = Vec::new();
     let mut merged_positions = Vec::new();
-    let mut merged_intensity = intensity.map(|_| Vec::new());
-    let mut merged_class = class.map(|_| Vec::new());
+    let mut merged = Quantised {
+        intensity: values.intensity.as_ref().map(|_| Vec::new()),
+        class: values.class.as_ref().map(|_| Vec::new()),
+        returns: values.returns.as_ref().map(|_| Vec::new()),
+    };
     let mut votes = [0u32; 256];
     let mut kept = 0;
     let mut i = 0;
@@ -516,22 +537,22 @@ fn merge_duplicates(
         // is taken from the key, so that bit cannot move the point to another cell.
         merged_positions.push(mean);
         runs.push((run[0].2, run.len() as u32));
-        if let (Some(q), Some(out)) = (intensity, merged_intensity.as_mut()) {
+        if let (Some(q), Some(out)) = (&values.intensity, merged.intensity.as_mut()) {
             let sum: u64 = run.iter().map(|p| q[p.2 as usize] as u64).sum();
             out.push(((sum + run.len() as u64 / 2) / run.len() as u64) as u16);
         }
-        if let (Some(c), Some(out)) = (class, merged_class.as_mut()) {
-            run.iter().for_each(|p| votes[c[p.2 as usize] as usize] += 1);
-            let most = run.iter().map(|p| c[p.2 as usize]).max_by_key(|&k| (votes[k as usize], std::cmp::Reverse(k)));
-            out.push(most.unwrap_or(0));
-            run.iter().for_each(|p| votes[c[p.2 as usize] as usize] = 0);
+        if let (Some(c), Some(out)) = (&values.class, merged.class.as_mut()) {
+            out.push(most_frequent(run.iter().map(|p| c[p.2 as usize]), &mut votes));
+        }
+        if let (Some(r), Some(out)) = (&values.returns, merged.returns.as_mut()) {
+            out.push(most_frequent(run.iter().map(|p| r[p.2 as usize]), &mut votes));
         }
         order[kept] = (order[i].0, order[i].1, kept as u32);
         kept += 1;
         i = j;
     }
     order.truncate(kept);
-    Merged { positions: merged_positions, intensity: merged_intensity, class: merged_class, runs }
+    Merged { positions: merged_positions, values: merged, runs }
 }
 
 /// How many threads [`parallel_map`] uses for `items` items when asked for `threads` (0 = all cores).
@@ -576,7 +597,9 @@ struct ChunkModels {
     /// Intensity deltas (spec §8.4).
     intensity: IntensityModels,
     /// Classes (spec §8.6).
-    class: ClassModels,
+    class: SymbolModels,
+    /// Returns (spec §8.7).
+    returns: SymbolModels,
     /// The chunk's last direct points, which predict a starting point's attributes (§8.4, §8.6).
     window: Window,
     /// The learned mode's contexts (spec §8.5), when the file has a model.
@@ -603,13 +626,15 @@ const _: () = assert!(INTENSITY_WINDOW == 32, "the prediction keys hold an age i
 /// under 2^42) and an age (under 32) fit one u64 key.
 const MAX_AXIS_DISTANCE: u64 = (1 << 20) - 1;
 
-/// The chunk's last direct points (spec §8.4, §8.6): global cell, quantised intensity and class,
-/// a ring buffer whose newest entry is at `(next + INTENSITY_WINDOW - 1) % INTENSITY_WINDOW`.
+/// The chunk's last direct points (spec §8.4, §8.6, §8.7): global cell, quantised intensity,
+/// class and returns symbol, a ring buffer whose newest entry is at
+/// `(next + INTENSITY_WINDOW - 1) % INTENSITY_WINDOW`.
 #[derive(Clone)]
 struct Window {
     cells: [[u64; 3]; INTENSITY_WINDOW],
     intensity: [u16; INTENSITY_WINDOW],
     class: [u8; INTENSITY_WINDOW],
+    returns: [u8; INTENSITY_WINDOW],
     len: usize,
     next: usize,
 }
@@ -620,6 +645,7 @@ impl Default for Window {
             cells: [[0; 3]; INTENSITY_WINDOW],
             intensity: [0; INTENSITY_WINDOW],
             class: [0; INTENSITY_WINDOW],
+            returns: [0; INTENSITY_WINDOW],
             len: 0,
             next: 0,
         }
@@ -665,8 +691,9 @@ impl Window {
         Nearest { found, slots: k.map(|key| self.slot((key & 31) as usize)) }
     }
 
-    fn push(&mut self, cell: [u64; 3], intensity: u16, class: u8) {
-        (self.cells[self.next], self.intensity[self.next], self.class[self.next]) = (cell, intensity, class);
+    fn push(&mut self, cell: [u64; 3], v: PointValues) {
+        let i = self.next;
+        (self.cells[i], self.intensity[i], self.class[i], self.returns[i]) = (cell, v.intensity, v.class, v.returns);
         self.next = (self.next + 1) % INTENSITY_WINDOW;
         self.len = (self.len + 1).min(INTENSITY_WINDOW);
     }
@@ -742,27 +769,27 @@ impl IntensityModels {
     }
 }
 
-/// Context groups of the class flag (spec §8.6): plain, continuing, starting without neighbours,
-/// and starting with one, two or three distinct classes among the three nearest.
+/// Context groups of the `same` flag (spec §8.6): plain, continuing, starting without neighbours,
+/// and starting with one, two or three distinct values among the three nearest.
 const CLASS_GROUPS: usize = 6;
 /// Spec §8.6: where a starting point lies against its nearest neighbours in z (below all, between,
 /// above all); 1 for the other points.
 const CLASS_HEIGHTS: usize = 3;
 
-/// The classification models of a chunk (spec §8.6): whether a point's class is the predicted
-/// one, by context group, height class and predicted class, and otherwise the class as 8 bits
-/// down a binary tree of contexts, one tree per predicted class (a miss is mostly the other
-/// class of a pair, such as ground beside vegetation).
+/// The models of a byte-valued attribute of a chunk, the class (spec §8.6) or the returns symbol
+/// (§8.7): whether a point's value is the predicted one, by context group, height class and
+/// predicted value, and otherwise the value as 8 bits down a binary tree of contexts, one tree per
+/// predicted value (a miss is mostly the other value of a pair, such as ground beside vegetation).
 #[derive(Clone)]
-struct ClassModels {
+struct SymbolModels {
     same: Vec<BitModel>,
     tree: Vec<BitModel>,
     prev: u8,
 }
 
-impl Default for ClassModels {
+impl Default for SymbolModels {
     fn default() -> Self {
-        ClassModels {
+        SymbolModels {
             same: vec![BitModel::default(); CLASS_GROUPS * CLASS_HEIGHTS * 256],
             tree: vec![BitModel::default(); 256 * 255],
             prev: 0,
@@ -770,13 +797,14 @@ impl Default for ClassModels {
     }
 }
 
-impl ClassModels {
-    /// The predicted class and the context group of a point (spec §8.6).
-    fn predict(&self, kind: PointKind, near: &Nearest, window: &Window) -> (u8, usize) {
+impl SymbolModels {
+    /// The predicted value and the context group of a point (spec §8.6), `of` the window's
+    /// values of this attribute.
+    fn predict(&self, kind: PointKind, near: &Nearest, of: &[u8; INTENSITY_WINDOW]) -> (u8, usize) {
         match kind {
             PointKind::Plain => (self.prev, 0),
             PointKind::Continues => (self.prev, 1),
-            PointKind::Starts => match near.values(&window.class) {
+            PointKind::Starts => match near.values(of) {
                 None => (self.prev, 2),
                 // The majority of the three nearest, else the nearest.
                 Some([n1, n2, n3]) => {
@@ -805,8 +833,9 @@ impl ClassModels {
         (group * CLASS_HEIGHTS + height) * 256 + pred as usize
     }
 
-    fn encode(&mut self, enc: &mut Encoder, c: u8, kind: PointKind, near: &Nearest, window: &Window, cell: [u64; 3]) {
-        let (pred, g) = self.predict(kind, near, window);
+    fn encode(&mut self, enc: &mut Encoder, c: u8, kind: PointKind, near: &Nearest, window: &Window, of: Values) {
+        let (pred, g) = self.predict(kind, near, of.1);
+        let cell = of.0;
         enc.bit(&mut self.same[Self::context(kind, g, pred, near, window, cell)], c == pred);
         if c != pred {
             let tree = &mut self.tree[pred as usize * 255..][..255];
@@ -820,8 +849,9 @@ impl ClassModels {
         self.prev = c;
     }
 
-    fn decode(&mut self, dec: &mut Decoder, kind: PointKind, near: &Nearest, window: &Window, cell: [u64; 3]) -> u8 {
-        let (pred, g) = self.predict(kind, near, window);
+    fn decode(&mut self, dec: &mut Decoder, kind: PointKind, near: &Nearest, window: &Window, of: Values) -> u8 {
+        let (pred, g) = self.predict(kind, near, of.1);
+        let cell = of.0;
         let c = if dec.bit(&mut self.same[Self::context(kind, g, pred, near, window, cell)]) {
             pred
         } else {
@@ -837,42 +867,63 @@ impl ClassModels {
     }
 }
 
-/// Which per-point attributes a chunk codes (spec §3 attribute bits 0, 2 and 3).
+/// A point's global cell and the window's values of the attribute being coded.
+type Values<'a> = ([u64; 3], &'a [u8; INTENSITY_WINDOW]);
+
+/// Which per-point attributes a chunk codes (spec §3 attribute bits 0, 2, 3 and 4).
 #[derive(Clone, Copy)]
 struct Attributes {
     intensity: bool,
     /// Attribute bit 2: direct points' intensities are predicted by cell and neighbours.
     by_cell: bool,
     class: bool,
+    returns: bool,
 }
 
 impl Attributes {
     /// Whether the chunk keeps the window of its last direct points (spec §8.4, §8.6).
     fn window(self) -> bool {
-        (self.intensity && self.by_cell) || self.class
+        (self.intensity && self.by_cell) || self.class || self.returns
+    }
+
+    fn any(self) -> bool {
+        self.intensity || self.class || self.returns
     }
 }
 
-/// Codes one point's attributes (spec §8, step 4): its intensity, then its class; `cell` is the
-/// global cell of a direct point (`kind` not plain).
+/// One point's attribute values as coded: quantised intensity, class, returns symbol (spec
+/// §8.7: number of returns × 16 + return number); 0 for those the file does not have.
+#[derive(Clone, Copy, Default)]
+struct PointValues {
+    intensity: u16,
+    class: u8,
+    returns: u8,
+}
+
+/// Codes one point's attributes (spec §8, step 4): its intensity, class and returns; `cell` is
+/// the global cell of a direct point (`kind` not plain).
 fn encode_attributes(
     enc: &mut Encoder,
     m: &mut ChunkModels,
     a: Attributes,
     kind: PointKind,
     cell: [u64; 3],
-    values: (u16, u8),
+    v: PointValues,
 ) {
     let near = if kind == PointKind::Starts && a.window() { m.window.nearest(cell) } else { Nearest::default() };
+    let w = &m.window;
     if a.intensity {
         let k = if a.by_cell { kind } else { PointKind::Plain };
-        m.intensity.encode(enc, values.0, k, &near, &m.window);
+        m.intensity.encode(enc, v.intensity, k, &near, w);
     }
     if a.class {
-        m.class.encode(enc, values.1, kind, &near, &m.window, cell);
+        m.class.encode(enc, v.class, kind, &near, w, (cell, &w.class));
+    }
+    if a.returns {
+        m.returns.encode(enc, v.returns, kind, &near, w, (cell, &w.returns));
     }
     if kind != PointKind::Plain && a.window() {
-        m.window.push(cell, values.0, values.1);
+        m.window.push(cell, v);
     }
 }
 
@@ -884,20 +935,24 @@ fn decode_attributes(
     a: Attributes,
     kind: PointKind,
     cell: [u64; 3],
-) -> Option<(u16, u8)> {
+) -> Option<PointValues> {
     let near = if kind == PointKind::Starts && a.window() { m.window.nearest(cell) } else { Nearest::default() };
-    let mut values = (0, 0);
+    let w = &m.window;
+    let mut v = PointValues::default();
     if a.intensity {
         let k = if a.by_cell { kind } else { PointKind::Plain };
-        values.0 = m.intensity.decode(dec, k, &near, &m.window)?;
+        v.intensity = m.intensity.decode(dec, k, &near, w)?;
     }
     if a.class {
-        values.1 = m.class.decode(dec, kind, &near, &m.window, cell);
+        v.class = m.class.decode(dec, kind, &near, w, (cell, &w.class));
+    }
+    if a.returns {
+        v.returns = m.returns.decode(dec, kind, &near, w, (cell, &w.returns));
     }
     if kind != PointKind::Plain && a.window() {
-        m.window.push(cell, values.0, values.1);
+        m.window.push(cell, v);
     }
-    Some(values)
+    Some(v)
 }
 
 /// The grid a chunk's voxels sit on.
@@ -958,13 +1013,12 @@ fn learned_offer(
     Some(LearnedOffer { pieces, quant, cost: d + lambda * bits })
 }
 
-/// The points of one chunk: sorted entries whose indices refer to `positions`, `intensity` and
-/// `class`.
+/// The points of one chunk: sorted entries whose indices refer to `positions` and `values`.
+#[derive(Clone, Copy)]
 struct ChunkInput<'a> {
     points: &'a [Sorted],
     positions: &'a [[f64; 3]],
-    intensity: Option<&'a [u16]>,
-    class: Option<&'a [u8]>,
+    values: &'a Quantised,
     attributes: Attributes,
 }
 
@@ -983,8 +1037,6 @@ fn encode_chunk(
     filter: Option<(&refine::Filter, Option<usize>)>,
 ) -> (IndexEntry, Vec<u8>, [u64; 2], [f64; 2]) {
     let (points, positions) = (input.points, input.positions);
-    let values =
-        |i: u32, q: Option<&[u16]>, c: Option<&[u8]>| (q.map_or(0, |q| q[i as usize]), c.map_or(0, |c| c[i as usize]));
     let mut enc = Encoder::new();
     let mut m =
         ChunkModels { learned: model.map(|(mo, q)| learned::Models::new(mo.code_len(), q)), ..Default::default() };
@@ -1086,14 +1138,14 @@ fn encode_chunk(
             learned::encode(&mut enc, lm, &offer.quant);
             modes[1] += 1;
             entry.point_count += local.len() as u32;
-            if input.attributes.intensity || input.attributes.class {
+            if input.attributes.any() {
                 // Each decoded point takes the attributes of its piece's nearest input point.
                 for piece in &offer.pieces {
                     for d in &piece.decoded {
                         let d2 = |i: usize| -> f32 { (0..3).map(|k| (local[i][k] - d[k]).powi(2)).sum() };
                         let nearest = piece.indices.iter().copied().min_by(|&a, &b| d2(a).total_cmp(&d2(b)));
                         let i = offered.points[nearest.unwrap_or(0)].2;
-                        let v = values(i, offered.intensity, offered.class);
+                        let v = offered.values.at(i);
                         encode_attributes(&mut enc, &mut m, input.attributes, PointKind::Plain, [0; 3], v);
                     }
                 }
@@ -1115,13 +1167,13 @@ fn encode_chunk(
             entry.point_count += voxel.len() as u32;
             // Spec §8.4, §8.6: the voxel's attributes, in its points' order (sorted by key, as
             // decoded).
-            if input.attributes.intensity || input.attributes.class {
+            if input.attributes.any() {
                 let corner: [u64; 3] = std::array::from_fn(|a| v[a] as u64 * geometry.cells[a] as u64);
                 for (k, p) in voxel.iter().enumerate() {
                     let c = shape.cell(p.1).unwrap_or([0; 3]);
                     let cell = std::array::from_fn(|a| corner[a] + c[a] as u64);
                     let kind = if k > 0 && voxel[k - 1].1 == p.1 { PointKind::Continues } else { PointKind::Starts };
-                    let v = values(p.2, input.intensity, input.class);
+                    let v = input.values.at(p.2);
                     encode_attributes(&mut enc, &mut m, input.attributes, kind, cell, v);
                 }
             }
@@ -1294,6 +1346,9 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     if h.has_classification() {
         budget.charge("classification", h.point_count, 1)?;
     }
+    if h.has_returns() {
+        budget.charge("returns", h.point_count, 2)?;
+    }
     // Per chunk being decoded: its positions, intensities, classes, one voxel's cells and the
     // coded cells (12 bytes each), and the direct mode's neighbourhood lists (spec §8.3.3).
     let shape = direct::Shape::new(h.voxel_cells);
@@ -1337,22 +1392,17 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     }
     let total: usize = parts.iter().map(|p| p.positions.len()).sum();
     let mut positions = Vec::with_capacity(total);
-    let mut intensity = h.has_intensity().then(|| Vec::with_capacity(total));
-    let mut classification = h.has_classification().then(|| Vec::with_capacity(total));
+    let mut values = DecodedValues::with_capacity(h, total);
     for part in parts {
         let m = part.modes;
         modes = [modes[0] + m[0], modes[1] + m[1]];
         learned_pieces += m[2];
         positions.extend_from_slice(&part.positions);
-        if let (Some(all), Some(int)) = (&mut intensity, part.intensity) {
-            all.extend_from_slice(&int);
-        }
-        if let (Some(all), Some(class)) = (&mut classification, part.class) {
-            all.extend_from_slice(&class);
-        }
+        values.append(part.values);
     }
     let header = file.header.clone();
-    let cloud = PointCloud { positions, intensity, classification, las: file.las };
+    let DecodedValues { intensity, class: classification, returns } = values;
+    let cloud = PointCloud { positions, intensity, classification, returns, las: file.las };
     Ok(Decoded { cloud, header, modes, learned_pieces })
 }
 
@@ -1375,8 +1425,7 @@ pub fn resolve_model(hash: &[u8; 32], given: Option<&Arc<Model>>) -> Result<Opti
 #[derive(Debug)]
 struct ChunkPoints {
     positions: Vec<[f64; 3]>,
-    intensity: Option<Vec<f32>>,
-    class: Option<Vec<u8>>,
+    values: DecodedValues,
     /// [direct voxels, learned voxels, learned pieces].
     modes: [u64; 3],
 }
@@ -1419,10 +1468,13 @@ fn decode_chunk(
     let mut modes = [0u64; 3];
     let mut learned_points = Vec::new();
     let mut positions = Vec::with_capacity(n);
-    let mut intensity = h.has_intensity().then(|| Vec::with_capacity(n));
-    let mut class = h.has_classification().then(|| Vec::with_capacity(n));
-    let attributes =
-        Attributes { intensity: h.has_intensity(), by_cell: h.intensity_by_cell(), class: h.has_classification() };
+    let mut values = DecodedValues::with_capacity(h, n);
+    let attributes = Attributes {
+        intensity: h.has_intensity(),
+        by_cell: h.intensity_by_cell(),
+        class: h.has_classification(),
+        returns: h.has_returns(),
+    };
     let mut cells = Vec::new();
     // With a refinement filter: each direct point's grid cell and its index in `positions`.
     let (mut direct_cells, mut direct_at): (Vec<[u64; 3]>, Vec<usize>) = (Vec::new(), Vec::new());
@@ -1491,8 +1543,8 @@ fn decode_chunk(
         } else {
             return Err(err(format!("voxel {voxel}: unsupported voxel mode {mode}")));
         };
-        // Spec §8.4, §8.6: the voxel's attributes, one set per decoded point.
-        if attributes.intensity || attributes.class {
+        // Spec §8.4, §8.6, §8.7: the voxel's attributes, one set per decoded point.
+        if attributes.any() {
             // `cells` holds this voxel's direct points, none for a learned voxel.
             let corner: [u64; 3] = std::array::from_fn(|a| v[a] as u64 * h.voxel_cells[a] as u64);
             for k in 0..count {
@@ -1503,14 +1555,9 @@ fn decode_chunk(
                 } else {
                     (PointKind::Plain, [0; 3])
                 };
-                let (q, c) = decode_attributes(&mut dec, &mut m, attributes, kind, cell)
+                let v = decode_attributes(&mut dec, &mut m, attributes, kind, cell)
                     .ok_or_else(|| err(format!("voxel {voxel}: intensity outside 0..65535")))?;
-                if let Some(int) = &mut intensity {
-                    int.push(dequantise_intensity(h.intensity_min, h.intensity_step, q));
-                }
-                if let Some(class) = &mut class {
-                    class.push(c);
-                }
+                values.push(h, v);
             }
         }
         if dec.overrun() {
@@ -1535,11 +1582,10 @@ fn decode_chunk(
                 positions[i] = p;
             }
         } else {
-            (positions, (intensity, class)) =
-                with_added_points(&positions, intensity.as_deref(), class.as_deref(), &direct_at, &refined, &added);
+            (positions, values) = with_added_points(&positions, &values, &direct_at, &refined, &added);
         }
     }
-    Ok(Some(ChunkPoints { positions, intensity, class, modes }))
+    Ok(Some(ChunkPoints { positions, values, modes }))
 }
 
 /// A chunk's points with its direct points replaced by their placement (`refined`, coded and
@@ -1547,15 +1593,13 @@ fn decode_chunk(
 /// which take its intensity and class.
 fn with_added_points(
     positions: &[[f64; 3]],
-    intensity: Option<&[f32]>,
-    class: Option<&[u8]>,
+    values: &DecodedValues,
     direct_at: &[usize],
     refined: &[[f64; 3]],
     added: &[(usize, u32)],
-) -> (Vec<[f64; 3]>, DecodedAttributes) {
+) -> (Vec<[f64; 3]>, DecodedValues) {
     let mut out = Vec::with_capacity(refined.len() + positions.len() - direct_at.len());
-    let mut out_int = intensity.map(|_| Vec::with_capacity(out.capacity()));
-    let mut out_class = class.map(|_| Vec::with_capacity(out.capacity()));
+    let mut out_values = values.empty_with_capacity(out.capacity());
     let (mut next_direct, mut next_added, mut r) = (0, 0, 0);
     for (i, p) in positions.iter().enumerate() {
         let mut copies = 1;
@@ -1569,14 +1613,77 @@ fn with_added_points(
         } else {
             out.push(*p);
         }
-        if let (Some(all), Some(int)) = (&mut out_int, intensity) {
-            all.extend(std::iter::repeat_n(int[i], copies));
-        }
-        if let (Some(all), Some(c)) = (&mut out_class, class) {
-            all.extend(std::iter::repeat_n(c[i], copies));
+        out_values.repeat(values, i, copies);
+    }
+    (out, out_values)
+}
+
+/// Per-point attributes as decoded (spec §10.2), each `None` when the file has none.
+#[derive(Debug, Default)]
+struct DecodedValues {
+    intensity: Option<Vec<f32>>,
+    class: Option<Vec<u8>>,
+    returns: Option<Vec<[u8; 2]>>,
+}
+
+impl DecodedValues {
+    /// Empty lists, with room for `n` points, for the attributes of `h`'s file.
+    fn with_capacity(h: &Header, n: usize) -> Self {
+        DecodedValues {
+            intensity: h.has_intensity().then(|| Vec::with_capacity(n)),
+            class: h.has_classification().then(|| Vec::with_capacity(n)),
+            returns: h.has_returns().then(|| Vec::with_capacity(n)),
         }
     }
-    (out, (out_int, out_class))
+
+    /// Empty lists for the same attributes as `self`.
+    fn empty_with_capacity(&self, n: usize) -> Self {
+        DecodedValues {
+            intensity: self.intensity.as_ref().map(|_| Vec::with_capacity(n)),
+            class: self.class.as_ref().map(|_| Vec::with_capacity(n)),
+            returns: self.returns.as_ref().map(|_| Vec::with_capacity(n)),
+        }
+    }
+
+    /// Appends one point's coded values (spec §10.2; §8.7: the returns symbol's low four bits are
+    /// the return number, its high four the number of returns).
+    fn push(&mut self, h: &Header, v: PointValues) {
+        if let Some(int) = &mut self.intensity {
+            int.push(dequantise_intensity(h.intensity_min, h.intensity_step, v.intensity));
+        }
+        if let Some(class) = &mut self.class {
+            class.push(v.class);
+        }
+        if let Some(returns) = &mut self.returns {
+            returns.push([v.returns & 15, v.returns >> 4]);
+        }
+    }
+
+    /// Appends `copies` copies of point `i` of `from`.
+    fn repeat(&mut self, from: &DecodedValues, i: usize, copies: usize) {
+        if let (Some(all), Some(v)) = (&mut self.intensity, &from.intensity) {
+            all.extend(std::iter::repeat_n(v[i], copies));
+        }
+        if let (Some(all), Some(v)) = (&mut self.class, &from.class) {
+            all.extend(std::iter::repeat_n(v[i], copies));
+        }
+        if let (Some(all), Some(v)) = (&mut self.returns, &from.returns) {
+            all.extend(std::iter::repeat_n(v[i], copies));
+        }
+    }
+
+    /// Appends another chunk's values.
+    fn append(&mut self, other: DecodedValues) {
+        if let (Some(all), Some(v)) = (&mut self.intensity, other.intensity) {
+            all.extend_from_slice(&v);
+        }
+        if let (Some(all), Some(v)) = (&mut self.class, other.class) {
+            all.extend_from_slice(&v);
+        }
+        if let (Some(all), Some(v)) = (&mut self.returns, other.returns) {
+            all.extend_from_slice(&v);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -1617,7 +1724,7 @@ mod tests {
         };
         let positions: Vec<[f64; 3]> = (0..5000).map(|_| [r() * 40.0 - 20.0, r() * 40.0 - 20.0, r() * 3.0]).collect();
         let intensity = Some((0..5000).map(|i| (i % 100) as f32 / 100.0).collect());
-        PointCloud { positions, intensity, las: None, classification: None }
+        PointCloud { positions, intensity, las: None, classification: None, returns: None }
     }
 
     #[test]
@@ -1671,16 +1778,17 @@ mod tests {
         assert!(e.to_string().contains("point 42"), "{e}");
     }
 
-    /// The multiset of (grid cell, intensity, class) triples of a cloud.
-    fn cells_and_intensities(cloud: &PointCloud, origin: [f64; 3], step: f64) -> Vec<([i64; 3], u32, u8)> {
-        let mut v: Vec<([i64; 3], u32, u8)> = cloud
+    /// The multiset of (grid cell, intensity, class, returns) of a cloud's points.
+    fn cells_and_intensities(cloud: &PointCloud, origin: [f64; 3], step: f64) -> Vec<([i64; 3], u32, u8, [u8; 2])> {
+        let mut v: Vec<_> = cloud
             .positions
             .iter()
             .enumerate()
             .map(|(i, p)| {
                 let c = std::array::from_fn(|a| ((p[a] - origin[a]) / step).round() as i64);
                 let class = cloud.classification.as_ref().map_or(0, |v| v[i]);
-                (c, cloud.intensity.as_ref().map_or(0, |v| v[i].to_bits()), class)
+                let returns = cloud.returns.as_ref().map_or([0; 2], |v| v[i]);
+                (c, cloud.intensity.as_ref().map_or(0, |v| v[i].to_bits()), class, returns)
             })
             .collect();
         v.sort_unstable();
@@ -1688,8 +1796,17 @@ mod tests {
     }
 
     /// `cloud` with classes that follow its height (2 ground, 5 vegetation, 6 building), and on
-    /// every 53rd point an odd one (12 overlap, 200, 0).
+    /// every 53rd point an odd one (12 overlap, 200, 0); and returns: the higher the point, the
+    /// earlier its return, of one to five, with every 31st point's at the extremes 0 and 15.
     fn classified(mut cloud: PointCloud) -> PointCloud {
+        let returns = cloud.positions.iter().enumerate().map(|(i, p)| {
+            let of = 1 + (i % 5) as u8;
+            match i {
+                _ if i % 31 == 0 => [[0, 0], [15, 15], [0, 15]][i % 3],
+                _ => [(of as f64 * (1.0 - p[2] / 3.0)).clamp(1.0, of as f64) as u8, of],
+            }
+        });
+        cloud.returns = Some(returns.collect());
         let classes = cloud.positions.iter().enumerate().map(|(i, p)| match i {
             _ if i % 53 == 0 => [12, 200, 0][i % 3],
             _ if p[2] < 1.0 => 2,
@@ -1770,7 +1887,7 @@ mod tests {
             assert_eq!(got, spec(window, cell, models.prev), "point {i}");
             let v = r(300) as u16;
             models.update(v);
-            w.push(cell, v, 0);
+            w.push(cell, PointValues { intensity: v, ..Default::default() });
             all.push((cell, v));
         }
     }
@@ -1809,7 +1926,7 @@ mod tests {
     }
 
     #[test]
-    fn classes_make_a_1_5_file_unless_dropped_and_follow_intensity_in_a_cell() {
+    fn classes_and_returns_make_a_1_5_file_unless_dropped_and_follow_intensity_in_a_cell() {
         let cloud = classified(sample());
         let opts = EncodeOptions { step: 2.0, voxel_size: Some([8.0, 8.0, 10.0]), refine: None, ..Default::default() };
         let d = decode(&encode(&cloud, &opts).unwrap(), &DecodeOptions::default()).unwrap();
@@ -1829,6 +1946,7 @@ mod tests {
         reversed.positions.reverse();
         reversed.intensity.as_mut().unwrap().reverse();
         reversed.classification.as_mut().unwrap().reverse();
+        reversed.returns.as_mut().unwrap().reverse();
         assert_eq!(encode(&reversed, &opts).unwrap(), encode(&cloud, &opts).unwrap());
         // Classes alone (no intensity), and dropped on request: then the file is what 1.4 made.
         let no_int = decode(
@@ -1842,11 +1960,25 @@ mod tests {
             c.intensity = None;
             cells_and_intensities(&c, o, 2.0)
         });
-        let dropped = EncodeOptions { classification: false, ..opts.clone() };
-        let without = PointCloud { classification: None, ..cloud.clone() };
+        let dropped = EncodeOptions { classification: false, returns: false, ..opts.clone() };
+        let without = PointCloud { classification: None, returns: None, ..cloud.clone() };
         assert_eq!(encode(&cloud, &dropped).unwrap(), encode(&without, &opts).unwrap());
         let header = decode(&encode(&cloud, &dropped).unwrap(), &DecodeOptions::default()).unwrap().header;
-        assert!(!header.has_classification() && header.version_minor == 4);
+        assert!(!header.has_classification() && !header.has_returns() && header.version_minor == 4);
+        // Either alone.
+        for (classification, returns) in [(true, false), (false, true)] {
+            let o = EncodeOptions { classification, returns, ..opts.clone() };
+            let d = decode(&encode(&cloud, &o).unwrap(), &DecodeOptions::default()).unwrap();
+            assert_eq!((d.header.has_classification(), d.header.has_returns()), (classification, returns));
+            assert_eq!(d.header.version_minor, 5);
+            let mut want = cloud.clone();
+            want.classification = want.classification.filter(|_| classification);
+            want.returns = want.returns.filter(|_| returns);
+            assert_eq!(
+                cells_and_intensities(&d.cloud, d.header.origin, 2.0),
+                cells_and_intensities(&want, d.header.origin, 2.0)
+            );
+        }
     }
 
     #[test]
@@ -1858,7 +1990,7 @@ mod tests {
             seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (seed >> 33) % m
         };
-        let mut models = ClassModels::default();
+        let mut models = SymbolModels::default();
         let mut w = Window::default();
         let mut all: Vec<([u64; 3], u8)> = Vec::new();
         let mut heights = [0; 3];
@@ -1895,22 +2027,22 @@ mod tests {
                 (majority, group, (group * 3 + height) * 256 + majority as usize)
             };
             let near = w.nearest(cell);
-            let (pred, group) = models.predict(PointKind::Starts, &near, &w);
-            let context = ClassModels::context(PointKind::Starts, group, pred, &near, &w, cell);
+            let (pred, group) = models.predict(PointKind::Starts, &near, &w.class);
+            let context = SymbolModels::context(PointKind::Starts, group, pred, &near, &w, cell);
             assert_eq!((pred, group, context), want, "point {i}");
             let c = [1u8, 2, 2, 6, 200][r(5) as usize];
             models.prev = c;
-            w.push(cell, 0, c);
+            w.push(cell, PointValues { class: c, ..Default::default() });
             all.push((cell, c));
         }
         assert!(heights.iter().all(|&h| h > 20), "every height class is exercised: {heights:?}");
-        assert_eq!(models.predict(PointKind::Continues, &Nearest::default(), &w), (models.prev, 1));
-        assert_eq!(models.predict(PointKind::Plain, &Nearest::default(), &w), (models.prev, 0));
+        assert_eq!(models.predict(PointKind::Continues, &Nearest::default(), &w.class), (models.prev, 1));
+        assert_eq!(models.predict(PointKind::Plain, &Nearest::default(), &w.class), (models.prev, 0));
         // Other points take height class 1.
         let prev = models.prev as usize;
         let near = w.nearest([0, 0, 9]);
         assert_eq!(
-            ClassModels::context(PointKind::Continues, 1, models.prev, &near, &w, [0, 0, 9]),
+            SymbolModels::context(PointKind::Continues, 1, models.prev, &near, &w, [0, 0, 9]),
             (3 + 1) * 256 + prev
         );
     }
@@ -1950,25 +2082,37 @@ mod tests {
     }
 
     #[test]
-    fn merging_keeps_each_cells_most_frequent_class() {
+    fn merging_keeps_each_cells_most_frequent_class_and_returns() {
         let cloud = classified(sample());
         let (step, voxel_size) = (2.0, Some([8.0, 8.0, 10.0]));
         let opts = EncodeOptions { step, voxel_size, merge_duplicates: true, refine: None, ..Default::default() };
         let d = decode(&encode(&cloud, &opts).unwrap(), &DecodeOptions::default()).unwrap();
         let o = d.header.origin;
         let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - o[a]) / step).round() as i64) };
-        let mut votes: std::collections::HashMap<[i64; 3], [u32; 256]> = Default::default();
-        for (p, &c) in cloud.positions.iter().zip(cloud.classification.as_ref().unwrap()) {
-            votes.entry(cell(p)).or_insert([0; 256])[c as usize] += 1;
+        // Classes, and returns as their spec §8.7 symbols.
+        let symbol = |r: &[u8; 2]| (r[1] << 4 | r[0]) as usize;
+        let input: [Vec<usize>; 2] = [
+            cloud.classification.as_ref().unwrap().iter().map(|&c| c as usize).collect(),
+            cloud.returns.as_ref().unwrap().iter().map(symbol).collect(),
+        ];
+        let output: [Vec<usize>; 2] = [
+            d.cloud.classification.as_ref().unwrap().iter().map(|&c| c as usize).collect(),
+            d.cloud.returns.as_ref().unwrap().iter().map(symbol).collect(),
+        ];
+        for (input, output) in input.iter().zip(&output) {
+            let mut votes: std::collections::HashMap<[i64; 3], [u32; 256]> = Default::default();
+            for (p, &c) in cloud.positions.iter().zip(input) {
+                votes.entry(cell(p)).or_insert([0; 256])[c] += 1;
+            }
+            let mut mixed = 0;
+            for (p, &c) in d.cloud.positions.iter().zip(output) {
+                let v = &votes[&cell(p)];
+                let best = (0..256).max_by_key(|&k| (v[k], std::cmp::Reverse(k))).unwrap();
+                assert_eq!(c, best, "cell {:?}", cell(p));
+                mixed += (v.iter().filter(|&&n| n > 0).count() > 1) as usize;
+            }
+            assert!(mixed > 10, "only {mixed} cells hold more than one value");
         }
-        let mut mixed = 0;
-        for (p, &c) in d.cloud.positions.iter().zip(d.cloud.classification.as_ref().unwrap()) {
-            let v = &votes[&cell(p)];
-            let best = (0..256).max_by_key(|&k| (v[k], std::cmp::Reverse(k))).unwrap();
-            assert_eq!(c as usize, best, "cell {:?}", cell(p));
-            mixed += (v.iter().filter(|&&n| n > 0).count() > 1) as usize;
-        }
-        assert!(mixed > 10, "only {mixed} cells hold more than one class");
     }
 
     /// A file of several small chunks whose payloads the tests below tamper with.
@@ -2024,9 +2168,9 @@ mod tests {
                 let mut p = payload.clone();
                 p[i] ^= mask;
                 match decode_tampered(&file, 1, &p) {
-                    Ok(ChunkPoints { positions, intensity, .. }) => {
+                    Ok(ChunkPoints { positions, values, .. }) => {
                         assert_eq!(positions.len(), n);
-                        assert_eq!(intensity.map(|v| v.len()), Some(n));
+                        assert_eq!(values.intensity.map(|v| v.len()), Some(n));
                     }
                     Err(e) => {
                         assert!(matches!(e, DecodeError::Chunk { chunk: 1, .. }), "{e}");

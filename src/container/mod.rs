@@ -42,6 +42,8 @@ pub const ATTR_LAS_METADATA: u8 = 2;
 pub const ATTR_INTENSITY_BY_CELL: u8 = 4;
 /// Since 1.5: every point carries a classification, 0..=255 (spec §8.6).
 pub const ATTR_CLASSIFICATION: u8 = 8;
+/// Since 1.5: every point carries its LAS return number and number of returns (spec §8.7).
+pub const ATTR_RETURNS: u8 = 16;
 
 /// Section tags (spec §4).
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
@@ -206,6 +208,11 @@ impl Header {
         self.attributes & ATTR_CLASSIFICATION != 0
     }
 
+    /// Whether every point carries LAS returns (spec §8.7, attribute bit 4).
+    pub fn has_returns(&self) -> bool {
+        self.attributes & ATTR_RETURNS != 0
+    }
+
     fn to_raw(&self) -> FileHeader {
         FileHeader {
             magic: raw::MAGIC,
@@ -266,7 +273,8 @@ impl Header {
         if r.partition != 0 {
             return bad(36, "partition", format!("unknown partition kind {}", r.partition));
         }
-        if r.attributes & !(ATTR_INTENSITY | ATTR_LAS_METADATA | ATTR_INTENSITY_BY_CELL | ATTR_CLASSIFICATION) != 0 {
+        let known = ATTR_INTENSITY | ATTR_LAS_METADATA | ATTR_INTENSITY_BY_CELL | ATTR_CLASSIFICATION | ATTR_RETURNS;
+        if r.attributes & !known != 0 {
             return bad(37, "attributes", format!("unknown attribute bits {:#04x}", r.attributes));
         }
         if r.attributes & (ATTR_INTENSITY | ATTR_INTENSITY_BY_CELL) == ATTR_INTENSITY_BY_CELL {
@@ -565,8 +573,8 @@ pub fn write(
     h.chunk_count = chunks.len() as u32;
     // The oldest minor version that has everything the file uses, so a file without `rfin` is
     // byte for byte a 1.1 file, one without `dens` a 1.2 file, one without attribute bit 2 a 1.3
-    // file, and one without bit 3 a 1.4 file.
-    h.version_minor = if h.attributes & ATTR_CLASSIFICATION != 0 {
+    // file, and one without bits 3 and 4 a 1.4 file.
+    h.version_minor = if h.attributes & (ATTR_CLASSIFICATION | ATTR_RETURNS) != 0 {
         5
     } else if h.attributes & ATTR_INTENSITY_BY_CELL != 0 {
         4
@@ -985,22 +993,27 @@ mod tests {
         h.attributes = ATTR_INTENSITY;
         let plain = write(&h, None, None, None, &[(entry(), vec![])]);
         assert_eq!(parse(&plain, &Budget::new(Limits::default())).unwrap().header.version_minor, 1);
-        // Bit 2 alone means nothing to code it with; bit 4 is unknown.
+        // Bit 2 alone means nothing to code it with; bit 5 is unknown.
         assert_eq!(malformed_field(&patched(&bytes, 37, &[ATTR_INTENSITY_BY_CELL])), (37, "attributes"));
-        assert_eq!(malformed_field(&patched(&bytes, 37, &[ATTR_INTENSITY | 16])), (37, "attributes"));
+        assert_eq!(malformed_field(&patched(&bytes, 37, &[ATTR_INTENSITY | 32])), (37, "attributes"));
     }
 
     #[test]
-    fn classification_makes_a_1_5_file_with_or_without_intensity() {
-        for attributes in [ATTR_CLASSIFICATION, ATTR_INTENSITY | ATTR_INTENSITY_BY_CELL | ATTR_CLASSIFICATION] {
+    fn classification_and_returns_make_a_1_5_file_with_or_without_intensity() {
+        for attributes in [
+            ATTR_CLASSIFICATION,
+            ATTR_RETURNS,
+            ATTR_INTENSITY | ATTR_INTENSITY_BY_CELL | ATTR_CLASSIFICATION | ATTR_RETURNS,
+        ] {
             let mut h = header();
             h.attributes = attributes;
             let bytes = write(&h, None, None, None, &[(entry(), vec![])]);
             let parsed = parse(&bytes, &Budget::new(Limits::default())).unwrap();
-            assert!(parsed.header.has_classification());
+            assert_eq!(parsed.header.has_classification(), attributes & ATTR_CLASSIFICATION != 0);
+            assert_eq!(parsed.header.has_returns(), attributes & ATTR_RETURNS != 0);
             assert_eq!(parsed.header.has_intensity(), attributes & ATTR_INTENSITY != 0);
             assert_eq!(parsed.header.version_minor, 5, "the oldest minor version with bit 3");
         }
-        assert!(!header().has_classification());
+        assert!(!header().has_classification() && !header().has_returns());
     }
 }

@@ -30,7 +30,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         positions.push([f(0) as f64, f(4) as f64, f(8) as f64]);
         intensity.push(f(12));
     }
-    Ok(PointCloud { positions, intensity: Some(intensity), las: None, classification: None })
+    Ok(PointCloud { positions, intensity: Some(intensity), las: None, classification: None, returns: None })
 }
 
 /// Writes f32 records; a cloud without intensity gets reflectance 0.
@@ -65,6 +65,7 @@ mod tests {
             intensity: Some(vec![0.5, 0.25]),
             las: None,
             classification: None,
+            returns: None,
         };
         let mut buf = std::io::Cursor::new(Vec::new());
         write(&cloud, &mut buf).unwrap();

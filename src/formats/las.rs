@@ -2,7 +2,8 @@
 //!
 //! The reader accepts point formats 0 - 10, with or without extra bytes, uncompressed or LAZ. It
 //! returns the scaled f64 positions, the intensity (as f32, 0..65535), the classification (the
-//! low five bits of byte 15 in point formats 0 - 5, byte 16 in 6 - 10) and, in
+//! low five bits of byte 15 in point formats 0 - 5, byte 16 in 6 - 10), the return number and
+//! number of returns (byte 14: three bits each in formats 0 - 5, four in 6 - 10) and, in
 //! [`PointCloud::las`], the header fields and the VLRs and EVLRs needed to write the file back.
 //! Uncompressed point records are decoded here straight from the input bytes (x, y, z and
 //! intensity lead every point format); LAZ point data goes through `las::Reader`. The `las` and
@@ -11,10 +12,11 @@
 //! checked here first; a panic inside the LAZ decoder (it can divide by zero on corrupt data) is
 //! turned into an error.
 //!
-//! The writer writes positions, intensity and classification; every other point attribute (the
-//! classification flags, GPS time, colour, returns, scan angle, user data, point source id, extra
-//! bytes, waveform packets) is not kept by [`PointCloud`] and is written as zero (return number and
-//! number of returns as 1). Class 12 (overlap in point formats 0 - 5) is written as class 12. With [`PointCloud::las`] it keeps
+//! The writer writes positions, intensity, classification and returns; every other point
+//! attribute (the classification flags, GPS time, colour, scan angle, user data, point source id,
+//! extra bytes, waveform packets) is not kept by [`PointCloud`] and is written as zero (return
+//! number and number of returns as 1 when the cloud has no returns). Class 12 (overlap in point
+//! formats 0 - 5) is written as class 12. With [`PointCloud::las`] it keeps
 //! the source's version, point format, scale and offset, file source id, GUID, system identifier,
 //! generating software, creation date and global encoding (GPS time type, synthetic returns, WKT;
 //! the `las` crate does not write the waveform bits, and sets the WKT bit for point formats 6 - 10
@@ -23,7 +25,7 @@
 //! VLR (no extra bytes are written) and COPC records (the points are no longer a COPC octree).
 //! Without it, it writes LAS 1.2 point format 0 at scale 0.001 with the offset at the floor of
 //! the bounding-box minimum, or LAS 1.4 point format 6 when a class does not fit format 0's five
-//! bits.
+//! bits or a return its three.
 
 use super::FormatError;
 use crate::cloud::{LasMetadata, LasVlr, PointCloud};
@@ -102,6 +104,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
     budget.charge_points(n)?;
     budget.charge("intensity", n, 4)?;
     budget.charge("classification", n, 1)?;
+    budget.charge("returns", n, 2)?;
 
     let mut vlrs = Vec::new();
     let mut pos = usize::from(raw.header_size);
@@ -134,7 +137,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         }
     }
 
-    let (positions, intensity, classification) = if format.is_compressed {
+    let (positions, intensity, classification, returns) = if format.is_compressed {
         // The point data ends where the EVLRs start, or at the end of the file.
         let point_end = raw
             .evlr
@@ -162,7 +165,13 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         vlrs,
         evlrs,
     };
-    Ok(PointCloud { positions, intensity: Some(intensity), classification: Some(classification), las: Some(las) })
+    Ok(PointCloud {
+        positions,
+        intensity: Some(intensity),
+        classification: Some(classification),
+        returns: Some(returns),
+        las: Some(las),
+    })
 }
 
 /// Parses the (E)VLR at `pos`: returns it and the offset after it, or `None` when it runs past
@@ -206,8 +215,8 @@ fn las_string(field: &[u8]) -> String {
     String::from_utf8_lossy(&field[..end]).into_owned()
 }
 
-/// Positions, intensities and classes.
-type Points = (Vec<[f64; 3]>, Vec<f32>, Vec<u8>);
+/// Positions, intensities, classes and returns.
+type Points = (Vec<[f64; 3]>, Vec<f32>, Vec<u8>, Vec<[u8; 2]>);
 
 /// Where a point record's classification is: the low five bits of byte 15 in the legacy point
 /// formats 0 - 5 (whose top three bits are flags), byte 16 in the extended formats 6 - 10.
@@ -216,6 +225,16 @@ fn record_class(rec: &[u8], extended: bool) -> u8 {
         rec[16]
     } else {
         rec[15] & 0x1f
+    }
+}
+
+/// A point record's [return number, number of returns], from byte 14: bits 0-2 and 3-5 in the
+/// legacy point formats, the low and high four bits in the extended ones.
+fn record_returns(rec: &[u8], extended: bool) -> [u8; 2] {
+    if extended {
+        [rec[14] & 15, rec[14] >> 4]
+    } else {
+        [rec[14] & 7, rec[14] >> 3 & 7]
     }
 }
 
@@ -248,6 +267,7 @@ fn read_las_points(
     let mut positions = Vec::with_capacity(body.len() / record_len);
     let mut intensity = Vec::with_capacity(body.len() / record_len);
     let mut classification = Vec::with_capacity(body.len() / record_len);
+    let mut returns = Vec::with_capacity(body.len() / record_len);
     // `record_len` is at least the 20 bytes of point format 0 (30 of format 6 when `extended`), so
     // these offsets are in bounds.
     for rec in body.chunks_exact(record_len) {
@@ -258,8 +278,9 @@ fn read_las_points(
         positions.push([coord(0), coord(1), coord(2)]);
         intensity.push(f32::from(u16::from_le_bytes([rec[12], rec[13]])));
         classification.push(record_class(rec, extended));
+        returns.push(record_returns(rec, extended));
     }
-    Ok((positions, intensity, classification))
+    Ok((positions, intensity, classification, returns))
 }
 
 /// Decompresses LAZ point data with `las::Reader`.
@@ -285,6 +306,7 @@ fn read_laz_points(
         let mut positions = Vec::with_capacity(cap);
         let mut intensity = Vec::with_capacity(cap);
         let mut classification = Vec::with_capacity(cap);
+        let mut returns = Vec::with_capacity(cap);
         while (positions.len() as u64) < n {
             let done = positions.len() as u64;
             let batch = reader
@@ -296,8 +318,9 @@ fn read_laz_points(
             positions.extend(batch.x().zip(batch.y()).zip(batch.z()).map(|((x, y), z)| [x, y, z]));
             intensity.extend(batch.intensity().map(f32::from));
             classification.extend(batch.classification());
+            returns.extend(batch.return_number().zip(batch.number_of_returns()).map(|(r, n)| [r, n]));
         }
-        Ok((positions, intensity, classification))
+        Ok((positions, intensity, classification, returns))
     };
     // The LAZ decoder is third-party code fed untrusted bytes, and its arithmetic decoder indexes
     // out of bounds on some corrupt streams (found by fuzz/read_las, regression
@@ -483,8 +506,8 @@ fn laz_item(item_type: u16, size: u16) -> Option<(usize, usize)> {
 
 /// Writes `cloud` as LAS, or LAZ when `laz` (see the module documentation for what is kept).
 /// Positions that are not finite or do not fit a LAS 32-bit integer at the header's scale and
-/// offset are an error, and so are classes over 31 in point formats 0 - 5; intensities are
-/// rounded and clamped to 0..65535 (NaN as 0).
+/// offset are an error, and so are classes over 31 and returns over 7 in point formats 0 - 5, and
+/// returns over 15 in any; intensities are rounded and clamped to 0..65535 (NaN as 0).
 pub fn write<W: Write + Seek + Send + Sync + 'static>(
     cloud: &PointCloud,
     laz: bool,
@@ -492,6 +515,7 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
 ) -> Result<(), FormatError> {
     let intensity = super::intensity_for_write(cloud)?;
     let classification = super::classification_for_write(cloud)?;
+    let returns = super::returns_for_write(cloud)?;
     let header = build_header(cloud, laz)?;
     // Before LAS 1.4 the point count is a u32; the las crate would only find out when closing.
     if header.version() < las::Version::new(1, 4) && cloud.len() > u32::MAX as usize {
@@ -519,13 +543,26 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
             format.to_u8().unwrap_or(0)
         )));
     }
+    let max_return = if format.is_extended { 15 } else { 7 };
+    if let Some((k, r)) =
+        returns.and_then(|r| r.iter().enumerate().find(|(_, r)| r[0] > max_return || r[1] > max_return))
+    {
+        return Err(FormatError::Las(format!(
+            "point {k}: return {} of {} does not fit LAS point format {} (0 to {max_return})",
+            r[0],
+            r[1],
+            format.to_u8().unwrap_or(0)
+        )));
+    }
     let mut writer = las::Writer::new(io::BufWriter::new(Sticky::new(out)), header).map_err(las_error)?;
     let mut intensity = intensity.map(|v| v.iter().copied());
     let mut classification = classification.map(|v| v.iter().copied());
+    let mut returns = returns.map(|v| v.iter().copied());
     let mut written = Ok(());
     for p in &cloud.positions {
         let i = intensity.as_mut().and_then(Iterator::next).unwrap_or(0.0);
         let c = classification.as_mut().and_then(Iterator::next).unwrap_or(0);
+        let [return_number, number_of_returns] = returns.as_mut().and_then(Iterator::next).unwrap_or([1, 1]);
         let point = las::Point {
             x: p[0],
             y: p[1],
@@ -534,8 +571,8 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
             // The las crate refuses 12 in `new` (it wants the overlap flag instead), but writes it
             // as any other reserved class.
             classification: las::point::Classification::new(c).unwrap_or(las::point::Classification::Reserved(c)),
-            return_number: 1,
-            number_of_returns: 1,
+            return_number,
+            number_of_returns,
             gps_time: format.has_gps_time.then_some(0.0),
             color: format.has_color.then(las::Color::default),
             waveform: format.has_waveform.then(las::raw::point::Waveform::default),
@@ -599,7 +636,8 @@ fn build_header(cloud: &PointCloud, laz: bool) -> Result<las::Header, FormatErro
             builder
         }
         None => {
-            let wide = cloud.classification.as_ref().is_some_and(|c| c.iter().any(|&c| c > 31));
+            let wide = cloud.classification.as_ref().is_some_and(|c| c.iter().any(|&c| c > 31))
+                || cloud.returns.as_ref().is_some_and(|r| r.iter().any(|r| r[0] > 7 || r[1] > 7));
             let mut builder = las::Builder::from(if wide { (1, 4) } else { (1, 2) });
             if wide {
                 builder.point_format = las::point::Format::new(6).map_err(las_error)?;
@@ -757,6 +795,7 @@ mod tests {
             intensity: Some((0..n).map(|i| i as f32).collect()),
             las: None,
             classification: None,
+            returns: None,
         }
     }
 
@@ -871,12 +910,16 @@ mod tests {
             // Every class the format holds, 12 (overlap in formats 0 - 5) included.
             let top = if point_format >= 6 { 256 } else { 32 };
             let classification = Some((0..300).map(|i| (i * 7 % top) as u8).collect());
-            let c = PointCloud { positions, las: Some(meta), classification, ..cloud(300) };
+            // Every return the format holds (three bits each in formats 0 - 5, four in 6 - 10).
+            let max = if point_format >= 6 { 16 } else { 8 };
+            let returns = Some((0..300).map(|i| [(i % max) as u8, (i / max % max) as u8]).collect());
+            let c = PointCloud { positions, las: Some(meta), classification, returns, ..cloud(300) };
             for laz in [false, true] {
                 let back = read(&written(&c, laz), &budget()).unwrap();
                 assert_eq!(back.positions, c.positions, "PF {point_format}, laz {laz}");
                 assert_eq!(back.intensity, c.intensity);
                 assert_eq!(back.classification, c.classification, "PF {point_format}, laz {laz}");
+                assert_eq!(back.returns, c.returns, "PF {point_format}, laz {laz}");
                 assert_eq!(back.las.unwrap().point_format, point_format);
             }
         }
@@ -901,6 +944,18 @@ mod tests {
         c.classification = Some(vec![2]);
         let e = write(&c, false, Cursor::new(Vec::new())).unwrap_err().to_string();
         assert!(e.contains("3 points but 1 classes"), "{e}");
+        // Returns: over 7 do not fit formats 0 - 5 either.
+        c.classification = None;
+        c.returns = Some(vec![[1, 1], [2, 8], [1, 2]]);
+        let e = write(&c, false, Cursor::new(Vec::new())).unwrap_err().to_string();
+        assert!(e.contains("point 1: return 2 of 8 does not fit LAS point format 1 (0 to 7)"), "{e}");
+        c.las = None;
+        let back = read(&written(&c, true), &budget()).unwrap();
+        assert_eq!(back.returns, c.returns);
+        assert_eq!(back.las.map(|m| (m.version, m.point_format)), Some(((1, 4), 6)));
+        // Without returns, each point is the only return of its pulse.
+        c.returns = None;
+        assert_eq!(read(&written(&c, false), &budget()).unwrap().returns, Some(vec![[1, 1]; 3]));
     }
 
     #[test]

@@ -152,6 +152,11 @@ pub(crate) fn classification_for_write(cloud: &PointCloud) -> Result<Option<&[u8
     one_per_point(cloud, cloud.classification.as_deref(), "classes")
 }
 
+/// The cloud's returns, checked to have one per point.
+pub(crate) fn returns_for_write(cloud: &PointCloud) -> Result<Option<&[[u8; 2]]>, FormatError> {
+    one_per_point(cloud, cloud.returns.as_deref(), "returns")
+}
+
 fn one_per_point<'a, T>(
     cloud: &PointCloud,
     values: Option<&'a [T]>,

@@ -300,6 +300,7 @@ fn new_cloud(points: u64, layout: &Layout, budget: &Budget) -> Result<(PointClou
         intensity: layout.intensity.map(|_| Vec::with_capacity(n)),
         las: None,
         classification: None,
+        returns: None,
     };
     Ok((cloud, n))
 }
@@ -646,6 +647,7 @@ mod tests {
             intensity: Some(vec![3.0, 0.5]),
             las: None,
             classification: None,
+            returns: None,
         };
         let mut out = Vec::new();
         write(&cloud, &mut out).unwrap();

@@ -6,14 +6,16 @@
 //! intensity comes from the first scalar vertex property named `intensity`, `reflectance` or
 //! `scalar_intensity` (case-insensitive; CloudCompare writes `scalar_Intensity`), and the
 //! classification from the first named `classification`, `class` or `scalar_classification`
-//! (PDAL writes `classification`), whose values must be whole numbers 0..=255. Every other
+//! (PDAL writes `classification`), whose values must be whole numbers 0..=255, and LAS returns
+//! from `return_number` and `number_of_returns` (or `ReturnNumber`, `NumberOfReturns`; both
+//! needed), whole numbers 0..=15. Every other
 //! property, list properties included, and every other element (faces, range grids, ...) is
 //! skipped rather than rejected. `comment` and `obj_info` lines are ignored. Nothing after the
 //! vertex element is read, so a file whose trailing elements are damaged still yields its points.
 //!
 //! The writer writes a `vertex` element with `double x, y, z` (positions are f64 and may be UTM
-//! coordinates near 1e6 m, where f32 would lose centimetres), `float intensity` and `uchar
-//! classification` when the cloud has them.
+//! coordinates near 1e6 m, where f32 would lose centimetres), `float intensity`, `uchar
+//! classification` and `uchar return_number, number_of_returns` when the cloud has them.
 
 use super::{FormatError, PlyEncoding};
 use crate::cloud::PointCloud;
@@ -220,16 +222,18 @@ fn parse_header(bytes: &[u8]) -> Result<Header, FormatError> {
     Err(malformed(format!("byte {}", bytes.len()), "file ends before `end_header`"))
 }
 
-/// Where each wanted value of a vertex lands: slots 0..3 are x, y, z, slot 3 the intensity and
-/// slot 4 the classification.
+/// Where each wanted value of a vertex lands: slots 0..3 are x, y, z, slot 3 the intensity, slot
+/// 4 the classification, slots 5 and 6 the return number and number of returns.
 struct VertexLayout {
     slot_of: Vec<Option<usize>>,
     has_intensity: bool,
     has_classification: bool,
+    has_returns: bool,
 }
 
-/// The wanted values of one vertex: x, y, z, intensity, classification.
-type Vertex = [f64; 5];
+/// The wanted values of one vertex: x, y, z, intensity, classification, return number, number of
+/// returns.
+type Vertex = [f64; 7];
 
 impl VertexLayout {
     fn new(vertex: &Element) -> Result<VertexLayout, FormatError> {
@@ -255,7 +259,18 @@ impl VertexLayout {
         if let Some(i) = classification {
             slot_of[i] = Some(4);
         }
-        Ok(VertexLayout { slot_of, has_intensity: intensity.is_some(), has_classification: classification.is_some() })
+        let named =
+            |names: [&'static str; 2]| scalar_index(&move |name| names.iter().any(|w| name.eq_ignore_ascii_case(w)));
+        let returns = named(["return_number", "returnnumber"]).zip(named(["number_of_returns", "numberofreturns"]));
+        if let Some((r, n)) = returns {
+            (slot_of[r], slot_of[n]) = (Some(5), Some(6));
+        }
+        Ok(VertexLayout {
+            slot_of,
+            has_intensity: intensity.is_some(),
+            has_classification: classification.is_some(),
+            has_returns: returns.is_some(),
+        })
     }
 }
 
@@ -305,11 +320,15 @@ fn new_cloud(vertex: &Element, layout: &VertexLayout, budget: &Budget) -> Result
     if layout.has_classification {
         budget.charge("classification", vertex.count, 1)?;
     }
+    if layout.has_returns {
+        budget.charge("returns", vertex.count, 2)?;
+    }
     let n = usize::try_from(vertex.count).map_err(|_| malformed("header", "vertex count does not fit in memory"))?;
     Ok(PointCloud {
         positions: Vec::with_capacity(n),
         intensity: layout.has_intensity.then(|| Vec::with_capacity(n)),
         classification: layout.has_classification.then(|| Vec::with_capacity(n)),
+        returns: layout.has_returns.then(|| Vec::with_capacity(n)),
         las: None,
     })
 }
@@ -332,7 +351,7 @@ fn read_binary(
             pos += (element.count * element.min_binary_size()) as usize;
         } else {
             for i in 0..element.count {
-                pos = walk_binary_record(bytes, pos, element, big_endian, &[], &mut [0.0; 5])
+                pos = walk_binary_record(bytes, pos, element, big_endian, &[], &mut [0.0; 7])
                     .map_err(|e| broken(e, format!("{} record {i} of {}", element.name, element.count)))?;
             }
         }
@@ -340,7 +359,7 @@ fn read_binary(
     check_fits(bytes, pos, vertex, vertex.min_binary_size(), 0)?;
     let mut cloud = new_cloud(vertex, layout, budget)?;
     for i in 0..vertex.count {
-        let mut v = [0.0f64; 5];
+        let mut v = [0.0f64; 7];
         let start = pos;
         pos = walk_binary_record(bytes, pos, vertex, big_endian, &layout.slot_of, &mut v)
             .map_err(|e| broken(e, format!("vertex {i}; element vertex expects {} vertices", vertex.count)))?;
@@ -383,13 +402,21 @@ fn walk_binary_record(
     Ok(pos)
 }
 
-/// Appends one vertex; a classification that is not a whole number 0..=255 is an error.
+/// Appends one vertex; a classification that is not a whole number 0..=255, or a return number
+/// or number of returns not one 0..=15, is an error.
 fn push_vertex(cloud: &mut PointCloud, v: Vertex) -> Result<(), String> {
+    let whole = |x: f64, max: f64| x >= 0.0 && x <= max && x.fract() == 0.0;
     if let Some(class) = &mut cloud.classification {
-        if !(v[4] >= 0.0 && v[4] <= 255.0 && v[4].fract() == 0.0) {
+        if !whole(v[4], 255.0) {
             return Err(format!("classification {} is not a whole number 0 to 255", v[4]));
         }
         class.push(v[4] as u8);
+    }
+    if let Some(returns) = &mut cloud.returns {
+        if !(whole(v[5], 15.0) && whole(v[6], 15.0)) {
+            return Err(format!("return {} of {} is not two whole numbers 0 to 15", v[5], v[6]));
+        }
+        returns.push([v[5] as u8, v[6] as u8]);
     }
     cloud.positions.push([v[0], v[1], v[2]]);
     if let Some(int) = &mut cloud.intensity {
@@ -441,7 +468,7 @@ fn read_ascii(
 fn parse_ascii_vertex(line: &[u8], element: &Element, slot_of: &[Option<usize>]) -> Result<Vertex, String> {
     let text = std::str::from_utf8(line).map_err(|_| "vertex line is not text".to_string())?;
     let mut tokens = text.split_ascii_whitespace();
-    let mut v = [0.0f64; 5];
+    let mut v = [0.0f64; 7];
     for (k, prop) in element.props.iter().enumerate() {
         let mut next = |what: &str| {
             let tok = tokens.next().ok_or_else(|| format!("line ends before {what} of property {}", prop.name))?;
@@ -477,6 +504,7 @@ fn parse_ascii_vertex(line: &[u8], element: &Element, slot_of: &[Option<usize>])
 pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(), FormatError> {
     let intensity = super::intensity_for_write(cloud)?;
     let classification = super::classification_for_write(cloud)?;
+    let returns = super::returns_for_write(cloud)?;
     let mut out = std::io::BufWriter::new(out);
     let format = match enc {
         PlyEncoding::Ascii => "ascii",
@@ -496,12 +524,17 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
     if classification.is_some() {
         writeln!(out, "property uchar classification")?;
     }
+    if returns.is_some() {
+        writeln!(out, "property uchar return_number\nproperty uchar number_of_returns")?;
+    }
     writeln!(out, "end_header")?;
     let mut intensity = intensity.map(|v| v.iter().copied());
     let mut classification = classification.map(|v| v.iter().copied());
+    let mut returns = returns.map(|v| v.iter().copied());
     for p in &cloud.positions {
         let i = intensity.as_mut().and_then(Iterator::next);
         let class = classification.as_mut().and_then(Iterator::next);
+        let ret = returns.as_mut().and_then(Iterator::next);
         match enc {
             PlyEncoding::Ascii => {
                 write!(out, "{} {} {}", p[0], p[1], p[2])?;
@@ -510,6 +543,9 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
                 }
                 if let Some(c) = class {
                     write!(out, " {c}")?;
+                }
+                if let Some([r, n]) = ret {
+                    write!(out, " {r} {n}")?;
                 }
                 writeln!(out)?;
             }
@@ -521,6 +557,7 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
                     out.write_all(&i.to_le_bytes())?;
                 }
                 out.write_all(class.as_slice())?;
+                out.write_all(ret.as_slice().as_flattened())?;
             }
             PlyEncoding::BinaryBigEndian => {
                 for c in p {
@@ -530,6 +567,7 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
                     out.write_all(&i.to_be_bytes())?;
                 }
                 out.write_all(class.as_slice())?;
+                out.write_all(ret.as_slice().as_flattened())?;
             }
         }
     }
@@ -718,6 +756,21 @@ mod tests {
             let e = at_of(read(text.as_bytes(), &budget()).unwrap_err());
             assert!(e.starts_with("line 10: classification") && e.contains("not a whole number 0 to 255"), "{e}");
         }
+        // Returns: both properties, PDAL's names too; whole numbers 0..=15.
+        let text = format!(
+            "{}1 2 3 6 1 2\n4 5 6 0 2 2\n",
+            head("classification", "uchar", 2)
+                .replace("end_header", "property uchar ReturnNumber\nproperty uchar NumberOfReturns\nend_header")
+        );
+        assert_eq!(read(text.as_bytes(), &budget()).unwrap().returns, Some(vec![[1, 2], [2, 2]]));
+        let bad = text.replace("4 5 6 0 2 2", "4 5 6 0 16 2");
+        let e = at_of(read(bad.as_bytes(), &budget()).unwrap_err());
+        assert!(e.starts_with("line 12: return 16 of 2 is not two whole numbers 0 to 15"), "{e}");
+        let one = format!(
+            "{}1 2 3 6 1\n",
+            head("classification", "uchar", 1).replace("end_header", "property uchar return_number\nend_header")
+        );
+        assert_eq!(read(one.as_bytes(), &budget()).unwrap().returns, None, "both properties are needed");
         // Binary: the error names the record's byte.
         let mut bin = b"ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nproperty float classification\nend_header\n".to_vec();
         let start = bin.len();
@@ -750,20 +803,26 @@ mod tests {
             intensity: Some(vec![0.1, 255.0]),
             las: None,
             classification: Some(vec![2, 255]),
+            returns: Some(vec![[1, 3], [15, 15]]),
         };
         for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian, PlyEncoding::BinaryBigEndian] {
             let bytes = written(&cloud, enc);
             let text = String::from_utf8_lossy(&bytes);
             assert!(text.contains("property double x\n") && text.contains("property float intensity\n"));
-            assert!(text.contains("property float intensity\nproperty uchar classification\nend_header\n"));
+            assert!(text.contains(
+                "property float intensity\nproperty uchar classification\nproperty uchar return_number\n\
+                 property uchar number_of_returns\nend_header\n"
+            ));
             let back = read(&bytes, &budget()).unwrap();
             assert_eq!(back.positions[0], cloud.positions[0], "{enc:?}");
             assert!(back.positions[1][0].is_nan());
             assert_eq!(back.intensity, cloud.intensity);
             assert_eq!(back.classification, cloud.classification, "{enc:?}");
+            assert_eq!(back.returns, cloud.returns, "{enc:?}");
         }
-        let without = PointCloud { classification: None, ..cloud.clone() };
-        assert!(!String::from_utf8_lossy(&written(&without, PlyEncoding::Ascii)).contains("classification"));
+        let without = PointCloud { classification: None, returns: None, ..cloud.clone() };
+        let text = String::from_utf8_lossy(&written(&without, PlyEncoding::Ascii)).into_owned();
+        assert!(!text.contains("classification") && !text.contains("return"), "{text}");
         let bad = PointCloud { intensity: Some(vec![1.0]), ..cloud };
         assert!(write(&bad, PlyEncoding::Ascii, Vec::new()).is_err(), "one intensity per point");
     }
@@ -780,6 +839,7 @@ mod tests {
                     intensity: Some(vec![1.0; 3]),
                     las: None,
                     classification: None,
+                    returns: None,
                 },
                 PlyEncoding::Ascii,
             ),
