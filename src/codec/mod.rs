@@ -1349,8 +1349,8 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     if h.has_returns() {
         budget.charge("returns", h.point_count, 2)?;
     }
-    // Per chunk being decoded: its positions, intensities, classes, one voxel's cells and the
-    // coded cells (12 bytes each), and the direct mode's neighbourhood lists (spec §8.3.3).
+    // Per chunk being decoded: its positions, intensities, classes, returns, one voxel's cells and
+    // the coded cells (12 bytes each), and the direct mode's neighbourhood lists (spec §8.3.3).
     let shape = direct::Shape::new(h.voxel_cells);
     let largest = file.chunks.iter().map(|c| c.entry.point_count as u64).max().unwrap_or(0);
     // Spec §10.1: a filter this build does not know is ignored, as the ancillary section may be.
@@ -1360,11 +1360,11 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     // With a filter, also each direct point's cell and position index (32 bytes), the distinct
     // cells (24), each point's cell number (8), the per-cell counts coded, decoded and placed so
     // far (24), the decoded position (24), and the filter's scratch: 270 bytes in all; with a
-    // density table the chunk's points and attributes are copied once more (29): 299 (spec §9.2).
+    // density table the chunk's points and attributes are copied once more (31): 301 (spec §9.2).
     let refine_bytes = if filter.is_some() { 32 + 24 + 8 + 24 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 }
-        + if density.is_some() { 24 + 4 + 1 } else { 0 };
+        + if density.is_some() { 24 + 4 + 1 + 2 } else { 0 };
     let per_chunk = largest
-        .saturating_mul(24 + 4 + 1 + 12 + 12 + refine_bytes)
+        .saturating_mul(24 + 4 + 1 + 2 + 12 + 12 + refine_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
     budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, file.chunks.len()) as u64)?;
     let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
@@ -1439,9 +1439,9 @@ struct ChunkRefinement<'a> {
 }
 
 /// Bytes a point added by the density table costs while its chunk is placed: its position in
-/// the placement, in the chunk's new list and in the output (24 each), its intensity (4 each) and
-/// class (1 each) in the chunk's list and the output.
-const ADDED_POINT_BYTES: u64 = 3 * 24 + 2 * 4 + 2;
+/// the placement, in the chunk's new list and in the output (24 each), its intensity (4 each),
+/// class (1 each) and returns (2 each) in the chunk's list and the output.
+const ADDED_POINT_BYTES: u64 = 3 * 24 + 2 * 4 + 2 + 2 * 2;
 
 /// Decodes chunk `index`: its points, or `None` when the points its density table adds find no
 /// room in `refinement.reserve` (the caller reports the limit).
