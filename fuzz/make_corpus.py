@@ -132,7 +132,7 @@ put("entropy", "zeros", bytes(64))
 put("entropy", "ones", bytes([0xFF]) * 64)
 for i in range(4):
     put("roundtrip", "r%d" % i, bytes(rng.randrange(256) for _ in range(3 + 7 * (1 + 9 * i))))
-# Byte 2 = 6 + 12 i: with classes (spec §8.6), not merged.
+# Byte 2 = 6 + 12 i: with classes (spec §8.6), not merged; with returns (§8.7) for i = 1.
 for i in range(3):
     put("roundtrip", "classes%d" % i, bytes([rng.randrange(256), rng.randrange(256), 6 + 12 * i])
         + bytes(rng.randrange(256) for _ in range(7 * (5 + 20 * i))))

@@ -2,8 +2,8 @@
 //! refinement filter every point must come back within half a step, as the same multiset of grid
 //! cells (spec §10), or with merged duplicates as the same set of cells, one point each; with it
 //! (spec §10.1), each point within half a step of its cell's centre (filter 3: 0.92 step), and with
-//! a density table (spec §10.3) each added point near a coded cell. Intensities and classes come
-//! back with their cells (spec §8.4, §8.6).
+//! a density table (spec §10.3) each added point near a coded cell. Intensities, classes and
+//! returns come back with their cells (spec §8.4, §8.6, §8.7).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -23,15 +23,20 @@ fuzz_target!(|data: &[u8]| {
     let mut positions = Vec::new();
     let mut intensity = Vec::new();
     let mut classification = Vec::new();
+    let mut returns = Vec::new();
     for p in data[3..].chunks_exact(7) {
         let c = |i: usize| i16::from_le_bytes([p[2 * i], p[2 * i + 1]]) as f64 * 0.0123;
         positions.push([c(0), c(1), c(2)]);
         intensity.push(p[6] as f32);
         // A few classes, partly independent of the intensity, and now and then any byte.
         classification.push(if p[0] == 0xff { p[6] } else { (p[6] >> 5) ^ (p[0] & 3) });
+        // Returns 0..=15 of 0..=15, mostly small.
+        returns.push(if p[1] == 0xff { [p[6] & 15, p[6] >> 4] } else { [p[2] & 3, (p[2] >> 2 & 3) + (p[2] & 3)] });
     }
     let classification = classes.then_some(classification);
-    let cloud = PointCloud { positions, intensity: Some(intensity), las: None, classification };
+    let returns = ((data[2] / 12) % 2 == 1).then_some(returns);
+    let has_returns = returns.is_some();
+    let cloud = PointCloud { positions, intensity: Some(intensity), las: None, classification, returns };
     let opts = EncodeOptions {
         step,
         voxel_size: Some([voxel, voxel, voxel_z]),
@@ -50,6 +55,7 @@ fuzz_target!(|data: &[u8]| {
     let dense = pct::container::parse(&bytes, &pct::Budget::new(pct::Limits::default())).unwrap().density.is_some();
     assert_eq!(refined.cloud.intensity.as_ref().map(|v| v.len()), Some(refined.cloud.len()));
     assert_eq!(refined.cloud.classification.as_ref().map(|v| v.len()), classes.then_some(refined.cloud.len()));
+    assert_eq!(refined.cloud.returns.as_ref().map(|v| v.len()), has_returns.then_some(refined.cloud.len()));
     if dense {
         // Spec §10.3 (merged cells, filter 3): each cell's points, then the ones the table adds,
         // all spread within 0.92 step of the cell's centre, so within one cell of a coded one.
@@ -81,18 +87,20 @@ fuzz_target!(|data: &[u8]| {
         assert_eq!(want, got, "one point per occupied cell");
         assert_eq!(d.cloud.intensity.map(|v| v.len()), Some(got.len()));
         assert_eq!(d.cloud.classification.map(|v| v.len()), classes.then_some(got.len()));
+        assert_eq!(d.cloud.returns.map(|v| v.len()), has_returns.then_some(got.len()));
         return;
     }
     assert_eq!(d.cloud.len(), cloud.len());
     assert_eq!(want, got);
     // Integer intensities and classes are lossless, each with its cell (spec §8.4 reorders a
     // cell's points).
-    let triples = |c: &PointCloud| -> Vec<([i64; 3], u32, u8)> {
+    let points = |c: &PointCloud| -> Vec<([i64; 3], u32, u8, [u8; 2])> {
         let class = |i: usize| c.classification.as_ref().map_or(0, |v| v[i]);
         let int = |i: usize| c.intensity.as_ref().map_or(0, |v| v[i] as u32);
-        let mut v: Vec<_> = c.positions.iter().enumerate().map(|(i, p)| (cell(p), int(i), class(i))).collect();
+        let ret = |i: usize| c.returns.as_ref().map_or([0; 2], |v| v[i]);
+        let mut v: Vec<_> = c.positions.iter().enumerate().map(|(i, p)| (cell(p), int(i), class(i), ret(i))).collect();
         v.sort();
         v
     };
-    assert_eq!(triples(&cloud), triples(&d.cloud), "intensities and classes are lossless, with their cells");
+    assert_eq!(points(&cloud), points(&d.cloud), "intensities, classes and returns are lossless, with their cells");
 });
