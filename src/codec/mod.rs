@@ -115,6 +115,8 @@ pub enum EncodeError {
     TooLarge { axis: char, extent: f64, step: f64, max_cells: u64 },
     #[error("{0} points is more than a .pct file holds (2^32 - 1 per chunk voxel run)")]
     TooManyPoints(usize),
+    #[error("point {index}: return {number} of {count} is outside 0..=15 (spec §8.7)")]
+    InvalidReturns { index: usize, number: u8, count: u8 },
 }
 
 /// Why a `.pct` file could not be decoded.
@@ -263,6 +265,10 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     if cloud.len() > u32::MAX as usize {
         return Err(EncodeError::TooManyPoints(cloud.len()));
     }
+    let coded_returns = cloud.returns.iter().filter(|_| opts.returns).flatten();
+    if let Some((index, r)) = coded_returns.enumerate().find(|(_, r)| r[0] > 15 || r[1] > 15) {
+        return Err(EncodeError::InvalidReturns { index, number: r[0], count: r[1] });
+    }
     let (lo, hi) = cloud.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
     for a in 0..3 {
         let max_cells = cells[a] as u64 * MAX_VOXEL_COORD as u64;
@@ -299,7 +305,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             .as_ref()
             .filter(|_| opts.returns)
             .filter(|v| v.len() == cloud.len())
-            .map(|v| v.iter().map(|r| r[1].min(15) << 4 | r[0].min(15)).collect()),
+            .map(|v| v.iter().map(|r| r[1] << 4 | r[0]).collect()),
     };
     // A cell's points in increasing intensity, then class, then returns (spec §8.4, §8.6): which
     // of them had which value is lost anyway (they decode to one cell), and their intensity
@@ -1965,6 +1971,11 @@ mod tests {
         assert_eq!(encode(&cloud, &dropped).unwrap(), encode(&without, &opts).unwrap());
         let header = decode(&encode(&cloud, &dropped).unwrap(), &DecodeOptions::default()).unwrap().header;
         assert!(!header.has_classification() && !header.has_returns() && header.version_minor == 4);
+        // Returns over 15 have no symbol.
+        let mut bad = cloud.clone();
+        bad.returns.as_mut().unwrap()[7] = [16, 16];
+        let e = encode(&bad, &opts).unwrap_err().to_string();
+        assert!(e.contains("point 7: return 16 of 16 is outside 0..=15"), "{e}");
         // Either alone.
         for (classification, returns) in [(true, false), (false, true)] {
             let o = EncodeOptions { classification, returns, ..opts.clone() };
