@@ -40,12 +40,13 @@ fn learned_voxels_round_trip_with_the_model_hash() {
 }
 
 #[test]
-fn learned_points_take_the_class_of_their_nearest_input_point() {
+fn learned_points_take_the_class_and_returns_of_their_nearest_input_point() {
     // Classes by height (ground below 0.5 m above the lowest point, else 1): learned voxels code
     // one class per decoded point (spec §8.6), each its piece's nearest input point's.
     let mut cloud = sample();
     let lo = cloud.positions.iter().map(|p| p[2]).fold(f64::INFINITY, f64::min);
     cloud.classification = Some(cloud.positions.iter().map(|p| if p[2] < lo + 0.5 { 2 } else { 1 }).collect());
+    cloud.returns = Some(cloud.positions.iter().map(|p| if p[2] < lo + 0.5 { [2, 2] } else { [1, 2] }).collect());
     let bytes = encode(&cloud, &learned_opts(shipped(), 1)).unwrap();
     let d = decode(&bytes, &DecodeOptions::default()).unwrap();
     assert!(d.modes[1] > 0 && d.header.has_classification(), "{:?}", d.modes);
@@ -59,6 +60,9 @@ fn learned_points_take_the_class_of_their_nearest_input_point() {
     let agree = nearest.iter().zip(classes).filter(|(r, &c)| want[r.item as usize] == c).count();
     assert!(agree * 100 > 95 * classes.len(), "{agree} of {}", classes.len());
     assert!(classes.contains(&2) && classes.contains(&1));
+    // Returns likewise, with their classes here.
+    let returns = d.cloud.returns.as_ref().unwrap();
+    assert!(classes.iter().zip(returns).all(|(&c, r)| *r == if c == 2 { [2, 2] } else { [1, 2] }));
 }
 
 #[test]
