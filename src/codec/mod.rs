@@ -295,30 +295,16 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         .collect();
     let intensity = cloud.intensity.as_ref().filter(|v| opts.intensity && v.len() == cloud.len());
     let (int_min, int_step) = intensity.map_or((0.0, 0.0), |v| intensity_quantiser(v));
-    let one_each = |v: &&Vec<_>| v.len() == cloud.len();
     let mut values = Quantised {
         intensity: intensity.map(|v| v.iter().map(|&x| quantise_intensity(int_min, int_step, x)).collect()),
-        class: cloud.classification.as_ref().filter(|_| opts.classification).filter(one_each).cloned(),
+        class: cloud.classification.as_ref().filter(|v| opts.classification && v.len() == cloud.len()).cloned(),
         // Spec §8.7: number of returns × 16 + return number.
         returns: cloud
             .returns
             .as_ref()
-            .filter(|_| opts.returns)
-            .filter(|v| v.len() == cloud.len())
+            .filter(|v| opts.returns && v.len() == cloud.len())
             .map(|v| v.iter().map(|r| r[1] << 4 | r[0]).collect()),
     };
-    // A cell's points in increasing intensity, then class, then returns (spec §8.4, §8.6): which
-    // of them had which value is lost anyway (they decode to one cell), and their intensity
-    // deltas are then small and never negative, their other values mostly the previous one's.
-    order.sort_unstable();
-    if values.intensity.is_some() || values.class.is_some() || values.returns.is_some() {
-        for run in order.chunk_by_mut(|a, b| (a.0, a.1) == (b.0, b.1)).filter(|r| r.len() > 1) {
-            run.sort_unstable_by_key(|&(_, _, i)| {
-                let v = values.at(i);
-                (v.intensity, v.class, v.returns, i)
-            });
-        }
-    }
     // Attribute bit 2 (spec §8.4) whenever intensity is coded, unless the caller needs a 1.3 file.
     let attributes = Attributes {
         intensity: values.intensity.is_some(),
@@ -326,6 +312,18 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         class: values.class.is_some(),
         returns: values.returns.is_some(),
     };
+    // A cell's points in increasing intensity, then class, then returns (spec §8.4, §8.6, §8.7):
+    // which of them had which value is lost anyway (they decode to one cell), and their intensity
+    // deltas are then small and never negative, their other values mostly the previous one's.
+    order.sort_unstable();
+    if attributes.any() {
+        for run in order.chunk_by_mut(|a, b| (a.0, a.1) == (b.0, b.1)).filter(|r| r.len() > 1) {
+            run.sort_unstable_by_key(|&(_, _, i)| {
+                let v = values.at(i);
+                (v.intensity, v.class, v.returns, i)
+            });
+        }
+    }
     // Merging: direct voxels code the merged cells, learned offers still see every input point
     // (a learned piece costs the same whatever its point count, and the model was trained on raw
     // sweeps), so keep the unmerged order too.
