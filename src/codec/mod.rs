@@ -604,20 +604,20 @@ struct ChunkModels {
     class: SymbolModels,
     /// Returns (spec §8.7).
     returns: SymbolModels,
-    /// The chunk's last direct points, which predict a starting point's attributes (§8.4, §8.6).
+    /// The chunk's last direct points, which predict a starting point's attributes (§8.4, §8.6, §8.7).
     window: Window,
     /// The learned mode's contexts (spec §8.5), when the file has a model.
     learned: Option<learned::Models>,
 }
 
-/// What a point's attributes are predicted from (spec §8.4, §8.6).
+/// What a point's attributes are predicted from (spec §8.4, §8.6, §8.7).
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum PointKind {
     /// A learned point: from the previous point.
     Plain,
     /// A direct point in the same cell as the voxel's point before it: from that point, in
-    /// contexts of its own (the encoder sorts a cell's points by intensity and class, so such a
-    /// point's intensity delta is small and not negative, and its class usually the same).
+    /// contexts of its own (the encoder sorts a cell's points by intensity, class and returns, so
+    /// such a point's intensity delta is small and not negative, its other values mostly the same).
     Continues,
     /// Any other direct point: from its nearest neighbours among the chunk's last direct points.
     Starts,
