@@ -5,7 +5,7 @@ use crate::data::{load_training, sweep_files, validation_sets, Piece, ValSet};
 use crate::eval::{evaluate_quantised, EvalResult, ValQuant};
 use crate::model::{chamfer, HostBatch, NoiseWidths, PctModel};
 use burn::optim::{AdamConfig, GradientsParams};
-use burn::tensor::Device;
+use burn::tensor::{Device, Tensor};
 use pct::learned::format::{self, ModelConfig, ModelFile};
 use pct::learned::{hash_hex, Model, SplitMix64};
 use std::path::{Path, PathBuf};
@@ -45,6 +45,11 @@ pub struct TrainOptions {
     /// point-weighted Chamfer sum (the codec's J = D + lambda R with D = n CD / 2 gives
     /// 2 lambda = 0.231 step^2). 0 = off; needs `noise.code > 0`.
     pub rate_weight: f64,
+    /// Also price the normalisation in the rate proxy, at this fraction of `rate_weight` (0 =
+    /// off): per batch, each log-scale and quaternion (x, y, z, sign-canonicalised) component as
+    /// a Gaussian of the batch's variance quantised with the codec's step (1/4, 1/8): 0.5 log2(2
+    /// pi e (var + w^2/12) / w^2) bits a piece.
+    pub norm_rate: f64,
     /// Where the training runs (validation always uses the lean CPU path).
     pub backend: Backend,
     /// Train and validate on merged sweeps (`pct-enc --merge-duplicates`): every training and
@@ -52,6 +57,17 @@ pub struct TrainOptions {
     /// (`crate::data::sweep_copies`). Empty = the raw sweeps (the behaviour before merging).
     /// Merged validation copies are written beside `out` (`.val-merged/`).
     pub merge_steps: Vec<f64>,
+}
+
+/// The bits of coding each column of `x` (`[b, k]`) quantised with step `w`, as a Gaussian of
+/// the column's variance over the batch: `b` × 0.5 log2(2 pi e (var + w^2 / 12) / w^2) each.
+fn gaussian_bits(x: Tensor<2>, w: f32) -> Tensor<1> {
+    let b = x.dims()[0] as f32;
+    let mean = x.clone().mean_dim(0);
+    let var = (x - mean).powi_scalar(2).mean_dim(0);
+    let ratio =
+        var.add_scalar(w * w / 12.0).div_scalar(w * w).mul_scalar(2.0 * std::f32::consts::PI * std::f32::consts::E);
+    ratio.log().sum().mul_scalar(0.5 * b / std::f32::consts::LN_2)
 }
 
 /// Salt of the per-step noise generator (distinct from the batch and augmentation streams).
@@ -404,7 +420,13 @@ pub fn train(opts: &TrainOptions) -> Result<EvalResult, String> {
         let (loss, rate_value) = if opts.rate_weight > 0.0 {
             let w = opts.noise.code;
             let c = fwd.code.div_scalar(w);
-            let bits = (c.clone() * c).add_scalar(1.0).log().sum().mul_scalar(0.5 / std::f32::consts::LN_2);
+            let mut bits = (c.clone() * c).add_scalar(1.0).log().sum().mul_scalar(0.5 / std::f32::consts::LN_2);
+            if opts.norm_rate > 0.0 && config.normalization {
+                let q = fwd.quat.clone();
+                let xyz = q.clone().narrow(1, 1, 3) * q.narrow(1, 0, 1).sign();
+                let norm_bits = gaussian_bits(fwd.scale.clone().log(), 0.25) + gaussian_bits(xyz, 0.125);
+                bits = bits + norm_bits.mul_scalar(opts.norm_rate as f32);
+            }
             let rate_value: f32 = bits.clone().into_scalar();
             let loss = (cd_sum + bits.mul_scalar(opts.rate_weight as f32)).div_scalar(total as f32);
             (loss, rate_value as f64 / batch.b as f64)
@@ -472,5 +494,33 @@ mod backend_tests {
         assert!(Backend::Wgpu.device().unwrap_err().contains("--features wgpu"));
         #[cfg(not(feature = "cuda"))]
         assert!(Backend::Cuda.device().unwrap_err().contains("--features cuda"));
+    }
+}
+
+#[cfg(test)]
+mod rate_tests {
+    use super::gaussian_bits;
+    use burn::tensor::{Tensor, TensorData};
+
+    fn column(values: &[f32]) -> Tensor<2> {
+        let device = super::Backend::Flex.device().expect("flex");
+        Tensor::from_data(TensorData::new(values.to_vec(), [values.len(), 1]), &device)
+    }
+
+    #[test]
+    fn gaussian_bits_price_the_spread_at_the_step() {
+        let bits = |values: &[f32], w: f32| gaussian_bits(column(values), w).into_scalar::<f32>();
+        // No spread: the floor, 0.5 log2(2 pi e / 12) a value; a mean offset costs nothing.
+        let floor = 0.5 * (2.0 * std::f32::consts::PI * std::f32::consts::E / 12.0).log2();
+        assert!((bits(&[3.0; 8], 0.25) - 8.0 * floor).abs() < 1e-3);
+        // Values ±1 (variance 1) at step 1/4: 0.5 log2(2 pi e (1 + 1/192) 16) each.
+        let want = 8.0 * 0.5 * (2.0 * std::f32::consts::PI * std::f32::consts::E * (1.0 + 1.0 / 192.0) * 16.0).log2();
+        let spread = [1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0];
+        assert!((bits(&spread, 0.25) - want).abs() < 1e-3, "{} vs {want}", bits(&spread, 0.25));
+        // Twice the spread costs about one bit more a value (less the w^2/12 term); a step twice
+        // as fine, as much.
+        let wide = spread.map(|v| 2.0 * v);
+        assert!((bits(&wide, 0.25) - bits(&spread, 0.25) - 8.0).abs() < 0.05);
+        assert!((bits(&spread, 0.125) - bits(&spread, 0.25) - 8.0).abs() < 0.05);
     }
 }

@@ -523,6 +523,14 @@ pub fn embedded_named(name: &str) -> Option<&'static EmbeddedModel> {
 
 static EMBEDDED: &[EmbeddedModel] = &[
     EmbeddedModel {
+        name: "pct-gin-l9-v3.pctm",
+        code_len: 9,
+        sha256_hex: "ff0fc825bb6da4c3c45d612916c8d7dca04f24cfd0980487b06fb8ff2c34f450",
+        bytes: include_bytes!("../../models/pct-gin-l9-v3.pctm"),
+    },
+    // Replaced by v3 (fine-tuned with the normalisation priced too): kept so that its files still
+    // decode.
+    EmbeddedModel {
         name: "pct-gin-l9-v2.pctm",
         code_len: 9,
         sha256_hex: "f24fa6989c7694bc602ee01893c19e35e12d77b54eac2b83e399b95be7a24b96",

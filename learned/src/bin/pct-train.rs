@@ -108,6 +108,11 @@ struct Args {
     /// trade-off at precision s corresponds to about 0.231 s^2. 0 = off.
     #[arg(long, default_value_t = 0.0)]
     rate_weight: f64,
+    /// With --rate-weight, also price the normalisation (log-scales and quaternions) in the rate
+    /// proxy, as Gaussians of the batch's spread at the codec's steps (1/4, 1/8), at this fraction
+    /// of the rate weight (0 = off).
+    #[arg(long, default_value_t = 0.0)]
+    norm_rate: f64,
     /// Training backend: flex (CPU, the default), wgpu or cuda (GPU; need the cargo feature of
     /// that name). Validation runs on the CPU's lean path either way.
     #[arg(long, default_value = "flex")]
@@ -196,6 +201,7 @@ fn run(a: Args) -> Result<(), String> {
         },
         val_quant,
         rate_weight: a.rate_weight,
+        norm_rate: a.norm_rate,
         backend: a.device,
         merge_steps: a.merge_steps,
     };
