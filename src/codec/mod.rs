@@ -1874,11 +1874,7 @@ mod tests {
             let s = ((64 - spread.leading_zeros()) as usize).min(7);
             (m[1], 48 + s * 4 + lv(m[1]))
         }
-        let mut seed = 11u64;
-        let mut r = |m: u64| {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (seed >> 33) % m
-        };
+        let mut r = below(11);
         let mut models = IntensityModels::default();
         let mut w = Window::default();
         let mut all: Vec<([u64; 3], u16)> = Vec::new();
@@ -1990,15 +1986,19 @@ mod tests {
         }
     }
 
+    /// A seeded generator of integers below its argument (an LCG: the tests need no better).
+    fn below(mut seed: u64) -> impl FnMut(u64) -> u64 {
+        move |m| {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 33) % m
+        }
+    }
+
     #[test]
     fn class_prediction_follows_the_spec() {
         // Spec §8.6 as written: the majority of the three nearest (missing ones repeat the one
         // before), else the nearest; the group by how many distinct classes they hold.
-        let mut seed = 5u64;
-        let mut r = |m: u64| {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (seed >> 33) % m
-        };
+        let mut r = below(5);
         let mut models = SymbolModels::default();
         let mut w = Window::default();
         let mut all: Vec<([u64; 3], u8)> = Vec::new();
