@@ -246,6 +246,9 @@ fn classes_and_returns_are_kept_unless_a_1_4_file_is_asked_for() {
     // pct-info counts the decoded classes, with their ASPRS names.
     assert!(info.contains("class   1 unclassified") && info.contains("789\n"), "{info}");
     assert!(info.contains("class   2 ground") && info.contains("276\n"), "{info}");
+    // And the returns: the fixture's 789 single returns, 105 first of two.
+    assert!(info.contains("  return  1 of  1") && info.contains(" 789\n"), "{info}");
+    assert!(info.contains("  return  1 of  2                          105\n"), "{info}");
     for extra in [&["--max-version", "1.4"][..], &["--no-classification", "--no-returns"]] {
         let (said, info, smaller) = encode(extra);
         assert!(info.contains(".pct 1.4") && info.contains("classification:  no"), "{extra:?}: {info}");

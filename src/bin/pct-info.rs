@@ -115,8 +115,21 @@ fn run(args: &Args) -> Result<(), String> {
     } else {
         let _ = writeln!(out, "classification:  no");
     }
-    let returns = if h.has_returns() { "yes, return number and number of returns (§8.7)" } else { "no" };
-    let _ = writeln!(out, "returns:         {returns}");
+    if h.has_returns() {
+        let _ = writeln!(out, "returns:         yes, return number and number of returns (§8.7)");
+        // How many decoded points are each return of how many, as lasinfo lists them.
+        if let Some(returns) = decoded.as_ref().ok().and_then(|d| d.cloud.returns.as_ref()) {
+            let mut counts = [[0u64; 16]; 16];
+            returns.iter().for_each(|r| counts[r[1] as usize & 15][r[0] as usize & 15] += 1);
+            for (of, row) in counts.iter().enumerate() {
+                for (number, &k) in row.iter().enumerate().filter(|(_, &k)| k > 0) {
+                    let _ = writeln!(out, "  return {number:>2} of {of:>2} {k:>28}");
+                }
+            }
+        }
+    } else {
+        let _ = writeln!(out, "returns:         no");
+    }
     let _ = writeln!(out, "model hash:      {}", cli::hash_hex(&h.model_hash));
     let refinement = match file.refine {
         None => "none (points at their cells' centres)".to_string(),
