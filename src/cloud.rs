@@ -16,6 +16,10 @@ pub struct PointCloud {
     /// Per-point LAS returns: `[return number, number of returns]` of the pulse the point came
     /// from, each 0..=15 (LAS point formats 0-5 hold 0..=7). `None` when the source had none.
     pub returns: Option<Vec<[u8; 2]>>,
+    /// Per-point LAS classification flags: bit 0 synthetic, bit 1 key point, bit 2 withheld, bit 3
+    /// overlap (point formats 6-10; formats 0-5 mark overlap with class 12 instead). `None` when
+    /// the source had none.
+    pub flags: Option<Vec<u8>>,
     /// LAS header fields and VLRs of a LAS/LAZ source, kept so `pct-dec -o x.las` writes an equivalent file.
     pub las: Option<LasMetadata>,
 }
@@ -58,6 +62,7 @@ impl PointCloud {
         retain_kept(&mut self.intensity, &keep);
         retain_kept(&mut self.classification, &keep);
         retain_kept(&mut self.returns, &keep);
+        retain_kept(&mut self.flags, &keep);
         dropped
     }
 
@@ -80,7 +85,7 @@ fn retain_kept<T>(values: &mut Option<Vec<T>>, keep: &[bool]) {
 
 /// The LAS header fields and variable-length records a `.pct` keeps for LAS/LAZ input
 /// (spec §5, section `LASM`). Point records themselves are rebuilt from positions, intensity,
-/// classification and returns.
+/// classification, returns and classification flags.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct LasMetadata {
     /// LAS version, e.g. (1, 2) or (1, 4).
@@ -125,6 +130,7 @@ mod tests {
             intensity: Some(vec![1.0, 2.0, 3.0, 4.0]),
             classification: Some(vec![2, 6, 5, 9]),
             returns: Some(vec![[1, 1], [1, 2], [2, 2], [1, 3]]),
+            flags: Some(vec![0, 4, 1, 8]),
             las: None,
         };
         assert_eq!(c.count_non_finite(), 2);
@@ -133,6 +139,7 @@ mod tests {
         assert_eq!(c.intensity, Some(vec![1.0, 3.0]));
         assert_eq!(c.classification, Some(vec![2, 5]));
         assert_eq!(c.returns, Some(vec![[1, 1], [2, 2]]));
+        assert_eq!(c.flags, Some(vec![0, 1]));
         assert_eq!(c.drop_non_finite(), 0);
     }
 }

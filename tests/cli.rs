@@ -249,16 +249,18 @@ fn classes_and_returns_are_kept_unless_a_1_4_file_is_asked_for() {
     // And the returns: the fixture's 789 single returns, 105 first of two.
     assert!(info.contains("  return  1 of  1") && info.contains(" 789\n"), "{info}");
     assert!(info.contains("  return  1 of  2                          105\n"), "{info}");
-    for extra in [&["--max-version", "1.4"][..], &["--no-classification", "--no-returns"]] {
+    assert!(info.contains("class flags:     yes") && info.contains("  withheld"), "{info}");
+    for extra in [&["--max-version", "1.4"][..], &["--no-classification", "--no-returns", "--no-flags"]] {
         let (said, info, smaller) = encode(extra);
         assert!(info.contains(".pct 1.4") && info.contains("classification:  no"), "{extra:?}: {info}");
-        assert!(info.contains("returns:         no"), "{extra:?}: {info}");
+        assert!(info.contains("returns:         no") && info.contains("class flags:     no"), "{extra:?}: {info}");
         assert!(smaller < size, "{extra:?}: {smaller} vs {size} bytes");
-        assert!(said.contains("(classification, returns, classification flags,"), "{extra:?}: {said}");
+        assert!(said.contains("(classification, returns, classification flags, GPS time"), "{extra:?}: {said}");
     }
     for (extra, lost) in [
-        ("--no-classification", "(classification, classification flags"),
-        ("--no-returns", "(returns, classification flags"),
+        ("--no-classification", "(classification, GPS time"),
+        ("--no-returns", "(returns, GPS time"),
+        ("--no-flags", "(classification flags, GPS time"),
     ] {
         let (said, info, _) = encode(&[extra]);
         assert!(info.contains(".pct 1.5"), "{extra}: {info}");
@@ -306,8 +308,11 @@ fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
     let enc = ok(bin("pct-enc").arg(&src).arg("-o").arg(&pct).args(["--precision", &meta.scale[0].to_string()]));
     // The user learns what an archive of this tile would lose.
     let said = String::from_utf8_lossy(&enc.stderr);
-    assert!(said.contains("intensity, classification, returns, the LAS header and its VLRs are kept"), "{said}");
-    assert!(said.contains("(classification flags, GPS time") && said.contains("are not"), "{said}");
+    assert!(
+        said.contains("intensity, classification, returns, classification flags, the LAS header and its VLRs are kept"),
+        "{said}"
+    );
+    assert!(said.contains("attributes (GPS time") && said.contains("are not"), "{said}");
     let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
     assert!(info.contains("LAS source:      LAS 1.2, point format 3"), "{info}");
     assert!(info.contains("2112") && info.contains("34735"), "{info}");

@@ -68,6 +68,7 @@ fn utm_cloud() -> PointCloud {
         las: None,
         classification: None,
         returns: None,
+        flags: None,
     }
 }
 
@@ -122,6 +123,7 @@ fn las_and_laz_round_trip_at_millimetres() {
         las: None,
         classification: None,
         returns: None,
+        flags: None,
     };
     for format in [Format::Las, Format::Laz] {
         let bytes = write_as(&cloud, format, PlyEncoding::default());
@@ -171,6 +173,7 @@ fn las_metadata_survives_a_round_trip() {
         intensity: Some(vec![10.0, 20.0]),
         classification: None,
         returns: None,
+        flags: None,
         las: Some(meta.clone()),
     };
     for format in [Format::Las, Format::Laz] {
@@ -195,6 +198,7 @@ fn las_write_rejects_positions_that_do_not_fit() {
         las: None,
         classification: None,
         returns: None,
+        flags: None,
     };
     for format in [Format::Las, Format::Laz] {
         let e = write(&spread, format, WriteOptions::default(), Cursor::new(Vec::new())).unwrap_err();
@@ -205,6 +209,7 @@ fn las_write_rejects_positions_that_do_not_fit() {
             las: None,
             classification: None,
             returns: None,
+            flags: None,
         };
         assert!(write(&nan, format, WriteOptions::default(), Cursor::new(Vec::new())).is_err());
     }
@@ -324,6 +329,7 @@ fn las_fixtures_rewrite_to_equivalent_files() {
             assert_eq!(back.intensity, source.intensity, "{name} as {format:?}");
             assert_eq!(back.classification, source.classification, "{name} as {format:?}");
             assert_eq!(back.returns, source.returns, "{name} as {format:?}");
+            assert_eq!(back.flags, source.flags, "{name} as {format:?}");
             let mut got = back.las.expect("metadata");
             got.vlrs.retain(|v| v.user_id != "laszip encoded");
             assert_eq!(got, expected, "{name} as {format:?}");
@@ -344,6 +350,14 @@ fn las_reader_agrees_with_the_las_crate() {
     let returns = points.return_number().zip(points.number_of_returns()).map(|(r, n)| [r, n]).collect();
     assert_eq!(ours.returns, Some(returns));
     assert!(ours.returns.as_ref().unwrap().iter().any(|r| r[1] > 1), "the fixture has multiple returns");
+    let flags: Vec<u8> = points
+        .points()
+        .map(|p| p.expect("point"))
+        .map(|p| {
+            p.is_synthetic as u8 | (p.is_key_point as u8) << 1 | (p.is_withheld as u8) << 2 | (p.is_overlap as u8) << 3
+        })
+        .collect();
+    assert_eq!(ours.flags, Some(flags));
     let header = reader.header();
     let meta = ours.las.expect("metadata");
     assert_eq!(meta.system_identifier, header.system_identifier());

@@ -19,7 +19,8 @@ fn small_file() -> Vec<u8> {
         positions.iter().enumerate().map(|(i, p)| if i % 9 == 0 { 200 } else { 2 + (p[2] > 1.0) as u8 * 4 }).collect(),
     );
     let returns = Some((0..150).map(|i| [1 + (i % 3) as u8, 3]).collect());
-    let cloud = PointCloud { positions, intensity, las: None, classification, returns };
+    let flags = Some((0..150).map(|i| [0, 0, 4, 1][i % 4]).collect());
+    let cloud = PointCloud { positions, intensity, las: None, classification, returns, flags };
     encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap()
 }
 
@@ -36,8 +37,14 @@ fn slope_patch() -> Vec<[f64; 3]> {
 /// A small file whose direct points are refined with filter 3 (spec §10.1): the sloping patch in
 /// chunks of 40 points.
 fn refined_file() -> Vec<u8> {
-    let cloud =
-        PointCloud { positions: slope_patch(), intensity: None, las: None, classification: None, returns: None };
+    let cloud = PointCloud {
+        positions: slope_patch(),
+        intensity: None,
+        las: None,
+        classification: None,
+        returns: None,
+        flags: None,
+    };
     let bytes = encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap();
     let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
     assert_eq!(file.refine, Some(3), "the fixture must exercise the refinement");
@@ -48,7 +55,8 @@ fn refined_file() -> Vec<u8> {
 fn dense_file() -> Vec<u8> {
     let intensity = Some((0..160).map(|i| (i % 5) as f32).collect());
     let classification = Some((0..160).map(|i| [2, 2, 3, 12][i % 4]).collect());
-    let cloud = PointCloud { positions: slope_patch(), intensity, las: None, classification, returns: None };
+    let cloud =
+        PointCloud { positions: slope_patch(), intensity, las: None, classification, returns: None, flags: None };
     let o = EncodeOptions { step: 0.05, chunk_points: 10, merge_duplicates: true, ..Default::default() };
     let bytes = encode(&cloud, &o).unwrap();
     let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
@@ -137,6 +145,7 @@ fn flips_behind_resealed_checksums(bytes: &[u8]) {
                     assert_eq!(d.cloud.intensity.map_or(n as usize, |i| i.len()), n as usize);
                     assert_eq!(d.cloud.classification.map_or(n as usize, |c| c.len()), n as usize);
                     assert_eq!(d.cloud.returns.map_or(n as usize, |r| r.len()), n as usize);
+                    assert_eq!(d.cloud.flags.map_or(n as usize, |f| f.len()), n as usize);
                 }
                 Err(e) => {
                     errors += 1;
@@ -241,7 +250,7 @@ fn learned_file() -> Vec<u8> {
             [x, y, 0.3 * x + 0.1 * y + 0.02 * r()]
         })
         .collect();
-    let cloud = PointCloud { positions, intensity: None, las: None, classification: None, returns: None };
+    let cloud = PointCloud { positions, intensity: None, las: None, classification: None, returns: None, flags: None };
     let model = std::sync::Arc::new(pct::learned::embedded_for_code_len(9).unwrap().load().unwrap());
     let opts = EncodeOptions { step: 0.2, learned: Some(model), rd_lambda: 1e6, ..Default::default() };
     encode(&cloud, &opts).unwrap()

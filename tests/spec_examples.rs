@@ -1,8 +1,8 @@
 //! Decodes every example file of spec §11 (`testdata/spec/*.pct`) and compares it with the
 //! decoded contents the spec lists next to it (`*.txt`: one `x y z [intensity] [class C] [return R
-//! of N]` line per point, in decoding order, after a `points N` line). `PCT_BLESS=1 cargo test
-//! --test spec_examples` re-creates the examples and their listings from the clouds below after a
-//! deliberate format change.
+//! of N] [flags F]` line per point, in decoding order, after a `points N` line). `PCT_BLESS=1
+//! cargo test --test spec_examples` re-creates the examples and their listings from the clouds
+//! below after a deliberate format change.
 #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
 
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -33,6 +33,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 las: None,
                 classification: None,
                 returns: None,
+                flags: None,
             },
             opts(0.01),
         ),
@@ -44,6 +45,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 las: None,
                 classification: None,
                 returns: None,
+                flags: None,
             },
             opts(0.1),
         ),
@@ -55,6 +57,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 las: None,
                 classification: None,
                 returns: None,
+                flags: None,
             },
             EncodeOptions {
                 step: 0.1,
@@ -74,6 +77,8 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 // returns, the roof the only one of its pulse.
                 classification: Some(vec![2, 6]),
                 returns: Some(vec![[2, 2], [1, 1]]),
+                // The ground point a model key point (flag bit 1).
+                flags: Some(vec![2, 0]),
                 las: Some(LasMetadata {
                     version: (1, 2),
                     point_format: 1,
@@ -107,6 +112,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 intensity: None,
                 classification: None,
                 returns: None,
+                flags: None,
                 las: None,
             },
             EncodeOptions {
@@ -136,6 +142,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 intensity: None,
                 classification: None,
                 returns: None,
+                flags: None,
                 las: None,
             },
             EncodeOptions { step: 0.1, threads: 1, voxel_size: Some([8.0, 8.0, 40.0]), ..Default::default() },
@@ -155,6 +162,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 intensity: None,
                 classification: None,
                 returns: None,
+                flags: None,
                 las: None,
             },
             EncodeOptions {
@@ -180,6 +188,9 @@ fn listing(cloud: &PointCloud) -> String {
         }
         if let Some(r) = &cloud.returns {
             s += &format!(" return {} of {}", r[i][0], r[i][1]);
+        }
+        if let Some(f) = &cloud.flags {
+            s += &format!(" flags {}", f[i]);
         }
         s.push('\n');
     }

@@ -1,6 +1,7 @@
 //! Full decode of a `.pct`: container plus every chunk payload (spec §2–§10). A decoded cloud has
 //! the header's point count, or with a density table (spec §10.3) at least that and at most 255
-//! points per coded one, and one intensity, class and returns per point (when the file has them).
+//! points per coded one, and one intensity, class, returns and flags value per point (when the
+//! file has them).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use pct::codec::{decode, DecodeOptions};
@@ -22,5 +23,6 @@ fuzz_target!(|data: &[u8]| {
         assert_eq!(d.cloud.intensity.is_some(), d.header.has_intensity());
         assert_eq!(d.cloud.classification.as_ref().map(|c| c.len() as u64), d.header.has_classification().then_some(n));
         assert_eq!(d.cloud.returns.as_ref().map(|r| r.len() as u64), d.header.has_returns().then_some(n));
+        assert_eq!(d.cloud.flags.as_ref().map(|f| f.len() as u64), d.header.has_flags().then_some(n));
     }
 });

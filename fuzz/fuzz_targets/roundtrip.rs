@@ -35,8 +35,11 @@ fuzz_target!(|data: &[u8]| {
     }
     let classification = classes.then_some(classification);
     let returns = ((data[2] / 12) % 2 == 1).then_some(returns);
+    // Classification flags with the classes: mostly clear.
+    let flags = classes.then(|| data[3..].chunks_exact(7).map(|p| if p[3] > 0xf0 { p[3] & 15 } else { 0 }).collect());
+    let has_flags = classes;
     let has_returns = returns.is_some();
-    let cloud = PointCloud { positions, intensity: Some(intensity), las: None, classification, returns };
+    let cloud = PointCloud { positions, intensity: Some(intensity), las: None, classification, returns, flags };
     let opts = EncodeOptions {
         step,
         voxel_size: Some([voxel, voxel, voxel_z]),
@@ -56,6 +59,7 @@ fuzz_target!(|data: &[u8]| {
     assert_eq!(refined.cloud.intensity.as_ref().map(|v| v.len()), Some(refined.cloud.len()));
     assert_eq!(refined.cloud.classification.as_ref().map(|v| v.len()), classes.then_some(refined.cloud.len()));
     assert_eq!(refined.cloud.returns.as_ref().map(|v| v.len()), has_returns.then_some(refined.cloud.len()));
+    assert_eq!(refined.cloud.flags.as_ref().map(|v| v.len()), has_flags.then_some(refined.cloud.len()));
     if dense {
         // Spec §10.3 (merged cells, filter 3): each cell's points, then the ones the table adds,
         // all spread within 0.92 step of the cell's centre, so within one cell of a coded one.
@@ -88,19 +92,26 @@ fuzz_target!(|data: &[u8]| {
         assert_eq!(d.cloud.intensity.map(|v| v.len()), Some(got.len()));
         assert_eq!(d.cloud.classification.map(|v| v.len()), classes.then_some(got.len()));
         assert_eq!(d.cloud.returns.map(|v| v.len()), has_returns.then_some(got.len()));
+        assert_eq!(d.cloud.flags.map(|v| v.len()), has_flags.then_some(got.len()));
         return;
     }
     assert_eq!(d.cloud.len(), cloud.len());
     assert_eq!(want, got);
     // Integer intensities and classes are lossless, each with its cell (spec §8.4 reorders a
     // cell's points).
-    let points = |c: &PointCloud| -> Vec<([i64; 3], u32, u8, [u8; 2])> {
+    let points = |c: &PointCloud| -> Vec<([i64; 3], u32, u8, [u8; 2], u8)> {
         let class = |i: usize| c.classification.as_ref().map_or(0, |v| v[i]);
         let int = |i: usize| c.intensity.as_ref().map_or(0, |v| v[i] as u32);
         let ret = |i: usize| c.returns.as_ref().map_or([0; 2], |v| v[i]);
-        let mut v: Vec<_> = c.positions.iter().enumerate().map(|(i, p)| (cell(p), int(i), class(i), ret(i))).collect();
+        let flags = |i: usize| c.flags.as_ref().map_or(0, |v| v[i]);
+        let mut v: Vec<_> =
+            c.positions.iter().enumerate().map(|(i, p)| (cell(p), int(i), class(i), ret(i), flags(i))).collect();
         v.sort();
         v
     };
-    assert_eq!(points(&cloud), points(&d.cloud), "intensities, classes and returns are lossless, with their cells");
+    assert_eq!(
+        points(&cloud),
+        points(&d.cloud),
+        "intensities, classes, returns and flags are lossless, with their cells"
+    );
 });

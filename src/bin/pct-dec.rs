@@ -80,6 +80,13 @@ fn run(args: &Args) -> Result<(), String> {
             format.name()
         );
     }
+    if c.flags.as_ref().is_some_and(|f| f.iter().any(|&f| f != 0)) && format != Format::Las && format != Format::Laz {
+        eprintln!(
+            "pct-dec: note: {name}: {} has no classification flags field, so the synthetic, key point, withheld \
+             and overlap flags are not written (write .las or .laz to keep them)",
+            format.name()
+        );
+    }
     match output {
         Output::Stdout => {
             let bytes = write_to_memory(&decoded.cloud, format, opts).map_err(|e| format!("{out_name}: {e}"))?;

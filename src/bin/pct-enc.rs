@@ -22,9 +22,9 @@ Non-finite coordinates (NaN, inf) are dropped and counted on stderr; --strict re
 /// that gives the decoded cloud about the input's count back). Direct voxels round each coordinate
 /// to a grid of --precision metres and are refined where that helps (spec §10.1). With --code-len
 /// or --model, voxels are also offered to a learned transform and coded that way where it costs
-/// less. Intensity/reflectance, classification and LAS returns are kept when the input has them
-/// (LAS/LAZ, PLY `classification`, `return_number`, `number_of_returns`); of a LAS/LAZ point's
-/// other attributes (GPS time, colour, scan angle, ...) none is kept.
+/// less. Intensity/reflectance, classification, LAS returns and classification flags are kept
+/// when the input has them (LAS/LAZ; PLY `classification`, `return_number`, `number_of_returns`);
+/// of a LAS/LAZ point's other attributes (GPS time, colour, scan angle, ...) none is kept.
 #[derive(Parser)]
 #[command(version, after_help = EXAMPLES)]
 struct Args {
@@ -57,7 +57,7 @@ struct Args {
     #[arg(long)]
     no_refine: bool,
     /// The newest format version to write, for readers that know no newer one: 1.4 drops the
-    /// classification and returns, 1.3 also codes intensities as 1.3 did (larger), 1.2 also writes no density
+    /// classification, returns and classification flags, 1.3 also codes intensities as 1.3 did (larger), 1.2 also writes no density
     /// table, 1.1 also no refinement filter. Default: 1.5 (the encoder still writes the oldest
     /// version that has what a file uses).
     #[arg(long, value_name = "1.N")]
@@ -71,6 +71,10 @@ struct Args {
     /// Drop the LAS return numbers and numbers of returns even if the input has them.
     #[arg(long)]
     no_returns: bool,
+    /// Drop the LAS classification flags (synthetic, key point, withheld, overlap) even if the
+    /// input has them.
+    #[arg(long)]
+    no_flags: bool,
     /// Reject input with non-finite coordinates instead of dropping those points.
     #[arg(long)]
     strict: bool,
@@ -128,16 +132,22 @@ fn run(args: &Args) -> Result<(), String> {
     }
     let keeps_classes = !args.no_classification && max_minor >= 5;
     let keeps_returns = !args.no_returns && max_minor >= 5;
+    let keeps_flags = !args.no_flags && max_minor >= 5;
     if !args.quiet && cloud.las.is_some() {
         // Said every time: an archive that silently lost attributes would be found out too late.
         let (mut kept, mut lost) = (String::new(), String::new());
-        for (keeps, what) in [(keeps_classes, "classification, "), (keeps_returns, "returns, ")] {
+        let kinds = [
+            (keeps_classes, "classification, "),
+            (keeps_returns, "returns, "),
+            (keeps_flags, "classification flags, "),
+        ];
+        for (keeps, what) in kinds {
             if keeps { &mut kept } else { &mut lost }.push_str(what);
         }
         eprintln!(
             "pct-enc: note: {name}: positions, intensity, {kept}the LAS header and its VLRs are kept; the \
-             points' other LAS attributes ({lost}classification flags, GPS time, colour, scan angle, user data, \
-             point source, extra bytes) are not"
+             points' other LAS attributes ({lost}GPS time, colour, scan angle, user data, point source, extra \
+             bytes) are not"
         );
     } else if !args.quiet && max_minor < 5 && (cloud.classification.is_some() || cloud.returns.is_some()) {
         eprintln!("pct-enc: note: {name}: the points' classes and returns are not kept (--max-version 1.{max_minor})");
@@ -177,6 +187,7 @@ fn run(args: &Args) -> Result<(), String> {
         intensity_by_cell: max_minor >= 4,
         classification: keeps_classes,
         returns: keeps_returns,
+        flags: keeps_flags,
         ..EncodeOptions::default()
     };
     let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {e}"))?;

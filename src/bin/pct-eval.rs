@@ -27,7 +27,8 @@ struct Args {
     /// Also code intensity (in the total bpp column).
     #[arg(long)]
     intensity: bool,
-    /// Also code classification, where the input has it (in the total bpp column).
+    /// Also code classification and the classification flags, where the input has them (in the
+    /// total bpp column).
     #[arg(long)]
     classification: bool,
     /// Also code LAS returns, where the input has them (in the total bpp column).
@@ -176,6 +177,7 @@ fn run(args: &Args) -> Result<(), String> {
                 intensity: false,
                 classification: false,
                 returns: false,
+                flags: false,
                 threads: args.threads,
                 learned: learned.clone(),
                 rd_lambda: args.rd_lambda,
@@ -201,7 +203,8 @@ fn run(args: &Args) -> Result<(), String> {
             let classification = args.classification && cloud.classification.is_some();
             let returns = args.returns && cloud.returns.is_some();
             let total = if intensity || classification || returns {
-                let with = EncodeOptions { intensity, classification, returns, ..geo.clone() };
+                let flags = args.classification && cloud.flags.is_some();
+                let with = EncodeOptions { intensity, classification, returns, flags, ..geo.clone() };
                 encode(cloud, &with).map_err(|e| format!("{}: {e}", f.display()))?.len()
             } else {
                 bytes.len()

@@ -130,6 +130,17 @@ fn run(args: &Args) -> Result<(), String> {
     } else {
         let _ = writeln!(out, "returns:         no");
     }
+    if h.has_flags() {
+        let _ = writeln!(out, "class flags:     yes (§8.8)");
+        if let Some(flags) = decoded.as_ref().ok().and_then(|d| d.cloud.flags.as_ref()) {
+            for (bit, name) in ["synthetic", "key point", "withheld", "overlap"].into_iter().enumerate() {
+                let k = flags.iter().filter(|&&f| f >> bit & 1 == 1).count();
+                let _ = writeln!(out, "  {name:<20} {k:>27}");
+            }
+        }
+    } else {
+        let _ = writeln!(out, "class flags:     no");
+    }
     let _ = writeln!(out, "model hash:      {}", cli::hash_hex(&h.model_hash));
     let refinement = match file.refine {
         None => "none (points at their cells' centres)".to_string(),

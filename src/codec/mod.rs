@@ -12,8 +12,8 @@ pub mod refine;
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
-    self, ContainerError, Header, LearnedQuant, ATTR_CLASSIFICATION, ATTR_INTENSITY, ATTR_INTENSITY_BY_CELL,
-    ATTR_RETURNS, MAX_VOXEL_CELLS, MAX_VOXEL_COORD,
+    self, ContainerError, Header, LearnedQuant, ATTR_CLASSIFICATION, ATTR_FLAGS, ATTR_INTENSITY,
+    ATTR_INTENSITY_BY_CELL, ATTR_RETURNS, MAX_VOXEL_CELLS, MAX_VOXEL_COORD,
 };
 use crate::entropy::{BitModel, Decoder, Encoder, IntModel, UIntModel};
 use crate::learned::Model;
@@ -73,6 +73,8 @@ pub struct EncodeOptions {
     pub classification: bool,
     /// Code LAS returns when the cloud has them (spec §8.7, attribute bit 4, format 1.5).
     pub returns: bool,
+    /// Code LAS classification flags when the cloud has them (spec §8.8, attribute bit 5).
+    pub flags: bool,
 }
 
 impl EncodeOptions {
@@ -100,6 +102,7 @@ impl Default for EncodeOptions {
             intensity_by_cell: true,
             classification: true,
             returns: true,
+            flags: true,
         }
     }
 }
@@ -117,6 +120,8 @@ pub enum EncodeError {
     TooManyPoints(usize),
     #[error("point {index}: return {number} of {count} is outside 0..=15 (spec §8.7)")]
     InvalidReturns { index: usize, number: u8, count: u8 },
+    #[error("point {index}: classification flags {flags:#04x} use bits above the four of spec §8.8")]
+    InvalidFlags { index: usize, flags: u8 },
 }
 
 /// Why a `.pct` file could not be decoded.
@@ -269,6 +274,10 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     if let Some((index, r)) = coded_returns.enumerate().find(|(_, r)| r[0] > 15 || r[1] > 15) {
         return Err(EncodeError::InvalidReturns { index, number: r[0], count: r[1] });
     }
+    let coded_flags = cloud.flags.iter().filter(|_| opts.flags).flatten();
+    if let Some((index, &flags)) = coded_flags.enumerate().find(|(_, &f)| f > 15) {
+        return Err(EncodeError::InvalidFlags { index, flags });
+    }
     let (lo, hi) = cloud.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
     for a in 0..3 {
         let max_cells = cells[a] as u64 * MAX_VOXEL_COORD as u64;
@@ -304,6 +313,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             .as_ref()
             .filter(|v| opts.returns && v.len() == cloud.len())
             .map(|v| v.iter().map(|r| r[1] << 4 | r[0]).collect()),
+        flags: cloud.flags.as_ref().filter(|v| opts.flags && v.len() == cloud.len()).cloned(),
     };
     // Attribute bit 2 (spec §8.4) whenever intensity is coded, unless the caller needs a 1.3 file.
     let attributes = Attributes {
@@ -311,8 +321,9 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         by_cell: values.intensity.is_some() && opts.intensity_by_cell,
         class: values.class.is_some(),
         returns: values.returns.is_some(),
+        flags: values.flags.is_some(),
     };
-    // A cell's points in increasing intensity, then class, then returns (spec §8.4, §8.6, §8.7):
+    // A cell's points in increasing intensity, then class, returns, flags (spec §8.4, §8.6 - §8.8):
     // which of them had which value is lost anyway (they decode to one cell), and their intensity
     // deltas are then small and never negative, their other values mostly the previous one's.
     order.sort_unstable();
@@ -320,7 +331,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         for run in order.chunk_by_mut(|a, b| (a.0, a.1) == (b.0, b.1)).filter(|r| r.len() > 1) {
             run.sort_unstable_by_key(|&(_, _, i)| {
                 let v = values.at(i);
-                (v.intensity, v.class, v.returns, i)
+                (v.intensity, v.class, v.returns, v.flags, i)
             });
         }
     }
@@ -402,7 +413,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         attributes: if attributes.intensity { ATTR_INTENSITY } else { 0 }
             | if attributes.by_cell { ATTR_INTENSITY_BY_CELL } else { 0 }
             | if attributes.class { ATTR_CLASSIFICATION } else { 0 }
-            | if attributes.returns { ATTR_RETURNS } else { 0 },
+            | if attributes.returns { ATTR_RETURNS } else { 0 }
+            | if attributes.flags { ATTR_FLAGS } else { 0 },
         source_format: opts.source_format,
         origin: lo,
         bbox_min: lo,
@@ -480,6 +492,7 @@ struct Quantised {
     class: Option<Vec<u8>>,
     /// Spec §8.7 symbols: number of returns × 16 + return number.
     returns: Option<Vec<u8>>,
+    flags: Option<Vec<u8>>,
 }
 
 impl Quantised {
@@ -490,6 +503,7 @@ impl Quantised {
             intensity: self.intensity.as_ref().map_or(0, |v| v[i]),
             class: self.class.as_ref().map_or(0, |v| v[i]),
             returns: self.returns.as_ref().map_or(0, |v| v[i]),
+            flags: self.flags.as_ref().map_or(0, |v| v[i]),
         }
     }
 }
@@ -512,7 +526,7 @@ fn most_frequent(values: impl Iterator<Item = u8> + Clone, votes: &mut [u32; 256
 
 /// Replaces each run of points in one cell (equal voxel and in-voxel key in the sorted `order`) by
 /// one point at their mean position with their mean quantised intensity and their most frequent
-/// class and returns (the smallest of the most frequent).
+/// class, returns and flags (the smallest of the most frequent).
 fn merge_duplicates(order: &mut Vec<Sorted>, positions: &[[f64; 3]], values: &Quantised) -> Merged {
     let mut runs = Vec::new();
     let mut merged_positions = Vec::new();
@@ -520,6 +534,7 @@ fn merge_duplicates(order: &mut Vec<Sorted>, positions: &[[f64; 3]], values: &Qu
         intensity: values.intensity.as_ref().map(|_| Vec::new()),
         class: values.class.as_ref().map(|_| Vec::new()),
         returns: values.returns.as_ref().map(|_| Vec::new()),
+        flags: values.flags.as_ref().map(|_| Vec::new()),
     };
     let mut votes = [0u32; 256];
     let mut kept = 0;
@@ -550,6 +565,9 @@ fn merge_duplicates(order: &mut Vec<Sorted>, positions: &[[f64; 3]], values: &Qu
         }
         if let (Some(r), Some(out)) = (&values.returns, merged.returns.as_mut()) {
             out.push(most_frequent(run.iter().map(|p| r[p.2 as usize]), &mut votes));
+        }
+        if let (Some(f), Some(out)) = (&values.flags, merged.flags.as_mut()) {
+            out.push(most_frequent(run.iter().map(|p| f[p.2 as usize]), &mut votes));
         }
         order[kept] = (order[i].0, order[i].1, kept as u32);
         kept += 1;
@@ -604,6 +622,8 @@ struct ChunkModels {
     class: SymbolModels,
     /// Returns (spec §8.7).
     returns: SymbolModels,
+    /// Classification flags (spec §8.8).
+    flags: SymbolModels,
     /// The chunk's last direct points, which predict a starting point's attributes (§8.4, §8.6, §8.7).
     window: Window,
     /// The learned mode's contexts (spec §8.5), when the file has a model.
@@ -639,6 +659,7 @@ struct Window {
     intensity: [u16; INTENSITY_WINDOW],
     class: [u8; INTENSITY_WINDOW],
     returns: [u8; INTENSITY_WINDOW],
+    flags: [u8; INTENSITY_WINDOW],
     len: usize,
     next: usize,
 }
@@ -650,6 +671,7 @@ impl Default for Window {
             intensity: [0; INTENSITY_WINDOW],
             class: [0; INTENSITY_WINDOW],
             returns: [0; INTENSITY_WINDOW],
+            flags: [0; INTENSITY_WINDOW],
             len: 0,
             next: 0,
         }
@@ -697,7 +719,8 @@ impl Window {
 
     fn push(&mut self, cell: [u64; 3], v: PointValues) {
         let i = self.next;
-        (self.cells[i], self.intensity[i], self.class[i], self.returns[i]) = (cell, v.intensity, v.class, v.returns);
+        (self.cells[i], self.intensity[i], self.class[i]) = (cell, v.intensity, v.class);
+        (self.returns[i], self.flags[i]) = (v.returns, v.flags);
         self.next = (self.next + 1) % INTENSITY_WINDOW;
         self.len = (self.len + 1).min(INTENSITY_WINDOW);
     }
@@ -882,16 +905,17 @@ struct Attributes {
     by_cell: bool,
     class: bool,
     returns: bool,
+    flags: bool,
 }
 
 impl Attributes {
     /// Whether the chunk keeps the window of its last direct points (spec §8.4, §8.6).
     fn window(self) -> bool {
-        (self.intensity && self.by_cell) || self.class || self.returns
+        (self.intensity && self.by_cell) || self.class || self.returns || self.flags
     }
 
     fn any(self) -> bool {
-        self.intensity || self.class || self.returns
+        self.intensity || self.class || self.returns || self.flags
     }
 }
 
@@ -902,6 +926,7 @@ struct PointValues {
     intensity: u16,
     class: u8,
     returns: u8,
+    flags: u8,
 }
 
 /// Codes one point's attributes (spec §8, step 4): its intensity, class and returns; `cell` is
@@ -925,6 +950,9 @@ fn encode_attributes(
     }
     if a.returns {
         m.returns.encode(enc, v.returns, kind, &near, w, (cell, &w.returns));
+    }
+    if a.flags {
+        m.flags.encode(enc, v.flags, kind, &near, w, (cell, &w.flags));
     }
     if kind != PointKind::Plain && a.window() {
         m.window.push(cell, v);
@@ -952,6 +980,9 @@ fn decode_attributes(
     }
     if a.returns {
         v.returns = m.returns.decode(dec, kind, &near, w, (cell, &w.returns));
+    }
+    if a.flags {
+        v.flags = m.flags.decode(dec, kind, &near, w, (cell, &w.flags));
     }
     if kind != PointKind::Plain && a.window() {
         m.window.push(cell, v);
@@ -1353,8 +1384,12 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     if h.has_returns() {
         budget.charge("returns", h.point_count, 2)?;
     }
-    // Per chunk being decoded: its positions, intensities, classes, returns, one voxel's cells and
-    // the coded cells (12 bytes each), and the direct mode's neighbourhood lists (spec §8.3.3).
+    if h.has_flags() {
+        budget.charge("classification flags", h.point_count, 1)?;
+    }
+    // Per chunk being decoded: its positions, intensities, classes, returns, flags, one voxel's
+    // cells and the coded cells (12 bytes each), and the direct mode's neighbourhood lists (spec
+    // §8.3.3).
     let shape = direct::Shape::new(h.voxel_cells);
     let largest = file.chunks.iter().map(|c| c.entry.point_count as u64).max().unwrap_or(0);
     // Spec §10.1: a filter this build does not know is ignored, as the ancillary section may be.
@@ -1364,11 +1399,11 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     // With a filter, also each direct point's cell and position index (32 bytes), the distinct
     // cells (24), each point's cell number (8), the per-cell counts coded, decoded and placed so
     // far (24), the decoded position (24), and the filter's scratch: 270 bytes in all; with a
-    // density table the chunk's points and attributes are copied once more (31): 301 (spec §9.2).
+    // density table the chunk's points and attributes are copied once more (32): 302 (spec §9.2).
     let refine_bytes = if filter.is_some() { 32 + 24 + 8 + 24 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 }
-        + if density.is_some() { 24 + 4 + 1 + 2 } else { 0 };
+        + if density.is_some() { 24 + 4 + 1 + 2 + 1 } else { 0 };
     let per_chunk = largest
-        .saturating_mul(24 + 4 + 1 + 2 + 12 + 12 + refine_bytes)
+        .saturating_mul(24 + 4 + 1 + 2 + 1 + 12 + 12 + refine_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
     budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, file.chunks.len()) as u64)?;
     let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
@@ -1405,8 +1440,8 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
         values.append(part.values);
     }
     let header = file.header.clone();
-    let DecodedValues { intensity, class: classification, returns } = values;
-    let cloud = PointCloud { positions, intensity, classification, returns, las: file.las };
+    let DecodedValues { intensity, class: classification, returns, flags } = values;
+    let cloud = PointCloud { positions, intensity, classification, returns, flags, las: file.las };
     Ok(Decoded { cloud, header, modes, learned_pieces })
 }
 
@@ -1444,8 +1479,8 @@ struct ChunkRefinement<'a> {
 
 /// Bytes a point added by the density table costs while its chunk is placed: its position in
 /// the placement, in the chunk's new list and in the output (24 each), its intensity (4 each),
-/// class (1 each) and returns (2 each) in the chunk's list and the output.
-const ADDED_POINT_BYTES: u64 = 3 * 24 + 2 * 4 + 2 + 2 * 2;
+/// class (1 each), returns (2 each) and flags (1 each) in the chunk's list and the output.
+const ADDED_POINT_BYTES: u64 = 3 * 24 + 2 * 4 + 2 + 2 * 2 + 2;
 
 /// Decodes chunk `index`: its points, or `None` when the points its density table adds find no
 /// room in `refinement.reserve` (the caller reports the limit).
@@ -1478,6 +1513,7 @@ fn decode_chunk(
         by_cell: h.intensity_by_cell(),
         class: h.has_classification(),
         returns: h.has_returns(),
+        flags: h.has_flags(),
     };
     let mut cells = Vec::new();
     // With a refinement filter: each direct point's grid cell and its index in `positions`.
@@ -1628,6 +1664,7 @@ struct DecodedValues {
     intensity: Option<Vec<f32>>,
     class: Option<Vec<u8>>,
     returns: Option<Vec<[u8; 2]>>,
+    flags: Option<Vec<u8>>,
 }
 
 impl DecodedValues {
@@ -1637,6 +1674,7 @@ impl DecodedValues {
             intensity: h.has_intensity().then(|| Vec::with_capacity(n)),
             class: h.has_classification().then(|| Vec::with_capacity(n)),
             returns: h.has_returns().then(|| Vec::with_capacity(n)),
+            flags: h.has_flags().then(|| Vec::with_capacity(n)),
         }
     }
 
@@ -1646,6 +1684,7 @@ impl DecodedValues {
             intensity: self.intensity.as_ref().map(|_| Vec::with_capacity(n)),
             class: self.class.as_ref().map(|_| Vec::with_capacity(n)),
             returns: self.returns.as_ref().map(|_| Vec::with_capacity(n)),
+            flags: self.flags.as_ref().map(|_| Vec::with_capacity(n)),
         }
     }
 
@@ -1661,6 +1700,9 @@ impl DecodedValues {
         if let Some(returns) = &mut self.returns {
             returns.push([v.returns & 15, v.returns >> 4]);
         }
+        if let Some(flags) = &mut self.flags {
+            flags.push(v.flags);
+        }
     }
 
     /// Appends `copies` copies of point `i` of `from`.
@@ -1674,6 +1716,9 @@ impl DecodedValues {
         if let (Some(all), Some(v)) = (&mut self.returns, &from.returns) {
             all.extend(std::iter::repeat_n(v[i], copies));
         }
+        if let (Some(all), Some(v)) = (&mut self.flags, &from.flags) {
+            all.extend(std::iter::repeat_n(v[i], copies));
+        }
     }
 
     /// Appends another chunk's values.
@@ -1685,6 +1730,9 @@ impl DecodedValues {
             all.extend_from_slice(&v);
         }
         if let (Some(all), Some(v)) = (&mut self.returns, other.returns) {
+            all.extend_from_slice(&v);
+        }
+        if let (Some(all), Some(v)) = (&mut self.flags, other.flags) {
             all.extend_from_slice(&v);
         }
     }
@@ -1728,7 +1776,7 @@ mod tests {
         };
         let positions: Vec<[f64; 3]> = (0..5000).map(|_| [r() * 40.0 - 20.0, r() * 40.0 - 20.0, r() * 3.0]).collect();
         let intensity = Some((0..5000).map(|i| (i % 100) as f32 / 100.0).collect());
-        PointCloud { positions, intensity, las: None, classification: None, returns: None }
+        PointCloud { positions, intensity, las: None, classification: None, returns: None, flags: None }
     }
 
     #[test]
@@ -1782,8 +1830,11 @@ mod tests {
         assert!(e.to_string().contains("point 42"), "{e}");
     }
 
-    /// The multiset of (grid cell, intensity, class, returns) of a cloud's points.
-    fn cells_and_intensities(cloud: &PointCloud, origin: [f64; 3], step: f64) -> Vec<([i64; 3], u32, u8, [u8; 2])> {
+    /// A point's grid cell, intensity bits, class, returns and flags.
+    type PointKey = ([i64; 3], u32, u8, [u8; 2], u8);
+
+    /// The multiset of the [`PointKey`]s of a cloud's points.
+    fn cells_and_intensities(cloud: &PointCloud, origin: [f64; 3], step: f64) -> Vec<PointKey> {
         let mut v: Vec<_> = cloud
             .positions
             .iter()
@@ -1792,7 +1843,8 @@ mod tests {
                 let c = std::array::from_fn(|a| ((p[a] - origin[a]) / step).round() as i64);
                 let class = cloud.classification.as_ref().map_or(0, |v| v[i]);
                 let returns = cloud.returns.as_ref().map_or([0; 2], |v| v[i]);
-                (c, cloud.intensity.as_ref().map_or(0, |v| v[i].to_bits()), class, returns)
+                let flags = cloud.flags.as_ref().map_or(0, |v| v[i]);
+                (c, cloud.intensity.as_ref().map_or(0, |v| v[i].to_bits()), class, returns, flags)
             })
             .collect();
         v.sort_unstable();
@@ -1811,6 +1863,9 @@ mod tests {
             }
         });
         cloud.returns = Some(returns.collect());
+        // Classification flags: mostly none, some withheld (4), now and then any of the four bits.
+        let flags = (0..cloud.len()).map(|i| if i % 11 == 0 { (i / 11 % 16) as u8 } else { 4 * (i % 5 == 0) as u8 });
+        cloud.flags = Some(flags.collect());
         let classes = cloud.positions.iter().enumerate().map(|(i, p)| match i {
             _ if i % 53 == 0 => [12, 200, 0][i % 3],
             _ if p[2] < 1.0 => 2,
@@ -1947,6 +2002,7 @@ mod tests {
         reversed.intensity.as_mut().unwrap().reverse();
         reversed.classification.as_mut().unwrap().reverse();
         reversed.returns.as_mut().unwrap().reverse();
+        reversed.flags.as_mut().unwrap().reverse();
         assert_eq!(encode(&reversed, &opts).unwrap(), encode(&cloud, &opts).unwrap());
         // Classes alone (no intensity), and dropped on request: then the file is what 1.4 made.
         let no_int = decode(
@@ -1960,25 +2016,32 @@ mod tests {
             c.intensity = None;
             cells_and_intensities(&c, o, 2.0)
         });
-        let dropped = EncodeOptions { classification: false, returns: false, ..opts.clone() };
-        let without = PointCloud { classification: None, returns: None, ..cloud.clone() };
+        let dropped = EncodeOptions { classification: false, returns: false, flags: false, ..opts.clone() };
+        let without = PointCloud { classification: None, returns: None, flags: None, ..cloud.clone() };
         assert_eq!(encode(&cloud, &dropped).unwrap(), encode(&without, &opts).unwrap());
         let header = decode(&encode(&cloud, &dropped).unwrap(), &DecodeOptions::default()).unwrap().header;
-        assert!(!header.has_classification() && !header.has_returns() && header.version_minor == 4);
-        // Returns over 15 have no symbol.
+        assert!(!header.has_classification() && !header.has_returns() && !header.has_flags());
+        assert_eq!(header.version_minor, 4);
+        // Flags over four bits and returns over 15 have no symbol.
+        let mut bad = cloud.clone();
+        bad.flags.as_mut().unwrap()[3] = 16;
+        let e = encode(&bad, &opts).unwrap_err().to_string();
+        assert!(e.contains("point 3: classification flags 0x10"), "{e}");
         let mut bad = cloud.clone();
         bad.returns.as_mut().unwrap()[7] = [16, 16];
         let e = encode(&bad, &opts).unwrap_err().to_string();
         assert!(e.contains("point 7: return 16 of 16 is outside 0..=15"), "{e}");
         // Either alone.
-        for (classification, returns) in [(true, false), (false, true)] {
-            let o = EncodeOptions { classification, returns, ..opts.clone() };
+        for (classification, returns, flags) in [(true, false, false), (false, true, false), (false, false, true)] {
+            let o = EncodeOptions { classification, returns, flags, ..opts.clone() };
             let d = decode(&encode(&cloud, &o).unwrap(), &DecodeOptions::default()).unwrap();
-            assert_eq!((d.header.has_classification(), d.header.has_returns()), (classification, returns));
+            let h = &d.header;
+            assert_eq!((h.has_classification(), h.has_returns(), h.has_flags()), (classification, returns, flags));
             assert_eq!(d.header.version_minor, 5);
             let mut want = cloud.clone();
             want.classification = want.classification.filter(|_| classification);
             want.returns = want.returns.filter(|_| returns);
+            want.flags = want.flags.filter(|_| flags);
             assert_eq!(
                 cells_and_intensities(&d.cloud, d.header.origin, 2.0),
                 cells_and_intensities(&want, d.header.origin, 2.0)
@@ -2100,13 +2163,15 @@ mod tests {
         let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - o[a]) / step).round() as i64) };
         // Classes, and returns as their spec §8.7 symbols.
         let symbol = |r: &[u8; 2]| (r[1] << 4 | r[0]) as usize;
-        let input: [Vec<usize>; 2] = [
+        let input: [Vec<usize>; 3] = [
             cloud.classification.as_ref().unwrap().iter().map(|&c| c as usize).collect(),
             cloud.returns.as_ref().unwrap().iter().map(symbol).collect(),
+            cloud.flags.as_ref().unwrap().iter().map(|&f| f as usize).collect(),
         ];
-        let output: [Vec<usize>; 2] = [
+        let output: [Vec<usize>; 3] = [
             d.cloud.classification.as_ref().unwrap().iter().map(|&c| c as usize).collect(),
             d.cloud.returns.as_ref().unwrap().iter().map(symbol).collect(),
+            d.cloud.flags.as_ref().unwrap().iter().map(|&f| f as usize).collect(),
         ];
         for (input, output) in input.iter().zip(&output) {
             let mut votes: std::collections::HashMap<[i64; 3], [u32; 256]> = Default::default();

@@ -44,6 +44,8 @@ pub const ATTR_INTENSITY_BY_CELL: u8 = 4;
 pub const ATTR_CLASSIFICATION: u8 = 8;
 /// Since 1.5: every point carries its LAS return number and number of returns (spec §8.7).
 pub const ATTR_RETURNS: u8 = 16;
+/// Since 1.5: every point carries its LAS classification flags (spec §8.8).
+pub const ATTR_FLAGS: u8 = 32;
 
 /// Section tags (spec §4).
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
@@ -213,6 +215,11 @@ impl Header {
         self.attributes & ATTR_RETURNS != 0
     }
 
+    /// Whether every point carries LAS classification flags (spec §8.8, attribute bit 5).
+    pub fn has_flags(&self) -> bool {
+        self.attributes & ATTR_FLAGS != 0
+    }
+
     fn to_raw(&self) -> FileHeader {
         FileHeader {
             magic: raw::MAGIC,
@@ -273,7 +280,12 @@ impl Header {
         if r.partition != 0 {
             return bad(36, "partition", format!("unknown partition kind {}", r.partition));
         }
-        let known = ATTR_INTENSITY | ATTR_LAS_METADATA | ATTR_INTENSITY_BY_CELL | ATTR_CLASSIFICATION | ATTR_RETURNS;
+        let known = ATTR_INTENSITY
+            | ATTR_LAS_METADATA
+            | ATTR_INTENSITY_BY_CELL
+            | ATTR_CLASSIFICATION
+            | ATTR_RETURNS
+            | ATTR_FLAGS;
         if r.attributes & !known != 0 {
             return bad(37, "attributes", format!("unknown attribute bits {:#04x}", r.attributes));
         }
@@ -573,8 +585,8 @@ pub fn write(
     h.chunk_count = chunks.len() as u32;
     // The oldest minor version that has everything the file uses, so a file without `rfin` is
     // byte for byte a 1.1 file, one without `dens` a 1.2 file, one without attribute bit 2 a 1.3
-    // file, and one without bits 3 and 4 a 1.4 file.
-    h.version_minor = if h.attributes & (ATTR_CLASSIFICATION | ATTR_RETURNS) != 0 {
+    // file, and one without bits 3 to 5 a 1.4 file.
+    h.version_minor = if h.attributes & (ATTR_CLASSIFICATION | ATTR_RETURNS | ATTR_FLAGS) != 0 {
         5
     } else if h.attributes & ATTR_INTENSITY_BY_CELL != 0 {
         4
@@ -993,9 +1005,9 @@ mod tests {
         h.attributes = ATTR_INTENSITY;
         let plain = write(&h, None, None, None, &[(entry(), vec![])]);
         assert_eq!(parse(&plain, &Budget::new(Limits::default())).unwrap().header.version_minor, 1);
-        // Bit 2 alone means nothing to code it with; bit 5 is unknown.
+        // Bit 2 alone means nothing to code it with; bit 6 is unknown.
         assert_eq!(malformed_field(&patched(&bytes, 37, &[ATTR_INTENSITY_BY_CELL])), (37, "attributes"));
-        assert_eq!(malformed_field(&patched(&bytes, 37, &[ATTR_INTENSITY | 32])), (37, "attributes"));
+        assert_eq!(malformed_field(&patched(&bytes, 37, &[ATTR_INTENSITY | 64])), (37, "attributes"));
     }
 
     #[test]
@@ -1003,7 +1015,8 @@ mod tests {
         for attributes in [
             ATTR_CLASSIFICATION,
             ATTR_RETURNS,
-            ATTR_INTENSITY | ATTR_INTENSITY_BY_CELL | ATTR_CLASSIFICATION | ATTR_RETURNS,
+            ATTR_FLAGS,
+            ATTR_INTENSITY | ATTR_INTENSITY_BY_CELL | ATTR_CLASSIFICATION | ATTR_RETURNS | ATTR_FLAGS,
         ] {
             let mut h = header();
             h.attributes = attributes;
@@ -1011,9 +1024,10 @@ mod tests {
             let parsed = parse(&bytes, &Budget::new(Limits::default())).unwrap();
             assert_eq!(parsed.header.has_classification(), attributes & ATTR_CLASSIFICATION != 0);
             assert_eq!(parsed.header.has_returns(), attributes & ATTR_RETURNS != 0);
+            assert_eq!(parsed.header.has_flags(), attributes & ATTR_FLAGS != 0);
             assert_eq!(parsed.header.has_intensity(), attributes & ATTR_INTENSITY != 0);
             assert_eq!(parsed.header.version_minor, 5, "the oldest minor version with bit 3");
         }
-        assert!(!header().has_classification() && !header().has_returns());
+        assert!(!header().has_classification() && !header().has_returns() && !header().has_flags());
     }
 }

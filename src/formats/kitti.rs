@@ -30,7 +30,14 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         positions.push([f(0) as f64, f(4) as f64, f(8) as f64]);
         intensity.push(f(12));
     }
-    Ok(PointCloud { positions, intensity: Some(intensity), las: None, classification: None, returns: None })
+    Ok(PointCloud {
+        positions,
+        intensity: Some(intensity),
+        las: None,
+        classification: None,
+        returns: None,
+        flags: None,
+    })
 }
 
 /// Writes f32 records; a cloud without intensity gets reflectance 0.
@@ -66,6 +73,7 @@ mod tests {
             las: None,
             classification: None,
             returns: None,
+            flags: None,
         };
         let mut buf = std::io::Cursor::new(Vec::new());
         write(&cloud, &mut buf).unwrap();

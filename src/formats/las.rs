@@ -3,7 +3,9 @@
 //! The reader accepts point formats 0 - 10, with or without extra bytes, uncompressed or LAZ. It
 //! returns the scaled f64 positions, the intensity (as f32, 0..65535), the classification (the
 //! low five bits of byte 15 in point formats 0 - 5, byte 16 in 6 - 10), the return number and
-//! number of returns (byte 14: three bits each in formats 0 - 5, four in 6 - 10) and, in
+//! number of returns (byte 14: three bits each in formats 0 - 5, four in 6 - 10), the
+//! classification flags (synthetic, key point, withheld: the top three bits of byte 15 in formats
+//! 0 - 5; those and overlap, its low four bits, in 6 - 10) and, in
 //! [`PointCloud::las`], the header fields and the VLRs and EVLRs needed to write the file back.
 //! Uncompressed point records are decoded here straight from the input bytes (x, y, z and
 //! intensity lead every point format); LAZ point data goes through `las::Reader`. The `las` and
@@ -12,11 +14,12 @@
 //! checked here first; a panic inside the LAZ decoder (it can divide by zero on corrupt data) is
 //! turned into an error.
 //!
-//! The writer writes positions, intensity, classification and returns; every other point
-//! attribute (the classification flags, GPS time, colour, scan angle, user data, point source id,
-//! extra bytes, waveform packets) is not kept by [`PointCloud`] and is written as zero (return
-//! number and number of returns as 1 when the cloud has no returns). Class 12 (overlap in point
-//! formats 0 - 5) is written as class 12. With [`PointCloud::las`] it keeps
+//! The writer writes positions, intensity, classification, returns and classification flags;
+//! every other point attribute (GPS time, colour, scan angle, scanner channel, scan direction and
+//! edge of flight line, user data, point source id, extra bytes, waveform packets) is not kept by
+//! [`PointCloud`] and is written as zero (return number and number of returns as 1 when the cloud
+//! has no returns). Class 12 (overlap in point formats 0 - 5) is written as class 12; there the
+//! overlap flag is not written (formats 0 - 5 have none). With [`PointCloud::las`] it keeps
 //! the source's version, point format, scale and offset, file source id, GUID, system identifier,
 //! generating software, creation date and global encoding (GPS time type, synthetic returns, WKT;
 //! the `las` crate does not write the waveform bits, and sets the WKT bit for point formats 6 - 10
@@ -25,7 +28,7 @@
 //! VLR (no extra bytes are written) and COPC records (the points are no longer a COPC octree).
 //! Without it, it writes LAS 1.2 point format 0 at scale 0.001 with the offset at the floor of
 //! the bounding-box minimum, or LAS 1.4 point format 6 when a class does not fit format 0's five
-//! bits or a return its three.
+//! bits, a return its three, or a point has the overlap flag.
 
 use super::FormatError;
 use crate::cloud::{LasMetadata, LasVlr, PointCloud};
@@ -105,6 +108,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
     budget.charge("intensity", n, 4)?;
     budget.charge("classification", n, 1)?;
     budget.charge("returns", n, 2)?;
+    budget.charge("classification flags", n, 1)?;
 
     let mut vlrs = Vec::new();
     let mut pos = usize::from(raw.header_size);
@@ -137,7 +141,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         }
     }
 
-    let (positions, intensity, classification, returns) = if format.is_compressed {
+    let (positions, intensity, classification, returns, flags) = if format.is_compressed {
         // The point data ends where the EVLRs start, or at the end of the file.
         let point_end = raw
             .evlr
@@ -170,6 +174,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         intensity: Some(intensity),
         classification: Some(classification),
         returns: Some(returns),
+        flags: Some(flags),
         las: Some(las),
     })
 }
@@ -215,8 +220,8 @@ fn las_string(field: &[u8]) -> String {
     String::from_utf8_lossy(&field[..end]).into_owned()
 }
 
-/// Positions, intensities, classes and returns.
-type Points = (Vec<[f64; 3]>, Vec<f32>, Vec<u8>, Vec<[u8; 2]>);
+/// Positions, intensities, classes, returns and classification flags.
+type Points = (Vec<[f64; 3]>, Vec<f32>, Vec<u8>, Vec<[u8; 2]>, Vec<u8>);
 
 /// Where a point record's classification is: the low five bits of byte 15 in the legacy point
 /// formats 0 - 5 (whose top three bits are flags), byte 16 in the extended formats 6 - 10.
@@ -225,6 +230,17 @@ fn record_class(rec: &[u8], extended: bool) -> u8 {
         rec[16]
     } else {
         rec[15] & 0x1f
+    }
+}
+
+/// A point record's classification flags as [`PointCloud::flags`] has them (bit 0 synthetic, 1 key
+/// point, 2 withheld, 3 overlap): byte 15's top three bits in the legacy point formats, its low
+/// four in the extended ones.
+fn record_flags(rec: &[u8], extended: bool) -> u8 {
+    if extended {
+        rec[15] & 15
+    } else {
+        rec[15] >> 5
     }
 }
 
@@ -268,6 +284,7 @@ fn read_las_points(
     let mut intensity = Vec::with_capacity(body.len() / record_len);
     let mut classification = Vec::with_capacity(body.len() / record_len);
     let mut returns = Vec::with_capacity(body.len() / record_len);
+    let mut flags = Vec::with_capacity(body.len() / record_len);
     // `record_len` is at least the 20 bytes of point format 0 (30 of format 6 when `extended`), so
     // these offsets are in bounds.
     for rec in body.chunks_exact(record_len) {
@@ -279,8 +296,9 @@ fn read_las_points(
         intensity.push(f32::from(u16::from_le_bytes([rec[12], rec[13]])));
         classification.push(record_class(rec, extended));
         returns.push(record_returns(rec, extended));
+        flags.push(record_flags(rec, extended));
     }
-    Ok((positions, intensity, classification, returns))
+    Ok((positions, intensity, classification, returns, flags))
 }
 
 /// Decompresses LAZ point data with `las::Reader`.
@@ -307,6 +325,7 @@ fn read_laz_points(
         let mut intensity = Vec::with_capacity(cap);
         let mut classification = Vec::with_capacity(cap);
         let mut returns = Vec::with_capacity(cap);
+        let mut flags = Vec::with_capacity(cap);
         while (positions.len() as u64) < n {
             let done = positions.len() as u64;
             let batch = reader
@@ -319,8 +338,11 @@ fn read_laz_points(
             intensity.extend(batch.intensity().map(f32::from));
             classification.extend(batch.classification());
             returns.extend(batch.return_number().zip(batch.number_of_returns()).map(|(r, n)| [r, n]));
+            // The las crate has no column for them: the decompressed records hold the LAS layout.
+            let (len, extended) = (batch.record_len(), batch.format().is_extended);
+            flags.extend(batch.raw_bytes().chunks_exact(len).map(|rec| record_flags(rec, extended)));
         }
-        Ok((positions, intensity, classification, returns))
+        Ok((positions, intensity, classification, returns, flags))
     };
     // The LAZ decoder is third-party code fed untrusted bytes, and its arithmetic decoder indexes
     // out of bounds on some corrupt streams (found by fuzz/read_las, regression
@@ -516,6 +538,7 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
     let intensity = super::intensity_for_write(cloud)?;
     let classification = super::classification_for_write(cloud)?;
     let returns = super::returns_for_write(cloud)?;
+    let flags = super::flags_for_write(cloud)?;
     let header = build_header(cloud, laz)?;
     // Before LAS 1.4 the point count is a u32; the las crate would only find out when closing.
     if header.version() < las::Version::new(1, 4) && cloud.len() > u32::MAX as usize {
@@ -558,11 +581,15 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
     let mut intensity = intensity.map(|v| v.iter().copied());
     let mut classification = classification.map(|v| v.iter().copied());
     let mut returns = returns.map(|v| v.iter().copied());
+    let mut flags = flags.map(|v| v.iter().copied());
+    // Formats 0 - 5 mark overlap by class 12, which the las crate would write over the class.
+    let overlap = if format.is_extended { 8 } else { 0 };
     let mut written = Ok(());
     for p in &cloud.positions {
         let i = intensity.as_mut().and_then(Iterator::next).unwrap_or(0.0);
         let c = classification.as_mut().and_then(Iterator::next).unwrap_or(0);
         let [return_number, number_of_returns] = returns.as_mut().and_then(Iterator::next).unwrap_or([1, 1]);
+        let f = flags.as_mut().and_then(Iterator::next).unwrap_or(0);
         let point = las::Point {
             x: p[0],
             y: p[1],
@@ -573,6 +600,10 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
             classification: las::point::Classification::new(c).unwrap_or(las::point::Classification::Reserved(c)),
             return_number,
             number_of_returns,
+            is_synthetic: f & 1 != 0,
+            is_key_point: f & 2 != 0,
+            is_withheld: f & 4 != 0,
+            is_overlap: f & overlap != 0,
             gps_time: format.has_gps_time.then_some(0.0),
             color: format.has_color.then(las::Color::default),
             waveform: format.has_waveform.then(las::raw::point::Waveform::default),
@@ -637,7 +668,8 @@ fn build_header(cloud: &PointCloud, laz: bool) -> Result<las::Header, FormatErro
         }
         None => {
             let wide = cloud.classification.as_ref().is_some_and(|c| c.iter().any(|&c| c > 31))
-                || cloud.returns.as_ref().is_some_and(|r| r.iter().any(|r| r[0] > 7 || r[1] > 7));
+                || cloud.returns.as_ref().is_some_and(|r| r.iter().any(|r| r[0] > 7 || r[1] > 7))
+                || cloud.flags.as_ref().is_some_and(|f| f.iter().any(|f| f & 8 != 0));
             let mut builder = las::Builder::from(if wide { (1, 4) } else { (1, 2) });
             if wide {
                 builder.point_format = las::point::Format::new(6).map_err(las_error)?;
@@ -796,6 +828,7 @@ mod tests {
             las: None,
             classification: None,
             returns: None,
+            flags: None,
         }
     }
 
@@ -913,13 +946,17 @@ mod tests {
             // Every return the format holds (three bits each in formats 0 - 5, four in 6 - 10).
             let max = if point_format >= 6 { 16 } else { 8 };
             let returns = Some((0..300).map(|i| [(i % max) as u8, (i / max % max) as u8]).collect());
-            let c = PointCloud { positions, las: Some(meta), classification, returns, ..cloud(300) };
+            // Every flag the format holds: synthetic, key point, withheld; overlap in 6 - 10 only.
+            let bits = if point_format >= 6 { 16 } else { 8 };
+            let flags = Some((0..300).map(|i| (i * 5 % bits) as u8).collect());
+            let c = PointCloud { positions, las: Some(meta), classification, returns, flags, ..cloud(300) };
             for laz in [false, true] {
                 let back = read(&written(&c, laz), &budget()).unwrap();
                 assert_eq!(back.positions, c.positions, "PF {point_format}, laz {laz}");
                 assert_eq!(back.intensity, c.intensity);
                 assert_eq!(back.classification, c.classification, "PF {point_format}, laz {laz}");
                 assert_eq!(back.returns, c.returns, "PF {point_format}, laz {laz}");
+                assert_eq!(back.flags, c.flags, "PF {point_format}, laz {laz}");
                 assert_eq!(back.las.unwrap().point_format, point_format);
             }
         }
@@ -956,6 +993,17 @@ mod tests {
         // Without returns, each point is the only return of its pulse.
         c.returns = None;
         assert_eq!(read(&written(&c, false), &budget()).unwrap().returns, Some(vec![[1, 1]; 3]));
+        // The overlap flag exists in formats 6 - 10 only: a cloud with one gets format 6.
+        c.flags = Some(vec![0, 8, 4]);
+        let back = read(&written(&c, false), &budget()).unwrap();
+        assert_eq!((back.flags, back.las.map(|m| m.point_format)), (c.flags.clone(), Some(6)));
+        // In formats 0 - 5 overlap is class 12 and the flag is not written (it would overwrite
+        // the class); the other flags are.
+        c.las = Some(LasMetadata { version: (1, 2), point_format: 1, scale: [0.001; 3], ..LasMetadata::default() });
+        c.classification = Some(vec![2, 6, 12]);
+        let back = read(&written(&c, true), &budget()).unwrap();
+        assert_eq!(back.flags, Some(vec![0, 0, 4]));
+        assert_eq!(back.classification, c.classification);
     }
 
     #[test]

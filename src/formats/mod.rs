@@ -157,6 +157,11 @@ pub(crate) fn returns_for_write(cloud: &PointCloud) -> Result<Option<&[[u8; 2]]>
     one_per_point(cloud, cloud.returns.as_deref(), "returns")
 }
 
+/// The cloud's classification flags, checked to have one per point.
+pub(crate) fn flags_for_write(cloud: &PointCloud) -> Result<Option<&[u8]>, FormatError> {
+    one_per_point(cloud, cloud.flags.as_deref(), "classification flags")
+}
+
 fn one_per_point<'a, T>(
     cloud: &PointCloud,
     values: Option<&'a [T]>,

@@ -301,6 +301,7 @@ fn new_cloud(points: u64, layout: &Layout, budget: &Budget) -> Result<(PointClou
         las: None,
         classification: None,
         returns: None,
+        flags: None,
     };
     Ok((cloud, n))
 }
@@ -648,6 +649,7 @@ mod tests {
             las: None,
             classification: None,
             returns: None,
+            flags: None,
         };
         let mut out = Vec::new();
         write(&cloud, &mut out).unwrap();

@@ -329,6 +329,7 @@ fn new_cloud(vertex: &Element, layout: &VertexLayout, budget: &Budget) -> Result
         intensity: layout.has_intensity.then(|| Vec::with_capacity(n)),
         classification: layout.has_classification.then(|| Vec::with_capacity(n)),
         returns: layout.has_returns.then(|| Vec::with_capacity(n)),
+        flags: None,
         las: None,
     })
 }
@@ -804,6 +805,7 @@ mod tests {
             las: None,
             classification: Some(vec![2, 255]),
             returns: Some(vec![[1, 3], [15, 15]]),
+            flags: None,
         };
         for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian, PlyEncoding::BinaryBigEndian] {
             let bytes = written(&cloud, enc);
@@ -820,7 +822,7 @@ mod tests {
             assert_eq!(back.classification, cloud.classification, "{enc:?}");
             assert_eq!(back.returns, cloud.returns, "{enc:?}");
         }
-        let without = PointCloud { classification: None, returns: None, ..cloud.clone() };
+        let without = PointCloud { classification: None, returns: None, flags: None, ..cloud.clone() };
         let text = String::from_utf8_lossy(&written(&without, PlyEncoding::Ascii)).into_owned();
         assert!(!text.contains("classification") && !text.contains("return"), "{text}");
         let bad = PointCloud { intensity: Some(vec![1.0]), ..cloud };
@@ -840,6 +842,7 @@ mod tests {
                     las: None,
                     classification: None,
                     returns: None,
+                    flags: None,
                 },
                 PlyEncoding::Ascii,
             ),
