@@ -336,11 +336,14 @@ fn read_laz_points(
             }
             positions.extend(batch.x().zip(batch.y()).zip(batch.z()).map(|((x, y), z)| [x, y, z]));
             intensity.extend(batch.intensity().map(f32::from));
-            classification.extend(batch.classification());
-            returns.extend(batch.return_number().zip(batch.number_of_returns()).map(|(r, n)| [r, n]));
-            // The las crate has no column for them: the decompressed records hold the LAS layout.
+            // The decompressed records have the LAS layout: read the rest as from uncompressed ones
+            // (the las crate has no column for the flags).
             let (len, extended) = (batch.record_len(), batch.format().is_extended);
-            flags.extend(batch.raw_bytes().chunks_exact(len).map(|rec| record_flags(rec, extended)));
+            for rec in batch.raw_bytes().chunks_exact(len) {
+                classification.push(record_class(rec, extended));
+                returns.push(record_returns(rec, extended));
+                flags.push(record_flags(rec, extended));
+            }
         }
         Ok((positions, intensity, classification, returns, flags))
     };
