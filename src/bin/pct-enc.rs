@@ -46,10 +46,10 @@ struct Args {
     /// models' voxel), else 8,8,40].
     #[arg(long)]
     voxel_size: Option<String>,
-    /// Code one point per occupied cell (mean position and intensity, most frequent class), as
-    /// G-PCC does: far fewer bits at coarse precisions. With refinement, a density table (spec
-    /// §10.3) lets the decoder give each cell about as many points as it merged, spread over its
-    /// surface.
+    /// Code one point per occupied cell (mean position and intensity, most frequent class, returns
+    /// and flags), as G-PCC does: far fewer bits at coarse precisions. With refinement, a density
+    /// table (spec §10.3) lets the decoder give each cell about as many points as it merged,
+    /// spread over its surface.
     #[arg(long)]
     merge_duplicates: bool,
     /// Put every direct point back at its cell's centre: no refinement filter (spec §10.1) and no
@@ -57,9 +57,9 @@ struct Args {
     #[arg(long)]
     no_refine: bool,
     /// The newest format version to write, for readers that know no newer one: 1.4 drops the
-    /// classification, returns and classification flags, 1.3 also codes intensities as 1.3 did (larger), 1.2 also writes no density
-    /// table, 1.1 also no refinement filter. Default: 1.5 (the encoder still writes the oldest
-    /// version that has what a file uses).
+    /// classification, returns and classification flags, 1.3 also codes intensities as 1.3 did
+    /// (larger), 1.2 also writes no density table, 1.1 also no refinement filter. Default: 1.5
+    /// (the encoder still writes the oldest version that has what a file uses).
     #[arg(long, value_name = "1.N")]
     max_version: Option<String>,
     /// Drop intensity/reflectance even if the input has it.
