@@ -7,7 +7,8 @@
 //! cargo run --release --example bench -- tile.laz --precision 0.01,0.2 --runs 5 --threads 1
 //! ```
 //! Options: `--precision P[,P...]` (default 0.01), `--runs N` (default 10), `--threads T` (default 0:
-//! all cores), `--merge-duplicates`.
+//! all cores), `--merge-duplicates`, `--region XMIN,YMIN,XMAX,YMAX` (also time decoding that box,
+//! spec §6.1).
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -74,6 +75,7 @@ fn measure<R>(runs: usize, mut f: impl FnMut() -> R) -> (f64, f64, usize, R) {
 fn main() -> Result<(), String> {
     let mut args = std::env::args().skip(1);
     let (mut input, mut steps, mut runs, mut threads, mut merge) = (None, vec![0.01], 10, 0, false);
+    let mut region = None;
     while let Some(a) = args.next() {
         let mut value = |name: &str| args.next().ok_or(format!("{name} needs a value"));
         match a.as_str() {
@@ -86,11 +88,15 @@ fn main() -> Result<(), String> {
             "--runs" => runs = value("--runs")?.parse().map_err(|e| format!("--runs: {e}"))?,
             "--threads" => threads = value("--threads")?.parse().map_err(|e| format!("--threads: {e}"))?,
             "--merge-duplicates" => merge = true,
+            "--region" => {
+                region = Some(pct::codec::region::Region::parse(&value("--region")?).map_err(|e| e.to_string())?)
+            }
             _ if input.is_none() => input = Some(std::path::PathBuf::from(a)),
             other => return Err(format!("unexpected argument {other}")),
         }
     }
-    let input = input.ok_or("usage: bench FILE [--precision P,..] [--runs N] [--threads T] [--merge-duplicates]")?;
+    let input = input
+        .ok_or("usage: bench FILE [--precision P,..] [--runs N] [--threads T] [--merge-duplicates] [--region R]")?;
     let bytes = std::fs::read(&input).map_err(|e| format!("{}: {e}", input.display()))?;
     let format = pct::cli::input_format(&input, &bytes, None)?;
     let mut cloud = pct::formats::read(&bytes, format, &pct::Budget::new(pct::Limits::default()))
@@ -108,8 +114,23 @@ fn main() -> Result<(), String> {
         let dopts = DecodeOptions { threads, ..Default::default() };
         let (dec_med, dec_min, dec_peak, decoded) = measure(runs, || decode(&file, &dopts));
         decoded.map_err(|e| e.to_string())?;
+        let region_row = match region {
+            None => String::new(),
+            Some(r) => {
+                let ropts = DecodeOptions { region: Some(r), ..dopts.clone() };
+                let (med, min, peak, part) = measure(runs, || decode(&file, &ropts));
+                let part = part.map_err(|e| e.to_string())?;
+                format!(
+                    "\n| {step}, region: {} points, {} of {} chunks | | | | | {med:.1} / {min:.1} | {:.1} |",
+                    part.cloud.len(),
+                    part.chunks_decoded,
+                    part.header.chunk_count,
+                    mib(peak)
+                )
+            }
+        };
         println!(
-            "| {step} | {} | {:.3} | {enc_med:.1} / {enc_min:.1} | {:.1} | {dec_med:.1} / {dec_min:.1} | {:.1} |",
+            "| {step} | {} | {:.3} | {enc_med:.1} / {enc_min:.1} | {:.1} | {dec_med:.1} / {dec_min:.1} | {:.1} |{region_row}",
             file.len(),
             file.len() as f64 * 8.0 / n.max(1) as f64,
             mib(enc_peak),

@@ -54,11 +54,7 @@ impl PointCloud {
         if dropped == 0 {
             return 0;
         }
-        let mut i = 0;
-        self.positions.retain(|_| {
-            i += 1;
-            keep[i - 1]
-        });
+        retain_mask(&mut self.positions, &keep);
         retain_kept(&mut self.intensity, &keep);
         retain_kept(&mut self.classification, &keep);
         retain_kept(&mut self.returns, &keep);
@@ -73,14 +69,19 @@ impl PointCloud {
 }
 
 /// Keeps the values of an attribute whose point is kept.
-fn retain_kept<T>(values: &mut Option<Vec<T>>, keep: &[bool]) {
+pub(crate) fn retain_kept<T>(values: &mut Option<Vec<T>>, keep: &[bool]) {
     if let Some(v) = values {
-        let mut i = 0;
-        v.retain(|_| {
-            i += 1;
-            keep[i - 1]
-        });
+        retain_mask(v, keep);
     }
+}
+
+/// Keeps `values[i]` where `keep[i]`.
+pub(crate) fn retain_mask<T>(values: &mut Vec<T>, keep: &[bool]) {
+    let mut i = 0;
+    values.retain(|_| {
+        i += 1;
+        keep[i - 1]
+    });
 }
 
 /// The LAS header fields and variable-length records a `.pct` keeps for LAS/LAZ input

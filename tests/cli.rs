@@ -491,3 +491,43 @@ fn model_files_on_the_command_line() {
     assert!(err.contains("junk.pctm"), "{err}");
     assert!(!dir.path().join("j.ply").exists());
 }
+
+#[test]
+fn pct_dec_region_writes_the_points_inside_only() {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
+    let orig = read(&std::fs::read(&fixture).unwrap(), Format::Las, &Budget::new(Limits::default())).unwrap();
+    let dir = tmp();
+    let pct = dir.path().join("t.pct");
+    ok(bin("pct-enc").arg(&fixture).arg("-o").arg(&pct).args(["--precision", "0.01"]));
+    let (lo, hi) = orig.bounds().unwrap();
+    let mid = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0];
+    let inside = |p: &[f64; 3]| lo[0] <= p[0] && p[0] <= mid[0] && lo[1] <= p[1] && p[1] <= mid[1];
+    let region = format!("{},{},{},{}", lo[0], lo[1], mid[0], mid[1]);
+    let out = dir.path().join("part.las");
+    let dec = ok(bin("pct-dec").arg(&pct).arg("-o").arg(&out).args(["--region", &region]));
+    let part = read(&std::fs::read(&out).unwrap(), Format::Las, &Budget::new(Limits::default())).unwrap();
+    let want = orig.positions.iter().filter(|p| inside(p)).count();
+    assert!(want > 50 && want < orig.len() - 50, "{want} of {}", orig.len());
+    assert_eq!(part.len(), want);
+    assert!(part.positions.iter().all(inside));
+    assert_eq!(part.classification.as_ref().map(Vec::len), Some(want));
+    let said = String::from_utf8_lossy(&dec.stderr);
+    assert!(said.contains(&format!("{want} of the file's {} points lie in the region", orig.len())), "{said}");
+    // A 3D region, given with negative numbers, and one beside the tile: an empty, valid cloud.
+    let out = dir.path().join("none.ply");
+    let beside = format!("{},{},-1e9,{},{},1e9", hi[0] + 100.0, lo[1], hi[0] + 200.0, hi[1]);
+    ok(bin("pct-dec").arg(&pct).arg("-o").arg(&out).args(["--region", &beside]));
+    assert_eq!(points(&out, Format::Ply), 0);
+    // Regions that are not: each error names what is wrong, and no output is left.
+    for (bad, says) in [
+        ("1,2,3", "xmin,ymin,xmax,ymax"),
+        ("1,2,x,4", "not \"1,2,x,4\""),
+        ("0,5,1,4", "ymin 5 is above ymax 4"),
+        ("0,0,NaN,1,1,1", "zmin is NaN"),
+    ] {
+        let out = dir.path().join("bad.ply");
+        let err = fails(bin("pct-dec").arg(&pct).arg("-o").arg(&out).args(["--region", bad]));
+        assert!(err.contains(says), "{bad}: {err}");
+        assert!(!out.exists());
+    }
+}

@@ -2,6 +2,7 @@
 
 use clap::Parser;
 use pct::cli::{self, Output};
+use pct::codec::region::Region;
 use pct::codec::{decode, DecodeOptions};
 use pct::formats::{self, Format, PlyEncoding, WriteOptions};
 use std::io::Cursor;
@@ -12,7 +13,9 @@ const EXAMPLES: &str = "Examples:
   pct-dec sweep.pct -o sweep.ply           # binary little-endian PLY
   pct-dec sweep.pct -o sweep.ply --ascii   # ASCII PLY
   pct-dec tile.pct -o tile.laz             # LAZ with the source's header and CRS
-  pct-dec sweep.pct -o - --format bin      # KITTI .bin to stdout";
+  pct-dec sweep.pct -o - --format bin      # KITTI .bin to stdout
+  pct-dec tile.pct -o part.laz --region 885100,629800,885150,629850
+                                           # the points of a 50 x 50 m square only";
 
 /// Decompress a .pct file to a point cloud.
 #[derive(Parser)]
@@ -40,6 +43,11 @@ struct Args {
     /// step / 2 of its cell's centre).
     #[arg(long)]
     no_refine: bool,
+    /// Decode only the points in a box of the file's coordinates, bounds included:
+    /// XMIN,YMIN,XMAX,YMAX (any z) or XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX. Only the chunks that can hold
+    /// such points are decoded (spec §6.1); the points are those a whole decoding has there.
+    #[arg(long, allow_hyphen_values = true)]
+    region: Option<String>,
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
@@ -61,15 +69,25 @@ fn run(args: &Args) -> Result<(), String> {
             format!("{}: cannot tell the output format from the extension; pass --format", args.output.display())
         })?,
     };
+    let region = args.region.as_deref().map(Region::parse).transpose().map_err(|e| format!("--region: {e}"))?;
     let output = Output::create(&args.output, &args.input, args.force)?;
     let bytes = cli::read_input(&args.input)?;
     let name = cli::input_name(&args.input);
     let model = args.model.as_deref().map(cli::load_model).transpose()?;
     let decoded = decode(
         &bytes,
-        &DecodeOptions { threads: args.threads, model, skip_refinement: args.no_refine, ..Default::default() },
+        &DecodeOptions { threads: args.threads, model, skip_refinement: args.no_refine, region, ..Default::default() },
     )
     .map_err(|e| format!("{name}: {e}"))?;
+    if region.is_some() {
+        eprintln!(
+            "pct-dec: {name}: {} of the file's {} points lie in the region ({} of {} chunks decoded)",
+            decoded.cloud.len(),
+            decoded.header.point_count,
+            decoded.chunks_decoded,
+            decoded.header.chunk_count
+        );
+    }
     let opts = WriteOptions { ply: if args.ascii { PlyEncoding::Ascii } else { PlyEncoding::BinaryLittleEndian } };
     let out_name = cli::output_name(&args.output);
     let c = &decoded.cloud;

@@ -8,6 +8,7 @@
 pub mod direct;
 pub mod learned;
 pub mod refine;
+pub mod region;
 
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
@@ -1356,6 +1357,9 @@ pub struct DecodeOptions {
     /// Ignore the file's refinement filter (spec §10.1): direct points at their cells' centres,
     /// as a 1.1 decoder gives them, and faster.
     pub skip_refinement: bool,
+    /// Decode only the points in this box (spec §6.1): the chunks that cannot hold any are
+    /// skipped; the points kept are exactly those of the whole file's decoding that lie inside.
+    pub region: Option<region::Region>,
 }
 
 /// A decoded file: the cloud and the header it came with.
@@ -1367,31 +1371,74 @@ pub struct Decoded {
     pub modes: [u64; 2],
     /// Pieces of the learned voxels (spec §8.5): the number of codes in the file.
     pub learned_pieces: u64,
+    /// Chunks decoded: all of the file's, or those a region may hold points of.
+    pub chunks_decoded: usize,
 }
 
-/// Decodes a whole `.pct` file.
+/// Decodes a whole `.pct` file, or the part of it in `opts.region`.
 pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError> {
+    let DecodedChunks { header, las, parts } = decode_chunks(bytes, opts)?;
+    let mut modes = [0u64; 2];
+    let mut learned_pieces = 0;
+    let chunks_decoded = parts.len();
+    let mut parts: Vec<ChunkPoints> = parts.into_iter().map(|(_, p)| p).collect();
+    if let Some(r) = &opts.region {
+        parts.iter_mut().for_each(|p| p.retain_in(r));
+    }
+    let total: usize = parts.iter().map(|p| p.positions.len()).sum();
+    let mut positions = Vec::with_capacity(total);
+    let mut values = DecodedValues::with_capacity(&header, total);
+    for part in parts {
+        let m = part.modes;
+        modes = [modes[0] + m[0], modes[1] + m[1]];
+        learned_pieces += m[2];
+        positions.extend_from_slice(&part.positions);
+        values.append(part.values);
+    }
+    let DecodedValues { intensity, class: classification, returns, flags } = values;
+    let cloud = PointCloud { positions, intensity, classification, returns, flags, las };
+    Ok(Decoded { cloud, header, modes, learned_pieces, chunks_decoded })
+}
+
+/// The decoded chunks of a file, each with its index, in file order.
+struct DecodedChunks {
+    header: Header,
+    las: Option<crate::LasMetadata>,
+    parts: Vec<(usize, ChunkPoints)>,
+}
+
+/// Decodes the chunks of a file that `opts.region` may hold points of (all without a region).
+fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<DecodedChunks, DecodeError> {
     let budget = Budget::new(opts.limits);
     let file = container::parse(bytes, &budget)?;
     let h = &file.header;
-    budget.charge_points(h.point_count)?;
+    // Spec §6.1: a region query decodes the chunks whose box may hold its points.
+    let chunks: Vec<(usize, container::Chunk)> = file
+        .chunks
+        .iter()
+        .copied()
+        .enumerate()
+        .filter(|(_, c)| opts.region.as_ref().is_none_or(|r| r.may_hold(h, &c.entry)))
+        .collect();
+    let point_count: u64 = chunks.iter().map(|(_, c)| u64::from(c.entry.point_count)).sum();
+    budget.charge_points(point_count)?;
     if h.has_intensity() {
-        budget.charge("intensity", h.point_count, 4)?;
+        budget.charge("intensity", point_count, 4)?;
     }
     if h.has_classification() {
-        budget.charge("classification", h.point_count, 1)?;
+        budget.charge("classification", point_count, 1)?;
     }
     if h.has_returns() {
-        budget.charge("returns", h.point_count, 2)?;
+        budget.charge("returns", point_count, 2)?;
     }
     if h.has_flags() {
-        budget.charge("classification flags", h.point_count, 1)?;
+        budget.charge("classification flags", point_count, 1)?;
     }
     // Per chunk being decoded: its positions, intensities, classes, returns, flags, one voxel's
     // cells and the coded cells (12 bytes each), and the direct mode's neighbourhood lists (spec
     // §8.3.3).
     let shape = direct::Shape::new(h.voxel_cells);
-    let largest = file.chunks.iter().map(|c| c.entry.point_count as u64).max().unwrap_or(0);
+    let largest = chunks.iter().map(|(_, c)| c.entry.point_count as u64).max().unwrap_or(0);
     // Spec §10.1: a filter this build does not know is ignored, as the ancillary section may be.
     let filter = file.refine.filter(|_| !opts.skip_refinement).and_then(refine::Filter::get);
     // Spec §10.3: the density table applies with filter 3 only.
@@ -1405,44 +1452,29 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     let per_chunk = largest
         .saturating_mul(24 + 4 + 1 + 2 + 1 + 12 + 12 + refine_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
-    budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, file.chunks.len()) as u64)?;
+    budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, chunks.len()) as u64)?;
     let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
     // The points a density table adds are known chunk by chunk, so each chunk reserves them from
     // what the limits leave.
     let expansion = density.map(|d| refine::Expansion::new(d, h.origin, h.step));
     let reserve =
-        SharedReserve::left_by(&budget, h.point_count, "points, with those the density table adds", ADDED_POINT_BYTES);
-    let indexed: Vec<(usize, container::Chunk)> = file.chunks.iter().copied().enumerate().collect();
+        SharedReserve::left_by(&budget, point_count, "points, with those the density table adds", ADDED_POINT_BYTES);
     // Fewer chunks than threads (a merged sweep is often one chunk): the refinement of each chunk
     // gets the threads its chunk-level parallelism leaves idle.
-    let refine_threads = (worker_count(opts.threads, usize::MAX) / file.chunks.len().max(1)).max(1);
+    let refine_threads = (worker_count(opts.threads, usize::MAX) / chunks.len().max(1)).max(1);
     let refinement = filter.map(|f| ChunkRefinement { filter: f, expansion: expansion.as_ref(), reserve: &reserve });
-    let parts = parallel_map(&indexed, opts.threads, |(i, c)| {
-        decode_chunk(*i, c, h, &shape, model.as_deref(), refinement.as_ref(), refine_threads)
+    let parts = parallel_map(&chunks, opts.threads, |(i, c)| {
+        let part = decode_chunk(*i, c, h, &shape, model.as_deref(), refinement.as_ref(), refine_threads)?;
+        Ok::<_, DecodeError>(part.map(|p| (*i, p)))
     });
-    let mut modes = [0u64; 2];
-    let mut learned_pieces = 0;
     // A chunk that found no room for its added points stopped early; whether any did does not
     // depend on the order they ran in, and the error names the whole file's total, so the outcome
     // is the same for any thread count. Corrupt chunks (found in chunk order) come first.
-    let parts: Vec<ChunkPoints> = parts.into_iter().filter_map(Result::transpose).collect::<Result<_, _>>()?;
+    let parts: Vec<(usize, ChunkPoints)> = parts.into_iter().filter_map(Result::transpose).collect::<Result<_, _>>()?;
     if let Some(e) = reserve.exceeded() {
         return Err(e.into());
     }
-    let total: usize = parts.iter().map(|p| p.positions.len()).sum();
-    let mut positions = Vec::with_capacity(total);
-    let mut values = DecodedValues::with_capacity(h, total);
-    for part in parts {
-        let m = part.modes;
-        modes = [modes[0] + m[0], modes[1] + m[1]];
-        learned_pieces += m[2];
-        positions.extend_from_slice(&part.positions);
-        values.append(part.values);
-    }
-    let header = file.header.clone();
-    let DecodedValues { intensity, class: classification, returns, flags } = values;
-    let cloud = PointCloud { positions, intensity, classification, returns, flags, las: file.las };
-    Ok(Decoded { cloud, header, modes, learned_pieces })
+    Ok(DecodedChunks { header: file.header.clone(), las: file.las, parts })
 }
 
 /// The model a file names (spec §3 `model_hash`): none for a zero hash, else the `--model` one if
@@ -1467,6 +1499,19 @@ struct ChunkPoints {
     values: DecodedValues,
     /// [direct voxels, learned voxels, learned pieces].
     modes: [u64; 3],
+}
+
+impl ChunkPoints {
+    /// Keeps the points in `region`, with their values.
+    fn retain_in(&mut self, region: &region::Region) {
+        let keep: Vec<bool> = self.positions.iter().map(|p| region.contains(p)).collect();
+        crate::cloud::retain_mask(&mut self.positions, &keep);
+        let v = &mut self.values;
+        crate::cloud::retain_kept(&mut v.intensity, &keep);
+        crate::cloud::retain_kept(&mut v.class, &keep);
+        crate::cloud::retain_kept(&mut v.returns, &keep);
+        crate::cloud::retain_kept(&mut v.flags, &keep);
+    }
 }
 
 /// How a chunk's direct points are placed (spec §10.1, §10.3).
