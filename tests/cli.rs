@@ -500,6 +500,16 @@ fn pct_dec_region_writes_the_points_inside_only() {
     let pct = dir.path().join("t.pct");
     ok(bin("pct-enc").arg(&fixture).arg("-o").arg(&pct).args(["--precision", "0.01"]));
     let (lo, hi) = orig.bounds().unwrap();
+    // pct-info --chunks gives each chunk's box in the file's coordinates, to choose regions by.
+    let info = String::from_utf8(ok(bin("pct-info").arg(&pct).arg("--chunks")).stdout).unwrap();
+    let line = info.lines().find(|l| l.trim_start().starts_with("0  byte")).unwrap();
+    let words: Vec<&str> = line.split_whitespace().collect();
+    for (a, axis) in ["x", "y", "z"].iter().enumerate() {
+        let at = words.iter().position(|w| w == axis).unwrap();
+        let (from, to) = words[at + 1].split_once("..").unwrap();
+        let (from, to): (f64, f64) = (from.parse().unwrap(), to.parse().unwrap());
+        assert!(from <= lo[a] + 0.001 && hi[a] <= to, "{axis}: {line}");
+    }
     let mid = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0];
     let inside = |p: &[f64; 3]| lo[0] <= p[0] && p[0] <= mid[0] && lo[1] <= p[1] && p[1] <= mid[1];
     let region = format!("{},{},{},{}", lo[0], lo[1], mid[0], mid[1]);

@@ -205,15 +205,23 @@ fn run(args: &Args) -> Result<(), String> {
         let _ = writeln!(out, "chunk index:");
         for (i, c) in file.chunks.iter().enumerate() {
             let e = &c.entry;
+            let (lo, hi) = pct::codec::region::chunk_box(h, e);
             let _ = writeln!(
                 out,
-                "  {i:>4}  byte {:>10}  {:>6} voxels {:>8} points  voxels {:?}..={:?}  {} bytes",
+                "  {i:>4}  byte {:>10}  {:>6} voxels {:>8} points  voxels {:?}..={:?}  {} bytes  \
+                 x {:.3}..{:.3} y {:.3}..{:.3} z {:.3}..{:.3}",
                 e.section_offset,
                 e.voxel_count,
                 e.point_count,
                 e.voxel_min,
                 e.voxel_max,
-                c.payload.len()
+                c.payload.len(),
+                lo[0],
+                hi[0],
+                lo[1],
+                hi[1],
+                lo[2],
+                hi[2]
             );
         }
     }

@@ -82,13 +82,18 @@ impl Region {
             return true;
         }
         let margin = MARGIN_STEPS * h.step;
-        (0..3).all(|a| {
-            let cells = f64::from(h.voxel_cells[a]) * h.step;
-            let lo = h.origin[a] + f64::from(e.voxel_min[a]) * cells - margin;
-            let hi = h.origin[a] + (f64::from(e.voxel_max[a]) + 1.0) * cells + margin;
-            lo <= self.max[a] && self.min[a] <= hi
-        })
+        let (lo, hi) = chunk_box(h, e);
+        (0..3).all(|a| lo[a] - margin <= self.max[a] && self.min[a] <= hi[a] + margin)
     }
+}
+
+/// The box of world coordinates chunk `e`'s voxels cover (spec §6): from the lowest corner of
+/// `voxel_min` to the highest of `voxel_max`.
+pub fn chunk_box(h: &Header, e: &IndexEntry) -> ([f64; 3], [f64; 3]) {
+    let side = |a: usize| f64::from(h.voxel_cells[a]) * h.step;
+    let lo = std::array::from_fn(|a| h.origin[a] + f64::from(e.voxel_min[a]) * side(a));
+    let hi = std::array::from_fn(|a| h.origin[a] + (f64::from(e.voxel_max[a]) + 1.0) * side(a));
+    (lo, hi)
 }
 
 #[cfg(test)]
@@ -117,13 +122,11 @@ mod tests {
                 assert_eq!(parts.len(), index.chunks.len());
                 assert!(parts.len() >= 2, "step {step}: {} chunks", parts.len());
                 for (i, part) in &parts {
-                    let e = &index.chunks[*i].entry;
+                    let (lo, hi) = chunk_box(h, &index.chunks[*i].entry);
                     for p in &part.positions {
                         for a in 0..3 {
-                            let cells = f64::from(h.voxel_cells[a]) * h.step;
-                            let lo = h.origin[a] + f64::from(e.voxel_min[a]) * cells - 0.5 * step;
-                            let hi = h.origin[a] + (f64::from(e.voxel_max[a]) + 1.0) * cells + 0.5 * step;
-                            assert!(lo <= p[a] && p[a] <= hi, "step {step} merge {merge} chunk {i}: {p:?} axis {a}");
+                            let inside = lo[a] - 0.5 * step <= p[a] && p[a] <= hi[a] + 0.5 * step;
+                            assert!(inside, "step {step} merge {merge} chunk {i}: {p:?} axis {a}");
                         }
                     }
                 }
