@@ -20,6 +20,10 @@ pub struct PointCloud {
     /// overlap (point formats 6-10; formats 0-5 mark overlap with class 12 instead). `None` when
     /// the source had none.
     pub flags: Option<Vec<u8>>,
+    /// Per-point colour (red, green, blue) on LAS's 16-bit scale: LAS colours as they are, 8-bit
+    /// colours (PLY `uchar red`, PCD `rgb`) times 257, so that 255 is 65535. `None` when the
+    /// source had none.
+    pub colour: Option<Vec<[u16; 3]>>,
     /// LAS header fields and VLRs of a LAS/LAZ source, kept so `pct-dec -o x.las` writes an equivalent file.
     pub las: Option<LasMetadata>,
 }
@@ -59,6 +63,7 @@ impl PointCloud {
         retain_kept(&mut self.classification, &keep);
         retain_kept(&mut self.returns, &keep);
         retain_kept(&mut self.flags, &keep);
+        retain_kept(&mut self.colour, &keep);
         dropped
     }
 
@@ -132,6 +137,7 @@ mod tests {
             classification: Some(vec![2, 6, 5, 9]),
             returns: Some(vec![[1, 1], [1, 2], [2, 2], [1, 3]]),
             flags: Some(vec![0, 4, 1, 8]),
+            colour: Some(vec![[1, 2, 3], [4, 5, 6], [7, 8, 9], [10, 11, 12]]),
             las: None,
         };
         assert_eq!(c.count_non_finite(), 2);
@@ -141,6 +147,7 @@ mod tests {
         assert_eq!(c.classification, Some(vec![2, 5]));
         assert_eq!(c.returns, Some(vec![[1, 1], [2, 2]]));
         assert_eq!(c.flags, Some(vec![0, 1]));
+        assert_eq!(c.colour, Some(vec![[1, 2, 3], [7, 8, 9]]));
         assert_eq!(c.drop_non_finite(), 0);
     }
 }

@@ -229,7 +229,7 @@ fn max_version_writes_files_older_readers_read() {
 }
 
 #[test]
-fn classes_and_returns_are_kept_unless_a_1_4_file_is_asked_for() {
+fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
     let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
     let dir = tmp();
     let encode = |extra: &[&str]| -> (String, String, u64) {
@@ -240,9 +240,12 @@ fn classes_and_returns_are_kept_unless_a_1_4_file_is_asked_for() {
     };
     let (_, info, size) = encode(&[]);
     assert!(
-        info.contains(".pct 1.5") && info.contains("classification:  yes") && info.contains("returns:         yes"),
+        info.contains(".pct 1.6") && info.contains("classification:  yes") && info.contains("returns:         yes"),
         "{info}"
     );
+    // The fixture's colours: 8-bit values in LAS's 16-bit fields.
+    assert!(info.contains("colour:          yes, 16 bits a channel"), "{info}");
+    assert!(info.contains("  red                                     39..=249\n"), "{info}");
     // pct-info counts the decoded classes, with their ASPRS names.
     assert!(info.contains("class   1 unclassified") && info.contains("789\n"), "{info}");
     assert!(info.contains("class   2 ground") && info.contains("276\n"), "{info}");
@@ -250,21 +253,25 @@ fn classes_and_returns_are_kept_unless_a_1_4_file_is_asked_for() {
     assert!(info.contains("  return  1 of  1") && info.contains(" 789\n"), "{info}");
     assert!(info.contains("  return  1 of  2                          105\n"), "{info}");
     assert!(info.contains("class flags:     yes") && info.contains("  withheld"), "{info}");
-    for extra in [&["--max-version", "1.4"][..], &["--no-classification", "--no-returns", "--no-flags"]] {
+    for extra in [&["--max-version", "1.4"][..], &["--no-classification", "--no-returns", "--no-flags", "--no-colour"]]
+    {
         let (said, info, smaller) = encode(extra);
         assert!(info.contains(".pct 1.4") && info.contains("classification:  no"), "{extra:?}: {info}");
         assert!(info.contains("returns:         no") && info.contains("class flags:     no"), "{extra:?}: {info}");
+        assert!(info.contains("colour:          no"), "{extra:?}: {info}");
         assert!(smaller < size, "{extra:?}: {smaller} vs {size} bytes");
-        assert!(said.contains("(classification, returns, classification flags, GPS time"), "{extra:?}: {said}");
+        assert!(said.contains("(classification, returns, classification flags, colour, GPS time"), "{extra:?}: {said}");
     }
-    for (extra, lost) in [
-        ("--no-classification", "(classification, GPS time"),
-        ("--no-returns", "(returns, GPS time"),
-        ("--no-flags", "(classification flags, GPS time"),
+    for (extra, version, lost) in [
+        (&["--no-classification"][..], "1.6", "(classification, GPS time"),
+        (&["--no-returns"], "1.6", "(returns, GPS time"),
+        (&["--no-flags"], "1.6", "(classification flags, GPS time"),
+        (&["--no-colour"], "1.5", "(colour, GPS time"),
+        (&["--max-version", "1.5"], "1.5", "(colour, GPS time"),
     ] {
-        let (said, info, _) = encode(&[extra]);
-        assert!(info.contains(".pct 1.5"), "{extra}: {info}");
-        assert!(said.contains(lost), "{extra}: {said}");
+        let (said, info, _) = encode(extra);
+        assert!(info.contains(&format!(".pct {version}")), "{extra:?}: {info}");
+        assert!(said.contains(lost), "{extra:?}: {said}");
     }
     // A decoded file that has classes, written where they have no field: said, not silent.
     ok(bin("pct-enc").arg(&fixture).arg("-o").arg(dir.path().join("c.pct")).arg("-f"));
@@ -272,6 +279,9 @@ fn classes_and_returns_are_kept_unless_a_1_4_file_is_asked_for() {
         let dec = ok(bin("pct-dec").arg(dir.path().join("c.pct")).arg("-o").arg(dir.path().join(format!("c.{ext}"))));
         let said = String::from_utf8_lossy(&dec.stderr);
         assert_eq!(said.contains("classes and returns are not written"), noted, "{ext}: {said}");
+        assert_eq!(said.contains("colours are not written"), ext == "bin", "{ext}: {said}");
+        // The fixture's colours never exceed 255: PCD gets them as they are, nothing lost.
+        assert!(!said.contains("high bytes"), "{ext}: {said}");
     }
     let ply = read(&std::fs::read(dir.path().join("c.ply")).unwrap(), Format::Ply, &Budget::new(Limits::default()));
     let classes = ply.unwrap().classification.unwrap();
@@ -309,7 +319,9 @@ fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
     // The user learns what an archive of this tile would lose.
     let said = String::from_utf8_lossy(&enc.stderr);
     assert!(
-        said.contains("intensity, classification, returns, classification flags, the LAS header and its VLRs are kept"),
+        said.contains(
+            "intensity, classification, returns, classification flags, colour, the LAS header and its VLRs are kept"
+        ),
         "{said}"
     );
     assert!(said.contains("attributes (GPS time") && said.contains("are not"), "{said}");
@@ -331,14 +343,14 @@ fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
         assert_eq!(crs(&m).len(), 2);
         assert_eq!(crs(&m), crs(&meta), "CRS records survive");
         // At the LAS file's own scale the grid is the LAS grid: the points come back exactly,
-        // each with its intensity, class and returns.
+        // each with its intensity, class, returns and colour.
         let points = |c: &pct::PointCloud| {
             let (int, class) = (c.intensity.as_ref().unwrap(), c.classification.as_ref().unwrap());
-            let returns = c.returns.as_ref().unwrap();
-            let mut v: Vec<([i64; 3], u32, u8, [u8; 2])> = (0..c.len())
+            let (returns, colour) = (c.returns.as_ref().unwrap(), c.colour.as_ref().unwrap());
+            let mut v: Vec<([i64; 3], u32, u8, [u8; 2], [u16; 3])> = (0..c.len())
                 .map(|i| {
                     let q = c.positions[i].map(|x| (x / meta.scale[0]).round() as i64);
-                    (q, int[i].to_bits(), class[i], returns[i])
+                    (q, int[i].to_bits(), class[i], returns[i], colour[i])
                 })
                 .collect();
             v.sort();

@@ -69,6 +69,7 @@ fn utm_cloud() -> PointCloud {
         classification: None,
         returns: None,
         flags: None,
+        colour: None,
     }
 }
 
@@ -124,6 +125,7 @@ fn las_and_laz_round_trip_at_millimetres() {
         classification: None,
         returns: None,
         flags: None,
+        colour: None,
     };
     for format in [Format::Las, Format::Laz] {
         let bytes = write_as(&cloud, format, PlyEncoding::default());
@@ -174,6 +176,7 @@ fn las_metadata_survives_a_round_trip() {
         classification: None,
         returns: None,
         flags: None,
+        colour: None,
         las: Some(meta.clone()),
     };
     for format in [Format::Las, Format::Laz] {
@@ -199,6 +202,7 @@ fn las_write_rejects_positions_that_do_not_fit() {
         classification: None,
         returns: None,
         flags: None,
+        colour: None,
     };
     for format in [Format::Las, Format::Laz] {
         let e = write(&spread, format, WriteOptions::default(), Cursor::new(Vec::new())).unwrap_err();
@@ -210,6 +214,7 @@ fn las_write_rejects_positions_that_do_not_fit() {
             classification: None,
             returns: None,
             flags: None,
+            colour: None,
         };
         assert!(write(&nan, format, WriteOptions::default(), Cursor::new(Vec::new())).is_err());
     }

@@ -20,7 +20,9 @@ fn small_file() -> Vec<u8> {
     );
     let returns = Some((0..150).map(|i| [1 + (i % 3) as u8, 3]).collect());
     let flags = Some((0..150).map(|i| [0, 0, 4, 1][i % 4]).collect());
-    let cloud = PointCloud { positions, intensity, las: None, classification, returns, flags };
+    // Colours (spec §8.9) across the 16-bit range.
+    let colour = Some((0..150u32).map(|i| [i * 437 % 65536, i * 97, 65535 - i * 300].map(|v| v as u16)).collect());
+    let cloud = PointCloud { positions, intensity, las: None, classification, returns, flags, colour };
     encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap()
 }
 
@@ -44,6 +46,7 @@ fn refined_file() -> Vec<u8> {
         classification: None,
         returns: None,
         flags: None,
+        colour: None,
     };
     let bytes = encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap();
     let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
@@ -55,8 +58,15 @@ fn refined_file() -> Vec<u8> {
 fn dense_file() -> Vec<u8> {
     let intensity = Some((0..160).map(|i| (i % 5) as f32).collect());
     let classification = Some((0..160).map(|i| [2, 2, 3, 12][i % 4]).collect());
-    let cloud =
-        PointCloud { positions: slope_patch(), intensity, las: None, classification, returns: None, flags: None };
+    let cloud = PointCloud {
+        positions: slope_patch(),
+        intensity,
+        las: None,
+        classification,
+        returns: None,
+        flags: None,
+        colour: None,
+    };
     let o = EncodeOptions { step: 0.05, chunk_points: 10, merge_duplicates: true, ..Default::default() };
     let bytes = encode(&cloud, &o).unwrap();
     let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
@@ -250,7 +260,15 @@ fn learned_file() -> Vec<u8> {
             [x, y, 0.3 * x + 0.1 * y + 0.02 * r()]
         })
         .collect();
-    let cloud = PointCloud { positions, intensity: None, las: None, classification: None, returns: None, flags: None };
+    let cloud = PointCloud {
+        positions,
+        intensity: None,
+        las: None,
+        classification: None,
+        returns: None,
+        flags: None,
+        colour: None,
+    };
     let model = std::sync::Arc::new(pct::learned::embedded_for_code_len(9).unwrap().load().unwrap());
     let opts = EncodeOptions { step: 0.2, learned: Some(model), rd_lambda: 1e6, ..Default::default() };
     encode(&cloud, &opts).unwrap()

@@ -25,6 +25,7 @@ fn filtered(whole: &PointCloud, r: &Region) -> PointCloud {
         classification: pick(&whole.classification, &keep),
         returns: pick(&whole.returns, &keep),
         flags: pick(&whole.flags, &keep),
+        colour: pick(&whole.colour, &keep),
         las: whole.las.clone(),
     }
 }

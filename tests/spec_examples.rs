@@ -34,6 +34,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 classification: None,
                 returns: None,
                 flags: None,
+                colour: None,
             },
             opts(0.01),
         ),
@@ -46,6 +47,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 classification: None,
                 returns: None,
                 flags: None,
+                colour: None,
             },
             opts(0.1),
         ),
@@ -58,6 +60,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 classification: None,
                 returns: None,
                 flags: None,
+                colour: None,
             },
             EncodeOptions {
                 step: 0.1,
@@ -79,6 +82,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 returns: Some(vec![[2, 2], [1, 1]]),
                 // The ground point a model key point (flag bit 1).
                 flags: Some(vec![2, 0]),
+                colour: None,
                 las: Some(LasMetadata {
                     version: (1, 2),
                     point_format: 1,
@@ -113,6 +117,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 classification: None,
                 returns: None,
                 flags: None,
+                colour: None,
                 las: None,
             },
             EncodeOptions {
@@ -143,6 +148,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 classification: None,
                 returns: None,
                 flags: None,
+                colour: None,
                 las: None,
             },
             EncodeOptions { step: 0.1, threads: 1, voxel_size: Some([8.0, 8.0, 40.0]), ..Default::default() },
@@ -163,6 +169,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 classification: None,
                 returns: None,
                 flags: None,
+                colour: None,
                 las: None,
             },
             EncodeOptions {

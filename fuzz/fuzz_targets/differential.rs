@@ -39,6 +39,7 @@ fn inside(c: &PointCloud, r: &Region) -> PointCloud {
         classification: pick(&c.classification, &keep),
         returns: pick(&c.returns, &keep),
         flags: pick(&c.flags, &keep),
+        colour: pick(&c.colour, &keep),
         las: c.las.clone(),
     }
 }

@@ -167,6 +167,7 @@ pub fn validation_sets(
                 classification: None,
                 returns: None,
                 flags: None,
+                colour: None,
             };
             let mut bytes = Vec::new();
             pct::formats::kitti::write(&cloud, &mut bytes).map_err(|e| format!("{}: {e}", target.display()))?;
@@ -196,8 +197,15 @@ mod tests {
                 positions.push(std::array::from_fn(|k| c[k] + 0.02 * rng.next_f32() as f64));
             }
         }
-        let cloud =
-            pct::PointCloud { positions, intensity: None, las: None, classification: None, returns: None, flags: None };
+        let cloud = pct::PointCloud {
+            positions,
+            intensity: None,
+            las: None,
+            classification: None,
+            returns: None,
+            flags: None,
+            colour: None,
+        };
         let mut bytes = Vec::new();
         pct::formats::kitti::write(&cloud, &mut bytes).expect("write");
         std::fs::write(dir.join("000000.bin"), bytes).expect("write sweep");

@@ -105,6 +105,16 @@ fn run(args: &Args) -> Result<(), String> {
             format.name()
         );
     }
+    if let Some(colour) = &c.colour {
+        if format == Format::Kitti {
+            eprintln!("pct-dec: note: {name}: KITTI .bin has no colour field, so the points' colours are not written");
+        } else if format == Format::Pcd && formats::EightBit::of(colour) == formats::EightBit::HighByte {
+            eprintln!(
+                "pct-dec: note: {name}: PCD's rgb holds 8 bits a channel, so the 16-bit colours are written as \
+                 their high bytes (write .ply, .las or .laz to keep them)"
+            );
+        }
+    }
     match output {
         Output::Stdout => {
             let bytes = write_to_memory(&decoded.cloud, format, opts).map_err(|e| format!("{out_name}: {e}"))?;

@@ -22,9 +22,10 @@ Non-finite coordinates (NaN, inf) are dropped and counted on stderr; --strict re
 /// that gives the decoded cloud about the input's count back). Direct voxels round each coordinate
 /// to a grid of --precision metres and are refined where that helps (spec §10.1). With --code-len
 /// or --model, voxels are also offered to a learned transform and coded that way where it costs
-/// less. Intensity/reflectance, classification, LAS returns and classification flags are kept
-/// when the input has them (LAS/LAZ; PLY `classification`, `return_number`, `number_of_returns`);
-/// of a LAS/LAZ point's other attributes (GPS time, colour, scan angle, ...) none is kept.
+/// less. Intensity/reflectance, classification, LAS returns, classification flags and colour are
+/// kept when the input has them (LAS/LAZ; PLY `classification`, `return_number`,
+/// `number_of_returns`, `red`/`green`/`blue`; PCD `rgb`/`rgba`); of a LAS/LAZ point's other
+/// attributes (GPS time, scan angle, ...) none is kept.
 #[derive(Parser)]
 #[command(version, after_help = EXAMPLES)]
 struct Args {
@@ -56,10 +57,11 @@ struct Args {
     /// density table (§10.3), a file any 1.x reader decodes to the same points.
     #[arg(long)]
     no_refine: bool,
-    /// The newest format version to write, for readers that know no newer one: 1.4 drops the
-    /// classification, returns and classification flags, 1.3 also codes intensities as 1.3 did
-    /// (larger), 1.2 also writes no density table, 1.1 also no refinement filter. Default: 1.5
-    /// (the encoder still writes the oldest version that has what a file uses).
+    /// The newest format version to write, for readers that know no newer one: 1.5 drops the
+    /// colours, 1.4 also the classification, returns and classification flags, 1.3 also codes
+    /// intensities as 1.3 did (larger), 1.2 also writes no density table, 1.1 also no refinement
+    /// filter. Default: 1.6 (the encoder still writes the oldest version that has what a file
+    /// uses).
     #[arg(long, value_name = "1.N")]
     max_version: Option<String>,
     /// Drop intensity/reflectance even if the input has it.
@@ -75,6 +77,9 @@ struct Args {
     /// input has them.
     #[arg(long)]
     no_flags: bool,
+    /// Drop the colours (red, green, blue) even if the input has them.
+    #[arg(long)]
+    no_colour: bool,
     /// Reject input with non-finite coordinates instead of dropping those points.
     #[arg(long)]
     strict: bool,
@@ -133,6 +138,8 @@ fn run(args: &Args) -> Result<(), String> {
     let keeps_classes = !args.no_classification && max_minor >= 5;
     let keeps_returns = !args.no_returns && max_minor >= 5;
     let keeps_flags = !args.no_flags && max_minor >= 5;
+    let keeps_colour = !args.no_colour && max_minor >= 6;
+    let coloured = cloud.colour.is_some();
     if !args.quiet && cloud.las.is_some() {
         // Said every time: an archive that silently lost attributes would be found out too late.
         let (mut kept, mut lost) = (String::new(), String::new());
@@ -144,13 +151,25 @@ fn run(args: &Args) -> Result<(), String> {
         for (keeps, what) in kinds {
             if keeps { &mut kept } else { &mut lost }.push_str(what);
         }
+        if coloured {
+            if keeps_colour { &mut kept } else { &mut lost }.push_str("colour, ");
+        }
         eprintln!(
             "pct-enc: note: {name}: positions, intensity, {kept}the LAS header and its VLRs are kept; the \
-             points' other LAS attributes ({lost}GPS time, colour, scan angle, user data, point source, extra \
-             bytes) are not"
+             points' other LAS attributes ({lost}GPS time, scan angle, user data, point source, extra bytes) \
+             are not"
         );
-    } else if !args.quiet && max_minor < 5 && (cloud.classification.is_some() || cloud.returns.is_some()) {
-        eprintln!("pct-enc: note: {name}: the points' classes and returns are not kept (--max-version 1.{max_minor})");
+    } else if !args.quiet {
+        let classes = max_minor < 5 && (cloud.classification.is_some() || cloud.returns.is_some());
+        let dropped = match (classes, max_minor < 6 && coloured) {
+            (true, true) => "classes, returns and colours",
+            (true, false) => "classes and returns",
+            (false, true) => "colours",
+            (false, false) => "",
+        };
+        if !dropped.is_empty() {
+            eprintln!("pct-enc: note: {name}: the points' {dropped} are not kept (--max-version 1.{max_minor})");
+        }
     }
     // The learned transform only when asked for: with refinement filter 3 (the default) direct
     // coding is ahead of it at every step on KITTI val and Ouster (doc/learned.md). Without
@@ -188,6 +207,7 @@ fn run(args: &Args) -> Result<(), String> {
         classification: keeps_classes,
         returns: keeps_returns,
         flags: keeps_flags,
+        colour: keeps_colour,
         ..EncodeOptions::default()
     };
     let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {e}"))?;

@@ -141,6 +141,20 @@ fn run(args: &Args) -> Result<(), String> {
     } else {
         let _ = writeln!(out, "class flags:     no");
     }
+    if h.has_colour() {
+        let _ = writeln!(out, "colour:          yes, {} bits a channel (§8.9)", h.colour_bits);
+        if let Some(colour) = decoded.as_ref().ok().and_then(|d| d.cloud.colour.as_ref()) {
+            // The range of each channel, in the file's depth.
+            let unit = if h.colour_bits == 8 { 257 } else { 1 };
+            for (k, name) in ["red", "green", "blue"].into_iter().enumerate() {
+                let lo = colour.iter().map(|c| c[k] / unit).min().unwrap_or(0);
+                let hi = colour.iter().map(|c| c[k] / unit).max().unwrap_or(0);
+                let _ = writeln!(out, "  {name:<20} {:>27}", format!("{lo}..={hi}"));
+            }
+        }
+    } else {
+        let _ = writeln!(out, "colour:          no");
+    }
     let _ = writeln!(out, "model hash:      {}", cli::hash_hex(&h.model_hash));
     let refinement = match file.refine {
         None => "none (points at their cells' centres)".to_string(),

@@ -13,7 +13,7 @@ pub mod region;
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
-    self, ContainerError, Header, LearnedQuant, ATTR_CLASSIFICATION, ATTR_FLAGS, ATTR_INTENSITY,
+    self, ContainerError, Header, LearnedQuant, ATTR_CLASSIFICATION, ATTR_COLOUR, ATTR_FLAGS, ATTR_INTENSITY,
     ATTR_INTENSITY_BY_CELL, ATTR_RETURNS, MAX_VOXEL_CELLS, MAX_VOXEL_COORD,
 };
 use crate::entropy::{BitModel, Decoder, Encoder, IntModel, UIntModel};
@@ -76,6 +76,8 @@ pub struct EncodeOptions {
     pub returns: bool,
     /// Code LAS classification flags when the cloud has them (spec §8.8, attribute bit 5).
     pub flags: bool,
+    /// Code colours when the cloud has them (spec §8.9, attribute bit 6).
+    pub colour: bool,
 }
 
 impl EncodeOptions {
@@ -104,6 +106,7 @@ impl Default for EncodeOptions {
             classification: true,
             returns: true,
             flags: true,
+            colour: true,
         }
     }
 }
@@ -315,7 +318,18 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             .filter(|v| opts.returns && v.len() == cloud.len())
             .map(|v| v.iter().map(|r| r[1] << 4 | r[0]).collect()),
         flags: cloud.flags.as_ref().filter(|v| opts.flags && v.len() == cloud.len()).cloned(),
+        colour: None,
     };
+    // Spec §8.9: 8-bit colours (each channel a multiple of 257, as 8-bit sources are read) are
+    // coded divided by 257.
+    let colour = cloud.colour.as_ref().filter(|v| opts.colour && v.len() == cloud.len());
+    let colour_bits = match colour {
+        None => 0,
+        Some(c) if c.iter().flatten().all(|&x| x % 257 == 0) => 8,
+        Some(_) => 16,
+    };
+    let colour_unit = if colour_bits == 8 { 257 } else { 1 };
+    values.colour = colour.map(|c| c.iter().map(|rgb| rgb.map(|x| x / colour_unit)).collect());
     // Attribute bit 2 (spec §8.4) whenever intensity is coded, unless the caller needs a 1.3 file.
     let attributes = Attributes {
         intensity: values.intensity.is_some(),
@@ -323,8 +337,11 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         class: values.class.is_some(),
         returns: values.returns.is_some(),
         flags: values.flags.is_some(),
+        colour: values.colour.is_some(),
+        colour_max: if colour_bits == 8 { 255 } else { u16::MAX },
     };
-    // A cell's points in increasing intensity, then class, returns, flags (spec §8.4, §8.6 - §8.8):
+    // A cell's points in increasing intensity, then class, returns, flags, colour (spec §8.4,
+    // §8.6 - §8.9):
     // which of them had which value is lost anyway (they decode to one cell), and their intensity
     // deltas are then small and never negative, their other values mostly the previous one's.
     order.sort_unstable();
@@ -332,7 +349,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         for run in order.chunk_by_mut(|a, b| (a.0, a.1) == (b.0, b.1)).filter(|r| r.len() > 1) {
             run.sort_unstable_by_key(|&(_, _, i)| {
                 let v = values.at(i);
-                (v.intensity, v.class, v.returns, v.flags, i)
+                (v.intensity, v.class, v.returns, v.flags, v.colour, i)
             });
         }
     }
@@ -415,7 +432,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             | if attributes.by_cell { ATTR_INTENSITY_BY_CELL } else { 0 }
             | if attributes.class { ATTR_CLASSIFICATION } else { 0 }
             | if attributes.returns { ATTR_RETURNS } else { 0 }
-            | if attributes.flags { ATTR_FLAGS } else { 0 },
+            | if attributes.flags { ATTR_FLAGS } else { 0 }
+            | if attributes.colour { ATTR_COLOUR } else { 0 },
         source_format: opts.source_format,
         origin: lo,
         bbox_min: lo,
@@ -424,6 +442,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         voxel_cells: cells,
         intensity_min: int_min,
         intensity_step: int_step,
+        colour_bits,
         // Only a file that holds learned voxels needs (and names) the model: a decoder without it
         // can still read a file where every voxel chose direct coding.
         model_hash: learned.filter(|_| any_learned).map_or([0; 32], |m| m.hash()),
@@ -494,6 +513,8 @@ struct Quantised {
     /// Spec §8.7 symbols: number of returns × 16 + return number.
     returns: Option<Vec<u8>>,
     flags: Option<Vec<u8>>,
+    /// Spec §8.9: coded colours (divided by 257 in an 8-bit file).
+    colour: Option<Vec<[u16; 3]>>,
 }
 
 impl Quantised {
@@ -505,6 +526,7 @@ impl Quantised {
             class: self.class.as_ref().map_or(0, |v| v[i]),
             returns: self.returns.as_ref().map_or(0, |v| v[i]),
             flags: self.flags.as_ref().map_or(0, |v| v[i]),
+            colour: self.colour.as_ref().map_or([0; 3], |v| v[i]),
         }
     }
 }
@@ -526,8 +548,8 @@ fn most_frequent(values: impl Iterator<Item = u8> + Clone, votes: &mut [u32; 256
 }
 
 /// Replaces each run of points in one cell (equal voxel and in-voxel key in the sorted `order`) by
-/// one point at their mean position with their mean quantised intensity and their most frequent
-/// class, returns and flags (the smallest of the most frequent).
+/// one point at their mean position with their mean quantised intensity and colour and their most
+/// frequent class, returns and flags (the smallest of the most frequent).
 fn merge_duplicates(order: &mut Vec<Sorted>, positions: &[[f64; 3]], values: &Quantised) -> Merged {
     let mut runs = Vec::new();
     let mut merged_positions = Vec::new();
@@ -536,6 +558,7 @@ fn merge_duplicates(order: &mut Vec<Sorted>, positions: &[[f64; 3]], values: &Qu
         class: values.class.as_ref().map(|_| Vec::new()),
         returns: values.returns.as_ref().map(|_| Vec::new()),
         flags: values.flags.as_ref().map(|_| Vec::new()),
+        colour: values.colour.as_ref().map(|_| Vec::new()),
     };
     let mut votes = [0u32; 256];
     let mut kept = 0;
@@ -569,6 +592,12 @@ fn merge_duplicates(order: &mut Vec<Sorted>, positions: &[[f64; 3]], values: &Qu
         }
         if let (Some(f), Some(out)) = (&values.flags, merged.flags.as_mut()) {
             out.push(most_frequent(run.iter().map(|p| f[p.2 as usize]), &mut votes));
+        }
+        if let (Some(c), Some(out)) = (&values.colour, merged.colour.as_mut()) {
+            out.push(std::array::from_fn(|k| {
+                let sum: u64 = run.iter().map(|p| c[p.2 as usize][k] as u64).sum();
+                ((sum + run.len() as u64 / 2) / run.len() as u64) as u16
+            }));
         }
         order[kept] = (order[i].0, order[i].1, kept as u32);
         kept += 1;
@@ -625,6 +654,8 @@ struct ChunkModels {
     returns: SymbolModels,
     /// Classification flags (spec §8.8).
     flags: SymbolModels,
+    /// Colours (spec §8.9).
+    colour: ColourModels,
     /// The chunk's last direct points, which predict a starting point's attributes (§8.4, §8.6, §8.7).
     window: Window,
     /// The learned mode's contexts (spec §8.5), when the file has a model.
@@ -661,6 +692,7 @@ struct Window {
     class: [u8; INTENSITY_WINDOW],
     returns: [u8; INTENSITY_WINDOW],
     flags: [u8; INTENSITY_WINDOW],
+    colour: [[u16; 3]; INTENSITY_WINDOW],
     len: usize,
     next: usize,
 }
@@ -673,6 +705,7 @@ impl Default for Window {
             class: [0; INTENSITY_WINDOW],
             returns: [0; INTENSITY_WINDOW],
             flags: [0; INTENSITY_WINDOW],
+            colour: [[0; 3]; INTENSITY_WINDOW],
             len: 0,
             next: 0,
         }
@@ -721,7 +754,7 @@ impl Window {
     fn push(&mut self, cell: [u64; 3], v: PointValues) {
         let i = self.next;
         (self.cells[i], self.intensity[i], self.class[i]) = (cell, v.intensity, v.class);
-        (self.returns[i], self.flags[i]) = (v.returns, v.flags);
+        (self.returns[i], self.flags[i], self.colour[i]) = (v.returns, v.flags, v.colour);
         self.next = (self.next + 1) % INTENSITY_WINDOW;
         self.len = (self.len + 1).min(INTENSITY_WINDOW);
     }
@@ -895,6 +928,95 @@ impl SymbolModels {
     }
 }
 
+/// Spec §8.9 context classes: for green, a plain or continuing point by the bit length of its
+/// predecessor's green residual (0 to 8), a starting point by the bit length of its neighbours'
+/// green spread (0 to 8) or 9 without neighbours; for red and blue, by kind (plain, continuing,
+/// starting) and the bit length of the point's own green residual (0 to 9).
+const GREEN_CLASSES: usize = 10;
+const CHROMA_CLASSES: usize = 10;
+
+/// The colour models of a chunk and what they predict from (spec §8.9).
+#[derive(Clone)]
+struct ColourModels {
+    green: Vec<IntModel>,
+    red: Vec<IntModel>,
+    blue: Vec<IntModel>,
+    prev: [u16; 3],
+    prev_green_residual: i64,
+}
+
+impl Default for ColourModels {
+    fn default() -> Self {
+        ColourModels {
+            green: vec![IntModel::default(); 3 * GREEN_CLASSES],
+            red: vec![IntModel::default(); 3 * CHROMA_CLASSES],
+            blue: vec![IntModel::default(); 3 * CHROMA_CLASSES],
+            prev: [0; 3],
+            prev_green_residual: 0,
+        }
+    }
+}
+
+impl ColourModels {
+    /// The prediction (red, green, blue), the kind's index (plain 0, continuing 1, starting 2)
+    /// and the green model's index of a point (spec §8.9).
+    fn predict(&self, kind: PointKind, near: &Nearest, window: &Window) -> ([i64; 3], usize, usize) {
+        let by_prev = bit_length(self.prev_green_residual.unsigned_abs()).min(GREEN_CLASSES - 2);
+        let prev = self.prev.map(i64::from);
+        match kind {
+            PointKind::Plain => (prev, 0, by_prev),
+            PointKind::Continues => (prev, 1, GREEN_CLASSES + by_prev),
+            PointKind::Starts => {
+                let Some([n1, n2, n3]) = near.values(&window.colour) else {
+                    return (prev, 2, 2 * GREEN_CLASSES + GREEN_CLASSES - 1);
+                };
+                let median = |k: usize| {
+                    let (a, b, c) = (n1[k] as i64, n2[k] as i64, n3[k] as i64);
+                    a.max(b).min(a.min(b).max(c))
+                };
+                let g = [n1[1], n2[1], n3[1]].map(i64::from);
+                let spread = g[0].abs_diff(g[1]).max(g[0].abs_diff(g[2]));
+                let s = bit_length(spread).min(GREEN_CLASSES - 2);
+                ([median(0), median(1), median(2)], 2, 2 * GREEN_CLASSES + s)
+            }
+        }
+    }
+
+    fn chroma_model(kind: usize, green_residual: i64) -> usize {
+        kind * CHROMA_CLASSES + bit_length(green_residual.unsigned_abs()).min(CHROMA_CLASSES - 1)
+    }
+
+    fn encode(&mut self, enc: &mut Encoder, c: [u16; 3], kind: PointKind, near: &Nearest, window: &Window) {
+        let (p, k, g) = self.predict(kind, near, window);
+        let d = [0, 1, 2].map(|i| c[i] as i64 - p[i]);
+        self.green[g].encode(enc, d[1]);
+        let m = Self::chroma_model(k, d[1]);
+        self.red[m].encode(enc, d[0] - d[1]);
+        self.blue[m].encode(enc, d[2] - d[1]);
+        (self.prev, self.prev_green_residual) = (c, d[1]);
+    }
+
+    /// `None` when a decoded channel leaves 0..=`max` (corrupt input).
+    fn decode(
+        &mut self,
+        dec: &mut Decoder,
+        kind: PointKind,
+        near: &Nearest,
+        window: &Window,
+        max: u16,
+    ) -> Option<[u16; 3]> {
+        let (p, k, g) = self.predict(kind, near, window);
+        let dg = self.green[g].decode(dec);
+        let m = Self::chroma_model(k, dg);
+        let dr = self.red[m].decode(dec).checked_add(dg)?;
+        let db = self.blue[m].decode(dec).checked_add(dg)?;
+        let channel = |p: i64, d: i64| p.checked_add(d).and_then(|v| u16::try_from(v).ok()).filter(|&v| v <= max);
+        let c = [channel(p[0], dr)?, channel(p[1], dg)?, channel(p[2], db)?];
+        (self.prev, self.prev_green_residual) = (c, dg);
+        Some(c)
+    }
+}
+
 /// A point's global cell and the window's values of the attribute being coded.
 type Values<'a> = ([u64; 3], &'a [u8; INTENSITY_WINDOW]);
 
@@ -907,16 +1029,19 @@ struct Attributes {
     class: bool,
     returns: bool,
     flags: bool,
+    colour: bool,
+    /// Spec §8.9: the largest coded colour channel value (255 or 65535).
+    colour_max: u16,
 }
 
 impl Attributes {
     /// Whether the chunk keeps the window of its last direct points (spec §8.4, §8.6).
     fn window(self) -> bool {
-        (self.intensity && self.by_cell) || self.class || self.returns || self.flags
+        (self.intensity && self.by_cell) || self.class || self.returns || self.flags || self.colour
     }
 
     fn any(self) -> bool {
-        self.intensity || self.class || self.returns || self.flags
+        self.intensity || self.class || self.returns || self.flags || self.colour
     }
 }
 
@@ -928,6 +1053,8 @@ struct PointValues {
     class: u8,
     returns: u8,
     flags: u8,
+    /// Coded red, green, blue (spec §8.9).
+    colour: [u16; 3],
 }
 
 /// Codes one point's attributes (spec §8, step 4): its intensity, class and returns; `cell` is
@@ -955,13 +1082,16 @@ fn encode_attributes(
     if a.flags {
         m.flags.encode(enc, v.flags, kind, &near, w, (cell, &w.flags));
     }
+    if a.colour {
+        m.colour.encode(enc, v.colour, kind, &near, w);
+    }
     if kind != PointKind::Plain && a.window() {
         m.window.push(cell, v);
     }
 }
 
 /// Decodes one point's attributes (see [`encode_attributes`]); `None` for an intensity outside
-/// 0..=65535 (corrupt input).
+/// 0..=65535 or a colour channel outside its range (corrupt input).
 fn decode_attributes(
     dec: &mut Decoder,
     m: &mut ChunkModels,
@@ -984,6 +1114,9 @@ fn decode_attributes(
     }
     if a.flags {
         v.flags = m.flags.decode(dec, kind, &near, w, (cell, &w.flags));
+    }
+    if a.colour {
+        v.colour = m.colour.decode(dec, kind, &near, w, a.colour_max)?;
     }
     if kind != PointKind::Plain && a.window() {
         m.window.push(cell, v);
@@ -1395,8 +1528,8 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
         positions.extend_from_slice(&part.positions);
         values.append(part.values);
     }
-    let DecodedValues { intensity, class: classification, returns, flags } = values;
-    let cloud = PointCloud { positions, intensity, classification, returns, flags, las };
+    let DecodedValues { intensity, class: classification, returns, flags, colour } = values;
+    let cloud = PointCloud { positions, intensity, classification, returns, flags, colour, las };
     Ok(Decoded { cloud, header, modes, learned_pieces, chunks_decoded })
 }
 
@@ -1433,6 +1566,9 @@ fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<DecodedChunks, De
     }
     if h.has_flags() {
         budget.charge("classification flags", point_count, 1)?;
+    }
+    if h.has_colour() {
+        budget.charge("colours", point_count, 6)?;
     }
     // Per chunk being decoded: its positions, intensities, classes, returns, flags, one voxel's
     // cells and the coded cells (12 bytes each), and the direct mode's neighbourhood lists (spec
@@ -1511,6 +1647,7 @@ impl ChunkPoints {
         crate::cloud::retain_kept(&mut v.class, &keep);
         crate::cloud::retain_kept(&mut v.returns, &keep);
         crate::cloud::retain_kept(&mut v.flags, &keep);
+        crate::cloud::retain_kept(&mut v.colour, &keep);
     }
 }
 
@@ -1559,6 +1696,8 @@ fn decode_chunk(
         class: h.has_classification(),
         returns: h.has_returns(),
         flags: h.has_flags(),
+        colour: h.has_colour(),
+        colour_max: if h.colour_bits == 8 { 255 } else { u16::MAX },
     };
     let mut cells = Vec::new();
     // With a refinement filter: each direct point's grid cell and its index in `positions`.
@@ -1641,7 +1780,7 @@ fn decode_chunk(
                     (PointKind::Plain, [0; 3])
                 };
                 let v = decode_attributes(&mut dec, &mut m, attributes, kind, cell)
-                    .ok_or_else(|| err(format!("voxel {voxel}: intensity outside 0..65535")))?;
+                    .ok_or_else(|| err(format!("voxel {voxel}: intensity or colour outside its range")))?;
                 values.push(h, v);
             }
         }
@@ -1710,6 +1849,7 @@ struct DecodedValues {
     class: Option<Vec<u8>>,
     returns: Option<Vec<[u8; 2]>>,
     flags: Option<Vec<u8>>,
+    colour: Option<Vec<[u16; 3]>>,
 }
 
 impl DecodedValues {
@@ -1720,6 +1860,7 @@ impl DecodedValues {
             class: h.has_classification().then(|| Vec::with_capacity(n)),
             returns: h.has_returns().then(|| Vec::with_capacity(n)),
             flags: h.has_flags().then(|| Vec::with_capacity(n)),
+            colour: h.has_colour().then(|| Vec::with_capacity(n)),
         }
     }
 
@@ -1730,6 +1871,7 @@ impl DecodedValues {
             class: self.class.as_ref().map(|_| Vec::with_capacity(n)),
             returns: self.returns.as_ref().map(|_| Vec::with_capacity(n)),
             flags: self.flags.as_ref().map(|_| Vec::with_capacity(n)),
+            colour: self.colour.as_ref().map(|_| Vec::with_capacity(n)),
         }
     }
 
@@ -1748,6 +1890,11 @@ impl DecodedValues {
         if let Some(flags) = &mut self.flags {
             flags.push(v.flags);
         }
+        if let Some(colour) = &mut self.colour {
+            // Spec §10.2: an 8-bit file's colours times 257.
+            let unit = if h.colour_bits == 8 { 257 } else { 1 };
+            colour.push(v.colour.map(|c| c * unit));
+        }
     }
 
     /// Appends `copies` copies of point `i` of `from`.
@@ -1764,6 +1911,9 @@ impl DecodedValues {
         if let (Some(all), Some(v)) = (&mut self.flags, &from.flags) {
             all.extend(std::iter::repeat_n(v[i], copies));
         }
+        if let (Some(all), Some(v)) = (&mut self.colour, &from.colour) {
+            all.extend(std::iter::repeat_n(v[i], copies));
+        }
     }
 
     /// Appends another chunk's values.
@@ -1778,6 +1928,9 @@ impl DecodedValues {
             all.extend_from_slice(&v);
         }
         if let (Some(all), Some(v)) = (&mut self.flags, other.flags) {
+            all.extend_from_slice(&v);
+        }
+        if let (Some(all), Some(v)) = (&mut self.colour, other.colour) {
             all.extend_from_slice(&v);
         }
     }
@@ -1821,7 +1974,7 @@ mod tests {
         };
         let positions: Vec<[f64; 3]> = (0..5000).map(|_| [r() * 40.0 - 20.0, r() * 40.0 - 20.0, r() * 3.0]).collect();
         let intensity = Some((0..5000).map(|i| (i % 100) as f32 / 100.0).collect());
-        PointCloud { positions, intensity, las: None, classification: None, returns: None, flags: None }
+        PointCloud { positions, intensity, las: None, classification: None, returns: None, flags: None, colour: None }
     }
 
     #[test]
@@ -1875,8 +2028,8 @@ mod tests {
         assert!(e.to_string().contains("point 42"), "{e}");
     }
 
-    /// A point's grid cell, intensity bits, class, returns and flags.
-    type PointKey = ([i64; 3], u32, u8, [u8; 2], u8);
+    /// A point's grid cell, intensity bits, class, returns, flags and colour.
+    type PointKey = ([i64; 3], u32, u8, [u8; 2], u8, [u16; 3]);
 
     /// The multiset of the [`PointKey`]s of a cloud's points.
     fn cells_and_intensities(cloud: &PointCloud, origin: [f64; 3], step: f64) -> Vec<PointKey> {
@@ -1889,7 +2042,8 @@ mod tests {
                 let class = cloud.classification.as_ref().map_or(0, |v| v[i]);
                 let returns = cloud.returns.as_ref().map_or([0; 2], |v| v[i]);
                 let flags = cloud.flags.as_ref().map_or(0, |v| v[i]);
-                (c, cloud.intensity.as_ref().map_or(0, |v| v[i].to_bits()), class, returns, flags)
+                let colour = cloud.colour.as_ref().map_or([0; 3], |v| v[i]);
+                (c, cloud.intensity.as_ref().map_or(0, |v| v[i].to_bits()), class, returns, flags, colour)
             })
             .collect();
         v.sort_unstable();
@@ -1918,7 +2072,21 @@ mod tests {
             _ => 6,
         });
         cloud.classification = Some(classes.collect());
+        cloud.colour = Some(coloured(&cloud.positions, 1));
         cloud
+    }
+
+    /// Colours in units of `unit` (1: 16-bit, 257: 8-bit on LAS's scale) that follow the position,
+    /// with every 37th point at an extreme (black, white, pure red, blue).
+    fn coloured(positions: &[[f64; 3]], unit: u16) -> Vec<[u16; 3]> {
+        let max = u16::MAX / unit;
+        let wave = |x: f64| ((x.sin() * 0.5 + 0.5) * max as f64) as u16;
+        let extremes = [[0, 0, 0], [max, max, max], [max, 0, 0], [0, 0, max]];
+        let colours = positions.iter().enumerate().map(|(i, p)| match i {
+            _ if i % 37 == 0 => extremes[i / 37 % 4],
+            _ => [wave(p[0] + p[2]), wave(p[1] * 0.7 + p[2]), wave(p[0] * 0.3 - p[1])],
+        });
+        colours.map(|c| c.map(|v| v * unit)).collect()
     }
 
     #[test]
@@ -2027,7 +2195,7 @@ mod tests {
 
     #[test]
     fn classes_and_returns_make_a_1_5_file_unless_dropped_and_follow_intensity_in_a_cell() {
-        let cloud = classified(sample());
+        let cloud = PointCloud { colour: None, ..classified(sample()) };
         let opts = EncodeOptions { step: 2.0, voxel_size: Some([8.0, 8.0, 10.0]), refine: None, ..Default::default() };
         let d = decode(&encode(&cloud, &opts).unwrap(), &DecodeOptions::default()).unwrap();
         assert!(d.header.has_classification() && d.header.version_minor == 5);
@@ -2092,6 +2260,68 @@ mod tests {
                 cells_and_intensities(&want, d.header.origin, 2.0)
             );
         }
+    }
+
+    #[test]
+    fn colours_make_a_1_6_file_unless_dropped_and_8_bit_ones_are_coded_so() {
+        let cloud = classified(sample());
+        let opts = EncodeOptions { step: 2.0, voxel_size: Some([8.0, 8.0, 10.0]), refine: None, ..Default::default() };
+        let file = encode(&cloud, &opts).unwrap();
+        let d = decode(&file, &DecodeOptions::default()).unwrap();
+        assert!(d.header.has_colour() && d.header.version_minor == 6 && d.header.colour_bits == 16);
+        let o = d.header.origin;
+        assert_eq!(cells_and_intensities(&d.cloud, o, 2.0), cells_and_intensities(&cloud, o, 2.0));
+        // Input order does not matter (a cell's points are sorted by their values, colour last).
+        let mut reversed = cloud.clone();
+        reversed.positions.reverse();
+        reversed.intensity.as_mut().unwrap().reverse();
+        reversed.classification.as_mut().unwrap().reverse();
+        reversed.returns.as_mut().unwrap().reverse();
+        reversed.flags.as_mut().unwrap().reverse();
+        reversed.colour.as_mut().unwrap().reverse();
+        assert_eq!(encode(&reversed, &opts).unwrap(), file);
+        // Dropped on request, the file is what 1.5 made.
+        let without = PointCloud { colour: None, ..cloud.clone() };
+        assert_eq!(
+            encode(&cloud, &EncodeOptions { colour: false, ..opts.clone() }).unwrap(),
+            encode(&without, &opts).unwrap()
+        );
+        // Colour alone.
+        let alone = PointCloud { intensity: None, classification: None, returns: None, flags: None, ..cloud.clone() };
+        let d = decode(&encode(&alone, &opts).unwrap(), &DecodeOptions::default()).unwrap();
+        assert_eq!(d.header.attributes & !2, ATTR_COLOUR);
+        assert_eq!(cells_and_intensities(&d.cloud, o, 2.0), cells_and_intensities(&alone, o, 2.0));
+        // 8-bit colours (multiples of 257) are coded as 8 bits and come back exactly, in fewer bytes
+        // than the same colours one step off the 8-bit grid.
+        let eight = PointCloud { colour: Some(coloured(&cloud.positions, 257)), ..alone.clone() };
+        let file8 = encode(&eight, &opts).unwrap();
+        let d = decode(&file8, &DecodeOptions::default()).unwrap();
+        assert_eq!(d.header.colour_bits, 8);
+        assert_eq!(cells_and_intensities(&d.cloud, o, 2.0), cells_and_intensities(&eight, o, 2.0));
+        let mut off = eight.clone();
+        off.colour.as_mut().unwrap()[5][1] += 1;
+        let file16 = encode(&off, &opts).unwrap();
+        assert_eq!(decode(&file16, &DecodeOptions::default()).unwrap().header.colour_bits, 16);
+        assert!(file8.len() < file16.len(), "{} against {}", file8.len(), file16.len());
+        // With merging a cell keeps its points' mean colour.
+        let merged = decode(
+            &encode(&eight, &EncodeOptions { merge_duplicates: true, ..opts.clone() }).unwrap(),
+            &DecodeOptions::default(),
+        )
+        .unwrap();
+        let mut sums: std::collections::BTreeMap<[i64; 3], ([u64; 3], u64)> = Default::default();
+        for (p, c) in eight.positions.iter().zip(eight.colour.as_ref().unwrap()) {
+            let e = sums.entry(std::array::from_fn(|a| ((p[a] - o[a]) / 2.0).round() as i64)).or_default();
+            (0..3).for_each(|k| e.0[k] += c[k] as u64 / 257);
+            e.1 += 1;
+        }
+        let got: Vec<[u16; 3]> = merged.cloud.colour.clone().unwrap();
+        let want: Vec<[u16; 3]> = sums.values().map(|(s, n)| s.map(|v| ((v + n / 2) / n) as u16 * 257)).collect();
+        let mut sorted = got.clone();
+        sorted.sort();
+        let mut want_sorted = want.clone();
+        want_sorted.sort();
+        assert_eq!(sorted, want_sorted);
     }
 
     /// A seeded generator of integers below its argument (an LCG: the tests need no better).

@@ -46,6 +46,8 @@ pub const ATTR_CLASSIFICATION: u8 = 8;
 pub const ATTR_RETURNS: u8 = 16;
 /// Since 1.5: every point carries its LAS classification flags (spec §8.8).
 pub const ATTR_FLAGS: u8 = 32;
+/// Since 1.6: every point carries a colour (spec §8.9), of the depth in `colour_bits`.
+pub const ATTR_COLOUR: u8 = 64;
 
 /// Section tags (spec §4).
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
@@ -152,6 +154,8 @@ pub struct Header {
     pub voxel_cells: [u32; 3],
     pub intensity_min: f64,
     pub intensity_step: f64,
+    /// Bits per colour channel (spec §3 offset 39): 8 or 16 with attribute bit 6, else 0.
+    pub colour_bits: u8,
     pub model_hash: [u8; 32],
     /// How the learned mode's parameters are quantised; `None` iff `model_hash` is zero.
     pub learned_quant: Option<LearnedQuant>,
@@ -220,6 +224,11 @@ impl Header {
         self.attributes & ATTR_FLAGS != 0
     }
 
+    /// Whether every point carries a colour (spec §8.9, attribute bit 6).
+    pub fn has_colour(&self) -> bool {
+        self.attributes & ATTR_COLOUR != 0
+    }
+
     fn to_raw(&self) -> FileHeader {
         FileHeader {
             magic: raw::MAGIC,
@@ -232,7 +241,7 @@ impl Header {
             partition: 0,
             attributes: self.attributes,
             source_format: self.source_format,
-            reserved: 0,
+            colour_bits: self.colour_bits,
             learned_quant: self.learned_quant.map_or([0; 4], LearnedQuant::to_bytes),
             origin: self.origin,
             bbox_min: self.bbox_min,
@@ -249,9 +258,6 @@ impl Header {
     /// Validates the raw header against spec §3's ranges and the limits.
     fn from_raw(r: &FileHeader, budget: &Budget) -> Result<Header, ContainerError> {
         let bad = |offset, field, reason: String| Err(ContainerError::malformed(offset, field, reason));
-        if r.reserved != 0 {
-            return bad(39, "reserved", "must be 0".into());
-        }
         let learned_quant = if r.model_hash == [0; 32] {
             if r.learned_quant != [0; 4] {
                 return bad(132, "learned_quant", "must be 0 in a file without a model".into());
@@ -285,7 +291,8 @@ impl Header {
             | ATTR_INTENSITY_BY_CELL
             | ATTR_CLASSIFICATION
             | ATTR_RETURNS
-            | ATTR_FLAGS;
+            | ATTR_FLAGS
+            | ATTR_COLOUR;
         if r.attributes & !known != 0 {
             return bad(37, "attributes", format!("unknown attribute bits {:#04x}", r.attributes));
         }
@@ -295,6 +302,11 @@ impl Header {
                 "attributes",
                 format!("bit 2 (intensities by cell) without bit 0 (intensity): {:#04x}", r.attributes),
             );
+        }
+        let coloured = r.attributes & ATTR_COLOUR != 0;
+        if coloured != matches!(r.colour_bits, 8 | 16) || !matches!(r.colour_bits, 0 | 8 | 16) {
+            let want = if coloured { "8 or 16 with attribute bit 6" } else { "0 without attribute bit 6" };
+            return bad(39, "colour_bits", format!("{} is not {want}", r.colour_bits));
         }
         if !(r.step.is_finite() && r.step > 0.0) {
             return bad(112, "step", format!("{} is not a positive finite number", r.step));
@@ -333,6 +345,7 @@ impl Header {
             voxel_cells: r.voxel_cells,
             intensity_min: r.intensity_min,
             intensity_step: r.intensity_step,
+            colour_bits: r.colour_bits,
             model_hash: r.model_hash,
             learned_quant,
         })
@@ -585,8 +598,10 @@ pub fn write(
     h.chunk_count = chunks.len() as u32;
     // The oldest minor version that has everything the file uses, so a file without `rfin` is
     // byte for byte a 1.1 file, one without `dens` a 1.2 file, one without attribute bit 2 a 1.3
-    // file, and one without bits 3 to 5 a 1.4 file.
-    h.version_minor = if h.attributes & (ATTR_CLASSIFICATION | ATTR_RETURNS | ATTR_FLAGS) != 0 {
+    // file, one without bits 3 to 5 a 1.4 file, and one without bit 6 a 1.5 file.
+    h.version_minor = if h.attributes & ATTR_COLOUR != 0 {
+        6
+    } else if h.attributes & (ATTR_CLASSIFICATION | ATTR_RETURNS | ATTR_FLAGS) != 0 {
         5
     } else if h.attributes & ATTR_INTENSITY_BY_CELL != 0 {
         4
@@ -808,6 +823,7 @@ mod tests {
             voxel_cells: [100, 100, 1000],
             intensity_min: 0.0,
             intensity_step: 0.0,
+            colour_bits: 0,
             model_hash: [0; 32],
             learned_quant: None,
         }
@@ -1005,9 +1021,27 @@ mod tests {
         h.attributes = ATTR_INTENSITY;
         let plain = write(&h, None, None, None, &[(entry(), vec![])]);
         assert_eq!(parse(&plain, &Budget::new(Limits::default())).unwrap().header.version_minor, 1);
-        // Bit 2 alone means nothing to code it with; bit 6 is unknown.
+        // Bit 2 alone means nothing to code it with; bit 7 is unknown.
         assert_eq!(malformed_field(&patched(&bytes, 37, &[ATTR_INTENSITY_BY_CELL])), (37, "attributes"));
-        assert_eq!(malformed_field(&patched(&bytes, 37, &[ATTR_INTENSITY | 64])), (37, "attributes"));
+        assert_eq!(malformed_field(&patched(&bytes, 37, &[ATTR_INTENSITY | 128])), (37, "attributes"));
+    }
+
+    #[test]
+    fn colour_makes_a_1_6_file_and_needs_its_depth() {
+        for bits in [8, 16] {
+            let mut h = header();
+            (h.attributes, h.colour_bits) = (ATTR_COLOUR | ATTR_INTENSITY, bits);
+            let bytes = write(&h, None, None, None, &[(entry(), vec![])]);
+            let parsed = parse(&bytes, &Budget::new(Limits::default())).unwrap();
+            assert!(parsed.header.has_colour() && parsed.header.has_intensity());
+            assert_eq!((parsed.header.colour_bits, parsed.header.version_minor), (bits, 6));
+            for bad in [0, 7, 12, 255] {
+                assert_eq!(malformed_field(&patched(&bytes, 39, &[bad])), (39, "colour_bits"), "{bad}");
+            }
+            // Colour bits without attribute bit 6.
+            assert_eq!(malformed_field(&patched(&bytes, 37, &[ATTR_INTENSITY])), (39, "colour_bits"));
+        }
+        assert!(!header().has_colour());
     }
 
     #[test]

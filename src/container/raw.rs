@@ -7,7 +7,7 @@ use byteorder::{ByteOrder, LittleEndian as LE};
 /// `\x89PCT\r\n\x1a\n`: the high byte catches 7-bit transfers, CR LF and ^Z catch text-mode mangling (spec §3).
 pub const MAGIC: [u8; 8] = [0x89, b'P', b'C', b'T', b'\r', b'\n', 0x1a, b'\n'];
 pub const VERSION_MAJOR: u16 = 1;
-pub const VERSION_MINOR: u16 = 5;
+pub const VERSION_MINOR: u16 = 6;
 /// Size of the v1 file header, CRC included (spec §3).
 pub const FILE_HEADER_SIZE: usize = 188;
 /// Size of a section header (spec §4).
@@ -38,8 +38,9 @@ pub struct FileHeader {
     pub attributes: u8,
     /// Offset 38: format of the encoder's input, informative (0 unknown, 1 KITTI, 2 PLY, 3 PCD, 4 LAS, 5 LAZ).
     pub source_format: u8,
-    /// Offset 39: 0.
-    pub reserved: u8,
+    /// Offset 39 (1.6; `reserved`, 0, before): bits per colour channel, 8 or 16 with attribute
+    /// bit 6, else 0.
+    pub colour_bits: u8,
     /// Offset 40: f64 x, y, z of grid cell (0, 0, 0), metres.
     pub origin: [f64; 3],
     /// Offset 64: f64 minimum of the input points.
@@ -119,7 +120,7 @@ impl FileHeader {
             partition: b[36],
             attributes: b[37],
             source_format: b[38],
-            reserved: b[39],
+            colour_bits: b[39],
             origin: f64s(&b[40..]),
             bbox_min: f64s(&b[64..]),
             bbox_max: f64s(&b[88..]),
@@ -146,7 +147,7 @@ impl FileHeader {
         b[36] = self.partition;
         b[37] = self.attributes;
         b[38] = self.source_format;
-        b[39] = self.reserved;
+        b[39] = self.colour_bits;
         for i in 0..3 {
             LE::write_f64(&mut b[40 + 8 * i..], self.origin[i]);
             LE::write_f64(&mut b[64 + 8 * i..], self.bbox_min[i]);

@@ -37,6 +37,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         classification: None,
         returns: None,
         flags: None,
+        colour: None,
     })
 }
 
@@ -74,6 +75,7 @@ mod tests {
             classification: None,
             returns: None,
             flags: None,
+            colour: None,
         };
         let mut buf = std::io::Cursor::new(Vec::new());
         write(&cloud, &mut buf).unwrap();

@@ -5,7 +5,8 @@
 //! low five bits of byte 15 in point formats 0 - 5, byte 16 in 6 - 10), the return number and
 //! number of returns (byte 14: three bits each in formats 0 - 5, four in 6 - 10), the
 //! classification flags (synthetic, key point, withheld: the top three bits of byte 15 in formats
-//! 0 - 5; those and overlap, its low four bits, in 6 - 10) and, in
+//! 0 - 5; those and overlap, its low four bits, in 6 - 10), the colour (red, green, blue in
+//! point formats 2, 3, 5, 7, 8 and 10, as stored: LAS colours are 16-bit) and, in
 //! [`PointCloud::las`], the header fields and the VLRs and EVLRs needed to write the file back.
 //! Uncompressed point records are decoded here straight from the input bytes (x, y, z and
 //! intensity lead every point format); LAZ point data goes through `las::Reader`. The `las` and
@@ -14,21 +15,22 @@
 //! checked here first; a panic inside the LAZ decoder (it can divide by zero on corrupt data) is
 //! turned into an error.
 //!
-//! The writer writes positions, intensity, classification, returns and classification flags;
-//! every other point attribute (GPS time, colour, scan angle, scanner channel, scan direction and
-//! edge of flight line, user data, point source id, extra bytes, waveform packets) is not kept by
-//! [`PointCloud`] and is written as zero (return number and number of returns as 1 when the cloud
-//! has no returns). Class 12 (overlap in point formats 0 - 5) is written as class 12; there the
-//! overlap flag is not written (formats 0 - 5 have none). With [`PointCloud::las`] it keeps
+//! The writer writes positions, intensity, classification, returns, classification flags and
+//! colour (where the point format has it); every other point attribute (GPS time, scan angle,
+//! scanner channel, scan direction and edge of flight line, user data, point source id, near
+//! infrared, extra bytes, waveform packets) is not kept by [`PointCloud`] and is written as zero
+//! (return number and number of returns as 1 when the cloud has no returns). Class 12 (overlap in
+//! point formats 0 - 5) is written as class 12; there the overlap flag is not written (formats
+//! 0 - 5 have none). With [`PointCloud::las`] it keeps
 //! the source's version, point format, scale and offset, file source id, GUID, system identifier,
 //! generating software, creation date and global encoding (GPS time type, synthetic returns, WKT;
 //! the `las` crate does not write the waveform bits, and sets the WKT bit for point formats 6 - 10
 //! as LAS 1.4 requires), and its VLRs and EVLRs except those that describe point records this
 //! writer does not reproduce: the LASzip VLR (the `las` crate writes its own), the extra-bytes
 //! VLR (no extra bytes are written) and COPC records (the points are no longer a COPC octree).
-//! Without it, it writes LAS 1.2 point format 0 at scale 0.001 with the offset at the floor of
-//! the bounding-box minimum, or LAS 1.4 point format 6 when a class does not fit format 0's five
-//! bits, a return its three, or a point has the overlap flag.
+//! Without it, it writes LAS 1.2 point format 0 (2 with colour) at scale 0.001 with the offset at
+//! the floor of the bounding-box minimum, or LAS 1.4 point format 6 (7 with colour) when a class
+//! does not fit format 0's five bits, a return its three, or a point has the overlap flag.
 
 use super::FormatError;
 use crate::cloud::{LasMetadata, LasVlr, PointCloud};
@@ -109,6 +111,10 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
     budget.charge("classification", n, 1)?;
     budget.charge("returns", n, 2)?;
     budget.charge("classification flags", n, 1)?;
+    let colour_at = colour_offset(raw.point_data_record_format & 0x3f);
+    if colour_at.is_some() {
+        budget.charge("colours", n, 6)?;
+    }
 
     let mut vlrs = Vec::new();
     let mut pos = usize::from(raw.header_size);
@@ -141,16 +147,16 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         }
     }
 
-    let (positions, intensity, classification, returns, flags) = if format.is_compressed {
+    let (positions, intensity, classification, returns, flags, colour) = if format.is_compressed {
         // The point data ends where the EVLRs start, or at the end of the file.
         let point_end = raw
             .evlr
             .and_then(|e| usize::try_from(e.start_of_first_evlr).ok())
             .filter(|&e| e > point_start && e <= bytes.len())
             .unwrap_or(bytes.len());
-        read_laz_points(bytes, n, point_start, point_end, record_len, &vlrs, budget)?
+        read_laz_points(bytes, n, point_start, point_end, record_len, &vlrs, budget, colour_at)?
     } else {
-        read_las_points(bytes, n, point_start, record_len, format.is_extended, &raw)?
+        read_las_points(bytes, n, point_start, record_len, format.is_extended, colour_at, &raw)?
     };
     let las = LasMetadata {
         version: (version.major, version.minor),
@@ -175,6 +181,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         classification: Some(classification),
         returns: Some(returns),
         flags: Some(flags),
+        colour: colour_at.map(|_| colour),
         las: Some(las),
     })
 }
@@ -220,8 +227,27 @@ fn las_string(field: &[u8]) -> String {
     String::from_utf8_lossy(&field[..end]).into_owned()
 }
 
-/// Positions, intensities, classes, returns and classification flags.
-type Points = (Vec<[f64; 3]>, Vec<f32>, Vec<u8>, Vec<[u8; 2]>, Vec<u8>);
+/// Positions, intensities, classes, returns, classification flags and colours (empty when the
+/// point format has none).
+type Points = (Vec<[f64; 3]>, Vec<f32>, Vec<u8>, Vec<[u8; 2]>, Vec<u8>, Vec<[u16; 3]>);
+
+/// Where a point record's red, green, blue (three u16) start in a point format, `None` for the
+/// formats without colour (1, 4, 6, 9 and 0): after the GPS time in 3 and 5, after format 6's 30
+/// bytes in 7, 8 and 10.
+fn colour_offset(point_format: u8) -> Option<usize> {
+    match point_format {
+        2 => Some(20),
+        3 | 5 => Some(28),
+        7 | 8 | 10 => Some(30),
+        _ => None,
+    }
+}
+
+/// A point record's colour at `at` (see [`colour_offset`]; the record is at least the format's
+/// length, so it is in bounds).
+fn record_colour(rec: &[u8], at: usize) -> [u16; 3] {
+    std::array::from_fn(|k| u16::from_le_bytes([rec[at + 2 * k], rec[at + 2 * k + 1]]))
+}
 
 /// Where a point record's classification is: the low five bits of byte 15 in the legacy point
 /// formats 0 - 5 (whose top three bits are flags), byte 16 in the extended formats 6 - 10.
@@ -261,6 +287,7 @@ fn read_las_points(
     point_start: usize,
     record_len: usize,
     extended: bool,
+    colour_at: Option<usize>,
     raw: &las::raw::Header,
 ) -> Result<Points, FormatError> {
     let available = bytes.len() - point_start;
@@ -285,6 +312,7 @@ fn read_las_points(
     let mut classification = Vec::with_capacity(body.len() / record_len);
     let mut returns = Vec::with_capacity(body.len() / record_len);
     let mut flags = Vec::with_capacity(body.len() / record_len);
+    let mut colour = Vec::with_capacity(if colour_at.is_some() { body.len() / record_len } else { 0 });
     // `record_len` is at least the 20 bytes of point format 0 (30 of format 6 when `extended`), so
     // these offsets are in bounds.
     for rec in body.chunks_exact(record_len) {
@@ -297,8 +325,11 @@ fn read_las_points(
         classification.push(record_class(rec, extended));
         returns.push(record_returns(rec, extended));
         flags.push(record_flags(rec, extended));
+        if let Some(at) = colour_at {
+            colour.push(record_colour(rec, at));
+        }
     }
-    Ok((positions, intensity, classification, returns, flags))
+    Ok((positions, intensity, classification, returns, flags, colour))
 }
 
 /// Decompresses LAZ point data with `las::Reader`.
@@ -310,6 +341,7 @@ fn read_laz_points(
     record_len: usize,
     vlrs: &[LasVlr],
     budget: &Budget,
+    colour_at: Option<usize>,
 ) -> Result<Points, FormatError> {
     let laszip = vlrs
         .iter()
@@ -326,6 +358,7 @@ fn read_laz_points(
         let mut classification = Vec::with_capacity(cap);
         let mut returns = Vec::with_capacity(cap);
         let mut flags = Vec::with_capacity(cap);
+        let mut colour = Vec::with_capacity(if colour_at.is_some() { cap } else { 0 });
         while (positions.len() as u64) < n {
             let done = positions.len() as u64;
             let batch = reader
@@ -343,9 +376,12 @@ fn read_laz_points(
                 classification.push(record_class(rec, extended));
                 returns.push(record_returns(rec, extended));
                 flags.push(record_flags(rec, extended));
+                if let Some(at) = colour_at {
+                    colour.push(record_colour(rec, at));
+                }
             }
         }
-        Ok((positions, intensity, classification, returns, flags))
+        Ok((positions, intensity, classification, returns, flags, colour))
     };
     // The LAZ decoder is third-party code fed untrusted bytes, and its arithmetic decoder indexes
     // out of bounds on some corrupt streams (found by fuzz/read_las, regression
@@ -542,6 +578,7 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
     let classification = super::classification_for_write(cloud)?;
     let returns = super::returns_for_write(cloud)?;
     let flags = super::flags_for_write(cloud)?;
+    let colour = super::colour_for_write(cloud)?;
     let header = build_header(cloud, laz)?;
     // Before LAS 1.4 the point count is a u32; the las crate would only find out when closing.
     if header.version() < las::Version::new(1, 4) && cloud.len() > u32::MAX as usize {
@@ -585,6 +622,7 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
     let mut classification = classification.map(|v| v.iter().copied());
     let mut returns = returns.map(|v| v.iter().copied());
     let mut flags = flags.map(|v| v.iter().copied());
+    let mut colour = colour.map(|v| v.iter().copied());
     // Formats 0 - 5 mark overlap by class 12, which the las crate would write over the class.
     let overlap = if format.is_extended { 8 } else { 0 };
     let mut written = Ok(());
@@ -593,6 +631,7 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
         let c = classification.as_mut().and_then(Iterator::next).unwrap_or(0);
         let [return_number, number_of_returns] = returns.as_mut().and_then(Iterator::next).unwrap_or([1, 1]);
         let f = flags.as_mut().and_then(Iterator::next).unwrap_or(0);
+        let [red, green, blue] = colour.as_mut().and_then(Iterator::next).unwrap_or([0; 3]);
         let point = las::Point {
             x: p[0],
             y: p[1],
@@ -608,7 +647,7 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
             is_withheld: f & 4 != 0,
             is_overlap: f & overlap != 0,
             gps_time: format.has_gps_time.then_some(0.0),
-            color: format.has_color.then(las::Color::default),
+            color: format.has_color.then_some(las::Color { red, green, blue }),
             waveform: format.has_waveform.then(las::raw::point::Waveform::default),
             nir: format.has_nir.then_some(0),
             extra_bytes: vec![0; usize::from(format.extra_bytes)],
@@ -674,9 +713,15 @@ fn build_header(cloud: &PointCloud, laz: bool) -> Result<las::Header, FormatErro
                 || cloud.returns.as_ref().is_some_and(|r| r.iter().any(|r| r[0] > 7 || r[1] > 7))
                 || cloud.flags.as_ref().is_some_and(|f| f.iter().any(|f| f & 8 != 0));
             let mut builder = las::Builder::from(if wide { (1, 4) } else { (1, 2) });
-            if wide {
-                builder.point_format = las::point::Format::new(6).map_err(las_error)?;
-            }
+            // Formats 0 and 6, or 2 and 7 with colour.
+            let coloured = cloud.colour.is_some();
+            let id = match (wide, coloured) {
+                (false, false) => 0,
+                (false, true) => 2,
+                (true, false) => 6,
+                (true, true) => 7,
+            };
+            builder.point_format = las::point::Format::new(id).map_err(las_error)?;
             builder.system_identifier = "OTHER".into();
             builder.generating_software = format!("PCT {}", env!("CARGO_PKG_VERSION"));
             let lo = cloud.bounds().map_or([0.0; 3], |(lo, _)| lo);
@@ -832,6 +877,7 @@ mod tests {
             classification: None,
             returns: None,
             flags: None,
+            colour: None,
         }
     }
 
@@ -952,7 +998,11 @@ mod tests {
             // Every flag the format holds: synthetic, key point, withheld; overlap in 6 - 10 only.
             let bits = if point_format >= 6 { 16 } else { 8 };
             let flags = Some((0..300).map(|i| (i * 5 % bits) as u8).collect());
-            let c = PointCloud { positions, las: Some(meta), classification, returns, flags, ..cloud(300) };
+            // Colours, in the formats that hold them, over the whole 16-bit range.
+            let colour = colour_offset(point_format).map(|_| {
+                (0..300u32).map(|i| [i * 219 % 65536, i * 7919 % 65536, 65535 - i].map(|v| v as u16)).collect()
+            });
+            let c = PointCloud { positions, las: Some(meta), classification, returns, flags, colour, ..cloud(300) };
             for laz in [false, true] {
                 let back = read(&written(&c, laz), &budget()).unwrap();
                 assert_eq!(back.positions, c.positions, "PF {point_format}, laz {laz}");
@@ -960,7 +1010,23 @@ mod tests {
                 assert_eq!(back.classification, c.classification, "PF {point_format}, laz {laz}");
                 assert_eq!(back.returns, c.returns, "PF {point_format}, laz {laz}");
                 assert_eq!(back.flags, c.flags, "PF {point_format}, laz {laz}");
+                assert_eq!(back.colour, c.colour, "PF {point_format}, laz {laz}");
+                assert_eq!(back.colour.is_some(), [2, 3, 5, 7, 8, 10].contains(&point_format));
                 assert_eq!(back.las.unwrap().point_format, point_format);
+            }
+        }
+    }
+
+    #[test]
+    fn colour_without_metadata_picks_a_format_that_holds_it() {
+        let mut c = cloud(3);
+        c.colour = Some(vec![[0, 1, 2], [65535, 256, 255], [7, 8, 9]]);
+        for (classes, want) in [(vec![2, 31, 6], ((1, 2), 2)), (vec![2, 200, 6], ((1, 4), 7))] {
+            c.classification = Some(classes);
+            for laz in [false, true] {
+                let back = read(&written(&c, laz), &budget()).unwrap();
+                assert_eq!(back.colour, c.colour);
+                assert_eq!(back.las.map(|m| (m.version, m.point_format)), Some(want));
             }
         }
     }

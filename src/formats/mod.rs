@@ -162,6 +162,44 @@ pub(crate) fn flags_for_write(cloud: &PointCloud) -> Result<Option<&[u8]>, Forma
     one_per_point(cloud, cloud.flags.as_deref(), "classification flags")
 }
 
+/// How 16-bit colours ([`PointCloud::colour`]) become 8-bit ones, for formats with 8 bits a
+/// channel (PCD's `rgb`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EightBit {
+    /// Every value is a multiple of 257 (an 8-bit source): divided by 257, exactly.
+    Exact,
+    /// No value exceeds 255: 8-bit values stored in LAS's 16-bit fields (many LAS files do), as
+    /// they are.
+    AsIs,
+    /// The high byte: 16-bit colours lose their low bits.
+    HighByte,
+}
+
+impl EightBit {
+    pub fn of(colours: &[[u16; 3]]) -> EightBit {
+        let values = || colours.iter().flatten();
+        if values().all(|&v| v % 257 == 0) {
+            EightBit::Exact
+        } else if values().all(|&v| v <= 255) {
+            EightBit::AsIs
+        } else {
+            EightBit::HighByte
+        }
+    }
+
+    pub fn apply(self, v: u16) -> u8 {
+        match self {
+            EightBit::Exact => (v / 257) as u8,
+            EightBit::AsIs => v as u8,
+            EightBit::HighByte => (v >> 8) as u8,
+        }
+    }
+}
+
+pub(crate) fn colour_for_write(cloud: &PointCloud) -> Result<Option<&[[u16; 3]]>, FormatError> {
+    one_per_point(cloud, cloud.colour.as_deref(), "colours")
+}
+
 fn one_per_point<'a, T>(
     cloud: &PointCloud,
     values: Option<&'a [T]>,

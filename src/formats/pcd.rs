@@ -5,13 +5,16 @@
 //! `WIDTH * HEIGHT`) and `DATA ascii`, `DATA binary` and `DATA binary_compressed` bodies. Field
 //! types are `F` (size 4 or 8), `I` and `U` (size 1, 2, 4 or 8); binary values are little-endian,
 //! as PCL writes them. Positions come from the fields `x`, `y`, `z` and the intensity from
-//! `intensity`, `reflectance` or `i` (first found, in that order); all of these must have
-//! `COUNT 1`. Other fields, and fields with `COUNT` > 1 (descriptors, `rgb` arrays ...), are
-//! skipped. `VIEWPOINT` is ignored: positions are returned as stored, in the sensor frame. Points
+//! `intensity`, `reflectance` or `i` (first found, in that order), the colour from `rgb` or
+//! `rgba` (size 4: PCL packs 0x00RRGGBB into the bits of an f32 `rgb` or a u32 `rgba`; kept on
+//! LAS's 16-bit scale, times 257); all of these must have `COUNT 1`. Other fields, and fields
+//! with `COUNT` > 1 (descriptors, arrays ...), are skipped. `VIEWPOINT` is ignored: positions are returned as stored, in the sensor frame. Points
 //! with NaN coordinates (PCL's "invalid" marker in organised clouds) are kept; the caller decides
 //! whether to drop them.
 //!
-//! The writer writes `DATA binary` with `FIELDS x y z [intensity]`, all `F 4`. PCD tools expect
+//! The writer writes `DATA binary` with `FIELDS x y z [intensity] [rgb]`, all `F 4` (`rgb`
+//! packed as PCL does, alpha 255, 8 bits a channel: 8-bit colours exactly, LAS colours that never
+//! exceed 255 as they are, others by their high byte). PCD tools expect
 //! f32 coordinates, so georeferenced positions (UTM values near 1e6 m) lose precision, to about
 //! 6 cm at 1e6 m; use PLY or LAS to keep them exactly.
 
@@ -61,10 +64,21 @@ struct Header {
     body_line: usize,
 }
 
-/// Where x, y, z and the intensity sit in a record: field indices into `Header::fields`.
+/// Where x, y, z, the intensity and the colour sit in a record: field indices into
+/// `Header::fields`.
 struct Layout {
     xyz: [usize; 3],
     intensity: Option<usize>,
+    /// `rgb` or `rgba`: 0x00RRGGBB (0xAARRGGBB) packed in a u32, or in the bits of an f32 (PCL's
+    /// `PointXYZRGB`).
+    colour: Option<usize>,
+}
+
+/// The red, green, blue of a packed PCD colour (see [`Layout::colour`]), on LAS's scale (times
+/// 257). Read as bits, never through a float: PCL sets the alpha byte to 255, which makes the
+/// f32 a NaN whose payload a float conversion may change.
+fn unpack_colour(bits: u32) -> [u16; 3] {
+    [bits >> 16, bits >> 8, bits].map(|c| (c & 255) as u16 * 257)
 }
 
 fn parse_header(bytes: &[u8]) -> Result<Header, FormatError> {
@@ -185,6 +199,7 @@ impl Header {
         Ok(Layout {
             xyz: [axis("x")?, axis("y")?, axis("z")?],
             intensity: ["intensity", "reflectance", "i"].into_iter().find_map(find),
+            colour: ["rgb", "rgba"].into_iter().find_map(find).filter(|&f| self.fields[f].size == 4),
         })
     }
 }
@@ -282,6 +297,13 @@ fn decode_points(
         if let (Some(f), Some(int)) = (layout.intensity, &mut cloud.intensity) {
             int.push(value(f, i)? as f32);
         }
+        if let (Some(f), Some(colour)) = (layout.colour, &mut cloud.colour) {
+            let at = offset(f, i);
+            let bits = data.get(at..at + 4).and_then(|b| b.try_into().ok()).map(u32::from_le_bytes);
+            let bits =
+                bits.ok_or_else(|| malformed("header", format!("field rgb of point {i} lies outside the data")))?;
+            colour.push(unpack_colour(bits));
+        }
     }
     Ok(cloud)
 }
@@ -294,6 +316,9 @@ fn new_cloud(points: u64, layout: &Layout, budget: &Budget) -> Result<(PointClou
     if layout.intensity.is_some() {
         budget.charge("intensity", points, 4)?;
     }
+    if layout.colour.is_some() {
+        budget.charge("colours", points, 6)?;
+    }
     let n = usize::try_from(points).map_err(|_| malformed("header field POINTS", "does not fit in memory"))?;
     let cloud = PointCloud {
         positions: Vec::with_capacity(n),
@@ -302,6 +327,7 @@ fn new_cloud(points: u64, layout: &Layout, budget: &Budget) -> Result<(PointClou
         classification: None,
         returns: None,
         flags: None,
+        colour: layout.colour.map(|_| Vec::with_capacity(n)),
     };
     Ok((cloud, n))
 }
@@ -349,6 +375,14 @@ fn read_ascii(bytes: &[u8], header: &Header, layout: &Layout, budget: &Budget) -
         cloud.positions.push([value(fx)?, value(fy)?, value(fz)?]);
         if let (Some(f), Some(int)) = (layout.intensity, &mut cloud.intensity) {
             int.push(value(f)? as f32);
+        }
+        if let (Some(f), Some(colour)) = (layout.colour, &mut cloud.colour) {
+            // Writers print an f32 `rgb` as the integer of its bits (PCL) or as the float: an
+            // integer token is the bits, any other the float.
+            let tok = tokens[token_of[f]];
+            let bits = tok.parse::<u32>().ok().or_else(|| tok.parse::<f32>().ok().map(f32::to_bits));
+            let bits = bits.ok_or_else(|| malformed(at(), format!("`{tok}` is not a packed colour (field rgb)")))?;
+            colour.push(unpack_colour(bits));
         }
     }
     Ok(cloud)
@@ -441,16 +475,23 @@ fn lzf_decompress(input: &[u8], expected: usize) -> Result<Vec<u8>, (usize, Stri
     Ok(out)
 }
 
-/// Writes `cloud` as binary PCD with f32 `x y z` and, when present, f32 `intensity` (see the
-/// module documentation on precision).
+/// Writes `cloud` as binary PCD with f32 `x y z` and, when present, f32 `intensity` and PCL's
+/// packed f32 `rgb` (8 bits a channel, by [`super::EightBit`]; see the module documentation on
+/// precision).
 pub fn write<W: Write>(cloud: &PointCloud, out: W) -> Result<(), FormatError> {
     let intensity = super::intensity_for_write(cloud)?;
+    let colour = super::colour_for_write(cloud)?;
     let mut out = std::io::BufWriter::new(out);
-    let (fields, size, ty, count) = if intensity.is_some() {
-        ("x y z intensity", "4 4 4 4", "F F F F", "1 1 1 1")
-    } else {
-        ("x y z", "4 4 4", "F F F", "1 1 1")
-    };
+    let (mut fields, mut size, mut ty, mut count) =
+        (String::from("x y z"), "4 4 4".to_owned(), "F F F".to_owned(), "1 1 1".to_owned());
+    for (present, name) in [(intensity.is_some(), "intensity"), (colour.is_some(), "rgb")] {
+        if present {
+            fields += &format!(" {name}");
+            size += " 4";
+            ty += " F";
+            count += " 1";
+        }
+    }
     let n = cloud.len();
     write!(
         out,
@@ -458,12 +499,20 @@ pub fn write<W: Write>(cloud: &PointCloud, out: W) -> Result<(), FormatError> {
          COUNT {count}\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA binary\n"
     )?;
     let mut intensity = intensity.map(|v| v.iter().copied());
+    let eight = colour.map_or(super::EightBit::Exact, super::EightBit::of);
+    let mut colour = colour.map(|v| v.iter().copied());
     for p in &cloud.positions {
         for c in p {
             out.write_all(&(*c as f32).to_le_bytes())?;
         }
         if let Some(i) = intensity.as_mut().and_then(Iterator::next) {
             out.write_all(&i.to_le_bytes())?;
+        }
+        if let Some(c) = colour.as_mut().and_then(Iterator::next) {
+            // Alpha 255, as PCL's `PointXYZRGB` has it.
+            let [r, g, b] = c.map(|v| u32::from(eight.apply(v)));
+            let packed = 0xff00_0000 | r << 16 | g << 8 | b;
+            out.write_all(&packed.to_le_bytes())?;
         }
     }
     out.flush()?;
@@ -636,6 +685,65 @@ mod tests {
     }
 
     #[test]
+    fn packed_colours_are_read_as_bits_in_every_encoding() {
+        // PCL's PointXYZRGB: alpha 255, so the f32 is a NaN; red below 128 makes it a signalling
+        // one, which a float conversion would quieten (changing red's top bit).
+        let packed = [0xff10_2030u32, 0xff80_ff00, 0x0001_0203];
+        let want: Vec<[u16; 3]> =
+            vec![[0x10 * 257, 0x20 * 257, 0x30 * 257], [0x80 * 257, 0xff * 257, 0], [257, 2 * 257, 3 * 257]];
+        let mut binary = header("x y z rgb", "4 4 4 4", "F F F F", "1 1 1 1", 3, "binary").into_bytes();
+        for (i, p) in packed.iter().enumerate() {
+            for c in [i as f32, 0.0, 1.0] {
+                binary.extend_from_slice(&c.to_le_bytes());
+            }
+            binary.extend_from_slice(&p.to_le_bytes());
+        }
+        assert_eq!(read(&binary, &budget()).unwrap().colour, Some(want.clone()));
+        // `rgba` as a u32 column, compressed.
+        let mut columns = Vec::new();
+        for axis in 0..3 {
+            (0..3).for_each(|i| columns.extend_from_slice(&((i * axis) as f32).to_le_bytes()));
+        }
+        packed.iter().for_each(|p| columns.extend_from_slice(&p.to_le_bytes()));
+        let lzf = lzf_literals(&columns);
+        let mut compressed = header("x y z rgba", "4 4 4 4", "F F F U", "1 1 1 1", 3, "binary_compressed").into_bytes();
+        compressed.extend_from_slice(&(lzf.len() as u32).to_le_bytes());
+        compressed.extend_from_slice(&(columns.len() as u32).to_le_bytes());
+        compressed.extend_from_slice(&lzf);
+        assert_eq!(read(&compressed, &budget()).unwrap().colour, Some(want.clone()));
+        // Ascii: PCL prints the bits as an integer; a float token is the float's bits.
+        let small = f32::from_bits(0x0001_0203);
+        let ascii = format!(
+            "{}0 0 0 {}\n1 0 0 {}\n2 0 0 {small:e}\n",
+            header("x y z rgb", "4 4 4 4", "F F F F", "1 1 1 1", 3, "ascii"),
+            packed[0],
+            packed[1]
+        );
+        assert_eq!(read(ascii.as_bytes(), &budget()).unwrap().colour, Some(want));
+        let bad = header("x y z rgb", "4 4 4 4", "F F F F", "1 1 1 1", 1, "ascii") + "0 0 0 red\n";
+        assert!(at(read(bad.as_bytes(), &budget()).unwrap_err()).contains("`red` is not a packed colour (field rgb)"));
+    }
+
+    #[test]
+    fn colours_are_written_with_8_bits_a_channel() {
+        let positions = vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]];
+        for (colour, want) in [
+            // 8-bit sources exactly, 8-bit values in LAS's 16-bit fields as they are, others by
+            // their high byte.
+            (vec![[257, 0, 65535], [257 * 7, 257 * 128, 257 * 254]], vec![[1, 0, 255], [7, 128, 254]]),
+            (vec![[1, 0, 255], [7, 128, 254]], vec![[1, 0, 255], [7, 128, 254]]),
+            (vec![[256, 0, 65535], [7 * 256 + 100, 40000, 254 * 256]], vec![[1, 0, 255], [7, 156, 254]]),
+        ] {
+            let cloud = PointCloud { positions: positions.clone(), colour: Some(colour), ..PointCloud::default() };
+            let mut out = Vec::new();
+            write(&cloud, &mut out).unwrap();
+            assert!(String::from_utf8_lossy(&out).contains("FIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F F\n"));
+            let back = read(&out, &budget()).unwrap().colour.unwrap();
+            assert_eq!(back, want.iter().map(|c| c.map(|v: u16| v * 257)).collect::<Vec<_>>());
+        }
+    }
+
+    #[test]
     fn points_defaults_to_width_times_height() {
         let file = "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 1\nDATA ascii\n1 2 3\n4 5 6\n";
         assert_eq!(read(file.as_bytes(), &budget()).unwrap().positions, vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
@@ -650,6 +758,7 @@ mod tests {
             classification: None,
             returns: None,
             flags: None,
+            colour: None,
         };
         let mut out = Vec::new();
         write(&cloud, &mut out).unwrap();

@@ -8,14 +8,17 @@
 //! classification from the first named `classification`, `class` or `scalar_classification`
 //! (PDAL writes `classification`), whose values must be whole numbers 0..=255, and LAS returns
 //! from `return_number` and `number_of_returns` (or `ReturnNumber`, `NumberOfReturns`; both
-//! needed), whole numbers 0..=15. Every other
+//! needed), whole numbers 0..=15, and colours from `red`, `green` and `blue` (or `r`, `g`, `b`;
+//! all three needed): 8-bit types (`uchar`, `char`) hold 0..=255, kept times 257 on LAS's 16-bit
+//! scale, other types 0..=65535, as they are. Every other
 //! property, list properties included, and every other element (faces, range grids, ...) is
 //! skipped rather than rejected. `comment` and `obj_info` lines are ignored. Nothing after the
 //! vertex element is read, so a file whose trailing elements are damaged still yields its points.
 //!
 //! The writer writes a `vertex` element with `double x, y, z` (positions are f64 and may be UTM
 //! coordinates near 1e6 m, where f32 would lose centimetres), `float intensity`, `uchar
-//! classification` and `uchar return_number, number_of_returns` when the cloud has them.
+//! classification`, `uchar return_number, number_of_returns` and `uchar` (8-bit) or `ushort`
+//! `red, green, blue` when the cloud has them.
 
 use super::{FormatError, PlyEncoding};
 use crate::cloud::PointCloud;
@@ -223,17 +226,21 @@ fn parse_header(bytes: &[u8]) -> Result<Header, FormatError> {
 }
 
 /// Where each wanted value of a vertex lands: slots 0..3 are x, y, z, slot 3 the intensity, slot
-/// 4 the classification, slots 5 and 6 the return number and number of returns.
+/// 4 the classification, slots 5 and 6 the return number and number of returns, slots 7..10 red,
+/// green and blue.
 struct VertexLayout {
     slot_of: Vec<Option<usize>>,
     has_intensity: bool,
     has_classification: bool,
     has_returns: bool,
+    /// With `red`, `green` and `blue`: the largest value of their type's depth (255 for 8-bit
+    /// types, else 65535).
+    colour_max: Option<u16>,
 }
 
 /// The wanted values of one vertex: x, y, z, intensity, classification, return number, number of
-/// returns.
-type Vertex = [f64; 7];
+/// returns, red, green, blue.
+type Vertex = [f64; 10];
 
 impl VertexLayout {
     fn new(vertex: &Element) -> Result<VertexLayout, FormatError> {
@@ -265,11 +272,21 @@ impl VertexLayout {
         if let Some((r, n)) = returns {
             (slot_of[r], slot_of[n]) = (Some(5), Some(6));
         }
+        let channels = [["red", "r"], ["green", "g"], ["blue", "b"]].map(named);
+        let colour_max = match channels {
+            [Some(r), Some(g), Some(b)] => {
+                let eight = [r, g, b].iter().all(|&i| matches!(vertex.props[i].kind, Kind::Scalar(s) if s.size() == 1));
+                (slot_of[r], slot_of[g], slot_of[b]) = (Some(7), Some(8), Some(9));
+                Some(if eight { 255 } else { u16::MAX })
+            }
+            _ => None,
+        };
         Ok(VertexLayout {
             slot_of,
             has_intensity: intensity.is_some(),
             has_classification: classification.is_some(),
             has_returns: returns.is_some(),
+            colour_max,
         })
     }
 }
@@ -323,6 +340,9 @@ fn new_cloud(vertex: &Element, layout: &VertexLayout, budget: &Budget) -> Result
     if layout.has_returns {
         budget.charge("returns", vertex.count, 2)?;
     }
+    if layout.colour_max.is_some() {
+        budget.charge("colours", vertex.count, 6)?;
+    }
     let n = usize::try_from(vertex.count).map_err(|_| malformed("header", "vertex count does not fit in memory"))?;
     Ok(PointCloud {
         positions: Vec::with_capacity(n),
@@ -330,6 +350,7 @@ fn new_cloud(vertex: &Element, layout: &VertexLayout, budget: &Budget) -> Result
         classification: layout.has_classification.then(|| Vec::with_capacity(n)),
         returns: layout.has_returns.then(|| Vec::with_capacity(n)),
         flags: None,
+        colour: layout.colour_max.map(|_| Vec::with_capacity(n)),
         las: None,
     })
 }
@@ -352,7 +373,7 @@ fn read_binary(
             pos += (element.count * element.min_binary_size()) as usize;
         } else {
             for i in 0..element.count {
-                pos = walk_binary_record(bytes, pos, element, big_endian, &[], &mut [0.0; 7])
+                pos = walk_binary_record(bytes, pos, element, big_endian, &[], &mut [0.0; 10])
                     .map_err(|e| broken(e, format!("{} record {i} of {}", element.name, element.count)))?;
             }
         }
@@ -360,11 +381,12 @@ fn read_binary(
     check_fits(bytes, pos, vertex, vertex.min_binary_size(), 0)?;
     let mut cloud = new_cloud(vertex, layout, budget)?;
     for i in 0..vertex.count {
-        let mut v = [0.0f64; 7];
+        let mut v = [0.0f64; 10];
         let start = pos;
         pos = walk_binary_record(bytes, pos, vertex, big_endian, &layout.slot_of, &mut v)
             .map_err(|e| broken(e, format!("vertex {i}; element vertex expects {} vertices", vertex.count)))?;
-        push_vertex(&mut cloud, v).map_err(|what| malformed(format!("byte {start}"), format!("vertex {i}: {what}")))?;
+        push_vertex(&mut cloud, v, layout.colour_max)
+            .map_err(|what| malformed(format!("byte {start}"), format!("vertex {i}: {what}")))?;
     }
     Ok(cloud)
 }
@@ -403,9 +425,10 @@ fn walk_binary_record(
     Ok(pos)
 }
 
-/// Appends one vertex; a classification that is not a whole number 0..=255, or a return number
-/// or number of returns not one 0..=15, is an error.
-fn push_vertex(cloud: &mut PointCloud, v: Vertex) -> Result<(), String> {
+/// Appends one vertex; a classification that is not a whole number 0..=255, a return number or
+/// number of returns not one 0..=15, or a colour channel not one 0..=`colour_max`, is an error.
+/// 8-bit colours are kept times 257 ([`PointCloud::colour`]).
+fn push_vertex(cloud: &mut PointCloud, v: Vertex, colour_max: Option<u16>) -> Result<(), String> {
     let whole = |x: f64, max: f64| x >= 0.0 && x <= max && x.fract() == 0.0;
     if let Some(class) = &mut cloud.classification {
         if !whole(v[4], 255.0) {
@@ -418,6 +441,14 @@ fn push_vertex(cloud: &mut PointCloud, v: Vertex) -> Result<(), String> {
             return Err(format!("return {} of {} is not two whole numbers 0 to 15", v[5], v[6]));
         }
         returns.push([v[5] as u8, v[6] as u8]);
+    }
+    if let (Some(colour), Some(max)) = (&mut cloud.colour, colour_max) {
+        if let Some(k) = (7..10).find(|&k| !whole(v[k], f64::from(max))) {
+            let channel = ["red", "green", "blue"][k - 7];
+            return Err(format!("{channel} {} is not a whole number 0 to {max}", v[k]));
+        }
+        let unit = if max == 255 { 257 } else { 1 };
+        colour.push([v[7] as u16 * unit, v[8] as u16 * unit, v[9] as u16 * unit]);
     }
     cloud.positions.push([v[0], v[1], v[2]]);
     if let Some(int) = &mut cloud.intensity {
@@ -460,7 +491,7 @@ fn read_ascii(
         let (n, line, _) = body.next().ok_or_else(|| ends_early(vertex, i))?;
         let v =
             parse_ascii_vertex(line, vertex, &layout.slot_of).map_err(|what| malformed(format!("line {n}"), what))?;
-        push_vertex(&mut cloud, v).map_err(|what| malformed(format!("line {n}"), what))?;
+        push_vertex(&mut cloud, v, layout.colour_max).map_err(|what| malformed(format!("line {n}"), what))?;
     }
     Ok(cloud)
 }
@@ -469,7 +500,7 @@ fn read_ascii(
 fn parse_ascii_vertex(line: &[u8], element: &Element, slot_of: &[Option<usize>]) -> Result<Vertex, String> {
     let text = std::str::from_utf8(line).map_err(|_| "vertex line is not text".to_string())?;
     let mut tokens = text.split_ascii_whitespace();
-    let mut v = [0.0f64; 7];
+    let mut v = [0.0f64; 10];
     for (k, prop) in element.props.iter().enumerate() {
         let mut next = |what: &str| {
             let tok = tokens.next().ok_or_else(|| format!("line ends before {what} of property {}", prop.name))?;
@@ -499,13 +530,17 @@ fn parse_ascii_vertex(line: &[u8], element: &Element, slot_of: &[Option<usize>])
     }
 }
 
-/// Writes `cloud` as PLY: `double x, y, z` and, when present, `float intensity` and `uchar
-/// classification`. Ascii values use Rust's shortest round-trip formatting, so reading the file
+/// Writes `cloud` as PLY: `double x, y, z` and, when present, `float intensity`, `uchar
+/// classification`, `uchar return_number, number_of_returns` and `red, green, blue` (`uchar` when
+/// every colour is 8-bit, i.e. a multiple of 257, else `ushort`). Ascii values use Rust's shortest round-trip formatting, so reading the file
 /// back gives the same numbers.
 pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(), FormatError> {
     let intensity = super::intensity_for_write(cloud)?;
     let classification = super::classification_for_write(cloud)?;
     let returns = super::returns_for_write(cloud)?;
+    let colour = super::colour_for_write(cloud)?;
+    // 8-bit colours (as 8-bit sources are read: times 257) as `uchar`, others as `ushort`.
+    let eight = colour.is_some_and(|c| c.iter().flatten().all(|&v| v % 257 == 0));
     let mut out = std::io::BufWriter::new(out);
     let format = match enc {
         PlyEncoding::Ascii => "ascii",
@@ -528,14 +563,20 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
     if returns.is_some() {
         writeln!(out, "property uchar return_number\nproperty uchar number_of_returns")?;
     }
+    if colour.is_some() {
+        let t = if eight { "uchar" } else { "ushort" };
+        writeln!(out, "property {t} red\nproperty {t} green\nproperty {t} blue")?;
+    }
     writeln!(out, "end_header")?;
     let mut intensity = intensity.map(|v| v.iter().copied());
     let mut classification = classification.map(|v| v.iter().copied());
     let mut returns = returns.map(|v| v.iter().copied());
+    let mut colour = colour.map(|v| v.iter().copied());
     for p in &cloud.positions {
         let i = intensity.as_mut().and_then(Iterator::next);
         let class = classification.as_mut().and_then(Iterator::next);
         let ret = returns.as_mut().and_then(Iterator::next);
+        let rgb = colour.as_mut().and_then(Iterator::next).map(|c| if eight { c.map(|v| v / 257) } else { c });
         match enc {
             PlyEncoding::Ascii => {
                 write!(out, "{} {} {}", p[0], p[1], p[2])?;
@@ -548,6 +589,9 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
                 if let Some([r, n]) = ret {
                     write!(out, " {r} {n}")?;
                 }
+                if let Some([r, g, b]) = rgb {
+                    write!(out, " {r} {g} {b}")?;
+                }
                 writeln!(out)?;
             }
             PlyEncoding::BinaryLittleEndian => {
@@ -559,6 +603,13 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
                 }
                 out.write_all(class.as_slice())?;
                 out.write_all(ret.as_slice().as_flattened())?;
+                for v in rgb.iter().flatten() {
+                    if eight {
+                        out.write_all(&[*v as u8])?;
+                    } else {
+                        out.write_all(&v.to_le_bytes())?;
+                    }
+                }
             }
             PlyEncoding::BinaryBigEndian => {
                 for c in p {
@@ -569,6 +620,13 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
                 }
                 out.write_all(class.as_slice())?;
                 out.write_all(ret.as_slice().as_flattened())?;
+                for v in rgb.iter().flatten() {
+                    if eight {
+                        out.write_all(&[*v as u8])?;
+                    } else {
+                        out.write_all(&v.to_be_bytes())?;
+                    }
+                }
             }
         }
     }
@@ -806,6 +864,7 @@ mod tests {
             classification: Some(vec![2, 255]),
             returns: Some(vec![[1, 3], [15, 15]]),
             flags: None,
+            colour: None,
         };
         for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian, PlyEncoding::BinaryBigEndian] {
             let bytes = written(&cloud, enc);
@@ -830,6 +889,53 @@ mod tests {
     }
 
     #[test]
+    fn colours_round_trip_as_uchar_when_8_bit_and_as_ushort_otherwise() {
+        let positions = vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]];
+        let eight = vec![[0, 257 * 128, 65535], [257, 257 * 7, 257 * 254]];
+        let sixteen = vec![[0, 1, 65535], [256, 255, 40000]];
+        for (colour, ty) in [(eight, "uchar"), (sixteen, "ushort")] {
+            let cloud = PointCloud { positions: positions.clone(), colour: Some(colour), ..PointCloud::default() };
+            for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian, PlyEncoding::BinaryBigEndian] {
+                let bytes = written(&cloud, enc);
+                let text = String::from_utf8_lossy(&bytes);
+                assert!(text.contains(&format!("property {ty} red\nproperty {ty} green\nproperty {ty} blue\n")));
+                assert_eq!(read(&bytes, &budget()).unwrap().colour, cloud.colour, "{ty} {enc:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn colours_are_read_from_their_usual_names_and_checked() {
+        let head = |ty: &str, names: [&str; 3]| {
+            format!(
+                "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n\
+                 property {ty} {}\nproperty {ty} {}\nproperty {ty} {}\nend_header\n",
+                names[0], names[1], names[2]
+            )
+        };
+        // 8-bit types on LAS's scale, others as they are; `r g b` too.
+        let text = format!("{}1 2 3 255 0 7\n1 2 3 1 2 3\n", head("uchar", ["red", "green", "blue"]));
+        assert_eq!(read(text.as_bytes(), &budget()).unwrap().colour, Some(vec![[65535, 0, 1799], [257, 514, 771]]));
+        let text = format!("{}1 2 3 255 0 7\n1 2 3 1 2 3\n", head("ushort", ["r", "g", "b"]));
+        assert_eq!(read(text.as_bytes(), &budget()).unwrap().colour, Some(vec![[255, 0, 7], [1, 2, 3]]));
+        let two = format!(
+            "{}1 2 3 255 0\n1 2 3 1 2\n",
+            head("uchar", ["red", "green", "x"]).replace("property uchar x\n", "")
+        );
+        assert_eq!(read(two.as_bytes(), &budget()).unwrap().colour, None, "all three are needed");
+        for (ty, bad, what) in
+            [("float", "0.5", "red 0.5 is not a whole number 0 to 65535"), ("int", "70000", "red 70000")]
+        {
+            let text = format!("{}1 2 3 1 2 3\n1 2 3 {bad} 2 3\n", head(ty, ["red", "green", "blue"]));
+            let e = at_of(read(text.as_bytes(), &budget()).unwrap_err());
+            assert!(e.starts_with("line 12: ") && e.contains(what), "{e}");
+        }
+        let text = format!("{}1 2 3 1 2 3\n1 2 3 1 -2 3\n", head("char", ["red", "green", "blue"]));
+        let e = at_of(read(text.as_bytes(), &budget()).unwrap_err());
+        assert!(e.contains("green -2 is not a whole number 0 to 255"), "{e}");
+    }
+
+    #[test]
     fn mutated_files_never_panic() {
         let mut seed = 0x2545_f491_4f6c_dd1du64;
         let sources = [
@@ -843,6 +949,7 @@ mod tests {
                     classification: None,
                     returns: None,
                     flags: None,
+                    colour: None,
                 },
                 PlyEncoding::Ascii,
             ),
