@@ -296,6 +296,9 @@ fn help_lists_examples_and_nan_policy() {
     assert!(help.contains("Examples:") && help.contains("--ascii"), "{help}");
 }
 
+/// A LAS point's grid cell, intensity bits, class, returns and colour.
+type LasPoint = ([i64; 3], u32, u8, [u8; 2], [u16; 3]);
+
 #[test]
 fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
     // The fixture has no CRS: give it a GeoTIFF key directory and a WKT record, as map tiles have.
@@ -347,7 +350,7 @@ fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
         let points = |c: &pct::PointCloud| {
             let (int, class) = (c.intensity.as_ref().unwrap(), c.classification.as_ref().unwrap());
             let (returns, colour) = (c.returns.as_ref().unwrap(), c.colour.as_ref().unwrap());
-            let mut v: Vec<([i64; 3], u32, u8, [u8; 2], [u16; 3])> = (0..c.len())
+            let mut v: Vec<LasPoint> = (0..c.len())
                 .map(|i| {
                     let q = c.positions[i].map(|x| (x / meta.scale[0]).round() as i64);
                     (q, int[i].to_bits(), class[i], returns[i], colour[i])

@@ -1,6 +1,6 @@
 //! Decodes every example file of spec §11 (`testdata/spec/*.pct`) and compares it with the
 //! decoded contents the spec lists next to it (`*.txt`: one `x y z [intensity] [class C] [return R
-//! of N] [flags F]` line per point, in decoding order, after a `points N` line). `PCT_BLESS=1
+//! of N] [flags F] [rgb R G B]` line per point, in decoding order, after a `points N` line). `PCT_BLESS=1
 //! cargo test --test spec_examples` re-creates the examples and their listings from the clouds
 //! below after a deliberate format change.
 #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
@@ -180,6 +180,19 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 ..Default::default()
             },
         ),
+        (
+            // Colour (spec §8.9): four points of a PLY scan with 8-bit colours (read times 257),
+            // two of them in one cell; `colour_bits` 8, the file is 1.6.
+            "colour",
+            PointCloud {
+                positions: vec![[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.104, 0.0, 0.0], [0.2, 0.1, 0.0]],
+                colour: Some(
+                    [[200, 120, 40], [210, 130, 40], [0, 0, 0], [255, 255, 255]].map(|c| c.map(|v| v * 257)).to_vec(),
+                ),
+                ..PointCloud::default()
+            },
+            opts(0.01),
+        ),
     ]
 }
 
@@ -198,6 +211,9 @@ fn listing(cloud: &PointCloud) -> String {
         }
         if let Some(f) = &cloud.flags {
             s += &format!(" flags {}", f[i]);
+        }
+        if let Some(c) = &cloud.colour {
+            s += &format!(" rgb {} {} {}", c[i][0], c[i][1], c[i][2]);
         }
         s.push('\n');
     }

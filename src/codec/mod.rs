@@ -1570,7 +1570,7 @@ fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<DecodedChunks, De
     if h.has_colour() {
         budget.charge("colours", point_count, 6)?;
     }
-    // Per chunk being decoded: its positions, intensities, classes, returns, flags, one voxel's
+    // Per chunk being decoded: its positions, intensities, classes, returns, flags, colours, one voxel's
     // cells and the coded cells (12 bytes each), and the direct mode's neighbourhood lists (spec
     // §8.3.3).
     let shape = direct::Shape::new(h.voxel_cells);
@@ -1582,11 +1582,11 @@ fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<DecodedChunks, De
     // With a filter, also each direct point's cell and position index (32 bytes), the distinct
     // cells (24), each point's cell number (8), the per-cell counts coded, decoded and placed so
     // far (24), the decoded position (24), and the filter's scratch: 270 bytes in all; with a
-    // density table the chunk's points and attributes are copied once more (32): 302 (spec §9.2).
+    // density table the chunk's points and attributes are copied once more (38): 308 (spec §9.2).
     let refine_bytes = if filter.is_some() { 32 + 24 + 8 + 24 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 }
-        + if density.is_some() { 24 + 4 + 1 + 2 + 1 } else { 0 };
+        + if density.is_some() { 24 + 4 + 1 + 2 + 1 + 6 } else { 0 };
     let per_chunk = largest
-        .saturating_mul(24 + 4 + 1 + 2 + 1 + 12 + 12 + refine_bytes)
+        .saturating_mul(24 + 4 + 1 + 2 + 1 + 6 + 12 + 12 + refine_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
     budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, chunks.len()) as u64)?;
     let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
@@ -1661,8 +1661,9 @@ struct ChunkRefinement<'a> {
 
 /// Bytes a point added by the density table costs while its chunk is placed: its position in
 /// the placement, in the chunk's new list and in the output (24 each), its intensity (4 each),
-/// class (1 each), returns (2 each) and flags (1 each) in the chunk's list and the output.
-const ADDED_POINT_BYTES: u64 = 3 * 24 + 2 * 4 + 2 + 2 * 2 + 2;
+/// class (1 each), returns (2 each), flags (1 each) and colour (6 each) in the chunk's list and
+/// the output.
+const ADDED_POINT_BYTES: u64 = 3 * 24 + 2 * 4 + 2 + 2 * 2 + 2 + 2 * 6;
 
 /// Decodes chunk `index`: its points, or `None` when the points its density table adds find no
 /// room in `refinement.reserve` (the caller reports the limit).

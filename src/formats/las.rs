@@ -154,7 +154,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
             .and_then(|e| usize::try_from(e.start_of_first_evlr).ok())
             .filter(|&e| e > point_start && e <= bytes.len())
             .unwrap_or(bytes.len());
-        read_laz_points(bytes, n, point_start, point_end, record_len, &vlrs, budget, colour_at)?
+        read_laz_points(bytes, n, point_start, point_end, record_len, &vlrs, budget)?
     } else {
         read_las_points(bytes, n, point_start, record_len, format.is_extended, colour_at, &raw)?
     };
@@ -341,7 +341,6 @@ fn read_laz_points(
     record_len: usize,
     vlrs: &[LasVlr],
     budget: &Budget,
-    colour_at: Option<usize>,
 ) -> Result<Points, FormatError> {
     let laszip = vlrs
         .iter()
@@ -358,7 +357,7 @@ fn read_laz_points(
         let mut classification = Vec::with_capacity(cap);
         let mut returns = Vec::with_capacity(cap);
         let mut flags = Vec::with_capacity(cap);
-        let mut colour = Vec::with_capacity(if colour_at.is_some() { cap } else { 0 });
+        let mut colour = Vec::new();
         while (positions.len() as u64) < n {
             let done = positions.len() as u64;
             let batch = reader
@@ -372,6 +371,7 @@ fn read_laz_points(
             // The decompressed records have the LAS layout: read the rest as from uncompressed ones
             // (the las crate has no column for the flags).
             let (len, extended) = (batch.record_len(), batch.format().is_extended);
+            let colour_at = batch.format().to_u8().ok().and_then(colour_offset);
             for rec in batch.raw_bytes().chunks_exact(len) {
                 classification.push(record_class(rec, extended));
                 returns.push(record_returns(rec, extended));
