@@ -47,6 +47,7 @@ put("read_ply", "be", ply("binary_big_endian", 5))
 put("read_ply", "double", b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty double x\nproperty double y\nproperty double z\nproperty uchar red\nproperty list uchar int idx\nend_header\n"
     + struct.pack("<3dBBi", 1, 2, 3, 4, 1, 7) + struct.pack("<3dBBii", 5, 6, 7, 8, 2, 1, 2))
 put("read_ply", "classes", b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nproperty uchar intensity\nproperty uchar classification\nend_header\n1 2 3 4 2\n5 6 7 8 6\n0 0 0 1 12\n")
+put("read_ply", "colour", b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n1 2 3 255 0 7\n5 6 7 8 6 9\n0 0 0 1 12 200\n")
 put("read_ply", "face-first", b"ply\nformat ascii 1.0\nelement face 1\nproperty list uchar int vertex_indices\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n3 0 1 1\n1 2 3\n4 5 6\n")
 with open(os.path.join(ROOT, "testdata/ply/hdl32e_head4000.ply"), "rb") as f:
     data = f.read()
@@ -72,6 +73,8 @@ def pcd(data_kind, n):
     return head.encode() + struct.pack("<II", len(lzf), len(cols)) + lzf
 for kind in ("ascii", "binary", "binary_compressed"):
     put("read_pcd", kind, pcd(kind, 6))
+put("read_pcd", "rgb-float", b"VERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA binary\n"
+    + struct.pack("<3fI", 1, 2, 3, 0xff102030) + struct.pack("<3fI", 4, 5, 6, 0xff80ff00))
 put("read_pcd", "ints", b"VERSION 0.7\nFIELDS x y z rgb\nSIZE 2 2 2 4\nTYPE I I I U\nCOUNT 1 1 1 1\nWIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA ascii\n1 2 3 4\n5 6 7 8\n")
 
 # LAS / LAZ: the real fixtures cut to their header + a few points for LAS; LAZ whole is 200 KB, so
@@ -122,6 +125,22 @@ for _ in range(400):
     x, y = prng.uniform(0, 3), prng.uniform(0, 3)
     plane += struct.pack("<4f", x, y, 0.3 * x + 0.1 * y + prng.uniform(0, 0.02), prng.random())
 seeds["learned"] = enc("learned", plane, "--precision", "0.2")
+# Colours (spec §8.9), 8-bit (a PLY source) and 16-bit (a LAS source with colours).
+def coloured_ply(n, bits):
+    t = "uchar" if bits == 8 else "ushort"
+    head = ("ply\nformat ascii 1.0\nelement vertex %d\nproperty float x\nproperty float y\nproperty float z\n"
+            "property %s red\nproperty %s green\nproperty %s blue\nend_header\n" % (n, t, t, t))
+    top = (1 << bits) - 1
+    return (head + "".join("%g %g %g %d %d %d\n" % (rng.uniform(0, 2), rng.uniform(0, 2), rng.uniform(0, 1),
+            rng.randrange(top + 1), rng.randrange(top + 1), rng.randrange(top + 1)) for _ in range(n))).encode()
+for bits in (8, 16):
+    src = os.path.join(tmp, "colour%d.ply" % bits)
+    with open(src, "wb") as f:
+        f.write(coloured_ply(30, bits))
+    out = os.path.join(tmp, "colour%d.pct" % bits)
+    subprocess.run([ENC, src, "-o", out, "--force", "-q", "--precision", "0.05"], check=True)
+    with open(out, "rb") as f:
+        seeds["colour%d" % bits] = f.read()
 for t in ("container", "decode", "differential"):
     for name, data in seeds.items():
         put(t, name, data)
@@ -136,6 +155,9 @@ for i in range(4):
 for i in range(3):
     put("roundtrip", "classes%d" % i, bytes([rng.randrange(256), rng.randrange(256), 6 + 12 * i])
         + bytes(rng.randrange(256) for _ in range(7 * (5 + 20 * i))))
+# Byte 0 = 5 or 10: 8-bit or 16-bit colours (spec §8.9).
+for i, b0 in enumerate((5, 10)):
+    put("roundtrip", "colour%d" % i, bytes([b0, rng.randrange(256), 6]) + bytes(rng.randrange(256) for _ in range(7 * 30)))
 for f in os.listdir(tmp):
     os.remove(os.path.join(tmp, f))
 os.rmdir(tmp)

@@ -2,8 +2,8 @@
 //! refinement filter every point must come back within half a step, as the same multiset of grid
 //! cells (spec §10), or with merged duplicates as the same set of cells, one point each; with it
 //! (spec §10.1), each point within half a step of its cell's centre (filter 3: 0.92 step), and with
-//! a density table (spec §10.3) each added point near a coded cell. Intensities, classes and
-//! returns come back with their cells (spec §8.4, §8.6, §8.7).
+//! a density table (spec §10.3) each added point near a coded cell. Intensities, classes, returns,
+//! flags and colours come back with their cells (spec §8.4, §8.6 - §8.9).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -39,7 +39,21 @@ fuzz_target!(|data: &[u8]| {
     let flags = classes.then(|| data[3..].chunks_exact(7).map(|p| if p[3] > 0xf0 { p[3] & 15 } else { 0 }).collect());
     let has_flags = classes;
     let has_returns = returns.is_some();
-    let cloud = PointCloud { positions, intensity: Some(intensity), las: None, classification, returns, flags };
+    // Colours: 8-bit ones (multiples of 257, coded in 8 bits), any 16-bit ones, or none.
+    let colour = match (data[0] / 5) % 3 {
+        0 => None,
+        1 => Some(data[3..].chunks_exact(7).map(|p| [p[0], p[1], p[6]].map(|v| u16::from(v) * 257)).collect()),
+        _ => Some(
+            data[3..]
+                .chunks_exact(7)
+                .map(|p| {
+                    [u16::from_le_bytes([p[0], p[3]]), u16::from(p[1]) << 8 | u16::from(p[6]), u16::from(p[4]) * 3]
+                })
+                .collect(),
+        ),
+    };
+    let has_colour = colour.is_some();
+    let cloud = PointCloud { positions, intensity: Some(intensity), las: None, classification, returns, flags, colour };
     let opts = EncodeOptions {
         step,
         voxel_size: Some([voxel, voxel, voxel_z]),
@@ -60,6 +74,7 @@ fuzz_target!(|data: &[u8]| {
     assert_eq!(refined.cloud.classification.as_ref().map(|v| v.len()), classes.then_some(refined.cloud.len()));
     assert_eq!(refined.cloud.returns.as_ref().map(|v| v.len()), has_returns.then_some(refined.cloud.len()));
     assert_eq!(refined.cloud.flags.as_ref().map(|v| v.len()), has_flags.then_some(refined.cloud.len()));
+    assert_eq!(refined.cloud.colour.as_ref().map(|v| v.len()), has_colour.then_some(refined.cloud.len()));
     if dense {
         // Spec §10.3 (merged cells, filter 3): each cell's points, then the ones the table adds,
         // all spread within 0.92 step of the cell's centre, so within one cell of a coded one.
@@ -93,25 +108,32 @@ fuzz_target!(|data: &[u8]| {
         assert_eq!(d.cloud.classification.map(|v| v.len()), classes.then_some(got.len()));
         assert_eq!(d.cloud.returns.map(|v| v.len()), has_returns.then_some(got.len()));
         assert_eq!(d.cloud.flags.map(|v| v.len()), has_flags.then_some(got.len()));
+        assert_eq!(d.cloud.colour.map(|v| v.len()), has_colour.then_some(got.len()));
         return;
     }
     assert_eq!(d.cloud.len(), cloud.len());
     assert_eq!(want, got);
     // Integer intensities and classes are lossless, each with its cell (spec §8.4 reorders a
     // cell's points).
-    let points = |c: &PointCloud| -> Vec<([i64; 3], u32, u8, [u8; 2], u8)> {
+    type Key = ([i64; 3], u32, u8, [u8; 2], u8, [u16; 3]);
+    let points = |c: &PointCloud| -> Vec<Key> {
         let class = |i: usize| c.classification.as_ref().map_or(0, |v| v[i]);
         let int = |i: usize| c.intensity.as_ref().map_or(0, |v| v[i] as u32);
         let ret = |i: usize| c.returns.as_ref().map_or([0; 2], |v| v[i]);
         let flags = |i: usize| c.flags.as_ref().map_or(0, |v| v[i]);
-        let mut v: Vec<_> =
-            c.positions.iter().enumerate().map(|(i, p)| (cell(p), int(i), class(i), ret(i), flags(i))).collect();
+        let rgb = |i: usize| c.colour.as_ref().map_or([0; 3], |v| v[i]);
+        let mut v: Vec<_> = c
+            .positions
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (cell(p), int(i), class(i), ret(i), flags(i), rgb(i)))
+            .collect();
         v.sort();
         v
     };
     assert_eq!(
         points(&cloud),
         points(&d.cloud),
-        "intensities, classes, returns and flags are lossless, with their cells"
+        "intensities, classes, returns, flags and colours are lossless, with their cells"
     );
 });

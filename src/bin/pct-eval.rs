@@ -34,6 +34,9 @@ struct Args {
     /// Also code LAS returns, where the input has them (in the total bpp column).
     #[arg(long)]
     returns: bool,
+    /// Also code colours, where the input has them (in the total bpp column).
+    #[arg(long)]
+    colour: bool,
     /// PSNR peak p in 10 log10(3 p² / mse).
     #[arg(long, default_value_t = KITTI_PSNR_PEAK)]
     peak: f64,
@@ -178,6 +181,7 @@ fn run(args: &Args) -> Result<(), String> {
                 classification: false,
                 returns: false,
                 flags: false,
+                colour: false,
                 threads: args.threads,
                 learned: learned.clone(),
                 rd_lambda: args.rd_lambda,
@@ -202,9 +206,10 @@ fn run(args: &Args) -> Result<(), String> {
             let intensity = args.intensity && cloud.intensity.is_some();
             let classification = args.classification && cloud.classification.is_some();
             let returns = args.returns && cloud.returns.is_some();
-            let total = if intensity || classification || returns {
+            let colour = args.colour && cloud.colour.is_some();
+            let total = if intensity || classification || returns || colour {
                 let flags = args.classification && cloud.flags.is_some();
-                let with = EncodeOptions { intensity, classification, returns, flags, ..geo.clone() };
+                let with = EncodeOptions { intensity, classification, returns, flags, colour, ..geo.clone() };
                 encode(cloud, &with).map_err(|e| format!("{}: {e}", f.display()))?.len()
             } else {
                 bytes.len()
