@@ -556,3 +556,47 @@ fn pct_dec_region_writes_the_points_inside_only() {
         assert!(!out.exists());
     }
 }
+
+#[test]
+fn colours_of_a_ply_scan_survive_every_coloured_format() {
+    // A PLY scan with 8-bit colours, as photogrammetry and mobile-mapping tools write them.
+    let dir = tmp();
+    let src = dir.path().join("scan.ply");
+    let mut text = String::from(
+        "ply\nformat ascii 1.0\nelement vertex 200\nproperty float x\nproperty float y\nproperty float z\n\
+         property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+    );
+    for i in 0..200 {
+        let (x, y) = ((i % 20) as f64 * 0.05, (i / 20) as f64 * 0.05);
+        text += &format!("{x} {y} {} {} {} {}\n", 0.1 * x, (i * 7) % 256, (i * 3) % 256, 255 - i % 256);
+    }
+    std::fs::write(&src, text).unwrap();
+    let colours = |path: &Path, format: Format| {
+        let c = read(&std::fs::read(path).unwrap(), format, &Budget::new(Limits::default())).unwrap();
+        let mut v: Vec<([i64; 3], [u16; 3])> = (0..c.len())
+            .map(|i| (c.positions[i].map(|x| (x / 0.001).round() as i64), c.colour.as_ref().unwrap()[i]))
+            .collect();
+        v.sort();
+        v
+    };
+    let want = colours(&src, Format::Ply);
+    let pct = dir.path().join("scan.pct");
+    ok(bin("pct-enc").arg(&src).arg("-o").arg(&pct).args(["--precision", "0.001", "--no-refine"]));
+    let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
+    assert!(info.contains(".pct 1.6") && info.contains("colour:          yes, 8 bits a channel"), "{info}");
+    assert!(info.contains("  blue                                    56..=255\n"), "{info}");
+    for (ext, format) in [("ply", Format::Ply), ("pcd", Format::Pcd), ("las", Format::Las), ("laz", Format::Laz)] {
+        let out = dir.path().join(format!("back.{ext}"));
+        let dec = ok(bin("pct-dec").arg(&pct).arg("-o").arg(&out));
+        assert!(String::from_utf8_lossy(&dec.stderr).is_empty(), "{ext}: nothing lost");
+        assert_eq!(colours(&out, format), want, "{ext}");
+    }
+    let ply = std::fs::read(dir.path().join("back.ply")).unwrap();
+    assert!(String::from_utf8_lossy(&ply).contains("property uchar red"), "8-bit colours stay 8-bit");
+    // Without colour: a 1.5 reader's file, and the decoded cloud has none.
+    let plain = dir.path().join("plain.pct");
+    let enc = ok(bin("pct-enc").arg(&src).arg("-o").arg(&plain).args(["--precision", "0.001", "--max-version", "1.5"]));
+    assert!(String::from_utf8_lossy(&enc.stderr).contains("colours are not kept (--max-version 1.5)"));
+    let info = String::from_utf8(ok(bin("pct-info").arg(&plain)).stdout).unwrap();
+    assert!(info.contains(".pct 1.1") && info.contains("colour:          no"), "{info}");
+}
