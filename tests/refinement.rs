@@ -23,11 +23,12 @@ fn opts(step: f64, merge: bool, refine: Option<u8>) -> EncodeOptions {
 #[test]
 fn refinement_moves_points_within_their_cells_and_closer_to_the_input() {
     let cloud = sample();
-    // Measured on this sweep, D1 error refined / centres: filter 1 x 0.88 at 10 cm, x 0.84 merged
-    // at 20 cm (at 40 cm it gains under the encoder's 5 % and is not named); filter 2 x 0.79,
-    // x 0.77, x 0.85; filter 3 spreads duplicates, so it gains more where a cell holds several.
+    // Measured on this sweep (chunks of about 8192 points), D1 error refined / centres: filter 1
+    // x 0.88 at 10 cm, x 0.84 merged at 20 cm (at 40 cm it gains under the encoder's 5 % and is
+    // not named); filter 2 x 0.72, x 0.71, x 0.88; filter 3, which also spreads duplicates,
+    // x 0.58, x 0.71, x 0.45.
     let all = &[(0.1, false), (0.2, true), (0.4, false)][..];
-    for (id, bound, cases) in [(1, 0.92, &all[..2]), (2, 0.88, all), (3, 0.88, all)] {
+    for (id, bound, cases) in [(1, 0.92, &all[..2]), (2, 0.9, all), (3, 0.8, all)] {
         for &(step, merge) in cases {
             let refined = encode(&cloud, &opts(step, merge, Some(id))).unwrap();
             let plain = encode(&cloud, &opts(step, merge, None)).unwrap();
@@ -352,7 +353,7 @@ fn decoder_matches_the_density_spec_text_bit_for_bit() {
     let cloud = sample();
     let (w, t) = (linear_table(), mlp_table());
     let o = EncodeOptions {
-        chunk_points: 1000,
+        chunk_points: 500,
         voxel_size: Some([2.0, 2.0, 10.0]),
         density: true,
         ..opts(0.3, true, Some(3))

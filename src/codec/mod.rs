@@ -373,26 +373,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         &cloud.positions
     };
 
-    // Voxel runs, then chunks of whole voxels.
-    let mut chunks: Vec<(usize, usize)> = Vec::new();
-    let mut voxel_count = 0u64;
-    let mut start = 0;
-    let mut i = 0;
-    while i < order.len() {
-        let mut j = i + 1;
-        while j < order.len() && order[j].0 == order[i].0 {
-            j += 1;
-        }
-        voxel_count += 1;
-        if j - start >= opts.chunk_points.max(1) {
-            chunks.push((start, j));
-            start = j;
-        }
-        i = j;
-    }
-    if start < order.len() {
-        chunks.push((start, order.len()));
-    }
+    let (chunks, voxel_count) = cut_chunks(&order, opts.chunk_points);
     if chunks.iter().any(|c| c.1 - c.0 > u32::MAX as usize) {
         return Err(EncodeError::TooManyPoints(cloud.len()));
     }
@@ -454,6 +435,61 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         .then(|| density_table(&cloud.positions, &merged_runs, lo, hi, opts.step))
         .flatten();
     Ok(container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &coded))
+}
+
+/// Cuts the sorted points into chunks of whole voxels of about `chunk_points` points (spec §6,
+/// informative); returns each chunk's range of `order` and the number of voxels. Of the voxel
+/// boundaries that leave a chunk between half and one and a half times `chunk_points`, it cuts at
+/// the one between the largest aligned Morton blocks (the highest bit in which the keys on either
+/// side differ), nearest `chunk_points` among those: a chunk then covers few whole blocks of the
+/// octree, so its indexed box stays compact and a region query (§6.1) decodes few chunks. Where
+/// no boundary qualifies (a voxel larger than that), it cuts after the first voxel that brings the
+/// chunk to `chunk_points`.
+fn cut_chunks(order: &[Sorted], chunk_points: usize) -> (Vec<(usize, usize)>, u64) {
+    let mut starts = Vec::new();
+    let mut i = 0;
+    while i < order.len() {
+        starts.push(i);
+        let key = order[i].0;
+        while i < order.len() && order[i].0 == key {
+            i += 1;
+        }
+    }
+    let target = chunk_points.max(1);
+    let (low, high) = (target.div_ceil(2), target + target / 2);
+    let end_of = |v: usize| starts.get(v).copied().unwrap_or(order.len());
+    let mut chunks = Vec::new();
+    let mut first = 0;
+    while first < starts.len() {
+        let begin = starts[first];
+        // (level, distance from the target, end voxel) of the best boundary so far.
+        let mut best: Option<(u32, usize, usize)> = None;
+        let mut fallback = None;
+        for v in first + 1..=starts.len() {
+            let count = end_of(v) - begin;
+            if fallback.is_none() && count >= target {
+                fallback = Some(v);
+            }
+            if count > high {
+                break;
+            }
+            if count >= low {
+                // The end of the cloud counts as the highest level.
+                let level = match starts.get(v) {
+                    Some(&s) => 64 - (order[s - 1].0 ^ order[s].0).leading_zeros(),
+                    None => 65,
+                };
+                let distance = count.abs_diff(target);
+                if best.is_none_or(|(l, d, _)| level > l || (level == l && distance < d)) {
+                    best = Some((level, distance, v));
+                }
+            }
+        }
+        let end = best.map(|b| b.2).or(fallback).unwrap_or(starts.len());
+        chunks.push((begin, end_of(end)));
+        first = end;
+    }
+    (chunks, starts.len() as u64)
 }
 
 /// Spec §10.3: the density table of the merged cells (`runs`: each one's first input point and
@@ -1940,6 +1976,36 @@ impl DecodedValues {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn chunks_cut_between_the_largest_blocks_near_the_target_size() {
+        // 64 voxels of 10 points, keys 0..64: with a target of 160 points (16 voxels), every
+        // boundary from 8 to 24 voxels qualifies, and the one between the largest blocks is at
+        // 16 (key 15 | key 16 differ in bit 4), then 32, 48.
+        let order: Vec<Sorted> = (0..640).map(|i| ((i / 10) as u64, 0, i as u32)).collect();
+        let (chunks, voxels) = cut_chunks(&order, 160);
+        assert_eq!(voxels, 64);
+        assert_eq!(chunks, vec![(0, 160), (160, 320), (320, 480), (480, 640)]);
+        // Target 200 (20 voxels): boundaries 10 to 30 voxels on qualify. From 0 the best is 16
+        // (keys 15 | 16 differ in bit 4); from 16, 32 (bit 5); from 32, 48 (the end, 32 voxels
+        // on, is too far); from 48 the end.
+        let (chunks, _) = cut_chunks(&order, 200);
+        assert_eq!(chunks, vec![(0, 160), (160, 320), (320, 480), (480, 640)]);
+        // Sparse keys: the cut follows the largest block boundary, not the count.
+        let keys = [0u64, 1, 2, 3, 4, 5, 6, 7, 64, 65, 66, 67];
+        let order: Vec<Sorted> = keys.iter().enumerate().map(|(i, &k)| (k, 0, i as u32)).collect();
+        let (chunks, _) = cut_chunks(&order, 6);
+        assert_eq!(chunks, vec![(0, 8), (8, 12)], "7 | 64 differ in bit 6");
+        // A voxel larger than one and a half targets is a chunk of its own; the chunks cover
+        // every point in order.
+        let order: Vec<Sorted> =
+            (0..1000).map(|i| (if i < 900 { 0 } else { 1 + (i as u64 - 900) / 10 }, 0, i)).collect();
+        let (chunks, voxels) = cut_chunks(&order, 100);
+        assert_eq!((chunks[0], voxels), ((0, 900), 11));
+        assert!(chunks.windows(2).all(|w| w[0].1 == w[1].0) && chunks.last().unwrap().1 == 1000);
+        assert!(chunks[1..].iter().all(|c| c.1 - c.0 <= 150), "{chunks:?}");
+        assert_eq!(cut_chunks(&[], 100), (vec![], 0));
+    }
 
     #[test]
     fn morton_inverts() {
