@@ -195,27 +195,11 @@ fn las_metadata_survives_a_round_trip() {
 
 #[test]
 fn las_write_rejects_positions_that_do_not_fit() {
-    let spread = PointCloud {
-        positions: vec![[0.0, 0.0, 0.0], [3e6, 0.0, 0.0]],
-        intensity: None,
-        las: None,
-        classification: None,
-        returns: None,
-        flags: None,
-        colour: None,
-    };
+    let spread = PointCloud { positions: vec![[0.0, 0.0, 0.0], [3e6, 0.0, 0.0]], ..Default::default() };
     for format in [Format::Las, Format::Laz] {
         let e = write(&spread, format, WriteOptions::default(), Cursor::new(Vec::new())).unwrap_err();
         assert!(e.to_string().contains("point 1: x"), "{e}");
-        let nan = PointCloud {
-            positions: vec![[f64::NAN, 0.0, 0.0]],
-            intensity: None,
-            las: None,
-            classification: None,
-            returns: None,
-            flags: None,
-            colour: None,
-        };
+        let nan = PointCloud { positions: vec![[f64::NAN, 0.0, 0.0]], ..Default::default() };
         assert!(write(&nan, format, WriteOptions::default(), Cursor::new(Vec::new())).is_err());
     }
 }

@@ -39,15 +39,7 @@ fn slope_patch() -> Vec<[f64; 3]> {
 /// A small file whose direct points are refined with filter 3 (spec §10.1): the sloping patch in
 /// chunks of 40 points.
 fn refined_file() -> Vec<u8> {
-    let cloud = PointCloud {
-        positions: slope_patch(),
-        intensity: None,
-        las: None,
-        classification: None,
-        returns: None,
-        flags: None,
-        colour: None,
-    };
+    let cloud = PointCloud { positions: slope_patch(), ..Default::default() };
     let bytes = encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap();
     let file = pct::container::parse(&bytes, &pct::Budget::new(Limits::default())).unwrap();
     assert_eq!(file.refine, Some(3), "the fixture must exercise the refinement");
@@ -260,15 +252,7 @@ fn learned_file() -> Vec<u8> {
             [x, y, 0.3 * x + 0.1 * y + 0.02 * r()]
         })
         .collect();
-    let cloud = PointCloud {
-        positions,
-        intensity: None,
-        las: None,
-        classification: None,
-        returns: None,
-        flags: None,
-        colour: None,
-    };
+    let cloud = PointCloud { positions, ..Default::default() };
     let model = std::sync::Arc::new(pct::learned::embedded_for_code_len(9).unwrap().load().unwrap());
     let opts = EncodeOptions { step: 0.2, learned: Some(model), rd_lambda: 1e6, ..Default::default() };
     encode(&cloud, &opts).unwrap()

@@ -42,12 +42,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             "duplicates",
             PointCloud {
                 positions: vec![[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.0, 0.0], [0.3, 0.3, 0.3], [0.0, 0.0, 0.01]],
-                intensity: None,
-                las: None,
-                classification: None,
-                returns: None,
-                flags: None,
-                colour: None,
+                ..Default::default()
             },
             opts(0.1),
         ),

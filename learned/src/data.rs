@@ -160,15 +160,8 @@ pub fn validation_sets(
         for (path, positions) in files.iter().zip(&raw) {
             let name = path.file_name().ok_or_else(|| format!("{}: no file name", path.display()))?;
             let target = sub.join(name);
-            let cloud = pct::PointCloud {
-                positions: pct::codec::merged_positions(positions, step),
-                intensity: None,
-                las: None,
-                classification: None,
-                returns: None,
-                flags: None,
-                colour: None,
-            };
+            let cloud =
+                pct::PointCloud { positions: pct::codec::merged_positions(positions, step), ..Default::default() };
             let mut bytes = Vec::new();
             pct::formats::kitti::write(&cloud, &mut bytes).map_err(|e| format!("{}: {e}", target.display()))?;
             std::fs::write(&target, bytes).map_err(|e| format!("{}: {e}", target.display()))?;
@@ -197,15 +190,7 @@ mod tests {
                 positions.push(std::array::from_fn(|k| c[k] + 0.02 * rng.next_f32() as f64));
             }
         }
-        let cloud = pct::PointCloud {
-            positions,
-            intensity: None,
-            las: None,
-            classification: None,
-            returns: None,
-            flags: None,
-            colour: None,
-        };
+        let cloud = pct::PointCloud { positions, ..Default::default() };
         let mut bytes = Vec::new();
         pct::formats::kitti::write(&cloud, &mut bytes).expect("write");
         std::fs::write(dir.join("000000.bin"), bytes).expect("write sweep");
