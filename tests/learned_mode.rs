@@ -180,21 +180,22 @@ fn learned_voxels_beat_direct_coding_at_a_coarse_step() {
 }
 
 #[test]
-fn with_spreading_direct_coding_beats_the_learned_mode() {
-    // Why pct-enc offers no model by default: refinement filter 3 spreads a cell's duplicates, which
-    // a learned piece never needed, and direct coding then beats offering voxels to the l = 9
-    // model on this sensor in rate and D1 together (measured: 20 cm direct 1.801 bpp @ 63.15 dB,
-    // against 1.829 @ 62.83 with the model offered; KITTI val likewise, README).
+fn with_spreading_the_mode_decision_weighs_refined_direct_voxels() {
+    // Refinement filter 3 spreads a cell's duplicates, which a learned piece never needed. The mode
+    // decision weighs a direct voxel by its refined points, so on this sensor at 20 cm it leaves
+    // direct coding (nearly) every voxel: the file is as good as direct coding, and pays only for
+    // the model's smaller voxels (measured: 1.837 bpp @ 63.15 dB against 1.801 @ 63.15; when direct
+    // voxels were weighed by a fixed share of their cells' error, the mode decision lost 0.3 dB,
+    // 1.829 @ 62.83). Why pct-enc offers no model by default.
     let cloud = sample();
     let model = Arc::new(learned::embedded_for_code_len(9).unwrap().load().unwrap());
     let direct = EncodeOptions { step: 0.2, ..Default::default() };
     let mixed = EncodeOptions { step: 0.2, learned: Some(model), ..Default::default() };
     let (bpp_direct, psnr_direct) = rate_and_psnr(&cloud, &direct);
     let (bpp_mixed, psnr_mixed) = rate_and_psnr(&cloud, &mixed);
-    assert!(
-        bpp_direct < bpp_mixed && psnr_direct > psnr_mixed + 0.15,
-        "direct {bpp_direct} @ {psnr_direct}, mixed {bpp_mixed} @ {psnr_mixed}"
-    );
+    let detail = format!("direct {bpp_direct} @ {psnr_direct}, mixed {bpp_mixed} @ {psnr_mixed}");
+    assert!(bpp_direct < bpp_mixed && bpp_mixed < bpp_direct * 1.05, "{detail}");
+    assert!((psnr_mixed - psnr_direct).abs() < 0.1, "{detail}");
 }
 
 #[test]

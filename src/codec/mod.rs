@@ -152,8 +152,8 @@ pub const LEARNED_VOXEL_SIZE: [f64; 3] = [1.0, 1.0, 10.0];
 pub const DIRECT_VOXEL_SIZE: [f64; 3] = [8.0, 8.0, 40.0];
 
 /// Squared error of refined direct points (filter 2, spec §10.1) relative to their cells' centres,
-/// for the mode decision: 0.78 to 0.79 on KITTI `val` at 15, 20 and 40 cm. Counting it lets direct
-/// voxels win where they should (+0.1 dB at equal rate for the l = 9 model at 20-40 cm).
+/// for the mode decision of merged files (elsewhere it measures the refined points themselves):
+/// 0.78 to 0.79 on KITTI `val` at 15, 20 and 40 cm.
 const REFINED_DIRECT_ERROR: f64 = 0.78;
 /// The same for filter 3, which also spreads duplicates: 0.53 / 0.40 / 0.30 at 10 / 20 / 40 cm.
 const SPREAD_DIRECT_ERROR: f64 = 0.4;
@@ -1186,6 +1186,21 @@ fn nn_sse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
         .sum()
 }
 
+/// Half the summed squared nearest-neighbour distances both ways between `a` and `b`, the
+/// distortion a voxel pays in the mode decision (spec §8.2, informative): brute force for small
+/// sets, a k-d tree for large ones.
+fn symmetric_sse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
+    if a.len() * b.len() <= 1 << 14 {
+        return 0.5 * (nn_sse(a, b) + nn_sse(b, a));
+    }
+    let one_way = |from: &[[f32; 3]], to: &[[f32; 3]]| -> f64 {
+        let Ok(tree) = kiddo::ImmutableKdTree::<f32, 3>::new_from_slice(to) else { return f64::INFINITY };
+        let found = tree.query_batch(from).nearest_one::<kiddo::SquaredEuclidean<f32>>().execute();
+        found.iter().map(|r| r.distance as f64).sum()
+    };
+    0.5 * (one_way(a, b) + one_way(b, a))
+}
+
 /// The learned mode's offer for one voxel: its pieces, their coded parameters, and cost J.
 struct LearnedOffer {
     pieces: Vec<learned::AnalysedPiece>,
@@ -1254,6 +1269,24 @@ fn encode_chunk(
     let mut keys = Vec::new();
     // The direct points' grid cells and input indices, for the refinement's measurement.
     let (mut direct_cells, mut direct_inputs): (Vec<[u64; 3]>, Vec<u32>) = (Vec::new(), Vec::new());
+    // With a model and a refinement filter (and every point kept): where each point of the chunk
+    // would decode if every voxel were direct, so that the mode decision weighs a direct voxel by
+    // its refined points (spec §10.1) as it weighs a learned one by its decoded pieces. (A voxel's
+    // neighbours may go learned instead, which moves its refined points a little.)
+    let refined_all: Option<Vec<[f64; 3]>> = match (model, filter) {
+        (Some(_), Some((f, _))) if unmerged.is_none() => {
+            let cells: Vec<[u64; 3]> = points
+                .iter()
+                .map(|p| {
+                    let v = unmorton(p.0);
+                    let c = shape.cell(p.1).unwrap_or([0; 3]);
+                    std::array::from_fn(|a| v[a] as u64 * geometry.cells[a] as u64 + c[a] as u64)
+                })
+                .collect();
+            Some(refined_positions(f, &cells, geometry.origin, geometry.step, 1))
+        }
+        _ => None,
+    };
     let mut i = 0;
     // Cursor into `unmerged`, which holds the same voxels in the same order.
     let mut r = 0;
@@ -1293,46 +1326,59 @@ fn encode_chunk(
                     .iter()
                     .map(|p| std::array::from_fn(|a| (offered.positions[p.2 as usize][a] - corner[a]) as f32))
                     .collect();
-                // Direct cost: its exact quantisation error and what its cells would cost now.
-                let err: Vec<f64> = offered
-                    .points
-                    .iter()
-                    .zip(&local)
-                    .map(|(p, l)| {
-                        let c = shape.cell(p.1).unwrap_or([0; 3]);
-                        (0..3).map(|a| (l[a] as f64 - c[a] as f64 * geometry.step).powi(2)).sum::<f64>()
-                    })
-                    .collect();
-                let d_direct: f64 = if unmerged.is_some() {
-                    // Both directions, as for the learned offer: input points to their cell's
-                    // point, and each cell's point to its nearest input point.
-                    let to_cells: f64 = err.iter().sum();
-                    let mut from_cells = 0.0;
-                    let mut k = 0;
-                    while k < err.len() {
-                        let key = offered.points[k].1;
-                        let mut nearest = f64::INFINITY;
-                        while k < err.len() && offered.points[k].1 == key {
-                            nearest = nearest.min(err[k]);
-                            k += 1;
-                        }
-                        from_cells += nearest;
-                    }
-                    0.5 * (to_cells + from_cells)
-                } else {
-                    err.iter().sum()
-                };
                 keys.clear();
                 keys.extend(voxel.iter().map(|p| p.1));
+                // Direct cost: what its cells would cost now, and its distortion.
                 let bits = direct::cost(&mut m.direct, shape, v, &keys) + m.mode.cost(MODE_DIRECT);
-                // A refined direct voxel will be closer than its cells' centres (spec §10.1); its
-                // neighbours are not all known yet, so count the typical gain.
-                let refined = match filter {
-                    Some((f, _)) if f.spreads() => SPREAD_DIRECT_ERROR,
-                    Some(_) => REFINED_DIRECT_ERROR,
-                    None => 1.0,
+                let d_direct = match &refined_all {
+                    // The voxel's refined points against its input points, both ways.
+                    Some(all) => {
+                        let decoded: Vec<[f32; 3]> =
+                            all[i..j].iter().map(|p| std::array::from_fn(|a| (p[a] - corner[a]) as f32)).collect();
+                        symmetric_sse(&local, &decoded)
+                    }
+                    None => {
+                        // The exact quantisation error (input points to their cells' centres; with
+                        // merged cells both directions, as for the learned offer: also each cell's
+                        // point to its nearest input point).
+                        let err: Vec<f64> = offered
+                            .points
+                            .iter()
+                            .zip(&local)
+                            .map(|(p, l)| {
+                                let c = shape.cell(p.1).unwrap_or([0; 3]);
+                                (0..3).map(|a| (l[a] as f64 - c[a] as f64 * geometry.step).powi(2)).sum::<f64>()
+                            })
+                            .collect();
+                        let d: f64 = if unmerged.is_some() {
+                            let to_cells: f64 = err.iter().sum();
+                            let mut from_cells = 0.0;
+                            let mut k = 0;
+                            while k < err.len() {
+                                let key = offered.points[k].1;
+                                let mut nearest = f64::INFINITY;
+                                while k < err.len() && offered.points[k].1 == key {
+                                    nearest = nearest.min(err[k]);
+                                    k += 1;
+                                }
+                                from_cells += nearest;
+                            }
+                            0.5 * (to_cells + from_cells)
+                        } else {
+                            err.iter().sum()
+                        };
+                        // A refined merged voxel will be closer than its cells' centres (spec
+                        // §10.1), but the density table that gives its cells their points back is
+                        // not known yet: count the typical gain.
+                        let refined = match filter {
+                            Some((f, _)) if f.spreads() => SPREAD_DIRECT_ERROR,
+                            Some(_) => REFINED_DIRECT_ERROR,
+                            None => 1.0,
+                        };
+                        d * refined
+                    }
                 };
-                let j_direct = d_direct * refined + lambda * bits;
+                let j_direct = d_direct + lambda * bits;
                 learned_offer(model, &m, &local, geometry, lambda).filter(|o| o.cost < j_direct).map(|o| (o, local))
             }
             _ => None,
