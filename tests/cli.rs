@@ -382,6 +382,27 @@ fn learned_mode_from_the_command_line() {
 }
 
 #[test]
+fn the_readmes_main_job_codes_learned_voxels() {
+    // The README's first command: it must exercise the shipped model, not just name it.
+    let readme = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md")).unwrap();
+    let line = readme.lines().find(|l| l.starts_with("cargo run --release --bin pct-enc")).unwrap();
+    let (enc, dec) = line.split_once(" && ").unwrap();
+    let args: Vec<&str> = enc.split_whitespace().skip_while(|&w| w != "--").skip(1).collect();
+    let dir = tmp();
+    let out = dir.path().join("sample.pct");
+    let args: Vec<String> =
+        args.iter().map(|a| if *a == "sample.pct" { out.display().to_string() } else { a.to_string() }).collect();
+    ok(bin("pct-enc").args(&args));
+    let info = String::from_utf8(ok(bin("pct-info").arg(&out)).stdout).unwrap();
+    let voxels = info.lines().find(|l| l.starts_with("voxels:")).unwrap();
+    let learned: u64 = voxels.split("learned: ").nth(1).unwrap().trim_end_matches(')').parse().unwrap();
+    assert!(learned > 0, "{voxels}");
+    let hash = pct::learned::embedded_for_code_len(9).unwrap().sha256_hex;
+    assert!(info.contains(&format!("model hash:      {hash}")), "{info}");
+    assert!(dec.contains("pct-dec -- sample.pct -o sample.ply"), "{dec}");
+}
+
+#[test]
 fn coarse_precisions_use_the_learned_transform_only_without_refinement() {
     let dir = tmp();
     let info = |args: &[&str]| {
