@@ -558,7 +558,7 @@ fn pct_dec_region_writes_the_points_inside_only() {
     assert!(part.positions.iter().all(inside));
     assert_eq!(part.classification.as_ref().map(Vec::len), Some(want));
     let said = String::from_utf8_lossy(&dec.stderr);
-    assert!(said.contains(&format!("{want} of the file's {} points lie in the region", orig.len())), "{said}");
+    assert!(said.contains(&format!("{want} points lie in the region (1 of the file's 1 chunks decoded)")), "{said}");
     // A 3D region, given with negative numbers, and one beside the tile: an empty, valid cloud.
     let out = dir.path().join("none.ply");
     let beside = format!("{},{},-1e9,{},{},1e9", hi[0] + 100.0, lo[1], hi[0] + 200.0, hi[1]);

@@ -81,9 +81,8 @@ fn run(args: &Args) -> Result<(), String> {
     .map_err(|e| format!("{name}: {e}"))?;
     if region.is_some() {
         eprintln!(
-            "pct-dec: {name}: {} of the file's {} points lie in the region ({} of {} chunks decoded)",
+            "pct-dec: {name}: {} points lie in the region ({} of the file's {} chunks decoded)",
             decoded.cloud.len(),
-            decoded.header.point_count,
             decoded.chunks_decoded,
             decoded.header.chunk_count
         );
