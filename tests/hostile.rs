@@ -254,7 +254,8 @@ fn learned_file() -> Vec<u8> {
         .collect();
     let cloud = PointCloud { positions, ..Default::default() };
     let model = std::sync::Arc::new(pct::learned::embedded_for_code_len(9).unwrap().load().unwrap());
-    let opts = EncodeOptions { step: 0.2, learned: Some(model), rd_lambda: 1e6, ..Default::default() };
+    let voxel_size = Some(pct::codec::LEARNED_VOXEL_SIZE);
+    let opts = EncodeOptions { step: 0.2, learned: Some(model), rd_lambda: 1e6, voxel_size, ..Default::default() };
     encode(&cloud, &opts).unwrap()
 }
 

@@ -148,7 +148,7 @@ fn a_file_without_learned_voxels_names_no_model() {
     let d = decode(&bytes, &DecodeOptions::default()).unwrap();
     assert_eq!(d.modes[1], 0);
     assert_eq!(d.header.model_hash, [0; 32]);
-    let direct = EncodeOptions { voxel_size: Some(pct::codec::LEARNED_VOXEL_SIZE), ..Default::default() };
+    let direct = EncodeOptions { voxel_size: Some(pct::codec::OFFERED_VOXEL_SIZE), ..Default::default() };
     assert_eq!(bytes, encode(&sample(), &direct).unwrap(), "identical to a direct-only file with the same voxels");
 }
 
@@ -184,9 +184,10 @@ fn with_spreading_the_mode_decision_weighs_refined_direct_voxels() {
     // Refinement filter 3 spreads a cell's duplicates, which a learned piece never needed. The mode
     // decision weighs a direct voxel by its refined points, so on this sensor at 20 cm it leaves
     // direct coding (nearly) every voxel: the file is as good as direct coding, and pays only for
-    // the model's smaller voxels (measured: 1.837 bpp @ 63.15 dB against 1.801 @ 63.15; when direct
-    // voxels were weighed by a fixed share of their cells' error, the mode decision lost 0.3 dB,
-    // 1.829 @ 62.83). Why pct-enc offers no model by default.
+    // the smaller voxels the model is offered (measured: 1.808 bpp @ 63.15 dB against 1.801 @
+    // 63.15, 1.837 @ 63.15 in 1 x 1 x 10 m voxels; when direct voxels were weighed by a fixed share
+    // of their cells' error, the mode decision lost 0.3 dB, 1.829 @ 62.83). Why pct-enc offers no
+    // model by default.
     let cloud = sample();
     let model = Arc::new(learned::embedded_for_code_len(9).unwrap().load().unwrap());
     let direct = EncodeOptions { step: 0.2, ..Default::default() };
@@ -194,7 +195,7 @@ fn with_spreading_the_mode_decision_weighs_refined_direct_voxels() {
     let (bpp_direct, psnr_direct) = rate_and_psnr(&cloud, &direct);
     let (bpp_mixed, psnr_mixed) = rate_and_psnr(&cloud, &mixed);
     let detail = format!("direct {bpp_direct} @ {psnr_direct}, mixed {bpp_mixed} @ {psnr_mixed}");
-    assert!(bpp_direct < bpp_mixed && bpp_mixed < bpp_direct * 1.05, "{detail}");
+    assert!(bpp_direct < bpp_mixed && bpp_mixed < bpp_direct * 1.02, "{detail}");
     assert!((psnr_mixed - psnr_direct).abs() < 0.1, "{detail}");
 }
 

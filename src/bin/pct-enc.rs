@@ -43,8 +43,8 @@ struct Args {
     /// Code every voxel in direct mode, even where the learned transform would cost less.
     #[arg(long, conflicts_with_all = ["code_len", "model"])]
     direct: bool,
-    /// Voxel size in metres: one value or x,y,z [default: 1,1,10 with the learned transform (the
-    /// models' voxel), else 8,8,40].
+    /// Voxel size in metres: one value or x,y,z [default: with the learned transform 2,2,10, or
+    /// 1,1,10 (the models' voxel) with --no-refine; else 8,8,40].
     #[arg(long)]
     voxel_size: Option<String>,
     /// Code one point per occupied cell (mean position and intensity, most frequent class, returns

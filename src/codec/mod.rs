@@ -35,8 +35,9 @@ pub struct EncodeOptions {
     /// Quantisation step in metres (`--precision`): every coordinate of a direct voxel is within
     /// step / 2 of the input.
     pub step: f64,
-    /// Voxel edge lengths in metres, rounded to whole steps; `None`: [`LEARNED_VOXEL_SIZE`] when
-    /// voxels are offered to a model, else [`DIRECT_VOXEL_SIZE`].
+    /// Voxel edge lengths in metres, rounded to whole steps; `None`: when voxels are offered to a
+    /// model, [`OFFERED_VOXEL_SIZE`] with a refinement filter and [`LEARNED_VOXEL_SIZE`] without,
+    /// else [`DIRECT_VOXEL_SIZE`].
     pub voxel_size: Option<[f64; 3]>,
     /// Target points per chunk (the unit of parallelism and of random access).
     pub chunk_points: usize,
@@ -83,7 +84,8 @@ pub struct EncodeOptions {
 impl EncodeOptions {
     /// The voxel edge lengths `encode` uses: `voxel_size`, or the default for the mode.
     pub fn voxel_metres(&self) -> [f64; 3] {
-        self.voxel_size.unwrap_or(if self.learned.is_some() { LEARNED_VOXEL_SIZE } else { DIRECT_VOXEL_SIZE })
+        let offered = if self.refine.is_some() { OFFERED_VOXEL_SIZE } else { LEARNED_VOXEL_SIZE };
+        self.voxel_size.unwrap_or(if self.learned.is_some() { offered } else { DIRECT_VOXEL_SIZE })
     }
 }
 
@@ -143,8 +145,16 @@ impl From<crate::limits::LimitExceeded> for DecodeError {
     }
 }
 
-/// The paper's voxel (1 x 1 x 10 m), which the shipped models were trained on.
+/// The paper's voxel (1 x 1 x 10 m), which the shipped models were trained on, and the voxel the
+/// encoder offers them without refinement.
 pub const LEARNED_VOXEL_SIZE: [f64; 3] = [1.0, 1.0, 10.0];
+/// The voxel the encoder offers the models with a refinement filter: a voxel costs its key and its
+/// trie's top levels however it is coded, and with refined direct coding so close to the learned
+/// mode that overhead decides. On KITTI `val` with the l = 9 model and filter 3, at 15 / 20 / 30 /
+/// 40 cm against direct coding at equal rate: -0.1 / -0.1 / +0.1 / +0.0 dB, where 1 x 1 x 10 m
+/// voxels give -0.2 / -0.2 / +0.0 / +0.0 dB (doc/learned.md). Larger ones leave the models few
+/// voxels (4 x 4 x 10 m: 27 of 6 000 at 20 cm).
+pub const OFFERED_VOXEL_SIZE: [f64; 3] = [2.0, 2.0, 10.0];
 /// The voxel for direct coding alone: larger voxels spend fewer bits on voxel keys and on the
 /// top levels of each trie (KITTI `val`: -1.3 % at 1 cm, -4.5 % at 20 cm, -10 to -13 % merged
 /// at 20-40 cm against 1 x 1 x 10 m; 32 m voxels gain under 1 % more), while a voxel stays small
