@@ -147,7 +147,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         }
     }
 
-    let (positions, intensity, classification, returns, flags, colour) = if format.is_compressed {
+    let Points { positions, intensity, classification, returns, flags, colour } = if format.is_compressed {
         // The point data ends where the EVLRs start, or at the end of the file.
         let point_end = raw
             .evlr
@@ -228,8 +228,40 @@ fn las_string(field: &[u8]) -> String {
 }
 
 /// Positions, intensities, classes, returns, classification flags and colours (empty when the
-/// point format has none).
-type Points = (Vec<[f64; 3]>, Vec<f32>, Vec<u8>, Vec<[u8; 2]>, Vec<u8>, Vec<[u16; 3]>);
+/// point format has none) of the points read so far.
+#[derive(Default)]
+struct Points {
+    positions: Vec<[f64; 3]>,
+    intensity: Vec<f32>,
+    classification: Vec<u8>,
+    returns: Vec<[u8; 2]>,
+    flags: Vec<u8>,
+    colour: Vec<[u16; 3]>,
+}
+
+impl Points {
+    fn with_capacity(n: usize, coloured: bool) -> Points {
+        Points {
+            positions: Vec::with_capacity(n),
+            intensity: Vec::with_capacity(n),
+            classification: Vec::with_capacity(n),
+            returns: Vec::with_capacity(n),
+            flags: Vec::with_capacity(n),
+            colour: Vec::with_capacity(if coloured { n } else { 0 }),
+        }
+    }
+
+    /// Appends a point record's class, returns, flags and, with `colour_at`, colour (the same
+    /// rules for uncompressed records and decompressed LAZ ones).
+    fn push_attributes(&mut self, rec: &[u8], extended: bool, colour_at: Option<usize>) {
+        self.classification.push(record_class(rec, extended));
+        self.returns.push(record_returns(rec, extended));
+        self.flags.push(record_flags(rec, extended));
+        if let Some(at) = colour_at {
+            self.colour.push(record_colour(rec, at));
+        }
+    }
+}
 
 /// Where a point record's red, green, blue (three u16) start in a point format, `None` for the
 /// formats without colour (1, 4, 6, 9 and 0): after the GPS time in 3 and 5, after format 6's 30
@@ -307,12 +339,7 @@ fn read_las_points(
     };
     let scale = [raw.x_scale_factor, raw.y_scale_factor, raw.z_scale_factor];
     let offset = [raw.x_offset, raw.y_offset, raw.z_offset];
-    let mut positions = Vec::with_capacity(body.len() / record_len);
-    let mut intensity = Vec::with_capacity(body.len() / record_len);
-    let mut classification = Vec::with_capacity(body.len() / record_len);
-    let mut returns = Vec::with_capacity(body.len() / record_len);
-    let mut flags = Vec::with_capacity(body.len() / record_len);
-    let mut colour = Vec::with_capacity(if colour_at.is_some() { body.len() / record_len } else { 0 });
+    let mut points = Points::with_capacity(body.len() / record_len, colour_at.is_some());
     // `record_len` is at least the 20 bytes of point format 0 (30 of format 6 when `extended`), so
     // these offsets are in bounds.
     for rec in body.chunks_exact(record_len) {
@@ -320,16 +347,11 @@ fn read_las_points(
             let k = 4 * a;
             scale[a] * f64::from(i32::from_le_bytes([rec[k], rec[k + 1], rec[k + 2], rec[k + 3]])) + offset[a]
         };
-        positions.push([coord(0), coord(1), coord(2)]);
-        intensity.push(f32::from(u16::from_le_bytes([rec[12], rec[13]])));
-        classification.push(record_class(rec, extended));
-        returns.push(record_returns(rec, extended));
-        flags.push(record_flags(rec, extended));
-        if let Some(at) = colour_at {
-            colour.push(record_colour(rec, at));
-        }
+        points.positions.push([coord(0), coord(1), coord(2)]);
+        points.intensity.push(f32::from(u16::from_le_bytes([rec[12], rec[13]])));
+        points.push_attributes(rec, extended, colour_at);
     }
-    Ok((positions, intensity, classification, returns, flags, colour))
+    Ok(points)
 }
 
 /// Decompresses LAZ point data with `las::Reader`.
@@ -352,36 +374,26 @@ fn read_laz_points(
     let decode = || {
         let mut reader = las::Reader::new(Cursor::new(bytes.to_vec())).map_err(las_error)?;
         let cap = n.min(LAZ_BATCH) as usize;
-        let mut positions = Vec::with_capacity(cap);
-        let mut intensity = Vec::with_capacity(cap);
-        let mut classification = Vec::with_capacity(cap);
-        let mut returns = Vec::with_capacity(cap);
-        let mut flags = Vec::with_capacity(cap);
-        let mut colour = Vec::new();
-        while (positions.len() as u64) < n {
-            let done = positions.len() as u64;
+        let mut points = Points::with_capacity(cap, false);
+        while (points.positions.len() as u64) < n {
+            let done = points.positions.len() as u64;
             let batch = reader
                 .read_points((n - done).min(LAZ_BATCH))
                 .map_err(|e| FormatError::Las(format!("decompressing point {done} of {n}: {e}")))?;
             if batch.is_empty() {
                 return Err(FormatError::Las(format!("LAZ data ends after {done} of {n} points")));
             }
-            positions.extend(batch.x().zip(batch.y()).zip(batch.z()).map(|((x, y), z)| [x, y, z]));
-            intensity.extend(batch.intensity().map(f32::from));
+            points.positions.extend(batch.x().zip(batch.y()).zip(batch.z()).map(|((x, y), z)| [x, y, z]));
+            points.intensity.extend(batch.intensity().map(f32::from));
             // The decompressed records have the LAS layout: read the rest as from uncompressed ones
             // (the las crate has no column for the flags).
             let (len, extended) = (batch.record_len(), batch.format().is_extended);
             let colour_at = batch.format().to_u8().ok().and_then(colour_offset);
             for rec in batch.raw_bytes().chunks_exact(len) {
-                classification.push(record_class(rec, extended));
-                returns.push(record_returns(rec, extended));
-                flags.push(record_flags(rec, extended));
-                if let Some(at) = colour_at {
-                    colour.push(record_colour(rec, at));
-                }
+                points.push_attributes(rec, extended, colour_at);
             }
         }
-        Ok((positions, intensity, classification, returns, flags, colour))
+        Ok(points)
     };
     // The LAZ decoder is third-party code fed untrusted bytes, and its arithmetic decoder indexes
     // out of bounds on some corrupt streams (found by fuzz/read_las, regression

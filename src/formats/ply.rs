@@ -594,37 +594,21 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
                 }
                 writeln!(out)?;
             }
-            PlyEncoding::BinaryLittleEndian => {
+            PlyEncoding::BinaryLittleEndian | PlyEncoding::BinaryBigEndian => {
+                let big = enc == PlyEncoding::BinaryBigEndian;
                 for c in p {
-                    out.write_all(&c.to_le_bytes())?;
+                    out.write_all(&if big { c.to_be_bytes() } else { c.to_le_bytes() })?;
                 }
                 if let Some(i) = i {
-                    out.write_all(&i.to_le_bytes())?;
+                    out.write_all(&if big { i.to_be_bytes() } else { i.to_le_bytes() })?;
                 }
                 out.write_all(class.as_slice())?;
                 out.write_all(ret.as_slice().as_flattened())?;
-                for v in rgb.iter().flatten() {
+                for &v in rgb.iter().flatten() {
                     if eight {
-                        out.write_all(&[*v as u8])?;
+                        out.write_all(&[v as u8])?;
                     } else {
-                        out.write_all(&v.to_le_bytes())?;
-                    }
-                }
-            }
-            PlyEncoding::BinaryBigEndian => {
-                for c in p {
-                    out.write_all(&c.to_be_bytes())?;
-                }
-                if let Some(i) = i {
-                    out.write_all(&i.to_be_bytes())?;
-                }
-                out.write_all(class.as_slice())?;
-                out.write_all(ret.as_slice().as_flattened())?;
-                for v in rgb.iter().flatten() {
-                    if eight {
-                        out.write_all(&[*v as u8])?;
-                    } else {
-                        out.write_all(&v.to_be_bytes())?;
+                        out.write_all(&if big { v.to_be_bytes() } else { v.to_le_bytes() })?;
                     }
                 }
             }
