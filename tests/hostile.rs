@@ -236,6 +236,12 @@ fn fuzz_regressions_of_the_decoder() {
     let mut b = std::fs::read(root.join("decode/missing-cidx-decodes-to-zero-points")).unwrap();
     reseal(&mut b);
     assert!(decode(&b, &opts()).is_err());
+    // Found by fuzz/differential: a LASM offset of NaN decoded, and two decodings of the file then
+    // compared unequal (NaN is not equal to itself). Such a scale or offset is now an error.
+    let mut b = std::fs::read(root.join("differential/lasm-nan-offset-unequal-decodings")).unwrap();
+    reseal(&mut b);
+    let e = decode(&b, &opts()).unwrap_err().to_string();
+    assert!(e.contains("LASM scale/offset"), "{e}");
 }
 
 /// A small file with learned voxels (l = 9, every voxel of 8+ points forced learned).

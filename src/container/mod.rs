@@ -756,6 +756,17 @@ fn decode_las_metadata(p: &[u8], base: u64) -> Result<LasMetadata, ContainerErro
     for v in scale.iter_mut().chain(offset.iter_mut()) {
         *v = c.f64("LASM scale/offset")?;
     }
+    // A LAS writer divides by the scale and subtracts the offset: both must be usable numbers.
+    for (a, (&s, &o)) in scale.iter().zip(&offset).enumerate() {
+        if !(s.is_finite() && s != 0.0 && o.is_finite()) {
+            let at = base + 4 + 8 * a as u64;
+            return Err(ContainerError::malformed(
+                at,
+                "LASM scale/offset",
+                format!("scale {s}, offset {o}: not finite, or a zero scale"),
+            ));
+        }
+    }
     let file_source_id = c.u16("LASM file_source_id")?;
     let global_encoding = c.u16("LASM global_encoding")?;
     let mut guid = [0u8; 16];
@@ -857,6 +868,14 @@ mod tests {
         assert_eq!(c.chunks[0].payload, &[1, 2, 3, 4]);
         assert_eq!(c.header.bbox_max, [4.0, 5.0, 6.0]);
         assert_eq!(c.header.attributes, ATTR_LAS_METADATA);
+        // A scale or offset a LAS writer cannot use is an error naming the field (found by
+        // fuzz/differential: a NaN offset even made two decodings of one file compare unequal).
+        for (scale, offset) in [(0.0, 0.0), (f64::NAN, 0.0), (0.01, f64::NAN), (0.01, f64::INFINITY)] {
+            let bad = LasMetadata { scale: [0.01, scale, 0.01], offset: [0.0, offset, 0.0], ..las.clone() };
+            let bytes = write(&header(), Some(&bad), None, None, &[(entry(), vec![1, 2, 3, 4])]);
+            let e = parse(&bytes, &Budget::new(Limits::default())).unwrap_err();
+            assert!(matches!(e, ContainerError::Malformed { field: "LASM scale/offset", .. }), "{e}");
+        }
     }
 
     #[test]

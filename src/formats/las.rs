@@ -90,6 +90,17 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
             ),
         ));
     }
+    let scale = [raw.x_scale_factor, raw.y_scale_factor, raw.z_scale_factor];
+    let offset = [raw.x_offset, raw.y_offset, raw.z_offset];
+    for (a, (&s, &o)) in scale.iter().zip(&offset).enumerate() {
+        if !(s.is_finite() && s != 0.0 && o.is_finite()) {
+            let axis = ["x", "y", "z"][a];
+            return Err(malformed(
+                format!("header fields {axis}_scale_factor / {axis}_offset"),
+                format!("scale {s}, offset {o}: not finite, or a zero scale"),
+            ));
+        }
+    }
     let point_start = raw.offset_to_point_data as usize;
     if point_start > bytes.len() || point_start < usize::from(raw.header_size) {
         return Err(malformed(
@@ -1142,6 +1153,15 @@ mod tests {
         let zero_scale = LasMetadata { version: (1, 2), ..LasMetadata::default() };
         let r = write(&PointCloud { las: Some(zero_scale), ..cloud(1) }, false, Cursor::new(Vec::new()));
         assert!(r.unwrap_err().to_string().contains("does not fit"));
+        // A file whose header has a zero or non-finite scale, or a non-finite offset, is refused
+        // when read, naming the fields (bytes 131.. hold the x, y, z scales, then the offsets).
+        let good = written(&cloud(3), false);
+        for (byte, v) in [(131 + 8, 0.0), (131 + 16, f64::NAN), (155, f64::INFINITY)] {
+            let mut bad = good.clone();
+            bad[byte..byte + 8].copy_from_slice(&f64::to_le_bytes(v));
+            let e = at(read(&bad, &budget()).unwrap_err());
+            assert!(e.contains("_scale_factor / ") && e.contains("not finite, or a zero scale"), "{e}");
+        }
     }
 
     /// Output that fails once `left` bytes are written.
