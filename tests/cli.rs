@@ -621,3 +621,104 @@ fn colours_of_a_ply_scan_survive_every_coloured_format() {
     let info = String::from_utf8(ok(bin("pct-info").arg(&plain)).stdout).unwrap();
     assert!(info.contains(".pct 1.1") && info.contains("colour:          no"), "{info}");
 }
+
+/// Copies of the sample under `dir` with these names.
+fn sample_copies(dir: &Path, names: &[&str]) -> Vec<PathBuf> {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join(SAMPLE);
+    names
+        .iter()
+        .map(|n| {
+            let p = dir.join(n);
+            std::fs::copy(&src, &p).unwrap();
+            p
+        })
+        .collect()
+}
+
+#[test]
+fn several_inputs_beside_or_into_a_directory() {
+    let dir = tmp();
+    let inputs = sample_copies(dir.path(), &["a.bin", "b.bin"]);
+    let single = dir.path().join("single.pct");
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&single).arg("--precision").arg("0.05"));
+    let want = std::fs::read(&single).unwrap();
+
+    // No -o: each beside its input, as NAME.pct, the same bytes as a single encoding.
+    let out = ok(bin("pct-enc").args(&inputs).arg("--precision").arg("0.05"));
+    for name in ["a.pct", "b.pct"] {
+        assert_eq!(std::fs::read(dir.path().join(name)).unwrap(), want, "{name}");
+    }
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("2 files: ") && err.contains(&format!("{} points", 2 * sample_points())), "{err}");
+
+    // -o DIR/ that does not exist yet: created, NAME.pct inside.
+    let archive = dir.path().join("archive");
+    ok(bin("pct-enc").args(&inputs).arg("-o").arg(format!("{}/", archive.display())).arg("--precision").arg("0.05"));
+    for name in ["a.pct", "b.pct"] {
+        assert_eq!(std::fs::read(archive.join(name)).unwrap(), want, "{name}");
+    }
+
+    // pct-dec into a directory with --format, and beside its inputs in the format each file was
+    // made from (KITTI .bin here), which must not clobber an existing file without --force.
+    let decoded = dir.path().join("decoded");
+    std::fs::create_dir(&decoded).unwrap();
+    let pcts = [archive.join("a.pct"), archive.join("b.pct")];
+    ok(bin("pct-dec").args(&pcts).arg("-o").arg(&decoded).arg("--format").arg("ply"));
+    ok(bin("pct-dec").args(&pcts));
+    for stem in ["a", "b"] {
+        assert_eq!(points(&decoded.join(format!("{stem}.ply")), Format::Ply), sample_points());
+        assert_eq!(points(&archive.join(format!("{stem}.bin")), Format::Kitti), sample_points());
+    }
+    let err = fails(bin("pct-dec").args(&pcts));
+    assert!(err.contains("already exists (pass --force to overwrite)"), "{err}");
+    assert!(err.contains("2 of 2 inputs failed"), "{err}");
+    ok(bin("pct-dec").args(&pcts).arg("--force"));
+}
+
+#[test]
+fn a_failed_input_leaves_the_others_written_and_no_output_of_its_own() {
+    let dir = tmp();
+    let mut inputs = sample_copies(dir.path(), &["a.bin", "c.bin"]);
+    let bad = dir.path().join("b.bin");
+    std::fs::write(&bad, [0u8; 20]).unwrap(); // not a multiple of 16 bytes
+    inputs.insert(1, bad);
+    let out = dir.path().join("out");
+    std::fs::create_dir(&out).unwrap();
+    let err = fails(bin("pct-enc").args(&inputs).arg("-o").arg(&out).arg("--quiet"));
+    assert!(err.contains("b.bin: malformed KITTI .bin file"), "{err}");
+    assert!(err.contains("1 of 3 inputs failed"), "{err}");
+    assert!(out.join("a.pct").exists() && out.join("c.pct").exists());
+    assert!(!out.join("b.pct").exists());
+    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 2, "no temporary file is left behind");
+
+    let err =
+        fails(bin("pct-dec").arg(out.join("a.pct")).arg(&inputs[1]).arg("-o").arg(&out).arg("--format").arg("ply"));
+    assert!(err.contains("b.bin: not a .pct file: magic bytes"), "{err}");
+    assert!(out.join("a.ply").exists() && !out.join("b.ply").exists());
+}
+
+#[test]
+fn several_inputs_refuse_what_cannot_be_named() {
+    let dir = tmp();
+    let inputs = sample_copies(dir.path(), &["a.bin", "b.bin"]);
+    let sub = dir.path().join("sub");
+    std::fs::create_dir(&sub).unwrap();
+    let twin = sample_copies(&sub, &["a.bin"]).remove(0);
+
+    let err = fails(bin("pct-enc").args(&inputs).arg("-o").arg(dir.path().join("x.pct")));
+    assert!(err.contains("2 inputs need a directory"), "{err}");
+    let err = fails(bin("pct-enc").args(&inputs).arg("-o").arg("-"));
+    assert!(err.contains("-o - (stdout) takes a single input, not 2"), "{err}");
+    let err = fails(bin("pct-enc").arg(&inputs[0]).arg("-").arg("-o").arg(&sub));
+    assert!(err.contains("- (stdin) can only be the single input"), "{err}");
+    let err = fails(bin("pct-enc").arg("-").stdin(Stdio::null()));
+    assert!(err.contains("stdin has no name to derive an output from"), "{err}");
+
+    // Two inputs of the same name into one directory: an error before anything is written, and
+    // the directory is not created.
+    let into = dir.path().join("into");
+    let err = fails(bin("pct-enc").arg(&inputs[0]).arg(&twin).arg("-o").arg(format!("{}/", into.display())));
+    assert!(err.contains("would both be written to") && err.contains("a.pct"), "{err}");
+    assert!(!into.exists());
+    assert!(!dir.path().join("a.pct").exists());
+}

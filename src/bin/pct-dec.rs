@@ -6,7 +6,7 @@ use pct::codec::region::Region;
 use pct::codec::{decode, DecodeOptions};
 use pct::formats::{self, Format, PlyEncoding, WriteOptions};
 use std::io::Cursor;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 const EXAMPLES: &str = "Examples:
@@ -14,6 +14,8 @@ const EXAMPLES: &str = "Examples:
   pct-dec sweep.pct -o sweep.ply --ascii   # ASCII PLY
   pct-dec tile.pct -o tile.laz             # LAZ with the source's header and CRS
   pct-dec sweep.pct -o - --format bin      # KITTI .bin to stdout
+  pct-dec archive/*.pct -o out/ --format ply   # many files, out/NAME.ply each
+  pct-dec archive/*.pct                    # each beside its input, in its source format
   pct-dec tile.pct -o part.laz --region 885100,629800,885150,629850
                                            # the points of a 50 x 50 m square only";
 
@@ -21,12 +23,16 @@ const EXAMPLES: &str = "Examples:
 #[derive(Parser)]
 #[command(version, after_help = EXAMPLES)]
 struct Args {
-    /// Input .pct file, or - for stdin.
-    input: PathBuf,
-    /// Output file (.ply, .bin, .pcd, .las, .laz), or - for stdout.
+    /// Input .pct files, or - for stdin (a single input).
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    /// Output file (.ply, .bin, .pcd, .las, .laz), or - for stdout, or a directory (an existing
+    /// one, or a path ending in /) for several inputs. Without it, each input's cloud is written
+    /// beside it as NAME.EXT.
     #[arg(short, long)]
-    output: PathBuf,
-    /// Output format (ply, kitti, pcd, las, laz); default: from the extension (PLY for stdout).
+    output: Option<PathBuf>,
+    /// Output format (ply, kitti, pcd, las, laz); default: from the output's extension (PLY for
+    /// stdout), or, for outputs named after their inputs, the format each file was made from.
     #[arg(long)]
     format: Option<String>,
     /// Write ASCII PLY instead of binary.
@@ -55,24 +61,69 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    match run(&args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => cli::fail("pct-dec", e),
+    let forced = match args
+        .format
+        .as_deref()
+        .map(|f| Format::parse(f).ok_or_else(|| format!("unknown --format {f:?} (ply, kitti, pcd, las, laz)")))
+    {
+        None => None,
+        Some(Ok(f)) => Some(f),
+        Some(Err(e)) => return cli::fail("pct-dec", e),
+    };
+    // An output named after its input takes --format, else the format its file was made from
+    // (header `source_format`, spec §3), as gunzip gives back what was compressed.
+    let named_formats: Vec<Format> = args.inputs.iter().map(|i| forced.unwrap_or_else(|| source_format(i))).collect();
+    let outputs = match cli::output_paths(&args.inputs, args.output.as_deref(), |i| extension(named_formats[i])) {
+        Ok(o) => o,
+        Err(e) => return cli::fail("pct-dec", e),
+    };
+    let cli::Outputs { paths: outputs, named } = outputs;
+    let mut failed = 0;
+    for (i, (input, output)) in args.inputs.iter().zip(&outputs).enumerate() {
+        let format = match forced {
+            Some(f) => Ok(f),
+            None if named => Ok(named_formats[i]),
+            None if output.as_os_str() == "-" => Ok(Format::Ply),
+            None => Format::from_extension(output).ok_or_else(|| {
+                format!("{}: cannot tell the output format from the extension; pass --format", output.display())
+            }),
+        };
+        if let Err(e) = format.and_then(|f| decode_one(&args, input, output, f)) {
+            eprintln!("pct-dec: error: {e}");
+            failed += 1;
+        }
+    }
+    cli::batch_result("pct-dec", failed, args.inputs.len())
+}
+
+/// The format a `.pct` file was made from, for naming its output; PLY when the header does not
+/// say or cannot be read (the decoding then reports why).
+fn source_format(input: &Path) -> Format {
+    let header = cli::read_input_header(input);
+    match header.map(|h| h.source_format) {
+        Some(1) => Format::Kitti,
+        Some(3) => Format::Pcd,
+        Some(4) => Format::Las,
+        Some(5) => Format::Laz,
+        _ => Format::Ply,
     }
 }
 
-fn run(args: &Args) -> Result<(), String> {
-    let format = match &args.format {
-        Some(f) => Format::parse(f).ok_or_else(|| format!("unknown --format {f:?} (ply, kitti, pcd, las, laz)"))?,
-        None if args.output.as_os_str() == "-" => Format::Ply,
-        None => Format::from_extension(&args.output).ok_or_else(|| {
-            format!("{}: cannot tell the output format from the extension; pass --format", args.output.display())
-        })?,
-    };
+fn extension(f: Format) -> &'static str {
+    match f {
+        Format::Kitti => "bin",
+        Format::Ply => "ply",
+        Format::Pcd => "pcd",
+        Format::Las => "las",
+        Format::Laz => "laz",
+    }
+}
+
+fn decode_one(args: &Args, input: &Path, out_path: &Path, format: Format) -> Result<(), String> {
     let region = args.region.as_deref().map(Region::parse).transpose().map_err(|e| format!("--region: {e}"))?;
-    let output = Output::create(&args.output, &args.input, args.force)?;
-    let bytes = cli::read_input(&args.input)?;
-    let name = cli::input_name(&args.input);
+    let output = Output::create(out_path, input, args.force)?;
+    let bytes = cli::read_input(input)?;
+    let name = cli::input_name(input);
     let model = args.model.as_deref().map(cli::load_model).transpose()?;
     let decoded = decode(
         &bytes,
@@ -88,7 +139,7 @@ fn run(args: &Args) -> Result<(), String> {
         );
     }
     let opts = WriteOptions { ply: if args.ascii { PlyEncoding::Ascii } else { PlyEncoding::BinaryLittleEndian } };
-    let out_name = cli::output_name(&args.output);
+    let out_name = cli::output_name(out_path);
     let c = &decoded.cloud;
     if (c.classification.is_some() || c.returns.is_some()) && matches!(format, Format::Kitti | Format::Pcd) {
         eprintln!(
@@ -117,7 +168,7 @@ fn run(args: &Args) -> Result<(), String> {
     match output {
         Output::Stdout => {
             let bytes = write_to_memory(&decoded.cloud, format, opts).map_err(|e| format!("{out_name}: {e}"))?;
-            Output::Stdout.write_all(&bytes, &args.output)
+            Output::Stdout.write_all(&bytes, out_path)
         }
         Output::File(file) => {
             let handle = file.handle().map_err(|e| e.to_string())?;

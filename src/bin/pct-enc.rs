@@ -4,11 +4,13 @@ use clap::Parser;
 use pct::cli::{self, Output};
 use pct::codec::{encode, EncodeOptions};
 use pct::{formats, Budget, Limits};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 const EXAMPLES: &str = "Examples:
   pct-enc sweep.bin -o sweep.pct                    # KITTI sweep at 1 cm
+  pct-enc drive/*.bin -o archive/                   # many sweeps, archive/NAME.pct each
+  pct-enc drive/*.bin                               # each beside its input, as NAME.pct
   pct-enc tile.laz -o tile.pct --precision 0.001    # HD-map tile at 1 mm, CRS kept
   cat scan.ply | pct-enc - -o - > scan.pct          # stdin to stdout
   pct-enc sweep.bin -o sweep.pct --precision 0.2    # coarse, every point kept, refined
@@ -29,11 +31,13 @@ Non-finite coordinates (NaN, inf) are dropped and counted on stderr; --strict re
 #[derive(Parser)]
 #[command(version, after_help = EXAMPLES)]
 struct Args {
-    /// Input point cloud, or - for stdin.
-    input: PathBuf,
-    /// Output .pct file, or - for stdout.
+    /// Input point clouds, or - for stdin (a single input).
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    /// Output .pct file, or - for stdout, or a directory (an existing one, or a path ending in /)
+    /// for several inputs. Without it, each input's file is written beside it as NAME.pct.
     #[arg(short, long)]
-    output: PathBuf,
+    output: Option<PathBuf>,
     /// Input format (kitti, ply, pcd, las, laz); default: from the magic bytes, then the extension.
     #[arg(long)]
     format: Option<String>,
@@ -103,28 +107,103 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    match run(&args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => cli::fail("pct-enc", e),
+    let (settings, outputs) = match Settings::new(&args)
+        .and_then(|s| Ok((s, cli::output_paths(&args.inputs, args.output.as_deref(), |_| "pct")?.paths)))
+    {
+        Ok(v) => v,
+        Err(e) => return cli::fail("pct-enc", e),
+    };
+    // One input after another, each with every thread: a file's chunks are coded in parallel.
+    // A failed input is reported and the others still go ahead, as gzip does.
+    let (mut failed, mut total) = (0, Totals::default());
+    for (input, output) in args.inputs.iter().zip(&outputs) {
+        match encode_one(&args, &settings, input, output) {
+            Ok(t) => total.add(&t),
+            Err(e) => {
+                eprintln!("pct-enc: error: {e}");
+                failed += 1;
+            }
+        }
+    }
+    if args.inputs.len() > 1 && !args.quiet && total.files > 0 {
+        eprintln!(
+            "{} files: {} points, {} bytes, {:.3} bits/point",
+            total.files,
+            total.points,
+            total.bytes,
+            total.bytes as f64 * 8.0 / total.points.max(1) as f64
+        );
+    }
+    cli::batch_result("pct-enc", failed, args.inputs.len())
+}
+
+/// What one input added to a run.
+#[derive(Default)]
+struct Totals {
+    files: usize,
+    points: u64,
+    bytes: u64,
+}
+
+impl Totals {
+    fn add(&mut self, t: &Totals) {
+        self.files += t.files;
+        self.points += t.points;
+        self.bytes += t.bytes;
     }
 }
 
-fn run(args: &Args) -> Result<(), String> {
-    let newest = pct::container::raw::VERSION_MINOR;
-    let max_minor = match args.max_version.as_deref() {
-        None => newest,
-        Some(v) => v
-            .strip_prefix("1.")
-            .and_then(|m| m.parse::<u16>().ok())
-            .filter(|m| (1..=newest).contains(m))
-            .ok_or_else(|| format!("--max-version {v}: expected 1.1 to 1.{newest}"))?,
-    };
-    let voxel_size =
-        args.voxel_size.as_deref().map(cli::parse_triple).transpose().map_err(|e| format!("--voxel-size {e}"))?;
-    let output = Output::create(&args.output, &args.input, args.force)?;
-    let bytes = cli::read_input(&args.input)?;
-    let format = cli::input_format(&args.input, &bytes, args.format.as_deref())?;
-    let name = cli::input_name(&args.input);
+/// The options every input of a run shares, checked once before the first is read.
+struct Settings {
+    max_minor: u16,
+    voxel_size: Option<[f64; 3]>,
+    learned: Option<std::sync::Arc<pct::learned::Model>>,
+}
+
+impl Settings {
+    fn new(args: &Args) -> Result<Settings, String> {
+        let newest = pct::container::raw::VERSION_MINOR;
+        let max_minor = match args.max_version.as_deref() {
+            None => newest,
+            Some(v) => v
+                .strip_prefix("1.")
+                .and_then(|m| m.parse::<u16>().ok())
+                .filter(|m| (1..=newest).contains(m))
+                .ok_or_else(|| format!("--max-version {v}: expected 1.1 to 1.{newest}"))?,
+        };
+        let voxel_size =
+            args.voxel_size.as_deref().map(cli::parse_triple).transpose().map_err(|e| format!("--voxel-size {e}"))?;
+        // The learned transform only when asked for: with refinement filter 3 (the default) direct
+        // coding is ahead of it at every step on KITTI val and Ouster (doc/learned.md). Without
+        // refinement it still wins at coarse steps when duplicates are kept, so it is offered there.
+        let code_len = args.code_len.or_else(|| {
+            (!args.direct
+                && !args.merge_duplicates
+                && (args.no_refine || max_minor < 2)
+                && args.precision >= pct::codec::LEARNED_DEFAULT_MIN_STEP)
+                .then_some(pct::codec::LEARNED_DEFAULT_CODE_LEN)
+        });
+        let learned = match (&args.model, code_len) {
+            (Some(path), _) => Some(cli::load_model(path)?),
+            (None, Some(l)) => {
+                let shipped: Vec<usize> = pct::learned::embedded_models().iter().map(|m| m.code_len).collect();
+                let m = pct::learned::embedded_for_code_len(l).ok_or_else(|| {
+                    format!("--code-len {l}: no embedded model of that code length (shipped: {shipped:?})")
+                })?;
+                Some(std::sync::Arc::new(m.load().map_err(|e| format!("embedded model {}: {e}", m.name))?))
+            }
+            (None, None) => None,
+        };
+        Ok(Settings { max_minor, voxel_size, learned })
+    }
+}
+
+fn encode_one(args: &Args, settings: &Settings, input: &Path, out_path: &Path) -> Result<Totals, String> {
+    let Settings { max_minor, voxel_size, ref learned } = *settings;
+    let output = Output::create(out_path, input, args.force)?;
+    let bytes = cli::read_input(input)?;
+    let format = cli::input_format(input, &bytes, args.format.as_deref())?;
+    let name = cli::input_name(input);
     let mut cloud =
         formats::read(&bytes, format, &Budget::new(Limits::default())).map_err(|e| format!("{name}: {e}"))?;
     let bad = cloud.count_non_finite();
@@ -171,34 +250,13 @@ fn run(args: &Args) -> Result<(), String> {
             eprintln!("pct-enc: note: {name}: the points' {dropped} are not kept (--max-version 1.{max_minor})");
         }
     }
-    // The learned transform only when asked for: with refinement filter 3 (the default) direct
-    // coding is ahead of it at every step on KITTI val and Ouster (doc/learned.md). Without
-    // refinement it still wins at coarse steps when duplicates are kept, so it is offered there.
-    let code_len = args.code_len.or_else(|| {
-        (!args.direct
-            && !args.merge_duplicates
-            && (args.no_refine || max_minor < 2)
-            && args.precision >= pct::codec::LEARNED_DEFAULT_MIN_STEP)
-            .then_some(pct::codec::LEARNED_DEFAULT_CODE_LEN)
-    });
-    let learned = match (&args.model, code_len) {
-        (Some(path), _) => Some(cli::load_model(path)?),
-        (None, Some(l)) => {
-            let shipped: Vec<usize> = pct::learned::embedded_models().iter().map(|m| m.code_len).collect();
-            let m = pct::learned::embedded_for_code_len(l).ok_or_else(|| {
-                format!("--code-len {l}: no embedded model of that code length (shipped: {shipped:?})")
-            })?;
-            Some(std::sync::Arc::new(m.load().map_err(|e| format!("embedded model {}: {e}", m.name))?))
-        }
-        (None, None) => None,
-    };
     let opts = EncodeOptions {
         step: args.precision,
         voxel_size,
         intensity: !args.no_intensity,
         threads: args.threads,
         source_format: cli::source_format_code(format),
-        learned,
+        learned: learned.clone(),
         merge_duplicates: args.merge_duplicates,
         // Spec §3: rfin came with 1.2, dens with 1.3, intensities by cell with 1.4.
         refine: (!args.no_refine && max_minor >= 2).then_some(pct::codec::DEFAULT_REFINE_FILTER),
@@ -211,8 +269,8 @@ fn run(args: &Args) -> Result<(), String> {
         ..EncodeOptions::default()
     };
     let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {e}"))?;
-    output.write_all(&pct, &args.output)?;
-    if !args.quiet && args.output.as_os_str() != "-" {
+    output.write_all(&pct, out_path)?;
+    if !args.quiet && out_path.as_os_str() != "-" {
         let n = cloud.len().max(1) as f64;
         // The header's point count: fewer than the input's when merging, though a density table
         // (spec §10.3) gives the decoded cloud about the input's count back.
@@ -228,12 +286,12 @@ fn run(args: &Args) -> Result<(), String> {
         eprintln!(
             "{} -> {}: {} points ({}{merged}), {} bytes, {:.3} bits/point",
             name,
-            args.output.display(),
+            out_path.display(),
             cloud.len(),
             format.name(),
             pct.len(),
             pct.len() as f64 * 8.0 / n
         );
     }
-    Ok(())
+    Ok(Totals { files: 1, points: cloud.len() as u64, bytes: pct.len() as u64 })
 }
