@@ -116,7 +116,8 @@ fn precision_bounds_the_error() {
     };
     // Without refinement every point is its cell's centre: half a step per axis is at most
     // 0.025 * sqrt(3) m away; allow the f32 rounding of .bin.
-    let (plain, info) = decoded(&["--no-refine"], &[]);
+    // (On the grid: in scan order, spec §8.10, a file without refinement has no cells.)
+    let (plain, info) = decoded(&["--no-refine", "--no-scan"], &[]);
     assert!(plain.hausdorff <= 0.025 * 3f64.sqrt() + 1e-4, "hausdorff {}", plain.hausdorff);
     assert!(info.contains("refinement:      none"), "{info}");
     // Refinement (spec §10.1) moves a point by up to half a cell more, and brings the cloud closer.

@@ -15,9 +15,20 @@ fn sample() -> PointCloud {
     read(&bytes, Format::Kitti, &Budget::new(Limits::default())).unwrap()
 }
 
-/// Without the density table (spec §10.3), which the density tests below turn on.
+/// Without the density table (spec §10.3), which the density tests below turn on, and on the grid
+/// (a file without a filter would otherwise be coded in scan order where that is smaller, spec
+/// §8.10, and have no cells to refine).
 fn opts(step: f64, merge: bool, refine: Option<u8>) -> EncodeOptions {
-    EncodeOptions { step, merge_duplicates: merge, refine, chunk_points: 8192, density: false, ..Default::default() }
+    let chunk_points = 8192;
+    EncodeOptions {
+        step,
+        merge_duplicates: merge,
+        refine,
+        chunk_points,
+        density: false,
+        scan: false,
+        ..Default::default()
+    }
 }
 
 #[test]

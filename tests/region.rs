@@ -117,6 +117,19 @@ fn a_region_decodes_what_the_whole_file_has_there() {
 }
 
 #[test]
+fn a_region_of_a_scan_order_file_decodes_what_the_whole_file_has_there() {
+    // Spec §8.10: chunks of consecutive sensor points, each indexed with the box of its decoded
+    // points' cells; a decoded point may lie up to 0.87 step outside the grid's bounds.
+    let sweep = fixture("ouster-os0-32.bin", Format::Kitti);
+    let opts = EncodeOptions { step: 0.01, refine: None, chunk_points: 1024, ..Default::default() };
+    let file = encode(&sweep, &opts).unwrap();
+    let whole = decode(&file, &DecodeOptions::default()).unwrap();
+    assert_eq!(whole.header.partition, pct::container::PARTITION_SCAN);
+    let (fewest, _) = check_file(&file, "scan order");
+    assert_eq!(fewest, 0, "the region beside the bounds decodes no chunk");
+}
+
+#[test]
 fn a_region_of_a_las_tile_keeps_classes_returns_and_flags() {
     let tile = fixture("las/1.2-with-color.las", Format::Las);
     assert!(tile.classification.is_some() && tile.returns.is_some());

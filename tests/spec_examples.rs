@@ -21,6 +21,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
         threads: 1,
         voxel_size: Some(pct::codec::LEARNED_VOXEL_SIZE),
         refine: None,
+        scan: false,
         ..Default::default()
     };
     vec![

@@ -61,11 +61,11 @@ struct Args {
     /// density table (§10.3), a file any 1.x reader decodes to the same points.
     #[arg(long)]
     no_refine: bool,
-    /// The newest format version to write, for readers that know no newer one: 1.5 drops the
-    /// colours, 1.4 also the classification, returns and classification flags, 1.3 also codes
-    /// intensities as 1.3 did (larger), 1.2 also writes no density table, 1.1 also no refinement
-    /// filter. Default: 1.6 (the encoder still writes the oldest version that has what a file
-    /// uses).
+    /// The newest format version to write, for readers that know no newer one: 1.6 codes no
+    /// file in scan order, 1.5 also drops the colours, 1.4 also the classification, returns and
+    /// classification flags, 1.3 also codes intensities as 1.3 did (larger), 1.2 also writes no
+    /// density table, 1.1 also no refinement filter. Default: 1.7 (the encoder still writes the
+    /// oldest version that has what a file uses).
     #[arg(long, value_name = "1.N")]
     max_version: Option<String>,
     /// Drop intensity/reflectance even if the input has it.
@@ -84,6 +84,13 @@ struct Args {
     /// Drop the colours (red, green, blue) even if the input has them.
     #[arg(long)]
     no_colour: bool,
+    /// Never code in scan order (spec §8.10), only in the voxel grid: chunks then cover compact
+    /// boxes (for region queries) and points come back in spatial order. By default a cloud that
+    /// carries at most an intensity is also coded in its own order, in spherical coordinates
+    /// about the origin (a sweep in its sensor's frame), and that file is kept when it is smaller
+    /// and no refinement filter would be named.
+    #[arg(long)]
+    no_scan: bool,
     /// Reject input with non-finite coordinates instead of dropping those points.
     #[arg(long)]
     strict: bool,
@@ -266,6 +273,8 @@ fn encode_one(args: &Args, settings: &Settings, input: &Path, out_path: &Path) -
         returns: keeps_returns,
         flags: keeps_flags,
         colour: keeps_colour,
+        // Spec §3: partition 1 came with 1.7.
+        scan: !args.no_scan && max_minor >= 7,
         ..EncodeOptions::default()
     };
     let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {e}"))?;

@@ -63,6 +63,9 @@ struct Args {
     /// any 1.x reader decodes to the same points.
     #[arg(long)]
     no_refine: bool,
+    /// Never code in scan order (spec §8.10): always the voxel grid.
+    #[arg(long)]
+    no_scan: bool,
     /// With --merge-duplicates, write no density table (spec §10.3): one decoded point per cell.
     #[arg(long)]
     no_density: bool,
@@ -173,6 +176,7 @@ fn run(args: &Args) -> Result<(), String> {
     println!("|---|---|---|---|---|---|---|---|---|---|");
     for &step in &args.precision {
         let mut s = Sums::default();
+        let mut scan_files = 0;
         for (f, cloud) in files.iter().zip(&clouds) {
             let geo = EncodeOptions {
                 step,
@@ -190,6 +194,7 @@ fn run(args: &Args) -> Result<(), String> {
                 refine: (!args.no_refine).then(|| args.refine_filter.unwrap_or(pct::codec::DEFAULT_REFINE_FILTER)),
                 chunk_points: args.chunk_points,
                 density: !args.no_density,
+                scan: !args.no_scan,
                 ..Default::default()
             };
             let t = Instant::now();
@@ -200,6 +205,7 @@ fn run(args: &Args) -> Result<(), String> {
                 decode(&bytes, &DecodeOptions { threads: args.threads, model: learned.clone(), ..Default::default() })
                     .map_err(|e| format!("{}: {e}", f.display()))?;
             let dec_ms = t.elapsed().as_secs_f64() * 1e3;
+            scan_files += usize::from(dec.header.partition == pct::container::PARTITION_SCAN);
             learned_voxels = [learned_voxels[0] + dec.modes[0], learned_voxels[1] + dec.modes[1]];
             code_numbers += dec.learned_pieces * learned.as_ref().map_or(0, |m| m.code_len() as u64);
             coords += 3 * cloud.len() as u64;
@@ -235,6 +241,9 @@ fn run(args: &Args) -> Result<(), String> {
             s.points_ratio += dec.cloud.len() as f64 / n;
         }
         let n = s.n;
+        if scan_files > 0 {
+            println!("(files in scan order, spec §8.10: {scan_files} of {})", files.len());
+        }
         if learned.is_some() {
             let ratio = 100.0 * code_numbers as f64 / coords.max(1) as f64;
             println!(

@@ -9,12 +9,13 @@ pub mod direct;
 pub mod learned;
 pub mod refine;
 pub mod region;
+pub mod scan;
 
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
     self, ContainerError, Header, LearnedQuant, ATTR_CLASSIFICATION, ATTR_COLOUR, ATTR_FLAGS, ATTR_INTENSITY,
-    ATTR_INTENSITY_BY_CELL, ATTR_RETURNS, MAX_VOXEL_CELLS, MAX_VOXEL_COORD,
+    ATTR_INTENSITY_BY_CELL, ATTR_RETURNS, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID, PARTITION_SCAN,
 };
 use crate::entropy::{BitModel, Decoder, Encoder, IntModel, UIntModel};
 use crate::learned::Model;
@@ -79,6 +80,12 @@ pub struct EncodeOptions {
     pub flags: bool,
     /// Code colours when the cloud has them (spec §8.9, attribute bit 6).
     pub colour: bool,
+    /// Also try scan order (spec §8.10, partition 1, format 1.7): the points in the input's own
+    /// order, in spherical coordinates about the origin, each predicted from the one before; kept
+    /// when that file is smaller and no refinement filter is named (scan points are not refined,
+    /// so at the steps where refinement pays the grid keeps its lower error). Only for clouds
+    /// whose coded attributes are at most an intensity, with no learned transform and no merging.
+    pub scan: bool,
 }
 
 impl EncodeOptions {
@@ -109,6 +116,7 @@ impl Default for EncodeOptions {
             returns: true,
             flags: true,
             colour: true,
+            scan: true,
         }
     }
 }
@@ -419,6 +427,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         point_count: coded.iter().map(|c| c.0.point_count as u64).sum(),
         voxel_count,
         chunk_count: chunks.len() as u32,
+        partition: PARTITION_GRID,
         attributes: if attributes.intensity { ATTR_INTENSITY } else { 0 }
             | if attributes.by_cell { ATTR_INTENSITY_BY_CELL } else { 0 }
             | if attributes.class { ATTR_CLASSIFICATION } else { 0 }
@@ -444,7 +453,58 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let density = (opts.density && spreads && !merged_runs.is_empty())
         .then(|| density_table(&cloud.positions, &merged_runs, lo, hi, opts.step))
         .flatten();
-    Ok(container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &coded))
+    let grid = container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &coded);
+    let scan_eligible = opts.scan
+        && learned.is_none()
+        && !opts.merge_duplicates
+        && refine.is_none()
+        && !(attributes.class || attributes.returns || attributes.flags || attributes.colour);
+    if scan_eligible {
+        let intensity = values.intensity.as_deref();
+        if let Some(scan) = encode_scan(cloud, opts, &header, intensity) {
+            if scan.len() < grid.len() {
+                return Ok(scan);
+            }
+        }
+    }
+    Ok(grid)
+}
+
+/// The cloud in scan order (spec §8.10): chunks of `chunk_points` consecutive input points, each
+/// indexed with the box of the grid cells its decoded points fall in (clamped to the grid, which
+/// a decoded point may leave by up to 0.87 step: the region rule's margin of one step, §6.1,
+/// covers it). `None` when a point lies more than 2^24 steps from the origin.
+fn encode_scan(cloud: &PointCloud, opts: &EncodeOptions, grid: &Header, intensity: Option<&[u16]>) -> Option<Vec<u8>> {
+    let points: Vec<scan::Spherical> =
+        cloud.positions.iter().map(|&p| scan::quantise(p, opts.step)).collect::<Option<_>>()?;
+    let size = opts.chunk_points.max(1);
+    let ranges: Vec<(usize, usize)> =
+        (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();
+    let cells = grid.voxel_cells;
+    let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
+        let bytes = scan::encode_chunk(&points[s..e], intensity.map(|v| &v[s..e]));
+        let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
+        for &p in &points[s..e] {
+            let x = scan::position(p, opts.step);
+            for a in 0..3 {
+                let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
+                let v = (q / cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
+                lo[a] = lo[a].min(v);
+                hi[a] = hi[a].max(v);
+            }
+        }
+        let entry =
+            IndexEntry { section_offset: 0, voxel_count: 1, point_count: (e - s) as u32, voxel_min: lo, voxel_max: hi };
+        (entry, bytes)
+    });
+    let header = Header {
+        voxel_count: coded.len() as u64,
+        chunk_count: coded.len() as u32,
+        partition: PARTITION_SCAN,
+        attributes: if intensity.is_some() { ATTR_INTENSITY } else { 0 },
+        ..grid.clone()
+    };
+    Some(container::write(&header, cloud.las.as_ref(), None, None, &coded))
 }
 
 /// Cuts the sorted points into chunks of whole voxels of about `chunk_points` points (spec §6,
@@ -1751,6 +1811,17 @@ struct ChunkRefinement<'a> {
     reserve: &'a SharedReserve,
 }
 
+/// Spec §8.10, §10.4: a scan-order chunk's points about the origin, with their intensities.
+fn decode_scan_chunk(chunk: &container::Chunk, h: &Header) -> Result<ChunkPoints, String> {
+    let n = chunk.entry.point_count as usize;
+    let (points, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity())?;
+    let positions = points.iter().map(|&p| scan::position(p, h.step)).collect();
+    let mut values = DecodedValues::with_capacity(h, 0);
+    values.intensity =
+        intensity.map(|v| v.into_iter().map(|q| dequantise_intensity(h.intensity_min, h.intensity_step, q)).collect());
+    Ok(ChunkPoints { positions, values, modes: [0; 3] })
+}
+
 /// Bytes a point added by the density table costs while its chunk is placed: its position in
 /// the placement, in the chunk's new list and in the output (24 each), its intensity (4 each),
 /// class (1 each), returns (2 each), flags (1 each) and colour (6 each) in the chunk's list and
@@ -1772,6 +1843,9 @@ fn decode_chunk(
     let err = |what: String| DecodeError::Chunk { chunk: index, offset, what };
     let e = &chunk.entry;
     let n = e.point_count as usize;
+    if h.partition == PARTITION_SCAN {
+        return decode_scan_chunk(chunk, h).map(Some).map_err(err);
+    }
     let mut dec = Decoder::new(chunk.payload);
     let learned_models = match (model, h.learned_quant) {
         (Some(mo), Some(q)) => Some(learned::Models::new(mo.code_len(), q)),

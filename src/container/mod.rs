@@ -50,6 +50,12 @@ pub const ATTR_FLAGS: u8 = 32;
 pub const ATTR_COLOUR: u8 = 64;
 
 /// Section tags (spec §4).
+/// Spec §3 `partition` 0: a uniform voxel grid, chunks of voxels in Morton order (§8).
+pub const PARTITION_GRID: u8 = 0;
+/// Spec §3 `partition` 1 (1.7): scan order, chunks of points in the sensor's order in spherical
+/// coordinates (§8.10).
+pub const PARTITION_SCAN: u8 = 1;
+
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
 pub const TAG_INDEX: [u8; 4] = *b"CIDX";
 pub const TAG_CHUNK: [u8; 4] = *b"CHNK";
@@ -145,6 +151,9 @@ pub struct Header {
     pub point_count: u64,
     pub voxel_count: u64,
     pub chunk_count: u32,
+    /// How the chunks code their points (spec §3 offset 36): [`PARTITION_GRID`] or
+    /// [`PARTITION_SCAN`].
+    pub partition: u8,
     pub attributes: u8,
     pub source_format: u8,
     pub origin: [f64; 3],
@@ -238,7 +247,7 @@ impl Header {
             point_count: self.point_count,
             voxel_count: self.voxel_count,
             chunk_count: self.chunk_count,
-            partition: 0,
+            partition: self.partition,
             attributes: self.attributes,
             source_format: self.source_format,
             colour_bits: self.colour_bits,
@@ -283,8 +292,29 @@ impl Header {
             }
             Some(LearnedQuant { centre_log2, log_scale_bits, quat_bits, code_bits })
         };
-        if r.partition != 0 {
-            return bad(36, "partition", format!("unknown partition kind {}", r.partition));
+        match r.partition {
+            PARTITION_GRID => {}
+            PARTITION_SCAN if r.version_minor < 7 => {
+                return bad(
+                    36,
+                    "partition",
+                    format!("1 (scan order) in a 1.{} file; it came with 1.7", r.version_minor),
+                );
+            }
+            PARTITION_SCAN if r.model_hash != [0; 32] => {
+                return bad(
+                    152,
+                    "model_hash",
+                    "must be zero with partition 1 (scan order has no learned voxels)".into(),
+                );
+            }
+            PARTITION_SCAN if r.attributes & !(ATTR_INTENSITY | ATTR_LAS_METADATA) != 0 => {
+                let reason =
+                    format!("{:#04x}: partition 1 (scan order) carries intensity only (bits 0, 1)", r.attributes);
+                return bad(37, "attributes", reason);
+            }
+            PARTITION_SCAN => {}
+            other => return bad(36, "partition", format!("unknown partition kind {other}")),
         }
         let known = ATTR_INTENSITY
             | ATTR_LAS_METADATA
@@ -336,6 +366,7 @@ impl Header {
             point_count: r.point_count,
             voxel_count: r.voxel_count,
             chunk_count: r.chunk_count,
+            partition: r.partition,
             attributes: r.attributes,
             source_format: r.source_format,
             origin: r.origin,
@@ -558,6 +589,13 @@ fn decode_index(p: &[u8], header: &Header, at: u64, budget: &Budget) -> Result<V
     let (mut voxels, mut points) = (0u64, 0u64);
     for (i, e) in entries.iter().enumerate() {
         let at = at + (i * INDEX_ENTRY_SIZE) as u64;
+        if header.partition == PARTITION_SCAN && e.voxel_count != 1 {
+            return Err(ContainerError::malformed(
+                at + 8,
+                "CIDX voxel_count",
+                format!("chunk {i}: {} voxels; a scan-order chunk (partition 1) counts 1", e.voxel_count),
+            ));
+        }
         if e.voxel_count == 0 || e.point_count < e.voxel_count {
             return Err(ContainerError::malformed(
                 at + 8,
@@ -598,8 +636,11 @@ pub fn write(
     h.chunk_count = chunks.len() as u32;
     // The oldest minor version that has everything the file uses, so a file without `rfin` is
     // byte for byte a 1.1 file, one without `dens` a 1.2 file, one without attribute bit 2 a 1.3
-    // file, one without bits 3 to 5 a 1.4 file, and one without bit 6 a 1.5 file.
-    h.version_minor = if h.attributes & ATTR_COLOUR != 0 {
+    // file, one without bits 3 to 5 a 1.4 file, one without bit 6 a 1.5 file, and one in grid
+    // partition a 1.6 file.
+    h.version_minor = if h.partition == PARTITION_SCAN {
+        7
+    } else if h.attributes & ATTR_COLOUR != 0 {
         6
     } else if h.attributes & (ATTR_CLASSIFICATION | ATTR_RETURNS | ATTR_FLAGS) != 0 {
         5
@@ -825,6 +866,7 @@ mod tests {
             point_count: 3,
             voxel_count: 2,
             chunk_count: 0,
+            partition: 0,
             attributes: 0,
             source_format: 1,
             origin: [1.0, 2.0, 3.0],

@@ -1,0 +1,275 @@
+//! Scan chunks (spec §8.10, partition 1): a sweep's points in the order its sensor measured them,
+//! each in spherical coordinates about the file's coordinate origin (the sensor, in a sweep's own
+//! frame) and predicted from the point before it, as G-PCC's predictive geometry does. A spinning
+//! sensor writes ring after ring, so the point before is the beam's previous shot: nearly the same
+//! range and elevation, and the azimuth one step further.
+
+use crate::entropy::{Decoder, Encoder, IntModel};
+
+/// Angles are predicted in units of 2^-24 rad (0.06 mm of arc at 1 km).
+pub const FINE_BITS: u32 = 24;
+/// Largest range, in steps: 2^24, where one unit of the finest angle (2^-24 rad) is one step of
+/// arc. Farther points would be coarser than a step across the ray, so such a cloud (a
+/// georeferenced tile far from its coordinates' origin) is not coded in scan order.
+pub const MAX_RANGE: i64 = 1 << FINE_BITS;
+/// Largest magnitude of an angle in units of 2^-24 rad: 2^26 > π · 2^24.
+const MAX_FINE_ANGLE: i64 = 1 << 26;
+/// Contexts by the previous residual's bit length, 0..=12.
+const CLASSES: usize = 13;
+/// Intensity contexts: the previous intensity residual's class times three range-residual
+/// classes (the same surface, near, a jump).
+const INTENSITY_MODELS: usize = CLASSES * 3;
+
+/// A point quantised in spherical coordinates (spec §8.10).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Spherical {
+    /// Distance from the origin, in steps.
+    pub range: i64,
+    /// Elevation above the xy plane, in units of 2^-k rad, k = [`angle_bits`]`(range)`.
+    pub elevation: i64,
+    /// Azimuth from +x towards +y, in units of 2^-k rad.
+    pub azimuth: i64,
+}
+
+/// `k`, the angles' resolution of a point at `range` steps: the smallest k with 2^k ≥ range (at
+/// most 24), so that one unit of angle is at most one step of arc there.
+pub fn angle_bits(range: i64) -> u32 {
+    let r = range.max(1) as u64;
+    (64 - (r - 1).leading_zeros()).min(FINE_BITS)
+}
+
+/// Quantises `p` (metres about the origin) at `step`; `None` when its range exceeds
+/// [`MAX_RANGE`] steps.
+pub fn quantise(p: [f64; 3], step: f64) -> Option<Spherical> {
+    let rho = p[0].hypot(p[1]);
+    let r = (rho.hypot(p[2]) / step).round();
+    if !(r <= MAX_RANGE as f64) {
+        return None;
+    }
+    let range = r as i64;
+    let unit = (1u64 << angle_bits(range)) as f64;
+    let elevation = (p[2].atan2(rho) * unit).round() as i64;
+    let azimuth = (p[1].atan2(p[0]) * unit).round() as i64;
+    Some(Spherical { range, elevation, azimuth })
+}
+
+/// Spec §10.4: the point's position in metres about the origin.
+pub fn position(s: Spherical, step: f64) -> [f64; 3] {
+    let unit = (1u64 << angle_bits(s.range)) as f64;
+    let r = s.range as f64 * step;
+    let (st, ct) = (s.elevation as f64 / unit).sin_cos();
+    let (sf, cf) = (s.azimuth as f64 / unit).sin_cos();
+    [r * ct * cf, r * ct * sf, r * st]
+}
+
+/// `fine` (units of 2^-24 rad) rounded half up to units of 2^-k rad.
+fn to_grid(fine: i64, k: u32) -> i64 {
+    let shift = FINE_BITS - k;
+    if shift == 0 {
+        return fine;
+    }
+    (fine + (1 << (shift - 1))) >> shift
+}
+
+fn class(v: i64) -> usize {
+    ((64 - v.unsigned_abs().leading_zeros()) as usize).min(CLASSES - 1)
+}
+
+fn range_class(dr: i64) -> usize {
+    match dr.unsigned_abs() {
+        0..=1 => 0,
+        2..=15 => 1,
+        _ => 2,
+    }
+}
+
+/// The azimuth step the chunk predicts with: the median difference, in units of 2^-24 rad, of
+/// consecutive points' azimuths under 2^-4 rad apart (the reference encoder's choice; any value
+/// of magnitude at most 2^26 is valid).
+pub fn azimuth_step(points: &[Spherical]) -> i64 {
+    let fine = |s: &Spherical| s.azimuth << (FINE_BITS - angle_bits(s.range));
+    let mut d: Vec<i64> = points.windows(2).map(|w| fine(&w[1]) - fine(&w[0])).filter(|d| d.abs() < 1 << 20).collect();
+    if d.is_empty() {
+        return 0;
+    }
+    let mid = d.len() / 2;
+    *d.select_nth_unstable(mid).1
+}
+
+/// The models of one scan chunk (spec §8.10).
+struct Models {
+    azimuth_step: IntModel,
+    range: Vec<IntModel>,
+    elevation: Vec<IntModel>,
+    azimuth: Vec<IntModel>,
+    intensity: Vec<IntModel>,
+}
+
+impl Models {
+    fn new() -> Models {
+        Models {
+            azimuth_step: IntModel::default(),
+            range: vec![IntModel::default(); CLASSES],
+            elevation: vec![IntModel::default(); CLASSES],
+            azimuth: vec![IntModel::default(); CLASSES],
+            intensity: vec![IntModel::default(); INTENSITY_MODELS],
+        }
+    }
+}
+
+/// What the next point is predicted from: the previous point (zero before the first).
+#[derive(Default)]
+struct Previous {
+    range: i64,
+    /// Elevation and azimuth in units of 2^-24 rad.
+    elevation: i64,
+    azimuth: i64,
+    intensity: i64,
+    /// Classes of the previous residuals: range, elevation, azimuth, intensity.
+    classes: [usize; 4],
+}
+
+impl Previous {
+    fn update(&mut self, s: Spherical, residuals: [i64; 3]) {
+        let shift = FINE_BITS - angle_bits(s.range);
+        self.range = s.range;
+        self.elevation = s.elevation << shift;
+        self.azimuth = s.azimuth << shift;
+        for a in 0..3 {
+            self.classes[a] = class(residuals[a]);
+        }
+    }
+}
+
+/// Codes a chunk: its points in order, each with its quantised intensity when given.
+pub fn encode_chunk(points: &[Spherical], intensity: Option<&[u16]>) -> Vec<u8> {
+    let mut enc = Encoder::new();
+    let mut m = Models::new();
+    let step = azimuth_step(points);
+    m.azimuth_step.encode(&mut enc, step);
+    let mut prev = Previous::default();
+    for (i, &s) in points.iter().enumerate() {
+        let k = angle_bits(s.range);
+        let d = [
+            s.range - prev.range,
+            s.elevation - to_grid(prev.elevation, k),
+            s.azimuth - to_grid(prev.azimuth + step, k),
+        ];
+        m.range[prev.classes[0]].encode(&mut enc, d[0]);
+        m.elevation[prev.classes[1]].encode(&mut enc, d[1]);
+        m.azimuth[prev.classes[2]].encode(&mut enc, d[2]);
+        if let Some(values) = intensity {
+            let v = values[i] as i64;
+            let di = v - prev.intensity;
+            m.intensity[prev.classes[3] * 3 + range_class(d[0])].encode(&mut enc, di);
+            prev.intensity = v;
+            prev.classes[3] = class(di);
+        }
+        prev.update(s, d);
+    }
+    enc.finish()
+}
+
+/// Decodes a chunk of `n` points; the error says what was wrong and at which point.
+pub fn decode_chunk(payload: &[u8], n: usize, intensity: bool) -> Result<(Vec<Spherical>, Option<Vec<u16>>), String> {
+    let mut dec = Decoder::new(payload);
+    let mut m = Models::new();
+    let step = m.azimuth_step.decode(&mut dec);
+    if step.unsigned_abs() > MAX_FINE_ANGLE as u64 {
+        return Err(format!("azimuth step {step} is outside ±2^26"));
+    }
+    let mut points = Vec::with_capacity(n);
+    let mut values = intensity.then(|| Vec::with_capacity(n));
+    let mut prev = Previous::default();
+    for i in 0..n {
+        let d = [
+            m.range[prev.classes[0]].decode(&mut dec),
+            m.elevation[prev.classes[1]].decode(&mut dec),
+            m.azimuth[prev.classes[2]].decode(&mut dec),
+        ];
+        let range = prev.range.checked_add(d[0]).filter(|r| (0..=MAX_RANGE).contains(r));
+        let Some(range) = range else {
+            return Err(format!("point {i}: range {} + {} is outside 0..=2^24", prev.range, d[0]));
+        };
+        let k = angle_bits(range);
+        // |fine| ≤ 2^26 and |the residual| < 2^63 >> 24 keep this exact; larger is an error.
+        let angle = |pred_fine: i64, residual: i64, what: &str| -> Result<i64, String> {
+            let v = to_grid(pred_fine, k).checked_add(residual);
+            match v.filter(|v| v.unsigned_abs() <= (MAX_FINE_ANGLE >> (FINE_BITS - k)) as u64) {
+                Some(v) => Ok(v),
+                None => Err(format!("point {i}: {what} outside ±2^26 units of 2^-24 rad")),
+            }
+        };
+        let elevation = angle(prev.elevation, d[1], "elevation")?;
+        let azimuth = angle(prev.azimuth + step, d[2], "azimuth")?;
+        if let Some(values) = values.as_mut() {
+            let di = m.intensity[prev.classes[3] * 3 + range_class(d[0])].decode(&mut dec);
+            let v = prev.intensity.checked_add(di).filter(|v| (0..=u16::MAX as i64).contains(v));
+            let Some(v) = v else {
+                return Err(format!("point {i}: intensity {} + {di} is outside 0..=65535", prev.intensity));
+            };
+            values.push(v as u16);
+            prev.intensity = v;
+            prev.classes[3] = class(di);
+        }
+        if dec.overrun() {
+            return Err(format!("the payload ends within point {i}"));
+        }
+        let s = Spherical { range, elevation, azimuth };
+        points.push(s);
+        prev.update(s, d);
+    }
+    Ok((points, values))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn angle_bits_keeps_one_unit_of_angle_within_one_step_of_arc() {
+        for range in 0..5000i64 {
+            let k = angle_bits(range);
+            assert!(range as f64 / (1u64 << k) as f64 <= 1.0, "range {range}");
+            assert!(k == 0 || range as f64 / (1u64 << (k - 1)) as f64 > 1.0, "k is the smallest: {range}");
+        }
+        assert_eq!(angle_bits(MAX_RANGE), FINE_BITS);
+    }
+
+    #[test]
+    fn quantised_points_lie_within_half_a_step_of_range_and_of_arc() {
+        let step = 0.01;
+        let mut seed = 7u64;
+        for _ in 0..20000 {
+            let mut c = || {
+                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 160.0
+            };
+            let p = [c(), c(), c() / 8.0];
+            let q = position(quantise(p, step).unwrap(), step);
+            let err = (0..3).map(|a| (q[a] - p[a]).powi(2)).sum::<f64>().sqrt();
+            assert!(err <= step * 3f64.sqrt() / 2.0 + 1e-9, "{p:?} -> {q:?}: {err}");
+        }
+    }
+
+    #[test]
+    fn chunks_round_trip_and_reject_truncation() {
+        let step = 0.02;
+        let points: Vec<Spherical> = (0..3000)
+            .map(|i| {
+                let a = i as f64 * 0.003;
+                let r = 10.0 + (i % 97) as f64 * 0.05;
+                quantise([r * a.cos(), r * a.sin(), -1.7 + (i / 1000) as f64 * 0.3], step).unwrap()
+            })
+            .collect();
+        let intensity: Vec<u16> = (0..3000).map(|i| (i * 37 % 256) as u16).collect();
+        let bytes = encode_chunk(&points, Some(&intensity));
+        let (back, values) = decode_chunk(&bytes, points.len(), true).unwrap();
+        assert_eq!(back, points);
+        assert_eq!(values.unwrap(), intensity);
+        let (back, values) = decode_chunk(&encode_chunk(&points, None), points.len(), false).unwrap();
+        assert_eq!((back, values), (points.clone(), None));
+        let err = decode_chunk(&bytes[..bytes.len() / 2], points.len(), true).unwrap_err();
+        assert!(err.contains("the payload ends within point"), "{err}");
+    }
+}
