@@ -121,15 +121,28 @@ fn precision_bounds_the_error() {
     assert!(plain.hausdorff <= 0.025 * 3f64.sqrt() + 1e-4, "hausdorff {}", plain.hausdorff);
     assert!(info.contains("refinement:      none"), "{info}");
     // Refinement (spec §10.1) moves a point by up to half a cell more, and brings the cloud closer.
-    let (refined, info) = decoded(&[], &[]);
+    let (refined, info) = decoded(&["--no-scan"], &[]);
     // Filter 3: up to half a cell of offset and 0.3 x sqrt 2 of spread per axis from the centre.
     let reach = 0.025 + 0.05 * (0.5 + 0.3 * 2f64.sqrt());
     assert!(refined.hausdorff <= reach * 3f64.sqrt() + 1e-4, "hausdorff {}", refined.hausdorff);
     assert!(info.contains("refinement:      filter 3"), "{info}");
     assert!(refined.d1_mse() < plain.d1_mse() * 0.95, "refined {refined:?}, plain {plain:?}");
     // pct-dec --no-refine reads the same file as a 1.1 decoder would: the cells' centres.
-    let (centres, _) = decoded(&[], &["--no-refine"]);
+    let (centres, _) = decoded(&["--no-scan"], &["--no-refine"]);
     assert_eq!(centres, plain);
+    // By default this sweep is coded in scan order (spec §8.10): each point within half a step
+    // along its ray and half a step of arc across it, for fewer bits than the refined grid file
+    // (measured: 13 % fewer, D1 error 13 % higher).
+    let bytes = |info: &str| -> u64 {
+        let line = info.lines().find(|l| l.starts_with("size:")).unwrap();
+        line.split_whitespace().nth(1).unwrap().parse().unwrap()
+    };
+    let (_, grid_info) = decoded(&["--no-scan"], &[]);
+    let (scan, info) = decoded(&[], &[]);
+    assert!(info.contains("partition:       scan order"), "{info}");
+    assert!(scan.hausdorff <= 0.025 * 3f64.sqrt() + 1e-4, "hausdorff {}", scan.hausdorff);
+    assert!(bytes(&info) < bytes(&grid_info), "{info}\n{grid_info}");
+    assert!(scan.d1_mse() < 1.2 * refined.d1_mse(), "scan {scan:?}, refined {refined:?}");
 }
 
 #[test]
@@ -423,7 +436,7 @@ fn coarse_precisions_use_the_learned_transform_only_without_refinement() {
     let direct = info(&["--precision", "0.2", "--direct", "--no-refine"]);
     assert!(direct.contains("model hash:      none") && direct.contains("learned: 0)"), "{direct}");
     let fine = info(&[]);
-    assert!(fine.contains("learned: 0)"), "1 cm stays direct: {fine}");
+    assert!(fine.contains("model hash:      none") && fine.contains("partition:       scan order"), "1 cm: {fine}");
     // Voxels: the models' 1 x 1 x 10 m when they are offered voxels, larger ones for direct alone.
     assert!(coarse.contains("voxel size:      1 x 1 x 10 m"), "{coarse}");
     assert!(fine.contains("voxel size:      8 x 8 x 40 m") && direct.contains("8 x 8 x 40 m"), "{fine}");

@@ -143,12 +143,13 @@ fn direct_only_files_carry_no_model_hash() {
 #[test]
 fn a_file_without_learned_voxels_names_no_model() {
     // With no weight on rate, the learned voxels' larger error always loses.
-    let opts = EncodeOptions { learned: Some(shipped()), rd_lambda: 0.0, ..Default::default() };
+    // (On the grid: in scan order, spec §8.10, the file would have no voxels at all.)
+    let opts = EncodeOptions { learned: Some(shipped()), rd_lambda: 0.0, scan: false, ..Default::default() };
     let bytes = encode(&sample(), &opts).unwrap();
     let d = decode(&bytes, &DecodeOptions::default()).unwrap();
     assert_eq!(d.modes[1], 0);
     assert_eq!(d.header.model_hash, [0; 32]);
-    let direct = EncodeOptions { voxel_size: Some(pct::codec::OFFERED_VOXEL_SIZE), ..Default::default() };
+    let direct = EncodeOptions { voxel_size: Some(pct::codec::OFFERED_VOXEL_SIZE), scan: false, ..Default::default() };
     assert_eq!(bytes, encode(&sample(), &direct).unwrap(), "identical to a direct-only file with the same voxels");
 }
 

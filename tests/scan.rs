@@ -69,8 +69,11 @@ fn the_grid_is_kept_where_scan_order_does_not_apply() {
     let grid = |o: &EncodeOptions, c: &PointCloud, why: &str| {
         assert_eq!(partition(&encode(c, o).unwrap()), PARTITION_GRID, "{why}");
     };
-    // Refinement named (at 5 cm it gains over 5 % on this sweep): the grid keeps its lower error.
-    grid(&EncodeOptions { step: 0.05, ..Default::default() }, &cloud, "refined");
+    // At 5 cm the refined grid file has the lower error and scan order the fewer bits (13 %):
+    // with no weight on rate the grid wins, by default scan order.
+    grid(&EncodeOptions { step: 0.05, rd_lambda: 0.0, ..Default::default() }, &cloud, "refined, no weight on rate");
+    let refined = EncodeOptions { step: 0.05, ..Default::default() };
+    assert_eq!(partition(&encode(&cloud, &refined).unwrap()), PARTITION_SCAN);
     grid(&EncodeOptions { merge_duplicates: true, ..opts(0.05) }, &cloud, "merged");
     grid(&EncodeOptions { scan: false, ..opts(0.01) }, &cloud, "scan off");
     // Attributes scan order does not carry.

@@ -87,8 +87,8 @@ struct Args {
     /// Never code in scan order (spec §8.10), only in the voxel grid: chunks then cover compact
     /// boxes (for region queries) and points come back in spatial order. By default a cloud that
     /// carries at most an intensity is also coded in its own order, in spherical coordinates
-    /// about the origin (a sweep in its sensor's frame), and that file is kept when it is smaller
-    /// and no refinement filter would be named.
+    /// about the origin (a sweep in its sensor's frame), and that file is kept when it costs less
+    /// in rate-distortion terms (fewer bits for about the same error).
     #[arg(long)]
     no_scan: bool,
     /// Reject input with non-finite coordinates instead of dropping those points.

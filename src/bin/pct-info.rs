@@ -76,6 +76,13 @@ fn run(args: &Args) -> Result<(), String> {
     // The mode of each voxel is inside the range-coded chunks: decode them to count.
     let decoded = pct::codec::decode(&bytes, &pct::codec::DecodeOptions::default());
     match &decoded {
+        _ if h.partition == container::PARTITION_SCAN => {
+            let _ = writeln!(
+                out,
+                "partition:       scan order (§8.10): the points in their sensor's order, in spherical coordinates \
+                 about the origin"
+            );
+        }
         Ok(d) => {
             let _ =
                 writeln!(out, "voxels:          {} (direct: {}, learned: {})", h.voxel_count, d.modes[0], d.modes[1]);

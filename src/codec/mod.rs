@@ -82,9 +82,10 @@ pub struct EncodeOptions {
     pub colour: bool,
     /// Also try scan order (spec §8.10, partition 1, format 1.7): the points in the input's own
     /// order, in spherical coordinates about the origin, each predicted from the one before; kept
-    /// when that file is smaller and no refinement filter is named (scan points are not refined,
-    /// so at the steps where refinement pays the grid keeps its lower error). Only for clouds
-    /// whose coded attributes are at most an intensity, with no learned transform and no merging.
+    /// when that file's D + λ R (`rd_lambda`) is lower than the grid file's, D the squared
+    /// distances of the input points to where they decode. Only for clouds whose coded
+    /// attributes are at most an intensity, without merging, and where no voxel chose the learned
+    /// transform.
     pub scan: bool,
 }
 
@@ -455,14 +456,28 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         .flatten();
     let grid = container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &coded);
     let scan_eligible = opts.scan
-        && learned.is_none()
+        && !any_learned
         && !opts.merge_duplicates
-        && refine.is_none()
-        && !(attributes.class || attributes.returns || attributes.flags || attributes.colour);
+        && !attributes.class
+        && !attributes.returns
+        && !attributes.flags
+        && !attributes.colour;
     if scan_eligible {
         let intensity = values.intensity.as_deref();
-        if let Some(scan) = encode_scan(cloud, opts, &header, intensity) {
-            if scan.len() < grid.len() {
+        if let Some((scan, scan_sse)) = encode_scan(cloud, opts, &header, intensity) {
+            // Spec §8.10 (informative): the file of lower D + λ R, D the summed squared distance
+            // of each input point to where it decodes (on the grid its cell's centre, times what
+            // the measured chunks say the filter saves when one is named), R its bits.
+            let d2 = |p: &[f64; 3], q: [f64; 3]| (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>();
+            let centres: f64 = cloud
+                .positions
+                .iter()
+                .map(|p| d2(p, std::array::from_fn(|a| lo[a] + ((p[a] - lo[a]) / opts.step).round() * opts.step)))
+                .sum();
+            let grid_sse =
+                if refine.is_some() && centre_sse > 0.0 { centres * refined_sse / centre_sse } else { centres };
+            let lambda = opts.rd_lambda * opts.step * opts.step * 8.0;
+            if scan_sse + lambda * (scan.len() as f64) < grid_sse + lambda * (grid.len() as f64) {
                 return Ok(scan);
             }
         }
@@ -474,7 +489,12 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
 /// indexed with the box of the grid cells its decoded points fall in (clamped to the grid, which
 /// a decoded point may leave by up to 0.87 step: the region rule's margin of one step, §6.1,
 /// covers it). `None` when a point lies more than 2^24 steps from the origin.
-fn encode_scan(cloud: &PointCloud, opts: &EncodeOptions, grid: &Header, intensity: Option<&[u16]>) -> Option<Vec<u8>> {
+fn encode_scan(
+    cloud: &PointCloud,
+    opts: &EncodeOptions,
+    grid: &Header,
+    intensity: Option<&[u16]>,
+) -> Option<(Vec<u8>, f64)> {
     let points: Vec<scan::Spherical> =
         cloud.positions.iter().map(|&p| scan::quantise(p, opts.step)).collect::<Option<_>>()?;
     let size = opts.chunk_points.max(1);
@@ -484,8 +504,10 @@ fn encode_scan(cloud: &PointCloud, opts: &EncodeOptions, grid: &Header, intensit
     let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
         let bytes = scan::encode_chunk(&points[s..e], intensity.map(|v| &v[s..e]));
         let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
-        for &p in &points[s..e] {
+        let mut sse = 0.0;
+        for (i, &p) in points.iter().enumerate().take(e).skip(s) {
             let x = scan::position(p, opts.step);
+            sse += (0..3).map(|a| (x[a] - cloud.positions[i][a]).powi(2)).sum::<f64>();
             for a in 0..3 {
                 let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
                 let v = (q / cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
@@ -495,8 +517,10 @@ fn encode_scan(cloud: &PointCloud, opts: &EncodeOptions, grid: &Header, intensit
         }
         let entry =
             IndexEntry { section_offset: 0, voxel_count: 1, point_count: (e - s) as u32, voxel_min: lo, voxel_max: hi };
-        (entry, bytes)
+        (entry, bytes, sse)
     });
+    let sse: f64 = coded.iter().map(|c| c.2).sum();
+    let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|(e, b, _)| (e, b)).collect();
     let header = Header {
         voxel_count: coded.len() as u64,
         chunk_count: coded.len() as u32,
@@ -504,7 +528,7 @@ fn encode_scan(cloud: &PointCloud, opts: &EncodeOptions, grid: &Header, intensit
         attributes: if intensity.is_some() { ATTR_INTENSITY } else { 0 },
         ..grid.clone()
     };
-    Some(container::write(&header, cloud.las.as_ref(), None, None, &coded))
+    Some((container::write(&header, cloud.las.as_ref(), None, None, &coded), sse))
 }
 
 /// Cuts the sorted points into chunks of whole voxels of about `chunk_points` points (spec §6,

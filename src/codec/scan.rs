@@ -43,7 +43,7 @@ pub fn angle_bits(range: i64) -> u32 {
 pub fn quantise(p: [f64; 3], step: f64) -> Option<Spherical> {
     let rho = p[0].hypot(p[1]);
     let r = (rho.hypot(p[2]) / step).round();
-    if !(r <= MAX_RANGE as f64) {
+    if r.is_nan() || r > MAX_RANGE as f64 {
         return None;
     }
     let range = r as i64;
@@ -135,8 +135,8 @@ impl Previous {
         self.range = s.range;
         self.elevation = s.elevation << shift;
         self.azimuth = s.azimuth << shift;
-        for a in 0..3 {
-            self.classes[a] = class(residuals[a]);
+        for (c, &r) in self.classes.iter_mut().zip(&residuals) {
+            *c = class(r);
         }
     }
 }
