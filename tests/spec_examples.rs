@@ -64,6 +64,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 threads: 1,
                 voxel_size: Some(pct::codec::LEARNED_VOXEL_SIZE),
                 refine: None,
+                scan: false,
                 ..Default::default()
             },
         ),
@@ -147,7 +148,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 colour: None,
                 las: None,
             },
-            EncodeOptions { step: 0.1, threads: 1, voxel_size: Some([8.0, 8.0, 40.0]), ..Default::default() },
+            EncodeOptions { step: 0.1, threads: 1, voxel_size: Some([8.0, 8.0, 40.0]), scan: false, ..Default::default() },
         ),
         (
             // Density (spec §10.3): ground 1.5 m below a sensor at the origin, 2 to 3 m ahead,
@@ -188,6 +189,28 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 ..PointCloud::default()
             },
             opts(0.01),
+        ),
+        (
+            // Scan order (spec §8.10): two rings of a spinning sensor at the origin, 12 shots each
+            // 0.05 rad apart, the upper ring on a wall 8 m away, the lower on ground 1.7 m below,
+            // with integer reflectivities; step 0.01, the file is 1.7 (partition 1).
+            "scan-rings",
+            PointCloud {
+                positions: (0..24)
+                    .map(|i| {
+                        let azimuth = 0.05 * (i % 12) as f64;
+                        if i < 12 {
+                            [8.0, 8.0 * azimuth.tan(), -0.4]
+                        } else {
+                            let r = 1.7 / 0.25f64.tan();
+                            [r * azimuth.cos(), r * azimuth.sin(), -1.7]
+                        }
+                    })
+                    .collect(),
+                intensity: Some((0..24).map(|i| (20 + i % 5) as f32).collect()),
+                ..PointCloud::default()
+            },
+            EncodeOptions { step: 0.01, threads: 1, refine: None, ..Default::default() },
         ),
     ]
 }

@@ -164,6 +164,7 @@ fn run(args: &Args) -> Result<(), String> {
     }
     let _ = writeln!(out, "model hash:      {}", cli::hash_hex(&h.model_hash));
     let refinement = match file.refine {
+        _ if h.partition == container::PARTITION_SCAN => "none (scan order has no cells: spec §8.10)".to_string(),
         None => "none (points at their cells' centres)".to_string(),
         Some(id) if pct::codec::refine::Filter::get(id).is_some() => format!("filter {id} (spec §10.1)"),
         Some(id) => format!("filter {id}, unknown to this build: ignored"),
