@@ -26,6 +26,22 @@ fn small_file() -> Vec<u8> {
     encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap()
 }
 
+/// 300 points of two rings around a sensor at the origin, with intensities, in scan order (spec
+/// §8.10), in three chunks.
+fn scan_file() -> Vec<u8> {
+    let positions: Vec<[f64; 3]> = (0..300)
+        .map(|i| {
+            let (a, r) = (0.021 * i as f64, 6.0 + (i % 13) as f64 * 0.07);
+            [r * a.cos(), r * a.sin(), if i < 150 { -1.5 } else { 0.3 }]
+        })
+        .collect();
+    let intensity = Some((0..300).map(|i| (i * 7 % 40) as f32).collect());
+    let cloud = PointCloud { positions, intensity, ..Default::default() };
+    let bytes = encode(&cloud, &EncodeOptions { step: 0.01, chunk_points: 100, ..Default::default() }).unwrap();
+    assert_eq!(bytes[36], pct::container::PARTITION_SCAN, "scan order");
+    bytes
+}
+
 /// 160 points of a sloping patch, several a 5 cm cell.
 fn slope_patch() -> Vec<[f64; 3]> {
     (0..160)
@@ -99,11 +115,12 @@ fn valid_file_decodes() {
     assert_eq!(d.cloud.returns.map(|r| r.len()), Some(150));
     let dense = decode(&dense_file(), &opts()).unwrap();
     assert_eq!(dense.cloud.classification.map(|c| c.len()), Some(dense.cloud.positions.len()));
+    assert_eq!(decode(&scan_file(), &opts()).unwrap().cloud.intensity.map(|i| i.len()), Some(300));
 }
 
 #[test]
 fn every_truncation_is_an_error() {
-    for bytes in [small_file(), refined_file(), dense_file()] {
+    for bytes in [small_file(), refined_file(), dense_file(), scan_file()] {
         for n in 0..bytes.len() {
             let e = decode(&bytes[..n], &opts()).expect_err(&format!("prefix of {n} bytes decoded"));
             assert!(!e.to_string().is_empty());
@@ -123,7 +140,7 @@ fn every_flipped_byte_is_caught_by_a_checksum() {
 
 #[test]
 fn every_flipped_byte_behind_resealed_checksums_is_an_error_or_a_valid_decode() {
-    for bytes in [small_file(), refined_file(), dense_file()] {
+    for bytes in [small_file(), refined_file(), dense_file(), scan_file()] {
         flips_behind_resealed_checksums(&bytes);
     }
 }
@@ -148,6 +165,7 @@ fn flips_behind_resealed_checksums(bytes: &[u8]) {
                     assert_eq!(d.cloud.classification.map_or(n as usize, |c| c.len()), n as usize);
                     assert_eq!(d.cloud.returns.map_or(n as usize, |r| r.len()), n as usize);
                     assert_eq!(d.cloud.flags.map_or(n as usize, |f| f.len()), n as usize);
+                    assert!(d.cloud.positions.iter().flatten().all(|c| c.is_finite()));
                 }
                 Err(e) => {
                     errors += 1;

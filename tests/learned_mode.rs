@@ -171,7 +171,8 @@ fn learned_voxels_beat_direct_coding_at_a_coarse_step() {
     // @ 60.75: the refinement moves direct points only, so it narrows the learned mode's lead).
     let cloud = sample();
     let f2 = Some(pct::codec::refine::FILTER_MLP_2);
-    let direct = EncodeOptions { step: 0.19, refine: f2, ..Default::default() };
+    // (On the grid: at 19 cm this sweep is smaller still in scan order, spec §8.10.)
+    let direct = EncodeOptions { step: 0.19, refine: f2, scan: false, ..Default::default() };
     let model = Arc::new(learned::embedded_for_code_len(9).unwrap().load().unwrap());
     let mixed = EncodeOptions { step: 0.2, learned: Some(model), refine: f2, ..Default::default() };
     let (bpp_direct, psnr_direct) = rate_and_psnr(&cloud, &direct);

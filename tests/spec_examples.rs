@@ -148,7 +148,13 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 colour: None,
                 las: None,
             },
-            EncodeOptions { step: 0.1, threads: 1, voxel_size: Some([8.0, 8.0, 40.0]), scan: false, ..Default::default() },
+            EncodeOptions {
+                step: 0.1,
+                threads: 1,
+                voxel_size: Some([8.0, 8.0, 40.0]),
+                scan: false,
+                ..Default::default()
+            },
         ),
         (
             // Density (spec §10.3): ground 1.5 m below a sensor at the origin, 2 to 3 m ahead,

@@ -3,7 +3,8 @@
 //! cells (spec §10), or with merged duplicates as the same set of cells, one point each; with it
 //! (spec §10.1), each point within half a step of its cell's centre (filter 3: 0.92 step), and with
 //! a density table (spec §10.3) each added point near a coded cell. Intensities, classes, returns,
-//! flags and colours come back with their cells (spec §8.4, §8.6 - §8.9).
+//! flags and colours come back with their cells (spec §8.4, §8.6 - §8.9). A file the encoder wrote
+//! in scan order (spec §8.10) has the input's points in order, each within 0.87 step.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -67,6 +68,19 @@ fuzz_target!(|data: &[u8]| {
     let d = decode(&bytes, &DecodeOptions { threads: 1, skip_refinement: true, ..Default::default() })
         .expect("decode of our own encoding");
     let refined = decode(&bytes, &DecodeOptions { threads: 1, ..Default::default() }).expect("refined decode");
+    if d.header.partition == pct::container::PARTITION_SCAN {
+        // Spec §8.10, §10.4: the input's points in its order, each within 0.87 step, with its
+        // intensity; nothing to refine.
+        assert!(!merge_duplicates && !classes && !has_returns && !has_colour);
+        assert!(refined.cloud == d.cloud, "scan order is not refined");
+        assert_eq!(d.cloud.len(), cloud.len());
+        for (p, q) in cloud.positions.iter().zip(&d.cloud.positions) {
+            let e = (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>().sqrt();
+            assert!(e <= step * 0.75f64.sqrt() + 1e-9, "{p:?} -> {q:?}: {e}");
+        }
+        assert_eq!(d.cloud.intensity, cloud.intensity, "integer intensities are lossless, in order");
+        return;
+    }
     let o = d.header.origin;
     let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - o[a]) / step).round() as i64) };
     let dense = pct::container::parse(&bytes, &pct::Budget::new(pct::Limits::default())).unwrap().density.is_some();

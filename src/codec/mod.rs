@@ -477,7 +477,11 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             let grid_sse =
                 if refine.is_some() && centre_sse > 0.0 { centres * refined_sse / centre_sse } else { centres };
             let lambda = opts.rd_lambda * opts.step * opts.step * 8.0;
-            if scan_sse + lambda * (scan.len() as f64) < grid_sse + lambda * (grid.len() as f64) {
+            // Only a smaller file: the grid's D is an estimate, and it overstates a refined
+            // grid's error against D1, which takes nearest neighbours.
+            if scan.len() < grid.len()
+                && scan_sse + lambda * (scan.len() as f64) < grid_sse + lambda * (grid.len() as f64)
+            {
                 return Ok(scan);
             }
         }
@@ -488,7 +492,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
 /// The cloud in scan order (spec §8.10): chunks of `chunk_points` consecutive input points, each
 /// indexed with the box of the grid cells its decoded points fall in (clamped to the grid, which
 /// a decoded point may leave by up to 0.87 step: the region rule's margin of one step, §6.1,
-/// covers it). `None` when a point lies more than 2^24 steps from the origin.
+/// covers it). `None` when a point lies 2^24 steps or more from the origin.
 fn encode_scan(
     cloud: &PointCloud,
     opts: &EncodeOptions,

@@ -8,10 +8,10 @@ use crate::entropy::{Decoder, Encoder, IntModel};
 
 /// Angles are predicted in units of 2^-24 rad (0.06 mm of arc at 1 km).
 pub const FINE_BITS: u32 = 24;
-/// Largest range, in steps: 2^24, where one unit of the finest angle (2^-24 rad) is one step of
-/// arc. Farther points would be coarser than a step across the ray, so such a cloud (a
-/// georeferenced tile far from its coordinates' origin) is not coded in scan order.
-pub const MAX_RANGE: i64 = 1 << FINE_BITS;
+/// Largest range, in steps: 2^24 - 1, so that the finest angle (2^-24 rad) still keeps a point
+/// within half a step of arc (see [`angle_bits`]). Farther points would be coarser than that, so
+/// such a cloud (a georeferenced tile far from its coordinates' origin) is not coded in scan order.
+pub const MAX_RANGE: i64 = (1 << FINE_BITS) - 1;
 /// Largest magnitude of an angle in units of 2^-24 rad: 2^26 > π · 2^24.
 const MAX_FINE_ANGLE: i64 = 1 << 26;
 /// Contexts by the previous residual's bit length, 0..=12.
@@ -31,11 +31,12 @@ pub struct Spherical {
     pub azimuth: i64,
 }
 
-/// `k`, the angles' resolution of a point at `range` steps: the smallest k with 2^k ≥ range (at
-/// most 24), so that one unit of angle is at most one step of arc there.
+/// `k`, the angles' resolution of a point at `range` steps: the smallest k with 2^k > range (the
+/// bit length of `range`, at most 24). An input point at range r ≤ range + 1/2 steps is then
+/// within half a unit of angle, r / (2 (range + 1)) < 1/2 step of arc, of its decoded direction,
+/// and within √(1/4 + 1/2) ≈ 0.87 step of its decoded position (spec §10.4).
 pub fn angle_bits(range: i64) -> u32 {
-    let r = range.max(1) as u64;
-    (64 - (r - 1).leading_zeros()).min(FINE_BITS)
+    (64 - (range.max(0) as u64).leading_zeros()).min(FINE_BITS)
 }
 
 /// Quantises `p` (metres about the origin) at `step`; `None` when its range exceeds
@@ -189,7 +190,7 @@ pub fn decode_chunk(payload: &[u8], n: usize, intensity: bool) -> Result<(Vec<Sp
         ];
         let range = prev.range.checked_add(d[0]).filter(|r| (0..=MAX_RANGE).contains(r));
         let Some(range) = range else {
-            return Err(format!("point {i}: range {} + {} is outside 0..=2^24", prev.range, d[0]));
+            return Err(format!("point {i}: range {} + {} is outside 0..=2^24-1", prev.range, d[0]));
         };
         let k = angle_bits(range);
         // |fine| ≤ 2^26 and |the residual| < 2^63 >> 24 keep this exact; larger is an error.
@@ -227,11 +228,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn angle_bits_keeps_one_unit_of_angle_within_one_step_of_arc() {
+    fn angle_bits_keeps_one_unit_of_angle_under_one_step_of_arc() {
         for range in 0..5000i64 {
             let k = angle_bits(range);
-            assert!(range as f64 / (1u64 << k) as f64 <= 1.0, "range {range}");
-            assert!(k == 0 || range as f64 / (1u64 << (k - 1)) as f64 > 1.0, "k is the smallest: {range}");
+            assert!(range + 1 <= 1 << k, "range {range}");
+            assert!(k == 0 || range + 1 > 1 << (k - 1), "k is the smallest: {range}");
         }
         assert_eq!(angle_bits(MAX_RANGE), FINE_BITS);
     }
@@ -240,10 +241,12 @@ mod tests {
     fn quantised_points_lie_within_half_a_step_of_range_and_of_arc() {
         let step = 0.01;
         let mut seed = 7u64;
-        for _ in 0..20000 {
+        for i in 0..40000 {
+            // Half of them within 10 steps of the origin, where the angles are coarsest.
+            let scale = if i % 2 == 0 { 160.0 } else { 20.0 * step };
             let mut c = || {
                 seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 160.0
+                ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * scale
             };
             let p = [c(), c(), c() / 8.0];
             let q = position(quantise(p, step).unwrap(), step);
