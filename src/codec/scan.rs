@@ -231,7 +231,7 @@ mod tests {
     fn angle_bits_keeps_one_unit_of_angle_under_one_step_of_arc() {
         for range in 0..5000i64 {
             let k = angle_bits(range);
-            assert!(range + 1 <= 1 << k, "range {range}");
+            assert!(range < 1 << k, "range {range}");
             assert!(k == 0 || range + 1 > 1 << (k - 1), "k is the smallest: {range}");
         }
         assert_eq!(angle_bits(MAX_RANGE), FINE_BITS);
