@@ -5,7 +5,7 @@ Seeds are tiny valid inputs of each layer (so the fuzzer starts inside the forma
 real fixtures of testdata/ cut to a few KB. The .pct seeds are made by the release pct-enc binary,
 so run `cargo build --release` first. Re-run after a format change; commit the result.
 """
-import os, struct, subprocess, sys, random
+import math, os, struct, subprocess, sys, random
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CORPUS = os.path.join(ROOT, "fuzz", "corpus")
@@ -106,6 +106,13 @@ seeds = {
     "nointensity": enc("noint", kitti(30, 2.0), "--no-intensity", "--voxel-size", "0.5"),
     "fine": enc("fine", kitti(25, 1.0), "--precision", "0.001"),
 }
+# Scan order (spec §8.10): two rings of a spinning sensor at the origin, at 1 cm.
+ring = b""
+for i in range(240):
+    a, r = 0.026 * (i % 120), 7.0 + (i % 11) * 0.03
+    ring += struct.pack("<4f", r * math.cos(a), r * math.sin(a), -1.6 if i < 120 else 0.2, (i * 7) % 50)
+seeds["scan"] = enc("scan", ring, "--precision", "0.01")
+assert seeds["scan"][36] == 1, "the scan seed is in scan order"
 # A LAS-sourced .pct carries LASM.
 las_src = os.path.join(tmp, "src.las")
 with open(las_src, "wb") as f:
