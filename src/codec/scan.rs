@@ -4,7 +4,7 @@
 //! sensor writes ring after ring, so the point before is the beam's previous shot: nearly the same
 //! range and elevation, and the azimuth one step further.
 
-use crate::entropy::{Decoder, Encoder, IntModel};
+use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
 
 /// Angles are predicted in units of 2^-24 rad (0.06 mm of arc at 1 km).
 pub const FINE_BITS: u32 = 24;
@@ -84,12 +84,28 @@ fn range_class(dr: i64) -> usize {
     }
 }
 
-/// The azimuth step the chunk predicts with: the median difference, in units of 2^-24 rad, of
-/// consecutive points' azimuths under 2^-4 rad apart (the reference encoder's choice; any value
-/// of magnitude at most 2^26 is valid).
-pub fn azimuth_step(points: &[Spherical]) -> i64 {
-    let fine = |s: &Spherical| s.azimuth << (FINE_BITS - angle_bits(s.range));
-    let mut d: Vec<i64> = points.windows(2).map(|w| fine(&w[1]) - fine(&w[0])).filter(|d| d.abs() < 1 << 20).collect();
+/// Largest lag (spec §8.10): how many points back the same beam's previous shot may be.
+pub const MAX_LAG: usize = 1 << 16;
+/// The lags the reference encoder tries: 1 for a sensor that writes ring after ring (KITTI's
+/// files, the Ouster samples), the beam count for one that writes column after column (a
+/// Velodyne's firing order, Ouster's native order, Hesai's 40 beams).
+const LAG_CANDIDATES: [usize; 9] = [1, 2, 4, 8, 16, 32, 40, 64, 128];
+/// Points of a chunk the reference encoder estimates each lag's cost on.
+const LAG_SAMPLE: usize = 8192;
+
+fn fine(s: &Spherical) -> (i64, i64) {
+    let shift = FINE_BITS - angle_bits(s.range);
+    (s.elevation << shift, s.azimuth << shift)
+}
+
+/// The azimuth step the chunk predicts with: the median difference, in units of 2^-24 rad, between
+/// a point's azimuth and that of the point `lag` before it, over those under 2^20 apart (the
+/// reference encoder's choice; any value of magnitude at most 2^26 is valid).
+pub fn azimuth_step(points: &[Spherical], lag: usize) -> i64 {
+    let mut d: Vec<i64> = (lag..points.len())
+        .map(|j| fine(&points[j]).1 - fine(&points[j - lag]).1)
+        .filter(|d| d.abs() < 1 << 20)
+        .collect();
     if d.is_empty() {
         return 0;
     }
@@ -97,8 +113,52 @@ pub fn azimuth_step(points: &[Spherical]) -> i64 {
     *d.select_nth_unstable(mid).1
 }
 
+/// Spec §8.10: what point `j` is predicted from: range, and elevation and azimuth in units of
+/// 2^-24 rad: the point `lag` before it with the azimuth `step` added, else the point before it,
+/// else zero.
+fn predict(points: &[Spherical], j: usize, lag: usize, step: i64) -> (i64, i64, i64) {
+    if j >= lag {
+        let p = &points[j - lag];
+        let (e, a) = fine(p);
+        (p.range, e, a + step)
+    } else if j > 0 {
+        let p = &points[j - 1];
+        let (e, a) = fine(p);
+        (p.range, e, a)
+    } else {
+        (0, 0, 0)
+    }
+}
+
+/// The residuals of point `j` against its prediction.
+fn residuals(points: &[Spherical], j: usize, lag: usize, step: i64) -> [i64; 3] {
+    let (r, e, a) = predict(points, j, lag, step);
+    let s = points[j];
+    let k = angle_bits(s.range);
+    [s.range - r, s.elevation - to_grid(e, k), s.azimuth - to_grid(a, k)]
+}
+
+/// The reference encoder's lag: of [`LAG_CANDIDATES`], the one whose residuals over the chunk's
+/// first [`LAG_SAMPLE`] points have the fewest significant bits, if that is under 0.9 times what
+/// lag 1 has (the count only estimates the coded size, and lag 1 is right for ring-major sweeps).
+pub fn choose_lag(points: &[Spherical]) -> usize {
+    let sample = &points[..points.len().min(LAG_SAMPLE)];
+    let cost = |lag: usize| -> u64 {
+        let step = azimuth_step(sample, lag);
+        let bits = |d: &[i64; 3]| d.iter().map(|&v| 1 + u64::from(64 - v.unsigned_abs().leading_zeros())).sum::<u64>();
+        (0..sample.len()).map(|j| bits(&residuals(sample, j, lag, step))).sum()
+    };
+    let one = cost(1);
+    let best = LAG_CANDIDATES.into_iter().filter(|&l| l > 1 && l < sample.len()).map(|l| (cost(l), l)).min();
+    match best {
+        Some((c, l)) if (c as f64) < 0.9 * one as f64 => l,
+        _ => 1,
+    }
+}
+
 /// The models of one scan chunk (spec §8.10).
 struct Models {
+    lag: UIntModel,
     azimuth_step: IntModel,
     range: Vec<IntModel>,
     elevation: Vec<IntModel>,
@@ -109,6 +169,7 @@ struct Models {
 impl Models {
     fn new() -> Models {
         Models {
+            lag: UIntModel::default(),
             azimuth_step: IntModel::default(),
             range: vec![IntModel::default(); CLASSES],
             elevation: vec![IntModel::default(); CLASSES],
@@ -118,24 +179,16 @@ impl Models {
     }
 }
 
-/// What the next point is predicted from: the previous point (zero before the first).
+/// The coding state the point before carries: its intensity and the classes of its residuals
+/// (range, elevation, azimuth, intensity).
 #[derive(Default)]
 struct Previous {
-    range: i64,
-    /// Elevation and azimuth in units of 2^-24 rad.
-    elevation: i64,
-    azimuth: i64,
     intensity: i64,
-    /// Classes of the previous residuals: range, elevation, azimuth, intensity.
     classes: [usize; 4],
 }
 
 impl Previous {
-    fn update(&mut self, s: Spherical, residuals: [i64; 3]) {
-        let shift = FINE_BITS - angle_bits(s.range);
-        self.range = s.range;
-        self.elevation = s.elevation << shift;
-        self.azimuth = s.azimuth << shift;
+    fn update(&mut self, residuals: [i64; 3]) {
         for (c, &r) in self.classes.iter_mut().zip(&residuals) {
             *c = class(r);
         }
@@ -144,29 +197,29 @@ impl Previous {
 
 /// Codes a chunk: its points in order, each with its quantised intensity when given.
 pub fn encode_chunk(points: &[Spherical], intensity: Option<&[u16]>) -> Vec<u8> {
+    encode_chunk_with_lag(points, intensity, choose_lag(points))
+}
+
+fn encode_chunk_with_lag(points: &[Spherical], intensity: Option<&[u16]>, lag: usize) -> Vec<u8> {
     let mut enc = Encoder::new();
     let mut m = Models::new();
-    let step = azimuth_step(points);
+    let step = azimuth_step(points, lag);
+    m.lag.encode(&mut enc, lag as u64 - 1);
     m.azimuth_step.encode(&mut enc, step);
     let mut prev = Previous::default();
-    for (i, &s) in points.iter().enumerate() {
-        let k = angle_bits(s.range);
-        let d = [
-            s.range - prev.range,
-            s.elevation - to_grid(prev.elevation, k),
-            s.azimuth - to_grid(prev.azimuth + step, k),
-        ];
+    for j in 0..points.len() {
+        let d = residuals(points, j, lag, step);
         m.range[prev.classes[0]].encode(&mut enc, d[0]);
         m.elevation[prev.classes[1]].encode(&mut enc, d[1]);
         m.azimuth[prev.classes[2]].encode(&mut enc, d[2]);
         if let Some(values) = intensity {
-            let v = values[i] as i64;
+            let v = values[j] as i64;
             let di = v - prev.intensity;
             m.intensity[prev.classes[3] * 3 + range_class(d[0])].encode(&mut enc, di);
             prev.intensity = v;
             prev.classes[3] = class(di);
         }
-        prev.update(s, d);
+        prev.update(d);
     }
     enc.finish()
 }
@@ -175,6 +228,11 @@ pub fn encode_chunk(points: &[Spherical], intensity: Option<&[u16]>) -> Vec<u8> 
 pub fn decode_chunk(payload: &[u8], n: usize, intensity: bool) -> Result<(Vec<Spherical>, Option<Vec<u16>>), String> {
     let mut dec = Decoder::new(payload);
     let mut m = Models::new();
+    let lag = m.lag.decode(&mut dec).saturating_add(1);
+    if lag > MAX_LAG as u64 {
+        return Err(format!("lag {lag} is over {MAX_LAG}"));
+    }
+    let lag = lag as usize;
     let step = m.azimuth_step.decode(&mut dec);
     if step.unsigned_abs() > MAX_FINE_ANGLE as u64 {
         return Err(format!("azimuth step {step} is outside ±2^26"));
@@ -182,43 +240,43 @@ pub fn decode_chunk(payload: &[u8], n: usize, intensity: bool) -> Result<(Vec<Sp
     let mut points = Vec::with_capacity(n);
     let mut values = intensity.then(|| Vec::with_capacity(n));
     let mut prev = Previous::default();
-    for i in 0..n {
+    for j in 0..n {
         let d = [
             m.range[prev.classes[0]].decode(&mut dec),
             m.elevation[prev.classes[1]].decode(&mut dec),
             m.azimuth[prev.classes[2]].decode(&mut dec),
         ];
-        let range = prev.range.checked_add(d[0]).filter(|r| (0..=MAX_RANGE).contains(r));
+        let (pr, pe, pa) = predict(&points, j, lag, step);
+        let range = pr.checked_add(d[0]).filter(|r| (0..=MAX_RANGE).contains(r));
         let Some(range) = range else {
-            return Err(format!("point {i}: range {} + {} is outside 0..=2^24-1", prev.range, d[0]));
+            return Err(format!("point {j}: range {pr} + {} is outside 0..=2^24-1", d[0]));
         };
         let k = angle_bits(range);
-        // |fine| ≤ 2^26 and |the residual| < 2^63 >> 24 keep this exact; larger is an error.
+        // |pred| ≤ 2^26 + 2^26 and |the residual| < 2^63 keep this exact; larger is an error.
         let angle = |pred_fine: i64, residual: i64, what: &str| -> Result<i64, String> {
             let v = to_grid(pred_fine, k).checked_add(residual);
             match v.filter(|v| v.unsigned_abs() <= (MAX_FINE_ANGLE >> (FINE_BITS - k)) as u64) {
                 Some(v) => Ok(v),
-                None => Err(format!("point {i}: {what} outside ±2^26 units of 2^-24 rad")),
+                None => Err(format!("point {j}: {what} outside ±2^26 units of 2^-24 rad")),
             }
         };
-        let elevation = angle(prev.elevation, d[1], "elevation")?;
-        let azimuth = angle(prev.azimuth + step, d[2], "azimuth")?;
+        let elevation = angle(pe, d[1], "elevation")?;
+        let azimuth = angle(pa, d[2], "azimuth")?;
         if let Some(values) = values.as_mut() {
             let di = m.intensity[prev.classes[3] * 3 + range_class(d[0])].decode(&mut dec);
             let v = prev.intensity.checked_add(di).filter(|v| (0..=u16::MAX as i64).contains(v));
             let Some(v) = v else {
-                return Err(format!("point {i}: intensity {} + {di} is outside 0..=65535", prev.intensity));
+                return Err(format!("point {j}: intensity {} + {di} is outside 0..=65535", prev.intensity));
             };
             values.push(v as u16);
             prev.intensity = v;
             prev.classes[3] = class(di);
         }
         if dec.overrun() {
-            return Err(format!("the payload ends within point {i}"));
+            return Err(format!("the payload ends within point {j}"));
         }
-        let s = Spherical { range, elevation, azimuth };
-        points.push(s);
-        prev.update(s, d);
+        points.push(Spherical { range, elevation, azimuth });
+        prev.update(d);
     }
     Ok((points, values))
 }
@@ -253,6 +311,45 @@ mod tests {
             let err = (0..3).map(|a| (q[a] - p[a]).powi(2)).sum::<f64>().sqrt();
             assert!(err <= step * 3f64.sqrt() / 2.0 + 1e-9, "{p:?} -> {q:?}: {err}");
         }
+    }
+
+    /// A 16-beam sensor in a 10 x 14 m room, 600 shots a turn: ring after ring, or column after
+    /// column (all beams of one azimuth, then the next, as Velodyne fires them).
+    fn room(column_major: bool) -> Vec<Spherical> {
+        let shot = |beam: usize, col: usize| {
+            let (e, a) = ((-15.0 + 2.0 * beam as f64).to_radians(), col as f64 * std::f64::consts::TAU / 600.0);
+            let dir = [e.cos() * a.cos(), e.cos() * a.sin(), e.sin()];
+            // Distance to the walls at x = ±5, y = ±7, floor z = -1.8, ceiling z = 1.2.
+            let t = [5.0, 7.0, if dir[2] < 0.0 { 1.8 } else { 1.2 }]
+                .iter()
+                .zip(&dir)
+                .map(|(h, d)| if d.abs() > 1e-9 { h / d.abs() } else { f64::INFINITY })
+                .fold(f64::INFINITY, f64::min);
+            quantise(dir.map(|d| d * t), 0.01).unwrap()
+        };
+        let mut v = Vec::new();
+        for outer in 0..if column_major { 600 } else { 16 } {
+            for inner in 0..if column_major { 16 } else { 600 } {
+                v.push(if column_major { shot(inner, outer) } else { shot(outer, inner) });
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn the_lag_follows_the_sensors_order() {
+        // Measured: 3 935 bytes ring after ring; column after column 3 137 with lag 16 and
+        // 11 473 with lag 1.
+        let (rings, columns) = (room(false), room(true));
+        assert_eq!(choose_lag(&rings), 1);
+        assert_eq!(choose_lag(&columns), 16);
+        let ring_bytes = encode_chunk(&rings, None).len();
+        let column_bytes = encode_chunk(&columns, None).len();
+        let column_lag_1 = encode_chunk_with_lag(&columns, None, 1).len();
+        assert!((column_bytes as f64) < 1.15 * ring_bytes as f64, "{column_bytes} vs {ring_bytes}");
+        assert!(column_lag_1 as f64 > 1.3 * column_bytes as f64, "{column_lag_1} vs {column_bytes}");
+        let (back, _) = decode_chunk(&encode_chunk(&columns, None), columns.len(), false).unwrap();
+        assert_eq!(back, columns);
     }
 
     #[test]
