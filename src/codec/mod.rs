@@ -464,7 +464,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         && !attributes.colour;
     if scan_eligible {
         let intensity = values.intensity.as_deref();
-        if let Some((scan, scan_sse)) = encode_scan(cloud, opts, &header, intensity) {
+        if let Some((scan, scan_sse)) = encode_scan(cloud, opts, &header, grid.len(), intensity) {
             // Spec §8.10 (informative): the file of lower D + λ R, D the summed squared distance
             // of each input point to where it decodes (on the grid its cell's centre, times what
             // the measured chunks say the filter saves when one is named), R its bits.
@@ -497,10 +497,27 @@ fn encode_scan(
     cloud: &PointCloud,
     opts: &EncodeOptions,
     grid: &Header,
+    grid_bytes: usize,
     intensity: Option<&[u16]>,
 ) -> Option<(Vec<u8>, f64)> {
-    let points: Vec<scan::Spherical> =
-        cloud.positions.iter().map(|&p| scan::quantise(p, opts.step)).collect::<Option<_>>()?;
+    // A sample first: 8 runs of 4096 consecutive points spread over the cloud, each coded on its
+    // own. Where they need 30 % more bits a point than the grid file (coarse steps, where a cell
+    // stands for many points), coding the rest is not worth its time.
+    const RUN: usize = 4096;
+    let quantise = |p: &[[f64; 3]]| p.iter().map(|&p| scan::quantise(p, opts.step)).collect::<Option<Vec<_>>>();
+    let n = cloud.len();
+    if n >= 16 * RUN {
+        let mut sample_bytes = 0;
+        for i in 0..8 {
+            let s = i * (n - RUN) / 7;
+            let run = quantise(&cloud.positions[s..s + RUN])?;
+            sample_bytes += scan::encode_chunk(&run, intensity.map(|v| &v[s..s + RUN])).len();
+        }
+        if sample_bytes as f64 / (8 * RUN) as f64 > 1.3 * grid_bytes as f64 / n as f64 {
+            return None;
+        }
+    }
+    let points = quantise(&cloud.positions)?;
     let size = opts.chunk_points.max(1);
     let ranges: Vec<(usize, usize)> =
         (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();
