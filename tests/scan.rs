@@ -81,10 +81,34 @@ fn the_grid_is_kept_where_scan_order_does_not_apply() {
     grid(&opts(0.01), &classified, "classes");
     let unclassified = encode(&classified, &EncodeOptions { classification: false, ..opts(0.01) }).unwrap();
     assert_eq!(partition(&unclassified), PARTITION_SCAN, "classes dropped");
-    // Far from the coordinates' origin (a georeferenced tile): beyond 2^24 steps one unit of the
-    // finest angle would be more than a step of arc.
-    let far = PointCloud { positions: cloud.positions.iter().map(|p| [p[0] + 4.0e5, p[1], p[2]]).collect(), ..cloud };
-    grid(&opts(0.01), &far, "far from the origin");
+    // Points over 2^24 steps apart (here 40 km at 1 mm): no centre keeps every range in bounds.
+    let mut spread = cloud.clone();
+    spread.positions.push([4.0e4, 0.0, 0.0]);
+    spread.intensity.as_mut().unwrap().push(0.0);
+    grid(&EncodeOptions { step: 0.001, ..opts(0.001) }, &spread, "points 40 km apart at 1 mm");
+}
+
+#[test]
+fn a_sweep_away_from_its_sensor_frame_is_coded_about_its_sensor() {
+    // A vehicle frame (the sensor 1.5 m ahead and 2 m up) and a map frame 400 km away: the encoder
+    // finds the sensor (spec §8.10, informative) and the files cost about what the sensor-frame
+    // one does (measured: 24 080 bytes each, against 24 296 in the sensor frame, at 1 cm).
+    let cloud = sweep();
+    let at = |d: [f64; 3]| PointCloud {
+        positions: cloud.positions.iter().map(|p| [p[0] + d[0], p[1] + d[1], p[2] + d[2]]).collect(),
+        ..cloud.clone()
+    };
+    let own = encode(&cloud, &opts(0.01)).unwrap();
+    for d in [[1.5, 0.0, 2.0], [4.0e5, 5.0e6, 120.0]] {
+        let moved = encode(&at(d), &opts(0.01)).unwrap();
+        assert_eq!(partition(&moved), PARTITION_SCAN, "{d:?}");
+        assert!((moved.len() as f64) < 1.05 * own.len() as f64, "{d:?}: {} vs {} bytes", moved.len(), own.len());
+        let back = decode(&moved, &DecodeOptions::default()).unwrap().cloud;
+        for (p, q) in at(d).positions.iter().zip(&back.positions) {
+            let e = (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>().sqrt();
+            assert!(e <= 0.01 * 0.75f64.sqrt() + 1e-6, "{p:?} -> {q:?}");
+        }
+    }
 }
 
 /// A one-chunk scan file of `n` points around a sensor at the origin, resealed after `edit`.

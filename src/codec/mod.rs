@@ -504,14 +504,16 @@ fn encode_scan(
     // own. Where they need 30 % more bits a point than the grid file (coarse steps, where a cell
     // stands for many points), coding the rest is not worth its time.
     const RUN: usize = 4096;
-    let quantise = |p: &[[f64; 3]]| p.iter().map(|&p| scan::quantise(p, opts.step)).collect::<Option<Vec<_>>>();
+    let centre = scan::find_centre(&cloud.positions, (grid.bbox_min, grid.bbox_max), opts.step);
+    let about = |p: [f64; 3]| [p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]];
+    let quantise = |p: &[[f64; 3]]| p.iter().map(|&p| scan::quantise(about(p), opts.step)).collect::<Option<Vec<_>>>();
     let n = cloud.len();
     if n >= 16 * RUN {
         let mut sample_bytes = 0;
         for i in 0..8 {
             let s = i * (n - RUN) / 7;
             let run = quantise(&cloud.positions[s..s + RUN])?;
-            sample_bytes += scan::encode_chunk(&run, intensity.map(|v| &v[s..s + RUN])).len();
+            sample_bytes += scan::encode_chunk(centre, &run, intensity.map(|v| &v[s..s + RUN])).len();
         }
         if sample_bytes as f64 / (8 * RUN) as f64 > 1.3 * grid_bytes as f64 / n as f64 {
             return None;
@@ -523,11 +525,12 @@ fn encode_scan(
         (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();
     let cells = grid.voxel_cells;
     let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
-        let bytes = scan::encode_chunk(&points[s..e], intensity.map(|v| &v[s..e]));
+        let bytes = scan::encode_chunk(centre, &points[s..e], intensity.map(|v| &v[s..e]));
         let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
         let mut sse = 0.0;
         for (i, &p) in points.iter().enumerate().take(e).skip(s) {
             let x = scan::position(p, opts.step);
+            let x = [centre[0] + x[0], centre[1] + x[1], centre[2] + x[2]];
             sse += (0..3).map(|a| (x[a] - cloud.positions[i][a]).powi(2)).sum::<f64>();
             for a in 0..3 {
                 let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
@@ -1859,8 +1862,14 @@ struct ChunkRefinement<'a> {
 /// Spec §8.10, §10.4: a scan-order chunk's points about the origin, with their intensities.
 fn decode_scan_chunk(chunk: &container::Chunk, h: &Header) -> Result<ChunkPoints, String> {
     let n = chunk.entry.point_count as usize;
-    let (points, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity())?;
-    let positions = points.iter().map(|&p| scan::position(p, h.step)).collect();
+    let (c, points, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity())?;
+    let positions = points
+        .iter()
+        .map(|&p| {
+            let x = scan::position(p, h.step);
+            [c[0] + x[0], c[1] + x[1], c[2] + x[2]]
+        })
+        .collect();
     let mut values = DecodedValues::with_capacity(h, 0);
     values.intensity =
         intensity.map(|v| v.into_iter().map(|q| dequantise_intensity(h.intensity_min, h.intensity_step, q)).collect());

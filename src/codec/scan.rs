@@ -195,14 +195,18 @@ impl Previous {
     }
 }
 
-/// Codes a chunk: its points in order, each with its quantised intensity when given.
-pub fn encode_chunk(points: &[Spherical], intensity: Option<&[u16]>) -> Vec<u8> {
-    encode_chunk_with_lag(points, intensity, choose_lag(points))
+/// Codes a chunk: its centre, then its points (about that centre) in order, each with its
+/// quantised intensity when given.
+pub fn encode_chunk(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>) -> Vec<u8> {
+    encode_chunk_with_lag(centre, points, intensity, choose_lag(points))
 }
 
-fn encode_chunk_with_lag(points: &[Spherical], intensity: Option<&[u16]>, lag: usize) -> Vec<u8> {
+fn encode_chunk_with_lag(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>, lag: usize) -> Vec<u8> {
     let mut enc = Encoder::new();
     let mut m = Models::new();
+    for c in centre {
+        enc.raw_bits(c.to_bits(), 64);
+    }
     let step = azimuth_step(points, lag);
     m.lag.encode(&mut enc, lag as u64 - 1);
     m.azimuth_step.encode(&mut enc, step);
@@ -224,10 +228,17 @@ fn encode_chunk_with_lag(points: &[Spherical], intensity: Option<&[u16]>, lag: u
     enc.finish()
 }
 
+/// A decoded chunk: its centre, its points about it, their quantised intensities.
+pub type DecodedChunk = ([f64; 3], Vec<Spherical>, Option<Vec<u16>>);
+
 /// Decodes a chunk of `n` points; the error says what was wrong and at which point.
-pub fn decode_chunk(payload: &[u8], n: usize, intensity: bool) -> Result<(Vec<Spherical>, Option<Vec<u16>>), String> {
+pub fn decode_chunk(payload: &[u8], n: usize, intensity: bool) -> Result<DecodedChunk, String> {
     let mut dec = Decoder::new(payload);
     let mut m = Models::new();
+    let centre: [f64; 3] = std::array::from_fn(|_| f64::from_bits(dec.raw_bits(64)));
+    if !centre.iter().all(|c| c.is_finite()) {
+        return Err(format!("centre {centre:?} is not finite"));
+    }
     let lag = m.lag.decode(&mut dec).saturating_add(1);
     if lag > MAX_LAG as u64 {
         return Err(format!("lag {lag} is over {MAX_LAG}"));
@@ -278,7 +289,72 @@ pub fn decode_chunk(payload: &[u8], n: usize, intensity: bool) -> Result<(Vec<Sp
         points.push(Spherical { range, elevation, azimuth });
         prev.update(d);
     }
-    Ok((points, values))
+    Ok((centre, points, values))
+}
+
+/// The reference encoder's centre for a sweep (spec §8.10, informative): where its sensor was,
+/// found as the point about which a sample of the sweep (4 runs of 512 consecutive points) has
+/// the fewest significant residual bits in scan order. It starts from the best of the coordinates'
+/// origin (a sweep in its sensor's frame), the middle of the bounding box and the centroid of the
+/// densest 1 % of 0.25 m cells (a sweep is densest around its sensor), and moves along each axis
+/// in steps halving from 2 m (8 m from the last two) to 1/64 m. The result is rounded to a
+/// multiple of `step`.
+pub fn find_centre(positions: &[[f64; 3]], bounds: ([f64; 3], [f64; 3]), step: f64) -> [f64; 3] {
+    const RUN: usize = 512;
+    let sample: Vec<[f64; 3]> = if positions.len() <= 4 * RUN {
+        positions.to_vec()
+    } else {
+        (0..4)
+            .flat_map(|i| {
+                let s = i * (positions.len() - RUN) / 3;
+                positions[s..s + RUN].to_vec()
+            })
+            .collect()
+    };
+    let cost = |c: [f64; 3]| -> u64 {
+        let q: Option<Vec<Spherical>> =
+            sample.iter().map(|p| quantise([p[0] - c[0], p[1] - c[1], p[2] - c[2]], step)).collect();
+        let Some(q) = q else { return u64::MAX };
+        let s = azimuth_step(&q, 1);
+        let bits = |d: &[i64; 3]| d.iter().map(|&v| 1 + u64::from(64 - v.unsigned_abs().leading_zeros())).sum::<u64>();
+        (0..q.len()).map(|j| bits(&residuals(&q, j, 1, s))).sum()
+    };
+    let (lo, hi) = bounds;
+    let middle: [f64; 3] = std::array::from_fn(|a| (lo[a] + hi[a]) / 2.0);
+    let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - lo[a]) / 0.25).floor() as i64) };
+    let mut counts: std::collections::HashMap<[i64; 3], u32> = std::collections::HashMap::new();
+    positions.iter().for_each(|p| *counts.entry(cell(p)).or_insert(0) += 1);
+    let mut sizes: Vec<u32> = counts.values().copied().collect();
+    let threshold = match sizes.len() {
+        0 => 0,
+        len => *sizes.select_nth_unstable(len - 1 - (len - 1) / 100).1,
+    };
+    let (mut sum, mut n) = ([0.0; 3], 0.0);
+    for p in positions.iter().filter(|p| counts.get(&cell(p)).is_some_and(|&k| k >= threshold)) {
+        (0..3).for_each(|a| sum[a] += p[a]);
+        n += 1.0;
+    }
+    let dense = if n > 0.0 { sum.map(|v| v / n) } else { middle };
+    let starts = [([0.0; 3], 2.0), (middle, 8.0), (dense, 8.0)];
+    let (mut c, mut best, mut delta) =
+        starts.into_iter().map(|(c, d)| (c, cost(c), d)).min_by_key(|s| s.1).unwrap_or(([0.0; 3], u64::MAX, 2.0));
+    while delta >= 1.0 / 64.0 {
+        for a in 0..3 {
+            for sign in [1.0, -1.0] {
+                loop {
+                    let mut t = c;
+                    t[a] += sign * delta;
+                    let k = cost(t);
+                    if k >= best {
+                        break;
+                    }
+                    (c, best) = (t, k);
+                }
+            }
+        }
+        delta /= 2.0;
+    }
+    c.map(|v| (v / step).round() * step)
 }
 
 #[cfg(test)]
@@ -343,12 +419,12 @@ mod tests {
         let (rings, columns) = (room(false), room(true));
         assert_eq!(choose_lag(&rings), 1);
         assert_eq!(choose_lag(&columns), 16);
-        let ring_bytes = encode_chunk(&rings, None).len();
-        let column_bytes = encode_chunk(&columns, None).len();
-        let column_lag_1 = encode_chunk_with_lag(&columns, None, 1).len();
+        let ring_bytes = encode_chunk([0.0; 3], &rings, None).len();
+        let column_bytes = encode_chunk([0.0; 3], &columns, None).len();
+        let column_lag_1 = encode_chunk_with_lag([0.0; 3], &columns, None, 1).len();
         assert!((column_bytes as f64) < 1.15 * ring_bytes as f64, "{column_bytes} vs {ring_bytes}");
         assert!(column_lag_1 as f64 > 1.3 * column_bytes as f64, "{column_lag_1} vs {column_bytes}");
-        let (back, _) = decode_chunk(&encode_chunk(&columns, None), columns.len(), false).unwrap();
+        let (_, back, _) = decode_chunk(&encode_chunk([0.0; 3], &columns, None), columns.len(), false).unwrap();
         assert_eq!(back, columns);
     }
 
@@ -363,11 +439,11 @@ mod tests {
             })
             .collect();
         let intensity: Vec<u16> = (0..3000).map(|i| (i * 37 % 256) as u16).collect();
-        let bytes = encode_chunk(&points, Some(&intensity));
-        let (back, values) = decode_chunk(&bytes, points.len(), true).unwrap();
+        let bytes = encode_chunk([0.0; 3], &points, Some(&intensity));
+        let (_, back, values) = decode_chunk(&bytes, points.len(), true).unwrap();
         assert_eq!(back, points);
         assert_eq!(values.unwrap(), intensity);
-        let (back, values) = decode_chunk(&encode_chunk(&points, None), points.len(), false).unwrap();
+        let (_, back, values) = decode_chunk(&encode_chunk([0.0; 3], &points, None), points.len(), false).unwrap();
         assert_eq!((back, values), (points.clone(), None));
         let err = decode_chunk(&bytes[..bytes.len() / 2], points.len(), true).unwrap_err();
         assert!(err.contains("the payload ends within point"), "{err}");
