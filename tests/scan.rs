@@ -1,5 +1,5 @@
 //! Scan order (spec §8.10, partition 1): a sweep's points in its sensor's order, in spherical
-//! coordinates about the origin.
+//! coordinates about the sensor.
 #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
 
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};

@@ -87,7 +87,7 @@ struct Args {
     /// Never code in scan order (spec §8.10), only in the voxel grid: chunks then cover compact
     /// boxes (for region queries) and points come back in spatial order. By default a cloud that
     /// carries at most an intensity is also coded in its own order, in spherical coordinates
-    /// about the origin (a sweep in its sensor's frame), and that file is kept when it costs less
+    /// about the sensor (which the encoder finds), and that file is kept when it costs less
     /// in rate-distortion terms (fewer bits for about the same error).
     #[arg(long)]
     no_scan: bool,

@@ -80,7 +80,7 @@ fn run(args: &Args) -> Result<(), String> {
             let _ = writeln!(
                 out,
                 "partition:       scan order (§8.10): the points in their sensor's order, in spherical coordinates \
-                 about the origin"
+                 about the sensor"
             );
         }
         Ok(d) => {

@@ -81,7 +81,7 @@ pub struct EncodeOptions {
     /// Code colours when the cloud has them (spec §8.9, attribute bit 6).
     pub colour: bool,
     /// Also try scan order (spec §8.10, partition 1, format 1.7): the points in the input's own
-    /// order, in spherical coordinates about the origin, each predicted from the one before; kept
+    /// order, in spherical coordinates about the sensor, each predicted from the one before; kept
     /// when that file's D + λ R (`rd_lambda`) is lower than the grid file's, D the squared
     /// distances of the input points to where they decode. Only for clouds whose coded
     /// attributes are at most an intensity, without merging, and where no voxel chose the learned
@@ -1859,7 +1859,7 @@ struct ChunkRefinement<'a> {
     reserve: &'a SharedReserve,
 }
 
-/// Spec §8.10, §10.4: a scan-order chunk's points about the origin, with their intensities.
+/// Spec §8.10, §10.4: a scan-order chunk's points, placed about its centre, with their intensities.
 fn decode_scan_chunk(chunk: &container::Chunk, h: &Header) -> Result<ChunkPoints, String> {
     let n = chunk.entry.point_count as usize;
     let (c, points, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity())?;

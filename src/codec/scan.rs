@@ -1,8 +1,9 @@
 //! Scan chunks (spec §8.10, partition 1): a sweep's points in the order its sensor measured them,
-//! each in spherical coordinates about the file's coordinate origin (the sensor, in a sweep's own
-//! frame) and predicted from the point before it, as G-PCC's predictive geometry does. A spinning
-//! sensor writes ring after ring, so the point before is the beam's previous shot: nearly the same
-//! range and elevation, and the azimuth one step further.
+//! each in spherical coordinates about a centre the chunk names (where the sensor was) and
+//! predicted from the same beam's previous shot, as G-PCC's predictive geometry does: a spinning
+//! sensor writes ring after ring (that shot is the point before) or column after column (it is
+//! the beam count before), and it has nearly the same range and elevation, the azimuth one step
+//! further.
 
 use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
 
@@ -10,7 +11,7 @@ use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
 pub const FINE_BITS: u32 = 24;
 /// Largest range, in steps: 2^24 - 1, so that the finest angle (2^-24 rad) still keeps a point
 /// within half a step of arc (see [`angle_bits`]). Farther points would be coarser than that, so
-/// such a cloud (a georeferenced tile far from its coordinates' origin) is not coded in scan order.
+/// such a cloud (points farther apart than that) is not coded in scan order.
 pub const MAX_RANGE: i64 = (1 << FINE_BITS) - 1;
 /// Largest magnitude of an angle in units of 2^-24 rad: 2^26 > π · 2^24.
 const MAX_FINE_ANGLE: i64 = 1 << 26;
@@ -39,7 +40,7 @@ pub fn angle_bits(range: i64) -> u32 {
     (64 - (range.max(0) as u64).leading_zeros()).min(FINE_BITS)
 }
 
-/// Quantises `p` (metres about the origin) at `step`; `None` when its range exceeds
+/// Quantises `p` (metres about the chunk's centre) at `step`; `None` when its range exceeds
 /// [`MAX_RANGE`] steps.
 pub fn quantise(p: [f64; 3], step: f64) -> Option<Spherical> {
     let rho = p[0].hypot(p[1]);
@@ -54,7 +55,7 @@ pub fn quantise(p: [f64; 3], step: f64) -> Option<Spherical> {
     Some(Spherical { range, elevation, azimuth })
 }
 
-/// Spec §10.4: the point's position in metres about the origin.
+/// Spec §10.4: the point's position in metres about the chunk's centre.
 pub fn position(s: Spherical, step: f64) -> [f64; 3] {
     let unit = (1u64 << angle_bits(s.range)) as f64;
     let r = s.range as f64 * step;
