@@ -492,7 +492,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
 /// The cloud in scan order (spec §8.10): chunks of `chunk_points` consecutive input points, each
 /// indexed with the box of the grid cells its decoded points fall in (clamped to the grid, which
 /// a decoded point may leave by up to 0.87 step: the region rule's margin of one step, §6.1,
-/// covers it). `None` when a point lies 2^24 steps or more from the origin.
+/// covers it). `None` when a point lies 2^24 steps or more from the centre.
 fn encode_scan(
     cloud: &PointCloud,
     opts: &EncodeOptions,
@@ -501,25 +501,31 @@ fn encode_scan(
     intensity: Option<&[u16]>,
 ) -> Option<(Vec<u8>, f64)> {
     // A sample first: 8 runs of 4096 consecutive points spread over the cloud, each coded on its
-    // own. Where they need 30 % more bits a point than the grid file (coarse steps, where a cell
-    // stands for many points), coding the rest is not worth its time.
+    // own about the search's best start. Where they need 30 % more bits a point than the grid file
+    // (coarse steps, where a cell stands for many points), neither the search for the sensor nor
+    // the rest is worth its time.
+    let search = scan::CentreSearch::new(&cloud.positions, (grid.bbox_min, grid.bbox_max), opts.step);
+    let quantise = |p: &[[f64; 3]], c: [f64; 3]| {
+        p.iter()
+            .map(|&p| scan::quantise([p[0] - c[0], p[1] - c[1], p[2] - c[2]], opts.step))
+            .collect::<Option<Vec<_>>>()
+    };
     const RUN: usize = 4096;
-    let centre = scan::find_centre(&cloud.positions, (grid.bbox_min, grid.bbox_max), opts.step);
-    let about = |p: [f64; 3]| [p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]];
-    let quantise = |p: &[[f64; 3]]| p.iter().map(|&p| scan::quantise(about(p), opts.step)).collect::<Option<Vec<_>>>();
     let n = cloud.len();
     if n >= 16 * RUN {
+        let rough = search.rough();
         let mut sample_bytes = 0;
         for i in 0..8 {
             let s = i * (n - RUN) / 7;
-            let run = quantise(&cloud.positions[s..s + RUN])?;
-            sample_bytes += scan::encode_chunk(centre, &run, intensity.map(|v| &v[s..s + RUN])).len();
+            let run = quantise(&cloud.positions[s..s + RUN], rough)?;
+            sample_bytes += scan::encode_chunk(rough, &run, intensity.map(|v| &v[s..s + RUN])).len();
         }
         if sample_bytes as f64 / (8 * RUN) as f64 > 1.3 * grid_bytes as f64 / n as f64 {
             return None;
         }
     }
-    let points = quantise(&cloud.positions)?;
+    let centre = search.refine();
+    let points = quantise(&cloud.positions, centre)?;
     let size = opts.chunk_points.max(1);
     let ranges: Vec<(usize, usize)> =
         (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();
