@@ -30,7 +30,7 @@ fn a_sweep_at_a_fine_step_is_coded_in_its_own_order_and_smaller() {
         assert_eq!(partition(&scan), PARTITION_SCAN, "step {step}");
         assert_eq!(partition(&grid), PARTITION_GRID);
         // Measured (`pct-eval testdata/ouster-os0-32.bin --precision 0.001,0.01,0.02 --no-refine
-        // --chunk-points 4096 --intensity [--no-scan]`): 13.3 / 9.0 / 8.0 bits a point with
+        // --chunk-points 4096 --intensity [--no-scan]`): 12.8 / 9.0 / 8.3 bits a point with
         // intensity, against 23.7 / 13.7 / 11.0 on the grid.
         assert!((scan.len() as f64) < 0.8 * grid.len() as f64, "step {step}: {} vs {} bytes", scan.len(), grid.len());
         let file = container::parse(&scan, &Budget::new(Limits::default())).unwrap();
