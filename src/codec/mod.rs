@@ -535,8 +535,7 @@ fn encode_scan(
         let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
         let mut sse = 0.0;
         for (i, &p) in points.iter().enumerate().take(e).skip(s) {
-            let x = scan::position(p, opts.step);
-            let x = [centre[0] + x[0], centre[1] + x[1], centre[2] + x[2]];
+            let x = scan::position(centre, p, opts.step);
             sse += (0..3).map(|a| (x[a] - cloud.positions[i][a]).powi(2)).sum::<f64>();
             for a in 0..3 {
                 let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
@@ -1869,13 +1868,7 @@ struct ChunkRefinement<'a> {
 fn decode_scan_chunk(chunk: &container::Chunk, h: &Header) -> Result<ChunkPoints, String> {
     let n = chunk.entry.point_count as usize;
     let (c, points, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity())?;
-    let positions = points
-        .iter()
-        .map(|&p| {
-            let x = scan::position(p, h.step);
-            [c[0] + x[0], c[1] + x[1], c[2] + x[2]]
-        })
-        .collect();
+    let positions = points.iter().map(|&p| scan::position(c, p, h.step)).collect();
     let mut values = DecodedValues::with_capacity(h, 0);
     values.intensity =
         intensity.map(|v| v.into_iter().map(|q| dequantise_intensity(h.intensity_min, h.intensity_step, q)).collect());

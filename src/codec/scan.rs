@@ -55,13 +55,13 @@ pub fn quantise(p: [f64; 3], step: f64) -> Option<Spherical> {
     Some(Spherical { range, elevation, azimuth })
 }
 
-/// Spec §10.4: the point's position in metres about the chunk's centre.
-pub fn position(s: Spherical, step: f64) -> [f64; 3] {
+/// Spec §10.4: the position in metres of a point of a chunk whose centre is `centre`.
+pub fn position(centre: [f64; 3], s: Spherical, step: f64) -> [f64; 3] {
     let unit = (1u64 << angle_bits(s.range)) as f64;
     let r = s.range as f64 * step;
     let (st, ct) = (s.elevation as f64 / unit).sin_cos();
     let (sf, cf) = (s.azimuth as f64 / unit).sin_cos();
-    [r * ct * cf, r * ct * sf, r * st]
+    [centre[0] + r * ct * cf, centre[1] + r * ct * sf, centre[2] + r * st]
 }
 
 /// `fine` (units of 2^-24 rad) rounded half up to units of 2^-k rad.
@@ -414,7 +414,7 @@ mod tests {
                 ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * scale
             };
             let p = [c(), c(), c() / 8.0];
-            let q = position(quantise(p, step).unwrap(), step);
+            let q = position([0.0; 3], quantise(p, step).unwrap(), step);
             let err = (0..3).map(|a| (q[a] - p[a]).powi(2)).sum::<f64>().sqrt();
             assert!(err <= step * 3f64.sqrt() / 2.0 + 1e-9, "{p:?} -> {q:?}: {err}");
         }
