@@ -1,5 +1,7 @@
 //! The in-memory point cloud that every reader produces and every writer consumes.
 
+use crate::las_fields::LasFields;
+
 /// A point cloud as read from a file: f64 positions (so a UTM tile keeps its millimetres), an
 /// optional per-point intensity, and, for LAS input, what is needed to write an equivalent LAS back.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -26,6 +28,9 @@ pub struct PointCloud {
     pub colour: Option<Vec<[u16; 3]>>,
     /// LAS header fields and VLRs of a LAS/LAZ source, kept so `pct-dec -o x.las` writes an equivalent file.
     pub las: Option<LasMetadata>,
+    /// The rest of each LAS point record (GPS time, scan angle, point source id, ..., extra bytes)
+    /// of a LAS/LAZ source. `None` when the source had none.
+    pub las_fields: Option<LasFields>,
 }
 
 impl PointCloud {
@@ -64,6 +69,9 @@ impl PointCloud {
         retain_kept(&mut self.returns, &keep);
         retain_kept(&mut self.flags, &keep);
         retain_kept(&mut self.colour, &keep);
+        if let Some(f) = &mut self.las_fields {
+            f.retain(&keep);
+        }
         dropped
     }
 
@@ -91,7 +99,7 @@ pub(crate) fn retain_mask<T>(values: &mut Vec<T>, keep: &[bool]) {
 
 /// The LAS header fields and variable-length records a `.pct` keeps for LAS/LAZ input
 /// (spec §5, section `LASM`). Point records themselves are rebuilt from positions, intensity,
-/// classification, returns and classification flags.
+/// classification, returns, classification flags, colour and [`LasFields`].
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct LasMetadata {
     /// LAS version, e.g. (1, 2) or (1, 4).
@@ -139,6 +147,7 @@ mod tests {
             flags: Some(vec![0, 4, 1, 8]),
             colour: Some(vec![[1, 2, 3], [4, 5, 6], [7, 8, 9], [10, 11, 12]]),
             las: None,
+            las_fields: None,
         };
         assert_eq!(c.count_non_finite(), 2);
         assert_eq!(c.drop_non_finite(), 2);

@@ -16,10 +16,12 @@ pub mod codec;
 pub mod container;
 pub mod entropy;
 pub mod formats;
+pub mod las_fields;
 pub mod learned;
 pub mod limits;
 pub mod metrics;
 pub mod output;
 
 pub use cloud::{LasMetadata, LasVlr, PointCloud};
+pub use las_fields::LasFields;
 pub use limits::{Budget, LimitExceeded, Limits};

@@ -22,7 +22,8 @@ fn small_file() -> Vec<u8> {
     let flags = Some((0..150).map(|i| [0, 0, 4, 1][i % 4]).collect());
     // Colours (spec §8.9) across the 16-bit range.
     let colour = Some((0..150u32).map(|i| [i * 437 % 65536, i * 97, 65535 - i * 300].map(|v| v as u16)).collect());
-    let cloud = PointCloud { positions, intensity, las: None, classification, returns, flags, colour };
+    let cloud =
+        PointCloud { positions, intensity, las: None, las_fields: None, classification, returns, flags, colour };
     encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap()
 }
 
@@ -70,6 +71,7 @@ fn dense_file() -> Vec<u8> {
         positions: slope_patch(),
         intensity,
         las: None,
+        las_fields: None,
         classification,
         returns: None,
         flags: None,

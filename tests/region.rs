@@ -27,6 +27,12 @@ fn filtered(whole: &PointCloud, r: &Region) -> PointCloud {
         flags: pick(&whole.flags, &keep),
         colour: pick(&whole.colour, &keep),
         las: whole.las.clone(),
+        las_fields: whole.las_fields.clone().map(|mut f| {
+            let mut mask = vec![false; whole.len()];
+            keep.iter().for_each(|&i| mask[i] = true);
+            f.retain(&mask);
+            f
+        }),
     }
 }
 

@@ -32,6 +32,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 positions: vec![[1.0, 2.0, 3.0], [1.004, 2.0, 3.0], [-0.5, 0.25, 0.0]],
                 intensity: Some(vec![0.5, 0.25, 1.0]),
                 las: None,
+                las_fields: None,
                 classification: None,
                 returns: None,
                 flags: None,
@@ -53,6 +54,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 positions: vec![[0.1, 0.1, 0.1], [0.2, 0.1, 0.1], [5.5, 0.5, 0.5], [5.6, 0.5, 0.7]],
                 intensity: Some(vec![10.0, 20.0, 30.0, 40.0]),
                 las: None,
+                las_fields: None,
                 classification: None,
                 returns: None,
                 flags: None,
@@ -95,6 +97,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                     }],
                     ..LasMetadata::default()
                 }),
+                las_fields: None,
             },
             opts(0.01),
         ),
@@ -116,6 +119,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 flags: None,
                 colour: None,
                 las: None,
+                las_fields: None,
             },
             EncodeOptions {
                 step: 0.2,
@@ -147,6 +151,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 flags: None,
                 colour: None,
                 las: None,
+                las_fields: None,
             },
             EncodeOptions {
                 step: 0.1,
@@ -174,6 +179,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 flags: None,
                 colour: None,
                 las: None,
+                las_fields: None,
             },
             EncodeOptions {
                 step: 0.2,

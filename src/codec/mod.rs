@@ -1734,7 +1734,7 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
         values.append(part.values);
     }
     let DecodedValues { intensity, class: classification, returns, flags, colour } = values;
-    let cloud = PointCloud { positions, intensity, classification, returns, flags, colour, las };
+    let cloud = PointCloud { positions, intensity, classification, returns, flags, colour, las, las_fields: None };
     Ok(Decoded { cloud, header, modes, learned_pieces, chunks_decoded })
 }
 
@@ -2224,7 +2224,15 @@ mod tests {
         };
         let positions: Vec<[f64; 3]> = (0..5000).map(|_| [r() * 40.0 - 20.0, r() * 40.0 - 20.0, r() * 3.0]).collect();
         let intensity = Some((0..5000).map(|i| (i % 100) as f32 / 100.0).collect());
-        PointCloud { positions, intensity, las: None, classification: None, returns: None, flags: None, colour: None }
+        PointCloud {
+            positions,
+            intensity,
+            classification: None,
+            returns: None,
+            flags: None,
+            colour: None,
+            ..Default::default()
+        }
     }
 
     #[test]

@@ -352,6 +352,7 @@ fn new_cloud(vertex: &Element, layout: &VertexLayout, budget: &Budget) -> Result
         flags: None,
         colour: layout.colour_max.map(|_| Vec::with_capacity(n)),
         las: None,
+        las_fields: None,
     })
 }
 
@@ -845,6 +846,7 @@ mod tests {
             positions: vec![[512_345.678_901_234_5, -5_401_234.000_000_1, f64::MIN_POSITIVE], [f64::NAN, 0.0, 1.0]],
             intensity: Some(vec![0.1, 255.0]),
             las: None,
+            las_fields: None,
             classification: Some(vec![2, 255]),
             returns: Some(vec![[1, 3], [15, 15]]),
             flags: None,
@@ -930,6 +932,7 @@ mod tests {
                     positions: vec![[1.0, 2.0, 3.0]; 3],
                     intensity: Some(vec![1.0; 3]),
                     las: None,
+                    las_fields: None,
                     classification: None,
                     returns: None,
                     flags: None,

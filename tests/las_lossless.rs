@@ -1,0 +1,124 @@
+//! LAS files come back exact: read and written back by `pct::formats`, every point record is the
+//! source's byte for byte, and the header and VLRs are the source's, as the `las` crate (a reader
+//! that is not ours) sees them, `lasinfo`-style.
+
+#![allow(clippy::unwrap_used)] // a failed unwrap is a failed test
+
+use pct::formats::{read, write, Format, WriteOptions};
+use pct::{Budget, Limits, PointCloud};
+use std::io::{Cursor, Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+/// The real LAS and LAZ files this test can find: the fixtures in `testdata/` and, where
+/// `../shared/data` (or `$PCT_SHARED_DATA`) is on this machine, the shared fixtures and tiles.
+fn sources() -> Vec<(String, Vec<u8>)> {
+    let here = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut files: Vec<(String, Vec<u8>)> = ["1.2-with-color.las", "fullwave.laz"]
+        .iter()
+        .map(|n| (n.to_string(), std::fs::read(here.join("testdata/las").join(n)).unwrap()))
+        .collect();
+    let root = std::env::var_os("PCT_SHARED_DATA").map(PathBuf::from).unwrap_or_else(|| here.join("../shared/data"));
+    for name in ["las/fixtures/las14_pdrf6.laz", "las/fixtures/dbh.laz", "las/train/bcts_1.laz"] {
+        match std::fs::read(root.join(name)) {
+            Ok(b) => files.push((name.to_string(), b)),
+            Err(e) => eprintln!("note: skipping shared-data check of {name}: {e}"),
+        }
+    }
+    files
+}
+
+/// What `lasinfo` shows of a file, through the `las` crate: the header fields, the VLRs and EVLRs
+/// (less the LASzip VLR, which belongs to the compression), and every point record's bytes.
+#[derive(Debug, PartialEq)]
+struct LasView {
+    header: String,
+    vlrs: Vec<las::Vlr>,
+    evlrs: Vec<las::Vlr>,
+    records: Vec<Vec<u8>>,
+}
+
+fn las_view(bytes: &[u8]) -> LasView {
+    let mut reader = las::Reader::new(Cursor::new(bytes.to_vec())).unwrap();
+    let h = reader.header().clone();
+    let mut format = *h.point_format();
+    format.is_compressed = false;
+    let by_return: Vec<Option<u64>> = (1..=15).map(|r| h.number_of_points_by_return(r)).collect();
+    let header = format!(
+        "version {} format {format:?} transforms {:?} bounds {:?} points {} by return {by_return:?} date {:?} \
+         guid {:?} system {:?} software {:?} source id {} gps time {:?} synthetic {} wkt {}",
+        h.version(),
+        h.transforms(),
+        h.bounds(),
+        h.number_of_points(),
+        h.date(),
+        h.guid(),
+        h.system_identifier(),
+        h.generating_software(),
+        h.file_source_id(),
+        h.gps_time_type(),
+        h.has_synthetic_return_numbers(),
+        h.has_wkt_crs(),
+    );
+    let laszip = |v: &&las::Vlr| !(v.user_id == "laszip encoded" && v.record_id == 22204);
+    let vlrs = h.vlrs().iter().filter(laszip).cloned().collect();
+    let evlrs = h.evlrs().to_vec();
+    let points = reader.read_points(h.number_of_points()).unwrap();
+    let records = points.raw_bytes().chunks_exact(points.record_len()).map(<[u8]>::to_vec).collect();
+    LasView { header, vlrs, evlrs, records }
+}
+
+fn budget() -> Budget {
+    Budget::new(Limits::default())
+}
+
+fn written(cloud: &PointCloud, format: Format) -> Vec<u8> {
+    let mut file = tempfile::tempfile().unwrap();
+    write(cloud, format, WriteOptions::default(), file.try_clone().unwrap()).unwrap();
+    let mut bytes = Vec::new();
+    file.seek(SeekFrom::Start(0)).and_then(|_| file.read_to_end(&mut bytes)).unwrap();
+    bytes
+}
+
+#[test]
+fn las_files_rewrite_exactly() {
+    for (name, bytes) in sources() {
+        let source = read(&bytes, Format::Laz, &budget()).unwrap();
+        let want = las_view(&bytes);
+        for format in [Format::Las, Format::Laz] {
+            let out = written(&source, format);
+            let got = las_view(&out);
+            assert_eq!(got.header, want.header, "{name} as {format:?}");
+            assert_eq!(got.vlrs, want.vlrs, "{name} as {format:?}");
+            assert_eq!(got.evlrs, want.evlrs, "{name} as {format:?}");
+            assert_eq!(got.records.len(), want.records.len(), "{name} as {format:?}");
+            if let Some(k) = (0..got.records.len()).find(|&k| got.records[k] != want.records[k]) {
+                panic!("{name} as {format:?}: record {k} is {:?}, was {:?}", got.records[k], want.records[k]);
+            }
+            // And our reader reads back what it read.
+            let back = read(&out, format, &budget()).unwrap();
+            assert_eq!(back.las_fields, source.las_fields, "{name} as {format:?}");
+        }
+    }
+}
+
+/// A LAS 1.2 file with a point that is return 6 of 6 (LAS 1.2 names five returns, its three bits
+/// hold seven): written back as it was, in LAS and LAZ, where the `las` crate's writer refused it.
+#[test]
+fn return_six_in_las_1_2_is_written_as_the_source_had_it() {
+    let bytes = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las")).unwrap();
+    let mut cloud = read(&bytes, Format::Las, &budget()).unwrap();
+    assert_eq!(cloud.las.as_ref().unwrap().version, (1, 2));
+    cloud.returns.as_mut().unwrap()[7] = [6, 6];
+    cloud.returns.as_mut().unwrap()[8] = [7, 7];
+    for format in [Format::Las, Format::Laz] {
+        let out = written(&cloud, format);
+        let back = read(&out, format, &budget()).unwrap();
+        assert_eq!(back.returns, cloud.returns, "{format:?}");
+        let view = las_view(&out);
+        assert_eq!(view.records[7][14] & 0x3f, 6 | 6 << 3, "{format:?}");
+    }
+    // A return the three bits cannot hold is an error naming the point, the field and the value.
+    cloud.returns.as_mut().unwrap()[9] = [8, 8];
+    let e = write(&cloud, Format::Las, WriteOptions::default(), Cursor::new(Vec::new())).unwrap_err().to_string();
+    assert!(e.contains("point 9: return 8 of 8 does not fit LAS point format 3"), "{e}");
+}
