@@ -150,7 +150,7 @@ pub enum DirectError {
 
 /// The coder's side of a decision: the encoder codes the value it is given, the decoder ignores
 /// it and returns what it reads. One traversal serves both, so they cannot drift apart.
-trait Io {
+pub(crate) trait Io {
     fn bit(&mut self, m: &mut BitModel, value: bool) -> bool;
     fn uint(&mut self, m: &mut UIntModel, value: u64) -> u64;
 }

@@ -6,6 +6,7 @@
 //! parallel; the bytes do not depend on the thread count).
 
 pub mod direct;
+pub mod las_fields;
 pub mod learned;
 pub mod refine;
 pub mod region;

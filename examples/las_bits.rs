@@ -1,0 +1,147 @@
+//! Where a LAS tile's bits go: per field, PCT's LAS-field models (src/codec/las_fields.rs) in the
+//! tile's source order and in the codec's chunk order, against LAZ (the `laz` crate) of the same
+//! records, whose share of each field is measured as what LAZ saves when that field is zeroed in
+//! every record. Also times the field coder against the `laz` crate's compress and decompress of
+//! the whole records (one thread each; on a loaded machine, a rough comparison).
+//!
+//! cargo run --release --example las_bits -- ../shared/data/las/train/bcts_1.laz [...]
+
+use pct::codec::las_fields::{cost, decode, encode, extra_widths, FIELD_NAMES};
+use pct::codec::{direct::Shape, morton, DIRECT_VOXEL_SIZE};
+use pct::entropy::{Decoder, Encoder};
+use pct::formats::{read, Format};
+use pct::{Budget, LasFields, Limits};
+use std::io::Cursor;
+use std::time::Instant;
+
+/// Bytes of LAZ of `records` (of `point_format` with `extra` extra bytes).
+fn laz_len(records: &[u8], point_format: u8, extra: u16) -> Result<usize, Box<dyn std::error::Error>> {
+    let items = laz::LazItemRecordBuilder::default_for_point_format_id(point_format, extra)?;
+    let vlr = laz::LazVlr::from_laz_items(items);
+    let mut out = Cursor::new(Vec::new());
+    laz::compress_buffer(&mut out, records, vlr)?;
+    Ok(out.into_inner().len())
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    for path in std::env::args().skip(1) {
+        let bytes = std::fs::read(&path)?;
+        let cloud = read(&bytes, Format::Laz, &Budget::new(Limits::default()))?;
+        let fields = cloud.las_fields.as_ref().ok_or("no LAS fields")?;
+        let meta = cloud.las.as_ref().ok_or("no LAS metadata")?;
+        let n = cloud.len();
+        let widths = extra_widths(&meta.vlrs, fields.extra_len);
+        let pf = fields.point_format;
+        let mut reader = las::Reader::new(Cursor::new(bytes.clone()))?;
+        let points = reader.read_points(n as u64)?;
+        let records = points.raw_bytes().to_vec();
+        let len = points.record_len();
+        let extended = pf >= 6;
+        let laz_full = laz_len(&records, pf, fields.extra_len as u16)?;
+        println!("{path}: {n} points, LAS {}.{} point format {pf}, {} extra bytes, file {} bytes", meta.version.0, meta.version.1, fields.extra_len, bytes.len());
+        println!("  LAZ of the records: {laz_full} bytes, {:.2} bits/point", laz_full as f64 * 8.0 / n as f64);
+        // LAZ's share of each field: what zeroing it saves. Byte ranges (and a mask) of each field.
+        let gps_at = if extended { 22 } else { 20 };
+        let base = [20, 28, 26, 34, 57, 63, 30, 36, 38, 59, 67][usize::from(pf)];
+        let mut parts: Vec<(&str, Vec<(usize, u8)>)> = vec![
+            ("point source id", if extended { vec![(20, 0xff), (21, 0xff)] } else { vec![(18, 0xff), (19, 0xff)] }),
+            ("scan flags", if extended { vec![(15, 0xf0)] } else { vec![(14, 0xc0)] }),
+            ("scan angle", if extended { vec![(18, 0xff), (19, 0xff)] } else { vec![(16, 0xff)] }),
+            ("user data", vec![(17, 0xff)]),
+        ];
+        if pf != 0 && pf != 2 {
+            parts.push(("GPS time", (gps_at..gps_at + 8).map(|k| (k, 0xff)).collect()));
+        }
+        parts.push(("extra bytes", (base..len).map(|k| (k, 0xff)).collect()));
+        let all: Vec<(usize, u8)> = parts.iter().flat_map(|p| p.1.clone()).collect();
+        parts.push(("all of them", all));
+        // Source order, and the codec's chunk order (8 x 8 x 40 m voxels in Morton order, the
+        // trie's order in a voxel, chunks of 32768 points) at the tile's own scale.
+        let scale = meta.scale;
+        let cells: [u32; 3] = std::array::from_fn(|a| (DIRECT_VOXEL_SIZE[a] / scale[0]).round() as u32);
+        let shape = Shape::new(cells);
+        let lo = cloud.bounds().map(|b| b.0).unwrap_or([0.0; 3]);
+        let mut order: Vec<(u64, u64, usize)> = cloud
+            .positions
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let q: [u32; 3] = std::array::from_fn(|a| ((p[a] - lo[a]) / scale[0]).round() as u32);
+                (morton(std::array::from_fn(|a| q[a] / cells[a])), shape.key(std::array::from_fn(|a| q[a] % cells[a])), i)
+            })
+            .collect();
+        order.sort_unstable();
+        let chunked: Vec<Vec<usize>> = order.chunks(32768).map(|c| c.iter().map(|p| p.2).collect()).collect();
+        let source: Vec<Vec<usize>> = (0..n).collect::<Vec<_>>().chunks(32768).map(<[usize]>::to_vec).collect();
+        let mut ours = [[0.0f64; FIELD_NAMES.len()]; 2];
+        for (k, runs) in [&source, &chunked].into_iter().enumerate() {
+            for run in runs {
+                let c = cost(fields, &widths, run.iter().copied());
+                ours[k].iter_mut().zip(c).for_each(|(a, b)| *a += b);
+            }
+        }
+        println!("  {:<16} {:>10} {:>12} {:>12}", "bits/point", "LAZ", "PCT source", "PCT chunks");
+        for (name, bytes) in &parts {
+            let mut zeroed = records.clone();
+            for rec in zeroed.chunks_exact_mut(len) {
+                for &(k, mask) in bytes {
+                    rec[k] &= !mask;
+                }
+            }
+            let saved = laz_full as f64 - laz_len(&zeroed, pf, fields.extra_len as u16)? as f64;
+            let pick = |v: &[f64; FIELD_NAMES.len()]| {
+                if *name == "all of them" {
+                    v.iter().sum::<f64>()
+                } else {
+                    FIELD_NAMES.iter().position(|f| f == name).map_or(0.0, |f| v[f])
+                }
+            };
+            println!(
+                "  {:<16} {:>10.2} {:>12.2} {:>12.2}",
+                name,
+                saved * 8.0 / n as f64,
+                pick(&ours[0]) / n as f64,
+                pick(&ours[1]) / n as f64
+            );
+        }
+        // Speed: the field coder over the chunks, against laz of the whole records.
+        let t = Instant::now();
+        let coded: Vec<Vec<u8>> = chunked
+            .iter()
+            .map(|run| {
+                let mut enc = Encoder::new();
+                encode(&mut enc, fields, &widths, run.iter().copied());
+                enc.finish()
+            })
+            .collect();
+        let enc_s = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let mut back = LasFields::default();
+        for (run, bytes) in chunked.iter().zip(&coded) {
+            decode(&mut Decoder::new(bytes), run.len(), &mut back)?;
+        }
+        let dec_s = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let laz_bytes = {
+            let items = laz::LazItemRecordBuilder::default_for_point_format_id(pf, fields.extra_len as u16)?;
+            let mut out = Cursor::new(Vec::new());
+            laz::compress_buffer(&mut out, &records, laz::LazVlr::from_laz_items(items))?;
+            out.into_inner()
+        };
+        let laz_enc_s = t.elapsed().as_secs_f64();
+        let items = laz::LazItemRecordBuilder::default_for_point_format_id(pf, fields.extra_len as u16)?;
+        let mut plain = vec![0u8; records.len()];
+        let t = Instant::now();
+        laz::decompress_buffer(&laz_bytes, &mut plain, laz::LazVlr::from_laz_items(items))?;
+        let laz_dec_s = t.elapsed().as_secs_f64();
+        assert_eq!(plain, records);
+        println!(
+            "  speed (Mpoints/s): PCT fields encode {:.1} decode {:.1}; laz whole records compress {:.1} decompress {:.1}",
+            n as f64 / enc_s / 1e6,
+            n as f64 / dec_s / 1e6,
+            n as f64 / laz_enc_s / 1e6,
+            n as f64 / laz_dec_s / 1e6
+        );
+    }
+    Ok(())
+}
