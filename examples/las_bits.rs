@@ -10,7 +10,7 @@ use pct::codec::las_fields::{cost, decode, encode, extra_widths, FIELD_NAMES};
 use pct::codec::{direct::Shape, morton, DIRECT_VOXEL_SIZE};
 use pct::entropy::{Decoder, Encoder};
 use pct::formats::{read, Format};
-use pct::{Budget, LasFields, Limits};
+use pct::{Budget, Limits};
 use std::io::Cursor;
 use std::time::Instant;
 
@@ -116,9 +116,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .collect();
         let enc_s = t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let mut back = LasFields::default();
         for (run, bytes) in chunked.iter().zip(&coded) {
-            decode(&mut Decoder::new(bytes), run.len(), &mut back)?;
+            decode(&mut Decoder::new(bytes), run.len())?;
         }
         let dec_s = t.elapsed().as_secs_f64();
         let t = Instant::now();

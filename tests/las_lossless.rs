@@ -122,3 +122,42 @@ fn return_six_in_las_1_2_is_written_as_the_source_had_it() {
     let e = write(&cloud, Format::Las, WriteOptions::default(), Cursor::new(Vec::new())).unwrap_err().to_string();
     assert!(e.contains("point 9: return 8 of 8 does not fit LAS point format 3"), "{e}");
 }
+
+/// The grid step that keeps a LAS cloud exact: its finest scale.
+fn own_scale(cloud: &PointCloud) -> f64 {
+    cloud.las.as_ref().unwrap().scale.iter().fold(f64::INFINITY, |a, &s| a.min(s))
+}
+
+/// Encodes `cloud` with default options at its own scale and decodes it.
+fn through_pct(cloud: &PointCloud) -> (PointCloud, usize) {
+    let opts = pct::codec::EncodeOptions { step: own_scale(cloud), ..Default::default() };
+    let bytes = pct::codec::encode(cloud, &opts).unwrap();
+    let back = pct::codec::decode(&bytes, &pct::codec::DecodeOptions::default()).unwrap().cloud;
+    (back, bytes.len())
+}
+
+/// The records of a LAS view as a sorted list (the decoded file's points come in chunk order).
+fn sorted(mut v: LasView) -> LasView {
+    v.records.sort_unstable();
+    v
+}
+
+#[test]
+fn las_files_come_back_exact_through_pct() {
+    for (name, bytes) in sources() {
+        let source = read(&bytes, Format::Laz, &budget()).unwrap();
+        let (back, size) = through_pct(&source);
+        let want = sorted(las_view(&bytes));
+        for format in [Format::Las, Format::Laz] {
+            let got = sorted(las_view(&written(&back, format)));
+            assert_eq!(got.header, want.header, "{name} as {format:?}");
+            assert_eq!(got.vlrs, want.vlrs, "{name} as {format:?}");
+            assert_eq!(got.evlrs, want.evlrs, "{name} as {format:?}");
+            assert_eq!(got.records.len(), want.records.len(), "{name} as {format:?}");
+            if let Some(k) = (0..got.records.len()).find(|&k| got.records[k] != want.records[k]) {
+                panic!("{name} as {format:?}: sorted record {k} is {:?}, was {:?}", got.records[k], want.records[k]);
+            }
+        }
+        eprintln!("{name}: {} bytes as LAZ, {size} as .pct", bytes.len());
+    }
+}

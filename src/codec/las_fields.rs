@@ -108,20 +108,12 @@ pub fn cost(fields: &LasFields, widths: &[u8], order: impl Iterator<Item = usize
     io.bits
 }
 
-/// Decodes `n` points coded by [`encode`], appending them to `out`, which must be of the chunk's
-/// point format and extra length (a fresh `out` of `LasFields::default()` takes the chunk's).
-pub fn decode(dec: &mut Decoder, n: usize, out: &mut LasFields) -> Result<(), String> {
+/// Decodes the `n` points of a chunk coded by [`encode`].
+pub fn decode(dec: &mut Decoder, n: usize) -> Result<LasFields, String> {
     let (point_format, extra_len, widths) = read_prologue(dec)?;
-    let mut w = Walk::new(dec, point_format, widths);
-    if out.is_empty() && out.extra.is_empty() {
-        *out = LasFields::new(point_format, extra_len);
-    } else if (out.point_format, out.extra_len) != (point_format, extra_len) {
-        return Err(format!(
-            "LAS fields of point format {point_format} with {extra_len} extra bytes, after chunks of format {} with {}",
-            out.point_format, out.extra_len
-        ));
-    }
+    let mut out = LasFields::new(point_format, extra_len);
     out.reserve(n);
+    let mut w = Walk::new(dec, point_format, widths);
     for _ in 0..n {
         let r = w.point(&Record::default());
         out.push(&Record { extra: &w.extra, ..r });
@@ -129,7 +121,29 @@ pub fn decode(dec: &mut Decoder, n: usize, out: &mut LasFields) -> Result<(), St
             return Err("LAS fields run past the end of the chunk".into());
         }
     }
-    Ok(())
+    Ok(out)
+}
+
+/// The chunks' fields one after another; an error names the first chunk (counted in `parts`)
+/// whose point format or extra bytes differ from the first's.
+pub fn concatenate(parts: impl Iterator<Item = LasFields>) -> Result<Option<LasFields>, (usize, String)> {
+    let mut all: Option<LasFields> = None;
+    for (k, part) in parts.enumerate() {
+        match &mut all {
+            None => all = Some(part),
+            Some(a) if (a.point_format, a.extra_len) == (part.point_format, part.extra_len) => a.append(part),
+            Some(a) => {
+                return Err((
+                    k,
+                    format!(
+                        "LAS fields of point format {} with {} extra bytes, after chunks of format {} with {}",
+                        part.point_format, part.extra_len, a.point_format, a.extra_len
+                    ),
+                ))
+            }
+        }
+    }
+    Ok(all)
 }
 
 /// The point format, the number of extra bytes and their fields' widths, which open a chunk's stream.
@@ -594,9 +608,7 @@ mod tests {
         let mut enc = Encoder::new();
         encode(&mut enc, fields, widths, order.iter().copied());
         let bytes = enc.finish();
-        let mut out = LasFields::default();
-        decode(&mut Decoder::new(&bytes), order.len(), &mut out).unwrap();
-        (out, bytes.len())
+        (decode(&mut Decoder::new(&bytes), order.len()).unwrap(), bytes.len())
     }
 
     /// Fields of every kind a format holds, from a simple model of an airborne scan: two flight
@@ -709,8 +721,7 @@ mod tests {
             seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
             let at = (seed >> 33) as usize % b.len();
             b[at] ^= 1 << (seed >> 60 & 7);
-            let mut out = LasFields::default();
-            if decode(&mut Decoder::new(&b), f.len(), &mut out).is_ok() {
+            if let Ok(out) = decode(&mut Decoder::new(&b), f.len()) {
                 out.check(f.len()).unwrap();
             }
         }

@@ -16,7 +16,7 @@ use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
     self, ContainerError, Header, LearnedQuant, ATTR_CLASSIFICATION, ATTR_COLOUR, ATTR_FLAGS, ATTR_INTENSITY,
-    ATTR_INTENSITY_BY_CELL, ATTR_RETURNS, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID, PARTITION_SCAN,
+    ATTR_INTENSITY_BY_CELL, ATTR_LAS_FIELDS, ATTR_RETURNS, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID, PARTITION_SCAN,
 };
 use crate::entropy::{BitModel, Decoder, Encoder, IntModel, UIntModel};
 use crate::learned::Model;
@@ -88,6 +88,10 @@ pub struct EncodeOptions {
     /// attributes are at most an intensity, without merging, and where no voxel chose the learned
     /// transform.
     pub scan: bool,
+    /// Code the rest of each LAS point record (GPS time, scan angle, ..., extra bytes: spec §8.11,
+    /// attribute bit 7, format 1.8) when the cloud has them, exactly; not with a learned model
+    /// or merged duplicates, whose points are not the input's.
+    pub las_fields: bool,
 }
 
 impl EncodeOptions {
@@ -119,6 +123,7 @@ impl Default for EncodeOptions {
             flags: true,
             colour: true,
             scan: true,
+            las_fields: true,
         }
     }
 }
@@ -138,6 +143,8 @@ pub enum EncodeError {
     InvalidReturns { index: usize, number: u8, count: u8 },
     #[error("point {index}: classification flags {flags:#04x} use bits above the four of spec §8.8")]
     InvalidFlags { index: usize, flags: u8 },
+    #[error("LAS fields: {0}")]
+    InvalidLasFields(String),
 }
 
 /// Why a `.pct` file could not be decoded.
@@ -360,6 +367,13 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         colour: values.colour.is_some(),
         colour_max: if colour_bits == 8 { 255 } else { u16::MAX },
     };
+    // Spec §8.11: the rest of the LAS records, coded at the end of each chunk in its points' order.
+    let las = cloud.las_fields.as_ref().filter(|_| opts.las_fields && opts.learned.is_none() && !opts.merge_duplicates);
+    if let Some(f) = las {
+        f.check(cloud.len()).map_err(EncodeError::InvalidLasFields)?;
+    }
+    let widths = las.map(|f| las_fields::extra_widths(cloud.las.as_ref().map_or(&[], |m| &m.vlrs), f.extra_len));
+    let las = las.zip(widths.as_deref());
     // A cell's points in increasing intensity, then class, returns, flags, colour (spec §8.4,
     // §8.6 - §8.9):
     // which of them had which value is lost anyway (they decode to one cell), and their intensity
@@ -405,12 +419,12 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let refine_threads = (worker_count(opts.threads, usize::MAX) / chunks.len().max(1)).max(1);
     let coded = parallel_map(&indexed, opts.threads, |&(k, (s, e))| {
         let model = learned.map(|m| (m, quant));
-        let input = ChunkInput { points: &order[s..e], positions, values: &values, attributes };
+        let input = ChunkInput { points: &order[s..e], positions, values: &values, attributes, las };
         let unmerged = unmerged.as_ref().map(|(raw, raw_values)| {
             // The same voxels' points before merging: both orders sort by voxel key first.
             let from = raw.partition_point(|p| p.0 < order[s].0);
             let to = raw.partition_point(|p| p.0 <= order[e - 1].0);
-            ChunkInput { points: &raw[from..to], positions: &cloud.positions, values: raw_values, attributes }
+            ChunkInput { points: &raw[from..to], positions: &cloud.positions, values: raw_values, attributes, las: None }
         });
         // Measure on every fourth chunk, on the threads the chunks leave idle.
         let measure = (k % REFINE_SAMPLE_CHUNKS == 0).then_some(refine_threads);
@@ -421,7 +435,9 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     // are clearly closer to them than their cells' centres.
     let (centre_sse, refined_sse) = coded.iter().fold((0.0, 0.0), |(c, r), x| (c + x.3[0], r + x.3[1]));
     let helps = refined_sse < (1.0 - REFINE_MIN_GAIN) * centre_sse;
-    let refine = opts.refine.filter(|&id| refine::Filter::get(id).is_some() && helps);
+    // A grid as fine as a LAS source's scale holds every point exactly: refining can only move them.
+    let exact = cloud.las.as_ref().is_some_and(|m| m.scale.iter().all(|&s| opts.step <= s.abs()));
+    let refine = opts.refine.filter(|&id| refine::Filter::get(id).is_some() && helps && !exact);
     let any_learned = learned.is_some() && coded.iter().any(|c| c.2[1] > 0);
     let header = Header {
         version_minor: 0,
@@ -435,7 +451,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             | if attributes.class { ATTR_CLASSIFICATION } else { 0 }
             | if attributes.returns { ATTR_RETURNS } else { 0 }
             | if attributes.flags { ATTR_FLAGS } else { 0 }
-            | if attributes.colour { ATTR_COLOUR } else { 0 },
+            | if attributes.colour { ATTR_COLOUR } else { 0 }
+            | if las.is_some() { ATTR_LAS_FIELDS } else { 0 },
         source_format: opts.source_format,
         origin: lo,
         bbox_min: lo,
@@ -462,7 +479,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         && !attributes.class
         && !attributes.returns
         && !attributes.flags
-        && !attributes.colour;
+        && !attributes.colour
+        && las.is_none();
     if scan_eligible {
         let intensity = values.intensity.as_deref();
         if let Some((scan, scan_sse)) = encode_scan(cloud, opts, &header, grid.len(), intensity) {
@@ -1364,6 +1382,8 @@ struct ChunkInput<'a> {
     positions: &'a [[f64; 3]],
     values: &'a Quantised,
     attributes: Attributes,
+    /// The cloud's LAS fields and the widths of their extra-bytes fields (spec §8.11).
+    las: Option<(&'a crate::LasFields, &'a [u8])>,
 }
 
 /// Codes one chunk; also returns how many voxels went to each mode and, with a refinement
@@ -1555,6 +1575,9 @@ fn encode_chunk(
         }
         i = j;
     }
+    if let Some((fields, widths)) = input.las {
+        las_fields::encode(&mut enc, fields, widths, points.iter().map(|p| p.2 as usize));
+    }
     let sse = match filter {
         Some((f, Some(threads))) => refine_sse(f, &direct_cells, &direct_inputs, positions, geometry, threads),
         _ => [0.0; 2],
@@ -1727,6 +1750,7 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     let total: usize = parts.iter().map(|p| p.positions.len()).sum();
     let mut positions = Vec::with_capacity(total);
     let mut values = DecodedValues::with_capacity(&header, total);
+    let las_parts = las_fields::concatenate(parts.iter_mut().filter_map(|p| p.las_fields.take()));
     for part in parts {
         let m = part.modes;
         modes = [modes[0] + m[0], modes[1] + m[1]];
@@ -1735,7 +1759,8 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
         values.append(part.values);
     }
     let DecodedValues { intensity, class: classification, returns, flags, colour } = values;
-    let cloud = PointCloud { positions, intensity, classification, returns, flags, colour, las, las_fields: None };
+    let las_fields = las_parts.map_err(|(chunk, what)| DecodeError::Chunk { chunk, offset: 0, what })?;
+    let cloud = PointCloud { positions, intensity, classification, returns, flags, colour, las, las_fields };
     Ok(Decoded { cloud, header, modes, learned_pieces, chunks_decoded })
 }
 
@@ -1841,6 +1866,8 @@ struct ChunkPoints {
     values: DecodedValues,
     /// [direct voxels, learned voxels, learned pieces].
     modes: [u64; 3],
+    /// The points' LAS fields (spec §8.11) when the file has them.
+    las_fields: Option<crate::LasFields>,
 }
 
 impl ChunkPoints {
@@ -1854,6 +1881,9 @@ impl ChunkPoints {
         crate::cloud::retain_kept(&mut v.returns, &keep);
         crate::cloud::retain_kept(&mut v.flags, &keep);
         crate::cloud::retain_kept(&mut v.colour, &keep);
+        if let Some(f) = &mut self.las_fields {
+            f.retain(&keep);
+        }
     }
 }
 
@@ -1873,7 +1903,7 @@ fn decode_scan_chunk(chunk: &container::Chunk, h: &Header) -> Result<ChunkPoints
     let mut values = DecodedValues::with_capacity(h, 0);
     values.intensity =
         intensity.map(|v| v.into_iter().map(|q| dequantise_intensity(h.intensity_min, h.intensity_step, q)).collect());
-    Ok(ChunkPoints { positions, values, modes: [0; 3] })
+    Ok(ChunkPoints { positions, values, modes: [0; 3], las_fields: None })
 }
 
 /// Bytes a point added by the density table costs while its chunk is placed: its position in
@@ -2012,6 +2042,7 @@ fn decode_chunk(
     if positions.len() != n {
         return Err(err(format!("decoded {} points, the index says {n}", positions.len())));
     }
+    let las_fields = h.has_las_fields().then(|| las_fields::decode(&mut dec, n)).transpose().map_err(err)?;
     if let Some(r) = refinement {
         // Spec §10.1: every direct point moves by its cell's offset (and filter 3 spreads a cell's
         // points); spec §10.3: a density table adds points to cells after their last coded one.
@@ -2022,6 +2053,9 @@ fn decode_chunk(
         }
         let (refined, added) = placement.positions(h.origin, h.step);
         drop(placement);
+        if !added.is_empty() && las_fields.is_some() {
+            return Err(err("a density table adds points to a file with LAS fields".into()));
+        }
         if added.is_empty() {
             for (p, &i) in refined.into_iter().zip(&direct_at) {
                 positions[i] = p;
@@ -2030,7 +2064,7 @@ fn decode_chunk(
             (positions, values) = with_added_points(&positions, &values, &direct_at, &refined, &added);
         }
     }
-    Ok(Some(ChunkPoints { positions, values, modes }))
+    Ok(Some(ChunkPoints { positions, values, modes, las_fields }))
 }
 
 /// A chunk's points with its direct points replaced by their placement (`refined`, coded and

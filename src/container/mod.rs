@@ -48,6 +48,9 @@ pub const ATTR_RETURNS: u8 = 16;
 pub const ATTR_FLAGS: u8 = 32;
 /// Since 1.6: every point carries a colour (spec §8.9), of the depth in `colour_bits`.
 pub const ATTR_COLOUR: u8 = 64;
+/// Since 1.8: every point carries the rest of its LAS point record (GPS time, scan angle, point
+/// source id, ..., extra bytes), coded at the end of its chunk (spec §8.11).
+pub const ATTR_LAS_FIELDS: u8 = 128;
 
 /// Section tags (spec §4).
 /// Spec §3 `partition` 0: a uniform voxel grid, chunks of voxels in Morton order (§8).
@@ -238,6 +241,10 @@ impl Header {
         self.attributes & ATTR_COLOUR != 0
     }
 
+    pub fn has_las_fields(&self) -> bool {
+        self.attributes & ATTR_LAS_FIELDS != 0
+    }
+
     fn to_raw(&self) -> FileHeader {
         FileHeader {
             magic: raw::MAGIC,
@@ -322,9 +329,14 @@ impl Header {
             | ATTR_CLASSIFICATION
             | ATTR_RETURNS
             | ATTR_FLAGS
-            | ATTR_COLOUR;
+            | ATTR_COLOUR
+            | ATTR_LAS_FIELDS;
         if r.attributes & !known != 0 {
             return bad(37, "attributes", format!("unknown attribute bits {:#04x}", r.attributes));
+        }
+        if r.attributes & ATTR_LAS_FIELDS != 0 && r.version_minor < 8 {
+            let reason = format!("bit 7 (LAS fields) in a 1.{} file; it came with 1.8", r.version_minor);
+            return bad(37, "attributes", reason);
         }
         if r.attributes & (ATTR_INTENSITY | ATTR_INTENSITY_BY_CELL) == ATTR_INTENSITY_BY_CELL {
             return bad(
@@ -637,8 +649,10 @@ pub fn write(
     // The oldest minor version that has everything the file uses, so a file without `rfin` is
     // byte for byte a 1.1 file, one without `dens` a 1.2 file, one without attribute bit 2 a 1.3
     // file, one without bits 3 to 5 a 1.4 file, one without bit 6 a 1.5 file, and one in grid
-    // partition a 1.6 file.
-    h.version_minor = if h.partition == PARTITION_SCAN {
+    // partition a 1.6 file, and one without bit 7 a 1.7 file.
+    h.version_minor = if h.attributes & ATTR_LAS_FIELDS != 0 {
+        8
+    } else if h.partition == PARTITION_SCAN {
         7
     } else if h.attributes & ATTR_COLOUR != 0 {
         6
