@@ -128,9 +128,9 @@ fn own_scale(cloud: &PointCloud) -> f64 {
     cloud.las.as_ref().unwrap().scale.iter().fold(f64::INFINITY, |a, &s| a.min(s))
 }
 
-/// Encodes `cloud` with default options at its own scale and decodes it.
+/// Encodes `cloud` with default options and its LAS fields at its own scale, and decodes it.
 fn through_pct(cloud: &PointCloud) -> (PointCloud, usize) {
-    let opts = pct::codec::EncodeOptions { step: own_scale(cloud), ..Default::default() };
+    let opts = pct::codec::EncodeOptions { step: own_scale(cloud), las_fields: true, ..Default::default() };
     let bytes = pct::codec::encode(cloud, &opts).unwrap();
     let back = pct::codec::decode(&bytes, &pct::codec::DecodeOptions::default()).unwrap().cloud;
     (back, bytes.len())

@@ -252,7 +252,17 @@ struct Line {
     scan: u8,
     angle: i16,
     gps: GpsState,
+    /// The line's last distinct GPS times, most recent first, `known` of them so far.
+    recent: [i64; RECENT],
+    known: usize,
+    /// The pulse period the line's time differences are multiples of (0: none yet), and how many
+    /// differences in a row were well below it.
+    period: i64,
+    below: u8,
 }
+
+/// GPS times a line keeps to predict from.
+const RECENT: usize = 32;
 
 /// LASzip's `gpstime11` state: four time sequences (as the i64 bits of the f64), the last
 /// difference in each (0: none yet) and how often a time was far off it.
@@ -271,6 +281,9 @@ struct GpsModels {
     zero: [BitModel; 8],
     residual: [UIntModel; 9],
     low: UIntModel,
+    reference: [BitModel; 64],
+    near_multi: Vec<BitModel>,
+    near_residual: [UIntModel; 4],
 }
 
 struct Models {
@@ -330,6 +343,9 @@ impl<'a, I: FieldIo> Walk<'a, I> {
                 zero: Default::default(),
                 residual: Default::default(),
                 low: UIntModel::default(),
+                reference: [BitModel::default(); 64],
+                near_multi: vec![BitModel::default(); 1024],
+                near_residual: Default::default(),
             },
             nir: Default::default(),
             wave_index_same: BitModel::default(),
@@ -384,7 +400,7 @@ impl<'a, I: FieldIo> Walk<'a, I> {
         }
         let gps_time = if self.layout.gps_time {
             io.field(F_GPS);
-            gps(io, &mut m.gps, &mut line.gps, r.gps_time as i64) as u64
+            gps_near(io, &mut m.gps, line, r.gps_time as i64) as u64
         } else {
             0
         };
@@ -451,6 +467,76 @@ impl<'a, I: FieldIo> Walk<'a, I> {
         self.lines[..=k].rotate_right(1);
         self.lines[0].psid
     }
+}
+
+/// One GPS time of a line: from the nearest of its recent times, as a multiple of its pulse
+/// period and a residual, or, far from all of them, by LASzip's `gpstime11` (see [`gps`]).
+fn gps_near<I: FieldIo>(io: &mut I, m: &mut GpsModels, line: &mut Line, t: i64) -> i64 {
+    let far = |d: i64| i32::try_from(d).is_err();
+    let best = (0..line.known)
+        .filter(|&r| !far(t.wrapping_sub(line.recent[r])))
+        .min_by_key(|&r| t.wrapping_sub(line.recent[r]).unsigned_abs());
+    let r = tree(io, &mut m.reference, 6, best.map_or(RECENT as u32, |r| r as u32)) as usize;
+    let t = if r >= line.known {
+        gps(io, m, &mut line.gps, t)
+    } else {
+        let base = line.recent[r];
+        let d = t.wrapping_sub(base);
+        let p = line.period;
+        let k = if d == 0 || p == 0 { 0 } else { multiple(d, p).clamp(MINUS, i64::from(MULTI)) };
+        let sym = if d == 0 {
+            0
+        } else if k > 0 {
+            k as u32
+        } else if k < 0 {
+            (i64::from(MULTI) - k) as u32
+        } else {
+            UNCHANGED
+        };
+        let sym = tree(io, &mut m.near_multi, 10, sym);
+        let k = match sym {
+            0 => None,
+            1..=MULTI => Some(i64::from(sym)),
+            s_ if s_ < UNCHANGED => Some(i64::from(MULTI) - i64::from(s_)),
+            _ => Some(0),
+        };
+        let d = k.map_or(0, |k| {
+            let predicted = p.wrapping_mul(k);
+            let ctx = match k {
+                1 => 0,
+                0 => 3,
+                2..=9 => 1,
+                _ => 2,
+            };
+            predicted.wrapping_add(int(io, &mut m.near_residual[ctx], d.wrapping_sub(predicted)))
+        });
+        // The period: the first difference, then any difference well below it seen thrice running.
+        let size = d.unsigned_abs().min(1 << 40) as i64;
+        if size > 0 {
+            if p == 0 {
+                line.period = size;
+            } else if 2 * size < p {
+                line.below += 1;
+                if line.below > 2 {
+                    line.period = size;
+                    line.below = 0;
+                }
+            } else {
+                line.below = 0;
+            }
+        }
+        base.wrapping_add(d)
+    };
+    // Most recent first: the time moves (or comes) to the front.
+    let at = line.recent[..line.known].iter().position(|&x| x == t).unwrap_or_else(|| {
+        line.known = (line.known + 1).min(RECENT);
+        line.known - 1
+    });
+    line.recent[..=at].rotate_right(1);
+    line.recent[0] = t;
+    let g = &mut line.gps;
+    g.last[g.current] = t;
+    t
 }
 
 /// One GPS time of a line (LASzip's `gpstime11`, see the module documentation).

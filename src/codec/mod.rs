@@ -90,7 +90,8 @@ pub struct EncodeOptions {
     pub scan: bool,
     /// Code the rest of each LAS point record (GPS time, scan angle, ..., extra bytes: spec §8.11,
     /// attribute bit 7, format 1.8) when the cloud has them, exactly; not with a learned model
-    /// or merged duplicates, whose points are not the input's.
+    /// or merged duplicates, whose points are not the input's. Off by default so that a caller
+    /// asking for an older format gets one; `pct-enc` turns it on unless `--max-version` is below 1.8.
     pub las_fields: bool,
 }
 
@@ -123,7 +124,7 @@ impl Default for EncodeOptions {
             flags: true,
             colour: true,
             scan: true,
-            las_fields: true,
+            las_fields: false,
         }
     }
 }
