@@ -38,7 +38,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let len = points.record_len();
         let extended = pf >= 6;
         let laz_full = laz_len(&records, pf, fields.extra_len as u16)?;
-        println!("{path}: {n} points, LAS {}.{} point format {pf}, {} extra bytes, file {} bytes", meta.version.0, meta.version.1, fields.extra_len, bytes.len());
+        println!(
+            "{path}: {n} points, LAS {}.{} point format {pf}, {} extra bytes, file {} bytes",
+            meta.version.0,
+            meta.version.1,
+            fields.extra_len,
+            bytes.len()
+        );
         println!("  LAZ of the records: {laz_full} bytes, {:.2} bits/point", laz_full as f64 * 8.0 / n as f64);
         // LAZ's share of each field: what zeroing it saves. Byte ranges (and a mask) of each field.
         let gps_at = if extended { 22 } else { 20 };
@@ -67,7 +73,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .enumerate()
             .map(|(i, p)| {
                 let q: [u32; 3] = std::array::from_fn(|a| ((p[a] - lo[a]) / scale[0]).round() as u32);
-                (morton(std::array::from_fn(|a| q[a] / cells[a])), shape.key(std::array::from_fn(|a| q[a] % cells[a])), i)
+                (
+                    morton(std::array::from_fn(|a| q[a] / cells[a])),
+                    shape.key(std::array::from_fn(|a| q[a] % cells[a])),
+                    i,
+                )
             })
             .collect();
         order.sort_unstable();

@@ -161,3 +161,89 @@ fn las_files_come_back_exact_through_pct() {
         eprintln!("{name}: {} bytes as LAZ, {size} as .pct", bytes.len());
     }
 }
+
+/// A cloud of point format `point_format` with `extra` extra bytes (described by an Extra Bytes
+/// VLR of a u16 and a f32, the rest untyped): the positions, intensities and returns of the
+/// `1.2-with-color.las` fixture, and every other field varied over its range.
+fn of_format(point_format: u8, extra: usize) -> PointCloud {
+    use pct::las_fields::{Layout, Record};
+    let bytes = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las")).unwrap();
+    let mut cloud = read(&bytes, Format::Las, &budget()).unwrap();
+    let n = cloud.len();
+    let l = Layout::of(point_format).unwrap();
+    let mut f = pct::LasFields::new(point_format, extra);
+    for i in 0..n {
+        let extra_bytes: Vec<u8> = (0..extra).map(|k| (i * 7 + k * 31) as u8).collect();
+        f.push(&Record {
+            gps_time: (2.5e8 + i as f64 * 1.25e-5).to_bits(),
+            scan_angle: if l.extended { (i as i16).wrapping_mul(97) } else { (i % 256) as i16 - 128 },
+            user_data: (i * 13) as u8,
+            point_source_id: [7, 7, 9, 65535][i % 4],
+            scan: (i % if l.extended { 16 } else { 4 }) as u8,
+            nir: (i * 61) as u16,
+            wave: std::array::from_fn(|k| (i + k) as u8 ^ (k as u8 * 5)),
+            extra: &extra_bytes,
+        });
+    }
+    cloud.las_fields = Some(f);
+    let meta = cloud.las.as_mut().unwrap();
+    meta.point_format = point_format;
+    meta.version = (1, 4);
+    if extra >= 6 {
+        let descriptor = |data_type: u8| {
+            let mut d = vec![0u8; 192];
+            d[2] = data_type;
+            d
+        };
+        let data = [descriptor(3), descriptor(9)].concat();
+        meta.vlrs.push(pct::LasVlr { user_id: "LASF_Spec".into(), record_id: 4, description: "extra".into(), data });
+    }
+    if point_format < 6 {
+        // The fixture's colours and classes fit every format; formats without colour drop it.
+        cloud.colour = cloud.colour.filter(|_| [2, 3, 5].contains(&point_format));
+    } else {
+        cloud.colour = cloud.colour.filter(|_| [7, 8, 10].contains(&point_format));
+    }
+    cloud
+}
+
+#[test]
+fn every_point_format_and_extra_bytes_come_back_exact_through_pct() {
+    for point_format in 0..=10u8 {
+        for extra in [0, 9] {
+            let cloud = of_format(point_format, extra);
+            let source = written(&cloud, Format::Las);
+            let (back, _) = through_pct(&read(&source, Format::Las, &budget()).unwrap());
+            for format in [Format::Las, Format::Laz] {
+                let got = sorted(las_view(&written(&back, format)));
+                let want = sorted(las_view(&source));
+                assert_eq!(got, want, "point format {point_format}, {extra} extra bytes, as {format:?}");
+            }
+        }
+    }
+}
+
+/// A region query decodes the LAS fields of exactly the points in the region.
+#[test]
+fn a_region_keeps_its_points_las_fields() {
+    let cloud = of_format(10, 9);
+    let opts = pct::codec::EncodeOptions {
+        step: own_scale(&cloud),
+        las_fields: true,
+        chunk_points: 200,
+        ..Default::default()
+    };
+    let bytes = pct::codec::encode(&cloud, &opts).unwrap();
+    let whole = pct::codec::decode(&bytes, &pct::codec::DecodeOptions::default()).unwrap();
+    let (lo, hi) = whole.cloud.bounds().unwrap();
+    let mid: [f64; 3] = std::array::from_fn(|a| (lo[a] + hi[a]) / 2.0);
+    let region = pct::codec::region::Region::new([lo[0], lo[1], lo[2]], [mid[0], mid[1], hi[2]]).unwrap();
+    let part =
+        pct::codec::decode(&bytes, &pct::codec::DecodeOptions { region: Some(region), ..Default::default() }).unwrap();
+    assert!(part.chunks_decoded < whole.chunks_decoded, "{} of {}", part.chunks_decoded, whole.chunks_decoded);
+    let keep: Vec<bool> = whole.cloud.positions.iter().map(|p| region.contains(p)).collect();
+    let mut want = whole.cloud.las_fields.clone().unwrap();
+    want.retain(&keep);
+    assert!(!want.is_empty());
+    assert_eq!(part.cloud.las_fields, Some(want));
+}

@@ -164,7 +164,9 @@ fn read_prologue(dec: &mut Decoder) -> Result<(u8, usize, Vec<u8>), String> {
     let extra_len = m.decode(dec);
     let fields = m.decode(dec);
     if point_format > 10 || extra_len > 65535 || fields > extra_len {
-        return Err(format!("LAS fields of point format {point_format} with {extra_len} extra bytes in {fields} fields"));
+        return Err(format!(
+            "LAS fields of point format {point_format} with {extra_len} extra bytes in {fields} fields"
+        ));
     }
     let mut widths = Vec::with_capacity(fields as usize);
     for _ in 0..fields {
@@ -360,7 +362,12 @@ impl<'a, I: FieldIo> Walk<'a, I> {
         let extra_len = widths.iter().map(|&w| usize::from(w)).sum();
         Walk {
             io,
-            layout: Layout::of(point_format).unwrap_or(Layout { extended: false, gps_time: false, nir: false, wave: false }),
+            layout: Layout::of(point_format).unwrap_or(Layout {
+                extended: false,
+                gps_time: false,
+                nir: false,
+                wave: false,
+            }),
             extra_last: vec![0; widths.len()],
             extra: vec![0; extra_len],
             widths,
@@ -388,7 +395,8 @@ impl<'a, I: FieldIo> Walk<'a, I> {
         line.scan = scan;
         io.field(F_ANGLE);
         let dir = usize::from(scan & 1);
-        let angle = same_or_delta(io, &mut m.angle_same[dir], &mut m.angle[dir], line.angle.into(), r.scan_angle.into());
+        let angle =
+            same_or_delta(io, &mut m.angle_same[dir], &mut m.angle[dir], line.angle.into(), r.scan_angle.into());
         // Legacy ranks are i8, extended angles i16: a corrupt stream's value is cut to fit.
         let angle = if self.layout.extended { angle as i16 } else { i16::from(angle as i8) };
         line.angle = angle;

@@ -16,7 +16,8 @@ use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
     self, ContainerError, Header, LearnedQuant, ATTR_CLASSIFICATION, ATTR_COLOUR, ATTR_FLAGS, ATTR_INTENSITY,
-    ATTR_INTENSITY_BY_CELL, ATTR_LAS_FIELDS, ATTR_RETURNS, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID, PARTITION_SCAN,
+    ATTR_INTENSITY_BY_CELL, ATTR_LAS_FIELDS, ATTR_RETURNS, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID,
+    PARTITION_SCAN,
 };
 use crate::entropy::{BitModel, Decoder, Encoder, IntModel, UIntModel};
 use crate::learned::Model;
@@ -425,7 +426,13 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             // The same voxels' points before merging: both orders sort by voxel key first.
             let from = raw.partition_point(|p| p.0 < order[s].0);
             let to = raw.partition_point(|p| p.0 <= order[e - 1].0);
-            ChunkInput { points: &raw[from..to], positions: &cloud.positions, values: raw_values, attributes, las: None }
+            ChunkInput {
+                points: &raw[from..to],
+                positions: &cloud.positions,
+                values: raw_values,
+                attributes,
+                las: None,
+            }
         });
         // Measure on every fourth chunk, on the threads the chunks leave idle.
         let measure = (k % REFINE_SAMPLE_CHUNKS == 0).then_some(refine_threads);

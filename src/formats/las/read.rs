@@ -129,7 +129,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
             .and_then(|e| usize::try_from(e.start_of_first_evlr).ok())
             .filter(|&e| e > point_start && e <= bytes.len())
             .unwrap_or(bytes.len());
-        read_laz_points(bytes, n, point_start, point_end, record_len, shape, &vlrs, budget)?
+        read_laz_points(bytes, n, (point_start, point_end), record_len, shape, &vlrs, budget)?
     } else {
         read_las_points(bytes, n, point_start, record_len, shape, &raw)?
     };
@@ -298,8 +298,7 @@ fn read_las_points(
 fn read_laz_points(
     bytes: &[u8],
     n: u64,
-    point_start: usize,
-    point_end: usize,
+    (point_start, point_end): (usize, usize),
     record_len: usize,
     shape: Shape,
     vlrs: &[LasVlr],
