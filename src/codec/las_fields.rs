@@ -261,6 +261,9 @@ struct Line {
     /// differences in a row were well below it.
     period: i64,
     below: u8,
+    /// The fewest trailing zero bits of the line's time differences so far: many GPS clocks tick
+    /// in steps of a power of two of the f64's last bit.
+    grain: Option<u32>,
 }
 
 /// GPS times a line keeps to predict from.
@@ -286,6 +289,7 @@ struct GpsModels {
     reference: [BitModel; 64],
     near_multi: Vec<BitModel>,
     near_residual: [UIntModel; 4],
+    near_low: UIntModel,
 }
 
 struct Models {
@@ -348,6 +352,7 @@ impl<'a, I: FieldIo> Walk<'a, I> {
                 reference: [BitModel::default(); 64],
                 near_multi: vec![BitModel::default(); 1024],
                 near_residual: Default::default(),
+                near_low: UIntModel::default(),
             },
             nir: Default::default(),
             wave_index_same: BitModel::default(),
@@ -516,8 +521,16 @@ fn gps_near<I: FieldIo>(io: &mut I, m: &mut GpsModels, line: &mut Line, t: i64) 
                 2..=9 => 1,
                 _ => 2,
             };
-            predicted.wrapping_add(int(io, &mut m.near_residual[ctx], d.wrapping_sub(predicted)))
+            // The residual above the line's grain, then its bits below it (zero, where the grain holds).
+            let g = line.grain.unwrap_or(0).min(40);
+            let residual = d.wrapping_sub(predicted);
+            let high = int(io, &mut m.near_residual[ctx], residual >> g);
+            let low = if g > 0 { io.uint(&mut m.near_low, residual as u64 & ((1 << g) - 1)) & ((1 << g) - 1) } else { 0 };
+            predicted.wrapping_add(high.wrapping_shl(g) | low as i64)
         });
+        if d != 0 {
+            line.grain = Some(line.grain.map_or(d.trailing_zeros(), |g| g.min(d.trailing_zeros())));
+        }
         // The period: the first difference, then any difference well below it seen thrice running.
         let size = d.unsigned_abs().min(1 << 40) as i64;
         if size > 0 {
