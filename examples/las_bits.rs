@@ -58,6 +58,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if pf != 0 && pf != 2 {
             parts.push(("GPS time", (gps_at..gps_at + 8).map(|k| (k, 0xff)).collect()));
         }
+        if pf == 8 || pf == 10 {
+            parts.push(("NIR", vec![(36, 0xff), (37, 0xff)]));
+        }
+        if let Some(at) = [None, None, None, None, Some(28), Some(34), None, None, None, Some(30), Some(38)][usize::from(pf)] {
+            parts.push(("wave packet", (at..at + 29).map(|k| (k, 0xff)).collect()));
+        }
         parts.push(("extra bytes", (base..len).map(|k| (k, 0xff)).collect()));
         let all: Vec<(usize, u8)> = parts.iter().flat_map(|p| p.1.clone()).collect();
         parts.push(("all of them", all));

@@ -64,7 +64,8 @@ pub type ExtraWidths = Vec<u8>;
 /// The widths of the extra-bytes fields that `vlrs`' Extra Bytes VLR (LASF_Spec 4) describes, for
 /// records with `extra_len` extra bytes: 192 bytes a field, its data type at byte 2 (1 - 10:
 /// u8, i8, u16, i16, u32, i32, u64, i64, f32, f64; 11 - 30 the deprecated arrays of two and three;
-/// 0 `options` bytes of no type). Bytes it does not describe are fields of one byte.
+/// 0 `options` bytes of no type). Integers are fields of their width; floats, and bytes it does
+/// not describe, fields of one byte.
 pub fn extra_widths(vlrs: &[LasVlr], extra_len: usize) -> ExtraWidths {
     let mut widths = Vec::new();
     let described = vlrs.iter().find(|v| v.user_id == "LASF_Spec" && v.record_id == 4);
@@ -77,6 +78,10 @@ pub fn extra_widths(vlrs: &[LasVlr], extra_len: usize) -> ExtraWidths {
             11..=30 => (base((data_type - 11) % 10 + 1), usize::from((data_type - 11) / 10 + 2)),
             _ => (1, 0),
         };
+        // Floats byte by byte: their integer differences are as wide as their mantissas, while
+        // their sign and exponent bytes hardly change.
+        let float = matches!(data_type, 9 | 10 | 19 | 20 | 29 | 30);
+        let (width, count) = if float { (1, count * usize::from(width)) } else { (width, count) };
         widths.extend(std::iter::repeat_n(width, count));
     }
     let mut total = 0;
@@ -254,8 +259,10 @@ struct Line {
     scan: u8,
     angle: i16,
     gps: GpsState,
-    /// The line's last distinct GPS times, most recent first, `known` of them so far.
+    /// The line's last distinct GPS times, most recent first, `known` of them so far, and the
+    /// scan flags and scan angle of the last point at each.
     recent: [i64; RECENT],
+    recent_scan: [(u8, i16); RECENT],
     known: usize,
     /// The pulse period the line's time differences are multiples of (0: none yet), and how many
     /// differences in a row were well below it.
@@ -312,6 +319,7 @@ struct Models {
     wave_ints: [UIntModel; 5],
     extra_same: Vec<BitModel>,
     extra: Vec<UIntModel>,
+    extra_byte: Vec<[BitModel; 256]>,
 }
 
 struct Walk<'a, I> {
@@ -363,6 +371,7 @@ impl<'a, I: FieldIo> Walk<'a, I> {
             wave_ints: Default::default(),
             extra_same: vec![BitModel::default(); widths.len()],
             extra: vec![UIntModel::default(); widths.len()],
+            extra_byte: vec![[BitModel::default(); 256]; widths.len()],
         });
         let extra_len = widths.iter().map(|&w| usize::from(w)).sum();
         Walk {
@@ -394,29 +403,36 @@ impl<'a, I: FieldIo> Walk<'a, I> {
         let io = &mut *self.io;
         let m = &mut *self.m;
         let line = &mut self.lines[0];
+        // The GPS time first: the point it is predicted from is mostly on the same scan line,
+        // with the same scan direction and nearly the same angle.
+        let (gps_time, reference) = if self.layout.gps_time {
+            io.field(F_GPS);
+            let (t, reference) = gps_near(io, &mut m.gps, line, r.gps_time as i64);
+            (t as u64, reference)
+        } else {
+            (0, None)
+        };
+        let (last_scan, last_angle) = reference.unwrap_or((line.scan, line.angle));
         io.field(F_SCAN);
         let scan_bits = if self.layout.extended { 4 } else { 2 };
-        let scan = tree(io, &mut m.scan[usize::from(line.scan)], scan_bits, u32::from(r.scan)) as u8;
+        let scan = tree(io, &mut m.scan[usize::from(last_scan)], scan_bits, u32::from(r.scan)) as u8;
         line.scan = scan;
         io.field(F_ANGLE);
         let dir = usize::from(scan & 1);
         let angle =
-            same_or_delta(io, &mut m.angle_same[dir], &mut m.angle[dir], line.angle.into(), r.scan_angle.into());
+            same_or_delta(io, &mut m.angle_same[dir], &mut m.angle[dir], last_angle.into(), r.scan_angle.into());
         // Legacy ranks are i8, extended angles i16: a corrupt stream's value is cut to fit.
         let angle = if self.layout.extended { angle as i16 } else { i16::from(angle as i8) };
         line.angle = angle;
+        if self.layout.gps_time {
+            line.recent_scan[0] = (scan, angle);
+        }
         io.field(F_USER);
         let was = usize::from(self.user_was_same);
         self.user_was_same = io.bit(&mut m.user_same[was], r.user_data == self.user);
         if !self.user_was_same {
             self.user = tree(io, &mut m.user, 8, u32::from(r.user_data)) as u8;
         }
-        let gps_time = if self.layout.gps_time {
-            io.field(F_GPS);
-            gps_near(io, &mut m.gps, line, r.gps_time as i64) as u64
-        } else {
-            0
-        };
         let nir = if self.layout.nir {
             io.field(F_NIR);
             let d = int(io, &mut m.nir[self.nir_class], i64::from(r.nir) - i64::from(self.nir));
@@ -439,7 +455,13 @@ impl<'a, I: FieldIo> Walk<'a, I> {
             let shift = 64 - 8 * w as u32;
             let last = self.extra_last[k];
             let d = (v.wrapping_sub(last) << shift) as i64 >> shift;
-            let got = same_or_delta(io, &mut m.extra_same[k], &mut m.extra[k], 0, d);
+            // A byte's difference (mod 256) as a tree of its own, as LASzip codes extra bytes; a
+            // wider field's as an integer.
+            let got = if w == 1 {
+                i64::from(tree(io, &mut m.extra_byte[k], 8, d as u32 & 0xff))
+            } else {
+                same_or_delta(io, &mut m.extra_same[k], &mut m.extra[k], 0, d)
+            };
             let v = last.wrapping_add(got as u64) & (u64::MAX >> shift);
             self.extra_last[k] = v;
             self.extra[at..at + w].copy_from_slice(&v.to_le_bytes()[..w]);
@@ -484,12 +506,14 @@ impl<'a, I: FieldIo> Walk<'a, I> {
 
 /// One GPS time of a line: from the nearest of its recent times, as a multiple of its pulse
 /// period and a residual, or, far from all of them, by LASzip's `gpstime11` (see [`gps`]).
-fn gps_near<I: FieldIo>(io: &mut I, m: &mut GpsModels, line: &mut Line, t: i64) -> i64 {
+/// Also returns the scan flags and angle kept with the time it was predicted from, if any.
+fn gps_near<I: FieldIo>(io: &mut I, m: &mut GpsModels, line: &mut Line, t: i64) -> (i64, Option<(u8, i16)>) {
     let far = |d: i64| i32::try_from(d).is_err();
     let best = (0..line.known)
         .filter(|&r| !far(t.wrapping_sub(line.recent[r])))
         .min_by_key(|&r| t.wrapping_sub(line.recent[r]).unsigned_abs());
     let r = tree(io, &mut m.reference, 6, best.map_or(RECENT as u32, |r| r as u32)) as usize;
+    let reference = (r < line.known).then(|| line.recent_scan[r]);
     let t = if r >= line.known {
         gps(io, m, &mut line.gps, t)
     } else {
@@ -554,10 +578,11 @@ fn gps_near<I: FieldIo>(io: &mut I, m: &mut GpsModels, line: &mut Line, t: i64) 
         line.known - 1
     });
     line.recent[..=at].rotate_right(1);
+    line.recent_scan[..=at].rotate_right(1);
     line.recent[0] = t;
     let g = &mut line.gps;
     g.last[g.current] = t;
-    t
+    (t, reference)
 }
 
 /// One GPS time of a line (LASzip's `gpstime11`, see the module documentation).
@@ -844,11 +869,12 @@ mod tests {
         };
         let data = [descriptor(3, 0), descriptor(10, 0), descriptor(0, 3), descriptor(25, 0)].concat();
         let vlr = LasVlr { user_id: "LASF_Spec".into(), record_id: 4, description: String::new(), data };
-        // u16, f64, three untyped bytes, three f32 (type 25: an array of three of type 9).
-        assert_eq!(extra_widths(std::slice::from_ref(&vlr), 25), vec![2, 8, 1, 1, 1, 4, 4, 4]);
+        // u16, f64 (eight bytes), three untyped bytes, three u32 (type 25: an array of three of type 5).
+        let ones = |n| vec![1u8; n];
+        assert_eq!(extra_widths(std::slice::from_ref(&vlr), 25), [vec![2], ones(11), vec![4, 4, 4]].concat());
         // Fewer bytes than described: the fields that fit; more: one-byte fields for the rest.
-        assert_eq!(extra_widths(std::slice::from_ref(&vlr), 11), vec![2, 8, 1]);
-        assert_eq!(extra_widths(std::slice::from_ref(&vlr), 27), vec![2, 8, 1, 1, 1, 4, 4, 4, 1, 1]);
+        assert_eq!(extra_widths(std::slice::from_ref(&vlr), 11), [vec![2], ones(8), vec![1]].concat());
+        assert_eq!(extra_widths(std::slice::from_ref(&vlr), 27), [vec![2], ones(11), vec![4, 4, 4, 1, 1]].concat());
         assert_eq!(extra_widths(&[], 3), vec![1, 1, 1]);
     }
 }
