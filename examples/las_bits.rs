@@ -61,7 +61,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if pf == 8 || pf == 10 {
             parts.push(("NIR", vec![(36, 0xff), (37, 0xff)]));
         }
-        if let Some(at) = [None, None, None, None, Some(28), Some(34), None, None, None, Some(30), Some(38)][usize::from(pf)] {
+        if let Some(at) =
+            [None, None, None, None, Some(28), Some(34), None, None, None, Some(30), Some(38)][usize::from(pf)]
+        {
             parts.push(("wave packet", (at..at + 29).map(|k| (k, 0xff)).collect()));
         }
         parts.push(("extra bytes", (base..len).map(|k| (k, 0xff)).collect()));
@@ -126,7 +128,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .iter()
             .map(|run| {
                 let mut enc = Encoder::new();
-                encode(&mut enc, fields, &widths, run.iter().copied());
+                encode(&mut enc, fields, &widths, false, run.iter().copied());
                 enc.finish()
             })
             .collect();

@@ -75,9 +75,36 @@ impl PointCloud {
         dropped
     }
 
+    /// Puts the points in `order` (a permutation of `0..len()`), with their attributes.
+    pub fn permute(&mut self, order: &[usize]) {
+        permute(&mut self.positions, order);
+        for v in self.intensity.iter_mut() {
+            permute(v, order);
+        }
+        for v in self.classification.iter_mut().chain(self.flags.iter_mut()) {
+            permute(v, order);
+        }
+        for v in self.returns.iter_mut() {
+            permute(v, order);
+        }
+        for v in self.colour.iter_mut() {
+            permute(v, order);
+        }
+        if let Some(f) = &mut self.las_fields {
+            f.permute(order);
+        }
+    }
+
     /// Number of points with a non-finite coordinate.
     pub fn count_non_finite(&self) -> usize {
         self.positions.iter().filter(|p| !p.iter().all(|c| c.is_finite())).count()
+    }
+}
+
+/// `values[order[0]], values[order[1]], ...` (where `values` has a value there).
+pub(crate) fn permute<T: Copy>(values: &mut Vec<T>, order: &[usize]) {
+    if !values.is_empty() {
+        *values = order.iter().map(|&i| values[i]).collect();
     }
 }
 

@@ -213,6 +213,22 @@ impl LasFields {
         self.extra.extend(other.extra);
     }
 
+    /// Puts the points in `order` (a permutation of `0..len()`).
+    pub fn permute(&mut self, order: &[usize]) {
+        use crate::cloud::permute;
+        permute(&mut self.gps_time, order);
+        permute(&mut self.scan_angle, order);
+        permute(&mut self.user_data, order);
+        permute(&mut self.point_source_id, order);
+        permute(&mut self.scan, order);
+        permute(&mut self.nir, order);
+        permute(&mut self.wave, order);
+        let w = self.extra_len;
+        if w > 0 {
+            self.extra = order.iter().flat_map(|&i| self.extra[i * w..(i + 1) * w].iter().copied()).collect();
+        }
+    }
+
     /// Keeps point `i` where `keep[i]` (`keep` has one entry per point).
     pub fn retain(&mut self, keep: &[bool]) {
         use crate::cloud::retain_mask;

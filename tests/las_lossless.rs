@@ -247,3 +247,32 @@ fn a_region_keeps_its_points_las_fields() {
     assert!(!want.is_empty());
     assert_eq!(part.cloud.las_fields, Some(want));
 }
+
+/// A source in order of GPS time (then return number) comes back in its own order, record for
+/// record; one that is not comes back in chunk order (the same records).
+#[test]
+fn sources_in_gps_time_order_come_back_in_it() {
+    let mut ordered = 0;
+    for (name, bytes) in sources() {
+        let source = read(&bytes, Format::Laz, &budget()).unwrap();
+        let fields = source.las_fields.as_ref().unwrap();
+        if !pct::codec::las_fields::is_gps_ordered(fields, source.returns.as_deref()) {
+            eprintln!("{name}: not in order of GPS time");
+            continue;
+        }
+        ordered += 1;
+        let (back, _) = through_pct(&source);
+        assert_eq!(las_view(&written(&back, Format::Las)), las_view(&bytes), "{name}");
+    }
+    // A cloud whose GPS times rise point after point comes back in its order; shuffled, it is not
+    // in that order any more and comes back as a multiset.
+    let mut cloud = of_format(6, 0);
+    assert!(pct::codec::las_fields::is_gps_ordered(cloud.las_fields.as_ref().unwrap(), cloud.returns.as_deref()));
+    let (back, _) = through_pct(&cloud);
+    assert_eq!(las_view(&written(&back, Format::Las)), las_view(&written(&cloud, Format::Las)));
+    let n = cloud.len();
+    cloud.permute(&(0..n).map(|i| i * 7 % n).collect::<Vec<_>>());
+    let (back, _) = through_pct(&cloud);
+    assert_eq!(sorted(las_view(&written(&back, Format::Las))), sorted(las_view(&written(&cloud, Format::Las))));
+    eprintln!("{ordered} sources in order of GPS time");
+}

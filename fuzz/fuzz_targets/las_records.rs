@@ -55,9 +55,9 @@ fuzz_target!(|data: &[u8]| {
     let order: Vec<usize> = (0..n).rev().step_by(2).chain((0..n).rev().skip(1).step_by(2)).collect();
     let widths = las_fields::extra_widths(&[], extra);
     let mut enc = Encoder::new();
-    las_fields::encode(&mut enc, &fields, &widths, order.iter().copied());
+    las_fields::encode(&mut enc, &fields, &widths, false, order.iter().copied());
     let bytes = enc.finish();
-    let back = las_fields::decode(&mut Decoder::new(&bytes), order.len()).expect("decodes what it coded");
+    let (back, _) = las_fields::decode(&mut Decoder::new(&bytes), order.len()).expect("decodes what it coded");
     for (k, &i) in order.iter().enumerate() {
         assert_eq!(back.record(k), fields.record(i), "point {i} (coded {k}th)");
     }

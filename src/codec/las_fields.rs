@@ -94,9 +94,18 @@ pub fn extra_widths(vlrs: &[LasVlr], extra_len: usize) -> ExtraWidths {
     widths
 }
 
-/// Codes points `order` of `fields` (a chunk's, in the order they decode in) with fresh models.
-pub fn encode(enc: &mut Encoder, fields: &LasFields, widths: &[u8], order: impl Iterator<Item = usize>) {
+/// Codes points `order` of `fields` (a chunk's, in the order they decode in) with fresh models;
+/// `gps_ordered`: the file's points were in [`gps_order`] in the source, so that a decoder can
+/// put them back in that order.
+pub fn encode(
+    enc: &mut Encoder,
+    fields: &LasFields,
+    widths: &[u8],
+    gps_ordered: bool,
+    order: impl Iterator<Item = usize>,
+) {
     prologue(enc, fields.point_format, fields.extra_len, widths);
+    enc.uint(&mut UIntModel::default(), u64::from(gps_ordered));
     let mut w = Walk::new(enc, fields.point_format, widths.to_vec());
     for i in order {
         w.point(&fields.record(i));
@@ -113,9 +122,15 @@ pub fn cost(fields: &LasFields, widths: &[u8], order: impl Iterator<Item = usize
     io.bits
 }
 
-/// Decodes the `n` points of a chunk coded by [`encode`].
-pub fn decode(dec: &mut Decoder, n: usize) -> Result<LasFields, String> {
+/// Decodes the `n` points of a chunk coded by [`encode`], and whether the source had the file's
+/// points in [`gps_order`].
+pub fn decode(dec: &mut Decoder, n: usize) -> Result<(LasFields, bool), String> {
     let (point_format, extra_len, widths) = read_prologue(dec)?;
+    let gps_ordered = match UIntModel::default().decode(dec) {
+        0 => false,
+        1 => true,
+        other => return Err(format!("source order {other}, not 0 or 1")),
+    };
     let mut out = LasFields::new(point_format, extra_len);
     out.reserve(n);
     let mut w = Walk::new(dec, point_format, widths);
@@ -126,22 +141,56 @@ pub fn decode(dec: &mut Decoder, n: usize) -> Result<LasFields, String> {
             return Err("LAS fields run past the end of the chunk".into());
         }
     }
-    Ok(out)
+    Ok((out, gps_ordered))
 }
 
-/// The chunks' fields one after another; an error names the first chunk (counted in `parts`)
-/// whose point format or extra bytes differ from the first's.
-pub fn concatenate(parts: impl Iterator<Item = LasFields>) -> Result<Option<LasFields>, (usize, String)> {
-    let mut all: Option<LasFields> = None;
-    for (k, part) in parts.enumerate() {
+/// A GPS time's place in the order of `f64::total_cmp`, from its bits.
+fn time_key(bits: u64) -> u64 {
+    if bits >> 63 == 1 {
+        !bits
+    } else {
+        bits | 1 << 63
+    }
+}
+
+/// The points in order of GPS time, then return number, then their order here; `None` without
+/// GPS times. `returns` has one value per point (or is `None`).
+pub fn gps_order(fields: &LasFields, returns: Option<&[[u8; 2]]>) -> Option<Vec<usize>> {
+    if fields.gps_time.len() != fields.len() || fields.is_empty() {
+        return None;
+    }
+    let key = |i: usize| (time_key(fields.gps_time[i]), returns.and_then(|r| r.get(i)).map_or(0, |r| r[0]));
+    let mut order: Vec<usize> = (0..fields.len()).collect();
+    order.sort_by_key(|&i| key(i));
+    Some(order)
+}
+
+/// Whether the points are in strictly increasing GPS time, then return number, so that
+/// [`gps_order`] of any of their reorderings gives them back in this order.
+pub fn is_gps_ordered(fields: &LasFields, returns: Option<&[[u8; 2]]>) -> bool {
+    let key = |i: usize| (time_key(fields.gps_time[i]), returns.and_then(|r| r.get(i)).map_or(0, |r| r[0]));
+    fields.gps_time.len() == fields.len() && (1..fields.len()).all(|i| key(i - 1) < key(i))
+}
+
+/// The chunks' fields one after another, and whether the source had them in [`gps_order`]; an
+/// error names the first chunk (counted in `parts`) whose point format, extra bytes or source
+/// order differ from the first's.
+pub fn concatenate(
+    parts: impl Iterator<Item = (LasFields, bool)>,
+) -> Result<Option<(LasFields, bool)>, (usize, String)> {
+    let mut all: Option<(LasFields, bool)> = None;
+    for (k, (part, ordered)) in parts.enumerate() {
         match &mut all {
-            None => all = Some(part),
-            Some(a) if (a.point_format, a.extra_len) == (part.point_format, part.extra_len) => a.append(part),
-            Some(a) => {
+            None => all = Some((part, ordered)),
+            Some((a, o)) if (a.point_format, a.extra_len, *o) == (part.point_format, part.extra_len, ordered) => {
+                a.append(part)
+            }
+            Some((a, o)) => {
                 return Err((
                     k,
                     format!(
-                        "LAS fields of point format {} with {} extra bytes, after chunks of format {} with {}",
+                        "LAS fields of point format {} with {} extra bytes (source order by GPS time: {ordered}), \
+                         after chunks of format {} with {} ({o})",
                         part.point_format, part.extra_len, a.point_format, a.extra_len
                     ),
                 ))
@@ -549,7 +598,8 @@ fn gps_near<I: FieldIo>(io: &mut I, m: &mut GpsModels, line: &mut Line, t: i64) 
             let g = line.grain.unwrap_or(0).min(40);
             let residual = d.wrapping_sub(predicted);
             let high = int(io, &mut m.near_residual[ctx], residual >> g);
-            let low = if g > 0 { io.uint(&mut m.near_low, residual as u64 & ((1 << g) - 1)) & ((1 << g) - 1) } else { 0 };
+            let low =
+                if g > 0 { io.uint(&mut m.near_low, residual as u64 & ((1 << g) - 1)) & ((1 << g) - 1) } else { 0 };
             predicted.wrapping_add(high.wrapping_shl(g) | low as i64)
         });
         if d != 0 {
@@ -738,9 +788,11 @@ mod tests {
 
     fn round_trip(fields: &LasFields, widths: &[u8], order: &[usize]) -> (LasFields, usize) {
         let mut enc = Encoder::new();
-        encode(&mut enc, fields, widths, order.iter().copied());
+        encode(&mut enc, fields, widths, true, order.iter().copied());
         let bytes = enc.finish();
-        (decode(&mut Decoder::new(&bytes), order.len()).unwrap(), bytes.len())
+        let (back, ordered) = decode(&mut Decoder::new(&bytes), order.len()).unwrap();
+        assert!(ordered);
+        (back, bytes.len())
     }
 
     /// Fields of every kind a format holds, from a simple model of an airborne scan: two flight
@@ -845,7 +897,7 @@ mod tests {
     fn corrupt_streams_are_errors_or_values_never_panics() {
         let f = synthetic(10, 500, &[2, 1]);
         let mut enc = Encoder::new();
-        encode(&mut enc, &f, &[2, 1], 0..f.len());
+        encode(&mut enc, &f, &[2, 1], false, 0..f.len());
         let bytes = enc.finish();
         let mut seed = 1u64;
         for _ in 0..300 {
@@ -853,7 +905,7 @@ mod tests {
             seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
             let at = (seed >> 33) as usize % b.len();
             b[at] ^= 1 << (seed >> 60 & 7);
-            if let Ok(out) = decode(&mut Decoder::new(&b), f.len()) {
+            if let Ok((out, _)) = decode(&mut Decoder::new(&b), f.len()) {
                 out.check(f.len()).unwrap();
             }
         }

@@ -375,7 +375,10 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         f.check(cloud.len()).map_err(EncodeError::InvalidLasFields)?;
     }
     let widths = las.map(|f| las_fields::extra_widths(cloud.las.as_ref().map_or(&[], |m| &m.vlrs), f.extra_len));
-    let las = las.zip(widths.as_deref());
+    // Spec §8.11: a source in order of GPS time comes back in that order.
+    let coded_returns = cloud.returns.as_deref().filter(|_| values.returns.is_some());
+    let gps_ordered = las.is_some_and(|f| las_fields::is_gps_ordered(f, coded_returns));
+    let las = las.zip(widths.as_deref()).map(|(f, w)| (f, w, gps_ordered));
     // A cell's points in increasing intensity, then class, returns, flags, colour (spec §8.4,
     // §8.6 - §8.9):
     // which of them had which value is lost anyway (they decode to one cell), and their intensity
@@ -1390,8 +1393,9 @@ struct ChunkInput<'a> {
     positions: &'a [[f64; 3]],
     values: &'a Quantised,
     attributes: Attributes,
-    /// The cloud's LAS fields and the widths of their extra-bytes fields (spec §8.11).
-    las: Option<(&'a crate::LasFields, &'a [u8])>,
+    /// The cloud's LAS fields, the widths of their extra-bytes fields and whether the cloud is in
+    /// order of GPS time (spec §8.11).
+    las: Option<(&'a crate::LasFields, &'a [u8], bool)>,
 }
 
 /// Codes one chunk; also returns how many voxels went to each mode and, with a refinement
@@ -1583,8 +1587,8 @@ fn encode_chunk(
         }
         i = j;
     }
-    if let Some((fields, widths)) = input.las {
-        las_fields::encode(&mut enc, fields, widths, points.iter().map(|p| p.2 as usize));
+    if let Some((fields, widths, gps_ordered)) = input.las {
+        las_fields::encode(&mut enc, fields, widths, gps_ordered, points.iter().map(|p| p.2 as usize));
     }
     let sse = match filter {
         Some((f, Some(threads))) => refine_sse(f, &direct_cells, &direct_inputs, positions, geometry, threads),
@@ -1768,7 +1772,17 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
     }
     let DecodedValues { intensity, class: classification, returns, flags, colour } = values;
     let las_fields = las_parts.map_err(|(chunk, what)| DecodeError::Chunk { chunk, offset: 0, what })?;
-    let cloud = PointCloud { positions, intensity, classification, returns, flags, colour, las, las_fields };
+    let (las_fields, gps_ordered) = las_fields.map_or((None, false), |(f, o)| (Some(f), o));
+    let mut cloud = PointCloud { positions, intensity, classification, returns, flags, colour, las, las_fields };
+    // Spec §8.11: the source's order, where it was that of GPS time.
+    if let Some(order) = cloud
+        .las_fields
+        .as_ref()
+        .filter(|_| gps_ordered)
+        .and_then(|f| las_fields::gps_order(f, cloud.returns.as_deref()))
+    {
+        cloud.permute(&order);
+    }
     Ok(Decoded { cloud, header, modes, learned_pieces, chunks_decoded })
 }
 
@@ -1874,8 +1888,9 @@ struct ChunkPoints {
     values: DecodedValues,
     /// [direct voxels, learned voxels, learned pieces].
     modes: [u64; 3],
-    /// The points' LAS fields (spec §8.11) when the file has them.
-    las_fields: Option<crate::LasFields>,
+    /// The points' LAS fields (spec §8.11) when the file has them, and whether the source had
+    /// the file's points in order of GPS time.
+    las_fields: Option<(crate::LasFields, bool)>,
 }
 
 impl ChunkPoints {
@@ -1889,7 +1904,7 @@ impl ChunkPoints {
         crate::cloud::retain_kept(&mut v.returns, &keep);
         crate::cloud::retain_kept(&mut v.flags, &keep);
         crate::cloud::retain_kept(&mut v.colour, &keep);
-        if let Some(f) = &mut self.las_fields {
+        if let Some((f, _)) = &mut self.las_fields {
             f.retain(&keep);
         }
     }
