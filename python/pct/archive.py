@@ -28,6 +28,10 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 import pct
 from pct import _pct
 
+#: Each input's output in OUTDIR, as ``pct-enc INPUTS -o OUTDIR/`` names them (creates OUTDIR;
+#: two inputs with one stem are a ValueError naming both).
+output_paths = _pct.output_paths
+
 #: Files smaller than this are grouped into tasks of about this many bytes (a KITTI sweep is
 #: ~1.9 MB, so a task codes a few sweeps and the scheduler's per-task cost stays small).
 DEFAULT_GROUP_BYTES = 8 << 20
@@ -176,7 +180,7 @@ def archive(
     inputs = [os.fspath(i) for i in inputs]
     options.setdefault("threads", 1)
     _pct.check_encode_file_options(**options)
-    outputs = [os.fspath(p) for p in _pct.output_paths(inputs, os.fspath(outdir))]
+    outputs = [os.fspath(p) for p in output_paths(inputs, os.fspath(outdir))]
     tasks = groups(list(zip(inputs, outputs)), group_bytes)
     cluster = None
     own_client = client is None

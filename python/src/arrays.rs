@@ -4,7 +4,10 @@
 
 use crate::error::Failure;
 use numpy::ndarray::{Array1, Array2, ArrayView1, ArrayView2};
-use numpy::{Element, IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArray, PyUntypedArrayMethods};
+use numpy::{
+    Element, IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArray,
+    PyUntypedArrayMethods,
+};
 use pct::{LasMetadata, LasVlr, PointCloud};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
@@ -69,10 +72,11 @@ fn integer_column<'py, T: Element, D: numpy::ndarray::Dimension>(
     let arr = if obj.cast::<PyUntypedArray>().is_ok() {
         obj
     } else {
-        converted = as_array(obj, dtype)?;
+        // numpy's OverflowError for an out-of-range value, as a ValueError naming the column.
+        converted = as_array(obj, dtype).map_err(|e| value_error(format!("{name}: {e}")))?;
         &converted
     };
-    arr.cast::<numpy::PyArray<T, D>>().map(|a| a.clone()).map_err(|_| {
+    arr.cast::<numpy::PyArray<T, D>>().cloned().map_err(|_| {
         value_error(format!(
             "{name}: expected {dtype} values, got {} (convert it with .astype(numpy.{dtype}) if every value fits)",
             describe(obj)
@@ -292,8 +296,11 @@ fn field<'py, T: for<'a> FromPyObject<'a, 'py>>(d: &Bound<'py, PyDict>, key: &st
     match d.get_item(key)? {
         None => Ok(default),
         Some(v) => v.extract::<T>().map_err(|_| {
-            Failure::Value(format!("las[{key:?}]: unexpected value {}", v.repr().map(|r| r.to_string()).unwrap_or_default()))
-                .into()
+            Failure::Value(format!(
+                "las[{key:?}]: unexpected value {}",
+                v.repr().map(|r| r.to_string()).unwrap_or_default()
+            ))
+            .into()
         }),
     }
 }

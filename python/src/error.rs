@@ -19,7 +19,7 @@ impl Failure {
     /// as text: I/O when the path cannot be opened, else bad content.
     pub fn io_or_value(path: &Path, message: String) -> Failure {
         match std::fs::File::open(path) {
-            Err(e) => Failure::Os { message, errno: e.raw_os_error() },
+            Err(e) => Failure::Os { message, errno: errno(&e) },
             Ok(_) => Failure::Value(message),
         }
     }
@@ -28,7 +28,7 @@ impl Failure {
     pub fn format(name: &str, e: FormatError) -> Failure {
         let message = format!("{name}: {e}");
         match e {
-            FormatError::Io(io) => Failure::Os { message, errno: io.raw_os_error() },
+            FormatError::Io(io) => Failure::Os { message, errno: errno(&io) },
             _ => Failure::Value(message),
         }
     }
@@ -38,13 +38,25 @@ impl Failure {
         match e {
             OutputError::Exists { .. } => Failure::Os { message, errno: Some(EEXIST) },
             OutputError::SameAsInput { .. } => Failure::Value(message),
-            OutputError::Io { source, .. } => Failure::Os { message, errno: source.raw_os_error() },
+            OutputError::Io { source, .. } => Failure::Os { message, errno: errno(&source) },
         }
     }
 
     pub fn io(path: &Path, e: std::io::Error) -> Failure {
-        Failure::Os { message: format!("{}: {e}", path.display()), errno: e.raw_os_error() }
+        Failure::Os { message: format!("{}: {e}", path.display()), errno: errno(&e) }
     }
+}
+
+/// The error's errno; for one that wraps it without the code (a temporary file's), the errno of
+/// its kind where the kind has one Python subclass.
+fn errno(e: &std::io::Error) -> Option<i32> {
+    use std::io::ErrorKind;
+    e.raw_os_error().or(match e.kind() {
+        ErrorKind::NotFound => Some(2),
+        ErrorKind::PermissionDenied => Some(13),
+        ErrorKind::AlreadyExists => Some(EEXIST),
+        _ => None,
+    })
 }
 
 /// EEXIST (17 on Linux, macOS and the BSDs), so that an output that exists raises `FileExistsError`.

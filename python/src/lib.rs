@@ -114,7 +114,9 @@ fn model(path: Option<PathBuf>) -> Result<Option<std::sync::Arc<pct::learned::Mo
 
 fn no_stdout(path: &Path) -> Result<(), Failure> {
     if path.as_os_str() == "-" {
-        return Err(Failure::Value("- (stdout) is for the command-line tools; encode() and decode() give bytes and arrays".into()));
+        return Err(Failure::Value(
+            "- (stdout) is for the command-line tools; encode() and decode() give bytes and arrays".into(),
+        ));
     }
     Ok(())
 }
@@ -265,15 +267,7 @@ fn encode_one(f: &EncodeFlags, src: &Path, dst: &Path) -> Result<Encoded, Failur
     file.file().write_all(&pct).map_err(|e| Failure::io(&output, e))?;
     file.commit().map_err(Failure::output)?;
     let coded_points = container::raw::FileHeader::parse(&pct).map_or(0, |h| h.point_count);
-    Ok(Encoded {
-        output,
-        format,
-        points: cloud.len(),
-        coded_points,
-        bytes_in: bytes.len(),
-        bytes: pct.len(),
-        notes,
-    })
+    Ok(Encoded { output, format, points: cloud.len(), coded_points, bytes_in: bytes.len(), bytes: pct.len(), notes })
 }
 
 /// The format a .pct file was made from (header `source_format`), for naming its output; PLY
@@ -341,7 +335,13 @@ fn decode_file<'py>(
         let file = AtomicFile::create(&output, Some(&src), force).map_err(Failure::output)?;
         let bytes = read_input(&src)?;
         let name = cli::input_name(&src);
-        let opts = DecodeOptions { threads, model: self::model(model)?, skip_refinement: no_refine, region, ..Default::default() };
+        let opts = DecodeOptions {
+            threads,
+            model: self::model(model)?,
+            skip_refinement: no_refine,
+            region,
+            ..Default::default()
+        };
         let decoded = decode_pct(&bytes, &opts).map_err(|e| Failure::Value(format!("{name}: {e}")))?;
         let notes = decode_notes(&decoded.cloud, format, &name);
         let opts = WriteOptions { ply: if ascii { PlyEncoding::Ascii } else { PlyEncoding::BinaryLittleEndian } };
@@ -416,8 +416,8 @@ fn info<'py>(py: Python<'py>, path_or_bytes: &Bound<'py, PyAny>) -> PyResult<Bou
         (None, Some(d)) => d.bytes(),
         (None, None) => &[],
     };
-    let file = container::parse(bytes, &Budget::new(Limits::default()))
-        .map_err(|e| Failure::Value(format!("{name}: {e}")))?;
+    let file =
+        container::parse(bytes, &Budget::new(Limits::default())).map_err(|e| Failure::Value(format!("{name}: {e}")))?;
     let h = &file.header;
     let d = PyDict::new(py);
     d.set_item("version", format!("{}.{}", container::raw::VERSION_MAJOR, h.version_minor))?;

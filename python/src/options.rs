@@ -73,11 +73,7 @@ pub enum Caller {
 
 impl EncodeFlags {
     /// Reads the keyword arguments; an unknown one is a `TypeError`, as Python gives.
-    pub fn from_kwargs(
-        precision: f64,
-        kwargs: Option<&Bound<'_, PyDict>>,
-        caller: Caller,
-    ) -> PyResult<EncodeFlags> {
+    pub fn from_kwargs(precision: f64, kwargs: Option<&Bound<'_, PyDict>>, caller: Caller) -> PyResult<EncodeFlags> {
         let mut f = EncodeFlags { precision, ..EncodeFlags::default() };
         let function = match caller {
             Caller::Encode => "encode",
@@ -105,7 +101,11 @@ impl EncodeFlags {
                 "format" if caller == Caller::EncodeFile => f.format = value.extract()?,
                 "force" if caller == Caller::EncodeFile => f.force = value.extract()?,
                 "source_format" if caller == Caller::Encode => f.source_format = value.extract()?,
-                _ => return Err(PyTypeError::new_err(format!("{function}() got an unexpected keyword argument '{key}'"))),
+                _ => {
+                    return Err(PyTypeError::new_err(format!(
+                        "{function}() got an unexpected keyword argument '{key}'"
+                    )))
+                }
             }
         }
         // clap's `conflicts_with` of pct-enc.
@@ -132,9 +132,10 @@ fn voxel_size(value: &Bound<'_, PyAny>) -> PyResult<Option<[f64; 3]>> {
     if let Ok(v) = value.extract::<f64>() {
         return Ok(Some([v; 3]));
     }
-    value.extract::<[f64; 3]>().map(Some).map_err(|_| {
-        Failure::Value(format!("voxel_size: expected one number or three (x, y, z), not {value}")).into()
-    })
+    value
+        .extract::<[f64; 3]>()
+        .map(Some)
+        .map_err(|_| Failure::Value(format!("voxel_size: expected one number or three (x, y, z), not {value}")).into())
 }
 
 /// The options every input of a run shares, checked before any input is read (pct-enc's
@@ -169,7 +170,9 @@ impl Settings {
             (None, Some(l)) => {
                 let shipped: Vec<usize> = pct::learned::embedded_models().iter().map(|m| m.code_len).collect();
                 let m = pct::learned::embedded_for_code_len(l).ok_or_else(|| {
-                    Failure::Value(format!("code_len {l}: no embedded model of that code length (shipped: {shipped:?})"))
+                    Failure::Value(format!(
+                        "code_len {l}: no embedded model of that code length (shipped: {shipped:?})"
+                    ))
                 })?;
                 Some(Arc::new(m.load().map_err(|e| Failure::Value(format!("embedded model {}: {e}", m.name)))?))
             }

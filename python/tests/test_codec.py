@@ -196,3 +196,19 @@ def test_threads_code_in_parallel_with_the_same_bytes():
     with ThreadPoolExecutor(4) as pool:
         results = list(pool.map(lambda _: pct.encode(xyz, intensity, 0.05, threads=1), range(4)))
     assert all(r == alone for r in results)
+
+
+def test_integer_columns_out_of_range_are_value_errors_not_wrapped():
+    xyz, _ = kitti(SWEEP)
+    with pytest.raises(ValueError, match="classification: "):
+        pct.encode(xyz, classification=[1] * (len(xyz) - 1) + [300])
+    data = pct.encode(xyz, classification=[7] * len(xyz))
+    assert (pct.decode(data)["classification"] == 7).all()
+
+
+def test_array_layouts_give_the_same_bytes():
+    xyz, _ = kitti(SWEEP)
+    c = np.ascontiguousarray(xyz, dtype=np.float64)
+    want = pct.encode(c)
+    for same in (np.asfortranarray(c), c.astype(">f8"), c[::-1][::-1], c.tolist()):
+        assert pct.encode(same) == want

@@ -161,3 +161,8 @@ def test_to_laspy_gives_what_pct_dec_writes(tmp_path, pct_dec):
         assert np.array_equal(np.asarray(las[dim]), np.asarray(cli[dim])), dim
     las.write(tmp_path / "py.las")
     assert len(laspy.read(tmp_path / "py.las").points) == 1065
+
+
+def test_an_output_in_a_missing_directory_is_file_not_found(tmp_path):
+    with pytest.raises(FileNotFoundError, match="No such file or directory"):
+        pct.encode_file(TESTDATA / "pcd" / "bun0.pcd", tmp_path / "missing" / "x.pct")
