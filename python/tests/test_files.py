@@ -62,8 +62,10 @@ def test_decode_file_notes_what_the_format_cannot_hold(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", pct.PctWarning)
         pct.encode_file(TESTDATA / "las" / "1.2-with-color.las", tmp_path / "a.pct")
-    with pytest.warns(pct.PctWarning, match="KITTI .bin has no colour field"):
+    with pytest.warns(pct.PctWarning) as notes:
         pct.decode_file(tmp_path / "a.pct", tmp_path / "a.bin")
+    said = " ".join(str(n.message) for n in notes)
+    assert "KITTI .bin has no colour field" in said and "classes and returns are not written" in said
 
 
 def cli_error(proc):
