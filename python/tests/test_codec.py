@@ -212,3 +212,35 @@ def test_array_layouts_give_the_same_bytes():
     want = pct.encode(c)
     for same in (np.asfortranarray(c), c.astype(">f8"), c[::-1][::-1], c.tolist()):
         assert pct.encode(same) == want
+
+
+@pytest.mark.parametrize("call", ["encode", "decode"])
+def test_the_gil_is_released_while_coding(call):
+    """With a switch interval longer than the test, a thread keeps the GIL until it blocks or
+    releases it. The main thread, woken as the worker starts coding, can run before the worker
+    is done only if the codec lets go of the GIL (checked: it fails when encode keeps it)."""
+    import sys
+    import threading
+
+    xyz, intensity = kitti(SWEEP)
+    data = pct.encode(xyz, intensity, 0.01)
+    started, done = threading.Event(), []
+
+    def work():
+        started.set()
+        # Several calls, so that a loaded machine gives the main thread a core during one of them.
+        for _ in range(20):
+            pct.encode(xyz, intensity, 0.01) if call == "encode" else pct.decode(data)
+        done.append(True)
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1000.0)
+    try:
+        t = threading.Thread(target=work)
+        t.start()
+        started.wait()
+        ran_while_coding = not done
+        t.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert ran_while_coding
