@@ -202,6 +202,7 @@ def archive(
     try:
         start = time.perf_counter()
         futures = [client.submit(encode_group, t, options, pure=False) for t in tasks]
+        bar.draw()
         for future in as_completed(futures):
             results = future.result()
             for r in results:

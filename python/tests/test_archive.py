@@ -18,12 +18,19 @@ def listing(d):
 
 
 @pytest.fixture(scope="module")
-def client():
-    from dask.distributed import Client, LocalCluster
+def cluster():
+    from dask.distributed import LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        with Client(cluster) as c:
-            yield c
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def client(cluster):
+    from dask.distributed import Client
+
+    with Client(cluster) as c:
+        yield c
 
 
 def test_two_worker_archive_is_byte_identical_to_pct_enc(tmp_path, pct_enc):
@@ -40,6 +47,19 @@ def test_two_worker_archive_is_byte_identical_to_pct_enc(tmp_path, pct_enc):
     summary = [l for l in proc.stderr.splitlines() if "files (0 failed)" in l]
     assert summary and "points/s" in summary[0] and "2 workers" in summary[0], proc.stderr
     assert f"{len(INPUTS)}/{len(INPUTS)} files" in proc.stderr, "the progress bar reached the end"
+
+
+def test_a_cluster_by_its_scheduler_address_with_pct_enc_options(tmp_path, pct_enc, cluster):
+    flags = ["--precision", "0.1", "--merge-duplicates", "--max-version", "1.5"]
+    run(pct_enc, *INPUTS, "-o", f"{tmp_path / 'cli'}/", "-q", *flags)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pct.archive", *map(str, INPUTS), "-o", str(tmp_path / "dask"), "-q", *flags,
+         "--scheduler", cluster.scheduler_address, "--workers", "2"],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert listing(tmp_path / "dask") == listing(tmp_path / "cli") and len(listing(tmp_path / "cli")) == len(INPUTS)
 
 
 def test_failed_inputs_are_reported_and_the_rest_go_ahead(tmp_path, pct_enc, client):
