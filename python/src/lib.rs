@@ -416,8 +416,10 @@ fn info<'py>(py: Python<'py>, path_or_bytes: &Bound<'py, PyAny>) -> PyResult<Bou
         (None, Some(d)) => d.bytes(),
         (None, None) => &[],
     };
-    let file =
-        container::parse(bytes, &Budget::new(Limits::default())).map_err(|e| Failure::Value(format!("{name}: {e}")))?;
+    // Parsing checks every section's CRC: without the GIL, as for coding.
+    let file = py
+        .detach(|| container::parse(bytes, &Budget::new(Limits::default())))
+        .map_err(|e| Failure::Value(format!("{name}: {e}")))?;
     let h = &file.header;
     let d = PyDict::new(py);
     d.set_item("version", format!("{}.{}", container::raw::VERSION_MAJOR, h.version_minor))?;

@@ -5,7 +5,7 @@
 use crate::error::Failure;
 use pct::codec::EncodeOptions;
 use pct::PointCloud;
-use pyo3::exceptions::PyTypeError;
+use pyo3::exceptions::{PyOverflowError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::path::PathBuf;
@@ -81,26 +81,26 @@ impl EncodeFlags {
         };
         for (key, value) in kwargs.into_iter().flatten() {
             let key: String = key.extract()?;
-            let value = &value;
+            let value = Keyword { key: &key, value: &value };
             match key.as_str() {
-                "direct" => f.direct = value.extract()?,
-                "voxel_size" => f.voxel_size = voxel_size(value)?,
-                "merge_duplicates" => f.merge_duplicates = value.extract()?,
-                "no_refine" => f.no_refine = value.extract()?,
-                "max_version" => f.max_version = value.extract()?,
-                "no_intensity" => f.no_intensity = value.extract()?,
-                "no_classification" => f.no_classification = value.extract()?,
-                "no_returns" => f.no_returns = value.extract()?,
-                "no_flags" => f.no_flags = value.extract()?,
-                "no_colour" => f.no_colour = value.extract()?,
-                "no_scan" => f.no_scan = value.extract()?,
-                "strict" => f.strict = value.extract()?,
-                "threads" => f.threads = value.extract()?,
-                "code_len" => f.code_len = value.extract()?,
-                "model" => f.model = value.extract()?,
-                "format" if caller == Caller::EncodeFile => f.format = value.extract()?,
-                "force" if caller == Caller::EncodeFile => f.force = value.extract()?,
-                "source_format" if caller == Caller::Encode => f.source_format = value.extract()?,
+                "direct" => f.direct = value.get()?,
+                "voxel_size" => f.voxel_size = voxel_size(value.value)?,
+                "merge_duplicates" => f.merge_duplicates = value.get()?,
+                "no_refine" => f.no_refine = value.get()?,
+                "max_version" => f.max_version = value.get()?,
+                "no_intensity" => f.no_intensity = value.get()?,
+                "no_classification" => f.no_classification = value.get()?,
+                "no_returns" => f.no_returns = value.get()?,
+                "no_flags" => f.no_flags = value.get()?,
+                "no_colour" => f.no_colour = value.get()?,
+                "no_scan" => f.no_scan = value.get()?,
+                "strict" => f.strict = value.get()?,
+                "threads" => f.threads = value.get()?,
+                "code_len" => f.code_len = value.get()?,
+                "model" => f.model = value.get()?,
+                "format" if caller == Caller::EncodeFile => f.format = value.get()?,
+                "force" if caller == Caller::EncodeFile => f.force = value.get()?,
+                "source_format" if caller == Caller::Encode => f.source_format = value.get()?,
                 _ => {
                     return Err(PyTypeError::new_err(format!(
                         "{function}() got an unexpected keyword argument '{key}'"
@@ -118,6 +118,27 @@ impl EncodeFlags {
             return Err(Failure::Value(format!("{a} cannot be used with {b}")).into());
         }
         Ok(f)
+    }
+}
+
+/// A keyword argument, whose conversion errors name it.
+struct Keyword<'a, 'py> {
+    key: &'a str,
+    value: &'a Bound<'py, PyAny>,
+}
+
+impl<'py> Keyword<'_, 'py> {
+    fn get<T: for<'b> FromPyObject<'b, 'py>>(&self) -> PyResult<T> {
+        self.value.extract::<T>().map_err(|e| {
+            let e: PyErr = e.into();
+            let py = self.value.py();
+            let message = format!("{}: {}", self.key, e.value(py));
+            // A number out of range (a negative thread count) is a bad value, not an arithmetic error.
+            if e.is_instance_of::<PyOverflowError>(py) {
+                return PyValueError::new_err(message);
+            }
+            PyErr::from_type(e.get_type(py), message)
+        })
     }
 }
 

@@ -244,3 +244,10 @@ def test_the_gil_is_released_while_coding(call):
     finally:
         sys.setswitchinterval(interval)
     assert ran_while_coding
+
+
+def test_option_errors_name_the_keyword():
+    with pytest.raises(TypeError, match="max_version: "):
+        pct.encode([[0.0, 0.0, 0.0]], max_version=1.5)
+    with pytest.raises(ValueError, match="threads: "):
+        pct.encode([[0.0, 0.0, 0.0]], threads=-1)
