@@ -98,7 +98,7 @@ fn main() -> Result<(), String> {
     let input = input
         .ok_or("usage: bench FILE [--precision P,..] [--runs N] [--threads T] [--merge-duplicates] [--region R]")?;
     let bytes = std::fs::read(&input).map_err(|e| format!("{}: {e}", input.display()))?;
-    let format = pct::cli::input_format(&input, &bytes, None)?;
+    let format = pct::formats::Format::detect(&input, &bytes).ok_or("cannot tell the input's format")?;
     let mut cloud = pct::formats::read(&bytes, format, &pct::Budget::new(pct::Limits::default()))
         .map_err(|e| format!("{}: {e}", input.display()))?;
     cloud.drop_non_finite();

@@ -7,10 +7,13 @@
 //! - [`codec`]: voxel partition and the `direct` voxel mode; encode a [`PointCloud`] to `.pct` bytes and back.
 //! - [`metrics`]: D1 PSNR, Chamfer and Hausdorff distances for evaluation.
 //! - [`learned`]: the learned voxel transform's model file format and lean f32 inference (no burn).
+//! - [`output`]: atomic output files (a complete file or none), for the tools and the bindings.
+//!
+//! The command-line tools (`src/bin`, feature `cli`) add argument parsing and messages on top;
+//! `cargo build --lib --no-default-features` builds this library without their dependencies.
 //!
 //! None of these depend on the neural-network stack, so the parser builds and fuzzes in seconds.
 
-pub mod cli;
 pub mod cloud;
 pub mod codec;
 pub mod container;

@@ -16,6 +16,15 @@ pub enum OutputError {
     SameAsInput { path: PathBuf },
     #[error("{path}: already exists (pass --force to overwrite)")]
     Exists { path: PathBuf },
+    #[error("{path}: is a directory")]
+    IsDirectory { path: PathBuf },
+    #[error("{path}: directory {dir} does not exist")]
+    NoDirectory { path: PathBuf, dir: PathBuf },
+    #[error("{path}: {dir} is not a directory")]
+    NotDirectory { path: PathBuf, dir: PathBuf },
+    #[error("{path}: cannot create a file in {dir}: permission denied")]
+    PermissionDenied { path: PathBuf, dir: PathBuf },
+    /// Any other I/O error; its message names the output, never a temporary file.
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: io::Error },
 }
@@ -40,9 +49,11 @@ fn same_file(a: &Path, b: &Path) -> bool {
 impl AtomicFile {
     /// Starts writing `target`. Fails early if it is the input or exists without `force`.
     pub fn create(target: &Path, input: Option<&Path>, force: bool) -> Result<AtomicFile, OutputError> {
-        let io_err = |source| OutputError::Io { path: target.to_path_buf(), source };
         if input.is_some_and(|i| same_file(i, target)) {
             return Err(OutputError::SameAsInput { path: target.to_path_buf() });
+        }
+        if target.is_dir() {
+            return Err(OutputError::IsDirectory { path: target.to_path_buf() });
         }
         if !force && target.exists() {
             return Err(OutputError::Exists { path: target.to_path_buf() });
@@ -50,6 +61,21 @@ impl AtomicFile {
         let dir = match target.parent() {
             Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
             _ => PathBuf::from("."),
+        };
+        let (path, dir_err) = (target.to_path_buf(), dir.clone());
+        match std::fs::metadata(&dir) {
+            Err(e) if e.kind() == io::ErrorKind::NotFound => {
+                return Err(OutputError::NoDirectory { path, dir: dir_err })
+            }
+            Ok(m) if !m.is_dir() => return Err(OutputError::NotDirectory { path, dir: dir_err }),
+            _ => {}
+        }
+        // The temporary's name is never shown: an error is about the output and its directory.
+        let io_err = |source: io::Error| match source.kind() {
+            io::ErrorKind::PermissionDenied => {
+                OutputError::PermissionDenied { path: target.to_path_buf(), dir: dir.clone() }
+            }
+            kind => OutputError::Io { path: target.to_path_buf(), source: io::Error::from(kind) },
         };
         #[cfg(target_os = "linux")]
         {
@@ -171,5 +197,19 @@ mod tests {
         f.commit().unwrap();
         assert_eq!(std::fs::read(&target).unwrap(), b"new");
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn a_missing_or_odd_directory_is_named_not_a_temporary() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("nodir/sub/a.ply");
+        let msg = AtomicFile::create(&missing, None, false).unwrap_err().to_string();
+        assert!(msg.ends_with("nodir/sub does not exist") && !msg.contains(".tmp"), "{msg}");
+        let file = dir.path().join("f");
+        std::fs::write(&file, b"x").unwrap();
+        let msg = AtomicFile::create(&file.join("a.ply"), None, false).unwrap_err().to_string();
+        assert!(msg.ends_with("f is not a directory"), "{msg}");
+        let msg = AtomicFile::create(dir.path(), None, true).unwrap_err().to_string();
+        assert!(msg.ends_with("is a directory"), "{msg}");
     }
 }

@@ -1,10 +1,12 @@
 //! `pct-dec`: decompress a `.pct` file to PLY, KITTI .bin, PCD, LAS or LAZ.
 
+mod common;
+
 use clap::Parser;
-use pct::cli::{self, Output};
+use common::{Output, Progress};
 use pct::codec::region::Region;
 use pct::codec::{decode, DecodeOptions};
-use pct::formats::{self, Format, PlyEncoding, WriteOptions};
+use pct::formats::{self, Format, IntensityScale, PlyEncoding, WriteOptions};
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -17,11 +19,13 @@ const EXAMPLES: &str = "Examples:
   pct-dec archive/*.pct -o out/ --format ply   # many files, out/NAME.ply each
   pct-dec archive/*.pct                    # each beside its input, in its source format
   pct-dec tile.pct -o part.laz --region 885100,629800,885150,629850
-                                           # the points of a 50 x 50 m square only";
+                                           # the points of a 50 x 50 m square only
+One line per file on stderr (and a total for several); notes say what the output format cannot hold.
+Exit status: 0 success; 1 an input could not be read, decoded or written; 2 bad usage.";
 
 /// Decompress a .pct file to a point cloud.
 #[derive(Parser)]
-#[command(version, after_help = EXAMPLES)]
+#[command(after_help = EXAMPLES)]
 struct Args {
     /// Input .pct files, or - for stdin (a single input).
     #[arg(required = true)]
@@ -33,8 +37,8 @@ struct Args {
     output: Option<PathBuf>,
     /// Output format (ply, kitti, pcd, las, laz); default: from the output's extension (PLY for
     /// stdout), or, for outputs named after their inputs, the format each file was made from.
-    #[arg(long)]
-    format: Option<String>,
+    #[arg(long, value_parser = |s: &str| common::parse_format(s, "ply, kitti, pcd, las, laz"))]
+    format: Option<Format>,
     /// Write ASCII PLY instead of binary.
     #[arg(long)]
     ascii: bool,
@@ -57,124 +61,229 @@ struct Args {
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// Write float32 coordinates (KITTI .bin, PCD) without the warning when they move the points
+    /// by more than a tenth of the file's precision (georeferenced tiles: centimetres).
+    #[arg(long)]
+    force_float32: bool,
+    /// Print nothing on success (errors and warnings still go to stderr).
+    #[arg(short, long)]
+    quiet: bool,
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
-    let forced = match args
-        .format
-        .as_deref()
-        .map(|f| Format::parse(f).ok_or_else(|| format!("unknown --format {f:?} (ply, kitti, pcd, las, laz)")))
-    {
-        None => None,
-        Some(Ok(f)) => Some(f),
-        Some(Err(e)) => return cli::fail("pct-dec", e),
+    let args: Args = common::parse_args("pct-dec");
+    // Every option and output path is checked before the first input is read.
+    let settings = match Settings::new(&args) {
+        Ok(s) => s,
+        Err(e) => return common::usage("pct-dec", e),
     };
     // An output named after its input takes --format, else the format its file was made from
     // (header `source_format`, spec §3), as gunzip gives back what was compressed.
-    let named_formats: Vec<Format> = args.inputs.iter().map(|i| forced.unwrap_or_else(|| source_format(i))).collect();
-    let outputs = match cli::output_paths(&args.inputs, args.output.as_deref(), |i| extension(named_formats[i])) {
+    let named_formats: Vec<Format> =
+        args.inputs.iter().map(|i| args.format.unwrap_or_else(|| source_format(i))).collect();
+    let outputs = match common::output_paths(&args.inputs, args.output.as_deref(), |i| named_formats[i].extension()) {
         Ok(o) => o,
-        Err(e) => return cli::fail("pct-dec", e),
+        Err(e) => return common::usage("pct-dec", e),
     };
-    let cli::Outputs { paths: outputs, named } = outputs;
-    let mut failed = 0;
-    for (i, (input, output)) in args.inputs.iter().zip(&outputs).enumerate() {
-        let format = match forced {
+    let formats: Vec<Format> = match outputs
+        .paths
+        .iter()
+        .zip(&named_formats)
+        .map(|(output, &named)| match args.format {
             Some(f) => Ok(f),
-            None if named => Ok(named_formats[i]),
+            None if outputs.named => Ok(named),
             None if output.as_os_str() == "-" => Ok(Format::Ply),
             None => Format::from_extension(output).ok_or_else(|| {
-                format!("{}: cannot tell the output format from the extension; pass --format", output.display())
+                format!("-o {}: cannot tell the output format from the extension; pass --format", output.display())
             }),
-        };
-        if let Err(e) = format.and_then(|f| decode_one(&args, input, output, f)) {
-            eprintln!("pct-dec: error: {e}");
-            failed += 1;
-        }
+        })
+        .collect()
+    {
+        Ok(f) => f,
+        Err(e) => return common::usage("pct-dec", e),
+    };
+    if let Err(e) = outputs.create_dir() {
+        return common::fail("pct-dec", e);
     }
-    cli::batch_result("pct-dec", failed, args.inputs.len())
+    if !args.quiet {
+        outputs.note_beside("pct-dec");
+    }
+    let progress = Progress::new(args.inputs.len(), args.quiet);
+    let (mut failed, mut total) = (0, [0u64; 3]);
+    for ((input, output), &format) in args.inputs.iter().zip(&outputs.paths).zip(&formats) {
+        match decode_one(&args, &settings, input, output, format, &progress) {
+            Ok([points, bytes]) => total = [total[0] + 1, total[1] + points, total[2] + bytes],
+            Err(e) => {
+                progress.say(format_args!("pct-dec: error: {e}"));
+                failed += 1;
+            }
+        }
+        progress.done();
+    }
+    progress.finish();
+    if args.inputs.len() > 1 && !args.quiet && total[0] > 0 {
+        eprintln!("{} files: {} points, {} bytes written", total[0], total[1], total[2]);
+    }
+    common::batch_result("pct-dec", failed, args.inputs.len())
+}
+
+/// The options every input shares, checked once before the first is read.
+struct Settings {
+    region: Option<Region>,
+    model: Option<std::sync::Arc<pct::learned::Model>>,
+}
+
+impl Settings {
+    fn new(args: &Args) -> Result<Settings, String> {
+        let region = args.region.as_deref().map(Region::parse).transpose().map_err(|e| format!("--region: {e}"))?;
+        let model = args.model.as_deref().map(common::load_model).transpose()?;
+        Ok(Settings { region, model })
+    }
 }
 
 /// The format a `.pct` file was made from, for naming its output; PLY when the header does not
 /// say or cannot be read (the decoding then reports why).
 fn source_format(input: &Path) -> Format {
-    let header = cli::read_input_header(input);
-    match header.map(|h| h.source_format) {
-        Some(1) => Format::Kitti,
-        Some(3) => Format::Pcd,
-        Some(4) => Format::Las,
-        Some(5) => Format::Laz,
-        _ => Format::Ply,
-    }
+    let header = common::read_input_header(input);
+    header.and_then(|h| Format::from_source_code(h.source_format)).unwrap_or(Format::Ply)
 }
 
-fn extension(f: Format) -> &'static str {
-    match f {
-        Format::Kitti => "bin",
-        Format::Ply => "ply",
-        Format::Pcd => "pcd",
-        Format::Las => "las",
-        Format::Laz => "laz",
-    }
-}
-
-fn decode_one(args: &Args, input: &Path, out_path: &Path, format: Format) -> Result<(), String> {
-    let region = args.region.as_deref().map(Region::parse).transpose().map_err(|e| format!("--region: {e}"))?;
+/// Decodes one input; returns the points and bytes written.
+fn decode_one(
+    args: &Args,
+    settings: &Settings,
+    input: &Path,
+    out_path: &Path,
+    format: Format,
+    progress: &Progress,
+) -> Result<[u64; 2], String> {
     let output = Output::create(out_path, input, args.force)?;
-    let bytes = cli::read_input(input)?;
-    let name = cli::input_name(input);
-    let model = args.model.as_deref().map(cli::load_model).transpose()?;
-    let decoded = decode(
-        &bytes,
-        &DecodeOptions { threads: args.threads, model, skip_refinement: args.no_refine, region, ..Default::default() },
-    )
-    .map_err(|e| format!("{name}: {e}"))?;
-    if region.is_some() {
-        eprintln!(
-            "pct-dec: {name}: {} points lie in the region ({} of the file's {} chunks decoded)",
-            decoded.cloud.len(),
-            decoded.chunks_decoded,
-            decoded.header.chunk_count
+    let bytes = common::read_input(input)?;
+    let name = common::input_name(input);
+    if let Some(h) = common::read_input_header(input) {
+        progress.start(&name, usize::try_from(h.point_count).unwrap_or(usize::MAX));
+    }
+    let options = DecodeOptions {
+        threads: args.threads,
+        model: settings.model.clone(),
+        skip_refinement: args.no_refine,
+        region: settings.region,
+        ..Default::default()
+    };
+    let mut decoded =
+        decode(&bytes, &options).map_err(|e| format!("{name}: {}", common::decode_error(&e, args.model.as_deref())))?;
+    let say = |kind: &str, msg: String| {
+        if kind == "warning" || !args.quiet {
+            progress.say(format_args!("pct-dec: {kind}: {name}: {msg}"));
+        }
+    };
+    if settings.region.is_some() {
+        say(
+            "note",
+            format!(
+                "{} points lie in the region ({} of the file's {} chunks decoded)",
+                decoded.cloud.len(),
+                decoded.chunks_decoded,
+                decoded.header.chunk_count
+            ),
         );
+    }
+    for (kind, note) in losses(&mut decoded, format, args.force_float32) {
+        say(kind, note);
     }
     let opts = WriteOptions { ply: if args.ascii { PlyEncoding::Ascii } else { PlyEncoding::BinaryLittleEndian } };
-    let out_name = cli::output_name(out_path);
-    let c = &decoded.cloud;
-    if (c.classification.is_some() || c.returns.is_some()) && matches!(format, Format::Kitti | Format::Pcd) {
-        eprintln!(
-            "pct-dec: note: {name}: {} has no classification or returns fields, so the points' classes and \
-             returns are not written (write .ply, .las or .laz to keep them)",
-            format.name()
-        );
-    }
-    if c.flags.as_ref().is_some_and(|f| f.iter().any(|&f| f != 0)) && format != Format::Las && format != Format::Laz {
-        eprintln!(
-            "pct-dec: note: {name}: {} has no classification flags field, so the synthetic, key point, withheld \
-             and overlap flags are not written (write .las or .laz to keep them)",
-            format.name()
-        );
-    }
-    if let Some(colour) = &c.colour {
-        if format == Format::Kitti {
-            eprintln!("pct-dec: note: {name}: KITTI .bin has no colour field, so the points' colours are not written");
-        } else if format == Format::Pcd && formats::EightBit::of(colour) == formats::EightBit::HighByte {
-            eprintln!(
-                "pct-dec: note: {name}: PCD's rgb holds 8 bits a channel, so the 16-bit colours are written as \
-                 their high bytes (write .ply, .las or .laz to keep them)"
-            );
-        }
-    }
-    match output {
+    let out_name = common::output_name(out_path);
+    let written = match output {
         Output::Stdout => {
             let bytes = write_to_memory(&decoded.cloud, format, opts).map_err(|e| format!("{out_name}: {e}"))?;
-            Output::Stdout.write_all(&bytes, out_path)
+            Output::Stdout.write_all(&bytes, out_path)?;
+            bytes.len() as u64
         }
         Output::File(file) => {
             let handle = file.handle().map_err(|e| e.to_string())?;
             formats::write(&decoded.cloud, format, opts, handle).map_err(|e| format!("{out_name}: {e}"))?;
-            file.commit().map_err(|e| e.to_string())
+            file.commit().map_err(|e| e.to_string())?;
+            std::fs::metadata(out_path).map_or(0, |m| m.len())
         }
+    };
+    let points = decoded.cloud.len() as u64;
+    if !args.quiet {
+        progress.say(format_args!("{name} -> {out_name}: {points} points ({}), {written} bytes", format.name()));
+    }
+    Ok([points, written])
+}
+
+/// What `format` cannot hold of the decoded cloud, each as (`note` or `warning`, text); rescales
+/// the intensities for the target's unit ([`IntensityScale`]).
+fn losses(decoded: &mut pct::codec::Decoded, format: Format, force_float32: bool) -> Vec<(&'static str, String)> {
+    let mut said = Vec::new();
+    let c = &mut decoded.cloud;
+    if let Some(intensity) = c.intensity.as_mut() {
+        let source = Format::from_source_code(decoded.header.source_format);
+        let scale = IntensityScale::choose(source, format, intensity);
+        scale.apply(intensity);
+        if let Some(what) = scale.describe() {
+            said.push(("note", what.to_string()));
+        }
+    }
+    if format.writes_float32() && !force_float32 {
+        let error = formats::float32_error(&c.positions);
+        let step = decoded.header.step;
+        if error > step / 10.0 {
+            said.push((
+                "warning",
+                format!(
+                    "{} stores coordinates as float32, which moves these by up to {} (the file's precision is {}); \
+                     write .ply, .las or .laz to keep them, or pass --force-float32 to write float32 without this \
+                     warning",
+                    format.name(),
+                    metres(error),
+                    metres(step)
+                ),
+            ));
+        }
+    }
+    if (c.classification.is_some() || c.returns.is_some()) && matches!(format, Format::Kitti | Format::Pcd) {
+        said.push((
+            "note",
+            format!(
+                "{} has no classification or returns fields, so the points' classes and returns are not written \
+                 (write .ply, .las or .laz to keep them)",
+                format.name()
+            ),
+        ));
+    }
+    if c.flags.as_ref().is_some_and(|f| f.iter().any(|&f| f != 0)) && format != Format::Las && format != Format::Laz {
+        said.push((
+            "note",
+            format!(
+                "{} has no classification flags field, so the synthetic, key point, withheld and overlap flags are \
+                 not written (write .las or .laz to keep them)",
+                format.name()
+            ),
+        ));
+    }
+    if let Some(colour) = &c.colour {
+        if format == Format::Kitti {
+            said.push(("note", "KITTI .bin has no colour field, so the points' colours are not written".into()));
+        } else if format == Format::Pcd && formats::EightBit::of(colour) == formats::EightBit::HighByte {
+            said.push((
+                "note",
+                "PCD's rgb holds 8 bits a channel, so the 16-bit colours are written as their high bytes (write \
+                 .ply, .las or .laz to keep them)"
+                    .into(),
+            ));
+        }
+    }
+    said
+}
+
+/// A length for messages: in cm from 1 cm, else in mm.
+fn metres(m: f64) -> String {
+    if m >= 0.01 {
+        format!("{:.1} cm", m * 100.0)
+    } else {
+        format!("{:.2} mm", m * 1000.0)
     }
 }
 

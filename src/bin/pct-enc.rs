@@ -1,9 +1,12 @@
 //! `pct-enc`: compress a point cloud (KITTI .bin, PLY, PCD, LAS, LAZ) into a `.pct` file.
 
+mod common;
+
 use clap::Parser;
-use pct::cli::{self, Output};
-use pct::codec::{encode, EncodeOptions};
-use pct::{formats, Budget, Limits};
+use common::{Output, Progress};
+use pct::codec::{encode, EncodeError, EncodeOptions};
+use pct::formats::Format;
+use pct::{formats, Budget, Limits, PointCloud};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -16,7 +19,9 @@ const EXAMPLES: &str = "Examples:
   pct-enc sweep.bin -o sweep.pct --precision 0.2    # coarse, every point kept, refined
   pct-enc sweep.bin -o sweep.pct --precision 0.2 --merge-duplicates   # smallest for its D1
   pct-enc sweep.bin -o sweep.pct --precision 0.2 --code-len 9   # voxels offered to the learned transform
-Non-finite coordinates (NaN, inf) are dropped and counted on stderr; --strict rejects the file instead.";
+Non-finite coordinates (NaN, inf) are dropped and counted on stderr; --strict rejects the file instead.
+Every attribute or precision the file does not keep is said on stderr (a note per input).
+Exit status: 0 success; 1 an input could not be read, coded or written; 2 bad usage.";
 
 /// Compress a point cloud into a .pct file.
 ///
@@ -29,7 +34,7 @@ Non-finite coordinates (NaN, inf) are dropped and counted on stderr; --strict re
 /// `number_of_returns`, `red`/`green`/`blue`; PCD `rgb`/`rgba`); of a LAS/LAZ point's other
 /// attributes (GPS time, scan angle, ...) none is kept.
 #[derive(Parser)]
-#[command(version, after_help = EXAMPLES)]
+#[command(after_help = EXAMPLES)]
 struct Args {
     /// Input point clouds, or - for stdin (a single input).
     #[arg(required = true)]
@@ -39,10 +44,10 @@ struct Args {
     #[arg(short, long)]
     output: Option<PathBuf>,
     /// Input format (kitti, ply, pcd, las, laz); default: from the magic bytes, then the extension.
-    #[arg(long)]
-    format: Option<String>,
+    #[arg(long, value_parser = |s: &str| common::parse_format(s, FORMATS))]
+    format: Option<Format>,
     /// Quantisation step in metres (e.g. 0.001 to 0.5).
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value = "0.01", value_parser = common::parse_precision, allow_hyphen_values = true)]
     precision: f64,
     /// Code every voxel in direct mode, even where the learned transform would cost less.
     #[arg(long, conflicts_with_all = ["code_len", "model"])]
@@ -107,31 +112,43 @@ struct Args {
     /// Use the learned transform with this model file (.pctm) instead of an embedded one.
     #[arg(long, conflicts_with = "code_len")]
     model: Option<PathBuf>,
-    /// Print nothing on success.
+    /// Print nothing on success (errors and warnings still go to stderr).
     #[arg(short, long)]
     quiet: bool,
 }
 
+const FORMATS: &str = "kitti, ply, pcd, las, laz";
+
 fn main() -> ExitCode {
-    let args = Args::parse();
+    let args: Args = common::parse_args("pct-enc");
+    // Every option and output path is checked before the first input is read.
     let (settings, outputs) = match Settings::new(&args)
-        .and_then(|s| Ok((s, cli::output_paths(&args.inputs, args.output.as_deref(), |_| "pct")?.paths)))
+        .and_then(|s| Ok((s, common::output_paths(&args.inputs, args.output.as_deref(), |_| "pct")?)))
     {
         Ok(v) => v,
-        Err(e) => return cli::fail("pct-enc", e),
+        Err(e) => return common::usage("pct-enc", e),
     };
+    if let Err(e) = outputs.create_dir() {
+        return common::fail("pct-enc", e);
+    }
+    if !args.quiet {
+        outputs.note_beside("pct-enc");
+    }
     // One input after another, each with every thread: a file's chunks are coded in parallel.
     // A failed input is reported and the others still go ahead, as gzip does.
+    let progress = Progress::new(args.inputs.len(), args.quiet);
     let (mut failed, mut total) = (0, Totals::default());
-    for (input, output) in args.inputs.iter().zip(&outputs) {
-        match encode_one(&args, &settings, input, output) {
+    for (input, output) in args.inputs.iter().zip(&outputs.paths) {
+        match encode_one(&args, &settings, input, output, &progress) {
             Ok(t) => total.add(&t),
             Err(e) => {
-                eprintln!("pct-enc: error: {e}");
+                progress.say(format_args!("pct-enc: error: {e}"));
                 failed += 1;
             }
         }
+        progress.done();
     }
+    progress.finish();
     if args.inputs.len() > 1 && !args.quiet && total.files > 0 {
         eprintln!(
             "{} files: {} points, {} bytes, {:.3} bits/point",
@@ -141,7 +158,262 @@ fn main() -> ExitCode {
             total.bytes as f64 * 8.0 / total.points.max(1) as f64
         );
     }
-    cli::batch_result("pct-enc", failed, args.inputs.len())
+    common::batch_result("pct-enc", failed, args.inputs.len())
+}
+
+/// The options every input of a run shares, checked once before the first is read.
+struct Settings {
+    max_minor: u16,
+    /// The encoder's options, but for each input's `source_format`.
+    opts: EncodeOptions,
+}
+
+impl Settings {
+    fn new(args: &Args) -> Result<Settings, String> {
+        let newest = pct::container::raw::VERSION_MINOR;
+        let max_minor = match args.max_version.as_deref() {
+            None => newest,
+            Some(v) => v
+                .strip_prefix("1.")
+                .and_then(|m| m.parse::<u16>().ok())
+                .filter(|m| (1..=newest).contains(m))
+                .ok_or_else(|| format!("--max-version {v}: expected 1.1 to 1.{newest}"))?,
+        };
+        let voxel_size = args
+            .voxel_size
+            .as_deref()
+            .map(common::parse_triple)
+            .transpose()
+            .map_err(|e| format!("--voxel-size {e}"))?;
+        // The learned transform only when asked for: with refinement filter 3 (the default) direct
+        // coding is ahead of it at every step on KITTI val and Ouster (doc/learned.md). Without
+        // refinement it still wins at coarse steps when duplicates are kept, so it is offered there.
+        let code_len = args.code_len.or_else(|| {
+            (!args.direct
+                && !args.merge_duplicates
+                && (args.no_refine || max_minor < 2)
+                && args.precision >= pct::codec::LEARNED_DEFAULT_MIN_STEP)
+                .then_some(pct::codec::LEARNED_DEFAULT_CODE_LEN)
+        });
+        let learned = match (&args.model, code_len) {
+            (Some(path), _) => Some(common::load_model(path)?),
+            (None, Some(l)) => Some(common::embedded_model(l)?),
+            (None, None) => None,
+        };
+        let opts = EncodeOptions {
+            step: args.precision,
+            voxel_size,
+            intensity: !args.no_intensity,
+            threads: args.threads,
+            learned,
+            merge_duplicates: args.merge_duplicates,
+            // Spec §3: rfin came with 1.2, dens with 1.3, intensities by cell with 1.4, classes,
+            // returns and flags with 1.5, colour with 1.6, partition 1 (scan order) with 1.7.
+            refine: (!args.no_refine && max_minor >= 2).then_some(pct::codec::DEFAULT_REFINE_FILTER),
+            density: max_minor >= 3,
+            intensity_by_cell: max_minor >= 4,
+            classification: !args.no_classification && max_minor >= 5,
+            returns: !args.no_returns && max_minor >= 5,
+            flags: !args.no_flags && max_minor >= 5,
+            colour: !args.no_colour && max_minor >= 6,
+            scan: !args.no_scan && max_minor >= 7,
+            ..EncodeOptions::default()
+        };
+        // The voxel in steps, checked as the encoder will, naming the option the user set.
+        let max = pct::container::MAX_VOXEL_CELLS;
+        for size in opts.voxel_metres() {
+            let cells = (size / args.precision).round();
+            if !(1.0..=f64::from(max)).contains(&cells) {
+                return Err(match voxel_size {
+                    Some(_) => format!(
+                        "--voxel-size {size} m is {cells} steps of --precision {} m; it must be 1 to {max} steps",
+                        args.precision
+                    ),
+                    None => format!(
+                        "--precision {} m is coarser than the voxel ({size} m), which must be 1 to {max} steps; \
+                         give a precision of at most {size} m, or a --voxel-size",
+                        args.precision
+                    ),
+                });
+            }
+        }
+        Ok(Settings { max_minor, opts })
+    }
+}
+
+fn encode_one(
+    args: &Args,
+    settings: &Settings,
+    input: &Path,
+    out_path: &Path,
+    progress: &Progress,
+) -> Result<Totals, String> {
+    let Settings { max_minor, ref opts } = *settings;
+    let output = Output::create(out_path, input, args.force)?;
+    let bytes = common::read_input(input)?;
+    let format = common::input_format(input, &bytes, args.format)?;
+    let name = common::input_name(input);
+    let mut cloud =
+        formats::read(&bytes, format, &Budget::new(Limits::default())).map_err(|e| format!("{name}: {e}"))?;
+    if cloud.is_empty() {
+        return Err(format!("{name}: empty input: 0 points ({} bytes of {})", bytes.len(), format.name()));
+    }
+    progress.start(&name, cloud.len());
+    let say = |msg: String| {
+        if !args.quiet {
+            progress.say(format_args!("pct-enc: note: {name}: {msg}"));
+        }
+    };
+    let bad = cloud.count_non_finite();
+    if bad > 0 {
+        if args.strict {
+            return Err(format!("{name}: {bad} points have non-finite coordinates (--strict)"));
+        }
+        cloud.drop_non_finite();
+        progress.say(format_args!("pct-enc: warning: {name}: dropped {bad} points with non-finite coordinates"));
+        if cloud.is_empty() {
+            return Err(format!("{name}: empty input: 0 points with finite coordinates"));
+        }
+    }
+    if let Some(note) = attributes_note(args, opts, max_minor, &cloud) {
+        say(note);
+    }
+    let opts = EncodeOptions { source_format: format.source_code(), ..opts.clone() };
+    let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {}", encode_error(&e)))?;
+    // What the file holds, read back from its header and index (spec §3).
+    let file = pct::container::parse(&pct, &Budget::new(Limits::default())).map_err(|e| format!("{name}: {e}"))?;
+    if let (true, Some(intensity)) = (opts.intensity, &cloud.intensity) {
+        for note in intensity_notes(intensity, &file.header) {
+            say(note);
+        }
+    }
+    if opts.learned.is_some() {
+        say(mode_counts(&pct, &opts, &file.header)?);
+    }
+    output.write_all(&pct, out_path)?;
+    if !args.quiet && out_path.as_os_str() != "-" {
+        let n = cloud.len() as f64;
+        // The header's point count: fewer than the input's when merging, though a density table
+        // (spec §10.3) gives the decoded cloud about the input's count back.
+        let kept = file.header.point_count;
+        let merged = match file.density.is_some() {
+            _ if kept == cloud.len() as u64 => String::new(),
+            true => {
+                format!(", {kept} coded after merging duplicates; the density table decodes about the input's count")
+            }
+            false => format!(", {kept} kept after merging duplicates"),
+        };
+        progress.say(format_args!(
+            "{} -> {}: {} points ({}{merged}), {} bytes, {:.3} bits/point",
+            name,
+            out_path.display(),
+            cloud.len(),
+            format.name(),
+            pct.len(),
+            pct.len() as f64 * 8.0 / n
+        ));
+    }
+    Ok(Totals { files: 1, points: cloud.len() as u64, bytes: pct.len() as u64 })
+}
+
+/// An encoding error, with the option to change where one helps.
+fn encode_error(e: &EncodeError) -> String {
+    match e {
+        EncodeError::TooLarge { .. } => common::with_hint(e.to_string(), "raise --precision or --voxel-size"),
+        _ => e.to_string(),
+    }
+}
+
+/// The attributes of the input that the file does not keep, in one line; for LAS/LAZ input also
+/// what is kept, every time: an archive that silently lost attributes would be found out too late.
+fn attributes_note(args: &Args, opts: &EncodeOptions, max_minor: u16, cloud: &PointCloud) -> Option<String> {
+    let older = format!("--max-version 1.{max_minor}");
+    let reason = |flag: bool, name: &str| if flag { format!("--no-{name}") } else { older.clone() };
+    // (name, the input has it, the file keeps it, why not)
+    let kinds = [
+        ("intensity", cloud.intensity.is_some(), opts.intensity, "--no-intensity".to_string()),
+        (
+            "classification",
+            cloud.classification.is_some(),
+            opts.classification,
+            reason(args.no_classification, "classification"),
+        ),
+        ("returns", cloud.returns.is_some(), opts.returns, reason(args.no_returns, "returns")),
+        ("classification flags", cloud.flags.is_some(), opts.flags, reason(args.no_flags, "flags")),
+        ("colour", cloud.colour.is_some(), opts.colour, reason(args.no_colour, "colour")),
+    ];
+    let (mut kept, mut lost, mut why) = (String::new(), String::new(), Vec::new());
+    for (what, has, keeps, reason) in kinds {
+        if has && keeps {
+            kept.push_str(&format!("{what}, "));
+        } else if has {
+            lost.push_str(&format!("{what}, "));
+            if !why.contains(&reason) {
+                why.push(reason);
+            }
+        }
+    }
+    if cloud.las.is_some() {
+        return Some(format!(
+            "positions, {kept}the LAS header and its VLRs are kept; the points' other LAS attributes ({lost}GPS \
+             time, scan angle, user data, point source, extra bytes) are not"
+        ));
+    }
+    let lost = lost.strip_suffix(", ")?;
+    Some(format!("the points' {lost} are not kept ({})", why.join(", ")))
+}
+
+/// What the file's intensity quantiser (spec §8.4: `intensity_min`, `intensity_step`) does to the
+/// input's intensities: non-finite ones, and values it does not keep exactly.
+fn intensity_notes(intensity: &[f32], h: &pct::container::Header) -> Vec<String> {
+    let mut notes = Vec::new();
+    let (lo, step) = (h.intensity_min, h.intensity_step);
+    // Spec §10: q = round((v - min) / step) clamped to 16 bits, decoded as f32(min + q * step);
+    // a non-finite value is coded as q = 0.
+    let decoded = |v: f32| {
+        let q = if v.is_finite() { ((f64::from(v) - lo) / step).round().clamp(0.0, 65535.0) } else { 0.0 };
+        (lo + q * step) as f32
+    };
+    let non_finite = intensity.iter().filter(|v| !v.is_finite()).count();
+    if non_finite > 0 {
+        notes.push(format!("{non_finite} intensities are NaN or infinite: they are coded as {}", decoded(f32::NAN)));
+    }
+    let finite = || intensity.iter().copied().filter(|v| v.is_finite());
+    let max_error = finite().map(|v| (f64::from(v) - f64::from(decoded(v))).abs()).fold(0.0, f64::max);
+    if max_error > 0.0 {
+        let distinct = |values: &mut Vec<u32>| {
+            values.sort_unstable();
+            values.dedup();
+            values.len()
+        };
+        let before = distinct(&mut finite().map(f32::to_bits).collect());
+        let after = distinct(&mut finite().map(|v| decoded(v).to_bits()).collect());
+        let hi = finite().fold(f32::NEG_INFINITY, f32::max);
+        notes.push(format!(
+            "intensities are not kept exactly: their range {lo}..{hi} is coded in 65535 steps of {step:.3e}, so \
+             {before} distinct values become {after}, each within {max_error:.2e} (an outlier widens the range)"
+        ));
+    }
+    notes
+}
+
+/// How many voxels each mode took, read back by decoding the file's chunks (their modes are inside
+/// the range-coded payloads).
+fn mode_counts(pct: &[u8], opts: &EncodeOptions, h: &pct::container::Header) -> Result<String, String> {
+    if h.partition == pct::container::PARTITION_SCAN {
+        return Ok("coded in scan order (spec §8.10), which costs less here than voxels: no voxel went to the \
+                   learned transform"
+            .into());
+    }
+    let options = pct::codec::DecodeOptions {
+        threads: opts.threads,
+        model: opts.learned.clone(),
+        skip_refinement: true,
+        ..Default::default()
+    };
+    let d = pct::codec::decode(pct, &options).map_err(|e| format!("reading back the voxel modes: {e}"))?;
+    let [direct, learned] = d.modes;
+    Ok(format!("voxels by mode: {direct} direct, {learned} learned (of {})", direct + learned))
 }
 
 /// What one input added to a run.
@@ -158,149 +430,4 @@ impl Totals {
         self.points += t.points;
         self.bytes += t.bytes;
     }
-}
-
-/// The options every input of a run shares, checked once before the first is read.
-struct Settings {
-    max_minor: u16,
-    voxel_size: Option<[f64; 3]>,
-    learned: Option<std::sync::Arc<pct::learned::Model>>,
-}
-
-impl Settings {
-    fn new(args: &Args) -> Result<Settings, String> {
-        let newest = pct::container::raw::VERSION_MINOR;
-        let max_minor = match args.max_version.as_deref() {
-            None => newest,
-            Some(v) => v
-                .strip_prefix("1.")
-                .and_then(|m| m.parse::<u16>().ok())
-                .filter(|m| (1..=newest).contains(m))
-                .ok_or_else(|| format!("--max-version {v}: expected 1.1 to 1.{newest}"))?,
-        };
-        let voxel_size =
-            args.voxel_size.as_deref().map(cli::parse_triple).transpose().map_err(|e| format!("--voxel-size {e}"))?;
-        // The learned transform only when asked for: with refinement filter 3 (the default) direct
-        // coding is ahead of it at every step on KITTI val and Ouster (doc/learned.md). Without
-        // refinement it still wins at coarse steps when duplicates are kept, so it is offered there.
-        let code_len = args.code_len.or_else(|| {
-            (!args.direct
-                && !args.merge_duplicates
-                && (args.no_refine || max_minor < 2)
-                && args.precision >= pct::codec::LEARNED_DEFAULT_MIN_STEP)
-                .then_some(pct::codec::LEARNED_DEFAULT_CODE_LEN)
-        });
-        let learned = match (&args.model, code_len) {
-            (Some(path), _) => Some(cli::load_model(path)?),
-            (None, Some(l)) => {
-                let shipped: Vec<usize> = pct::learned::embedded_models().iter().map(|m| m.code_len).collect();
-                let m = pct::learned::embedded_for_code_len(l).ok_or_else(|| {
-                    format!("--code-len {l}: no embedded model of that code length (shipped: {shipped:?})")
-                })?;
-                Some(std::sync::Arc::new(m.load().map_err(|e| format!("embedded model {}: {e}", m.name))?))
-            }
-            (None, None) => None,
-        };
-        Ok(Settings { max_minor, voxel_size, learned })
-    }
-}
-
-fn encode_one(args: &Args, settings: &Settings, input: &Path, out_path: &Path) -> Result<Totals, String> {
-    let Settings { max_minor, voxel_size, ref learned } = *settings;
-    let output = Output::create(out_path, input, args.force)?;
-    let bytes = cli::read_input(input)?;
-    let format = cli::input_format(input, &bytes, args.format.as_deref())?;
-    let name = cli::input_name(input);
-    let mut cloud =
-        formats::read(&bytes, format, &Budget::new(Limits::default())).map_err(|e| format!("{name}: {e}"))?;
-    let bad = cloud.count_non_finite();
-    if bad > 0 {
-        if args.strict {
-            return Err(format!("{name}: {bad} points have non-finite coordinates (--strict)"));
-        }
-        cloud.drop_non_finite();
-        eprintln!("pct-enc: warning: {name}: dropped {bad} points with non-finite coordinates");
-    }
-    let keeps_classes = !args.no_classification && max_minor >= 5;
-    let keeps_returns = !args.no_returns && max_minor >= 5;
-    let keeps_flags = !args.no_flags && max_minor >= 5;
-    let keeps_colour = !args.no_colour && max_minor >= 6;
-    let coloured = cloud.colour.is_some();
-    if !args.quiet && cloud.las.is_some() {
-        // Said every time: an archive that silently lost attributes would be found out too late.
-        let (mut kept, mut lost) = (String::new(), String::new());
-        let kinds = [
-            (keeps_classes, "classification, "),
-            (keeps_returns, "returns, "),
-            (keeps_flags, "classification flags, "),
-        ];
-        for (keeps, what) in kinds {
-            if keeps { &mut kept } else { &mut lost }.push_str(what);
-        }
-        if coloured {
-            if keeps_colour { &mut kept } else { &mut lost }.push_str("colour, ");
-        }
-        eprintln!(
-            "pct-enc: note: {name}: positions, intensity, {kept}the LAS header and its VLRs are kept; the \
-             points' other LAS attributes ({lost}GPS time, scan angle, user data, point source, extra bytes) \
-             are not"
-        );
-    } else if !args.quiet {
-        let classes = max_minor < 5 && (cloud.classification.is_some() || cloud.returns.is_some());
-        let dropped = match (classes, max_minor < 6 && coloured) {
-            (true, true) => "classes, returns and colours",
-            (true, false) => "classes and returns",
-            (false, true) => "colours",
-            (false, false) => "",
-        };
-        if !dropped.is_empty() {
-            eprintln!("pct-enc: note: {name}: the points' {dropped} are not kept (--max-version 1.{max_minor})");
-        }
-    }
-    let opts = EncodeOptions {
-        step: args.precision,
-        voxel_size,
-        intensity: !args.no_intensity,
-        threads: args.threads,
-        source_format: cli::source_format_code(format),
-        learned: learned.clone(),
-        merge_duplicates: args.merge_duplicates,
-        // Spec §3: rfin came with 1.2, dens with 1.3, intensities by cell with 1.4.
-        refine: (!args.no_refine && max_minor >= 2).then_some(pct::codec::DEFAULT_REFINE_FILTER),
-        density: max_minor >= 3,
-        intensity_by_cell: max_minor >= 4,
-        classification: keeps_classes,
-        returns: keeps_returns,
-        flags: keeps_flags,
-        colour: keeps_colour,
-        // Spec §3: partition 1 came with 1.7.
-        scan: !args.no_scan && max_minor >= 7,
-        ..EncodeOptions::default()
-    };
-    let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {e}"))?;
-    output.write_all(&pct, out_path)?;
-    if !args.quiet && out_path.as_os_str() != "-" {
-        let n = cloud.len().max(1) as f64;
-        // The header's point count: fewer than the input's when merging, though a density table
-        // (spec §10.3) gives the decoded cloud about the input's count back.
-        let file = pct::container::parse(&pct, &pct::Budget::new(pct::Limits::default())).ok();
-        let kept = file.as_ref().map_or(0, |f| f.header.point_count);
-        let merged = match file.as_ref().map(|f| f.density.is_some()) {
-            _ if kept == cloud.len() as u64 => String::new(),
-            Some(true) => {
-                format!(", {kept} coded after merging duplicates; the density table decodes about the input's count")
-            }
-            _ => format!(", {kept} kept after merging duplicates"),
-        };
-        eprintln!(
-            "{} -> {}: {} points ({}{merged}), {} bytes, {:.3} bits/point",
-            name,
-            out_path.display(),
-            cloud.len(),
-            format.name(),
-            pct.len(),
-            pct.len() as f64 * 8.0 / n
-        );
-    }
-    Ok(Totals { files: 1, points: cloud.len() as u64, bytes: pct.len() as u64 })
 }

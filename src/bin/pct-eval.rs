@@ -1,5 +1,7 @@
 //! `pct-eval`: rate, distortion and speed of the codec on a folder of sweeps.
 
+mod common;
+
 use clap::Parser;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
 use pct::formats::{self, Format};
@@ -14,12 +16,19 @@ use std::time::Instant;
 ///
 /// Example: pct-eval ../shared/data/kitti/val --precision 0.001,0.01,0.05,0.1
 #[derive(Parser)]
-#[command(version)]
+#[command(after_help = "Exit status: 0 success; 1 an input could not be read or coded; 2 bad usage.")]
 struct Args {
     /// Files or folders of point clouds (folders: every .bin/.ply/.pcd/.las/.laz in them).
+    #[arg(required = true)]
     inputs: Vec<PathBuf>,
     /// Comma-separated quantisation steps in metres.
-    #[arg(long, value_delimiter = ',', default_value = "0.001,0.01,0.05,0.1")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "0.001,0.01,0.05,0.1",
+        value_parser = common::parse_precision,
+        allow_hyphen_values = true
+    )]
     precision: Vec<f64>,
     /// Voxel size in metres, x,y,z [default: pct-enc's, 1,1,10 with a model, else 8,8,40].
     #[arg(long, value_delimiter = ',')]
@@ -81,13 +90,54 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
-    match run(&args) {
+    let args: Args = common::parse_args("pct-eval");
+    // Every option is checked before the first input is read.
+    let settings = match Settings::new(&args) {
+        Ok(s) => s,
+        Err(e) => return common::usage("pct-eval", e),
+    };
+    match run(&args, &settings) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("pct-eval: {e}");
-            ExitCode::FAILURE
-        }
+        Err(e) => common::fail("pct-eval", e),
+    }
+}
+
+/// The options, parsed.
+struct Settings {
+    voxel_size: Option<[f64; 3]>,
+    learned: Option<std::sync::Arc<pct::learned::Model>>,
+    learned_quant: Option<pct::container::LearnedQuant>,
+}
+
+impl Settings {
+    fn new(args: &Args) -> Result<Settings, String> {
+        let voxel_size = match args.voxel_size.as_deref() {
+            None => None,
+            Some(&[x, y, z]) => Some([x, y, z]),
+            Some(_) => return Err("--voxel-size takes x,y,z".into()),
+        };
+        let learned = match (args.code_len, &args.model) {
+            (Some(l), _) => Some(common::embedded_model(l)?),
+            (None, Some(path)) => Some(common::load_model(path)?),
+            (None, None) => None,
+        };
+        let learned_quant = match args.learned_quant.as_deref() {
+            Some(&[c, l, q, k]) => {
+                let bits = |v: i32| u8::try_from(v).ok().filter(|&b| b <= pct::container::MAX_LEARNED_QUANT_BITS);
+                let (Some(l), Some(q), Some(k)) = (bits(l), bits(q), bits(k)) else {
+                    return Err("--learned-quant: bits must be 0..=15".into());
+                };
+                let max = pct::container::MAX_CENTRE_LOG2 as i32;
+                let c = i8::try_from(c)
+                    .ok()
+                    .filter(|_| c.abs() <= max)
+                    .ok_or("--learned-quant: centre_log2 in -12..=12")?;
+                Some(pct::container::LearnedQuant { centre_log2: c, log_scale_bits: l, quat_bits: q, code_bits: k })
+            }
+            Some(_) => return Err("--learned-quant takes four numbers".into()),
+            None => None,
+        };
+        Ok(Settings { voxel_size, learned, learned_quant })
     }
 }
 
@@ -127,37 +177,9 @@ struct Sums {
     points_ratio: f64,
 }
 
-fn run(args: &Args) -> Result<(), String> {
+fn run(args: &Args, settings: &Settings) -> Result<(), String> {
     let files = collect(&args.inputs)?;
-    let voxel_size = match args.voxel_size.as_deref() {
-        None => None,
-        Some(&[x, y, z]) => Some([x, y, z]),
-        Some(_) => return Err("--voxel-size takes x,y,z".into()),
-    };
-    let learned = match args.code_len {
-        Some(l) => {
-            let m = pct::learned::embedded_for_code_len(l).ok_or_else(|| format!("no embedded model with l = {l}"))?;
-            Some(std::sync::Arc::new(m.load().map_err(|e| e.to_string())?))
-        }
-        None => match &args.model {
-            Some(path) => Some(pct::cli::load_model(path)?),
-            None => None,
-        },
-    };
-    let learned_quant = match args.learned_quant.as_deref() {
-        Some(&[c, l, q, k]) => {
-            let bits = |v: i32| u8::try_from(v).ok().filter(|&b| b <= pct::container::MAX_LEARNED_QUANT_BITS);
-            let (Some(l), Some(q), Some(k)) = (bits(l), bits(q), bits(k)) else {
-                return Err("--learned-quant: bits must be 0..=15".into());
-            };
-            let max = pct::container::MAX_CENTRE_LOG2 as i32;
-            let c =
-                i8::try_from(c).ok().filter(|_| c.abs() <= max).ok_or("--learned-quant: centre_log2 in -12..=12")?;
-            Some(pct::container::LearnedQuant { centre_log2: c, log_scale_bits: l, quat_bits: q, code_bits: k })
-        }
-        Some(_) => return Err("--learned-quant takes four numbers".into()),
-        None => None,
-    };
+    let Settings { voxel_size, ref learned, learned_quant } = *settings;
     let mut learned_voxels = [0u64; 2];
     // The paper's ratio, code numbers / 3N: l x learned pieces over 3 x input points.
     let (mut code_numbers, mut coords) = (0u64, 0u64);

@@ -8,7 +8,26 @@ use std::io::Write;
 
 const RECORD: usize = 16;
 
+/// Coordinates beyond this are no sweep of anything on Earth (ECEF coordinates stay below
+/// 6.4e6 m, UTM northings below 1e7 m): such a file is not a KITTI `.bin`.
+const MAX_PLAUSIBLE_COORDINATE: f64 = 1e8;
+
+/// Bytes looked at to tell text from float records.
+const TEXT_PROBE: usize = 4096;
+
+/// Reads KITTI records. A file that is text (a point list renamed `.bin`) or whose finite
+/// coordinates go beyond [`MAX_PLAUSIBLE_COORDINATE`] is rejected as not a KITTI sweep: a
+/// headerless format has no other way to tell a wrong file from a cloud.
 pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
+    let probe = &bytes[..bytes.len().min(TEXT_PROBE)];
+    if !probe.is_empty() && probe.iter().all(|&b| b.is_ascii_graphic() || b.is_ascii_whitespace()) {
+        let start: String = String::from_utf8_lossy(&probe[..probe.len().min(40)]).escape_debug().collect();
+        return Err(FormatError::malformed(
+            "KITTI .bin",
+            "byte 0",
+            format!("does not look like a KITTI sweep: it is text (it starts with \"{start}\")"),
+        ));
+    }
     if bytes.len() % RECORD != 0 {
         return Err(FormatError::malformed(
             "KITTI .bin",
@@ -30,6 +49,15 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         positions.push([f(0) as f64, f(4) as f64, f(8) as f64]);
         intensity.push(f(12));
     }
+    let far = positions.iter().flatten().map(|c| c.abs()).filter(|c| c.is_finite()).fold(0.0, f64::max);
+    if far > MAX_PLAUSIBLE_COORDINATE {
+        let at = positions.iter().position(|p| p.iter().any(|c| c.is_finite() && c.abs() == far)).unwrap_or(0);
+        return Err(FormatError::malformed(
+            "KITTI .bin",
+            format!("byte {}", at * RECORD),
+            format!("does not look like a KITTI sweep (coordinates up to {far:.1e} m)"),
+        ));
+    }
     Ok(PointCloud {
         positions,
         intensity: Some(intensity),
@@ -41,7 +69,10 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
     })
 }
 
-/// Writes f32 records; a cloud without intensity gets reflectance 0.
+/// Writes f32 records; a cloud without intensity gets reflectance 0. Coordinates are rounded to
+/// float32 (see [`super::float32_error`]: centimetres at UTM coordinates, which `pct-dec` warns
+/// of), and intensities are written as they are (KITTI reflectance is in [0, 1]: for a LAS
+/// source apply [`super::IntensityScale`] first).
 pub fn write<W: Write>(cloud: &PointCloud, out: W) -> Result<(), FormatError> {
     let mut out = std::io::BufWriter::new(out);
     for (i, p) in cloud.positions.iter().enumerate() {
@@ -64,6 +95,20 @@ mod tests {
         let e = read(&[0u8; 33], &Budget::new(Limits::default())).unwrap_err();
         let msg = e.to_string();
         assert!(msg.contains("33") && msg.contains("multiple of 16"), "{msg}");
+    }
+
+    #[test]
+    fn text_and_absurd_coordinates_are_not_a_sweep() {
+        // A point list renamed .bin, of a size that is a multiple of 16.
+        let text = b"1.0 2.0 3.0 0.5\n".repeat(4);
+        let msg = read(&text, &Budget::new(Limits::default())).unwrap_err().to_string();
+        assert!(msg.contains("it is text") && msg.contains("1.0 2.0 3.0"), "{msg}");
+        let mut far = Vec::new();
+        for c in [1.0f32, 2.0, 3.6e36, 0.5] {
+            far.extend_from_slice(&c.to_le_bytes());
+        }
+        let msg = read(&far, &Budget::new(Limits::default())).unwrap_err().to_string();
+        assert!(msg.contains("does not look like a KITTI sweep (coordinates up to 3.6e36 m)"), "{msg}");
     }
 
     #[test]

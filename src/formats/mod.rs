@@ -66,6 +66,47 @@ impl Format {
         }
     }
 
+    /// The format of an input: its magic bytes, else its extension.
+    pub fn detect(path: &std::path::Path, bytes: &[u8]) -> Option<Format> {
+        Format::sniff(bytes).or_else(|| Format::from_extension(path))
+    }
+
+    /// The file extension of the format (`bin` for KITTI).
+    pub fn extension(self) -> &'static str {
+        match self {
+            Format::Kitti => "bin",
+            Format::Ply => "ply",
+            Format::Pcd => "pcd",
+            Format::Las => "las",
+            Format::Laz => "laz",
+        }
+    }
+
+    /// The `.pct` header's `source_format` code (spec §3).
+    pub fn source_code(self) -> u8 {
+        match self {
+            Format::Kitti => 1,
+            Format::Ply => 2,
+            Format::Pcd => 3,
+            Format::Las => 4,
+            Format::Laz => 5,
+        }
+    }
+
+    /// The format of a `.pct` header's `source_format` code (spec §3); `None` for 0 (unknown) and
+    /// codes this build does not know.
+    pub fn from_source_code(code: u8) -> Option<Format> {
+        [Format::Kitti, Format::Ply, Format::Pcd, Format::Las, Format::Laz]
+            .into_iter()
+            .find(|f| f.source_code() == code)
+    }
+
+    /// Whether the format stores coordinates as float32 (KITTI `.bin`, and PCD as this crate
+    /// writes it), which loses centimetres on georeferenced coordinates: see [`float32_error`].
+    pub fn writes_float32(self) -> bool {
+        matches!(self, Format::Kitti | Format::Pcd)
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Format::Kitti => "KITTI .bin",
@@ -126,7 +167,9 @@ pub fn read(bytes: &[u8], format: Format, budget: &Budget) -> Result<PointCloud,
     }
 }
 
-/// Writes `cloud` as `format` to `out`.
+/// Writes `cloud` as `format` to `out`. Intensities are written in the cloud's units (LAS clamps
+/// them to 0..=65535); to carry them between the units of KITTI and LAS, apply [`IntensityScale`]
+/// first, as `pct-dec` does.
 pub fn write<W: Write + Seek + Send + Sync + 'static>(
     cloud: &PointCloud,
     format: Format,
@@ -140,6 +183,73 @@ pub fn write<W: Write + Seek + Send + Sync + 'static>(
         Format::Las => las::write(cloud, false, out),
         Format::Laz => las::write(cloud, true, out),
     }
+}
+
+/// How intensities are carried between formats whose intensity has a unit of its own: LAS
+/// intensity is a u16, 0..=65535; KITTI reflectance is a float in [0, 1]. The rule (also in
+/// `doc/cli.md`):
+///
+/// - into LAS/LAZ, from a source that is not LAS/LAZ, when every intensity lies in [0, 1]
+///   (KITTI-style reflectance): `round(r × 65535)`, so 0.00..0.99 stay 100 distinct values instead
+///   of becoming 0 and 1;
+/// - into KITTI `.bin`, from a LAS/LAZ source: `i / 65535`, a reflectance in [0, 1] (exact enough
+///   that `round(r × 65535)` gives `i` back);
+/// - everything else as it is (Ouster's 0..255, PLY and PCD intensities, LAS to LAS).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IntensityScale {
+    AsIs,
+    /// Reflectance in [0, 1] to LAS intensity: `round(r × 65535)`.
+    ReflectanceToLas,
+    /// LAS intensity to reflectance in [0, 1]: `i / 65535`.
+    LasToReflectance,
+}
+
+/// The top of LAS's intensity range.
+const LAS_INTENSITY_MAX: f32 = 65535.0;
+
+impl IntensityScale {
+    /// The rule above, for a cloud made from `source` (`None`: unknown) written as `target`.
+    pub fn choose(source: Option<Format>, target: Format, intensity: &[f32]) -> IntensityScale {
+        let las = |f: Option<Format>| matches!(f, Some(Format::Las | Format::Laz));
+        if las(Some(target)) && !las(source) && intensity.iter().all(|v| (0.0..=1.0).contains(v)) {
+            IntensityScale::ReflectanceToLas
+        } else if target == Format::Kitti && las(source) {
+            IntensityScale::LasToReflectance
+        } else {
+            IntensityScale::AsIs
+        }
+    }
+
+    /// Rescales `intensity` in place.
+    pub fn apply(self, intensity: &mut [f32]) {
+        match self {
+            IntensityScale::AsIs => {}
+            IntensityScale::ReflectanceToLas => {
+                intensity.iter_mut().for_each(|v| *v = (*v * LAS_INTENSITY_MAX).round())
+            }
+            IntensityScale::LasToReflectance => intensity.iter_mut().for_each(|v| *v /= LAS_INTENSITY_MAX),
+        }
+    }
+
+    /// What the rule did, for a note; `None` for [`IntensityScale::AsIs`].
+    pub fn describe(self) -> Option<&'static str> {
+        match self {
+            IntensityScale::AsIs => None,
+            IntensityScale::ReflectanceToLas => {
+                Some("reflectances in [0, 1] are written as LAS intensities round(r x 65535), 0..65535")
+            }
+            IntensityScale::LasToReflectance => {
+                Some("LAS intensities 0..65535 are written as KITTI reflectances i / 65535, in [0, 1]")
+            }
+        }
+    }
+}
+
+/// The largest distance, per axis, by which storing `positions` as float32 moves a coordinate
+/// (0 for an empty cloud): half the float32 spacing at that magnitude, 1.6 cm at a UTM easting
+/// of 500 000 m, 12.5 cm at a northing of 4 000 000 m, micrometres on a sensor-centred sweep.
+pub fn float32_error(positions: &[[f64; 3]]) -> f64 {
+    positions.iter().flatten().map(|&c| (c - f64::from(c as f32)).abs()).filter(|e| e.is_finite()).fold(0.0, f64::max)
 }
 
 /// The cloud's intensity, checked to have one value per point.

@@ -477,7 +477,9 @@ fn lzf_decompress(input: &[u8], expected: usize) -> Result<Vec<u8>, (usize, Stri
 
 /// Writes `cloud` as binary PCD with f32 `x y z` and, when present, f32 `intensity` and PCL's
 /// packed f32 `rgb` (8 bits a channel, by [`super::EightBit`]; see the module documentation on
-/// precision).
+/// precision: [`super::float32_error`] says what float32 costs a cloud, and `pct-dec` warns of
+/// it). No offset is subtracted: `VIEWPOINT` is the sensor's pose, which PCL and its viewers do
+/// not add to the points, so shifted points would be misplaced in every other tool.
 pub fn write<W: Write>(cloud: &PointCloud, out: W) -> Result<(), FormatError> {
     let intensity = super::intensity_for_write(cloud)?;
     let colour = super::colour_for_write(cloud)?;
