@@ -8,11 +8,14 @@ use std::process::{Command, Output, Stdio};
 
 const SAMPLE: &str = "testdata/ouster-os0-32.bin";
 
+const BINARIES: [&str; 4] = ["pct-enc", "pct-dec", "pct-info", "pct-eval"];
+
 fn bin(name: &str) -> Command {
     let path = match name {
         "pct-enc" => env!("CARGO_BIN_EXE_pct-enc"),
         "pct-dec" => env!("CARGO_BIN_EXE_pct-dec"),
         "pct-info" => env!("CARGO_BIN_EXE_pct-info"),
+        "pct-eval" => env!("CARGO_BIN_EXE_pct-eval"),
         _ => unreachable!(),
     };
     let mut c = Command::new(path);
@@ -34,9 +37,22 @@ fn fails(cmd: &mut Command) -> String {
     let out = run(cmd);
     assert_eq!(out.status.code(), Some(1), "should fail with 1: {}", String::from_utf8_lossy(&out.stderr));
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(err.starts_with("pct-"), "error starts with the program name: {err}");
+    assert!(err.lines().any(|l| l.starts_with("pct-") && l.contains(": error: ")), "error names the program: {err}");
     assert!(!err.contains("panicked") && !err.contains("RUST_BACKTRACE"), "no panic: {err}");
     err
+}
+
+/// Runs a command that must fail with exit status 2 (bad usage); returns its stderr.
+fn misused(cmd: &mut Command) -> String {
+    let out = run(cmd);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(2), "should fail with 2 (usage): {err}");
+    assert!(!err.contains("panicked") && !err.contains("RUST_BACKTRACE"), "no panic: {err}");
+    err
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
 fn points(path: &Path, format: Format) -> usize {
@@ -238,7 +254,8 @@ fn max_version_writes_files_older_readers_read() {
     assert!(v13.ends_with(".pct 1.3") && size13 > size, "{v13}: {size13} vs {size} bytes");
     assert!(format(&["--max-version", "1.2"]).0.ends_with(".pct 1.2"));
     assert!(format(&["--max-version", "1.1"]).0.ends_with(".pct 1.1"));
-    let err = fails(bin("pct-enc").arg(&sample).arg("-o").arg(dir.path().join("x.pct")).args(["--max-version", "2.0"]));
+    let err =
+        misused(bin("pct-enc").arg(&sample).arg("-o").arg(dir.path().join("x.pct")).args(["--max-version", "2.0"]));
     assert!(err.contains("--max-version 2.0"), "{err}");
 }
 
@@ -391,7 +408,7 @@ fn learned_mode_from_the_command_line() {
     let ply = dir.path().join("l.ply");
     ok(bin("pct-dec").arg(&pct).arg("-o").arg(&ply));
     assert_eq!(points(&ply, Format::Ply), sample_points());
-    let err = fails(bin("pct-enc").arg(SAMPLE).arg("-o").arg(dir.path().join("x.pct")).args(["--code-len", "5"]));
+    let err = misused(bin("pct-enc").arg(SAMPLE).arg("-o").arg(dir.path().join("x.pct")).args(["--code-len", "5"]));
     assert!(err.contains("no embedded model") && err.contains("18"), "{err}");
 }
 
@@ -537,7 +554,7 @@ fn model_files_on_the_command_line() {
     ok(bin("pct-dec").arg(&pct).arg("-o").arg(dir.path().join("m.ply")).args(["--model", "models/pct-gin-l9.pctm"]));
     let junk = dir.path().join("junk.pctm");
     std::fs::write(&junk, b"not a model").unwrap();
-    let err = fails(bin("pct-dec").arg(&pct).arg("-o").arg(dir.path().join("j.ply")).arg("--model").arg(&junk));
+    let err = misused(bin("pct-dec").arg(&pct).arg("-o").arg(dir.path().join("j.ply")).arg("--model").arg(&junk));
     assert!(err.contains("junk.pctm"), "{err}");
     assert!(!dir.path().join("j.ply").exists());
 }
@@ -586,7 +603,7 @@ fn pct_dec_region_writes_the_points_inside_only() {
         ("0,0,NaN,1,1,1", "zmin is NaN"),
     ] {
         let out = dir.path().join("bad.ply");
-        let err = fails(bin("pct-dec").arg(&pct).arg("-o").arg(&out).args(["--region", bad]));
+        let err = misused(bin("pct-dec").arg(&pct).arg("-o").arg(&out).args(["--region", bad]));
         assert!(err.contains(says), "{bad}: {err}");
         assert!(!out.exists());
     }
@@ -623,7 +640,13 @@ fn colours_of_a_ply_scan_survive_every_coloured_format() {
     for (ext, format) in [("ply", Format::Ply), ("pcd", Format::Pcd), ("las", Format::Las), ("laz", Format::Laz)] {
         let out = dir.path().join(format!("back.{ext}"));
         let dec = ok(bin("pct-dec").arg(&pct).arg("-o").arg(&out));
-        assert!(String::from_utf8_lossy(&dec.stderr).is_empty(), "{ext}: nothing lost");
+        let said = stderr(&dec);
+        // One line saying where the points went, and no note of anything lost.
+        assert!(said.contains(&format!("-> {}: ", out.display())), "{ext}: {said}");
+        assert!(
+            !said.contains("not written") && !said.contains("high bytes") && !said.contains("warning"),
+            "{ext}: {said}"
+        );
         assert_eq!(colours(&out, format), want, "{ext}");
     }
     let ply = std::fs::read(dir.path().join("back.ply")).unwrap();
@@ -719,20 +742,429 @@ fn several_inputs_refuse_what_cannot_be_named() {
     std::fs::create_dir(&sub).unwrap();
     let twin = sample_copies(&sub, &["a.bin"]).remove(0);
 
-    let err = fails(bin("pct-enc").args(&inputs).arg("-o").arg(dir.path().join("x.pct")));
+    let err = misused(bin("pct-enc").args(&inputs).arg("-o").arg(dir.path().join("x.pct")));
     assert!(err.contains("2 inputs need a directory"), "{err}");
-    let err = fails(bin("pct-enc").args(&inputs).arg("-o").arg("-"));
+    let err = misused(bin("pct-enc").args(&inputs).arg("-o").arg("-"));
     assert!(err.contains("-o - (stdout) takes a single input, not 2"), "{err}");
-    let err = fails(bin("pct-enc").arg(&inputs[0]).arg("-").arg("-o").arg(&sub));
+    let err = misused(bin("pct-enc").arg(&inputs[0]).arg("-").arg("-o").arg(&sub));
     assert!(err.contains("- (stdin) can only be the single input"), "{err}");
-    let err = fails(bin("pct-enc").arg("-").stdin(Stdio::null()));
+    let err = misused(bin("pct-enc").arg("-").stdin(Stdio::null()));
     assert!(err.contains("stdin has no name to derive an output from"), "{err}");
 
     // Two inputs of the same name into one directory: an error before anything is written, and
     // the directory is not created.
     let into = dir.path().join("into");
-    let err = fails(bin("pct-enc").arg(&inputs[0]).arg(&twin).arg("-o").arg(format!("{}/", into.display())));
+    let err = misused(bin("pct-enc").arg(&inputs[0]).arg(&twin).arg("-o").arg(format!("{}/", into.display())));
     assert!(err.contains("would both be written to") && err.contains("a.pct"), "{err}");
     assert!(!into.exists());
     assert!(!dir.path().join("a.pct").exists());
+}
+
+// ---- What a user trips over (issue 16): one test per case ----
+
+/// Writes KITTI records `x, y, z, reflectance`.
+fn write_kitti(path: &Path, points: impl IntoIterator<Item = [f32; 4]>) {
+    let bytes: Vec<u8> = points.into_iter().flatten().flat_map(f32::to_le_bytes).collect();
+    std::fs::write(path, bytes).unwrap();
+}
+
+/// The sample's positions with KITTI-style reflectances: hundredths 0.00..=0.99.
+fn kitti_like(path: &Path) -> Vec<f32> {
+    let bytes = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join(SAMPLE)).unwrap();
+    let sweep = read(&bytes, Format::Kitti, &Budget::new(Limits::default())).unwrap();
+    let reflectance: Vec<f32> = (0..sweep.len()).map(|i| (i % 100) as f32 / 100.0).collect();
+    let records = sweep.positions.iter().zip(&reflectance).map(|(p, &r)| [p[0] as f32, p[1] as f32, p[2] as f32, r]);
+    write_kitti(path, records);
+    reflectance
+}
+
+fn distinct(values: &[f32]) -> usize {
+    let mut bits: Vec<u32> = values.iter().map(|v| v.to_bits()).collect();
+    bits.sort_unstable();
+    bits.dedup();
+    bits.len()
+}
+
+#[test]
+fn a_kitti_sweep_decoded_to_las_keeps_its_reflectances_and_gets_them_back_as_bin() {
+    let dir = tmp();
+    let (sweep, pct) = (dir.path().join("kitti.bin"), dir.path().join("kitti.pct"));
+    let reflectance = kitti_like(&sweep);
+    ok(bin("pct-enc").arg(&sweep).arg("-o").arg(&pct));
+    for (ext, format) in [("las", Format::Las), ("laz", Format::Laz)] {
+        let out = dir.path().join(format!("kitti.{ext}"));
+        let said = stderr(&ok(bin("pct-dec").arg(&pct).arg("-o").arg(&out)));
+        assert!(said.contains("reflectances in [0, 1] are written as LAS intensities round(r x 65535)"), "{said}");
+        let las = read(&std::fs::read(&out).unwrap(), format, &Budget::new(Limits::default())).unwrap();
+        let intensity = las.intensity.unwrap();
+        assert!(distinct(&intensity) >= 50, "{ext}: {} distinct intensities", distinct(&intensity));
+        assert_eq!(intensity.iter().copied().fold(0.0, f32::max), 64880.0, "{ext}: 0.99 x 65535, rounded");
+    }
+    // And back: the LAS file encoded and decoded to .bin gives reflectances in [0, 1] again.
+    let (las_pct, back) = (dir.path().join("las.pct"), dir.path().join("back.bin"));
+    ok(bin("pct-enc").arg(dir.path().join("kitti.las")).arg("-o").arg(&las_pct));
+    let said = stderr(&ok(bin("pct-dec").arg(&las_pct).arg("-o").arg(&back)));
+    assert!(said.contains("LAS intensities 0..65535 are written as KITTI reflectances i / 65535"), "{said}");
+    let back = read(&std::fs::read(&back).unwrap(), Format::Kitti, &Budget::new(Limits::default())).unwrap();
+    let (mut want, mut got) = (reflectance.clone(), back.intensity.unwrap());
+    want.sort_by(f32::total_cmp);
+    got.sort_by(f32::total_cmp);
+    let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    assert!(worst <= 0.5 / 65535.0 + 1e-7, "reflectances back within half a LAS step: {worst}");
+    // A sweep with Ouster's reflectivity 0..255 is written to LAS as it is, without a note.
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(dir.path().join("ouster.pct")));
+    let said = stderr(&ok(bin("pct-dec").arg(dir.path().join("ouster.pct")).arg("-o").arg(dir.path().join("o.las"))));
+    assert!(!said.contains("reflectances"), "{said}");
+}
+
+#[test]
+fn a_directory_input_is_named_as_one() {
+    let dir = tmp();
+    let d = dir.path().join("d.bin");
+    std::fs::create_dir(&d).unwrap();
+    let err = fails(bin("pct-enc").arg(&d).arg("-o").arg(dir.path().join("x.pct")));
+    assert!(err.contains("d.bin: is a directory, not a file") && !err.contains("os error"), "{err}");
+    let p = dir.path().join("p.pct");
+    std::fs::create_dir(&p).unwrap();
+    let err = fails(bin("pct-dec").arg(&p).arg("-o").arg(dir.path().join("x.ply")));
+    assert!(err.contains("p.pct: is a directory"), "{err}");
+    let err = fails(bin("pct-info").arg(&p));
+    assert!(err.contains("p.pct: is a directory"), "{err}");
+}
+
+#[test]
+fn pct_info_takes_several_files_and_prints_json() {
+    let dir = tmp();
+    let (a, b) = (dir.path().join("a.pct"), dir.path().join("b.pct"));
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&a));
+    let las = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
+    ok(bin("pct-enc").arg(&las).arg("-o").arg(&b).arg("--no-scan"));
+    let text = String::from_utf8(ok(bin("pct-info").arg(&a).arg(&b)).stdout).unwrap();
+    assert!(text.contains(&format!("file:            {}\n", a.display())), "{text}");
+    assert!(text.contains(&format!("file:            {}\n", b.display())), "{text}");
+    assert!(
+        text.contains(&format!("points:          {}\n", sample_points())) && text.contains("points:          1065\n")
+    );
+    let json = String::from_utf8(ok(bin("pct-info").arg("--json").arg(&a).arg(&b)).stdout).unwrap();
+    assert!(json.starts_with("[{\"file\":") && json.ends_with("}]\n"), "{json}");
+    assert_eq!(json.matches("\"format_version\":\"1.").count(), 2, "{json}");
+    assert!(json.contains(&format!("\"points\":{},", sample_points())) && json.contains("\"points\":1065,"), "{json}");
+    assert!(json.contains("\"class\":2,\"name\":\"ground\",\"points\":276"), "{json}");
+    assert!(json.contains("\"voxel_modes\":{\"direct\":"), "{json}");
+    // Brackets balance outside strings: one well-formed array.
+    let (mut depth, mut in_string, mut escaped) = (0i32, false, false);
+    for c in json.chars() {
+        match c {
+            _ if escaped => escaped = false,
+            '\\' if in_string => escaped = true,
+            '"' => in_string = !in_string,
+            '[' | '{' if !in_string => depth += 1,
+            ']' | '}' if !in_string => depth -= 1,
+            _ => {}
+        }
+        assert!(depth >= 0, "{json}");
+    }
+    assert_eq!((depth, in_string), (0, false), "{json}");
+    // A file that cannot be read: an object with its error, the others still listed, exit 1.
+    let out = run(bin("pct-info").arg("--json").arg(&a).arg(dir.path().join("missing.pct")));
+    assert_eq!(out.status.code(), Some(1));
+    let json = String::from_utf8(out.stdout).unwrap();
+    assert!(json.contains("missing.pct\",\"error\":\"") && json.contains("\"points\":"), "{json}");
+}
+
+#[test]
+fn version_names_the_binary_the_format_versions_and_the_embedded_models() {
+    let newest = format!("1.{}", pct::container::raw::VERSION_MINOR);
+    for name in BINARIES {
+        let v = String::from_utf8(ok(bin(name).arg("--version")).stdout).unwrap();
+        assert!(v.contains(&format!("({name})")), "{v}");
+        assert!(v.contains(&format!("writes 1.1 to {newest}")) && v.contains(&format!("reads 1.0 to {newest}")), "{v}");
+        for m in pct::learned::embedded_models() {
+            assert!(v.contains(&format!("{} (code length {}) sha256 {}", m.name, m.code_len, m.sha256_hex)), "{v}");
+        }
+    }
+}
+
+#[test]
+fn a_utm_tile_written_as_float32_warns_with_the_error_it_gets() {
+    let dir = tmp();
+    let tile = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/spec/utm-las.pct");
+    let exact = dir.path().join("u.ply");
+    ok(bin("pct-dec").arg(&tile).arg("-o").arg(&exact));
+    let exact = read(&std::fs::read(&exact).unwrap(), Format::Ply, &Budget::new(Limits::default())).unwrap();
+    for (ext, format) in [("bin", Format::Kitti), ("pcd", Format::Pcd)] {
+        let out = dir.path().join(format!("u.{ext}"));
+        let said = stderr(&ok(bin("pct-dec").arg(&tile).arg("-o").arg(&out)));
+        let f32 = read(&std::fs::read(&out).unwrap(), format, &Budget::new(Limits::default())).unwrap();
+        let error = exact
+            .positions
+            .iter()
+            .zip(&f32.positions)
+            .flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs()))
+            .fold(0.0, f64::max);
+        // The bar: within 2 cm, or a warning saying how far (as this tile needs).
+        assert!(error > 0.02 - 1e-9, "this tile's float32 error is {error} m");
+        let warning = format!("stores coordinates as float32, which moves these by up to {:.1} cm", error * 100.0);
+        assert!(said.contains("warning:") && said.contains(&warning), "{ext}: {error} m: {said}");
+        assert!(said.contains("--force-float32"), "{said}");
+        let quiet = stderr(&ok(bin("pct-dec").arg(&tile).arg("-o").arg(&out).args(["--force", "--force-float32"])));
+        assert!(!quiet.contains("float32"), "{quiet}");
+    }
+    // A sensor-centred sweep loses micrometres in float32: no warning.
+    let pct = dir.path().join("s.pct");
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct));
+    let said = stderr(&ok(bin("pct-dec").arg(&pct).arg("-o").arg(dir.path().join("s.bin"))));
+    assert!(!said.contains("float32"), "{said}");
+}
+
+/// The LAS fixture with its first point made return 6 of 6 (3 bits each in point format 3).
+fn las_with_return_6_of_6(path: &Path) {
+    let mut las = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las")).unwrap();
+    let points_at = u32::from_le_bytes(las[96..100].try_into().unwrap()) as usize;
+    assert_eq!(las[104], 3, "point format 3");
+    let flags = &mut las[points_at + 14];
+    *flags = (*flags & 0xc0) | 6 << 3 | 6;
+    std::fs::write(path, las).unwrap();
+}
+
+#[test]
+#[ignore = "needs the LAS writer fix (las branch): the las crate refuses return 6 in a LAS 1.2 file"]
+fn a_las_tile_with_return_6_of_6_decodes_to_laz() {
+    let dir = tmp();
+    let (tile, pct, laz) = (dir.path().join("r6.las"), dir.path().join("r6.pct"), dir.path().join("r6.laz"));
+    las_with_return_6_of_6(&tile);
+    let orig = read(&std::fs::read(&tile).unwrap(), Format::Las, &Budget::new(Limits::default())).unwrap();
+    assert_eq!(orig.returns.as_ref().unwrap()[0], [6, 6]);
+    ok(bin("pct-enc").arg(&tile).arg("-o").arg(&pct));
+    ok(bin("pct-dec").arg(&pct).arg("-o").arg(&laz));
+    let back = read(&std::fs::read(&laz).unwrap(), Format::Laz, &Budget::new(Limits::default())).unwrap();
+    let mut want = orig.returns.unwrap();
+    let mut got = back.returns.unwrap();
+    want.sort_unstable();
+    got.sort_unstable();
+    assert_eq!(got, want);
+}
+
+#[test]
+fn output_paths_that_cannot_work_are_named_in_words() {
+    let dir = tmp();
+    // A missing output directory: named, not the temporary file.
+    let err = fails(bin("pct-enc").arg(SAMPLE).arg("-o").arg(dir.path().join("nodir/sub/a.pct")));
+    // (The temporary would be `.a.pct.XXXXXX.tmp`.)
+    assert!(err.contains("nodir/sub does not exist") && !err.contains(".a.pct.") && !err.contains("os error"), "{err}");
+    let pct = dir.path().join("s.pct");
+    ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&pct));
+    let err = fails(bin("pct-dec").arg(&pct).arg("-o").arg(dir.path().join("nodir/a.ply")));
+    assert!(err.contains("nodir does not exist") && !err.contains(".a.ply."), "{err}");
+    // -o FILE/ where FILE is a file: a usage error, before anything is read.
+    let file = dir.path().join("FILE");
+    std::fs::write(&file, b"x").unwrap();
+    let err = misused(bin("pct-enc").arg(SAMPLE).arg("-o").arg(format!("{}/", file.display())));
+    assert!(err.contains("FILE exists and is not a directory") && !err.contains("os error"), "{err}");
+}
+
+#[test]
+fn inputs_that_are_no_point_cloud_say_so() {
+    let dir = tmp();
+    let out = dir.path().join("o.pct");
+    let empty = dir.path().join("empty.bin");
+    std::fs::write(&empty, b"").unwrap();
+    let err = fails(bin("pct-enc").arg(&empty).arg("-o").arg(&out));
+    assert!(err.contains("empty.bin: empty input: 0 points"), "{err}");
+    assert!(!out.exists());
+    // Text renamed .bin, of a size that is a multiple of 16.
+    let text = dir.path().join("text.bin");
+    std::fs::write(&text, "1.0 2.0 3.0 0.5\n".repeat(1000)).unwrap();
+    let err = fails(bin("pct-enc").arg(&text).arg("-o").arg(&out));
+    assert!(err.contains("does not look like a KITTI sweep: it is text"), "{err}");
+    // Letters read as floats: coordinates far beyond any on Earth.
+    let far = dir.path().join("far.bin");
+    write_kitti(&far, [[1.0, 2.0, 3.6e36, 0.5], [0.0, 0.0, 0.0, 0.1]]);
+    let err = fails(bin("pct-enc").arg(&far).arg("-o").arg(&out));
+    assert!(err.contains("does not look like a KITTI sweep (coordinates up to 3.6e36 m)"), "{err}");
+    assert!(!out.exists());
+}
+
+#[test]
+fn options_are_checked_once_before_any_input_is_read() {
+    let dir = tmp();
+    let inputs = sample_copies(dir.path(), &["a.bin", "b.bin"]);
+    let out = dir.path().join("out");
+    // A precision no voxel can hold: named as --precision (not --voxel-size, which was not set),
+    // said once, exit 2, and -o DIR/ not created.
+    let err =
+        misused(bin("pct-enc").args(&inputs).arg("-o").arg(format!("{}/", out.display())).args(["--precision", "1e9"]));
+    assert_eq!(err.matches("error:").count(), 1, "{err}");
+    assert!(err.contains("--precision 1000000000 m") && !err.contains("voxel-size 8"), "{err}");
+    assert!(!out.exists(), "no output directory for a run that cannot start");
+    let err = misused(bin("pct-enc").arg(&inputs[0]).args(["--voxel-size", "1e9"]));
+    assert!(err.contains("--voxel-size 1000000000 m is"), "{err}");
+    // --precision -1 is read as a value and refused in words.
+    for precision in [["--precision", "-1"], ["--precision", "0"]] {
+        let err = misused(bin("pct-enc").arg(&inputs[0]).args(precision));
+        assert!(err.contains("must be a positive number of metres"), "{err}");
+    }
+    let err = misused(bin("pct-eval").arg(&inputs[0]).args(["--precision", "-1"]));
+    assert!(err.contains("must be a positive number of metres"), "{err}");
+    // --code-len of no embedded model: the code lengths there are, each once.
+    let err = misused(bin("pct-enc").arg(&inputs[0]).args(["--code-len", "7"]));
+    assert!(err.contains("this build has 9, 18, 36, 72") && !err.contains('['), "{err}");
+    // pct-dec: --region and --model once, before any input.
+    let err = misused(bin("pct-dec").arg("a.pct").arg("b.pct").args(["--region", "1,2,3"]));
+    assert_eq!(err.matches("--region").count(), 1, "{err}");
+    let err = misused(bin("pct-dec").arg("a.pct").arg("b.pct").args(["--model", "no/such.pctm"]));
+    assert!(err.contains("--model no/such.pctm: no such file or directory"), "{err}");
+    assert!(!dir.path().join("a.pct").exists());
+}
+
+#[test]
+fn exit_statuses_are_0_1_2_everywhere_and_listed_in_help() {
+    let dir = tmp();
+    for name in BINARIES {
+        let help = String::from_utf8(ok(bin(name).arg("--help")).stdout).unwrap();
+        assert!(help.contains("Exit status: 0 success; 1 ") && help.contains("2 bad usage"), "{name}: {help}");
+        misused(bin(name).arg("--no-such-option"));
+        misused(&mut bin(name)); // no input
+    }
+    let missing = dir.path().join("missing.pct");
+    fails(bin("pct-dec").arg(&missing));
+    fails(bin("pct-info").arg(&missing));
+    fails(bin("pct-eval").arg(dir.path().join("missing.bin")));
+}
+
+#[test]
+fn a_wrong_model_is_named_and_a_missing_one_asks_for_model() {
+    use pct::learned::{format, ModelConfig, ModelFile};
+    let dir = tmp();
+    // A file made with a model that is not embedded (random weights), learned voxels forced.
+    let model = format::write(&ModelFile::random(ModelConfig::paper(9), 7)).unwrap();
+    let model_path = dir.path().join("random.pctm");
+    std::fs::write(&model_path, &model).unwrap();
+    let model = std::sync::Arc::new(pct::learned::Model::from_bytes(&model).unwrap());
+    let bytes = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join(SAMPLE)).unwrap();
+    let cloud = read(&bytes, Format::Kitti, &Budget::new(Limits::default())).unwrap();
+    let opts = pct::codec::EncodeOptions {
+        step: 0.3,
+        learned: Some(model.clone()),
+        rd_lambda: 1e6,
+        scan: false,
+        ..Default::default()
+    };
+    let pct = dir.path().join("r.pct");
+    std::fs::write(&pct, pct::codec::encode(&cloud, &opts).unwrap()).unwrap();
+    let hash = pct::learned::hash_hex(&model.hash());
+    let err = fails(bin("pct-dec").arg(&pct).arg("-o").arg(dir.path().join("a.ply")));
+    assert!(err.contains(&hash) && err.contains("pass --model FILE"), "{err}");
+    let other = "models/pct-gin-l9.pctm";
+    let err = fails(bin("pct-dec").arg(&pct).arg("-o").arg(dir.path().join("b.ply")).args(["--model", other]));
+    assert!(err.contains(&format!("--model {other} is another model (hash ")), "{err}");
+    assert!(!err.contains("pass --model"), "{err}");
+    ok(bin("pct-dec").arg(&pct).arg("-o").arg(dir.path().join("c.ply")).arg("--model").arg(&model_path));
+}
+
+#[test]
+fn a_batch_rerun_without_force_says_the_old_outputs_are_intact() {
+    let dir = tmp();
+    let inputs = sample_copies(dir.path(), &["a.bin", "b.bin"]);
+    ok(bin("pct-enc").args(&inputs));
+    let before = std::fs::read(dir.path().join("a.pct")).unwrap();
+    let err = fails(bin("pct-enc").args(&inputs));
+    assert!(err.contains("2 of 2 inputs failed") && err.contains("is as it was"), "{err}");
+    assert_eq!(std::fs::read(dir.path().join("a.pct")).unwrap(), before);
+}
+
+#[test]
+fn the_encoder_says_every_lossy_choice() {
+    let dir = tmp();
+    let out = dir.path().join("o.pct");
+    let enc =
+        |input: &Path, extra: &[&str]| stderr(&ok(bin("pct-enc").arg(input).arg("-o").arg(&out).arg("-f").args(extra)));
+    // NaN intensities.
+    let nan = dir.path().join("nan.bin");
+    write_kitti(&nan, (0..100).map(|i| [i as f32 * 0.1, 1.0, 2.0, if i % 10 == 0 { f32::NAN } else { 0.5 }]));
+    let said = enc(&nan, &[]);
+    assert!(said.contains("10 intensities are NaN or infinite: they are coded as 0.5"), "{said}");
+    // One outlier makes the intensity grid coarse: 100 distinct values are not all kept.
+    let outlier = dir.path().join("outlier.bin");
+    write_kitti(
+        &outlier,
+        (0..1000).map(|i| [i as f32 * 0.01, 1.0, 2.0, if i == 0 { 1000.0 } else { (i % 100) as f32 / 100.0 }]),
+    );
+    let said = enc(&outlier, &[]);
+    assert!(said.contains("intensities are not kept exactly") && said.contains("101 distinct values become"), "{said}");
+    // Without the outlier the same values are kept exactly: nothing said.
+    let plain = dir.path().join("plain.bin");
+    write_kitti(&plain, (0..1000).map(|i| [i as f32 * 0.01, 1.0, 2.0, (i % 100) as f32 / 100.0]));
+    let said = enc(&plain, &[]);
+    assert!(!said.contains("note"), "{said}");
+    // Dropped attributes: --no-intensity is not reported as kept.
+    let said = enc(&plain, &["--no-intensity"]);
+    assert!(said.contains("the points' intensities are not kept (--no-intensity)"), "{said}");
+    let las = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
+    let said = enc(&las, &["--no-intensity"]);
+    assert!(said.contains("positions, classification,") && said.contains("(intensity, GPS time"), "{said}");
+    let info = String::from_utf8(ok(bin("pct-info").arg(&out)).stdout).unwrap();
+    assert!(info.contains("intensity:       no"), "{info}");
+}
+
+#[test]
+fn the_encoder_counts_the_voxels_of_each_mode_when_a_model_is_offered() {
+    let dir = tmp();
+    let out = dir.path().join("m.pct");
+    let said = stderr(&ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&out).args([
+        "--precision",
+        "0.3",
+        "--code-len",
+        "9",
+        "--no-scan",
+    ])));
+    let line = said.lines().find(|l| l.contains("voxels by mode:")).unwrap_or_else(|| panic!("{said}"));
+    let info = String::from_utf8(ok(bin("pct-info").arg(&out)).stdout).unwrap();
+    let voxels = info.lines().find(|l| l.starts_with("voxels:")).unwrap();
+    // pct-info decodes the same counts: "voxels: N (direct: D, learned: L)".
+    let counts: Vec<&str> = voxels.split(|c: char| !c.is_ascii_digit()).filter(|s| !s.is_empty()).collect();
+    assert!(
+        line.ends_with(&format!("{} direct, {} learned (of {})", counts[1], counts[2], counts[0])),
+        "{line} / {voxels}"
+    );
+    let said = stderr(&ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&out).arg("-f")));
+    assert!(!said.contains("voxels by mode"), "no model, no count: {said}");
+}
+
+#[test]
+fn the_decoder_prints_a_line_per_file_and_a_total() {
+    let dir = tmp();
+    let inputs = sample_copies(dir.path(), &["a.bin", "b.bin"]);
+    ok(bin("pct-enc").args(&inputs));
+    let pcts = [dir.path().join("a.pct"), dir.path().join("b.pct")];
+    let said = stderr(&ok(bin("pct-dec").args(&pcts).arg("--format").arg("ply")));
+    let n = sample_points();
+    for stem in ["a", "b"] {
+        let line = format!("{stem}.pct -> {}: {n} points (PLY), ", dir.path().join(format!("{stem}.ply")).display());
+        assert!(said.contains(&line), "{said}");
+    }
+    assert!(said.contains(&format!("2 files: {} points, ", 2 * n)), "{said}");
+    // Not a terminal: no progress bar drawn on stderr.
+    assert!(!said.contains('\r') && !said.contains('\u{1b}'), "{said:?}");
+    let quiet = stderr(&ok(bin("pct-dec").args(&pcts).args(["--format", "ply", "--force", "--quiet"])));
+    assert!(quiet.is_empty(), "{quiet}");
+}
+
+#[test]
+fn without_o_and_stdout_redirected_the_output_is_said_to_be_beside_the_input() {
+    let dir = tmp();
+    let input = sample_copies(dir.path(), &["in.bin"]).remove(0);
+    // The test's stdout is a pipe, as `pct-enc in.bin > out.pct` makes it.
+    let out = ok(bin("pct-enc").arg(&input));
+    assert!(out.stdout.is_empty());
+    let said = stderr(&out);
+    let beside = dir.path().join("in.pct");
+    assert!(
+        said.contains(&format!(
+            "the output is {} (beside the input), not stdout; use -o - for stdout",
+            beside.display()
+        )),
+        "{said}"
+    );
+    assert!(beside.exists());
 }

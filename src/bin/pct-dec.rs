@@ -124,7 +124,7 @@ fn main() -> ExitCode {
     if args.inputs.len() > 1 && !args.quiet && total[0] > 0 {
         eprintln!("{} files: {} points, {} bytes written", total[0], total[1], total[2]);
     }
-    common::batch_result("pct-dec", failed, args.inputs.len())
+    common::batch_result("pct-dec", failed, args.inputs.len(), true)
 }
 
 /// The options every input shares, checked once before the first is read.
@@ -219,7 +219,11 @@ fn losses(decoded: &mut pct::codec::Decoded, format: Format, force_float32: bool
     let mut said = Vec::new();
     let c = &mut decoded.cloud;
     if let Some(intensity) = c.intensity.as_mut() {
-        let source = Format::from_source_code(decoded.header.source_format);
+        // A LAS/LAZ source: said by the header, or by the LAS metadata it kept (spec §5).
+        let source = match Format::from_source_code(decoded.header.source_format) {
+            None if c.las.is_some() => Some(Format::Las),
+            known => known,
+        };
         let scale = IntensityScale::choose(source, format, intensity);
         scale.apply(intensity);
         if let Some(what) = scale.describe() {

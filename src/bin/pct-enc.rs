@@ -158,7 +158,7 @@ fn main() -> ExitCode {
             total.bytes as f64 * 8.0 / total.points.max(1) as f64
         );
     }
-    common::batch_result("pct-enc", failed, args.inputs.len())
+    common::batch_result("pct-enc", failed, args.inputs.len(), true)
 }
 
 /// The options every input of a run shares, checked once before the first is read.
@@ -329,25 +329,33 @@ fn encode_error(e: &EncodeError) -> String {
 fn attributes_note(args: &Args, opts: &EncodeOptions, max_minor: u16, cloud: &PointCloud) -> Option<String> {
     let older = format!("--max-version 1.{max_minor}");
     let reason = |flag: bool, name: &str| if flag { format!("--no-{name}") } else { older.clone() };
-    // (name, the input has it, the file keeps it, why not)
+    // (name in the LAS note, in the other, the input has it, the file keeps it, why not)
     let kinds = [
-        ("intensity", cloud.intensity.is_some(), opts.intensity, "--no-intensity".to_string()),
+        ("intensity", "intensities", cloud.intensity.is_some(), opts.intensity, "--no-intensity".to_string()),
         (
             "classification",
+            "classes",
             cloud.classification.is_some(),
             opts.classification,
             reason(args.no_classification, "classification"),
         ),
-        ("returns", cloud.returns.is_some(), opts.returns, reason(args.no_returns, "returns")),
-        ("classification flags", cloud.flags.is_some(), opts.flags, reason(args.no_flags, "flags")),
-        ("colour", cloud.colour.is_some(), opts.colour, reason(args.no_colour, "colour")),
+        ("returns", "returns", cloud.returns.is_some(), opts.returns, reason(args.no_returns, "returns")),
+        (
+            "classification flags",
+            "classification flags",
+            cloud.flags.is_some(),
+            opts.flags,
+            reason(args.no_flags, "flags"),
+        ),
+        ("colour", "colours", cloud.colour.is_some(), opts.colour, reason(args.no_colour, "colour")),
     ];
-    let (mut kept, mut lost, mut why) = (String::new(), String::new(), Vec::new());
-    for (what, has, keeps, reason) in kinds {
+    let (mut kept, mut lost, mut plural, mut why) = (String::new(), String::new(), Vec::new(), Vec::new());
+    for (what, what_plural, has, keeps, reason) in kinds {
         if has && keeps {
             kept.push_str(&format!("{what}, "));
         } else if has {
             lost.push_str(&format!("{what}, "));
+            plural.push(what_plural);
             if !why.contains(&reason) {
                 why.push(reason);
             }
@@ -359,7 +367,8 @@ fn attributes_note(args: &Args, opts: &EncodeOptions, max_minor: u16, cloud: &Po
              time, scan angle, user data, point source, extra bytes) are not"
         ));
     }
-    let lost = lost.strip_suffix(", ")?;
+    let (last, rest) = plural.split_last()?;
+    let lost = if rest.is_empty() { last.to_string() } else { format!("{} and {last}", rest.join(", ")) };
     Some(format!("the points' {lost} are not kept ({})", why.join(", ")))
 }
 

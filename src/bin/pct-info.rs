@@ -107,7 +107,7 @@ fn main() -> ExitCode {
             return common::fail("pct-info", format!("stdout: {e}"));
         }
     }
-    common::batch_result("pct-info", failed, args.inputs.len())
+    common::batch_result("pct-info", failed, args.inputs.len(), false)
 }
 
 /// One file, parsed and decoded (the voxel modes, classes, returns and colours are inside the

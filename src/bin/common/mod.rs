@@ -11,11 +11,8 @@ use std::io::{IsTerminal, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-/// The exit statuses of every binary, for `--help` (and `doc/cli.md`).
-pub const EXIT_STATUS: &str = "Exit status: 0 success; 1 an input could not be read, coded or written (runtime \
-                               error); 2 bad usage (an option, argument or output path that cannot work).";
-
-/// Exit status 2: the command line cannot work, found before any input is read.
+/// Exit status 2: the command line cannot work, found before any input is read. (1 is a runtime
+/// error; each binary's `--help` lists both, and `doc/cli.md` the rules.)
 pub const EXIT_USAGE: u8 = 2;
 
 /// The bytes of an input file: memory-mapped, or read whole from stdin.
@@ -136,8 +133,8 @@ pub fn parse_triple(s: &str) -> Result<[f64; 3], String> {
 pub fn parse_precision(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        Ok(_) => Err(format!("{s}: the precision must be a positive number of metres (as 0.01 for 1 cm)")),
-        Err(_) => Err(format!("{s:?}: not a number of metres (as 0.01 for 1 cm)")),
+        Ok(_) => Err("the precision must be a positive number of metres (as 0.01 for 1 cm)".into()),
+        Err(_) => Err("not a number of metres (as 0.01 for 1 cm)".into()),
     }
 }
 
@@ -237,7 +234,7 @@ pub fn version(prog: &str) -> &'static str {
 /// Parses the arguments with [`version`] as `--version` (clap's own prints the crate version
 /// only). Usage errors exit 2, as clap's do.
 pub fn parse_args<A: clap::Parser>(prog: &str) -> A {
-    let cmd = A::command().version(version(prog)).after_long_help(EXIT_STATUS);
+    let cmd = A::command().version(version(prog));
     let matches = cmd.get_matches();
     A::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
 }
@@ -263,8 +260,13 @@ pub fn output_paths(
         return Err("- (stdin) can only be the single input".into());
     }
     let slash = output.is_some_and(|o| o.as_os_str().to_string_lossy().ends_with('/'));
+    // `-o DIR/` without its slashes, as the directory to create.
+    let output = output.map(|o| match o.to_str().map(|s| s.trim_end_matches('/')) {
+        Some(trimmed) if slash && !trimmed.is_empty() => Path::new(trimmed),
+        _ => o,
+    });
     if let Some(o) = output.filter(|o| slash && o.exists() && !o.is_dir()) {
-        return Err(format!("-o {}: {} exists and is not a directory", o.display(), o.display()));
+        return Err(format!("-o {}/: {} exists and is not a directory", o.display(), o.display()));
     }
     let dir_like = output.filter(|o| o.is_dir() || slash);
     let derive = |dir: Option<&Path>, i: usize| -> Result<PathBuf, String> {
@@ -350,16 +352,19 @@ impl Outputs {
     }
 }
 
-/// The last line of a run over several inputs: `N of M inputs failed` when some did.
-pub fn batch_result(prog: &str, failed: usize, total: usize) -> ExitCode {
+/// The last line of a run over several inputs: `N of M inputs failed` when some did, and, for
+/// binaries that write an output per input, that nothing of theirs was written or overwritten.
+pub fn batch_result(prog: &str, failed: usize, total: usize, writes: bool) -> ExitCode {
     if failed == 0 {
         return ExitCode::SUCCESS;
     }
     if total > 1 {
-        eprintln!(
-            "{prog}: {failed} of {total} inputs failed (see above): nothing was written for them, and a file \
-             already at one of their output paths is as it was"
-        );
+        let outputs = if writes {
+            ": nothing was written for them, and a file already at one of their output paths is as it was"
+        } else {
+            ""
+        };
+        eprintln!("{prog}: {failed} of {total} inputs failed (see above){outputs}");
     }
     ExitCode::FAILURE
 }
