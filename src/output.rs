@@ -204,7 +204,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let missing = dir.path().join("nodir/sub/a.ply");
         let msg = AtomicFile::create(&missing, None, false).unwrap_err().to_string();
-        assert!(msg.ends_with("nodir/sub does not exist") && !msg.contains(".tmp"), "{msg}");
+        assert!(msg.ends_with("nodir/sub does not exist") && !msg.contains(".a.ply."), "{msg}");
         let file = dir.path().join("f");
         std::fs::write(&file, b"x").unwrap();
         let msg = AtomicFile::create(&file.join("a.ply"), None, false).unwrap_err().to_string();
