@@ -102,25 +102,15 @@ fn main() -> ExitCode {
         Ok(f) => f,
         Err(e) => return common::usage("pct-dec", e),
     };
-    if let Err(e) = outputs.create_dir() {
-        return common::fail("pct-dec", e);
-    }
-    if !args.quiet {
-        outputs.note_beside("pct-dec");
-    }
-    let progress = Progress::new(args.inputs.len(), args.quiet);
-    let (mut failed, mut total) = (0, [0u64; 3]);
-    for ((input, output), &format) in args.inputs.iter().zip(&outputs.paths).zip(&formats) {
-        match decode_one(&args, &settings, input, output, format, &progress) {
-            Ok([points, bytes]) => total = [total[0] + 1, total[1] + points, total[2] + bytes],
-            Err(e) => {
-                progress.say(format_args!("pct-dec: error: {e}"));
-                failed += 1;
-            }
-        }
-        progress.done();
-    }
-    progress.finish();
+    let paths = &outputs.paths;
+    let run = outputs.run("pct-dec", args.quiet, |i, progress| {
+        decode_one(&args, &settings, &args.inputs[i], &paths[i], formats[i], progress)
+    });
+    let (done, failed) = match run {
+        Ok(r) => r,
+        Err(status) => return status,
+    };
+    let total = done.iter().fold([0u64; 3], |t, [points, bytes]| [t[0] + 1, t[1] + points, t[2] + bytes]);
     if args.inputs.len() > 1 && !args.quiet && total[0] > 0 {
         eprintln!("{} files: {} points, {} bytes written", total[0], total[1], total[2]);
     }

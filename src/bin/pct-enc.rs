@@ -128,27 +128,16 @@ fn main() -> ExitCode {
         Ok(v) => v,
         Err(e) => return common::usage("pct-enc", e),
     };
-    if let Err(e) = outputs.create_dir() {
-        return common::fail("pct-enc", e);
-    }
-    if !args.quiet {
-        outputs.note_beside("pct-enc");
-    }
     // One input after another, each with every thread: a file's chunks are coded in parallel.
-    // A failed input is reported and the others still go ahead, as gzip does.
-    let progress = Progress::new(args.inputs.len(), args.quiet);
-    let (mut failed, mut total) = (0, Totals::default());
-    for (input, output) in args.inputs.iter().zip(&outputs.paths) {
-        match encode_one(&args, &settings, input, output, &progress) {
-            Ok(t) => total.add(&t),
-            Err(e) => {
-                progress.say(format_args!("pct-enc: error: {e}"));
-                failed += 1;
-            }
-        }
-        progress.done();
-    }
-    progress.finish();
+    let paths = &outputs.paths;
+    let run = outputs
+        .run("pct-enc", args.quiet, |i, progress| encode_one(&args, &settings, &args.inputs[i], &paths[i], progress));
+    let (done, failed) = match run {
+        Ok(r) => r,
+        Err(status) => return status,
+    };
+    let mut total = Totals::default();
+    done.iter().for_each(|t| total.add(t));
     if args.inputs.len() > 1 && !args.quiet && total.files > 0 {
         eprintln!(
             "{} files: {} points, {} bytes, {:.3} bits/point",
@@ -329,24 +318,14 @@ fn encode_error(e: &EncodeError) -> String {
 fn attributes_note(args: &Args, opts: &EncodeOptions, max_minor: u16, cloud: &PointCloud) -> Option<String> {
     let older = format!("--max-version 1.{max_minor}");
     let reason = |flag: bool, name: &str| if flag { format!("--no-{name}") } else { older.clone() };
+    let (classes, flags) = (reason(args.no_classification, "classification"), reason(args.no_flags, "flags"));
+    let flagged = "classification flags";
     // (name in the LAS note, in the other, the input has it, the file keeps it, why not)
     let kinds = [
         ("intensity", "intensities", cloud.intensity.is_some(), opts.intensity, "--no-intensity".to_string()),
-        (
-            "classification",
-            "classes",
-            cloud.classification.is_some(),
-            opts.classification,
-            reason(args.no_classification, "classification"),
-        ),
+        ("classification", "classes", cloud.classification.is_some(), opts.classification, classes),
         ("returns", "returns", cloud.returns.is_some(), opts.returns, reason(args.no_returns, "returns")),
-        (
-            "classification flags",
-            "classification flags",
-            cloud.flags.is_some(),
-            opts.flags,
-            reason(args.no_flags, "flags"),
-        ),
+        (flagged, flagged, cloud.flags.is_some(), opts.flags, flags),
         ("colour", "colours", cloud.colour.is_some(), opts.colour, reason(args.no_colour, "colour")),
     ];
     let (mut kept, mut lost, mut plural, mut why) = (String::new(), String::new(), Vec::new(), Vec::new());

@@ -328,17 +328,47 @@ pub struct Outputs {
 
 impl Outputs {
     /// Creates the `-o DIR/` that does not exist yet, once every option has been checked.
-    pub fn create_dir(&self) -> Result<(), String> {
+    fn create_dir(&self) -> Result<(), String> {
         match &self.missing_dir {
             Some(dir) => std::fs::create_dir_all(dir).map_err(|e| format!("-o {}/: {}", dir.display(), io_words(&e))),
             None => Ok(()),
         }
     }
 
+    /// Creates the output directory, says where the outputs go, and runs `one` on each input in
+    /// turn, with progress on stderr. A failed input is reported and the others still go ahead,
+    /// as gzip does. Returns the results of those that worked and how many failed; `Err` with
+    /// the exit status when the directory cannot be created.
+    pub fn run<T>(
+        &self,
+        prog: &str,
+        quiet: bool,
+        mut one: impl FnMut(usize, &Progress) -> Result<T, String>,
+    ) -> Result<(Vec<T>, usize), ExitCode> {
+        self.create_dir().map_err(|e| fail(prog, e))?;
+        if !quiet {
+            self.note_beside(prog);
+        }
+        let progress = Progress::new(self.paths.len(), quiet);
+        let (mut done, mut failed) = (Vec::new(), 0);
+        for i in 0..self.paths.len() {
+            match one(i, &progress) {
+                Ok(t) => done.push(t),
+                Err(e) => {
+                    progress.say(format_args!("{prog}: error: {e}"));
+                    failed += 1;
+                }
+            }
+            progress.done();
+        }
+        progress.finish();
+        Ok((done, failed))
+    }
+
     /// Says where the output went when stdout is redirected but no `-o` was given: a user of
     /// `pct-enc in.bin > out.pct` gets an empty `out.pct` and the output beside the input, as
     /// gzip gives.
-    pub fn note_beside(&self, prog: &str) {
+    fn note_beside(&self, prog: &str) {
         if self.beside && !std::io::stdout().is_terminal() {
             if let [one] = &self.paths[..] {
                 eprintln!(
@@ -384,7 +414,7 @@ pub const LARGE_INPUT_POINTS: usize = 1_000_000;
 
 impl Progress {
     /// A bar over `inputs` files when there are several and stderr is a terminal.
-    pub fn new(inputs: usize, quiet: bool) -> Progress {
+    fn new(inputs: usize, quiet: bool) -> Progress {
         let bar = if inputs > 1 && !quiet && std::io::stderr().is_terminal() {
             let bar = indicatif::ProgressBar::new(inputs as u64);
             if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} files, {eta} left {msg}") {
@@ -409,7 +439,7 @@ impl Progress {
     }
 
     /// One input is done.
-    pub fn done(&self) {
+    fn done(&self) {
         if let Some(spinner) = self.spinner.borrow_mut().take() {
             spinner.finish_and_clear();
         }
@@ -425,8 +455,7 @@ impl Progress {
         }
     }
 
-    pub fn finish(&self) {
-        self.done();
+    fn finish(&self) {
         self.bar.finish_and_clear();
     }
 }
