@@ -342,3 +342,40 @@ pub(crate) fn lines(bytes: &[u8], start: usize, first_line: usize) -> impl Itera
         Some(item)
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn intensity_scale_follows_the_documented_rule() {
+        use IntensityScale::*;
+        let kitti = [0.0, 0.25, 0.99, 1.0];
+        assert_eq!(IntensityScale::choose(Some(Format::Kitti), Format::Las, &kitti), ReflectanceToLas);
+        assert_eq!(IntensityScale::choose(None, Format::Laz, &kitti), ReflectanceToLas);
+        assert_eq!(IntensityScale::choose(Some(Format::Kitti), Format::Las, &[0.0, 255.0]), AsIs, "Ouster 0..255");
+        assert_eq!(IntensityScale::choose(Some(Format::Las), Format::Laz, &kitti), AsIs, "LAS to LAS");
+        assert_eq!(IntensityScale::choose(Some(Format::Laz), Format::Kitti, &[300.0]), LasToReflectance);
+        assert_eq!(IntensityScale::choose(Some(Format::Las), Format::Ply, &[300.0]), AsIs);
+        let mut v = kitti;
+        ReflectanceToLas.apply(&mut v);
+        assert_eq!(v, [0.0, 16384.0, 64880.0, 65535.0]);
+    }
+
+    #[test]
+    fn every_las_intensity_comes_back_from_its_reflectance() {
+        let mut v: Vec<f32> = (0..=u16::MAX).map(f32::from).collect();
+        IntensityScale::LasToReflectance.apply(&mut v);
+        assert!(v.iter().all(|r| (0.0..=1.0).contains(r)));
+        IntensityScale::ReflectanceToLas.apply(&mut v);
+        assert!(v.iter().zip(0..=u16::MAX).all(|(&r, i)| r == f32::from(i)));
+    }
+
+    #[test]
+    fn float32_error_is_half_the_spacing_at_the_magnitude() {
+        assert_eq!(float32_error(&[]), 0.0);
+        assert!(float32_error(&[[1.5, -2.25, 3.0]]) == 0.0);
+        let utm = float32_error(&[[500_000.01, 4_000_000.02, 100.5]]);
+        assert!(utm > 0.02 && utm <= 0.125, "{utm}");
+    }
+}
