@@ -190,15 +190,16 @@ pub fn embedded_model(code_len: usize) -> Result<std::sync::Arc<pct::learned::Mo
 /// A decoding error, with the flag to change where one helps (library messages name no flags).
 pub fn decode_error(e: &pct::codec::DecodeError, model: Option<&Path>) -> String {
     use pct::container::ContainerError;
-    let msg = e.to_string();
-    let hint = match e {
-        pct::codec::DecodeError::Container(ContainerError::UnknownModel { .. }) => match model {
-            Some(p) => format!("--model {} is another model (hash {})", p.display(), file_hash(p)),
-            None => "pass --model FILE with the model it was made with".into(),
-        },
-        _ => return msg,
-    };
-    with_hint(msg.replace(" (pass --model FILE)", ""), &hint)
+    match e {
+        pct::codec::DecodeError::Container(ContainerError::UnknownModel { hash }) => {
+            let hint = match model {
+                Some(p) => format!("--model {} is another model (hash {})", p.display(), file_hash(p)),
+                None => "pass --model FILE with the model it was made with".into(),
+            };
+            format!("the file was made with model {hash}, which this build does not have; {hint}")
+        }
+        _ => e.to_string(),
+    }
 }
 
 /// The SHA-256 of a model file as the tools print it, or why it cannot be read.
