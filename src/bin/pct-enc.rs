@@ -276,7 +276,7 @@ fn encode_one(
             say(note);
         }
     }
-    if opts.learned.is_some() {
+    if opts.learned.is_some() && !args.quiet {
         say(mode_counts(&pct, &opts, &file.header)?);
     }
     output.write_all(&pct, out_path)?;
@@ -386,7 +386,7 @@ fn intensity_notes(intensity: &[f32], h: &pct::container::Header) -> Vec<String>
 }
 
 /// How many voxels each mode took, read back by decoding the file's chunks (their modes are inside
-/// the range-coded payloads).
+/// the range-coded payloads; `--quiet` skips this decoding).
 fn mode_counts(pct: &[u8], opts: &EncodeOptions, h: &pct::container::Header) -> Result<String, String> {
     if h.partition == pct::container::PARTITION_SCAN {
         return Ok("coded in scan order (spec §8.10), which costs less here than voxels: no voxel went to the \
