@@ -172,13 +172,16 @@ def decode_file(
     format: Optional[str] = None,
     ascii: bool = False,
     force: bool = False,
+    force_float32: bool = False,
     region: Optional[Region] = None,
     no_refine: bool = False,
     model: Optional[StrPath] = None,
     threads: int = 0,
 ) -> DecodedFile:
     """Decompresses the .pct file src to dst (.ply, .bin, .pcd, .las, .laz) as
-    ``pct-dec SRC -o DST`` does, written atomically.
+    ``pct-dec SRC -o DST`` does, written atomically, with the intensities rescaled for the output
+    format as pct-dec rescales them. force_float32 writes KITTI or PCD (float32 coordinates)
+    without the warning that this moves the points.
 
     Raises OSError for I/O, ValueError for a corrupt file or an unknown format.
     """

@@ -38,6 +38,10 @@ impl Failure {
         match e {
             OutputError::Exists { .. } => Failure::Os { message, errno: Some(EEXIST) },
             OutputError::SameAsInput { .. } => Failure::Value(message),
+            OutputError::IsDirectory { .. } => Failure::Os { message, errno: Some(EISDIR) },
+            OutputError::NoDirectory { .. } => Failure::Os { message, errno: Some(ENOENT) },
+            OutputError::NotDirectory { .. } => Failure::Os { message, errno: Some(ENOTDIR) },
+            OutputError::PermissionDenied { .. } => Failure::Os { message, errno: Some(EACCES) },
             OutputError::Io { source, .. } => Failure::Os { message, errno: errno(&source) },
         }
     }
@@ -52,15 +56,20 @@ impl Failure {
 fn errno(e: &std::io::Error) -> Option<i32> {
     use std::io::ErrorKind;
     e.raw_os_error().or(match e.kind() {
-        ErrorKind::NotFound => Some(2),
-        ErrorKind::PermissionDenied => Some(13),
+        ErrorKind::NotFound => Some(ENOENT),
+        ErrorKind::PermissionDenied => Some(EACCES),
         ErrorKind::AlreadyExists => Some(EEXIST),
         _ => None,
     })
 }
 
-/// EEXIST (17 on Linux, macOS and the BSDs), so that an output that exists raises `FileExistsError`.
+// The errnos (the same on Linux, macOS and the BSDs) whose OSError subclasses Python raises:
+// FileNotFoundError, PermissionError, FileExistsError, NotADirectoryError, IsADirectoryError.
+const ENOENT: i32 = 2;
+const EACCES: i32 = 13;
 const EEXIST: i32 = 17;
+const ENOTDIR: i32 = 20;
+const EISDIR: i32 = 21;
 
 impl From<Failure> for PyErr {
     fn from(f: Failure) -> PyErr {

@@ -5,16 +5,19 @@
 //! `OSError` for I/O). The GIL is released while files are read, coded and written.
 
 mod arrays;
+// The tools' shared code (reading inputs, naming outputs, their messages), compiled in here so
+// that the package reads and names files as pct-enc and pct-dec do, in the same words.
+#[path = "../../src/bin/common/mod.rs"]
+mod common;
 mod error;
 mod options;
 
 use arrays::Columns;
 use error::Failure;
 use options::{Caller, EncodeFlags, Settings};
-use pct::cli;
 use pct::codec::region::Region;
 use pct::codec::{decode as decode_pct, DecodeOptions, Decoded};
-use pct::formats::{self, Format, PlyEncoding, WriteOptions};
+use pct::formats::{self, Format, IntensityScale, PlyEncoding, WriteOptions};
 use pct::output::AtomicFile;
 use pct::{container, Budget, Limits};
 use pyo3::buffer::PyBuffer;
@@ -47,7 +50,7 @@ fn source_format_code(name: Option<&str>) -> Result<u8, Failure> {
     match name {
         None => Ok(0),
         Some(n) => Format::parse(n)
-            .map(cli::source_format_code)
+            .map(Format::source_code)
             .ok_or_else(|| Failure::Value(format!("unknown source_format {n:?} (kitti, ply, pcd, las, laz)"))),
     }
 }
@@ -109,7 +112,7 @@ fn region(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<Region>> {
 }
 
 fn model(path: Option<PathBuf>) -> Result<Option<std::sync::Arc<pct::learned::Model>>, Failure> {
-    path.map(|p| cli::load_model(&p).map_err(|e| Failure::io_or_value(&p, e))).transpose()
+    path.map(|p| common::load_model(&p).map_err(|e| Failure::io_or_value(&p, e))).transpose()
 }
 
 fn no_stdout(path: &Path) -> Result<(), Failure> {
@@ -121,17 +124,29 @@ fn no_stdout(path: &Path) -> Result<(), Failure> {
     Ok(())
 }
 
-/// The one output path of input `src` for `dst` (a file, or a directory for NAME.EXT), as the
-/// binaries derive it.
-fn output_path(src: &Path, dst: &Path, extension: &'static str) -> Result<PathBuf, Failure> {
-    no_stdout(src)?;
-    no_stdout(dst)?;
-    let outputs = cli::output_paths(&[src.to_path_buf()], Some(dst), |_| extension).map_err(Failure::Value)?;
-    outputs.paths.into_iter().next().ok_or_else(|| Failure::Value("no output path".into()))
+/// The output paths of `inputs` for `output` (a file, or a directory for NAME.EXT), as the
+/// binaries derive them; a directory that does not exist yet is created, as they create it.
+fn paths_of(inputs: &[PathBuf], output: &Path, extension: &'static str) -> Result<Vec<PathBuf>, Failure> {
+    no_stdout(output)?;
+    inputs.iter().try_for_each(|i| no_stdout(i))?;
+    let outputs = common::output_paths(inputs, Some(output), |_| extension).map_err(Failure::Value)?;
+    if outputs.named {
+        let dir = outputs.paths.first().and_then(|p| p.parent()).filter(|d| !d.is_dir());
+        if let Some(dir) = dir {
+            std::fs::create_dir_all(dir).map_err(|e| Failure::io(Path::new(&format!("-o {}/", dir.display())), e))?;
+        }
+    }
+    Ok(outputs.paths)
 }
 
-fn read_input(path: &Path) -> Result<cli::Input, Failure> {
-    cli::read_input(path).map_err(|e| Failure::io_or_value(path, e))
+/// The one output path of input `src` for `dst`.
+fn output_path(src: &Path, dst: &Path, extension: &'static str) -> Result<PathBuf, Failure> {
+    let paths = paths_of(&[src.to_path_buf()], dst, extension)?;
+    paths.into_iter().next().ok_or_else(|| Failure::Value("no output path".into()))
+}
+
+fn read_input(path: &Path) -> Result<common::Input, Failure> {
+    common::read_input(path).map_err(|e| Failure::io_or_value(path, e))
 }
 
 /// Encodes a point cloud given as numpy arrays, as `pct-enc` encodes a file holding it.
@@ -170,8 +185,8 @@ fn encode<'py>(
         let settings = Settings::new(&f)?;
         let mut cloud = views.cloud(las);
         let notes = settings.prepare(&f, &mut cloud, "xyz")?;
-        let pct = pct::codec::encode(&cloud, &settings.options(&f, source_format))
-            .map_err(|e| Failure::Value(e.to_string()))?;
+        let pct = pct::codec::encode(&cloud, &settings.options(source_format))
+            .map_err(|e| Failure::Value(encode_error(&e)))?;
         Ok((pct, notes))
     })?;
     warn(py, &notes)?;
@@ -254,51 +269,64 @@ struct Encoded {
 /// refused before the input is read), then the input read, encoded, written and committed.
 fn encode_one(f: &EncodeFlags, src: &Path, dst: &Path) -> Result<Encoded, Failure> {
     let settings = Settings::new(f)?;
+    let forced = f.format.as_deref().map(|n| common::parse_format(n, FORMATS)).transpose().map_err(Failure::Value)?;
     let output = output_path(src, dst, "pct")?;
     let mut file = AtomicFile::create(&output, Some(src), f.force).map_err(Failure::output)?;
     let bytes = read_input(src)?;
-    let format = cli::input_format(src, &bytes, f.format.as_deref()).map_err(Failure::Value)?;
-    let name = cli::input_name(src);
+    let format = common::input_format(src, &bytes, forced).map_err(Failure::Value)?;
+    let name = common::input_name(src);
     let mut cloud =
         formats::read(&bytes, format, &Budget::new(Limits::default())).map_err(|e| Failure::format(&name, e))?;
-    let notes = settings.prepare(f, &mut cloud, &name)?;
-    let pct = pct::codec::encode(&cloud, &settings.options(f, cli::source_format_code(format)))
-        .map_err(|e| Failure::Value(format!("{name}: {e}")))?;
+    let mut notes = settings.prepare(f, &mut cloud, &name)?;
+    let opts = settings.options(format.source_code());
+    let pct = pct::codec::encode(&cloud, &opts).map_err(|e| Failure::Value(format!("{name}: {}", encode_error(&e))))?;
+    let header = container::parse(&pct, &Budget::new(Limits::default()))
+        .map_err(|e| Failure::Value(format!("{name}: {e}")))?
+        .header;
+    if let (true, Some(intensity)) = (opts.intensity, &cloud.intensity) {
+        notes.extend(options::intensity_notes(intensity, &header).into_iter().map(|n| format!("{name}: {n}")));
+    }
     file.file().write_all(&pct).map_err(|e| Failure::io(&output, e))?;
     file.commit().map_err(Failure::output)?;
-    let coded_points = container::raw::FileHeader::parse(&pct).map_or(0, |h| h.point_count);
-    Ok(Encoded { output, format, points: cloud.len(), coded_points, bytes_in: bytes.len(), bytes: pct.len(), notes })
+    Ok(Encoded {
+        output,
+        format,
+        points: cloud.len(),
+        coded_points: header.point_count,
+        bytes_in: bytes.len(),
+        bytes: pct.len(),
+        notes,
+    })
+}
+
+/// The input formats pct-enc names in its messages.
+const FORMATS: &str = "kitti, ply, pcd, las, laz";
+
+/// An encoder error with pct-enc's hint.
+fn encode_error(e: &pct::codec::EncodeError) -> String {
+    match e {
+        pct::codec::EncodeError::TooLarge { .. } => {
+            common::with_hint(e.to_string(), "raise --precision or --voxel-size")
+        }
+        _ => e.to_string(),
+    }
 }
 
 /// The format a .pct file was made from (header `source_format`), for naming its output; PLY
 /// when the header does not say or cannot be read (pct-dec's rule).
 fn source_format(src: &Path) -> Format {
-    match cli::read_input_header(src).map(|h| h.source_format) {
-        Some(1) => Format::Kitti,
-        Some(3) => Format::Pcd,
-        Some(4) => Format::Las,
-        Some(5) => Format::Laz,
-        _ => Format::Ply,
-    }
-}
-
-fn extension(f: Format) -> &'static str {
-    match f {
-        Format::Kitti => "bin",
-        Format::Ply => "ply",
-        Format::Pcd => "pcd",
-        Format::Las => "las",
-        Format::Laz => "laz",
-    }
+    common::read_input_header(src).and_then(|h| Format::from_source_code(h.source_format)).unwrap_or(Format::Ply)
 }
 
 /// Decompresses the .pct file src to dst (.ply, .bin, .pcd, .las, .laz), as `pct-dec SRC -o DST`
 /// does, written atomically. format overrides dst's extension; when dst is a directory the output
 /// is dst/NAME.EXT in the format the file was made from. ascii writes ASCII PLY; force overwrites;
-/// region, no_refine, model and threads are decode()'s. What pct-dec notes on stderr is raised as
-/// a PctWarning. Returns {"input", "output", "format", "points"}.
+/// force_float32 writes float32 formats (KITTI, PCD) without the warning that they move the
+/// points; region, no_refine, model and threads are decode()'s. Intensities are rescaled for the
+/// output format as pct-dec rescales them. What pct-dec notes or warns on stderr is raised as a
+/// PctWarning. Returns {"input", "output", "format", "points"}.
 #[pyfunction]
-#[pyo3(signature = (src, dst, *, format=None, ascii=false, force=false, region=None, no_refine=false, model=None, threads=0))]
+#[pyo3(signature = (src, dst, *, format=None, ascii=false, force=false, force_float32=false, region=None, no_refine=false, model=None, threads=0))]
 #[allow(clippy::too_many_arguments)]
 fn decode_file<'py>(
     py: Python<'py>,
@@ -307,45 +335,48 @@ fn decode_file<'py>(
     format: Option<String>,
     ascii: bool,
     force: bool,
+    force_float32: bool,
     region: Option<&Bound<'py, PyAny>>,
     no_refine: bool,
     model: Option<PathBuf>,
     threads: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
     let region = self::region(region)?;
-    let forced = format
-        .as_deref()
-        .map(|f| {
-            Format::parse(f).ok_or_else(|| Failure::Value(format!("unknown format {f:?} (ply, kitti, pcd, las, laz)")))
-        })
-        .transpose()?;
+    let forced = format.as_deref().map(|f| common::parse_format(f, "ply, kitti, pcd, las, laz")).transpose();
+    let forced = forced.map_err(Failure::Value)?;
     let (output, format, points, notes) = py.detach(|| -> Result<_, Failure> {
         let named = forced.unwrap_or_else(|| source_format(&src));
-        let output = output_path(&src, &dst, extension(named))?;
+        let output = output_path(&src, &dst, named.extension())?;
         let format = match forced {
             Some(f) => f,
             None if output != dst => named,
             None => Format::from_extension(&output).ok_or_else(|| {
                 Failure::Value(format!(
-                    "{}: cannot tell the output format from the extension; pass format=",
+                    "-o {}: cannot tell the output format from the extension; pass --format",
                     output.display()
                 ))
             })?,
         };
+        let model_path = model.clone();
+        let model = self::model(model)?;
         let file = AtomicFile::create(&output, Some(&src), force).map_err(Failure::output)?;
         let bytes = read_input(&src)?;
-        let name = cli::input_name(&src);
-        let opts = DecodeOptions {
-            threads,
-            model: self::model(model)?,
-            skip_refinement: no_refine,
-            region,
-            ..Default::default()
-        };
-        let decoded = decode_pct(&bytes, &opts).map_err(|e| Failure::Value(format!("{name}: {e}")))?;
-        let notes = decode_notes(&decoded.cloud, format, &name);
+        let name = common::input_name(&src);
+        let opts = DecodeOptions { threads, model, skip_refinement: no_refine, region, ..Default::default() };
+        let mut decoded = decode_pct(&bytes, &opts)
+            .map_err(|e| Failure::Value(format!("{name}: {}", common::decode_error(&e, model_path.as_deref()))))?;
+        let mut notes = Vec::new();
+        if region.is_some() {
+            notes.push(format!(
+                "{name}: {} points lie in the region ({} of the file's {} chunks decoded)",
+                decoded.cloud.len(),
+                decoded.chunks_decoded,
+                decoded.header.chunk_count
+            ));
+        }
+        notes.extend(losses(&mut decoded, format, force_float32).into_iter().map(|n| format!("{name}: {n}")));
         let opts = WriteOptions { ply: if ascii { PlyEncoding::Ascii } else { PlyEncoding::BinaryLittleEndian } };
-        let out_name = output.display().to_string();
+        let out_name = common::output_name(&output);
         let handle = file.handle().map_err(Failure::output)?;
         formats::write(&decoded.cloud, format, opts, handle).map_err(|e| Failure::format(&out_name, e))?;
         file.commit().map_err(Failure::output)?;
@@ -360,34 +391,68 @@ fn decode_file<'py>(
     Ok(d)
 }
 
-/// What `format` has no field for, as pct-dec notes it.
-fn decode_notes(c: &pct::PointCloud, format: Format, name: &str) -> Vec<String> {
-    let mut notes = Vec::new();
+/// pct-dec's `losses`: rescales the intensities for `format` as pct-dec does, and says what the
+/// output will not hold as it is.
+fn losses(decoded: &mut Decoded, format: Format, force_float32: bool) -> Vec<String> {
+    let mut said = Vec::new();
+    let c = &mut decoded.cloud;
+    if let Some(intensity) = c.intensity.as_mut() {
+        // A LAS/LAZ source: said by the header, or by the LAS metadata it kept (spec §5).
+        let source = match Format::from_source_code(decoded.header.source_format) {
+            None if c.las.is_some() => Some(Format::Las),
+            known => known,
+        };
+        let scale = IntensityScale::choose(source, format, intensity);
+        scale.apply(intensity);
+        said.extend(scale.describe().map(str::to_string));
+    }
+    if format.writes_float32() && !force_float32 {
+        let error = formats::float32_error(&c.positions);
+        let step = decoded.header.step;
+        if error > step / 10.0 {
+            said.push(format!(
+                "{} stores coordinates as float32, which moves these by up to {} (the file's precision is {}); write \
+                 .ply, .las or .laz to keep them, or pass --force-float32 to write float32 without this warning",
+                format.name(),
+                metres(error),
+                metres(step)
+            ));
+        }
+    }
     if (c.classification.is_some() || c.returns.is_some()) && matches!(format, Format::Kitti | Format::Pcd) {
-        notes.push(format!(
-            "{name}: {} has no classification or returns fields, so the points' classes and returns are not \
-             written (write .ply, .las or .laz to keep them)",
+        said.push(format!(
+            "{} has no classification or returns fields, so the points' classes and returns are not written \
+             (write .ply, .las or .laz to keep them)",
             format.name()
         ));
     }
     if c.flags.as_ref().is_some_and(|f| f.iter().any(|&f| f != 0)) && format != Format::Las && format != Format::Laz {
-        notes.push(format!(
-            "{name}: {} has no classification flags field, so the synthetic, key point, withheld and overlap flags \
-             are not written (write .las or .laz to keep them)",
+        said.push(format!(
+            "{} has no classification flags field, so the synthetic, key point, withheld and overlap flags are not \
+             written (write .las or .laz to keep them)",
             format.name()
         ));
     }
     if let Some(colour) = &c.colour {
         if format == Format::Kitti {
-            notes.push(format!("{name}: KITTI .bin has no colour field, so the points' colours are not written"));
+            said.push("KITTI .bin has no colour field, so the points' colours are not written".into());
         } else if format == Format::Pcd && formats::EightBit::of(colour) == formats::EightBit::HighByte {
-            notes.push(format!(
-                "{name}: PCD's rgb holds 8 bits a channel, so the 16-bit colours are written as their high bytes \
-                 (write .ply, .las or .laz to keep them)"
-            ));
+            said.push(
+                "PCD's rgb holds 8 bits a channel, so the 16-bit colours are written as their high bytes (write \
+                 .ply, .las or .laz to keep them)"
+                    .into(),
+            );
         }
     }
-    notes
+    said
+}
+
+fn metres(m: f64) -> String {
+    if m >= 0.01 {
+        format!("{:.1} cm", m * 100.0)
+    } else {
+        format!("{:.2} mm", m * 1000.0)
+    }
 }
 
 /// What a .pct file holds, from its header and sections (as pct-info prints it, without decoding
@@ -403,7 +468,7 @@ fn info<'py>(py: Python<'py>, path_or_bytes: &Bound<'py, PyAny>) -> PyResult<Bou
     let data;
     if let Ok(path) = path_or_bytes.extract::<PathBuf>() {
         no_stdout(&path)?;
-        name = cli::input_name(&path);
+        name = common::input_name(&path);
         input = Some(py.detach(|| read_input(&path))?);
         data = None;
     } else {
@@ -429,7 +494,7 @@ fn info<'py>(py: Python<'py>, path_or_bytes: &Bound<'py, PyAny>) -> PyResult<Bou
     d.set_item("voxels", h.voxel_count)?;
     d.set_item("chunks", h.chunk_count)?;
     d.set_item("partition", if h.partition == container::PARTITION_SCAN { "scan" } else { "grid" })?;
-    d.set_item("source_format", cli::source_format_name(h.source_format))?;
+    d.set_item("source_format", Format::from_source_code(h.source_format).map_or("unknown", Format::name))?;
     d.set_item("precision", h.step)?;
     d.set_item("voxel_size", h.voxel_cells.map(|c| c as f64 * h.step))?;
     d.set_item("voxel_cells", h.voxel_cells)?;
@@ -442,8 +507,8 @@ fn info<'py>(py: Python<'py>, path_or_bytes: &Bound<'py, PyAny>) -> PyResult<Bou
     d.set_item("flags", h.has_flags())?;
     d.set_item("colour", h.has_colour())?;
     d.set_item("colour_bits", h.colour_bits)?;
-    let hash = cli::hash_hex(&h.model_hash);
-    d.set_item("model_hash", (hash != "none").then_some(hash))?;
+    let hashed = h.model_hash.iter().any(|&b| b != 0);
+    d.set_item("model_hash", hashed.then(|| pct::learned::hash_hex(&h.model_hash)))?;
     d.set_item("refine_filter", file.refine)?;
     d.set_item("density", file.density.is_some())?;
     d.set_item("las", file.las.as_ref().map(|m| arrays::las_to_dict(py, m)).transpose()?)?;
@@ -481,8 +546,7 @@ fn output_paths(inputs: Vec<PathBuf>, outdir: PathBuf) -> PyResult<Vec<PathBuf>>
     if !dir.to_string_lossy().ends_with('/') {
         dir.push("/");
     }
-    let outputs = cli::output_paths(&inputs, Some(Path::new(&dir)), |_| "pct").map_err(Failure::Value)?;
-    Ok(outputs.paths)
+    Ok(paths_of(&inputs, Path::new(&dir), "pct")?)
 }
 
 /// The Rust extension of the `pct` package; use `pct`, which re-exports it.

@@ -2,6 +2,7 @@
 //! defaults and the same rules as `src/bin/pct-enc.rs`, so that the same options make the same
 //! bytes (tested against the binary in python/tests).
 
+use crate::common;
 use crate::error::Failure;
 use pct::codec::EncodeOptions;
 use pct::PointCloud;
@@ -9,7 +10,6 @@ use pyo3::exceptions::{PyOverflowError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::path::PathBuf;
-use std::sync::Arc;
 
 /// The keyword arguments of `encode` / `encode_file`, named as `pct-enc`'s flags are (dashes
 /// become underscores).
@@ -110,9 +110,9 @@ impl EncodeFlags {
         }
         // clap's `conflicts_with` of pct-enc.
         let conflicts = [
-            (f.direct && f.code_len.is_some(), "direct", "code_len"),
-            (f.direct && f.model.is_some(), "direct", "model"),
-            (f.model.is_some() && f.code_len.is_some(), "model", "code_len"),
+            (f.direct && f.code_len.is_some(), "--direct", "--code-len"),
+            (f.direct && f.model.is_some(), "--direct", "--model"),
+            (f.model.is_some() && f.code_len.is_some(), "--model", "--code-len"),
         ];
         if let Some((_, a, b)) = conflicts.iter().find(|c| c.0) {
             return Err(Failure::Value(format!("{a} cannot be used with {b}")).into());
@@ -148,26 +148,30 @@ fn voxel_size(value: &Bound<'_, PyAny>) -> PyResult<Option<[f64; 3]>> {
         return Ok(None);
     }
     if let Ok(s) = value.extract::<String>() {
-        return pct::cli::parse_triple(&s).map(Some).map_err(|e| Failure::Value(format!("voxel_size {e}")).into());
+        return common::parse_triple(&s).map(Some).map_err(|e| Failure::Value(format!("--voxel-size {e}")).into());
     }
     if let Ok(v) = value.extract::<f64>() {
         return Ok(Some([v; 3]));
     }
-    value
-        .extract::<[f64; 3]>()
-        .map(Some)
-        .map_err(|_| Failure::Value(format!("voxel_size: expected one number or three (x, y, z), not {value}")).into())
+    value.extract::<[f64; 3]>().map(Some).map_err(|_| {
+        Failure::Value(format!("--voxel-size: expected one number or three (x, y, z), not {value}")).into()
+    })
 }
 
 /// The options every input of a run shares, checked before any input is read (pct-enc's
-/// `Settings`).
+/// `Settings`, with its messages).
 pub struct Settings {
     pub max_minor: u16,
-    pub learned: Option<Arc<pct::learned::Model>>,
+    pub opts: EncodeOptions,
 }
 
 impl Settings {
     pub fn new(f: &EncodeFlags) -> Result<Settings, Failure> {
+        if !(f.precision.is_finite() && f.precision > 0.0) {
+            return Err(Failure::Value(
+                "--precision: the precision must be a positive number of metres (as 0.01 for 1 cm)".into(),
+            ));
+        }
         let newest = pct::container::raw::VERSION_MINOR;
         let max_minor = match f.max_version.as_deref() {
             None => newest,
@@ -175,7 +179,7 @@ impl Settings {
                 .strip_prefix("1.")
                 .and_then(|m| m.parse::<u16>().ok())
                 .filter(|m| (1..=newest).contains(m))
-                .ok_or_else(|| Failure::Value(format!("max_version {v}: expected 1.1 to 1.{newest}")))?,
+                .ok_or_else(|| Failure::Value(format!("--max-version {v}: expected 1.1 to 1.{newest}")))?,
         };
         // pct-enc offers voxels to the learned transform by default only without refinement, at
         // coarse steps, when duplicates are kept (see its comment for why).
@@ -187,106 +191,147 @@ impl Settings {
                 .then_some(pct::codec::LEARNED_DEFAULT_CODE_LEN)
         });
         let learned = match (&f.model, code_len) {
-            (Some(path), _) => Some(pct::cli::load_model(path).map_err(|e| Failure::io_or_value(path, e))?),
-            (None, Some(l)) => {
-                let shipped: Vec<usize> = pct::learned::embedded_models().iter().map(|m| m.code_len).collect();
-                let m = pct::learned::embedded_for_code_len(l).ok_or_else(|| {
-                    Failure::Value(format!(
-                        "code_len {l}: no embedded model of that code length (shipped: {shipped:?})"
-                    ))
-                })?;
-                Some(Arc::new(m.load().map_err(|e| Failure::Value(format!("embedded model {}: {e}", m.name)))?))
-            }
+            (Some(path), _) => Some(common::load_model(path).map_err(|e| Failure::io_or_value(path, e))?),
+            (None, Some(l)) => Some(common::embedded_model(l).map_err(Failure::Value)?),
             (None, None) => None,
         };
-        Ok(Settings { max_minor, learned })
-    }
-
-    /// Drops (or, with `strict`, rejects) non-finite points as pct-enc does, and says what the
-    /// file will not keep: the notes pct-enc prints, returned to be raised as warnings.
-    pub fn prepare(&self, f: &EncodeFlags, cloud: &mut PointCloud, name: &str) -> Result<Vec<String>, Failure> {
-        let mut notes = Vec::new();
-        let bad = cloud.count_non_finite();
-        if bad > 0 {
-            if f.strict {
-                return Err(Failure::Value(format!("{name}: {bad} points have non-finite coordinates (strict)")));
-            }
-            cloud.drop_non_finite();
-            notes.push(format!("{name}: dropped {bad} points with non-finite coordinates"));
-        }
-        let max_minor = self.max_minor;
-        let coloured = cloud.colour.is_some();
-        if cloud.las.is_some() {
-            let (mut kept, mut lost) = (String::new(), String::new());
-            let kinds = [
-                (self.keeps(f, Attribute::Classes), "classification, "),
-                (self.keeps(f, Attribute::Returns), "returns, "),
-                (self.keeps(f, Attribute::Flags), "classification flags, "),
-            ];
-            for (keeps, what) in kinds {
-                if keeps { &mut kept } else { &mut lost }.push_str(what);
-            }
-            if coloured {
-                if self.keeps(f, Attribute::Colour) { &mut kept } else { &mut lost }.push_str("colour, ");
-            }
-            notes.push(format!(
-                "{name}: positions, intensity, {kept}the LAS header and its VLRs are kept; the points' other LAS \
-                 attributes ({lost}GPS time, scan angle, user data, point source, extra bytes) are not"
-            ));
-        } else {
-            let classes = max_minor < 5 && (cloud.classification.is_some() || cloud.returns.is_some());
-            let dropped = match (classes, max_minor < 6 && coloured) {
-                (true, true) => "classes, returns and colours",
-                (true, false) => "classes and returns",
-                (false, true) => "colours",
-                (false, false) => "",
-            };
-            if !dropped.is_empty() {
-                notes.push(format!("{name}: the points' {dropped} are not kept (max_version 1.{max_minor})"));
-            }
-        }
-        Ok(notes)
-    }
-
-    fn keeps(&self, f: &EncodeFlags, a: Attribute) -> bool {
-        match a {
-            Attribute::Classes => !f.no_classification && self.max_minor >= 5,
-            Attribute::Returns => !f.no_returns && self.max_minor >= 5,
-            Attribute::Flags => !f.no_flags && self.max_minor >= 5,
-            Attribute::Colour => !f.no_colour && self.max_minor >= 6,
-        }
-    }
-
-    /// pct-enc's `EncodeOptions` for these flags and an input of header format code `source_format`.
-    pub fn options(&self, f: &EncodeFlags, source_format: u8) -> EncodeOptions {
-        let max_minor = self.max_minor;
-        EncodeOptions {
+        let opts = EncodeOptions {
             step: f.precision,
             voxel_size: f.voxel_size,
             intensity: !f.no_intensity,
             threads: f.threads,
-            source_format,
-            learned: self.learned.clone(),
+            learned,
             merge_duplicates: f.merge_duplicates,
-            // Spec §3: rfin came with 1.2, dens with 1.3, intensities by cell with 1.4.
+            // Spec §3: rfin came with 1.2, dens with 1.3, intensities by cell with 1.4, classes,
+            // returns and flags with 1.5, colour with 1.6, partition 1 (scan order) with 1.7.
             refine: (!f.no_refine && max_minor >= 2).then_some(pct::codec::DEFAULT_REFINE_FILTER),
             density: max_minor >= 3,
             intensity_by_cell: max_minor >= 4,
-            classification: self.keeps(f, Attribute::Classes),
-            returns: self.keeps(f, Attribute::Returns),
-            flags: self.keeps(f, Attribute::Flags),
-            colour: self.keeps(f, Attribute::Colour),
-            // Spec §3: partition 1 came with 1.7.
+            classification: !f.no_classification && max_minor >= 5,
+            returns: !f.no_returns && max_minor >= 5,
+            flags: !f.no_flags && max_minor >= 5,
+            colour: !f.no_colour && max_minor >= 6,
             scan: !f.no_scan && max_minor >= 7,
             ..EncodeOptions::default()
+        };
+        // The voxel in steps, checked as the encoder will, naming the option the user set.
+        let max = pct::container::MAX_VOXEL_CELLS;
+        for size in opts.voxel_metres() {
+            let cells = (size / f.precision).round();
+            if !(1.0..=f64::from(max)).contains(&cells) {
+                return Err(Failure::Value(match f.voxel_size {
+                    Some(_) => format!(
+                        "--voxel-size {size} m is {cells} steps of --precision {} m; it must be 1 to {max} steps",
+                        f.precision
+                    ),
+                    None => format!(
+                        "--precision {} m is coarser than the voxel ({size} m), which must be 1 to {max} steps; \
+                         give a precision of at most {size} m, or a --voxel-size",
+                        f.precision
+                    ),
+                }));
+            }
         }
+        Ok(Settings { max_minor, opts })
+    }
+
+    /// Drops (or, with `strict`, rejects) non-finite points as pct-enc does, and says what the
+    /// file will not keep: the notes and warnings pct-enc prints, returned to be raised as
+    /// warnings.
+    pub fn prepare(&self, f: &EncodeFlags, cloud: &mut PointCloud, name: &str) -> Result<Vec<String>, Failure> {
+        let empty = |what: String| Failure::Value(format!("{name}: empty input: {what}"));
+        if cloud.is_empty() {
+            return Err(empty("0 points".into()));
+        }
+        let mut notes = Vec::new();
+        let bad = cloud.count_non_finite();
+        if bad > 0 {
+            if f.strict {
+                return Err(Failure::Value(format!("{name}: {bad} points have non-finite coordinates (--strict)")));
+            }
+            cloud.drop_non_finite();
+            notes.push(format!("{name}: dropped {bad} points with non-finite coordinates"));
+            if cloud.is_empty() {
+                return Err(empty("0 points with finite coordinates".into()));
+            }
+        }
+        notes.extend(self.attributes_note(f, cloud).map(|n| format!("{name}: {n}")));
+        Ok(notes)
+    }
+
+    /// pct-enc's `attributes_note`: which of the cloud's attributes the file keeps, and why not.
+    fn attributes_note(&self, f: &EncodeFlags, cloud: &PointCloud) -> Option<String> {
+        let opts = &self.opts;
+        let older = format!("--max-version 1.{}", self.max_minor);
+        let reason = |flag: bool, name: &str| if flag { format!("--no-{name}") } else { older.clone() };
+        let (classes, flags) = (reason(f.no_classification, "classification"), reason(f.no_flags, "flags"));
+        let flagged = "classification flags";
+        // (name in the LAS note, in the other, the input has it, the file keeps it, why not)
+        let kinds = [
+            ("intensity", "intensities", cloud.intensity.is_some(), opts.intensity, "--no-intensity".to_string()),
+            ("classification", "classes", cloud.classification.is_some(), opts.classification, classes),
+            ("returns", "returns", cloud.returns.is_some(), opts.returns, reason(f.no_returns, "returns")),
+            (flagged, flagged, cloud.flags.is_some(), opts.flags, flags),
+            ("colour", "colours", cloud.colour.is_some(), opts.colour, reason(f.no_colour, "colour")),
+        ];
+        let (mut kept, mut lost, mut plural, mut why) = (String::new(), String::new(), Vec::new(), Vec::new());
+        for (what, what_plural, has, keeps, reason) in kinds {
+            if has && keeps {
+                kept.push_str(&format!("{what}, "));
+            } else if has {
+                lost.push_str(&format!("{what}, "));
+                plural.push(what_plural);
+                if !why.contains(&reason) {
+                    why.push(reason);
+                }
+            }
+        }
+        if cloud.las.is_some() {
+            return Some(format!(
+                "positions, {kept}the LAS header and its VLRs are kept; the points' other LAS attributes ({lost}GPS \
+                 time, scan angle, user data, point source, extra bytes) are not"
+            ));
+        }
+        let (last, rest) = plural.split_last()?;
+        let lost = if rest.is_empty() { last.to_string() } else { format!("{} and {last}", rest.join(", ")) };
+        Some(format!("the points' {lost} are not kept ({})", why.join(", ")))
+    }
+
+    /// pct-enc's `EncodeOptions` for an input of header format code `source_format`.
+    pub fn options(&self, source_format: u8) -> EncodeOptions {
+        EncodeOptions { source_format, ..self.opts.clone() }
     }
 }
 
-#[derive(Clone, Copy)]
-enum Attribute {
-    Classes,
-    Returns,
-    Flags,
-    Colour,
+/// pct-enc's `intensity_notes`: how the file's intensities differ from the input's (spec §10).
+pub fn intensity_notes(intensity: &[f32], h: &pct::container::Header) -> Vec<String> {
+    let mut notes = Vec::new();
+    let (lo, step) = (h.intensity_min, h.intensity_step);
+    // Spec §10: q = round((v - min) / step) clamped to 16 bits, decoded as f32(min + q * step);
+    // a non-finite value is coded as q = 0.
+    let decoded = |v: f32| {
+        let q = if v.is_finite() { ((f64::from(v) - lo) / step).round().clamp(0.0, 65535.0) } else { 0.0 };
+        (lo + q * step) as f32
+    };
+    let non_finite = intensity.iter().filter(|v| !v.is_finite()).count();
+    if non_finite > 0 {
+        notes.push(format!("{non_finite} intensities are NaN or infinite: they are coded as {}", decoded(f32::NAN)));
+    }
+    let finite = || intensity.iter().copied().filter(|v| v.is_finite());
+    let max_error = finite().map(|v| (f64::from(v) - f64::from(decoded(v))).abs()).fold(0.0, f64::max);
+    if max_error > 0.0 {
+        let distinct = |values: &mut Vec<u32>| {
+            values.sort_unstable();
+            values.dedup();
+            values.len()
+        };
+        let before = distinct(&mut finite().map(f32::to_bits).collect());
+        let after = distinct(&mut finite().map(|v| decoded(v).to_bits()).collect());
+        let hi = finite().fold(f32::NEG_INFINITY, f32::max);
+        notes.push(format!(
+            "intensities are not kept exactly: their range {lo}..{hi} is coded in 65535 steps of {step:.3e}, so \
+             {before} distinct values become {after}, each within {max_error:.2e} (an outlier widens the range)"
+        ));
+    }
+    notes
 }

@@ -140,7 +140,7 @@ def test_non_finite_points_are_dropped_with_a_warning_or_rejected_when_strict():
 
 def test_max_version_says_what_it_drops():
     xyz, _ = kitti(SWEEP)
-    with pytest.warns(pct.PctWarning, match="classes and returns are not kept"):
+    with pytest.warns(pct.PctWarning, match=r"the points' classes are not kept \(--max-version 1.4\)"):
         pct.encode(xyz, classification=np.zeros(len(xyz), np.uint8), max_version="1.4")
 
 
@@ -157,10 +157,10 @@ def test_max_version_says_what_it_drops():
         ),
         (lambda xyz: pct.encode(xyz, returns=np.zeros((len(xyz), 3), np.uint8)), ValueError, r"returns: expected an \(N, 2\)"),
         (lambda xyz: pct.encode(xyz, bogus=1), TypeError, "unexpected keyword argument 'bogus'"),
-        (lambda xyz: pct.encode(xyz, direct=True, code_len=9), ValueError, "direct cannot be used with code_len"),
-        (lambda xyz: pct.encode(xyz, max_version="2.0"), ValueError, "max_version 2.0: expected 1.1 to 1.7"),
-        (lambda xyz: pct.encode(xyz, code_len=5), ValueError, "code_len 5: no embedded model of that code length"),
-        (lambda xyz: pct.encode(xyz, precision=-1.0), ValueError, "invalid option"),
+        (lambda xyz: pct.encode(xyz, direct=True, code_len=9), ValueError, "--direct cannot be used with --code-len"),
+        (lambda xyz: pct.encode(xyz, max_version="2.0"), ValueError, "--max-version 2.0: expected 1.1 to 1.7"),
+        (lambda xyz: pct.encode(xyz, code_len=5), ValueError, "--code-len 5: no embedded model of that code length"),
+        (lambda xyz: pct.encode(xyz, precision=-1.0), ValueError, "the precision must be a positive number of metres"),
         (lambda xyz: pct.encode(xyz, source_format="xyz"), ValueError, "unknown source_format"),
         (lambda xyz: pct.decode(b"PCT\0garbage"), ValueError, "truncated: file header at byte 0 needs 188 bytes"),
         (lambda xyz: pct.decode(12), ValueError, "expected the bytes of a .pct file"),

@@ -121,7 +121,7 @@ def test_corrupt_pct_raises_value_error_with_the_cli_message(tmp_path, pct_dec):
 
 
 def test_unknown_format_names_are_value_errors(tmp_path):
-    with pytest.raises(ValueError, match="unknown --format"):
+    with pytest.raises(ValueError, match=r"--format \"xyz\": unknown format"):
         pct.encode_file(TESTDATA / "pcd" / "bun0.pcd", tmp_path / "x.pct", format="xyz")
     pct.encode_file(TESTDATA / "pcd" / "bun0.pcd", tmp_path / "x.pct")
     with pytest.raises(ValueError, match="cannot tell the output format"):
@@ -166,5 +166,5 @@ def test_to_laspy_gives_what_pct_dec_writes(tmp_path, pct_dec):
 
 
 def test_an_output_in_a_missing_directory_is_file_not_found(tmp_path):
-    with pytest.raises(FileNotFoundError, match="No such file or directory"):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
         pct.encode_file(TESTDATA / "pcd" / "bun0.pcd", tmp_path / "missing" / "x.pct")
