@@ -79,8 +79,9 @@ def to_laspy(cloud: Dict[str, Any]) -> Any:
     """A ``laspy.LasData`` of a decoded cloud (the dict :func:`pct.decode` returns), as pct-dec
     writes a LAS file: with the source's header fields and VLRs when the file kept them, else LAS
     1.2 point format 0 (2 with colour; 1.4 format 6 or 7 when classes, returns or flags need it)
-    at millimetre scale with the offset at the floor of the minimum. LAS stores coordinates as
-    integers of the scale: positions are rounded to it.
+    at millimetre scale with the offset at the floor of the minimum, and reflectances in [0, 1]
+    written as round(r x 65535). LAS stores coordinates as integers of the scale: positions are
+    rounded to it.
     """
     import laspy
 
@@ -125,8 +126,14 @@ def to_laspy(cloud: Dict[str, Any]) -> Any:
         header.system_identifier = "OTHER"
     las = laspy.LasData(header)
     las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-    if cloud.get("intensity") is not None:
-        las.intensity = np.clip(np.rint(cloud["intensity"]), 0, 65535).astype(np.uint16)
+    intensity = cloud.get("intensity")
+    if intensity is not None:
+        intensity = np.asarray(intensity, dtype=np.float32)
+        if meta is None and bool(np.all((intensity >= 0) & (intensity <= 1))):
+            # pct-dec's rule for a source that is not LAS: reflectances in [0, 1] become
+            # round(r x 65535), so 0.00..0.99 stay distinct instead of becoming 0 and 1.
+            intensity = intensity * np.float32(65535)
+        las.intensity = np.clip(_round_half_away(intensity), 0, 65535).astype(np.uint16)
     if classification is not None:
         las.classification = classification
     if returns is not None:
@@ -141,6 +148,14 @@ def to_laspy(cloud: Dict[str, Any]) -> Any:
     if colour is not None and {"red", "green", "blue"} <= set(header.point_format.dimension_names):
         las.red, las.green, las.blue = colour[:, 0], colour[:, 1], colour[:, 2]
     return las
+
+
+def _round_half_away(x: np.ndarray) -> np.ndarray:
+    """Rounds as Rust's f32::round does (halves away from zero), not as numpy's rint (halves to
+    even). The fraction a - floor(a) is exact in floating point."""
+    a = np.abs(x)
+    whole = np.floor(a)
+    return np.copysign(whole + (a - whole >= 0.5), x)
 
 
 def _describes_points(v: Dict[str, Any]) -> bool:

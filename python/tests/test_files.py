@@ -168,3 +168,19 @@ def test_to_laspy_gives_what_pct_dec_writes(tmp_path, pct_dec):
 def test_an_output_in_a_missing_directory_is_file_not_found(tmp_path):
     with pytest.raises(FileNotFoundError, match="does not exist"):
         pct.encode_file(TESTDATA / "pcd" / "bun0.pcd", tmp_path / "missing" / "x.pct")
+
+
+def test_to_laspy_scales_reflectances_as_pct_dec_does(tmp_path, pct_dec):
+    a = np.fromfile(TESTDATA / "ouster-os0-32.bin", dtype="<f4").reshape(-1, 4)
+    reflectance = (a[:, 3] / 255.0).astype(np.float32)  # KITTI-style, in [0, 1]
+    (tmp_path / "a.pct").write_bytes(pct.encode(a[:, :3], reflectance, 0.01, source_format="kitti"))
+    las = pct.to_laspy(pct.decode((tmp_path / "a.pct").read_bytes()))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run(pct_dec, tmp_path / "a.pct", "-o", tmp_path / "cli.las", "-q")
+    cli = laspy.read(tmp_path / "cli.las")
+    assert np.asarray(cli.intensity).max() > 255, "pct-dec rescaled the reflectances"
+    for dim in ("X", "Y", "Z", "intensity"):
+        assert np.array_equal(np.asarray(las[dim]), np.asarray(cli[dim])), dim
