@@ -151,6 +151,14 @@ pub struct LasMetadata {
     pub evlrs: Vec<LasVlr>,
 }
 
+impl LasMetadata {
+    /// The finest of the x, y, z scale factors: a `.pct` grid step (`--precision`) of at most this
+    /// keeps every point of the source exactly, as the source stored it (spec §8.11).
+    pub fn finest_scale(&self) -> f64 {
+        self.scale.iter().map(|s| s.abs()).fold(f64::INFINITY, f64::min)
+    }
+}
+
 /// One LAS (E)VLR: the CRS lives in these (GeoKeyDirectory 34735, WKT 2112, ...).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct LasVlr {

@@ -125,7 +125,7 @@ fn return_six_in_las_1_2_is_written_as_the_source_had_it() {
 
 /// The grid step that keeps a LAS cloud exact: its finest scale.
 fn own_scale(cloud: &PointCloud) -> f64 {
-    cloud.las.as_ref().unwrap().scale.iter().fold(f64::INFINITY, |a, &s| a.min(s))
+    cloud.las.as_ref().unwrap().finest_scale()
 }
 
 /// Encodes `cloud` with default options and its LAS fields at its own scale, and decodes it.
