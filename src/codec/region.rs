@@ -99,7 +99,8 @@ pub fn chunk_box(h: &Header, e: &IndexEntry) -> ([f64; 3], [f64; 3]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::codec::{decode_chunks, encode, DecodeOptions, EncodeOptions};
+    use crate::codec::decoder::decode_chunks;
+    use crate::codec::{encode, DecodeOptions, EncodeOptions};
     use crate::{Budget, Limits};
 
     /// The claim `may_hold` rests on: every point a chunk decodes, refined (§10.1) or added by a

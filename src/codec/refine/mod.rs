@@ -16,6 +16,11 @@
 
 use std::sync::OnceLock;
 
+pub(super) mod density;
+pub(super) mod placement;
+
+pub use density::{centre_cell, choose_density, fit_density, range_bin, Expansion, DENSITY_HALF_SIDE};
+
 /// The filters an `rfin` payload names (spec §10.1).
 pub const FILTER_LINEAR_1: u8 = 1;
 pub const FILTER_MLP_2: u8 = 2;
@@ -32,8 +37,8 @@ const CENTRE: usize = ROWS / 2;
 pub const OFFSET_ONE: i64 = 1 << 16;
 const OFFSET_MAX: i64 = OFFSET_ONE / 2;
 
-const TABLE_1: &str = include_str!("../../spec/tables/rfin-1.txt");
-const TABLE_2: &str = include_str!("../../spec/tables/rfin-2.txt");
+const TABLE_1: &str = include_str!("../../../spec/tables/rfin-1.txt");
+const TABLE_2: &str = include_str!("../../../spec/tables/rfin-2.txt");
 
 /// A refinement filter (spec §10.1).
 #[derive(Debug, Clone)]
@@ -464,102 +469,6 @@ pub fn coordinate(origin: f64, q: u64, offset: i32, step: f64) -> f64 {
     origin + (q as f64 + offset as f64 / OFFSET_ONE as f64) * step
 }
 
-/// Spec §10.3: the range bin of grid cell `q` around the centre cell `centre` (from
-/// [`centre_cell`]): with D the squared distance in cells (at least 1) and b its bit length,
-/// 2 (b − 1) plus D's bit below the leading one, so four bins per doubling of the range.
-pub fn range_bin(q: [u64; 3], centre: [i64; 3]) -> usize {
-    // |q - c| < 2^63 (q < 2^41, |c| <= 2^62): each square < 2^126, the sum < 2^128.
-    let d2 = (0..3).map(|a| (q[a] as i128 - centre[a] as i128).unsigned_abs().pow(2)).sum::<u128>().max(1);
-    let b = 128 - d2.leading_zeros() as usize;
-    let below = if b >= 2 { (d2 >> (b - 2)) as usize & 1 } else { 0 };
-    2 * (b - 1) + below
-}
-
-/// Spec §10.3: the density centre's grid cell, round((centre − origin) / step) clamped to ±2^62.
-pub fn centre_cell(centre: [f64; 3], origin: [f64; 3], step: f64) -> [i64; 3] {
-    const MAX: f64 = (1u64 << 62) as f64;
-    std::array::from_fn(|a| ((centre[a] - origin[a]) / step).round().clamp(-MAX, MAX) as i64)
-}
-
-/// A file's density table (spec §10.3) on its grid: how many points a direct cell decodes to.
-#[derive(Debug, Clone, Copy)]
-pub struct Expansion<'a> {
-    counts: &'a [u8],
-    centre: [i64; 3],
-    /// Filter 3's half side in this file, in cells.
-    pub half_side: f64,
-}
-
-impl<'a> Expansion<'a> {
-    pub fn new(d: &'a crate::container::Density, origin: [f64; 3], step: f64) -> Self {
-        let half_side = d.half_side as f64 / 100.0;
-        Expansion { counts: &d.counts, centre: centre_cell(d.centre, origin, step), half_side }
-    }
-
-    /// The points a cell of `coded` decoded points becomes: at least its table count.
-    #[inline]
-    pub fn target(&self, q: [u64; 3], coded: u64) -> u64 {
-        let bin = range_bin(q, self.centre).min(self.counts.len().saturating_sub(1));
-        coded.max(self.counts.get(bin).map_or(1, |&c| c as u64))
-    }
-}
-
-/// The half side the encoder writes in a density table, in hundredths of a cell: spreading a
-/// cell's points less than filter 3 does balances D1's two directions once cells hold their full
-/// counts (KITTI `val`, against 0.3: +0.05 / +0.26 / +0.24 / +0.25 dB at 5 / 10 / 20 / 40 cm;
-/// 0.15 and 0.25 do less, and so does scaling the counts by 0.7 or 1.5).
-pub const DENSITY_HALF_SIDE: u8 = 20;
-
-/// The density table the encoder writes (spec §10.3, informative): [`fit_density`] around each of
-/// the `centres`, keeping the one whose table predicts the cells' counts best (least squared error;
-/// the first of equals). A sweep in its sensor's frame has the sensor at the origin, but one moved
-/// into a map frame does not; the caller offers a few guesses.
-pub fn choose_density(
-    cells: &[([u64; 3], u64)],
-    centres: &[[f64; 3]],
-    origin: [f64; 3],
-    step: f64,
-) -> Option<crate::container::Density> {
-    let error = |d: &crate::container::Density| {
-        let x = Expansion::new(d, origin, step);
-        cells.iter().map(|&(q, n)| (n as f64 - x.target(q, 1) as f64).powi(2)).sum::<f64>()
-    };
-    centres
-        .iter()
-        .filter_map(|&c| fit_density(cells.iter().copied(), c, origin, step))
-        .map(|d| (error(&d), d))
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, d)| d)
-}
-
-/// The density table the encoder writes for merged cells around one centre: for each
-/// range bin around `centre`, the mean number of input points its cells merged, rounded, 1 to 255;
-/// bins without cells repeat the bin before (1 before the first). `None` when every bin says 1,
-/// where the table would change nothing.
-pub fn fit_density(
-    cells: impl Iterator<Item = ([u64; 3], u64)>,
-    centre: [f64; 3],
-    origin: [f64; 3],
-    step: f64,
-) -> Option<crate::container::Density> {
-    let c = centre_cell(centre, origin, step);
-    let mut sums = [(0u64, 0u64); 256];
-    for (q, n) in cells {
-        let s = &mut sums[range_bin(q, c)];
-        *s = (s.0 + n, s.1 + 1);
-    }
-    let used = sums.iter().rposition(|s| s.1 > 0)? + 1;
-    let mut counts = Vec::with_capacity(used);
-    let mut last = 1u8;
-    for &(sum, cells) in &sums[..used] {
-        if cells > 0 {
-            last = ((2 * sum + cells) / (2 * cells)).clamp(1, 255) as u8;
-        }
-        counts.push(last);
-    }
-    counts.iter().any(|&n| n > 1).then_some(crate::container::Density { centre, half_side: DENSITY_HALF_SIDE, counts })
-}
-
 /// Bytes per cell [`Filter::offsets`] holds while it runs, for the allocation budget: the sorted
 /// order (4) and z values (8), the columns and slabs (at most one of each a cell, 40 + 24 bytes),
 /// the memo of neighbourhoods (at most one a cell, 32 bytes and a control byte, at most twice
@@ -644,33 +553,6 @@ mod tests {
             assert_eq!(xs.len(), k as usize, "k = {k}: distinct positions");
         }
         assert_eq!(offset_of_row(row([-2, 1, 2])), [-2, 1, 2]);
-    }
-
-    #[test]
-    fn range_bins_are_four_per_doubling_of_the_range() {
-        let bin = |d2: u64| range_bin([d2, 0, 0], [0; 3]);
-        // D = q² here: q = 0, 1 → D 1 → bin 0; q = 2 → D 4 → bin 4; q = 3 → D 9 (1001b) → 6.
-        assert_eq!([0, 1, 2, 3, 4, 6, 8].map(bin), [0, 0, 4, 6, 8, 10, 12]);
-        assert_eq!(range_bin([1, 1, 0], [0; 3]), 2, "D = 2");
-        assert_eq!(range_bin([1, 1, 1], [0; 3]), 3, "D = 3 (11b)");
-        assert_eq!(range_bin([5, 5, 5], [5, 5, 6]), 0);
-        // The extremes: no overflow, and at most bin 255.
-        let far = range_bin([(1 << 41) - 1; 3], [-(1 << 62); 3]);
-        assert!(far <= 255 && far > 200, "{far}");
-        assert_eq!(centre_cell([0.0; 3], [-1.0, 2.0, 1e300], 0.5), [2, -4, -(1 << 62)]);
-    }
-
-    #[test]
-    fn density_tables_hold_rounded_means_and_repeat_across_gaps() {
-        // Bins 0 (D = 1), 8 (D = 16..=23) and 12 (D = 64..=95); none between.
-        let cells = [([1, 0, 0], 3), ([0, 1, 0], 4), ([4, 0, 0], 2), ([8, 0, 0], 1), ([0, 8, 0], 2)];
-        let d = fit_density(cells.into_iter(), [0.0; 3], [0.0; 3], 1.0).unwrap();
-        // 3.5 rounds half up to 4; 1.5 to 2.
-        assert_eq!(d.counts, [4, 4, 4, 4, 4, 4, 4, 4, 2, 2, 2, 2, 2]);
-        assert!(fit_density([([3, 0, 0], 1)].into_iter(), [0.0; 3], [0.0; 3], 1.0).is_none(), "all ones");
-        let x = Expansion::new(&d, [0.0; 3], 1.0);
-        assert_eq!((x.target([1, 0, 0], 1), x.target([4, 0, 0], 1), x.target([1000, 0, 0], 1)), (4, 2, 2));
-        assert_eq!(x.target([1, 0, 0], 9), 9, "never fewer than coded");
     }
 
     #[test]

@@ -1,0 +1,241 @@
+//! The grid (spec §8.1): points quantised to cells, grouped into voxels in Morton order, sorted,
+//! merged per cell, and cut into chunks.
+
+use super::attributes::Quantised;
+
+/// Interleaves the low 21 bits of x, y, z into a Morton key (x lowest), spec §8.1.
+pub fn morton(v: [u32; 3]) -> u64 {
+    fn spread(x: u32) -> u64 {
+        let mut x = (x as u64) & 0x1f_ffff;
+        x = (x | (x << 32)) & 0x1f00000000ffff;
+        x = (x | (x << 16)) & 0x1f0000ff0000ff;
+        x = (x | (x << 8)) & 0x100f00f00f00f00f;
+        x = (x | (x << 4)) & 0x10c30c30c30c30c3;
+        x = (x | (x << 2)) & 0x1249249249249249;
+        x
+    }
+    spread(v[0]) | (spread(v[1]) << 1) | (spread(v[2]) << 2)
+}
+
+/// Inverse of [`morton`].
+pub fn unmorton(k: u64) -> [u32; 3] {
+    fn compact(mut x: u64) -> u32 {
+        x &= 0x1249249249249249;
+        x = (x | (x >> 2)) & 0x10c30c30c30c30c3;
+        x = (x | (x >> 4)) & 0x100f00f00f00f00f;
+        x = (x | (x >> 8)) & 0x1f0000ff0000ff;
+        x = (x | (x >> 16)) & 0x1f00000000ffff;
+        x = (x | (x >> 32)) & 0x1f_ffff;
+        x as u32
+    }
+    [compact(k), compact(k >> 1), compact(k >> 2)]
+}
+
+/// One point ready for coding: voxel Morton key, in-voxel key, input index.
+pub(super) type Sorted = (u64, u64, u32);
+
+/// Cuts the sorted points into chunks of whole voxels of about `chunk_points` points (spec §6,
+/// informative); returns each chunk's range of `order` and the number of voxels. Of the voxel
+/// boundaries that leave a chunk between half and one and a half times `chunk_points`, it cuts at
+/// the one between the largest aligned Morton blocks (the highest bit in which the keys on either
+/// side differ), nearest `chunk_points` among those: a chunk then covers few whole blocks of the
+/// octree, so its indexed box stays compact and a region query (§6.1) decodes few chunks. Where
+/// no boundary qualifies (a voxel larger than that), it cuts after the first voxel that brings the
+/// chunk to `chunk_points`.
+pub(super) fn cut_chunks(order: &[Sorted], chunk_points: usize) -> (Vec<(usize, usize)>, u64) {
+    let mut starts = Vec::new();
+    let mut i = 0;
+    while i < order.len() {
+        starts.push(i);
+        let key = order[i].0;
+        while i < order.len() && order[i].0 == key {
+            i += 1;
+        }
+    }
+    let target = chunk_points.max(1);
+    let (low, high) = (target.div_ceil(2), target + target / 2);
+    let end_of = |v: usize| starts.get(v).copied().unwrap_or(order.len());
+    let mut chunks = Vec::new();
+    let mut first = 0;
+    while first < starts.len() {
+        let begin = starts[first];
+        // (level, distance from the target, end voxel) of the best boundary so far.
+        let mut best: Option<(u32, usize, usize)> = None;
+        let mut fallback = None;
+        for v in first + 1..=starts.len() {
+            let count = end_of(v) - begin;
+            if fallback.is_none() && count >= target {
+                fallback = Some(v);
+            }
+            if count > high {
+                break;
+            }
+            if count >= low {
+                // The end of the cloud counts as the highest level.
+                let level = match starts.get(v) {
+                    Some(&s) => 64 - (order[s - 1].0 ^ order[s].0).leading_zeros(),
+                    None => 65,
+                };
+                let distance = count.abs_diff(target);
+                if best.is_none_or(|(l, d, _)| level > l || (level == l && distance < d)) {
+                    best = Some((level, distance, v));
+                }
+            }
+        }
+        let end = best.map(|b| b.2).or(fallback).unwrap_or(starts.len());
+        chunks.push((begin, end_of(end)));
+        first = end;
+    }
+    (chunks, starts.len() as u64)
+}
+
+/// The points `encode` keeps with [`EncodeOptions::merge_duplicates`] at this `step`: one per
+/// occupied cell of the grid anchored at the bounding-box minimum, at the mean of the cell's points
+/// (summed in input order, as the encoder does), in increasing cell order. Training uses it to
+/// see the pieces the encoder will offer the model.
+pub fn merged_positions(positions: &[[f64; 3]], step: f64) -> Vec<[f64; 3]> {
+    let Some(&first) = positions.first() else { return Vec::new() };
+    let lo = positions.iter().fold(first, |lo, p| std::array::from_fn(|a| lo[a].min(p[a])));
+    let cell = |p: &[f64; 3], a: usize| ((p[a] - lo[a]) / step).round() as u32 as u64;
+    // Any key that is equal exactly for equal cells will do: the cell itself.
+    let mut order: Vec<Sorted> =
+        positions.iter().enumerate().map(|(i, p)| (cell(p, 0) << 32 | cell(p, 1), cell(p, 2), i as u32)).collect();
+    order.sort_unstable();
+    merge_duplicates(&mut order, positions, &Quantised::default()).positions
+}
+
+/// Merged points, which the merged `order`'s indices refer to.
+pub(super) struct Merged {
+    pub(super) positions: Vec<[f64; 3]>,
+    pub(super) values: Quantised,
+    /// For each merged point, its first input point and how many input points it merged.
+    pub(super) runs: Vec<(u32, u32)>,
+}
+
+/// The most frequent of `values` (the smallest of those tied); `votes` is all zero before and after.
+pub(super) fn most_frequent(values: impl Iterator<Item = u8> + Clone, votes: &mut [u32; 256]) -> u8 {
+    values.clone().for_each(|k| votes[k as usize] += 1);
+    let most = values.clone().max_by_key(|&k| (votes[k as usize], std::cmp::Reverse(k)));
+    values.for_each(|k| votes[k as usize] = 0);
+    most.unwrap_or(0)
+}
+
+/// Replaces each run of points in one cell (equal voxel and in-voxel key in the sorted `order`) by
+/// one point at their mean position with their mean quantised intensity and colour and their most
+/// frequent class, returns and flags (the smallest of the most frequent).
+pub(super) fn merge_duplicates(order: &mut Vec<Sorted>, positions: &[[f64; 3]], values: &Quantised) -> Merged {
+    let mut runs = Vec::new();
+    let mut merged_positions = Vec::new();
+    let mut merged = Quantised {
+        intensity: values.intensity.as_ref().map(|_| Vec::new()),
+        class: values.class.as_ref().map(|_| Vec::new()),
+        returns: values.returns.as_ref().map(|_| Vec::new()),
+        flags: values.flags.as_ref().map(|_| Vec::new()),
+        colour: values.colour.as_ref().map(|_| Vec::new()),
+    };
+    let mut votes = [0u32; 256];
+    let mut kept = 0;
+    let mut i = 0;
+    while i < order.len() {
+        let mut j = i + 1;
+        while j < order.len() && order[j].0 == order[i].0 && order[j].1 == order[i].1 {
+            j += 1;
+        }
+        let run = &order[i..j];
+        let n = run.len() as f64;
+        let mut mean = [0.0; 3];
+        for p in run {
+            for (m, c) in mean.iter_mut().zip(&positions[p.2 as usize]) {
+                *m += c / n;
+            }
+        }
+        // The mean of points that round to one cell rounds to it too, up to the last bit; the cell
+        // is taken from the key, so that bit cannot move the point to another cell.
+        merged_positions.push(mean);
+        runs.push((run[0].2, run.len() as u32));
+        if let (Some(q), Some(out)) = (&values.intensity, merged.intensity.as_mut()) {
+            let sum: u64 = run.iter().map(|p| q[p.2 as usize] as u64).sum();
+            out.push(((sum + run.len() as u64 / 2) / run.len() as u64) as u16);
+        }
+        if let (Some(c), Some(out)) = (&values.class, merged.class.as_mut()) {
+            out.push(most_frequent(run.iter().map(|p| c[p.2 as usize]), &mut votes));
+        }
+        if let (Some(r), Some(out)) = (&values.returns, merged.returns.as_mut()) {
+            out.push(most_frequent(run.iter().map(|p| r[p.2 as usize]), &mut votes));
+        }
+        if let (Some(f), Some(out)) = (&values.flags, merged.flags.as_mut()) {
+            out.push(most_frequent(run.iter().map(|p| f[p.2 as usize]), &mut votes));
+        }
+        if let (Some(c), Some(out)) = (&values.colour, merged.colour.as_mut()) {
+            out.push(std::array::from_fn(|k| {
+                let sum: u64 = run.iter().map(|p| c[p.2 as usize][k] as u64).sum();
+                ((sum + run.len() as u64 / 2) / run.len() as u64) as u16
+            }));
+        }
+        order[kept] = (order[i].0, order[i].1, kept as u32);
+        kept += 1;
+        i = j;
+    }
+    order.truncate(kept);
+    Merged { positions: merged_positions, values: merged, runs }
+}
+
+/// The grid a chunk's voxels sit on.
+pub(super) struct Geometry {
+    pub(super) origin: [f64; 3],
+    pub(super) step: f64,
+    pub(super) cells: [u32; 3],
+}
+
+impl Geometry {
+    pub(super) fn corner(&self, v: [u32; 3]) -> [f64; 3] {
+        std::array::from_fn(|a| self.origin[a] + (v[a] as u64 * self.cells[a] as u64) as f64 * self.step)
+    }
+    pub(super) fn voxel_size(&self) -> [f32; 3] {
+        std::array::from_fn(|a| (self.cells[a] as f64 * self.step) as f32)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chunks_cut_between_the_largest_blocks_near_the_target_size() {
+        // 64 voxels of 10 points, keys 0..64: with a target of 160 points (16 voxels), every
+        // boundary from 8 to 24 voxels qualifies, and the one between the largest blocks is at
+        // 16 (key 15 | key 16 differ in bit 4), then 32, 48.
+        let order: Vec<Sorted> = (0..640).map(|i| ((i / 10) as u64, 0, i as u32)).collect();
+        let (chunks, voxels) = cut_chunks(&order, 160);
+        assert_eq!(voxels, 64);
+        assert_eq!(chunks, vec![(0, 160), (160, 320), (320, 480), (480, 640)]);
+        // Target 200 (20 voxels): boundaries 10 to 30 voxels on qualify. From 0 the best is 16
+        // (keys 15 | 16 differ in bit 4); from 16, 32 (bit 5); from 32, 48 (the end, 32 voxels
+        // on, is too far); from 48 the end.
+        let (chunks, _) = cut_chunks(&order, 200);
+        assert_eq!(chunks, vec![(0, 160), (160, 320), (320, 480), (480, 640)]);
+        // Sparse keys: the cut follows the largest block boundary, not the count.
+        let keys = [0u64, 1, 2, 3, 4, 5, 6, 7, 64, 65, 66, 67];
+        let order: Vec<Sorted> = keys.iter().enumerate().map(|(i, &k)| (k, 0, i as u32)).collect();
+        let (chunks, _) = cut_chunks(&order, 6);
+        assert_eq!(chunks, vec![(0, 8), (8, 12)], "7 | 64 differ in bit 6");
+        // A voxel larger than one and a half targets is a chunk of its own; the chunks cover
+        // every point in order.
+        let order: Vec<Sorted> =
+            (0..1000).map(|i| (if i < 900 { 0 } else { 1 + (i as u64 - 900) / 10 }, 0, i)).collect();
+        let (chunks, voxels) = cut_chunks(&order, 100);
+        assert_eq!((chunks[0], voxels), ((0, 900), 11));
+        assert!(chunks.windows(2).all(|w| w[0].1 == w[1].0) && chunks.last().unwrap().1 == 1000);
+        assert!(chunks[1..].iter().all(|c| c.1 - c.0 <= 150), "{chunks:?}");
+        assert_eq!(cut_chunks(&[], 100), (vec![], 0));
+    }
+
+    #[test]
+    fn morton_inverts() {
+        for v in [[0, 0, 0], [1, 2, 3], [(1 << 21) - 1, 0, 12345], [777, (1 << 21) - 1, (1 << 21) - 1]] {
+            assert_eq!(unmorton(morton(v)), v);
+        }
+        assert_eq!(morton([1, 0, 0]), 1);
+        assert_eq!(morton([0, 0, 1]), 4);
+    }
+}
