@@ -126,7 +126,7 @@ fn a_model_the_decoder_lacks_is_named_and_model_files_work() {
     let pct = encode(&cloud, &opts).unwrap();
     let e = decode(&pct, &DecodeOptions::default()).unwrap_err().to_string();
     assert!(e.contains(&learned::hash_hex(&model.hash())), "{e}");
-    assert!(e.contains("--model"), "{e}");
+    assert!(e.contains("neither embedded in this build nor the model given"), "{e}");
     let d = decode(&pct, &DecodeOptions { model: Some(model), ..Default::default() }).unwrap();
     assert!(d.modes[1] > 0);
     assert_eq!(d.cloud.len(), cloud.len());

@@ -32,7 +32,7 @@ pub(super) const REFINE_MIN_GAIN: f64 = 0.05;
 pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, EncodeError> {
     if !(opts.step.is_finite() && opts.step > 0.0) {
         return Err(EncodeError::InvalidOption {
-            option: "precision",
+            option: "step",
             reason: format!("{} is not a positive number", opts.step),
         });
     }
@@ -41,7 +41,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         let c = (size / opts.step).round();
         if !(c >= 1.0 && c <= MAX_VOXEL_CELLS as f64) {
             return Err(EncodeError::InvalidOption {
-                option: "voxel-size",
+                option: "voxel_size",
                 reason: format!(
                     "{} m is {} steps of {} m; it must be 1 to {} steps",
                     size, c, opts.step, MAX_VOXEL_CELLS

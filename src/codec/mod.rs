@@ -28,6 +28,7 @@ pub use encoder::encode;
 pub use grid::{merged_positions, morton, unmorton};
 
 use crate::cloud::PointCloud;
+use crate::container::version::{Feature, FeatureSet};
 use crate::container::{ContainerError, Header, LearnedQuant};
 use crate::learned::Model;
 use crate::limits::Limits;
@@ -101,6 +102,23 @@ pub struct EncodeOptions {
 }
 
 impl EncodeOptions {
+    /// These options kept to what a file of the `allowed` features may use (`pct-enc
+    /// --max-version`: [`crate::container::version::features_allowed`]): an attribute the file
+    /// may not carry is dropped (the caller says so), intensities are coded as before bit 2, and
+    /// no refinement, density table or scan order is written where they are not allowed.
+    pub fn within(mut self, allowed: FeatureSet) -> EncodeOptions {
+        let has = |f| allowed.contains(f);
+        self.refine = self.refine.filter(|_| has(Feature::Refinement));
+        self.density &= has(Feature::DensityTable);
+        self.intensity_by_cell &= has(Feature::IntensityByCell);
+        self.classification &= has(Feature::Classification);
+        self.returns &= has(Feature::Returns);
+        self.flags &= has(Feature::Flags);
+        self.colour &= has(Feature::Colour);
+        self.scan &= has(Feature::ScanOrder);
+        self
+    }
+
     /// The voxel edge lengths `encode` uses: `voxel_size`, or the default for the mode.
     pub fn voxel_metres(&self) -> [f64; 3] {
         let offered = if self.refine.is_some() { OFFERED_VOXEL_SIZE } else { LEARNED_VOXEL_SIZE };
@@ -138,9 +156,10 @@ impl Default for EncodeOptions {
 pub enum EncodeError {
     #[error("point {index} has a non-finite coordinate {value:?}; drop such points first")]
     NonFinite { index: usize, value: [f64; 3] },
-    #[error("invalid option {option}: {reason}")]
+    /// `option` names the [`EncodeOptions`] field.
+    #[error("invalid {option}: {reason}")]
     InvalidOption { option: &'static str, reason: String },
-    #[error("the cloud spans {extent:.1} m on axis {axis}, too much for a {step} m step (at most {max_cells} steps); raise --precision or --voxel-size")]
+    #[error("the cloud spans {extent:.1} m on axis {axis}, more than {max_cells} steps of {step} m (2^21 voxels); a coarser step or larger voxels would hold it")]
     TooLarge { axis: char, extent: f64, step: f64, max_cells: u64 },
     #[error("{0} points is more than a .pct file holds (2^32 - 1 per chunk voxel run)")]
     TooManyPoints(usize),

@@ -2,10 +2,12 @@
 //! Chunk payloads are opaque here; [`crate::codec`] decodes them.
 
 pub mod raw;
+pub mod version;
 
 use crate::cloud::{LasMetadata, LasVlr};
 use crate::limits::{check, Budget, LimitExceeded};
 use raw::{FileHeader, IndexEntry, SectionHeader, FILE_HEADER_SIZE, INDEX_ENTRY_SIZE, SECTION_HEADER_SIZE};
+use version::{Feature, FeatureSet};
 
 /// Why a `.pct` file could not be read. Offsets are bytes from the start of the file.
 #[derive(Debug, thiserror::Error)]
@@ -24,7 +26,7 @@ pub enum ContainerError {
     Checksum { what: String, offset: u64, stored: u32, computed: u32 },
     #[error(transparent)]
     Limit(#[from] LimitExceeded),
-    #[error("the file was made with model {hash}, which this build does not have (pass --model FILE)")]
+    #[error("the file was made with model {hash}, which is neither embedded in this build nor the model given")]
     UnknownModel { hash: String },
 }
 
@@ -238,6 +240,21 @@ impl Header {
         self.attributes & ATTR_COLOUR != 0
     }
 
+    /// The features a file with this header uses, given whether it names a refinement filter and
+    /// holds a density table (spec §10.1, §10.3).
+    pub fn features(&self, refined: bool, density: bool) -> FeatureSet {
+        let a = |bit: u8| self.attributes & bit != 0;
+        FeatureSet::default()
+            .with_if(Feature::Refinement, refined)
+            .with_if(Feature::DensityTable, density)
+            .with_if(Feature::IntensityByCell, a(ATTR_INTENSITY_BY_CELL))
+            .with_if(Feature::Classification, a(ATTR_CLASSIFICATION))
+            .with_if(Feature::Returns, a(ATTR_RETURNS))
+            .with_if(Feature::Flags, a(ATTR_FLAGS))
+            .with_if(Feature::Colour, a(ATTR_COLOUR))
+            .with_if(Feature::ScanOrder, self.partition == PARTITION_SCAN)
+    }
+
     fn to_raw(&self) -> FileHeader {
         FileHeader {
             magic: raw::MAGIC,
@@ -294,11 +311,12 @@ impl Header {
         };
         match r.partition {
             PARTITION_GRID => {}
-            PARTITION_SCAN if r.version_minor < 7 => {
+            PARTITION_SCAN if r.version_minor < Feature::ScanOrder.since() => {
+                let since = Feature::ScanOrder.since();
                 return bad(
                     36,
                     "partition",
-                    format!("1 (scan order) in a 1.{} file; it came with 1.7", r.version_minor),
+                    format!("1 (scan order) in a 1.{} file; it came with 1.{since}", r.version_minor),
                 );
             }
             PARTITION_SCAN if r.model_hash != [0; 32] => {
@@ -635,24 +653,8 @@ pub fn write(
     let mut h = header.clone();
     h.chunk_count = chunks.len() as u32;
     // The oldest minor version that has everything the file uses, so a file without `rfin` is
-    // byte for byte a 1.1 file, one without `dens` a 1.2 file, one without attribute bit 2 a 1.3
-    // file, one without bits 3 to 5 a 1.4 file, one without bit 6 a 1.5 file, and one in grid
-    // partition a 1.6 file.
-    h.version_minor = if h.partition == PARTITION_SCAN {
-        7
-    } else if h.attributes & ATTR_COLOUR != 0 {
-        6
-    } else if h.attributes & (ATTR_CLASSIFICATION | ATTR_RETURNS | ATTR_FLAGS) != 0 {
-        5
-    } else if h.attributes & ATTR_INTENSITY_BY_CELL != 0 {
-        4
-    } else if density.is_some() {
-        3
-    } else if refine.is_some() {
-        2
-    } else {
-        1
-    };
+    // byte for byte a 1.1 file, one without `dens` a 1.2 file, and so on (spec §3).
+    h.version_minor = h.features(refine.is_some(), density.is_some()).oldest_minor();
     h.attributes = (h.attributes & !ATTR_LAS_METADATA) | if las.is_some() { ATTR_LAS_METADATA } else { 0 };
     let mut out = Vec::with_capacity(FILE_HEADER_SIZE + chunks.iter().map(|c| c.1.len() + 32).sum::<usize>() + 4096);
     out.extend_from_slice(&h.to_raw().to_bytes());

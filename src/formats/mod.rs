@@ -66,6 +66,25 @@ impl Format {
         }
     }
 
+    /// Spec §3 `source_format`: the informative code of the format a file was encoded from.
+    pub fn source_code(self) -> u8 {
+        match self {
+            Format::Kitti => 1,
+            Format::Ply => 2,
+            Format::Pcd => 3,
+            Format::Las => 4,
+            Format::Laz => 5,
+        }
+    }
+
+    /// The format of a spec §3 `source_format` code; `None` for 0 (not recorded) and codes this
+    /// build does not know.
+    pub fn from_source_code(code: u8) -> Option<Format> {
+        [Format::Kitti, Format::Ply, Format::Pcd, Format::Las, Format::Laz]
+            .into_iter()
+            .find(|f| f.source_code() == code)
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Format::Kitti => "KITTI .bin",
@@ -231,4 +250,20 @@ pub(crate) fn lines(bytes: &[u8], start: usize, first_line: usize) -> impl Itera
         line_no += 1;
         Some(item)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Format;
+
+    #[test]
+    fn source_codes_are_those_of_spec_3_and_invert() {
+        let all = [Format::Kitti, Format::Ply, Format::Pcd, Format::Las, Format::Laz];
+        assert_eq!(all.map(Format::source_code), [1, 2, 3, 4, 5]);
+        for f in all {
+            assert_eq!(Format::from_source_code(f.source_code()), Some(f));
+        }
+        assert_eq!(Format::from_source_code(0), None, "0: not recorded");
+        assert_eq!(Format::from_source_code(6), None);
+    }
 }

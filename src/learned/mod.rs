@@ -187,8 +187,12 @@ pub fn model_hash(bytes: &[u8]) -> [u8; 32] {
     Sha256::digest(bytes).into()
 }
 
-/// Lower-case hex of a hash, as printed by the tools and listed in `models/README.md`.
+/// Lower-case hex of a hash, as printed by the tools and listed in `models/README.md`; "none" for
+/// the all-zero hash, which in a `.pct` header means "no model" (spec §3 `model_hash`).
 pub fn hash_hex(hash: &[u8; 32]) -> String {
+    if hash.iter().all(|&b| b == 0) {
+        return "none".into();
+    }
     hash.iter().map(|b| format!("{b:02x}")).collect()
 }
 

@@ -25,6 +25,7 @@ fn round_trip_and_hash() {
     let (bytes, m) = model(small_config(), 1);
     assert_eq!(m.hash(), model_hash(&bytes));
     assert_eq!(hash_hex(&m.hash()).len(), 64);
+    assert_eq!(hash_hex(&[0; 32]), "none", "the header's mark for no model");
     let reparsed = format::parse(&bytes).expect("parse");
     assert_eq!(format::write(&reparsed).expect("write"), bytes);
     // A different seed gives a different file and hash.
