@@ -215,6 +215,104 @@ impl<'a> Decoder<'a> {
     }
 }
 
+/// The coder's side of a decision: the [`Encoder`] codes the value it is given, the [`Decoder`]
+/// ignores it and returns what it reads, [`Cost`] adds up what coding it would cost. A model
+/// writes one walk through its decisions, generic over the coder, and encoding, decoding and
+/// rate estimates cannot drift apart.
+pub trait Coder {
+    /// Codes `value` with the adaptive context `m`; returns the bit coded.
+    fn bit(&mut self, m: &mut BitModel, value: bool) -> bool;
+    /// Codes `value` at probability 1/2.
+    fn raw_bit(&mut self, value: bool) -> bool;
+
+    /// Codes an unsigned integer (spec §7.3).
+    fn uint(&mut self, m: &mut UIntModel, value: u64) -> u64
+    where
+        Self: Sized,
+    {
+        m.code(self, value)
+    }
+
+    /// Codes a signed integer (spec §7.3).
+    fn int(&mut self, m: &mut IntModel, value: i64) -> i64
+    where
+        Self: Sized,
+    {
+        m.code(self, value)
+    }
+
+    /// Runs `f` as one term of a rate estimate: [`Cost`] sums its decisions apart, then adds
+    /// them, so that an estimate adds the same numbers in the same order whoever groups them.
+    fn group<R>(&mut self, f: impl FnOnce(&mut Self) -> R) -> R
+    where
+        Self: Sized,
+    {
+        f(self)
+    }
+}
+
+impl Coder for Encoder {
+    #[inline]
+    fn bit(&mut self, m: &mut BitModel, value: bool) -> bool {
+        Encoder::bit(self, m, value);
+        value
+    }
+
+    #[inline]
+    fn raw_bit(&mut self, value: bool) -> bool {
+        self.raw_bits(value as u64, 1);
+        value
+    }
+}
+
+impl Coder for Decoder<'_> {
+    #[inline]
+    fn bit(&mut self, m: &mut BitModel, _: bool) -> bool {
+        Decoder::bit(self, m)
+    }
+
+    #[inline]
+    fn raw_bit(&mut self, _: bool) -> bool {
+        self.raw_bits(1) != 0
+    }
+}
+
+/// A [`Coder`] that adds up what each decision would cost, in bits, with the contexts as they
+/// are (it does not adapt them): the rate estimate of the encoder's mode decision.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Cost {
+    pub bits: f64,
+}
+
+impl Coder for Cost {
+    #[inline]
+    fn bit(&mut self, m: &mut BitModel, value: bool) -> bool {
+        self.bits += m.cost(value);
+        value
+    }
+
+    #[inline]
+    fn raw_bit(&mut self, value: bool) -> bool {
+        self.bits += 1.0;
+        value
+    }
+
+    fn uint(&mut self, m: &mut UIntModel, value: u64) -> u64 {
+        self.group(|c| m.code(c, value))
+    }
+
+    fn int(&mut self, m: &mut IntModel, value: i64) -> i64 {
+        self.group(|c| m.code(c, value))
+    }
+
+    fn group<R>(&mut self, f: impl FnOnce(&mut Self) -> R) -> R {
+        let mut term = Cost::default();
+        let r = f(&mut term);
+        self.bits += term.bits;
+        r
+    }
+}
+
 /// Adaptive Exp-Golomb code for unsigned integers (spec §7.3): the bit length of `v + 1` in unary
 /// with one context per position, then the bits below the leading one, the top `CTX_MANTISSA`
 /// of them with contexts per (length, position) and the rest at probability 1/2.
@@ -233,61 +331,42 @@ impl Default for UIntModel {
 }
 
 impl UIntModel {
-    /// Codes `v`, which must be below `u64::MAX` (so [`IntModel`] takes `i64::MIN + 1 ..= i64::MAX`).
-    pub fn encode(&mut self, enc: &mut Encoder, v: u64) {
-        let x = v + 1;
-        let nbits = 64 - x.leading_zeros(); // >= 1
-        for i in 1..nbits {
-            enc.bit(&mut self.len[i as usize - 1], true);
-        }
-        if nbits < 64 {
-            enc.bit(&mut self.len[nbits as usize - 1], false);
-        }
-        let rest = nbits - 1;
-        for j in 0..rest {
-            let b = (x >> (rest - 1 - j)) & 1 != 0;
-            if (j as usize) < CTX_MANTISSA {
-                enc.bit(&mut self.mantissa[nbits as usize - 1][j as usize], b);
-            } else {
-                enc.raw_bits(b as u64, 1);
-            }
-        }
-    }
-
-    /// What coding `v` would cost now, in bits, without updating the model.
-    pub fn cost(&self, v: u64) -> f64 {
+    /// Codes `v` (the encoder's value, below `u64::MAX`, so [`IntModel`] takes `i64::MIN + 1 ..=
+    /// i64::MAX`); returns the value coded. Never panics on any decoder input.
+    pub fn code<C: Coder>(&mut self, c: &mut C, v: u64) -> u64 {
         let x = v.saturating_add(1);
-        let nbits = 64 - x.leading_zeros();
-        let mut bits: f64 = (1..nbits).map(|i| self.len[i as usize - 1].cost(true)).sum();
-        if nbits < 64 {
-            bits += self.len[nbits as usize - 1].cost(false);
-        }
-        let rest = nbits - 1;
-        for j in 0..rest {
-            let b = (x >> (rest - 1 - j)) & 1 != 0;
-            bits +=
-                if (j as usize) < CTX_MANTISSA { self.mantissa[nbits as usize - 1][j as usize].cost(b) } else { 1.0 };
-        }
-        bits
-    }
-
-    /// Decodes a value coded by [`UIntModel::encode`]; never panics on any input.
-    pub fn decode(&mut self, dec: &mut Decoder) -> u64 {
+        let target = 64 - x.leading_zeros(); // >= 1
         let mut nbits = 1u32;
-        while nbits < 64 && dec.bit(&mut self.len[nbits as usize - 1]) {
+        while nbits < 64 && c.bit(&mut self.len[nbits as usize - 1], nbits < target) {
             nbits += 1;
         }
         let rest = nbits - 1;
-        let mut x = 1u64;
+        let mut out = 1u64;
         for j in 0..rest {
+            let b = (x >> (rest - 1 - j)) & 1 != 0;
             let b = if (j as usize) < CTX_MANTISSA {
-                dec.bit(&mut self.mantissa[nbits as usize - 1][j as usize])
+                c.bit(&mut self.mantissa[nbits as usize - 1][j as usize], b)
             } else {
-                dec.raw_bits(1) != 0
+                c.raw_bit(b)
             };
-            x = (x << 1) | b as u64;
+            out = (out << 1) | b as u64;
         }
-        x - 1
+        out - 1
+    }
+
+    pub fn encode(&mut self, enc: &mut Encoder, v: u64) {
+        self.code(enc, v);
+    }
+
+    pub fn decode(&mut self, dec: &mut Decoder) -> u64 {
+        self.code(dec, 0)
+    }
+
+    /// What coding `v` would cost now, in bits, without updating the model.
+    pub fn cost(&mut self, v: u64) -> f64 {
+        let mut c = Cost::default();
+        self.code(&mut c, v);
+        c.bits
     }
 }
 
@@ -296,18 +375,24 @@ impl UIntModel {
 pub struct IntModel(UIntModel);
 
 impl IntModel {
-    pub fn encode(&mut self, enc: &mut Encoder, v: i64) {
-        self.0.encode(enc, ((v << 1) ^ (v >> 63)) as u64);
+    pub fn code<C: Coder>(&mut self, c: &mut C, v: i64) -> i64 {
+        let u = self.0.code(c, ((v << 1) ^ (v >> 63)) as u64);
+        ((u >> 1) as i64) ^ -((u & 1) as i64)
     }
 
-    /// What coding `v` would cost now, in bits, without updating the model.
-    pub fn cost(&self, v: i64) -> f64 {
-        self.0.cost(((v << 1) ^ (v >> 63)) as u64)
+    pub fn encode(&mut self, enc: &mut Encoder, v: i64) {
+        self.code(enc, v);
     }
 
     pub fn decode(&mut self, dec: &mut Decoder) -> i64 {
-        let u = self.0.decode(dec);
-        ((u >> 1) as i64) ^ -((u & 1) as i64)
+        self.code(dec, 0)
+    }
+
+    /// What coding `v` would cost now, in bits, without updating the model.
+    pub fn cost(&mut self, v: i64) -> f64 {
+        let mut c = Cost::default();
+        self.code(&mut c, v);
+        c.bits
     }
 }
 

@@ -13,7 +13,7 @@
 //! are exact (depth-first order codes the whole -x/-y/-z side of a node first) and reach into the
 //! neighbouring voxels, so a small voxel costs little more than a large one.
 
-use crate::entropy::{BitModel, Decoder, Encoder, UIntModel};
+use crate::entropy::{BitModel, Coder, Cost, Decoder, Encoder, UIntModel};
 use std::ops::Range;
 
 /// Deepest trie: in-voxel coordinates have at most 20 bits per axis (spec §3 `voxel_cells`).
@@ -148,37 +148,6 @@ pub enum DirectError {
     TooManyPoints { left: u64 },
 }
 
-/// The coder's side of a decision: the encoder codes the value it is given, the decoder ignores
-/// it and returns what it reads. One traversal serves both, so they cannot drift apart.
-trait Io {
-    fn bit(&mut self, m: &mut BitModel, value: bool) -> bool;
-    fn uint(&mut self, m: &mut UIntModel, value: u64) -> u64;
-}
-
-impl Io for Encoder {
-    #[inline]
-    fn bit(&mut self, m: &mut BitModel, value: bool) -> bool {
-        Encoder::bit(self, m, value);
-        value
-    }
-
-    fn uint(&mut self, m: &mut UIntModel, value: u64) -> u64 {
-        m.encode(self, value);
-        value
-    }
-}
-
-impl Io for Decoder<'_> {
-    #[inline]
-    fn bit(&mut self, m: &mut BitModel, _: bool) -> bool {
-        Decoder::bit(self, m)
-    }
-
-    fn uint(&mut self, m: &mut UIntModel, _: u64) -> u64 {
-        m.decode(self)
-    }
-}
-
 /// Codes the points of the voxel at `voxel` (voxel coordinates), given as sorted in-voxel keys
 /// (duplicates adjacent). A chunk's voxels must come in increasing Morton order.
 pub fn encode(enc: &mut Encoder, m: &mut Models, shape: &Shape, voxel: [u32; 3], keys: &[u64]) {
@@ -193,29 +162,13 @@ pub fn encode(enc: &mut Encoder, m: &mut Models, shape: &Shape, voxel: [u32; 3],
 /// contexts as they are now (not adapting within the voxel). Leaves `m` as it was.
 pub fn cost(m: &mut Models, shape: &Shape, voxel: [u32; 3], keys: &[u64]) -> f64 {
     let (voxels, cells) = (m.voxels.len(), m.cells.len());
-    let mut io = Cost(0.0);
+    let mut io = Cost::default();
     let mut walk = Walk { io: &mut io, m, shape, keys, out: None, left: keys.len() as u64 };
     let coded = walk.voxel(voxel);
     debug_assert!(coded.is_ok());
     m.voxels.truncate(voxels);
     m.cells.truncate(cells);
-    io.0
-}
-
-/// An [`Io`] that adds up what each decision would cost, in bits.
-struct Cost(f64);
-
-impl Io for Cost {
-    #[inline]
-    fn bit(&mut self, m: &mut BitModel, value: bool) -> bool {
-        self.0 += m.cost(value);
-        value
-    }
-
-    fn uint(&mut self, m: &mut UIntModel, value: u64) -> u64 {
-        self.0 += m.cost(value);
-        value
-    }
+    io.bits
 }
 
 /// Decodes one voxel's points, appending their in-voxel cells to `out` in the order of spec §8.3.6
@@ -244,7 +197,7 @@ struct Walk<'a, I> {
     left: u64,
 }
 
-impl<I: Io> Walk<'_, I> {
+impl<I: Coder> Walk<'_, I> {
     fn voxel(&mut self, voxel: [u32; 3]) -> Result<(), DirectError> {
         let shape = self.shape;
         let m = &mut *self.m;

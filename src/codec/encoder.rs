@@ -469,7 +469,7 @@ pub(super) fn encode_chunk(
                     }
                 };
                 let j_direct = d_direct + lambda * bits;
-                learned_offer(model, &m, &local, geometry, lambda).filter(|o| o.cost < j_direct).map(|o| (o, local))
+                learned_offer(model, &mut m, &local, geometry, lambda).filter(|o| o.cost < j_direct).map(|o| (o, local))
             }
             _ => None,
         };

@@ -3,7 +3,7 @@
 //! rotation) and its quantised GIN code, which the model's decoder turns back into points.
 
 use crate::container::LearnedQuant;
-use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
+use crate::entropy::{Coder, Cost, Decoder, Encoder, IntModel, UIntModel};
 use crate::learned::{split, Model, Normalization};
 
 /// The reference encoder's quantisation for a grid of `step` metres (spec §3 `learned_quant`):
@@ -141,44 +141,20 @@ pub fn analyse(
 }
 
 /// Rate estimate for the mode decision: the bits [`encode`] would spend on these pieces with the
-/// contexts as they are now (not adapting within the voxel).
-pub fn cost(m: &Models, pieces: &[QuantPiece]) -> f64 {
-    let mut bits = m.pieces.cost(pieces.len() as u64 - 1);
-    let mut prev: &[i64; 3] = &[0, 0, m.last_z];
-    for (i, p) in pieces.iter().enumerate() {
-        bits += m.count.cost(p.count as u64 - 1);
-        let centre = &m.centre[usize::from(i > 0)];
-        #[allow(clippy::needless_range_loop)] // one axis of four arrays, as in `encode`
-        for a in 0..3 {
-            bits += centre[a].cost(p.centre[a] - prev[a]);
-            bits += m.log_scale[a].cost(p.log_scale[a]);
-            bits += m.quat[a].cost(p.quat[a]);
-        }
-        let class = code_class(p.count);
-        bits += p.code.iter().enumerate().map(|(k, &c)| m.code[k * CODE_CLASSES + class].cost(c)).sum::<f64>();
-        prev = &p.centre;
-    }
-    bits
+/// contexts as they are now (not adapting within the voxel). Leaves `m` as it was.
+pub fn cost(m: &mut Models, pieces: &[QuantPiece]) -> f64 {
+    let last_z = m.last_z;
+    let mut c = Cost::default();
+    let coded = code(&mut c, m, pieces, Bounds::NONE, |_| Ok(()));
+    debug_assert!(coded.is_ok());
+    m.last_z = last_z;
+    c.bits
 }
 
 /// Codes one learned voxel (spec §8.5.1).
 pub fn encode(enc: &mut Encoder, m: &mut Models, pieces: &[QuantPiece]) {
-    m.pieces.encode(enc, pieces.len() as u64 - 1);
-    let mut prev = QuantPiece { count: 0, centre: [0, 0, m.last_z], log_scale: [0; 3], quat: [0; 3], code: Vec::new() };
-    for (i, p) in pieces.iter().enumerate() {
-        m.count.encode(enc, p.count as u64 - 1);
-        for a in 0..3 {
-            m.centre[usize::from(i > 0)][a].encode(enc, p.centre[a] - prev.centre[a]);
-            m.log_scale[a].encode(enc, p.log_scale[a]);
-            m.quat[a].encode(enc, p.quat[a]);
-        }
-        let class = code_class(p.count);
-        for (k, &c) in p.code.iter().enumerate() {
-            m.code[k * CODE_CLASSES + class].encode(enc, c);
-        }
-        prev = p.clone();
-    }
-    m.last_z = prev.centre[2];
+    let coded = code(enc, m, pieces, Bounds::NONE, |_| Ok(()));
+    debug_assert!(coded.is_ok());
 }
 
 /// Why a learned voxel could not be decoded.
@@ -199,37 +175,76 @@ pub fn decode(
     max_points: u64,
     out: &mut Vec<[f32; 3]>,
 ) -> Result<u64, LearnedError> {
-    let pieces = m.pieces.decode(dec).saturating_add(1);
-    if pieces > max_points {
-        return Err(LearnedError::TooManyPoints { claimed: pieces, left: max_points });
+    let quant = m.quant;
+    let bounds = Bounds { points: max_points, piece: model.max_points() };
+    code(dec, m, &[], bounds, |p| {
+        let (norm, code) = p.dequantise(grid_step, &quant);
+        let pts = model.decode_voxel(&norm, &code, p.count as usize).map_err(|e| LearnedError::Model(e.to_string()))?;
+        out.extend(pts);
+        Ok(())
+    })
+}
+
+/// What a decoded voxel may hold: points in all, and points a piece.
+#[derive(Clone, Copy)]
+struct Bounds {
+    points: u64,
+    piece: usize,
+}
+
+impl Bounds {
+    /// The encoder's pieces are valid.
+    const NONE: Bounds = Bounds { points: u64::MAX, piece: usize::MAX };
+}
+
+/// Spec §8.5.1, one walk for the encoder (`given` the voxel's pieces), the rate estimate and the
+/// decoder (`given` empty): the number of pieces, then each piece's point count, centre delta,
+/// log-scales, quaternion and code; `piece` takes each piece as coded. Returns the number of
+/// pieces.
+fn code<C: Coder>(
+    c: &mut C,
+    m: &mut Models,
+    given: &[QuantPiece],
+    bounds: Bounds,
+    mut piece: impl FnMut(&QuantPiece) -> Result<(), LearnedError>,
+) -> Result<u64, LearnedError> {
+    let pieces = c.uint(&mut m.pieces, (given.len() as u64).wrapping_sub(1)).saturating_add(1);
+    if pieces > bounds.points {
+        return Err(LearnedError::TooManyPoints { claimed: pieces, left: bounds.points });
     }
-    let mut left = max_points;
-    let mut prev = QuantPiece { count: 0, centre: [0, 0, m.last_z], log_scale: [0; 3], quat: [0; 3], code: Vec::new() };
+    let mut left = bounds.points;
+    let mut prev = [0, 0, m.last_z];
+    let code_len = m.code.len() / CODE_CLASSES;
     for i in 0..pieces {
-        let n = m.count.decode(dec).saturating_add(1);
-        if n > model.max_points() as u64 {
-            return Err(LearnedError::PieceTooLarge { claimed: n, max: model.max_points() });
+        let g = given.get(i as usize);
+        let n = c.uint(&mut m.count, g.map_or(0, |g| g.count as u64 - 1)).saturating_add(1);
+        if n > bounds.piece as u64 {
+            return Err(LearnedError::PieceTooLarge { claimed: n, max: bounds.piece });
         }
         if n > left {
             return Err(LearnedError::TooManyPoints { claimed: n, left });
         }
         left -= n;
         let mut p = QuantPiece { count: n as u32, centre: [0; 3], log_scale: [0; 3], quat: [0; 3], code: Vec::new() };
+        let centre = &mut m.centre[usize::from(i > 0)];
         for a in 0..3 {
-            let delta = m.centre[usize::from(i > 0)][a].decode(dec);
-            p.centre[a] = prev.centre[a].saturating_add(delta).clamp(-(1 << 40), 1 << 40);
-            p.log_scale[a] = m.log_scale[a].decode(dec).clamp(-1 << 20, 1 << 20);
-            p.quat[a] = m.quat[a].decode(dec).clamp(-1 << 20, 1 << 20);
+            let delta = c.int(&mut centre[a], g.map_or(0, |g| g.centre[a] - prev[a]));
+            p.centre[a] = prev[a].saturating_add(delta).clamp(-(1 << 40), 1 << 40);
+            p.log_scale[a] = c.int(&mut m.log_scale[a], g.map_or(0, |g| g.log_scale[a])).clamp(-1 << 20, 1 << 20);
+            p.quat[a] = c.int(&mut m.quat[a], g.map_or(0, |g| g.quat[a])).clamp(-1 << 20, 1 << 20);
         }
         let class = code_class(n as u32);
-        p.code = (0..m.code.len() / CODE_CLASSES)
-            .map(|k| m.code[k * CODE_CLASSES + class].decode(dec).clamp(-(1 << 30), 1 << 30))
-            .collect();
-        let (norm, code) = p.dequantise(grid_step, &m.quant);
-        let pts = model.decode_voxel(&norm, &code, n as usize).map_err(|e| LearnedError::Model(e.to_string()))?;
-        out.extend(pts);
+        p.code = c.group(|c| {
+            (0..code_len)
+                .map(|k| {
+                    let v = g.map_or(0, |g| g.code[k]);
+                    c.int(&mut m.code[k * CODE_CLASSES + class], v).clamp(-(1 << 30), 1 << 30)
+                })
+                .collect()
+        });
+        piece(&p)?;
         m.last_z = p.centre[2];
-        prev = p;
+        prev = p.centre;
     }
     Ok(pieces)
 }
@@ -260,7 +275,7 @@ mod tests {
                     code: (0..9).map(|_| next(4)).collect(),
                 })
                 .collect();
-            estimate += cost(&m, &pieces);
+            estimate += cost(&mut m, &pieces);
             encode(&mut enc, &mut m, &pieces);
         }
         let actual = enc.finish().len() as f64 * 8.0;

@@ -56,12 +56,12 @@ pub(super) struct LearnedOffer {
 /// chunk's contexts, as the direct offer's are) and its distortion, as J = D + lambda R.
 pub(super) fn learned_offer(
     model: &Model,
-    m: &ChunkModels,
+    m: &mut ChunkModels,
     voxel_points: &[[f32; 3]],
     geometry: &Geometry,
     lambda: f64,
 ) -> Option<LearnedOffer> {
-    let lm = m.learned.as_ref()?;
+    let lm = m.learned.as_mut()?;
     let pieces = learned::analyse(model, voxel_points, geometry.voxel_size(), geometry.step, &lm.quant())?;
     let quant: Vec<learned::QuantPiece> = pieces.iter().map(|p| p.quant.clone()).collect();
     let bits = learned::cost(lm, &quant) + m.mode.cost(MODE_LEARNED);
