@@ -4,7 +4,7 @@
 
 use super::attributes::{Attributes, PointValues};
 use super::chunk::ChunkModels;
-use crate::entropy::{BitModel, Decoder, Encoder, IntModel};
+use crate::entropy::{BitModel, Coder, IntModel};
 
 /// What a point's attributes are predicted from (spec §8.4, §8.6, §8.7).
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -159,22 +159,11 @@ impl IntensityModels {
         (self.prev, self.prev_delta) = (v as i64, v as i64 - self.prev);
     }
 
-    pub(super) fn encode(&mut self, enc: &mut Encoder, v: u16, kind: PointKind, near: &Nearest, window: &Window) {
+    /// Codes intensity `v` (the encoder's); `None` when the decoded value leaves 0..=65535
+    /// (corrupt input).
+    fn code<C: Coder>(&mut self, c: &mut C, v: u16, kind: PointKind, near: &Nearest, window: &Window) -> Option<u16> {
         let (pred, i) = self.predict(kind, near, window);
-        self.models[i].encode(enc, v as i64 - pred);
-        self.update(v);
-    }
-
-    /// `None` when the decoded value leaves 0..=65535 (corrupt input).
-    pub(super) fn decode(
-        &mut self,
-        dec: &mut Decoder,
-        kind: PointKind,
-        near: &Nearest,
-        window: &Window,
-    ) -> Option<u16> {
-        let (pred, i) = self.predict(kind, near, window);
-        let v = u16::try_from(pred.checked_add(self.models[i].decode(dec))?).ok()?;
+        let v = u16::try_from(pred.checked_add(c.int(&mut self.models[i], v as i64 - pred))?).ok()?;
         self.update(v);
         Some(v)
     }
@@ -251,52 +240,22 @@ impl SymbolModels {
         (group * CLASS_HEIGHTS + height) * 256 + pred as usize
     }
 
-    pub(super) fn encode(
-        &mut self,
-        enc: &mut Encoder,
-        c: u8,
-        kind: PointKind,
-        near: &Nearest,
-        window: &Window,
-        of: Values,
-    ) {
-        let (pred, g) = self.predict(kind, near, of.1);
-        let cell = of.0;
-        enc.bit(&mut self.same[Self::context(kind, g, pred, near, window, cell)], c == pred);
-        if c != pred {
+    /// Codes value `v` (the encoder's) of this attribute, `of` the window's values of it.
+    fn code<C: Coder>(&mut self, c: &mut C, v: u8, kind: PointKind, near: &Nearest, window: &Window, of: Of) -> u8 {
+        let (pred, g) = self.predict(kind, near, of.window);
+        let v = if c.bit(&mut self.same[Self::context(kind, g, pred, near, window, of.cell)], v == pred) {
+            pred
+        } else {
+            // 8 bits down the predicted value's tree, most significant first.
             let tree = &mut self.tree[pred as usize * 255..][..255];
             let mut node = 1usize;
             for b in (0..8).rev() {
-                let bit = (c >> b) & 1 == 1;
-                enc.bit(&mut tree[node - 1], bit);
-                node = 2 * node + bit as usize;
-            }
-        }
-        self.prev = c;
-    }
-
-    pub(super) fn decode(
-        &mut self,
-        dec: &mut Decoder,
-        kind: PointKind,
-        near: &Nearest,
-        window: &Window,
-        of: Values,
-    ) -> u8 {
-        let (pred, g) = self.predict(kind, near, of.1);
-        let cell = of.0;
-        let c = if dec.bit(&mut self.same[Self::context(kind, g, pred, near, window, cell)]) {
-            pred
-        } else {
-            let tree = &mut self.tree[pred as usize * 255..][..255];
-            let mut node = 1usize;
-            for _ in 0..8 {
-                node = 2 * node + dec.bit(&mut tree[node - 1]) as usize;
+                node = 2 * node + c.bit(&mut tree[node - 1], (v >> b) & 1 == 1) as usize;
             }
             (node - 256) as u8
         };
-        self.prev = c;
-        c
+        self.prev = v;
+        v
     }
 }
 
@@ -358,105 +317,72 @@ impl ColourModels {
         kind * CHROMA_CLASSES + bit_length(green_residual.unsigned_abs()).min(CHROMA_CLASSES - 1)
     }
 
-    pub(super) fn encode(&mut self, enc: &mut Encoder, c: [u16; 3], kind: PointKind, near: &Nearest, window: &Window) {
-        let (p, k, g) = self.predict(kind, near, window);
-        let d = [0, 1, 2].map(|i| c[i] as i64 - p[i]);
-        self.green[g].encode(enc, d[1]);
-        let m = Self::chroma_model(k, d[1]);
-        self.red[m].encode(enc, d[0] - d[1]);
-        self.blue[m].encode(enc, d[2] - d[1]);
-        (self.prev, self.prev_green_residual) = (c, d[1]);
-    }
-
-    /// `None` when a decoded channel leaves 0..=`max` (corrupt input).
-    pub(super) fn decode(
+    /// Codes colour `v` (the encoder's): green, then red and blue less green; `None` when a
+    /// decoded channel leaves 0..=`max` (corrupt input).
+    fn code<C: Coder>(
         &mut self,
-        dec: &mut Decoder,
+        c: &mut C,
+        v: [u16; 3],
         kind: PointKind,
         near: &Nearest,
         window: &Window,
         max: u16,
     ) -> Option<[u16; 3]> {
         let (p, k, g) = self.predict(kind, near, window);
-        let dg = self.green[g].decode(dec);
+        let d = [0, 1, 2].map(|i| v[i] as i64 - p[i]);
+        let dg = c.int(&mut self.green[g], d[1]);
         let m = Self::chroma_model(k, dg);
-        let dr = self.red[m].decode(dec).checked_add(dg)?;
-        let db = self.blue[m].decode(dec).checked_add(dg)?;
+        let dr = c.int(&mut self.red[m], d[0] - d[1]).checked_add(dg)?;
+        let db = c.int(&mut self.blue[m], d[2] - d[1]).checked_add(dg)?;
         let channel = |p: i64, d: i64| p.checked_add(d).and_then(|v| u16::try_from(v).ok()).filter(|&v| v <= max);
-        let c = [channel(p[0], dr)?, channel(p[1], dg)?, channel(p[2], db)?];
-        (self.prev, self.prev_green_residual) = (c, dg);
-        Some(c)
+        let v = [channel(p[0], dr)?, channel(p[1], dg)?, channel(p[2], db)?];
+        (self.prev, self.prev_green_residual) = (v, dg);
+        Some(v)
     }
 }
 
 /// A point's global cell and the window's values of the attribute being coded.
-pub(super) type Values<'a> = ([u64; 3], &'a [u8; INTENSITY_WINDOW]);
+#[derive(Clone, Copy)]
+struct Of<'a> {
+    cell: [u64; 3],
+    window: &'a [u8; INTENSITY_WINDOW],
+}
 
-/// Codes one point's attributes (spec §8, step 4): its intensity, class and returns; `cell` is
-/// the global cell of a direct point (`kind` not plain).
-pub(super) fn encode_attributes(
-    enc: &mut Encoder,
+/// Codes one point's attributes (spec §8, step 4): its intensity, class, returns, flags and
+/// colour, those of `a`; `cell` is the global cell of a direct point (`kind` not plain), `v` the
+/// encoder's values. `None` for an intensity outside 0..=65535 or a colour channel outside its
+/// range (corrupt input).
+pub(super) fn code_attributes<C: Coder>(
+    c: &mut C,
     m: &mut ChunkModels,
     a: Attributes,
     kind: PointKind,
     cell: [u64; 3],
     v: PointValues,
-) {
-    let near = if kind == PointKind::Starts && a.window() { m.window.nearest(cell) } else { Nearest::default() };
-    let w = &m.window;
-    if a.intensity {
-        let k = if a.by_cell { kind } else { PointKind::Plain };
-        m.intensity.encode(enc, v.intensity, k, &near, w);
-    }
-    if a.class {
-        m.class.encode(enc, v.class, kind, &near, w, (cell, &w.class));
-    }
-    if a.returns {
-        m.returns.encode(enc, v.returns, kind, &near, w, (cell, &w.returns));
-    }
-    if a.flags {
-        m.flags.encode(enc, v.flags, kind, &near, w, (cell, &w.flags));
-    }
-    if a.colour {
-        m.colour.encode(enc, v.colour, kind, &near, w);
-    }
-    if kind != PointKind::Plain && a.window() {
-        m.window.push(cell, v);
-    }
-}
-
-/// Decodes one point's attributes (see [`encode_attributes`]); `None` for an intensity outside
-/// 0..=65535 or a colour channel outside its range (corrupt input).
-pub(super) fn decode_attributes(
-    dec: &mut Decoder,
-    m: &mut ChunkModels,
-    a: Attributes,
-    kind: PointKind,
-    cell: [u64; 3],
 ) -> Option<PointValues> {
     let near = if kind == PointKind::Starts && a.window() { m.window.nearest(cell) } else { Nearest::default() };
     let w = &m.window;
-    let mut v = PointValues::default();
+    let mut out = PointValues::default();
     if a.intensity {
         let k = if a.by_cell { kind } else { PointKind::Plain };
-        v.intensity = m.intensity.decode(dec, k, &near, w)?;
+        out.intensity = m.intensity.code(c, v.intensity, k, &near, w)?;
     }
     if a.class {
-        v.class = m.class.decode(dec, kind, &near, w, (cell, &w.class));
+        out.class = m.class.code(c, v.class, kind, &near, w, Of { cell, window: &w.class });
     }
     if a.returns {
-        v.returns = m.returns.decode(dec, kind, &near, w, (cell, &w.returns));
+        out.returns = m.returns.code(c, v.returns, kind, &near, w, Of { cell, window: &w.returns });
     }
     if a.flags {
-        v.flags = m.flags.decode(dec, kind, &near, w, (cell, &w.flags));
+        out.flags = m.flags.code(c, v.flags, kind, &near, w, Of { cell, window: &w.flags });
     }
     if a.colour {
-        v.colour = m.colour.decode(dec, kind, &near, w, a.colour_max)?;
+        out.colour = m.colour.code(c, v.colour, kind, &near, w, a.colour_max)?;
     }
     if kind != PointKind::Plain && a.window() {
-        m.window.push(cell, v);
+        m.window.push(cell, out);
     }
-    Some(v)
+    Some(out)
 }
 
 #[cfg(test)]

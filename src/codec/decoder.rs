@@ -1,7 +1,8 @@
 //! The decoder's pipeline (spec §8, §10): parse, pick the chunks (a region's, spec §6.1), charge
 //! the budget, decode the chunks in parallel, place their direct points (spec §10.1, §10.3).
 
-use super::attribute_coder::{decode_attributes, PointKind};
+use super::attribute_coder::{code_attributes, PointKind};
+use super::attributes::PointValues;
 use super::attributes::{dequantise_intensity, Attributes, DecodedValues};
 use super::chunk::ChunkModels;
 use super::grid::{unmorton, Geometry};
@@ -302,7 +303,7 @@ pub(super) fn decode_chunk(
                 } else {
                     (PointKind::Plain, [0; 3])
                 };
-                let v = decode_attributes(&mut dec, &mut m, attributes, kind, cell)
+                let v = code_attributes(&mut dec, &mut m, attributes, kind, cell, PointValues::default())
                     .ok_or_else(|| err(format!("voxel {voxel}: intensity or colour outside its range")))?;
                 values.push(h, v);
             }

@@ -2,7 +2,7 @@
 //! the chunks in parallel, decide the refinement, write the header; and the scan-order file
 //! (spec §8.10) when it is smaller.
 
-use super::attribute_coder::{encode_attributes, PointKind};
+use super::attribute_coder::{code_attributes, PointKind};
 use super::attributes::{intensity_quantiser, quantise_intensity, Attributes, Quantised};
 use super::chunk::ChunkModels;
 use super::grid::{cut_chunks, merge_duplicates, morton, unmorton, Geometry, Sorted};
@@ -487,7 +487,7 @@ pub(super) fn encode_chunk(
                         let nearest = piece.indices.iter().copied().min_by(|&a, &b| d2(a).total_cmp(&d2(b)));
                         let i = offered.points[nearest.unwrap_or(0)].2;
                         let v = offered.values.at(i);
-                        encode_attributes(&mut enc, &mut m, input.attributes, PointKind::Plain, [0; 3], v);
+                        code_attributes(&mut enc, &mut m, input.attributes, PointKind::Plain, [0; 3], v);
                     }
                 }
             }
@@ -515,7 +515,7 @@ pub(super) fn encode_chunk(
                     let cell = std::array::from_fn(|a| corner[a] + c[a] as u64);
                     let kind = if k > 0 && voxel[k - 1].1 == p.1 { PointKind::Continues } else { PointKind::Starts };
                     let v = input.values.at(p.2);
-                    encode_attributes(&mut enc, &mut m, input.attributes, kind, cell, v);
+                    code_attributes(&mut enc, &mut m, input.attributes, kind, cell, v);
                 }
             }
         }
