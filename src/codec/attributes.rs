@@ -1,7 +1,11 @@
 //! Per-point attributes as the codec holds them (spec §8.4, §8.6 - §8.9, §10.2): the intensity
 //! quantiser, the coded values of the encoder's input, one point's values and the decoded lists.
 
-use crate::container::Header;
+use super::EncodeOptions;
+use crate::cloud::PointCloud;
+use crate::container::{
+    Header, ATTR_CLASSIFICATION, ATTR_COLOUR, ATTR_FLAGS, ATTR_INTENSITY, ATTR_INTENSITY_BY_CELL, ATTR_RETURNS,
+};
 
 /// Chooses the intensity quantiser (spec §8.4): exact when the values sit on a common grid that
 /// fits 16 bits (integer LAS intensities, Ouster's 0..255, KITTI's hundredths), else 65535 levels.
@@ -50,7 +54,56 @@ pub(super) struct Quantised {
     pub(super) colour: Option<Vec<[u16; 3]>>,
 }
 
+/// How the header describes the coded values (spec §3, §8.4, §8.9).
+pub(super) struct Quantisation {
+    pub(super) intensity_min: f64,
+    pub(super) intensity_step: f64,
+    /// 0 without colours, else 8 or 16.
+    pub(super) colour_bits: u8,
+}
+
 impl Quantised {
+    /// The values of `cloud`'s attributes that `opts` codes (a list that does not hold one value
+    /// a point is not coded), how the header describes them, and which attributes they are.
+    pub(super) fn of(cloud: &PointCloud, opts: &EncodeOptions) -> (Quantised, Quantisation, Attributes) {
+        let n = cloud.len();
+        let intensity = cloud.intensity.as_ref().filter(|v| opts.intensity && v.len() == n);
+        let (intensity_min, intensity_step) = intensity.map_or((0.0, 0.0), |v| intensity_quantiser(v));
+        // Spec §8.9: 8-bit colours (each channel a multiple of 257, as 8-bit sources are read) are
+        // coded divided by 257.
+        let colour = cloud.colour.as_ref().filter(|v| opts.colour && v.len() == n);
+        let colour_bits = match colour {
+            None => 0,
+            Some(c) if c.iter().flatten().all(|&x| x % 257 == 0) => 8,
+            Some(_) => 16,
+        };
+        let colour_unit = if colour_bits == 8 { 257 } else { 1 };
+        let values = Quantised {
+            intensity: intensity
+                .map(|v| v.iter().map(|&x| quantise_intensity(intensity_min, intensity_step, x)).collect()),
+            class: cloud.classification.as_ref().filter(|v| opts.classification && v.len() == n).cloned(),
+            // Spec §8.7: number of returns × 16 + return number.
+            returns: cloud
+                .returns
+                .as_ref()
+                .filter(|v| opts.returns && v.len() == n)
+                .map(|v| v.iter().map(|r| r[1] << 4 | r[0]).collect()),
+            flags: cloud.flags.as_ref().filter(|v| opts.flags && v.len() == n).cloned(),
+            colour: colour.map(|c| c.iter().map(|rgb| rgb.map(|x| x / colour_unit)).collect()),
+        };
+        // Attribute bit 2 (spec §8.4) whenever intensity is coded, unless the caller needs a 1.3 file.
+        let attributes = Attributes {
+            intensity: values.intensity.is_some(),
+            by_cell: values.intensity.is_some() && opts.intensity_by_cell,
+            class: values.class.is_some(),
+            returns: values.returns.is_some(),
+            flags: values.flags.is_some(),
+            colour: values.colour.is_some(),
+            colour_max: if colour_bits == 8 { 255 } else { u16::MAX },
+        };
+        (values, Quantisation { intensity_min, intensity_step, colour_bits }, attributes)
+    }
+
     /// Point `i`'s values, 0 for attributes not coded.
     pub(super) fn at(&self, i: u32) -> PointValues {
         let i = i as usize;
@@ -64,7 +117,7 @@ impl Quantised {
     }
 }
 
-/// Which per-point attributes a chunk codes (spec §3 attribute bits 0, 2, 3 and 4).
+/// Which per-point attributes a chunk codes (spec §3 attribute bits 0 and 2 to 6).
 #[derive(Clone, Copy)]
 pub(super) struct Attributes {
     pub(super) intensity: bool,
@@ -85,13 +138,46 @@ impl Attributes {
     }
 
     pub(super) fn any(self) -> bool {
-        self.intensity || self.class || self.returns || self.flags || self.colour
+        self.intensity || self.beyond_intensity()
+    }
+
+    /// Whether any attribute other than intensity is coded.
+    pub(super) fn beyond_intensity(self) -> bool {
+        self.class || self.returns || self.flags || self.colour
+    }
+
+    /// The header's attribute bits (spec §3) for these attributes.
+    pub(super) fn header_bits(self) -> u8 {
+        [
+            (self.intensity, ATTR_INTENSITY),
+            (self.by_cell, ATTR_INTENSITY_BY_CELL),
+            (self.class, ATTR_CLASSIFICATION),
+            (self.returns, ATTR_RETURNS),
+            (self.flags, ATTR_FLAGS),
+            (self.colour, ATTR_COLOUR),
+        ]
+        .iter()
+        .filter(|(on, _)| *on)
+        .fold(0, |bits, (_, bit)| bits | bit)
+    }
+
+    /// The attributes a file with header `h` codes.
+    pub(super) fn of_header(h: &Header) -> Attributes {
+        Attributes {
+            intensity: h.has_intensity(),
+            by_cell: h.intensity_by_cell(),
+            class: h.has_classification(),
+            returns: h.has_returns(),
+            flags: h.has_flags(),
+            colour: h.has_colour(),
+            colour_max: if h.colour_bits == 8 { 255 } else { u16::MAX },
+        }
     }
 }
 
 /// One point's attribute values as coded: quantised intensity, class, returns symbol (spec
 /// §8.7: number of returns × 16 + return number); 0 for those the file does not have.
-#[derive(Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub(super) struct PointValues {
     pub(super) intensity: u16,
     pub(super) class: u8,

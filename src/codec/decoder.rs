@@ -214,15 +214,7 @@ pub(super) fn decode_chunk(
     let mut learned_points = Vec::new();
     let mut positions = Vec::with_capacity(n);
     let mut values = DecodedValues::with_capacity(h, n);
-    let attributes = Attributes {
-        intensity: h.has_intensity(),
-        by_cell: h.intensity_by_cell(),
-        class: h.has_classification(),
-        returns: h.has_returns(),
-        flags: h.has_flags(),
-        colour: h.has_colour(),
-        colour_max: if h.colour_bits == 8 { 255 } else { u16::MAX },
-    };
+    let attributes = Attributes::of_header(h);
     let mut cells = Vec::new();
     // With a refinement filter: each direct point's grid cell and its index in `positions`.
     let (mut direct_cells, mut direct_at): (Vec<[u64; 3]>, Vec<usize>) = (Vec::new(), Vec::new());

@@ -72,6 +72,11 @@ impl Shape {
         (0..3).all(|a| c[a] < self.cells[a]).then_some(c)
     }
 
+    /// Cells per voxel on each axis (spec §3 `voxel_cells`).
+    pub fn cells(&self) -> [u32; 3] {
+        self.cells
+    }
+
     pub fn bits(&self) -> [u32; 3] {
         self.bits
     }

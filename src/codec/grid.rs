@@ -2,6 +2,8 @@
 //! merged per cell, and cut into chunks.
 
 use super::attributes::Quantised;
+use super::direct;
+use std::ops::Range;
 
 /// Interleaves the low 21 bits of x, y, z into a Morton key (x lowest), spec §8.1.
 pub fn morton(v: [u32; 3]) -> u64 {
@@ -31,8 +33,60 @@ pub fn unmorton(k: u64) -> [u32; 3] {
     [compact(k), compact(k >> 1), compact(k >> 2)]
 }
 
-/// One point ready for coding: voxel Morton key, in-voxel key, input index.
-pub(super) type Sorted = (u64, u64, u32);
+/// One point ready for coding; the encoder sorts them (voxel, then cell, then index).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub(super) struct SortedPoint {
+    /// The voxel's Morton key (spec §8.1).
+    pub(super) voxel: u64,
+    /// The in-voxel key of the point's cell ([`direct::Shape::key`]).
+    pub(super) cell: u64,
+    /// The point's index in the input (or among the merged points).
+    pub(super) index: u32,
+}
+
+impl SortedPoint {
+    /// Whether `other` lies in the same cell.
+    pub(super) fn same_cell(&self, other: &SortedPoint) -> bool {
+        (self.voxel, self.cell) == (other.voxel, other.cell)
+    }
+}
+
+/// The points of `positions` on the grid anchored at `lo` with `step` metre cells and voxels of
+/// `shape`'s cells, in coding order: by voxel, then cell, and within a cell by their attribute
+/// values (spec §8.4, §8.6 - §8.9: intensity, class, returns, flags, colour), then input order.
+/// Which of a cell's points had which value is lost anyway (they decode to one cell), and their
+/// intensity deltas are then small and never negative, their other values mostly the previous
+/// one's.
+pub(super) fn sorted_points(
+    positions: &[[f64; 3]],
+    lo: [f64; 3],
+    step: f64,
+    shape: &direct::Shape,
+    values: &Quantised,
+    any_attribute: bool,
+) -> Vec<SortedPoint> {
+    let cells = shape.cells();
+    let mut order: Vec<SortedPoint> = positions
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let q: [u32; 3] = std::array::from_fn(|a| ((p[a] - lo[a]) / step).round() as u32);
+            let v = std::array::from_fn(|a| q[a] / cells[a]);
+            let local = std::array::from_fn(|a| q[a] % cells[a]);
+            SortedPoint { voxel: morton(v), cell: shape.key(local), index: i as u32 }
+        })
+        .collect();
+    order.sort_unstable();
+    if any_attribute {
+        for run in order.chunk_by_mut(|a, b| a.same_cell(b)).filter(|r| r.len() > 1) {
+            run.sort_unstable_by_key(|p| {
+                let v = values.at(p.index);
+                (v.intensity, v.class, v.returns, v.flags, v.colour, p.index)
+            });
+        }
+    }
+    order
+}
 
 /// Cuts the sorted points into chunks of whole voxels of about `chunk_points` points (spec §6,
 /// informative); returns each chunk's range of `order` and the number of voxels. Of the voxel
@@ -42,13 +96,13 @@ pub(super) type Sorted = (u64, u64, u32);
 /// octree, so its indexed box stays compact and a region query (§6.1) decodes few chunks. Where
 /// no boundary qualifies (a voxel larger than that), it cuts after the first voxel that brings the
 /// chunk to `chunk_points`.
-pub(super) fn cut_chunks(order: &[Sorted], chunk_points: usize) -> (Vec<(usize, usize)>, u64) {
+pub(super) fn cut_chunks(order: &[SortedPoint], chunk_points: usize) -> (Vec<Range<usize>>, u64) {
     let mut starts = Vec::new();
     let mut i = 0;
     while i < order.len() {
         starts.push(i);
-        let key = order[i].0;
-        while i < order.len() && order[i].0 == key {
+        let key = order[i].voxel;
+        while i < order.len() && order[i].voxel == key {
             i += 1;
         }
     }
@@ -73,7 +127,7 @@ pub(super) fn cut_chunks(order: &[Sorted], chunk_points: usize) -> (Vec<(usize, 
             if count >= low {
                 // The end of the cloud counts as the highest level.
                 let level = match starts.get(v) {
-                    Some(&s) => 64 - (order[s - 1].0 ^ order[s].0).leading_zeros(),
+                    Some(&s) => 64 - (order[s - 1].voxel ^ order[s].voxel).leading_zeros(),
                     None => 65,
                 };
                 let distance = count.abs_diff(target);
@@ -83,7 +137,7 @@ pub(super) fn cut_chunks(order: &[Sorted], chunk_points: usize) -> (Vec<(usize, 
             }
         }
         let end = best.map(|b| b.2).or(fallback).unwrap_or(starts.len());
-        chunks.push((begin, end_of(end)));
+        chunks.push(begin..end_of(end));
         first = end;
     }
     (chunks, starts.len() as u64)
@@ -98,8 +152,11 @@ pub fn merged_positions(positions: &[[f64; 3]], step: f64) -> Vec<[f64; 3]> {
     let lo = positions.iter().fold(first, |lo, p| std::array::from_fn(|a| lo[a].min(p[a])));
     let cell = |p: &[f64; 3], a: usize| ((p[a] - lo[a]) / step).round() as u32 as u64;
     // Any key that is equal exactly for equal cells will do: the cell itself.
-    let mut order: Vec<Sorted> =
-        positions.iter().enumerate().map(|(i, p)| (cell(p, 0) << 32 | cell(p, 1), cell(p, 2), i as u32)).collect();
+    let mut order: Vec<SortedPoint> = positions
+        .iter()
+        .enumerate()
+        .map(|(i, p)| SortedPoint { voxel: cell(p, 0) << 32 | cell(p, 1), cell: cell(p, 2), index: i as u32 })
+        .collect();
     order.sort_unstable();
     merge_duplicates(&mut order, positions, &Quantised::default()).positions
 }
@@ -123,7 +180,7 @@ pub(super) fn most_frequent(values: impl Iterator<Item = u8> + Clone, votes: &mu
 /// Replaces each run of points in one cell (equal voxel and in-voxel key in the sorted `order`) by
 /// one point at their mean position with their mean quantised intensity and colour and their most
 /// frequent class, returns and flags (the smallest of the most frequent).
-pub(super) fn merge_duplicates(order: &mut Vec<Sorted>, positions: &[[f64; 3]], values: &Quantised) -> Merged {
+pub(super) fn merge_duplicates(order: &mut Vec<SortedPoint>, positions: &[[f64; 3]], values: &Quantised) -> Merged {
     let mut runs = Vec::new();
     let mut merged_positions = Vec::new();
     let mut merged = Quantised {
@@ -138,41 +195,41 @@ pub(super) fn merge_duplicates(order: &mut Vec<Sorted>, positions: &[[f64; 3]], 
     let mut i = 0;
     while i < order.len() {
         let mut j = i + 1;
-        while j < order.len() && order[j].0 == order[i].0 && order[j].1 == order[i].1 {
+        while j < order.len() && order[j].same_cell(&order[i]) {
             j += 1;
         }
         let run = &order[i..j];
         let n = run.len() as f64;
         let mut mean = [0.0; 3];
         for p in run {
-            for (m, c) in mean.iter_mut().zip(&positions[p.2 as usize]) {
+            for (m, c) in mean.iter_mut().zip(&positions[p.index as usize]) {
                 *m += c / n;
             }
         }
         // The mean of points that round to one cell rounds to it too, up to the last bit; the cell
         // is taken from the key, so that bit cannot move the point to another cell.
         merged_positions.push(mean);
-        runs.push((run[0].2, run.len() as u32));
+        runs.push((run[0].index, run.len() as u32));
         if let (Some(q), Some(out)) = (&values.intensity, merged.intensity.as_mut()) {
-            let sum: u64 = run.iter().map(|p| q[p.2 as usize] as u64).sum();
+            let sum: u64 = run.iter().map(|p| q[p.index as usize] as u64).sum();
             out.push(((sum + run.len() as u64 / 2) / run.len() as u64) as u16);
         }
         if let (Some(c), Some(out)) = (&values.class, merged.class.as_mut()) {
-            out.push(most_frequent(run.iter().map(|p| c[p.2 as usize]), &mut votes));
+            out.push(most_frequent(run.iter().map(|p| c[p.index as usize]), &mut votes));
         }
         if let (Some(r), Some(out)) = (&values.returns, merged.returns.as_mut()) {
-            out.push(most_frequent(run.iter().map(|p| r[p.2 as usize]), &mut votes));
+            out.push(most_frequent(run.iter().map(|p| r[p.index as usize]), &mut votes));
         }
         if let (Some(f), Some(out)) = (&values.flags, merged.flags.as_mut()) {
-            out.push(most_frequent(run.iter().map(|p| f[p.2 as usize]), &mut votes));
+            out.push(most_frequent(run.iter().map(|p| f[p.index as usize]), &mut votes));
         }
         if let (Some(c), Some(out)) = (&values.colour, merged.colour.as_mut()) {
             out.push(std::array::from_fn(|k| {
-                let sum: u64 = run.iter().map(|p| c[p.2 as usize][k] as u64).sum();
+                let sum: u64 = run.iter().map(|p| c[p.index as usize][k] as u64).sum();
                 ((sum + run.len() as u64 / 2) / run.len() as u64) as u16
             }));
         }
-        order[kept] = (order[i].0, order[i].1, kept as u32);
+        order[kept] = SortedPoint { index: kept as u32, ..order[i] };
         kept += 1;
         i = j;
     }
@@ -191,6 +248,11 @@ impl Geometry {
     pub(super) fn corner(&self, v: [u32; 3]) -> [f64; 3] {
         std::array::from_fn(|a| self.origin[a] + (v[a] as u64 * self.cells[a] as u64) as f64 * self.step)
     }
+    /// The global grid cell of in-voxel cell `c` of voxel `v`.
+    pub(super) fn global_cell(&self, v: [u32; 3], c: [u32; 3]) -> [u64; 3] {
+        std::array::from_fn(|a| v[a] as u64 * self.cells[a] as u64 + c[a] as u64)
+    }
+
     pub(super) fn voxel_size(&self) -> [f32; 3] {
         std::array::from_fn(|a| (self.cells[a] as f64 * self.step) as f32)
     }
@@ -200,33 +262,37 @@ impl Geometry {
 mod tests {
     use super::*;
 
+    fn point(voxel: u64, index: u32) -> SortedPoint {
+        SortedPoint { voxel, cell: 0, index }
+    }
+
     #[test]
     fn chunks_cut_between_the_largest_blocks_near_the_target_size() {
         // 64 voxels of 10 points, keys 0..64: with a target of 160 points (16 voxels), every
         // boundary from 8 to 24 voxels qualifies, and the one between the largest blocks is at
         // 16 (key 15 | key 16 differ in bit 4), then 32, 48.
-        let order: Vec<Sorted> = (0..640).map(|i| ((i / 10) as u64, 0, i as u32)).collect();
+        let order: Vec<SortedPoint> = (0..640).map(|i| point((i / 10) as u64, i as u32)).collect();
         let (chunks, voxels) = cut_chunks(&order, 160);
         assert_eq!(voxels, 64);
-        assert_eq!(chunks, vec![(0, 160), (160, 320), (320, 480), (480, 640)]);
+        assert_eq!(chunks, vec![0..160, 160..320, 320..480, 480..640]);
         // Target 200 (20 voxels): boundaries 10 to 30 voxels on qualify. From 0 the best is 16
         // (keys 15 | 16 differ in bit 4); from 16, 32 (bit 5); from 32, 48 (the end, 32 voxels
         // on, is too far); from 48 the end.
         let (chunks, _) = cut_chunks(&order, 200);
-        assert_eq!(chunks, vec![(0, 160), (160, 320), (320, 480), (480, 640)]);
+        assert_eq!(chunks, vec![0..160, 160..320, 320..480, 480..640]);
         // Sparse keys: the cut follows the largest block boundary, not the count.
         let keys = [0u64, 1, 2, 3, 4, 5, 6, 7, 64, 65, 66, 67];
-        let order: Vec<Sorted> = keys.iter().enumerate().map(|(i, &k)| (k, 0, i as u32)).collect();
+        let order: Vec<SortedPoint> = keys.iter().enumerate().map(|(i, &k)| point(k, i as u32)).collect();
         let (chunks, _) = cut_chunks(&order, 6);
-        assert_eq!(chunks, vec![(0, 8), (8, 12)], "7 | 64 differ in bit 6");
+        assert_eq!(chunks, vec![0..8, 8..12], "7 | 64 differ in bit 6");
         // A voxel larger than one and a half targets is a chunk of its own; the chunks cover
         // every point in order.
-        let order: Vec<Sorted> =
-            (0..1000).map(|i| (if i < 900 { 0 } else { 1 + (i as u64 - 900) / 10 }, 0, i)).collect();
+        let order: Vec<SortedPoint> =
+            (0..1000).map(|i| point(if i < 900 { 0 } else { 1 + (i as u64 - 900) / 10 }, i)).collect();
         let (chunks, voxels) = cut_chunks(&order, 100);
-        assert_eq!((chunks[0], voxels), ((0, 900), 11));
-        assert!(chunks.windows(2).all(|w| w[0].1 == w[1].0) && chunks.last().unwrap().1 == 1000);
-        assert!(chunks[1..].iter().all(|c| c.1 - c.0 <= 150), "{chunks:?}");
+        assert_eq!((chunks[0].clone(), voxels), (0..900, 11));
+        assert!(chunks.windows(2).all(|w| w[0].end == w[1].start) && chunks.last().unwrap().end == 1000);
+        assert!(chunks[1..].iter().all(|c| c.len() <= 150), "{chunks:?}");
         assert_eq!(cut_chunks(&[], 100), (vec![], 0));
     }
 

@@ -2,17 +2,18 @@
 
 use super::chunk::ChunkModels;
 use super::grid::Geometry;
-use super::learned;
+use super::{learned, refine};
 use crate::learned::Model;
 
 /// Squared error of refined direct points (filter 2, spec §10.1) relative to their cells' centres,
-/// for the mode decision of merged files (elsewhere it measures the refined points themselves):
-/// 0.78 to 0.79 on KITTI `val` at 15, 20 and 40 cm.
+/// for the mode decision of merged files (elsewhere it measures the refined points themselves),
+/// as measured on KITTI `val` (doc/learned.md).
 pub(super) const REFINED_DIRECT_ERROR: f64 = 0.78;
-/// The same for filter 3, which also spreads duplicates: 0.53 / 0.40 / 0.30 at 10 / 20 / 40 cm.
+/// The same for filter 3, which also spreads duplicates.
 pub(super) const SPREAD_DIRECT_ERROR: f64 = 0.4;
 
-/// Voxel mode codes (spec §8.2).
+/// Voxel mode codes (spec §8.2). A new mode adds its code here, its offer to [`choose_mode`], its
+/// coding to `ChunkCoder::voxel` (encoder) and `decode_chunk` (decoder), and a spec section.
 pub(super) const MODE_DIRECT: u64 = 0;
 pub(super) const MODE_LEARNED: u64 = 1;
 
@@ -75,4 +76,59 @@ pub(super) fn learned_offer(
         })
         .sum();
     Some(LearnedOffer { pieces, quant, cost: d + lambda * bits })
+}
+
+/// The direct mode's side of a voxel's decision: its rate and distortion.
+pub(super) struct DirectOffer {
+    /// Bits, the mode code's included.
+    pub(super) bits: f64,
+    /// Summed squared error (spec §8.2, informative).
+    pub(super) sse: f64,
+}
+
+/// The encoder's mode decision for one voxel (spec §8.2, informative): the mode of lower
+/// J = D + λ R, `local` the voxel's input points in its frame, `direct` what direct coding would
+/// cost. `Some` when the learned offer wins (then it is coded), `None` for direct.
+pub(super) fn choose_mode(
+    model: &Model,
+    m: &mut ChunkModels,
+    local: &[[f32; 3]],
+    direct: DirectOffer,
+    geometry: &Geometry,
+    lambda: f64,
+) -> Option<LearnedOffer> {
+    let j_direct = direct.sse + lambda * direct.bits;
+    learned_offer(model, m, local, geometry, lambda).filter(|o| o.cost < j_direct)
+}
+
+/// The direct mode's distortion for a voxel without refined positions to compare: the exact
+/// quantisation error, `errors` each input point's squared distance to its cell's centre, `cells`
+/// their in-voxel keys (a cell's points adjacent). With merged cells both directions, as for the
+/// learned offer: also each cell's point to its nearest input point. A refined voxel will be
+/// closer than its cells' centres (spec §10.1), but in a merged file the density table that gives
+/// its cells their points back is not known yet: `refined` scales by the typical gain.
+pub(super) fn quantisation_sse(errors: &[f64], cells: &[u64], merged: bool, refined: Option<&refine::Filter>) -> f64 {
+    let d: f64 = if merged {
+        let to_cells: f64 = errors.iter().sum();
+        let mut from_cells = 0.0;
+        let mut k = 0;
+        while k < errors.len() {
+            let key = cells[k];
+            let mut nearest = f64::INFINITY;
+            while k < errors.len() && cells[k] == key {
+                nearest = nearest.min(errors[k]);
+                k += 1;
+            }
+            from_cells += nearest;
+        }
+        0.5 * (to_cells + from_cells)
+    } else {
+        errors.iter().sum()
+    };
+    let gain = match refined {
+        Some(f) if f.spreads() => SPREAD_DIRECT_ERROR,
+        Some(_) => REFINED_DIRECT_ERROR,
+        None => 1.0,
+    };
+    d * gain
 }

@@ -15,10 +15,10 @@ pub(in crate::codec) fn refine_sse(
     positions: &[[f64; 3]],
     g: &Geometry,
     threads: usize,
-) -> [f64; 2] {
+) -> RefineSse {
     let decoded = refined_positions(filter, cells, g.origin, g.step, threads);
     let d2 = |x: &[f64; 3], y: &[f64; 3]| (0..3).map(|a| (x[a] - y[a]).powi(2)).sum::<f64>();
-    let mut sse = [0.0; 2];
+    let mut sse = RefineSse::default();
     let mut start = 0;
     while start < cells.len() {
         let cell = cells[start];
@@ -27,12 +27,26 @@ pub(in crate::codec) fn refine_sse(
         let near = &decoded[start..end.min(start + 32)];
         for &i in &inputs[start..end] {
             let x = &positions[i as usize];
-            sse[0] += d2(x, &centre);
-            sse[1] += near.iter().map(|r| d2(x, r)).fold(f64::INFINITY, f64::min);
+            sse.centres += d2(x, &centre);
+            sse.refined += near.iter().map(|r| d2(x, r)).fold(f64::INFINITY, f64::min);
         }
         start = end;
     }
     sse
+}
+
+/// Summed squared distances of input points to their cells' centres and to their refined
+/// positions: what refining gains (spec §10.1).
+#[derive(Debug, Clone, Copy, Default)]
+pub(in crate::codec) struct RefineSse {
+    pub(in crate::codec) centres: f64,
+    pub(in crate::codec) refined: f64,
+}
+
+impl RefineSse {
+    pub(in crate::codec) fn plus(self, o: RefineSse) -> RefineSse {
+        RefineSse { centres: self.centres + o.centres, refined: self.refined + o.refined }
+    }
 }
 
 /// Spec §10.1 and §10.3 for a chunk's direct points, given their grid cells in decoding order
