@@ -1,5 +1,70 @@
 //! The in-memory point cloud that every reader produces and every writer consumes.
 
+use crate::limits::{Budget, LimitExceeded};
+
+/// A per-point attribute a [`PointCloud`] may carry beyond positions, in the order the codec codes
+/// them (spec §8, step 4). A new attribute adds a variant here, its list to `PointCloud`, its
+/// header bit to `container::ATTRIBUTE_BITS` (and a version to `container::version`), its coder
+/// to `codec::attribute_coder`, and its field to the readers and writers that carry it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Attribute {
+    Intensity,
+    Classification,
+    Returns,
+    Flags,
+    Colour,
+}
+
+impl Attribute {
+    pub const ALL: [Attribute; 5] =
+        [Attribute::Intensity, Attribute::Classification, Attribute::Returns, Attribute::Flags, Attribute::Colour];
+
+    /// Bytes of one point's value in its [`PointCloud`] list.
+    pub const fn bytes(self) -> u64 {
+        match self {
+            Attribute::Intensity => 4,
+            Attribute::Classification => 1,
+            Attribute::Returns => 2,
+            Attribute::Flags => 1,
+            Attribute::Colour => 6,
+        }
+    }
+
+    /// What budgets and errors call its list.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Attribute::Intensity => "intensity",
+            Attribute::Classification => "classification",
+            Attribute::Returns => "returns",
+            Attribute::Flags => "classification flags",
+            Attribute::Colour => "colours",
+        }
+    }
+}
+
+/// Bytes of one point's position in a [`PointCloud`].
+pub const POSITION_BYTES: u64 = 24;
+/// Bytes of one point's values of every attribute.
+pub const ALL_ATTRIBUTE_BYTES: u64 = {
+    let (mut sum, mut i) = (0, 0);
+    while i < Attribute::ALL.len() {
+        sum += Attribute::ALL[i].bytes();
+        i += 1;
+    }
+    sum
+};
+
+/// Charges `budget` for `n` points that carry `attributes` (spec §9): the point limit and their
+/// positions, then each attribute's list, as every reader and the decoder allocate them.
+pub fn charge_cloud(
+    budget: &Budget,
+    n: u64,
+    attributes: impl IntoIterator<Item = Attribute>,
+) -> Result<(), LimitExceeded> {
+    budget.charge_points(n)?;
+    attributes.into_iter().try_for_each(|a| budget.charge(a.name(), n, a.bytes()))
+}
+
 /// A point cloud as read from a file: f64 positions (so a UTM tile keeps its millimetres), an
 /// optional per-point intensity, and, for LAS input, what is needed to write an equivalent LAS back.
 #[derive(Debug, Clone, Default, PartialEq)]

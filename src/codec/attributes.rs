@@ -41,18 +41,98 @@ pub fn dequantise_intensity(lo: f64, step: f64, q: u16) -> f32 {
     (lo + q as f64 * step) as f32
 }
 
-/// Per-point attribute values as the encoder codes them (spec §8.4, §8.6, §8.7), each `None` when
-/// not coded.
-#[derive(Clone, Default)]
-pub(super) struct Quantised {
-    pub(super) intensity: Option<Vec<u16>>,
+/// Per-point attribute lists, one per attribute, each `None` when absent: the encoder's coded
+/// values ([`Quantised`]) and the decoder's ([`DecodedValues`]) differ only in how intensity and
+/// returns are held. A new attribute adds its list here and to [`Columns::zip`].
+#[derive(Debug, Clone)]
+pub(super) struct Columns<I, R> {
+    pub(super) intensity: Option<Vec<I>>,
     pub(super) class: Option<Vec<u8>>,
-    /// Spec §8.7 symbols: number of returns × 16 + return number.
-    pub(super) returns: Option<Vec<u8>>,
+    pub(super) returns: Option<Vec<R>>,
     pub(super) flags: Option<Vec<u8>>,
-    /// Spec §8.9: coded colours (divided by 257 in an 8-bit file).
     pub(super) colour: Option<Vec<[u16; 3]>>,
 }
+
+impl<I, R> Default for Columns<I, R> {
+    fn default() -> Self {
+        Columns { intensity: None, class: None, returns: None, flags: None, colour: None }
+    }
+}
+
+/// An operation on one attribute's list, whatever its values, given the same list of another
+/// [`Columns`].
+trait ColumnOp {
+    fn apply<T: Copy>(&mut self, to: &mut Option<Vec<T>>, from: Option<&Vec<T>>);
+}
+
+impl<I: Copy, R: Copy> Columns<I, R> {
+    /// Applies `op` to each list, with the same list of `other`.
+    fn zip(&mut self, other: Option<&Self>, op: &mut impl ColumnOp) {
+        op.apply(&mut self.intensity, other.and_then(|o| o.intensity.as_ref()));
+        op.apply(&mut self.class, other.and_then(|o| o.class.as_ref()));
+        op.apply(&mut self.returns, other.and_then(|o| o.returns.as_ref()));
+        op.apply(&mut self.flags, other.and_then(|o| o.flags.as_ref()));
+        op.apply(&mut self.colour, other.and_then(|o| o.colour.as_ref()));
+    }
+
+    /// Empty lists, with room for `n` points, for the same attributes as `self`.
+    pub(super) fn empty_like(&self, n: usize) -> Self {
+        struct Like(usize);
+        impl ColumnOp for Like {
+            fn apply<T: Copy>(&mut self, to: &mut Option<Vec<T>>, from: Option<&Vec<T>>) {
+                *to = from.map(|_| Vec::with_capacity(self.0));
+            }
+        }
+        let mut out = Columns::default();
+        out.zip(Some(self), &mut Like(n));
+        out
+    }
+
+    /// Appends `copies` copies of point `i` of `from`.
+    pub(super) fn repeat(&mut self, from: &Self, i: usize, copies: usize) {
+        struct Repeat(usize, usize);
+        impl ColumnOp for Repeat {
+            fn apply<T: Copy>(&mut self, to: &mut Option<Vec<T>>, from: Option<&Vec<T>>) {
+                if let (Some(to), Some(from)) = (to, from) {
+                    to.extend(std::iter::repeat_n(from[self.0], self.1));
+                }
+            }
+        }
+        self.zip(Some(from), &mut Repeat(i, copies));
+    }
+
+    /// Appends another chunk's values.
+    pub(super) fn append(&mut self, other: &Self) {
+        struct Append;
+        impl ColumnOp for Append {
+            fn apply<T: Copy>(&mut self, to: &mut Option<Vec<T>>, from: Option<&Vec<T>>) {
+                if let (Some(to), Some(from)) = (to, from) {
+                    to.extend_from_slice(from);
+                }
+            }
+        }
+        self.zip(Some(other), &mut Append);
+    }
+
+    /// Keeps the values of the points where `keep` is true.
+    pub(super) fn retain(&mut self, keep: &[bool]) {
+        struct Retain<'a>(&'a [bool]);
+        impl ColumnOp for Retain<'_> {
+            fn apply<T: Copy>(&mut self, to: &mut Option<Vec<T>>, _: Option<&Vec<T>>) {
+                crate::cloud::retain_kept(to, self.0);
+            }
+        }
+        self.zip(None, &mut Retain(keep));
+    }
+}
+
+/// Per-point attribute values as the encoder codes them (spec §8.4, §8.6 - §8.9): quantised
+/// intensities, spec §8.7 returns symbols (number of returns × 16 + return number), coded colours
+/// (divided by 257 in an 8-bit file).
+pub(super) type Quantised = Columns<u16, u8>;
+
+/// Per-point attributes as decoded (spec §10.2), as a [`PointCloud`] holds them.
+pub(super) type DecodedValues = Columns<f32, [u8; 2]>;
 
 /// How the header describes the coded values (spec §3, §8.4, §8.9).
 pub(super) struct Quantisation {
@@ -62,7 +142,7 @@ pub(super) struct Quantisation {
     pub(super) colour_bits: u8,
 }
 
-impl Quantised {
+impl Columns<u16, u8> {
     /// The values of `cloud`'s attributes that `opts` codes (a list that does not hold one value
     /// a point is not coded), how the header describes them, and which attributes they are.
     pub(super) fn of(cloud: &PointCloud, opts: &EncodeOptions) -> (Quantised, Quantisation, Attributes) {
@@ -187,36 +267,15 @@ pub(super) struct PointValues {
     pub(super) colour: [u16; 3],
 }
 
-/// Per-point attributes as decoded (spec §10.2), each `None` when the file has none.
-#[derive(Debug, Default)]
-pub(super) struct DecodedValues {
-    pub(super) intensity: Option<Vec<f32>>,
-    pub(super) class: Option<Vec<u8>>,
-    pub(super) returns: Option<Vec<[u8; 2]>>,
-    pub(super) flags: Option<Vec<u8>>,
-    pub(super) colour: Option<Vec<[u16; 3]>>,
-}
-
-impl DecodedValues {
+impl Columns<f32, [u8; 2]> {
     /// Empty lists, with room for `n` points, for the attributes of `h`'s file.
     pub(super) fn with_capacity(h: &Header, n: usize) -> Self {
-        DecodedValues {
+        Columns {
             intensity: h.has_intensity().then(|| Vec::with_capacity(n)),
             class: h.has_classification().then(|| Vec::with_capacity(n)),
             returns: h.has_returns().then(|| Vec::with_capacity(n)),
             flags: h.has_flags().then(|| Vec::with_capacity(n)),
             colour: h.has_colour().then(|| Vec::with_capacity(n)),
-        }
-    }
-
-    /// Empty lists for the same attributes as `self`.
-    pub(super) fn empty_with_capacity(&self, n: usize) -> Self {
-        DecodedValues {
-            intensity: self.intensity.as_ref().map(|_| Vec::with_capacity(n)),
-            class: self.class.as_ref().map(|_| Vec::with_capacity(n)),
-            returns: self.returns.as_ref().map(|_| Vec::with_capacity(n)),
-            flags: self.flags.as_ref().map(|_| Vec::with_capacity(n)),
-            colour: self.colour.as_ref().map(|_| Vec::with_capacity(n)),
         }
     }
 
@@ -239,44 +298,6 @@ impl DecodedValues {
             // Spec §10.2: an 8-bit file's colours times 257.
             let unit = if h.colour_bits == 8 { 257 } else { 1 };
             colour.push(v.colour.map(|c| c * unit));
-        }
-    }
-
-    /// Appends `copies` copies of point `i` of `from`.
-    pub(super) fn repeat(&mut self, from: &DecodedValues, i: usize, copies: usize) {
-        if let (Some(all), Some(v)) = (&mut self.intensity, &from.intensity) {
-            all.extend(std::iter::repeat_n(v[i], copies));
-        }
-        if let (Some(all), Some(v)) = (&mut self.class, &from.class) {
-            all.extend(std::iter::repeat_n(v[i], copies));
-        }
-        if let (Some(all), Some(v)) = (&mut self.returns, &from.returns) {
-            all.extend(std::iter::repeat_n(v[i], copies));
-        }
-        if let (Some(all), Some(v)) = (&mut self.flags, &from.flags) {
-            all.extend(std::iter::repeat_n(v[i], copies));
-        }
-        if let (Some(all), Some(v)) = (&mut self.colour, &from.colour) {
-            all.extend(std::iter::repeat_n(v[i], copies));
-        }
-    }
-
-    /// Appends another chunk's values.
-    pub(super) fn append(&mut self, other: DecodedValues) {
-        if let (Some(all), Some(v)) = (&mut self.intensity, other.intensity) {
-            all.extend_from_slice(&v);
-        }
-        if let (Some(all), Some(v)) = (&mut self.class, other.class) {
-            all.extend_from_slice(&v);
-        }
-        if let (Some(all), Some(v)) = (&mut self.returns, other.returns) {
-            all.extend_from_slice(&v);
-        }
-        if let (Some(all), Some(v)) = (&mut self.flags, other.flags) {
-            all.extend_from_slice(&v);
-        }
-        if let (Some(all), Some(v)) = (&mut self.colour, other.colour) {
-            all.extend_from_slice(&v);
         }
     }
 }

@@ -10,7 +10,7 @@ use super::mode::{MODE_DIRECT, MODE_LEARNED};
 use super::parallel::{parallel_map, worker_count};
 use super::refine::placement::Placement;
 use super::{direct, learned, refine, region, scan, DecodeError, DecodeOptions, Decoded};
-use crate::cloud::PointCloud;
+use crate::cloud::{PointCloud, ALL_ATTRIBUTE_BYTES, POSITION_BYTES};
 use crate::container::{self, ContainerError, Header, PARTITION_SCAN};
 use crate::entropy::Decoder;
 use crate::learned::Model;
@@ -35,7 +35,7 @@ pub fn decode(bytes: &[u8], opts: &DecodeOptions) -> Result<Decoded, DecodeError
         modes = [modes[0] + m[0], modes[1] + m[1]];
         learned_pieces += m[2];
         positions.extend_from_slice(&part.positions);
-        values.append(part.values);
+        values.append(&part.values);
     }
     let DecodedValues { intensity, class: classification, returns, flags, colour } = values;
     let cloud = PointCloud { positions, intensity, classification, returns, flags, colour, las };
@@ -63,22 +63,7 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
         .filter(|(_, c)| opts.region.as_ref().is_none_or(|r| r.may_hold(h, &c.entry)))
         .collect();
     let point_count: u64 = chunks.iter().map(|(_, c)| u64::from(c.entry.point_count)).sum();
-    budget.charge_points(point_count)?;
-    if h.has_intensity() {
-        budget.charge("intensity", point_count, 4)?;
-    }
-    if h.has_classification() {
-        budget.charge("classification", point_count, 1)?;
-    }
-    if h.has_returns() {
-        budget.charge("returns", point_count, 2)?;
-    }
-    if h.has_flags() {
-        budget.charge("classification flags", point_count, 1)?;
-    }
-    if h.has_colour() {
-        budget.charge("colours", point_count, 6)?;
-    }
+    crate::cloud::charge_cloud(&budget, point_count, h.attribute_list())?;
     // Per chunk being decoded: its positions, intensities, classes, returns, flags, colours, one voxel's
     // cells and the coded cells (12 bytes each), and the direct mode's neighbourhood lists (spec
     // §8.3.3).
@@ -93,9 +78,9 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
     // far (24), the decoded position (24), and the filter's scratch: 270 bytes in all; with a
     // density table the chunk's points and attributes are copied once more (38): 308 (spec §9.2).
     let refine_bytes = if filter.is_some() { 32 + 24 + 8 + 24 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 }
-        + if density.is_some() { 24 + 4 + 1 + 2 + 1 + 6 } else { 0 };
+        + if density.is_some() { POSITION_BYTES + ALL_ATTRIBUTE_BYTES } else { 0 };
     let per_chunk = largest
-        .saturating_mul(24 + 4 + 1 + 2 + 1 + 6 + 12 + 12 + refine_bytes)
+        .saturating_mul(POSITION_BYTES + ALL_ATTRIBUTE_BYTES + 12 + 12 + refine_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
     budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, chunks.len()) as u64)?;
     let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
@@ -107,9 +92,15 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
     // Fewer chunks than threads (a merged sweep is often one chunk): the refinement of each chunk
     // gets the threads its chunk-level parallelism leaves idle.
     let refine_threads = (worker_count(opts.threads, usize::MAX) / chunks.len().max(1)).max(1);
-    let refinement = filter.map(|f| ChunkRefinement { filter: f, expansion: expansion.as_ref(), reserve: &reserve });
+    let coder = ChunkDecoder {
+        header: h,
+        shape,
+        model: model.as_deref(),
+        refinement: filter.map(|f| ChunkRefinement { filter: f, expansion: expansion.as_ref(), reserve: &reserve }),
+        refine_threads,
+    };
     let parts = parallel_map(&chunks, opts.threads, |(i, c)| {
-        let part = decode_chunk(*i, c, h, &shape, model.as_deref(), refinement.as_ref(), refine_threads)?;
+        let part = coder.decode(*i, c)?;
         Ok::<_, DecodeError>(part.map(|p| (*i, p)))
     });
     // A chunk that found no room for its added points stopped early; whether any did does not
@@ -151,12 +142,7 @@ impl ChunkPoints {
     pub(super) fn retain_in(&mut self, region: &region::Region) {
         let keep: Vec<bool> = self.positions.iter().map(|p| region.contains(p)).collect();
         crate::cloud::retain_mask(&mut self.positions, &keep);
-        let v = &mut self.values;
-        crate::cloud::retain_kept(&mut v.intensity, &keep);
-        crate::cloud::retain_kept(&mut v.class, &keep);
-        crate::cloud::retain_kept(&mut v.returns, &keep);
-        crate::cloud::retain_kept(&mut v.flags, &keep);
-        crate::cloud::retain_kept(&mut v.colour, &keep);
+        self.values.retain(&keep);
     }
 }
 
@@ -183,149 +169,150 @@ pub(super) fn decode_scan_chunk(chunk: &container::Chunk, h: &Header) -> Result<
 /// the placement, in the chunk's new list and in the output (24 each), its intensity (4 each),
 /// class (1 each), returns (2 each), flags (1 each) and colour (6 each) in the chunk's list and
 /// the output.
-pub(super) const ADDED_POINT_BYTES: u64 = 3 * 24 + 2 * 4 + 2 + 2 * 2 + 2 + 2 * 6;
+pub(super) const ADDED_POINT_BYTES: u64 = 3 * POSITION_BYTES + 2 * ALL_ATTRIBUTE_BYTES;
 
-/// Decodes chunk `index`: its points, or `None` when the points its density table adds find no
-/// room in `refinement.reserve` (the caller reports the limit).
-pub(super) fn decode_chunk(
-    index: usize,
-    chunk: &container::Chunk,
-    h: &Header,
-    shape: &direct::Shape,
-    model: Option<&Model>,
-    refinement: Option<&ChunkRefinement>,
-    refine_threads: usize,
-) -> Result<Option<ChunkPoints>, DecodeError> {
-    let offset = chunk.entry.section_offset;
-    let err = |what: String| DecodeError::Chunk { chunk: index, offset, what };
-    let e = &chunk.entry;
-    let n = e.point_count as usize;
-    if h.partition == PARTITION_SCAN {
-        return decode_scan_chunk(chunk, h).map(Some).map_err(err);
-    }
-    let mut dec = Decoder::new(chunk.payload);
-    let learned_models = match (model, h.learned_quant) {
-        (Some(mo), Some(q)) => Some(learned::Models::new(mo.code_len(), q)),
-        _ => None,
-    };
-    let mut m = ChunkModels { learned: learned_models, ..Default::default() };
-    let geometry = Geometry { origin: h.origin, step: h.step, cells: h.voxel_cells };
-    let mut modes = [0u64; 3];
-    let mut learned_points = Vec::new();
-    let mut positions = Vec::with_capacity(n);
-    let mut values = DecodedValues::with_capacity(h, n);
-    let attributes = Attributes::of_header(h);
-    let mut cells = Vec::new();
-    // With a refinement filter: each direct point's grid cell and its index in `positions`.
-    let (mut direct_cells, mut direct_at): (Vec<[u64; 3]>, Vec<usize>) = (Vec::new(), Vec::new());
-    let mut prev_key: Option<u64> = None;
-    for voxel in 0..e.voxel_count {
-        // Spec §8.1.
-        let delta = m.key_delta.decode(&mut dec);
-        let vkey = match prev_key {
-            None => Some(delta),
-            Some(p) => p.checked_add(delta).and_then(|k| k.checked_add(1)),
+/// What every chunk of a file is decoded with, set once per file.
+pub(super) struct ChunkDecoder<'a> {
+    pub(super) header: &'a Header,
+    pub(super) shape: direct::Shape,
+    pub(super) model: Option<&'a Model>,
+    /// How direct points are placed, when the file names a filter this build knows.
+    pub(super) refinement: Option<ChunkRefinement<'a>>,
+    /// Threads the refinement of one chunk may use (the result is the same).
+    pub(super) refine_threads: usize,
+}
+
+impl ChunkDecoder<'_> {
+    /// Decodes chunk `index`: its points, or `None` when the points its density table adds find
+    /// no room in `refinement.reserve` (the caller reports the limit).
+    pub(super) fn decode(&self, index: usize, chunk: &container::Chunk) -> Result<Option<ChunkPoints>, DecodeError> {
+        let (h, shape, model, refinement) = (self.header, &self.shape, self.model, self.refinement.as_ref());
+        let offset = chunk.entry.section_offset;
+        let err = |what: String| DecodeError::Chunk { chunk: index, offset, what };
+        let e = &chunk.entry;
+        let n = e.point_count as usize;
+        if h.partition == PARTITION_SCAN {
+            return decode_scan_chunk(chunk, h).map(Some).map_err(err);
         }
-        .filter(|&k| k < 1 << 63)
-        .ok_or_else(|| err(format!("voxel {voxel}: key overflows 63 bits")))?;
-        prev_key = Some(vkey);
-        let v = unmorton(vkey);
-        if (0..3).any(|a| v[a] < e.voxel_min[a] || v[a] > e.voxel_max[a]) {
-            return Err(err(format!("voxel {voxel} at {v:?} lies outside the chunk's indexed box")));
-        }
-        // Spec §8.2.
-        let mode = m.mode.decode(&mut dec);
-        // Every later voxel of the chunk holds at least one point.
-        let voxels_left = (e.voxel_count - voxel - 1) as u64;
-        let max_points = ((n - positions.len()) as u64).saturating_sub(voxels_left);
-        let count = if mode == MODE_LEARNED {
-            // Spec §8.5.
-            let (Some(model), Some(lm)) = (model, m.learned.as_mut()) else {
-                return Err(err(format!("voxel {voxel}: learned voxel in a file without a model hash")));
-            };
-            learned_points.clear();
-            modes[2] += learned::decode(&mut dec, lm, model, h.step, max_points, &mut learned_points)
-                .map_err(|d| err(format!("voxel {voxel}: learned mode: {d:?}")))?;
-            // Hostile parameters (huge steps, codes or scales) can overflow f32: refuse, never emit.
-            if let Some(i) = learned_points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
-                return Err(err(format!("voxel {voxel}: learned mode: decoded point {i} is not finite")));
-            }
-            let corner = geometry.corner(v);
-            positions.extend(
-                learned_points.iter().map(|p| -> [f64; 3] { std::array::from_fn(|a| corner[a] + p[a] as f64) }),
-            );
-            modes[1] += 1;
-            learned_points.len()
-        } else if mode == MODE_DIRECT {
-            // Spec §8.3.
-            cells.clear();
-            direct::decode(&mut dec, &mut m.direct, shape, v, max_points, &mut cells).map_err(|d| match d {
-                direct::DirectError::TooManyPoints { left } => {
-                    err(format!("voxel {voxel}: more points than the chunk's {n} allow ({left} were left for it)"))
-                }
-            })?;
-            if refinement.is_some() {
-                let at = positions.len();
-                direct_at.extend(at..at + cells.len());
-                direct_cells.extend(cells.iter().map(|c| -> [u64; 3] {
-                    std::array::from_fn(|a| v[a] as u64 * h.voxel_cells[a] as u64 + c[a] as u64)
-                }));
-            }
-            positions.extend(cells.iter().map(|c| -> [f64; 3] {
-                std::array::from_fn(|a| {
-                    // Spec §10.
-                    let q = v[a] as u64 * h.voxel_cells[a] as u64 + c[a] as u64;
-                    h.origin[a] + q as f64 * h.step
-                })
-            }));
-            modes[0] += 1;
-            cells.len()
-        } else {
-            return Err(err(format!("voxel {voxel}: unsupported voxel mode {mode}")));
+        let mut dec = Decoder::new(chunk.payload);
+        let learned_models = match (model, h.learned_quant) {
+            (Some(mo), Some(q)) => Some(learned::Models::new(mo.code_len(), q)),
+            _ => None,
         };
-        // Spec §8.4, §8.6, §8.7: the voxel's attributes, one set per decoded point.
-        if attributes.any() {
-            // `cells` holds this voxel's direct points, none for a learned voxel.
-            let corner: [u64; 3] = std::array::from_fn(|a| v[a] as u64 * h.voxel_cells[a] as u64);
-            for k in 0..count {
-                let (kind, cell) = if mode == MODE_DIRECT {
-                    let cell = std::array::from_fn(|a| corner[a] + cells[k][a] as u64);
-                    let same = k > 0 && cells[k - 1] == cells[k];
-                    (if same { PointKind::Continues } else { PointKind::Starts }, cell)
-                } else {
-                    (PointKind::Plain, [0; 3])
+        let mut m = ChunkModels { learned: learned_models, ..Default::default() };
+        let geometry = Geometry { origin: h.origin, step: h.step, cells: h.voxel_cells };
+        let mut modes = [0u64; 3];
+        let mut learned_points = Vec::new();
+        let mut positions = Vec::with_capacity(n);
+        let mut values = DecodedValues::with_capacity(h, n);
+        let attributes = Attributes::of_header(h);
+        let mut cells = Vec::new();
+        // With a refinement filter: each direct point's grid cell and its index in `positions`.
+        let (mut direct_cells, mut direct_at): (Vec<[u64; 3]>, Vec<usize>) = (Vec::new(), Vec::new());
+        let mut prev_key: Option<u64> = None;
+        for voxel in 0..e.voxel_count {
+            // Spec §8.1.
+            let delta = m.key_delta.decode(&mut dec);
+            let vkey = match prev_key {
+                None => Some(delta),
+                Some(p) => p.checked_add(delta).and_then(|k| k.checked_add(1)),
+            }
+            .filter(|&k| k < 1 << 63)
+            .ok_or_else(|| err(format!("voxel {voxel}: key overflows 63 bits")))?;
+            prev_key = Some(vkey);
+            let v = unmorton(vkey);
+            if (0..3).any(|a| v[a] < e.voxel_min[a] || v[a] > e.voxel_max[a]) {
+                return Err(err(format!("voxel {voxel} at {v:?} lies outside the chunk's indexed box")));
+            }
+            // Spec §8.2.
+            let mode = m.mode.decode(&mut dec);
+            // Every later voxel of the chunk holds at least one point.
+            let voxels_left = (e.voxel_count - voxel - 1) as u64;
+            let max_points = ((n - positions.len()) as u64).saturating_sub(voxels_left);
+            let count = if mode == MODE_LEARNED {
+                // Spec §8.5.
+                let (Some(model), Some(lm)) = (model, m.learned.as_mut()) else {
+                    return Err(err(format!("voxel {voxel}: learned voxel in a file without a model hash")));
                 };
-                let v = code_attributes(&mut dec, &mut m, attributes, kind, cell, PointValues::default())
-                    .ok_or_else(|| err(format!("voxel {voxel}: intensity or colour outside its range")))?;
-                values.push(h, v);
+                learned_points.clear();
+                modes[2] += learned::decode(&mut dec, lm, model, h.step, max_points, &mut learned_points)
+                    .map_err(|d| err(format!("voxel {voxel}: learned mode: {d:?}")))?;
+                // Hostile parameters (huge steps, codes or scales) can overflow f32: refuse, never emit.
+                if let Some(i) = learned_points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+                    return Err(err(format!("voxel {voxel}: learned mode: decoded point {i} is not finite")));
+                }
+                let corner = geometry.corner(v);
+                positions.extend(
+                    learned_points.iter().map(|p| -> [f64; 3] { std::array::from_fn(|a| corner[a] + p[a] as f64) }),
+                );
+                modes[1] += 1;
+                learned_points.len()
+            } else if mode == MODE_DIRECT {
+                // Spec §8.3.
+                cells.clear();
+                direct::decode(&mut dec, &mut m.direct, shape, v, max_points, &mut cells).map_err(|d| match d {
+                    direct::DirectError::TooManyPoints { left } => {
+                        err(format!("voxel {voxel}: more points than the chunk's {n} allow ({left} were left for it)"))
+                    }
+                })?;
+                if refinement.is_some() {
+                    let at = positions.len();
+                    direct_at.extend(at..at + cells.len());
+                    direct_cells.extend(cells.iter().map(|&c| geometry.global_cell(v, c)));
+                }
+                // Spec §10.
+                positions.extend(cells.iter().map(|&c| -> [f64; 3] {
+                    let q = geometry.global_cell(v, c);
+                    std::array::from_fn(|a| h.origin[a] + q[a] as f64 * h.step)
+                }));
+                modes[0] += 1;
+                cells.len()
+            } else {
+                return Err(err(format!("voxel {voxel}: unsupported voxel mode {mode}")));
+            };
+            // Spec §8.4, §8.6, §8.7: the voxel's attributes, one set per decoded point.
+            if attributes.any() {
+                // `cells` holds this voxel's direct points, none for a learned voxel.
+                for k in 0..count {
+                    let (kind, cell) = if mode == MODE_DIRECT {
+                        let cell = geometry.global_cell(v, cells[k]);
+                        let same = k > 0 && cells[k - 1] == cells[k];
+                        (if same { PointKind::Continues } else { PointKind::Starts }, cell)
+                    } else {
+                        (PointKind::Plain, [0; 3])
+                    };
+                    let v = code_attributes(&mut dec, &mut m, attributes, kind, cell, PointValues::default())
+                        .ok_or_else(|| err(format!("voxel {voxel}: intensity or colour outside its range")))?;
+                    values.push(h, v);
+                }
+            }
+            if dec.overrun() {
+                return Err(err(format!("voxel {voxel}: the range-coded stream ends early")));
             }
         }
-        if dec.overrun() {
-            return Err(err(format!("voxel {voxel}: the range-coded stream ends early")));
+        if positions.len() != n {
+            return Err(err(format!("decoded {} points, the index says {n}", positions.len())));
         }
-    }
-    if positions.len() != n {
-        return Err(err(format!("decoded {} points, the index says {n}", positions.len())));
-    }
-    if let Some(r) = refinement {
-        // Spec §10.1: every direct point moves by its cell's offset (and filter 3 spreads a cell's
-        // points); spec §10.3: a density table adds points to cells after their last coded one.
-        let placement = Placement::new(r.filter, &direct_cells, refine_threads, r.expansion);
-        let extra = placement.extra;
-        if extra > 0 && !r.reserve.reserve(extra) {
-            return Ok(None);
-        }
-        let (refined, added) = placement.positions(h.origin, h.step);
-        drop(placement);
-        if added.is_empty() {
-            for (p, &i) in refined.into_iter().zip(&direct_at) {
-                positions[i] = p;
+        if let Some(r) = refinement {
+            // Spec §10.1: every direct point moves by its cell's offset (and filter 3 spreads a cell's
+            // points); spec §10.3: a density table adds points to cells after their last coded one.
+            let placement = Placement::new(r.filter, &direct_cells, self.refine_threads, r.expansion);
+            let extra = placement.extra;
+            if extra > 0 && !r.reserve.reserve(extra) {
+                return Ok(None);
             }
-        } else {
-            (positions, values) = with_added_points(&positions, &values, &direct_at, &refined, &added);
+            let (refined, added) = placement.positions(h.origin, h.step);
+            drop(placement);
+            if added.is_empty() {
+                for (p, &i) in refined.into_iter().zip(&direct_at) {
+                    positions[i] = p;
+                }
+            } else {
+                (positions, values) = with_added_points(&positions, &values, &direct_at, &refined, &added);
+            }
         }
+        Ok(Some(ChunkPoints { positions, values, modes }))
     }
-    Ok(Some(ChunkPoints { positions, values, modes }))
 }
 
 /// A chunk's points with its direct points replaced by their placement (`refined`, coded and
@@ -339,7 +326,7 @@ pub(super) fn with_added_points(
     added: &[(usize, u32)],
 ) -> (Vec<[f64; 3]>, DecodedValues) {
     let mut out = Vec::with_capacity(refined.len() + positions.len() - direct_at.len());
-    let mut out_values = values.empty_with_capacity(out.capacity());
+    let mut out_values = values.empty_like(out.capacity());
     let (mut next_direct, mut next_added, mut r) = (0, 0, 0);
     for (i, p) in positions.iter().enumerate() {
         let mut copies = 1;
@@ -383,7 +370,8 @@ mod tests {
             reserve: &reserve,
         });
         // No density table here, so no chunk runs out of room.
-        decode_chunk(i, &chunk, &c.header, &shape, None, refinement.as_ref(), 1).map(|p| p.unwrap())
+        let coder = ChunkDecoder { header: &c.header, shape, model: None, refinement, refine_threads: 1 };
+        coder.decode(i, &chunk).map(|p| p.unwrap())
     }
 
     #[test]

@@ -183,13 +183,7 @@ pub(super) fn most_frequent(values: impl Iterator<Item = u8> + Clone, votes: &mu
 pub(super) fn merge_duplicates(order: &mut Vec<SortedPoint>, positions: &[[f64; 3]], values: &Quantised) -> Merged {
     let mut runs = Vec::new();
     let mut merged_positions = Vec::new();
-    let mut merged = Quantised {
-        intensity: values.intensity.as_ref().map(|_| Vec::new()),
-        class: values.class.as_ref().map(|_| Vec::new()),
-        returns: values.returns.as_ref().map(|_| Vec::new()),
-        flags: values.flags.as_ref().map(|_| Vec::new()),
-        colour: values.colour.as_ref().map(|_| Vec::new()),
-    };
+    let mut merged = values.empty_like(0);
     let mut votes = [0u32; 256];
     let mut kept = 0;
     let mut i = 0;

@@ -4,7 +4,7 @@
 pub mod raw;
 pub mod version;
 
-use crate::cloud::{LasMetadata, LasVlr};
+use crate::cloud::{Attribute, LasMetadata, LasVlr};
 use crate::limits::{check, Budget, LimitExceeded};
 use raw::{FileHeader, IndexEntry, SectionHeader, FILE_HEADER_SIZE, INDEX_ENTRY_SIZE, SECTION_HEADER_SIZE};
 use version::{Feature, FeatureSet};
@@ -50,6 +50,15 @@ pub const ATTR_RETURNS: u8 = 16;
 pub const ATTR_FLAGS: u8 = 32;
 /// Since 1.6: every point carries a colour (spec §8.9), of the depth in `colour_bits`.
 pub const ATTR_COLOUR: u8 = 64;
+
+/// Each per-point attribute's header bit (spec §3); [`version`] says which version brought it.
+pub const ATTRIBUTE_BITS: [(Attribute, u8); 5] = [
+    (Attribute::Intensity, ATTR_INTENSITY),
+    (Attribute::Classification, ATTR_CLASSIFICATION),
+    (Attribute::Returns, ATTR_RETURNS),
+    (Attribute::Flags, ATTR_FLAGS),
+    (Attribute::Colour, ATTR_COLOUR),
+];
 
 /// Section tags (spec §4).
 /// Spec §3 `partition` 0: a uniform voxel grid, chunks of voxels in Morton order (§8).
@@ -210,6 +219,16 @@ impl LearnedQuant {
 }
 
 impl Header {
+    /// Whether every point carries attribute `a`.
+    pub fn has(&self, a: Attribute) -> bool {
+        ATTRIBUTE_BITS.iter().any(|&(b, bit)| b == a && self.attributes & bit != 0)
+    }
+
+    /// The attributes every point carries.
+    pub fn attribute_list(&self) -> impl Iterator<Item = Attribute> + '_ {
+        Attribute::ALL.into_iter().filter(|&a| self.has(a))
+    }
+
     pub fn has_intensity(&self) -> bool {
         self.attributes & ATTR_INTENSITY != 0
     }

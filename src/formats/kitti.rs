@@ -2,7 +2,7 @@
 //! (16 bytes per point). Used by KITTI and by the Ouster sample sweeps in `../shared/data`.
 
 use super::FormatError;
-use crate::cloud::PointCloud;
+use crate::cloud::{Attribute, PointCloud};
 use crate::limits::Budget;
 use std::io::Write;
 
@@ -21,8 +21,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         ));
     }
     let n = bytes.len() / RECORD;
-    budget.charge_points(n as u64)?;
-    budget.charge("intensity", n as u64, 4)?;
+    crate::cloud::charge_cloud(budget, n as u64, [Attribute::Intensity])?;
     let mut positions = Vec::with_capacity(n);
     let mut intensity = Vec::with_capacity(n);
     for rec in bytes.chunks_exact(RECORD) {

@@ -19,7 +19,7 @@
 //! 6 cm at 1e6 m; use PLY or LAS to keep them exactly.
 
 use super::FormatError;
-use crate::cloud::PointCloud;
+use crate::cloud::{Attribute, PointCloud};
 use crate::limits::Budget;
 use std::io::Write;
 
@@ -312,13 +312,8 @@ fn decode_points(
 /// `usize`. Callers have checked `points` against the body size, so the reservation is bounded by
 /// the file size.
 fn new_cloud(points: u64, layout: &Layout, budget: &Budget) -> Result<(PointCloud, usize), FormatError> {
-    budget.charge_points(points)?;
-    if layout.intensity.is_some() {
-        budget.charge("intensity", points, 4)?;
-    }
-    if layout.colour.is_some() {
-        budget.charge("colours", points, 6)?;
-    }
+    let carried = [(Attribute::Intensity, layout.intensity.is_some()), (Attribute::Colour, layout.colour.is_some())];
+    crate::cloud::charge_cloud(budget, points, carried.iter().filter(|c| c.1).map(|c| c.0))?;
     let n = usize::try_from(points).map_err(|_| malformed("header field POINTS", "does not fit in memory"))?;
     let cloud = PointCloud {
         positions: Vec::with_capacity(n),

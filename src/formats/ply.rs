@@ -21,7 +21,7 @@
 //! `red, green, blue` when the cloud has them.
 
 use super::{FormatError, PlyEncoding};
-use crate::cloud::PointCloud;
+use crate::cloud::{Attribute, PointCloud};
 use crate::limits::Budget;
 use std::io::Write;
 
@@ -330,19 +330,13 @@ fn check_fits(bytes: &[u8], pos: usize, element: &Element, min_size: u64, slack:
 /// Charges the budget for the vertices and returns the empty cloud to fill. Callers have checked
 /// the count against the body size, so this reserves at most a small multiple of the file size.
 fn new_cloud(vertex: &Element, layout: &VertexLayout, budget: &Budget) -> Result<PointCloud, FormatError> {
-    budget.charge_points(vertex.count)?;
-    if layout.has_intensity {
-        budget.charge("intensity", vertex.count, 4)?;
-    }
-    if layout.has_classification {
-        budget.charge("classification", vertex.count, 1)?;
-    }
-    if layout.has_returns {
-        budget.charge("returns", vertex.count, 2)?;
-    }
-    if layout.colour_max.is_some() {
-        budget.charge("colours", vertex.count, 6)?;
-    }
+    let carried = [
+        (Attribute::Intensity, layout.has_intensity),
+        (Attribute::Classification, layout.has_classification),
+        (Attribute::Returns, layout.has_returns),
+        (Attribute::Colour, layout.colour_max.is_some()),
+    ];
+    crate::cloud::charge_cloud(budget, vertex.count, carried.iter().filter(|c| c.1).map(|c| c.0))?;
     let n = usize::try_from(vertex.count).map_err(|_| malformed("header", "vertex count does not fit in memory"))?;
     Ok(PointCloud {
         positions: Vec::with_capacity(n),
