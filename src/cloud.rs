@@ -42,6 +42,14 @@ impl Attribute {
     }
 }
 
+const _: () = {
+    let mut i = 0;
+    while i < Attribute::ALL.len() {
+        assert!(Attribute::ALL[i] as usize == i, "Attribute::ALL lists the attributes in declaration order");
+        i += 1;
+    }
+};
+
 /// Bytes of one point's position in a [`PointCloud`].
 pub const POSITION_BYTES: u64 = 24;
 /// Bytes of one point's values of every attribute.

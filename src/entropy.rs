@@ -284,6 +284,15 @@ pub struct Cost {
     pub bits: f64,
 }
 
+impl Cost {
+    /// What `walk` would cost now, in bits, without adapting a model.
+    pub fn of<R>(walk: impl FnOnce(&mut Cost) -> R) -> f64 {
+        let mut c = Cost::default();
+        walk(&mut c);
+        c.bits
+    }
+}
+
 impl Coder for Cost {
     #[inline]
     fn bit(&mut self, m: &mut BitModel, value: bool) -> bool {
@@ -361,13 +370,6 @@ impl UIntModel {
     pub fn decode(&mut self, dec: &mut Decoder) -> u64 {
         self.code(dec, 0)
     }
-
-    /// What coding `v` would cost now, in bits, without updating the model.
-    pub fn cost(&mut self, v: u64) -> f64 {
-        let mut c = Cost::default();
-        self.code(&mut c, v);
-        c.bits
-    }
 }
 
 /// Signed integers via the zig-zag map onto [`UIntModel`].
@@ -386,13 +388,6 @@ impl IntModel {
 
     pub fn decode(&mut self, dec: &mut Decoder) -> i64 {
         self.code(dec, 0)
-    }
-
-    /// What coding `v` would cost now, in bits, without updating the model.
-    pub fn cost(&mut self, v: i64) -> f64 {
-        let mut c = Cost::default();
-        self.code(&mut c, v);
-        c.bits
     }
 }
 

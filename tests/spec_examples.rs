@@ -110,12 +110,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                     })
                     .chain([[3.0, 0.5, 0.0]])
                     .collect(),
-                intensity: None,
-                classification: None,
-                returns: None,
-                flags: None,
-                colour: None,
-                las: None,
+                ..PointCloud::default()
             },
             EncodeOptions {
                 step: 0.2,
@@ -141,12 +136,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                         [x, y, 0.25 * x + 0.12 * y]
                     })
                     .collect(),
-                intensity: None,
-                classification: None,
-                returns: None,
-                flags: None,
-                colour: None,
-                las: None,
+                ..PointCloud::default()
             },
             EncodeOptions {
                 step: 0.1,
@@ -168,12 +158,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                         [2.0 + 0.002 * k * k, 0.05 * j, -1.5]
                     })
                     .collect(),
-                intensity: None,
-                classification: None,
-                returns: None,
-                flags: None,
-                colour: None,
-                las: None,
+                ..PointCloud::default()
             },
             EncodeOptions {
                 step: 0.2,

@@ -4,6 +4,7 @@
 
 use super::attributes::{Attributes, PointValues};
 use super::chunk::ChunkModels;
+use crate::cloud::Attribute;
 use crate::entropy::{BitModel, Coder, IntModel};
 
 /// What a point's attributes are predicted from (spec §8.4, §8.6, §8.7).
@@ -363,20 +364,20 @@ pub(super) fn code_attributes<C: Coder>(
     let near = if kind == PointKind::Starts && a.window() { m.window.nearest(cell) } else { Nearest::default() };
     let w = &m.window;
     let mut out = PointValues::default();
-    if a.intensity {
+    if a.has(Attribute::Intensity) {
         let k = if a.by_cell { kind } else { PointKind::Plain };
         out.intensity = m.intensity.code(c, v.intensity, k, &near, w)?;
     }
-    if a.class {
+    if a.has(Attribute::Classification) {
         out.class = m.class.code(c, v.class, kind, &near, w, Of { cell, window: &w.class });
     }
-    if a.returns {
+    if a.has(Attribute::Returns) {
         out.returns = m.returns.code(c, v.returns, kind, &near, w, Of { cell, window: &w.returns });
     }
-    if a.flags {
+    if a.has(Attribute::Flags) {
         out.flags = m.flags.code(c, v.flags, kind, &near, w, Of { cell, window: &w.flags });
     }
-    if a.colour {
+    if a.has(Attribute::Colour) {
         out.colour = m.colour.code(c, v.colour, kind, &near, w, a.colour_max)?;
     }
     if kind != PointKind::Plain && a.window() {

@@ -2,10 +2,8 @@
 //! quantiser, the coded values of the encoder's input, one point's values and the decoded lists.
 
 use super::EncodeOptions;
-use crate::cloud::PointCloud;
-use crate::container::{
-    Header, ATTR_CLASSIFICATION, ATTR_COLOUR, ATTR_FLAGS, ATTR_INTENSITY, ATTR_INTENSITY_BY_CELL, ATTR_RETURNS,
-};
+use crate::cloud::{Attribute, PointCloud};
+use crate::container::{Header, ATTRIBUTE_BITS, ATTR_INTENSITY_BY_CELL};
 
 /// Chooses the intensity quantiser (spec §8.4): exact when the values sit on a common grid that
 /// fits 16 bits (integer LAS intensities, Ouster's 0..255, KITTI's hundredths), else 65535 levels.
@@ -173,12 +171,14 @@ impl Columns<u16, u8> {
         };
         // Attribute bit 2 (spec §8.4) whenever intensity is coded, unless the caller needs a 1.3 file.
         let attributes = Attributes {
-            intensity: values.intensity.is_some(),
+            coded: [
+                values.intensity.is_some(),
+                values.class.is_some(),
+                values.returns.is_some(),
+                values.flags.is_some(),
+                values.colour.is_some(),
+            ],
             by_cell: values.intensity.is_some() && opts.intensity_by_cell,
-            class: values.class.is_some(),
-            returns: values.returns.is_some(),
-            flags: values.flags.is_some(),
-            colour: values.colour.is_some(),
             colour_max: if colour_bits == 8 { 255 } else { u16::MAX },
         };
         (values, Quantisation { intensity_min, intensity_step, colour_bits }, attributes)
@@ -200,56 +200,44 @@ impl Columns<u16, u8> {
 /// Which per-point attributes a chunk codes (spec §3 attribute bits 0 and 2 to 6).
 #[derive(Clone, Copy)]
 pub(super) struct Attributes {
-    pub(super) intensity: bool,
+    /// Whether each of [`Attribute::ALL`] is coded.
+    coded: [bool; Attribute::ALL.len()],
     /// Attribute bit 2: direct points' intensities are predicted by cell and neighbours.
     pub(super) by_cell: bool,
-    pub(super) class: bool,
-    pub(super) returns: bool,
-    pub(super) flags: bool,
-    pub(super) colour: bool,
     /// Spec §8.9: the largest coded colour channel value (255 or 65535).
     pub(super) colour_max: u16,
 }
 
 impl Attributes {
+    pub(super) fn has(self, a: Attribute) -> bool {
+        self.coded[a as usize]
+    }
+
     /// Whether the chunk keeps the window of its last direct points (spec §8.4, §8.6).
     pub(super) fn window(self) -> bool {
-        (self.intensity && self.by_cell) || self.class || self.returns || self.flags || self.colour
+        (self.has(Attribute::Intensity) && self.by_cell) || self.beyond_intensity()
     }
 
     pub(super) fn any(self) -> bool {
-        self.intensity || self.beyond_intensity()
+        self.coded.iter().any(|&c| c)
     }
 
     /// Whether any attribute other than intensity is coded.
     pub(super) fn beyond_intensity(self) -> bool {
-        self.class || self.returns || self.flags || self.colour
+        Attribute::ALL.iter().any(|&a| a != Attribute::Intensity && self.has(a))
     }
 
     /// The header's attribute bits (spec §3) for these attributes.
     pub(super) fn header_bits(self) -> u8 {
-        [
-            (self.intensity, ATTR_INTENSITY),
-            (self.by_cell, ATTR_INTENSITY_BY_CELL),
-            (self.class, ATTR_CLASSIFICATION),
-            (self.returns, ATTR_RETURNS),
-            (self.flags, ATTR_FLAGS),
-            (self.colour, ATTR_COLOUR),
-        ]
-        .iter()
-        .filter(|(on, _)| *on)
-        .fold(0, |bits, (_, bit)| bits | bit)
+        let bits = ATTRIBUTE_BITS.iter().filter(|&&(a, _)| self.has(a)).fold(0, |bits, (_, bit)| bits | bit);
+        bits | if self.by_cell { ATTR_INTENSITY_BY_CELL } else { 0 }
     }
 
     /// The attributes a file with header `h` codes.
     pub(super) fn of_header(h: &Header) -> Attributes {
         Attributes {
-            intensity: h.has_intensity(),
+            coded: Attribute::ALL.map(|a| h.has(a)),
             by_cell: h.intensity_by_cell(),
-            class: h.has_classification(),
-            returns: h.has_returns(),
-            flags: h.has_flags(),
-            colour: h.has_colour(),
             colour_max: if h.colour_bits == 8 { 255 } else { u16::MAX },
         }
     }

@@ -167,13 +167,13 @@ pub fn encode(enc: &mut Encoder, m: &mut Models, shape: &Shape, voxel: [u32; 3],
 /// contexts as they are now (not adapting within the voxel). Leaves `m` as it was.
 pub fn cost(m: &mut Models, shape: &Shape, voxel: [u32; 3], keys: &[u64]) -> f64 {
     let (voxels, cells) = (m.voxels.len(), m.cells.len());
-    let mut io = Cost::default();
-    let mut walk = Walk { io: &mut io, m, shape, keys, out: None, left: keys.len() as u64 };
-    let coded = walk.voxel(voxel);
-    debug_assert!(coded.is_ok());
+    let bits = Cost::of(|io| {
+        let coded = Walk { io, m: &mut *m, shape, keys, out: None, left: keys.len() as u64 }.voxel(voxel);
+        debug_assert!(coded.is_ok());
+    });
     m.voxels.truncate(voxels);
     m.cells.truncate(cells);
-    io.bits
+    bits
 }
 
 /// Decodes one voxel's points, appending their in-voxel cells to `out` in the order of spec §8.3.6

@@ -19,7 +19,7 @@ use crate::container::raw::IndexEntry;
 use crate::container::{
     self, Header, LearnedQuant, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID, PARTITION_SCAN,
 };
-use crate::entropy::Encoder;
+use crate::entropy::{Cost, Encoder};
 use crate::learned::Model;
 
 /// The encoder measures the refinement on every this many chunks (the first included): the
@@ -439,7 +439,7 @@ impl ChunkCoder<'_> {
             .collect();
         let keys: Vec<u64> = voxel.iter().map(|p| p.cell).collect();
         // Direct cost: what its cells would cost now, and its distortion.
-        let bits = direct::cost(&mut m.direct, &self.shape, v, &keys) + m.mode.cost(MODE_DIRECT);
+        let bits = direct::cost(&mut m.direct, &self.shape, v, &keys) + Cost::of(|c| m.mode.code(c, MODE_DIRECT));
         let sse = match refined {
             // The voxel's refined points against its input points, both ways.
             Some(refined) => {

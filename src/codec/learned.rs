@@ -144,11 +144,12 @@ pub fn analyse(
 /// contexts as they are now (not adapting within the voxel). Leaves `m` as it was.
 pub fn cost(m: &mut Models, pieces: &[QuantPiece]) -> f64 {
     let last_z = m.last_z;
-    let mut c = Cost::default();
-    let coded = code(&mut c, m, pieces, Bounds::NONE, |_| Ok(()));
-    debug_assert!(coded.is_ok());
+    let bits = Cost::of(|c| {
+        let coded = code(c, m, pieces, Bounds::NONE, |_| Ok(()));
+        debug_assert!(coded.is_ok());
+    });
     m.last_z = last_z;
-    c.bits
+    bits
 }
 
 /// Codes one learned voxel (spec §8.5.1).

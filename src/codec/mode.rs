@@ -3,6 +3,7 @@
 use super::chunk::ChunkModels;
 use super::grid::Geometry;
 use super::{learned, refine};
+use crate::entropy::Cost;
 use crate::learned::Model;
 
 /// Squared error of refined direct points (filter 2, spec §10.1) relative to their cells' centres,
@@ -65,7 +66,7 @@ pub(super) fn learned_offer(
     let lm = m.learned.as_mut()?;
     let pieces = learned::analyse(model, voxel_points, geometry.voxel_size(), geometry.step, &lm.quant())?;
     let quant: Vec<learned::QuantPiece> = pieces.iter().map(|p| p.quant.clone()).collect();
-    let bits = learned::cost(lm, &quant) + m.mode.cost(MODE_LEARNED);
+    let bits = learned::cost(lm, &quant) + Cost::of(|c| m.mode.code(c, MODE_LEARNED));
     // Symmetric distortion, each direction weighted by half (D1 takes the worse of the two),
     // piece by piece: a voxel may hold thousands of points, a piece at most M.
     let d: f64 = pieces

@@ -67,6 +67,22 @@ fn non_finite_is_rejected_with_its_index() {
     assert!(e.to_string().contains("point 42"), "{e}");
 }
 
+/// `cloud` with its points (and their attributes) in reverse order.
+fn reversed(cloud: &PointCloud) -> PointCloud {
+    fn rev<T: Clone>(v: &Option<Vec<T>>) -> Option<Vec<T>> {
+        v.as_ref().map(|v| v.iter().rev().cloned().collect())
+    }
+    PointCloud {
+        positions: cloud.positions.iter().rev().copied().collect(),
+        intensity: rev(&cloud.intensity),
+        classification: rev(&cloud.classification),
+        returns: rev(&cloud.returns),
+        flags: rev(&cloud.flags),
+        colour: rev(&cloud.colour),
+        las: cloud.las.clone(),
+    }
+}
+
 /// A point's grid cell, intensity bits, class, returns, flags and colour.
 type PointKey = ([i64; 3], u32, u8, [u8; 2], u8, [u16; 3]);
 
@@ -162,9 +178,7 @@ fn a_cells_points_come_in_increasing_intensity_whatever_the_input_order() {
     // 2 m cells: about six points a cell. Unrefined, so a cell's points decode to one position.
     let opts = EncodeOptions { step: 2.0, refine: None, chunk_points: 700, ..Default::default() };
     let bytes = encode(&cloud, &opts).unwrap();
-    let mut reversed = cloud.clone();
-    reversed.positions.reverse();
-    reversed.intensity.as_mut().unwrap().reverse();
+    let reversed = reversed(&cloud);
     assert_eq!(encode(&reversed, &opts).unwrap(), bytes, "the file does not depend on the input's order");
     let d = decode(&bytes, &DecodeOptions::default()).unwrap();
     assert!(d.header.intensity_by_cell());
@@ -206,12 +220,7 @@ fn classes_and_returns_make_a_1_5_file_unless_dropped_and_follow_intensity_in_a_
         }
     }
     // The same cloud in reverse order gives the same file.
-    let mut reversed = cloud.clone();
-    reversed.positions.reverse();
-    reversed.intensity.as_mut().unwrap().reverse();
-    reversed.classification.as_mut().unwrap().reverse();
-    reversed.returns.as_mut().unwrap().reverse();
-    reversed.flags.as_mut().unwrap().reverse();
+    let reversed = reversed(&cloud);
     assert_eq!(encode(&reversed, &opts).unwrap(), encode(&cloud, &opts).unwrap());
     // Classes alone (no intensity), and dropped on request: then the file is what 1.4 made.
     let no_int = decode(
@@ -268,13 +277,7 @@ fn colours_make_a_1_6_file_unless_dropped_and_8_bit_ones_are_coded_so() {
     let o = d.header.origin;
     assert_eq!(cells_and_intensities(&d.cloud, o, 2.0), cells_and_intensities(&cloud, o, 2.0));
     // Input order does not matter (a cell's points are sorted by their values, colour last).
-    let mut reversed = cloud.clone();
-    reversed.positions.reverse();
-    reversed.intensity.as_mut().unwrap().reverse();
-    reversed.classification.as_mut().unwrap().reverse();
-    reversed.returns.as_mut().unwrap().reverse();
-    reversed.flags.as_mut().unwrap().reverse();
-    reversed.colour.as_mut().unwrap().reverse();
+    let reversed = reversed(&cloud);
     assert_eq!(encode(&reversed, &opts).unwrap(), file);
     // Dropped on request, the file is what 1.5 made.
     let without = PointCloud { colour: None, ..cloud.clone() };
