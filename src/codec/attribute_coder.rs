@@ -21,25 +21,25 @@ pub(super) enum PointKind {
 }
 
 /// The direct points a cell-starting point is predicted from: the chunk's last ones (spec §8.4).
-pub(super) const INTENSITY_WINDOW: usize = 32;
+const INTENSITY_WINDOW: usize = 32;
 const _: () = assert!(INTENSITY_WINDOW == 32, "the prediction keys hold an age in 5 bits");
 /// Spec §8.4: a larger per-axis cell difference counts as this, so that a distance (three squares,
 /// under 2^42) and an age (under 32) fit one u64 key.
-pub(super) const MAX_AXIS_DISTANCE: u64 = (1 << 20) - 1;
+const MAX_AXIS_DISTANCE: u64 = (1 << 20) - 1;
 
 /// The chunk's last direct points (spec §8.4, §8.6, §8.7): global cell, quantised intensity,
 /// class and returns symbol, a ring buffer whose newest entry is at
 /// `(next + INTENSITY_WINDOW - 1) % INTENSITY_WINDOW`.
 #[derive(Clone)]
 pub(super) struct Window {
-    pub(super) cells: [[u64; 3]; INTENSITY_WINDOW],
-    pub(super) intensity: [u16; INTENSITY_WINDOW],
-    pub(super) class: [u8; INTENSITY_WINDOW],
-    pub(super) returns: [u8; INTENSITY_WINDOW],
-    pub(super) flags: [u8; INTENSITY_WINDOW],
-    pub(super) colour: [[u16; 3]; INTENSITY_WINDOW],
-    pub(super) len: usize,
-    pub(super) next: usize,
+    cells: [[u64; 3]; INTENSITY_WINDOW],
+    intensity: [u16; INTENSITY_WINDOW],
+    class: [u8; INTENSITY_WINDOW],
+    returns: [u8; INTENSITY_WINDOW],
+    flags: [u8; INTENSITY_WINDOW],
+    colour: [[u16; 3]; INTENSITY_WINDOW],
+    len: usize,
+    next: usize,
 }
 
 impl Default for Window {
@@ -59,15 +59,15 @@ impl Default for Window {
 
 /// The (up to) three entries of the window nearest a point, nearest first, as slot indices.
 #[derive(Clone, Copy, Default)]
-pub(super) struct Nearest {
-    pub(super) found: usize,
-    pub(super) slots: [usize; 3],
+struct Nearest {
+    found: usize,
+    slots: [usize; 3],
 }
 
 impl Nearest {
     /// The first three values, a missing one repeating the one before it (spec §8.4); `None`
     /// without neighbours.
-    pub(super) fn values<T: Copy>(&self, of: &[T; INTENSITY_WINDOW]) -> Option<[T; 3]> {
+    fn values<T: Copy>(&self, of: &[T; INTENSITY_WINDOW]) -> Option<[T; 3]> {
         let n1 = of[*self.slots.first().filter(|_| self.found > 0)?];
         let n2 = if self.found > 1 { of[self.slots[1]] } else { n1 };
         let n3 = if self.found > 2 { of[self.slots[2]] } else { n2 };
@@ -76,14 +76,14 @@ impl Nearest {
 }
 
 impl Window {
-    pub(super) fn slot(&self, age: usize) -> usize {
+    fn slot(&self, age: usize) -> usize {
         (self.next + INTENSITY_WINDOW - 1 - age) % INTENSITY_WINDOW
     }
 
     /// The three nearest by squared distance in cells (each axis's difference capped at 2^20 - 1),
     /// ties to the newer: the three smallest keys D × 32 + age, which are distinct, kept sorted
     /// without branches.
-    pub(super) fn nearest(&self, cell: [u64; 3]) -> Nearest {
+    fn nearest(&self, cell: [u64; 3]) -> Nearest {
         let mut k = [u64::MAX; 3];
         for age in 0..self.len {
             let c = &self.cells[self.slot(age)];
@@ -96,7 +96,7 @@ impl Window {
         Nearest { found, slots: k.map(|key| self.slot((key & 31) as usize)) }
     }
 
-    pub(super) fn push(&mut self, cell: [u64; 3], v: PointValues) {
+    fn push(&mut self, cell: [u64; 3], v: PointValues) {
         let i = self.next;
         (self.cells[i], self.intensity[i], self.class[i]) = (cell, v.intensity, v.class);
         (self.returns[i], self.flags[i], self.colour[i]) = (v.returns, v.flags, v.colour);
@@ -109,19 +109,19 @@ impl Window {
 /// (half its bit length, 0 to 3) for plain and continuing points; the neighbours' spread (its
 /// bit length, 0 to 7, or 8 without neighbours) and the prediction (half its bit length) for
 /// starting points.
-pub(super) const DELTA_CLASSES: usize = 6;
-pub(super) const LEVEL_CLASSES: usize = 4;
-pub(super) const SPREAD_CLASSES: usize = 9;
-pub(super) const CONTINUES_BASE: usize = DELTA_CLASSES * LEVEL_CLASSES;
-pub(super) const STARTS_BASE: usize = 2 * CONTINUES_BASE;
-pub(super) const INTENSITY_MODELS: usize = STARTS_BASE + SPREAD_CLASSES * LEVEL_CLASSES;
+const DELTA_CLASSES: usize = 6;
+const LEVEL_CLASSES: usize = 4;
+const SPREAD_CLASSES: usize = 9;
+const CONTINUES_BASE: usize = DELTA_CLASSES * LEVEL_CLASSES;
+const STARTS_BASE: usize = 2 * CONTINUES_BASE;
+const INTENSITY_MODELS: usize = STARTS_BASE + SPREAD_CLASSES * LEVEL_CLASSES;
 
 /// The intensity models of a chunk and what they predict from (spec §8.4).
 #[derive(Clone)]
 pub(super) struct IntensityModels {
-    pub(super) models: Vec<IntModel>,
-    pub(super) prev: i64,
-    pub(super) prev_delta: i64,
+    models: Vec<IntModel>,
+    prev: i64,
+    prev_delta: i64,
 }
 
 impl Default for IntensityModels {
@@ -130,14 +130,14 @@ impl Default for IntensityModels {
     }
 }
 
-pub(super) fn bit_length(v: u64) -> usize {
+fn bit_length(v: u64) -> usize {
     (64 - v.leading_zeros()) as usize
 }
 
 impl IntensityModels {
     /// The prediction and the model index of a point (spec §8.4); `near` and `window` are used
     /// for a starting point only.
-    pub(super) fn predict(&self, kind: PointKind, near: &Nearest, window: &Window) -> (i64, usize) {
+    fn predict(&self, kind: PointKind, near: &Nearest, window: &Window) -> (i64, usize) {
         let level = |v: i64| (bit_length(v.unsigned_abs()) / 2).min(LEVEL_CLASSES - 1);
         let d = bit_length(self.prev_delta.unsigned_abs()).min(DELTA_CLASSES - 1);
         let by_prev = d * LEVEL_CLASSES + level(self.prev);
@@ -156,7 +156,7 @@ impl IntensityModels {
         }
     }
 
-    pub(super) fn update(&mut self, v: u16) {
+    fn update(&mut self, v: u16) {
         (self.prev, self.prev_delta) = (v as i64, v as i64 - self.prev);
     }
 
@@ -172,10 +172,10 @@ impl IntensityModels {
 
 /// Context groups of the `same` flag (spec §8.6): plain, continuing, starting without neighbours,
 /// and starting with one, two or three distinct values among the three nearest.
-pub(super) const CLASS_GROUPS: usize = 6;
+const CLASS_GROUPS: usize = 6;
 /// Spec §8.6: where a starting point lies against its nearest neighbours in z (below all, between,
 /// above all); 1 for the other points.
-pub(super) const CLASS_HEIGHTS: usize = 3;
+const CLASS_HEIGHTS: usize = 3;
 
 /// The models of a byte-valued attribute of a chunk, the class (spec §8.6) or the returns symbol
 /// (§8.7): whether a point's value is the predicted one, by context group, height class and
@@ -183,9 +183,9 @@ pub(super) const CLASS_HEIGHTS: usize = 3;
 /// predicted value (a miss is mostly the other value of a pair, such as ground beside vegetation).
 #[derive(Clone)]
 pub(super) struct SymbolModels {
-    pub(super) same: Vec<BitModel>,
-    pub(super) tree: Vec<BitModel>,
-    pub(super) prev: u8,
+    same: Vec<BitModel>,
+    tree: Vec<BitModel>,
+    prev: u8,
 }
 
 impl Default for SymbolModels {
@@ -201,7 +201,7 @@ impl Default for SymbolModels {
 impl SymbolModels {
     /// The predicted value and the context group of a point (spec §8.6), `of` the window's
     /// values of this attribute.
-    pub(super) fn predict(&self, kind: PointKind, near: &Nearest, of: &[u8; INTENSITY_WINDOW]) -> (u8, usize) {
+    fn predict(&self, kind: PointKind, near: &Nearest, of: &[u8; INTENSITY_WINDOW]) -> (u8, usize) {
         match kind {
             PointKind::Plain => (self.prev, 0),
             PointKind::Continues => (self.prev, 1),
@@ -218,14 +218,7 @@ impl SymbolModels {
 
     /// The index of the `same` context (spec §8.6): a starting point's height class counts how
     /// many of the neighbours found lie in a lower z cell (none: 0, all: 2, some: 1).
-    pub(super) fn context(
-        kind: PointKind,
-        group: usize,
-        pred: u8,
-        near: &Nearest,
-        window: &Window,
-        cell: [u64; 3],
-    ) -> usize {
+    fn context(kind: PointKind, group: usize, pred: u8, near: &Nearest, window: &Window, cell: [u64; 3]) -> usize {
         let height = if kind == PointKind::Starts && near.found > 0 {
             let below = near.slots[..near.found].iter().filter(|&&s| window.cells[s][2] < cell[2]).count();
             if below == 0 {
@@ -260,22 +253,22 @@ impl SymbolModels {
     }
 }
 
+/// The colour models of a chunk and what they predict from (spec §8.9).
+#[derive(Clone)]
+pub(super) struct ColourModels {
+    green: Vec<IntModel>,
+    red: Vec<IntModel>,
+    blue: Vec<IntModel>,
+    prev: [u16; 3],
+    prev_green_residual: i64,
+}
+
 /// Spec §8.9 context classes: for green, a plain or continuing point by the bit length of its
 /// predecessor's green residual (0 to 8), a starting point by the bit length of its neighbours'
 /// green spread (0 to 8) or 9 without neighbours; for red and blue, by kind (plain, continuing,
 /// starting) and the bit length of the point's own green residual (0 to 9).
-pub(super) const GREEN_CLASSES: usize = 10;
-pub(super) const CHROMA_CLASSES: usize = 10;
-
-/// The colour models of a chunk and what they predict from (spec §8.9).
-#[derive(Clone)]
-pub(super) struct ColourModels {
-    pub(super) green: Vec<IntModel>,
-    pub(super) red: Vec<IntModel>,
-    pub(super) blue: Vec<IntModel>,
-    pub(super) prev: [u16; 3],
-    pub(super) prev_green_residual: i64,
-}
+const GREEN_CLASSES: usize = 10;
+const CHROMA_CLASSES: usize = 10;
 
 impl Default for ColourModels {
     fn default() -> Self {
@@ -292,7 +285,7 @@ impl Default for ColourModels {
 impl ColourModels {
     /// The prediction (red, green, blue), the kind's index (plain 0, continuing 1, starting 2)
     /// and the green model's index of a point (spec §8.9).
-    pub(super) fn predict(&self, kind: PointKind, near: &Nearest, window: &Window) -> ([i64; 3], usize, usize) {
+    fn predict(&self, kind: PointKind, near: &Nearest, window: &Window) -> ([i64; 3], usize, usize) {
         let by_prev = bit_length(self.prev_green_residual.unsigned_abs()).min(GREEN_CLASSES - 2);
         let prev = self.prev.map(i64::from);
         match kind {
@@ -314,7 +307,7 @@ impl ColourModels {
         }
     }
 
-    pub(super) fn chroma_model(kind: usize, green_residual: i64) -> usize {
+    fn chroma_model(kind: usize, green_residual: i64) -> usize {
         kind * CHROMA_CLASSES + bit_length(green_residual.unsigned_abs()).min(CHROMA_CLASSES - 1)
     }
 
