@@ -2,9 +2,12 @@
 //!
 //! Layers, each with its own error type (see `doc/STRUCTURE.md`):
 //! - [`formats`]: KITTI / PLY / PCD / LAS / LAZ readers and writers ([`formats::FormatError`]).
-//! - [`container`]: the byte-exact `.pct` container of `spec/pct-v1.md` ([`container::ContainerError`]).
-//! - [`entropy`]: the adaptive binary range coder used by the voxel payloads.
-//! - [`codec`]: voxel partition and the `direct` voxel mode; encode a [`PointCloud`] to `.pct` bytes and back.
+//! - [`container`]: the byte-exact `.pct` container of the spec (`spec/README.md`), and which version
+//!   brought which feature ([`container::version`]) ([`container::ContainerError`]).
+//! - [`entropy`]: the adaptive binary range coder used by the voxel payloads, and the [`entropy::Coder`]
+//!   walk that encodes, decodes and estimates rates with one model.
+//! - [`codec`]: encode a [`PointCloud`] to `.pct` bytes and back: grid, voxel modes, attributes,
+//!   refinement, scan order.
 //! - [`metrics`]: D1 PSNR, Chamfer and Hausdorff distances for evaluation.
 //! - [`learned`]: the learned voxel transform's model file format and lean f32 inference (no burn).
 //!

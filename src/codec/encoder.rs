@@ -26,8 +26,8 @@ use crate::learned::Model;
 /// decision needs a sample, not the whole cloud, and the measurement costs as much as the filter.
 pub(super) const REFINE_SAMPLE_CHUNKS: usize = 4;
 /// The encoder names a refinement filter only when it cuts the measured squared error by this
-/// much: below it (fine steps, where cells hold single points: 2.5 % at 1 cm on KITTI) the gain
-/// (0.1 dB) is not worth the decoding time (+30 ms a sweep) and a file that needs 1.2.
+/// much: below it (fine steps, where cells hold single points) the gain is not worth the decoding
+/// time and a file that needs 1.2.
 pub(super) const REFINE_MIN_GAIN: f64 = 0.05;
 
 /// Encodes a cloud. All coordinates must be finite (see [`PointCloud::drop_non_finite`]).

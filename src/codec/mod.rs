@@ -34,9 +34,9 @@ use crate::learned::Model;
 use crate::limits::Limits;
 use std::sync::Arc;
 
-/// Precisions (metres) from which `pct-enc` offers voxels to the learned transform by default. On
-/// KITTI `val`, at equal rate, it gains ~1.5 dB D1 over direct coding at 15 cm and ~2 dB at 20-30
-/// cm, but only ~0.3 dB at 10 cm (not worth 25x the encoding time) and nothing at 5 cm or finer.
+/// Precisions (metres) from which `pct-enc` offers voxels to the learned transform by default:
+/// at finer steps what it gains over direct coding at equal rate is not worth its encoding time
+/// (measured in doc/learned.md, "In the codec").
 pub const LEARNED_DEFAULT_MIN_STEP: f64 = 0.15;
 /// The shipped model `pct-enc` uses by default: l = 9 did best on `val` (longer codes cost more
 /// bits than they save).
@@ -70,7 +70,7 @@ pub struct EncodeOptions {
     /// Keep one point per occupied cell (at the mean of the cell's input points, with their mean
     /// intensity), as G-PCC does by default, instead of coding how many points share each cell.
     /// The file then holds fewer points than the input; D1 and Chamfer do not change for direct
-    /// voxels, and at coarse steps most points are duplicates (74 % at 20 cm on KITTI).
+    /// voxels, and at coarse steps most points are duplicates (doc/learned.md, "Merged duplicates").
     pub merge_duplicates: bool,
     /// The refinement filter (spec §10.1) to name when it brings the direct voxels' points closer
     /// to the input than their cells' centres do (measured by the encoder on this cloud); `None`:
@@ -189,15 +189,12 @@ impl From<crate::limits::LimitExceeded> for DecodeError {
 pub const LEARNED_VOXEL_SIZE: [f64; 3] = [1.0, 1.0, 10.0];
 /// The voxel the encoder offers the models with a refinement filter: a voxel costs its key and its
 /// trie's top levels however it is coded, and with refined direct coding so close to the learned
-/// mode that overhead decides. On KITTI `val` with the l = 9 model and filter 3, at 15 / 20 / 30 /
-/// 40 cm against direct coding at equal rate: -0.1 / -0.1 / +0.1 / +0.0 dB, where 1 x 1 x 10 m
-/// voxels give -0.2 / -0.2 / +0.0 / +0.0 dB (doc/learned.md). Larger ones leave the models few
-/// voxels (4 x 4 x 10 m: 27 of 6 000 at 20 cm).
+/// mode that overhead decides; larger ones leave the models few voxels (measured against both in
+/// doc/learned.md, "Offering 2 x 2 x 10 m voxels").
 pub const OFFERED_VOXEL_SIZE: [f64; 3] = [2.0, 2.0, 10.0];
 /// The voxel for direct coding alone: larger voxels spend fewer bits on voxel keys and on the
-/// top levels of each trie (KITTI `val`: -1.3 % at 1 cm, -4.5 % at 20 cm, -10 to -13 % merged
-/// at 20-40 cm against 1 x 1 x 10 m; 32 m voxels gain under 1 % more), while a voxel stays small
-/// enough that a chunk, which holds whole voxels, stays near `chunk_points`.
+/// top levels of each trie (doc/learned.md, "Offering 2 x 2 x 10 m voxels"), while a voxel stays
+/// small enough that a chunk, which holds whole voxels, stays near `chunk_points`.
 pub const DIRECT_VOXEL_SIZE: [f64; 3] = [8.0, 8.0, 40.0];
 
 /// The refinement filter the encoder offers by default (spec §10.1).

@@ -45,8 +45,7 @@ impl<'a> Expansion<'a> {
 
 /// The half side the encoder writes in a density table, in hundredths of a cell: spreading a
 /// cell's points less than filter 3 does balances D1's two directions once cells hold their full
-/// counts (KITTI `val`, against 0.3: +0.05 / +0.26 / +0.24 / +0.25 dB at 5 / 10 / 20 / 40 cm;
-/// 0.15 and 0.25 do less, and so does scaling the counts by 0.7 or 1.5).
+/// counts (measured against 0.15, 0.25, 0.3 and scaled counts in doc/learned.md, "Density tables").
 pub const DENSITY_HALF_SIDE: u8 = 20;
 
 /// The density table the encoder writes (spec §10.3, informative): [`fit_density`] around each of
