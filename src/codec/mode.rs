@@ -14,7 +14,7 @@ pub(super) const REFINED_DIRECT_ERROR: f64 = 0.78;
 pub(super) const SPREAD_DIRECT_ERROR: f64 = 0.4;
 
 /// Voxel mode codes (spec §8.2). A new mode adds its code here, its offer to [`choose_mode`], its
-/// coding to `ChunkCoder::voxel` (encoder) and `decode_chunk` (decoder), and a spec section.
+/// coding to `ChunkCoder::encode` (encoder) and `ChunkDecoder::decode` (decoder), and a spec section.
 pub(super) const MODE_DIRECT: u64 = 0;
 pub(super) const MODE_LEARNED: u64 = 1;
 
