@@ -391,3 +391,24 @@ fn merging_keeps_each_cells_most_frequent_class_and_returns() {
         assert!(mixed > 10, "only {mixed} cells hold more than one value");
     }
 }
+
+#[test]
+fn options_within_a_version_make_files_of_that_version_or_older() {
+    use crate::container::version::{features_allowed, NEWEST_MINOR};
+    let cloud = classified(sample());
+    let mut seen = Vec::new();
+    for max in 1..=NEWEST_MINOR {
+        for opts in [
+            EncodeOptions { step: 0.2, ..Default::default() },
+            EncodeOptions { step: 2.0, merge_duplicates: true, ..Default::default() },
+        ] {
+            let opts = opts.within(features_allowed(max));
+            let d = decode(&encode(&cloud, &opts).unwrap(), &DecodeOptions::default()).unwrap();
+            assert!(d.header.version_minor <= max, "1.{} for --max-version 1.{max}", d.header.version_minor);
+            assert_eq!(d.cloud.colour.is_some(), max >= 6, "1.{max}");
+            assert_eq!(d.cloud.classification.is_some(), max >= 5, "1.{max}");
+            seen.push(d.header.version_minor);
+        }
+    }
+    assert!(seen.contains(&1) && seen.contains(&6), "{seen:?}");
+}
