@@ -13,6 +13,16 @@ fn dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/spec")
 }
 
+/// A cloud of these positions and no attributes.
+fn positions_only(positions: impl Iterator<Item = [f64; 3]>) -> PointCloud {
+    PointCloud { positions: positions.collect(), ..PointCloud::default() }
+}
+
+/// The defaults at `step`, on one thread, in the direct mode's 8 x 8 x 40 m voxels.
+fn direct_voxels(step: f64) -> EncodeOptions {
+    EncodeOptions { step, threads: 1, voxel_size: Some([8.0, 8.0, 40.0]), ..Default::default() }
+}
+
 /// The examples: name, cloud, options.
 fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
     // The 1.1 examples name no refinement filter, so they stay 1.1 files.
@@ -129,44 +139,22 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             // step 0.1, 4 points a cell. The cells form a staircase; the filter moves each cell's
             // point towards the slope its neighbours show, and the file is 1.2.
             "refined-slope",
-            PointCloud {
-                positions: (0..400)
-                    .map(|i| {
-                        let (x, y) = (0.05 * (i % 20) as f64, 0.05 * (i / 20) as f64);
-                        [x, y, 0.25 * x + 0.12 * y]
-                    })
-                    .collect(),
-                ..PointCloud::default()
-            },
-            EncodeOptions {
-                step: 0.1,
-                threads: 1,
-                voxel_size: Some([8.0, 8.0, 40.0]),
-                scan: false,
-                ..Default::default()
-            },
+            positions_only((0..400).map(|i| {
+                let (x, y) = (0.05 * (i % 20) as f64, 0.05 * (i / 20) as f64);
+                [x, y, 0.25 * x + 0.12 * y]
+            })),
+            EncodeOptions { scan: false, ..direct_voxels(0.1) },
         ),
         (
             // Density (spec §10.3): ground 1.5 m below a sensor at the origin, 2 to 3 m ahead,
             // sampled more densely near it (x = 2 + 0.002 k²), merged at step 0.2. Each cell
             // decodes to the mean count of its range bin, spread over its plane; the file is 1.3.
             "dense-ground",
-            PointCloud {
-                positions: (0..460)
-                    .map(|i| {
-                        let (k, j) = ((i % 23) as f64, (i / 23) as f64);
-                        [2.0 + 0.002 * k * k, 0.05 * j, -1.5]
-                    })
-                    .collect(),
-                ..PointCloud::default()
-            },
-            EncodeOptions {
-                step: 0.2,
-                threads: 1,
-                voxel_size: Some([8.0, 8.0, 40.0]),
-                merge_duplicates: true,
-                ..Default::default()
-            },
+            positions_only((0..460).map(|i| {
+                let (k, j) = ((i % 23) as f64, (i / 23) as f64);
+                [2.0 + 0.002 * k * k, 0.05 * j, -1.5]
+            })),
+            EncodeOptions { merge_duplicates: true, ..direct_voxels(0.2) },
         ),
         (
             // Colour (spec §8.9): four points of a PLY scan with 8-bit colours (read times 257),
