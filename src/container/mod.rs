@@ -229,34 +229,27 @@ impl Header {
         Attribute::ALL.into_iter().filter(|&a| self.has(a))
     }
 
-    pub fn has_intensity(&self) -> bool {
-        self.attributes & ATTR_INTENSITY != 0
-    }
-
     /// Whether a direct point in the same cell as the point before it has intensity contexts of
     /// its own (spec §8.4, attribute bit 2).
     pub fn intensity_by_cell(&self) -> bool {
         self.attributes & ATTR_INTENSITY_BY_CELL != 0
     }
 
-    /// Whether every point carries a classification (spec §8.6, attribute bit 3).
+    // Shorthands for `has` (spec §8.4, §8.6 - §8.9; attribute bits 0 and 3 to 6).
+    pub fn has_intensity(&self) -> bool {
+        self.has(Attribute::Intensity)
+    }
     pub fn has_classification(&self) -> bool {
-        self.attributes & ATTR_CLASSIFICATION != 0
+        self.has(Attribute::Classification)
     }
-
-    /// Whether every point carries LAS returns (spec §8.7, attribute bit 4).
     pub fn has_returns(&self) -> bool {
-        self.attributes & ATTR_RETURNS != 0
+        self.has(Attribute::Returns)
     }
-
-    /// Whether every point carries LAS classification flags (spec §8.8, attribute bit 5).
     pub fn has_flags(&self) -> bool {
-        self.attributes & ATTR_FLAGS != 0
+        self.has(Attribute::Flags)
     }
-
-    /// Whether every point carries a colour (spec §8.9, attribute bit 6).
     pub fn has_colour(&self) -> bool {
-        self.attributes & ATTR_COLOUR != 0
+        self.has(Attribute::Colour)
     }
 
     /// The features a file with this header uses, given whether it names a refinement filter and
