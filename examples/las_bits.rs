@@ -135,7 +135,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let enc_s = t.elapsed().as_secs_f64();
         let t = Instant::now();
         for (run, bytes) in chunked.iter().zip(&coded) {
-            decode(&mut Decoder::new(bytes), run.len())?;
+            decode(&mut Decoder::new(bytes), run.len(), u64::MAX)?;
         }
         let dec_s = t.elapsed().as_secs_f64();
         let t = Instant::now();

@@ -57,7 +57,7 @@ fuzz_target!(|data: &[u8]| {
     let mut enc = Encoder::new();
     las_fields::encode(&mut enc, &fields, &widths, false, order.iter().copied());
     let bytes = enc.finish();
-    let (back, _) = las_fields::decode(&mut Decoder::new(&bytes), order.len()).expect("decodes what it coded");
+    let (back, _) = las_fields::decode(&mut Decoder::new(&bytes), order.len(), u64::MAX).expect("decodes what it coded");
     for (k, &i) in order.iter().enumerate() {
         assert_eq!(back.record(k), fields.record(i), "point {i} (coded {k}th)");
     }

@@ -29,9 +29,8 @@
 //! The stream of a chunk opens with the point format, the number of extra bytes and their fields'
 //! widths, so that a chunk decodes on its own.
 
-use super::direct::Io;
 use crate::cloud::LasVlr;
-use crate::entropy::{BitModel, Decoder, Encoder, UIntModel};
+use crate::entropy::{BitModel, Coder, Decoder, Encoder, UIntModel};
 use crate::las_fields::{LasFields, Layout, Record, WAVE_LEN};
 
 /// Flight lines (point source ids) a chunk keeps state for.
@@ -123,9 +122,12 @@ pub fn cost(fields: &LasFields, widths: &[u8], order: impl Iterator<Item = usize
 }
 
 /// Decodes the `n` points of a chunk coded by [`encode`], and whether the source had the file's
-/// points in [`gps_order`].
-pub fn decode(dec: &mut Decoder, n: usize) -> Result<(LasFields, bool), String> {
+/// points in [`gps_order`]; `max_extra_bytes`: the most bytes their extra bytes may take.
+pub fn decode(dec: &mut Decoder, n: usize, max_extra_bytes: u64) -> Result<(LasFields, bool), String> {
     let (point_format, extra_len, widths) = read_prologue(dec)?;
+    if (n as u64).saturating_mul(extra_len as u64) > max_extra_bytes {
+        return Err(format!("{n} points of {extra_len} extra bytes exceed the limit of {max_extra_bytes} bytes"));
+    }
     let gps_ordered = match UIntModel::default().decode(dec) {
         0 => false,
         1 => true,
@@ -201,7 +203,7 @@ pub fn concatenate(
 }
 
 /// The point format, the number of extra bytes and their fields' widths, which open a chunk's stream.
-fn prologue<I: Io>(io: &mut I, point_format: u8, extra_len: usize, widths: &[u8]) {
+fn prologue<I: Coder>(io: &mut I, point_format: u8, extra_len: usize, widths: &[u8]) {
     let mut m = UIntModel::default();
     io.uint(&mut m, u64::from(point_format));
     io.uint(&mut m, extra_len as u64);
@@ -237,8 +239,8 @@ fn read_prologue(dec: &mut Decoder) -> Result<(u8, usize, Vec<u8>), String> {
     Ok((point_format as u8, extra_len as usize, widths))
 }
 
-/// What a field coder needs beyond [`Io`]: the field the next decisions belong to (for [`cost`]).
-trait FieldIo: Io {
+/// What a field coder needs beyond [`Coder`]: the field the next decisions belong to (for [`cost`]).
+trait FieldIo: Coder {
     fn field(&mut self, _field: usize) {}
 }
 
@@ -246,24 +248,23 @@ impl FieldIo for Encoder {}
 
 impl FieldIo for Decoder<'_> {}
 
-/// An [`Io`] that adds up, field by field, what each decision costs, adapting the models as
-/// coding does (by coding into a scratch encoder whose bytes are dropped).
+/// A [`Coder`] that adds up, field by field, what each decision costs, adapting the models as
+/// coding does (by coding each bit into a scratch encoder whose bytes are dropped).
 struct FieldCost {
     bits: [f64; FIELD_NAMES.len()],
     field: usize,
     scratch: Encoder,
 }
 
-impl Io for FieldCost {
+impl Coder for FieldCost {
     fn bit(&mut self, m: &mut BitModel, value: bool) -> bool {
         self.bits[self.field] += m.cost(value);
         self.scratch.bit(m, value);
         value
     }
 
-    fn uint(&mut self, m: &mut UIntModel, value: u64) -> u64 {
-        self.bits[self.field] += m.cost(value);
-        m.encode(&mut self.scratch, value);
+    fn raw_bit(&mut self, value: bool) -> bool {
+        self.bits[self.field] += 1.0;
         value
     }
 }
@@ -275,7 +276,7 @@ impl FieldIo for FieldCost {
 }
 
 /// `bits`-bit value `v` as a binary tree, most significant bit first, node contexts `m[1..2^bits]`.
-fn tree<I: Io>(io: &mut I, m: &mut [BitModel], bits: u32, v: u32) -> u32 {
+fn tree<I: Coder>(io: &mut I, m: &mut [BitModel], bits: u32, v: u32) -> u32 {
     let mut node = 1usize;
     for b in (0..bits).rev() {
         let bit = io.bit(&mut m[node], v >> b & 1 != 0);
@@ -285,14 +286,14 @@ fn tree<I: Io>(io: &mut I, m: &mut [BitModel], bits: u32, v: u32) -> u32 {
 }
 
 /// A signed integer, zig-zag mapped onto `m`.
-fn int<I: Io>(io: &mut I, m: &mut UIntModel, v: i64) -> i64 {
+fn int<I: Coder>(io: &mut I, m: &mut UIntModel, v: i64) -> i64 {
     let u = io.uint(m, ((v << 1) ^ (v >> 63)) as u64);
     ((u >> 1) as i64) ^ -((u & 1) as i64)
 }
 
 /// A value that is usually the last one: a flag in `same`, else its difference in `delta`
 /// (zig-zag mapped, less one: it is not zero, so that every i64 difference has a code).
-fn same_or_delta<I: Io>(io: &mut I, same: &mut BitModel, delta: &mut UIntModel, last: i64, v: i64) -> i64 {
+fn same_or_delta<I: Coder>(io: &mut I, same: &mut BitModel, delta: &mut UIntModel, last: i64, v: i64) -> i64 {
     if io.bit(same, v == last) {
         return last;
     }
@@ -790,7 +791,7 @@ mod tests {
         let mut enc = Encoder::new();
         encode(&mut enc, fields, widths, true, order.iter().copied());
         let bytes = enc.finish();
-        let (back, ordered) = decode(&mut Decoder::new(&bytes), order.len()).unwrap();
+        let (back, ordered) = decode(&mut Decoder::new(&bytes), order.len(), u64::MAX).unwrap();
         assert!(ordered);
         (back, bytes.len())
     }
@@ -905,7 +906,7 @@ mod tests {
             seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
             let at = (seed >> 33) as usize % b.len();
             b[at] ^= 1 << (seed >> 60 & 7);
-            if let Ok((out, _)) = decode(&mut Decoder::new(&b), f.len()) {
+            if let Ok((out, _)) = decode(&mut Decoder::new(&b), f.len(), u64::MAX) {
                 out.check(f.len()).unwrap();
             }
         }

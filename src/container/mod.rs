@@ -2,10 +2,12 @@
 //! Chunk payloads are opaque here; [`crate::codec`] decodes them.
 
 pub mod raw;
+pub mod version;
 
-use crate::cloud::{LasMetadata, LasVlr};
+use crate::cloud::{Attribute, LasMetadata, LasVlr};
 use crate::limits::{check, Budget, LimitExceeded};
 use raw::{FileHeader, IndexEntry, SectionHeader, FILE_HEADER_SIZE, INDEX_ENTRY_SIZE, SECTION_HEADER_SIZE};
+use version::{Feature, FeatureSet};
 
 /// Why a `.pct` file could not be read. Offsets are bytes from the start of the file.
 #[derive(Debug, thiserror::Error)]
@@ -24,7 +26,7 @@ pub enum ContainerError {
     Checksum { what: String, offset: u64, stored: u32, computed: u32 },
     #[error(transparent)]
     Limit(#[from] LimitExceeded),
-    #[error("the file was made with model {hash}, which this build does not have (pass --model FILE)")]
+    #[error("the file was made with model {hash}, which is neither embedded in this build nor the model given")]
     UnknownModel { hash: String },
 }
 
@@ -51,6 +53,15 @@ pub const ATTR_COLOUR: u8 = 64;
 /// Since 1.8: every point carries the rest of its LAS point record (GPS time, scan angle, point
 /// source id, ..., extra bytes), coded at the end of its chunk (spec §8.11).
 pub const ATTR_LAS_FIELDS: u8 = 128;
+
+/// Each per-point attribute's header bit (spec §3); [`version`] says which version brought it.
+pub const ATTRIBUTE_BITS: [(Attribute, u8); 5] = [
+    (Attribute::Intensity, ATTR_INTENSITY),
+    (Attribute::Classification, ATTR_CLASSIFICATION),
+    (Attribute::Returns, ATTR_RETURNS),
+    (Attribute::Flags, ATTR_FLAGS),
+    (Attribute::Colour, ATTR_COLOUR),
+];
 
 /// Section tags (spec §4).
 /// Spec §3 `partition` 0: a uniform voxel grid, chunks of voxels in Morton order (§8).
@@ -211,8 +222,14 @@ impl LearnedQuant {
 }
 
 impl Header {
-    pub fn has_intensity(&self) -> bool {
-        self.attributes & ATTR_INTENSITY != 0
+    /// Whether every point carries attribute `a`.
+    pub fn has(&self, a: Attribute) -> bool {
+        ATTRIBUTE_BITS.iter().any(|&(b, bit)| b == a && self.attributes & bit != 0)
+    }
+
+    /// The attributes every point carries.
+    pub fn attribute_list(&self) -> impl Iterator<Item = Attribute> + '_ {
+        Attribute::ALL.into_iter().filter(|&a| self.has(a))
     }
 
     /// Whether a direct point in the same cell as the point before it has intensity contexts of
@@ -221,28 +238,42 @@ impl Header {
         self.attributes & ATTR_INTENSITY_BY_CELL != 0
     }
 
-    /// Whether every point carries a classification (spec §8.6, attribute bit 3).
+    // Shorthands for `has` (spec §8.4, §8.6 - §8.9; attribute bits 0 and 3 to 6).
+    pub fn has_intensity(&self) -> bool {
+        self.has(Attribute::Intensity)
+    }
     pub fn has_classification(&self) -> bool {
-        self.attributes & ATTR_CLASSIFICATION != 0
+        self.has(Attribute::Classification)
     }
-
-    /// Whether every point carries LAS returns (spec §8.7, attribute bit 4).
     pub fn has_returns(&self) -> bool {
-        self.attributes & ATTR_RETURNS != 0
+        self.has(Attribute::Returns)
     }
-
-    /// Whether every point carries LAS classification flags (spec §8.8, attribute bit 5).
     pub fn has_flags(&self) -> bool {
-        self.attributes & ATTR_FLAGS != 0
+        self.has(Attribute::Flags)
     }
-
-    /// Whether every point carries a colour (spec §8.9, attribute bit 6).
-    pub fn has_colour(&self) -> bool {
-        self.attributes & ATTR_COLOUR != 0
-    }
-
+    /// Attribute bit 7: the rest of each LAS point record (spec §8.11).
     pub fn has_las_fields(&self) -> bool {
         self.attributes & ATTR_LAS_FIELDS != 0
+    }
+
+    pub fn has_colour(&self) -> bool {
+        self.has(Attribute::Colour)
+    }
+
+    /// The features a file with this header uses, given whether it names a refinement filter and
+    /// holds a density table (spec §10.1, §10.3).
+    pub fn features(&self, refined: bool, density: bool) -> FeatureSet {
+        let a = |bit: u8| self.attributes & bit != 0;
+        FeatureSet::default()
+            .with_if(Feature::Refinement, refined)
+            .with_if(Feature::DensityTable, density)
+            .with_if(Feature::IntensityByCell, a(ATTR_INTENSITY_BY_CELL))
+            .with_if(Feature::Classification, a(ATTR_CLASSIFICATION))
+            .with_if(Feature::Returns, a(ATTR_RETURNS))
+            .with_if(Feature::Flags, a(ATTR_FLAGS))
+            .with_if(Feature::Colour, a(ATTR_COLOUR))
+            .with_if(Feature::ScanOrder, self.partition == PARTITION_SCAN)
+            .with_if(Feature::LasFields, a(ATTR_LAS_FIELDS))
     }
 
     fn to_raw(&self) -> FileHeader {
@@ -301,11 +332,12 @@ impl Header {
         };
         match r.partition {
             PARTITION_GRID => {}
-            PARTITION_SCAN if r.version_minor < 7 => {
+            PARTITION_SCAN if r.version_minor < Feature::ScanOrder.since() => {
+                let since = Feature::ScanOrder.since();
                 return bad(
                     36,
                     "partition",
-                    format!("1 (scan order) in a 1.{} file; it came with 1.7", r.version_minor),
+                    format!("1 (scan order) in a 1.{} file; it came with 1.{since}", r.version_minor),
                 );
             }
             PARTITION_SCAN if r.model_hash != [0; 32] => {
@@ -334,8 +366,9 @@ impl Header {
         if r.attributes & !known != 0 {
             return bad(37, "attributes", format!("unknown attribute bits {:#04x}", r.attributes));
         }
-        if r.attributes & ATTR_LAS_FIELDS != 0 && r.version_minor < 8 {
-            let reason = format!("bit 7 (LAS fields) in a 1.{} file; it came with 1.8", r.version_minor);
+        if r.attributes & ATTR_LAS_FIELDS != 0 && r.version_minor < Feature::LasFields.since() {
+            let since = Feature::LasFields.since();
+            let reason = format!("bit 7 (LAS fields) in a 1.{} file; it came with 1.{since}", r.version_minor);
             return bad(37, "attributes", reason);
         }
         if r.attributes & (ATTR_INTENSITY | ATTR_INTENSITY_BY_CELL) == ATTR_INTENSITY_BY_CELL {
@@ -647,26 +680,8 @@ pub fn write(
     let mut h = header.clone();
     h.chunk_count = chunks.len() as u32;
     // The oldest minor version that has everything the file uses, so a file without `rfin` is
-    // byte for byte a 1.1 file, one without `dens` a 1.2 file, one without attribute bit 2 a 1.3
-    // file, one without bits 3 to 5 a 1.4 file, one without bit 6 a 1.5 file, and one in grid
-    // partition a 1.6 file, and one without bit 7 a 1.7 file.
-    h.version_minor = if h.attributes & ATTR_LAS_FIELDS != 0 {
-        8
-    } else if h.partition == PARTITION_SCAN {
-        7
-    } else if h.attributes & ATTR_COLOUR != 0 {
-        6
-    } else if h.attributes & (ATTR_CLASSIFICATION | ATTR_RETURNS | ATTR_FLAGS) != 0 {
-        5
-    } else if h.attributes & ATTR_INTENSITY_BY_CELL != 0 {
-        4
-    } else if density.is_some() {
-        3
-    } else if refine.is_some() {
-        2
-    } else {
-        1
-    };
+    // byte for byte a 1.1 file, one without `dens` a 1.2 file, and so on (spec §3).
+    h.version_minor = h.features(refine.is_some(), density.is_some()).oldest_minor();
     h.attributes = (h.attributes & !ATTR_LAS_METADATA) | if las.is_some() { ATTR_LAS_METADATA } else { 0 };
     let mut out = Vec::with_capacity(FILE_HEADER_SIZE + chunks.iter().map(|c| c.1.len() + 32).sum::<usize>() + 4096);
     out.extend_from_slice(&h.to_raw().to_bytes());

@@ -348,6 +348,17 @@ mod tests {
     use super::*;
 
     #[test]
+    fn source_codes_are_those_of_spec_3_and_invert() {
+        let all = [Format::Kitti, Format::Ply, Format::Pcd, Format::Las, Format::Laz];
+        assert_eq!(all.map(Format::source_code), [1, 2, 3, 4, 5]);
+        for f in all {
+            assert_eq!(Format::from_source_code(f.source_code()), Some(f));
+        }
+        assert_eq!(Format::from_source_code(0), None, "0: not recorded");
+        assert_eq!(Format::from_source_code(6), None);
+    }
+
+    #[test]
     fn intensity_scale_follows_the_documented_rule() {
         use IntensityScale::*;
         let kitti = [0.0, 0.25, 0.99, 1.0];

@@ -1,0 +1,528 @@
+//! The encoder's pipeline (spec §8, §10): validate, quantise, sort, merge, cut into chunks, code
+//! the chunks in parallel ([`ChunkCoder`]), decide the refinement, write the header; and the
+//! scan-order file (spec §8.10) when it is better.
+
+use super::attribute_coder::{code_attributes, PointKind};
+use super::attributes::{Attributes, PointValues, Quantised};
+use super::chunk::ChunkModels;
+use super::grid::{cut_chunks, merge_duplicates, sorted_points, unmorton, Geometry, SortedPoint};
+use super::mode::{
+    choose_mode, quantisation_sse, symmetric_sse, DirectOffer, LearnedOffer, LEARNED_MIN_POINTS, MODE_DIRECT,
+    MODE_LEARNED,
+};
+use super::parallel::{parallel_map, worker_count};
+use super::refine::density::density_table;
+use super::refine::placement::{refine_sse, refined_positions, RefineSse};
+use super::{direct, las_fields, learned, refine, scan, EncodeError, EncodeOptions};
+use crate::cloud::PointCloud;
+use crate::container::raw::IndexEntry;
+use crate::container::{
+    self, Header, LearnedQuant, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID, PARTITION_SCAN,
+};
+use crate::entropy::{Cost, Encoder};
+use crate::learned::Model;
+
+/// The encoder measures the refinement on every this many chunks (the first included): the
+/// decision needs a sample, not the whole cloud, and the measurement costs as much as the filter.
+pub(super) const REFINE_SAMPLE_CHUNKS: usize = 4;
+/// The encoder names a refinement filter only when it cuts the measured squared error by this
+/// much: below it (fine steps, where cells hold single points) the gain is not worth the decoding
+/// time and a file that needs 1.2.
+pub(super) const REFINE_MIN_GAIN: f64 = 0.05;
+
+/// Encodes a cloud. All coordinates must be finite (see [`PointCloud::drop_non_finite`]).
+pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, EncodeError> {
+    let cells = check(cloud, opts)?;
+    let (lo, hi) = cloud.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
+    check_extent(lo, hi, cells, opts.step)?;
+    let shape = direct::Shape::new(cells);
+    let (mut values, quantisation, attributes) = Quantised::of(cloud, opts);
+    let mut order = sorted_points(&cloud.positions, lo, opts.step, &shape, &values, attributes.any());
+    // Merging: direct voxels code the merged cells, learned offers still see every input point
+    // (a learned piece costs the same whatever its point count, and the model was trained on raw
+    // sweeps), so keep the unmerged order too.
+    let mut unmerged: Option<(Vec<SortedPoint>, Quantised)> = None;
+    let merged;
+    // With merging: each kept point's first input point and how many it merged.
+    let mut merged_runs: Vec<(u32, u32)> = Vec::new();
+    let positions: &[[f64; 3]] = if opts.merge_duplicates {
+        if opts.learned.is_some() {
+            unmerged = Some((order.clone(), values.clone()));
+        }
+        let m = merge_duplicates(&mut order, &cloud.positions, &values);
+        merged = m.positions;
+        values = m.values;
+        merged_runs = m.runs;
+        &merged
+    } else {
+        &cloud.positions
+    };
+
+    let (chunks, voxel_count) = cut_chunks(&order, opts.chunk_points);
+    if chunks.iter().any(|c| c.len() > u32::MAX as usize) {
+        return Err(EncodeError::TooManyPoints(cloud.len()));
+    }
+    let quant = opts.learned_quant.unwrap_or_else(|| learned::default_quant(opts.step));
+    let las = LasCoding::of(cloud, opts, values.returns.is_some())?;
+    let coder = ChunkCoder {
+        shape,
+        geometry: Geometry { origin: lo, step: opts.step, cells },
+        model: opts.learned.as_deref().map(|m| (m, quant)),
+        lambda: opts.rd_lambda * opts.step * opts.step,
+        filter: opts.refine.and_then(refine::Filter::get),
+        attributes,
+        las: las.as_ref(),
+    };
+    let indexed: Vec<(usize, std::ops::Range<usize>)> = chunks.iter().cloned().enumerate().collect();
+    let refine_threads = (worker_count(opts.threads, usize::MAX) / chunks.len().max(1)).max(1);
+    let coded = parallel_map(&indexed, opts.threads, |(k, range)| {
+        let points = &order[range.clone()];
+        let input = ChunkInput { points, positions, values: &values };
+        let unmerged = unmerged.as_ref().map(|(raw, raw_values)| {
+            // The same voxels' points before merging: both orders sort by voxel key first.
+            let from = raw.partition_point(|p| p.voxel < points[0].voxel);
+            let to = raw.partition_point(|p| p.voxel <= points[points.len() - 1].voxel);
+            ChunkInput { points: &raw[from..to], positions: &cloud.positions, values: raw_values }
+        });
+        // Measure on every fourth chunk, on the threads the chunks leave idle.
+        let measure = (k % REFINE_SAMPLE_CHUNKS == 0).then_some(refine_threads);
+        coder.encode(&input, unmerged.as_ref(), measure)
+    });
+    // Spec §10.1: refine when, over the chunks measured, the refined positions of the coded points
+    // are clearly closer to them than their cells' centres.
+    let sse = coded.iter().fold(RefineSse::default(), |s, c| s.plus(c.refine_sse));
+    let helps = sse.refined < (1.0 - REFINE_MIN_GAIN) * sse.centres;
+    // A grid as fine as a LAS source's scale holds every point exactly: refining can only move them.
+    let exact = cloud.las.as_ref().is_some_and(|m| opts.step <= m.finest_scale());
+    let refine = opts.refine.filter(|&id| refine::Filter::get(id).is_some() && helps && !exact);
+    let any_learned = coded.iter().any(|c| c.modes[1] > 0);
+    let model = opts.learned.as_deref().filter(|_| any_learned);
+    let header = Header {
+        version_minor: 0,
+        // Learned voxels of a merged file decode to their unmerged point count.
+        point_count: coded.iter().map(|c| c.entry.point_count as u64).sum(),
+        voxel_count,
+        chunk_count: chunks.len() as u32,
+        partition: PARTITION_GRID,
+        attributes: attributes.header_bits() | if las.is_some() { container::ATTR_LAS_FIELDS } else { 0 },
+        source_format: opts.source_format,
+        origin: lo,
+        bbox_min: lo,
+        bbox_max: hi,
+        step: opts.step,
+        voxel_cells: cells,
+        intensity_min: quantisation.intensity_min,
+        intensity_step: quantisation.intensity_step,
+        colour_bits: quantisation.colour_bits,
+        // Only a file that holds learned voxels needs (and names) the model: a decoder without it
+        // can still read a file where every voxel chose direct coding.
+        model_hash: model.map_or([0; 32], |m| m.hash()),
+        learned_quant: model.map(|_| quant),
+    };
+    let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|c| (c.entry, c.bytes)).collect();
+    let spreads = refine.and_then(refine::Filter::get).is_some_and(|f| f.spreads());
+    let density = (opts.density && spreads && !merged_runs.is_empty())
+        .then(|| density_table(&cloud.positions, &merged_runs, lo, hi, opts.step))
+        .flatten();
+    let grid = container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &coded);
+    // Scan order codes positions and at most an intensity, point by point (spec §8.10).
+    let scan_eligible =
+        opts.scan && !any_learned && !opts.merge_duplicates && !attributes.beyond_intensity() && las.is_none();
+    if scan_eligible {
+        let intensity = values.intensity.as_deref();
+        if let Some((scan, scan_sse)) = encode_scan(cloud, opts, &header, grid.len(), intensity) {
+            // Spec §8.10 (informative): the file of lower D + λ R, D the summed squared distance
+            // of each input point to where it decodes (on the grid its cell's centre, times what
+            // the measured chunks say the filter saves when one is named), R its bits.
+            let d2 = |p: &[f64; 3], q: [f64; 3]| (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>();
+            let centres: f64 = cloud
+                .positions
+                .iter()
+                .map(|p| d2(p, std::array::from_fn(|a| lo[a] + ((p[a] - lo[a]) / opts.step).round() * opts.step)))
+                .sum();
+            let grid_sse =
+                if refine.is_some() && sse.centres > 0.0 { centres * sse.refined / sse.centres } else { centres };
+            let lambda = opts.rd_lambda * opts.step * opts.step * 8.0;
+            // Only a smaller file: the grid's D is an estimate, and it overstates a refined
+            // grid's error against D1, which takes nearest neighbours.
+            if scan.len() < grid.len()
+                && scan_sse + lambda * (scan.len() as f64) < grid_sse + lambda * (grid.len() as f64)
+            {
+                return Ok(scan);
+            }
+        }
+    }
+    Ok(grid)
+}
+
+/// Checks the options and the points; returns the voxel's cells per axis.
+fn check(cloud: &PointCloud, opts: &EncodeOptions) -> Result<[u32; 3], EncodeError> {
+    if !(opts.step.is_finite() && opts.step > 0.0) {
+        return Err(EncodeError::InvalidOption {
+            option: "step",
+            reason: format!("{} is not a positive number", opts.step),
+        });
+    }
+    let mut cells = [0u32; 3];
+    for (cell, &size) in cells.iter_mut().zip(&opts.voxel_metres()) {
+        let c = (size / opts.step).round();
+        if !(c >= 1.0 && c <= MAX_VOXEL_CELLS as f64) {
+            return Err(EncodeError::InvalidOption {
+                option: "voxel_size",
+                reason: format!(
+                    "{} m is {} steps of {} m; it must be 1 to {} steps",
+                    size, c, opts.step, MAX_VOXEL_CELLS
+                ),
+            });
+        }
+        *cell = c as u32;
+    }
+    if let Some(index) = cloud.positions.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+        return Err(EncodeError::NonFinite { index, value: cloud.positions[index] });
+    }
+    if cloud.len() > u32::MAX as usize {
+        return Err(EncodeError::TooManyPoints(cloud.len()));
+    }
+    let coded_returns = cloud.returns.iter().filter(|_| opts.returns).flatten();
+    if let Some((index, r)) = coded_returns.enumerate().find(|(_, r)| r[0] > 15 || r[1] > 15) {
+        return Err(EncodeError::InvalidReturns { index, number: r[0], count: r[1] });
+    }
+    let coded_flags = cloud.flags.iter().filter(|_| opts.flags).flatten();
+    if let Some((index, &flags)) = coded_flags.enumerate().find(|(_, &f)| f > 15) {
+        return Err(EncodeError::InvalidFlags { index, flags });
+    }
+    Ok(cells)
+}
+
+/// Checks that the bounding box `lo..hi` fits 2^21 voxels of `cells` steps on each axis (spec §8.1).
+fn check_extent(lo: [f64; 3], hi: [f64; 3], cells: [u32; 3], step: f64) -> Result<(), EncodeError> {
+    for a in 0..3 {
+        let max_cells = cells[a] as u64 * MAX_VOXEL_COORD as u64;
+        if ((hi[a] - lo[a]) / step).round() >= max_cells as f64 {
+            return Err(EncodeError::TooLarge { axis: ['x', 'y', 'z'][a], extent: hi[a] - lo[a], step, max_cells });
+        }
+    }
+    Ok(())
+}
+
+/// The cloud in scan order (spec §8.10): chunks of `chunk_points` consecutive input points, each
+/// indexed with the box of the grid cells its decoded points fall in (clamped to the grid, which
+/// a decoded point may leave by up to 0.87 step: the region rule's margin of one step, §6.1,
+/// covers it). `None` when a point lies 2^24 steps or more from the centre.
+pub(super) fn encode_scan(
+    cloud: &PointCloud,
+    opts: &EncodeOptions,
+    grid: &Header,
+    grid_bytes: usize,
+    intensity: Option<&[u16]>,
+) -> Option<(Vec<u8>, f64)> {
+    // A sample first: 8 runs of 4096 consecutive points spread over the cloud, each coded on its
+    // own about the search's best start. Where they need 30 % more bits a point than the grid file
+    // (coarse steps, where a cell stands for many points), neither the search for the sensor nor
+    // the rest is worth its time.
+    let search = scan::CentreSearch::new(&cloud.positions, (grid.bbox_min, grid.bbox_max), opts.step);
+    let quantise = |p: &[[f64; 3]], c: [f64; 3]| {
+        p.iter()
+            .map(|&p| scan::quantise([p[0] - c[0], p[1] - c[1], p[2] - c[2]], opts.step))
+            .collect::<Option<Vec<_>>>()
+    };
+    const RUN: usize = 4096;
+    let n = cloud.len();
+    if n >= 16 * RUN {
+        let rough = search.rough();
+        let mut sample_bytes = 0;
+        for i in 0..8 {
+            let s = i * (n - RUN) / 7;
+            let run = quantise(&cloud.positions[s..s + RUN], rough)?;
+            sample_bytes += scan::encode_chunk(rough, &run, intensity.map(|v| &v[s..s + RUN])).len();
+        }
+        if sample_bytes as f64 / (8 * RUN) as f64 > 1.3 * grid_bytes as f64 / n as f64 {
+            return None;
+        }
+    }
+    let centre = search.refine();
+    let points = quantise(&cloud.positions, centre)?;
+    let size = opts.chunk_points.max(1);
+    let ranges: Vec<(usize, usize)> =
+        (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();
+    let cells = grid.voxel_cells;
+    let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
+        let bytes = scan::encode_chunk(centre, &points[s..e], intensity.map(|v| &v[s..e]));
+        let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
+        let mut sse = 0.0;
+        for (i, &p) in points.iter().enumerate().take(e).skip(s) {
+            let x = scan::position(centre, p, opts.step);
+            sse += (0..3).map(|a| (x[a] - cloud.positions[i][a]).powi(2)).sum::<f64>();
+            for a in 0..3 {
+                let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
+                let v = (q / cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
+                lo[a] = lo[a].min(v);
+                hi[a] = hi[a].max(v);
+            }
+        }
+        let entry =
+            IndexEntry { section_offset: 0, voxel_count: 1, point_count: (e - s) as u32, voxel_min: lo, voxel_max: hi };
+        (entry, bytes, sse)
+    });
+    let sse: f64 = coded.iter().map(|c| c.2).sum();
+    let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|(e, b, _)| (e, b)).collect();
+    let header = Header {
+        voxel_count: coded.len() as u64,
+        chunk_count: coded.len() as u32,
+        partition: PARTITION_SCAN,
+        attributes: if intensity.is_some() { ATTR_INTENSITY } else { 0 },
+        ..grid.clone()
+    };
+    Some((container::write(&header, cloud.las.as_ref(), None, None, &coded), sse))
+}
+
+/// The points of one chunk: sorted entries whose indices refer to `positions` and `values`.
+#[derive(Clone, Copy)]
+struct ChunkInput<'a> {
+    points: &'a [SortedPoint],
+    positions: &'a [[f64; 3]],
+    values: &'a Quantised,
+}
+
+/// One coded chunk.
+struct CodedChunk {
+    entry: IndexEntry,
+    bytes: Vec<u8>,
+    /// Voxels per mode: [direct, learned].
+    modes: [u64; 2],
+    /// With a refinement filter, on a measured chunk: what refining its direct points gains.
+    refine_sse: RefineSse,
+}
+
+/// What every chunk of a file is coded with, set once per file.
+struct ChunkCoder<'a> {
+    shape: direct::Shape,
+    geometry: Geometry,
+    /// The learned transform and its quantisation, when voxels are offered to it.
+    model: Option<(&'a Model, LearnedQuant)>,
+    /// Rate-distortion trade-off in m² per bit (spec §8.2).
+    lambda: f64,
+    /// The refinement filter offered (spec §10.1).
+    filter: Option<&'static refine::Filter>,
+    attributes: Attributes,
+    /// The cloud's LAS fields (spec §8.11), coded after each chunk's last voxel.
+    las: Option<&'a LasCoding<'a>>,
+}
+
+/// How a cloud's LAS fields are coded (spec §8.11).
+struct LasCoding<'a> {
+    fields: &'a crate::LasFields,
+    /// The widths of the extra-bytes fields.
+    widths: Vec<u8>,
+    /// The cloud is in order of GPS time, which the decoder restores.
+    gps_ordered: bool,
+}
+
+impl<'a> LasCoding<'a> {
+    /// The cloud's LAS fields when `opts` codes them; `coded_returns`: whether the file has the
+    /// returns (the decoder's order of GPS time breaks ties by return number).
+    fn of(cloud: &'a PointCloud, opts: &EncodeOptions, coded_returns: bool) -> Result<Option<Self>, EncodeError> {
+        let Some(fields) =
+            cloud.las_fields.as_ref().filter(|_| opts.las_fields && opts.learned.is_none() && !opts.merge_duplicates)
+        else {
+            return Ok(None);
+        };
+        fields.check(cloud.len()).map_err(EncodeError::InvalidLasFields)?;
+        let vlrs = cloud.las.as_ref().map_or(&[][..], |m| &m.vlrs);
+        let returns = cloud.returns.as_deref().filter(|_| coded_returns);
+        Ok(Some(LasCoding {
+            fields,
+            widths: las_fields::extra_widths(vlrs, fields.extra_len),
+            gps_ordered: las_fields::is_gps_ordered(fields, returns),
+        }))
+    }
+}
+
+impl ChunkCoder<'_> {
+    /// Codes one chunk. With merged duplicates, `unmerged` holds the same voxels' input points,
+    /// which the learned offers code instead. `measure`: the threads to measure the refinement on
+    /// this chunk with, if at all.
+    fn encode(&self, input: &ChunkInput, unmerged: Option<&ChunkInput>, measure: Option<usize>) -> CodedChunk {
+        let mut enc = Encoder::new();
+        let mut m = ChunkModels {
+            learned: self.model.map(|(mo, q)| learned::Models::new(mo.code_len(), q)),
+            ..Default::default()
+        };
+        let mut entry = IndexEntry {
+            section_offset: 0,
+            voxel_count: 0,
+            point_count: 0,
+            voxel_min: [u32::MAX; 3],
+            voxel_max: [0; 3],
+        };
+        let mut modes = [0u64; 2];
+        let mut prev_key: Option<u64> = None;
+        // The direct points' grid cells and input indices, for the refinement's measurement.
+        let mut measured = Measured::default();
+        // With a model and a refinement filter (and every point kept): where each point of the
+        // chunk would decode if every voxel were direct, so that the mode decision weighs a direct
+        // voxel by its refined points (spec §10.1) as it weighs a learned one by its decoded
+        // pieces. (A voxel's neighbours may go learned instead, which moves its refined points a
+        // little.)
+        let refined_all: Option<Vec<[f64; 3]>> = match (self.model, self.filter) {
+            (Some(_), Some(f)) if unmerged.is_none() => {
+                let cells: Vec<[u64; 3]> = input.points.iter().map(|p| self.global_cell(p)).collect();
+                Some(refined_positions(f, &cells, self.geometry.origin, self.geometry.step, 1))
+            }
+            _ => None,
+        };
+        let mut start = 0;
+        // Cursor into `unmerged`, which holds the same voxels in the same order.
+        let mut r = 0;
+        while start < input.points.len() {
+            let vkey = input.points[start].voxel;
+            let end = start + input.points[start..].iter().take_while(|p| p.voxel == vkey).count();
+            // Spec §8.1: the first key, then each key minus its predecessor minus 1.
+            m.key_delta.encode(&mut enc, prev_key.map_or(vkey, |p| vkey - p - 1));
+            prev_key = Some(vkey);
+            let v = unmorton(vkey);
+            entry.voxel_min = std::array::from_fn(|a| entry.voxel_min[a].min(v[a]));
+            entry.voxel_max = std::array::from_fn(|a| entry.voxel_max[a].max(v[a]));
+            entry.voxel_count += 1;
+            let voxel = &input.points[start..end];
+            // The points a learned offer codes: the voxel's unmerged input points when merging.
+            let offered = match unmerged {
+                Some(u) => {
+                    while r < u.points.len() && u.points[r].voxel < vkey {
+                        r += 1;
+                    }
+                    let from = r;
+                    while r < u.points.len() && u.points[r].voxel == vkey {
+                        r += 1;
+                    }
+                    ChunkInput { points: &u.points[from..r], ..*u }
+                }
+                None => ChunkInput { points: voxel, ..*input },
+            };
+            let refined = refined_all.as_ref().map(|all| &all[start..end]);
+            let offer = self.offer(&mut m, v, voxel, &offered, refined, unmerged.is_some());
+            if let (Some((offer, local)), Some(lm)) = (offer, m.learned.as_mut()) {
+                // Spec §8.5.
+                m.mode.encode(&mut enc, MODE_LEARNED);
+                learned::encode(&mut enc, lm, &offer.quant);
+                modes[1] += 1;
+                entry.point_count += local.len() as u32;
+                if self.attributes.any() {
+                    // Each decoded point takes the attributes of its piece's nearest input point.
+                    for piece in &offer.pieces {
+                        for d in &piece.decoded {
+                            let d2 = |i: usize| -> f32 { (0..3).map(|k| (local[i][k] - d[k]).powi(2)).sum() };
+                            let nearest = piece.indices.iter().copied().min_by(|&a, &b| d2(a).total_cmp(&d2(b)));
+                            let v = offered.values.at(offered.points[nearest.unwrap_or(0)].index);
+                            self.code_attributes(&mut enc, &mut m, PointKind::Plain, [0; 3], v);
+                        }
+                    }
+                }
+            } else {
+                m.mode.encode(&mut enc, MODE_DIRECT);
+                let keys: Vec<u64> = voxel.iter().map(|p| p.cell).collect();
+                direct::encode(&mut enc, &mut m.direct, &self.shape, v, &keys);
+                if self.filter.is_some() && measure.is_some() {
+                    measured.cells.extend(voxel.iter().map(|p| self.global_cell(p)));
+                    measured.inputs.extend(voxel.iter().map(|p| p.index));
+                }
+                modes[0] += 1;
+                entry.point_count += voxel.len() as u32;
+                // Spec §8.4, §8.6: the voxel's attributes, in its points' order (sorted by key, as
+                // decoded).
+                if self.attributes.any() {
+                    for (k, p) in voxel.iter().enumerate() {
+                        let same = k > 0 && voxel[k - 1].cell == p.cell;
+                        let kind = if same { PointKind::Continues } else { PointKind::Starts };
+                        self.code_attributes(&mut enc, &mut m, kind, self.global_cell(p), input.values.at(p.index));
+                    }
+                }
+            }
+            start = end;
+        }
+        let refine_sse = match (self.filter, measure) {
+            (Some(f), Some(threads)) => {
+                refine_sse(f, &measured.cells, &measured.inputs, input.positions, &self.geometry, threads)
+            }
+            _ => RefineSse::default(),
+        };
+        if let Some(l) = self.las {
+            las_fields::encode(
+                &mut enc,
+                l.fields,
+                &l.widths,
+                l.gps_ordered,
+                input.points.iter().map(|p| p.index as usize),
+            );
+        }
+        CodedChunk { entry, bytes: enc.finish(), modes, refine_sse }
+    }
+
+    /// The learned offer for voxel `v` when it beats direct coding (spec §8.2), with the offered
+    /// points in the voxel's frame; `None`: code it direct. `voxel` holds the points direct coding
+    /// codes, `offered` those a learned offer codes, `refined` where direct coding's points would
+    /// decode with refinement.
+    fn offer(
+        &self,
+        m: &mut ChunkModels,
+        v: [u32; 3],
+        voxel: &[SortedPoint],
+        offered: &ChunkInput,
+        refined: Option<&[[f64; 3]]>,
+        merged: bool,
+    ) -> Option<(LearnedOffer, Vec<[f32; 3]>)> {
+        let (model, _) = self.model?;
+        if offered.points.len() < LEARNED_MIN_POINTS {
+            return None;
+        }
+        let g = &self.geometry;
+        let corner = g.corner(v);
+        let local: Vec<[f32; 3]> = offered
+            .points
+            .iter()
+            .map(|p| std::array::from_fn(|a| (offered.positions[p.index as usize][a] - corner[a]) as f32))
+            .collect();
+        let keys: Vec<u64> = voxel.iter().map(|p| p.cell).collect();
+        // Direct cost: what its cells would cost now, and its distortion.
+        let bits = direct::cost(&mut m.direct, &self.shape, v, &keys) + Cost::of(|c| m.mode.code(c, MODE_DIRECT));
+        let sse = match refined {
+            // The voxel's refined points against its input points, both ways.
+            Some(refined) => {
+                let decoded: Vec<[f32; 3]> =
+                    refined.iter().map(|p| std::array::from_fn(|a| (p[a] - corner[a]) as f32)).collect();
+                symmetric_sse(&local, &decoded)
+            }
+            None => {
+                let errors: Vec<f64> = offered
+                    .points
+                    .iter()
+                    .zip(&local)
+                    .map(|(p, l)| {
+                        let c = self.shape.cell(p.cell).unwrap_or([0; 3]);
+                        (0..3).map(|a| (l[a] as f64 - c[a] as f64 * g.step).powi(2)).sum::<f64>()
+                    })
+                    .collect();
+                let cells: Vec<u64> = offered.points.iter().map(|p| p.cell).collect();
+                quantisation_sse(&errors, &cells, merged, self.filter)
+            }
+        };
+        choose_mode(model, m, &local, DirectOffer { bits, sse }, g, self.lambda).map(|o| (o, local))
+    }
+
+    /// A point's global grid cell.
+    fn global_cell(&self, p: &SortedPoint) -> [u64; 3] {
+        self.geometry.global_cell(unmorton(p.voxel), self.shape.cell(p.cell).unwrap_or([0; 3]))
+    }
+
+    fn code_attributes(&self, enc: &mut Encoder, m: &mut ChunkModels, kind: PointKind, cell: [u64; 3], v: PointValues) {
+        let coded = code_attributes(enc, m, self.attributes, kind, cell, v);
+        debug_assert!(coded == Some(v), "the encoder's values are in range");
+    }
+}
+
+/// A chunk's direct points that the refinement is measured on: grid cells and input indices.
+#[derive(Default)]
+struct Measured {
+    cells: Vec<[u64; 3]>,
+    inputs: Vec<u32>,
+}
