@@ -152,6 +152,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         laz::decompress_buffer(&laz_bytes, &mut plain, laz::LazVlr::from_laz_items(items))?;
         let laz_dec_s = t.elapsed().as_secs_f64();
         assert_eq!(plain, records);
+        // The whole tile through .pct (default options, its LAS fields, at its own scale), against
+        // LAZ of the same records.
+        let opts = pct::codec::EncodeOptions { step: meta.finest_scale(), las_fields: true, ..Default::default() };
+        let t = Instant::now();
+        let file = pct::codec::encode(&cloud, &opts)?;
+        let pct_enc_s = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let back = pct::codec::decode(&file, &pct::codec::DecodeOptions::default())?;
+        let pct_dec_s = t.elapsed().as_secs_f64();
+        assert_eq!(back.cloud.len(), n);
+        println!(
+            "  whole tile: .pct {} bytes ({:.3} of LAZ of the records, {:.2} bits/point); encode {:.2} s, decode {:.2} s \
+             (all threads); laz {:.2} s / {:.2} s (one thread)",
+            file.len(),
+            file.len() as f64 / laz_full as f64,
+            file.len() as f64 * 8.0 / n as f64,
+            pct_enc_s,
+            pct_dec_s,
+            laz_enc_s,
+            laz_dec_s
+        );
         println!(
             "  speed (Mpoints/s): PCT fields encode {:.1} decode {:.1}; laz whole records compress {:.1} decompress {:.1}",
             n as f64 / enc_s / 1e6,

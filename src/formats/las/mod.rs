@@ -98,12 +98,7 @@ mod tests {
         PointCloud {
             positions: (0..n).map(|i| [i as f64 * 0.5, -(i as f64), 100.0 + i as f64 * 0.001]).collect(),
             intensity: Some((0..n).map(|i| i as f32).collect()),
-            las: None,
-            las_fields: None,
-            classification: None,
-            returns: None,
-            flags: None,
-            colour: None,
+            ..PointCloud::default()
         }
     }
 
