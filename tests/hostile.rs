@@ -82,6 +82,15 @@ fn dense_file() -> Vec<u8> {
     bytes
 }
 
+/// An error message a person can read: not empty, no Rust `Debug` structs (`Name { field: .. }`)
+/// and no raw control or replacement characters from the file's bytes.
+fn assert_readable(e: &impl std::fmt::Display) {
+    let m = e.to_string();
+    assert!(!m.is_empty());
+    assert!(!m.contains(" { ") && !m.contains(": Some(") && !m.contains("\\u{"), "Debug output in: {m}");
+    assert!(!m.chars().any(|c| c.is_control() || c == char::REPLACEMENT_CHARACTER), "raw bytes in: {m:?}");
+}
+
 fn opts() -> DecodeOptions {
     DecodeOptions { limits: Limits::fuzzing(), threads: 1, ..Default::default() }
 }
@@ -123,7 +132,7 @@ fn every_truncation_is_an_error() {
     for bytes in [small_file(), refined_file(), dense_file(), scan_file()] {
         for n in 0..bytes.len() {
             let e = decode(&bytes[..n], &opts()).expect_err(&format!("prefix of {n} bytes decoded"));
-            assert!(!e.to_string().is_empty());
+            assert_readable(&e);
         }
     }
 }
@@ -169,7 +178,7 @@ fn flips_behind_resealed_checksums(bytes: &[u8]) {
                 }
                 Err(e) => {
                     errors += 1;
-                    assert!(!e.to_string().is_empty());
+                    assert_readable(&e);
                 }
             }
         }
@@ -299,7 +308,10 @@ fn hostile_learned_voxels_give_errors_or_finite_points() {
                     assert_eq!(d.cloud.len() as u64, d.header.point_count);
                     assert!(d.cloud.positions.iter().flatten().all(|c| c.is_finite()), "byte {i}");
                 }
-                Err(_) => errors += 1,
+                Err(e) => {
+                    errors += 1;
+                    assert_readable(&e);
+                }
             }
         }
     }

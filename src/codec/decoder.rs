@@ -222,7 +222,10 @@ impl ChunkDecoder<'_> {
             prev_key = Some(vkey);
             let v = unmorton(vkey);
             if (0..3).any(|a| v[a] < e.voxel_min[a] || v[a] > e.voxel_max[a]) {
-                return Err(err(format!("voxel {voxel} at {v:?} lies outside the chunk's indexed box")));
+                return Err(err(format!(
+                    "voxel {voxel} at ({}, {}, {}) lies outside the chunk's indexed box",
+                    v[0], v[1], v[2]
+                )));
             }
             // Spec §8.2.
             let mode = m.mode.decode(&mut dec);
@@ -236,7 +239,7 @@ impl ChunkDecoder<'_> {
                 };
                 learned_points.clear();
                 modes[2] += learned::decode(&mut dec, lm, model, h.step, max_points, &mut learned_points)
-                    .map_err(|d| err(format!("voxel {voxel}: learned mode: {d:?}")))?;
+                    .map_err(|d| err(format!("voxel {voxel}: learned mode: {d}")))?;
                 // Hostile parameters (huge steps, codes or scales) can overflow f32: refuse, never emit.
                 if let Some(i) = learned_points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
                     return Err(err(format!("voxel {voxel}: learned mode: decoded point {i} is not finite")));

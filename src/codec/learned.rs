@@ -159,10 +159,13 @@ pub fn encode(enc: &mut Encoder, m: &mut Models, pieces: &[QuantPiece]) {
 }
 
 /// Why a learned voxel could not be decoded.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum LearnedError {
+    #[error("{claimed} pieces or points claimed where the chunk has {left} points left")]
     TooManyPoints { claimed: u64, left: u64 },
+    #[error("a piece of {claimed} points, more than the model's {max}")]
     PieceTooLarge { claimed: u64, max: usize },
+    #[error("{0}")]
     Model(String),
 }
 

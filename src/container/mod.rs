@@ -434,6 +434,16 @@ pub struct Container<'a> {
     pub sections: Vec<([u8; 4], u64)>,
 }
 
+/// A section tag as a person reads it: its four characters when they are printable ASCII
+/// (`"LASM"`), else its bytes in hex (`0x2e 0xa0 0x52 0x9c`), never raw bytes.
+fn tag_name(tag: &[u8; 4]) -> String {
+    if tag.iter().all(|b| b.is_ascii_graphic()) {
+        format!("\"{}\"", tag.iter().map(|&b| b as char).collect::<String>())
+    } else {
+        tag.iter().map(|b| format!("0x{b:02x}")).collect::<Vec<_>>().join(" ")
+    }
+}
+
 /// Reads a section at `offset`: checks its header, payload CRC and limits, and returns the
 /// header, the payload (decompressed when needed, borrowed when stored) and the next offset.
 fn read_section<'a>(
@@ -445,7 +455,7 @@ fn read_section<'a>(
         usize::try_from(offset).map_err(|_| ContainerError::malformed(offset, "section offset", "too large"))?;
     let rest = file.get(start..).unwrap_or(&[]);
     let h = SectionHeader::parse(rest, offset)?;
-    let tag = String::from_utf8_lossy(&h.tag).into_owned();
+    let tag = tag_name(&h.tag);
     if h.reserved != [0; 3] {
         return Err(ContainerError::malformed(offset + 5, "section reserved", format!("{tag}: must be 0")));
     }
@@ -574,7 +584,7 @@ pub fn parse<'a>(file: &'a [u8], budget: &Budget) -> Result<Container<'a>, Conta
                 return Err(ContainerError::malformed(
                     offset,
                     "section tag",
-                    format!("unexpected section {:?}", String::from_utf8_lossy(&tag)),
+                    format!("unexpected section {}", tag_name(&tag)),
                 ))
             }
         }
@@ -898,6 +908,13 @@ mod tests {
 
     fn entry() -> IndexEntry {
         IndexEntry { section_offset: 0, voxel_count: 2, point_count: 3, voxel_min: [0, 0, 0], voxel_max: [1, 0, 0] }
+    }
+
+    #[test]
+    fn section_tags_are_named_in_words_or_hex() {
+        assert_eq!(tag_name(b"LASM"), "\"LASM\"");
+        assert_eq!(tag_name(&[0x2e, 0xa0, 0x52, 0x9c]), "0x2e 0xa0 0x52 0x9c");
+        assert_eq!(tag_name(b"a b\n"), "0x61 0x20 0x62 0x0a");
     }
 
     #[test]
