@@ -514,11 +514,18 @@ fn encode_scan(
     let n = cloud.len();
     if n >= 16 * RUN {
         let rough = search.rough();
+        let rough_sensor = scan::sensor::find(&cloud.positions, rough);
         let mut sample_bytes = 0;
         for i in 0..8 {
             let s = i * (n - RUN) / 7;
             let run = quantise(&cloud.positions[s..s + RUN], rough)?;
-            sample_bytes += scan::encode_chunk(rough, &run, intensity.map(|v| &v[s..s + RUN])).len();
+            let values = intensity.map(|v| &v[s..s + RUN]);
+            let by_lag = scan::encode_chunk_lag(rough, &run, values, false).len();
+            let by_beams = rough_sensor.as_ref().map(|b| scan::encode_chunk_beams(rough, &run, values, b.chunk(s, s + RUN)));
+            sample_bytes += by_beams.map_or(by_lag, |b| b.len().min(by_lag));
+        }
+        if std::env::var_os("PCT_SCAN_DEBUG").is_some() {
+            eprintln!("DEBUG sample {} bpp vs grid {}", sample_bytes as f64 * 8.0 / (8 * RUN) as f64, grid_bytes as f64 * 8.0 / n as f64);
         }
         if sample_bytes as f64 / (8 * RUN) as f64 > 1.3 * grid_bytes as f64 / n as f64 {
             return None;
@@ -526,12 +533,19 @@ fn encode_scan(
     }
     let centre = search.refine();
     let points = quantise(&cloud.positions, centre)?;
+    let sensor = scan::sensor::find(&cloud.positions, centre);
     let size = opts.chunk_points.max(1);
     let ranges: Vec<(usize, usize)> =
         (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();
     let cells = grid.voxel_cells;
     let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
-        let bytes = scan::encode_chunk(centre, &points[s..e], intensity.map(|v| &v[s..e]));
+        let (chunk, values) = (&points[s..e], intensity.map(|v| &v[s..e]));
+        let by_lag = scan::encode_chunk_lag(centre, chunk, values, false);
+        // The beam layout where it is smaller, counting the byte a 1.9 chunk may spend on its layout.
+        let by_beams = sensor
+            .as_ref()
+            .map(|b| scan::encode_chunk_beams(centre, chunk, values, b.chunk(s, e)))
+            .filter(|b| b.len() < by_lag.len());
         let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
         let mut sse = 0.0;
         for (i, &p) in points.iter().enumerate().take(e).skip(s) {
@@ -546,11 +560,26 @@ fn encode_scan(
         }
         let entry =
             IndexEntry { section_offset: 0, voxel_count: 1, point_count: (e - s) as u32, voxel_min: lo, voxel_max: hi };
-        (entry, bytes, sse)
+        if std::env::var_os("PCT_SCAN_DEBUG").is_some() {
+            let b = sensor.as_ref().map(|b| scan::encode_chunk_beams(centre, chunk, values, b.chunk(s, e)).len());
+            eprintln!("DEBUG chunk {s}..{e}: lag {} beams {:?} (of {:?} beams), grid file {grid_bytes}", by_lag.len(), b, sensor.as_ref().map(|b| b.elevations.len()));
+        }
+        (entry, by_lag, by_beams, sse)
     });
-    let sse: f64 = coded.iter().map(|c| c.2).sum();
-    let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|(e, b, _)| (e, b)).collect();
+    let sse: f64 = coded.iter().map(|c| c.3).sum();
+    // A 1.9 file when any chunk takes the beam layout: then every chunk names its layout.
+    let layouts = coded.iter().any(|c| c.2.is_some());
+    let coded: Vec<(IndexEntry, Vec<u8>)> = coded
+        .into_iter()
+        .zip(&ranges)
+        .map(|((entry, by_lag, by_beams, _), &(s, e))| match by_beams {
+            Some(bytes) => (entry, bytes),
+            None if layouts => (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), true)),
+            None => (entry, by_lag),
+        })
+        .collect();
     let header = Header {
+        version_minor: if layouts { container::SCAN_LAYOUTS_MINOR } else { 0 },
         voxel_count: coded.len() as u64,
         chunk_count: coded.len() as u32,
         partition: PARTITION_SCAN,
@@ -1867,7 +1896,8 @@ struct ChunkRefinement<'a> {
 /// Spec §8.10, §10.4: a scan-order chunk's points, placed about its centre, with their intensities.
 fn decode_scan_chunk(chunk: &container::Chunk, h: &Header) -> Result<ChunkPoints, String> {
     let n = chunk.entry.point_count as usize;
-    let (c, points, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity())?;
+    let layouts = h.version_minor >= container::SCAN_LAYOUTS_MINOR;
+    let (c, points, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity(), layouts)?;
     let positions = points.iter().map(|&p| scan::position(c, p, h.step)).collect();
     let mut values = DecodedValues::with_capacity(h, 0);
     values.intensity =

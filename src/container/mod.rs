@@ -55,6 +55,9 @@ pub const PARTITION_GRID: u8 = 0;
 /// Spec §3 `partition` 1 (1.7): scan order, chunks of points in the sensor's order in spherical
 /// coordinates (§8.10).
 pub const PARTITION_SCAN: u8 = 1;
+/// The minor version from which each scan-order chunk names its layout (spec §8.10): a
+/// [`write`] caller asks for it with this `version_minor` in a partition 1 header.
+pub const SCAN_LAYOUTS_MINOR: u16 = 9;
 
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
 pub const TAG_INDEX: [u8; 4] = *b"CIDX";
@@ -639,7 +642,11 @@ pub fn write(
     // file, one without bits 3 to 5 a 1.4 file, one without bit 6 a 1.5 file, and one in grid
     // partition a 1.6 file.
     h.version_minor = if h.partition == PARTITION_SCAN {
-        7
+        if header.version_minor == SCAN_LAYOUTS_MINOR {
+            SCAN_LAYOUTS_MINOR
+        } else {
+            7
+        }
     } else if h.attributes & ATTR_COLOUR != 0 {
         6
     } else if h.attributes & (ATTR_CLASSIFICATION | ATTR_RETURNS | ATTR_FLAGS) != 0 {

@@ -1,0 +1,268 @@
+//! The beam layout of a scan chunk (spec §8.10.1, 1.9): a table of the sensor's beams in firing
+//! order, then each point's beam as a step through that order (1: the next beam fires, 0: the same
+//! beam again, ring after ring or a second return, more: returns dropped), its azimuth as a whole
+//! number of shot steps past the same beam's previous shot plus a residual, its range from that
+//! shot and its elevation from the beam's table entry or from that shot. A file written column
+//! after column, with dropped returns, staggered firing or dual returns, then predicts each point
+//! from its own beam as a ring-major file does.
+
+use super::{class, fine, point_from, to_grid, ChunkBeams, Intensities, Spherical, CLASSES, MAX_FINE_ANGLE};
+use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
+
+/// Most beams a chunk's table holds.
+pub const MAX_BEAMS: usize = 256;
+/// Largest |n · s| (fine units) of a point's whole shot steps: two turns at most.
+const MAX_STEPS_ANGLE: i64 = 1 << 27;
+/// Beam-step contexts, per beam of the previous point: whether that point's beam step was 0 (a
+/// second return follows a first, a ring a ring).
+const BEAM_CONTEXTS: usize = 2;
+/// Shot-step contexts: the previous point's |shot steps| (0, 1, 2 or more) times whether this
+/// point's beam is the previous point's.
+const STEP_CONTEXTS: usize = 6;
+
+/// Where the elevation of a beam's point is predicted from (spec §8.10.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ElevationSource {
+    /// The beam's table entry: a sensor whose file gives each beam one elevation.
+    Table = 0,
+    /// The same beam's previous shot (its table entry for the beam's first point): a sensor
+    /// whose beams' elevations vary with range (beams that do not start at the centre).
+    PreviousShot = 1,
+}
+
+/// The models of a beam-layout chunk.
+struct Models {
+    elevations: IntModel,
+    azimuth_step: IntModel,
+    elevation_source: UIntModel,
+    beam: Vec<UIntModel>,
+    steps: Vec<IntModel>,
+    range: Vec<IntModel>,
+    elevation: Vec<IntModel>,
+    azimuth: Vec<IntModel>,
+}
+
+impl Models {
+    fn new(beams: usize) -> Models {
+        Models {
+            elevations: IntModel::default(),
+            azimuth_step: IntModel::default(),
+            elevation_source: UIntModel::default(),
+            beam: vec![UIntModel::default(); BEAM_CONTEXTS * beams],
+            steps: vec![IntModel::default(); STEP_CONTEXTS],
+            range: vec![IntModel::default(); CLASSES],
+            elevation: vec![IntModel::default(); CLASSES],
+            azimuth: vec![IntModel::default(); CLASSES],
+        }
+    }
+}
+
+/// What the coder carries from point to point: per beam its last shot and the classes of that
+/// shot's residuals, and the previous point's beam, beam step and shot steps.
+struct State {
+    last: Vec<Option<Spherical>>,
+    classes: Vec<[usize; 3]>,
+    previous: Option<Spherical>,
+    beam: usize,
+    beam_step: usize,
+    shot_steps: i64,
+}
+
+impl State {
+    fn new(beams: usize) -> State {
+        State {
+            last: vec![None; beams],
+            classes: vec![[0; 3]; beams],
+            previous: None,
+            beam: 0,
+            beam_step: 0,
+            shot_steps: 0,
+        }
+    }
+
+    fn beam_context(&self) -> usize {
+        self.beam * BEAM_CONTEXTS + usize::from(self.beam_step == 0)
+    }
+
+    fn step_context(&self, beam_step: usize) -> usize {
+        (self.shot_steps.unsigned_abs().min(2) as usize) * 2 + usize::from(beam_step == 0)
+    }
+
+    /// The prediction (range, fine elevation, fine azimuth before the shot steps) of a point of
+    /// `beam`, and whether that beam has a previous shot (then the shot steps are coded).
+    fn predict(&self, beam: usize, table: &[i64], source: ElevationSource) -> ((i64, i64, i64), bool) {
+        match self.last[beam] {
+            Some(p) => {
+                let (e, a) = fine(&p);
+                let e = if source == ElevationSource::Table { table[beam] } else { e };
+                ((p.range, e, a), true)
+            }
+            None => {
+                let (r, a) = self.previous.map_or((0, 0), |p| (p.range, fine(&p).1));
+                ((r, table[beam], a), false)
+            }
+        }
+    }
+
+    fn update(&mut self, beam: usize, beam_step: usize, shot_steps: i64, p: Spherical, d: [i64; 3]) {
+        self.last[beam] = Some(p);
+        self.classes[beam] = d.map(class);
+        self.previous = Some(p);
+        (self.beam, self.beam_step, self.shot_steps) = (beam, beam_step, shot_steps);
+    }
+}
+
+/// The whole shot steps from `from` (fine units) nearest to `to`, within [`MAX_STEPS_ANGLE`].
+fn shot_steps(from: i64, to: i64, step: i64) -> i64 {
+    if step == 0 {
+        return 0;
+    }
+    let n = ((to - from) as f64 / step as f64).round() as i64;
+    n.clamp(-MAX_STEPS_ANGLE / step.abs(), MAX_STEPS_ANGLE / step.abs())
+}
+
+/// The reference encoder's elevation source: the one whose elevation residuals over the chunk
+/// have the fewer significant bits.
+fn choose_elevation_source(points: &[Spherical], b: ChunkBeams) -> ElevationSource {
+    let mut last: Vec<Option<i64>> = vec![None; b.elevations.len()];
+    let (mut table, mut previous) = (0u64, 0u64);
+    let bits = |v: i64| u64::from(64 - v.unsigned_abs().leading_zeros());
+    for (p, &beam) in points.iter().zip(b.beam_of) {
+        let k = super::angle_bits(p.range);
+        let t = b.elevations[beam as usize];
+        table += bits(p.elevation - to_grid(t, k));
+        previous += bits(p.elevation - to_grid(last[beam as usize].unwrap_or(t), k));
+        last[beam as usize] = Some(fine(p).0);
+    }
+    if previous < table {
+        ElevationSource::PreviousShot
+    } else {
+        ElevationSource::Table
+    }
+}
+
+/// Codes the points of a chunk after its centre and layout, each with its beam and its quantised
+/// intensity when given.
+pub fn encode_points(enc: &mut Encoder, points: &[Spherical], intensity: Option<&[u16]>, b: ChunkBeams) {
+    let count = b.elevations.len();
+    debug_assert!((1..=MAX_BEAMS).contains(&count) && b.beam_of.len() == points.len());
+    UIntModel::default().encode(enc, count as u64 - 1);
+    let mut m = Models::new(count);
+    let mut previous = 0;
+    for &e in b.elevations {
+        m.elevations.encode(enc, e - previous);
+        previous = e;
+    }
+    let step = b.azimuth_step;
+    m.azimuth_step.encode(enc, step);
+    let source = choose_elevation_source(points, b);
+    m.elevation_source.encode(enc, source as u64);
+    let mut intensities = Intensities::new(count);
+    let mut s = State::new(count);
+    let mut acct = [0f64; 5];
+    for (j, p) in points.iter().enumerate() {
+        let beam = b.beam_of[j] as usize;
+        let beam_step = (beam + count - s.beam) % count;
+        acct[0] += m.beam[s.beam_context()].cost(beam_step as u64);
+        m.beam[s.beam_context()].encode(enc, beam_step as u64);
+        let ((pr, pe, pa), has_shot) = s.predict(beam, b.elevations, source);
+        let k = super::angle_bits(p.range);
+        let c = s.classes[beam];
+        let residual = |n: i64| p.azimuth - to_grid(pa + n * step, k);
+        let mut n = 0;
+        if has_shot {
+            // Where the azimuth's unit is coarser than a shot step (near points), several step
+            // counts give the same azimuth: the cheapest pair of step count and residual.
+            let steps = &m.steps[s.step_context(beam_step)];
+            let nearest = shot_steps(pa, fine(p).1, step);
+            let bound = MAX_STEPS_ANGLE / step.abs().max(1);
+            n = [nearest, nearest - 1, nearest + 1, s.shot_steps, 1]
+                .into_iter()
+                .filter(|v| v.abs() <= bound)
+                .map(|v| (steps.cost(v) + m.azimuth[c[2]].cost(residual(v)), v))
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .map_or(nearest, |(_, v)| v);
+            acct[1] += m.steps[s.step_context(beam_step)].cost(n);
+            m.steps[s.step_context(beam_step)].encode(enc, n);
+        }
+        let d = [p.range - pr, p.elevation - to_grid(pe, k), residual(n)];
+        acct[2] += m.range[c[0]].cost(d[0]);
+        acct[3] += m.elevation[c[1]].cost(d[1]);
+        acct[4] += m.azimuth[c[2]].cost(d[2]);
+        m.range[c[0]].encode(enc, d[0]);
+        m.elevation[c[1]].encode(enc, d[1]);
+        m.azimuth[c[2]].encode(enc, d[2]);
+        if let Some(values) = intensity {
+            intensities.encode(enc, beam, values[j], d[0]);
+        }
+        s.update(beam, beam_step, n, *p, d);
+    }
+    if std::env::var_os("PCT_SCAN_DEBUG").is_some() {
+        let n = points.len() as f64;
+        eprintln!("DEBUG bits/pt beam {:.2} steps {:.2} range {:.2} elev {:.2} azim {:.2} (source {source:?}, step {step})", acct[0] / n, acct[1] / n, acct[2] / n, acct[3] / n, acct[4] / n);
+    }
+}
+
+/// Decodes `n` points coded by [`encode_points`].
+pub fn decode_points(dec: &mut Decoder, n: usize, intensity: bool) -> Result<(Vec<Spherical>, Option<Vec<u16>>), String> {
+    let count = UIntModel::default().decode(dec).saturating_add(1);
+    if count > MAX_BEAMS as u64 {
+        return Err(format!("{count} beams is over {MAX_BEAMS}"));
+    }
+    let count = count as usize;
+    let mut m = Models::new(count);
+    let mut table = Vec::with_capacity(count);
+    let mut previous = 0i64;
+    for i in 0..count {
+        let e = previous.checked_add(m.elevations.decode(dec)).filter(|e| e.abs() <= MAX_FINE_ANGLE);
+        let Some(e) = e else {
+            return Err(format!("beam {i}: elevation outside ±2^26 units of 2^-24 rad"));
+        };
+        table.push(e);
+        previous = e;
+    }
+    let step = m.azimuth_step.decode(dec);
+    if step.unsigned_abs() > MAX_FINE_ANGLE as u64 {
+        return Err(format!("azimuth step {step} is outside ±2^26"));
+    }
+    let source = match m.elevation_source.decode(dec) {
+        0 => ElevationSource::Table,
+        1 => ElevationSource::PreviousShot,
+        other => return Err(format!("unknown elevation source {other}")),
+    };
+    if dec.overrun() {
+        return Err("the payload ends within the beam table".into());
+    }
+    let mut points = Vec::with_capacity(n);
+    let mut values = intensity.then(|| Vec::with_capacity(n));
+    let mut intensities = Intensities::new(count);
+    let mut s = State::new(count);
+    for j in 0..n {
+        let beam_step = m.beam[s.beam_context()].decode(dec);
+        if beam_step >= count as u64 {
+            return Err(format!("point {j}: beam step {beam_step} is not below the {count} beams"));
+        }
+        let beam_step = beam_step as usize;
+        let beam = (s.beam + beam_step) % count;
+        let ((pr, pe, pa), has_shot) = s.predict(beam, &table, source);
+        let mut n = 0;
+        if has_shot {
+            n = m.steps[s.step_context(beam_step)].decode(dec);
+            if n.checked_mul(step).is_none_or(|v| v.abs() > MAX_STEPS_ANGLE) {
+                return Err(format!("point {j}: {n} shot steps of {step} is over 2^27 units of 2^-24 rad"));
+            }
+        }
+        let c = s.classes[beam];
+        let d = [m.range[c[0]].decode(dec), m.elevation[c[1]].decode(dec), m.azimuth[c[2]].decode(dec)];
+        let point = point_from((pr, pe, pa + n * step), d).map_err(|e| format!("point {j}: {e}"))?;
+        if let Some(values) = values.as_mut() {
+            values.push(intensities.decode(dec, beam, d[0]).map_err(|e| format!("point {j}: {e}"))?);
+        }
+        if dec.overrun() {
+            return Err(format!("the payload ends within point {j}"));
+        }
+        points.push(point);
+        s.update(beam, beam_step, n, point, d);
+    }
+    Ok((points, values))
+}

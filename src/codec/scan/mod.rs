@@ -1,0 +1,332 @@
+//! Scan chunks (spec §8.10, partition 1): a sweep's points in the order its sensor measured them,
+//! each in spherical coordinates about a centre the chunk names (where the sensor was) and
+//! predicted from the same beam's previous shot, as G-PCC's predictive geometry does. Two layouts
+//! find that shot: [`lag`] (1.7), a fixed number of points back, and [`beams`] (1.9), the beam each
+//! point names, from a table of the sensor's beams that the encoder finds in the sweep
+//! ([`sensor`]). A 1.9 chunk names its layout; a 1.7 chunk has the lag layout.
+
+pub mod beams;
+pub mod lag;
+mod search;
+pub mod sensor;
+
+pub use lag::MAX_LAG;
+pub use search::CentreSearch;
+
+use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
+
+/// Angles are predicted in units of 2^-24 rad (0.06 mm of arc at 1 km).
+pub const FINE_BITS: u32 = 24;
+/// Largest range, in steps: 2^24 - 1, so that the finest angle (2^-24 rad) still keeps a point
+/// within half a step of arc (see [`angle_bits`]). Farther points would be coarser than that, so
+/// such a cloud (points farther apart than that) is not coded in scan order.
+pub const MAX_RANGE: i64 = (1 << FINE_BITS) - 1;
+/// Largest magnitude of an angle in units of 2^-24 rad: 2^26 > π · 2^24.
+pub(crate) const MAX_FINE_ANGLE: i64 = 1 << 26;
+/// Contexts by the previous residual's bit length, 0..=12.
+pub(crate) const CLASSES: usize = 13;
+/// Intensity contexts: the previous intensity residual's class times three range-residual
+/// classes (the same surface, near, a jump).
+const INTENSITY_MODELS: usize = CLASSES * 3;
+
+/// A point quantised in spherical coordinates (spec §8.10).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Spherical {
+    /// Distance from the origin, in steps.
+    pub range: i64,
+    /// Elevation above the xy plane, in units of 2^-k rad, k = [`angle_bits`]`(range)`.
+    pub elevation: i64,
+    /// Azimuth from +x towards +y, in units of 2^-k rad.
+    pub azimuth: i64,
+}
+
+/// `k`, the angles' resolution of a point at `range` steps: the smallest k with 2^k > range (the
+/// bit length of `range`, at most 24). An input point at range r ≤ range + 1/2 steps is then
+/// within half a unit of angle, r / (2 (range + 1)) < 1/2 step of arc, of its decoded direction,
+/// and within √(1/4 + 1/2) ≈ 0.87 step of its decoded position (spec §10.4).
+pub fn angle_bits(range: i64) -> u32 {
+    (64 - (range.max(0) as u64).leading_zeros()).min(FINE_BITS)
+}
+
+/// Quantises `p` (metres about the chunk's centre) at `step`; `None` when its range exceeds
+/// [`MAX_RANGE`] steps.
+pub fn quantise(p: [f64; 3], step: f64) -> Option<Spherical> {
+    let rho = p[0].hypot(p[1]);
+    let r = (rho.hypot(p[2]) / step).round();
+    if r.is_nan() || r > MAX_RANGE as f64 {
+        return None;
+    }
+    let range = r as i64;
+    let unit = (1u64 << angle_bits(range)) as f64;
+    let elevation = (p[2].atan2(rho) * unit).round() as i64;
+    let azimuth = (p[1].atan2(p[0]) * unit).round() as i64;
+    Some(Spherical { range, elevation, azimuth })
+}
+
+/// Spec §10.4: the position in metres of a point of a chunk whose centre is `centre`.
+pub fn position(centre: [f64; 3], s: Spherical, step: f64) -> [f64; 3] {
+    let unit = (1u64 << angle_bits(s.range)) as f64;
+    let r = s.range as f64 * step;
+    let (st, ct) = (s.elevation as f64 / unit).sin_cos();
+    let (sf, cf) = (s.azimuth as f64 / unit).sin_cos();
+    [centre[0] + r * ct * cf, centre[1] + r * ct * sf, centre[2] + r * st]
+}
+
+/// `fine` (units of 2^-24 rad) rounded half up to units of 2^-k rad.
+pub(crate) fn to_grid(fine: i64, k: u32) -> i64 {
+    let shift = FINE_BITS - k;
+    if shift == 0 {
+        return fine;
+    }
+    (fine + (1 << (shift - 1))) >> shift
+}
+
+pub(crate) fn class(v: i64) -> usize {
+    ((64 - v.unsigned_abs().leading_zeros()) as usize).min(CLASSES - 1)
+}
+
+fn range_class(dr: i64) -> usize {
+    match dr.unsigned_abs() {
+        0..=1 => 0,
+        2..=15 => 1,
+        _ => 2,
+    }
+}
+
+
+pub(crate) fn fine(s: &Spherical) -> (i64, i64) {
+    let shift = FINE_BITS - angle_bits(s.range);
+    (s.elevation << shift, s.azimuth << shift)
+}
+
+/// Spec §8.10: the point whose residuals `d` (range, elevation, azimuth) are against the
+/// prediction `(range, fine elevation, fine azimuth)`; an error when it is out of bounds.
+pub(crate) fn point_from(pred: (i64, i64, i64), d: [i64; 3]) -> Result<Spherical, String> {
+    let (pr, pe, pa) = pred;
+    let range = pr.checked_add(d[0]).filter(|r| (0..=MAX_RANGE).contains(r));
+    let Some(range) = range else {
+        return Err(format!("range {pr} + {} is outside 0..=2^24-1", d[0]));
+    };
+    let k = angle_bits(range);
+    // |pred| ≤ 2^28 and |the residual| < 2^63 keep this exact; larger is an error.
+    let angle = |pred_fine: i64, residual: i64, what: &str| -> Result<i64, String> {
+        let v = to_grid(pred_fine, k).checked_add(residual);
+        match v.filter(|v| v.unsigned_abs() <= (MAX_FINE_ANGLE >> (FINE_BITS - k)) as u64) {
+            Some(v) => Ok(v),
+            None => Err(format!("{what} outside ±2^26 units of 2^-24 rad")),
+        }
+    };
+    Ok(Spherical { range, elevation: angle(pe, d[1], "elevation")?, azimuth: angle(pa, d[2], "azimuth")? })
+}
+
+/// The intensities of a chunk, each predicted from the last one of its slot (the point before in
+/// the lag layout, the same beam's previous shot in the beam layout; a slot's first from the
+/// point before), in contexts of that slot's last residual class and of the range residual.
+pub(crate) struct Intensities {
+    models: Vec<IntModel>,
+    /// Per slot: the last quantised intensity and the class of its residual; `None` before any.
+    slots: Vec<Option<(i64, usize)>>,
+    last: i64,
+}
+
+impl Intensities {
+    pub fn new(slots: usize) -> Intensities {
+        Intensities { models: vec![IntModel::default(); INTENSITY_MODELS], slots: vec![None; slots], last: 0 }
+    }
+
+    fn context(&self, slot: usize, dr: i64) -> (i64, usize) {
+        let (prev, c) = self.slots[slot].unwrap_or((self.last, 0));
+        (prev, c * 3 + range_class(dr))
+    }
+
+    fn update(&mut self, slot: usize, v: i64, di: i64) {
+        self.slots[slot] = Some((v, class(di)));
+        self.last = v;
+    }
+
+    pub fn encode(&mut self, enc: &mut Encoder, slot: usize, value: u16, dr: i64) {
+        let (prev, ctx) = self.context(slot, dr);
+        let di = value as i64 - prev;
+        self.models[ctx].encode(enc, di);
+        self.update(slot, value as i64, di);
+    }
+
+    pub fn decode(&mut self, dec: &mut Decoder, slot: usize, dr: i64) -> Result<u16, String> {
+        let (prev, ctx) = self.context(slot, dr);
+        let di = self.models[ctx].decode(dec);
+        let Some(v) = prev.checked_add(di).filter(|v| (0..=u16::MAX as i64).contains(v)) else {
+            return Err(format!("intensity {prev} + {di} is outside 0..=65535"));
+        };
+        self.update(slot, v, di);
+        Ok(v as u16)
+    }
+}
+
+/// How the points of a 1.9 chunk find the same beam's previous shot (spec §8.10).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Layout {
+    /// A fixed number of points back (the only layout of 1.7).
+    Lag = 0,
+    /// Each point names its beam, from the chunk's table of beams.
+    Beams = 1,
+}
+
+/// The sensor's beams as the encoder found them, for one chunk: the table (each beam's elevation
+/// in units of 2^-24 rad, in firing order), the azimuth step and each point's beam.
+#[derive(Debug, Clone, Copy)]
+pub struct ChunkBeams<'a> {
+    pub elevations: &'a [i64],
+    /// The azimuth between a beam's shots, in units of 2^-24 rad.
+    pub azimuth_step: i64,
+    pub beam_of: &'a [u16],
+}
+
+fn write_centre(enc: &mut Encoder, centre: [f64; 3]) {
+    for c in centre {
+        enc.raw_bits(c.to_bits(), 64);
+    }
+}
+
+/// Codes a chunk in the lag layout: its centre, then (`framed`, in a 1.9 file) its layout, then
+/// its points about that centre, each with its quantised intensity when given. Unframed, the chunk
+/// is a 1.7 chunk.
+pub fn encode_chunk_lag(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>, framed: bool) -> Vec<u8> {
+    let mut enc = Encoder::new();
+    write_centre(&mut enc, centre);
+    if framed {
+        UIntModel::default().encode(&mut enc, Layout::Lag as u64);
+    }
+    lag::encode_points(&mut enc, points, intensity, lag::choose_lag(points));
+    enc.finish()
+}
+
+/// Codes a chunk of a 1.9 file in the beam layout: its centre, its layout, its table of beams,
+/// then its points about that centre.
+pub fn encode_chunk_beams(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>, b: ChunkBeams) -> Vec<u8> {
+    let mut enc = Encoder::new();
+    write_centre(&mut enc, centre);
+    UIntModel::default().encode(&mut enc, Layout::Beams as u64);
+    beams::encode_points(&mut enc, points, intensity, b);
+    enc.finish()
+}
+
+/// A decoded chunk: its centre, its points about it, their quantised intensities.
+pub type DecodedChunk = ([f64; 3], Vec<Spherical>, Option<Vec<u16>>);
+
+/// Decodes a chunk of `n` points, of a 1.9 file (which names its layout) when `layouts`, else of
+/// 1.7; the error says what was wrong and at which point.
+pub fn decode_chunk(payload: &[u8], n: usize, intensity: bool, layouts: bool) -> Result<DecodedChunk, String> {
+    let mut dec = Decoder::new(payload);
+    let centre: [f64; 3] = std::array::from_fn(|_| f64::from_bits(dec.raw_bits(64)));
+    if !centre.iter().all(|c| c.is_finite()) {
+        return Err(format!("centre {centre:?} is not finite"));
+    }
+    let layout = if layouts { UIntModel::default().decode(&mut dec) } else { Layout::Lag as u64 };
+    let (points, values) = match layout {
+        0 => lag::decode_points(&mut dec, n, intensity)?,
+        1 => beams::decode_points(&mut dec, n, intensity)?,
+        other => return Err(format!("unknown layout {other}")),
+    };
+    Ok((centre, points, values))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn angle_bits_keeps_one_unit_of_angle_under_one_step_of_arc() {
+        for range in 0..5000i64 {
+            let k = angle_bits(range);
+            assert!(range < 1 << k, "range {range}");
+            assert!(k == 0 || range + 1 > 1 << (k - 1), "k is the smallest: {range}");
+        }
+        assert_eq!(angle_bits(MAX_RANGE), FINE_BITS);
+    }
+
+    #[test]
+    fn quantised_points_lie_within_half_a_step_of_range_and_of_arc() {
+        let step = 0.01;
+        let mut seed = 7u64;
+        for i in 0..40000 {
+            // Half of them within 10 steps of the origin, where the angles are coarsest.
+            let scale = if i % 2 == 0 { 160.0 } else { 20.0 * step };
+            let mut c = || {
+                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * scale
+            };
+            let p = [c(), c(), c() / 8.0];
+            let q = position([0.0; 3], quantise(p, step).unwrap(), step);
+            let err = (0..3).map(|a| (q[a] - p[a]).powi(2)).sum::<f64>().sqrt();
+            assert!(err <= step * 3f64.sqrt() / 2.0 + 1e-9, "{p:?} -> {q:?}: {err}");
+        }
+    }
+
+    /// A 16-beam sensor in a 10 x 14 m room, 600 shots a turn: ring after ring, or column after
+    /// column (all beams of one azimuth, then the next, as Velodyne fires them).
+    fn room(column_major: bool) -> Vec<Spherical> {
+        let shot = |beam: usize, col: usize| {
+            let (e, a) = ((-15.0 + 2.0 * beam as f64).to_radians(), col as f64 * std::f64::consts::TAU / 600.0);
+            let dir = [e.cos() * a.cos(), e.cos() * a.sin(), e.sin()];
+            // Distance to the walls at x = ±5, y = ±7, floor z = -1.8, ceiling z = 1.2.
+            let t = [5.0, 7.0, if dir[2] < 0.0 { 1.8 } else { 1.2 }]
+                .iter()
+                .zip(&dir)
+                .map(|(h, d)| if d.abs() > 1e-9 { h / d.abs() } else { f64::INFINITY })
+                .fold(f64::INFINITY, f64::min);
+            quantise(dir.map(|d| d * t), 0.01).unwrap()
+        };
+        let mut v = Vec::new();
+        for outer in 0..if column_major { 600 } else { 16 } {
+            for inner in 0..if column_major { 16 } else { 600 } {
+                v.push(if column_major { shot(inner, outer) } else { shot(outer, inner) });
+            }
+        }
+        v
+    }
+
+    fn lag_chunk(points: &[Spherical], lag: usize) -> Vec<u8> {
+        let mut enc = Encoder::new();
+        write_centre(&mut enc, [0.0; 3]);
+        lag::encode_points(&mut enc, points, None, lag);
+        enc.finish()
+    }
+
+    #[test]
+    fn the_lag_follows_the_sensors_order() {
+        // Measured: 3 935 bytes ring after ring; column after column 3 137 with lag 16 and
+        // 11 473 with lag 1.
+        let (rings, columns) = (room(false), room(true));
+        assert_eq!(lag::choose_lag(&rings), 1);
+        assert_eq!(lag::choose_lag(&columns), 16);
+        let ring_bytes = encode_chunk_lag([0.0; 3], &rings, None, false).len();
+        let column_bytes = encode_chunk_lag([0.0; 3], &columns, None, false).len();
+        let column_lag_1 = lag_chunk(&columns, 1).len();
+        assert!((column_bytes as f64) < 1.15 * ring_bytes as f64, "{column_bytes} vs {ring_bytes}");
+        assert!(column_lag_1 as f64 > 1.3 * column_bytes as f64, "{column_lag_1} vs {column_bytes}");
+        let (_, back, _) = decode_chunk(&encode_chunk_lag([0.0; 3], &columns, None, false), columns.len(), false, false).unwrap();
+        assert_eq!(back, columns);
+    }
+
+    #[test]
+    fn chunks_round_trip_and_reject_truncation() {
+        let step = 0.02;
+        let points: Vec<Spherical> = (0..3000)
+            .map(|i| {
+                let a = i as f64 * 0.003;
+                let r = 10.0 + (i % 97) as f64 * 0.05;
+                quantise([r * a.cos(), r * a.sin(), -1.7 + (i / 1000) as f64 * 0.3], step).unwrap()
+            })
+            .collect();
+        let intensity: Vec<u16> = (0..3000).map(|i| (i * 37 % 256) as u16).collect();
+        let bytes = encode_chunk_lag([0.0; 3], &points, Some(&intensity), false);
+        let (_, back, values) = decode_chunk(&bytes, points.len(), true, false).unwrap();
+        assert_eq!(back, points);
+        assert_eq!(values.unwrap(), intensity);
+        let (_, back, values) =
+            decode_chunk(&encode_chunk_lag([0.0; 3], &points, None, false), points.len(), false, false).unwrap();
+        assert_eq!((back, values), (points.clone(), None));
+        let err = decode_chunk(&bytes[..bytes.len() / 2], points.len(), true, false).unwrap_err();
+        assert!(err.contains("the payload ends within point"), "{err}");
+    }
+}

@@ -1,0 +1,142 @@
+//! The reference encoder's search for a sweep's centre (spec §8.10, informative).
+
+use super::lag::{azimuth_step, residual_bits, residuals};
+use super::{angle_bits, fine, quantise, to_grid, Spherical};
+
+/// How many points back the window cost looks for a point's predictor.
+const WINDOW: usize = 64;
+/// The window cost is used where it is under this fraction of lag 1's.
+const WINDOW_GAIN: f64 = 0.75;
+
+/// The significant bits of each point's residuals against the best of the `window` points before
+/// it (no azimuth step): a cost that does not depend on the order the sensor's beams are written in.
+fn window_cost(q: &[Spherical], window: usize) -> u64 {
+    (1..q.len())
+        .map(|j| {
+            let p = q[j];
+            let k = angle_bits(p.range);
+            (j.saturating_sub(window)..j)
+                .map(|i| {
+                    let (e, a) = fine(&q[i]);
+                    residual_bits(&[p.range - q[i].range, p.elevation - to_grid(e, k), p.azimuth - to_grid(a, k)])
+                })
+                .min()
+                .unwrap_or(0)
+        })
+        .sum()
+}
+
+/// The reference encoder's search for a sweep's centre (spec §8.10, informative): where its
+/// sensor was, found as the point about which a sample of the sweep (4 runs of 512 consecutive
+/// points) has the fewest significant residual bits in scan order. It starts from the best of the
+/// coordinates' origin (a sweep in its sensor's frame), the middle of the bounding box and the
+/// centroid of the densest 1 % of 0.25 m cells (a sweep is densest around its sensor), and
+/// [`CentreSearch::refine`] then moves along each axis in steps halving from 2 m (8 m from the
+/// last two) to 1/64 m. Centres are rounded to a multiple of `step`.
+pub struct CentreSearch {
+    sample: Vec<[f64; 3]>,
+    step: f64,
+    /// 1: the cost of lag 1; more: each point predicted from the best of that many points before.
+    window: usize,
+    start: [f64; 3],
+    start_cost: u64,
+    delta: f64,
+}
+
+impl CentreSearch {
+    pub fn new(positions: &[[f64; 3]], bounds: ([f64; 3], [f64; 3]), step: f64) -> CentreSearch {
+        const RUN: usize = 512;
+        let sample: Vec<[f64; 3]> = if positions.len() <= 4 * RUN {
+            positions.to_vec()
+        } else {
+            (0..4)
+                .flat_map(|i| {
+                    let s = i * (positions.len() - RUN) / 3;
+                    positions[s..s + RUN].to_vec()
+                })
+                .collect()
+        };
+        let (lo, hi) = bounds;
+        let middle: [f64; 3] = std::array::from_fn(|a| (lo[a] + hi[a]) / 2.0);
+        let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - lo[a]) / 0.25).floor() as i64) };
+        let mut counts: std::collections::HashMap<[i64; 3], u32> = std::collections::HashMap::new();
+        positions.iter().for_each(|p| *counts.entry(cell(p)).or_insert(0) += 1);
+        let mut sizes: Vec<u32> = counts.values().copied().collect();
+        let threshold = match sizes.len() {
+            0 => 0,
+            len => *sizes.select_nth_unstable(len - 1 - (len - 1) / 100).1,
+        };
+        let (mut sum, mut n) = ([0.0; 3], 0.0);
+        for p in positions.iter().filter(|p| counts.get(&cell(p)).is_some_and(|&k| k >= threshold)) {
+            (0..3).for_each(|a| sum[a] += p[a]);
+            n += 1.0;
+        }
+        let dense = if n > 0.0 { sum.map(|v| v / n) } else { middle };
+        let mut search = CentreSearch { sample, step, window: 1, start: [0.0; 3], start_cost: u64::MAX, delta: 2.0 };
+        let starts = [([0.0; 3], 2.0), (middle, 8.0), (dense, 8.0)];
+        let best = |search: &CentreSearch| starts.iter().map(|&(c, _)| search.cost(c)).collect::<Vec<_>>();
+        let by_lag = best(&search);
+        search.window = WINDOW;
+        let by_window = best(&search);
+        // A file whose points do not follow their beam's previous shot (column after column,
+        // staggered) searches with the window.
+        if (*by_window.iter().min().unwrap_or(&0) as f64) >= WINDOW_GAIN * *by_lag.iter().min().unwrap_or(&0) as f64 {
+            search.window = 1;
+        }
+        let costs = if search.window == 1 { by_lag } else { by_window };
+        for (&(c, delta), k) in starts.iter().zip(costs) {
+            if k < search.start_cost {
+                (search.start, search.start_cost, search.delta) = (c, k, delta);
+            }
+        }
+        search
+    }
+
+    fn cost(&self, c: [f64; 3]) -> u64 {
+        let q: Option<Vec<Spherical>> =
+            self.sample.iter().map(|p| quantise([p[0] - c[0], p[1] - c[1], p[2] - c[2]], self.step)).collect();
+        let Some(q) = q else { return u64::MAX };
+        if self.window > 1 {
+            return window_cost(&q, self.window);
+        }
+        let s = azimuth_step(&q, 1);
+        (0..q.len()).map(|j| residual_bits(&residuals(&q, j, 1, s))).sum()
+    }
+
+    fn rounded(&self, c: [f64; 3]) -> [f64; 3] {
+        c.map(|v| (v / self.step).round() * self.step)
+    }
+
+    /// The best start, before any search.
+    pub fn rough(&self) -> [f64; 3] {
+        self.rounded(self.start)
+    }
+
+    /// The centre the search ends at.
+    pub fn refine(&self) -> [f64; 3] {
+        if self.window > 1 {
+            // The window cost only tells the starts apart: moved a little, its minimum over so
+            // many predictors is noise.
+            return self.rough();
+        }
+        let (mut c, mut best, mut delta) = (self.start, self.start_cost, self.delta);
+        while delta >= 1.0 / 64.0 {
+            for a in 0..3 {
+                for sign in [1.0, -1.0] {
+                    loop {
+                        let mut t = c;
+                        t[a] += sign * delta;
+                        let k = self.cost(t);
+                        if k >= best {
+                            break;
+                        }
+                        (c, best) = (t, k);
+                    }
+                }
+            }
+            delta /= 2.0;
+        }
+        self.rounded(c)
+    }
+}
+

@@ -1,0 +1,181 @@
+//! The reference encoder's model of a spinning sensor (spec §8.10.1, informative): its beams,
+//! found as the peaks of a histogram of the points' elevations about the sweep's centre, and the
+//! order they fire in, found from which beam follows which in the file.
+
+use super::beams::MAX_BEAMS;
+use super::FINE_BITS;
+
+/// Histogram bins of elevation: 2^-12 rad (0.014°), finer than any sensor's beam spacing.
+const BIN_BITS: u32 = 12;
+/// A peak stays a beam of its own when the histogram between it and its neighbour falls below
+/// this fraction of the smaller of the two.
+const VALLEY: f64 = 0.5;
+
+/// A beam's peak is at least this fraction of its neighbours'.
+const MIN_PEAK: f64 = 0.2;
+
+/// The beams of a sweep: each beam's elevation in units of 2^-24 rad, in firing order, and each
+/// point's beam.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Beams {
+    pub elevations: Vec<i64>,
+    /// The azimuth between a beam's shots, in units of 2^-24 rad: the median over the points of
+    /// the difference to their beam's previous shot, of those under 0.02 rad and not zero.
+    pub azimuth_step: i64,
+    pub beam_of: Vec<u16>,
+}
+
+/// The beams of the points at `positions` about `centre`; `None` when the elevations show no more
+/// than [`MAX_BEAMS`] peaks (no spinning sensor's rings: then the lag layout is all there is).
+pub fn find(positions: &[[f64; 3]], centre: [f64; 3]) -> Option<Beams> {
+    let elevation = |p: &[f64; 3]| {
+        let v = [p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]];
+        v[2].atan2(v[0].hypot(v[1]))
+    };
+    let theta: Vec<f64> = positions.iter().map(elevation).collect();
+    // Far points weigh more: a beam that does not start at the centre spreads its near points'
+    // elevations.
+    let weight: Vec<u32> = positions
+        .iter()
+        .map(|p| (p[0] - centre[0]).hypot(p[1] - centre[1]).hypot(p[2] - centre[2]).clamp(1.0, 32.0).round() as u32)
+        .collect();
+    let unit = (1u64 << BIN_BITS) as f64;
+    let offset = (std::f64::consts::FRAC_PI_2 * unit).ceil() as i64;
+    let bins = 2 * offset as usize + 1;
+    let bin = |t: f64| ((t * unit).round() as i64 + offset).clamp(0, bins as i64 - 1) as usize;
+    let mut counts = vec![0u32; bins];
+    theta.iter().zip(&weight).for_each(|(&t, &w)| counts[bin(t)] += w);
+    // Smoothed over three bins, so that a beam split over two bins is one peak.
+    let smooth: Vec<u32> = (0..bins)
+        .map(|i| {
+            let at = |j: usize| counts.get(j).copied().unwrap_or(0);
+            at(i.wrapping_sub(1)) + 2 * at(i) + at(i + 1)
+        })
+        .collect();
+    // Local maxima, left to right; one with no clear valley between it and the last kept peak
+    // merges with it (the larger stays). Each kept peak carries the valley below it.
+    let mut kept: Vec<(usize, u32)> = Vec::new();
+    let mut valley = u32::MAX;
+    for i in 0..bins {
+        valley = valley.min(smooth[i]);
+        let (l, r) = (if i > 0 { smooth[i - 1] } else { 0 }, smooth.get(i + 1).copied().unwrap_or(0));
+        if smooth[i] < 4 || smooth[i] <= l || smooth[i] < r {
+            continue;
+        }
+        let mut keep = true;
+        while let Some(&(top, below)) = kept.last() {
+            if (valley as f64) <= VALLEY * smooth[top].min(smooth[i]) as f64 {
+                break;
+            }
+            if smooth[top] >= smooth[i] {
+                keep = false;
+                break;
+            }
+            kept.pop();
+            valley = valley.min(below);
+        }
+        if keep {
+            kept.push((i, valley));
+            valley = u32::MAX;
+        }
+    }
+    // A peak much lower than a neighbour is that beam's near points (a beam that does not start at
+    // the centre spreads their elevations), not a beam: the lowest such goes first.
+    let mut peaks: Vec<usize> = kept.iter().map(|k| k.0).collect();
+    loop {
+        let weak = (0..peaks.len())
+            .filter(|&i| {
+                let neighbour = [i.wrapping_sub(1), i + 1].iter().filter_map(|&j| peaks.get(j)).map(|&p| smooth[p]).max();
+                neighbour.is_some_and(|h| (smooth[peaks[i]] as f64) < MIN_PEAK * h as f64)
+            })
+            .min_by_key(|&i| smooth[peaks[i]]);
+        match weak {
+            Some(i) => {
+                peaks.remove(i);
+            }
+            None => break,
+        }
+    }
+    if std::env::var_os("PCT_SCAN_DEBUG").is_some() {
+        let deg: Vec<String> = peaks.iter().map(|&p| format!("{:.2}:{}", (p as f64 - offset as f64) / unit * 57.29578, smooth[p])).collect();
+        eprintln!("DEBUG centre {centre:?} peaks {}: {}", peaks.len(), deg.join(" "));
+    }
+    if peaks.is_empty() || peaks.len() > MAX_BEAMS {
+        return None;
+    }
+    // Each beam owns the bins from the lowest point of the valley below its peak.
+    let bounds: Vec<usize> = peaks
+        .windows(2)
+        .map(|w| (w[0]..=w[1]).min_by_key(|&i| smooth[i]).unwrap_or(w[0]))
+        .collect();
+    let by_elevation: Vec<usize> = theta.iter().map(|&t| bounds.partition_point(|&b| b < bin(t))).collect();
+    let order = firing_order(&by_elevation, peaks.len());
+    let mut rank = vec![0u16; peaks.len()];
+    for (i, &b) in order.iter().enumerate() {
+        rank[b] = i as u16;
+    }
+    let mut sums = vec![(0.0, 0u64); peaks.len()];
+    for (&t, &b) in theta.iter().zip(&by_elevation) {
+        sums[b].0 += t;
+        sums[b].1 += 1;
+    }
+    let fine = (1u64 << FINE_BITS) as f64;
+    let elevations = order
+        .iter()
+        .map(|&b| {
+            let (sum, n) = sums[b];
+            if n > 0 {
+                (sum / n as f64 * fine).round() as i64
+            } else {
+                0
+            }
+        })
+        .collect();
+    let mut last = vec![None; peaks.len()];
+    let mut deltas = Vec::with_capacity(positions.len());
+    for (p, &b) in positions.iter().zip(&by_elevation) {
+        let a = (p[1] - centre[1]).atan2(p[0] - centre[0]);
+        if let Some(prev) = last[b].replace(a) {
+            let d: f64 = a - prev;
+            if d != 0.0 && d.abs() < 0.02 {
+                deltas.push(d);
+            }
+        }
+    }
+    let mid = deltas.len() / 2;
+    let azimuth_step = match deltas.is_empty() {
+        true => 0,
+        false => (*deltas.select_nth_unstable_by(mid, f64::total_cmp).1 * fine).round() as i64,
+    };
+    Some(Beams { elevations, azimuth_step, beam_of: by_elevation.iter().map(|&b| rank[b]).collect() })
+}
+
+/// The beams (numbered by elevation) in the order they fire: from the first point's beam, each
+/// next the one that most often follows it in the file, of those not yet taken (the lowest not
+/// yet taken when none follows it).
+fn firing_order(beam_of: &[usize], beams: usize) -> Vec<usize> {
+    let mut follows = vec![0u32; beams * beams];
+    for w in beam_of.windows(2).filter(|w| w[0] != w[1]) {
+        follows[w[0] * beams + w[1]] += 1;
+    }
+    let mut taken = vec![false; beams];
+    let mut order = Vec::with_capacity(beams);
+    let mut current = beam_of.first().copied().unwrap_or(0);
+    for _ in 0..beams {
+        taken[current] = true;
+        order.push(current);
+        let next = (0..beams).filter(|&b| !taken[b]).max_by_key(|&b| (follows[current * beams + b], beams - b));
+        match next {
+            Some(b) => current = b,
+            None => break,
+        }
+    }
+    order
+}
+
+impl Beams {
+    /// The beams of the chunk of points `s..e`.
+    pub fn chunk(&self, s: usize, e: usize) -> super::ChunkBeams<'_> {
+        super::ChunkBeams { elevations: &self.elevations, azimuth_step: self.azimuth_step, beam_of: &self.beam_of[s..e] }
+    }
+}
