@@ -136,3 +136,119 @@ fn scan_headers_are_checked() {
     let e = edited_scan_file(|b| b[152] = 1).unwrap_err().to_string();
     assert!(e.contains("model_hash"), "{e}");
 }
+
+/// The sample sweep (written ring after ring) rewritten column after column as a spinning
+/// sensor's driver writes it: its rings told apart where the azimuth wraps round, each ring's
+/// points binned into 1024 columns by azimuth, then column by column, each column's rings in
+/// order; a point kept where `keep(index in that order)`.
+fn column_major(cloud: &PointCloud, keep: impl Fn(usize) -> bool) -> PointCloud {
+    let azimuth: Vec<f64> = cloud.positions.iter().map(|p| p[1].atan2(p[0])).collect();
+    let mut ring = 0;
+    let mut order: Vec<(i64, u32, usize)> = Vec::new();
+    for i in 0..cloud.len() {
+        ring += u32::from(i > 0 && (azimuth[i] - azimuth[i - 1]).abs() > std::f64::consts::PI);
+        order.push(((-azimuth[i] / std::f64::consts::TAU * 1024.0).floor() as i64, ring, i));
+    }
+    order.sort_unstable();
+    let kept: Vec<usize> = order.iter().map(|o| o.2).enumerate().filter(|&(j, _)| keep(j)).map(|(_, i)| i).collect();
+    let intensity = cloud.intensity.as_ref().map(|v| kept.iter().map(|&i| v[i]).collect());
+    PointCloud { positions: kept.iter().map(|&i| cloud.positions[i]).collect(), intensity, ..Default::default() }
+}
+
+fn version(file: &[u8]) -> u16 {
+    container::parse(file, &Budget::new(Limits::default())).unwrap().header.version_minor
+}
+
+fn assert_in_order_within(cloud: &PointCloud, file: &[u8], step: f64) {
+    let back = decode(file, &DecodeOptions::default()).unwrap().cloud;
+    assert_eq!(back.len(), cloud.len());
+    for (i, (p, q)) in cloud.positions.iter().zip(&back.positions).enumerate() {
+        let d = (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>().sqrt();
+        assert!(d <= step * 0.75f64.sqrt() + 1e-6, "point {i}: {p:?} -> {q:?}");
+    }
+    assert_eq!(back.intensity, cloud.intensity);
+}
+
+#[test]
+fn a_sweep_written_column_after_column_codes_by_beam() {
+    // Column after column with a tenth of the returns dropped (no fixed lag finds a beam's
+    // previous shot), and with every return doubled (a dual-return sensor whose two returns are
+    // the same). Measured at 1 cm (chunks of 4096): 10 804 bytes ring after ring (1.7, lag 1);
+    // column after column 13 459 bytes (1.9, beams), 33 187 with lags only, 16 936 on the grid.
+    let cloud = sweep();
+    let ring_major = encode(&cloud, &opts(0.01)).unwrap();
+    assert_eq!((partition(&ring_major), version(&ring_major)), (PARTITION_SCAN, 7));
+    let dropped = column_major(&cloud, |j| j % 10 != 3);
+    let doubled = column_major(&cloud, |_| true);
+    let doubled = PointCloud {
+        positions: doubled.positions.iter().flat_map(|&p| [p, p]).collect(),
+        intensity: doubled.intensity.map(|v| v.iter().flat_map(|&i| [i, i]).collect()),
+        ..Default::default()
+    };
+    for (what, c) in [("dropped returns", &dropped), ("dual returns", &doubled)] {
+        let file = encode(c, &opts(0.01)).unwrap();
+        let grid = encode(c, &EncodeOptions { scan: false, ..opts(0.01) }).unwrap();
+        assert_eq!((partition(&file), version(&file)), (PARTITION_SCAN, container::SCAN_LAYOUTS_MINOR), "{what}");
+        let per_point = |f: &[u8], c: &PointCloud| f.len() as f64 / c.len() as f64;
+        assert!(per_point(&file, c) < 0.85 * per_point(&grid, c), "{what}: {} vs grid {}", file.len(), grid.len());
+        assert!(
+            per_point(&file, c) < 1.5 * per_point(&ring_major, &cloud),
+            "{what}: {} bytes for {} points, ring after ring {} for {}",
+            file.len(),
+            c.len(),
+            ring_major.len(),
+            cloud.len()
+        );
+        assert_in_order_within(c, &file, 0.01);
+    }
+}
+
+#[test]
+fn a_shuffled_sweep_keeps_the_grid() {
+    // No order at all: neither layout finds a beam's previous shot.
+    let cloud = sweep();
+    let mut seed = 5u64;
+    let mut index: Vec<usize> = (0..cloud.len()).collect();
+    for i in (1..index.len()).rev() {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        index.swap(i, (seed >> 33) as usize % (i + 1));
+    }
+    let shuffled = PointCloud {
+        positions: index.iter().map(|&i| cloud.positions[i]).collect(),
+        intensity: cloud.intensity.as_ref().map(|v| index.iter().map(|&i| v[i]).collect()),
+        ..Default::default()
+    };
+    assert_eq!(partition(&encode(&shuffled, &opts(0.01)).unwrap()), PARTITION_GRID);
+}
+
+#[test]
+fn a_beam_layout_file_survives_truncation_and_flipped_bytes() {
+    let cloud = column_major(&sweep(), |j| j % 7 != 0 && j < 3000);
+    let file = encode(&cloud, &EncodeOptions { chunk_points: 1000, ..opts(0.01) }).unwrap();
+    assert_eq!(version(&file), container::SCAN_LAYOUTS_MINOR);
+    let header_end = 188;
+    for len in (0..file.len()).step_by(7) {
+        assert!(decode(&file[..len], &DecodeOptions::default()).is_err(), "truncated to {len}");
+    }
+    // Flipped bytes in the payloads, the checksums resealed so that the chunk decoder sees them.
+    let parsed = container::parse(&file, &Budget::new(Limits::default())).unwrap();
+    let payloads: Vec<(usize, usize)> = parsed
+        .chunks
+        .iter()
+        .map(|c| {
+            let start = c.payload.as_ptr() as usize - file.as_ptr() as usize;
+            (start, start + c.payload.len())
+        })
+        .collect();
+    for &(s, e) in &payloads {
+        for at in (s..e).step_by(3) {
+            let mut bytes = file.clone();
+            bytes[at] ^= 0x5a;
+            reseal(&mut bytes, at);
+            if let Ok(d) = decode(&bytes, &DecodeOptions::default()) {
+                assert!(d.cloud.positions.iter().flatten().all(|v| v.is_finite()), "flip at {at}");
+            }
+        }
+    }
+    assert!(header_end < payloads[0].0);
+}

@@ -514,7 +514,7 @@ fn encode_scan(
     let n = cloud.len();
     if n >= 16 * RUN {
         let rough = search.rough();
-        let rough_sensor = scan::sensor::find(&cloud.positions, rough);
+        let rough_sensor = search.beam_ordered().then(|| scan::sensor::find(&cloud.positions, rough)).flatten();
         let mut sample_bytes = 0;
         for i in 0..8 {
             let s = i * (n - RUN) / 7;
@@ -533,7 +533,7 @@ fn encode_scan(
     }
     let centre = search.refine();
     let points = quantise(&cloud.positions, centre)?;
-    let sensor = scan::sensor::find(&cloud.positions, centre);
+    let sensor = search.beam_ordered().then(|| scan::sensor::find(&cloud.positions, centre)).flatten();
     let size = opts.chunk_points.max(1);
     let ranges: Vec<(usize, usize)> =
         (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();

@@ -265,8 +265,20 @@ mod tests {
     /// A 16-beam sensor in a 10 x 14 m room, 600 shots a turn: ring after ring, or column after
     /// column (all beams of one azimuth, then the next, as Velodyne fires them).
     fn room(column_major: bool) -> Vec<Spherical> {
-        let shot = |beam: usize, col: usize| {
-            let (e, a) = ((-15.0 + 2.0 * beam as f64).to_radians(), col as f64 * std::f64::consts::TAU / 600.0);
+        let shots: Vec<(usize, f64)> = (0..if column_major { 600 } else { 16 })
+            .flat_map(|outer| {
+                (0..if column_major { 16 } else { 600 })
+                    .map(move |inner| if column_major { (inner, outer as f64) } else { (outer, inner as f64) })
+            })
+            .collect();
+        room_shots(&shots).iter().map(|&p| quantise(p, 0.01).unwrap()).collect()
+    }
+
+    /// The points (metres) of shots `(beam, column)` of a 16-beam sensor in a 10 x 14 m room, 600
+    /// columns a turn.
+    fn room_shots(shots: &[(usize, f64)]) -> Vec<[f64; 3]> {
+        let shot = |beam: usize, col: f64| {
+            let (e, a) = ((-15.0 + 2.0 * beam as f64).to_radians(), col * std::f64::consts::TAU / 600.0);
             let dir = [e.cos() * a.cos(), e.cos() * a.sin(), e.sin()];
             // Distance to the walls at x = ±5, y = ±7, floor z = -1.8, ceiling z = 1.2.
             let t = [5.0, 7.0, if dir[2] < 0.0 { 1.8 } else { 1.2 }]
@@ -274,15 +286,51 @@ mod tests {
                 .zip(&dir)
                 .map(|(h, d)| if d.abs() > 1e-9 { h / d.abs() } else { f64::INFINITY })
                 .fold(f64::INFINITY, f64::min);
-            quantise(dir.map(|d| d * t), 0.01).unwrap()
+            dir.map(|d| d * t)
         };
-        let mut v = Vec::new();
-        for outer in 0..if column_major { 600 } else { 16 } {
-            for inner in 0..if column_major { 16 } else { 600 } {
-                v.push(if column_major { shot(inner, outer) } else { shot(outer, inner) });
+        shots.iter().map(|&(b, c)| shot(b, c)).collect()
+    }
+
+    #[test]
+    fn staggered_firing_with_dropped_and_dual_returns_codes_by_beam() {
+        // Beams fire in the order 0, 8, 1, 9, ..., the odd ones a third of a column late; every
+        // 7th return is dropped and every 5th column's beams return twice.
+        let mut shots = Vec::new();
+        for col in 0..600 {
+            for i in 0..16 {
+                let beam = i / 2 + 8 * (i % 2);
+                let shot = (beam, col as f64 + if beam % 2 == 1 { 1.0 / 3.0 } else { 0.0 });
+                if (col * 16 + i) % 7 != 3 {
+                    shots.push(shot);
+                    if col % 5 == 0 {
+                        shots.push(shot);
+                    }
+                }
             }
         }
-        v
+        let positions = room_shots(&shots);
+        let beams = sensor::find(&positions, [0.0; 3]).unwrap();
+        assert_eq!(beams.elevations.len(), 16);
+        let firing: Vec<i64> = (0..16).map(|i| (i / 2 + 8 * (i % 2)) as i64).collect();
+        let expected: Vec<i64> =
+            firing.iter().map(|&b| ((-15.0 + 2.0 * b as f64).to_radians() * (1u64 << 24) as f64).round() as i64).collect();
+        // In firing order, from the first point's beam, each within 2^-24 rad of the truth.
+        for (got, want) in beams.elevations.iter().zip(&expected) {
+            assert!((got - want).abs() <= 1, "{:?} vs {expected:?}", beams.elevations);
+        }
+        let points: Vec<Spherical> = positions.iter().map(|&p| quantise(p, 0.01).unwrap()).collect();
+        let by_beams = encode_chunk_beams([0.0; 3], &points, None, beams.chunk(0, points.len()));
+        let by_lag = encode_chunk_lag([0.0; 3], &points, None, true);
+        // Measured: 7 061 bytes by beam, 19 666 by lag.
+        assert!(by_beams.len() * 2 < by_lag.len(), "{} vs {} bytes", by_beams.len(), by_lag.len());
+        let intensity: Vec<u16> = (0..points.len()).map(|i| (i % 40) as u16).collect();
+        let with = encode_chunk_beams([0.0; 3], &points, Some(&intensity), beams.chunk(0, points.len()));
+        let (_, back, values) = decode_chunk(&with, points.len(), true, true).unwrap();
+        assert_eq!((back, values), (points.clone(), Some(intensity)));
+        let (_, back, _) = decode_chunk(&by_lag, points.len(), false, true).unwrap();
+        assert_eq!(back, points);
+        let err = decode_chunk(&by_beams[..by_beams.len() / 2], points.len(), false, true).unwrap_err();
+        assert!(err.contains("the payload ends within point"), "{err}");
     }
 
     fn lag_chunk(points: &[Spherical], lag: usize) -> Vec<u8> {

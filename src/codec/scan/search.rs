@@ -1,12 +1,33 @@
 //! The reference encoder's search for a sweep's centre (spec §8.10, informative).
 
 use super::lag::{azimuth_step, residual_bits, residuals};
-use super::{angle_bits, fine, quantise, to_grid, Spherical};
+use super::{angle_bits, fine, quantise, sensor, to_grid, Spherical};
 
 /// How many points back the window cost looks for a point's predictor.
 const WINDOW: usize = 64;
 /// The window cost is used where it is under this fraction of lag 1's.
-const WINDOW_GAIN: f64 = 0.75;
+const WINDOW_GAIN: f64 = 1.0;
+
+/// Bytes of 4 runs of 4096 consecutive points spread over the cloud (or all of it) in the beam
+/// layout about `c`, the sensor's beams found about `c`: the cost of a centre for a file that is not
+/// written ring after ring (`u64::MAX` where no beams are found).
+fn beam_cost(positions: &[[f64; 3]], c: [f64; 3], step: f64) -> u64 {
+    const RUN: usize = 4096;
+    let Some(beams) = sensor::find(positions, c) else { return u64::MAX };
+    let runs: Vec<(usize, usize)> = if positions.len() <= 4 * RUN {
+        vec![(0, positions.len())]
+    } else {
+        (0..4).map(|i| i * (positions.len() - RUN) / 3).map(|s| (s, s + RUN)).collect()
+    };
+    let mut bytes = 0;
+    for (s, e) in runs {
+        let q: Option<Vec<Spherical>> =
+            positions[s..e].iter().map(|p| quantise([p[0] - c[0], p[1] - c[1], p[2] - c[2]], step)).collect();
+        let Some(q) = q else { return u64::MAX };
+        bytes += super::encode_chunk_beams(c, &q, None, beams.chunk(s, e)).len() as u64;
+    }
+    bytes
+}
 
 /// The significant bits of each point's residuals against the best of the `window` points before
 /// it (no azimuth step): a cost that does not depend on the order the sensor's beams are written in.
@@ -78,12 +99,19 @@ impl CentreSearch {
         let by_lag = best(&search);
         search.window = WINDOW;
         let by_window = best(&search);
+        if std::env::var_os("PCT_SCAN_DEBUG").is_some() {
+            eprintln!("DEBUG search starts {starts:?}: lag {by_lag:?} window {by_window:?}");
+        }
         // A file whose points do not follow their beam's previous shot (column after column,
         // staggered) searches with the window.
         if (*by_window.iter().min().unwrap_or(&0) as f64) >= WINDOW_GAIN * *by_lag.iter().min().unwrap_or(&0) as f64 {
             search.window = 1;
         }
-        let costs = if search.window == 1 { by_lag } else { by_window };
+        let costs = if search.window == 1 {
+            by_lag
+        } else {
+            starts.iter().map(|&(c, _)| beam_cost(positions, c, step)).collect()
+        };
         for (&(c, delta), k) in starts.iter().zip(costs) {
             if k < search.start_cost {
                 (search.start, search.start_cost, search.delta) = (c, k, delta);
@@ -107,6 +135,13 @@ impl CentreSearch {
         c.map(|v| (v / self.step).round() * self.step)
     }
 
+    /// Whether the sweep's points do not follow their beam's previous shot (written column after
+    /// column, staggered): then the beam layout may pay, and the centre is the start whose beam
+    /// layout costs least.
+    pub fn beam_ordered(&self) -> bool {
+        self.window > 1
+    }
+
     /// The best start, before any search.
     pub fn rough(&self) -> [f64; 3] {
         self.rounded(self.start)
@@ -115,8 +150,7 @@ impl CentreSearch {
     /// The centre the search ends at.
     pub fn refine(&self) -> [f64; 3] {
         if self.window > 1 {
-            // The window cost only tells the starts apart: moved a little, its minimum over so
-            // many predictors is noise.
+            // Each move would need the beams found again.
             return self.rough();
         }
         let (mut c, mut best, mut delta) = (self.start, self.start_cost, self.delta);
