@@ -52,9 +52,13 @@ fn main() -> std::io::Result<()> {
         for i in (1..shuffled.len()).rev() {
             shuffled.swap(i, random() as usize % (i + 1));
         }
-        for (kind, cloud) in
-            [("columns", &columns), ("dropped", &dropped), ("dual", &dual), ("vehicle", &vehicle), ("shuffled", &shuffled)]
-        {
+        for (kind, cloud) in [
+            ("columns", &columns),
+            ("dropped", &dropped),
+            ("dual", &dual),
+            ("vehicle", &vehicle),
+            ("shuffled", &shuffled),
+        ] {
             let mut f = std::fs::File::create(format!("{out}/{kind}/{name}"))?;
             for p in cloud {
                 for v in p {

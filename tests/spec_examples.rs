@@ -218,6 +218,27 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             },
             EncodeOptions { step: 0.01, threads: 1, refine: None, ..Default::default() },
         ),
+        (
+            // The beam layout (spec §8.10.1): an 8-beam sensor at the origin (elevations −7° to 7°,
+            // 2° apart) written column after column, 40 columns 0.02 rad apart, its beams firing in
+            // the order 0, 4, 1, 5, 2, 6, 3, 7, the odd ones half a column late, on a wall 6 m
+            // ahead, with reflectivities 10..13; every 5th return missing. Step 0.01, the file is 1.9.
+            "scan-beams",
+            PointCloud {
+                positions: (0..320)
+                    .filter(|i| i % 5 != 2)
+                    .map(|i| {
+                        let beam = [0, 4, 1, 5, 2, 6, 3, 7][i % 8];
+                        let azimuth = 0.02 * ((i / 8) as f64 + if beam % 2 == 1 { 0.5 } else { 0.0 });
+                        let elevation = (-7.0 + 2.0 * beam as f64).to_radians();
+                        [6.0, 6.0 * azimuth.tan(), 6.0 * elevation.tan() / azimuth.cos()]
+                    })
+                    .collect(),
+                intensity: Some((0..320).filter(|i| i % 5 != 2).map(|i| (10 + i % 4) as f32).collect()),
+                ..PointCloud::default()
+            },
+            EncodeOptions { step: 0.01, threads: 1, refine: None, ..Default::default() },
+        ),
     ]
 }
 

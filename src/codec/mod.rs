@@ -521,11 +521,9 @@ fn encode_scan(
             let run = quantise(&cloud.positions[s..s + RUN], rough)?;
             let values = intensity.map(|v| &v[s..s + RUN]);
             let by_lag = scan::encode_chunk_lag(rough, &run, values, false).len();
-            let by_beams = rough_sensor.as_ref().map(|b| scan::encode_chunk_beams(rough, &run, values, b.chunk(s, s + RUN)));
+            let by_beams =
+                rough_sensor.as_ref().map(|b| scan::encode_chunk_beams(rough, &run, values, b.chunk(s, s + RUN)));
             sample_bytes += by_beams.map_or(by_lag, |b| b.len().min(by_lag));
-        }
-        if std::env::var_os("PCT_SCAN_DEBUG").is_some() {
-            eprintln!("DEBUG sample {} bpp vs grid {}", sample_bytes as f64 * 8.0 / (8 * RUN) as f64, grid_bytes as f64 * 8.0 / n as f64);
         }
         if sample_bytes as f64 / (8 * RUN) as f64 > 1.3 * grid_bytes as f64 / n as f64 {
             return None;
@@ -560,10 +558,6 @@ fn encode_scan(
         }
         let entry =
             IndexEntry { section_offset: 0, voxel_count: 1, point_count: (e - s) as u32, voxel_min: lo, voxel_max: hi };
-        if std::env::var_os("PCT_SCAN_DEBUG").is_some() {
-            let b = sensor.as_ref().map(|b| scan::encode_chunk_beams(centre, chunk, values, b.chunk(s, e)).len());
-            eprintln!("DEBUG chunk {s}..{e}: lag {} beams {:?} (of {:?} beams), grid file {grid_bytes}", by_lag.len(), b, sensor.as_ref().map(|b| b.elevations.len()));
-        }
         (entry, by_lag, by_beams, sse)
     });
     let sse: f64 = coded.iter().map(|c| c.3).sum();
@@ -574,7 +568,9 @@ fn encode_scan(
         .zip(&ranges)
         .map(|((entry, by_lag, by_beams, _), &(s, e))| match by_beams {
             Some(bytes) => (entry, bytes),
-            None if layouts => (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), true)),
+            None if layouts => {
+                (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), true))
+            }
             None => (entry, by_lag),
         })
         .collect();

@@ -159,11 +159,9 @@ pub fn encode_points(enc: &mut Encoder, points: &[Spherical], intensity: Option<
     m.elevation_source.encode(enc, source as u64);
     let mut intensities = Intensities::new(count);
     let mut s = State::new(count);
-    let mut acct = [0f64; 5];
     for (j, p) in points.iter().enumerate() {
         let beam = b.beam_of[j] as usize;
         let beam_step = (beam + count - s.beam) % count;
-        acct[0] += m.beam[s.beam_context()].cost(beam_step as u64);
         m.beam[s.beam_context()].encode(enc, beam_step as u64);
         let ((pr, pe, pa), has_shot) = s.predict(beam, b.elevations, source);
         let k = super::angle_bits(p.range);
@@ -182,13 +180,9 @@ pub fn encode_points(enc: &mut Encoder, points: &[Spherical], intensity: Option<
                 .map(|v| (steps.cost(v) + m.azimuth[c[2]].cost(residual(v)), v))
                 .min_by(|a, b| a.0.total_cmp(&b.0))
                 .map_or(nearest, |(_, v)| v);
-            acct[1] += m.steps[s.step_context(beam_step)].cost(n);
             m.steps[s.step_context(beam_step)].encode(enc, n);
         }
         let d = [p.range - pr, p.elevation - to_grid(pe, k), residual(n)];
-        acct[2] += m.range[c[0]].cost(d[0]);
-        acct[3] += m.elevation[c[1]].cost(d[1]);
-        acct[4] += m.azimuth[c[2]].cost(d[2]);
         m.range[c[0]].encode(enc, d[0]);
         m.elevation[c[1]].encode(enc, d[1]);
         m.azimuth[c[2]].encode(enc, d[2]);
@@ -197,14 +191,14 @@ pub fn encode_points(enc: &mut Encoder, points: &[Spherical], intensity: Option<
         }
         s.update(beam, beam_step, n, *p, d);
     }
-    if std::env::var_os("PCT_SCAN_DEBUG").is_some() {
-        let n = points.len() as f64;
-        eprintln!("DEBUG bits/pt beam {:.2} steps {:.2} range {:.2} elev {:.2} azim {:.2} (source {source:?}, step {step})", acct[0] / n, acct[1] / n, acct[2] / n, acct[3] / n, acct[4] / n);
-    }
 }
 
 /// Decodes `n` points coded by [`encode_points`].
-pub fn decode_points(dec: &mut Decoder, n: usize, intensity: bool) -> Result<(Vec<Spherical>, Option<Vec<u16>>), String> {
+pub fn decode_points(
+    dec: &mut Decoder,
+    n: usize,
+    intensity: bool,
+) -> Result<(Vec<Spherical>, Option<Vec<u16>>), String> {
     let count = UIntModel::default().decode(dec).saturating_add(1);
     if count > MAX_BEAMS as u64 {
         return Err(format!("{count} beams is over {MAX_BEAMS}"));

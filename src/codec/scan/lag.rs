@@ -119,7 +119,11 @@ pub fn encode_points(enc: &mut Encoder, points: &[Spherical], intensity: Option<
 }
 
 /// Decodes `n` points coded by [`encode_points`].
-pub fn decode_points(dec: &mut Decoder, n: usize, intensity: bool) -> Result<(Vec<Spherical>, Option<Vec<u16>>), String> {
+pub fn decode_points(
+    dec: &mut Decoder,
+    n: usize,
+    intensity: bool,
+) -> Result<(Vec<Spherical>, Option<Vec<u16>>), String> {
     let mut m = Models::new();
     let mut intensities = Intensities::new(1);
     let lag = m.lag.decode(dec).saturating_add(1);
@@ -135,11 +139,8 @@ pub fn decode_points(dec: &mut Decoder, n: usize, intensity: bool) -> Result<(Ve
     let mut values = intensity.then(|| Vec::with_capacity(n));
     let mut classes = [0; 3];
     for j in 0..n {
-        let d = [
-            m.range[classes[0]].decode(dec),
-            m.elevation[classes[1]].decode(dec),
-            m.azimuth[classes[2]].decode(dec),
-        ];
+        let d =
+            [m.range[classes[0]].decode(dec), m.elevation[classes[1]].decode(dec), m.azimuth[classes[2]].decode(dec)];
         let (pr, pe, pa) = predict(&points, j, lag, step);
         let point = point_from((pr, pe, pa), d).map_err(|e| format!("point {j}: {e}"))?;
         if let Some(values) = values.as_mut() {

@@ -93,7 +93,6 @@ fn range_class(dr: i64) -> usize {
     }
 }
 
-
 pub(crate) fn fine(s: &Spherical) -> (i64, i64) {
     let shift = FINE_BITS - angle_bits(s.range);
     (s.elevation << shift, s.azimuth << shift)
@@ -267,8 +266,13 @@ mod tests {
     fn room(column_major: bool) -> Vec<Spherical> {
         let shots: Vec<(usize, f64)> = (0..if column_major { 600 } else { 16 })
             .flat_map(|outer| {
-                (0..if column_major { 16 } else { 600 })
-                    .map(move |inner| if column_major { (inner, outer as f64) } else { (outer, inner as f64) })
+                (0..if column_major { 16 } else { 600 }).map(move |inner| {
+                    if column_major {
+                        (inner, outer as f64)
+                    } else {
+                        (outer, inner as f64)
+                    }
+                })
             })
             .collect();
         room_shots(&shots).iter().map(|&p| quantise(p, 0.01).unwrap()).collect()
@@ -312,8 +316,10 @@ mod tests {
         let beams = sensor::find(&positions, [0.0; 3]).unwrap();
         assert_eq!(beams.elevations.len(), 16);
         let firing: Vec<i64> = (0..16).map(|i| (i / 2 + 8 * (i % 2)) as i64).collect();
-        let expected: Vec<i64> =
-            firing.iter().map(|&b| ((-15.0 + 2.0 * b as f64).to_radians() * (1u64 << 24) as f64).round() as i64).collect();
+        let expected: Vec<i64> = firing
+            .iter()
+            .map(|&b| ((-15.0 + 2.0 * b as f64).to_radians() * (1u64 << 24) as f64).round() as i64)
+            .collect();
         // In firing order, from the first point's beam, each within 2^-24 rad of the truth.
         for (got, want) in beams.elevations.iter().zip(&expected) {
             assert!((got - want).abs() <= 1, "{:?} vs {expected:?}", beams.elevations);
@@ -352,7 +358,8 @@ mod tests {
         let column_lag_1 = lag_chunk(&columns, 1).len();
         assert!((column_bytes as f64) < 1.15 * ring_bytes as f64, "{column_bytes} vs {ring_bytes}");
         assert!(column_lag_1 as f64 > 1.3 * column_bytes as f64, "{column_lag_1} vs {column_bytes}");
-        let (_, back, _) = decode_chunk(&encode_chunk_lag([0.0; 3], &columns, None, false), columns.len(), false, false).unwrap();
+        let (_, back, _) =
+            decode_chunk(&encode_chunk_lag([0.0; 3], &columns, None, false), columns.len(), false, false).unwrap();
         assert_eq!(back, columns);
     }
 

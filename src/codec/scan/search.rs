@@ -99,9 +99,6 @@ impl CentreSearch {
         let by_lag = best(&search);
         search.window = WINDOW;
         let by_window = best(&search);
-        if std::env::var_os("PCT_SCAN_DEBUG").is_some() {
-            eprintln!("DEBUG search starts {starts:?}: lag {by_lag:?} window {by_window:?}");
-        }
         // A file whose points do not follow their beam's previous shot (column after column,
         // staggered) searches with the window.
         if (*by_window.iter().min().unwrap_or(&0) as f64) >= WINDOW_GAIN * *by_lag.iter().min().unwrap_or(&0) as f64 {
@@ -173,4 +170,3 @@ impl CentreSearch {
         self.rounded(c)
     }
 }
-

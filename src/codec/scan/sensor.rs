@@ -85,7 +85,8 @@ pub fn find(positions: &[[f64; 3]], centre: [f64; 3]) -> Option<Beams> {
     loop {
         let weak = (0..peaks.len())
             .filter(|&i| {
-                let neighbour = [i.wrapping_sub(1), i + 1].iter().filter_map(|&j| peaks.get(j)).map(|&p| smooth[p]).max();
+                let neighbour =
+                    [i.wrapping_sub(1), i + 1].iter().filter_map(|&j| peaks.get(j)).map(|&p| smooth[p]).max();
                 neighbour.is_some_and(|h| (smooth[peaks[i]] as f64) < MIN_PEAK * h as f64)
             })
             .min_by_key(|&i| smooth[peaks[i]]);
@@ -96,18 +97,12 @@ pub fn find(positions: &[[f64; 3]], centre: [f64; 3]) -> Option<Beams> {
             None => break,
         }
     }
-    if std::env::var_os("PCT_SCAN_DEBUG").is_some() {
-        let deg: Vec<String> = peaks.iter().map(|&p| format!("{:.2}:{}", (p as f64 - offset as f64) / unit * 57.29578, smooth[p])).collect();
-        eprintln!("DEBUG centre {centre:?} peaks {}: {}", peaks.len(), deg.join(" "));
-    }
     if peaks.is_empty() || peaks.len() > MAX_BEAMS {
         return None;
     }
     // Each beam owns the bins from the lowest point of the valley below its peak.
-    let bounds: Vec<usize> = peaks
-        .windows(2)
-        .map(|w| (w[0]..=w[1]).min_by_key(|&i| smooth[i]).unwrap_or(w[0]))
-        .collect();
+    let bounds: Vec<usize> =
+        peaks.windows(2).map(|w| (w[0]..=w[1]).min_by_key(|&i| smooth[i]).unwrap_or(w[0])).collect();
     let by_elevation: Vec<usize> = theta.iter().map(|&t| bounds.partition_point(|&b| b < bin(t))).collect();
     let order = firing_order(&by_elevation, peaks.len());
     let mut rank = vec![0u16; peaks.len()];
@@ -176,6 +171,10 @@ fn firing_order(beam_of: &[usize], beams: usize) -> Vec<usize> {
 impl Beams {
     /// The beams of the chunk of points `s..e`.
     pub fn chunk(&self, s: usize, e: usize) -> super::ChunkBeams<'_> {
-        super::ChunkBeams { elevations: &self.elevations, azimuth_step: self.azimuth_step, beam_of: &self.beam_of[s..e] }
+        super::ChunkBeams {
+            elevations: &self.elevations,
+            azimuth_step: self.azimuth_step,
+            beam_of: &self.beam_of[s..e],
+        }
     }
 }
