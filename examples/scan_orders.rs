@@ -23,7 +23,7 @@ fn main() -> std::io::Result<()> {
         let bytes = std::fs::read(input)?;
         let points: Vec<[f32; 4]> = bytes
             .chunks_exact(16)
-            .map(|c| std::array::from_fn(|i| f32::from_le_bytes(c[4 * i..4 * i + 4].try_into().unwrap())))
+            .map(|c| std::array::from_fn(|i| f32::from_le_bytes([c[4 * i], c[4 * i + 1], c[4 * i + 2], c[4 * i + 3]])))
             .collect();
         // A ring ends where the azimuth wraps round.
         let azimuth = |p: &[f32; 4]| (p[1] as f64).atan2(p[0] as f64);
@@ -39,7 +39,7 @@ fn main() -> std::io::Result<()> {
         let first = keyed.first().map_or(0, |k| k.0);
         keyed.sort_by_key(|&(c, r, i)| ((first - c).rem_euclid(COLUMNS as i64), r, i));
         let columns: Vec<[f32; 4]> = keyed.iter().map(|k| points[k.2]).collect();
-        let name = std::path::Path::new(input).file_name().unwrap().to_string_lossy().to_string();
+        let name = std::path::Path::new(input).file_name().map_or(input.clone(), |n| n.to_string_lossy().to_string());
         let mut seed = 0x9e3779b97f4a7c15u64 ^ points.len() as u64;
         let mut random = move || {
             seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
