@@ -11,6 +11,8 @@ const BIN_BITS: u32 = 12;
 /// this fraction of the smaller of the two.
 const VALLEY: f64 = 0.5;
 
+/// Two beams that share fewer than this fraction of the smaller one's shots are one beam.
+const SHARED_SHOTS: f64 = 0.1;
 /// A beam's peak is at least this fraction of its neighbours'.
 const MIN_PEAK: f64 = 0.2;
 
@@ -103,13 +105,17 @@ pub fn find(positions: &[[f64; 3]], centre: [f64; 3]) -> Option<Beams> {
     // Each beam owns the bins from the lowest point of the valley below its peak.
     let bounds: Vec<usize> =
         peaks.windows(2).map(|w| (w[0]..=w[1]).min_by_key(|&i| smooth[i]).unwrap_or(w[0])).collect();
-    let by_elevation: Vec<usize> = theta.iter().map(|&t| bounds.partition_point(|&b| b < bin(t))).collect();
-    let order = firing_order(&by_elevation, peaks.len());
-    let mut rank = vec![0u16; peaks.len()];
+    let mut by_elevation: Vec<usize> = theta.iter().map(|&t| bounds.partition_point(|&b| b < bin(t))).collect();
+    let azimuth: Vec<f64> = positions.iter().map(|p| (p[1] - centre[1]).atan2(p[0] - centre[0])).collect();
+    let step = azimuth_step(&azimuth, &by_elevation, peaks.len());
+    let count = merge_exclusive(&mut by_elevation, peaks.len(), &azimuth, step);
+    let step = azimuth_step(&azimuth, &by_elevation, count);
+    let order = firing_order(&by_elevation, count);
+    let mut rank = vec![0u16; count];
     for (i, &b) in order.iter().enumerate() {
         rank[b] = i as u16;
     }
-    let mut sums = vec![(0.0, 0u64); peaks.len()];
+    let mut sums = vec![(0.0, 0u64); count];
     for (&t, &b) in theta.iter().zip(&by_elevation) {
         sums[b].0 += t;
         sums[b].1 += 1;
@@ -126,10 +132,16 @@ pub fn find(positions: &[[f64; 3]], centre: [f64; 3]) -> Option<Beams> {
             }
         })
         .collect();
-    let mut last = vec![None; peaks.len()];
-    let mut deltas = Vec::with_capacity(positions.len());
-    for (p, &b) in positions.iter().zip(&by_elevation) {
-        let a = (p[1] - centre[1]).atan2(p[0] - centre[0]);
+    let azimuth_step = (step * fine).round() as i64;
+    Some(Beams { elevations, azimuth_step, beam_of: by_elevation.iter().map(|&b| rank[b]).collect() })
+}
+
+/// The azimuth between a beam's shots (radians): the median over the points of the difference to
+/// their beam's previous point, of those under 0.02 rad and not zero (a second return).
+fn azimuth_step(azimuth: &[f64], beam_of: &[usize], beams: usize) -> f64 {
+    let mut last = vec![None; beams];
+    let mut deltas = Vec::with_capacity(azimuth.len());
+    for (&a, &b) in azimuth.iter().zip(beam_of) {
         if let Some(prev) = last[b].replace(a) {
             let d: f64 = a - prev;
             if d != 0.0 && d.abs() < 0.02 {
@@ -138,11 +150,61 @@ pub fn find(positions: &[[f64; 3]], centre: [f64; 3]) -> Option<Beams> {
         }
     }
     let mid = deltas.len() / 2;
-    let azimuth_step = match deltas.is_empty() {
-        true => 0,
-        false => (*deltas.select_nth_unstable_by(mid, f64::total_cmp).1 * fine).round() as i64,
+    match deltas.is_empty() {
+        true => 0.0,
+        false => *deltas.select_nth_unstable_by(mid, f64::total_cmp).1,
+    }
+}
+
+/// Merges neighbouring beams (numbered by elevation) that are one beam split in two: a beam fires
+/// once a shot, so two beams whose points share under [`SHARED_SHOTS`] of the smaller's azimuth
+/// bins (one shot step wide) take turns, as the near and far points of a beam that does not start
+/// at the centre do. Returns the new number of beams, `beam_of` renumbered by elevation.
+fn merge_exclusive(beam_of: &mut [usize], beams: usize, azimuth: &[f64], step: f64) -> usize {
+    if step == 0.0 {
+        return beams;
+    }
+    let mut shots: Vec<Vec<i64>> = vec![Vec::new(); beams];
+    for (&a, &b) in azimuth.iter().zip(beam_of.iter()) {
+        shots[b].push((a / step.abs()).round() as i64);
+    }
+    shots.iter_mut().for_each(|v| {
+        v.sort_unstable();
+        v.dedup();
+    });
+    let shared = |a: &[i64], b: &[i64]| {
+        let (mut i, mut j, mut n) = (0, 0, 0);
+        while i < a.len() && j < b.len() {
+            match a[i].cmp(&b[j]) {
+                std::cmp::Ordering::Less => i += 1,
+                std::cmp::Ordering::Greater => j += 1,
+                std::cmp::Ordering::Equal => (i, j, n) = (i + 1, j + 1, n + 1),
+            }
+        }
+        n
     };
-    Some(Beams { elevations, azimuth_step, beam_of: by_elevation.iter().map(|&b| rank[b]).collect() })
+    // Each group: the beams merged into it and their shots, in elevation order.
+    let mut groups: Vec<(Vec<usize>, Vec<i64>)> = shots.into_iter().enumerate().map(|(b, v)| (vec![b], v)).collect();
+    let mut i = 0;
+    while i + 1 < groups.len() {
+        let (a, b) = (&groups[i].1, &groups[i + 1].1);
+        if (shared(a, b) as f64) < SHARED_SHOTS * a.len().min(b.len()) as f64 {
+            let (members, more) = groups.remove(i + 1);
+            let group = &mut groups[i];
+            group.0.extend(members);
+            group.1.extend(more);
+            group.1.sort_unstable();
+            group.1.dedup();
+        } else {
+            i += 1;
+        }
+    }
+    let mut label = vec![0; beams];
+    for (g, (members, _)) in groups.iter().enumerate() {
+        members.iter().for_each(|&b| label[b] = g);
+    }
+    beam_of.iter_mut().for_each(|b| *b = label[*b]);
+    groups.len()
 }
 
 /// The beams (numbered by elevation) in the order they fire: from the first point's beam, each
