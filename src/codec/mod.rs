@@ -512,8 +512,11 @@ fn encode_scan(
     };
     const RUN: usize = 4096;
     let n = cloud.len();
+    // A sweep not written ring after ring searches by the beam layout's cost, and is sampled about
+    // the centre that search ends at: its starts may be metres from the sensor.
+    let beam_centre = search.beam_ordered().then(|| search.refine());
     if n >= 16 * RUN {
-        let rough = search.rough();
+        let rough = beam_centre.unwrap_or_else(|| search.rough());
         let rough_sensor = search.beam_ordered().then(|| scan::sensor::find(&cloud.positions, rough)).flatten();
         let mut sample_bytes = 0;
         for i in 0..8 {
@@ -529,7 +532,7 @@ fn encode_scan(
             return None;
         }
     }
-    let centre = search.refine();
+    let centre = beam_centre.unwrap_or_else(|| search.refine());
     let points = quantise(&cloud.positions, centre)?;
     let sensor = search.beam_ordered().then(|| scan::sensor::find(&cloud.positions, centre)).flatten();
     let size = opts.chunk_points.max(1);

@@ -5,29 +5,10 @@ use super::{angle_bits, fine, quantise, sensor, to_grid, Spherical};
 
 /// How many points back the window cost looks for a point's predictor.
 const WINDOW: usize = 64;
+/// Points in each of the runs a sweep not written ring after ring is measured on.
+const BEAM_RUN: usize = 4096;
 /// The window cost is used where it is under this fraction of lag 1's.
 const WINDOW_GAIN: f64 = 1.0;
-
-/// Bytes of 4 runs of 4096 consecutive points spread over the cloud (or all of it) in the beam
-/// layout about `c`, the sensor's beams found about `c`: the cost of a centre for a file that is not
-/// written ring after ring (`u64::MAX` where no beams are found).
-fn beam_cost(positions: &[[f64; 3]], c: [f64; 3], step: f64) -> u64 {
-    const RUN: usize = 4096;
-    let Some(beams) = sensor::find(positions, c) else { return u64::MAX };
-    let runs: Vec<(usize, usize)> = if positions.len() <= 4 * RUN {
-        vec![(0, positions.len())]
-    } else {
-        (0..4).map(|i| i * (positions.len() - RUN) / 3).map(|s| (s, s + RUN)).collect()
-    };
-    let mut bytes = 0;
-    for (s, e) in runs {
-        let q: Option<Vec<Spherical>> =
-            positions[s..e].iter().map(|p| quantise([p[0] - c[0], p[1] - c[1], p[2] - c[2]], step)).collect();
-        let Some(q) = q else { return u64::MAX };
-        bytes += super::encode_chunk_beams(c, &q, None, beams.chunk(s, e)).len() as u64;
-    }
-    bytes
-}
 
 /// The significant bits of each point's residuals against the best of the `window` points before
 /// it (no azimuth step): a cost that does not depend on the order the sensor's beams are written in.
@@ -59,6 +40,9 @@ pub struct CentreSearch {
     step: f64,
     /// 1: the cost of lag 1; more: each point predicted from the best of that many points before.
     window: usize,
+    /// For a sweep not written ring after ring: 4 runs of [`BEAM_RUN`] consecutive points spread
+    /// over it (or all of it), and where each run ends.
+    runs: (Vec<[f64; 3]>, Vec<usize>),
     start: [f64; 3],
     start_cost: u64,
     delta: f64,
@@ -93,7 +77,15 @@ impl CentreSearch {
             n += 1.0;
         }
         let dense = if n > 0.0 { sum.map(|v| v / n) } else { middle };
-        let mut search = CentreSearch { sample, step, window: 1, start: [0.0; 3], start_cost: u64::MAX, delta: 2.0 };
+        let mut search = CentreSearch {
+            sample,
+            step,
+            window: 1,
+            runs: (Vec::new(), Vec::new()),
+            start: [0.0; 3],
+            start_cost: u64::MAX,
+            delta: 2.0,
+        };
         let starts = [([0.0; 3], 2.0), (middle, 8.0), (dense, 8.0)];
         let best = |search: &CentreSearch| starts.iter().map(|&(c, _)| search.cost(c)).collect::<Vec<_>>();
         let by_lag = best(&search);
@@ -107,7 +99,17 @@ impl CentreSearch {
         let costs = if search.window == 1 {
             by_lag
         } else {
-            starts.iter().map(|&(c, _)| beam_cost(positions, c, step)).collect()
+            let n = positions.len();
+            search.runs = if n <= 4 * BEAM_RUN {
+                (positions.to_vec(), vec![n])
+            } else {
+                let starts = (0..4).map(|i| i * (n - BEAM_RUN) / 3);
+                (
+                    starts.flat_map(|s| positions[s..s + BEAM_RUN].to_vec()).collect(),
+                    (1..=4).map(|i| i * BEAM_RUN).collect(),
+                )
+            };
+            starts.iter().map(|&(c, _)| search.beam_cost(c)).collect()
         };
         for (&(c, delta), k) in starts.iter().zip(costs) {
             if k < search.start_cost {
@@ -128,6 +130,24 @@ impl CentreSearch {
         (0..q.len()).map(|j| residual_bits(&residuals(&q, j, 1, s))).sum()
     }
 
+    /// Bytes of the runs in the beam layout about `c`, the sensor's beams found from them about `c`
+    /// (`u64::MAX` where no beams are found): the cost of a centre for a sweep not written ring
+    /// after ring.
+    fn beam_cost(&self, c: [f64; 3]) -> u64 {
+        let (points, ends) = &self.runs;
+        let Some(beams) = sensor::find(points, c) else { return u64::MAX };
+        let q: Option<Vec<Spherical>> =
+            points.iter().map(|p| quantise([p[0] - c[0], p[1] - c[1], p[2] - c[2]], self.step)).collect();
+        let Some(q) = q else { return u64::MAX };
+        let mut s = 0;
+        let mut bytes = 0;
+        for &e in ends {
+            bytes += super::encode_chunk_beams(c, &q[s..e], None, beams.chunk(s, e)).len() as u64;
+            s = e;
+        }
+        bytes
+    }
+
     fn rounded(&self, c: [f64; 3]) -> [f64; 3] {
         c.map(|v| (v / self.step).round() * self.step)
     }
@@ -146,18 +166,20 @@ impl CentreSearch {
 
     /// The centre the search ends at.
     pub fn refine(&self) -> [f64; 3] {
-        if self.window > 1 {
-            // Each move would need the beams found again.
-            return self.rough();
-        }
-        let (mut c, mut best, mut delta) = (self.start, self.start_cost, self.delta);
-        while delta >= 1.0 / 64.0 {
+        // Beams are found again at each move: fewer, coarser moves.
+        let (cost, last): (&dyn Fn([f64; 3]) -> u64, f64) = match self.window {
+            1 => (&|c| self.cost(c), 1.0 / 64.0),
+            _ => (&|c| self.beam_cost(c), 1.0 / 8.0),
+        };
+        let (mut c, mut best) = (self.start, self.start_cost);
+        let mut delta = if self.window == 1 { self.delta } else { self.delta.min(2.0) };
+        while delta >= last {
             for a in 0..3 {
                 for sign in [1.0, -1.0] {
                     loop {
                         let mut t = c;
                         t[a] += sign * delta;
-                        let k = self.cost(t);
+                        let k = cost(t);
                         if k >= best {
                             break;
                         }
