@@ -511,21 +511,25 @@ fn encode_scan(
             .collect::<Option<Vec<_>>>()
     };
     const RUN: usize = 4096;
-    let n = cloud.len();
     // A sweep not written ring after ring searches by the beam layout's cost, and is sampled about
-    // the centre that search ends at: its starts may be metres from the sensor.
-    let beam_centre = search.beam_ordered().then(|| search.refine());
+    // the centre that search ends at: its starts may be metres from the sensor. Where its best
+    // start costs twice the grid's bits a point (no rings, as a Livox's sweep), it keeps the grid.
+    let n = cloud.len();
+    let beam_centre = match search.beam_ordered() {
+        true if search.beam_bits_per_point() > 2.0 * grid_bytes as f64 * 8.0 / n as f64 => return None,
+        true => Some(search.refine()),
+        false => None,
+    };
+    let sensor = beam_centre.and_then(|c| scan::sensor::find(&cloud.positions, c));
     if n >= 16 * RUN {
         let rough = beam_centre.unwrap_or_else(|| search.rough());
-        let rough_sensor = search.beam_ordered().then(|| scan::sensor::find(&cloud.positions, rough)).flatten();
         let mut sample_bytes = 0;
         for i in 0..8 {
             let s = i * (n - RUN) / 7;
             let run = quantise(&cloud.positions[s..s + RUN], rough)?;
             let values = intensity.map(|v| &v[s..s + RUN]);
             let by_lag = scan::encode_chunk_lag(rough, &run, values, false).len();
-            let by_beams =
-                rough_sensor.as_ref().map(|b| scan::encode_chunk_beams(rough, &run, values, b.chunk(s, s + RUN)));
+            let by_beams = sensor.as_ref().map(|b| scan::encode_chunk_beams(rough, &run, values, b.chunk(s, s + RUN)));
             sample_bytes += by_beams.map_or(by_lag, |b| b.len().min(by_lag));
         }
         if sample_bytes as f64 / (8 * RUN) as f64 > 1.3 * grid_bytes as f64 / n as f64 {
@@ -534,7 +538,6 @@ fn encode_scan(
     }
     let centre = beam_centre.unwrap_or_else(|| search.refine());
     let points = quantise(&cloud.positions, centre)?;
-    let sensor = search.beam_ordered().then(|| scan::sensor::find(&cloud.positions, centre)).flatten();
     let size = opts.chunk_points.max(1);
     let ranges: Vec<(usize, usize)> =
         (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();

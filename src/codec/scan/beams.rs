@@ -6,7 +6,7 @@
 //! after column, with dropped returns, staggered firing or dual returns, then predicts each point
 //! from its own beam as a ring-major file does.
 
-use super::{class, fine, point_from, to_grid, ChunkBeams, Intensities, Spherical, CLASSES, MAX_FINE_ANGLE};
+use super::{class, fine, point_from, to_grid, ChunkBeams, Intensities, Spherical, CLASSES, FINE_BITS, MAX_FINE_ANGLE};
 use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
 
 /// Most beams a chunk's table holds.
@@ -174,12 +174,21 @@ pub fn encode_points(enc: &mut Encoder, points: &[Spherical], intensity: Option<
             let steps = &m.steps[s.step_context(beam_step)];
             let nearest = shot_steps(pa, fine(p).1, step);
             let bound = MAX_STEPS_ANGLE / step.abs().max(1);
-            n = [nearest, nearest - 1, nearest + 1, s.shot_steps, 1]
-                .into_iter()
-                .filter(|v| v.abs() <= bound)
-                .map(|v| (steps.cost(v) + m.azimuth[c[2]].cost(residual(v)), v))
-                .min_by(|a, b| a.0.total_cmp(&b.0))
-                .map_or(nearest, |(_, v)| v);
+            n = nearest;
+            if 8 << (FINE_BITS - k) > step.abs() {
+                let mut tried = [nearest, nearest - 1, nearest + 1, s.shot_steps, 1];
+                tried.sort_unstable();
+                let mut best = f64::INFINITY;
+                for (i, &v) in tried.iter().enumerate() {
+                    if (i > 0 && tried[i - 1] == v) || v.abs() > bound {
+                        continue;
+                    }
+                    let bits = steps.cost(v) + m.azimuth[c[2]].cost(residual(v));
+                    if bits < best {
+                        (best, n) = (bits, v);
+                    }
+                }
+            }
             m.steps[s.step_context(beam_step)].encode(enc, n);
         }
         let d = [p.range - pr, p.elevation - to_grid(pe, k), residual(n)];

@@ -159,6 +159,12 @@ impl CentreSearch {
         self.window > 1
     }
 
+    /// For a sweep not written ring after ring: bits a point of the runs in the beam layout about
+    /// the best start (before the search moves from it).
+    pub fn beam_bits_per_point(&self) -> f64 {
+        self.start_cost as f64 * 8.0 / self.runs.0.len().max(1) as f64
+    }
+
     /// The best start, before any search.
     pub fn rough(&self) -> [f64; 3] {
         self.rounded(self.start)
