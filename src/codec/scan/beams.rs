@@ -14,8 +14,9 @@ pub const MAX_BEAMS: usize = 256;
 /// Largest |n · s| (fine units) of a point's whole shot steps: two turns at most.
 const MAX_STEPS_ANGLE: i64 = 1 << 27;
 /// Beam-step contexts, per beam of the previous point: whether that point's beam step was 0 (a
-/// second return follows a first, a ring a ring).
-const BEAM_CONTEXTS: usize = 2;
+/// second return follows a first, a ring a ring) times the step after that beam's point before
+/// (0, 1, 2, 3 or more: a beam that had no return last time is likely to have none again).
+const BEAM_CONTEXTS: usize = 8;
 /// Shot-step contexts: the previous point's |shot steps| (0, 1, 2 or more) times whether this
 /// point's beam is the previous point's.
 const STEP_CONTEXTS: usize = 6;
@@ -62,6 +63,8 @@ impl Models {
 struct State {
     last: Vec<Option<Spherical>>,
     classes: Vec<[usize; 3]>,
+    /// Per beam: the beam step after its last point (at most 3).
+    after: Vec<usize>,
     previous: Option<Spherical>,
     beam: usize,
     beam_step: usize,
@@ -73,6 +76,7 @@ impl State {
         State {
             last: vec![None; beams],
             classes: vec![[0; 3]; beams],
+            after: vec![1; beams],
             previous: None,
             beam: 0,
             beam_step: 0,
@@ -81,7 +85,7 @@ impl State {
     }
 
     fn beam_context(&self) -> usize {
-        self.beam * BEAM_CONTEXTS + usize::from(self.beam_step == 0)
+        self.beam * BEAM_CONTEXTS + usize::from(self.beam_step == 0) * 4 + self.after[self.beam]
     }
 
     fn step_context(&self, beam_step: usize) -> usize {
@@ -105,6 +109,7 @@ impl State {
     }
 
     fn update(&mut self, beam: usize, beam_step: usize, shot_steps: i64, p: Spherical, d: [i64; 3]) {
+        self.after[self.beam] = beam_step.min(3);
         self.last[beam] = Some(p);
         self.classes[beam] = d.map(class);
         self.previous = Some(p);

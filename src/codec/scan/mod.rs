@@ -327,7 +327,7 @@ mod tests {
         let points: Vec<Spherical> = positions.iter().map(|&p| quantise(p, 0.01).unwrap()).collect();
         let by_beams = encode_chunk_beams([0.0; 3], &points, None, beams.chunk(0, points.len()));
         let by_lag = encode_chunk_lag([0.0; 3], &points, None, true);
-        // Measured: 7 061 bytes by beam, 19 666 by lag.
+        // By beam, under half the bytes of the lag layout (which finds no fixed lag here).
         assert!(by_beams.len() * 2 < by_lag.len(), "{} vs {} bytes", by_beams.len(), by_lag.len());
         let intensity: Vec<u16> = (0..points.len()).map(|i| (i % 40) as u16).collect();
         let with = encode_chunk_beams([0.0; 3], &points, Some(&intensity), beams.chunk(0, points.len()));
