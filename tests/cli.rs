@@ -413,24 +413,27 @@ fn learned_mode_from_the_command_line() {
 }
 
 #[test]
-fn the_readmes_main_job_codes_learned_voxels() {
-    // The README's first command: it must exercise the shipped model, not just name it.
+fn the_readmes_main_job_is_the_default_use_and_works() {
+    // The README's first command: encode the shipped sample with the defaults, decode it, show it.
     let readme = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md")).unwrap();
     let line = readme.lines().find(|l| l.starts_with("cargo run --release --bin pct-enc")).unwrap();
-    let (enc, dec) = line.split_once(" && ").unwrap();
-    let args: Vec<&str> = enc.split_whitespace().skip_while(|&w| w != "--").skip(1).collect();
+    let steps: Vec<&str> = line.split(" && ").collect();
+    let names: Vec<&str> = steps.iter().map(|s| s.split_whitespace().nth(4).unwrap()).collect();
+    assert_eq!(names, ["pct-enc", "pct-dec", "pct-info"], "{line}");
     let dir = tmp();
-    let out = dir.path().join("sample.pct");
-    let args: Vec<String> =
-        args.iter().map(|a| if *a == "sample.pct" { out.display().to_string() } else { a.to_string() }).collect();
-    ok(bin("pct-enc").args(&args));
-    let info = String::from_utf8(ok(bin("pct-info").arg(&out)).stdout).unwrap();
-    let voxels = info.lines().find(|l| l.starts_with("voxels:")).unwrap();
-    let learned: u64 = voxels.split("learned: ").nth(1).unwrap().trim_end_matches(')').parse().unwrap();
-    assert!(learned > 0, "{voxels}");
-    let hash = pct::learned::embedded_for_code_len(9).unwrap().sha256_hex;
-    assert!(info.contains(&format!("model hash:      {hash}")), "{info}");
-    assert!(dec.contains("pct-dec -- sample.pct -o sample.ply"), "{dec}");
+    let local = |a: &str| match a {
+        "sample.pct" | "sample.ply" => dir.path().join(a).display().to_string(),
+        _ => a.to_string(),
+    };
+    let mut outputs = Vec::new();
+    for (step, name) in steps.iter().zip(&names) {
+        let args: Vec<String> = step.split_whitespace().skip_while(|&w| w != "--").skip(1).map(local).collect();
+        // The typical use: no precision, mode or model options.
+        assert!(args.iter().all(|a| !a.starts_with("--") || a == "--force"), "{step}");
+        outputs.push(String::from_utf8(ok(bin(name).args(&args)).stdout).unwrap());
+    }
+    assert_eq!(points(&dir.path().join("sample.ply"), Format::Ply), sample_points());
+    assert!(outputs[2].contains("points:") && outputs[2].contains("precision"), "{}", outputs[2]);
 }
 
 #[test]

@@ -222,27 +222,45 @@ pub(super) fn encode_scan(
             .collect::<Option<Vec<_>>>()
     };
     const RUN: usize = 4096;
+    // A sweep not written ring after ring searches by the beam layout's cost, and is sampled about
+    // the centre that search ends at: its starts may be metres from the sensor. Where its best
+    // start costs twice the grid's bits a point (no rings, as a Livox's sweep), it keeps the grid.
     let n = cloud.len();
+    let beam_centre = match opts.scan_layouts && search.beam_ordered() {
+        true if search.beam_bits_per_point() > 2.0 * grid_bytes as f64 * 8.0 / n as f64 => return None,
+        true => Some(search.refine()),
+        false => None,
+    };
+    let sensor = beam_centre.and_then(|c| scan::sensor::find(&cloud.positions, c));
     if n >= 16 * RUN {
-        let rough = search.rough();
+        let rough = beam_centre.unwrap_or_else(|| search.rough());
         let mut sample_bytes = 0;
         for i in 0..8 {
             let s = i * (n - RUN) / 7;
             let run = quantise(&cloud.positions[s..s + RUN], rough)?;
-            sample_bytes += scan::encode_chunk(rough, &run, intensity.map(|v| &v[s..s + RUN])).len();
+            let values = intensity.map(|v| &v[s..s + RUN]);
+            let by_lag = scan::encode_chunk_lag(rough, &run, values, false).len();
+            let by_beams = sensor.as_ref().map(|b| scan::encode_chunk_beams(rough, &run, values, b.chunk(s, s + RUN)));
+            sample_bytes += by_beams.map_or(by_lag, |b| b.len().min(by_lag));
         }
         if sample_bytes as f64 / (8 * RUN) as f64 > 1.3 * grid_bytes as f64 / n as f64 {
             return None;
         }
     }
-    let centre = search.refine();
+    let centre = beam_centre.unwrap_or_else(|| search.refine());
     let points = quantise(&cloud.positions, centre)?;
     let size = opts.chunk_points.max(1);
     let ranges: Vec<(usize, usize)> =
         (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();
     let cells = grid.voxel_cells;
     let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
-        let bytes = scan::encode_chunk(centre, &points[s..e], intensity.map(|v| &v[s..e]));
+        let (chunk, values) = (&points[s..e], intensity.map(|v| &v[s..e]));
+        let by_lag = scan::encode_chunk_lag(centre, chunk, values, false);
+        // The beam layout where it is smaller, counting the byte a 1.9 chunk may spend on its layout.
+        let by_beams = sensor
+            .as_ref()
+            .map(|b| scan::encode_chunk_beams(centre, chunk, values, b.chunk(s, e)))
+            .filter(|b| b.len() < by_lag.len());
         let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
         let mut sse = 0.0;
         for (i, &p) in points.iter().enumerate().take(e).skip(s) {
@@ -257,11 +275,24 @@ pub(super) fn encode_scan(
         }
         let entry =
             IndexEntry { section_offset: 0, voxel_count: 1, point_count: (e - s) as u32, voxel_min: lo, voxel_max: hi };
-        (entry, bytes, sse)
+        (entry, by_lag, by_beams, sse)
     });
-    let sse: f64 = coded.iter().map(|c| c.2).sum();
-    let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|(e, b, _)| (e, b)).collect();
+    let sse: f64 = coded.iter().map(|c| c.3).sum();
+    // A 1.9 file when any chunk takes the beam layout: then every chunk names its layout.
+    let layouts = coded.iter().any(|c| c.2.is_some());
+    let coded: Vec<(IndexEntry, Vec<u8>)> = coded
+        .into_iter()
+        .zip(&ranges)
+        .map(|((entry, by_lag, by_beams, _), &(s, e))| match by_beams {
+            Some(bytes) => (entry, bytes),
+            None if layouts => {
+                (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), true))
+            }
+            None => (entry, by_lag),
+        })
+        .collect();
     let header = Header {
+        version_minor: if layouts { container::SCAN_LAYOUTS_MINOR } else { 0 },
         voxel_count: coded.len() as u64,
         chunk_count: coded.len() as u32,
         partition: PARTITION_SCAN,

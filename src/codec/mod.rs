@@ -99,6 +99,10 @@ pub struct EncodeOptions {
     /// attributes are at most an intensity, without merging, and where no voxel chose the learned
     /// transform.
     pub scan: bool,
+    /// In scan order, let a chunk take the beam layout (spec §8.10.1, format 1.9) where that is
+    /// smaller: each point predicted from its own beam's previous shot, for sweeps not written
+    /// ring after ring. Off: every chunk in the lag layout, as 1.7 codes it.
+    pub scan_layouts: bool,
 }
 
 impl EncodeOptions {
@@ -116,6 +120,7 @@ impl EncodeOptions {
         self.flags &= has(Feature::Flags);
         self.colour &= has(Feature::Colour);
         self.scan &= has(Feature::ScanOrder);
+        self.scan_layouts &= has(Feature::ScanLayouts);
         self
     }
 
@@ -147,6 +152,7 @@ impl Default for EncodeOptions {
             flags: true,
             colour: true,
             scan: true,
+            scan_layouts: true,
         }
     }
 }

@@ -66,6 +66,10 @@ pub const PARTITION_GRID: u8 = 0;
 /// Spec §3 `partition` 1 (1.7): scan order, chunks of points in the sensor's order in spherical
 /// coordinates (§8.10).
 pub const PARTITION_SCAN: u8 = 1;
+/// The minor version from which each scan-order chunk names its layout (spec §8.10): a
+/// [`write`] caller asks for it with this `version_minor` in a partition 1 header.
+pub const SCAN_LAYOUTS_MINOR: u16 = 9;
+const _: () = assert!(raw::VERSION_MINOR >= SCAN_LAYOUTS_MINOR);
 
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
 pub const TAG_INDEX: [u8; 4] = *b"CIDX";
@@ -265,6 +269,7 @@ impl Header {
             .with_if(Feature::Flags, a(ATTR_FLAGS))
             .with_if(Feature::Colour, a(ATTR_COLOUR))
             .with_if(Feature::ScanOrder, self.partition == PARTITION_SCAN)
+            .with_if(Feature::ScanLayouts, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_LAYOUTS_MINOR)
     }
 
     fn to_raw(&self) -> FileHeader {

@@ -24,11 +24,13 @@ pub enum Feature {
     Colour,
     /// Partition 1: scan order (spec §8.10).
     ScanOrder,
+    /// Scan-order chunks that name their layout, and the beam layout (spec §8.10.1).
+    ScanLayouts,
 }
 
 /// Every feature with the minor version that brought it, oldest first. Format 1.1 (the first
 /// release) is everything else: grid partition, direct and learned voxels, intensity, LAS metadata.
-pub const FEATURES: [(Feature, u16); 8] = [
+pub const FEATURES: [(Feature, u16); 9] = [
     (Feature::Refinement, 2),
     (Feature::DensityTable, 3),
     (Feature::IntensityByCell, 4),
@@ -37,6 +39,7 @@ pub const FEATURES: [(Feature, u16); 8] = [
     (Feature::Flags, 5),
     (Feature::Colour, 6),
     (Feature::ScanOrder, 7),
+    (Feature::ScanLayouts, 9),
 ];
 
 /// The oldest minor version a writer stamps (1.0 was a pre-release).
