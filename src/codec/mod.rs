@@ -105,6 +105,10 @@ pub struct EncodeOptions {
     /// or merged duplicates, whose points are not the input's. Off by default so that a caller
     /// asking for an older format gets one; `pct-enc` turns it on unless `--max-version` is below 1.8.
     pub las_fields: bool,
+    /// In scan order, let a chunk take the beam layout (spec §8.10.1, format 1.9) where that is
+    /// smaller: each point predicted from its own beam's previous shot, for sweeps not written
+    /// ring after ring. Off: every chunk in the lag layout, as 1.7 codes it.
+    pub scan_layouts: bool,
 }
 
 impl EncodeOptions {
@@ -123,6 +127,7 @@ impl EncodeOptions {
         self.colour &= has(Feature::Colour);
         self.scan &= has(Feature::ScanOrder);
         self.las_fields &= has(Feature::LasFields);
+        self.scan_layouts &= has(Feature::ScanLayouts);
         self
     }
 
@@ -155,6 +160,7 @@ impl Default for EncodeOptions {
             colour: true,
             scan: true,
             las_fields: false,
+            scan_layouts: true,
         }
     }
 }

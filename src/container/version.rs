@@ -26,11 +26,13 @@ pub enum Feature {
     ScanOrder,
     /// Attribute bit 7: the rest of each LAS point record (spec §8.11).
     LasFields,
+    /// Scan-order chunks that name their layout, and the beam layout (spec §8.10.1).
+    ScanLayouts,
 }
 
 /// Every feature with the minor version that brought it, oldest first. Format 1.1 (the first
 /// release) is everything else: grid partition, direct and learned voxels, intensity, LAS metadata.
-pub const FEATURES: [(Feature, u16); 9] = [
+pub const FEATURES: [(Feature, u16); 10] = [
     (Feature::Refinement, 2),
     (Feature::DensityTable, 3),
     (Feature::IntensityByCell, 4),
@@ -40,6 +42,7 @@ pub const FEATURES: [(Feature, u16); 9] = [
     (Feature::Colour, 6),
     (Feature::ScanOrder, 7),
     (Feature::LasFields, 8),
+    (Feature::ScanLayouts, 9),
 ];
 
 /// The oldest minor version a writer stamps (1.0 was a pre-release).
