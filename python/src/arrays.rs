@@ -3,44 +3,54 @@
 //! without a copy.
 
 use crate::error::Failure;
-use numpy::ndarray::{Array1, Array2, ArrayView1, ArrayView2};
+use numpy::ndarray::{Array1, Array2, ArrayView, ArrayView2, Dimension, Ix1, Ix2};
 use numpy::{
-    Element, IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArray,
+    Element, IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray, PyUntypedArray,
     PyUntypedArrayMethods,
 };
 use pct::{LasMetadata, LasVlr, PointCloud};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
+use std::marker::PhantomData;
 
-/// Read-only views of the arrays `encode` was given, checked against each other.
-pub struct Columns<'py> {
-    xyz: Xyz<'py>,
-    intensity: Option<PyReadonlyArray1<'py, f32>>,
-    classification: Option<PyReadonlyArray1<'py, u8>>,
-    returns: Option<PyReadonlyArray2<'py, u8>>,
-    flags: Option<PyReadonlyArray1<'py, u8>>,
-    colour: Option<PyReadonlyArray2<'py, u16>>,
+/// How the columns are held: numpy's read-only arrays ([`Numpy`]), or views of their values that
+/// can be read without the GIL ([`View`]).
+pub trait Hold {
+    type Array<T: Element + 'static, D: Dimension>;
 }
 
-enum Xyz<'py> {
-    F64(PyReadonlyArray2<'py, f64>),
-    F32(PyReadonlyArray2<'py, f32>),
+pub struct Numpy<'py>(PhantomData<&'py ()>);
+
+impl<'py> Hold for Numpy<'py> {
+    type Array<T: Element + 'static, D: Dimension> = PyReadonlyArray<'py, T, D>;
 }
 
+pub struct View<'a>(PhantomData<&'a ()>);
+
+impl<'a> Hold for View<'a> {
+    type Array<T: Element + 'static, D: Dimension> = ArrayView<'a, T, D>;
+}
+
+/// The columns of a cloud given to `encode`, checked against each other.
+pub struct ColumnsOf<H: Hold> {
+    xyz: XyzOf<H>,
+    intensity: Option<H::Array<f32, Ix1>>,
+    classification: Option<H::Array<u8, Ix1>>,
+    returns: Option<H::Array<u8, Ix2>>,
+    flags: Option<H::Array<u8, Ix1>>,
+    colour: Option<H::Array<u16, Ix2>>,
+}
+
+/// The positions, as float64 or float32 values.
+pub enum XyzOf<H: Hold> {
+    F64(H::Array<f64, Ix2>),
+    F32(H::Array<f32, Ix2>),
+}
+
+/// The arrays `encode` was given.
+pub type Columns<'py> = ColumnsOf<Numpy<'py>>;
 /// Views of the columns, for the closure that runs without the GIL.
-pub struct ColumnViews<'a> {
-    xyz: XyzView<'a>,
-    intensity: Option<ArrayView1<'a, f32>>,
-    classification: Option<ArrayView1<'a, u8>>,
-    returns: Option<ArrayView2<'a, u8>>,
-    flags: Option<ArrayView1<'a, u8>>,
-    colour: Option<ArrayView2<'a, u16>>,
-}
-
-enum XyzView<'a> {
-    F64(ArrayView2<'a, f64>),
-    F32(ArrayView2<'a, f32>),
-}
+pub type ColumnViews<'a> = ColumnsOf<View<'a>>;
 
 fn numpy<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyModule>> {
     py.import("numpy")
@@ -62,7 +72,7 @@ fn describe(obj: &Bound<'_, PyAny>) -> String {
 /// An integer attribute: an array of exactly `T` (borrowed), or a sequence numpy converts to `T`
 /// (whose out-of-range values numpy rejects); an integer array of another dtype is refused rather
 /// than wrapped silently.
-fn integer_column<'py, T: Element, D: numpy::ndarray::Dimension>(
+fn integer_column<'py, T: Element, D: Dimension>(
     obj: &Bound<'py, PyAny>,
     name: &str,
     dtype: &str,
@@ -98,6 +108,27 @@ fn check_width(name: &str, shape: &[usize], width: usize, what: &str) -> PyResul
     Err(Failure::Value(format!("{name}: expected an (N, {width}) array of {what}, got shape {shape:?}")).into())
 }
 
+/// An optional integer attribute (see [`integer_column`]) of the `n` points: a value each, or, with
+/// `row` = (width, what the values are), an (n, width) array.
+fn integer_attribute<'py, T: Element, D: Dimension>(
+    obj: Option<&Bound<'py, PyAny>>,
+    name: &str,
+    dtype: &str,
+    n: usize,
+    row: Option<(usize, &str)>,
+) -> PyResult<Option<PyReadonlyArray<'py, T, D>>> {
+    obj.filter(|o| !o.is_none())
+        .map(|o| {
+            let a = integer_column::<T, D>(o, name, dtype)?;
+            if let Some((width, what)) = row {
+                check_width(name, a.shape(), width, what)?;
+            }
+            check_len(name, a.shape()[0], n)?;
+            Ok(a.try_readonly()?)
+        })
+        .transpose()
+}
+
 impl<'py> Columns<'py> {
     pub fn new(
         xyz: &Bound<'py, PyAny>,
@@ -110,16 +141,16 @@ impl<'py> Columns<'py> {
         let xyz_error = || -> PyErr {
             Failure::Value(format!("xyz: expected an (N, 3) float64 or float32 array, got {}", describe(xyz))).into()
         };
-        let xyz = match xyz.cast::<PyArray2<f32>>() {
-            Ok(a) => Xyz::F32(a.try_readonly()?),
+        let xyz: XyzOf<Numpy<'py>> = match xyz.cast::<PyArray2<f32>>() {
+            Ok(a) => XyzOf::F32(a.try_readonly()?),
             Err(_) => {
                 let a = as_array(xyz, "float64").map_err(|_| xyz_error())?;
-                Xyz::F64(a.cast::<PyArray2<f64>>().map_err(|_| xyz_error())?.try_readonly()?)
+                XyzOf::F64(a.cast::<PyArray2<f64>>().map_err(|_| xyz_error())?.try_readonly()?)
             }
         };
         let shape = match &xyz {
-            Xyz::F64(a) => a.shape().to_vec(),
-            Xyz::F32(a) => a.shape().to_vec(),
+            XyzOf::F64(a) => a.shape().to_vec(),
+            XyzOf::F32(a) => a.shape().to_vec(),
         };
         if shape[1] != 3 {
             return Err(xyz_error());
@@ -136,43 +167,18 @@ impl<'py> Columns<'py> {
                 Ok(a.try_readonly()?)
             })
             .transpose()?;
-        let column = |o: Option<&Bound<'py, PyAny>>, name: &str| -> PyResult<Option<PyReadonlyArray1<'py, u8>>> {
-            o.filter(|o| !o.is_none())
-                .map(|o| {
-                    let a = integer_column::<u8, numpy::Ix1>(o, name, "uint8")?;
-                    check_len(name, a.len(), n)?;
-                    Ok(a.try_readonly()?)
-                })
-                .transpose()
-        };
-        let classification = column(classification, "classification")?;
-        let flags = column(flags, "flags")?;
-        let returns = returns
-            .filter(|o| !o.is_none())
-            .map(|o| -> PyResult<_> {
-                let a = integer_column::<u8, numpy::Ix2>(o, "returns", "uint8")?;
-                check_width("returns", a.shape(), 2, "[return number, number of returns]")?;
-                check_len("returns", a.shape()[0], n)?;
-                Ok(a.try_readonly()?)
-            })
-            .transpose()?;
-        let colour = colour
-            .filter(|o| !o.is_none())
-            .map(|o| -> PyResult<_> {
-                let a = integer_column::<u16, numpy::Ix2>(o, "colour", "uint16")?;
-                check_width("colour", a.shape(), 3, "red, green, blue")?;
-                check_len("colour", a.shape()[0], n)?;
-                Ok(a.try_readonly()?)
-            })
-            .transpose()?;
-        Ok(Columns { xyz, intensity, classification, returns, flags, colour })
+        let classification = integer_attribute(classification, "classification", "uint8", n, None)?;
+        let flags = integer_attribute(flags, "flags", "uint8", n, None)?;
+        let returns = integer_attribute(returns, "returns", "uint8", n, Some((2, "[return number, number of returns]")))?;
+        let colour = integer_attribute(colour, "colour", "uint16", n, Some((3, "red, green, blue")))?;
+        Ok(ColumnsOf { xyz, intensity, classification, returns, flags, colour })
     }
 
     pub fn views(&self) -> ColumnViews<'_> {
-        ColumnViews {
+        ColumnsOf {
             xyz: match &self.xyz {
-                Xyz::F64(a) => XyzView::F64(a.as_array()),
-                Xyz::F32(a) => XyzView::F32(a.as_array()),
+                XyzOf::F64(a) => XyzOf::F64(a.as_array()),
+                XyzOf::F32(a) => XyzOf::F32(a.as_array()),
             },
             intensity: self.intensity.as_ref().map(|a| a.as_array()),
             classification: self.classification.as_ref().map(|a| a.as_array()),
@@ -201,8 +207,8 @@ impl ColumnViews<'_> {
     pub fn cloud(&self, las: Option<LasMetadata>) -> PointCloud {
         PointCloud {
             positions: match &self.xyz {
-                XyzView::F64(v) => rows(v, |x| x),
-                XyzView::F32(v) => rows(v, f64::from),
+                XyzOf::F64(v) => rows(v, |x| x),
+                XyzOf::F32(v) => rows(v, f64::from),
             },
             intensity: self.intensity.as_ref().map(|v| v.to_vec()),
             classification: self.classification.as_ref().map(|v| v.to_vec()),

@@ -17,7 +17,7 @@ use error::Failure;
 use options::{Caller, EncodeFlags, Settings};
 use pct::codec::region::Region;
 use pct::codec::{decode as decode_pct, DecodeOptions, Decoded};
-use pct::formats::{self, Format, IntensityScale, PlyEncoding, WriteOptions};
+use pct::formats::{self, Format, PlyEncoding, WriteOptions};
 use pct::output::AtomicFile;
 use pct::{container, Budget, Limits};
 use pyo3::buffer::PyBuffer;
@@ -182,11 +182,11 @@ fn encode<'py>(
     let las = las.map(arrays::las_from_dict).transpose()?;
     let views = columns.views();
     let (pct, notes) = py.detach(|| -> Result<_, Failure> {
-        let settings = Settings::new(&f)?;
+        let settings = Settings::from_flags(&f)?;
         let mut cloud = views.cloud(las);
         let notes = settings.prepare(&f, &mut cloud, "xyz")?;
         let pct = pct::codec::encode(&cloud, &settings.options(source_format))
-            .map_err(|e| Failure::Value(encode_error(&e)))?;
+            .map_err(|e| Failure::Value(common::encode::encode_error(&e)))?;
         Ok((pct, notes))
     })?;
     warn(py, &notes)?;
@@ -268,7 +268,7 @@ struct Encoded {
 /// pct-enc's `encode_one`, in the same order: the output is opened first (so an existing one is
 /// refused before the input is read), then the input read, encoded, written and committed.
 fn encode_one(f: &EncodeFlags, src: &Path, dst: &Path) -> Result<Encoded, Failure> {
-    let settings = Settings::new(f)?;
+    let settings = Settings::from_flags(f)?;
     let forced = f.format.as_deref().map(|n| common::parse_format(n, FORMATS)).transpose().map_err(Failure::Value)?;
     let output = output_path(src, dst, "pct")?;
     let mut file = AtomicFile::create(&output, Some(src), f.force).map_err(Failure::output)?;
@@ -279,12 +279,12 @@ fn encode_one(f: &EncodeFlags, src: &Path, dst: &Path) -> Result<Encoded, Failur
         formats::read(&bytes, format, &Budget::new(Limits::default())).map_err(|e| Failure::format(&name, e))?;
     let mut notes = settings.prepare(f, &mut cloud, &name)?;
     let opts = settings.options(format.source_code());
-    let pct = pct::codec::encode(&cloud, &opts).map_err(|e| Failure::Value(format!("{name}: {}", encode_error(&e))))?;
+    let pct = pct::codec::encode(&cloud, &opts).map_err(|e| Failure::Value(format!("{name}: {}", common::encode::encode_error(&e))))?;
     let header = container::parse(&pct, &Budget::new(Limits::default()))
         .map_err(|e| Failure::Value(format!("{name}: {e}")))?
         .header;
     if let (true, Some(intensity)) = (opts.intensity, &cloud.intensity) {
-        notes.extend(options::intensity_notes(intensity, &header).into_iter().map(|n| format!("{name}: {n}")));
+        notes.extend(common::encode::intensity_notes(intensity, &header).into_iter().map(|n| format!("{name}: {n}")));
     }
     file.file().write_all(&pct).map_err(|e| Failure::io(&output, e))?;
     file.commit().map_err(Failure::output)?;
@@ -301,22 +301,6 @@ fn encode_one(f: &EncodeFlags, src: &Path, dst: &Path) -> Result<Encoded, Failur
 
 /// The input formats pct-enc names in its messages.
 const FORMATS: &str = "kitti, ply, pcd, las, laz";
-
-/// An encoder error with pct-enc's hint.
-fn encode_error(e: &pct::codec::EncodeError) -> String {
-    match e {
-        pct::codec::EncodeError::TooLarge { .. } => {
-            common::with_hint(e.to_string(), "raise --precision or --voxel-size")
-        }
-        _ => e.to_string(),
-    }
-}
-
-/// The format a .pct file was made from (header `source_format`), for naming its output; PLY
-/// when the header does not say or cannot be read (pct-dec's rule).
-fn source_format(src: &Path) -> Format {
-    common::read_input_header(src).and_then(|h| Format::from_source_code(h.source_format)).unwrap_or(Format::Ply)
-}
 
 /// Decompresses the .pct file src to dst (.ply, .bin, .pcd, .las, .laz), as `pct-dec SRC -o DST`
 /// does, written atomically. format overrides dst's extension; when dst is a directory the output
@@ -345,7 +329,7 @@ fn decode_file<'py>(
     let forced = format.as_deref().map(|f| common::parse_format(f, "ply, kitti, pcd, las, laz")).transpose();
     let forced = forced.map_err(Failure::Value)?;
     let (output, format, points, notes) = py.detach(|| -> Result<_, Failure> {
-        let named = forced.unwrap_or_else(|| source_format(&src));
+        let named = forced.unwrap_or_else(|| common::decode::source_format(&src));
         let output = output_path(&src, &dst, named.extension())?;
         let format = match forced {
             Some(f) => f,
@@ -367,14 +351,10 @@ fn decode_file<'py>(
             .map_err(|e| Failure::Value(format!("{name}: {}", common::decode_error(&e, model_path.as_deref()))))?;
         let mut notes = Vec::new();
         if region.is_some() {
-            notes.push(format!(
-                "{name}: {} points lie in the region ({} of the file's {} chunks decoded)",
-                decoded.cloud.len(),
-                decoded.chunks_decoded,
-                decoded.header.chunk_count
-            ));
+            notes.push(format!("{name}: {}", common::decode::region_note(&decoded)));
         }
-        notes.extend(losses(&mut decoded, format, force_float32).into_iter().map(|n| format!("{name}: {n}")));
+        let losses = common::decode::losses(&mut decoded, format, force_float32);
+        notes.extend(losses.into_iter().map(|(_, n)| format!("{name}: {n}")));
         let opts = WriteOptions { ply: if ascii { PlyEncoding::Ascii } else { PlyEncoding::BinaryLittleEndian } };
         let out_name = common::output_name(&output);
         let handle = file.handle().map_err(Failure::output)?;
@@ -389,70 +369,6 @@ fn decode_file<'py>(
     d.set_item("format", format.name())?;
     d.set_item("points", points)?;
     Ok(d)
-}
-
-/// pct-dec's `losses`: rescales the intensities for `format` as pct-dec does, and says what the
-/// output will not hold as it is.
-fn losses(decoded: &mut Decoded, format: Format, force_float32: bool) -> Vec<String> {
-    let mut said = Vec::new();
-    let c = &mut decoded.cloud;
-    if let Some(intensity) = c.intensity.as_mut() {
-        // A LAS/LAZ source: said by the header, or by the LAS metadata it kept (spec §5).
-        let source = match Format::from_source_code(decoded.header.source_format) {
-            None if c.las.is_some() => Some(Format::Las),
-            known => known,
-        };
-        let scale = IntensityScale::choose(source, format, intensity);
-        scale.apply(intensity);
-        said.extend(scale.describe().map(str::to_string));
-    }
-    if format.writes_float32() && !force_float32 {
-        let error = formats::float32_error(&c.positions);
-        let step = decoded.header.step;
-        if error > step / 10.0 {
-            said.push(format!(
-                "{} stores coordinates as float32, which moves these by up to {} (the file's precision is {}); write \
-                 .ply, .las or .laz to keep them, or pass --force-float32 to write float32 without this warning",
-                format.name(),
-                metres(error),
-                metres(step)
-            ));
-        }
-    }
-    if (c.classification.is_some() || c.returns.is_some()) && matches!(format, Format::Kitti | Format::Pcd) {
-        said.push(format!(
-            "{} has no classification or returns fields, so the points' classes and returns are not written \
-             (write .ply, .las or .laz to keep them)",
-            format.name()
-        ));
-    }
-    if c.flags.as_ref().is_some_and(|f| f.iter().any(|&f| f != 0)) && format != Format::Las && format != Format::Laz {
-        said.push(format!(
-            "{} has no classification flags field, so the synthetic, key point, withheld and overlap flags are not \
-             written (write .las or .laz to keep them)",
-            format.name()
-        ));
-    }
-    if let Some(colour) = &c.colour {
-        if format == Format::Kitti {
-            said.push("KITTI .bin has no colour field, so the points' colours are not written".into());
-        } else if format == Format::Pcd && formats::EightBit::of(colour) == formats::EightBit::HighByte {
-            said.push(
-                "PCD's rgb holds 8 bits a channel, so the 16-bit colours are written as their high bytes (write \
-                 .ply, .las or .laz to keep them)"
-                    .into(),
-            );
-        }
-    }
-    said
-}
-
-fn metres(m: f64) -> String {
-    if m >= 0.01 {
-        format!("{:.1} cm", m * 100.0)
-    } else {
-        format!("{:.2} mm", m * 1000.0)
-    }
 }
 
 /// What a .pct file holds, from its header and sections (as pct-info prints it, without decoding
@@ -534,7 +450,7 @@ fn info<'py>(py: Python<'py>, path_or_bytes: &Bound<'py, PyAny>) -> PyResult<Bou
 #[pyo3(signature = (precision=0.01, **options))]
 fn check_encode_file_options(precision: f64, options: Option<&Bound<'_, PyDict>>) -> PyResult<()> {
     let f = EncodeFlags::from_kwargs(precision, options, Caller::EncodeFile)?;
-    Settings::new(&f)?;
+    Settings::from_flags(&f)?;
     Ok(())
 }
 

@@ -6,7 +6,7 @@ use clap::Parser;
 use common::{Output, Progress};
 use pct::codec::region::Region;
 use pct::codec::{decode, DecodeOptions};
-use pct::formats::{self, Format, IntensityScale, PlyEncoding, WriteOptions};
+use pct::formats::{self, Format, PlyEncoding, WriteOptions};
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -25,16 +25,10 @@ Exit status: 0 success; 1 an input could not be read, decoded or written; 2 bad 
 
 /// Decompress a .pct file to a point cloud.
 #[derive(Parser)]
-#[command(after_help = EXAMPLES)]
+#[command(after_help = EXAMPLES, mut_args = common::Files::help(INPUTS_HELP, OUTPUT_HELP))]
 struct Args {
-    /// Input .pct files, or - for stdin (a single input).
-    #[arg(required = true)]
-    inputs: Vec<PathBuf>,
-    /// Output file (.ply, .bin, .pcd, .las, .laz), or - for stdout, or a directory (an existing
-    /// one, or a path ending in /) for several inputs. Without it, each input's cloud is written
-    /// beside it as NAME.EXT.
-    #[arg(short, long)]
-    output: Option<PathBuf>,
+    #[command(flatten)]
+    files: common::Files,
     /// Output format (ply, kitti, pcd, las, laz); default: from the output's extension (PLY for
     /// stdout), or, for outputs named after their inputs, the format each file was made from.
     #[arg(long, value_parser = |s: &str| common::parse_format(s, "ply, kitti, pcd, las, laz"))]
@@ -70,18 +64,20 @@ struct Args {
     quiet: bool,
 }
 
+const INPUTS_HELP: &str = "Input .pct files, or - for stdin (a single input)";
+const OUTPUT_HELP: &str = "Output file (.ply, .bin, .pcd, .las, .laz), or - for stdout, or a directory (an existing one, or a path ending in /) for several inputs. Without it, each input's cloud is written beside it as NAME.EXT";
+
 fn main() -> ExitCode {
-    let args: Args = common::parse_args("pct-dec");
     // Every option and output path is checked before the first input is read.
-    let settings = match Settings::new(&args) {
-        Ok(s) => s,
-        Err(e) => return common::usage("pct-dec", e),
+    let (args, settings) = match common::parse_checked("pct-dec", Settings::new) {
+        Ok(v) => v,
+        Err(status) => return status,
     };
     // An output named after its input takes --format, else the format its file was made from
     // (header `source_format`, spec §3), as gunzip gives back what was compressed.
     let named_formats: Vec<Format> =
-        args.inputs.iter().map(|i| args.format.unwrap_or_else(|| source_format(i))).collect();
-    let outputs = match common::output_paths(&args.inputs, args.output.as_deref(), |i| named_formats[i].extension()) {
+        args.files.inputs.iter().map(|i| args.format.unwrap_or_else(|| common::decode::source_format(i))).collect();
+    let outputs = match args.files.output_paths(|i| named_formats[i].extension()) {
         Ok(o) => o,
         Err(e) => return common::usage("pct-dec", e),
     };
@@ -104,17 +100,17 @@ fn main() -> ExitCode {
     };
     let paths = &outputs.paths;
     let run = outputs.run("pct-dec", args.quiet, |i, progress| {
-        decode_one(&args, &settings, &args.inputs[i], &paths[i], formats[i], progress)
+        decode_one(&args, &settings, &args.files.inputs[i], &paths[i], formats[i], progress)
     });
     let (done, failed) = match run {
         Ok(r) => r,
         Err(status) => return status,
     };
     let total = done.iter().fold([0u64; 3], |t, [points, bytes]| [t[0] + 1, t[1] + points, t[2] + bytes]);
-    if args.inputs.len() > 1 && !args.quiet && total[0] > 0 {
+    if args.files.inputs.len() > 1 && !args.quiet && total[0] > 0 {
         eprintln!("{} files: {} points, {} bytes written", total[0], total[1], total[2]);
     }
-    common::batch_result("pct-dec", failed, args.inputs.len(), true)
+    common::batch_result("pct-dec", failed, args.files.inputs.len(), true)
 }
 
 /// The options every input shares, checked once before the first is read.
@@ -129,13 +125,6 @@ impl Settings {
         let model = args.model.as_deref().map(common::load_model).transpose()?;
         Ok(Settings { region, model })
     }
-}
-
-/// The format a `.pct` file was made from, for naming its output; PLY when the header does not
-/// say or cannot be read (the decoding then reports why).
-fn source_format(input: &Path) -> Format {
-    let header = common::read_input_header(input);
-    header.and_then(|h| Format::from_source_code(h.source_format)).unwrap_or(Format::Ply)
 }
 
 /// Decodes one input; returns the points and bytes written.
@@ -168,17 +157,9 @@ fn decode_one(
         }
     };
     if settings.region.is_some() {
-        say(
-            "note",
-            format!(
-                "{} points lie in the region ({} of the file's {} chunks decoded)",
-                decoded.cloud.len(),
-                decoded.chunks_decoded,
-                decoded.header.chunk_count
-            ),
-        );
+        say("note", common::decode::region_note(&decoded));
     }
-    for (kind, note) in losses(&mut decoded, format, args.force_float32) {
+    for (kind, note) in common::decode::losses(&mut decoded, format, args.force_float32) {
         say(kind, note);
     }
     let opts = WriteOptions { ply: if args.ascii { PlyEncoding::Ascii } else { PlyEncoding::BinaryLittleEndian } };
@@ -201,84 +182,6 @@ fn decode_one(
         progress.say(format_args!("{name} -> {out_name}: {points} points ({}), {written} bytes", format.name()));
     }
     Ok([points, written])
-}
-
-/// What `format` cannot hold of the decoded cloud, each as (`note` or `warning`, text); rescales
-/// the intensities for the target's unit ([`IntensityScale`]).
-fn losses(decoded: &mut pct::codec::Decoded, format: Format, force_float32: bool) -> Vec<(&'static str, String)> {
-    let mut said = Vec::new();
-    let c = &mut decoded.cloud;
-    if let Some(intensity) = c.intensity.as_mut() {
-        // A LAS/LAZ source: said by the header, or by the LAS metadata it kept (spec §5).
-        let source = match Format::from_source_code(decoded.header.source_format) {
-            None if c.las.is_some() => Some(Format::Las),
-            known => known,
-        };
-        let scale = IntensityScale::choose(source, format, intensity);
-        scale.apply(intensity);
-        if let Some(what) = scale.describe() {
-            said.push(("note", what.to_string()));
-        }
-    }
-    if format.writes_float32() && !force_float32 {
-        let error = formats::float32_error(&c.positions);
-        let step = decoded.header.step;
-        if error > step / 10.0 {
-            said.push((
-                "warning",
-                format!(
-                    "{} stores coordinates as float32, which moves these by up to {} (the file's precision is {}); \
-                     write .ply, .las or .laz to keep them, or pass --force-float32 to write float32 without this \
-                     warning",
-                    format.name(),
-                    metres(error),
-                    metres(step)
-                ),
-            ));
-        }
-    }
-    if (c.classification.is_some() || c.returns.is_some()) && matches!(format, Format::Kitti | Format::Pcd) {
-        said.push((
-            "note",
-            format!(
-                "{} has no classification or returns fields, so the points' classes and returns are not written \
-                 (write .ply, .las or .laz to keep them)",
-                format.name()
-            ),
-        ));
-    }
-    if c.flags.as_ref().is_some_and(|f| f.iter().any(|&f| f != 0)) && format != Format::Las && format != Format::Laz {
-        said.push((
-            "note",
-            format!(
-                "{} has no classification flags field, so the synthetic, key point, withheld and overlap flags are \
-                 not written (write .las or .laz to keep them)",
-                format.name()
-            ),
-        ));
-    }
-    if let Some(colour) = &c.colour {
-        if format == Format::Kitti {
-            said.push(("note", "KITTI .bin has no colour field, so the points' colours are not written".into()));
-        } else if format == Format::Pcd && formats::EightBit::of(colour) == formats::EightBit::HighByte {
-            said.push((
-                "note",
-                "PCD's rgb holds 8 bits a channel, so the 16-bit colours are written as their high bytes (write \
-                 .ply, .las or .laz to keep them)"
-                    .into(),
-            ));
-        }
-    }
-    said
-}
-
-/// A length for messages: in cm from 1 cm, else in mm.
-fn metres(m: f64) -> String {
-    if m >= 0.01 {
-        format!("{:.1} cm", m * 100.0)
-    } else {
-        format!("{:.2} mm", m * 1000.0)
-    }
 }
 
 /// Writes into memory (for stdout). The LAS writer wants to own a `'static` seekable sink, so it

@@ -3,10 +3,11 @@
 mod common;
 
 use clap::Parser;
+use common::encode::{EncodeChoices, Settings};
 use common::{Output, Progress};
-use pct::codec::{encode, EncodeError, EncodeOptions};
+use pct::codec::{encode, EncodeOptions};
 use pct::formats::Format;
-use pct::{formats, Budget, Limits, PointCloud};
+use pct::{formats, Budget, Limits};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -34,15 +35,10 @@ Exit status: 0 success; 1 an input could not be read, coded or written; 2 bad us
 /// `number_of_returns`, `red`/`green`/`blue`; PCD `rgb`/`rgba`); of a LAS/LAZ point's other
 /// attributes (GPS time, scan angle, ...) none is kept.
 #[derive(Parser)]
-#[command(after_help = EXAMPLES)]
+#[command(after_help = EXAMPLES, mut_args = common::Files::help(INPUTS_HELP, OUTPUT_HELP))]
 struct Args {
-    /// Input point clouds, or - for stdin (a single input).
-    #[arg(required = true)]
-    inputs: Vec<PathBuf>,
-    /// Output .pct file, or - for stdout, or a directory (an existing one, or a path ending in /)
-    /// for several inputs. Without it, each input's file is written beside it as NAME.pct.
-    #[arg(short, long)]
-    output: Option<PathBuf>,
+    #[command(flatten)]
+    files: common::Files,
     /// Input format (kitti, ply, pcd, las, laz); default: from the magic bytes, then the extension.
     #[arg(long, value_parser = |s: &str| common::parse_format(s, FORMATS))]
     format: Option<Format>,
@@ -117,28 +113,31 @@ struct Args {
     quiet: bool,
 }
 
+const INPUTS_HELP: &str = "Input point clouds, or - for stdin (a single input)";
+const OUTPUT_HELP: &str = "Output .pct file, or - for stdout, or a directory (an existing one, or a path ending in /) for several inputs. Without it, each input's file is written beside it as NAME.pct";
+
 const FORMATS: &str = "kitti, ply, pcd, las, laz";
 
 fn main() -> ExitCode {
-    let args: Args = common::parse_args("pct-enc");
     // Every option and output path is checked before the first input is read.
-    let (settings, outputs) = match Settings::new(&args)
-        .and_then(|s| Ok((s, common::output_paths(&args.inputs, args.output.as_deref(), |_| "pct")?)))
-    {
+    let checked =
+        common::parse_checked("pct-enc", |args: &Args| Ok((settings(args)?, args.files.output_paths(|_| "pct")?)));
+    let (args, (settings, outputs)) = match checked {
         Ok(v) => v,
-        Err(e) => return common::usage("pct-enc", e),
+        Err(status) => return status,
     };
     // One input after another, each with every thread: a file's chunks are coded in parallel.
     let paths = &outputs.paths;
-    let run = outputs
-        .run("pct-enc", args.quiet, |i, progress| encode_one(&args, &settings, &args.inputs[i], &paths[i], progress));
+    let run = outputs.run("pct-enc", args.quiet, |i, progress| {
+        encode_one(&args, &settings, &args.files.inputs[i], &paths[i], progress)
+    });
     let (done, failed) = match run {
         Ok(r) => r,
         Err(status) => return status,
     };
     let mut total = Totals::default();
     done.iter().for_each(|t| total.add(t));
-    if args.inputs.len() > 1 && !args.quiet && total.files > 0 {
+    if args.files.inputs.len() > 1 && !args.quiet && total.files > 0 {
         eprintln!(
             "{} files: {} points, {} bytes, {:.3} bits/point",
             total.files,
@@ -147,87 +146,31 @@ fn main() -> ExitCode {
             total.bytes as f64 * 8.0 / total.points.max(1) as f64
         );
     }
-    common::batch_result("pct-enc", failed, args.inputs.len(), true)
+    common::batch_result("pct-enc", failed, args.files.inputs.len(), true)
 }
 
-/// The options every input of a run shares, checked once before the first is read.
-struct Settings {
-    max_minor: u16,
-    /// The encoder's options, but for each input's `source_format`.
-    opts: EncodeOptions,
-}
-
-impl Settings {
-    fn new(args: &Args) -> Result<Settings, String> {
-        let newest = pct::container::raw::VERSION_MINOR;
-        let max_minor = match args.max_version.as_deref() {
-            None => newest,
-            Some(v) => v
-                .strip_prefix("1.")
-                .and_then(|m| m.parse::<u16>().ok())
-                .filter(|m| (1..=newest).contains(m))
-                .ok_or_else(|| format!("--max-version {v}: expected 1.1 to 1.{newest}"))?,
-        };
-        let voxel_size = args
-            .voxel_size
-            .as_deref()
-            .map(common::parse_triple)
-            .transpose()
-            .map_err(|e| format!("--voxel-size {e}"))?;
-        // The learned transform only when asked for: with refinement filter 3 (the default) direct
-        // coding is ahead of it at every step on KITTI val and Ouster (doc/learned.md). Without
-        // refinement it still wins at coarse steps when duplicates are kept, so it is offered there.
-        let code_len = args.code_len.or_else(|| {
-            (!args.direct
-                && !args.merge_duplicates
-                && (args.no_refine || max_minor < 2)
-                && args.precision >= pct::codec::LEARNED_DEFAULT_MIN_STEP)
-                .then_some(pct::codec::LEARNED_DEFAULT_CODE_LEN)
-        });
-        let learned = match (&args.model, code_len) {
-            (Some(path), _) => Some(common::load_model(path)?),
-            (None, Some(l)) => Some(common::embedded_model(l)?),
-            (None, None) => None,
-        };
-        let opts = EncodeOptions {
-            step: args.precision,
-            voxel_size,
-            intensity: !args.no_intensity,
-            threads: args.threads,
-            learned,
-            merge_duplicates: args.merge_duplicates,
-            // Spec §3: rfin came with 1.2, dens with 1.3, intensities by cell with 1.4, classes,
-            // returns and flags with 1.5, colour with 1.6, partition 1 (scan order) with 1.7.
-            refine: (!args.no_refine && max_minor >= 2).then_some(pct::codec::DEFAULT_REFINE_FILTER),
-            density: max_minor >= 3,
-            intensity_by_cell: max_minor >= 4,
-            classification: !args.no_classification && max_minor >= 5,
-            returns: !args.no_returns && max_minor >= 5,
-            flags: !args.no_flags && max_minor >= 5,
-            colour: !args.no_colour && max_minor >= 6,
-            scan: !args.no_scan && max_minor >= 7,
-            ..EncodeOptions::default()
-        };
-        // The voxel in steps, checked as the encoder will, naming the option the user set.
-        let max = pct::container::MAX_VOXEL_CELLS;
-        for size in opts.voxel_metres() {
-            let cells = (size / args.precision).round();
-            if !(1.0..=f64::from(max)).contains(&cells) {
-                return Err(match voxel_size {
-                    Some(_) => format!(
-                        "--voxel-size {size} m is {cells} steps of --precision {} m; it must be 1 to {max} steps",
-                        args.precision
-                    ),
-                    None => format!(
-                        "--precision {} m is coarser than the voxel ({size} m), which must be 1 to {max} steps; \
-                         give a precision of at most {size} m, or a --voxel-size",
-                        args.precision
-                    ),
-                });
-            }
-        }
-        Ok(Settings { max_minor, opts })
-    }
+/// The encoder's choices of `args`, `--voxel-size` parsed; the version is checked first.
+fn settings(args: &Args) -> Result<Settings, String> {
+    let max_minor = common::encode::max_minor(args.max_version.as_deref())?;
+    let voxel_size =
+        args.voxel_size.as_deref().map(common::parse_triple).transpose().map_err(|e| format!("--voxel-size {e}"))?;
+    let choices = EncodeChoices {
+        precision: args.precision,
+        direct: args.direct,
+        voxel_size,
+        merge_duplicates: args.merge_duplicates,
+        no_refine: args.no_refine,
+        no_intensity: args.no_intensity,
+        no_classification: args.no_classification,
+        no_returns: args.no_returns,
+        no_flags: args.no_flags,
+        no_colour: args.no_colour,
+        no_scan: args.no_scan,
+        threads: args.threads,
+        code_len: args.code_len,
+        model: args.model.clone(),
+    };
+    Ok(Settings::new(&choices, max_minor)?)
 }
 
 fn encode_one(
@@ -237,7 +180,6 @@ fn encode_one(
     out_path: &Path,
     progress: &Progress,
 ) -> Result<Totals, String> {
-    let Settings { max_minor, ref opts } = *settings;
     let output = Output::create(out_path, input, args.force)?;
     let bytes = common::read_input(input)?;
     let format = common::input_format(input, &bytes, args.format)?;
@@ -264,15 +206,15 @@ fn encode_one(
             return Err(format!("{name}: empty input: 0 points with finite coordinates"));
         }
     }
-    if let Some(note) = attributes_note(args, opts, max_minor, &cloud) {
+    if let Some(note) = settings.attributes_note(&cloud) {
         say(note);
     }
-    let opts = EncodeOptions { source_format: format.source_code(), ..opts.clone() };
-    let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {}", encode_error(&e)))?;
+    let opts = settings.options(format.source_code());
+    let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {}", common::encode::encode_error(&e)))?;
     // What the file holds, read back from its header and index (spec §3).
     let file = pct::container::parse(&pct, &Budget::new(Limits::default())).map_err(|e| format!("{name}: {e}"))?;
     if let (true, Some(intensity)) = (opts.intensity, &cloud.intensity) {
-        for note in intensity_notes(intensity, &file.header) {
+        for note in common::encode::intensity_notes(intensity, &file.header) {
             say(note);
         }
     }
@@ -303,86 +245,6 @@ fn encode_one(
         ));
     }
     Ok(Totals { files: 1, points: cloud.len() as u64, bytes: pct.len() as u64 })
-}
-
-/// An encoding error, with the option to change where one helps.
-fn encode_error(e: &EncodeError) -> String {
-    match e {
-        EncodeError::TooLarge { .. } => common::with_hint(e.to_string(), "raise --precision or --voxel-size"),
-        _ => e.to_string(),
-    }
-}
-
-/// The attributes of the input that the file does not keep, in one line; for LAS/LAZ input also
-/// what is kept, every time: an archive that silently lost attributes would be found out too late.
-fn attributes_note(args: &Args, opts: &EncodeOptions, max_minor: u16, cloud: &PointCloud) -> Option<String> {
-    let older = format!("--max-version 1.{max_minor}");
-    let reason = |flag: bool, name: &str| if flag { format!("--no-{name}") } else { older.clone() };
-    let (classes, flags) = (reason(args.no_classification, "classification"), reason(args.no_flags, "flags"));
-    let flagged = "classification flags";
-    // (name in the LAS note, in the other, the input has it, the file keeps it, why not)
-    let kinds = [
-        ("intensity", "intensities", cloud.intensity.is_some(), opts.intensity, "--no-intensity".to_string()),
-        ("classification", "classes", cloud.classification.is_some(), opts.classification, classes),
-        ("returns", "returns", cloud.returns.is_some(), opts.returns, reason(args.no_returns, "returns")),
-        (flagged, flagged, cloud.flags.is_some(), opts.flags, flags),
-        ("colour", "colours", cloud.colour.is_some(), opts.colour, reason(args.no_colour, "colour")),
-    ];
-    let (mut kept, mut lost, mut plural, mut why) = (String::new(), String::new(), Vec::new(), Vec::new());
-    for (what, what_plural, has, keeps, reason) in kinds {
-        if has && keeps {
-            kept.push_str(&format!("{what}, "));
-        } else if has {
-            lost.push_str(&format!("{what}, "));
-            plural.push(what_plural);
-            if !why.contains(&reason) {
-                why.push(reason);
-            }
-        }
-    }
-    if cloud.las.is_some() {
-        return Some(format!(
-            "positions, {kept}the LAS header and its VLRs are kept; the points' other LAS attributes ({lost}GPS \
-             time, scan angle, user data, point source, extra bytes) are not"
-        ));
-    }
-    let (last, rest) = plural.split_last()?;
-    let lost = if rest.is_empty() { last.to_string() } else { format!("{} and {last}", rest.join(", ")) };
-    Some(format!("the points' {lost} are not kept ({})", why.join(", ")))
-}
-
-/// What the file's intensity quantiser (spec §8.4: `intensity_min`, `intensity_step`) does to the
-/// input's intensities: non-finite ones, and values it does not keep exactly.
-fn intensity_notes(intensity: &[f32], h: &pct::container::Header) -> Vec<String> {
-    let mut notes = Vec::new();
-    let (lo, step) = (h.intensity_min, h.intensity_step);
-    // Spec §10: q = round((v - min) / step) clamped to 16 bits, decoded as f32(min + q * step);
-    // a non-finite value is coded as q = 0.
-    let decoded = |v: f32| {
-        let q = if v.is_finite() { ((f64::from(v) - lo) / step).round().clamp(0.0, 65535.0) } else { 0.0 };
-        (lo + q * step) as f32
-    };
-    let non_finite = intensity.iter().filter(|v| !v.is_finite()).count();
-    if non_finite > 0 {
-        notes.push(format!("{non_finite} intensities are NaN or infinite: they are coded as {}", decoded(f32::NAN)));
-    }
-    let finite = || intensity.iter().copied().filter(|v| v.is_finite());
-    let max_error = finite().map(|v| (f64::from(v) - f64::from(decoded(v))).abs()).fold(0.0, f64::max);
-    if max_error > 0.0 {
-        let distinct = |values: &mut Vec<u32>| {
-            values.sort_unstable();
-            values.dedup();
-            values.len()
-        };
-        let before = distinct(&mut finite().map(f32::to_bits).collect());
-        let after = distinct(&mut finite().map(|v| decoded(v).to_bits()).collect());
-        let hi = finite().fold(f32::NEG_INFINITY, f32::max);
-        notes.push(format!(
-            "intensities are not kept exactly: their range {lo}..{hi} is coded in 65535 steps of {step:.3e}, so \
-             {before} distinct values become {after}, each within {max_error:.2e} (an outlier widens the range)"
-        ));
-    }
-    notes
 }
 
 /// How many voxels each mode took, read back by decoding the file's chunks (their modes are inside

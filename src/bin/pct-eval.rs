@@ -90,11 +90,10 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    let args: Args = common::parse_args("pct-eval");
     // Every option is checked before the first input is read.
-    let settings = match Settings::new(&args) {
-        Ok(s) => s,
-        Err(e) => return common::usage("pct-eval", e),
+    let (args, settings) = match common::parse_checked("pct-eval", Settings::new) {
+        Ok(v) => v,
+        Err(status) => return status,
     };
     match run(&args, &settings) {
         Ok(()) => ExitCode::SUCCESS,

@@ -4,6 +4,9 @@
 //! flag to change for a library error. None of it is in the library, which knows no flags.
 #![allow(dead_code)] // each binary uses a part of it
 
+pub mod decode;
+pub mod encode;
+
 use pct::formats::Format;
 use pct::output::{AtomicFile, OutputError};
 use std::fmt::Display;
@@ -238,6 +241,43 @@ pub fn parse_args<A: clap::Parser>(prog: &str) -> A {
     let cmd = A::command().version(version(prog));
     let matches = cmd.get_matches();
     A::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
+}
+
+/// Parses the arguments (as [`parse_args`]) and checks them with `check`, before any input is
+/// read: a failed check is printed as a usage error, and `Err` holds its exit status (2).
+pub fn parse_checked<A: clap::Parser, S>(
+    prog: &str,
+    check: impl FnOnce(&A) -> Result<S, String>,
+) -> Result<(A, S), ExitCode> {
+    let args = parse_args::<A>(prog);
+    let checked = check(&args).map_err(|e| usage(prog, e))?;
+    Ok((args, checked))
+}
+
+/// The inputs and output of a binary that writes an output per input (`#[command(flatten)]`);
+/// each binary gives their help, which names its formats, with [`Files::help`].
+#[derive(clap::Args)]
+pub struct Files {
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+}
+
+impl Files {
+    /// Gives `inputs` and `output` their help: for `#[command(mut_args = ...)]`.
+    pub fn help(inputs: &'static str, output: &'static str) -> impl FnMut(clap::Arg) -> clap::Arg {
+        move |arg| match arg.get_id().as_str() {
+            "inputs" => arg.help(inputs),
+            "output" => arg.help(output),
+            _ => arg,
+        }
+    }
+
+    /// Where each input's output goes: [`output_paths`].
+    pub fn output_paths(&self, extension: impl Fn(usize) -> &'static str) -> Result<Outputs, String> {
+        output_paths(&self.inputs, self.output.as_deref(), extension)
+    }
 }
 
 /// Where each input's output goes, for binaries that take several inputs (`pct-enc a.bin b.bin`):
