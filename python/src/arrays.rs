@@ -5,8 +5,7 @@
 use crate::error::Failure;
 use numpy::ndarray::{Array1, Array2, ArrayView, ArrayView2, Dimension, Ix1, Ix2};
 use numpy::{
-    Element, IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray, PyUntypedArray,
-    PyUntypedArrayMethods,
+    Element, IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray, PyUntypedArray, PyUntypedArrayMethods,
 };
 use pct::{LasMetadata, LasVlr, PointCloud};
 use pyo3::prelude::*;
@@ -169,7 +168,8 @@ impl<'py> Columns<'py> {
             .transpose()?;
         let classification = integer_attribute(classification, "classification", "uint8", n, None)?;
         let flags = integer_attribute(flags, "flags", "uint8", n, None)?;
-        let returns = integer_attribute(returns, "returns", "uint8", n, Some((2, "[return number, number of returns]")))?;
+        let returns =
+            integer_attribute(returns, "returns", "uint8", n, Some((2, "[return number, number of returns]")))?;
         let colour = integer_attribute(colour, "colour", "uint16", n, Some((3, "red, green, blue")))?;
         Ok(ColumnsOf { xyz, intensity, classification, returns, flags, colour })
     }

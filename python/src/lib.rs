@@ -279,7 +279,8 @@ fn encode_one(f: &EncodeFlags, src: &Path, dst: &Path) -> Result<Encoded, Failur
         formats::read(&bytes, format, &Budget::new(Limits::default())).map_err(|e| Failure::format(&name, e))?;
     let mut notes = settings.prepare(f, &mut cloud, &name)?;
     let opts = settings.options(format.source_code());
-    let pct = pct::codec::encode(&cloud, &opts).map_err(|e| Failure::Value(format!("{name}: {}", common::encode::encode_error(&e))))?;
+    let pct = pct::codec::encode(&cloud, &opts)
+        .map_err(|e| Failure::Value(format!("{name}: {}", common::encode::encode_error(&e))))?;
     let header = container::parse(&pct, &Budget::new(Limits::default()))
         .map_err(|e| Failure::Value(format!("{name}: {e}")))?
         .header;

@@ -4,12 +4,12 @@
 
 use crate::common::{self, encode};
 use crate::error::Failure;
+pub use encode::Settings;
 use encode::{EncodeChoices, SettingsError};
 use pct::PointCloud;
 use pyo3::exceptions::{PyOverflowError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-pub use encode::Settings;
 
 /// The keyword arguments of `encode` / `encode_file`, named as `pct-enc`'s flags are (dashes
 /// become underscores).

@@ -170,7 +170,7 @@ fn settings(args: &Args) -> Result<Settings, String> {
         code_len: args.code_len,
         model: args.model.clone(),
     };
-    Ok(Settings::new(&choices, max_minor)?)
+    Settings::new(&choices, max_minor).map_err(String::from)
 }
 
 fn encode_one(
