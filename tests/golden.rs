@@ -15,6 +15,16 @@ use std::sync::Arc;
 /// (case, SHA-256 of the `.pct` file, SHA-256 of the decoded cloud).
 const GOLDEN: &[(&str, &str, &str)] = &[
     (
+        "las/1.2-with-color.las LAS fields",
+        "c58974925a3ed90b953a8b19ac1fe29d502ecaf74628cf9d7bd319722eb6ed88",
+        "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
+    ),
+    (
+        "las/fullwave.laz LAS fields",
+        "86ff41180b2d465acb2cfb096d693e4b2c6c52bdd5a1262b83488c9099156314",
+        "91a930b3905e0759961abcd80905af150d386ec2ac4c78ed20d6ac628dea586e",
+    ),
+    (
         "ouster default",
         "05bcb9dafb6461da11edd86331755c5474ecba6d1cb3b1c9ccdf9d3bcaf72f3a",
         "bfbd93e6384d50e3b216191626d9a1534b9db185c5dbbc70c055d7bc3896587f",
@@ -263,6 +273,11 @@ fn cloud_digest(c: &PointCloud) -> String {
     c.flags.iter().for_each(|v| h.update(v));
     tag(&mut h, b"colour", c.colour.is_some());
     c.colour.iter().flatten().for_each(|rgb| rgb.iter().for_each(|v| h.update(v.to_le_bytes())));
+    // Files without LAS fields (spec §8.11) hash as they did before there were any.
+    if let Some(f) = &c.las_fields {
+        h.update(b"las fields");
+        h.update(format!("{f:?}").as_bytes());
+    }
     hex(h.finalize())
 }
 
@@ -326,7 +341,10 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
             EncodeOptions { classification: false, returns: false, flags: false, colour: false, ..opts.clone() },
         );
         add(&format!("{las} as 1.5"), &cloud, EncodeOptions { colour: false, ..opts.clone() });
-        add(&format!("{las} no flags"), &cloud, EncodeOptions { flags: false, step: 0.05, ..opts });
+        add(&format!("{las} no flags"), &cloud, EncodeOptions { flags: false, step: 0.05, ..opts.clone() });
+        // Every field of the records too (spec §8.11, 1.8), at the tiles' own scale.
+        let scale = cloud.las.as_ref().unwrap().finest_scale();
+        add(&format!("{las} LAS fields"), &cloud, EncodeOptions { las_fields: true, step: scale, ..opts });
     }
     for other in ["ply/bun000_head2000.ply", "ply/hdl32e_head4000.ply", "pcd/bun0.pcd", "pcd/car6.pcd"] {
         let cloud = fixture(other);
@@ -363,7 +381,7 @@ fn encoder_and_decoder_output_are_unchanged() {
             None => mismatches.push(format!("{name}: not in the table")),
         }
     }
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=7).collect::<Vec<u16>>(), "every format version");
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=9).collect::<Vec<u16>>(), "every format version");
     assert!(scan > 0 && learned >= 2, "{scan} scan-order files, {learned} with learned voxels");
     assert!(bless || GOLDEN.len() == cases.len(), "{} recorded cases, {} run", GOLDEN.len(), cases.len());
     assert!(mismatches.is_empty(), "output changed:\n{}", mismatches.join("\n"));
