@@ -271,7 +271,7 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
     };
     let (_, info, size) = encode(&[]);
     assert!(
-        info.contains(".pct 1.6") && info.contains("classification:  yes") && info.contains("returns:         yes"),
+        info.contains(".pct 1.8") && info.contains("classification:  yes") && info.contains("returns:         yes"),
         "{info}"
     );
     // The fixture's colours: 8-bit values in LAS's 16-bit fields.
@@ -284,20 +284,28 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
     assert!(info.contains("  return  1 of  1") && info.contains(" 789\n"), "{info}");
     assert!(info.contains("  return  1 of  2                          105\n"), "{info}");
     assert!(info.contains("class flags:     yes") && info.contains("  withheld"), "{info}");
-    for extra in [&["--max-version", "1.4"][..], &["--no-classification", "--no-returns", "--no-flags", "--no-colour"]]
-    {
+    // An older version drops the LAS point fields too (they came with 1.8); the --no-* options
+    // drop only what they name.
+    for (extra, version, lost) in [
+        (&["--max-version", "1.4"][..], "1.4", "(classification, returns, classification flags, colour, GPS time"),
+        (
+            &["--no-classification", "--no-returns", "--no-flags", "--no-colour"],
+            "1.8",
+            "the points' classification, returns, classification flags, colour are not",
+        ),
+    ] {
         let (said, info, smaller) = encode(extra);
-        assert!(info.contains(".pct 1.4") && info.contains("classification:  no"), "{extra:?}: {info}");
+        assert!(info.contains(&format!(".pct {version}")) && info.contains("classification:  no"), "{extra:?}: {info}");
         assert!(info.contains("returns:         no") && info.contains("class flags:     no"), "{extra:?}: {info}");
         assert!(info.contains("colour:          no"), "{extra:?}: {info}");
         assert!(smaller < size, "{extra:?}: {smaller} vs {size} bytes");
-        assert!(said.contains("(classification, returns, classification flags, colour, GPS time"), "{extra:?}: {said}");
+        assert!(said.contains(lost), "{extra:?}: {said}");
     }
     for (extra, version, lost) in [
-        (&["--no-classification"][..], "1.6", "(classification, GPS time"),
-        (&["--no-returns"], "1.6", "(returns, GPS time"),
-        (&["--no-flags"], "1.6", "(classification flags, GPS time"),
-        (&["--no-colour"], "1.5", "(colour, GPS time"),
+        (&["--no-classification"][..], "1.8", "the points' classification are not (--no-classification)"),
+        (&["--no-returns"], "1.8", "the points' returns are not (--no-returns)"),
+        (&["--no-flags"], "1.8", "the points' classification flags are not (--no-flags)"),
+        (&["--no-colour"], "1.8", "the points' colour are not (--no-colour)"),
         (&["--max-version", "1.5"], "1.5", "(colour, GPS time"),
     ] {
         let (said, info, _) = encode(extra);
@@ -354,11 +362,12 @@ fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
     let said = String::from_utf8_lossy(&enc.stderr);
     assert!(
         said.contains(
-            "intensity, classification, returns, classification flags, colour, the LAS header and its VLRs are kept"
+            "intensity, classification, returns, classification flags, colour, every other field of each LAS \
+             point record (GPS time"
         ),
         "{said}"
     );
-    assert!(said.contains("attributes (GPS time") && said.contains("are not"), "{said}");
+    assert!(said.contains("the LAS header and its VLRs are kept") && !said.contains("are not"), "{said}");
     let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
     assert!(info.contains("LAS source:      LAS 1.2, point format 3"), "{info}");
     assert!(info.contains("2112") && info.contains("34735"), "{info}");
@@ -931,7 +940,6 @@ fn las_with_return_6_of_6(path: &Path) {
 }
 
 #[test]
-#[ignore = "needs the LAS writer fix (las branch): the las crate refuses return 6 in a LAS 1.2 file"]
 fn a_las_tile_with_return_6_of_6_decodes_to_laz() {
     let dir = tmp();
     let (tile, pct, laz) = (dir.path().join("r6.las"), dir.path().join("r6.pct"), dir.path().join("r6.laz"));
@@ -1105,7 +1113,10 @@ fn the_encoder_says_every_lossy_choice() {
     assert!(said.contains("the points' intensities are not kept (--no-intensity)"), "{said}");
     let las = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
     let said = enc(&las, &["--no-intensity"]);
-    assert!(said.contains("positions, classification,") && said.contains("(intensity, GPS time"), "{said}");
+    assert!(
+        said.contains("positions, classification,") && said.contains("the points' intensity are not (--no-intensity)"),
+        "{said}"
+    );
     let info = String::from_utf8(ok(bin("pct-info").arg(&out)).stdout).unwrap();
     assert!(info.contains("intensity:       no"), "{info}");
 }

@@ -196,13 +196,13 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ply/hdl32e_head4000.ply 1 mm",
-        "89f8ba60e9cc6732c732ced1d8e778bc713b04a7882cacbd1e8d411f17b79da9",
+        "50cde873e00b25f1b60ceeaeb688fecb5943231c9169749788ff4aebace3a552",
         "1c107355473fd9c2af2ac9c816858c5bb32cfdaf3a7434298762bfb1c4dfd297",
     ),
     (
         "ply/hdl32e_head4000.ply 1 cm",
-        "0b8e4a79b9eb0ca894cddbcbb8cd6485ae378c9b78e147b04f987411035b7da7",
-        "141817bcdd69f65bac1696073cab5a232a54c43b14922dc817f5b9857f5de466",
+        "88c4ee02ccdbd686cea4d29c6bf52eafc788a47add6bcf7cad3a422e04d09553",
+        "3972b74fe4ba8754b33df722bde6b0561facf0029a98b7d86a31bedaa6826980",
     ),
     (
         "ply/hdl32e_head4000.ply 5 cm merged",

@@ -216,6 +216,7 @@ impl ColumnViews<'_> {
             flags: self.flags.as_ref().map(|v| v.to_vec()),
             colour: self.colour.as_ref().map(|v| rows(v, |x| x)),
             las,
+            las_fields: None,
         }
     }
 }
@@ -243,7 +244,7 @@ fn vector<'py, T: Element>(py: Python<'py>, v: Vec<T>) -> Bound<'py, PyAny> {
 /// that own the decoder's vectors, and `las` when the file keeps a LAS header.
 pub fn cloud_to_dict<'py>(py: Python<'py>, cloud: PointCloud) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    let PointCloud { positions, intensity, classification, returns, flags, colour, las } = cloud;
+    let PointCloud { positions, intensity, classification, returns, flags, colour, las, .. } = cloud;
     d.set_item("xyz", matrix(py, positions)?)?;
     if let Some(v) = intensity {
         d.set_item("intensity", vector(py, v))?;

@@ -95,6 +95,7 @@ impl Settings {
             flags: !c.no_flags,
             colour: !c.no_colour,
             scan: !c.no_scan,
+            las_fields: true,
             ..EncodeOptions::default()
         }
         .within(allowed);
@@ -149,9 +150,21 @@ impl Settings {
             }
         }
         if cloud.las.is_some() {
+            if !self.opts.las_fields {
+                return Some(format!(
+                    "positions, {kept}the LAS header and its VLRs are kept; the points' other LAS attributes ({lost}GPS \
+                     time, scan angle, user data, point source, extra bytes) are not (--max-version 1.{})",
+                    self.max_minor
+                ));
+            }
+            let not = match lost.strip_suffix(", ") {
+                Some(lost) => format!("; the points' {lost} are not ({})", why.join(", ")),
+                None => String::new(),
+            };
             return Some(format!(
-                "positions, {kept}the LAS header and its VLRs are kept; the points' other LAS attributes ({lost}GPS \
-                 time, scan angle, user data, point source, extra bytes) are not"
+                "positions, {kept}every other field of each LAS point record (GPS time, scan angle, user data, \
+                 point source id, scan flags, NIR, wave packets, extra bytes), the LAS header and its VLRs are \
+                 kept{not}"
             ));
         }
         let (last, rest) = plural.split_last()?;
