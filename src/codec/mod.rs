@@ -173,7 +173,7 @@ pub enum EncodeError {
     /// `option` names the [`EncodeOptions`] field.
     #[error("invalid {option}: {reason}")]
     InvalidOption { option: &'static str, reason: String },
-    #[error("the cloud spans {extent:.1} m on axis {axis}, more than {max_cells} steps of {step} m (2^21 voxels); a coarser step or larger voxels would hold it")]
+    #[error("the cloud spans {} m on axis {axis}, more than {max_cells} steps of {step} m (2^21 voxels); a coarser step or larger voxels would hold it", metres(*.extent))]
     TooLarge { axis: char, extent: f64, step: f64, max_cells: u64 },
     #[error("{0} points is more than a .pct file holds (2^32 - 1 per chunk voxel run)")]
     TooManyPoints(usize),
@@ -183,6 +183,16 @@ pub enum EncodeError {
     InvalidFlags { index: usize, flags: u8 },
     #[error("LAS fields: {0}")]
     InvalidLasFields(String),
+}
+
+/// A length for a message: to the decimetre below a thousand kilometres, else in scientific
+/// notation (a corrupt LAS scale can make it hundreds of digits long).
+fn metres(x: f64) -> String {
+    if x.abs() < 1e6 {
+        format!("{x:.1}")
+    } else {
+        format!("{x:.3e}")
+    }
 }
 
 /// Why a `.pct` file could not be decoded.

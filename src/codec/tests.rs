@@ -1,7 +1,7 @@
 //! The codec end to end: round trips, thread independence, attributes, merging.
 #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
 
-use super::{decode, encode, merged_positions, DecodeOptions, EncodeOptions};
+use super::{decode, encode, merged_positions, DecodeOptions, EncodeError, EncodeOptions};
 use crate::cloud::PointCloud;
 use crate::container::ATTR_COLOUR;
 
@@ -423,4 +423,15 @@ fn options_within_a_version_make_files_of_that_version_or_older() {
         }
     }
     assert!(seen.contains(&1) && seen.contains(&6), "{seen:?}");
+}
+
+#[test]
+fn a_huge_extent_is_said_in_scientific_notation() {
+    let e = EncodeError::TooLarge { axis: 'x', extent: 3.3627e302, step: 0.01, max_cells: 1_677_721_600 };
+    let m = e.to_string();
+    assert!(m.contains("spans 3.363e302 m on axis x") && m.len() < 200, "{m}");
+    let e = EncodeError::TooLarge { axis: 'y', extent: 20_000_000.25, step: 0.01, max_cells: 1_677_721_600 };
+    assert!(e.to_string().contains("spans 2.000e7 m"), "{e}");
+    let e = EncodeError::TooLarge { axis: 'z', extent: 1234.56, step: 0.0001, max_cells: 2_000_000 };
+    assert!(e.to_string().contains("spans 1234.6 m"), "{e}");
 }
