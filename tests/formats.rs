@@ -65,12 +65,7 @@ fn utm_cloud() -> PointCloud {
             [0.1, 0.2, 0.3],
         ],
         intensity: Some(vec![0.0, 1.5, f32::NAN, 65535.0, 0.1]),
-        las: None,
-        las_fields: None,
-        classification: None,
-        returns: None,
-        flags: None,
-        colour: None,
+        ..PointCloud::default()
     }
 }
 
@@ -122,12 +117,7 @@ fn las_and_laz_round_trip_at_millimetres() {
             [512_345.0, 5_401_234.0, 0.0],
         ],
         intensity: Some(vec![0.0, 1234.4, 70000.0]),
-        las: None,
-        las_fields: None,
-        classification: None,
-        returns: None,
-        flags: None,
-        colour: None,
+        ..PointCloud::default()
     };
     for format in [Format::Las, Format::Laz] {
         let bytes = write_as(&cloud, format, PlyEncoding::default());

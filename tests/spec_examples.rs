@@ -41,12 +41,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             PointCloud {
                 positions: vec![[1.0, 2.0, 3.0], [1.004, 2.0, 3.0], [-0.5, 0.25, 0.0]],
                 intensity: Some(vec![0.5, 0.25, 1.0]),
-                las: None,
-                classification: None,
-                returns: None,
-                flags: None,
-                colour: None,
-                las_fields: None,
+                ..PointCloud::default()
             },
             opts(0.01),
         ),
@@ -63,12 +58,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             PointCloud {
                 positions: vec![[0.1, 0.1, 0.1], [0.2, 0.1, 0.1], [5.5, 0.5, 0.5], [5.6, 0.5, 0.7]],
                 intensity: Some(vec![10.0, 20.0, 30.0, 40.0]),
-                las: None,
-                classification: None,
-                returns: None,
-                flags: None,
-                colour: None,
-                las_fields: None,
+                ..PointCloud::default()
             },
             EncodeOptions {
                 step: 0.1,

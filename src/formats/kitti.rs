@@ -60,12 +60,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
     Ok(PointCloud {
         positions,
         intensity: Some(intensity),
-        las: None,
-        las_fields: None,
-        classification: None,
-        returns: None,
-        flags: None,
-        colour: None,
+        ..PointCloud::default()
     })
 }
 
@@ -116,12 +111,7 @@ mod tests {
         let cloud = PointCloud {
             positions: vec![[1.5, -2.25, 3.0], [0.0, 0.0, -1.0]],
             intensity: Some(vec![0.5, 0.25]),
-            las: None,
-            las_fields: None,
-            classification: None,
-            returns: None,
-            flags: None,
-            colour: None,
+            ..PointCloud::default()
         };
         let mut buf = std::io::Cursor::new(Vec::new());
         write(&cloud, &mut buf).unwrap();

@@ -752,12 +752,7 @@ mod tests {
         let cloud = PointCloud {
             positions: vec![[1.5, -2.0, 1e6 + 0.03], [f64::NAN, 0.0, 0.0]],
             intensity: Some(vec![3.0, 0.5]),
-            las: None,
-            las_fields: None,
-            classification: None,
-            returns: None,
-            flags: None,
-            colour: None,
+            ..PointCloud::default()
         };
         let mut out = Vec::new();
         write(&cloud, &mut out).unwrap();

@@ -925,12 +925,7 @@ mod tests {
                 &PointCloud {
                     positions: vec![[1.0, 2.0, 3.0]; 3],
                     intensity: Some(vec![1.0; 3]),
-                    las: None,
-                    las_fields: None,
-                    classification: None,
-                    returns: None,
-                    flags: None,
-                    colour: None,
+                    ..PointCloud::default()
                 },
                 PlyEncoding::Ascii,
             ),
