@@ -18,8 +18,8 @@ def from_laspy(las: Any) -> Dict[str, Any]:
     classification, returns, classification flags (bit 0 synthetic, 1 key point, 2 withheld,
     3 overlap in point formats 6-10), colour when the point format has it, and the header fields
     and VLRs (``las``). The points' other attributes (GPS time, scan angle, user data, point
-    source, extra bytes) are not kept, as pct-enc does not keep them; encode() says so in a
-    PctWarning. It also records ``source_format="las"``.
+    source, extra bytes) are not carried (``pct.encode_file`` of the LAS file keeps them, as
+    pct-enc does); encode() says so in a PctWarning. It also records ``source_format="las"``.
     """
     h = las.header
     fmt = h.point_format.id

@@ -141,9 +141,11 @@ laspy = pytest.importorskip("laspy")
 
 def test_from_laspy_encodes_as_pct_enc_encodes_the_las_file(tmp_path, pct_enc):
     src = TESTDATA / "las" / "1.2-with-color.las"
-    run(pct_enc, src, "-o", tmp_path / "cli.pct", "-q", "--precision", "0.001")
+    # from_laspy carries no LAS point fields beyond the ones below, so compare with a file
+    # that has none either: format 1.7, the last before them.
+    run(pct_enc, src, "-o", tmp_path / "cli.pct", "-q", "--precision", "0.001", "--max-version", "1.7")
     with pytest.warns(pct.PctWarning, match="GPS time"):
-        data = pct.encode(**pct.from_laspy(laspy.read(src)), precision=0.001)
+        data = pct.encode(**pct.from_laspy(laspy.read(src)), precision=0.001, max_version="1.7")
     assert data == (tmp_path / "cli.pct").read_bytes()
 
 

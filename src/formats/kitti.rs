@@ -57,11 +57,7 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
             format!("does not look like a KITTI sweep (coordinates up to {far:.1e} m)"),
         ));
     }
-    Ok(PointCloud {
-        positions,
-        intensity: Some(intensity),
-        ..PointCloud::default()
-    })
+    Ok(PointCloud { positions, intensity: Some(intensity), ..PointCloud::default() })
 }
 
 /// Writes f32 records; a cloud without intensity gets reflectance 0. Coordinates are rounded to

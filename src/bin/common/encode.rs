@@ -150,11 +150,14 @@ impl Settings {
             }
         }
         if cloud.las.is_some() {
-            if !self.opts.las_fields {
+            if !(self.opts.las_fields && cloud.las_fields.is_some()) {
+                let why = match self.opts.las_fields {
+                    true => "the input gave only the header with the points".to_string(),
+                    false => older.clone(),
+                };
                 return Some(format!(
                     "positions, {kept}the LAS header and its VLRs are kept; the points' other LAS attributes ({lost}GPS \
-                     time, scan angle, user data, point source, extra bytes) are not (--max-version 1.{})",
-                    self.max_minor
+                     time, scan angle, user data, point source, extra bytes) are not ({why})"
                 ));
             }
             let not = match lost.strip_suffix(", ") {
