@@ -37,6 +37,17 @@ struct LasView {
     records: Vec<Vec<u8>>,
 }
 
+/// The same header, VLRs, EVLRs and records, naming the first record that differs.
+fn assert_same(got: &LasView, want: &LasView, what: &str) {
+    assert_eq!(got.header, want.header, "{what}");
+    assert_eq!(got.vlrs, want.vlrs, "{what}");
+    assert_eq!(got.evlrs, want.evlrs, "{what}");
+    assert_eq!(got.records.len(), want.records.len(), "{what}");
+    if let Some(k) = (0..got.records.len()).find(|&k| got.records[k] != want.records[k]) {
+        panic!("{what}: record {k} is {:?}, was {:?}", got.records[k], want.records[k]);
+    }
+}
+
 fn las_view(bytes: &[u8]) -> LasView {
     let mut reader = las::Reader::new(Cursor::new(bytes.to_vec())).unwrap();
     let h = reader.header().clone();
@@ -87,13 +98,7 @@ fn las_files_rewrite_exactly() {
         for format in [Format::Las, Format::Laz] {
             let out = written(&source, format);
             let got = las_view(&out);
-            assert_eq!(got.header, want.header, "{name} as {format:?}");
-            assert_eq!(got.vlrs, want.vlrs, "{name} as {format:?}");
-            assert_eq!(got.evlrs, want.evlrs, "{name} as {format:?}");
-            assert_eq!(got.records.len(), want.records.len(), "{name} as {format:?}");
-            if let Some(k) = (0..got.records.len()).find(|&k| got.records[k] != want.records[k]) {
-                panic!("{name} as {format:?}: record {k} is {:?}, was {:?}", got.records[k], want.records[k]);
-            }
+            assert_same(&got, &want, &format!("{name} as {format:?}"));
             // And our reader reads back what it read.
             let back = read(&out, format, &budget()).unwrap();
             assert_eq!(back.las_fields, source.las_fields, "{name} as {format:?}");
@@ -150,13 +155,7 @@ fn las_files_come_back_exact_through_pct() {
         let want = sorted(las_view(&bytes));
         for format in [Format::Las, Format::Laz] {
             let got = sorted(las_view(&written(&back, format)));
-            assert_eq!(got.header, want.header, "{name} as {format:?}");
-            assert_eq!(got.vlrs, want.vlrs, "{name} as {format:?}");
-            assert_eq!(got.evlrs, want.evlrs, "{name} as {format:?}");
-            assert_eq!(got.records.len(), want.records.len(), "{name} as {format:?}");
-            if let Some(k) = (0..got.records.len()).find(|&k| got.records[k] != want.records[k]) {
-                panic!("{name} as {format:?}: sorted record {k} is {:?}, was {:?}", got.records[k], want.records[k]);
-            }
+            assert_same(&got, &want, &format!("{name} as {format:?}, sorted"));
         }
         eprintln!("{name}: {} bytes as LAZ, {size} as .pct", bytes.len());
     }
