@@ -41,5 +41,11 @@ fn inside(c: &PointCloud, r: &Region) -> PointCloud {
         flags: pick(&c.flags, &keep),
         colour: pick(&c.colour, &keep),
         las: c.las.clone(),
+        las_fields: c.las_fields.clone().map(|mut f| {
+            let mut mask = vec![false; c.len()];
+            keep.iter().for_each(|&i| mask[i] = true);
+            f.retain(&mask);
+            f
+        }),
     }
 }

@@ -54,7 +54,7 @@ fuzz_target!(|data: &[u8]| {
         ),
     };
     let has_colour = colour.is_some();
-    let cloud = PointCloud { positions, intensity: Some(intensity), las: None, classification, returns, flags, colour };
+    let cloud = PointCloud { positions, intensity: Some(intensity), classification, returns, flags, colour, ..PointCloud::default() };
     let opts = EncodeOptions {
         step,
         voxel_size: Some([voxel, voxel, voxel_z]),
