@@ -53,6 +53,18 @@ def test_round_trip_every_point_within_half_a_step(precision, dtype):
     assert ok.all(), f"{(~ok).sum()} points farther than step/2 from every decoded point"
 
 
+@pytest.mark.parametrize("precision", [0.01, 0.05])
+def test_default_options_give_every_point_back_within_its_bound(precision):
+    # The defaults code this sweep in scan order (spec §8.10): each point comes back in the
+    # input's order within 0.87 step of where it was (half a step along its ray and across it).
+    xyz, intensity = kitti(SWEEP)
+    data = pct.encode(xyz, intensity, precision)
+    assert pct.info(data)["partition"] == "scan"
+    out = pct.decode(data)
+    err = np.linalg.norm(out["xyz"] - xyz.astype(np.float64), axis=1)
+    assert err.max() <= 0.87 * precision * (1 + 1e-6), f"worst point {err.max() / precision:.3f} steps away"
+
+
 def test_round_trip_keeps_the_order_and_intensities_in_scan_order():
     xyz, intensity = kitti(SWEEP)
     data = pct.encode(xyz, intensity, 0.01)
