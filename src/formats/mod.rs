@@ -390,3 +390,16 @@ mod tests {
         assert!(utm > 0.02 && utm <= 0.125, "{utm}");
     }
 }
+
+/// For the readers' hostile-input tests: overwrites 1 to `most` bytes of `f`, at places and with
+/// values drawn from the xorshift state `seed`.
+#[cfg(test)]
+pub(crate) fn mutate(f: &mut [u8], seed: &mut u64, most: u64) {
+    for _ in 0..1 + *seed % most {
+        *seed ^= *seed << 13;
+        *seed ^= *seed >> 7;
+        *seed ^= *seed << 17;
+        let i = (*seed >> 8) as usize % f.len();
+        f[i] = (*seed >> 40) as u8;
+    }
+}

@@ -933,13 +933,7 @@ mod tests {
         for file in sources {
             for _ in 0..2000 {
                 let mut f = file.clone();
-                for _ in 0..1 + seed % 4 {
-                    seed ^= seed << 13;
-                    seed ^= seed >> 7;
-                    seed ^= seed << 17;
-                    let i = (seed >> 8) as usize % f.len();
-                    f[i] = (seed >> 40) as u8;
-                }
+                crate::formats::mutate(&mut f, &mut seed, 4);
                 let _ = read(&f, &budget());
             }
         }

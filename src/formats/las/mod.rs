@@ -302,13 +302,7 @@ mod tests {
         for file in [las14(false), las14(true), written(&cloud(50), true)] {
             for _ in 0..300 {
                 let mut f = file.clone();
-                for _ in 0..1 + seed % 3 {
-                    seed ^= seed << 13;
-                    seed ^= seed >> 7;
-                    seed ^= seed << 17;
-                    let i = (seed >> 8) as usize % f.len();
-                    f[i] = (seed >> 40) as u8;
-                }
+                crate::formats::mutate(&mut f, &mut seed, 3);
                 let _ = read(&f, &budget());
             }
         }
