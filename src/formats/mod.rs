@@ -343,6 +343,19 @@ pub(crate) fn lines(bytes: &[u8], start: usize, first_line: usize) -> impl Itera
     })
 }
 
+/// For the readers' hostile-input tests: overwrites 1 to `most` bytes of `f`, at places and with
+/// values drawn from the xorshift state `seed`.
+#[cfg(test)]
+pub(crate) fn mutate(f: &mut [u8], seed: &mut u64, most: u64) {
+    for _ in 0..1 + *seed % most {
+        *seed ^= *seed << 13;
+        *seed ^= *seed >> 7;
+        *seed ^= *seed << 17;
+        let i = (*seed >> 8) as usize % f.len();
+        f[i] = (*seed >> 40) as u8;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -388,18 +401,5 @@ mod tests {
         assert!(float32_error(&[[1.5, -2.25, 3.0]]) == 0.0);
         let utm = float32_error(&[[500_000.01, 4_000_000.02, 100.5]]);
         assert!(utm > 0.02 && utm <= 0.125, "{utm}");
-    }
-}
-
-/// For the readers' hostile-input tests: overwrites 1 to `most` bytes of `f`, at places and with
-/// values drawn from the xorshift state `seed`.
-#[cfg(test)]
-pub(crate) fn mutate(f: &mut [u8], seed: &mut u64, most: u64) {
-    for _ in 0..1 + *seed % most {
-        *seed ^= *seed << 13;
-        *seed ^= *seed >> 7;
-        *seed ^= *seed << 17;
-        let i = (*seed >> 8) as usize % f.len();
-        f[i] = (*seed >> 40) as u8;
     }
 }
