@@ -29,6 +29,11 @@ pub(super) const REFINE_SAMPLE_CHUNKS: usize = 4;
 /// much: below it (fine steps, where cells hold single points) the gain is not worth the decoding
 /// time and a file that needs 1.2.
 pub(super) const REFINE_MIN_GAIN: f64 = 0.05;
+/// The grid file's size estimated from its sampled chunks may be this much too high for the other
+/// chunks: the first chunk of a sweep in Morton order holds its far, sparse points, which cost
+/// more a point than those near the sensor. Scan order that wins even against the estimate so cut
+/// is kept without coding the grid's other chunks.
+const GRID_ESTIMATE_MARGIN: f64 = 0.3;
 
 /// Encodes a cloud. All coordinates must be finite (see [`PointCloud::drop_non_finite`]).
 pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, EncodeError> {
@@ -73,10 +78,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         attributes,
         las: las.as_ref(),
     };
-    let indexed: Vec<(usize, std::ops::Range<usize>)> = chunks.iter().cloned().enumerate().collect();
-    let refine_threads = (worker_count(opts.threads, usize::MAX) / chunks.len().max(1)).max(1);
-    let coded = parallel_map(&indexed, opts.threads, |(k, range)| {
-        let points = &order[range.clone()];
+    let code = |k: usize, refine_threads: usize| {
+        let points = &order[chunks[k].clone()];
         let input = ChunkInput { points, positions, values: &values };
         let unmerged = unmerged.as_ref().map(|(raw, raw_values)| {
             // The same voxels' points before merging: both orders sort by voxel key first.
@@ -84,23 +87,38 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             let to = raw.partition_point(|p| p.voxel <= points[points.len() - 1].voxel);
             ChunkInput { points: &raw[from..to], positions: &cloud.positions, values: raw_values }
         });
-        // Measure on every fourth chunk, on the threads the chunks leave idle.
         let measure = (k % REFINE_SAMPLE_CHUNKS == 0).then_some(refine_threads);
         coder.encode(&input, unmerged.as_ref(), measure)
-    });
+    };
+    // The chunks the refinement is measured on come first: they decide the refinement, and they
+    // estimate the grid file's size, so that a sweep whose scan-order file clearly wins never
+    // codes the others. The measurement runs on the threads these chunks leave idle.
+    let (sampled, others): (Vec<usize>, Vec<usize>) = (0..chunks.len()).partition(|k| k % REFINE_SAMPLE_CHUNKS == 0);
+    let refine_threads = (worker_count(opts.threads, usize::MAX) / sampled.len().max(1)).max(1);
+    let sampled_coded = parallel_map(&sampled, opts.threads, |&k| code(k, refine_threads));
+    let code_others = || parallel_map(&others, opts.threads, |&k| code(k, 1));
     // Spec §10.1: refine when, over the chunks measured, the refined positions of the coded points
     // are clearly closer to them than their cells' centres.
-    let sse = coded.iter().fold(RefineSse::default(), |s, c| s.plus(c.refine_sse));
+    let sse = sampled_coded.iter().fold(RefineSse::default(), |s, c| s.plus(c.refine_sse));
     let helps = sse.refined < (1.0 - REFINE_MIN_GAIN) * sse.centres;
     // A grid as fine as a LAS source's scale holds every point exactly: refining can only move them.
     let exact = cloud.las.as_ref().is_some_and(|m| opts.step <= m.finest_scale());
     let refine = opts.refine.filter(|&id| refine::Filter::get(id).is_some() && helps && !exact);
-    let any_learned = coded.iter().any(|c| c.modes[1] > 0);
+    // Scan order codes positions and at most an intensity, point by point (spec §8.10), and no
+    // learned voxel: with a model offered, only coding every chunk tells whether any is learned.
+    let scan_possible =
+        opts.scan && !opts.merge_duplicates && !attributes.beyond_intensity() && las.is_none();
+    let others_coded = (!scan_possible || opts.learned.is_some()).then(code_others);
+    let any_learned = sampled_coded.iter().chain(others_coded.iter().flatten()).any(|c| c.modes[1] > 0);
     let model = opts.learned.as_deref().filter(|_| any_learned);
     let header = Header {
         version_minor: 0,
-        // Learned voxels of a merged file decode to their unmerged point count.
-        point_count: coded.iter().map(|c| c.entry.point_count as u64).sum(),
+        // Learned voxels of a merged file decode to their unmerged point count; without a model
+        // every chunk decodes its points.
+        point_count: match &others_coded {
+            Some(o) => sampled_coded.iter().chain(o).map(|c| c.entry.point_count as u64).sum(),
+            None => order.len() as u64,
+        },
         voxel_count,
         chunk_count: chunks.len() as u32,
         partition: PARTITION_GRID,
@@ -119,40 +137,71 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         model_hash: model.map_or([0; 32], |m| m.hash()),
         learned_quant: model.map(|_| quant),
     };
-    let coded: Vec<(IndexEntry, Vec<u8>)> = coded.into_iter().map(|c| (c.entry, c.bytes)).collect();
     let spreads = refine.and_then(refine::Filter::get).is_some_and(|f| f.spreads());
     let density = (opts.density && spreads && !merged_runs.is_empty())
         .then(|| density_table(&cloud.positions, &merged_runs, lo, hi, opts.step))
         .flatten();
-    let grid = container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &coded);
-    // Scan order codes positions and at most an intensity, point by point (spec §8.10).
-    let scan_eligible =
-        opts.scan && !any_learned && !opts.merge_duplicates && !attributes.beyond_intensity() && las.is_none();
-    if scan_eligible {
-        let intensity = values.intensity.as_deref();
-        if let Some((scan, scan_sse)) = encode_scan(cloud, opts, &header, grid.len(), intensity) {
-            // Spec §8.10 (informative): the file of lower D + λ R, D the summed squared distance
-            // of each input point to where it decodes (on the grid its cell's centre, times what
-            // the measured chunks say the filter saves when one is named), R its bits.
-            let d2 = |p: &[f64; 3], q: [f64; 3]| (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>();
-            let centres: f64 = cloud
-                .positions
-                .iter()
-                .map(|p| d2(p, std::array::from_fn(|a| lo[a] + ((p[a] - lo[a]) / opts.step).round() * opts.step)))
-                .sum();
-            let grid_sse =
-                if refine.is_some() && sse.centres > 0.0 { centres * sse.refined / sse.centres } else { centres };
-            let lambda = opts.rd_lambda * opts.step * opts.step * 8.0;
-            // Only a smaller file: the grid's D is an estimate, and it overstates a refined
-            // grid's error against D1, which takes nearest neighbours.
-            if scan.len() < grid.len()
-                && scan_sse + lambda * (scan.len() as f64) < grid_sse + lambda * (grid.len() as f64)
-            {
-                return Ok(scan);
-            }
+    let sampled_bytes: usize = sampled_coded.iter().map(|c| c.bytes.len()).sum();
+    let sampled_points: usize = sampled.iter().map(|&k| chunks[k].len()).sum();
+    let write_grid = |others_coded: Vec<CodedChunk>| {
+        let mut sampled_coded = sampled_coded.iter().map(|c| (c.entry, c.bytes.clone()));
+        let mut others_coded = others_coded.into_iter().map(|c| (c.entry, c.bytes));
+        let coded: Vec<(IndexEntry, Vec<u8>)> = (0..chunks.len())
+            .filter_map(|k| if k % REFINE_SAMPLE_CHUNKS == 0 { sampled_coded.next() } else { others_coded.next() })
+            .collect();
+        container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &coded)
+    };
+    let scan_eligible = scan_possible && !any_learned;
+    let grid = match others_coded {
+        Some(o) if !scan_eligible => return Ok(write_grid(o)),
+        Some(o) => Some(write_grid(o)),
+        None => None,
+    };
+    // The grid file's size: exact once coded; else the bytes known (header, index, the sampled
+    // chunks), and an estimate that gives the other chunks the sampled ones' bytes a point.
+    let (known, estimate) = match &grid {
+        Some(g) => (g.len() as f64, g.len() as f64),
+        None => {
+            let entry = IndexEntry {
+                section_offset: 0,
+                voxel_count: 0,
+                point_count: 0,
+                voxel_min: [0; 3],
+                voxel_max: [0; 3],
+            };
+            let empty = vec![(entry, Vec::new()); chunks.len()];
+            let known = (container::write(&header, cloud.las.as_ref(), refine, None, &empty).len() + sampled_bytes) as f64;
+            let per_point = sampled_bytes as f64 / sampled_points.max(1) as f64;
+            (known, known + per_point * (order.len() - sampled_points) as f64)
         }
+    };
+    let intensity = values.intensity.as_deref();
+    let Some((scan, scan_sse)) = encode_scan(cloud, opts, &header, estimate, intensity) else {
+        return Ok(grid.unwrap_or_else(|| write_grid(code_others())));
+    };
+    // Spec §8.10 (informative): the file of lower D + λ R, D the summed squared distance of each
+    // input point to where it decodes (on the grid its cell's centre, times what the measured
+    // chunks say the filter saves when one is named), R its bits.
+    let d2 = |p: &[f64; 3], q: [f64; 3]| (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>();
+    let centres: f64 = cloud
+        .positions
+        .iter()
+        .map(|p| d2(p, std::array::from_fn(|a| lo[a] + ((p[a] - lo[a]) / opts.step).round() * opts.step)))
+        .sum();
+    let grid_sse = if refine.is_some() && sse.centres > 0.0 { centres * sse.refined / sse.centres } else { centres };
+    let lambda = opts.rd_lambda * opts.step * opts.step * 8.0;
+    // Only a smaller file: the grid's D is an estimate, and it overstates a refined grid's error
+    // against D1, which takes nearest neighbours.
+    let scan_wins = |grid_bytes: f64| {
+        (scan.len() as f64) < grid_bytes && scan_sse + lambda * (scan.len() as f64) < grid_sse + lambda * grid_bytes
+    };
+    // Scan order wins against the estimate even with the uncoded chunks' bytes cut by
+    // GRID_ESTIMATE_MARGIN: keep it without coding them. Otherwise code them and compare exactly.
+    if scan_wins(known + (estimate - known) * (1.0 - GRID_ESTIMATE_MARGIN)) {
+        return Ok(scan);
     }
-    Ok(grid)
+    let grid = grid.unwrap_or_else(|| write_grid(code_others()));
+    Ok(if scan_wins(grid.len() as f64) { scan } else { grid })
 }
 
 /// Checks the options and the points; returns the voxel's cells per axis.
@@ -213,7 +262,7 @@ pub(super) fn encode_scan(
     cloud: &PointCloud,
     opts: &EncodeOptions,
     grid: &Header,
-    grid_bytes: usize,
+    grid_bytes: f64,
     intensity: Option<&[u16]>,
 ) -> Option<(Vec<u8>, f64)> {
     // A sample first: 8 runs of 4096 consecutive points spread over the cloud, each coded on its
@@ -232,7 +281,7 @@ pub(super) fn encode_scan(
     // start costs twice the grid's bits a point (no rings, as a Livox's sweep), it keeps the grid.
     let n = cloud.len();
     let beam_centre = match opts.scan_layouts && search.beam_ordered() {
-        true if search.beam_bits_per_point() > 2.0 * grid_bytes as f64 * 8.0 / n as f64 => return None,
+        true if search.beam_bits_per_point() > 2.0 * grid_bytes * 8.0 / n as f64 => return None,
         true => Some(search.refine()),
         false => None,
     };
@@ -248,7 +297,7 @@ pub(super) fn encode_scan(
             let by_beams = sensor.as_ref().map(|b| scan::encode_chunk_beams(rough, &run, values, b.chunk(s, s + RUN)));
             sample_bytes += by_beams.map_or(by_lag, |b| b.len().min(by_lag));
         }
-        if sample_bytes as f64 / (8 * RUN) as f64 > 1.3 * grid_bytes as f64 / n as f64 {
+        if sample_bytes as f64 / (8 * RUN) as f64 > 1.3 * grid_bytes / n as f64 {
             return None;
         }
     }
