@@ -29,11 +29,10 @@ pub(super) const REFINE_SAMPLE_CHUNKS: usize = 4;
 /// much: below it (fine steps, where cells hold single points) the gain is not worth the decoding
 /// time and a file that needs 1.2.
 pub(super) const REFINE_MIN_GAIN: f64 = 0.05;
-/// The grid file's size estimated from its sampled chunks may be this much too high for the other
-/// chunks: the first chunk of a sweep in Morton order holds its far, sparse points, which cost
-/// more a point than those near the sensor. Scan order that wins even against the estimate so cut
-/// is kept without coding the grid's other chunks.
-const GRID_ESTIMATE_MARGIN: f64 = 0.3;
+/// How far the grid file's size estimated from its sampled chunks may be off for the other chunks:
+/// a choice of scan order that holds whether their bytes are this fraction lower or higher is
+/// made without coding them.
+const GRID_ESTIMATE_MARGIN: f64 = 0.2;
 
 /// Encodes a cloud. All coordinates must be finite (see [`PointCloud::drop_non_finite`]).
 pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, EncodeError> {
@@ -95,7 +94,17 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     // codes the others. The measurement runs on the threads these chunks leave idle.
     let (sampled, others): (Vec<usize>, Vec<usize>) = (0..chunks.len()).partition(|k| k % REFINE_SAMPLE_CHUNKS == 0);
     let refine_threads = (worker_count(opts.threads, usize::MAX) / sampled.len().max(1)).max(1);
-    let sampled_coded = parallel_map(&sampled, opts.threads, |&k| code(k, refine_threads));
+    // Scan order codes positions and at most an intensity, point by point (spec §8.10), and no
+    // learned voxel: with a model offered, only coding every chunk tells whether any is learned.
+    let scan_possible = opts.scan && !opts.merge_duplicates && !attributes.beyond_intensity() && las.is_none();
+    let lazy = scan_possible && opts.learned.is_none();
+    // The search for the sensor needs no grid: it runs beside the sampled chunks.
+    let (sampled_coded, search) = std::thread::scope(|s| {
+        let search = (lazy && worker_count(opts.threads, 2) > 1)
+            .then(|| s.spawn(|| scan::CentreSearch::new(&cloud.positions, (lo, hi), opts.step)));
+        let coded = parallel_map(&sampled, opts.threads, |&k| code(k, refine_threads));
+        (coded, search.and_then(|h| h.join().ok()))
+    });
     let code_others = || parallel_map(&others, opts.threads, |&k| code(k, 1));
     // Spec §10.1: refine when, over the chunks measured, the refined positions of the coded points
     // are clearly closer to them than their cells' centres.
@@ -104,11 +113,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     // A grid as fine as a LAS source's scale holds every point exactly: refining can only move them.
     let exact = cloud.las.as_ref().is_some_and(|m| opts.step <= m.finest_scale());
     let refine = opts.refine.filter(|&id| refine::Filter::get(id).is_some() && helps && !exact);
-    // Scan order codes positions and at most an intensity, point by point (spec §8.10), and no
-    // learned voxel: with a model offered, only coding every chunk tells whether any is learned.
-    let scan_possible =
-        opts.scan && !opts.merge_duplicates && !attributes.beyond_intensity() && las.is_none();
-    let others_coded = (!scan_possible || opts.learned.is_some()).then(code_others);
+    let others_coded = (!lazy).then(code_others);
     let any_learned = sampled_coded.iter().chain(others_coded.iter().flatten()).any(|c| c.modes[1] > 0);
     let model = opts.learned.as_deref().filter(|_| any_learned);
     let header = Header {
@@ -144,40 +149,44 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let sampled_bytes: usize = sampled_coded.iter().map(|c| c.bytes.len()).sum();
     let sampled_points: usize = sampled.iter().map(|&k| chunks[k].len()).sum();
     let write_grid = |others_coded: Vec<CodedChunk>| {
-        let mut sampled_coded = sampled_coded.iter().map(|c| (c.entry, c.bytes.clone()));
-        let mut others_coded = others_coded.into_iter().map(|c| (c.entry, c.bytes));
+        let mut sampled_coded = sampled_coded.into_iter();
+        let mut others_coded = others_coded.into_iter();
         let coded: Vec<(IndexEntry, Vec<u8>)> = (0..chunks.len())
             .filter_map(|k| if k % REFINE_SAMPLE_CHUNKS == 0 { sampled_coded.next() } else { others_coded.next() })
+            .map(|c| (c.entry, c.bytes))
             .collect();
         container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &coded)
     };
-    let scan_eligible = scan_possible && !any_learned;
-    let grid = match others_coded {
-        Some(o) if !scan_eligible => return Ok(write_grid(o)),
-        Some(o) => Some(write_grid(o)),
-        None => None,
-    };
-    // The grid file's size: exact once coded; else the bytes known (header, index, the sampled
-    // chunks), and an estimate that gives the other chunks the sampled ones' bytes a point.
-    let (known, estimate) = match &grid {
-        Some(g) => (g.len() as f64, g.len() as f64),
+    let mut grid = match others_coded {
+        Some(o) => GridFile::Coded(write_grid(o)),
         None => {
-            let entry = IndexEntry {
-                section_offset: 0,
-                voxel_count: 0,
-                point_count: 0,
-                voxel_min: [0; 3],
-                voxel_max: [0; 3],
-            };
+            let entry =
+                IndexEntry { section_offset: 0, voxel_count: 0, point_count: 0, voxel_min: [0; 3], voxel_max: [0; 3] };
             let empty = vec![(entry, Vec::new()); chunks.len()];
-            let known = (container::write(&header, cloud.las.as_ref(), refine, None, &empty).len() + sampled_bytes) as f64;
-            let per_point = sampled_bytes as f64 / sampled_points.max(1) as f64;
-            (known, known + per_point * (order.len() - sampled_points) as f64)
+            let framing = container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &empty).len();
+            let known = (framing + sampled_bytes) as f64;
+            // A voxel's points cost fewer bits each the more of them it holds (they lie closer
+            // together on its surfaces): n (k - log2 n) bits for n points, k fitted to the
+            // sampled chunks.
+            let log_sizes = |k: usize| voxel_log_sizes(&order[chunks[k].clone()]);
+            let sampled_log: f64 = sampled.iter().map(|&k| log_sizes(k)).sum();
+            let k_bits = (8 * sampled_bytes) as f64 + sampled_log;
+            let k_bits = k_bits / sampled_points.max(1) as f64;
+            let others_bits: f64 =
+                others.iter().map(|&k| (k_bits * chunks[k].len() as f64 - log_sizes(k)).max(0.0)).sum();
+            GridFile::Sampled {
+                known,
+                estimate: known + others_bits / 8.0,
+                finish: Box::new(move || write_grid(code_others())),
+            }
         }
     };
+    if !scan_possible || any_learned {
+        return Ok(grid.into_file());
+    }
     let intensity = values.intensity.as_deref();
-    let Some((scan, scan_sse)) = encode_scan(cloud, opts, &header, estimate, intensity) else {
-        return Ok(grid.unwrap_or_else(|| write_grid(code_others())));
+    let Some((scan, scan_sse)) = encode_scan(cloud, opts, &header, &mut grid, intensity, search) else {
+        return Ok(grid.into_file());
     };
     // Spec §8.10 (informative): the file of lower D + λ R, D the summed squared distance of each
     // input point to where it decodes (on the grid its cell's centre, times what the measured
@@ -195,13 +204,55 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let scan_wins = |grid_bytes: f64| {
         (scan.len() as f64) < grid_bytes && scan_sse + lambda * (scan.len() as f64) < grid_sse + lambda * grid_bytes
     };
-    // Scan order wins against the estimate even with the uncoded chunks' bytes cut by
-    // GRID_ESTIMATE_MARGIN: keep it without coding them. Otherwise code them and compare exactly.
-    if scan_wins(known + (estimate - known) * (1.0 - GRID_ESTIMATE_MARGIN)) {
-        return Ok(scan);
+    Ok(if grid.scan_passes(scan_wins) { scan } else { grid.into_file() })
+}
+
+/// Sum over the voxels of `points` (sorted) of n log2 n, n the voxel's points.
+fn voxel_log_sizes(points: &[SortedPoint]) -> f64 {
+    points.chunk_by(|a, b| a.voxel == b.voxel).map(|v| v.len() as f64 * (v.len() as f64).log2()).sum()
+}
+
+/// The grid file while only its sampled chunks may be coded: its size as the choice of scan order
+/// (spec §8.10) needs it, and the file, whose other chunks are coded when that choice needs their
+/// bytes or keeps the grid.
+enum GridFile<'a> {
+    Coded(Vec<u8>),
+    Sampled {
+        /// Bytes sure to be in the file: framing (header, sections, index) and the sampled chunks.
+        known: f64,
+        /// The file's size if the other chunks take the sampled ones' bytes a point.
+        estimate: f64,
+        /// Codes the other chunks and writes the file.
+        finish: Box<dyn FnOnce() -> Vec<u8> + 'a>,
+    },
+}
+
+impl GridFile<'_> {
+    fn into_file(self) -> Vec<u8> {
+        match self {
+            GridFile::Coded(file) => file,
+            GridFile::Sampled { finish, .. } => finish(),
+        }
     }
-    let grid = grid.unwrap_or_else(|| write_grid(code_others()));
-    Ok(if scan_wins(grid.len() as f64) { scan } else { grid })
+
+    /// `passes(size)` for a test of scan order that passes for a large enough grid file: from the
+    /// estimate where the test holds with the uncoded chunks' bytes GRID_ESTIMATE_MARGIN lower, or
+    /// fails with them that much higher; else from the file, its other chunks coded now.
+    fn scan_passes(&mut self, passes: impl Fn(f64) -> bool) -> bool {
+        if let GridFile::Sampled { known, estimate, .. } = *self {
+            let spread = (estimate - known) * GRID_ESTIMATE_MARGIN;
+            if passes(estimate - spread) {
+                return true;
+            }
+            if !passes(estimate + spread) {
+                return false;
+            }
+        }
+        let file = std::mem::replace(self, GridFile::Coded(Vec::new())).into_file();
+        let pass = passes(file.len() as f64);
+        *self = GridFile::Coded(file);
+        pass
+    }
 }
 
 /// Checks the options and the points; returns the voxel's cells per axis.
@@ -258,18 +309,20 @@ fn check_extent(lo: [f64; 3], hi: [f64; 3], cells: [u32; 3], step: f64) -> Resul
 /// indexed with the box of the grid cells its decoded points fall in (clamped to the grid, which
 /// a decoded point may leave by up to 0.87 step: the region rule's margin of one step, §6.1,
 /// covers it). `None` when a point lies 2^24 steps or more from the centre.
-pub(super) fn encode_scan(
+fn encode_scan(
     cloud: &PointCloud,
     opts: &EncodeOptions,
     grid: &Header,
-    grid_bytes: f64,
+    grid_file: &mut GridFile,
     intensity: Option<&[u16]>,
+    search: Option<scan::CentreSearch>,
 ) -> Option<(Vec<u8>, f64)> {
     // A sample first: 8 runs of 4096 consecutive points spread over the cloud, each coded on its
     // own about the search's best start. Where they need 30 % more bits a point than the grid file
     // (coarse steps, where a cell stands for many points), neither the search for the sensor nor
     // the rest is worth its time.
-    let search = scan::CentreSearch::new(&cloud.positions, (grid.bbox_min, grid.bbox_max), opts.step);
+    let search =
+        search.unwrap_or_else(|| scan::CentreSearch::new(&cloud.positions, (grid.bbox_min, grid.bbox_max), opts.step));
     let quantise = |p: &[[f64; 3]], c: [f64; 3]| {
         p.iter()
             .map(|&p| scan::quantise([p[0] - c[0], p[1] - c[1], p[2] - c[2]], opts.step))
@@ -281,7 +334,7 @@ pub(super) fn encode_scan(
     // start costs twice the grid's bits a point (no rings, as a Livox's sweep), it keeps the grid.
     let n = cloud.len();
     let beam_centre = match opts.scan_layouts && search.beam_ordered() {
-        true if search.beam_bits_per_point() > 2.0 * grid_bytes * 8.0 / n as f64 => return None,
+        true if !grid_file.scan_passes(|g| !(search.beam_bits_per_point() > 2.0 * g * 8.0 / n as f64)) => return None,
         true => Some(search.refine()),
         false => None,
     };
@@ -297,7 +350,7 @@ pub(super) fn encode_scan(
             let by_beams = sensor.as_ref().map(|b| scan::encode_chunk_beams(rough, &run, values, b.chunk(s, s + RUN)));
             sample_bytes += by_beams.map_or(by_lag, |b| b.len().min(by_lag));
         }
-        if sample_bytes as f64 / (8 * RUN) as f64 > 1.3 * grid_bytes / n as f64 {
+        if !grid_file.scan_passes(|g| !(sample_bytes as f64 / (8 * RUN) as f64 > 1.3 * g / n as f64)) {
             return None;
         }
     }
