@@ -379,9 +379,11 @@ impl Filter {
     ) -> Vec<Refined> {
         let spreads = matches!(self, Filter::Spread(_));
         let mut out = Vec::new();
-        let mut near: Vec<(i32, i32, &[u64])> = Vec::with_capacity(SIDE * SIDE);
+        // The neighbouring columns (dx, dy, their z, a cursor into them): a column's cells come in
+        // increasing z, so each cursor only moves forward.
+        let mut near: Vec<(i32, i32, &[u64], usize)> = Vec::with_capacity(SIDE * SIDE);
         // Neighbourhoods repeat (flat ground, walls, empty space): each is evaluated once per call.
-        let mut known: std::collections::HashMap<u128, Refined, MaskHash> = Default::default();
+        let mut known: std::collections::HashMap<u128, Refined, FoldHash> = Default::default();
         for s in range {
             let slab = &slabs[s];
             // The neighbouring slabs (dx, cursor, end); they lie within two places of this one.
@@ -397,14 +399,17 @@ impl Filter {
                         *cursor += 1;
                     }
                     for n in columns[*cursor..*end].iter().take_while(|n| n.1 <= col.1 + R as u64) {
-                        near.push((*dx, (n.1 as i64 - col.1 as i64) as i32, &z[n.2.clone()]));
+                        near.push((*dx, (n.1 as i64 - col.1 as i64) as i32, &z[n.2.clone()], 0));
                     }
                 }
                 for &cz in &z[col.2.clone()] {
                     let mut mask = 0u128;
-                    for &(dx, dy, col) in &near {
-                        let from = col.partition_point(|&v| v + (R as u64) < cz);
-                        for &nz in col[from..].iter().take_while(|&&v| v <= cz + R as u64) {
+                    for (dx, dy, col, from) in near.iter_mut() {
+                        let (dx, dy, col) = (*dx, *dy, *col);
+                        while *from < col.len() && col[*from] + (R as u64) < cz {
+                            *from += 1;
+                        }
+                        for &nz in col[*from..].iter().take_while(|&&v| v <= cz + R as u64) {
                             let dz = (nz as i64 - cz as i64) as i32;
                             if (dx, dy, dz) != (0, 0, 0) {
                                 mask |= 1 << row([dx, dy, dz]);
@@ -438,20 +443,31 @@ impl Iterator for SetBits {
     }
 }
 
-/// Hashes a neighbourhood mask for [`Filter::offsets`]' memo: a multiply-fold, enough for keys
+/// Hashes the keys of the encoder's and decoder's own tables (neighbourhood masks for
+/// [`Filter::offsets`]' memo, grid cells for the sensor search): a multiply-fold, enough for keys
 /// that are not chosen against it (a hostile file can at worst slow its own decoding).
 #[derive(Default, Clone, Copy)]
-struct MaskHasher(u64);
+pub(crate) struct FoldHasher(u64);
 
-impl std::hash::Hasher for MaskHasher {
+impl std::hash::Hasher for FoldHasher {
     fn finish(&self) -> u64 {
         self.0
     }
 
     fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 = (self.0.rotate_left(8) ^ b as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let mut words = bytes.chunks_exact(8);
+        for w in &mut words {
+            let mut word = [0u8; 8];
+            word.copy_from_slice(w);
+            self.write_u64(u64::from_le_bytes(word));
         }
+        for &b in words.remainder() {
+            self.write_u64(b as u64);
+        }
+    }
+
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(29) ^ v).wrapping_mul(0x9E37_79B9_7F4A_7C15);
     }
 
     fn write_u128(&mut self, v: u128) {
@@ -460,7 +476,7 @@ impl std::hash::Hasher for MaskHasher {
     }
 }
 
-type MaskHash = std::hash::BuildHasherDefault<MaskHasher>;
+pub(crate) type FoldHash = std::hash::BuildHasherDefault<FoldHasher>;
 
 /// A point's coordinate from its grid cell and refinement offset (spec §10.1): exact in f64 up
 /// to the final multiply and add, and equal to the unrefined §10 coordinate for a zero offset.

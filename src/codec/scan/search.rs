@@ -2,6 +2,7 @@
 
 use super::lag::{azimuth_step, residual_bits, residuals};
 use super::{angle_bits, fine, quantise, sensor, to_grid, Spherical};
+use crate::codec::refine::FoldHash;
 
 /// How many points back the window cost looks for a point's predictor.
 const WINDOW: usize = 64;
@@ -64,7 +65,7 @@ impl CentreSearch {
         let (lo, hi) = bounds;
         let middle: [f64; 3] = std::array::from_fn(|a| (lo[a] + hi[a]) / 2.0);
         let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - lo[a]) / 0.25).floor() as i64) };
-        let mut counts: std::collections::HashMap<[i64; 3], u32> = std::collections::HashMap::new();
+        let mut counts: std::collections::HashMap<[i64; 3], u32, FoldHash> = Default::default();
         positions.iter().for_each(|p| *counts.entry(cell(p)).or_insert(0) += 1);
         let mut sizes: Vec<u32> = counts.values().copied().collect();
         let threshold = match sizes.len() {
