@@ -98,10 +98,16 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     // learned voxel: with a model offered, only coding every chunk tells whether any is learned.
     let scan_possible = opts.scan && !opts.merge_duplicates && !attributes.beyond_intensity() && las.is_none();
     let lazy = scan_possible && opts.learned.is_none();
-    // The search for the sensor needs no grid: it runs beside the sampled chunks.
+    // The search for the sensor needs no grid: it runs beside the sampled chunks (its result is
+    // the same on any thread, and wasted only where scan order is not tried).
     let (sampled_coded, search) = std::thread::scope(|s| {
-        let search = (lazy && worker_count(opts.threads, 2) > 1)
-            .then(|| s.spawn(|| scan::CentreSearch::new(&cloud.positions, (lo, hi), opts.step)));
+        let search = (lazy && worker_count(opts.threads, 2) > 1).then(|| {
+            s.spawn(|| {
+                let search = scan::CentreSearch::new(&cloud.positions, (lo, hi), opts.step);
+                let centre = search.refine();
+                (search, centre)
+            })
+        });
         let coded = parallel_map(&sampled, opts.threads, |&k| code(k, refine_threads));
         (coded, search.and_then(|h| h.join().ok()))
     });
@@ -308,21 +314,26 @@ fn check_extent(lo: [f64; 3], hi: [f64; 3], cells: [u32; 3], step: f64) -> Resul
 /// The cloud in scan order (spec §8.10): chunks of `chunk_points` consecutive input points, each
 /// indexed with the box of the grid cells its decoded points fall in (clamped to the grid, which
 /// a decoded point may leave by up to 0.87 step: the region rule's margin of one step, §6.1,
-/// covers it). `None` when a point lies 2^24 steps or more from the centre.
+/// covers it). `None` when a point lies 2^24 steps or more from the centre, or where the checks
+/// against `grid_file` say scan order does not pay. `searched`: the sensor search and the centre
+/// it ends at, when already run.
 fn encode_scan(
     cloud: &PointCloud,
     opts: &EncodeOptions,
     grid: &Header,
     grid_file: &mut GridFile,
     intensity: Option<&[u16]>,
-    search: Option<scan::CentreSearch>,
+    searched: Option<(scan::CentreSearch, [f64; 3])>,
 ) -> Option<(Vec<u8>, f64)> {
     // A sample first: 8 runs of 4096 consecutive points spread over the cloud, each coded on its
     // own about the search's best start. Where they need 30 % more bits a point than the grid file
     // (coarse steps, where a cell stands for many points), neither the search for the sensor nor
     // the rest is worth its time.
-    let search =
-        search.unwrap_or_else(|| scan::CentreSearch::new(&cloud.positions, (grid.bbox_min, grid.bbox_max), opts.step));
+    let (search, refined) = match searched {
+        Some((search, centre)) => (search, Some(centre)),
+        None => (scan::CentreSearch::new(&cloud.positions, (grid.bbox_min, grid.bbox_max), opts.step), None),
+    };
+    let refine = || refined.unwrap_or_else(|| search.refine());
     let quantise = |p: &[[f64; 3]], c: [f64; 3]| {
         p.iter()
             .map(|&p| scan::quantise([p[0] - c[0], p[1] - c[1], p[2] - c[2]], opts.step))
@@ -335,7 +346,7 @@ fn encode_scan(
     let n = cloud.len();
     let beam_centre = match opts.scan_layouts && search.beam_ordered() {
         true if !grid_file.scan_passes(|g| !(search.beam_bits_per_point() > 2.0 * g * 8.0 / n as f64)) => return None,
-        true => Some(search.refine()),
+        true => Some(refine()),
         false => None,
     };
     let sensor = beam_centre.and_then(|c| scan::sensor::find(&cloud.positions, c));
@@ -354,7 +365,7 @@ fn encode_scan(
             return None;
         }
     }
-    let centre = beam_centre.unwrap_or_else(|| search.refine());
+    let centre = beam_centre.unwrap_or_else(refine);
     let points = quantise(&cloud.positions, centre)?;
     let size = opts.chunk_points.max(1);
     let ranges: Vec<(usize, usize)> =

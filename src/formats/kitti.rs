@@ -41,13 +41,11 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
     }
     let n = bytes.len() / RECORD;
     crate::cloud::charge_cloud(budget, n as u64, [Attribute::Intensity])?;
-    let mut positions = Vec::with_capacity(n);
-    let mut intensity = Vec::with_capacity(n);
-    for rec in bytes.chunks_exact(RECORD) {
-        let f = |i: usize| f32::from_le_bytes([rec[i], rec[i + 1], rec[i + 2], rec[i + 3]]);
-        positions.push([f(0) as f64, f(4) as f64, f(8) as f64]);
-        intensity.push(f(12));
-    }
+    // Each column in one pass over the records, collected without a per-point push.
+    let f = |r: &[u8], k: usize| f32::from_le_bytes([r[4 * k], r[4 * k + 1], r[4 * k + 2], r[4 * k + 3]]);
+    let positions: Vec<[f64; 3]> =
+        bytes.chunks_exact(RECORD).map(|r| [f(r, 0) as f64, f(r, 1) as f64, f(r, 2) as f64]).collect();
+    let intensity: Vec<f32> = bytes.chunks_exact(RECORD).map(|r| f(r, 3)).collect();
     let far = positions.iter().flatten().map(|c| c.abs()).filter(|c| c.is_finite()).fold(0.0, f64::max);
     if far > MAX_PLAUSIBLE_COORDINATE {
         let at = positions.iter().position(|p| p.iter().any(|c| c.is_finite() && c.abs() == far)).unwrap_or(0);
@@ -65,12 +63,20 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
 /// of), and intensities are written as they are (KITTI reflectance is in [0, 1]: for a LAS
 /// source apply [`super::IntensityScale`] first).
 pub fn write<W: Write>(cloud: &PointCloud, out: W) -> Result<(), FormatError> {
-    let mut out = std::io::BufWriter::new(out);
-    for (i, p) in cloud.positions.iter().enumerate() {
-        let r = cloud.intensity.as_ref().map_or(0.0, |v| v[i]);
-        for c in [p[0] as f32, p[1] as f32, p[2] as f32, r] {
-            out.write_all(&c.to_le_bytes())?;
+    let mut out = out;
+    // Records converted a block at a time, written with one call a block.
+    const BLOCK: usize = 1 << 14;
+    let mut buf: Vec<u8> = Vec::with_capacity(BLOCK.min(cloud.len()) * RECORD);
+    for (k, block) in cloud.positions.chunks(BLOCK).enumerate() {
+        buf.clear();
+        let intensity = cloud.intensity.as_ref().map(|v| &v[k * BLOCK..k * BLOCK + block.len()]);
+        for (i, p) in block.iter().enumerate() {
+            let r = intensity.map_or(0.0, |v| v[i]);
+            for c in [p[0] as f32, p[1] as f32, p[2] as f32, r] {
+                buf.extend_from_slice(&c.to_le_bytes());
+            }
         }
+        out.write_all(&buf)?;
     }
     out.flush()?;
     Ok(())
