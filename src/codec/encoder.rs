@@ -41,7 +41,15 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     check_extent(lo, hi, cells, opts.step)?;
     let shape = direct::Shape::new(cells);
     let (mut values, quantisation, attributes) = Quantised::of(cloud, opts);
-    let mut order = sorted_points(&cloud.positions, lo, opts.step, &shape, &values, attributes.any());
+    let mut order = sorted_points(
+        &cloud.positions,
+        lo,
+        opts.step,
+        &shape,
+        &values,
+        attributes.any(),
+        worker_count(opts.threads, 2),
+    );
     // Merging: direct voxels code the merged cells, learned offers still see every input point
     // (a learned piece costs the same whatever its point count, and the model was trained on raw
     // sweeps), so keep the unmerged order too.

@@ -64,19 +64,39 @@ pub(super) fn sorted_points(
     shape: &direct::Shape,
     values: &Quantised,
     any_attribute: bool,
+    threads: usize,
 ) -> Vec<SortedPoint> {
     let cells = shape.cells();
-    let mut order: Vec<SortedPoint> = positions
-        .iter()
-        .enumerate()
-        .map(|(i, p)| {
-            let q: [u32; 3] = std::array::from_fn(|a| ((p[a] - lo[a]) / step).round() as u32);
-            let v = std::array::from_fn(|a| q[a] / cells[a]);
-            let local = std::array::from_fn(|a| q[a] % cells[a]);
-            SortedPoint { voxel: morton(v), cell: shape.key(local), index: i as u32 }
-        })
-        .collect();
-    order.sort_unstable();
+    let keys = CellKeys::new(shape);
+    let point = |(i, p): (usize, &[f64; 3])| {
+        let q: [u32; 3] = std::array::from_fn(|a| ((p[a] - lo[a]) / step).round() as u32);
+        let v = std::array::from_fn(|a| q[a] / cells[a]);
+        let local = std::array::from_fn(|a| q[a] % cells[a]);
+        SortedPoint { voxel: morton(v), cell: keys.key(local), index: i as u32 }
+    };
+    // Two halves on two threads, then merged: the order is total (indices differ), so the same.
+    let half = positions.len() / 2;
+    let mut order = if threads > 1 && half >= PARALLEL_SORT_POINTS {
+        let sorted_half = |range: std::ops::Range<usize>| {
+            let mut part: Vec<SortedPoint> =
+                positions[range.clone()].iter().enumerate().map(|(i, p)| point((range.start + i, p))).collect();
+            part.sort_unstable();
+            part
+        };
+        let (a, b) = std::thread::scope(|s| {
+            let first = s.spawn(|| sorted_half(0..half));
+            let second = sorted_half(half..positions.len());
+            (first.join(), second)
+        });
+        match a {
+            Ok(a) => merge(&a, &b),
+            Err(e) => std::panic::resume_unwind(e),
+        }
+    } else {
+        let mut order: Vec<SortedPoint> = positions.iter().enumerate().map(point).collect();
+        order.sort_unstable();
+        order
+    };
     if any_attribute {
         for run in order.chunk_by_mut(|a, b| a.same_cell(b)).filter(|r| r.len() > 1) {
             run.sort_unstable_by_key(|p| {
@@ -86,6 +106,63 @@ pub(super) fn sorted_points(
         }
     }
     order
+}
+
+/// Below this many points a half, [`sorted_points`] sorts on one thread.
+const PARALLEL_SORT_POINTS: usize = 1 << 14;
+
+/// The merge of two sorted runs.
+fn merge(a: &[SortedPoint], b: &[SortedPoint]) -> Vec<SortedPoint> {
+    let mut out = Vec::with_capacity(a.len() + b.len());
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() && j < b.len() {
+        if b[j] < a[i] {
+            out.push(b[j]);
+            j += 1;
+        } else {
+            out.push(a[i]);
+            i += 1;
+        }
+    }
+    out.extend_from_slice(&a[i..]);
+    out.extend_from_slice(&b[j..]);
+    out
+}
+
+/// [`direct::Shape::key`] by table: each key bit is one bit of one coordinate, so a key is the OR
+/// of what each byte of each coordinate contributes.
+struct CellKeys {
+    /// Per axis, per byte of the coordinate (a cell's coordinates have at most 21 bits), per value.
+    bytes: Box<[[[u64; 256]; 3]; 3]>,
+}
+
+impl CellKeys {
+    fn new(shape: &direct::Shape) -> CellKeys {
+        let mut bytes = Box::new([[[0u64; 256]; 3]; 3]);
+        for (a, axis) in bytes.iter_mut().enumerate() {
+            for (j, byte) in axis.iter_mut().enumerate() {
+                let bits: [u64; 8] = std::array::from_fn(|k| {
+                    let mut c = [0u32; 3];
+                    c[a] = 1 << (8 * j + k);
+                    shape.key(c)
+                });
+                for (v, key) in byte.iter_mut().enumerate() {
+                    *key = (0..8).filter(|k| v >> k & 1 == 1).fold(0, |key, k| key | bits[k]);
+                }
+            }
+        }
+        CellKeys { bytes }
+    }
+
+    fn key(&self, c: [u32; 3]) -> u64 {
+        let mut key = 0;
+        for (axis, &v) in self.bytes.iter().zip(&c) {
+            for (j, byte) in axis.iter().enumerate() {
+                key |= byte[(v >> (8 * j)) as usize & 0xff];
+            }
+        }
+        key
+    }
 }
 
 /// Cuts the sorted points into chunks of whole voxels of about `chunk_points` points (spec §6,
@@ -258,6 +335,43 @@ mod tests {
 
     fn point(voxel: u64, index: u32) -> SortedPoint {
         SortedPoint { voxel, cell: 0, index }
+    }
+
+    #[test]
+    fn cell_keys_by_table_are_the_shapes_keys() {
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        for cells in [[1, 1, 1], [100, 100, 1000], [800, 800, 4000], [3, 1 << 20, 77], [1 << 20; 3]] {
+            let shape = direct::Shape::new(cells);
+            let keys = CellKeys::new(&shape);
+            for _ in 0..2000 {
+                let c: [u32; 3] = std::array::from_fn(|a| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    (x % cells[a] as u64) as u32
+                });
+                assert_eq!(keys.key(c), shape.key(c), "cells {cells:?}, cell {c:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn points_sort_the_same_on_two_threads() {
+        let positions: Vec<[f64; 3]> = (0..100_000u64)
+            .map(|i| {
+                let h = i.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+                // Many points share a cell: ties are broken by index.
+                [(h % 97) as f64 * 0.3, (h >> 20) as f64 % 50.0, (i % 13) as f64 * 0.1]
+            })
+            .collect();
+        let cloud = crate::PointCloud { positions, ..Default::default() };
+        let opts = crate::codec::EncodeOptions::default();
+        let values = Quantised::of(&cloud, &opts).0;
+        let shape = direct::Shape::new([50, 50, 50]);
+        let lo = cloud.bounds().map_or([0.0; 3], |b| b.0);
+        let one = sorted_points(&cloud.positions, lo, 0.1, &shape, &values, false, 1);
+        assert!(one.windows(2).all(|w| w[0] < w[1]));
+        assert_eq!(sorted_points(&cloud.positions, lo, 0.1, &shape, &values, false, 2), one);
     }
 
     #[test]
