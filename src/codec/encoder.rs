@@ -353,7 +353,7 @@ fn encode_scan(
     // start costs twice the grid's bits a point (no rings, as a Livox's sweep), it keeps the grid.
     let n = cloud.len();
     let beam_centre = match opts.scan_layouts && search.beam_ordered() {
-        true if !grid_file.scan_passes(|g| !(search.beam_bits_per_point() > 2.0 * g * 8.0 / n as f64)) => return None,
+        true if !grid_file.scan_passes(|g| search.beam_bits_per_point() <= 2.0 * g * 8.0 / n as f64) => return None,
         true => Some(refine()),
         false => None,
     };
@@ -369,7 +369,7 @@ fn encode_scan(
             let by_beams = sensor.as_ref().map(|b| scan::encode_chunk_beams(rough, &run, values, b.chunk(s, s + RUN)));
             sample_bytes += by_beams.map_or(by_lag, |b| b.len().min(by_lag));
         }
-        if !grid_file.scan_passes(|g| !(sample_bytes as f64 / (8 * RUN) as f64 > 1.3 * g / n as f64)) {
+        if !grid_file.scan_passes(|g| sample_bytes as f64 / (8 * RUN) as f64 <= 1.3 * g / n as f64) {
             return None;
         }
     }
