@@ -5,14 +5,15 @@ mod common;
 use clap::Parser;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
 use pct::formats::{self, Format};
-use pct::metrics::{distortion, KITTI_PSNR_PEAK};
+use pct::metrics::{Reference, KITTI_PSNR_PEAK};
 use pct::{Budget, Limits};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
-/// Measures bits per input point, D1 PSNR, Chamfer, Hausdorff and encode/decode time of `direct`
-/// mode at each precision, averaged over the input files.
+/// Measures bits per input point, D1 and D2 PSNR (MPEG pc_error's point-to-point and
+/// point-to-plane, with pc_error's `-r` peak given by --peak), Chamfer, Hausdorff and encode/decode
+/// time at each precision, averaged over the input files.
 ///
 /// Example: pct-eval ../shared/data/kitti/val --precision 0.001,0.01,0.05,0.1
 #[derive(Parser)]
@@ -87,6 +88,18 @@ struct Args {
     /// Print one line per file too.
     #[arg(long)]
     per_file: bool,
+    /// Print JSON lines instead of the table: one object per file and precision (`file`,
+    /// `precision`, `bpp`, `bpp_total`, `d1_psnr`, `d2_psnr`, `mse`, `cd`, `hausdorff`, `enc_ms`,
+    /// `dec_ms`, `points_ratio`), then one of the means (`mean_of`: the number of files instead
+    /// of `file`). An infinite PSNR (lossless) is null.
+    #[arg(long)]
+    json: bool,
+    /// Also write the same rows to this CSV file (`row` is `file` or `mean`).
+    #[arg(long, value_name = "FILE")]
+    csv: Option<PathBuf>,
+    /// Replace an existing --csv file.
+    #[arg(long)]
+    force: bool,
 }
 
 fn main() -> ExitCode {
@@ -161,14 +174,15 @@ fn collect(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, String> {
     Ok(files)
 }
 
-#[derive(Default)]
-struct Sums {
-    n: f64,
+/// One file's measures at one precision, or their means over the files.
+#[derive(Default, Clone)]
+struct Row {
     bpp: f64,
     bpp_total: f64,
-    psnr: f64,
+    d1_psnr: f64,
+    d2_psnr: f64,
     mse: f64,
-    chamfer: f64,
+    cd: f64,
     hausdorff: f64,
     enc_ms: f64,
     dec_ms: f64,
@@ -176,8 +190,108 @@ struct Sums {
     points_ratio: f64,
 }
 
+impl Row {
+    /// The column names of `--json` and `--csv`, in [`Row::values`]' order.
+    const NAMES: [&'static str; 10] =
+        ["bpp", "bpp_total", "d1_psnr", "d2_psnr", "mse", "cd", "hausdorff", "enc_ms", "dec_ms", "points_ratio"];
+
+    fn values(&self) -> [f64; 10] {
+        [
+            self.bpp,
+            self.bpp_total,
+            self.d1_psnr,
+            self.d2_psnr,
+            self.mse,
+            self.cd,
+            self.hausdorff,
+            self.enc_ms,
+            self.dec_ms,
+            self.points_ratio,
+        ]
+    }
+
+    fn from_values(v: [f64; 10]) -> Row {
+        let [bpp, bpp_total, d1_psnr, d2_psnr, mse, cd, hausdorff, enc_ms, dec_ms, points_ratio] = v;
+        Row { bpp, bpp_total, d1_psnr, d2_psnr, mse, cd, hausdorff, enc_ms, dec_ms, points_ratio }
+    }
+
+    fn add(&mut self, r: &Row) {
+        let (a, b) = (self.values(), r.values());
+        *self = Row::from_values(std::array::from_fn(|i| a[i] + b[i]));
+    }
+
+    fn mean(&self, n: usize) -> Row {
+        Row::from_values(self.values().map(|v| v / n.max(1) as f64))
+    }
+}
+
+/// A number in JSON: `null` for the infinite PSNR of a lossless reconstruction (JSON has no
+/// infinity), else as Rust prints it, which reads back to the same f64.
+fn json_number(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v}")
+    } else {
+        "null".into()
+    }
+}
+
+fn json_string(s: &str) -> String {
+    let mut out = String::with_capacity(s.len() + 2);
+    out.push('"');
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            c if (c as u32) < 0x20 => out.push_str(&format!("\\u{:04x}", c as u32)),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
+}
+
+/// One line of `--json`: `{"file": NAME, ...}` for a file, `{"mean_of": N, ...}` for the means.
+fn json_line(what: &Subject, step: f64, row: &Row) -> String {
+    let head = match what {
+        Subject::File(name) => format!("\"file\":{}", json_string(name)),
+        Subject::Mean(n) => format!("\"mean_of\":{n}"),
+    };
+    let fields: Vec<String> =
+        Row::NAMES.iter().zip(row.values()).map(|(k, v)| format!("\"{k}\":{}", json_number(v))).collect();
+    format!("{{{head},\"precision\":{step},{}}}", fields.join(","))
+}
+
+/// The CSV's header: `row` is `file` or `mean` (then `file` holds the number of files).
+fn csv_header() -> String {
+    format!("row,file,precision,{}\n", Row::NAMES.join(","))
+}
+
+fn csv_line(what: &Subject, step: f64, row: &Row) -> String {
+    let head = match what {
+        Subject::File(name) if name.contains([',', '"', '\n', '\r']) => {
+            format!("file,\"{}\"", name.replace('"', "\"\""))
+        }
+        Subject::File(name) => format!("file,{name}"),
+        Subject::Mean(n) => format!("mean,{n}"),
+    };
+    let values: Vec<String> = row.values().iter().map(|&v| if v.is_finite() { format!("{v}") } else { format!("{v:?}") }).collect();
+    format!("{head},{step},{}\n", values.join(","))
+}
+
+/// What a row of `--json` or `--csv` is about.
+enum Subject {
+    File(String),
+    Mean(usize),
+}
+
 fn run(args: &Args, settings: &Settings) -> Result<(), String> {
     let files = collect(&args.inputs)?;
+    // The CSV's path is checked before any work (it exists without --force, its folder does not);
+    // the file appears, whole, only when every input has been measured.
+    let mut csv = match &args.csv {
+        Some(path) => Some((common::Output::create(path, Path::new("-"), args.force)?, csv_header())),
+        None => None,
+    };
     let Settings { voxel_size, ref learned, learned_quant } = *settings;
     let mut learned_voxels = [0u64; 2];
     // The paper's ratio, code numbers / 3N: l x learned pieces over 3 x input points.
@@ -189,16 +303,21 @@ fn run(args: &Args, settings: &Settings) -> Result<(), String> {
         let mut cloud = formats::read(&bytes, format, &Budget::new(Limits::default()))
             .map_err(|e| format!("{}: {e}", f.display()))?;
         cloud.drop_non_finite();
-        clouds.push(cloud);
+        let reference = Reference::new(&cloud.positions);
+        clouds.push((cloud, reference));
     }
     let [vx, vy, vz] = EncodeOptions { voxel_size, learned: learned.clone(), ..Default::default() }.voxel_metres();
-    println!("{} files, voxel {vx}x{vy}x{vz} m, PSNR peak {}", files.len(), args.peak);
-    println!("| precision (m) | geometry bpp | total bpp (with the attributes asked for) | D1 PSNR (dB) | MSE orig->rec (m²) | Chamfer (m²) | Hausdorff (m) | encode ms | decode ms | points decoded / input |");
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    // With --json, stdout holds JSON lines only; the notes go to stderr.
+    let note = |s: String| if args.json { eprintln!("{s}") } else { println!("{s}") };
+    note(format!("{} files, voxel {vx}x{vy}x{vz} m, PSNR peak {}", files.len(), args.peak));
+    if !args.json {
+        println!("| precision (m) | geometry bpp | total bpp (with the attributes asked for) | D1 PSNR (dB) | D2 PSNR (dB) | MSE orig->rec (m²) | Chamfer (m²) | Hausdorff (m) | encode ms | decode ms | points decoded / input |");
+        println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    }
     for &step in &args.precision {
-        let mut s = Sums::default();
+        let mut sum = Row::default();
         let mut scan_files = 0;
-        for (f, cloud) in files.iter().zip(&clouds) {
+        for (f, (cloud, reference)) in files.iter().zip(&clouds) {
             let geo = EncodeOptions {
                 step,
                 voxel_size,
@@ -241,51 +360,74 @@ fn run(args: &Args, settings: &Settings) -> Result<(), String> {
             } else {
                 bytes.len()
             };
-            let d = distortion(&cloud.positions, &dec.cloud.positions);
+            let (d, plane) = reference.compare(&dec.cloud.positions);
             let n = cloud.len() as f64;
-            let (bpp, bpp_total, psnr) = (bytes.len() as f64 * 8.0 / n, total as f64 * 8.0 / n, d.d1_psnr(args.peak));
-            if args.per_file {
+            let row = Row {
+                bpp: bytes.len() as f64 * 8.0 / n,
+                bpp_total: total as f64 * 8.0 / n,
+                d1_psnr: d.d1_psnr(args.peak),
+                d2_psnr: plane.d2_psnr(args.peak),
+                mse: d.mse_orig_to_rec,
+                cd: d.chamfer(),
+                hausdorff: d.hausdorff,
+                enc_ms,
+                dec_ms,
+                points_ratio: dec.cloud.len() as f64 / n,
+            };
+            let name = Subject::File(f.display().to_string());
+            if args.json {
+                println!("{}", json_line(&name, step, &row));
+            } else if args.per_file {
                 println!(
-                    "{} step {step}: {bpp:.3} bpp, {psnr:.2} dB, enc {enc_ms:.1} ms, dec {dec_ms:.1} ms",
-                    f.display()
+                    "{} step {step}: {:.3} bpp, D1 {:.2} dB, D2 {:.2} dB, enc {enc_ms:.1} ms, dec {dec_ms:.1} ms",
+                    f.display(),
+                    row.bpp,
+                    row.d1_psnr,
+                    row.d2_psnr
                 );
             }
-            s.n += 1.0;
-            s.bpp += bpp;
-            s.bpp_total += bpp_total;
-            s.psnr += psnr;
-            s.mse += d.mse_orig_to_rec;
-            s.chamfer += d.chamfer();
-            s.hausdorff += d.hausdorff;
-            s.enc_ms += enc_ms;
-            s.dec_ms += dec_ms;
-            s.points_ratio += dec.cloud.len() as f64 / n;
+            if let Some((_, text)) = &mut csv {
+                text.push_str(&csv_line(&name, step, &row));
+            }
+            sum.add(&row);
         }
-        let n = s.n;
+        let mean = sum.mean(files.len());
         if scan_files > 0 {
-            println!("(files in scan order, spec §8.10: {scan_files} of {})", files.len());
+            note(format!("(files in scan order, spec §8.10: {scan_files} of {})", files.len()));
         }
         if learned.is_some() {
             let ratio = 100.0 * code_numbers as f64 / coords.max(1) as f64;
-            println!(
+            note(format!(
                 "(voxels direct / learned: {} / {}; code numbers / 3N: {ratio:.2} %)",
                 learned_voxels[0], learned_voxels[1]
-            );
+            ));
             learned_voxels = [0; 2];
             (code_numbers, coords) = (0, 0);
         }
-        println!(
-            "| {step} | {:.3} | {:.3} | {:.2} | {:.3e} | {:.3e} | {:.4} | {:.1} | {:.1} | {:.3} |",
-            s.bpp / n,
-            s.bpp_total / n,
-            s.psnr / n,
-            s.mse / n,
-            s.chamfer / n,
-            s.hausdorff / n,
-            s.enc_ms / n,
-            s.dec_ms / n,
-            s.points_ratio / n
-        );
+        let means = Subject::Mean(files.len());
+        if let Some((_, text)) = &mut csv {
+            text.push_str(&csv_line(&means, step, &mean));
+        }
+        if args.json {
+            println!("{}", json_line(&means, step, &mean));
+        } else {
+            println!(
+                "| {step} | {:.3} | {:.3} | {:.2} | {:.2} | {:.3e} | {:.3e} | {:.4} | {:.1} | {:.1} | {:.3} |",
+                mean.bpp,
+                mean.bpp_total,
+                mean.d1_psnr,
+                mean.d2_psnr,
+                mean.mse,
+                mean.cd,
+                mean.hausdorff,
+                mean.enc_ms,
+                mean.dec_ms,
+                mean.points_ratio
+            );
+        }
+    }
+    if let (Some((out, text)), Some(path)) = (csv, &args.csv) {
+        out.write_all(text.as_bytes(), path)?;
     }
     Ok(())
 }
