@@ -274,7 +274,8 @@ fn csv_line(what: &Subject, step: f64, row: &Row) -> String {
         Subject::File(name) => format!("file,{name}"),
         Subject::Mean(n) => format!("mean,{n}"),
     };
-    let values: Vec<String> = row.values().iter().map(|&v| if v.is_finite() { format!("{v}") } else { format!("{v:?}") }).collect();
+    let values: Vec<String> =
+        row.values().iter().map(|&v| if v.is_finite() { format!("{v}") } else { format!("{v:?}") }).collect();
     format!("{head},{step},{}\n", values.join(","))
 }
 
