@@ -97,6 +97,10 @@ fn write_png(
         draw(&root)?;
         root.present().map_err(|e| format!("{}: {e}", path.display()))?;
     }
+    // The temporary file is private; the figure is as readable as any other output.
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&tmp, std::fs::Permissions::from_mode(0o644))
+        .map_err(|e| format!("{}: {e}", path.display()))?;
     tmp.persist(path).map_err(|e| format!("{}: {}", path.display(), e.error))
 }
 
@@ -356,8 +360,9 @@ fn draw_fig4<DB: DrawingBackend>(
         .map_err(drawing)?;
     chart
         .configure_mesh()
-        .x_desc("compression ratio (fig4.csv `ratio`)")
-        .y_desc("MSE (fig4.csv `mse`, log scale)")
+        .x_desc("compression ratio")
+        .y_desc("MSE (log scale)")
+        .y_labels(16)
         .y_label_formatter(&|v| format!("{v:.1e}"))
         .label_style(("sans-serif", 16))
         .draw()
@@ -380,7 +385,7 @@ fn draw_fig4<DB: DrawingBackend>(
             .draw_series(points.iter().map(|p| {
                 EmptyElement::at((p.ratio, p.mse))
                     + Circle::new((0, 0), 3, colour.filled())
-                    + Text::new(format!("l={}", p.l), (6, -16), ("sans-serif", 13).into_font().color(&colour))
+                    + Text::new(format!("l={}", p.l), (8, -6), ("sans-serif", 13).into_font().color(&colour))
             }))
             .map_err(drawing)?;
     }
@@ -459,6 +464,8 @@ mod tests {
         // IHDR: width and height, big-endian, at bytes 16..24.
         assert_eq!(u32::from_be_bytes(png[16..20].try_into().unwrap()), SIZE.0);
         assert_eq!(u32::from_be_bytes(png[20..24].try_into().unwrap()), SIZE.1);
+        use std::os::unix::fs::PermissionsExt;
+        assert_eq!(std::fs::metadata(&out).unwrap().permissions().mode() & 0o777, 0o644);
         // Only the figure is left in the folder: no temporary file.
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
     }
