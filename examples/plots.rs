@@ -1,6 +1,6 @@
 //! Draws the project's figures as PNG, from CSV files:
 //!
-//! - `rd OUT.png TITLE [--peers PEERS.csv] LABEL=EVAL.csv...`: bits per point against D1 PSNR.
+//! - `rd OUT.png TITLE [--peers PEERS.csv] LABEL=EVAL.csv...`: bits per point against D1 PSNR (LABEL may hold `=`: the last one splits).
 //!   Each `EVAL.csv` is written by `pct-eval --csv` and gives one line, through its `mean` rows
 //!   (one per precision); `PEERS.csv` (`method,bpp,d1_psnr`) gives other codecs' points, drawn as
 //!   markers, one shape a method. `doc/rd/figures.sh` runs pct-eval and this for the README's figures.
@@ -51,7 +51,8 @@ fn run(args: &[String]) -> Result<(), String> {
                     let path = it.next().ok_or("--peers takes a CSV file")?;
                     peers = read_peers(Path::new(path))?;
                 } else {
-                    let (label, path) = a.split_once('=').ok_or_else(|| format!("{a}: not LABEL=EVAL.csv\n{USAGE}"))?;
+                    let (label, path) =
+                        a.rsplit_once('=').ok_or_else(|| format!("{a}: not LABEL=EVAL.csv\n{USAGE}"))?;
                     series.push((label.to_string(), read_eval_means(Path::new(path))?));
                 }
             }
@@ -140,8 +141,7 @@ impl Csv {
     /// The number in column `col` of the row on line `line`.
     fn number(&self, line: usize, cells: &[String], col: usize) -> Result<f64, String> {
         let cell = cells[col].trim();
-        cell.parse()
-            .map_err(|_| format!("{}:{line}: `{}` is not a number: {cell:?}", self.path, self.header[col]))
+        cell.parse().map_err(|_| format!("{}:{line}: `{}` is not a number: {cell:?}", self.path, self.header[col]))
     }
 }
 
@@ -238,7 +238,10 @@ fn parse_fig4(csv: &Csv) -> Result<Vec<(String, Vec<Fig4Point>)>, String> {
             return Err(format!("{}:{line}: mse {} cannot be drawn on a log scale", csv.path, p.mse));
         }
         if !(p.ratio.is_finite() && p.mse_sd.is_finite() && p.mse_sd >= 0.0) {
-            return Err(format!("{}:{line}: ratio {} or mse_sd {} is not a finite (non-negative) number", csv.path, p.ratio, p.mse_sd));
+            return Err(format!(
+                "{}:{line}: ratio {} or mse_sd {} is not a finite (non-negative) number",
+                csv.path, p.ratio, p.mse_sd
+            ));
         }
         let name = c[method].trim().to_string();
         if !by_method.contains_key(&name) {
@@ -261,6 +264,21 @@ fn parse_fig4(csv: &Csv) -> Result<Vec<(String, Vec<Fig4Point>)>, String> {
 
 fn drawing<E: std::fmt::Display>(e: E) -> String {
     format!("drawing failed: {e}")
+}
+
+/// The boxed legend of a chart's labelled series.
+fn legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+) -> Result<(), String> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .draw()
+        .map_err(drawing)
 }
 
 /// `lo..hi` widened by `pad` of its length on each side (and made non-empty).
@@ -320,15 +338,7 @@ fn draw_rd<DB: DrawingBackend>(
             .label(*method)
             .legend(move |(x, y)| marker(m, (x + 10, y), colour));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 16))
-        .draw()
-        .map_err(drawing)?;
-    Ok(())
+    legend(&mut chart, SeriesLabelPosition::LowerRight)
 }
 
 /// The `shape`-th peer marker (cross, triangle, ring) at `at`.
@@ -389,15 +399,7 @@ fn draw_fig4<DB: DrawingBackend>(
             }))
             .map_err(drawing)?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 16))
-        .draw()
-        .map_err(drawing)?;
-    Ok(())
+    legend(&mut chart, SeriesLabelPosition::UpperRight)
 }
 
 #[cfg(test)]
@@ -502,7 +504,8 @@ mod tests {
         let means = read_eval_means(&eval).unwrap();
         assert_eq!(means, vec![(3.7, 74.0), (6.5, 88.0)], "by rate, the lossless row left off");
         let peers = dir.path().join("peers.csv");
-        std::fs::write(&peers, "method,bpp,d1_psnr\nDraco,11.7,86.7\nDraco,5.97,74.7\nG-PCC octree,2.35,70.2\n").unwrap();
+        std::fs::write(&peers, "method,bpp,d1_psnr\nDraco,11.7,86.7\nDraco,5.97,74.7\nG-PCC octree,2.35,70.2\n")
+            .unwrap();
         let peers = read_peers(&peers).unwrap();
         let series = vec![("PCT".to_string(), means)];
         let counts = pixels_of(&PALETTE[..4], |root| draw_rd(root, "test", &series, &peers));

@@ -55,14 +55,9 @@ pub struct PointToPlane {
 }
 
 impl PointToPlane {
-    /// D2 mean squared error: the worse of the two directions.
-    pub fn d2_mse(&self) -> f64 {
-        self.mse_orig_to_rec.max(self.mse_rec_to_orig)
-    }
-
-    /// D2 PSNR in dB, with the same peak convention as D1.
+    /// D2 PSNR in dB: of the worse direction's mean squared error, with D1's peak convention.
     pub fn d2_psnr(&self, peak: f64) -> f64 {
-        psnr(peak, self.d2_mse())
+        psnr(peak, self.mse_orig_to_rec.max(self.mse_rec_to_orig))
     }
 }
 
@@ -302,16 +297,16 @@ mod tests {
         let along: Vec<_> = plane.iter().map(|p| [p[0] + 0.01, p[1], p[2]]).collect();
         let (d, p) = reference.compare(&along);
         assert!((d.mse_orig_to_rec - 1e-4).abs() < 1e-9, "{d:?}");
-        assert!(p.d2_mse() < 1e-20, "{p:?}");
+        assert!(p.mse_orig_to_rec.max(p.mse_rec_to_orig) < 1e-20, "{p:?}");
         // Moved 1 cm along the normal: both see all of it.
         let across: Vec<_> = plane.iter().map(|p| [p[0], p[1], p[2] + 0.01]).collect();
         let (d, p) = reference.compare(&across);
-        assert!((d.d1_mse() - 1e-4).abs() < 1e-12 && (p.d2_mse() - 1e-4).abs() < 1e-12, "{d:?} {p:?}");
+        assert!((d.d1_mse() - 1e-4).abs() < 1e-12 && (p.mse_rec_to_orig - 1e-4).abs() < 1e-12, "{d:?} {p:?}");
         assert_eq!(d, distortion(&plane, &across));
         assert!(p.d2_psnr(KITTI_PSNR_PEAK) == d.d1_psnr(KITTI_PSNR_PEAK));
         // Nothing reconstructed: infinitely bad, no panic.
         let (d, p) = reference.compare(&[]);
-        assert!(d.d1_mse().is_infinite() && p.d2_mse().is_infinite());
+        assert!(d.d1_mse().is_infinite() && p.d2_psnr(KITTI_PSNR_PEAK) == f64::NEG_INFINITY);
     }
 
     #[test]
