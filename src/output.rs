@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 pub enum OutputError {
     #[error("{path}: refusing to overwrite the input file")]
     SameAsInput { path: PathBuf },
-    #[error("{path}: already exists (pass --force to overwrite)")]
+    #[error("{path}: already exists")]
     Exists { path: PathBuf },
     #[error("{path}: is a directory")]
     IsDirectory { path: PathBuf },

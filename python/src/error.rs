@@ -36,7 +36,9 @@ impl Failure {
     pub fn output(e: OutputError) -> Failure {
         let message = e.to_string();
         match e {
-            OutputError::Exists { .. } => Failure::Os { message, errno: Some(EEXIST) },
+            OutputError::Exists { .. } => {
+                Failure::Os { message: format!("{message} (pass force=True to overwrite)"), errno: Some(EEXIST) }
+            }
             OutputError::SameAsInput { .. } => Failure::Value(message),
             OutputError::IsDirectory { .. } => Failure::Os { message, errno: Some(EISDIR) },
             OutputError::NoDirectory { .. } => Failure::Os { message, errno: Some(ENOENT) },

@@ -89,7 +89,9 @@ def test_existing_output_raises_file_exists_and_is_left_alone(tmp_path, pct_enc)
     src = TESTDATA / "pcd" / "bun0.pcd"
     with pytest.raises(FileExistsError) as e:
         pct.encode_file(src, out)
-    assert e.value.strerror == cli_error(run(pct_enc, src, "-o", out, check=False))
+    cli = cli_error(run(pct_enc, src, "-o", out, check=False))
+    assert cli == f"{out}: already exists (pass --force to overwrite)"
+    assert e.value.strerror == f"{out}: already exists (pass force=True to overwrite)"
     assert out.read_bytes() == b"keep me"
     pct.encode_file(src, out, force=True)
     assert out.read_bytes().startswith(b"\x89PCT")

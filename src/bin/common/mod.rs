@@ -103,7 +103,10 @@ impl Output {
             return Ok(Output::Stdout);
         }
         let input = (input.as_os_str() != "-").then_some(input);
-        AtomicFile::create(path, input, force).map(Output::File).map_err(|e: OutputError| e.to_string())
+        AtomicFile::create(path, input, force).map(Output::File).map_err(|e| match e {
+            OutputError::Exists { .. } => format!("{e} (pass --force to overwrite)"),
+            e => e.to_string(),
+        })
     }
 
     /// Writes a whole buffer and commits.
