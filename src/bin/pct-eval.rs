@@ -47,7 +47,7 @@ struct Args {
     /// Also code colours, where the input has them (in the total bpp column).
     #[arg(long)]
     colour: bool,
-    /// PSNR peak p in 10 log10(3 p² / mse).
+    /// PSNR peak p in 10 log10(3 p² / mse) of D1 and D2: pc_error's `-r` (the peers' KITTI numbers use 59.70).
     #[arg(long, default_value_t = KITTI_PSNR_PEAK)]
     peak: f64,
     /// Worker threads (0 = all cores).
