@@ -111,7 +111,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let (sampled_coded, search) = std::thread::scope(|s| {
         let search = (lazy && worker_count(opts.threads, 2) > 1).then(|| {
             s.spawn(|| {
-                let search = scan::CentreSearch::new(&cloud.positions, (lo, hi), opts.step);
+                // The beam layout's moves take long: the sampled chunks leave their threads.
+                let search = scan::CentreSearch::new(&cloud.positions, (lo, hi), opts.step).with_threads(opts.threads);
                 let centre = search.refine();
                 (search, centre)
             })
@@ -339,7 +340,10 @@ fn encode_scan(
     // the rest is worth its time.
     let (search, refined) = match searched {
         Some((search, centre)) => (search, Some(centre)),
-        None => (scan::CentreSearch::new(&cloud.positions, (grid.bbox_min, grid.bbox_max), opts.step), None),
+        None => {
+            let search = scan::CentreSearch::new(&cloud.positions, (grid.bbox_min, grid.bbox_max), opts.step);
+            (search.with_threads(opts.threads), None)
+        }
     };
     let refine = || refined.unwrap_or_else(|| search.refine());
     let quantise = |p: &[[f64; 3]], c: [f64; 3]| {

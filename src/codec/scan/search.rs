@@ -2,6 +2,7 @@
 
 use super::lag::{azimuth_step, residual_bits, residuals};
 use super::{angle_bits, fine, quantise, sensor, to_grid, Spherical};
+use crate::codec::parallel::parallel_map;
 use crate::codec::refine::FoldHash;
 
 /// How many points back the window cost looks for a point's predictor.
@@ -47,6 +48,8 @@ pub struct CentreSearch {
     start: [f64; 3],
     start_cost: u64,
     delta: f64,
+    /// Threads the beam layout's cost codes its runs on (the result is the same).
+    threads: usize,
 }
 
 impl CentreSearch {
@@ -86,6 +89,7 @@ impl CentreSearch {
             start: [0.0; 3],
             start_cost: u64::MAX,
             delta: 2.0,
+            threads: 1,
         };
         let starts = [([0.0; 3], 2.0), (middle, 8.0), (dense, 8.0)];
         let best = |search: &CentreSearch| starts.iter().map(|&(c, _)| search.cost(c)).collect::<Vec<_>>();
@@ -120,6 +124,12 @@ impl CentreSearch {
         search
     }
 
+    /// The search with the beam layout's runs coded on up to `threads` threads (0 = all cores);
+    /// where it ends does not depend on them.
+    pub fn with_threads(self, threads: usize) -> CentreSearch {
+        CentreSearch { threads, ..self }
+    }
+
     fn cost(&self, c: [f64; 3]) -> u64 {
         let q: Option<Vec<Spherical>> =
             self.sample.iter().map(|p| quantise([p[0] - c[0], p[1] - c[1], p[2] - c[2]], self.step)).collect();
@@ -140,13 +150,11 @@ impl CentreSearch {
         let q: Option<Vec<Spherical>> =
             points.iter().map(|p| quantise([p[0] - c[0], p[1] - c[1], p[2] - c[2]], self.step)).collect();
         let Some(q) = q else { return u64::MAX };
-        let mut s = 0;
-        let mut bytes = 0;
-        for &e in ends {
-            bytes += super::encode_chunk_beams(c, &q[s..e], None, beams.chunk(s, e)).len() as u64;
-            s = e;
-        }
-        bytes
+        let runs: Vec<(usize, usize)> = ends.iter().scan(0, |s, &e| Some((std::mem::replace(s, e), e))).collect();
+        let bytes = parallel_map(&runs, self.threads, |&(s, e)| {
+            super::encode_chunk_beams(c, &q[s..e], None, beams.chunk(s, e)).len() as u64
+        });
+        bytes.iter().sum()
     }
 
     fn rounded(&self, c: [f64; 3]) -> [f64; 3] {
