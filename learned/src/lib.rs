@@ -10,4 +10,5 @@
 pub mod data;
 pub mod eval;
 pub mod model;
+pub mod paper;
 pub mod train;

@@ -16,7 +16,7 @@ pub struct Lin {
 }
 
 impl Lin {
-    fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let d_out = self.b.val().dims()[0];
         x.matmul(self.w.val()) + self.b.val().reshape([1, d_out])
     }

@@ -132,7 +132,7 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), String> {
 
 /// The batches of one epoch: pieces shuffled, grouped by size (buckets of 8 points) so padding
 /// stays small, cut into batches of about `batch_points` padded points, batch order shuffled.
-fn epoch_batches(pieces: &[Piece], batch_points: usize, rng: &mut SplitMix64) -> Vec<Vec<usize>> {
+pub(crate) fn epoch_batches(pieces: &[Piece], batch_points: usize, rng: &mut SplitMix64) -> Vec<Vec<usize>> {
     let mut order: Vec<usize> = (0..pieces.len()).collect();
     for i in (1..order.len()).rev() {
         order.swap(i, rng.below(i + 1));
@@ -160,7 +160,7 @@ fn epoch_batches(pieces: &[Piece], batch_points: usize, rng: &mut SplitMix64) ->
 }
 
 /// Random rotation about z and random mirror of x: isometries, so the kNN graph still holds.
-fn augment(points: &[[f32; 3]], rng: &mut SplitMix64) -> Vec<[f32; 3]> {
+pub(crate) fn augment(points: &[[f32; 3]], rng: &mut SplitMix64) -> Vec<[f32; 3]> {
     let theta = rng.next_f32() * std::f32::consts::TAU;
     let flip = if rng.next_u64() & 1 == 1 { -1.0 } else { 1.0 };
     let (s, c) = theta.sin_cos();
