@@ -58,6 +58,10 @@ enum What {
         /// Rows to run (1-7), all by default.
         #[arg(long, value_delimiter = ',')]
         rows: Vec<usize>,
+        /// Train nothing: write table1.csv and table1-table.md from the runs already logged in
+        /// table1-runs.csv (with this command's budget options, which must be the runs' own).
+        #[arg(long)]
+        from_runs: bool,
     },
     /// Fig. 4: MSE against compression ratio for the six methods.
     Fig4 {
@@ -74,6 +78,16 @@ enum What {
         /// (1 x 1 x 10 m voxels split at 128 points), at their own ratios.
         #[arg(long)]
         shipped: Option<PathBuf>,
+        /// Seeds of the random draws of G-Random, V-Random and V-Kmeans (cheap: no training).
+        #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
+        baseline_seeds: Vec<u64>,
+    },
+    /// The ratio at l = 18 that one code per voxel gives, for several voxel sizes (how the
+    /// voxel rule was chosen): per directory, mean, min and max over its sweeps.
+    Voxels {
+        /// Voxel sizes x,y,z separated by ':' (e.g. 1,1,10:2,2,10).
+        #[arg(long, default_value = "1,1,10:2,2,10:2.5,2.5,10:3,3,10")]
+        sizes: String,
     },
 }
 
@@ -147,31 +161,44 @@ fn load(a: &Args) -> Result<(Vec<PaperSweep>, Vec<PaperSweep>), String> {
     Ok((train, val))
 }
 
-fn table1(a: &Args, rows: &[usize]) -> Result<(), String> {
+fn table1(a: &Args, rows: &[usize], from_runs: bool) -> Result<(), String> {
     let rows: Vec<usize> = if rows.is_empty() { (1..=7).collect() } else { rows.to_vec() };
     if let Some(r) = rows.iter().find(|r| !(1..=7).contains(*r)) {
         return Err(format!("--rows: Table 1 has rows 1-7, not {r}"));
     }
     let (train, val) = load(a)?;
     let runs_path = a.out_dir.join("table1-runs.csv");
-    let mut n_pieces = 0;
-    for &row in &rows {
-        let sw = TABLE1_ROWS[row - 1];
-        let config = sw.config(18);
-        let pieces = training_pieces(&train, 8, config.k_max());
-        n_pieces = pieces.len();
-        for &seed in &a.seeds {
+    let n_pieces = training_pieces(&train, 8, 16).len();
+    if from_runs {
+        return write_table1(a, &read_runs(&runs_path)?, n_pieces);
+    }
+    // Seeds outside rows: an interrupted run still has every row at its first seeds.
+    for &seed in &a.seeds {
+        for &row in &rows {
+            let sw = TABLE1_ROWS[row - 1];
+            let config = sw.config(18);
+            let pieces = training_pieces(&train, 8, config.k_max());
             let (net, stats) = train_net(EncoderKind::Gin, &config, &pieces, budget(a), seed)?;
+            let t = Instant::now();
             let e = evaluate_net(&net, &config, &val, a.batch_points);
+            let eval_s = t.elapsed().as_secs_f64();
             let (sweep_mse, _) = mean_sd(&e.sweep_mse);
             let m = e.piece.values();
             eprintln!(
-                "row {row} ({}) seed {seed}: EMD {:.3e} CD {:.3e} Mean {:.3e} Var {:.3e} MSE {:.3e}, whole-sweep MSE {sweep_mse:.3e}, ratio {:.2} %, train {:.0} s",
+                "row {row} ({}) seed {seed}: EMD {:.3e} CD {:.3e} Mean {:.3e} Var {:.3e} MSE {:.3e}, whole-sweep MSE {sweep_mse:.3e}, ratio {:.2} %, train {:.0} s, evaluation {eval_s:.0} s",
                 sw.label(), m[0], m[1], m[2], m[3], m[4], 100.0 * e.ratio.value(), stats.seconds
             );
             let line = format!(
                 "{row},{seed},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{sweep_mse:.6e},{:.6e},{:.1},{:.6e},{}",
-                m[0], m[1], m[2], m[3], m[4], e.ratio.value(), stats.seconds, stats.final_loss, stats.params
+                m[0],
+                m[1],
+                m[2],
+                m[3],
+                m[4],
+                e.ratio.value(),
+                stats.seconds,
+                stats.final_loss,
+                stats.params
             );
             append(&runs_path, RUNS_HEADER, &line)?;
         }
@@ -188,7 +215,7 @@ fn write_table1(a: &Args, runs: &[Run], train_pieces: usize) -> Result<(), Strin
     for n in PieceMetrics::NAMES {
         let _ = write!(csv, "{0},{0}_sd,", n.to_lowercase());
     }
-    csv.push_str("sweep_mse,sweep_mse_sd,ratio,seeds,budget\n");
+    csv.push_str("sweep_mse,sweep_mse_sd,ratio,budget,seeds\n");
     let mut md = String::from(
         "| row | encoder, decoder | EMD paper / ours | CD paper / ours | Mean paper / ours | Variance paper / ours | MSE paper / ours | whole-sweep MSE | seeds |\n|---|---|---|---|---|---|---|---|---|\n",
     );
@@ -202,14 +229,14 @@ fn write_table1(a: &Args, runs: &[Run], train_pieces: usize) -> Result<(), Strin
             let _ = write!(csv, "{p:.4e},");
         }
         let _ = write!(md, "| {} | {} |", r + 1, sw.label());
-        for k in 0..5 {
+        for (k, paper) in TABLE1_PAPER[r].iter().enumerate() {
             let (m, sd) = mean_sd(&mine.iter().map(|x| x.metrics[k]).collect::<Vec<_>>());
             let _ = write!(csv, "{m:.4e},{sd:.2e},");
-            let _ = write!(md, " {:.3e} / {m:.3e} ± {sd:.1e} |", TABLE1_PAPER[r][k]);
+            let _ = write!(md, " {paper:.3e} / {m:.3e} ± {sd:.1e} |");
         }
         let (sm, ssd) = mean_sd(&mine.iter().map(|x| x.sweep_mse).collect::<Vec<_>>());
         let (ratio, _) = mean_sd(&mine.iter().map(|x| x.ratio).collect::<Vec<_>>());
-        let _ = writeln!(csv, "{sm:.4e},{ssd:.2e},{ratio:.5},{},\"{budget}\"", mine.len());
+        let _ = writeln!(csv, "{sm:.4e},{ssd:.2e},{ratio:.5},\"{budget}\",{}", mine.len());
         let _ = writeln!(md, " {sm:.3e} ± {ssd:.1e} | {} |", mine.len());
     }
     write_atomic(&a.out_dir.join("table1.csv"), &csv)?;
@@ -225,7 +252,14 @@ fn fig4_line(method: &str, l: usize, per_seed: &[(f64, f64)]) -> String {
     format!("{method},{l},{ratio:.6},{mse:.6e},{sd:.3e}")
 }
 
-fn fig4(a: &Args, code_lens: &[usize], learned: &[String], reuse: bool, shipped: Option<&Path>) -> Result<(), String> {
+fn fig4(
+    a: &Args,
+    code_lens: &[usize],
+    learned: &[String],
+    reuse: bool,
+    shipped: Option<&Path>,
+    baseline_seeds: &[u64],
+) -> Result<(), String> {
     let kinds: Vec<EncoderKind> = learned
         .iter()
         .map(|s| match s.as_str() {
@@ -252,7 +286,7 @@ fn fig4(a: &Args, code_lens: &[usize], learned: &[String], reuse: bool, shipped:
         for (name, run) in methods {
             let t = Instant::now();
             let mut per_seed = Vec::new();
-            for &seed in &a.seeds {
+            for &seed in baseline_seeds {
                 let mut mse = Vec::new();
                 let mut kept = 0usize;
                 for s in &val {
@@ -326,6 +360,49 @@ fn fig4(a: &Args, code_lens: &[usize], learned: &[String], reuse: bool, shipped:
     Ok(())
 }
 
+fn voxels(a: &Args, sizes: &str) -> Result<(), String> {
+    let mut list = Vec::new();
+    for s in sizes.split(':') {
+        let v: Vec<f64> = s
+            .split(',')
+            .map(|x| x.parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| format!("--sizes {s:?}: {e}"))?;
+        match v.as_slice() {
+            [x, y, z] if v.iter().all(|c| c.is_finite() && *c > 0.0) => list.push([*x, *y, *z]),
+            _ => return Err(format!("--sizes: {s:?} is not three positive sizes x,y,z")),
+        }
+    }
+    for (dir, count) in [(&a.train, a.train_sweeps), (&a.val, a.val_sweeps)] {
+        let files: Vec<PathBuf> = pct_learned::data::sweep_files(dir)?.into_iter().take(count).collect();
+        let sweeps: Vec<Vec<[f64; 3]>> =
+            files.iter().map(|f| pct_learned::data::read_sweep(f)).collect::<Result<_, _>>()?;
+        for size in &list {
+            let ratios: Vec<f64> = sweeps
+                .iter()
+                .map(|p| {
+                    let s = pct_learned::paper::protocol::cut_sweep(p.clone(), *size, 1);
+                    18.0 * s.voxels.len() as f64 / (3.0 * p.len() as f64)
+                })
+                .collect();
+            let (m, sd) = mean_sd(&ratios);
+            let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = ratios.iter().copied().fold(0.0, f64::max);
+            println!(
+                "{} ({} sweeps), voxel {size:?} m: ratio at l = 18 {:.2} % (sd {:.2}, {:.2}-{:.2}), {:.0} points per voxel",
+                dir.display(),
+                sweeps.len(),
+                100.0 * m,
+                100.0 * sd,
+                100.0 * lo,
+                100.0 * hi,
+                6.0 / m
+            );
+        }
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let a = Args::parse();
     if let Err(e) = std::fs::create_dir_all(&a.out_dir) {
@@ -333,10 +410,11 @@ fn main() -> ExitCode {
         return ExitCode::FAILURE;
     }
     let r = match &a.what {
-        What::Table1 { rows } => table1(&a, rows),
-        What::Fig4 { code_lens, learned, reuse_table1, shipped } => {
-            fig4(&a, code_lens, learned, *reuse_table1, shipped.as_deref())
+        What::Table1 { rows, from_runs } => table1(&a, rows, *from_runs),
+        What::Fig4 { code_lens, learned, reuse_table1, shipped, baseline_seeds } => {
+            fig4(&a, code_lens, learned, *reuse_table1, shipped.as_deref(), baseline_seeds)
         }
+        What::Voxels { sizes } => voxels(&a, sizes),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

@@ -51,11 +51,12 @@ pub fn kmeans(points: &[[f64; 3]], k: usize, seed: u64) -> Vec<[f64; 3]> {
         let total: f64 = near.iter().sum();
         let pick = if total > 0.0 {
             let mut r = rng.next_f32() as f64 * total;
-            near.iter().position(|&w| {
-                r -= w;
-                r < 0.0
-            })
-            .unwrap_or(points.len() - 1)
+            near.iter()
+                .position(|&w| {
+                    r -= w;
+                    r < 0.0
+                })
+                .unwrap_or(points.len() - 1)
         } else {
             rng.below(points.len())
         };

@@ -72,7 +72,11 @@ impl Net {
         let (h, l) = (config.hidden, config.code_len);
         let enc = match kind {
             EncoderKind::PointNet => {
-                vec![random_lin(&mut rng, 3, h, device), random_lin(&mut rng, h, h, device), random_lin(&mut rng, h, l, device)]
+                vec![
+                    random_lin(&mut rng, 3, h, device),
+                    random_lin(&mut rng, h, h, device),
+                    random_lin(&mut rng, h, l, device),
+                ]
             }
             _ => vec![
                 random_lin(&mut rng, 6, h, device),
@@ -82,7 +86,11 @@ impl Net {
         };
         let [d1, d2] = config.dec_hidden;
         let m = config.decoder_points;
-        let dec = vec![random_lin(&mut rng, l + 1, d1, device), random_lin(&mut rng, d1, d2, device), random_lin(&mut rng, d2, 3 * m, device)];
+        let dec = vec![
+            random_lin(&mut rng, l + 1, d1, device),
+            random_lin(&mut rng, d1, d2, device),
+            random_lin(&mut rng, d2, 3 * m, device),
+        ];
         let ae = PointSetAe { enc, dec };
         if kind == EncoderKind::PointNet {
             Net::PointNet(ae)

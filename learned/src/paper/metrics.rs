@@ -227,9 +227,7 @@ mod tests {
     fn chamfer_and_one_way_stats_match_brute_force() {
         let mut rng = SplitMix64(3);
         let (a, b) = (cloud(9, &mut rng), cloud(5, &mut rng));
-        let nn = |p: &[f32; 3], set: &[[f32; 3]]| {
-            set.iter().map(|q| dist2(p, q)).fold(f64::INFINITY, f64::min)
-        };
+        let nn = |p: &[f32; 3], set: &[[f32; 3]]| set.iter().map(|q| dist2(p, q)).fold(f64::INFINITY, f64::min);
         let ab: Vec<f64> = a.iter().map(|p| nn(p, &b)).collect();
         let ba: Vec<f64> = b.iter().map(|p| nn(p, &a)).collect();
         let want_cd = ab.iter().sum::<f64>() / 9.0 + ba.iter().sum::<f64>() / 5.0;

@@ -4,11 +4,12 @@
 //!
 //! **Ratio.** The paper's "compression ratio" is counted as code numbers over input numbers
 //! per sweep: l x (codes per sweep) / (3 x points). 3.19 % at l = 18 means ~188 points per code.
-//! **Voxel/piece rule that reaches it.** 2 x 2 x 10 m voxels (grid anchored at the sweep's
-//! bounding-box minimum), one code per non-empty voxel, no split: KITTI sweeps give ~650 voxels
-//! of ~190 points on average, 3.2 % at l = 18 (measured per run and reported). The paper says
-//! 1 x 1 x 10 m, which gives ~1670 codes per sweep (8.2 % at l = 18), so its 3.19 % cannot come
-//! from one code per 1 x 1 x 10 m voxel; 2 x 2 x 10 m is the rule here that matches the ratio.
+//! **Voxel/piece rule that reaches it.** 3 x 3 x 10 m voxels (grid anchored at the sweep's
+//! bounding-box minimum), one code per non-empty voxel, no split. One code per voxel gives, at
+//! l = 18 (`pct-paper voxels`): 1 x 1 x 10 m 12.8 % on `train` and 14.9 % on `val`, 2 x 2 x 10 m
+//! 5.2 / 6.0 %, 3 x 3 x 10 m 3.09 / 3.42 % (~190 points per voxel). The paper says 1 x 1 x 10 m,
+//! which cannot give 3.19 % with one code per voxel on these sweeps; 3 x 3 x 10 m is the rule here
+//! that matches the ratio (each run reports the ratio it measured).
 //! The normalization (centre, and with Norm the scale and rotation: 3 + 7 numbers per voxel) is
 //! not counted, as the paper's 3.19 % implies; `Ratio::with_normalization` gives the ratio with it.
 //! **Lossy choices.** The decoder emits at most M = [`DECODER_POINTS`] points: a voxel of n <= M
@@ -32,7 +33,7 @@ use std::path::Path;
 use std::time::Instant;
 
 /// The voxel that gives the paper's ratio (see the module documentation).
-pub const PAPER_VOXEL: [f64; 3] = [2.0, 2.0, 10.0];
+pub const PAPER_VOXEL: [f64; 3] = [3.0, 3.0, 10.0];
 /// Points the decoder emits; voxels with more are encoded from a subsample of this many.
 pub const DECODER_POINTS: usize = 128;
 /// Salt of the subsample of large voxels (fixed, so every model sees the same encoder inputs).
@@ -350,7 +351,7 @@ mod tests {
     fn cut_sweep_keeps_every_point_and_caps_the_input() {
         let pos = synthetic(3000, 1);
         let s = cut_sweep(pos.clone(), PAPER_VOXEL, 128);
-        assert_eq!(s.voxels.len(), 6); // 3 x 2 columns of 2 x 2 m
+        assert_eq!(s.voxels.len(), 4); // 2 x 2 columns of 3 x 3 m
         assert_eq!(s.voxels.iter().map(|v| v.points.len()).sum::<usize>(), 3000);
         for v in &s.voxels {
             assert_eq!(v.input.len(), v.points.len().min(128));
@@ -385,7 +386,7 @@ mod tests {
             let e = evaluate_net(&net, &config, &sweeps, 512);
             assert!(e.piece.values().iter().all(|v| v.is_finite() && *v > 0.0), "{kind:?}: {:?}", e.piece);
             assert_eq!(e.sweep_mse.len(), 1);
-            assert!((e.ratio.value() - 9.0 * 6.0 / 2700.0).abs() < 1e-12);
+            assert!((e.ratio.value() - 9.0 * sweeps[0].voxels.len() as f64 / 2700.0).abs() < 1e-12);
         }
     }
 }
