@@ -239,8 +239,31 @@ fn write_table1(a: &Args, runs: &[Run], train_pieces: usize) -> Result<(), Strin
         let _ = writeln!(csv, "{sm:.4e},{ssd:.2e},{ratio:.5},\"{budget}\",{}", mine.len());
         let _ = writeln!(md, " {sm:.3e} ± {ssd:.1e} | {} |", mine.len());
     }
+    let seeds: Vec<String> = a.seeds.iter().map(|s| s.to_string()).collect();
+    let doc = format!(
+        "# Table 1 of the paper, reproduced\n\n\
+         Written by `pct-paper table1` from `table1-runs.csv` (one line per training run). Command, from the\n\
+         repository root, release build of `pct-learned`:\n\n\
+         ```\nRAYON_NUM_THREADS=1 nice -n 19 pct-paper table1 --train {} --val {} --train-sweeps {} --val-sweeps {} \\\n  \
+         --steps {} --batch-points {} --lr {:e} --seeds {}\n```\n\n\
+         - Budget, the same for every row and seed: {budget}.\n\
+         - The paper's scale: 400 training and 100 test sweeps, KITTI; its number of epochs is not given.\n\
+         - Protocol (voxel rule, ratio, metrics): `learned/src/paper/protocol.rs` and `README.md` here.\n\
+         - Each cell: the paper's value / ours, mean ± sample standard deviation over the seeds. Ours are\n  \
+         means over every 3 x 3 x 10 m voxel of the evaluation sweeps, in metres (EMD, Mean) and\n  \
+         square metres (CD, Variance, MSE); the paper gives no units. Whole-sweep MSE: original ->\n  \
+         reconstruction over the whole sweep, mean over sweeps.\n\n{md}",
+        a.train.display(),
+        a.val.display(),
+        a.train_sweeps,
+        a.val_sweeps,
+        a.steps,
+        a.batch_points,
+        a.lr,
+        seeds.join(",")
+    );
     write_atomic(&a.out_dir.join("table1.csv"), &csv)?;
-    write_atomic(&a.out_dir.join("table1-table.md"), &md)?;
+    write_atomic(&a.out_dir.join("table1.md"), &doc)?;
     println!("{md}\nbudget: {budget}");
     Ok(())
 }

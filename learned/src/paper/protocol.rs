@@ -146,7 +146,7 @@ pub const TABLE1_PAPER: [[f64; 5]; 7] = [
 ];
 
 impl Switches {
-    /// The row's label as checkmarks: "Inception+Mean-Agg+Norm, FC".
+    /// The row's label from its checkmarks: "Inception+Mean-Agg+Norm / FC".
     pub fn label(&self) -> String {
         let mut enc: Vec<&str> = Vec::new();
         for (on, name) in [(self.inception, "Inception"), (self.mean_agg, "Mean-Agg"), (self.norm, "Norm")] {
@@ -155,7 +155,7 @@ impl Switches {
             }
         }
         let enc = if enc.is_empty() { "-".to_string() } else { enc.join("+") };
-        format!("{enc}, {}", if self.folding { "FoldingNet" } else { "FC" })
+        format!("{enc} / {}", if self.folding { "FoldingNet" } else { "FC" })
     }
 
     /// The model configuration of this row at code length `l` (the project's GIN sizes).
