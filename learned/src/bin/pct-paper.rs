@@ -36,10 +36,10 @@ struct Args {
     #[arg(long, global = true, default_value_t = 13)]
     val_sweeps: usize,
     /// Adam steps per training run (the same for every row and method).
-    #[arg(long, global = true, default_value_t = 150)]
+    #[arg(long, global = true, default_value_t = 120)]
     steps: u64,
     /// Padded points per batch.
-    #[arg(long, global = true, default_value_t = 4096)]
+    #[arg(long, global = true, default_value_t = 2048)]
     batch_points: usize,
     #[arg(long, global = true, default_value_t = 1e-3)]
     lr: f64,

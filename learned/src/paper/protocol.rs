@@ -158,14 +158,18 @@ impl Switches {
         format!("{enc} / {}", if self.folding { "FoldingNet" } else { "FC" })
     }
 
-    /// The model configuration of this row at code length `l` (the project's GIN sizes).
+    /// The model configuration of this row at code length `l` (the project's GIN sizes). The
+    /// FoldingNet decoder is given width 128 instead of the project's 256: it runs its MLP once
+    /// per output point, so at 256 it costs ~50x the FC decoder per step, which the CPU budget
+    /// here cannot pay for three rows and three seeds (a handicap of this reproduction, said in
+    /// `doc/paper/README.md`).
     pub fn config(&self, l: usize) -> ModelConfig {
         ModelConfig {
             code_len: l,
             hidden: 32,
             layers: 3,
             norm_hidden: if self.norm { 32 } else { 0 },
-            dec_hidden: [256, 512],
+            dec_hidden: if self.folding { [FOLDING_WIDTH, 512] } else { [256, 512] },
             decoder_points: DECODER_POINTS,
             k_set: if self.inception { vec![1, 4, 8, 16] } else { vec![1] },
             aggregation: if self.mean_agg { Aggregation::Mean } else { Aggregation::Max },
@@ -175,6 +179,9 @@ impl Switches {
         }
     }
 }
+
+/// FoldingNet's MLP width in Table 1 (see [`Switches::config`]).
+pub const FOLDING_WIDTH: usize = 128;
 
 /// The paper's best row (all three encoder parts, FC): PCT-GIN in Fig. 4.
 pub const BEST_ROW: Switches = TABLE1_ROWS[5];
