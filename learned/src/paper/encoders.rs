@@ -200,3 +200,47 @@ impl PointSetAe {
         self.dec[2].forward(y).reshape([batch.b, m, 3])
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::paper::protocol::BEST_ROW;
+    use pct::learned::graph::knn;
+
+    fn voxel(n: usize, rng: &mut SplitMix64) -> Vec<[f32; 3]> {
+        (0..n).map(|_| [rng.next_f32() - 0.5, rng.next_f32() - 0.5, 0.3 * rng.next_f32()]).collect()
+    }
+
+    fn decode(net: &Net, config: &ModelConfig, voxels: &[Vec<[f32; 3]>], device: &Device) -> Vec<f32> {
+        let graphs: Vec<_> = voxels.iter().map(|p| knn(p, config.k_max())).collect();
+        let views: Vec<_> = voxels.iter().zip(&graphs).map(|(p, g)| (p.as_slice(), g)).collect();
+        let batch = HostBatch::new(&views, config.k_max());
+        net.forward(config, &batch, device).into_data().try_into_vec().expect("recon")
+    }
+
+    /// A piece decodes to the same points alone, padded beside a larger piece, and with its
+    /// points in another order: padding and order must not leak into the code.
+    #[test]
+    fn codes_ignore_padding_and_point_order() {
+        let device = Device::flex();
+        let config = BEST_ROW.config(9);
+        let m = config.decoder_points;
+        let mut rng = SplitMix64(21);
+        let small = voxel(12, &mut rng);
+        let big = voxel(40, &mut rng);
+        let mut shuffled = small.clone();
+        shuffled.reverse();
+        shuffled.swap(0, 5);
+        for kind in [EncoderKind::Gin, EncoderKind::PointNet, EncoderKind::Dgcnn] {
+            let net = Net::new(kind, &config, 3, &device);
+            let alone = decode(&net, &config, std::slice::from_ref(&small), &device);
+            let padded = decode(&net, &config, &[big.clone(), small.clone()], &device);
+            let reordered = decode(&net, &config, std::slice::from_ref(&shuffled), &device);
+            let scale = alone.iter().fold(0f32, |a, v| a.max(v.abs())).max(1e-6);
+            for (what, other) in [("padded", &padded[3 * m..6 * m]), ("reordered", &reordered[..])] {
+                let worst = alone.iter().zip(other).fold(0f32, |a, (x, y)| a.max((x - y).abs()));
+                assert!(worst <= 1e-4 * scale, "{kind:?} {what}: differs by {worst} (scale {scale})");
+            }
+        }
+    }
+}
