@@ -75,7 +75,7 @@ enum What {
         #[arg(long)]
         reuse_table1: bool,
         /// Also evaluate the shipped models `DIR/pct-gin-l{9,18,36,72}.pctm` with their own rule
-        /// (1 x 1 x 10 m voxels split at 128 points), at their own ratios.
+        /// (1 x 1 x 10 m voxels split at 128 points), at their own ratios, into `fig4-shipped.csv`.
         #[arg(long)]
         shipped: Option<PathBuf>,
         /// Seeds of the random draws of G-Random, V-Random and V-Kmeans (cheap: no training).
@@ -359,7 +359,11 @@ fn fig4(
             lines.push(line);
         }
     }
+    let csv = format!("method,l,ratio,mse,mse_sd\n{}\n", lines.join("\n"));
+    write_atomic(&a.out_dir.join("fig4.csv"), &csv)?;
+    print!("{csv}");
     if let Some(dir) = shipped {
+        let mut shipped_lines = Vec::new();
         let files = pct_learned::data::sweep_files(&a.val)?.into_iter().take(a.val_sweeps).collect::<Vec<_>>();
         for l in [9usize, 18, 36, 72] {
             let path = dir.join(format!("pct-gin-l{l}.pctm"));
@@ -368,12 +372,11 @@ fn fig4(
             let r = pct_learned::eval::evaluate(&model, &files, [1.0, 1.0, 10.0])?;
             let line = format!("PCT-GIN-shipped,{l},{:.6},{:.6e},0", r.ratio, r.mse_orig_to_rec);
             eprintln!("{line} ({})", path.display());
-            lines.push(line);
+            shipped_lines.push(line);
         }
+        let text = format!("method,l,ratio,mse,mse_sd\n{}\n", shipped_lines.join("\n"));
+        write_atomic(&a.out_dir.join("fig4-shipped.csv"), &text)?;
     }
-    let csv = format!("method,l,ratio,mse,mse_sd\n{}\n", lines.join("\n"));
-    write_atomic(&a.out_dir.join("fig4.csv"), &csv)?;
-    print!("{csv}");
     eprintln!(
         "fig4: {} val sweeps, {voxels} voxels of {:?} m, decoder {DECODER_POINTS} points; budget: {}",
         val.len(),
