@@ -225,6 +225,12 @@ pub trait Coder {
     /// Codes `value` at probability 1/2.
     fn raw_bit(&mut self, value: bool) -> bool;
 
+    /// True when a decoder has read past the end of its data (see [`Decoder::overrun`]); an
+    /// encoder or a rate estimate never has.
+    fn overrun(&self) -> bool {
+        false
+    }
+
     /// Codes an unsigned integer (spec §7.3).
     fn uint(&mut self, m: &mut UIntModel, value: u64) -> u64
     where
@@ -274,6 +280,10 @@ impl Coder for Decoder<'_> {
     #[inline]
     fn raw_bit(&mut self, _: bool) -> bool {
         self.raw_bits(1) != 0
+    }
+
+    fn overrun(&self) -> bool {
+        Decoder::overrun(self)
     }
 }
 

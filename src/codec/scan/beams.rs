@@ -6,8 +6,11 @@
 //! after column, with dropped returns, staggered firing or dual returns, then predicts each point
 //! from its own beam as a ring-major file does.
 
-use super::{class, fine, point_from, to_grid, ChunkBeams, Intensities, Spherical, CLASSES, FINE_BITS, MAX_FINE_ANGLE};
-use crate::entropy::{Coder, Cost, Decoder, Encoder, IntModel, UIntModel};
+use super::{
+    class, fine, point_from, to_grid, ChunkBeams, Coded, Intensities, Source, Spherical, CLASSES, FINE_BITS,
+    MAX_FINE_ANGLE,
+};
+use crate::entropy::{Coder, Cost, IntModel, UIntModel};
 
 /// Most beams a chunk's table holds.
 pub const MAX_BEAMS: usize = 256;
@@ -146,132 +149,107 @@ fn choose_elevation_source(points: &[Spherical], b: ChunkBeams) -> ElevationSour
     }
 }
 
-/// Codes the points of a chunk after its centre and layout, each with its beam and its quantised
-/// intensity when given.
-pub fn encode_points(enc: &mut Encoder, points: &[Spherical], intensity: Option<&[u16]>, b: ChunkBeams) {
-    let count = b.elevations.len();
-    debug_assert!((1..=MAX_BEAMS).contains(&count) && b.beam_of.len() == points.len());
-    UIntModel::default().encode(enc, count as u64 - 1);
-    let mut m = Models::new(count);
-    let mut previous = 0;
-    for &e in b.elevations {
-        m.elevations.encode(enc, e - previous);
-        previous = e;
+/// The reference encoder's shot steps for point `p` of a beam whose previous shot's azimuth is
+/// `from` (fine units), azimuth step `step`: the nearest whole number of steps, or where the
+/// azimuth's unit is coarser than a shot step (near points, where several step counts give the
+/// same azimuth) the cheapest pair of step count and residual with the models as they are.
+fn choose_shot_steps(m: &mut Models, contexts: (usize, usize), p: &Spherical, from: i64, step: i64, last: i64) -> i64 {
+    let k = super::angle_bits(p.range);
+    let nearest = shot_steps(from, fine(p).1, step);
+    if 8 << (FINE_BITS - k) <= step.abs() {
+        return nearest;
     }
-    let step = b.azimuth_step;
-    m.azimuth_step.encode(enc, step);
-    let source = choose_elevation_source(points, b);
-    m.elevation_source.encode(enc, source as u64);
-    let mut intensities = Intensities::new(count);
-    let mut s = State::new(count);
-    for (j, p) in points.iter().enumerate() {
-        let beam = b.beam_of[j] as usize;
-        let beam_step = (beam + count - s.beam) % count;
-        m.beam[s.beam_context()].encode(enc, beam_step as u64);
-        let ((pr, pe, pa), has_shot) = s.predict(beam, b.elevations, source);
-        let k = super::angle_bits(p.range);
-        let c = s.classes[beam];
-        let residual = |n: i64| p.azimuth - to_grid(pa + n * step, k);
-        let mut n = 0;
-        if has_shot {
-            // Where the azimuth's unit is coarser than a shot step (near points), several step
-            // counts give the same azimuth: the cheapest pair of step count and residual.
-            let steps = s.step_context(beam_step);
-            let nearest = shot_steps(pa, fine(p).1, step);
-            let bound = MAX_STEPS_ANGLE / step.abs().max(1);
-            n = nearest;
-            if 8 << (FINE_BITS - k) > step.abs() {
-                let mut tried = [nearest, nearest - 1, nearest + 1, s.shot_steps, 1];
-                tried.sort_unstable();
-                let mut best = f64::INFINITY;
-                for (i, &v) in tried.iter().enumerate() {
-                    if (i > 0 && tried[i - 1] == v) || v.abs() > bound {
-                        continue;
-                    }
-                    let bits = Cost::of(|co| co.int(&mut m.steps[steps], v))
-                        + Cost::of(|co| co.int(&mut m.azimuth[c[2]], residual(v)));
-                    if bits < best {
-                        (best, n) = (bits, v);
-                    }
-                }
-            }
-            m.steps[s.step_context(beam_step)].encode(enc, n);
+    let bound = MAX_STEPS_ANGLE / step.abs().max(1);
+    let mut tried = [nearest, nearest - 1, nearest + 1, last, 1];
+    tried.sort_unstable();
+    let (mut best, mut n) = (f64::INFINITY, nearest);
+    for (i, &v) in tried.iter().enumerate() {
+        if (i > 0 && tried[i - 1] == v) || v.abs() > bound {
+            continue;
         }
-        let d = [p.range - pr, p.elevation - to_grid(pe, k), residual(n)];
-        m.range[c[0]].encode(enc, d[0]);
-        m.elevation[c[1]].encode(enc, d[1]);
-        m.azimuth[c[2]].encode(enc, d[2]);
-        if let Some(values) = intensity {
-            intensities.encode(enc, beam, values[j], d[0]);
+        let residual = p.azimuth - to_grid(from + v * step, k);
+        let bits = Cost::of(|co| co.int(&mut m.steps[contexts.0], v))
+            + Cost::of(|co| co.int(&mut m.azimuth[contexts.1], residual));
+        if bits < best {
+            (best, n) = (bits, v);
         }
-        s.update(beam, beam_step, n, *p, d);
     }
+    n
 }
 
-/// Decodes `n` points coded by [`encode_points`].
-pub fn decode_points(
-    dec: &mut Decoder,
-    n: usize,
-    intensity: bool,
-) -> Result<(Vec<Spherical>, Option<Vec<u16>>), String> {
-    let count = UIntModel::default().decode(dec).saturating_add(1);
+/// Codes the points of a chunk after its centre and layout: its table of beams, then each point
+/// with its beam and its quantised intensity when the source has them. `b` is the encoder's beams
+/// (`None` when decoding: the table is read). Returns the points and intensities coded; the error
+/// says what was wrong and at which point.
+pub(crate) fn code_points<C: Coder>(c: &mut C, src: Source, b: Option<ChunkBeams>) -> Result<Coded, String> {
+    let b = b.unwrap_or(ChunkBeams { elevations: &[], azimuth_step: 0, beam_of: &[] });
+    let count = c.uint(&mut UIntModel::default(), (b.elevations.len() as u64).saturating_sub(1)).saturating_add(1);
     if count > MAX_BEAMS as u64 {
         return Err(format!("{count} beams is over {MAX_BEAMS}"));
     }
     let count = count as usize;
+    debug_assert!(src.points().is_none() || (count == b.elevations.len() && b.beam_of.len() == src.len()));
     let mut m = Models::new(count);
     let mut table = Vec::with_capacity(count);
     let mut previous = 0i64;
     for i in 0..count {
-        let e = previous.checked_add(m.elevations.decode(dec)).filter(|e| e.abs() <= MAX_FINE_ANGLE);
+        let delta = c.int(&mut m.elevations, b.elevations.get(i).map_or(0, |e| e - previous));
+        let e = previous.checked_add(delta).filter(|e| e.unsigned_abs() <= MAX_FINE_ANGLE as u64);
         let Some(e) = e else {
             return Err(format!("beam {i}: elevation outside ±2^26 units of 2^-24 rad"));
         };
         table.push(e);
         previous = e;
     }
-    let step = m.azimuth_step.decode(dec);
+    let step = c.int(&mut m.azimuth_step, b.azimuth_step);
     if step.unsigned_abs() > MAX_FINE_ANGLE as u64 {
         return Err(format!("azimuth step {step} is outside ±2^26"));
     }
-    let source = match m.elevation_source.decode(dec) {
+    let source = src.points().map_or(ElevationSource::Table, |p| choose_elevation_source(p, b));
+    let source = match c.uint(&mut m.elevation_source, source as u64) {
         0 => ElevationSource::Table,
         1 => ElevationSource::PreviousShot,
         other => return Err(format!("unknown elevation source {other}")),
     };
-    if dec.overrun() {
+    if c.overrun() {
         return Err("the payload ends within the beam table".into());
     }
-    let mut points = Vec::with_capacity(n);
-    let mut values = intensity.then(|| Vec::with_capacity(n));
+    let mut out = Coded::with_capacity(&src);
     let mut intensities = Intensities::new(count);
     let mut s = State::new(count);
-    for j in 0..n {
-        let beam_step = m.beam[s.beam_context()].decode(dec);
+    for j in 0..src.len() {
+        let p = src.point(j);
+        let to = b.beam_of.get(j).map_or(0, |&v| v as usize);
+        let beam_step = c.uint(&mut m.beam[s.beam_context()], ((to + count - s.beam) % count) as u64);
         if beam_step >= count as u64 {
             return Err(format!("point {j}: beam step {beam_step} is not below the {count} beams"));
         }
         let beam_step = beam_step as usize;
         let beam = (s.beam + beam_step) % count;
-        let ((pr, pe, pa), has_shot) = s.predict(beam, &table, source);
+        let ((pr, pe, mut pa), has_shot) = s.predict(beam, &table, source);
+        let classes = s.classes[beam];
         let mut n = 0;
         if has_shot {
-            n = m.steps[s.step_context(beam_step)].decode(dec);
-            if n.checked_mul(step).is_none_or(|v| v.abs() > MAX_STEPS_ANGLE) {
+            let contexts = (s.step_context(beam_step), classes[2]);
+            let chosen = match src {
+                Source::Points(..) => choose_shot_steps(&mut m, contexts, &p, pa, step, s.shot_steps),
+                Source::Count(..) => 0,
+            };
+            n = c.int(&mut m.steps[contexts.0], chosen);
+            if n.checked_mul(step).is_none_or(|v| v.unsigned_abs() > MAX_STEPS_ANGLE as u64) {
                 return Err(format!("point {j}: {n} shot steps of {step} is over 2^27 units of 2^-24 rad"));
             }
+            pa += n * step;
         }
-        let c = s.classes[beam];
-        let d = [m.range[c[0]].decode(dec), m.elevation[c[1]].decode(dec), m.azimuth[c[2]].decode(dec)];
-        let point = point_from((pr, pe, pa + n * step), d).map_err(|e| format!("point {j}: {e}"))?;
-        if let Some(values) = values.as_mut() {
-            values.push(intensities.decode(dec, beam, d[0]).map_err(|e| format!("point {j}: {e}"))?);
-        }
-        if dec.overrun() {
-            return Err(format!("the payload ends within point {j}"));
-        }
-        points.push(point);
+        let k = super::angle_bits(p.range);
+        let d = [
+            c.int(&mut m.range[classes[0]], p.range - pr),
+            c.int(&mut m.elevation[classes[1]], p.elevation - to_grid(pe, k)),
+            c.int(&mut m.azimuth[classes[2]], p.azimuth - to_grid(pa, k)),
+        ];
+        let point = point_from((pr, pe, pa), d).map_err(|e| format!("point {j}: {e}"))?;
+        out.push(c, j, point, |c| intensities.code(c, beam, src.intensity(j), d[0]))?;
         s.update(beam, beam_step, n, point, d);
     }
-    Ok((points, values))
+    Ok(out)
 }

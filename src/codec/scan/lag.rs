@@ -2,8 +2,10 @@
 //! point `L` before it in the file, the same beam's previous shot when the file is written ring
 //! after ring (`L` = 1) or column after column with every return present (`L` = the beam count).
 
-use super::{angle_bits, class, fine, point_from, to_grid, Intensities, Spherical, CLASSES, MAX_FINE_ANGLE};
-use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
+use super::{
+    angle_bits, class, fine, point_from, to_grid, Coded, Intensities, Source, Spherical, CLASSES, MAX_FINE_ANGLE,
+};
+use crate::entropy::{Coder, IntModel, UIntModel};
 
 /// Largest lag (spec §8.10): how many points back the same beam's previous shot may be.
 pub const MAX_LAG: usize = 1 << 16;
@@ -46,7 +48,7 @@ fn predict(points: &[Spherical], j: usize, lag: usize, step: i64) -> (i64, i64, 
     }
 }
 
-/// The residuals of point `j` against its prediction.
+/// The residuals of point `j` against its prediction (the reference encoder's estimates).
 pub fn residuals(points: &[Spherical], j: usize, lag: usize, step: i64) -> [i64; 3] {
     let (r, e, a) = predict(points, j, lag, step);
     let s = points[j];
@@ -98,59 +100,34 @@ impl Models {
 }
 
 /// Codes the points of a chunk after its centre (and layout), each with its quantised intensity
-/// when given.
-pub fn encode_points(enc: &mut Encoder, points: &[Spherical], intensity: Option<&[u16]>, lag: usize) {
+/// when the source has them; `lag` is the encoder's (the decoder reads it). Returns the points
+/// and intensities coded; the error says what was wrong and at which point.
+pub(crate) fn code_points<C: Coder>(c: &mut C, src: Source, lag: usize) -> Result<Coded, String> {
     let mut m = Models::new();
-    let mut intensities = Intensities::new(1);
-    let step = azimuth_step(points, lag);
-    m.lag.encode(enc, lag as u64 - 1);
-    m.azimuth_step.encode(enc, step);
-    let mut classes = [0; 3];
-    for j in 0..points.len() {
-        let d = residuals(points, j, lag, step);
-        m.range[classes[0]].encode(enc, d[0]);
-        m.elevation[classes[1]].encode(enc, d[1]);
-        m.azimuth[classes[2]].encode(enc, d[2]);
-        if let Some(values) = intensity {
-            intensities.encode(enc, 0, values[j], d[0]);
-        }
-        classes = d.map(class);
-    }
-}
-
-/// Decodes `n` points coded by [`encode_points`].
-pub fn decode_points(
-    dec: &mut Decoder,
-    n: usize,
-    intensity: bool,
-) -> Result<(Vec<Spherical>, Option<Vec<u16>>), String> {
-    let mut m = Models::new();
-    let mut intensities = Intensities::new(1);
-    let lag = m.lag.decode(dec).saturating_add(1);
+    let lag = c.uint(&mut m.lag, lag as u64 - 1).saturating_add(1);
     if lag > MAX_LAG as u64 {
         return Err(format!("lag {lag} is over {MAX_LAG}"));
     }
     let lag = lag as usize;
-    let step = m.azimuth_step.decode(dec);
+    let step = c.int(&mut m.azimuth_step, src.points().map_or(0, |p| azimuth_step(p, lag)));
     if step.unsigned_abs() > MAX_FINE_ANGLE as u64 {
         return Err(format!("azimuth step {step} is outside ±2^26"));
     }
-    let mut points = Vec::with_capacity(n);
-    let mut values = intensity.then(|| Vec::with_capacity(n));
+    let mut out = Coded::with_capacity(&src);
+    let mut intensities = Intensities::new(1);
     let mut classes = [0; 3];
-    for j in 0..n {
-        let d =
-            [m.range[classes[0]].decode(dec), m.elevation[classes[1]].decode(dec), m.azimuth[classes[2]].decode(dec)];
-        let (pr, pe, pa) = predict(&points, j, lag, step);
+    for j in 0..src.len() {
+        let (pr, pe, pa) = predict(&out.0, j, lag, step);
+        let p = src.point(j);
+        let k = angle_bits(p.range);
+        let d = [
+            c.int(&mut m.range[classes[0]], p.range - pr),
+            c.int(&mut m.elevation[classes[1]], p.elevation - to_grid(pe, k)),
+            c.int(&mut m.azimuth[classes[2]], p.azimuth - to_grid(pa, k)),
+        ];
         let point = point_from((pr, pe, pa), d).map_err(|e| format!("point {j}: {e}"))?;
-        if let Some(values) = values.as_mut() {
-            values.push(intensities.decode(dec, 0, d[0]).map_err(|e| format!("point {j}: {e}"))?);
-        }
-        if dec.overrun() {
-            return Err(format!("the payload ends within point {j}"));
-        }
-        points.push(point);
+        out.push(c, j, point, |c| intensities.code(c, 0, src.intensity(j), d[0]))?;
         classes = d.map(class);
     }
-    Ok((points, values))
+    Ok(out)
 }

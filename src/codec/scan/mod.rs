@@ -13,7 +13,7 @@ pub mod sensor;
 pub use lag::MAX_LAG;
 pub use search::CentreSearch;
 
-use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
+use crate::entropy::{Coder, Decoder, Encoder, IntModel, UIntModel};
 
 /// Angles are predicted in units of 2^-24 rad (0.06 mm of arc at 1 km).
 pub const FINE_BITS: u32 = 24;
@@ -143,21 +143,90 @@ impl Intensities {
         self.last = v;
     }
 
-    pub fn encode(&mut self, enc: &mut Encoder, slot: usize, value: u16, dr: i64) {
+    /// Codes intensity `value` (the encoder's) of a point of `slot` whose range residual is `dr`;
+    /// an error when the decoded value leaves 0..=65535.
+    pub fn code<C: Coder>(&mut self, c: &mut C, slot: usize, value: u16, dr: i64) -> Result<u16, String> {
         let (prev, ctx) = self.context(slot, dr);
-        let di = value as i64 - prev;
-        self.models[ctx].encode(enc, di);
-        self.update(slot, value as i64, di);
-    }
-
-    pub fn decode(&mut self, dec: &mut Decoder, slot: usize, dr: i64) -> Result<u16, String> {
-        let (prev, ctx) = self.context(slot, dr);
-        let di = self.models[ctx].decode(dec);
+        let di = c.int(&mut self.models[ctx], value as i64 - prev);
         let Some(v) = prev.checked_add(di).filter(|v| (0..=u16::MAX as i64).contains(v)) else {
             return Err(format!("intensity {prev} + {di} is outside 0..=65535"));
         };
         self.update(slot, v, di);
         Ok(v as u16)
+    }
+}
+
+/// What a chunk's walk codes: the encoder's points and their quantised intensities (when coded),
+/// or the decoder's count of points and whether they have intensities.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Source<'a> {
+    Points(&'a [Spherical], Option<&'a [u16]>),
+    Count(usize, bool),
+}
+
+impl Source<'_> {
+    pub fn len(&self) -> usize {
+        match self {
+            Source::Points(p, _) => p.len(),
+            Source::Count(n, _) => *n,
+        }
+    }
+
+    pub fn has_intensity(&self) -> bool {
+        match self {
+            Source::Points(_, v) => v.is_some(),
+            Source::Count(_, v) => *v,
+        }
+    }
+
+    /// The encoder's points.
+    pub fn points(&self) -> Option<&[Spherical]> {
+        match self {
+            Source::Points(p, _) => Some(p),
+            Source::Count(..) => None,
+        }
+    }
+
+    /// Point `j`: the encoder's, or a placeholder the decoder's coder ignores.
+    pub fn point(&self, j: usize) -> Spherical {
+        self.points().map_or(Spherical { range: 0, elevation: 0, azimuth: 0 }, |p| p[j])
+    }
+
+    /// Intensity `j`: the encoder's, or a placeholder.
+    pub fn intensity(&self, j: usize) -> u16 {
+        match self {
+            Source::Points(_, Some(v)) => v[j],
+            _ => 0,
+        }
+    }
+}
+
+/// The points and (when the chunk has them) quantised intensities a chunk's walk coded.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct Coded(pub Vec<Spherical>, pub Option<Vec<u16>>);
+
+impl Coded {
+    fn with_capacity(src: &Source) -> Coded {
+        Coded(Vec::with_capacity(src.len()), src.has_intensity().then(|| Vec::with_capacity(src.len())))
+    }
+
+    /// Appends point `j`, after its intensity (coded by `intensity`) when the chunk has them; an
+    /// error when the payload ended within the point.
+    fn push<C: Coder>(
+        &mut self,
+        c: &mut C,
+        j: usize,
+        point: Spherical,
+        intensity: impl FnOnce(&mut C) -> Result<u16, String>,
+    ) -> Result<(), String> {
+        if let Some(values) = self.1.as_mut() {
+            values.push(intensity(c).map_err(|e| format!("point {j}: {e}"))?);
+        }
+        if c.overrun() {
+            return Err(format!("the payload ends within point {j}"));
+        }
+        self.0.push(point);
+        Ok(())
     }
 }
 
@@ -180,33 +249,69 @@ pub struct ChunkBeams<'a> {
     pub beam_of: &'a [u16],
 }
 
-fn write_centre(enc: &mut Encoder, centre: [f64; 3]) {
-    for c in centre {
-        enc.raw_bits(c.to_bits(), 64);
+/// The encoder's choice of layout for a chunk, with what the layout needs.
+#[derive(Debug, Clone, Copy)]
+enum Choice<'a> {
+    Lag(usize),
+    Beams(ChunkBeams<'a>),
+}
+
+/// Spec §8.10: a chunk: its centre, then (`framed`, in a 1.9 file) its layout, then its points
+/// about that centre. `choice` is the encoder's (the decoder reads the layout).
+fn code_chunk<C: Coder>(
+    c: &mut C,
+    centre: [f64; 3],
+    framed: bool,
+    choice: Choice,
+    src: Source,
+) -> Result<([f64; 3], Coded), String> {
+    let centre = centre.map(|v| {
+        let bits = v.to_bits();
+        f64::from_bits((0..64).rev().fold(0, |acc, i| acc << 1 | c.raw_bit(bits >> i & 1 != 0) as u64))
+    });
+    if !centre.iter().all(|c| c.is_finite()) {
+        return Err(format!("centre {centre:?} is not finite"));
     }
+    let layout = match choice {
+        Choice::Lag(_) => Layout::Lag,
+        Choice::Beams(_) => Layout::Beams,
+    };
+    let layout = if framed { c.uint(&mut UIntModel::default(), layout as u64) } else { Layout::Lag as u64 };
+    let coded = match (layout, choice) {
+        (0, Choice::Lag(lag)) => lag::code_points(c, src, lag),
+        (0, _) => lag::code_points(c, src, 1),
+        (1, Choice::Beams(b)) => beams::code_points(c, src, Some(b)),
+        (1, _) => beams::code_points(c, src, None),
+        (other, _) => Err(format!("unknown layout {other}")),
+    };
+    Ok((centre, coded?))
+}
+
+/// Codes a chunk with the encoder's `choice`; valid points cannot fail.
+fn encode_chunk(
+    centre: [f64; 3],
+    points: &[Spherical],
+    intensity: Option<&[u16]>,
+    framed: bool,
+    choice: Choice,
+) -> Vec<u8> {
+    let mut enc = Encoder::new();
+    let coded = code_chunk(&mut enc, centre, framed, choice, Source::Points(points, intensity));
+    debug_assert!(coded.is_ok_and(|(_, c)| c.0 == points), "{choice:?}");
+    enc.finish()
 }
 
 /// Codes a chunk in the lag layout: its centre, then (`framed`, in a 1.9 file) its layout, then
 /// its points about that centre, each with its quantised intensity when given. Unframed, the chunk
 /// is a 1.7 chunk.
 pub fn encode_chunk_lag(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>, framed: bool) -> Vec<u8> {
-    let mut enc = Encoder::new();
-    write_centre(&mut enc, centre);
-    if framed {
-        UIntModel::default().encode(&mut enc, Layout::Lag as u64);
-    }
-    lag::encode_points(&mut enc, points, intensity, lag::choose_lag(points));
-    enc.finish()
+    encode_chunk(centre, points, intensity, framed, Choice::Lag(lag::choose_lag(points)))
 }
 
 /// Codes a chunk of a 1.9 file in the beam layout: its centre, its layout, its table of beams,
 /// then its points about that centre.
 pub fn encode_chunk_beams(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>, b: ChunkBeams) -> Vec<u8> {
-    let mut enc = Encoder::new();
-    write_centre(&mut enc, centre);
-    UIntModel::default().encode(&mut enc, Layout::Beams as u64);
-    beams::encode_points(&mut enc, points, intensity, b);
-    enc.finish()
+    encode_chunk(centre, points, intensity, true, Choice::Beams(b))
 }
 
 /// A decoded chunk: its centre, its points about it, their quantised intensities.
@@ -216,16 +321,8 @@ pub type DecodedChunk = ([f64; 3], Vec<Spherical>, Option<Vec<u16>>);
 /// 1.7; the error says what was wrong and at which point.
 pub fn decode_chunk(payload: &[u8], n: usize, intensity: bool, layouts: bool) -> Result<DecodedChunk, String> {
     let mut dec = Decoder::new(payload);
-    let centre: [f64; 3] = std::array::from_fn(|_| f64::from_bits(dec.raw_bits(64)));
-    if !centre.iter().all(|c| c.is_finite()) {
-        return Err(format!("centre {centre:?} is not finite"));
-    }
-    let layout = if layouts { UIntModel::default().decode(&mut dec) } else { Layout::Lag as u64 };
-    let (points, values) = match layout {
-        0 => lag::decode_points(&mut dec, n, intensity)?,
-        1 => beams::decode_points(&mut dec, n, intensity)?,
-        other => return Err(format!("unknown layout {other}")),
-    };
+    let (centre, Coded(points, values)) =
+        code_chunk(&mut dec, [0.0; 3], layouts, Choice::Lag(1), Source::Count(n, intensity))?;
     Ok((centre, points, values))
 }
 
@@ -340,10 +437,7 @@ mod tests {
     }
 
     fn lag_chunk(points: &[Spherical], lag: usize) -> Vec<u8> {
-        let mut enc = Encoder::new();
-        write_centre(&mut enc, [0.0; 3]);
-        lag::encode_points(&mut enc, points, None, lag);
-        enc.finish()
+        encode_chunk([0.0; 3], points, None, false, Choice::Lag(lag))
     }
 
     #[test]
