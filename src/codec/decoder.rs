@@ -177,9 +177,8 @@ pub(super) struct ChunkRefinement<'a> {
 /// Spec §8.10, §10.4: a scan-order chunk's points, placed about its centre, with their intensities.
 pub(super) fn decode_scan_chunk(chunk: &container::Chunk, h: &Header) -> Result<ChunkPoints, String> {
     let n = chunk.entry.point_count as usize;
-    let layouts = h.version_minor >= container::SCAN_LAYOUTS_MINOR;
-    let (c, points, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity(), layouts)?;
-    let positions = points.iter().map(|&p| scan::position(c, p, h.step)).collect();
+    let frame = scan::Frame::of_minor(h.version_minor);
+    let (positions, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity(), frame, h.step)?;
     let mut values = DecodedValues::with_capacity(h, 0);
     values.intensity =
         intensity.map(|v| v.into_iter().map(|q| dequantise_intensity(h.intensity_min, h.intensity_step, q)).collect());

@@ -253,27 +253,47 @@ pub(super) fn encode_scan(
         }
     }
     let centre = beam_centre.unwrap_or_else(|| search.refine());
-    let points = quantise(&cloud.positions, centre)?;
+    // On the input's own grid, each point's cell exactly (spec §10.4): its spherical coordinates
+    // are then those of the cell.
+    let cells = opts.scan_cells.then(|| scan::grid_cells(&cloud.positions, opts.step)).flatten();
+    let centre_cell = scan::centre_cell(centre, opts.step).ok()?;
+    let cells: Option<Vec<[i64; 3]>> =
+        cells.map(|c| c.iter().map(|k| std::array::from_fn(|a| k[a] - centre_cell[a])).collect());
+    let points = match &cells {
+        Some(cells) => cells
+            .iter()
+            .map(|k| scan::quantise(k.map(|v| v as f64 * opts.step), opts.step))
+            .collect::<Option<Vec<_>>>()?,
+        None => quantise(&cloud.positions, centre)?,
+    };
     let size = opts.chunk_points.max(1);
     let ranges: Vec<(usize, usize)> =
         (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();
-    let cells = grid.voxel_cells;
+    let grid_cells = grid.voxel_cells;
+    let (lag_frame, beam_frame) = match cells {
+        Some(_) => (scan::Frame::Cells, scan::Frame::Cells),
+        None => (scan::Frame::Unframed, scan::Frame::Layouts),
+    };
     let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
-        let (chunk, values) = (&points[s..e], intensity.map(|v| &v[s..e]));
-        let by_lag = scan::encode_chunk_lag(centre, chunk, values, false);
+        let values = intensity.map(|v| &v[s..e]);
+        let src = scan::Source::Points(&points[s..e], values, cells.as_ref().map(|c| &c[s..e]));
+        let by_lag = scan::encode_chunk_as(centre, src, lag_frame, None);
         // The beam layout where it is smaller, counting the byte a 1.9 chunk may spend on its layout.
         let by_beams = sensor
             .as_ref()
-            .map(|b| scan::encode_chunk_beams(centre, chunk, values, b.chunk(s, e)))
+            .map(|b| scan::encode_chunk_as(centre, src, beam_frame, Some(b.chunk(s, e))))
             .filter(|b| b.len() < by_lag.len());
         let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
         let mut sse = 0.0;
         for (i, &p) in points.iter().enumerate().take(e).skip(s) {
-            let x = scan::position(centre, p, opts.step);
+            let x = match &cells {
+                Some(cells) => scan::cell_position(centre_cell, cells[i], opts.step),
+                None => scan::position(centre, p, opts.step),
+            };
             sse += (0..3).map(|a| (x[a] - cloud.positions[i][a]).powi(2)).sum::<f64>();
             for a in 0..3 {
                 let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
-                let v = (q / cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
+                let v = (q / grid_cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
                 lo[a] = lo[a].min(v);
                 hi[a] = hi[a].max(v);
             }
@@ -283,21 +303,26 @@ pub(super) fn encode_scan(
         (entry, by_lag, by_beams, sse)
     });
     let sse: f64 = coded.iter().map(|c| c.3).sum();
-    // A 1.9 file when any chunk takes the beam layout: then every chunk names its layout.
+    // A 1.9 file when any chunk takes the beam layout: then every chunk names its layout (as
+    // every chunk of a 1.10 file with cells does).
     let layouts = coded.iter().any(|c| c.2.is_some());
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded
         .into_iter()
         .zip(&ranges)
         .map(|((entry, by_lag, by_beams, _), &(s, e))| match by_beams {
             Some(bytes) => (entry, bytes),
-            None if layouts => {
+            None if layouts && cells.is_none() => {
                 (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), true))
             }
             None => (entry, by_lag),
         })
         .collect();
     let header = Header {
-        version_minor: if layouts { container::SCAN_LAYOUTS_MINOR } else { 0 },
+        version_minor: match (&cells, layouts) {
+            (Some(_), _) => container::SCAN_CELLS_MINOR,
+            (None, true) => container::SCAN_LAYOUTS_MINOR,
+            (None, false) => 0,
+        },
         voxel_count: coded.len() as u64,
         chunk_count: coded.len() as u32,
         partition: PARTITION_SCAN,

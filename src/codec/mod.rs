@@ -109,6 +109,10 @@ pub struct EncodeOptions {
     /// smaller: each point predicted from its own beam's previous shot, for sweeps not written
     /// ring after ring. Off: every chunk in the lag layout, as 1.7 codes it.
     pub scan_layouts: bool,
+    /// In scan order, where every input coordinate lies on the grid of `step` (within step /
+    /// 1000), code each point's cell exactly (spec §10.4, format 1.10): the decoded points are
+    /// then the input's (lossless at the input's own grid). Off: spherical reconstruction, as 1.9.
+    pub scan_cells: bool,
 }
 
 impl EncodeOptions {
@@ -128,6 +132,7 @@ impl EncodeOptions {
         self.scan &= has(Feature::ScanOrder);
         self.las_fields &= has(Feature::LasFields);
         self.scan_layouts &= has(Feature::ScanLayouts);
+        self.scan_cells &= has(Feature::ScanCells);
         self
     }
 
@@ -161,6 +166,7 @@ impl Default for EncodeOptions {
             scan: true,
             las_fields: false,
             scan_layouts: true,
+            scan_cells: true,
         }
     }
 }

@@ -73,6 +73,10 @@ pub const PARTITION_SCAN: u8 = 1;
 /// [`write`] caller asks for it with this `version_minor` in a partition 1 header.
 pub const SCAN_LAYOUTS_MINOR: u16 = 9;
 const _: () = assert!(raw::VERSION_MINOR >= SCAN_LAYOUTS_MINOR);
+/// The minor version from which a scan-order chunk may code its points' cells exactly (spec
+/// §8.10, §10.4): asked for as [`SCAN_LAYOUTS_MINOR`] is.
+pub const SCAN_CELLS_MINOR: u16 = 10;
+const _: () = assert!(raw::VERSION_MINOR >= SCAN_CELLS_MINOR);
 
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
 pub const TAG_INDEX: [u8; 4] = *b"CIDX";
@@ -279,6 +283,7 @@ impl Header {
             .with_if(Feature::ScanOrder, self.partition == PARTITION_SCAN)
             .with_if(Feature::LasFields, a(ATTR_LAS_FIELDS))
             .with_if(Feature::ScanLayouts, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_LAYOUTS_MINOR)
+            .with_if(Feature::ScanCells, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_CELLS_MINOR)
     }
 
     fn to_raw(&self) -> FileHeader {

@@ -181,7 +181,12 @@ fn choose_shot_steps(m: &mut Models, contexts: (usize, usize), p: &Spherical, fr
 /// with its beam and its quantised intensity when the source has them. `b` is the encoder's beams
 /// (`None` when decoding: the table is read). Returns the points and intensities coded; the error
 /// says what was wrong and at which point.
-pub(crate) fn code_points<C: Coder>(c: &mut C, src: Source, b: Option<ChunkBeams>) -> Result<Coded, String> {
+pub(crate) fn code_points<C: Coder>(
+    c: &mut C,
+    src: Source,
+    b: Option<ChunkBeams>,
+    cells: bool,
+) -> Result<Coded, String> {
     let b = b.unwrap_or(ChunkBeams { elevations: &[], azimuth_step: 0, beam_of: &[] });
     let count = c.uint(&mut UIntModel::default(), (b.elevations.len() as u64).saturating_sub(1)).saturating_add(1);
     if count > MAX_BEAMS as u64 {
@@ -214,7 +219,7 @@ pub(crate) fn code_points<C: Coder>(c: &mut C, src: Source, b: Option<ChunkBeams
     if c.overrun() {
         return Err("the payload ends within the beam table".into());
     }
-    let mut out = Coded::with_capacity(&src);
+    let mut out = Coded::with_capacity(&src, cells);
     let mut intensities = Intensities::new(count);
     let mut s = State::new(count);
     for j in 0..src.len() {
@@ -248,7 +253,7 @@ pub(crate) fn code_points<C: Coder>(c: &mut C, src: Source, b: Option<ChunkBeams
             c.int(&mut m.azimuth[classes[2]], p.azimuth - to_grid(pa, k)),
         ];
         let point = point_from((pr, pe, pa), d).map_err(|e| format!("point {j}: {e}"))?;
-        out.push(c, j, point, |c| intensities.code(c, beam, src.intensity(j), d[0]))?;
+        out.push(c, &src, j, point, |c| intensities.code(c, beam, src.intensity(j), d[0]))?;
         s.update(beam, beam_step, n, point, d);
     }
     Ok(out)

@@ -100,9 +100,9 @@ impl Models {
 }
 
 /// Codes the points of a chunk after its centre (and layout), each with its quantised intensity
-/// when the source has them; `lag` is the encoder's (the decoder reads it). Returns the points
+/// when the source has them (and, `cells`, its cell: spec §10.4); `lag` is the encoder's (the decoder reads it). Returns the points
 /// and intensities coded; the error says what was wrong and at which point.
-pub(crate) fn code_points<C: Coder>(c: &mut C, src: Source, lag: usize) -> Result<Coded, String> {
+pub(crate) fn code_points<C: Coder>(c: &mut C, src: Source, lag: usize, cells: bool) -> Result<Coded, String> {
     let mut m = Models::new();
     let lag = c.uint(&mut m.lag, lag as u64 - 1).saturating_add(1);
     if lag > MAX_LAG as u64 {
@@ -113,11 +113,11 @@ pub(crate) fn code_points<C: Coder>(c: &mut C, src: Source, lag: usize) -> Resul
     if step.unsigned_abs() > MAX_FINE_ANGLE as u64 {
         return Err(format!("azimuth step {step} is outside ±2^26"));
     }
-    let mut out = Coded::with_capacity(&src);
+    let mut out = Coded::with_capacity(&src, cells);
     let mut intensities = Intensities::new(1);
     let mut classes = [0; 3];
     for j in 0..src.len() {
-        let (pr, pe, pa) = predict(&out.0, j, lag, step);
+        let (pr, pe, pa) = predict(&out.points, j, lag, step);
         let p = src.point(j);
         let k = angle_bits(p.range);
         let d = [
@@ -126,7 +126,7 @@ pub(crate) fn code_points<C: Coder>(c: &mut C, src: Source, lag: usize) -> Resul
             c.int(&mut m.azimuth[classes[2]], p.azimuth - to_grid(pa, k)),
         ];
         let point = point_from((pr, pe, pa), d).map_err(|e| format!("point {j}: {e}"))?;
-        out.push(c, j, point, |c| intensities.code(c, 0, src.intensity(j), d[0]))?;
+        out.push(c, &src, j, point, |c| intensities.code(c, 0, src.intensity(j), d[0]))?;
         classes = d.map(class);
     }
     Ok(out)

@@ -72,6 +72,74 @@ pub fn position(centre: [f64; 3], s: Spherical, step: f64) -> [f64; 3] {
     [centre[0] + r * ct * cf, centre[1] + r * ct * sf, centre[2] + r * st]
 }
 
+/// π/2 in units of 2^-24 rad, rounded (spec §10.4).
+const HALF_PI_FINE: i64 = 26_353_589;
+/// One in the Q60 fixed point of [`sin_cos`].
+const ONE_Q60: i128 = 1 << 60;
+
+/// Spec §10.4: sine and cosine of `fine` (units of 2^-24 rad, |fine| ≤ 2^27) in units of 2^-30,
+/// by integer arithmetic alone (so every machine reconstructs the same cells): `fine` less the
+/// nearest multiple `q` of π/2 is `t`, |t| ≤ π/4; sin t and cos t are their Taylor series to t^11
+/// and t^12 in Q60, evaluated from the innermost term out, each product shifted down by 60 and
+/// each quotient truncated towards zero; then rotated by `q` quarter turns.
+pub fn sin_cos(fine: i64) -> (i64, i64) {
+    let q = (fine + HALF_PI_FINE / 2).div_euclid(HALF_PI_FINE);
+    let x = ((fine - q * HALF_PI_FINE) as i128) << 36;
+    let x2 = (x * x) >> 60;
+    let series = |divisors: &[i128]| divisors.iter().fold(ONE_Q60, |acc, d| ONE_Q60 - ((x2 * acc) >> 60) / d);
+    let sin = ((x * series(&[110, 72, 42, 20, 6])) >> 60) >> 30;
+    let cos = series(&[132, 90, 56, 30, 12, 2]) >> 30;
+    let (sin, cos) = (sin as i64, cos as i64);
+    match q.rem_euclid(4) {
+        0 => (sin, cos),
+        1 => (cos, -sin),
+        2 => (-sin, -cos),
+        _ => (-cos, sin),
+    }
+}
+
+/// Sub-step bits of the reconstruction a cells chunk's correction is conditioned on.
+const CELL_FRACTION_BITS: u32 = 8;
+
+/// Spec §10.4 (1.10): the cell (in steps about the chunk's centre cell) a point of a cells chunk
+/// is reconstructed to before its correction, and where in that cell the reconstruction fell
+/// (per axis, in 1/256 step, -128..=127): range times the integer [`sin_cos`] of its angles, each
+/// coordinate rounded half up.
+pub fn reconstruct_cell(s: Spherical) -> ([i64; 3], [i64; 3]) {
+    let shift = FINE_BITS - angle_bits(s.range);
+    let (se, ce) = sin_cos(s.elevation << shift);
+    let (sa, ca) = sin_cos(s.azimuth << shift);
+    let r = s.range as i128;
+    // Q60 steps, then 1/256 step (floor), then rounded half up to a cell.
+    let q60 = [r * ce as i128 * ca as i128, r * ce as i128 * sa as i128, (r * se as i128) << 30];
+    let sub = q60.map(|v| (v >> (60 - CELL_FRACTION_BITS)) as i64);
+    let half = 1 << (CELL_FRACTION_BITS - 1);
+    let cell = sub.map(|v| (v + half) >> CELL_FRACTION_BITS);
+    (cell, std::array::from_fn(|a| sub[a] - (cell[a] << CELL_FRACTION_BITS)))
+}
+
+/// Spec §10.4 (1.10): the position in metres of cell `cell` of a chunk whose centre cell is
+/// `centre_cell`: each coordinate `(centre_cell + cell) · step` in IEEE double arithmetic, which
+/// for an input on the grid of `step` is that input's value.
+pub fn cell_position(centre_cell: [i64; 3], cell: [i64; 3], step: f64) -> [f64; 3] {
+    std::array::from_fn(|a| (centre_cell[a] + cell[a]) as f64 * step)
+}
+
+/// Largest |centre / step| of a cells chunk: cells stay exact integers in a double.
+const MAX_CENTRE_CELL: f64 = (1u64 << 50) as f64;
+/// Largest magnitude of a cell correction.
+const MAX_CORRECTION: i64 = 1 << 24;
+
+/// Spec §10.4 (1.10): the cell a cells chunk's centre lies in: `round(centre / step)`, an error
+/// when that is 2^50 or more.
+pub fn centre_cell(centre: [f64; 3], step: f64) -> Result<[i64; 3], String> {
+    let cells = centre.map(|c| (c / step).round());
+    match cells.iter().all(|c| c.abs() < MAX_CENTRE_CELL) {
+        true => Ok(cells.map(|c| c as i64)),
+        false => Err(format!("centre {centre:?} is 2^50 steps or more from the origin")),
+    }
+}
+
 /// `fine` (units of 2^-24 rad) rounded half up to units of 2^-k rad.
 pub(crate) fn to_grid(fine: i64, k: u32) -> i64 {
     let shift = FINE_BITS - k;
@@ -156,25 +224,26 @@ impl Intensities {
     }
 }
 
-/// What a chunk's walk codes: the encoder's points and their quantised intensities (when coded),
-/// or the decoder's count of points and whether they have intensities.
+/// What a chunk's walk codes: the encoder's points, their quantised intensities (when coded) and
+/// their cells (in a cells chunk), or the decoder's count of points and whether they have
+/// intensities.
 #[derive(Debug, Clone, Copy)]
 pub(crate) enum Source<'a> {
-    Points(&'a [Spherical], Option<&'a [u16]>),
+    Points(&'a [Spherical], Option<&'a [u16]>, Option<&'a [[i64; 3]]>),
     Count(usize, bool),
 }
 
 impl Source<'_> {
     pub fn len(&self) -> usize {
         match self {
-            Source::Points(p, _) => p.len(),
+            Source::Points(p, ..) => p.len(),
             Source::Count(n, _) => *n,
         }
     }
 
     pub fn has_intensity(&self) -> bool {
         match self {
-            Source::Points(_, v) => v.is_some(),
+            Source::Points(_, v, _) => v.is_some(),
             Source::Count(_, v) => *v,
         }
     }
@@ -182,7 +251,7 @@ impl Source<'_> {
     /// The encoder's points.
     pub fn points(&self) -> Option<&[Spherical]> {
         match self {
-            Source::Points(p, _) => Some(p),
+            Source::Points(p, ..) => Some(p),
             Source::Count(..) => None,
         }
     }
@@ -195,37 +264,77 @@ impl Source<'_> {
     /// Intensity `j`: the encoder's, or a placeholder.
     pub fn intensity(&self, j: usize) -> u16 {
         match self {
-            Source::Points(_, Some(v)) => v[j],
+            Source::Points(_, Some(v), _) => v[j],
             _ => 0,
+        }
+    }
+
+    /// Cell `j`: the encoder's, or a placeholder.
+    fn cell(&self, j: usize) -> [i64; 3] {
+        match self {
+            Source::Points(_, _, Some(c)) => c[j],
+            _ => [0; 3],
         }
     }
 }
 
-/// The points and (when the chunk has them) quantised intensities a chunk's walk coded.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub(crate) struct Coded(pub Vec<Spherical>, pub Option<Vec<u16>>);
+/// Context groups of a cells chunk's correction: per axis, where in its cell the reconstruction
+/// fell, in eighths of a step.
+const CORRECTION_BINS: usize = 8;
+
+/// The points, (when the chunk has them) quantised intensities and (in a cells chunk) cells a
+/// chunk's walk coded.
+#[derive(Debug, Clone)]
+pub(crate) struct Coded {
+    pub points: Vec<Spherical>,
+    pub intensity: Option<Vec<u16>>,
+    pub cells: Option<Vec<[i64; 3]>>,
+    corrections: Vec<IntModel>,
+}
 
 impl Coded {
-    fn with_capacity(src: &Source) -> Coded {
-        Coded(Vec::with_capacity(src.len()), src.has_intensity().then(|| Vec::with_capacity(src.len())))
+    fn with_capacity(src: &Source, cells: bool) -> Coded {
+        let n = src.len();
+        Coded {
+            points: Vec::with_capacity(n),
+            intensity: src.has_intensity().then(|| Vec::with_capacity(n)),
+            cells: cells.then(|| Vec::with_capacity(n)),
+            corrections: vec![IntModel::default(); if cells { 3 * CORRECTION_BINS } else { 0 }],
+        }
     }
 
-    /// Appends point `j`, after its intensity (coded by `intensity`) when the chunk has them; an
-    /// error when the payload ended within the point.
+    /// Appends point `j` of `src`, decoded as `point`: after its cell's correction (in a cells
+    /// chunk) and its intensity (coded by `intensity`) when the chunk has them; an error when the
+    /// payload ended within the point.
     fn push<C: Coder>(
         &mut self,
         c: &mut C,
+        src: &Source,
         j: usize,
         point: Spherical,
         intensity: impl FnOnce(&mut C) -> Result<u16, String>,
     ) -> Result<(), String> {
-        if let Some(values) = self.1.as_mut() {
+        if let Some(cells) = self.cells.as_mut() {
+            let (at, fraction) = reconstruct_cell(point);
+            let wanted = src.cell(j);
+            let mut cell = [0; 3];
+            for a in 0..3 {
+                let bin = ((fraction[a] + 128) >> 5) as usize;
+                let d = c.int(&mut self.corrections[a * CORRECTION_BINS + bin], wanted[a] - at[a]);
+                if d.unsigned_abs() > MAX_CORRECTION as u64 {
+                    return Err(format!("point {j}: cell correction {d} is over 2^24 steps"));
+                }
+                cell[a] = at[a] + d;
+            }
+            cells.push(cell);
+        }
+        if let Some(values) = self.intensity.as_mut() {
             values.push(intensity(c).map_err(|e| format!("point {j}: {e}"))?);
         }
         if c.overrun() {
             return Err(format!("the payload ends within point {j}"));
         }
-        self.0.push(point);
+        self.points.push(point);
         Ok(())
     }
 }
@@ -251,17 +360,38 @@ pub struct ChunkBeams<'a> {
 
 /// The encoder's choice of layout for a chunk, with what the layout needs.
 #[derive(Debug, Clone, Copy)]
-enum Choice<'a> {
+pub(crate) enum Choice<'a> {
     Lag(usize),
     Beams(ChunkBeams<'a>),
 }
 
-/// Spec §8.10: a chunk: its centre, then (`framed`, in a 1.9 file) its layout, then its points
-/// about that centre. `choice` is the encoder's (the decoder reads the layout).
+/// What a scan-order chunk names before its points (spec §8.10): nothing (1.7: the lag layout),
+/// its layout (1.9), or its layout and whether it codes cells (1.10).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Frame {
+    Unframed,
+    Layouts,
+    Cells,
+}
+
+impl Frame {
+    /// What the chunks of a file of minor version `minor` name.
+    pub fn of_minor(minor: u16) -> Frame {
+        match minor {
+            m if m >= crate::container::SCAN_CELLS_MINOR => Frame::Cells,
+            m if m >= crate::container::SCAN_LAYOUTS_MINOR => Frame::Layouts,
+            _ => Frame::Unframed,
+        }
+    }
+}
+
+/// Spec §8.10: a chunk: its centre, then (framed) its layout code (the layout, plus 2 for a cells
+/// chunk in a 1.10 file), then its points about that centre. `choice` is the encoder's, and `src`
+/// has cells when the encoder codes them (the decoder reads both).
 fn code_chunk<C: Coder>(
     c: &mut C,
     centre: [f64; 3],
-    framed: bool,
+    frame: Frame,
     choice: Choice,
     src: Source,
 ) -> Result<([f64; 3], Coded), String> {
@@ -276,59 +406,111 @@ fn code_chunk<C: Coder>(
         Choice::Lag(_) => Layout::Lag,
         Choice::Beams(_) => Layout::Beams,
     };
-    let layout = if framed { c.uint(&mut UIntModel::default(), layout as u64) } else { Layout::Lag as u64 };
-    let coded = match (layout, choice) {
-        (0, Choice::Lag(lag)) => lag::code_points(c, src, lag),
-        (0, _) => lag::code_points(c, src, 1),
-        (1, Choice::Beams(b)) => beams::code_points(c, src, Some(b)),
-        (1, _) => beams::code_points(c, src, None),
-        (other, _) => Err(format!("unknown layout {other}")),
+    let cells = matches!(src, Source::Points(_, _, Some(_)));
+    debug_assert!(!cells || frame == Frame::Cells);
+    let code = match frame {
+        Frame::Unframed => Layout::Lag as u64,
+        _ => c.uint(&mut UIntModel::default(), layout as u64 + 2 * cells as u64),
+    };
+    let most = if frame == Frame::Cells { 4 } else { 2 };
+    let cells = code >= 2;
+    let coded = match (code, choice) {
+        (code, _) if code >= most => Err(format!("unknown layout {code}")),
+        (0 | 2, Choice::Lag(lag)) => lag::code_points(c, src, lag, cells),
+        (0 | 2, _) => lag::code_points(c, src, 1, cells),
+        (_, Choice::Beams(b)) => beams::code_points(c, src, Some(b), cells),
+        (_, _) => beams::code_points(c, src, None, cells),
     };
     Ok((centre, coded?))
 }
 
 /// Codes a chunk with the encoder's `choice`; valid points cannot fail.
-fn encode_chunk(
-    centre: [f64; 3],
-    points: &[Spherical],
-    intensity: Option<&[u16]>,
-    framed: bool,
-    choice: Choice,
-) -> Vec<u8> {
+fn encode_chunk(centre: [f64; 3], src: Source, frame: Frame, choice: Choice) -> Vec<u8> {
     let mut enc = Encoder::new();
-    let coded = code_chunk(&mut enc, centre, framed, choice, Source::Points(points, intensity));
-    debug_assert!(coded.is_ok_and(|(_, c)| c.0 == points), "{choice:?}");
+    let coded = code_chunk(&mut enc, centre, frame, choice, src);
+    debug_assert!(coded.is_ok_and(|(_, c)| Some(&c.points[..]) == src.points()), "{choice:?}");
     enc.finish()
+}
+
+/// Codes the encoder's chunk `src` (which has cells only with `frame` [`Frame::Cells`]) about
+/// `centre`: in the beam layout with `beams`, else in the lag layout with the reference encoder's
+/// lag.
+pub(crate) fn encode_chunk_as(centre: [f64; 3], src: Source, frame: Frame, beams: Option<ChunkBeams>) -> Vec<u8> {
+    let choice = match beams {
+        Some(b) => Choice::Beams(b),
+        None => Choice::Lag(lag::choose_lag(src.points().unwrap_or_default())),
+    };
+    encode_chunk(centre, src, frame, choice)
 }
 
 /// Codes a chunk in the lag layout: its centre, then (`framed`, in a 1.9 file) its layout, then
 /// its points about that centre, each with its quantised intensity when given. Unframed, the chunk
 /// is a 1.7 chunk.
 pub fn encode_chunk_lag(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>, framed: bool) -> Vec<u8> {
-    encode_chunk(centre, points, intensity, framed, Choice::Lag(lag::choose_lag(points)))
+    let frame = if framed { Frame::Layouts } else { Frame::Unframed };
+    encode_chunk_as(centre, Source::Points(points, intensity, None), frame, None)
 }
 
 /// Codes a chunk of a 1.9 file in the beam layout: its centre, its layout, its table of beams,
 /// then its points about that centre.
 pub fn encode_chunk_beams(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>, b: ChunkBeams) -> Vec<u8> {
-    encode_chunk(centre, points, intensity, true, Choice::Beams(b))
+    encode_chunk_as(centre, Source::Points(points, intensity, None), Frame::Layouts, Some(b))
 }
 
-/// A decoded chunk: its centre, its points about it, their quantised intensities.
-pub type DecodedChunk = ([f64; 3], Vec<Spherical>, Option<Vec<u16>>);
+/// The reference encoder's test for coding cells (spec §8.10, informative): each input
+/// coordinate's cell `k = round(x / step)`, when every coordinate `x` is within step / 1000 of
+/// `k · step` or is `k · step` rounded to single precision (a sweep stored in floats on its
+/// sensor's own grid, as KITTI's raw sweeps are on 1 mm), and under 2^50 cells from the origin;
+/// `None` otherwise.
+pub fn grid_cells(positions: &[[f64; 3]], step: f64) -> Option<Vec<[i64; 3]>> {
+    let on_grid = |x: f64, k: f64| (x - k * step).abs() <= step / 1000.0 || (k * step) as f32 == x as f32;
+    positions
+        .iter()
+        .map(|p| {
+            let cells = p.map(|x| (x / step).round());
+            let on = (0..3).all(|a| cells[a].abs() < MAX_CENTRE_CELL && on_grid(p[a], cells[a]));
+            on.then(|| cells.map(|c| c as i64))
+        })
+        .collect()
+}
 
-/// Decodes a chunk of `n` points, of a 1.9 file (which names its layout) when `layouts`, else of
-/// 1.7; the error says what was wrong and at which point.
-pub fn decode_chunk(payload: &[u8], n: usize, intensity: bool, layouts: bool) -> Result<DecodedChunk, String> {
-    let mut dec = Decoder::new(payload);
-    let (centre, Coded(points, values)) =
-        code_chunk(&mut dec, [0.0; 3], layouts, Choice::Lag(1), Source::Count(n, intensity))?;
-    Ok((centre, points, values))
+/// A decoded chunk: its points' positions (metres) and quantised intensities.
+pub type DecodedChunk = (Vec<[f64; 3]>, Option<Vec<u16>>);
+
+/// Decodes a chunk of `n` points at `step` of a file whose chunks are framed as `frame`; the
+/// error says what was wrong and at which point.
+pub fn decode_chunk(
+    payload: &[u8],
+    n: usize,
+    intensity: bool,
+    frame: Frame,
+    step: f64,
+) -> Result<DecodedChunk, String> {
+    let (centre, coded) = decode_points(payload, n, intensity, frame)?;
+    let positions = match &coded.cells {
+        Some(cells) => {
+            let at = centre_cell(centre, step)?;
+            cells.iter().map(|&c| cell_position(at, c, step)).collect()
+        }
+        None => coded.points.iter().map(|&p| position(centre, p, step)).collect(),
+    };
+    Ok((positions, coded.intensity))
+}
+
+/// A chunk's centre and points, as coded.
+fn decode_points(payload: &[u8], n: usize, intensity: bool, frame: Frame) -> Result<([f64; 3], Coded), String> {
+    code_chunk(&mut Decoder::new(payload), [0.0; 3], frame, Choice::Lag(1), Source::Count(n, intensity))
 }
 
 #[cfg(test)]
 mod tests {
+    type DecodedChunkPoints = ([f64; 3], Vec<Spherical>, Option<Vec<u16>>);
     use super::*;
+
+    fn decode_chunk(payload: &[u8], n: usize, intensity: bool, framed: bool) -> Result<DecodedChunkPoints, String> {
+        let frame = if framed { Frame::Layouts } else { Frame::Unframed };
+        decode_points(payload, n, intensity, frame).map(|(centre, c)| (centre, c.points, c.intensity))
+    }
 
     #[test]
     fn angle_bits_keeps_one_unit_of_angle_under_one_step_of_arc() {
@@ -437,7 +619,7 @@ mod tests {
     }
 
     fn lag_chunk(points: &[Spherical], lag: usize) -> Vec<u8> {
-        encode_chunk([0.0; 3], points, None, false, Choice::Lag(lag))
+        encode_chunk([0.0; 3], Source::Points(points, None, None), Frame::Unframed, Choice::Lag(lag))
     }
 
     #[test]
