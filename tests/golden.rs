@@ -180,6 +180,11 @@ const GOLDEN: &[(&str, &str, &str)] = &[
         "7a62795aa94f947b6b8a040d6aac81b56246a49fa9654b2c168463e50549cef1",
     ),
     (
+        "kitti-raw-6000.bin 1 mm",
+        "cb803ff0fbc1864fa6735bed712734dad03b4d177141141b2192d7e01d5e4aff",
+        "c03cac67e5e0e437e49274d1e5b36e6ada16cc92afc4635cab6810294d0630a6",
+    ),
+    (
         "ply/bun000_head2000.ply 1 mm",
         "aef3854778446b6b41d513ce1d15c9b45b93be7556aa7e3dc2f28e9639fc27fd",
         "837e0f7e6434171ceb6e51a137cf8134e77b7a7a37d1a2af4e38e2fb2428f901",
@@ -346,6 +351,8 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
         let scale = cloud.las.as_ref().unwrap().finest_scale();
         add(&format!("{las} LAS fields"), &cloud, EncodeOptions { las_fields: true, step: scale, ..opts });
     }
+    // A sweep on its own 1 mm grid: scan order with cells (1.10).
+    add("kitti-raw-6000.bin 1 mm", &fixture("kitti-raw-6000.bin"), at(0.001));
     for other in ["ply/bun000_head2000.ply", "ply/hdl32e_head4000.ply", "pcd/bun0.pcd", "pcd/car6.pcd"] {
         let cloud = fixture(other);
         add(&format!("{other} 1 mm"), &cloud, at(0.001));
@@ -381,7 +388,7 @@ fn encoder_and_decoder_output_are_unchanged() {
             None => mismatches.push(format!("{name}: not in the table")),
         }
     }
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=9).collect::<Vec<u16>>(), "every format version");
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=10).collect::<Vec<u16>>(), "every format version");
     assert!(scan > 0 && learned >= 2, "{scan} scan-order files, {learned} with learned voxels");
     assert!(bless || GOLDEN.len() == cases.len(), "{} recorded cases, {} run", GOLDEN.len(), cases.len());
     assert!(mismatches.is_empty(), "output changed:\n{}", mismatches.join("\n"));

@@ -233,11 +233,17 @@ fn a_beam_layout_file_survives_truncation_and_flipped_bytes() {
     };
     let file = encode(&cloud, &EncodeOptions { chunk_points: 3000, ..opts(0.01) }).unwrap();
     assert_eq!(version(&file), container::SCAN_LAYOUTS_MINOR);
+    assert_survives_damage(&file);
+}
+
+/// Every truncation of `file` is an error, and a flipped byte in a chunk's payload an error or
+/// finite points.
+fn assert_survives_damage(file: &[u8]) {
     for len in (0..file.len()).step_by(7) {
         assert!(decode(&file[..len], &DecodeOptions::default()).is_err(), "truncated to {len}");
     }
     // Flipped bytes in the payloads, the checksums resealed so that the chunk decoder sees them.
-    let parsed = container::parse(&file, &Budget::new(Limits::default())).unwrap();
+    let parsed = container::parse(file, &Budget::new(Limits::default())).unwrap();
     let payloads: Vec<(usize, usize)> = parsed
         .chunks
         .iter()
@@ -256,7 +262,7 @@ fn a_beam_layout_file_survives_truncation_and_flipped_bytes() {
     };
     for &(s, e) in &payloads {
         for at in (s..e).step_by(5) {
-            let mut bytes = file.clone();
+            let mut bytes = file.to_vec();
             bytes[at] ^= 0x5a;
             reseal(&mut bytes, s, e);
             if let Ok(d) = decode(&bytes, &DecodeOptions::default()) {
@@ -265,9 +271,57 @@ fn a_beam_layout_file_survives_truncation_and_flipped_bytes() {
         }
     }
     // Every flip was seen by the chunk decoder: resealed, the file still parses.
-    let mut bytes = file.clone();
+    let mut bytes = file.to_vec();
     let (s, e) = payloads[0];
     bytes[s] ^= 1;
     reseal(&mut bytes, s, e);
     assert!(container::parse(&bytes, &Budget::new(Limits::default())).is_ok());
+}
+
+/// A slice of a KITTI raw sweep: its floats lie on a 1 mm grid.
+fn kitti_raw() -> PointCloud {
+    let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/testdata/kitti-raw-6000.bin")).unwrap();
+    read(&bytes, Format::Kitti, &Budget::new(Limits::default())).unwrap()
+}
+
+/// Points of `cloud` whose decoded coordinates in `file`, as floats, differ from the input's.
+fn float_mismatches(cloud: &PointCloud, file: &[u8]) -> usize {
+    let back = decode(file, &DecodeOptions::default()).unwrap().cloud;
+    assert_eq!(back.len(), cloud.len());
+    let f32s = |p: &[f64; 3]| p.map(|v| v as f32);
+    cloud.positions.iter().zip(&back.positions).filter(|(p, q)| f32s(p) != f32s(q)).count()
+}
+
+#[test]
+fn a_sweep_on_its_own_grid_decodes_to_its_own_floats() {
+    let cloud = kitti_raw();
+    let at_mm = EncodeOptions { step: 0.001, ..Default::default() };
+    let file = encode(&cloud, &at_mm).unwrap();
+    assert_eq!(partition(&file), PARTITION_SCAN);
+    assert_eq!(version(&file), container::SCAN_CELLS_MINOR);
+    assert_eq!(float_mismatches(&cloud, &file), 0);
+    assert_eq!(decode(&file, &DecodeOptions::default()).unwrap().cloud.intensity, cloud.intensity);
+    // Spherical reconstruction (1.7) misses most of them, for a few bits less: measured
+    // (`pct-enc --precision 0.001 --no-intensity [--max-version 1.9]` on this file) 12.40
+    // against 12.16 bits a point.
+    let geometry = |o: &EncodeOptions| encode(&cloud, &EncodeOptions { intensity: false, ..o.clone() }).unwrap();
+    let (cells, spherical) = (geometry(&at_mm), geometry(&EncodeOptions { scan_cells: false, ..at_mm.clone() }));
+    assert_eq!(version(&spherical), 7);
+    assert!(float_mismatches(&cloud, &spherical) > cloud.len() / 2);
+    assert!(cells.len() as f64 <= 1.05 * spherical.len() as f64, "{} vs {} bytes", cells.len(), spherical.len());
+    // Off the grid (a tenth of a step off), the encoder codes no cells.
+    let off = PointCloud { positions: cloud.positions.iter().map(|p| p.map(|v| v + 1e-4)).collect(), ..cloud.clone() };
+    let file = encode(&off, &at_mm).unwrap();
+    assert!(version(&file) < container::SCAN_CELLS_MINOR);
+    // Nor where a 1.9 file is asked for.
+    let allowed = container::version::features_allowed(9);
+    assert!(version(&encode(&cloud, &at_mm.clone().within(allowed)).unwrap()) < container::SCAN_CELLS_MINOR);
+}
+
+#[test]
+fn a_cells_file_survives_truncation_and_flipped_bytes() {
+    let cloud = kitti_raw();
+    let file = encode(&cloud, &EncodeOptions { step: 0.001, chunk_points: 3000, ..Default::default() }).unwrap();
+    assert_eq!(version(&file), container::SCAN_CELLS_MINOR);
+    assert_survives_damage(&file);
 }

@@ -62,11 +62,12 @@ struct Args {
     /// density table (§10.3), a file any 1.x reader decodes to the same points.
     #[arg(long)]
     no_refine: bool,
-    /// The newest format version to write, for readers that know no newer one: 1.6 codes no
-    /// file in scan order, 1.5 also drops the colours, 1.4 also the classification, returns and
-    /// classification flags, 1.3 also codes intensities as 1.3 did (larger), 1.2 also writes no
-    /// density table, 1.1 also no refinement filter. Default: 1.7 (the encoder still writes the
-    /// oldest version that has what a file uses).
+    /// The newest format version to write, for readers that know no newer one: 1.9 codes no
+    /// scan-order cells (a sweep on its own grid is then not lossless), 1.8 no beam layout, 1.7
+    /// no LAS fields, 1.6 no file in scan order, 1.5 also drops the colours, 1.4 also the
+    /// classification, returns and classification flags, 1.3 also codes intensities as 1.3 did
+    /// (larger), 1.2 also writes no density table, 1.1 also no refinement filter. Default: the
+    /// newest (the encoder still writes the oldest version that has what a file uses).
     #[arg(long, value_name = "1.N")]
     max_version: Option<String>,
     /// Drop intensity/reflectance even if the input has it.

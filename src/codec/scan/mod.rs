@@ -72,19 +72,21 @@ pub fn position(centre: [f64; 3], s: Spherical, step: f64) -> [f64; 3] {
     [centre[0] + r * ct * cf, centre[1] + r * ct * sf, centre[2] + r * st]
 }
 
-/// π/2 in units of 2^-24 rad, rounded (spec §10.4).
-const HALF_PI_FINE: i64 = 26_353_589;
+/// π/2 in units of 2^-56 rad, rounded (spec §10.4).
+const HALF_PI_Q56: i128 = 113_187_804_032_455_044;
 /// One in the Q60 fixed point of [`sin_cos`].
 const ONE_Q60: i128 = 1 << 60;
 
 /// Spec §10.4: sine and cosine of `fine` (units of 2^-24 rad, |fine| ≤ 2^27) in units of 2^-30,
-/// by integer arithmetic alone (so every machine reconstructs the same cells): `fine` less the
-/// nearest multiple `q` of π/2 is `t`, |t| ≤ π/4; sin t and cos t are their Taylor series to t^11
-/// and t^12 in Q60, evaluated from the innermost term out, each product shifted down by 60 and
-/// each quotient truncated towards zero; then rotated by `q` quarter turns.
+/// by integer arithmetic alone (so that every machine reconstructs the same cells): the angle in
+/// units of 2^-56 rad less the nearest multiple `q` of π/2 ([`HALF_PI_Q56`]) is `t`, |t| ≤ π/4;
+/// sin t and cos t are their Taylor series to t^11 and t^12 in Q60, evaluated from the innermost
+/// term out, each product shifted down by 60 (rounding down) and each quotient truncated towards
+/// zero, then shifted down by 30; and rotated by `q` quarter turns.
 pub fn sin_cos(fine: i64) -> (i64, i64) {
-    let q = (fine + HALF_PI_FINE / 2).div_euclid(HALF_PI_FINE);
-    let x = ((fine - q * HALF_PI_FINE) as i128) << 36;
+    let angle = (fine as i128) << 32;
+    let q = (angle + HALF_PI_Q56 / 2).div_euclid(HALF_PI_Q56);
+    let x = (angle - q * HALF_PI_Q56) << 4;
     let x2 = (x * x) >> 60;
     let series = |divisors: &[i128]| divisors.iter().fold(ONE_Q60, |acc, d| ONE_Q60 - ((x2 * acc) >> 60) / d);
     let sin = ((x * series(&[110, 72, 42, 20, 6])) >> 60) >> 30;
@@ -510,6 +512,49 @@ mod tests {
     fn decode_chunk(payload: &[u8], n: usize, intensity: bool, framed: bool) -> Result<DecodedChunkPoints, String> {
         let frame = if framed { Frame::Layouts } else { Frame::Unframed };
         decode_points(payload, n, intensity, frame).map(|(centre, c)| (centre, c.points, c.intensity))
+    }
+
+    #[test]
+    fn integer_sine_and_cosine_are_within_two_units_of_2_to_the_minus_30() {
+        let unit = (1u64 << 30) as f64;
+        for i in -5000i64..=5000 {
+            // Every quadrant up to two turns, and the quadrants' edges.
+            let fine = i * ((1 << 27) / 5000) + i % 7;
+            for f in [fine, (i % 9) * 26_353_589 + i % 3] {
+                let (s, c) = sin_cos(f);
+                let t = f as f64 / (1u64 << 24) as f64;
+                assert!((s as f64 - t.sin() * unit).abs() <= 2.0, "sin {f}: {s}");
+                assert!((c as f64 - t.cos() * unit).abs() <= 2.0, "cos {f}: {c}");
+            }
+        }
+    }
+
+    #[test]
+    fn cells_reconstruct_within_a_step_and_code_their_corrections() {
+        let step = 0.001;
+        let mut seed = 11u64;
+        let mut c = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 160.0
+        };
+        let cells: Vec<[i64; 3]> =
+            (0..4000).map(|_| [c(), c(), c() / 16.0].map(|v| (v / step).round() as i64)).collect();
+        let points: Vec<Spherical> =
+            cells.iter().map(|k| quantise(k.map(|v| v as f64 * step), step).unwrap()).collect();
+        for (k, p) in cells.iter().zip(&points) {
+            let (at, fraction) = reconstruct_cell(*p);
+            assert!((0..3).all(|a| (at[a] - k[a]).abs() <= 1), "{k:?} -> {at:?}");
+            assert!(fraction.iter().all(|f| (-128..128).contains(f)));
+        }
+        let src = Source::Points(&points, None, Some(&cells));
+        let bytes = encode_chunk_as([0.0; 3], src, Frame::Cells, None);
+        let (_, back) = decode_points(&bytes, points.len(), false, Frame::Cells).unwrap();
+        assert_eq!(back.cells, Some(cells.clone()));
+        // A 1.9 reader knows no cells: layout 2 is unknown to it.
+        let err = decode_points(&bytes, points.len(), false, Frame::Layouts).unwrap_err();
+        assert!(err.contains("unknown layout 2"), "{err}");
+        let err = decode_points(&bytes[..bytes.len() / 2], points.len(), false, Frame::Cells).unwrap_err();
+        assert!(err.contains("the payload ends within point"), "{err}");
     }
 
     #[test]
