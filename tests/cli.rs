@@ -464,6 +464,9 @@ fn coarse_precisions_use_the_learned_transform_only_without_refinement() {
     assert!(coarse.contains("learned quant:") && !coarse.contains("learned: 0)"), "{coarse}");
     let direct = info(&["--precision", "0.2", "--direct", "--no-refine"]);
     assert!(direct.contains("model hash:      none") && direct.contains("learned: 0)"), "{direct}");
+    // --no-learned: neither the models nor a refinement filter (all fitted on training data).
+    let untrained = info(&["--precision", "0.2", "--no-learned"]);
+    assert!(untrained.contains("model hash:      none") && untrained.contains("refinement:      none"), "{untrained}");
     let fine = info(&[]);
     assert!(fine.contains("model hash:      none") && fine.contains("partition:       scan order"), "1 cm: {fine}");
     // Voxels: the models' 1 x 1 x 10 m when they are offered voxels, larger ones for direct alone.
@@ -474,6 +477,13 @@ fn coarse_precisions_use_the_learned_transform_only_without_refinement() {
         run(bin("pct-enc").arg(SAMPLE).arg("-o").arg(dir.path().join("x.pct")).args(["--direct", "--code-len", "9"]));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("--direct") && err.contains("--code-len"), "{err}");
+    let out = run(bin("pct-enc").arg(SAMPLE).arg("-o").arg(dir.path().join("x.pct")).args([
+        "--no-learned",
+        "--code-len",
+        "9",
+    ]));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--no-learned") && err.contains("--code-len"), "{err}");
 }
 
 #[test]

@@ -222,3 +222,21 @@ fn the_learned_quantisation_is_the_files_and_steers_the_rate() {
     }
     assert!(sizes[1] * 10 < sizes[0] * 8, "coarser steps, fewer bytes: {sizes:?}");
 }
+
+#[test]
+fn untrained_encoding_uses_no_learned_voxel_and_no_refinement_filter() {
+    let cloud = sample();
+    let parse = |b: &[u8]| {
+        let c = pct::container::parse(b, &Budget::new(Limits::default())).unwrap();
+        (c.header.model_hash, c.refine)
+    };
+    // Merged, so that filter 3 also writes a density table (spec §10.3) where it is named.
+    let trained = EncodeOptions { merge_duplicates: true, refine: Some(3), ..learned_opts(shipped(), 1) };
+    let with = encode(&cloud, &trained).unwrap();
+    assert_eq!(parse(&with), (shipped().hash(), Some(3)));
+    let without = encode(&cloud, &EncodeOptions { trained: false, ..trained.clone() }).unwrap();
+    assert_eq!(parse(&without), ([0; 32], None));
+    // What `trained: false` leaves is a file coded with neither asked for.
+    let plain = EncodeOptions { learned: None, refine: None, ..trained };
+    assert_eq!(without, encode(&cloud, &plain).unwrap());
+}

@@ -93,6 +93,11 @@ struct Args {
     /// in rate-distortion terms (fewer bits for about the same error).
     #[arg(long)]
     no_scan: bool,
+    /// Turn off every part whose weights were fitted on training data: the refinement filters
+    /// (spec §10.1; with them the density table, §10.3) and the learned transform, so that what
+    /// they gain can be measured.
+    #[arg(long, conflicts_with_all = ["code_len", "model"])]
+    no_learned: bool,
     /// Reject input with non-finite coordinates instead of dropping those points.
     #[arg(long)]
     strict: bool,
@@ -167,6 +172,7 @@ fn settings(args: &Args) -> Result<Settings, String> {
         no_flags: args.no_flags,
         no_colour: args.no_colour,
         no_scan: args.no_scan,
+        no_learned: args.no_learned,
         threads: args.threads,
         code_len: args.code_len,
         model: args.model.clone(),

@@ -75,6 +75,10 @@ struct Args {
     /// Never code in scan order (spec §8.10): always the voxel grid.
     #[arg(long)]
     no_scan: bool,
+    /// No part fitted on training data (pct-enc --no-learned): no refinement filter, no learned
+    /// transform.
+    #[arg(long, conflicts_with_all = ["code_len", "model"])]
+    no_learned: bool,
     /// With --merge-duplicates, write no density table (spec §10.3): one decoded point per cell.
     #[arg(long)]
     no_density: bool,
@@ -216,6 +220,7 @@ fn run(args: &Args, settings: &Settings) -> Result<(), String> {
                 chunk_points: args.chunk_points,
                 density: !args.no_density,
                 scan: !args.no_scan,
+                trained: !args.no_learned,
                 ..Default::default()
             };
             let t = Instant::now();

@@ -32,6 +32,14 @@ pub(super) const REFINE_MIN_GAIN: f64 = 0.05;
 
 /// Encodes a cloud. All coordinates must be finite (see [`PointCloud::drop_non_finite`]).
 pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, EncodeError> {
+    let untrained;
+    let opts = match opts.trained {
+        true => opts,
+        false => {
+            untrained = EncodeOptions { refine: None, learned: None, ..opts.clone() };
+            &untrained
+        }
+    };
     let cells = check(cloud, opts)?;
     let (lo, hi) = cloud.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
     check_extent(lo, hi, cells, opts.step)?;

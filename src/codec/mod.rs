@@ -113,6 +113,11 @@ pub struct EncodeOptions {
     /// 1000), code each point's cell exactly (spec §10.4, format 1.10): the decoded points are
     /// then the input's (lossless at the input's own grid). Off: spherical reconstruction, as 1.9.
     pub scan_cells: bool,
+    /// Use the parts whose weights were fitted on training data: the refinement filters (spec
+    /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3)
+    /// and, when `learned` is set, the learned transform. Off (`pct-enc --no-learned`): neither,
+    /// whatever `refine` and `learned` say, so that what they gain is measured against it.
+    pub trained: bool,
 }
 
 impl EncodeOptions {
@@ -167,6 +172,7 @@ impl Default for EncodeOptions {
             las_fields: false,
             scan_layouts: true,
             scan_cells: true,
+            trained: true,
         }
     }
 }

@@ -21,6 +21,7 @@ pub struct EncodeChoices {
     pub no_flags: bool,
     pub no_colour: bool,
     pub no_scan: bool,
+    pub no_learned: bool,
     pub threads: usize,
     pub code_len: Option<usize>,
     pub model: Option<PathBuf>,
@@ -72,6 +73,7 @@ impl Settings {
         // refinement it still wins at coarse steps when duplicates are kept, so it is offered there.
         let code_len = c.code_len.or_else(|| {
             (!c.direct
+                && !c.no_learned
                 && !c.merge_duplicates
                 && (c.no_refine || !allowed.contains(Feature::Refinement))
                 && c.precision >= pct::codec::LEARNED_DEFAULT_MIN_STEP)
@@ -96,6 +98,7 @@ impl Settings {
             colour: !c.no_colour,
             scan: !c.no_scan,
             las_fields: true,
+            trained: !c.no_learned,
             ..EncodeOptions::default()
         }
         .within(allowed);
