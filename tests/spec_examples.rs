@@ -24,6 +24,26 @@ fn direct_voxels(step: f64) -> EncodeOptions {
 }
 
 /// The examples: name, cloud, options.
+/// Two rings of a spinning sensor at the origin, 12 shots each 0.05 rad apart, the upper ring on a
+/// wall 8 m away, the lower on ground 1.7 m below, with integer reflectivities.
+fn scan_rings() -> PointCloud {
+    PointCloud {
+        positions: (0..24)
+            .map(|i| {
+                let azimuth = 0.05 * (i % 12) as f64;
+                if i < 12 {
+                    [8.0, 8.0 * azimuth.tan(), -0.4]
+                } else {
+                    let r = 1.7 / 0.25f64.tan();
+                    [r * azimuth.cos(), r * azimuth.sin(), -1.7]
+                }
+            })
+            .collect(),
+        intensity: Some((0..24).map(|i| (20 + i % 5) as f32).collect()),
+        ..PointCloud::default()
+    }
+}
+
 fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
     // The 1.1 examples name no refinement filter, so they stay 1.1 files.
     let opts = |step: f64| EncodeOptions {
@@ -167,21 +187,7 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             // 0.05 rad apart, the upper ring on a wall 8 m away, the lower on ground 1.7 m below,
             // with integer reflectivities; step 0.01, the file is 1.7 (partition 1).
             "scan-rings",
-            PointCloud {
-                positions: (0..24)
-                    .map(|i| {
-                        let azimuth = 0.05 * (i % 12) as f64;
-                        if i < 12 {
-                            [8.0, 8.0 * azimuth.tan(), -0.4]
-                        } else {
-                            let r = 1.7 / 0.25f64.tan();
-                            [r * azimuth.cos(), r * azimuth.sin(), -1.7]
-                        }
-                    })
-                    .collect(),
-                intensity: Some((0..24).map(|i| (20 + i % 5) as f32).collect()),
-                ..PointCloud::default()
-            },
+            scan_rings(),
             EncodeOptions { step: 0.01, threads: 1, refine: None, ..Default::default() },
         ),
         (
@@ -204,6 +210,17 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
                 ..PointCloud::default()
             },
             EncodeOptions { step: 0.01, threads: 1, refine: None, ..Default::default() },
+        ),
+        (
+            // Cells (spec §8.10, §10.4): `scan-rings` with every coordinate on the 1 mm grid, at
+            // step 0.001: each point's cell is coded after its residuals, and it decodes to the
+            // input exactly. The file is 1.10.
+            "scan-cells",
+            PointCloud {
+                positions: scan_rings().positions.iter().map(|p| p.map(|v| (v * 1000.0).round() / 1000.0)).collect(),
+                ..scan_rings()
+            },
+            EncodeOptions { step: 0.001, threads: 1, refine: None, ..Default::default() },
         ),
     ]
 }

@@ -121,10 +121,20 @@ pub fn reconstruct_cell(s: Spherical) -> ([i64; 3], [i64; 3]) {
 }
 
 /// Spec §10.4 (1.10): the position in metres of cell `cell` of a chunk whose centre cell is
-/// `centre_cell`: each coordinate `(centre_cell + cell) · step` in IEEE double arithmetic, which
-/// for an input on the grid of `step` is that input's value.
+/// `centre_cell`: each coordinate `m = centre_cell + cell` divided by `1 / step` when that is a
+/// whole number (steps such as 0.001 or 0.01: `m / 1000` is then the double nearest the decimal
+/// the input wrote), else `m · step`, one IEEE double operation either way.
 pub fn cell_position(centre_cell: [i64; 3], cell: [i64; 3], step: f64) -> [f64; 3] {
-    std::array::from_fn(|a| (centre_cell[a] + cell[a]) as f64 * step)
+    let inverse = 1.0 / step;
+    let whole = inverse == inverse.round() && inverse <= (1u64 << 53) as f64;
+    std::array::from_fn(|a| {
+        let m = (centre_cell[a] + cell[a]) as f64;
+        if whole {
+            m / inverse
+        } else {
+            m * step
+        }
+    })
 }
 
 /// Largest |centre / step| of a cells chunk: cells stay exact integers in a double.
