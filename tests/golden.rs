@@ -182,7 +182,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     (
         "kitti-raw-6000.bin 1 mm",
         "cb803ff0fbc1864fa6735bed712734dad03b4d177141141b2192d7e01d5e4aff",
-        "c03cac67e5e0e437e49274d1e5b36e6ada16cc92afc4635cab6810294d0630a6",
+        "d9ae7be7fef0037f120a7364ab03d715c66cc5d00c98240d9310d10ba65b3c1d",
     ),
     (
         "ply/bun000_head2000.ply 1 mm",
