@@ -62,11 +62,12 @@ struct Args {
     /// density table (§10.3), a file any 1.x reader decodes to the same points.
     #[arg(long)]
     no_refine: bool,
-    /// The newest format version to write, for readers that know no newer one: 1.6 codes no
-    /// file in scan order, 1.5 also drops the colours, 1.4 also the classification, returns and
-    /// classification flags, 1.3 also codes intensities as 1.3 did (larger), 1.2 also writes no
-    /// density table, 1.1 also no refinement filter. Default: 1.7 (the encoder still writes the
-    /// oldest version that has what a file uses).
+    /// The newest format version to write, for readers that know no newer one: 1.9 codes no
+    /// scan-order cells (a sweep on its own grid is then not lossless), 1.8 no beam layout, 1.7
+    /// no LAS fields, 1.6 no file in scan order, 1.5 also drops the colours, 1.4 also the
+    /// classification, returns and classification flags, 1.3 also codes intensities as 1.3 did
+    /// (larger), 1.2 also writes no density table, 1.1 also no refinement filter. Default: the
+    /// newest (the encoder still writes the oldest version that has what a file uses).
     #[arg(long, value_name = "1.N")]
     max_version: Option<String>,
     /// Drop intensity/reflectance even if the input has it.
@@ -92,6 +93,11 @@ struct Args {
     /// in rate-distortion terms (fewer bits for about the same error).
     #[arg(long)]
     no_scan: bool,
+    /// Turn off every part whose weights were fitted on training data: the refinement filters
+    /// (spec §10.1; with them the density table, §10.3) and the learned transform, so that what
+    /// they gain can be measured.
+    #[arg(long, conflicts_with_all = ["code_len", "model"])]
+    no_learned: bool,
     /// Reject input with non-finite coordinates instead of dropping those points.
     #[arg(long)]
     strict: bool,
@@ -166,6 +172,7 @@ fn settings(args: &Args) -> Result<Settings, String> {
         no_flags: args.no_flags,
         no_colour: args.no_colour,
         no_scan: args.no_scan,
+        no_learned: args.no_learned,
         threads: args.threads,
         code_len: args.code_len,
         model: args.model.clone(),

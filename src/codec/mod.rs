@@ -109,6 +109,15 @@ pub struct EncodeOptions {
     /// smaller: each point predicted from its own beam's previous shot, for sweeps not written
     /// ring after ring. Off: every chunk in the lag layout, as 1.7 codes it.
     pub scan_layouts: bool,
+    /// In scan order, where every input coordinate lies on the grid of `step` (within step /
+    /// 1000), code each point's cell exactly (spec §10.4, format 1.10): the decoded points are
+    /// then the input's (lossless at the input's own grid). Off: spherical reconstruction, as 1.9.
+    pub scan_cells: bool,
+    /// Use the parts whose weights were fitted on training data: the refinement filters (spec
+    /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3)
+    /// and, when `learned` is set, the learned transform. Off (`pct-enc --no-learned`): neither,
+    /// whatever `refine` and `learned` say, so that what they gain is measured against it.
+    pub trained: bool,
 }
 
 impl EncodeOptions {
@@ -128,6 +137,7 @@ impl EncodeOptions {
         self.scan &= has(Feature::ScanOrder);
         self.las_fields &= has(Feature::LasFields);
         self.scan_layouts &= has(Feature::ScanLayouts);
+        self.scan_cells &= has(Feature::ScanCells);
         self
     }
 
@@ -161,6 +171,8 @@ impl Default for EncodeOptions {
             scan: true,
             las_fields: false,
             scan_layouts: true,
+            scan_cells: true,
+            trained: true,
         }
     }
 }
