@@ -4,7 +4,7 @@ use super::fields::{
     colour_offset, record_class, record_colour, record_fields, record_flags, record_returns, RECORD_LEN,
 };
 use super::{is_laszip, las_error, malformed, FORMAT, MIN_HEADER};
-use crate::cloud::{LasMetadata, LasVlr, PointCloud};
+use crate::cloud::{charge_cloud, Attribute, LasMetadata, LasVlr, PointCloud};
 use crate::formats::FormatError;
 use crate::las_fields::LasFields;
 use crate::limits::Budget;
@@ -76,15 +76,9 @@ pub fn read(bytes: &[u8], budget: &Budget) -> Result<PointCloud, FormatError> {
         (0, Some(large)) => large.number_of_point_records,
         (legacy, _) => u64::from(legacy),
     };
-    budget.charge_points(n)?;
-    budget.charge("intensity", n, 4)?;
-    budget.charge("classification", n, 1)?;
-    budget.charge("returns", n, 2)?;
-    budget.charge("classification flags", n, 1)?;
     let colour_at = colour_offset(point_format);
-    if colour_at.is_some() {
-        budget.charge("colours", n, 6)?;
-    }
+    let carried = [Attribute::Intensity, Attribute::Classification, Attribute::Returns, Attribute::Flags];
+    charge_cloud(budget, n, carried.into_iter().chain(colour_at.map(|_| Attribute::Colour)))?;
     // The bytes after the point format's own fields are extra bytes (an Extra Bytes VLR may say
     // what they are; they are kept either way).
     let extra_len = record_len - RECORD_LEN[usize::from(point_format)];
