@@ -339,7 +339,7 @@ fn help_lists_examples_and_nan_policy() {
 type LasPoint = ([i64; 3], u32, u8, [u8; 2], [u16; 3]);
 
 #[test]
-fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
+fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale_by_default() {
     // The fixture has no CRS: give it a GeoTIFF key directory and a WKT record, as map tiles have.
     let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
     let mut orig = read(&std::fs::read(&fixture).unwrap(), Format::Las, &Budget::new(Limits::default())).unwrap();
@@ -357,9 +357,16 @@ fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
     let src = dir.path().join("crs.las");
     pct::formats::write(&orig, Format::Las, Default::default(), std::fs::File::create(&src).unwrap()).unwrap();
     let pct = dir.path().join("t.pct");
-    let enc = ok(bin("pct-enc").arg(&src).arg("-o").arg(&pct).args(["--precision", &meta.scale[0].to_string()]));
+    // No --precision: the tile's own scale, said; a precision given is used as it is.
+    let coarse = ok(bin("pct-enc").arg(&src).arg("-o").arg(&pct).args(["--precision", "0.05"]));
+    assert!(!stderr(&coarse).contains("own scale"), "{}", stderr(&coarse));
+    let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
+    assert!(info.contains("precision:       0.05 m"), "{info}");
+    let enc = ok(bin("pct-enc").arg(&src).arg("-o").arg(&pct).arg("-f"));
     // The user learns what an archive of this tile would lose.
     let said = String::from_utf8_lossy(&enc.stderr);
+    let scale = format!("coded at the tile's own scale, {} m, without loss", meta.scale[0]);
+    assert!(said.contains(&scale), "{said}");
     assert!(
         said.contains(
             "intensity, classification, returns, classification flags, colour, every other field of each LAS \

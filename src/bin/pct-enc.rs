@@ -15,7 +15,7 @@ const EXAMPLES: &str = "Examples:
   pct-enc sweep.bin -o sweep.pct                    # KITTI sweep at 1 cm
   pct-enc drive/*.bin -o archive/                   # many sweeps, archive/NAME.pct each
   pct-enc drive/*.bin                               # each beside its input, as NAME.pct
-  pct-enc tile.laz -o tile.pct --precision 0.001    # HD-map tile at 1 mm, CRS kept
+  pct-enc tile.laz -o tile.pct                      # HD-map tile at its own scale: every field exact
   cat scan.ply | pct-enc - -o - > scan.pct          # stdin to stdout
   pct-enc sweep.bin -o sweep.pct --precision 0.2    # coarse, every point kept, refined
   pct-enc sweep.bin -o sweep.pct --precision 0.2 --merge-duplicates   # smallest for its D1
@@ -42,9 +42,10 @@ struct Args {
     /// Input format (kitti, ply, pcd, las, laz); default: from the magic bytes, then the extension.
     #[arg(long, value_parser = |s: &str| common::parse_format(s, FORMATS))]
     format: Option<Format>,
-    /// Quantisation step in metres (e.g. 0.001 to 0.5).
-    #[arg(long, default_value = "0.01", value_parser = common::parse_precision, allow_hyphen_values = true)]
-    precision: f64,
+    /// Quantisation step in metres (e.g. 0.001 to 0.5); default 0.01, and for LAS/LAZ input the
+    /// tile's own scale (exact).
+    #[arg(long, value_parser = common::parse_precision, allow_hyphen_values = true)]
+    precision: Option<f64>,
     /// Code every voxel in direct mode, even where the learned transform would cost less.
     #[arg(long, conflicts_with_all = ["code_len", "model"])]
     direct: bool,
@@ -155,7 +156,8 @@ fn settings(args: &Args) -> Result<Settings, String> {
     let voxel_size =
         args.voxel_size.as_deref().map(common::parse_triple).transpose().map_err(|e| format!("--voxel-size {e}"))?;
     let choices = EncodeChoices {
-        precision: args.precision,
+        precision: args.precision.unwrap_or(pct::codec::EncodeOptions::default().step),
+        precision_from_las_scale: args.precision.is_none(),
         direct: args.direct,
         voxel_size,
         merge_duplicates: args.merge_duplicates,
@@ -209,7 +211,10 @@ fn encode_one(
     if let Some(note) = settings.attributes_note(&cloud) {
         say(note);
     }
-    let opts = settings.options(format.source_code());
+    let (opts, scale_note) = settings.options_for(&cloud, format.source_code());
+    if let Some(note) = scale_note {
+        say(note);
+    }
     let pct = encode(&cloud, &opts).map_err(|e| format!("{name}: {}", common::encode::encode_error(&e)))?;
     // What the file holds, read back from its header and index (spec §3).
     let file = pct::container::parse(&pct, &Budget::new(Limits::default())).map_err(|e| format!("{name}: {e}"))?;

@@ -11,6 +11,9 @@ use std::path::PathBuf;
 #[derive(Debug, Clone, Default)]
 pub struct EncodeChoices {
     pub precision: f64,
+    /// No precision was asked for: a LAS/LAZ input is coded at its own scale (exact, spec §8.11),
+    /// other inputs at `precision`.
+    pub precision_from_las_scale: bool,
     pub direct: bool,
     pub voxel_size: Option<[f64; 3]>,
     pub merge_duplicates: bool,
@@ -178,6 +181,21 @@ impl Settings {
     /// The encoder's options for an input of header format code `source_format` (spec §3).
     pub fn options(&self, source_format: u8) -> EncodeOptions {
         EncodeOptions { source_format, ..self.opts.clone() }
+    }
+
+    /// The options for `cloud`: [`Self::options`], on the grid of a LAS/LAZ input's own scale
+    /// when no precision was asked for, with a note that says so.
+    pub fn options_for(&self, cloud: &PointCloud, source_format: u8) -> (EncodeOptions, Option<String>) {
+        let opts = self.options(source_format);
+        match cloud.las.as_ref().filter(|_| self.choices.precision_from_las_scale) {
+            Some(las) => {
+                let step = las.finest_scale();
+                let note =
+                    format!("coded at the tile's own scale, {step} m, without loss (--precision for a coarser grid)");
+                (EncodeOptions { step, ..opts }, Some(note))
+            }
+            None => (opts, None),
+        }
     }
 }
 
