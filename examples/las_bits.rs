@@ -1,5 +1,6 @@
 //! Where a LAS tile's bits go: per field, PCT's LAS-field models (src/codec/las_fields.rs) in the
-//! tile's source order and in the codec's chunk order, against LAZ (the `laz` crate) of the same
+//! tile's source order, in the codec's chunk order, and in each chunk's acquisition order (with
+//! the bits of that order as a path, src/codec/las_order.rs), against LAZ (the `laz` crate) of the same
 //! records, whose share of each field is measured as what LAZ saves when that field is zeroed in
 //! every record. Also times the field coder against the `laz` crate's compress and decompress of
 //! the whole records (one thread each; on a loaded machine, a rough comparison).
@@ -91,14 +92,44 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         order.sort_unstable();
         let chunked: Vec<Vec<usize>> = order.chunks(32768).map(|c| c.iter().map(|p| p.2).collect()).collect();
         let source: Vec<Vec<usize>> = (0..n).collect::<Vec<_>>().chunks(32768).map(<[usize]>::to_vec).collect();
-        let mut ours = [[0.0f64; FIELD_NAMES.len()]; 2];
-        for (k, runs) in [&source, &chunked].into_iter().enumerate() {
+        // Each chunk in acquisition order, with the bits of its path over the chunk's cells (see
+        // src/codec/las_order.rs), decoded back and timed (one thread).
+        let (mut path_bits, mut path_enc_s, mut path_dec_s) = (0usize, 0.0, 0.0);
+        let mut acquired: Vec<Vec<usize>> = Vec::new();
+        for run in &chunked {
+            let cells: Vec<[u32; 3]> = run
+                .iter()
+                .map(|&i| std::array::from_fn(|a| ((cloud.positions[i][a] - lo[a]) / scale[0]).round() as u32))
+                .collect();
+            let mut places: Vec<u32> = (0..run.len() as u32).collect();
+            places.sort_by_key(|&k| run[k as usize]);
+            let returns: Option<Vec<[u8; 2]>> = cloud.returns.as_ref().map(|r| run.iter().map(|&i| r[i]).collect());
+            let t = Instant::now();
+            let mut enc = Encoder::new();
+            pct::codec::las_order::code_path(&mut enc, &cells, returns.as_deref(), Some(&places))?;
+            let coded = enc.finish();
+            path_enc_s += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let path = pct::codec::las_order::code_path(&mut Decoder::new(&coded), &cells, returns.as_deref(), None)?;
+            path_dec_s += t.elapsed().as_secs_f64();
+            assert_eq!(path.as_deref(), Some(&places[..]), "the path decodes back");
+            path_bits += coded.len() * 8;
+            acquired.push(places.iter().map(|&k| run[k as usize]).collect());
+        }
+        println!(
+            "  acquisition order within chunks: {:.2} bits/point; encode {:.1}, decode {:.1} Mpoints/s (one thread)",
+            path_bits as f64 / n as f64,
+            n as f64 / path_enc_s / 1e6,
+            n as f64 / path_dec_s / 1e6
+        );
+        let mut ours = [[0.0f64; FIELD_NAMES.len()]; 3];
+        for (k, runs) in [&source, &chunked, &acquired].into_iter().enumerate() {
             for run in runs {
                 let c = cost(fields, &widths, run.iter().copied());
                 ours[k].iter_mut().zip(c).for_each(|(a, b)| *a += b);
             }
         }
-        println!("  {:<16} {:>10} {:>12} {:>12}", "bits/point", "LAZ", "PCT source", "PCT chunks");
+        println!("  {:<16} {:>10} {:>12} {:>12} {:>12}", "bits/point", "LAZ", "PCT source", "PCT chunks", "PCT path");
         for (name, bytes) in &parts {
             let mut zeroed = records.clone();
             for rec in zeroed.chunks_exact_mut(len) {
@@ -115,11 +146,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 }
             };
             println!(
-                "  {:<16} {:>10.2} {:>12.2} {:>12.2}",
+                "  {:<16} {:>10.2} {:>12.2} {:>12.2} {:>12.2}",
                 name,
                 saved * 8.0 / n as f64,
                 pick(&ours[0]) / n as f64,
-                pick(&ours[1]) / n as f64
+                pick(&ours[1]) / n as f64,
+                pick(&ours[2]) / n as f64
             );
         }
         // Speed: the field coder over the chunks, against laz of the whole records.

@@ -14,6 +14,7 @@ pub mod direct;
 mod encoder;
 mod grid;
 pub mod las_fields;
+pub mod las_order;
 pub mod learned;
 mod mode;
 mod parallel;
