@@ -16,11 +16,21 @@ use std::sync::Arc;
 const GOLDEN: &[(&str, &str, &str)] = &[
     (
         "las/1.2-with-color.las LAS fields",
-        "c58974925a3ed90b953a8b19ac1fe29d502ecaf74628cf9d7bd319722eb6ed88",
+        "fd5beb50f1a57f79b5ecbe0a33bbd2f5f745355c4e65c4899412b2000878404b",
         "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
     ),
     (
         "las/fullwave.laz LAS fields",
+        "957db7be0f50986cfb45aa9b020d95d5f8a0dfadc24088f588920aa3d986bef1",
+        "1388ec6cdeb2bd4cbd4cd8be90a5d894be484a0be5531198fb69a4c5d8a0869d",
+    ),
+    (
+        "las/1.2-with-color.las LAS fields as 1.8",
+        "c58974925a3ed90b953a8b19ac1fe29d502ecaf74628cf9d7bd319722eb6ed88",
+        "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
+    ),
+    (
+        "las/fullwave.laz LAS fields as 1.8",
         "86ff41180b2d465acb2cfb096d693e4b2c6c52bdd5a1262b83488c9099156314",
         "91a930b3905e0759961abcd80905af150d386ec2ac4c78ed20d6ac628dea586e",
     ),
@@ -344,7 +354,10 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
         add(&format!("{las} no flags"), &cloud, EncodeOptions { flags: false, step: 0.05, ..opts.clone() });
         // Every field of the records too (spec §8.11, 1.8), at the tiles' own scale.
         let scale = cloud.las.as_ref().unwrap().finest_scale();
-        add(&format!("{las} LAS fields"), &cloud, EncodeOptions { las_fields: true, step: scale, ..opts });
+        let fields = EncodeOptions { las_fields: true, step: scale, ..opts };
+        add(&format!("{las} LAS fields"), &cloud, fields.clone());
+        // And in chunk order, as 1.8 (before the acquisition order, §8.11.9) coded them.
+        add(&format!("{las} LAS fields as 1.8"), &cloud, EncodeOptions { las_order: false, ..fields });
     }
     for other in ["ply/bun000_head2000.ply", "ply/hdl32e_head4000.ply", "pcd/bun0.pcd", "pcd/car6.pcd"] {
         let cloud = fixture(other);
@@ -381,7 +394,7 @@ fn encoder_and_decoder_output_are_unchanged() {
             None => mismatches.push(format!("{name}: not in the table")),
         }
     }
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=9).collect::<Vec<u16>>(), "every format version");
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=10).collect::<Vec<u16>>(), "every format version");
     assert!(scan > 0 && learned >= 2, "{scan} scan-order files, {learned} with learned voxels");
     assert!(bless || GOLDEN.len() == cases.len(), "{} recorded cases, {} run", GOLDEN.len(), cases.len());
     assert!(mismatches.is_empty(), "output changed:\n{}", mismatches.join("\n"));

@@ -275,3 +275,25 @@ fn sources_in_gps_time_order_come_back_in_it() {
     assert_eq!(sorted(las_view(&written(&back, Format::Las))), sorted(las_view(&written(&cloud, Format::Las))));
     eprintln!("{ordered} sources in order of GPS time");
 }
+
+/// From 1.10 a chunk's points decode in their acquisition order (spec §8.11.9): a tile of one
+/// chunk that is not in order of GPS time comes back record for record in its source order; as 1.8
+/// coded it, in chunk order, only as the same multiset.
+#[test]
+fn a_chunk_decodes_in_acquisition_order() {
+    let (_, bytes) = sources().into_iter().find(|(name, _)| name == "fullwave.laz").unwrap();
+    let source = read(&bytes, Format::Laz, &budget()).unwrap();
+    assert!(!pct::codec::las_fields::is_gps_ordered(source.las_fields.as_ref().unwrap(), source.returns.as_deref()));
+    let opts = pct::codec::EncodeOptions { step: own_scale(&source), las_fields: true, ..Default::default() };
+    let with_order = pct::codec::encode(&source, &opts).unwrap();
+    let as_1_8 = pct::codec::encode(&source, &pct::codec::EncodeOptions { las_order: false, ..opts }).unwrap();
+    let decoded = |file: &[u8]| pct::codec::decode(file, &pct::codec::DecodeOptions::default()).unwrap();
+    let (back, old) = (decoded(&with_order), decoded(&as_1_8));
+    assert_eq!((back.header.version_minor, back.header.chunk_count, old.header.version_minor), (10, 1, 8));
+    assert_same(&las_view(&written(&back.cloud, Format::Las)), &las_view(&bytes), "fullwave.laz in its order");
+    let old = las_view(&written(&old.cloud, Format::Las));
+    assert_ne!(old.records, las_view(&bytes).records, "chunk order is not the source's");
+    assert_same(&sorted(old), &sorted(las_view(&bytes)), "fullwave.laz as 1.8, sorted");
+    // The order costs less than it saves.
+    assert!(with_order.len() < as_1_8.len(), "{} bytes with the order, {} without", with_order.len(), as_1_8.len());
+}

@@ -112,6 +112,19 @@ impl<I: Copy, R: Copy> Columns<I, R> {
         self.zip(Some(other), &mut Append);
     }
 
+    /// The values of points `order[0]`, `order[1]`, ...
+    pub(super) fn permute(&mut self, order: &[usize]) {
+        struct Permute<'a>(&'a [usize]);
+        impl ColumnOp for Permute<'_> {
+            fn apply<T: Copy>(&mut self, to: &mut Option<Vec<T>>, _: Option<&Vec<T>>) {
+                if let Some(v) = to {
+                    crate::cloud::permute(v, self.0);
+                }
+            }
+        }
+        self.zip(None, &mut Permute(order));
+    }
+
     /// Keeps the values of the points where `keep` is true.
     pub(super) fn retain(&mut self, keep: &[bool]) {
         struct Retain<'a>(&'a [bool]);

@@ -9,7 +9,7 @@ use super::grid::{unmorton, Geometry};
 use super::mode::{MODE_DIRECT, MODE_LEARNED};
 use super::parallel::{parallel_map, worker_count};
 use super::refine::placement::Placement;
-use super::{direct, las_fields, learned, refine, region, scan, DecodeError, DecodeOptions, Decoded};
+use super::{direct, las_fields, las_order, learned, refine, region, scan, DecodeError, DecodeOptions, Decoded};
 use crate::cloud::{PointCloud, ALL_ATTRIBUTE_BYTES, POSITION_BYTES};
 use crate::container::{self, ContainerError, Header, PARTITION_SCAN};
 use crate::entropy::Decoder;
@@ -92,8 +92,14 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
     // density table the chunk's points and attributes are copied once more (38): 308 (spec §9.2).
     let refine_bytes = if filter.is_some() { 32 + 24 + 8 + 24 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 }
         + if density.is_some() { POSITION_BYTES + ALL_ATTRIBUTE_BYTES } else { 0 };
+    // Spec §8.11.9: a chunk's acquisition order.
+    let order_bytes = if h.has_las_fields() && h.version_minor >= container::LAS_ORDER_MINOR {
+        las_order::SCRATCH_BYTES_PER_POINT
+    } else {
+        0
+    };
     let per_chunk = largest
-        .saturating_mul(POSITION_BYTES + ALL_ATTRIBUTE_BYTES + 12 + 12 + refine_bytes)
+        .saturating_mul(POSITION_BYTES + ALL_ATTRIBUTE_BYTES + 12 + 12 + refine_bytes + order_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
     budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, chunks.len()) as u64)?;
     let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
@@ -232,6 +238,9 @@ impl ChunkDecoder<'_> {
         let mut cells = Vec::new();
         // With a refinement filter: each direct point's grid cell and its index in `positions`.
         let (mut direct_cells, mut direct_at): (Vec<[u64; 3]>, Vec<usize>) = (Vec::new(), Vec::new());
+        // Spec §8.11.9: with an acquisition order, every point's grid cell.
+        let las_order = h.has_las_fields() && h.version_minor >= container::LAS_ORDER_MINOR;
+        let mut las_cells: Vec<[u64; 3]> = Vec::new();
         let mut prev_key: Option<u64> = None;
         for voxel in 0..e.voxel_count {
             // Spec §8.1.
@@ -281,6 +290,9 @@ impl ChunkDecoder<'_> {
                         err(format!("voxel {voxel}: more points than the chunk's {n} allow ({left} were left for it)"))
                     }
                 })?;
+                if las_order {
+                    las_cells.extend(cells.iter().map(|&c| geometry.global_cell(v, c)));
+                }
                 if refinement.is_some() {
                     let at = positions.len();
                     direct_at.extend(at..at + cells.len());
@@ -319,7 +331,17 @@ impl ChunkDecoder<'_> {
         if positions.len() != n {
             return Err(err(format!("decoded {} points, the index says {n}", positions.len())));
         }
-        // Spec §8.11: the LAS fields after the last voxel.
+        // Spec §8.11.9: the chunk's acquisition order, then (§8.11) the LAS fields in it.
+        let path = if las_order {
+            let cells = las_order::chunk_cells(&las_cells).filter(|c| c.len() == n).unwrap_or_default();
+            let path = las_order::code_path(&mut dec, &cells, values.returns.as_deref(), None).map_err(err)?;
+            if path.as_ref().is_some_and(|p| p.len() != n) {
+                return Err(err(format!("an acquisition order of {} points, the index says {n}", cells.len())));
+            }
+            path
+        } else {
+            None
+        };
         let las_fields = h
             .has_las_fields()
             .then(|| las_fields::decode(&mut dec, n, self.las_extra_bytes))
@@ -345,6 +367,11 @@ impl ChunkDecoder<'_> {
             } else {
                 (positions, values) = with_added_points(&positions, &values, &direct_at, &refined, &added);
             }
+        }
+        if let Some(path) = path {
+            let order: Vec<usize> = path.into_iter().map(|i| i as usize).collect();
+            crate::cloud::permute(&mut positions, &order);
+            values.permute(&order);
         }
         Ok(Some(ChunkPoints { positions, values, modes, las_fields }))
     }

@@ -13,7 +13,7 @@ use super::mode::{
 use super::parallel::{parallel_map, worker_count};
 use super::refine::density::density_table;
 use super::refine::placement::{refine_sse, refined_positions, RefineSse};
-use super::{direct, las_fields, learned, refine, scan, EncodeError, EncodeOptions};
+use super::{direct, las_fields, las_order, learned, refine, scan, EncodeError, EncodeOptions};
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
@@ -98,7 +98,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let any_learned = coded.iter().any(|c| c.modes[1] > 0);
     let model = opts.learned.as_deref().filter(|_| any_learned);
     let header = Header {
-        version_minor: 0,
+        // Spec §8.11.9: the chunks' acquisition orders came with 1.10.
+        version_minor: if las.as_ref().is_some_and(|l| l.order) { container::LAS_ORDER_MINOR } else { 0 },
         // Learned voxels of a merged file decode to their unmerged point count.
         point_count: coded.iter().map(|c| c.entry.point_count as u64).sum(),
         voxel_count,
@@ -347,6 +348,8 @@ struct LasCoding<'a> {
     widths: Vec<u8>,
     /// The cloud is in order of GPS time, which the decoder restores.
     gps_ordered: bool,
+    /// Each chunk codes its acquisition order (spec §8.11.9).
+    order: bool,
 }
 
 impl<'a> LasCoding<'a> {
@@ -365,6 +368,7 @@ impl<'a> LasCoding<'a> {
             fields,
             widths: las_fields::extra_widths(vlrs, fields.extra_len),
             gps_ordered: las_fields::is_gps_ordered(fields, returns),
+            order: opts.las_order,
         }))
     }
 }
@@ -478,13 +482,7 @@ impl ChunkCoder<'_> {
             _ => RefineSse::default(),
         };
         if let Some(l) = self.las {
-            las_fields::encode(
-                &mut enc,
-                l.fields,
-                &l.widths,
-                l.gps_ordered,
-                input.points.iter().map(|p| p.index as usize),
-            );
+            self.code_las_fields(&mut enc, l, input);
         }
         CodedChunk { entry, bytes: enc.finish(), modes, refine_sse }
     }
@@ -541,6 +539,41 @@ impl ChunkCoder<'_> {
     }
 
     /// A point's global grid cell.
+    /// Spec §8.11: the chunk's LAS fields; from 1.10 (§8.11.9) after the chunk's acquisition order
+    /// (its points in source order), a path over its cells, where the path and the fields in that
+    /// order cost less than the fields in chunk order.
+    fn code_las_fields(&self, enc: &mut Encoder, l: &LasCoding, input: &ChunkInput) {
+        let chunk: Vec<usize> = input.points.iter().map(|p| p.index as usize).collect();
+        let mut order = chunk.clone();
+        if l.order {
+            let global: Vec<[u64; 3]> = input.points.iter().map(|p| self.global_cell(p)).collect();
+            let returns: Option<Vec<[u8; 2]>> = input.values.returns.as_ref().map(|r| {
+                // Spec §8.7: number of returns × 16 + return number.
+                chunk.iter().map(|&i| [r[i] & 15, r[i] >> 4]).collect()
+            });
+            let mut places: Vec<u32> = (0..chunk.len() as u32).collect();
+            places.sort_by_key(|&k| chunk[k as usize]);
+            let fields_bits =
+                |o: &mut dyn Iterator<Item = usize>| -> f64 { las_fields::cost(l.fields, &l.widths, o).iter().sum() };
+            let cells = las_order::chunk_cells(&global).filter(|cells| {
+                let mut trial = Encoder::new();
+                let coded = las_order::code_path(&mut trial, cells, returns.as_deref(), Some(&places));
+                let path_bits = (trial.finish().len() * 8) as f64;
+                let acquired = path_bits + fields_bits(&mut places.iter().map(|&k| chunk[k as usize]));
+                matches!(coded, Ok(Some(_))) && acquired < fields_bits(&mut chunk.iter().copied())
+            });
+            let coded = match &cells {
+                Some(cells) => las_order::code_path(enc, cells, returns.as_deref(), Some(&places)),
+                None => las_order::code_path(enc, &[], None, None),
+            };
+            debug_assert!(coded.is_ok(), "the encoder's path codes");
+            if cells.is_some() {
+                order = places.iter().map(|&k| chunk[k as usize]).collect();
+            }
+        }
+        las_fields::encode(enc, l.fields, &l.widths, l.gps_ordered, order.into_iter());
+    }
+
     fn global_cell(&self, p: &SortedPoint) -> [u64; 3] {
         self.geometry.global_cell(unmorton(p.voxel), self.shape.cell(p.cell).unwrap_or([0; 3]))
     }

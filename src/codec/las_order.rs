@@ -1,7 +1,6 @@
-//! The acquisition order of a chunk's points: a path over the chunk's decoded cells, so that the
-//! LAS fields, which follow the scanner (GPS time, scan angle, scan flags), can be coded in the
-//! order the scanner made the points. A measurement (`examples/las_bits.rs`), not yet part of the
-//! format.
+//! The acquisition order of a chunk's points (spec §8.11.9, 1.10): a path over the chunk's decoded
+//! cells, so that the LAS fields, which follow the scanner (GPS time, scan angle, scan flags), are
+//! coded in the order the scanner made the points, and the points decode in that order.
 //!
 //! The path goes pulse after pulse, using the points' returns (which the decoder has before the
 //! LAS fields): after return r of n < r comes return r + 1 of n of the same pulse, predicted from
@@ -33,6 +32,22 @@ const TARGET_CELL_POINTS: u64 = 16;
 /// A candidate's distance from a prediction: squared horizontal distance, then vertical (the
 /// heights of consecutive pulses vary most, over vegetation).
 type Distance = (u64, u64);
+
+/// The most a chunk's cells may span on an axis for a path (squared distances then fit 64 bits).
+const MAX_EXTENT: u64 = 1 << 30;
+
+/// Bytes a chunk's path takes to decode, per point, at most: the cells (global and relative),
+/// the spatial hash (its members, visited flags, Fenwick tree, index), the path and the
+/// reordering of the chunk's points and values (spec §9.2).
+pub const SCRATCH_BYTES_PER_POINT: u64 = 24 + 12 + 4 + 1 + 4 + 40 + 4 + 8 + 24 + 16;
+
+/// A chunk's global grid cells relative to their lowest corner, `None` when they span
+/// [`MAX_EXTENT`] or more on an axis (such a chunk has no path).
+pub fn chunk_cells(global: &[[u64; 3]]) -> Option<Vec<[u32; 3]>> {
+    let lo: [u64; 3] = std::array::from_fn(|a| global.iter().map(|c| c[a]).min().unwrap_or(0));
+    let fits = global.iter().all(|c| (0..3).all(|a| c[a] - lo[a] < MAX_EXTENT));
+    fits.then(|| global.iter().map(|c| std::array::from_fn(|a| (c[a] - lo[a]) as u32)).collect())
+}
 
 /// Why a path could not be decoded.
 pub type OrderError = String;
@@ -152,8 +167,9 @@ impl<'a> Unvisited<'a> {
 
     fn distance(&self, i: u32, pred: [i64; 3]) -> Distance {
         let c = self.cells[i as usize];
+        // Cells below MAX_EXTENT and predictions within twice that of them: each square fits.
         let d = |a: usize| (i64::from(c[a]) - pred[a]).unsigned_abs();
-        (d(0).pow(2) + d(1).pow(2), d(2))
+        (d(0).pow(2).saturating_add(d(1).pow(2)), d(2))
     }
 
     /// Adds the unvisited points of the cells at Chebyshev distance `r` from `centre` to `found`,
@@ -266,9 +282,9 @@ fn choose_shift(cells: &[[u32; 3]], returns: Option<&[[u8; 2]]>) -> Option<u32> 
 }
 
 /// Codes the path `order` (every point of the chunk once, by its place in `cells`, the chunk's
-/// decoded grid cells, with their `returns` where the file has them) when given, or decodes one;
-/// returns the path. `None`: no path was coded (the encoder found no cell size for the chunk),
-/// and the chunk keeps its decoding order.
+/// cells from [`chunk_cells`], with their `returns` where the file has them), or decodes one;
+/// returns the path. `None`: no path (the encoder's `order` is `None`, or it found no cell size
+/// for the chunk), and the chunk keeps its decoding order.
 pub fn code_path<C: Coder>(
     c: &mut C,
     cells: &[[u32; 3]],

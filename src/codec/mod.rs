@@ -106,6 +106,10 @@ pub struct EncodeOptions {
     /// or merged duplicates, whose points are not the input's. Off by default so that a caller
     /// asking for an older format gets one; `pct-enc` turns it on unless `--max-version` is below 1.8.
     pub las_fields: bool,
+    /// With `las_fields`: each chunk codes its points' acquisition order as a path, and the LAS
+    /// fields in that order, where that is smaller (spec §8.11.9, 1.10); the decoder gives the
+    /// points of such a chunk in that order. Off: the fields in chunk order, as 1.8 codes them.
+    pub las_order: bool,
     /// In scan order, let a chunk take the beam layout (spec §8.10.1, format 1.9) where that is
     /// smaller: each point predicted from its own beam's previous shot, for sweeps not written
     /// ring after ring. Off: every chunk in the lag layout, as 1.7 codes it.
@@ -129,6 +133,7 @@ impl EncodeOptions {
         self.scan &= has(Feature::ScanOrder);
         self.las_fields &= has(Feature::LasFields);
         self.scan_layouts &= has(Feature::ScanLayouts);
+        self.las_order &= has(Feature::LasOrder);
         self
     }
 
@@ -162,6 +167,7 @@ impl Default for EncodeOptions {
             scan: true,
             las_fields: false,
             scan_layouts: true,
+            las_order: true,
         }
     }
 }

@@ -73,6 +73,10 @@ pub const PARTITION_SCAN: u8 = 1;
 /// [`write`] caller asks for it with this `version_minor` in a partition 1 header.
 pub const SCAN_LAYOUTS_MINOR: u16 = 9;
 const _: () = assert!(raw::VERSION_MINOR >= SCAN_LAYOUTS_MINOR);
+/// The minor version from which each chunk of a file with LAS fields codes its acquisition order
+/// (spec §8.11.9): a [`write`] caller asks for it with this `version_minor`.
+pub const LAS_ORDER_MINOR: u16 = 10;
+const _: () = assert!(raw::VERSION_MINOR >= LAS_ORDER_MINOR);
 
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
 pub const TAG_INDEX: [u8; 4] = *b"CIDX";
@@ -279,6 +283,7 @@ impl Header {
             .with_if(Feature::ScanOrder, self.partition == PARTITION_SCAN)
             .with_if(Feature::LasFields, a(ATTR_LAS_FIELDS))
             .with_if(Feature::ScanLayouts, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_LAYOUTS_MINOR)
+            .with_if(Feature::LasOrder, a(ATTR_LAS_FIELDS) && self.version_minor >= LAS_ORDER_MINOR)
     }
 
     fn to_raw(&self) -> FileHeader {

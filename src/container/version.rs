@@ -28,11 +28,13 @@ pub enum Feature {
     LasFields,
     /// Scan-order chunks that name their layout, and the beam layout (spec §8.10.1).
     ScanLayouts,
+    /// LAS fields coded in each chunk's acquisition order, a path over its points (spec §8.11.9).
+    LasOrder,
 }
 
 /// Every feature with the minor version that brought it, oldest first. Format 1.1 (the first
 /// release) is everything else: grid partition, direct and learned voxels, intensity, LAS metadata.
-pub const FEATURES: [(Feature, u16); 10] = [
+pub const FEATURES: [(Feature, u16); 11] = [
     (Feature::Refinement, 2),
     (Feature::DensityTable, 3),
     (Feature::IntensityByCell, 4),
@@ -43,6 +45,7 @@ pub const FEATURES: [(Feature, u16); 10] = [
     (Feature::ScanOrder, 7),
     (Feature::LasFields, 8),
     (Feature::ScanLayouts, 9),
+    (Feature::LasOrder, 10),
 ];
 
 /// The oldest minor version a writer stamps (1.0 was a pre-release).
