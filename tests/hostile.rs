@@ -27,6 +27,45 @@ fn small_file() -> Vec<u8> {
     encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap()
 }
 
+/// A LAS tile of 160 points (spec §8.11, format 1.10): four scan lines of pulses across two
+/// chunks, some of two returns, with GPS times and scan angles, each chunk with its acquisition
+/// order (§8.11.9).
+fn las_file() -> Vec<u8> {
+    use pct::las_fields::Record;
+    let (mut positions, mut returns) = (Vec::new(), Vec::new());
+    let mut fields = pct::LasFields::new(1, 0);
+    for line in 0..4 {
+        for pulse in 0..32 {
+            let x = if line % 2 == 0 { pulse } else { 31 - pulse } as f64 * 0.3;
+            let count = if pulse % 3 == 0 { 2 } else { 1 };
+            for r in 1..=count {
+                positions.push([
+                    x + 0.1 * r as f64,
+                    line as f64 * 0.8,
+                    10.0 - 4.0 * (r - 1) as f64 + (pulse % 5) as f64 * 0.2,
+                ]);
+                returns.push([r, count]);
+                let time = 1000.0 + (line * 32 + pulse) as f64 * 1e-5;
+                fields.push(&Record { gps_time: time.to_bits(), scan_angle: pulse as i16 - 16, ..Record::default() });
+            }
+        }
+    }
+    let n = positions.len();
+    let cloud = PointCloud {
+        positions,
+        intensity: Some((0..n).map(|i| (i % 11) as f32).collect()),
+        returns: Some(returns),
+        las: Some(pct::LasMetadata { version: (1, 2), point_format: 1, scale: [0.01; 3], ..Default::default() }),
+        las_fields: Some(fields),
+        ..PointCloud::default()
+    };
+    let opts = EncodeOptions { step: 0.01, chunk_points: 90, las_fields: true, ..Default::default() };
+    let file = encode(&cloud, &opts).unwrap();
+    let without = encode(&cloud, &EncodeOptions { las_order: false, ..opts }).unwrap();
+    assert!(file.len() < without.len(), "the chunks code their order: {} bytes, {} without", file.len(), without.len());
+    file
+}
+
 /// 300 points of two rings around a sensor at the origin, with intensities, in scan order (spec
 /// §8.10), in three chunks.
 fn scan_file() -> Vec<u8> {
@@ -127,11 +166,13 @@ fn valid_file_decodes() {
     let dense = decode(&dense_file(), &opts()).unwrap();
     assert_eq!(dense.cloud.classification.map(|c| c.len()), Some(dense.cloud.positions.len()));
     assert_eq!(decode(&scan_file(), &opts()).unwrap().cloud.intensity.map(|i| i.len()), Some(300));
+    let las = decode(&las_file(), &opts()).unwrap();
+    assert_eq!((las.header.version_minor, las.cloud.las_fields.map(|f| f.len())), (10, Some(172)));
 }
 
 #[test]
 fn every_truncation_is_an_error() {
-    for bytes in [small_file(), refined_file(), dense_file(), scan_file()] {
+    for bytes in [small_file(), refined_file(), dense_file(), scan_file(), las_file()] {
         for n in 0..bytes.len() {
             let e = decode(&bytes[..n], &opts()).expect_err(&format!("prefix of {n} bytes decoded"));
             assert_readable(&e);
@@ -151,7 +192,7 @@ fn every_flipped_byte_is_caught_by_a_checksum() {
 
 #[test]
 fn every_flipped_byte_behind_resealed_checksums_is_an_error_or_a_valid_decode() {
-    for bytes in [small_file(), refined_file(), dense_file(), scan_file()] {
+    for bytes in [small_file(), refined_file(), dense_file(), scan_file(), las_file()] {
         flips_behind_resealed_checksums(&bytes);
     }
 }

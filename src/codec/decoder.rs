@@ -335,8 +335,8 @@ impl ChunkDecoder<'_> {
         let path = if las_order {
             let cells = las_order::chunk_cells(&las_cells).filter(|c| c.len() == n).unwrap_or_default();
             let path = las_order::code_path(&mut dec, &cells, values.returns.as_deref(), None).map_err(err)?;
-            if path.as_ref().is_some_and(|p| p.len() != n) {
-                return Err(err(format!("an acquisition order of {} points, the index says {n}", cells.len())));
+            if let Some(p) = path.as_ref().filter(|p| p.len() != n) {
+                return Err(err(format!("an acquisition order of {} points, the index says {n}", p.len())));
             }
             path
         } else {
