@@ -52,8 +52,9 @@ impl BitModel {
     }
 }
 
-/// Range encoder writing into a byte vector.
-#[derive(Debug)]
+/// Range encoder writing into a byte vector (a clone codes on from where it was, so that an encoder
+/// can try two codings and keep the smaller).
+#[derive(Debug, Clone)]
 pub struct Encoder {
     low: u64,
     range: u32,

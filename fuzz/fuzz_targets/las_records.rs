@@ -1,10 +1,12 @@
 //! LAS records round trip: a cloud of any point format (0 - 10) with any extra bytes, made from
 //! the input bytes, written as LAS or LAZ and read back, must have the same records (every field,
-//! spec §5 and `formats::las`); and its LAS fields coded by the chunk coder (spec §8.11) in a
-//! scrambled order must decode to the same fields in that order.
+//! spec §5 and `formats::las`); its LAS fields coded by the chunk coder (spec §8.11) in a
+//! scrambled order must decode to the same fields in that order; that order coded as an
+//! acquisition order over the points' cells (§8.11.9) must decode to itself; and the input
+//! decoded as an acquisition order gives an error or a path of every point once, never a panic.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use pct::codec::las_fields;
+use pct::codec::{las_fields, las_order};
 use pct::entropy::{Decoder, Encoder};
 use pct::formats::{read, write, Format, WriteOptions};
 use pct::las_fields::{Layout, Record, WAVE_LEN};
@@ -60,6 +62,23 @@ fuzz_target!(|data: &[u8]| {
     let (back, _) = las_fields::decode(&mut Decoder::new(&bytes), order.len(), u64::MAX).expect("decodes what it coded");
     for (k, &i) in order.iter().enumerate() {
         assert_eq!(back.record(k), fields.record(i), "point {i} (coded {k}th)");
+    }
+
+    // The acquisition order (spec §8.11.9): the scrambled order as a path over the points' cells.
+    let global: Vec<[u64; 3]> = cloud.positions.iter().map(|p| p.map(|c| (c * 100.0).round() as u64)).collect();
+    let cells = las_order::chunk_cells(&global).expect("16-bit cells fit");
+    let returns = cloud.returns.as_deref();
+    let places: Vec<u32> = order.iter().map(|&i| i as u32).collect();
+    let mut enc = Encoder::new();
+    let coded = las_order::code_path(&mut enc, &cells, returns, Some(&places)).expect("codes its own path");
+    assert!(coded.as_ref().is_none_or(|p| *p == places), "the path coded is the order given");
+    let bytes = enc.finish();
+    let decoded = las_order::code_path(&mut Decoder::new(&bytes), &cells, returns, None).expect("decodes what it coded");
+    assert_eq!(decoded, coded);
+    if let Ok(Some(path)) = las_order::code_path(&mut Decoder::new(data), &cells, returns, None) {
+        let mut seen = vec![false; n];
+        assert!(path.iter().all(|&i| !std::mem::replace(&mut seen[i as usize], true)), "each point once");
+        assert_eq!(path.len(), n);
     }
 
     // The LAS writer and reader.

@@ -481,10 +481,11 @@ impl ChunkCoder<'_> {
             }
             _ => RefineSse::default(),
         };
-        if let Some(l) = self.las {
-            self.code_las_fields(&mut enc, l, input);
-        }
-        CodedChunk { entry, bytes: enc.finish(), modes, refine_sse }
+        let bytes = match self.las {
+            Some(l) => self.code_las_fields(enc, l, input),
+            None => enc.finish(),
+        };
+        CodedChunk { entry, bytes, modes, refine_sse }
     }
 
     /// The learned offer for voxel `v` when it beats direct coding (spec §8.2), with the offered
@@ -538,42 +539,41 @@ impl ChunkCoder<'_> {
         choose_mode(model, m, &local, DirectOffer { bits, sse }, g, self.lambda).map(|o| (o, local))
     }
 
-    /// A point's global grid cell.
-    /// Spec §8.11: the chunk's LAS fields; from 1.10 (§8.11.9) after the chunk's acquisition order
-    /// (its points in source order), a path over its cells, where the path and the fields in that
-    /// order cost less than the fields in chunk order.
-    fn code_las_fields(&self, enc: &mut Encoder, l: &LasCoding, input: &ChunkInput) {
+    /// Spec §8.11: the chunk's LAS fields after its voxels (`enc`), and the chunk's bytes; from
+    /// 1.10 (§8.11.9) after the chunk's acquisition order (its points in source order), a path
+    /// over its cells, where the path and the fields in that order are smaller than the fields in
+    /// chunk order.
+    fn code_las_fields(&self, mut enc: Encoder, l: &LasCoding, input: &ChunkInput) -> Vec<u8> {
         let chunk: Vec<usize> = input.points.iter().map(|p| p.index as usize).collect();
-        let mut order = chunk.clone();
-        if l.order {
+        let with_path = l.order.then(|| {
             let global: Vec<[u64; 3]> = input.points.iter().map(|p| self.global_cell(p)).collect();
+            let cells = las_order::chunk_cells(&global)?;
             let returns: Option<Vec<[u8; 2]>> = input.values.returns.as_ref().map(|r| {
                 // Spec §8.7: number of returns × 16 + return number.
                 chunk.iter().map(|&i| [r[i] & 15, r[i] >> 4]).collect()
             });
             let mut places: Vec<u32> = (0..chunk.len() as u32).collect();
             places.sort_by_key(|&k| chunk[k as usize]);
-            let fields_bits =
-                |o: &mut dyn Iterator<Item = usize>| -> f64 { las_fields::cost(l.fields, &l.widths, o).iter().sum() };
-            let cells = las_order::chunk_cells(&global).filter(|cells| {
-                let mut trial = Encoder::new();
-                let coded = las_order::code_path(&mut trial, cells, returns.as_deref(), Some(&places));
-                let path_bits = (trial.finish().len() * 8) as f64;
-                let acquired = path_bits + fields_bits(&mut places.iter().map(|&k| chunk[k as usize]));
-                matches!(coded, Ok(Some(_))) && acquired < fields_bits(&mut chunk.iter().copied())
-            });
-            let coded = match &cells {
-                Some(cells) => las_order::code_path(enc, cells, returns.as_deref(), Some(&places)),
-                None => las_order::code_path(enc, &[], None, None),
-            };
-            debug_assert!(coded.is_ok(), "the encoder's path codes");
-            if cells.is_some() {
-                order = places.iter().map(|&k| chunk[k as usize]).collect();
-            }
+            let mut path = enc.clone();
+            las_order::code_path(&mut path, &cells, returns.as_deref(), Some(&places)).ok()??;
+            let order = places.iter().map(|&k| chunk[k as usize]);
+            las_fields::encode(&mut path, l.fields, &l.widths, l.gps_ordered, order);
+            Some(path.finish())
+        });
+        if l.order {
+            // No path.
+            let coded = las_order::code_path(&mut enc, &[], None, None);
+            debug_assert!(matches!(coded, Ok(None)), "no path codes");
         }
-        las_fields::encode(enc, l.fields, &l.widths, l.gps_ordered, order.into_iter());
+        las_fields::encode(&mut enc, l.fields, &l.widths, l.gps_ordered, chunk.into_iter());
+        let in_chunk_order = enc.finish();
+        match with_path.flatten() {
+            Some(path) if path.len() < in_chunk_order.len() => path,
+            _ => in_chunk_order,
+        }
     }
 
+    /// A point's global grid cell.
     fn global_cell(&self, p: &SortedPoint) -> [u64; 3] {
         self.geometry.global_cell(unmorton(p.voxel), self.shape.cell(p.cell).unwrap_or([0; 3]))
     }

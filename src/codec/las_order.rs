@@ -16,6 +16,7 @@
 
 use crate::entropy::{Coder, IntModel, UIntModel};
 use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
 
 /// Ranks from this on are coded as a place among the points not yet on the path.
 pub const RANK_CAP: u64 = 64;
@@ -73,8 +74,8 @@ struct Unvisited<'a> {
     cells: &'a [[u32; 3]],
     returns: Option<&'a [[u8; 2]]>,
     shift: u32,
-    /// Cell key (x, y) and return number to the range of `members` of its points of that return.
-    index: HashMap<([i64; 2], u8), (u32, u32)>,
+    /// [`cell_key`] to the range of `members` of the cell's points of that return number.
+    index: HashMap<u64, (u32, u32), BuildHasherDefault<KeyHasher>>,
     /// The points of each cell, cell after cell, in chunk order within a cell.
     members: Vec<u32>,
     visited: Vec<bool>,
@@ -88,13 +89,14 @@ struct Unvisited<'a> {
 impl<'a> Unvisited<'a> {
     fn new(cells: &'a [[u32; 3]], returns: Option<&'a [[u8; 2]]>, shift: u32) -> Result<Unvisited<'a>, OrderError> {
         let n = cells.len();
-        let key = |i: u32| -> ([i64; 2], u8) {
+        let key = |i: u32| -> u64 {
             let c = cells[i as usize];
-            (std::array::from_fn(|a| i64::from(c[a] >> shift)), returns.map_or(0, |r| r[i as usize][0]))
+            let number = returns.map_or(0, |r| r[i as usize][0]);
+            cell_key([c[0] >> shift, c[1] >> shift].map(i64::from), number).unwrap_or(u64::MAX)
         };
         let mut sorted: Vec<u32> = (0..n as u32).collect();
         sorted.sort_by_key(|&i| (key(i), i));
-        let mut index = HashMap::new();
+        let mut index = HashMap::default();
         let mut start = 0;
         while start < n {
             let k = key(sorted[start]);
@@ -179,8 +181,8 @@ impl<'a> Unvisited<'a> {
         for dx in -r..=r {
             // Inside the ring only its two cells of this column (r > 0 there).
             for dy in (-r..=r).filter(|dy| dx.abs() == r || dy.abs() == r) {
-                let key = ([centre[0] + dx, centre[1] + dy], want.number);
-                if let Some(&(from, to)) = self.index.get(&key) {
+                let key = cell_key([centre[0] + dx, centre[1] + dy], want.number);
+                if let Some(&(from, to)) = key.and_then(|k| self.index.get(&k)) {
                     for k in from..to {
                         let i = self.members[k as usize];
                         if !self.visited[i as usize] && self.is_wanted(i, want) {
@@ -241,14 +243,46 @@ impl<'a> Unvisited<'a> {
         self.found.clear();
         for r in 0..=RINGS {
             let bound = self.ring(centre, r, pred, want);
-            let limit = if r == RINGS { u64::MAX } else { bound };
-            self.found.sort_unstable();
-            let sure = self.found.iter().take_while(|&&(e, _)| e.0 < limit).count() as u64;
+            // The candidates closer than `bound` are the first ones in order; the rank-th of all
+            // is then one of them.
+            let sure = match r == RINGS {
+                true => self.found.len() as u64,
+                false => self.found.iter().filter(|&&(e, _)| e.0 < bound).count() as u64,
+            };
             if sure > rank {
-                return Some(self.found[rank as usize].1);
+                return Some(self.found.select_nth_unstable(rank as usize).1 .1);
             }
         }
         None
+    }
+}
+
+/// A horizontal cell and a return number (at most 15) as one key; `None` for a cell no point of
+/// [`chunk_cells`] can be in.
+fn cell_key(cell: [i64; 2], number: u8) -> Option<u64> {
+    let inside = |c: i64| (0..MAX_EXTENT as i64).contains(&c);
+    (inside(cell[0]) && inside(cell[1]))
+        .then(|| (cell[0] as u64) << 34 | (cell[1] as u64) << 4 | u64::from(number & 15))
+}
+
+/// A hasher for [`cell_key`]s (a multiply and a shift; the decoder's lookups are most of its work).
+#[derive(Default)]
+struct KeyHasher(u64);
+
+impl Hasher for KeyHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+
+    fn write_u64(&mut self, v: u64) {
+        let h = (self.0 ^ v).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+        self.0 = h ^ (h >> 29);
+    }
+
+    fn finish(&self) -> u64 {
+        self.0
     }
 }
 
