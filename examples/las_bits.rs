@@ -12,7 +12,7 @@ use pct::codec::{direct::Shape, morton, DIRECT_VOXEL_SIZE};
 use pct::entropy::{Decoder, Encoder};
 use pct::formats::{read, Format};
 use pct::{Budget, Limits};
-use std::io::Cursor;
+use std::io::{Cursor, Read, Seek, SeekFrom};
 use std::time::Instant;
 
 /// Bytes of LAZ of `records` (of `point_format` with `extra` extra bytes).
@@ -194,6 +194,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let back = pct::codec::decode(&file, &pct::codec::DecodeOptions::default())?;
         let pct_dec_s = t.elapsed().as_secs_f64();
         assert_eq!(back.cloud.len(), n);
+        // Exact: the decoded tile written as LAS has the source's records (every byte of every
+        // record, as the `las` crate reads both), and the same ones in the same order within each
+        // chunk that codes its acquisition order.
+        let mut out = tempfile::tempfile()?;
+        pct::formats::write(&back.cloud, Format::Las, Default::default(), out.try_clone()?)?;
+        let mut written = Vec::new();
+        out.seek(SeekFrom::Start(0))?;
+        out.read_to_end(&mut written)?;
+        let mut again = las::Reader::new(Cursor::new(written))?;
+        let decoded = again.read_points(n as u64)?;
+        let mut got: Vec<&[u8]> = decoded.raw_bytes().chunks_exact(len).collect();
+        let mut want: Vec<&[u8]> = records.chunks_exact(len).collect();
+        let in_source_order = got == want;
+        got.sort_unstable();
+        want.sort_unstable();
+        let exact = if got == want { "every record exact" } else { "RECORDS DIFFER" };
+        println!(
+            "  decoded: {exact}{}, version 1.{}",
+            if in_source_order { ", in the source's order" } else { "" },
+            back.header.version_minor
+        );
         println!(
             "  whole tile: .pct {} bytes ({:.3} of LAZ of the records, {:.2} bits/point); encode {:.2} s, decode {:.2} s \
              (all threads); laz {:.2} s / {:.2} s (one thread)",
