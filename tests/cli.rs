@@ -271,7 +271,7 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
     };
     let (_, info, size) = encode(&[]);
     assert!(
-        info.contains(".pct 1.10") && info.contains("classification:  yes") && info.contains("returns:         yes"),
+        info.contains(".pct 1.11") && info.contains("classification:  yes") && info.contains("returns:         yes"),
         "{info}"
     );
     // The fixture's colours: 8-bit values in LAS's 16-bit fields.
@@ -290,7 +290,7 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
         (&["--max-version", "1.4"][..], "1.4", "(classification, returns, classification flags, colour, GPS time"),
         (
             &["--no-classification", "--no-returns", "--no-flags", "--no-colour"],
-            "1.10",
+            "1.11",
             "the points' classification, returns, classification flags, colour are not",
         ),
     ] {
@@ -302,12 +302,12 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
         assert!(said.contains(lost), "{extra:?}: {said}");
     }
     for (extra, version, lost) in [
-        (&["--no-classification"][..], "1.10", "the points' classification are not (--no-classification)"),
-        (&["--no-returns"], "1.10", "the points' returns are not (--no-returns)"),
-        (&["--no-flags"], "1.10", "the points' classification flags are not (--no-flags)"),
-        (&["--no-colour"], "1.10", "the points' colour are not (--no-colour)"),
-        // Before the acquisition order (1.10) the LAS fields in chunk order, as 1.8 coded them.
-        (&["--max-version", "1.9"], "1.8", "the LAS header and its VLRs are kept"),
+        (&["--no-classification"][..], "1.11", "the points' classification are not (--no-classification)"),
+        (&["--no-returns"], "1.11", "the points' returns are not (--no-returns)"),
+        (&["--no-flags"], "1.11", "the points' classification flags are not (--no-flags)"),
+        (&["--no-colour"], "1.11", "the points' colour are not (--no-colour)"),
+        // Before the acquisition order (1.11) the LAS fields in chunk order, as 1.8 coded them.
+        (&["--max-version", "1.10"], "1.8", "the LAS header and its VLRs are kept"),
         (&["--max-version", "1.5"], "1.5", "(colour, GPS time"),
     ] {
         let (said, info, _) = encode(extra);
@@ -473,6 +473,9 @@ fn coarse_precisions_use_the_learned_transform_only_without_refinement() {
     assert!(coarse.contains("learned quant:") && !coarse.contains("learned: 0)"), "{coarse}");
     let direct = info(&["--precision", "0.2", "--direct", "--no-refine"]);
     assert!(direct.contains("model hash:      none") && direct.contains("learned: 0)"), "{direct}");
+    // --no-learned: neither the models nor a refinement filter (all fitted on training data).
+    let untrained = info(&["--precision", "0.2", "--no-learned"]);
+    assert!(untrained.contains("model hash:      none") && untrained.contains("refinement:      none"), "{untrained}");
     let fine = info(&[]);
     assert!(fine.contains("model hash:      none") && fine.contains("partition:       scan order"), "1 cm: {fine}");
     // Voxels: the models' 1 x 1 x 10 m when they are offered voxels, larger ones for direct alone.
@@ -483,6 +486,13 @@ fn coarse_precisions_use_the_learned_transform_only_without_refinement() {
         run(bin("pct-enc").arg(SAMPLE).arg("-o").arg(dir.path().join("x.pct")).args(["--direct", "--code-len", "9"]));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("--direct") && err.contains("--code-len"), "{err}");
+    let out = run(bin("pct-enc").arg(SAMPLE).arg("-o").arg(dir.path().join("x.pct")).args([
+        "--no-learned",
+        "--code-len",
+        "9",
+    ]));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--no-learned") && err.contains("--code-len"), "{err}");
 }
 
 #[test]

@@ -16,12 +16,12 @@ use std::sync::Arc;
 const GOLDEN: &[(&str, &str, &str)] = &[
     (
         "las/1.2-with-color.las LAS fields",
-        "fd5beb50f1a57f79b5ecbe0a33bbd2f5f745355c4e65c4899412b2000878404b",
+        "399e0f6ce5d0aded0c8183e4e7365c431b5523b0067d3e0db555dcd5e3ddd565",
         "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
     ),
     (
         "las/fullwave.laz LAS fields",
-        "957db7be0f50986cfb45aa9b020d95d5f8a0dfadc24088f588920aa3d986bef1",
+        "a77e2243f3fd165d96c25fa9417642639ba9c7a412f32fcd17f28ba47b14984c",
         "1388ec6cdeb2bd4cbd4cd8be90a5d894be484a0be5531198fb69a4c5d8a0869d",
     ),
     (
@@ -188,6 +188,11 @@ const GOLDEN: &[(&str, &str, &str)] = &[
         "las/fullwave.laz no flags",
         "145b2679d60bd6e2a8394efef6bc3f7c6cfa7bfd3b278b8c581ac1464fb3ca1c",
         "7a62795aa94f947b6b8a040d6aac81b56246a49fa9654b2c168463e50549cef1",
+    ),
+    (
+        "kitti-raw-6000.bin 1 mm",
+        "cb803ff0fbc1864fa6735bed712734dad03b4d177141141b2192d7e01d5e4aff",
+        "d9ae7be7fef0037f120a7364ab03d715c66cc5d00c98240d9310d10ba65b3c1d",
     ),
     (
         "ply/bun000_head2000.ply 1 mm",
@@ -359,6 +364,8 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
         // And in chunk order, as 1.8 (before the acquisition order, §8.11.9) coded them.
         add(&format!("{las} LAS fields as 1.8"), &cloud, EncodeOptions { las_order: false, ..fields });
     }
+    // A sweep on its own 1 mm grid: scan order with cells (1.10).
+    add("kitti-raw-6000.bin 1 mm", &fixture("kitti-raw-6000.bin"), at(0.001));
     for other in ["ply/bun000_head2000.ply", "ply/hdl32e_head4000.ply", "pcd/bun0.pcd", "pcd/car6.pcd"] {
         let cloud = fixture(other);
         add(&format!("{other} 1 mm"), &cloud, at(0.001));
@@ -394,7 +401,7 @@ fn encoder_and_decoder_output_are_unchanged() {
             None => mismatches.push(format!("{name}: not in the table")),
         }
     }
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=10).collect::<Vec<u16>>(), "every format version");
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=11).collect::<Vec<u16>>(), "every format version");
     assert!(scan > 0 && learned >= 2, "{scan} scan-order files, {learned} with learned voxels");
     assert!(bless || GOLDEN.len() == cases.len(), "{} recorded cases, {} run", GOLDEN.len(), cases.len());
     assert!(mismatches.is_empty(), "output changed:\n{}", mismatches.join("\n"));

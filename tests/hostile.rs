@@ -27,7 +27,7 @@ fn small_file() -> Vec<u8> {
     encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap()
 }
 
-/// A LAS tile of 160 points (spec §8.11, format 1.10): four scan lines of pulses across two
+/// A LAS tile of 160 points (spec §8.11, format 1.11): four scan lines of pulses across two
 /// chunks, some of two returns, with GPS times and scan angles, each chunk with its acquisition
 /// order (§8.11.9).
 fn las_file() -> Vec<u8> {
@@ -167,7 +167,7 @@ fn valid_file_decodes() {
     assert_eq!(dense.cloud.classification.map(|c| c.len()), Some(dense.cloud.positions.len()));
     assert_eq!(decode(&scan_file(), &opts()).unwrap().cloud.intensity.map(|i| i.len()), Some(300));
     let las = decode(&las_file(), &opts()).unwrap();
-    assert_eq!((las.header.version_minor, las.cloud.las_fields.map(|f| f.len())), (10, Some(172)));
+    assert_eq!((las.header.version_minor, las.cloud.las_fields.map(|f| f.len())), (11, Some(172)));
 }
 
 #[test]

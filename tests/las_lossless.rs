@@ -276,7 +276,7 @@ fn sources_in_gps_time_order_come_back_in_it() {
     eprintln!("{ordered} sources in order of GPS time");
 }
 
-/// From 1.10 a chunk's points decode in their acquisition order (spec §8.11.9): a tile of one
+/// From 1.11 a chunk's points decode in their acquisition order (spec §8.11.9): a tile of one
 /// chunk that is not in order of GPS time comes back record for record in its source order; as 1.8
 /// coded it, in chunk order, only as the same multiset.
 #[test]
@@ -289,7 +289,7 @@ fn a_chunk_decodes_in_acquisition_order() {
     let as_1_8 = pct::codec::encode(&source, &pct::codec::EncodeOptions { las_order: false, ..opts }).unwrap();
     let decoded = |file: &[u8]| pct::codec::decode(file, &pct::codec::DecodeOptions::default()).unwrap();
     let (back, old) = (decoded(&with_order), decoded(&as_1_8));
-    assert_eq!((back.header.version_minor, back.header.chunk_count, old.header.version_minor), (10, 1, 8));
+    assert_eq!((back.header.version_minor, back.header.chunk_count, old.header.version_minor), (11, 1, 8));
     assert_same(&las_view(&written(&back.cloud, Format::Las)), &las_view(&bytes), "fullwave.laz in its order");
     let old = las_view(&written(&old.cloud, Format::Las));
     assert_ne!(old.records, las_view(&bytes).records, "chunk order is not the source's");

@@ -32,6 +32,14 @@ pub(super) const REFINE_MIN_GAIN: f64 = 0.05;
 
 /// Encodes a cloud. All coordinates must be finite (see [`PointCloud::drop_non_finite`]).
 pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, EncodeError> {
+    let untrained;
+    let opts = match opts.trained {
+        true => opts,
+        false => {
+            untrained = EncodeOptions { refine: None, learned: None, ..opts.clone() };
+            &untrained
+        }
+    };
     let cells = check(cloud, opts)?;
     let (lo, hi) = cloud.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
     check_extent(lo, hi, cells, opts.step)?;
@@ -98,7 +106,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let any_learned = coded.iter().any(|c| c.modes[1] > 0);
     let model = opts.learned.as_deref().filter(|_| any_learned);
     let header = Header {
-        // Spec §8.11.9: the chunks' acquisition orders came with 1.10.
+        // Spec §8.11.9: the chunks' acquisition orders came with 1.11.
         version_minor: if las.as_ref().is_some_and(|l| l.order) { container::LAS_ORDER_MINOR } else { 0 },
         // Learned voxels of a merged file decode to their unmerged point count.
         point_count: coded.iter().map(|c| c.entry.point_count as u64).sum(),
@@ -254,27 +262,47 @@ pub(super) fn encode_scan(
         }
     }
     let centre = beam_centre.unwrap_or_else(|| search.refine());
-    let points = quantise(&cloud.positions, centre)?;
+    // On the input's own grid, each point's cell exactly (spec §10.4): its spherical coordinates
+    // are then those of the cell.
+    let cells = opts.scan_cells.then(|| scan::grid_cells(&cloud.positions, opts.step)).flatten();
+    let centre_cell = scan::centre_cell(centre, opts.step).ok()?;
+    let cells: Option<Vec<[i64; 3]>> =
+        cells.map(|c| c.iter().map(|k| std::array::from_fn(|a| k[a] - centre_cell[a])).collect());
+    let points = match &cells {
+        Some(cells) => cells
+            .iter()
+            .map(|k| scan::quantise(k.map(|v| v as f64 * opts.step), opts.step))
+            .collect::<Option<Vec<_>>>()?,
+        None => quantise(&cloud.positions, centre)?,
+    };
     let size = opts.chunk_points.max(1);
     let ranges: Vec<(usize, usize)> =
         (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();
-    let cells = grid.voxel_cells;
+    let grid_cells = grid.voxel_cells;
+    let (lag_frame, beam_frame) = match cells {
+        Some(_) => (scan::Frame::Cells, scan::Frame::Cells),
+        None => (scan::Frame::Unframed, scan::Frame::Layouts),
+    };
     let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
-        let (chunk, values) = (&points[s..e], intensity.map(|v| &v[s..e]));
-        let by_lag = scan::encode_chunk_lag(centre, chunk, values, false);
+        let values = intensity.map(|v| &v[s..e]);
+        let src = scan::Source::Points(&points[s..e], values, cells.as_ref().map(|c| &c[s..e]));
+        let by_lag = scan::encode_chunk_as(centre, src, lag_frame, None);
         // The beam layout where it is smaller, counting the byte a 1.9 chunk may spend on its layout.
         let by_beams = sensor
             .as_ref()
-            .map(|b| scan::encode_chunk_beams(centre, chunk, values, b.chunk(s, e)))
+            .map(|b| scan::encode_chunk_as(centre, src, beam_frame, Some(b.chunk(s, e))))
             .filter(|b| b.len() < by_lag.len());
         let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
         let mut sse = 0.0;
         for (i, &p) in points.iter().enumerate().take(e).skip(s) {
-            let x = scan::position(centre, p, opts.step);
+            let x = match &cells {
+                Some(cells) => scan::cell_position(centre_cell, cells[i], opts.step),
+                None => scan::position(centre, p, opts.step),
+            };
             sse += (0..3).map(|a| (x[a] - cloud.positions[i][a]).powi(2)).sum::<f64>();
             for a in 0..3 {
                 let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
-                let v = (q / cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
+                let v = (q / grid_cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
                 lo[a] = lo[a].min(v);
                 hi[a] = hi[a].max(v);
             }
@@ -284,21 +312,26 @@ pub(super) fn encode_scan(
         (entry, by_lag, by_beams, sse)
     });
     let sse: f64 = coded.iter().map(|c| c.3).sum();
-    // A 1.9 file when any chunk takes the beam layout: then every chunk names its layout.
+    // A 1.9 file when any chunk takes the beam layout: then every chunk names its layout (as
+    // every chunk of a 1.10 file with cells does).
     let layouts = coded.iter().any(|c| c.2.is_some());
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded
         .into_iter()
         .zip(&ranges)
         .map(|((entry, by_lag, by_beams, _), &(s, e))| match by_beams {
             Some(bytes) => (entry, bytes),
-            None if layouts => {
+            None if layouts && cells.is_none() => {
                 (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), true))
             }
             None => (entry, by_lag),
         })
         .collect();
     let header = Header {
-        version_minor: if layouts { container::SCAN_LAYOUTS_MINOR } else { 0 },
+        version_minor: match (&cells, layouts) {
+            (Some(_), _) => container::SCAN_CELLS_MINOR,
+            (None, true) => container::SCAN_LAYOUTS_MINOR,
+            (None, false) => 0,
+        },
         voxel_count: coded.len() as u64,
         chunk_count: coded.len() as u32,
         partition: PARTITION_SCAN,
@@ -540,7 +573,7 @@ impl ChunkCoder<'_> {
     }
 
     /// Spec §8.11: the chunk's LAS fields after its voxels (`enc`), and the chunk's bytes; from
-    /// 1.10 (§8.11.9) after the chunk's acquisition order (its points in source order), a path
+    /// 1.11 (§8.11.9) after the chunk's acquisition order (its points in source order), a path
     /// over its cells, where the path and the fields in that order are smaller than the fields in
     /// chunk order.
     fn code_las_fields(&self, mut enc: Encoder, l: &LasCoding, input: &ChunkInput) -> Vec<u8> {

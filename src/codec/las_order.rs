@@ -1,4 +1,4 @@
-//! The acquisition order of a chunk's points (spec §8.11.9, 1.10): a path over the chunk's decoded
+//! The acquisition order of a chunk's points (spec §8.11.9, 1.11): a path over the chunk's decoded
 //! cells, so that the LAS fields, which follow the scanner (GPS time, scan angle, scan flags), are
 //! coded in the order the scanner made the points, and the points decode in that order.
 //!

@@ -107,13 +107,22 @@ pub struct EncodeOptions {
     /// asking for an older format gets one; `pct-enc` turns it on unless `--max-version` is below 1.8.
     pub las_fields: bool,
     /// With `las_fields`: each chunk codes its points' acquisition order as a path, and the LAS
-    /// fields in that order, where that is smaller (spec §8.11.9, 1.10); the decoder gives the
+    /// fields in that order, where that is smaller (spec §8.11.9, 1.11); the decoder gives the
     /// points of such a chunk in that order. Off: the fields in chunk order, as 1.8 codes them.
     pub las_order: bool,
     /// In scan order, let a chunk take the beam layout (spec §8.10.1, format 1.9) where that is
     /// smaller: each point predicted from its own beam's previous shot, for sweeps not written
     /// ring after ring. Off: every chunk in the lag layout, as 1.7 codes it.
     pub scan_layouts: bool,
+    /// In scan order, where every input coordinate lies on the grid of `step` (within step /
+    /// 1000), code each point's cell exactly (spec §10.4, format 1.10): the decoded points are
+    /// then the input's (lossless at the input's own grid). Off: spherical reconstruction, as 1.9.
+    pub scan_cells: bool,
+    /// Use the parts whose weights were fitted on training data: the refinement filters (spec
+    /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3)
+    /// and, when `learned` is set, the learned transform. Off (`pct-enc --no-learned`): neither,
+    /// whatever `refine` and `learned` say, so that what they gain is measured against it.
+    pub trained: bool,
 }
 
 impl EncodeOptions {
@@ -133,6 +142,7 @@ impl EncodeOptions {
         self.scan &= has(Feature::ScanOrder);
         self.las_fields &= has(Feature::LasFields);
         self.scan_layouts &= has(Feature::ScanLayouts);
+        self.scan_cells &= has(Feature::ScanCells);
         self.las_order &= has(Feature::LasOrder);
         self
     }
@@ -167,6 +177,8 @@ impl Default for EncodeOptions {
             scan: true,
             las_fields: false,
             scan_layouts: true,
+            scan_cells: true,
+            trained: true,
             las_order: true,
         }
     }

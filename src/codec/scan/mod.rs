@@ -6,14 +6,16 @@
 //! ([`sensor`]). A 1.9 chunk names its layout; a 1.7 chunk has the lag layout.
 
 pub mod beams;
+mod cells;
 pub mod lag;
 mod search;
 pub mod sensor;
 
+pub use cells::{cell_position, centre_cell, grid_cells, reconstruct_cell, sin_cos};
 pub use lag::MAX_LAG;
 pub use search::CentreSearch;
 
-use crate::entropy::{Decoder, Encoder, IntModel, UIntModel};
+use crate::entropy::{Coder, Decoder, Encoder, IntModel, UIntModel};
 
 /// Angles are predicted in units of 2^-24 rad (0.06 mm of arc at 1 km).
 pub const FINE_BITS: u32 = 24;
@@ -143,21 +145,117 @@ impl Intensities {
         self.last = v;
     }
 
-    pub fn encode(&mut self, enc: &mut Encoder, slot: usize, value: u16, dr: i64) {
+    /// Codes intensity `value` (the encoder's) of a point of `slot` whose range residual is `dr`;
+    /// an error when the decoded value leaves 0..=65535.
+    pub fn code<C: Coder>(&mut self, c: &mut C, slot: usize, value: u16, dr: i64) -> Result<u16, String> {
         let (prev, ctx) = self.context(slot, dr);
-        let di = value as i64 - prev;
-        self.models[ctx].encode(enc, di);
-        self.update(slot, value as i64, di);
-    }
-
-    pub fn decode(&mut self, dec: &mut Decoder, slot: usize, dr: i64) -> Result<u16, String> {
-        let (prev, ctx) = self.context(slot, dr);
-        let di = self.models[ctx].decode(dec);
+        let di = c.int(&mut self.models[ctx], value as i64 - prev);
         let Some(v) = prev.checked_add(di).filter(|v| (0..=u16::MAX as i64).contains(v)) else {
             return Err(format!("intensity {prev} + {di} is outside 0..=65535"));
         };
         self.update(slot, v, di);
         Ok(v as u16)
+    }
+}
+
+/// What a chunk's walk codes: the encoder's points, their quantised intensities (when coded) and
+/// their cells (in a cells chunk), or the decoder's count of points and whether they have
+/// intensities.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Source<'a> {
+    Points(&'a [Spherical], Option<&'a [u16]>, Option<&'a [[i64; 3]]>),
+    Count(usize, bool),
+}
+
+impl Source<'_> {
+    pub fn len(&self) -> usize {
+        match self {
+            Source::Points(p, ..) => p.len(),
+            Source::Count(n, _) => *n,
+        }
+    }
+
+    pub fn has_intensity(&self) -> bool {
+        match self {
+            Source::Points(_, v, _) => v.is_some(),
+            Source::Count(_, v) => *v,
+        }
+    }
+
+    /// The encoder's points.
+    pub fn points(&self) -> Option<&[Spherical]> {
+        match self {
+            Source::Points(p, ..) => Some(p),
+            Source::Count(..) => None,
+        }
+    }
+
+    /// Point `j`: the encoder's, or a placeholder the decoder's coder ignores.
+    pub fn point(&self, j: usize) -> Spherical {
+        self.points().map_or(Spherical { range: 0, elevation: 0, azimuth: 0 }, |p| p[j])
+    }
+
+    /// Intensity `j`: the encoder's, or a placeholder.
+    pub fn intensity(&self, j: usize) -> u16 {
+        match self {
+            Source::Points(_, Some(v), _) => v[j],
+            _ => 0,
+        }
+    }
+
+    /// Cell `j`: the encoder's, or a placeholder.
+    fn cell(&self, j: usize) -> [i64; 3] {
+        match self {
+            Source::Points(_, _, Some(c)) => c[j],
+            _ => [0; 3],
+        }
+    }
+}
+
+/// The points, (when the chunk has them) quantised intensities and (in a cells chunk) cells a
+/// chunk's walk coded.
+#[derive(Debug, Clone)]
+pub(crate) struct Coded {
+    pub points: Vec<Spherical>,
+    pub intensity: Option<Vec<u16>>,
+    pub cells: Option<Vec<[i64; 3]>>,
+    corrections: cells::Corrections,
+}
+
+impl Coded {
+    fn with_capacity(src: &Source, cells: bool) -> Coded {
+        let n = src.len();
+        Coded {
+            points: Vec::with_capacity(n),
+            intensity: src.has_intensity().then(|| Vec::with_capacity(n)),
+            cells: cells.then(|| Vec::with_capacity(n)),
+            corrections: cells::Corrections::new(cells),
+        }
+    }
+
+    /// Appends point `j` of `src`, decoded as `point`: after its cell's correction (in a cells
+    /// chunk) and its intensity (coded by `intensity`) when the chunk has them; an error when the
+    /// payload ended within the point.
+    fn push<C: Coder>(
+        &mut self,
+        c: &mut C,
+        src: &Source,
+        j: usize,
+        point: Spherical,
+        intensity: impl FnOnce(&mut C) -> Result<u16, String>,
+    ) -> Result<(), String> {
+        if let Some(cells) = self.cells.as_mut() {
+            let cell = self.corrections.code(c, point, src.cell(j)).map_err(|e| format!("point {j}: {e}"))?;
+            cells.push(cell);
+        }
+        if let Some(values) = self.intensity.as_mut() {
+            values.push(intensity(c).map_err(|e| format!("point {j}: {e}"))?);
+        }
+        if c.overrun() {
+            return Err(format!("the payload ends within point {j}"));
+        }
+        self.points.push(point);
+        Ok(())
     }
 }
 
@@ -180,58 +278,185 @@ pub struct ChunkBeams<'a> {
     pub beam_of: &'a [u16],
 }
 
-fn write_centre(enc: &mut Encoder, centre: [f64; 3]) {
-    for c in centre {
-        enc.raw_bits(c.to_bits(), 64);
+/// The encoder's choice of layout for a chunk, with what the layout needs.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Choice<'a> {
+    Lag(usize),
+    Beams(ChunkBeams<'a>),
+}
+
+/// What a scan-order chunk names before its points (spec §8.10): nothing (1.7: the lag layout),
+/// its layout (1.9), or its layout and whether it codes cells (1.10).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Frame {
+    Unframed,
+    Layouts,
+    Cells,
+}
+
+impl Frame {
+    /// What the chunks of a file of minor version `minor` name.
+    pub fn of_minor(minor: u16) -> Frame {
+        match minor {
+            m if m >= crate::container::SCAN_CELLS_MINOR => Frame::Cells,
+            m if m >= crate::container::SCAN_LAYOUTS_MINOR => Frame::Layouts,
+            _ => Frame::Unframed,
+        }
     }
+}
+
+/// Spec §8.10: a chunk: its centre, then (framed) its layout code (the layout, plus 2 for a cells
+/// chunk in a 1.10 file), then its points about that centre. `choice` is the encoder's, and `src`
+/// has cells when the encoder codes them (the decoder reads both).
+fn code_chunk<C: Coder>(
+    c: &mut C,
+    centre: [f64; 3],
+    frame: Frame,
+    choice: Choice,
+    src: Source,
+) -> Result<([f64; 3], Coded), String> {
+    let centre = centre.map(|v| {
+        let bits = v.to_bits();
+        f64::from_bits((0..64).rev().fold(0, |acc, i| acc << 1 | c.raw_bit(bits >> i & 1 != 0) as u64))
+    });
+    if !centre.iter().all(|c| c.is_finite()) {
+        return Err(format!("centre {centre:?} is not finite"));
+    }
+    let layout = match choice {
+        Choice::Lag(_) => Layout::Lag,
+        Choice::Beams(_) => Layout::Beams,
+    };
+    let cells = matches!(src, Source::Points(_, _, Some(_)));
+    debug_assert!(!cells || frame == Frame::Cells);
+    let code = match frame {
+        Frame::Unframed => Layout::Lag as u64,
+        _ => c.uint(&mut UIntModel::default(), layout as u64 + 2 * cells as u64),
+    };
+    let most = if frame == Frame::Cells { 4 } else { 2 };
+    let cells = code >= 2;
+    let coded = match (code, choice) {
+        (code, _) if code >= most => Err(format!("unknown layout {code}")),
+        (0 | 2, Choice::Lag(lag)) => lag::code_points(c, src, lag, cells),
+        (0 | 2, _) => lag::code_points(c, src, 1, cells),
+        (_, Choice::Beams(b)) => beams::code_points(c, src, Some(b), cells),
+        (_, _) => beams::code_points(c, src, None, cells),
+    };
+    Ok((centre, coded?))
+}
+
+/// Codes a chunk with the encoder's `choice`; valid points cannot fail.
+fn encode_chunk(centre: [f64; 3], src: Source, frame: Frame, choice: Choice) -> Vec<u8> {
+    let mut enc = Encoder::new();
+    let coded = code_chunk(&mut enc, centre, frame, choice, src);
+    debug_assert!(coded.is_ok_and(|(_, c)| Some(&c.points[..]) == src.points()), "{choice:?}");
+    enc.finish()
+}
+
+/// Codes the encoder's chunk `src` (which has cells only with `frame` [`Frame::Cells`]) about
+/// `centre`: in the beam layout with `beams`, else in the lag layout with the reference encoder's
+/// lag.
+pub(crate) fn encode_chunk_as(centre: [f64; 3], src: Source, frame: Frame, beams: Option<ChunkBeams>) -> Vec<u8> {
+    let choice = match beams {
+        Some(b) => Choice::Beams(b),
+        None => Choice::Lag(lag::choose_lag(src.points().unwrap_or_default())),
+    };
+    encode_chunk(centre, src, frame, choice)
 }
 
 /// Codes a chunk in the lag layout: its centre, then (`framed`, in a 1.9 file) its layout, then
 /// its points about that centre, each with its quantised intensity when given. Unframed, the chunk
 /// is a 1.7 chunk.
 pub fn encode_chunk_lag(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>, framed: bool) -> Vec<u8> {
-    let mut enc = Encoder::new();
-    write_centre(&mut enc, centre);
-    if framed {
-        UIntModel::default().encode(&mut enc, Layout::Lag as u64);
-    }
-    lag::encode_points(&mut enc, points, intensity, lag::choose_lag(points));
-    enc.finish()
+    let frame = if framed { Frame::Layouts } else { Frame::Unframed };
+    encode_chunk_as(centre, Source::Points(points, intensity, None), frame, None)
 }
 
 /// Codes a chunk of a 1.9 file in the beam layout: its centre, its layout, its table of beams,
 /// then its points about that centre.
 pub fn encode_chunk_beams(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>, b: ChunkBeams) -> Vec<u8> {
-    let mut enc = Encoder::new();
-    write_centre(&mut enc, centre);
-    UIntModel::default().encode(&mut enc, Layout::Beams as u64);
-    beams::encode_points(&mut enc, points, intensity, b);
-    enc.finish()
+    encode_chunk_as(centre, Source::Points(points, intensity, None), Frame::Layouts, Some(b))
 }
 
-/// A decoded chunk: its centre, its points about it, their quantised intensities.
-pub type DecodedChunk = ([f64; 3], Vec<Spherical>, Option<Vec<u16>>);
+/// A decoded chunk: its points' positions (metres) and quantised intensities.
+pub type DecodedChunk = (Vec<[f64; 3]>, Option<Vec<u16>>);
 
-/// Decodes a chunk of `n` points, of a 1.9 file (which names its layout) when `layouts`, else of
-/// 1.7; the error says what was wrong and at which point.
-pub fn decode_chunk(payload: &[u8], n: usize, intensity: bool, layouts: bool) -> Result<DecodedChunk, String> {
-    let mut dec = Decoder::new(payload);
-    let centre: [f64; 3] = std::array::from_fn(|_| f64::from_bits(dec.raw_bits(64)));
-    if !centre.iter().all(|c| c.is_finite()) {
-        return Err(format!("centre {centre:?} is not finite"));
-    }
-    let layout = if layouts { UIntModel::default().decode(&mut dec) } else { Layout::Lag as u64 };
-    let (points, values) = match layout {
-        0 => lag::decode_points(&mut dec, n, intensity)?,
-        1 => beams::decode_points(&mut dec, n, intensity)?,
-        other => return Err(format!("unknown layout {other}")),
+/// Decodes a chunk of `n` points at `step` of a file whose chunks are framed as `frame`; the
+/// error says what was wrong and at which point.
+pub fn decode_chunk(
+    payload: &[u8],
+    n: usize,
+    intensity: bool,
+    frame: Frame,
+    step: f64,
+) -> Result<DecodedChunk, String> {
+    let (centre, coded) = decode_points(payload, n, intensity, frame)?;
+    let positions = match &coded.cells {
+        Some(cells) => {
+            let at = centre_cell(centre, step)?;
+            cells.iter().map(|&c| cell_position(at, c, step)).collect()
+        }
+        None => coded.points.iter().map(|&p| position(centre, p, step)).collect(),
     };
-    Ok((centre, points, values))
+    Ok((positions, coded.intensity))
+}
+
+/// A chunk's centre and points, as coded.
+fn decode_points(payload: &[u8], n: usize, intensity: bool, frame: Frame) -> Result<([f64; 3], Coded), String> {
+    code_chunk(&mut Decoder::new(payload), [0.0; 3], frame, Choice::Lag(1), Source::Count(n, intensity))
 }
 
 #[cfg(test)]
 mod tests {
+    type DecodedChunkPoints = ([f64; 3], Vec<Spherical>, Option<Vec<u16>>);
     use super::*;
+
+    fn decode_chunk(payload: &[u8], n: usize, intensity: bool, framed: bool) -> Result<DecodedChunkPoints, String> {
+        let frame = if framed { Frame::Layouts } else { Frame::Unframed };
+        decode_points(payload, n, intensity, frame).map(|(centre, c)| (centre, c.points, c.intensity))
+    }
+
+    #[test]
+    fn integer_sine_and_cosine_are_within_two_units_of_2_to_the_minus_30() {
+        let unit = (1u64 << 30) as f64;
+        for i in -5000i64..=5000 {
+            // Every quadrant up to two turns, and the quadrants' edges.
+            let fine = i * ((1 << 27) / 5000) + i % 7;
+            for f in [fine, (i % 9) * 26_353_589 + i % 3] {
+                let (s, c) = sin_cos(f);
+                let t = f as f64 / (1u64 << 24) as f64;
+                assert!((s as f64 - t.sin() * unit).abs() <= 2.0, "sin {f}: {s}");
+                assert!((c as f64 - t.cos() * unit).abs() <= 2.0, "cos {f}: {c}");
+            }
+        }
+    }
+
+    #[test]
+    fn cells_reconstruct_within_a_step_and_code_their_corrections() {
+        let step = 0.001;
+        let mut seed = 11u64;
+        let mut c = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 160.0
+        };
+        let cells: Vec<[i64; 3]> =
+            (0..4000).map(|_| [c(), c(), c() / 16.0].map(|v| (v / step).round() as i64)).collect();
+        let points: Vec<Spherical> =
+            cells.iter().map(|k| quantise(k.map(|v| v as f64 * step), step).unwrap()).collect();
+        for (k, p) in cells.iter().zip(&points) {
+            let (at, fraction) = reconstruct_cell(*p);
+            assert!((0..3).all(|a| (at[a] - k[a]).abs() <= 1), "{k:?} -> {at:?}");
+            assert!(fraction.iter().all(|f| (-128..128).contains(f)));
+        }
+        let src = Source::Points(&points, None, Some(&cells));
+        let bytes = encode_chunk_as([0.0; 3], src, Frame::Cells, None);
+        let (_, back) = decode_points(&bytes, points.len(), false, Frame::Cells).unwrap();
+        assert_eq!(back.cells, Some(cells.clone()));
+        // A 1.9 reader knows no cells: layout 2 is unknown to it.
+        let err = decode_points(&bytes, points.len(), false, Frame::Layouts).unwrap_err();
+        assert!(err.contains("unknown layout 2"), "{err}");
+        let err = decode_points(&bytes[..bytes.len() / 2], points.len(), false, Frame::Cells).unwrap_err();
+        assert!(err.contains("the payload ends within point"), "{err}");
+    }
 
     #[test]
     fn angle_bits_keeps_one_unit_of_angle_under_one_step_of_arc() {
@@ -340,10 +565,7 @@ mod tests {
     }
 
     fn lag_chunk(points: &[Spherical], lag: usize) -> Vec<u8> {
-        let mut enc = Encoder::new();
-        write_centre(&mut enc, [0.0; 3]);
-        lag::encode_points(&mut enc, points, None, lag);
-        enc.finish()
+        encode_chunk([0.0; 3], Source::Points(points, None, None), Frame::Unframed, Choice::Lag(lag))
     }
 
     #[test]
