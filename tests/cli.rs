@@ -271,7 +271,7 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
     };
     let (_, info, size) = encode(&[]);
     assert!(
-        info.contains(".pct 1.8") && info.contains("classification:  yes") && info.contains("returns:         yes"),
+        info.contains(".pct 1.11") && info.contains("classification:  yes") && info.contains("returns:         yes"),
         "{info}"
     );
     // The fixture's colours: 8-bit values in LAS's 16-bit fields.
@@ -290,7 +290,7 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
         (&["--max-version", "1.4"][..], "1.4", "(classification, returns, classification flags, colour, GPS time"),
         (
             &["--no-classification", "--no-returns", "--no-flags", "--no-colour"],
-            "1.8",
+            "1.11",
             "the points' classification, returns, classification flags, colour are not",
         ),
     ] {
@@ -302,10 +302,12 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
         assert!(said.contains(lost), "{extra:?}: {said}");
     }
     for (extra, version, lost) in [
-        (&["--no-classification"][..], "1.8", "the points' classification are not (--no-classification)"),
-        (&["--no-returns"], "1.8", "the points' returns are not (--no-returns)"),
-        (&["--no-flags"], "1.8", "the points' classification flags are not (--no-flags)"),
-        (&["--no-colour"], "1.8", "the points' colour are not (--no-colour)"),
+        (&["--no-classification"][..], "1.11", "the points' classification are not (--no-classification)"),
+        (&["--no-returns"], "1.11", "the points' returns are not (--no-returns)"),
+        (&["--no-flags"], "1.11", "the points' classification flags are not (--no-flags)"),
+        (&["--no-colour"], "1.11", "the points' colour are not (--no-colour)"),
+        // Before the acquisition order (1.11) the LAS fields in chunk order, as 1.8 coded them.
+        (&["--max-version", "1.10"], "1.8", "the LAS header and its VLRs are kept"),
         (&["--max-version", "1.5"], "1.5", "(colour, GPS time"),
     ] {
         let (said, info, _) = encode(extra);
@@ -339,7 +341,7 @@ fn help_lists_examples_and_nan_policy() {
 type LasPoint = ([i64; 3], u32, u8, [u8; 2], [u16; 3]);
 
 #[test]
-fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
+fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale_by_default() {
     // The fixture has no CRS: give it a GeoTIFF key directory and a WKT record, as map tiles have.
     let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
     let mut orig = read(&std::fs::read(&fixture).unwrap(), Format::Las, &Budget::new(Limits::default())).unwrap();
@@ -357,9 +359,16 @@ fn las_tile_keeps_header_crs_and_exact_points_at_its_own_scale() {
     let src = dir.path().join("crs.las");
     pct::formats::write(&orig, Format::Las, Default::default(), std::fs::File::create(&src).unwrap()).unwrap();
     let pct = dir.path().join("t.pct");
-    let enc = ok(bin("pct-enc").arg(&src).arg("-o").arg(&pct).args(["--precision", &meta.scale[0].to_string()]));
+    // No --precision: the tile's own scale, said; a precision given is used as it is.
+    let coarse = ok(bin("pct-enc").arg(&src).arg("-o").arg(&pct).args(["--precision", "0.05"]));
+    assert!(!stderr(&coarse).contains("own scale"), "{}", stderr(&coarse));
+    let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
+    assert!(info.contains("precision:       0.05 m"), "{info}");
+    let enc = ok(bin("pct-enc").arg(&src).arg("-o").arg(&pct).arg("-f"));
     // The user learns what an archive of this tile would lose.
     let said = String::from_utf8_lossy(&enc.stderr);
+    let scale = format!("coded at the tile's own scale, {} m, without loss", meta.scale[0]);
+    assert!(said.contains(&scale), "{said}");
     assert!(
         said.contains(
             "intensity, classification, returns, classification flags, colour, every other field of each LAS \

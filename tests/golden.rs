@@ -16,11 +16,21 @@ use std::sync::Arc;
 const GOLDEN: &[(&str, &str, &str)] = &[
     (
         "las/1.2-with-color.las LAS fields",
-        "c58974925a3ed90b953a8b19ac1fe29d502ecaf74628cf9d7bd319722eb6ed88",
+        "399e0f6ce5d0aded0c8183e4e7365c431b5523b0067d3e0db555dcd5e3ddd565",
         "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
     ),
     (
         "las/fullwave.laz LAS fields",
+        "a77e2243f3fd165d96c25fa9417642639ba9c7a412f32fcd17f28ba47b14984c",
+        "1388ec6cdeb2bd4cbd4cd8be90a5d894be484a0be5531198fb69a4c5d8a0869d",
+    ),
+    (
+        "las/1.2-with-color.las LAS fields as 1.8",
+        "c58974925a3ed90b953a8b19ac1fe29d502ecaf74628cf9d7bd319722eb6ed88",
+        "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
+    ),
+    (
+        "las/fullwave.laz LAS fields as 1.8",
         "86ff41180b2d465acb2cfb096d693e4b2c6c52bdd5a1262b83488c9099156314",
         "91a930b3905e0759961abcd80905af150d386ec2ac4c78ed20d6ac628dea586e",
     ),
@@ -349,7 +359,10 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
         add(&format!("{las} no flags"), &cloud, EncodeOptions { flags: false, step: 0.05, ..opts.clone() });
         // Every field of the records too (spec §8.11, 1.8), at the tiles' own scale.
         let scale = cloud.las.as_ref().unwrap().finest_scale();
-        add(&format!("{las} LAS fields"), &cloud, EncodeOptions { las_fields: true, step: scale, ..opts });
+        let fields = EncodeOptions { las_fields: true, step: scale, ..opts };
+        add(&format!("{las} LAS fields"), &cloud, fields.clone());
+        // And in chunk order, as 1.8 (before the acquisition order, §8.11.9) coded them.
+        add(&format!("{las} LAS fields as 1.8"), &cloud, EncodeOptions { las_order: false, ..fields });
     }
     // A sweep on its own 1 mm grid: scan order with cells (1.10).
     add("kitti-raw-6000.bin 1 mm", &fixture("kitti-raw-6000.bin"), at(0.001));
@@ -388,7 +401,7 @@ fn encoder_and_decoder_output_are_unchanged() {
             None => mismatches.push(format!("{name}: not in the table")),
         }
     }
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=10).collect::<Vec<u16>>(), "every format version");
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=11).collect::<Vec<u16>>(), "every format version");
     assert!(scan > 0 && learned >= 2, "{scan} scan-order files, {learned} with learned voxels");
     assert!(bless || GOLDEN.len() == cases.len(), "{} recorded cases, {} run", GOLDEN.len(), cases.len());
     assert!(mismatches.is_empty(), "output changed:\n{}", mismatches.join("\n"));

@@ -13,7 +13,7 @@ use super::mode::{
 use super::parallel::{parallel_map, worker_count};
 use super::refine::density::density_table;
 use super::refine::placement::{refine_sse, refined_positions, RefineSse};
-use super::{direct, las_fields, learned, refine, scan, EncodeError, EncodeOptions};
+use super::{direct, las_fields, las_order, learned, refine, scan, EncodeError, EncodeOptions};
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
@@ -140,7 +140,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let any_learned = sampled_coded.iter().chain(others_coded.iter().flatten()).any(|c| c.modes[1] > 0);
     let model = opts.learned.as_deref().filter(|_| any_learned);
     let header = Header {
-        version_minor: 0,
+        // Spec §8.11.9: the chunks' acquisition orders came with 1.11.
+        version_minor: if las.as_ref().is_some_and(|l| l.order) { container::LAS_ORDER_MINOR } else { 0 },
         // Learned voxels of a merged file decode to their unmerged point count; without a model
         // every chunk decodes its points.
         point_count: match &others_coded {
@@ -505,6 +506,8 @@ struct LasCoding<'a> {
     widths: Vec<u8>,
     /// The cloud is in order of GPS time, which the decoder restores.
     gps_ordered: bool,
+    /// Each chunk codes its acquisition order (spec §8.11.9).
+    order: bool,
 }
 
 impl<'a> LasCoding<'a> {
@@ -523,6 +526,7 @@ impl<'a> LasCoding<'a> {
             fields,
             widths: las_fields::extra_widths(vlrs, fields.extra_len),
             gps_ordered: las_fields::is_gps_ordered(fields, returns),
+            order: opts.las_order,
         }))
     }
 }
@@ -635,16 +639,11 @@ impl ChunkCoder<'_> {
             }
             _ => RefineSse::default(),
         };
-        if let Some(l) = self.las {
-            las_fields::encode(
-                &mut enc,
-                l.fields,
-                &l.widths,
-                l.gps_ordered,
-                input.points.iter().map(|p| p.index as usize),
-            );
-        }
-        CodedChunk { entry, bytes: enc.finish(), modes, refine_sse }
+        let bytes = match self.las {
+            Some(l) => self.code_las_fields(enc, l, input),
+            None => enc.finish(),
+        };
+        CodedChunk { entry, bytes, modes, refine_sse }
     }
 
     /// The learned offer for voxel `v` when it beats direct coding (spec §8.2), with the offered
@@ -696,6 +695,40 @@ impl ChunkCoder<'_> {
             }
         };
         choose_mode(model, m, &local, DirectOffer { bits, sse }, g, self.lambda).map(|o| (o, local))
+    }
+
+    /// Spec §8.11: the chunk's LAS fields after its voxels (`enc`), and the chunk's bytes; from
+    /// 1.11 (§8.11.9) after the chunk's acquisition order (its points in source order), a path
+    /// over its cells, where the path and the fields in that order are smaller than the fields in
+    /// chunk order.
+    fn code_las_fields(&self, mut enc: Encoder, l: &LasCoding, input: &ChunkInput) -> Vec<u8> {
+        let chunk: Vec<usize> = input.points.iter().map(|p| p.index as usize).collect();
+        let with_path = l.order.then(|| {
+            let global: Vec<[u64; 3]> = input.points.iter().map(|p| self.global_cell(p)).collect();
+            let cells = las_order::chunk_cells(&global)?;
+            let returns: Option<Vec<[u8; 2]>> = input.values.returns.as_ref().map(|r| {
+                // Spec §8.7: number of returns × 16 + return number.
+                chunk.iter().map(|&i| [r[i] & 15, r[i] >> 4]).collect()
+            });
+            let mut places: Vec<u32> = (0..chunk.len() as u32).collect();
+            places.sort_by_key(|&k| chunk[k as usize]);
+            let mut path = enc.clone();
+            las_order::code_path(&mut path, &cells, returns.as_deref(), Some(&places)).ok()??;
+            let order = places.iter().map(|&k| chunk[k as usize]);
+            las_fields::encode(&mut path, l.fields, &l.widths, l.gps_ordered, order);
+            Some(path.finish())
+        });
+        if l.order {
+            // No path.
+            let coded = las_order::code_path(&mut enc, &[], None, None);
+            debug_assert!(matches!(coded, Ok(None)), "no path codes");
+        }
+        las_fields::encode(&mut enc, l.fields, &l.widths, l.gps_ordered, chunk.into_iter());
+        let in_chunk_order = enc.finish();
+        match with_path.flatten() {
+            Some(path) if path.len() < in_chunk_order.len() => path,
+            _ => in_chunk_order,
+        }
     }
 
     /// A point's global grid cell.

@@ -14,6 +14,7 @@ pub mod direct;
 mod encoder;
 mod grid;
 pub mod las_fields;
+pub mod las_order;
 pub mod learned;
 mod mode;
 mod parallel;
@@ -105,6 +106,10 @@ pub struct EncodeOptions {
     /// or merged duplicates, whose points are not the input's. Off by default so that a caller
     /// asking for an older format gets one; `pct-enc` turns it on unless `--max-version` is below 1.8.
     pub las_fields: bool,
+    /// With `las_fields`: each chunk codes its points' acquisition order as a path, and the LAS
+    /// fields in that order, where that is smaller (spec §8.11.9, 1.11); the decoder gives the
+    /// points of such a chunk in that order. Off: the fields in chunk order, as 1.8 codes them.
+    pub las_order: bool,
     /// In scan order, let a chunk take the beam layout (spec §8.10.1, format 1.9) where that is
     /// smaller: each point predicted from its own beam's previous shot, for sweeps not written
     /// ring after ring. Off: every chunk in the lag layout, as 1.7 codes it.
@@ -138,6 +143,7 @@ impl EncodeOptions {
         self.las_fields &= has(Feature::LasFields);
         self.scan_layouts &= has(Feature::ScanLayouts);
         self.scan_cells &= has(Feature::ScanCells);
+        self.las_order &= has(Feature::LasOrder);
         self
     }
 
@@ -173,6 +179,7 @@ impl Default for EncodeOptions {
             scan_layouts: true,
             scan_cells: true,
             trained: true,
+            las_order: true,
         }
     }
 }

@@ -30,11 +30,13 @@ pub enum Feature {
     ScanLayouts,
     /// Scan-order chunks that code each point's grid cell exactly (spec §8.10, §10.4).
     ScanCells,
+    /// LAS fields coded in each chunk's acquisition order, a path over its points (spec §8.11.9).
+    LasOrder,
 }
 
 /// Every feature with the minor version that brought it, oldest first. Format 1.1 (the first
 /// release) is everything else: grid partition, direct and learned voxels, intensity, LAS metadata.
-pub const FEATURES: [(Feature, u16); 11] = [
+pub const FEATURES: [(Feature, u16); 12] = [
     (Feature::Refinement, 2),
     (Feature::DensityTable, 3),
     (Feature::IntensityByCell, 4),
@@ -46,6 +48,7 @@ pub const FEATURES: [(Feature, u16); 11] = [
     (Feature::LasFields, 8),
     (Feature::ScanLayouts, 9),
     (Feature::ScanCells, 10),
+    (Feature::LasOrder, 11),
 ];
 
 /// The oldest minor version a writer stamps (1.0 was a pre-release).
