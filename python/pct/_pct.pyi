@@ -156,10 +156,11 @@ class DecodedFile(TypedDict):
     points: int
 
 def encode_file(
-    src: StrPath, dst: StrPath, precision: float = 0.01, **options: Unpack[EncodeFileOptions]
+    src: StrPath, dst: StrPath, precision: float | None = None, **options: Unpack[EncodeFileOptions]
 ) -> EncodedFile:
     """Compresses src (KITTI .bin, PLY, PCD, LAS, LAZ) to the .pct file dst as
-    ``pct-enc SRC -o DST`` does: the same bytes, written atomically. dst may be a directory
+    ``pct-enc SRC -o DST`` does: the same bytes, written atomically. precision None is pct-enc
+    without --precision: 1 cm, and a LAS/LAZ tile at its own scale, exactly. dst may be a directory
     (existing, or ending in /) for dst/NAME.pct.
 
     Raises OSError (FileNotFoundError, FileExistsError, ...) for I/O, ValueError for bad input.
@@ -195,5 +196,5 @@ def info(path_or_bytes: Union[StrPath, Buffer]) -> Dict[str, Any]:
 def output_paths(inputs: Sequence[StrPath], outdir: StrPath) -> List[Path]:
     """Each input's output in outdir as ``pct-enc INPUTS -o OUTDIR/`` names them; creates outdir."""
 
-def check_encode_file_options(precision: float = 0.01, **options: Unpack[EncodeFileOptions]) -> None:
+def check_encode_file_options(precision: float | None = None, **options: Unpack[EncodeFileOptions]) -> None:
     """Raises what encode_file would for these options, before any file is read."""

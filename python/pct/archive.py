@@ -254,7 +254,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no notes; errors and summary only")
     enc = p.add_argument_group("pct-enc options (see pct-enc --help)")
     enc.add_argument("--format")
-    enc.add_argument("--precision", type=float, default=0.01)
+    enc.add_argument("--precision", type=float, default=None)
     enc.add_argument("--direct", action="store_true")
     enc.add_argument("--voxel-size")
     enc.add_argument("--merge-duplicates", action="store_true")

@@ -176,7 +176,7 @@ fn encode<'py>(
     las: Option<&Bound<'py, PyDict>>,
     options: Option<&Bound<'py, PyDict>>,
 ) -> PyResult<Bound<'py, PyBytes>> {
-    let f = EncodeFlags::from_kwargs(precision, options, Caller::Encode)?;
+    let f = EncodeFlags::from_kwargs(Some(precision), options, Caller::Encode)?;
     let source_format = source_format_code(f.source_format.as_deref())?;
     let columns = Columns::new(xyz, intensity, classification, returns, flags, colour)?;
     let las = las.map(arrays::las_from_dict).transpose()?;
@@ -232,12 +232,12 @@ fn decode<'py>(
 /// as a PctWarning. Returns {"input", "output", "format", "points" (read), "coded_points" (in the
 /// file: fewer with merge_duplicates), "bytes_in", "bytes"}.
 #[pyfunction]
-#[pyo3(signature = (src, dst, precision=0.01, **options))]
+#[pyo3(signature = (src, dst, precision=None, **options))]
 fn encode_file<'py>(
     py: Python<'py>,
     src: PathBuf,
     dst: PathBuf,
-    precision: f64,
+    precision: Option<f64>,
     options: Option<&Bound<'py, PyDict>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let f = EncodeFlags::from_kwargs(precision, options, Caller::EncodeFile)?;
@@ -278,7 +278,8 @@ fn encode_one(f: &EncodeFlags, src: &Path, dst: &Path) -> Result<Encoded, Failur
     let mut cloud =
         formats::read(&bytes, format, &Budget::new(Limits::default())).map_err(|e| Failure::format(&name, e))?;
     let mut notes = settings.prepare(f, &mut cloud, &name)?;
-    let opts = settings.options(format.source_code());
+    let (opts, scale_note) = settings.options_for(&cloud, format.source_code());
+    notes.extend(scale_note.map(|n| format!("{name}: {n}")));
     let pct = pct::codec::encode(&cloud, &opts)
         .map_err(|e| Failure::Value(format!("{name}: {}", common::encode::encode_error(&e))))?;
     let header = container::parse(&pct, &Budget::new(Limits::default()))
@@ -448,8 +449,8 @@ fn info<'py>(py: Python<'py>, path_or_bytes: &Bound<'py, PyAny>) -> PyResult<Bou
 /// (model and code length included), raising what encode_file would: pct.archive calls it once,
 /// so that bad options fail the run rather than every file.
 #[pyfunction]
-#[pyo3(signature = (precision=0.01, **options))]
-fn check_encode_file_options(precision: f64, options: Option<&Bound<'_, PyDict>>) -> PyResult<()> {
+#[pyo3(signature = (precision=None, **options))]
+fn check_encode_file_options(precision: Option<f64>, options: Option<&Bound<'_, PyDict>>) -> PyResult<()> {
     let f = EncodeFlags::from_kwargs(precision, options, Caller::EncodeFile)?;
     Settings::from_flags(&f)?;
     Ok(())

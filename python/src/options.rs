@@ -49,8 +49,17 @@ pub enum Caller {
 
 impl EncodeFlags {
     /// Reads the keyword arguments; an unknown one is a `TypeError`, as Python gives.
-    pub fn from_kwargs(precision: f64, kwargs: Option<&Bound<'_, PyDict>>, caller: Caller) -> PyResult<EncodeFlags> {
-        let choices = EncodeChoices { precision, ..EncodeChoices::default() };
+    /// `precision`: `None` is pct-enc without `--precision` (1 cm, and a LAS/LAZ file at its own scale).
+    pub fn from_kwargs(
+        precision: Option<f64>,
+        kwargs: Option<&Bound<'_, PyDict>>,
+        caller: Caller,
+    ) -> PyResult<EncodeFlags> {
+        let choices = EncodeChoices {
+            precision: precision.unwrap_or(EncodeChoices::default().precision),
+            precision_from_las_scale: precision.is_none(),
+            ..EncodeChoices::default()
+        };
         let mut f = EncodeFlags { choices, ..EncodeFlags::default() };
         let function = match caller {
             Caller::Encode => "encode",

@@ -2,6 +2,7 @@
 same error messages, atomic outputs; and the laspy interop."""
 
 import os
+import warnings
 
 import numpy as np
 import pytest
@@ -149,6 +150,21 @@ def test_from_laspy_encodes_as_pct_enc_encodes_the_las_file(tmp_path, pct_enc):
     with pytest.warns(pct.PctWarning, match="GPS time"):
         data = pct.encode(**pct.from_laspy(laspy.read(src)), precision=0.001, max_version="1.7")
     assert data == (tmp_path / "cli.pct").read_bytes()
+
+
+def test_encode_file_codes_a_las_tile_at_its_own_scale_by_default_and_exactly(tmp_path):
+    src = TESTDATA / "las" / "1.2-with-color.las"
+    with pytest.warns(pct.PctWarning, match="own scale"):
+        pct.encode_file(src, tmp_path / "a.pct")
+    source = laspy.read(src)
+    assert pct.info(tmp_path / "a.pct")["precision"] == pytest.approx(min(source.header.scales))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", pct.PctWarning)
+        pct.decode_file(tmp_path / "a.pct", tmp_path / "a.las")
+    back = laspy.read(tmp_path / "a.las")
+    names = [d for d in ("X", "Y", "Z", "intensity", "gps_time") if d in source.point_format.dimension_names]
+    key = lambda las: sorted(zip(*(np.asarray(las[d]).tolist() for d in names)))
+    assert key(back) == key(source)
 
 
 def test_to_laspy_gives_what_pct_dec_writes(tmp_path, pct_dec):

@@ -32,8 +32,9 @@ Exit status: 0 success; 1 an input could not be read, coded or written; 2 bad us
 /// or --model, voxels are also offered to a learned transform and coded that way where it costs
 /// less. Intensity/reflectance, classification, LAS returns, classification flags and colour are
 /// kept when the input has them (LAS/LAZ; PLY `classification`, `return_number`,
-/// `number_of_returns`, `red`/`green`/`blue`; PCD `rgb`/`rgba`); of a LAS/LAZ point's other
-/// attributes (GPS time, scan angle, ...) none is kept.
+/// `number_of_returns`, `red`/`green`/`blue`; PCD `rgb`/`rgba`). A LAS/LAZ tile keeps every other
+/// point field too (GPS time, scan angle, point source id, user data, scan flags, NIR, wave packets,
+/// extra bytes), its header and VLRs, and without --precision is coded at its own scale: exact.
 #[derive(Parser)]
 #[command(after_help = EXAMPLES, mut_args = common::Files::help(INPUTS_HELP, OUTPUT_HELP))]
 struct Args {
