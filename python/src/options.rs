@@ -56,7 +56,7 @@ impl EncodeFlags {
         caller: Caller,
     ) -> PyResult<EncodeFlags> {
         let choices = EncodeChoices {
-            precision: precision.unwrap_or(EncodeChoices::default().precision),
+            precision: precision.unwrap_or(pct::codec::EncodeOptions::default().step),
             precision_from_las_scale: precision.is_none(),
             ..EncodeChoices::default()
         };
