@@ -14,9 +14,9 @@
 //! Fenwick tree), as a difference from the previous point's place. The work per point is
 //! bounded: at most `(2 RINGS + 1)^3` cells of at most [`MAX_CELL_POINTS`] points each.
 
+use crate::codec::fold_hash::FoldHash;
 use crate::entropy::{Coder, IntModel, UIntModel};
 use std::collections::HashMap;
-use std::hash::{BuildHasherDefault, Hasher};
 
 /// Ranks from this on are coded as a place among the points not yet on the path.
 pub const RANK_CAP: u64 = 64;
@@ -75,7 +75,7 @@ struct Unvisited<'a> {
     returns: Option<&'a [[u8; 2]]>,
     shift: u32,
     /// [`cell_key`] to the range of `members` of the cell's points of that return number.
-    index: HashMap<u64, (u32, u32), BuildHasherDefault<KeyHasher>>,
+    index: HashMap<u64, (u32, u32), FoldHash>,
     /// The points of each cell, cell after cell, in chunk order within a cell.
     members: Vec<u32>,
     visited: Vec<bool>,
@@ -263,27 +263,6 @@ fn cell_key(cell: [i64; 2], number: u8) -> Option<u64> {
     let inside = |c: i64| (0..MAX_EXTENT as i64).contains(&c);
     (inside(cell[0]) && inside(cell[1]))
         .then(|| (cell[0] as u64) << 34 | (cell[1] as u64) << 4 | u64::from(number & 15))
-}
-
-/// A hasher for [`cell_key`]s (a multiply and a shift; the decoder's lookups are most of its work).
-#[derive(Default)]
-struct KeyHasher(u64);
-
-impl Hasher for KeyHasher {
-    fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.write_u64(u64::from(b));
-        }
-    }
-
-    fn write_u64(&mut self, v: u64) {
-        let h = (self.0 ^ v).wrapping_mul(0x9e37_79b9_7f4a_7c15);
-        self.0 = h ^ (h >> 29);
-    }
-
-    fn finish(&self) -> u64 {
-        self.0
-    }
 }
 
 /// The cell side, as a power of two of grid steps, for the encoder: about [`TARGET_CELL_POINTS`]

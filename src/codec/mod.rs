@@ -12,6 +12,7 @@ mod chunk;
 mod decoder;
 pub mod direct;
 mod encoder;
+mod fold_hash;
 mod grid;
 pub mod las_fields;
 pub mod las_order;

@@ -383,7 +383,7 @@ impl Filter {
         // increasing z, so each cursor only moves forward.
         let mut near: Vec<(i32, i32, &[u64], usize)> = Vec::with_capacity(SIDE * SIDE);
         // Neighbourhoods repeat (flat ground, walls, empty space): each is evaluated once per call.
-        let mut known: std::collections::HashMap<u128, Refined, FoldHash> = Default::default();
+        let mut known: std::collections::HashMap<u128, Refined, crate::codec::fold_hash::FoldHash> = Default::default();
         for s in range {
             let slab = &slabs[s];
             // The neighbouring slabs (dx, cursor, end); they lie within two places of this one.
@@ -442,41 +442,6 @@ impl Iterator for SetBits {
         })
     }
 }
-
-/// Hashes the keys of the encoder's and decoder's own tables (neighbourhood masks for
-/// [`Filter::offsets`]' memo, grid cells for the sensor search): a multiply-fold, enough for keys
-/// that are not chosen against it (a hostile file can at worst slow its own decoding).
-#[derive(Default, Clone, Copy)]
-pub(crate) struct FoldHasher(u64);
-
-impl std::hash::Hasher for FoldHasher {
-    fn finish(&self) -> u64 {
-        self.0
-    }
-
-    fn write(&mut self, bytes: &[u8]) {
-        let mut words = bytes.chunks_exact(8);
-        for w in &mut words {
-            let mut word = [0u8; 8];
-            word.copy_from_slice(w);
-            self.write_u64(u64::from_le_bytes(word));
-        }
-        for &b in words.remainder() {
-            self.write_u64(b as u64);
-        }
-    }
-
-    fn write_u64(&mut self, v: u64) {
-        self.0 = (self.0.rotate_left(29) ^ v).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    }
-
-    fn write_u128(&mut self, v: u128) {
-        let folded = (v as u64) ^ ((v >> 64) as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
-        self.0 = (folded ^ folded >> 29).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    }
-}
-
-pub(crate) type FoldHash = std::hash::BuildHasherDefault<FoldHasher>;
 
 /// A point's coordinate from its grid cell and refinement offset (spec §10.1): exact in f64 up
 /// to the final multiply and add, and equal to the unrefined §10 coordinate for a zero offset.

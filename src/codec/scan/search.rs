@@ -2,8 +2,8 @@
 
 use super::lag::{azimuth_step, residual_bits, residuals};
 use super::{angle_bits, fine, quantise, sensor, to_grid, Spherical};
+use crate::codec::fold_hash::FoldHash;
 use crate::codec::parallel::parallel_map;
-use crate::codec::refine::FoldHash;
 
 /// How many points back the window cost looks for a point's predictor.
 const WINDOW: usize = 64;
