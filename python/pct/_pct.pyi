@@ -45,6 +45,9 @@ class Options(TypedDict, total=False):
     no_colour: bool
     no_scan: bool
     """Never code in scan order, only in the voxel grid."""
+    keep_order: bool
+    """Decode in the input's order: scan order with the points as they came (an error where scan
+    order cannot code the cloud)."""
     strict: bool
     """Raise ValueError on non-finite coordinates instead of dropping those points."""
     threads: int

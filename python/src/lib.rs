@@ -157,7 +157,7 @@ fn read_input(path: &Path) -> Result<common::Input, Failure> {
 /// colour (N, 3) uint16 on LAS's 16-bit scale; las is a LAS header dict as decode() and
 /// from_laspy() give it. The keyword options are pct-enc's flags with underscores (precision,
 /// merge_duplicates, code_len, threads, voxel_size, no_refine, max_version, direct, model,
-/// no_intensity, no_classification, no_returns, no_flags, no_colour, no_scan, strict), plus
+/// no_intensity, no_classification, no_returns, no_flags, no_colour, no_scan, keep_order, strict), plus
 /// source_format, the format name the header records (pct-enc records the input's). Points with a
 /// non-finite coordinate are dropped with a PctWarning (strict=True raises ValueError instead).
 /// Returns the .pct file's bytes.
@@ -411,7 +411,12 @@ fn info<'py>(py: Python<'py>, path_or_bytes: &Bound<'py, PyAny>) -> PyResult<Bou
     d.set_item("bits_per_point", bytes.len() as f64 * 8.0 / h.point_count.max(1) as f64)?;
     d.set_item("voxels", h.voxel_count)?;
     d.set_item("chunks", h.chunk_count)?;
-    d.set_item("partition", if h.partition == container::PARTITION_SCAN { "scan" } else { "grid" })?;
+    let partition = match h.partition {
+        container::PARTITION_SCAN => "scan",
+        container::PARTITION_SCAN_SENSOR_ORDER => "scan_sensor_order",
+        _ => "grid",
+    };
+    d.set_item("partition", partition)?;
     d.set_item("source_format", Format::from_source_code(h.source_format).map_or("unknown", Format::name))?;
     d.set_item("precision", h.step)?;
     d.set_item("voxel_size", h.voxel_cells.map(|c| c as f64 * h.step))?;

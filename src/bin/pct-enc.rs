@@ -95,6 +95,13 @@ struct Args {
     /// in rate-distortion terms (fewer bits for about the same error).
     #[arg(long)]
     no_scan: bool,
+    /// Decode in the input's order: code in scan order with the points in the order they came
+    /// (spec §8.10), even where the grid or the sensor's order (beam after beam, spec §8.10.2)
+    /// would be smaller. By default a sweep may come back in either of those orders. An error for
+    /// an input scan order cannot code (attributes beyond intensity, a point 2^24 steps or more
+    /// from the sensor).
+    #[arg(long, conflicts_with_all = ["no_scan", "merge_duplicates"])]
+    keep_order: bool,
     /// Turn off every part whose weights were fitted on training data: the refinement filters
     /// (spec §10.1; with them the density table, §10.3) and the learned transform, so that what
     /// they gain can be measured.
@@ -175,6 +182,7 @@ fn settings(args: &Args) -> Result<Settings, String> {
         no_flags: args.no_flags,
         no_colour: args.no_colour,
         no_scan: args.no_scan,
+        keep_order: args.keep_order,
         no_learned: args.no_learned,
         threads: args.threads,
         code_len: args.code_len,
@@ -263,7 +271,7 @@ fn encode_one(
 /// How many voxels each mode took, read back by decoding the file's chunks (their modes are inside
 /// the range-coded payloads; `--quiet` skips this decoding).
 fn mode_counts(pct: &[u8], opts: &EncodeOptions, h: &pct::container::Header) -> Result<String, String> {
-    if h.partition == pct::container::PARTITION_SCAN {
+    if h.is_scan() {
         return Ok("coded in scan order (spec §8.10), which costs less here than voxels: no voxel went to the \
                    learned transform"
             .into());

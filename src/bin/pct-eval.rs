@@ -351,7 +351,7 @@ fn run(args: &Args, settings: &Settings) -> Result<(), String> {
                 decode(&bytes, &DecodeOptions { threads: args.threads, model: learned.clone(), ..Default::default() })
                     .map_err(|e| format!("{}: {e}", f.display()))?;
             let dec_ms = t.elapsed().as_secs_f64() * 1e3;
-            scan_files += usize::from(dec.header.partition == pct::container::PARTITION_SCAN);
+            scan_files += usize::from(dec.header.is_scan());
             learned_voxels = [learned_voxels[0] + dec.modes[0], learned_voxels[1] + dec.modes[1]];
             code_numbers += dec.learned_pieces * learned.as_ref().map_or(0, |m| m.code_len() as u64);
             coords += 3 * cloud.len() as u64;

@@ -169,7 +169,7 @@ impl Report<'_> {
 
     fn refinement(&self) -> String {
         match self.file.refine {
-            _ if self.file.header.partition == container::PARTITION_SCAN => {
+            _ if self.file.header.is_scan() => {
                 "none (scan order has no cells: spec §8.10)".to_string()
             }
             None => "none (points at their cells' centres)".to_string(),
@@ -200,6 +200,7 @@ impl Report<'_> {
     }
 
     fn source_format(&self) -> &'static str {
+
         Format::from_source_code(self.file.header.source_format).map_or("unknown", Format::name)
     }
 
@@ -214,8 +215,15 @@ impl Report<'_> {
             _ if h.partition == container::PARTITION_SCAN => {
                 let _ = writeln!(
                     out,
-                    "partition:       scan order (§8.10): the points in their sensor's order, in spherical \
+                    "partition:       scan order (§8.10): the points in the input's order, in spherical \
                      coordinates about the sensor"
+                );
+            }
+            _ if h.partition == container::PARTITION_SCAN_SENSOR_ORDER => {
+                let _ = writeln!(
+                    out,
+                    "partition:       scan order (§8.10.2): the points in their sensor's order (beam after beam, \
+                     each by azimuth), not the input's, in spherical coordinates about the sensor"
                 );
             }
             Ok(d) => {
@@ -363,7 +371,7 @@ impl Report<'_> {
         let triple = |v: [f64; 3]| Json::Arr(v.into_iter().map(Json::Num).collect());
         let present = |yes: bool, v: Json| if yes { v } else { Json::Null };
         let modes = match self.decoded {
-            Ok(d) if h.partition != container::PARTITION_SCAN => {
+            Ok(d) if !h.is_scan() => {
                 Json::Obj(vec![("direct", int(d.modes[0])), ("learned", int(d.modes[1]))])
             }
             _ => Json::Null,
@@ -407,7 +415,7 @@ impl Report<'_> {
             ("bytes", int(self.size as u64)),
             ("bits_per_point", num(self.size as f64 * 8.0 / h.point_count.max(1) as f64)),
             ("points", int(h.point_count)),
-            ("partition", Json::Str(if h.partition == container::PARTITION_SCAN { "scan" } else { "grid" }.into())),
+            ("partition", Json::Str(partition_name(h.partition).into())),
             ("voxels", int(h.voxel_count)),
             ("voxel_modes", modes),
             ("decode_error", self.decoded.err().map_or(Json::Null, |e| Json::Str(e.clone()))),
@@ -518,5 +526,14 @@ impl std::fmt::Display for Json {
                 f.write_str("}")
             }
         }
+    }
+}
+
+/// The `--json` name of a partition (spec §3 offset 36).
+fn partition_name(partition: u8) -> &'static str {
+    match partition {
+        container::PARTITION_SCAN => "scan",
+        container::PARTITION_SCAN_SENSOR_ORDER => "scan_sensor_order",
+        _ => "grid",
     }
 }

@@ -11,7 +11,7 @@ use super::parallel::{parallel_map, worker_count};
 use super::refine::placement::Placement;
 use super::{direct, las_fields, las_order, learned, refine, region, scan, DecodeError, DecodeOptions, Decoded};
 use crate::cloud::{PointCloud, ALL_ATTRIBUTE_BYTES, POSITION_BYTES};
-use crate::container::{self, ContainerError, Header, PARTITION_SCAN};
+use crate::container::{self, ContainerError, Header};
 use crate::entropy::Decoder;
 use crate::learned::Model;
 use crate::limits::{Budget, SharedReserve};
@@ -219,7 +219,7 @@ impl ChunkDecoder<'_> {
         let err = |what: String| DecodeError::Chunk { chunk: index, offset, what };
         let e = &chunk.entry;
         let n = e.point_count as usize;
-        if h.partition == PARTITION_SCAN {
+        if h.is_scan() {
             return decode_scan_chunk(chunk, h).map(Some).map_err(err);
         }
         let mut dec = Decoder::new(chunk.payload);

@@ -18,6 +18,7 @@ use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
     self, Header, LearnedQuant, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID, PARTITION_SCAN,
+    PARTITION_SCAN_SENSOR_ORDER,
 };
 use crate::entropy::{Cost, Encoder};
 use crate::learned::Model;
@@ -113,6 +114,14 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     // Scan order codes positions and at most an intensity, point by point (spec §8.10), and no
     // learned voxel: with a model offered, only coding every chunk tells whether any is learned.
     let scan_possible = opts.scan && !opts.merge_duplicates && !attributes.beyond_intensity() && las.is_none();
+    if opts.keep_order && !scan_possible {
+        let reason = match () {
+            _ if !opts.scan => "scan order is off",
+            _ if opts.merge_duplicates => "merged duplicates are not the input's points",
+            _ => "the cloud has attributes beyond intensity, which scan order does not code",
+        };
+        return Err(keep_order_error(reason.into()));
+    }
     let lazy = scan_possible && opts.learned.is_none();
     // The search for the sensor needs no grid: it runs beside the sampled chunks (its result is
     // the same on any thread, and wasted only where scan order is not tried).
@@ -210,8 +219,14 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     }
     let intensity = values.intensity.as_deref();
     let Some((scan, scan_sse)) = encode_scan(cloud, opts, &header, &mut grid, intensity, search) else {
-        return Ok(grid.into_file());
+        return match opts.keep_order {
+            true => Err(keep_order_error(format!("a point is 2^24 steps of {} m or more from the sensor", opts.step))),
+            false => Ok(grid.into_file()),
+        };
     };
+    if opts.keep_order {
+        return Ok(scan);
+    }
     // Spec §8.10 (informative): the file of lower D + λ R, D the summed squared distance of each
     // input point to where it decodes (on the grid its cell's centre, times what the measured
     // chunks say the filter saves when one is named), R its bits.
@@ -229,6 +244,14 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         (scan.len() as f64) < grid_bytes && scan_sse + lambda * (scan.len() as f64) < grid_sse + lambda * grid_bytes
     };
     Ok(if grid.scan_passes(scan_wins) { scan } else { grid.into_file() })
+}
+
+/// Why `keep_order` cannot be kept: only scan order in the input's order decodes in it.
+fn keep_order_error(reason: String) -> EncodeError {
+    EncodeError::InvalidOption {
+        option: "keep_order",
+        reason: format!("only scan order (spec §8.10) keeps the input's order, and here {reason}"),
+    }
 }
 
 /// Sum over the voxels of `points` (sorted) of n log2 n, n the voxel's points.
@@ -329,11 +352,10 @@ fn check_extent(lo: [f64; 3], hi: [f64; 3], cells: [u32; 3], step: f64) -> Resul
     Ok(())
 }
 
-/// The cloud in scan order (spec §8.10): chunks of `chunk_points` consecutive input points, each
-/// indexed with the box of the grid cells its decoded points fall in (clamped to the grid, which
-/// a decoded point may leave by up to 0.87 step: the region rule's margin of one step, §6.1,
-/// covers it). `None` when a point lies 2^24 steps or more from the centre, or where the checks
-/// against `grid_file` say scan order does not pay. `searched`: the sensor search and the centre
+/// The cloud in scan order (spec §8.10): in the input's order, or (partition 2, §8.10.2) in the
+/// order of the sensor's beams where that file is smaller and `opts` allows it. `None` when a
+/// point lies 2^24 steps or more from the centre, or where the checks against `grid_file` say
+/// scan order does not pay (never with `keep_order`). `searched`: the sensor search and the centre
 /// it ends at, when already run.
 fn encode_scan(
     cloud: &PointCloud,
@@ -360,18 +382,24 @@ fn encode_scan(
             .map(|&p| scan::quantise([p[0] - c[0], p[1] - c[1], p[2] - c[2]], opts.step))
             .collect::<Option<Vec<_>>>()
     };
+    let keep = opts.keep_order;
+    let sensor_order = opts.scan_sensor_order && opts.scan_layouts && !keep;
     const RUN: usize = 4096;
     // A sweep not written ring after ring searches by the beam layout's cost, and is sampled about
     // the centre that search ends at: its starts may be metres from the sensor. Where its best
-    // start costs twice the grid's bits a point (no rings, as a Livox's sweep), it keeps the grid.
+    // start costs twice the grid's bits a point in the input's order (no rings, as a Livox's
+    // sweep, or no order, a shuffled one), only the sensor's order is tried.
     let n = cloud.len();
-    let beam_centre = match opts.scan_layouts && search.beam_ordered() {
-        true if !grid_file.scan_passes(|g| search.beam_bits_per_point() <= 2.0 * g * 8.0 / n as f64) => return None,
-        true => Some(refine()),
-        false => None,
-    };
+    let beam_ordered = opts.scan_layouts && search.beam_ordered();
+    let input_order = keep
+        || !beam_ordered
+        || grid_file.scan_passes(|g| search.beam_bits_per_point() <= 2.0 * g * 8.0 / n as f64);
+    if !input_order && !sensor_order {
+        return None;
+    }
+    let beam_centre = beam_ordered.then(refine);
     let sensor = beam_centre.and_then(|c| scan::sensor::find(&cloud.positions, c));
-    if n >= 16 * RUN {
+    if input_order && !keep && n >= 16 * RUN {
         let rough = beam_centre.unwrap_or_else(|| search.rough());
         let mut sample_bytes = 0;
         for i in 0..8 {
@@ -387,9 +415,44 @@ fn encode_scan(
         }
     }
     let centre = beam_centre.unwrap_or_else(refine);
+    let kept = match input_order {
+        true => Some(scan_file(&cloud.positions, intensity, cloud, centre, sensor.as_ref(), opts, grid, false)?),
+        false => None,
+    };
+    let sorted = sensor.as_ref().filter(|_| sensor_order).and_then(|b| {
+        let order = b.sensor_order(&cloud.positions, centre);
+        let positions: Vec<[f64; 3]> = order.iter().map(|&i| cloud.positions[i]).collect();
+        let values: Option<Vec<u16>> = intensity.map(|v| order.iter().map(|&i| v[i]).collect());
+        scan_file(&positions, values.as_deref(), cloud, centre, Some(&b.permuted(&order)), opts, grid, true)
+    });
+    match (kept, sorted) {
+        (Some(k), Some(s)) if s.0.len() < k.0.len() => Some(s),
+        (Some(k), _) => Some(k),
+        (None, s) => s,
+    }
+}
+
+/// The scan-order file of the points at `positions` (in the order coded), with their quantised
+/// `intensity`, about `centre`: chunks of `chunk_points` consecutive points, each indexed with the
+/// box of the grid cells its decoded points fall in (clamped to the grid, which a decoded point may
+/// leave by up to 0.87 step: the region rule's margin of one step, §6.1, covers it), and each in
+/// the beam layout where `sensor` gives one and it is smaller. `sorted`: the points are in the
+/// sensor's order, not the input's (partition 2). Returns the file and the summed squared distance
+/// of each point to where it decodes; `None` when a point lies 2^24 steps or more from the centre.
+#[allow(clippy::too_many_arguments)]
+fn scan_file(
+    positions: &[[f64; 3]],
+    intensity: Option<&[u16]>,
+    cloud: &PointCloud,
+    centre: [f64; 3],
+    sensor: Option<&scan::sensor::Beams>,
+    opts: &EncodeOptions,
+    grid: &Header,
+    sorted: bool,
+) -> Option<(Vec<u8>, f64)> {
     // On the input's own grid, each point's cell exactly (spec §10.4): its spherical coordinates
     // are then those of the cell.
-    let cells = opts.scan_cells.then(|| scan::grid_cells(&cloud.positions, opts.step)).flatten();
+    let cells = opts.scan_cells.then(|| scan::grid_cells(positions, opts.step)).flatten();
     let centre_cell = scan::centre_cell(centre, opts.step).ok()?;
     let cells: Option<Vec<[i64; 3]>> =
         cells.map(|c| c.iter().map(|k| std::array::from_fn(|a| k[a] - centre_cell[a])).collect());
@@ -398,7 +461,10 @@ fn encode_scan(
             .iter()
             .map(|k| scan::quantise(k.map(|v| v as f64 * opts.step), opts.step))
             .collect::<Option<Vec<_>>>()?,
-        None => quantise(&cloud.positions, centre)?,
+        None => positions
+            .iter()
+            .map(|&p| scan::quantise([p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]], opts.step))
+            .collect::<Option<Vec<_>>>()?,
     };
     let size = opts.chunk_points.max(1);
     let ranges: Vec<(usize, usize)> =
@@ -406,6 +472,7 @@ fn encode_scan(
     let grid_cells = grid.voxel_cells;
     let (lag_frame, beam_frame) = match cells {
         Some(_) => (scan::Frame::Cells, scan::Frame::Cells),
+        None if sorted => (scan::Frame::Cells, scan::Frame::Cells),
         None => (scan::Frame::Unframed, scan::Frame::Layouts),
     };
     let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
@@ -414,7 +481,6 @@ fn encode_scan(
         let by_lag = scan::encode_chunk_as(centre, src, lag_frame, None);
         // The beam layout where it is smaller, counting the byte a 1.9 chunk may spend on its layout.
         let by_beams = sensor
-            .as_ref()
             .map(|b| scan::encode_chunk_as(centre, src, beam_frame, Some(b.chunk(s, e))))
             .filter(|b| b.len() < by_lag.len());
         let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
@@ -424,7 +490,7 @@ fn encode_scan(
                 Some(cells) => scan::cell_position(centre_cell, cells[i], opts.step),
                 None => scan::position(centre, p, opts.step),
             };
-            sse += (0..3).map(|a| (x[a] - cloud.positions[i][a]).powi(2)).sum::<f64>();
+            sse += (0..3).map(|a| (x[a] - positions[i][a]).powi(2)).sum::<f64>();
             for a in 0..3 {
                 let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
                 let v = (q / grid_cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
@@ -438,14 +504,14 @@ fn encode_scan(
     });
     let sse: f64 = coded.iter().map(|c| c.3).sum();
     // A 1.9 file when any chunk takes the beam layout: then every chunk names its layout (as
-    // every chunk of a 1.10 file with cells does).
+    // every chunk of a 1.10 file with cells, or of a 1.12 file in the sensor's order, does).
     let layouts = coded.iter().any(|c| c.2.is_some());
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded
         .into_iter()
         .zip(&ranges)
         .map(|((entry, by_lag, by_beams, _), &(s, e))| match by_beams {
             Some(bytes) => (entry, bytes),
-            None if layouts && cells.is_none() => {
+            None if layouts && lag_frame == scan::Frame::Unframed => {
                 (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), true))
             }
             None => (entry, by_lag),
@@ -453,13 +519,14 @@ fn encode_scan(
         .collect();
     let header = Header {
         version_minor: match (&cells, layouts) {
+            _ if sorted => container::SCAN_SENSOR_ORDER_MINOR,
             (Some(_), _) => container::SCAN_CELLS_MINOR,
             (None, true) => container::SCAN_LAYOUTS_MINOR,
             (None, false) => 0,
         },
         voxel_count: coded.len() as u64,
         chunk_count: coded.len() as u32,
-        partition: PARTITION_SCAN,
+        partition: if sorted { PARTITION_SCAN_SENSOR_ORDER } else { PARTITION_SCAN },
         attributes: if intensity.is_some() { ATTR_INTENSITY } else { 0 },
         ..grid.clone()
     };

@@ -119,6 +119,16 @@ pub struct EncodeOptions {
     /// 1000), code each point's cell exactly (spec §10.4, format 1.10): the decoded points are
     /// then the input's (lossless at the input's own grid). Off: spherical reconstruction, as 1.9.
     pub scan_cells: bool,
+    /// In scan order, also try the sweep in its sensor's order (spec §8.10.2, partition 2, format
+    /// 1.12): the points beam after beam, each beam's by azimuth, as the encoder finds the beams
+    /// in a sweep not written ring after ring; kept where that file is smaller. The decoded points
+    /// then come in that order, not the input's. Off: scan order keeps the input's order, as 1.11.
+    pub scan_sensor_order: bool,
+    /// Decode in the input's order (`pct-enc --keep-order`): the file is in scan order, the
+    /// points in the input's order, whatever the grid or the sensor's order would cost; an error
+    /// where scan order cannot code the cloud (attributes beyond intensity, merged duplicates, a
+    /// point 2^24 steps or more from the sensor).
+    pub keep_order: bool,
     /// Use the parts whose weights were fitted on training data: the refinement filters (spec
     /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3)
     /// and, when `learned` is set, the learned transform. Off (`pct-enc --no-learned`): neither,
@@ -144,6 +154,7 @@ impl EncodeOptions {
         self.las_fields &= has(Feature::LasFields);
         self.scan_layouts &= has(Feature::ScanLayouts);
         self.scan_cells &= has(Feature::ScanCells);
+        self.scan_sensor_order &= has(Feature::ScanSensorOrder);
         self.las_order &= has(Feature::LasOrder);
         self
     }
@@ -179,6 +190,8 @@ impl Default for EncodeOptions {
             las_fields: false,
             scan_layouts: true,
             scan_cells: true,
+            scan_sensor_order: true,
+            keep_order: false,
             trained: true,
             las_order: true,
         }

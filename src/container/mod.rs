@@ -69,6 +69,9 @@ pub const PARTITION_GRID: u8 = 0;
 /// Spec §3 `partition` 1 (1.7): scan order, chunks of points in the sensor's order in spherical
 /// coordinates (§8.10).
 pub const PARTITION_SCAN: u8 = 1;
+/// Spec §3 `partition` 2 (1.12): scan order as partition 1, the points in the order of the
+/// sensor's beams (beam after beam, each by azimuth, §8.10.2) rather than the input's.
+pub const PARTITION_SCAN_SENSOR_ORDER: u8 = 2;
 /// The minor version from which each scan-order chunk names its layout (spec §8.10): a
 /// [`write`] caller asks for it with this `version_minor` in a partition 1 header.
 pub const SCAN_LAYOUTS_MINOR: u16 = 9;
@@ -81,6 +84,9 @@ const _: () = assert!(raw::VERSION_MINOR >= SCAN_CELLS_MINOR);
 /// (spec §8.11.9): a [`write`] caller asks for it with this `version_minor`.
 pub const LAS_ORDER_MINOR: u16 = 11;
 const _: () = assert!(raw::VERSION_MINOR >= LAS_ORDER_MINOR);
+/// The minor version that brought [`PARTITION_SCAN_SENSOR_ORDER`].
+pub const SCAN_SENSOR_ORDER_MINOR: u16 = 12;
+const _: () = assert!(raw::VERSION_MINOR >= SCAN_SENSOR_ORDER_MINOR);
 
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
 pub const TAG_INDEX: [u8; 4] = *b"CIDX";
@@ -177,8 +183,8 @@ pub struct Header {
     pub point_count: u64,
     pub voxel_count: u64,
     pub chunk_count: u32,
-    /// How the chunks code their points (spec §3 offset 36): [`PARTITION_GRID`] or
-    /// [`PARTITION_SCAN`].
+    /// How the chunks code their points (spec §3 offset 36): [`PARTITION_GRID`],
+    /// [`PARTITION_SCAN`] or [`PARTITION_SCAN_SENSOR_ORDER`].
     pub partition: u8,
     pub attributes: u8,
     pub source_format: u8,
@@ -284,11 +290,17 @@ impl Header {
             .with_if(Feature::Returns, a(ATTR_RETURNS))
             .with_if(Feature::Flags, a(ATTR_FLAGS))
             .with_if(Feature::Colour, a(ATTR_COLOUR))
-            .with_if(Feature::ScanOrder, self.partition == PARTITION_SCAN)
+            .with_if(Feature::ScanOrder, self.is_scan())
             .with_if(Feature::LasFields, a(ATTR_LAS_FIELDS))
-            .with_if(Feature::ScanLayouts, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_LAYOUTS_MINOR)
-            .with_if(Feature::ScanCells, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_CELLS_MINOR)
+            .with_if(Feature::ScanLayouts, self.is_scan() && self.version_minor >= SCAN_LAYOUTS_MINOR)
+            .with_if(Feature::ScanCells, self.is_scan() && self.version_minor >= SCAN_CELLS_MINOR)
+            .with_if(Feature::ScanSensorOrder, self.partition == PARTITION_SCAN_SENSOR_ORDER)
             .with_if(Feature::LasOrder, a(ATTR_LAS_FIELDS) && self.version_minor >= LAS_ORDER_MINOR)
+    }
+
+    /// Whether the chunks are in scan order (spec §8.10: partition 1 or 2).
+    pub fn is_scan(&self) -> bool {
+        matches!(self.partition, PARTITION_SCAN | PARTITION_SCAN_SENSOR_ORDER)
     }
 
     fn to_raw(&self) -> FileHeader {
@@ -347,6 +359,11 @@ impl Header {
         };
         match r.partition {
             PARTITION_GRID => {}
+            PARTITION_SCAN_SENSOR_ORDER if r.version_minor < Feature::ScanSensorOrder.since() => {
+                let since = Feature::ScanSensorOrder.since();
+                let reason = format!("2 (scan order, the sensor's order) in a 1.{} file; it came with 1.{since}", r.version_minor);
+                return bad(36, "partition", reason);
+            }
             PARTITION_SCAN if r.version_minor < Feature::ScanOrder.since() => {
                 let since = Feature::ScanOrder.since();
                 return bad(
@@ -355,19 +372,21 @@ impl Header {
                     format!("1 (scan order) in a 1.{} file; it came with 1.{since}", r.version_minor),
                 );
             }
-            PARTITION_SCAN if r.model_hash != [0; 32] => {
+            PARTITION_SCAN | PARTITION_SCAN_SENSOR_ORDER if r.model_hash != [0; 32] => {
                 return bad(
                     152,
                     "model_hash",
-                    "must be zero with partition 1 (scan order has no learned voxels)".into(),
+                    format!("must be zero with partition {} (scan order has no learned voxels)", r.partition),
                 );
             }
-            PARTITION_SCAN if r.attributes & !(ATTR_INTENSITY | ATTR_LAS_METADATA) != 0 => {
-                let reason =
-                    format!("{:#04x}: partition 1 (scan order) carries intensity only (bits 0, 1)", r.attributes);
+            PARTITION_SCAN | PARTITION_SCAN_SENSOR_ORDER if r.attributes & !(ATTR_INTENSITY | ATTR_LAS_METADATA) != 0 => {
+                let reason = format!(
+                    "{:#04x}: partition {} (scan order) carries intensity only (bits 0, 1)",
+                    r.attributes, r.partition
+                );
                 return bad(37, "attributes", reason);
             }
-            PARTITION_SCAN => {}
+            PARTITION_SCAN | PARTITION_SCAN_SENSOR_ORDER => {}
             other => return bad(36, "partition", format!("unknown partition kind {other}")),
         }
         let known = ATTR_INTENSITY
@@ -659,11 +678,11 @@ fn decode_index(p: &[u8], header: &Header, at: u64, budget: &Budget) -> Result<V
     let (mut voxels, mut points) = (0u64, 0u64);
     for (i, e) in entries.iter().enumerate() {
         let at = at + (i * INDEX_ENTRY_SIZE) as u64;
-        if header.partition == PARTITION_SCAN && e.voxel_count != 1 {
+        if header.is_scan() && e.voxel_count != 1 {
             return Err(ContainerError::malformed(
                 at + 8,
                 "CIDX voxel_count",
-                format!("chunk {i}: {} voxels; a scan-order chunk (partition 1) counts 1", e.voxel_count),
+                format!("chunk {i}: {} voxels; a scan-order chunk (partition 1 or 2) counts 1", e.voxel_count),
             ));
         }
         if e.voxel_count == 0 || e.point_count < e.voxel_count {

@@ -24,6 +24,7 @@ pub struct EncodeChoices {
     pub no_flags: bool,
     pub no_colour: bool,
     pub no_scan: bool,
+    pub keep_order: bool,
     pub no_learned: bool,
     pub threads: usize,
     pub code_len: Option<usize>,
@@ -100,11 +101,18 @@ impl Settings {
             flags: !c.no_flags,
             colour: !c.no_colour,
             scan: !c.no_scan,
+            keep_order: c.keep_order,
             las_fields: true,
             trained: !c.no_learned,
             ..EncodeOptions::default()
         }
         .within(allowed);
+        if c.keep_order && !allowed.contains(Feature::ScanOrder) {
+            let since = Feature::ScanOrder.since();
+            return Err(SettingsError::Usage(format!(
+                "--keep-order needs scan order, which came with format 1.{since}: not with --max-version 1.{max_minor}"
+            )));
+        }
         // The voxel in steps, checked as the encoder will, naming the option the user set.
         let max = pct::container::MAX_VOXEL_CELLS;
         for size in opts.voxel_metres() {

@@ -109,6 +109,13 @@ pub fn find(positions: &[[f64; 3]], centre: [f64; 3]) -> Option<Beams> {
     let azimuth: Vec<f64> = positions.iter().map(|p| (p[1] - centre[1]).atan2(p[0] - centre[0])).collect();
     let step = azimuth_step(&azimuth, &by_elevation, peaks.len());
     let count = merge_exclusive(&mut by_elevation, peaks.len(), &azimuth, step);
+    let range: Vec<f64> = positions
+        .iter()
+        .map(|p| (p[0] - centre[0]).hypot(p[1] - centre[1]).hypot(p[2] - centre[2]))
+        .collect();
+    for _ in 0..OFFSET_ROUNDS {
+        reassign(&theta, &range, &mut by_elevation, count);
+    }
     let step = azimuth_step(&azimuth, &by_elevation, count);
     let order = firing_order(&by_elevation, count);
     let mut rank = vec![0u16; count];
@@ -134,6 +141,45 @@ pub fn find(positions: &[[f64; 3]], centre: [f64; 3]) -> Option<Beams> {
         .collect();
     let azimuth_step = (step * fine).round() as i64;
     Some(Beams { elevations, azimuth_step, beam_of: by_elevation.iter().map(|&b| rank[b]).collect() })
+}
+
+/// Rounds of fitting each beam's offset and moving points to the beam that fits them best.
+const OFFSET_ROUNDS: usize = 3;
+/// Nearer than this (metres), a point's elevation is fitted as if it were this far.
+const NEAR: f64 = 0.5;
+
+/// Fits each beam's elevation about the centre as `a + c / r` (least squares over its points, `r`
+/// their range: a beam that starts `c` metres above or below the centre, as an HDL-64E's do), then
+/// moves each point to the beam of the neighbours by elevation (numbered by elevation) whose fit
+/// is nearest its elevation.
+fn reassign(theta: &[f64], range: &[f64], beam_of: &mut [usize], beams: usize) {
+    // Per beam: n, Σx, Σx², Σθ, Σxθ, x = 1 / r.
+    let mut sums = vec![[0.0f64; 5]; beams];
+    for ((&t, &r), &b) in theta.iter().zip(range).zip(beam_of.iter()) {
+        let x = 1.0 / r.max(NEAR);
+        let s = &mut sums[b];
+        *s = [s[0] + 1.0, s[1] + x, s[2] + x * x, s[3] + t, s[4] + x * t];
+    }
+    let fits: Vec<Option<(f64, f64)>> = sums
+        .iter()
+        .map(|&[n, sx, sxx, st, sxt]| {
+            if n == 0.0 {
+                return None;
+            }
+            let var = n * sxx - sx * sx;
+            // Too little spread of 1 / r to fit an offset: the mean elevation.
+            if var <= 1e-9 * n * n {
+                return Some((st / n, 0.0));
+            }
+            let c = (n * sxt - sx * st) / var;
+            Some(((st - c * sx) / n, c))
+        })
+        .collect();
+    for ((&t, &r), b) in theta.iter().zip(range).zip(beam_of.iter_mut()) {
+        let x = 1.0 / r.max(NEAR);
+        let error = |k: usize| fits[k].map_or(f64::INFINITY, |(a, c)| (t - a - c * x).abs());
+        *b = (b.saturating_sub(2)..(*b + 3).min(beams)).min_by(|&i, &j| error(i).total_cmp(&error(j))).unwrap_or(*b);
+    }
 }
 
 /// The azimuth between a beam's shots (radians): the median over the points of the difference to
@@ -231,6 +277,30 @@ fn firing_order(beam_of: &[usize], beams: usize) -> Vec<usize> {
 }
 
 impl Beams {
+    /// The sensor's order of the points at `positions` (spec §8.10.2, informative): beam after
+    /// beam from the lowest elevation up, each beam's shots by azimuth about `centre` from -π (a
+    /// second return at the same azimuth after the first, then by input order), as a ring-major
+    /// sweep is written. Returns each place's input point.
+    pub fn sensor_order(&self, positions: &[[f64; 3]], centre: [f64; 3]) -> Vec<usize> {
+        let mut by_elevation: Vec<usize> = (0..self.elevations.len()).collect();
+        by_elevation.sort_by_key(|&b| (self.elevations[b], b));
+        let mut rank = vec![0u16; by_elevation.len()];
+        by_elevation.iter().enumerate().for_each(|(r, &b)| rank[b] = r as u16);
+        let mut keyed: Vec<(u16, f64, usize)> = positions
+            .iter()
+            .zip(&self.beam_of)
+            .enumerate()
+            .map(|(i, (p, &b))| (rank[b as usize], (p[1] - centre[1]).atan2(p[0] - centre[0]), i))
+            .collect();
+        keyed.sort_unstable_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
+        keyed.into_iter().map(|k| k.2).collect()
+    }
+
+    /// The same beams with the points in `order` (each place's point of `self`).
+    pub fn permuted(&self, order: &[usize]) -> Beams {
+        Beams { beam_of: order.iter().map(|&i| self.beam_of[i]).collect(), ..self.clone() }
+    }
+
     /// The beams of the chunk of points `s..e`.
     pub fn chunk(&self, s: usize, e: usize) -> super::ChunkBeams<'_> {
         super::ChunkBeams {
