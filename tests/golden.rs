@@ -211,13 +211,13 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ply/hdl32e_head4000.ply 1 mm",
-        "50cde873e00b25f1b60ceeaeb688fecb5943231c9169749788ff4aebace3a552",
-        "1c107355473fd9c2af2ac9c816858c5bb32cfdaf3a7434298762bfb1c4dfd297",
+        "29332afe765d924acbf1ba8887ca29c871805c5fe4b600973f73c658e53d3e6f",
+        "cf6d3be923ce00ff7650f99ae07ea692dffc3e1d381d5a18fe5c6da8e9f33c12",
     ),
     (
         "ply/hdl32e_head4000.ply 1 cm",
-        "88c4ee02ccdbd686cea4d29c6bf52eafc788a47add6bcf7cad3a422e04d09553",
-        "3972b74fe4ba8754b33df722bde6b0561facf0029a98b7d86a31bedaa6826980",
+        "7ae7f605c8898a2e6ce31304718b0aabc2622231df1ab815c13e15f005b12eda",
+        "807163364729591d54b40f80b0d858d872c46f8f73eb4801525d6f25e27a1639",
     ),
     (
         "ply/hdl32e_head4000.ply 5 cm merged",
@@ -253,6 +253,11 @@ const GOLDEN: &[(&str, &str, &str)] = &[
         "pcd/car6.pcd 5 cm merged",
         "cdcdb21fac6dd5737d7bbf39201a9a61d81d78ad8a3ff426e48410f427d31ee5",
         "da96f24c718da36631300b8dc7ad85232892950314855694470373affa2dd907",
+    ),
+    (
+        "ply/hdl32e_head4000.ply 1 cm as 1.11",
+        "88c4ee02ccdbd686cea4d29c6bf52eafc788a47add6bcf7cad3a422e04d09553",
+        "3972b74fe4ba8754b33df722bde6b0561facf0029a98b7d86a31bedaa6826980",
     ),
 ];
 
@@ -372,6 +377,10 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
         add(&format!("{other} 1 cm"), &cloud, at(0.01));
         add(&format!("{other} 5 cm merged"), &cloud, EncodeOptions { merge_duplicates: true, ..at(0.05) });
     }
+    // The HDL-32E sweep is written column after column: 1.12 codes it in its sensor's order
+    // (§8.10.2); in the input's order, as 1.11 coded it, it takes the beam layout (1.9).
+    let hdl32e = fixture("ply/hdl32e_head4000.ply");
+    add("ply/hdl32e_head4000.ply 1 cm as 1.11", &hdl32e, EncodeOptions { scan_sensor_order: false, ..at(0.01) });
     out
 }
 
@@ -386,7 +395,7 @@ fn encoder_and_decoder_output_are_unchanged() {
         let file = encode(cloud, opts).unwrap();
         let decoded = decode(&file, &DecodeOptions::default()).unwrap();
         versions.insert(decoded.header.version_minor);
-        scan += (decoded.header.partition == 1) as usize;
+        scan += decoded.header.is_scan() as usize;
         learned += (decoded.modes[1] > 0) as usize;
         let (file_sha, cloud_sha) = (hex(Sha256::digest(&file)), cloud_digest(&decoded.cloud));
         if bless {
@@ -401,7 +410,7 @@ fn encoder_and_decoder_output_are_unchanged() {
             None => mismatches.push(format!("{name}: not in the table")),
         }
     }
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=11).collect::<Vec<u16>>(), "every format version");
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=12).collect::<Vec<u16>>(), "every format version");
     assert!(scan > 0 && learned >= 2, "{scan} scan-order files, {learned} with learned voxels");
     assert!(bless || GOLDEN.len() == cases.len(), "{} recorded cases, {} run", GOLDEN.len(), cases.len());
     assert!(mismatches.is_empty(), "output changed:\n{}", mismatches.join("\n"));

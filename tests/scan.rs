@@ -1,9 +1,9 @@
-//! Scan order (spec §8.10, partition 1): a sweep's points in its sensor's order, in spherical
-//! coordinates about the sensor.
+//! Scan order (spec §8.10): a sweep's points in the input's order (partition 1) or in its
+//! sensor's order (partition 2, §8.10.2), in spherical coordinates about the sensor.
 #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
 
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
-use pct::container::{self, PARTITION_GRID, PARTITION_SCAN};
+use pct::container::{self, PARTITION_GRID, PARTITION_SCAN, PARTITION_SCAN_SENSOR_ORDER};
 use pct::formats::{read, Format};
 use pct::{Budget, Limits, PointCloud};
 
@@ -128,8 +128,11 @@ fn scan_headers_are_checked() {
     // Partition 1 came with 1.7.
     let e = edited_scan_file(|b| b[10] = 6).unwrap_err().to_string();
     assert!(e.contains("partition") && e.contains("1.7"), "{e}");
+    // Partition 2 came with 1.12.
     let e = edited_scan_file(|b| b[36] = 2).unwrap_err().to_string();
-    assert!(e.contains("unknown partition kind 2"), "{e}");
+    assert!(e.contains("partition") && e.contains("2 (scan order, the sensor's order)") && e.contains("1.12"), "{e}");
+    let e = edited_scan_file(|b| b[36] = 3).unwrap_err().to_string();
+    assert!(e.contains("unknown partition kind 3"), "{e}");
     // Scan order carries intensity only.
     let e = edited_scan_file(|b| b[37] |= 8).unwrap_err().to_string();
     assert!(e.contains("attributes") && e.contains("intensity only"), "{e}");
@@ -142,17 +145,61 @@ fn scan_headers_are_checked() {
 /// points binned into 1024 columns by azimuth, then column by column, each column's rings in
 /// order; a point kept where `keep(index in that order)`.
 fn column_major(cloud: &PointCloud, keep: impl Fn(usize) -> bool) -> PointCloud {
+    firing(cloud, |ring| ring, |_| 0.0, keep)
+}
+
+/// The sample sweep rewritten column after column (1024 a turn), each column's rings by
+/// `slot(ring)` (the order they fire in), a ring's shots `offset(ring)` radians ahead of its
+/// column; a point kept where `keep(index in that order)`.
+fn firing(
+    cloud: &PointCloud,
+    slot: impl Fn(u32) -> u32,
+    offset: impl Fn(u32) -> f64,
+    keep: impl Fn(usize) -> bool,
+) -> PointCloud {
     let azimuth: Vec<f64> = cloud.positions.iter().map(|p| p[1].atan2(p[0])).collect();
     let mut ring = 0;
     let mut order: Vec<(i64, u32, usize)> = Vec::new();
     for i in 0..cloud.len() {
         ring += u32::from(i > 0 && (azimuth[i] - azimuth[i - 1]).abs() > std::f64::consts::PI);
-        order.push(((-azimuth[i] / std::f64::consts::TAU * 1024.0).floor() as i64, ring, i));
+        let column = (-(azimuth[i] - offset(ring)) / std::f64::consts::TAU * 1024.0).floor() as i64;
+        order.push((column, slot(ring), i));
     }
     order.sort_unstable();
     let kept: Vec<usize> = order.iter().map(|o| o.2).enumerate().filter(|&(j, _)| keep(j)).map(|(_, i)| i).collect();
     let intensity = cloud.intensity.as_ref().map(|v| kept.iter().map(|&i| v[i]).collect());
     PointCloud { positions: kept.iter().map(|&i| cloud.positions[i]).collect(), intensity, ..Default::default() }
+}
+
+/// `cloud` turned `yaw` degrees about z and moved by `offset` (metres).
+fn moved(cloud: &PointCloud, yaw: f64, offset: [f64; 3]) -> PointCloud {
+    let (s, c) = yaw.to_radians().sin_cos();
+    let turn = |p: &[f64; 3]| [c * p[0] - s * p[1] + offset[0], s * p[0] + c * p[1] + offset[1], p[2] + offset[2]];
+    PointCloud { positions: cloud.positions.iter().map(turn).collect(), ..cloud.clone() }
+}
+
+/// Every point of `cloud` twice in a row (a dual-return sensor whose two returns are the same).
+fn doubled(cloud: &PointCloud) -> PointCloud {
+    PointCloud {
+        positions: cloud.positions.iter().flat_map(|&p| [p, p]).collect(),
+        intensity: cloud.intensity.as_ref().map(|v| v.iter().flat_map(|&i| [i, i]).collect()),
+        ..Default::default()
+    }
+}
+
+/// `cloud`'s points in a random order.
+fn shuffled(cloud: &PointCloud) -> PointCloud {
+    let mut seed = 5u64;
+    let mut index: Vec<usize> = (0..cloud.len()).collect();
+    for i in (1..index.len()).rev() {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        index.swap(i, (seed >> 33) as usize % (i + 1));
+    }
+    PointCloud {
+        positions: index.iter().map(|&i| cloud.positions[i]).collect(),
+        intensity: cloud.intensity.as_ref().map(|v| index.iter().map(|&i| v[i]).collect()),
+        ..Default::default()
+    }
 }
 
 fn version(file: &[u8]) -> u16 {
@@ -169,58 +216,92 @@ fn assert_in_order_within(cloud: &PointCloud, file: &[u8], step: f64) {
     assert_eq!(back.intensity, cloud.intensity);
 }
 
+/// The sample sweep as other sensors and drivers write it (`examples/scan_orders.rs` makes the
+/// same kinds from whole sweeps): column after column with a tenth of the returns dropped;
+/// Pandar64-like, 15 % dropped, in a frame 1 m from the sensor and turned 25°; VLP-32C-like
+/// staggered firing (the rings in the order 0, 16, 1, 17, ..., each at an azimuth offset of
+/// -3°, -1°, 1° or 3°); every return doubled; shuffled.
+fn other_orders() -> Vec<(&'static str, PointCloud)> {
+    let cloud = sweep();
+    let rings = 32;
+    let slot = move |r: u32| if r < rings / 2 { 2 * r } else { 2 * (r - rings / 2) + 1 };
+    let offset = move |r: u32| ((slot(r) % 4) as f64 - 1.5) * 2f64.to_radians();
+    vec![
+        ("dropped returns", column_major(&cloud, |j| j % 10 != 3)),
+        ("Pandar64-like", moved(&column_major(&cloud, |j| j * 7 % 20 >= 3), 25.0, [0.8, -0.6, 0.3])),
+        ("staggered firing", firing(&cloud, slot, offset, |_| true)),
+        ("dual returns", doubled(&column_major(&cloud, |_| true))),
+        ("shuffled", shuffled(&cloud)),
+    ]
+}
+
+/// The decoded points of `file` are `cloud`'s in another order: as many, each input point within
+/// 0.87 step of a decoded one and each decoded one of an input one, the same intensities.
+fn assert_same_points_within(cloud: &PointCloud, file: &[u8], step: f64) {
+    let back = decode(file, &DecodeOptions::default()).unwrap().cloud;
+    assert_eq!(back.len(), cloud.len());
+    let d = pct::metrics::distortion(&cloud.positions, &back.positions);
+    assert!(d.hausdorff <= step * 0.75f64.sqrt() + 1e-6, "{d:?}");
+    let sorted = |v: &Option<Vec<f32>>| {
+        let mut v = v.clone().unwrap_or_default();
+        v.sort_by(f32::total_cmp);
+        v
+    };
+    assert_eq!(sorted(&back.intensity), sorted(&cloud.intensity));
+}
+
 #[test]
-fn a_sweep_written_column_after_column_codes_by_beam() {
-    // Column after column with a tenth of the returns dropped (no fixed lag finds a beam's
-    // previous shot), and with every return doubled (a dual-return sensor whose two returns are
-    // the same). Measured at 1 cm with intensities (chunks of 4096): 24 296 bytes ring after ring
-    // (1.7, lag 1); column after column with a tenth dropped 28 393 bytes (1.9, beams; the grid
-    // 34 672), doubled 34 686 for twice the points (the grid, which codes a duplicate cheaply,
-    // 37 341).
+fn sweeps_not_written_ring_after_ring_are_coded_in_their_sensors_order() {
+    // Measured at 1 cm with intensities (chunks of 4096), bytes a point in the sensor's order
+    // (1.12) / in the input's order (`scan_sensor_order: false`, as 1.11 codes them) / the grid,
+    // against 1.123 for the sweep ring after ring (1.7): dropped returns 1.254 / 1.423 / 1.781,
+    // Pandar64-like 1.292 / 1.481 / 1.875, staggered 1.156 / 1.344 / 1.718, dual returns
+    // 0.675 / 0.750 / 0.863 (for twice the points), shuffled 1.131 / the grid 1.718.
     let cloud = sweep();
     let ring_major = encode(&cloud, &opts(0.01)).unwrap();
     assert_eq!((partition(&ring_major), version(&ring_major)), (PARTITION_SCAN, 7));
-    let dropped = column_major(&cloud, |j| j % 10 != 3);
-    let doubled = column_major(&cloud, |_| true);
-    let doubled = PointCloud {
-        positions: doubled.positions.iter().flat_map(|&p| [p, p]).collect(),
-        intensity: doubled.intensity.map(|v| v.iter().flat_map(|&i| [i, i]).collect()),
-        ..Default::default()
-    };
-    for (what, c) in [("dropped returns", &dropped), ("dual returns", &doubled)] {
-        let file = encode(c, &opts(0.01)).unwrap();
-        let grid = encode(c, &EncodeOptions { scan: false, ..opts(0.01) }).unwrap();
-        assert_eq!((partition(&file), version(&file)), (PARTITION_SCAN, container::SCAN_LAYOUTS_MINOR), "{what}");
-        let per_point = |f: &[u8], c: &PointCloud| f.len() as f64 / c.len() as f64;
-        assert!(file.len() < grid.len(), "{what}: {} vs grid {}", file.len(), grid.len());
-        assert!(
-            per_point(&file, c) < 1.4 * per_point(&ring_major, &cloud),
-            "{what}: {} bytes for {} points, ring after ring {} for {}",
-            file.len(),
-            c.len(),
-            ring_major.len(),
-            cloud.len()
+    let per_point = |f: &[u8], c: &PointCloud| f.len() as f64 / c.len() as f64;
+    for (what, c) in other_orders() {
+        let file = encode(&c, &opts(0.01)).unwrap();
+        let input_order = encode(&c, &EncodeOptions { scan_sensor_order: false, ..opts(0.01) }).unwrap();
+        let grid = encode(&c, &EncodeOptions { scan: false, ..opts(0.01) }).unwrap();
+        eprintln!(
+            "{what}: {:.3} / {:.3} bytes a point (grid {:.3}), ring after ring {:.3}",
+            per_point(&file, &c),
+            per_point(&input_order, &c),
+            per_point(&grid, &c),
+            per_point(&ring_major, &cloud)
         );
-        assert_in_order_within(c, &file, 0.01);
+        assert_eq!((partition(&file), version(&file)), (PARTITION_SCAN_SENSOR_ORDER, 12), "{what}");
+        assert!(file.len() < input_order.len() && file.len() < grid.len(), "{what}");
+        // Within 17 % of the ring-major sweep's bytes a point (dual returns: 63 %, the second
+        // return almost free); the input's order is 20 to 53 % above it, dual returns 67 %.
+        let bound = if what == "dual returns" { 0.63 } else { 1.17 };
+        assert!(per_point(&file, &c) < bound * per_point(&ring_major, &cloud), "{what}");
+        assert_same_points_within(&c, &file, 0.01);
     }
 }
 
 #[test]
-fn a_shuffled_sweep_keeps_the_grid() {
-    // No order at all: neither layout finds a beam's previous shot.
-    let cloud = sweep();
-    let mut seed = 5u64;
-    let mut index: Vec<usize> = (0..cloud.len()).collect();
-    for i in (1..index.len()).rev() {
-        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        index.swap(i, (seed >> 33) as usize % (i + 1));
+fn keep_order_codes_in_the_input_order() {
+    for (what, c) in other_orders() {
+        let keep = EncodeOptions { keep_order: true, ..opts(0.01) };
+        let file = encode(&c, &keep).unwrap();
+        assert_eq!(partition(&file), PARTITION_SCAN, "{what}");
+        assert_in_order_within(&c, &file, 0.01);
     }
-    let shuffled = PointCloud {
-        positions: index.iter().map(|&i| cloud.positions[i]).collect(),
-        intensity: cloud.intensity.as_ref().map(|v| index.iter().map(|&i| v[i]).collect()),
-        ..Default::default()
-    };
-    assert_eq!(partition(&encode(&shuffled, &opts(0.01)).unwrap()), PARTITION_GRID);
+    // Where scan order cannot code the cloud, an error that says why.
+    let cloud = sweep();
+    let classified = PointCloud { classification: Some(vec![2; cloud.len()]), ..cloud.clone() };
+    let e = encode(&classified, &EncodeOptions { keep_order: true, ..opts(0.01) }).unwrap_err().to_string();
+    assert!(e.contains("keep_order") && e.contains("attributes beyond intensity"), "{e}");
+    let e = encode(&cloud, &EncodeOptions { keep_order: true, merge_duplicates: true, ..opts(0.05) }).unwrap_err();
+    assert!(e.to_string().contains("merged duplicates"), "{e}");
+    let mut spread = cloud.clone();
+    spread.positions.push([4.0e4, 0.0, 0.0]);
+    spread.intensity.as_mut().unwrap().push(0.0);
+    let e = encode(&spread, &EncodeOptions { keep_order: true, ..opts(0.001) }).unwrap_err().to_string();
+    assert!(e.contains("2^24 steps"), "{e}");
 }
 
 #[test]
@@ -231,8 +312,12 @@ fn a_beam_layout_file_survives_truncation_and_flipped_bytes() {
         intensity: cloud.intensity.map(|v| v[..6000].to_vec()),
         ..Default::default()
     };
-    let file = encode(&cloud, &EncodeOptions { chunk_points: 3000, ..opts(0.01) }).unwrap();
+    let file = encode(&cloud, &EncodeOptions { chunk_points: 3000, keep_order: true, ..opts(0.01) }).unwrap();
     assert_eq!(version(&file), container::SCAN_LAYOUTS_MINOR);
+    assert_survives_damage(&file);
+    // In the sensor's order (1.12).
+    let file = encode(&cloud, &EncodeOptions { chunk_points: 3000, ..opts(0.01) }).unwrap();
+    assert_eq!((partition(&file), version(&file)), (PARTITION_SCAN_SENSOR_ORDER, 12));
     assert_survives_damage(&file);
 }
 
