@@ -1201,3 +1201,36 @@ fn without_o_and_stdout_redirected_the_output_is_said_to_be_beside_the_input() {
     );
     assert!(beside.exists());
 }
+
+#[test]
+fn keep_order_decodes_in_the_input_order() {
+    // The HDL-32E fixture is written column after column: by default it comes back in its
+    // sensor's order (spec §8.10.2), with --keep-order in its own.
+    let input = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/ply/hdl32e_head4000.ply");
+    let dir = tmp();
+    let (pct, ply) = (dir.path().join("h.pct"), dir.path().join("h.ply"));
+    let source = read(&std::fs::read(&input).unwrap(), Format::Ply, &Budget::new(Limits::default())).unwrap();
+    for (flags, partition, in_order) in [
+        (&[][..], "the points in their sensor's order", false),
+        (&["--keep-order"][..], "the points in the input's order", true),
+    ] {
+        ok(bin("pct-enc").arg(&input).arg("-o").arg(&pct).arg("-f").args(flags));
+        let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
+        assert!(info.lines().any(|l| l.starts_with("partition:") && l.contains(partition)), "{flags:?}: {info}");
+        ok(bin("pct-dec").arg(&pct).arg("-o").arg(&ply).arg("-f"));
+        let back = read(&std::fs::read(&ply).unwrap(), Format::Ply, &Budget::new(Limits::default())).unwrap();
+        assert_eq!(back.len(), source.len());
+        let near = |(p, q): (&[f64; 3], &[f64; 3])| (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>() <= 1e-4;
+        assert_eq!(source.positions.iter().zip(&back.positions).all(near), in_order, "{flags:?}");
+    }
+    let out = dir.path().join("x.pct");
+    let err = misused(bin("pct-enc").arg(&input).arg("-o").arg(&out).args(["--keep-order", "--no-scan"]));
+    assert!(err.contains("--keep-order") && err.contains("--no-scan"), "{err}");
+    let err = misused(bin("pct-enc").arg(&input).arg("-o").arg(&out).args(["--keep-order", "--max-version", "1.6"]));
+    assert!(err.contains("--keep-order needs scan order"), "{err}");
+    // A LAS tile's fields are beyond scan order: an error, and no output.
+    let las = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
+    let err = fails(bin("pct-enc").arg(&las).arg("-o").arg(&out).arg("--keep-order"));
+    assert!(err.contains("keep_order") && err.contains("attributes beyond intensity"), "{err}");
+    assert!(!out.exists());
+}

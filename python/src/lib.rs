@@ -288,6 +288,7 @@ fn encode_one(f: &EncodeFlags, src: &Path, dst: &Path) -> Result<Encoded, Failur
     if let (true, Some(intensity)) = (opts.intensity, &cloud.intensity) {
         notes.extend(common::encode::intensity_notes(intensity, &header).into_iter().map(|n| format!("{name}: {n}")));
     }
+    notes.extend(common::encode::order_note(&header).map(|n| format!("{name}: {n}")));
     file.file().write_all(&pct).map_err(|e| Failure::io(&output, e))?;
     file.commit().map_err(Failure::output)?;
     Ok(Encoded {

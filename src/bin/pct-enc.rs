@@ -239,6 +239,9 @@ fn encode_one(
             say(note);
         }
     }
+    if let Some(note) = common::encode::order_note(&file.header) {
+        say(note);
+    }
     if opts.learned.is_some() && !args.quiet {
         say(mode_counts(&pct, &opts, &file.header)?);
     }

@@ -169,9 +169,7 @@ impl Report<'_> {
 
     fn refinement(&self) -> String {
         match self.file.refine {
-            _ if self.file.header.is_scan() => {
-                "none (scan order has no cells: spec §8.10)".to_string()
-            }
+            _ if self.file.header.is_scan() => "none (scan order has no cells: spec §8.10)".to_string(),
             None => "none (points at their cells' centres)".to_string(),
             Some(id) if pct::codec::refine::Filter::get(id).is_some() => format!("filter {id} (spec §10.1)"),
             Some(id) => format!("filter {id}, unknown to this build: ignored"),
@@ -200,7 +198,6 @@ impl Report<'_> {
     }
 
     fn source_format(&self) -> &'static str {
-
         Format::from_source_code(self.file.header.source_format).map_or("unknown", Format::name)
     }
 
@@ -371,9 +368,7 @@ impl Report<'_> {
         let triple = |v: [f64; 3]| Json::Arr(v.into_iter().map(Json::Num).collect());
         let present = |yes: bool, v: Json| if yes { v } else { Json::Null };
         let modes = match self.decoded {
-            Ok(d) if !h.is_scan() => {
-                Json::Obj(vec![("direct", int(d.modes[0])), ("learned", int(d.modes[1]))])
-            }
+            Ok(d) if !h.is_scan() => Json::Obj(vec![("direct", int(d.modes[0])), ("learned", int(d.modes[1]))]),
             _ => Json::Null,
         };
         let classes = self.class_counts().into_iter().map(|(c, k)| {

@@ -391,9 +391,8 @@ fn encode_scan(
     // sweep, or no order, a shuffled one), only the sensor's order is tried.
     let n = cloud.len();
     let beam_ordered = opts.scan_layouts && search.beam_ordered();
-    let input_order = keep
-        || !beam_ordered
-        || grid_file.scan_passes(|g| search.beam_bits_per_point() <= 2.0 * g * 8.0 / n as f64);
+    let input_order =
+        keep || !beam_ordered || grid_file.scan_passes(|g| search.beam_bits_per_point() <= 2.0 * g * 8.0 / n as f64);
     if !input_order && !sensor_order {
         return None;
     }
@@ -419,12 +418,27 @@ fn encode_scan(
         true => Some(scan_file(&cloud.positions, intensity, cloud, centre, sensor.as_ref(), opts, grid, false)?),
         false => None,
     };
-    let sorted = sensor.as_ref().filter(|_| sensor_order).and_then(|b| {
+    let in_sensor_order = |centre: [f64; 3], b: &scan::sensor::Beams| {
         let order = b.sensor_order(&cloud.positions, centre);
         let positions: Vec<[f64; 3]> = order.iter().map(|&i| cloud.positions[i]).collect();
         let values: Option<Vec<u16>> = intensity.map(|v| order.iter().map(|&i| v[i]).collect());
         scan_file(&positions, values.as_deref(), cloud, centre, Some(&b.permuted(&order)), opts, grid, true)
-    });
+    };
+    let mut sorted = sensor.as_ref().filter(|_| sensor_order).and_then(|b| in_sensor_order(centre, b));
+    // Without an order to search by (the input's costs too much about every centre tried), the
+    // centre the search ends at may be far off: the best start and the origin (a sweep in its
+    // sensor's frame) are tried too.
+    let mut tried = vec![centre];
+    for start in [search.rough(), [0.0; 3]] {
+        if !sensor_order || input_order || tried.contains(&start) {
+            continue;
+        }
+        tried.push(start);
+        let other = scan::sensor::find(&cloud.positions, start).and_then(|b| in_sensor_order(start, &b));
+        if other.as_ref().is_some_and(|o| sorted.as_ref().is_none_or(|s| o.0.len() < s.0.len())) {
+            sorted = other;
+        }
+    }
     match (kept, sorted) {
         (Some(k), Some(s)) if s.0.len() < k.0.len() => Some(s),
         (Some(k), _) => Some(k),

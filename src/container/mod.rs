@@ -361,7 +361,10 @@ impl Header {
             PARTITION_GRID => {}
             PARTITION_SCAN_SENSOR_ORDER if r.version_minor < Feature::ScanSensorOrder.since() => {
                 let since = Feature::ScanSensorOrder.since();
-                let reason = format!("2 (scan order, the sensor's order) in a 1.{} file; it came with 1.{since}", r.version_minor);
+                let reason = format!(
+                    "2 (scan order, the sensor's order) in a 1.{} file; it came with 1.{since}",
+                    r.version_minor
+                );
                 return bad(36, "partition", reason);
             }
             PARTITION_SCAN if r.version_minor < Feature::ScanOrder.since() => {
@@ -379,7 +382,9 @@ impl Header {
                     format!("must be zero with partition {} (scan order has no learned voxels)", r.partition),
                 );
             }
-            PARTITION_SCAN | PARTITION_SCAN_SENSOR_ORDER if r.attributes & !(ATTR_INTENSITY | ATTR_LAS_METADATA) != 0 => {
+            PARTITION_SCAN | PARTITION_SCAN_SENSOR_ORDER
+                if r.attributes & !(ATTR_INTENSITY | ATTR_LAS_METADATA) != 0 =>
+            {
                 let reason = format!(
                     "{:#04x}: partition {} (scan order) carries intensity only (bits 0, 1)",
                     r.attributes, r.partition

@@ -218,6 +218,16 @@ pub fn encode_error(e: &EncodeError) -> String {
     }
 }
 
+/// What the file does to the input's order of points, where it says so in its header: a file in
+/// the sensor's order (spec §8.10.2) does not keep it.
+pub fn order_note(h: &pct::container::Header) -> Option<String> {
+    (h.partition == pct::container::PARTITION_SCAN_SENSOR_ORDER).then(|| {
+        "points coded in their sensor's order (beam after beam, each by azimuth: spec §8.10.2), which costs less \
+         here than the input's order; --keep-order keeps the input's"
+            .to_string()
+    })
+}
+
 /// What the file's intensity quantiser (spec §8.4: `intensity_min`, `intensity_step`) does to the
 /// input's intensities: non-finite ones, and values it does not keep exactly.
 pub fn intensity_notes(intensity: &[f32], h: &pct::container::Header) -> Vec<String> {

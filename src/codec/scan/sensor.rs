@@ -109,10 +109,8 @@ pub fn find(positions: &[[f64; 3]], centre: [f64; 3]) -> Option<Beams> {
     let azimuth: Vec<f64> = positions.iter().map(|p| (p[1] - centre[1]).atan2(p[0] - centre[0])).collect();
     let step = azimuth_step(&azimuth, &by_elevation, peaks.len());
     let count = merge_exclusive(&mut by_elevation, peaks.len(), &azimuth, step);
-    let range: Vec<f64> = positions
-        .iter()
-        .map(|p| (p[0] - centre[0]).hypot(p[1] - centre[1]).hypot(p[2] - centre[2]))
-        .collect();
+    let range: Vec<f64> =
+        positions.iter().map(|p| (p[0] - centre[0]).hypot(p[1] - centre[1]).hypot(p[2] - centre[2])).collect();
     for _ in 0..OFFSET_ROUNDS {
         reassign(&theta, &range, &mut by_elevation, count);
     }
