@@ -23,7 +23,25 @@ fn direct_voxels(step: f64) -> EncodeOptions {
     EncodeOptions { step, threads: 1, voxel_size: Some([8.0, 8.0, 40.0]), ..Default::default() }
 }
 
-/// The examples: name, cloud, options.
+/// An 8-beam sensor at the origin (elevations −7° to 7°, 2° apart) written column after column,
+/// 40 columns 0.02 rad apart, its beams firing in the order 0, 4, 1, 5, 2, 6, 3, 7, the odd ones
+/// half a column late, on a wall 6 m ahead, with reflectivities 10..13; every 5th return missing.
+fn scan_beams() -> PointCloud {
+    PointCloud {
+        positions: (0..320)
+            .filter(|i| i % 5 != 2)
+            .map(|i| {
+                let beam = [0, 4, 1, 5, 2, 6, 3, 7][i % 8];
+                let azimuth = 0.02 * ((i / 8) as f64 + if beam % 2 == 1 { 0.5 } else { 0.0 });
+                let elevation = (-7.0 + 2.0 * beam as f64).to_radians();
+                [6.0, 6.0 * azimuth.tan(), 6.0 * elevation.tan() / azimuth.cos()]
+            })
+            .collect(),
+        intensity: Some((0..320).filter(|i| i % 5 != 2).map(|i| (10 + i % 4) as f32).collect()),
+        ..PointCloud::default()
+    }
+}
+
 /// Two rings of a spinning sensor at the origin, 12 shots each 0.05 rad apart, the upper ring on a
 /// wall 8 m away, the lower on ground 1.7 m below, with integer reflectivities.
 fn scan_rings() -> PointCloud {
@@ -44,6 +62,7 @@ fn scan_rings() -> PointCloud {
     }
 }
 
+/// The examples: name, cloud, options.
 fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
     // The 1.1 examples name no refinement filter, so they stay 1.1 files.
     let opts = |step: f64| EncodeOptions {
@@ -191,24 +210,17 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             EncodeOptions { step: 0.01, threads: 1, refine: None, ..Default::default() },
         ),
         (
-            // The beam layout (spec §8.10.1): an 8-beam sensor at the origin (elevations −7° to 7°,
-            // 2° apart) written column after column, 40 columns 0.02 rad apart, its beams firing in
-            // the order 0, 4, 1, 5, 2, 6, 3, 7, the odd ones half a column late, on a wall 6 m
-            // ahead, with reflectivities 10..13; every 5th return missing. Step 0.01, the file is 1.9.
+            // The beam layout (spec §8.10.1): `scan_beams` at step 0.01 in the input's order
+            // (`keep_order`): the file is 1.9.
             "scan-beams",
-            PointCloud {
-                positions: (0..320)
-                    .filter(|i| i % 5 != 2)
-                    .map(|i| {
-                        let beam = [0, 4, 1, 5, 2, 6, 3, 7][i % 8];
-                        let azimuth = 0.02 * ((i / 8) as f64 + if beam % 2 == 1 { 0.5 } else { 0.0 });
-                        let elevation = (-7.0 + 2.0 * beam as f64).to_radians();
-                        [6.0, 6.0 * azimuth.tan(), 6.0 * elevation.tan() / azimuth.cos()]
-                    })
-                    .collect(),
-                intensity: Some((0..320).filter(|i| i % 5 != 2).map(|i| (10 + i % 4) as f32).collect()),
-                ..PointCloud::default()
-            },
+            scan_beams(),
+            EncodeOptions { step: 0.01, threads: 1, refine: None, keep_order: true, ..Default::default() },
+        ),
+        (
+            // The sensor's order (spec §8.10.2): `scan-beams` as the encoder codes it by default,
+            // beam after beam, each beam's shots by azimuth. The file is 1.12, `partition` 2.
+            "scan-sensor-order",
+            scan_beams(),
             EncodeOptions { step: 0.01, threads: 1, refine: None, ..Default::default() },
         ),
         (
