@@ -27,8 +27,7 @@ use pct::codec::scan::sensor;
 use pct::formats::{self, Format};
 use pct::{Budget, Limits};
 
-const KINDS: [&str; 9] =
-    ["xsorted", "columns", "dropped", "pandar64", "staggered", "dual", "vehicle", "map", "shuffled"];
+const KINDS: [&str; 8] = ["columns", "dropped", "pandar64", "staggered", "dual", "vehicle", "map", "shuffled"];
 
 /// A point of the input: position, intensity (0 when it has none), ring and azimuth (radians).
 #[derive(Clone, Copy)]
@@ -117,8 +116,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         let moved = |shots: &[Shot], yaw: f64, offset: [f64; 3]| -> Vec<Shot> {
             let (s, c) = yaw.to_radians().sin_cos();
-            let turn =
-                |p: [f64; 3]| [c * p[0] - s * p[1] + offset[0], s * p[0] + c * p[1] + offset[1], p[2] + offset[2]];
+            let turn = |p: [f64; 3]| [c * p[0] - s * p[1] + offset[0], s * p[0] + c * p[1] + offset[1], p[2] + offset[2]];
             shots.iter().map(|&x| Shot { p: turn(x.p), ..x }).collect()
         };
         let dropped: Vec<Shot> = by_ring.iter().copied().filter(|_| random() % 10 != 0).collect();
@@ -132,21 +130,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             shuffled.swap(i, random() as usize % (i + 1));
         }
         let name = path.file_stem().map_or(input.clone(), |n| n.to_string_lossy().to_string());
-        let xs = {
-            let pos: Vec<[f64; 3]> = by_ring.iter().map(|s| s.p).collect();
-            let (r, _) = {
-                let b = sensor::find(&pos, [0.0; 3]).unwrap();
-                let mut e: Vec<usize> = (0..b.elevations.len()).collect();
-                e.sort_by_key(|&i| b.elevations[i]);
-                let mut rank = vec![0; e.len()];
-                e.iter().enumerate().for_each(|(r, &i)| rank[i] = r);
-                (b.beam_of.iter().map(|&x| rank[x as usize]).collect::<Vec<usize>>(), 0)
-            };
-            let mut idx: Vec<usize> = (0..pos.len()).collect();
-            idx.sort_by(|&a, &b| (r[a], by_ring[a].azimuth).partial_cmp(&(r[b], by_ring[b].azimuth)).unwrap());
-            idx.iter().map(|&i| by_ring[i]).collect::<Vec<Shot>>()
-        };
-        let clouds = [&xs, &by_ring, &dropped, &pandar64, &staggered, &dual, &vehicle, &map, &shuffled];
+        let clouds = [&by_ring, &dropped, &pandar64, &staggered, &dual, &vehicle, &map, &shuffled];
         for (kind, cloud) in KINDS.iter().zip(clouds) {
             let mut f = std::io::BufWriter::new(std::fs::File::create(format!("{out}/{kind}/{name}.bin"))?);
             for s in cloud.iter() {
