@@ -116,7 +116,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         let moved = |shots: &[Shot], yaw: f64, offset: [f64; 3]| -> Vec<Shot> {
             let (s, c) = yaw.to_radians().sin_cos();
-            let turn = |p: [f64; 3]| [c * p[0] - s * p[1] + offset[0], s * p[0] + c * p[1] + offset[1], p[2] + offset[2]];
+            let turn =
+                |p: [f64; 3]| [c * p[0] - s * p[1] + offset[0], s * p[0] + c * p[1] + offset[1], p[2] + offset[2]];
             shots.iter().map(|&x| Shot { p: turn(x.p), ..x }).collect()
         };
         let dropped: Vec<Shot> = by_ring.iter().copied().filter(|_| random() % 10 != 0).collect();

@@ -273,6 +273,10 @@ fn sweeps_not_written_ring_after_ring_are_coded_in_their_sensors_order() {
             per_point(&ring_major, &cloud)
         );
         assert_eq!((partition(&file), version(&file)), (PARTITION_SCAN_SENSOR_ORDER, 12), "{what}");
+        // A 1.11 file (`--max-version 1.11`) keeps the input's order, as 1.11 coded it.
+        let allowed = container::version::features_allowed(11);
+        let as_1_11 = encode(&c, &opts(0.01).within(allowed)).unwrap();
+        assert!(as_1_11 == input_order, "{what}");
         assert!(file.len() < input_order.len() && file.len() < grid.len(), "{what}");
         // Within 17 % of the ring-major sweep's bytes a point (dual returns: 63 %, the second
         // return almost free); the input's order is 20 to 53 % above it, dual returns 67 %.
