@@ -34,6 +34,10 @@ pub(super) const REFINE_MIN_GAIN: f64 = 0.05;
 /// a choice of scan order that holds whether their bytes are this fraction lower or higher is
 /// made without coding them.
 const GRID_ESTIMATE_MARGIN: f64 = 0.2;
+/// The sweep in its sensor's order (spec §8.10.2) is kept without coding the file in the input's
+/// order where it costs under this fraction of the bits a point of the input's order's sample
+/// (whose short runs cost a little more than a whole file's chunks).
+const SENSOR_ORDER_SURE: f64 = 0.9;
 
 /// Encodes a cloud. All coordinates must be finite (see [`PointCloud::drop_non_finite`]).
 pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, EncodeError> {
@@ -398,6 +402,8 @@ fn encode_scan(
     }
     let beam_centre = beam_ordered.then(refine);
     let sensor = beam_centre.and_then(|c| scan::sensor::find(&cloud.positions, c));
+    // Bits a point of the sample in the input's order, where it is coded.
+    let mut input_sample_bits = None;
     if input_order && !keep && n >= 16 * RUN {
         let rough = beam_centre.unwrap_or_else(|| search.rough());
         let mut sample_bytes = 0;
@@ -412,12 +418,9 @@ fn encode_scan(
         if !grid_file.scan_passes(|g| sample_bytes as f64 / (8 * RUN) as f64 <= 1.3 * g / n as f64) {
             return None;
         }
+        input_sample_bits = Some((8 * sample_bytes) as f64 / (8 * RUN) as f64);
     }
     let centre = beam_centre.unwrap_or_else(refine);
-    let kept = match input_order {
-        true => Some(scan_file(&cloud.positions, intensity, cloud, centre, sensor.as_ref(), opts, grid, false)?),
-        false => None,
-    };
     let in_sensor_order = |centre: [f64; 3], b: &scan::sensor::Beams| {
         let order = b.sensor_order(&cloud.positions, centre);
         let positions: Vec<[f64; 3]> = order.iter().map(|&i| cloud.positions[i]).collect();
@@ -439,6 +442,13 @@ fn encode_scan(
             sorted = other;
         }
     }
+    // The file in the input's order is coded only where the sample leaves it a chance.
+    let sorted_bits = sorted.as_ref().map(|s| (8 * s.0.len()) as f64 / n as f64);
+    let sure = sorted_bits.zip(input_sample_bits).is_some_and(|(s, i)| s < SENSOR_ORDER_SURE * i);
+    let kept = match input_order && !sure {
+        true => Some(scan_file(&cloud.positions, intensity, cloud, centre, sensor.as_ref(), opts, grid, false)?),
+        false => None,
+    };
     match (kept, sorted) {
         (Some(k), Some(s)) if s.0.len() < k.0.len() => Some(s),
         (Some(k), _) => Some(k),
