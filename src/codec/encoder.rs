@@ -117,14 +117,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     // The search for the sensor needs no grid: it runs beside the sampled chunks (its result is
     // the same on any thread, and wasted only where scan order is not tried).
     let (sampled_coded, search) = std::thread::scope(|s| {
-        let search = (lazy && worker_count(opts.threads, 2) > 1).then(|| {
-            s.spawn(|| {
-                // The beam layout's moves take long: the sampled chunks leave their threads.
-                let search = scan::CentreSearch::new(&cloud.positions, (lo, hi), opts.step).with_threads(opts.threads);
-                let centre = search.refine();
-                (search, centre)
-            })
-        });
+        let search =
+            (lazy && worker_count(opts.threads, 2) > 1).then(|| s.spawn(|| search_sensor(cloud, (lo, hi), opts, true)));
         let coded = parallel_map(&sampled, opts.threads, |&k| code(k, refine_threads));
         (coded, search.and_then(|h| h.join().ok()))
     });
@@ -329,60 +323,108 @@ fn check_extent(lo: [f64; 3], hi: [f64; 3], cells: [u32; 3], step: f64) -> Resul
     Ok(())
 }
 
+/// Points in each of the 8 runs that sample a sweep in scan order before it is coded whole.
+const SAMPLE_RUN: usize = 4096;
+/// A sweep not written ring after ring keeps the grid, before the sensor search moves, where the
+/// 8-run sample about the search's best start costs this many times the grid file's bytes a
+/// point: the sample overstated the scan-order file by at most 16 % (over doc/speed.md's 165
+/// cases), and scan order is kept only when its file is smaller.
+const START_SAMPLE_MAX: f64 = 1.2;
+
+/// The sensor search (spec §8.10, informative), and what it tells before the grid is known.
+struct Searched {
+    search: scan::CentreSearch,
+    /// The centre the search ends at, when already run.
+    centre: Option<[f64; 3]>,
+}
+
+/// The sensor search's start about the cloud of `bounds`; with `eager`, also its moves for a sweep written ring after ring
+/// (cheap: lag 1's cost on 2048 points), where for one that is not they find the beams and code
+/// runs at every move, which the grid may tell are not worth it.
+fn search_sensor(cloud: &PointCloud, bounds: ([f64; 3], [f64; 3]), opts: &EncodeOptions, eager: bool) -> Searched {
+    let search = scan::CentreSearch::new(&cloud.positions, bounds, opts.step).with_threads(opts.threads);
+    let centre = (eager && !(opts.scan_layouts && search.beam_ordered())).then(|| search.refine());
+    Searched { search, centre }
+}
+
+/// Bytes of 8 runs of SAMPLE_RUN consecutive points spread over `cloud` (at least 16 runs long),
+/// each coded on its own in scan order about `centre`, in the beam layout where `sensor` is given
+/// and that is smaller; `None` where a point lies 2^24 steps or more from the centre.
+fn sample_bytes(
+    cloud: &PointCloud,
+    intensity: Option<&[u16]>,
+    centre: [f64; 3],
+    sensor: Option<&scan::sensor::Beams>,
+    step: f64,
+) -> Option<usize> {
+    let n = cloud.len();
+    let mut bytes = 0;
+    for i in 0..8 {
+        let s = i * (n - SAMPLE_RUN) / 7;
+        let run = scan_quantise(&cloud.positions[s..s + SAMPLE_RUN], centre, step)?;
+        let values = intensity.map(|v| &v[s..s + SAMPLE_RUN]);
+        let by_lag = scan::encode_chunk_lag(centre, &run, values, false).len();
+        let by_beams = sensor.map(|b| scan::encode_chunk_beams(centre, &run, values, b.chunk(s, s + SAMPLE_RUN)));
+        bytes += by_beams.map_or(by_lag, |b| b.len().min(by_lag));
+    }
+    Some(bytes)
+}
+
+/// Points in spherical coordinates about `centre` (spec §8.10); `None` where one lies 2^24 steps
+/// or more from it.
+fn scan_quantise(points: &[[f64; 3]], centre: [f64; 3], step: f64) -> Option<Vec<scan::Spherical>> {
+    points.iter().map(|&p| scan::quantise([p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]], step)).collect()
+}
+
 /// The cloud in scan order (spec §8.10): chunks of `chunk_points` consecutive input points, each
 /// indexed with the box of the grid cells its decoded points fall in (clamped to the grid, which
 /// a decoded point may leave by up to 0.87 step: the region rule's margin of one step, §6.1,
 /// covers it). `None` when a point lies 2^24 steps or more from the centre, or where the checks
-/// against `grid_file` say scan order does not pay. `searched`: the sensor search and the centre
-/// it ends at, when already run.
+/// against `grid_file` say scan order does not pay. `searched`: the sensor search, when already run.
 fn encode_scan(
     cloud: &PointCloud,
     opts: &EncodeOptions,
     grid: &Header,
     grid_file: &mut GridFile,
     intensity: Option<&[u16]>,
-    searched: Option<(scan::CentreSearch, [f64; 3])>,
+    searched: Option<Searched>,
 ) -> Option<(Vec<u8>, f64)> {
-    // A sample first: 8 runs of 4096 consecutive points spread over the cloud, each coded on its
-    // own about the search's best start. Where they need 30 % more bits a point than the grid file
-    // (coarse steps, where a cell stands for many points), neither the search for the sensor nor
-    // the rest is worth its time.
-    let (search, refined) = match searched {
-        Some((search, centre)) => (search, Some(centre)),
-        None => {
-            let search = scan::CentreSearch::new(&cloud.positions, (grid.bbox_min, grid.bbox_max), opts.step);
-            (search.with_threads(opts.threads), None)
-        }
-    };
+    // A sample first: 8 runs of SAMPLE_RUN consecutive points spread over the cloud, each coded
+    // on its own about the search's best start. Where they need 30 % more bits a point than the
+    // grid file (coarse steps, where a cell stands for many points), neither the search for the
+    // sensor nor the rest is worth its time.
+    let Searched { search, centre: refined } =
+        searched.unwrap_or_else(|| search_sensor(cloud, (grid.bbox_min, grid.bbox_max), opts, false));
     let refine = || refined.unwrap_or_else(|| search.refine());
-    let quantise = |p: &[[f64; 3]], c: [f64; 3]| {
-        p.iter()
-            .map(|&p| scan::quantise([p[0] - c[0], p[1] - c[1], p[2] - c[2]], opts.step))
-            .collect::<Option<Vec<_>>>()
-    };
-    const RUN: usize = 4096;
     // A sweep not written ring after ring searches by the beam layout's cost, and is sampled about
     // the centre that search ends at: its starts may be metres from the sensor. Where its best
-    // start costs twice the grid's bits a point (no rings, as a Livox's sweep), it keeps the grid.
+    // start costs twice the grid's bits a point (no rings, as a Livox's sweep), it keeps the grid;
+    // so it does where the sample about that start costs START_SAMPLE_MAX times the grid's bytes
+    // a point, before the search's moves, which find the beams and code runs at every move.
     let n = cloud.len();
+    // The 8-run sample costs at most `times` the grid file's bytes a point.
+    let sample_within =
+        |bytes: usize, times: f64| move |g: f64| bytes as f64 / (8 * SAMPLE_RUN) as f64 <= times * g / n as f64;
     let beam_centre = match opts.scan_layouts && search.beam_ordered() {
         true if !grid_file.scan_passes(|g| search.beam_bits_per_point() <= 2.0 * g * 8.0 / n as f64) => return None,
+        true if n >= 16 * SAMPLE_RUN && {
+            let start = search.rough();
+            let sensor = scan::sensor::find(&cloud.positions, start);
+            // A point too far from the start may not be from the centre the search ends at.
+            sample_bytes(cloud, intensity, start, sensor.as_ref(), opts.step)
+                .is_some_and(|b| !grid_file.scan_passes(sample_within(b, START_SAMPLE_MAX)))
+        } =>
+        {
+            return None
+        }
         true => Some(refine()),
         false => None,
     };
     let sensor = beam_centre.and_then(|c| scan::sensor::find(&cloud.positions, c));
-    if n >= 16 * RUN {
+    if n >= 16 * SAMPLE_RUN {
         let rough = beam_centre.unwrap_or_else(|| search.rough());
-        let mut sample_bytes = 0;
-        for i in 0..8 {
-            let s = i * (n - RUN) / 7;
-            let run = quantise(&cloud.positions[s..s + RUN], rough)?;
-            let values = intensity.map(|v| &v[s..s + RUN]);
-            let by_lag = scan::encode_chunk_lag(rough, &run, values, false).len();
-            let by_beams = sensor.as_ref().map(|b| scan::encode_chunk_beams(rough, &run, values, b.chunk(s, s + RUN)));
-            sample_bytes += by_beams.map_or(by_lag, |b| b.len().min(by_lag));
-        }
-        if !grid_file.scan_passes(|g| sample_bytes as f64 / (8 * RUN) as f64 <= 1.3 * g / n as f64) {
+        let bytes = sample_bytes(cloud, intensity, rough, sensor.as_ref(), opts.step)?;
+        if !grid_file.scan_passes(sample_within(bytes, 1.3)) {
             return None;
         }
     }
@@ -398,7 +440,7 @@ fn encode_scan(
             .iter()
             .map(|k| scan::quantise(k.map(|v| v as f64 * opts.step), opts.step))
             .collect::<Option<Vec<_>>>()?,
-        None => quantise(&cloud.positions, centre)?,
+        None => scan_quantise(&cloud.positions, centre, opts.step)?,
     };
     let size = opts.chunk_points.max(1);
     let ranges: Vec<(usize, usize)> =
