@@ -93,6 +93,12 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         attributes,
         las: las.as_ref(),
     };
+    // Scan order codes positions and at most an intensity, point by point (spec §8.10), and no
+    // learned voxel: with a model offered, only coding every chunk tells whether any is learned.
+    let scan_possible = opts.scan && !opts.merge_duplicates && !attributes.beyond_intensity() && las.is_none();
+    let lazy = scan_possible && opts.learned.is_none();
+    // Where scan order is tried, the refinement is measured on the sampled chunks only when the
+    // file needs it: a sweep whose scan-order file wins whatever the grid's D never measures it.
     let code = |k: usize, refine_threads: usize| {
         let points = &order[chunks[k].clone()];
         let input = ChunkInput { points, positions, values: &values };
@@ -102,7 +108,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             let to = raw.partition_point(|p| p.voxel <= points[points.len() - 1].voxel);
             ChunkInput { points: &raw[from..to], positions: &cloud.positions, values: raw_values }
         });
-        let measure = (k % REFINE_SAMPLE_CHUNKS == 0).then_some(refine_threads);
+        let measure = (k % REFINE_SAMPLE_CHUNKS == 0 && !lazy).then_some(refine_threads);
         coder.encode(&input, unmerged.as_ref(), measure)
     };
     // The chunks the refinement is measured on come first: they decide the refinement, and they
@@ -110,10 +116,6 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     // codes the others. The measurement runs on the threads these chunks leave idle.
     let (sampled, others): (Vec<usize>, Vec<usize>) = (0..chunks.len()).partition(|k| k % REFINE_SAMPLE_CHUNKS == 0);
     let refine_threads = (worker_count(opts.threads, usize::MAX) / sampled.len().max(1)).max(1);
-    // Scan order codes positions and at most an intensity, point by point (spec §8.10), and no
-    // learned voxel: with a model offered, only coding every chunk tells whether any is learned.
-    let scan_possible = opts.scan && !opts.merge_duplicates && !attributes.beyond_intensity() && las.is_none();
-    let lazy = scan_possible && opts.learned.is_none();
     // The search for the sensor needs no grid: it runs beside the sampled chunks (its result is
     // the same on any thread, and wasted only where scan order is not tried).
     let (sampled_coded, search) = std::thread::scope(|s| {
@@ -125,11 +127,30 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let code_others = || parallel_map(&others, opts.threads, |&k| code(k, 1));
     // Spec §10.1: refine when, over the chunks measured, the refined positions of the coded points
     // are clearly closer to them than their cells' centres.
-    let sse = sampled_coded.iter().fold(RefineSse::default(), |s, c| s.plus(c.refine_sse));
-    let helps = sse.refined < (1.0 - REFINE_MIN_GAIN) * sse.centres;
+    let measured_now = sampled_coded.iter().fold(RefineSse::default(), |s, c| s.plus(c.refine_sse));
+    let measured_later = std::cell::OnceCell::new();
+    let sse = || match (lazy, coder.filter) {
+        (true, Some(f)) => *measured_later.get_or_init(|| {
+            // Without a model every voxel is direct: the measured points are the chunk's.
+            let measure = |&k: &usize| {
+                let points = &order[chunks[k].clone()];
+                let cells: Vec<[u64; 3]> = points.iter().map(|p| coder.global_cell(p)).collect();
+                let inputs: Vec<u32> = points.iter().map(|p| p.index).collect();
+                refine_sse(f, &cells, &inputs, positions, &coder.geometry, refine_threads)
+            };
+            parallel_map(&sampled, opts.threads, measure).into_iter().fold(RefineSse::default(), RefineSse::plus)
+        }),
+        _ => measured_now,
+    };
     // A grid as fine as a LAS source's scale holds every point exactly: refining can only move them.
     let exact = cloud.las.as_ref().is_some_and(|m| opts.step <= m.finest_scale());
-    let refine = opts.refine.filter(|&id| refine::Filter::get(id).is_some() && helps && !exact);
+    let offered = opts.refine.filter(|&id| refine::Filter::get(id).is_some() && !exact);
+    let refine = || {
+        offered.filter(|_| {
+            let sse = sse();
+            sse.refined < (1.0 - REFINE_MIN_GAIN) * sse.centres
+        })
+    };
     let others_coded = (!lazy).then(code_others);
     let any_learned = sampled_coded.iter().chain(others_coded.iter().flatten()).any(|c| c.modes[1] > 0);
     let model = opts.learned.as_deref().filter(|_| any_learned);
@@ -160,8 +181,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         model_hash: model.map_or([0; 32], |m| m.hash()),
         learned_quant: model.map(|_| quant),
     };
-    let spreads = refine.and_then(refine::Filter::get).is_some_and(|f| f.spreads());
-    let density = (opts.density && spreads && !merged_runs.is_empty())
+    let spreads = || refine().and_then(refine::Filter::get).is_some_and(|f| f.spreads());
+    let density = (opts.density && !merged_runs.is_empty() && spreads())
         .then(|| density_table(&cloud.positions, &merged_runs, lo, hi, opts.step))
         .flatten();
     let sampled_bytes: usize = sampled_coded.iter().map(|c| c.bytes.len()).sum();
@@ -173,7 +194,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             .filter_map(|k| if k % REFINE_SAMPLE_CHUNKS == 0 { sampled_coded.next() } else { others_coded.next() })
             .map(|c| (c.entry, c.bytes))
             .collect();
-        container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &coded)
+        container::write(&header, cloud.las.as_ref(), refine(), density.as_ref(), &coded)
     };
     let mut grid = match others_coded {
         Some(o) => GridFile::Coded(write_grid(o)),
@@ -181,7 +202,9 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             let entry =
                 IndexEntry { section_offset: 0, voxel_count: 0, point_count: 0, voxel_min: [0; 3], voxel_max: [0; 3] };
             let empty = vec![(entry, Vec::new()); chunks.len()];
-            let framing = container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &empty).len();
+            // The framing as if the refinement were named (its section's few bytes), which it is
+            // where steps are coarse enough for the choice to be close.
+            let framing = container::write(&header, cloud.las.as_ref(), offered, density.as_ref(), &empty).len();
             let known = (framing + sampled_bytes) as f64;
             // A voxel's points cost fewer bits each the more of them it holds (they lie closer
             // together on its surfaces): n (k - log2 n) bits for n points, k fitted to the
@@ -215,13 +238,20 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         .iter()
         .map(|p| d2(p, std::array::from_fn(|a| lo[a] + ((p[a] - lo[a]) / opts.step).round() * opts.step)))
         .sum();
-    let grid_sse = if refine.is_some() && sse.centres > 0.0 { centres * sse.refined / sse.centres } else { centres };
+    let grid_sse = || match (refine(), sse()) {
+        (Some(_), sse) if sse.centres > 0.0 => centres * sse.refined / sse.centres,
+        _ => centres,
+    };
     let lambda = opts.rd_lambda * opts.step * opts.step * 8.0;
     // Only a smaller file: the grid's D is an estimate, and it overstates a refined grid's error
     // against D1, which takes nearest neighbours.
-    let scan_wins = |grid_bytes: f64| {
+    let wins = |grid_bytes: f64, grid_sse: f64| {
         (scan.len() as f64) < grid_bytes && scan_sse + lambda * (scan.len() as f64) < grid_sse + lambda * grid_bytes
     };
+    // The grid's D lies between 0 and its cells' centres' (a named filter cuts it): the
+    // refinement is measured only where the choice depends on it.
+    let scan_wins =
+        |grid_bytes: f64| wins(grid_bytes, centres) && (wins(grid_bytes, 0.0) || wins(grid_bytes, grid_sse()));
     Ok(if grid.scan_passes(scan_wins) { scan } else { grid.into_file() })
 }
 
