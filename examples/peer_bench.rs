@@ -9,7 +9,9 @@
 //!
 //! Options: `--precision P[,P...]` (default 0.01), `--runs N` (default 5 per file and precision),
 //! `--draco DIR` (where `draco_encoder-1.5.7` is; default: `$PATH`), `--peak P` (D1 PSNR peak,
-//! default 59.70 as in `pct-eval`), `--pct-arg ARG` (repeatable: passed to every `pct-enc` run).
+//! default 59.70 as in `pct-eval`), `--pct-arg ARG` (repeatable: passed to every `pct-enc` run),
+//! `--baseline DIR` (another build's `pct-enc` / `pct-dec`, e.g. main's before a change: timed in
+//! the same run, interleaved, with their own columns and each build's ratio to it).
 //!
 //! Timing: every run is a fresh process (read, code, write), interleaved PCT, Draco, PCT, Draco so
 //! that the machine's load falls on both alike; the table gives medians over all files and runs.
@@ -29,6 +31,7 @@ struct Args {
     draco_dir: Option<PathBuf>,
     peak: f64,
     pct_args: Vec<String>,
+    baseline: Option<PathBuf>,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -39,6 +42,7 @@ fn parse_args() -> Result<Args, String> {
         draco_dir: None,
         peak: 59.70,
         pct_args: Vec::new(),
+        baseline: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
@@ -54,6 +58,7 @@ fn parse_args() -> Result<Args, String> {
             "--draco" => args.draco_dir = Some(PathBuf::from(value("--draco")?)),
             "--peak" => args.peak = value("--peak")?.parse().map_err(|e| format!("--peak: {e}"))?,
             "--pct-arg" => args.pct_args.push(value("--pct-arg")?),
+            "--baseline" => args.baseline = Some(PathBuf::from(value("--baseline")?)),
             _ if a.starts_with("--") => return Err(format!("unknown option {a}")),
             _ => args.inputs.push(PathBuf::from(a)),
         }
@@ -67,10 +72,14 @@ fn parse_args() -> Result<Args, String> {
     Ok(args)
 }
 
-/// `name` beside this example's executable's parent (`target/release/`), where `cargo build --release` puts the binaries.
-fn pct_binary(name: &str) -> Result<PathBuf, String> {
+/// `name` in `dir`, or beside this example's executable's parent (`target/release/`), where
+/// `cargo build --release` puts the binaries.
+fn pct_binary(dir: Option<&Path>, name: &str) -> Result<PathBuf, String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-    let release = exe.parent().and_then(Path::parent).ok_or("cannot place target/release")?;
+    let release = match dir {
+        Some(d) => d,
+        None => exe.parent().and_then(Path::parent).ok_or("cannot place target/release")?,
+    };
     let p = release.join(name);
     p.exists()
         .then_some(p.clone())
@@ -172,33 +181,48 @@ fn main() {
 
 fn run() -> Result<(), String> {
     let args = parse_args()?;
-    let (pct_enc, pct_dec) = (pct_binary("pct-enc")?, pct_binary("pct-dec")?);
+    let (pct_enc, pct_dec) = (pct_binary(None, "pct-enc")?, pct_binary(None, "pct-dec")?);
+    let baseline = match &args.baseline {
+        Some(d) => Some((pct_binary(Some(d), "pct-enc")?, pct_binary(Some(d), "pct-dec")?)),
+        None => None,
+    };
     let draco_enc = draco_binary(&args.draco_dir, "draco_encoder-1.5.7")?;
     let draco_dec = draco_binary(&args.draco_dir, "draco_decoder-1.5.7")?;
     let tmp = tempfile::tempdir().map_err(|e| e.to_string())?;
     let path = |name: &str| tmp.path().join(name);
 
     println!("{} files, {} runs each, interleaved; medians of whole-process wall time", args.inputs.len(), args.runs);
-    println!("| precision | PCT encode ms | Draco encode ms | ratio | PCT decode ms | Draco decode ms | ratio | PCT bpp @ D1 | Draco bpp @ D1 |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    let (base_head, base_rule) = match baseline {
+        Some(_) => {
+            (" baseline encode ms | ratio | baseline decode ms | ratio | baseline bpp |", "---|---|---|---|---|")
+        }
+        None => ("", ""),
+    };
+    println!("| precision | PCT encode ms | Draco encode ms | ratio | PCT decode ms | Draco decode ms | ratio | PCT bpp @ D1 | Draco bpp @ D1 |{base_head}");
+    println!("|---|---|---|---|---|---|---|---|---|{base_rule}");
     let clouds: Vec<PointCloud> = args.inputs.iter().map(|p| read_cloud(p)).collect::<Result<_, _>>()?;
     for &step in &args.precisions {
-        let (mut pct, mut draco) = (Tally::default(), Tally::default());
+        let (mut pct, mut draco, mut base) = (Tally::default(), Tally::default(), Tally::default());
         let mut points = 0usize;
         for (input, cloud) in args.inputs.iter().zip(&clouds) {
             points += cloud.positions.len();
             write_positions_ply(cloud, &path("draco-in.ply"))?;
             let qp = draco_qp(cloud, step).to_string();
             let precision = step.to_string();
-            let mut pct_encode = Command::new(&pct_enc);
-            pct_encode
-                .arg(input)
-                .arg("-o")
-                .arg(path("a.pct"))
-                .args(["--force", "--precision", &precision])
-                .args(&args.pct_args);
-            let mut pct_decode = Command::new(&pct_dec);
-            pct_decode.arg(path("a.pct")).arg("-o").arg(path("a.ply")).arg("--force");
+            let pct_commands = |(enc, dec): (&PathBuf, &PathBuf), name: &str| {
+                let mut encode = Command::new(enc);
+                encode
+                    .arg(input)
+                    .arg("-o")
+                    .arg(path(&format!("{name}.pct")))
+                    .args(["--force", "--precision", &precision])
+                    .args(&args.pct_args);
+                let mut decode = Command::new(dec);
+                decode.arg(path(&format!("{name}.pct"))).arg("-o").arg(path(&format!("{name}.ply"))).arg("--force");
+                (encode, decode)
+            };
+            let (mut pct_encode, mut pct_decode) = pct_commands((&pct_enc, &pct_dec), "a");
+            let mut base_commands = baseline.as_ref().map(|(e, d)| pct_commands((e, d), "base"));
             let mut draco_encode = Command::new(&draco_enc);
             draco_encode
                 .arg("-point_cloud")
@@ -214,10 +238,17 @@ fn run() -> Result<(), String> {
                 draco.enc_ms.push(timed(&mut draco_encode)?);
                 pct.dec_ms.push(timed(&mut pct_decode)?);
                 draco.dec_ms.push(timed(&mut draco_decode)?);
+                if let Some((encode, decode)) = base_commands.as_mut() {
+                    base.enc_ms.push(timed(encode)?);
+                    base.dec_ms.push(timed(decode)?);
+                }
             }
             let size =
                 |name: &str| std::fs::metadata(path(name)).map(|m| m.len() as f64 * 8.0).map_err(|e| e.to_string());
             pct.bits += size("a.pct")?;
+            if baseline.is_some() {
+                base.bits += size("base.pct")?;
+            }
             draco.bits += size("a.drc")?;
             pct.psnr += d1_psnr(cloud, &path("a.ply"), args.peak)?;
             draco.psnr += d1_psnr(cloud, &path("d.ply"), args.peak)?;
@@ -225,8 +256,15 @@ fn run() -> Result<(), String> {
         let files = args.inputs.len() as f64;
         let (pe, de) = (median(&mut pct.enc_ms), median(&mut draco.enc_ms));
         let (pd, dd) = (median(&mut pct.dec_ms), median(&mut draco.dec_ms));
+        let base_columns = match baseline {
+            Some(_) => {
+                let (be, bd) = (median(&mut base.enc_ms), median(&mut base.dec_ms));
+                format!(" {be:.1} | {:.2} | {bd:.1} | {:.2} | {:.2} |", pe / be, pd / bd, base.bits / points as f64)
+            }
+            None => String::new(),
+        };
         println!(
-            "| {step} | {pe:.1} | {de:.1} | {:.2} | {pd:.1} | {dd:.1} | {:.2} | {:.2} @ {:.2} | {:.2} @ {:.2} |",
+            "| {step} | {pe:.1} | {de:.1} | {:.2} | {pd:.1} | {dd:.1} | {:.2} | {:.2} @ {:.2} | {:.2} @ {:.2} |{base_columns}",
             pe / de,
             pd / dd,
             pct.bits / points as f64,

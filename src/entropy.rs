@@ -21,8 +21,9 @@ impl Default for BitModel {
     }
 }
 
-/// Adaptation shift by number of bits seen: 1/2, 1/4, ... then 1/32 (spec §7.2).
-const SHIFTS: [u8; 8] = [1, 2, 2, 3, 3, 4, 4, 5];
+/// Adaptation shift by number of bits seen: 1/2, 1/4, ... then 1/32 (spec §7.2). A static, not a
+/// const: a const array indexed at run time is rebuilt on the stack at every coded bit.
+static SHIFTS: [u8; 8] = [1, 2, 2, 3, 3, 4, 4, 5];
 
 impl BitModel {
     /// Probability of a 0 bit as used by the coder, in (0, 4096).
@@ -31,24 +32,25 @@ impl BitModel {
         ((self.p0 as u32) >> (16 - PROB_BITS)).clamp(1, (1 << PROB_BITS) - 1)
     }
 
-    /// What coding `bit` would cost now, in bits (for rate estimates; the model is not updated).
+    /// What coding `bit` would cost now, in bits (for rate estimates; the model is not updated):
+    /// -log2 of its probability, looked up (the same values, computed once).
     #[inline]
     pub fn cost(self, bit: bool) -> f64 {
-        let p0 = self.p12() as f64 / (1u32 << PROB_BITS) as f64;
-        -(if bit { 1.0 - p0 } else { p0 }).log2()
+        static COST: std::sync::LazyLock<Vec<f64>> = std::sync::LazyLock::new(|| {
+            (0..1u32 << PROB_BITS).map(|p| -(p as f64 / (1u32 << PROB_BITS) as f64).log2()).collect()
+        });
+        let p0 = self.p12();
+        COST[if bit { (1 << PROB_BITS) - p0 } else { p0 } as usize]
     }
 
     #[inline]
     fn update(&mut self, bit: bool) {
-        let shift = SHIFTS[self.seen as usize];
-        if (self.seen as usize) < SHIFTS.len() - 1 {
-            self.seen += 1;
-        }
-        if bit {
-            self.p0 -= self.p0 >> shift;
-        } else {
-            self.p0 += (u16::MAX - self.p0) >> shift;
-        }
+        let shift = SHIFTS[self.seen as usize & (SHIFTS.len() - 1)];
+        self.seen += ((self.seen as usize) < SHIFTS.len() - 1) as u8;
+        // Both moves computed, one kept: the bit is what the coder cannot predict.
+        let down = self.p0 - (self.p0 >> shift);
+        let up = self.p0 + ((u16::MAX - self.p0) >> shift);
+        self.p0 = if bit { down } else { up };
     }
 }
 
@@ -429,6 +431,30 @@ mod tests {
             assert_eq!(dec.bit(&mut m), b);
         }
         assert!(!dec.overrun());
+    }
+
+    #[test]
+    fn a_bit_costs_minus_log2_of_its_probability() {
+        for p0 in (0..=u16::MAX).step_by(7).chain([0, 15, 16, u16::MAX]) {
+            let m = BitModel { p0, seen: 0 };
+            let p = m.p12() as f64 / 4096.0;
+            assert_eq!(m.cost(false).to_bits(), (-p.log2()).to_bits(), "p0 {p0}");
+            assert_eq!(m.cost(true).to_bits(), (-(1.0 - p).log2()).to_bits(), "p0 {p0}");
+        }
+    }
+
+    #[test]
+    fn the_adaptation_follows_the_shift_table() {
+        // Spec §7.2: after k bits seen the shift is SHIFTS[k], then 5 from the eighth bit on.
+        let mut m = BitModel::default();
+        let mut p0 = m.p0;
+        for k in 0..12 {
+            let bit = k % 3 == 0;
+            m.update(bit);
+            let shift = [1, 2, 2, 3, 3, 4, 4, 5][k.min(7)];
+            p0 = if bit { p0 - (p0 >> shift) } else { p0 + ((u16::MAX - p0) >> shift) };
+            assert_eq!(m.p0, p0, "bit {k}");
+        }
     }
 
     #[test]

@@ -186,6 +186,22 @@ pub struct Mlp {
     b3: [f32; 3],
 }
 
+impl Mlp {
+    /// h1 before its ReLU: the centre row plus the rows of `occupied`, in its order. A function of
+    /// its own: there the compiler adds the rows with vector adds (each lane the same f32 addition
+    /// as a scalar one), where inlined into the filter's walk it added 48 scalars a row.
+    #[inline(never)]
+    fn first_layer(&self, occupied: SetBits) -> [f32; H1] {
+        let mut h1 = self.w1[CENTRE];
+        for r in occupied {
+            for (acc, w) in h1.iter_mut().zip(&self.w1[r]) {
+                *acc += *w;
+            }
+        }
+        h1
+    }
+}
+
 /// Row of offset d: z slowest, x fastest, as the tables list them.
 fn row(d: [i32; 3]) -> usize {
     (((d[2] + R) as usize * SIDE) + (d[1] + R) as usize) * SIDE + (d[0] + R) as usize
@@ -277,12 +293,7 @@ impl Filter {
                 s.map(|v| v.clamp(-OFFSET_MAX, OFFSET_MAX) as i32)
             }
             Filter::Mlp(m) | Filter::Spread(m) => {
-                let mut h1 = m.w1[CENTRE];
-                for r in occupied {
-                    for (acc, w) in h1.iter_mut().zip(&m.w1[r]) {
-                        *acc += *w;
-                    }
-                }
+                let h1 = m.first_layer(occupied);
                 let mut h2 = m.b2;
                 // ReLU: units at or below zero add nothing (spec §10.1 skips them).
                 for (x, w) in h1.iter().zip(&m.w2).filter(|(&x, _)| x > 0.0) {
