@@ -129,18 +129,16 @@ pub fn spread_coordinate(origin: f64, q: u64, offset: i32, step: f64, xy: [f64; 
 fn spread_plane(mask: u128) -> Option<u8> {
     // First and second moments of the offsets (the cell's own, 0, adds nothing but its count):
     // sum of c·d is c·S and sum of (c·d)² is c^T M c, so each candidate costs a few products.
-    let mut n = 1i64;
-    let mut s = [0i64; 3];
-    let mut m = [[0i64; 3]; 3];
-    for d in SetBits(mask).map(offset_of_row) {
-        n += 1;
-        for i in 0..3 {
-            s[i] += d[i];
-            for j in 0..3 {
-                m[i][j] += d[i] * d[j];
-            }
+    let n = 1 + mask.count_ones() as i64;
+    let mut sums = [0i32; 9];
+    for r in SetBits(mask) {
+        for (sum, v) in sums.iter_mut().zip(&MOMENTS[r]) {
+            *sum += *v;
         }
     }
+    let [s0, s1, s2, m00, m01, m02, m11, m12, m22] = sums.map(i64::from);
+    let s = [s0, s1, s2];
+    let m = [[m00, m01, m02], [m01, m11, m12], [m02, m12, m22]];
     if n < 3 {
         return None;
     }
@@ -162,8 +160,22 @@ fn spread_plane(mask: u128) -> Option<u8> {
     Some(best as u8)
 }
 
+/// Each table row's offset d and its products d0 d0, d0 d1, d0 d2, d1 d1, d1 d2, d2 d2: what
+/// [`spread_plane`] sums over the occupied neighbours, an add an entry.
+const MOMENTS: [[i32; 9]; ROWS] = {
+    let mut t = [[0; 9]; ROWS];
+    let mut r = 0;
+    while r < ROWS {
+        let d = offset_of_row(r);
+        let (x, y, z) = (d[0] as i32, d[1] as i32, d[2] as i32);
+        t[r] = [x, y, z, x * x, x * y, x * z, y * y, y * z, z * z];
+        r += 1;
+    }
+    t
+};
+
 /// The offset d of a table row (inverse of [`row`]).
-fn offset_of_row(r: usize) -> [i64; 3] {
+const fn offset_of_row(r: usize) -> [i64; 3] {
     let s = SIDE as i64;
     let r = r as i64;
     [r % s - R as i64, (r / s) % s - R as i64, r / (s * s) - R as i64]
