@@ -51,8 +51,8 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster 0.05 m",
-        "e3554934de6f2c653401ddd049a07ed8dce4564f25703cf6305fd8918407bc87",
-        "b92e564ebd82b8c2232af41c7a033662dd336a29a440a1e02790bc252c22d685",
+        "4d1ce6e66615a46f416bbfad4e4d519780792c27bc1ffcb98a22e191c7777ccd",
+        "5db13133454a7a9bb97464a3c7bbc043a7c21512c78d07429d81252ca9cd2a06",
     ),
     (
         "ouster 0.1 m",
@@ -96,8 +96,8 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster 0.05 m no intensity",
-        "92ee724656e136b131ecc4f55f050a38604dcb08abe0c9f8f211216268f8dd43",
-        "96b82e9689766e59e7f6819300435e741c17837b2caa55b2526106c4c41800fc",
+        "ce217aa0aac40ff2ab435219483eb0687cf780a27df315ecfd3dbb729048fa2d",
+        "a9b55f34492f8e9af6d327d0220209da6c5fc5c28efc2496c1895a754cad6634",
     ),
     (
         "ouster 0.05 m as 1.1",
@@ -116,13 +116,13 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster 0.05 m intensity by point",
-        "e3554934de6f2c653401ddd049a07ed8dce4564f25703cf6305fd8918407bc87",
-        "b92e564ebd82b8c2232af41c7a033662dd336a29a440a1e02790bc252c22d685",
+        "4d1ce6e66615a46f416bbfad4e4d519780792c27bc1ffcb98a22e191c7777ccd",
+        "5db13133454a7a9bb97464a3c7bbc043a7c21512c78d07429d81252ca9cd2a06",
     ),
     (
         "ouster odd voxels",
-        "532dc0467f4b67241ac54d17beea7198e512de9bee34e0c3913676c8508ddd17",
-        "b92e564ebd82b8c2232af41c7a033662dd336a29a440a1e02790bc252c22d685",
+        "6521407110f319edb4c770de41f798fa9f3e508d44fd243df3515989d5454031",
+        "5db13133454a7a9bb97464a3c7bbc043a7c21512c78d07429d81252ca9cd2a06",
     ),
     (
         "ouster learned 0.3 m",

@@ -459,19 +459,17 @@ fn encode_scan(
     // the centre that search ends at: its starts may be metres from the sensor. Where its best
     // start costs twice the grid's bits a point in the input's order (no rings, as a Livox's
     // sweep, or no order, a shuffled one), or the sample about that start START_SAMPLE_MAX times
-    // the grid's bytes a point, the input's order is not coded: only the sensor's order is tried,
-    // and without rings in the input's order no search moves (they find the beams and code runs
-    // at every move): about the best start and the origin (a sweep in its sensor's frame).
+    // the grid's bytes a point, the input's order is not searched (the search's moves find the
+    // beams and code runs at every move): only the sensor's order is tried, about that start and
+    // the origin (a sweep in its sensor's frame).
     let n = cloud.len();
     // The 8-run sample costs at most `times` the grid file's bytes a point.
     let sample_within =
         |bytes: usize, times: f64| move |g: f64| bytes as f64 / (8 * SAMPLE_RUN) as f64 <= times * g / n as f64;
     let beam_ordered = opts.scan_layouts && search.beam_ordered();
-    let has_rings =
-        !beam_ordered || grid_file.scan_passes(|g| search.beam_bits_per_point() <= 2.0 * g * 8.0 / n as f64);
     let input_order = keep
         || !beam_ordered
-        || (has_rings
+        || (grid_file.scan_passes(|g| search.beam_bits_per_point() <= 2.0 * g * 8.0 / n as f64)
             && !(n >= 16 * SAMPLE_RUN && {
                 let start = search.rough();
                 let sensor = scan::sensor::find(&cloud.positions, start);
@@ -482,9 +480,7 @@ fn encode_scan(
     if !input_order && !sensor_order {
         return None;
     }
-    // The search moves where the input's order shows rings (its sensor's order may need the
-    // centre they find: a frame off the sensor).
-    let beam_centre = (beam_ordered && (input_order || has_rings)).then(refine);
+    let beam_centre = (beam_ordered && input_order).then(refine);
     let sensor = beam_centre.and_then(|c| scan::sensor::find(&cloud.positions, c));
     // Bits a point of the sample in the input's order, where it is coded.
     let mut input_sample_bits = None;
@@ -496,10 +492,9 @@ fn encode_scan(
         }
         input_sample_bits = Some((8 * bytes) as f64 / (8 * SAMPLE_RUN) as f64);
     }
-    let centre = match (beam_centre, beam_ordered) {
-        (Some(c), _) => c,
-        (None, true) => search.rough(),
-        (None, false) => refine(),
+    let centre = match input_order {
+        true => beam_centre.unwrap_or_else(refine),
+        false => search.rough(),
     };
     let in_sensor_order = |centre: [f64; 3], b: &scan::sensor::Beams| {
         let order = b.sensor_order(&cloud.positions, centre);
@@ -508,17 +503,17 @@ fn encode_scan(
         scan_file(&positions, values.as_deref(), cloud, centre, Some(&b.permuted(&order)), opts, grid, true)
     };
     let mut sorted: Option<(Vec<u8>, f64)> = None;
-    let starts: &[[f64; 3]] = match has_rings {
+    let starts: &[[f64; 3]] = match input_order {
         true => &[centre],
         false if centre == [0.0; 3] => &[centre],
         false => &[centre, [0.0; 3]],
     };
     for &start in starts.iter().filter(|_| sensor_order) {
-        let found = match sensor.is_some() && start == centre {
+        let found = match input_order {
             true => None,
             false => scan::sensor::find(&cloud.positions, start),
         };
-        let Some(beams) = found.as_ref().or(sensor.as_ref().filter(|_| start == centre)) else { continue };
+        let Some(beams) = found.as_ref().or(sensor.as_ref().filter(|_| input_order)) else { continue };
         let other = in_sensor_order(start, beams);
         if other.as_ref().is_some_and(|o| sorted.as_ref().is_none_or(|s| o.0.len() < s.0.len())) {
             sorted = other;
