@@ -154,6 +154,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 pick(&ours[2]) / n as f64
             );
         }
+        // The records layout (src/codec/las_records.rs): every point in source order, positions
+        // and attributes, then the LAS fields in the same order (the "PCT source" column).
+        let record_opts = pct::codec::EncodeOptions { step: meta.finest_scale(), las_fields: true, ..Default::default() };
+        let record_bits = pct::codec::las_records::cost(&cloud, &record_opts);
+        let line: Vec<String> = pct::codec::las_records::FIELD_NAMES
+            .iter()
+            .zip(record_bits)
+            .map(|(name, b)| format!("{name} {:.2}", b / n as f64))
+            .collect();
+        let records_total = record_bits.iter().sum::<f64>() + ours[0].iter().sum::<f64>();
+        println!(
+            "  records layout, bits/point: {}; with the LAS fields {:.2} ({:.3} of LAZ)",
+            line.join(", "),
+            records_total / n as f64,
+            records_total / 8.0 / laz_full as f64
+        );
         // Speed: the field coder over the chunks, against laz of the whole records.
         let t = Instant::now();
         let coded: Vec<Vec<u8>> = chunked

@@ -45,6 +45,8 @@ class Options(TypedDict, total=False):
     no_colour: bool
     no_scan: bool
     """Never code in scan order, only in the voxel grid."""
+    keep_order: bool
+    """Code every point in the input's order (the records layout, spec 8.12)."""
     strict: bool
     """Raise ValueError on non-finite coordinates instead of dropping those points."""
     threads: int

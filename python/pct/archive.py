@@ -262,6 +262,7 @@ def _parser() -> argparse.ArgumentParser:
     enc.add_argument("--max-version", metavar="1.N")
     for what in ("intensity", "classification", "returns", "flags", "colour", "scan"):
         enc.add_argument(f"--no-{what}", action="store_true")
+    enc.add_argument("--keep-order", action="store_true")
     enc.add_argument("--strict", action="store_true")
     enc.add_argument("-f", "--force", action="store_true")
     enc.add_argument("--threads", type=int, default=1, help="threads per file (default 1: the workers are the parallelism)")
@@ -287,6 +288,7 @@ def _options(args: argparse.Namespace) -> Dict[str, Any]:
         "no_flags",
         "no_colour",
         "no_scan",
+        "keep_order",
         "strict",
         "force",
     )

@@ -157,7 +157,7 @@ fn read_input(path: &Path) -> Result<common::Input, Failure> {
 /// colour (N, 3) uint16 on LAS's 16-bit scale; las is a LAS header dict as decode() and
 /// from_laspy() give it. The keyword options are pct-enc's flags with underscores (precision,
 /// merge_duplicates, code_len, threads, voxel_size, no_refine, max_version, direct, model,
-/// no_intensity, no_classification, no_returns, no_flags, no_colour, no_scan, strict), plus
+/// no_intensity, no_classification, no_returns, no_flags, no_colour, no_scan, keep_order, strict), plus
 /// source_format, the format name the header records (pct-enc records the input's). Points with a
 /// non-finite coordinate are dropped with a PctWarning (strict=True raises ValueError instead).
 /// Returns the .pct file's bytes.

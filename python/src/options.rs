@@ -71,7 +71,7 @@ impl EncodeFlags {
             let c = &mut f.choices;
             let k = key.as_str();
             let known = set_field!(k, value, c, direct, merge_duplicates, no_refine, no_intensity, no_classification)
-                || set_field!(k, value, c, no_returns, no_flags, no_colour, no_scan, threads, code_len, model)
+                || set_field!(k, value, c, no_returns, no_flags, no_colour, no_scan, keep_order, threads, code_len, model)
                 || set_field!(k, value, f, max_version, strict)
                 || (caller == Caller::EncodeFile && set_field!(k, value, f, format, force))
                 || (caller == Caller::Encode && set_field!(k, value, f, source_format));
@@ -87,6 +87,7 @@ impl EncodeFlags {
             (c.direct && c.code_len.is_some(), "--direct", "--code-len"),
             (c.direct && c.model.is_some(), "--direct", "--model"),
             (c.model.is_some() && c.code_len.is_some(), "--model", "--code-len"),
+            (c.keep_order && c.merge_duplicates, "--keep-order", "--merge-duplicates"),
         ];
         if let Some((_, a, b)) = conflicts.iter().find(|c| c.0) {
             return Err(Failure::Value(format!("{a} cannot be used with {b}")).into());

@@ -95,6 +95,12 @@ struct Args {
     /// in rate-distortion terms (fewer bits for about the same error).
     #[arg(long)]
     no_scan: bool,
+    /// Code every point in the input's order (the records layout, spec §8.12): the decoded file
+    /// lists the points as the input did. A LAS/LAZ input at its own scale is coded so by default
+    /// (its records then come back exact and in order); for other inputs the file is larger than
+    /// the voxel grid's, and there is no learned transform, no refinement and no scan order.
+    #[arg(long, conflicts_with = "merge_duplicates")]
+    keep_order: bool,
     /// Turn off every part whose weights were fitted on training data: the refinement filters
     /// (spec §10.1; with them the density table, §10.3) and the learned transform, so that what
     /// they gain can be measured.
@@ -175,6 +181,7 @@ fn settings(args: &Args) -> Result<Settings, String> {
         no_flags: args.no_flags,
         no_colour: args.no_colour,
         no_scan: args.no_scan,
+        keep_order: args.keep_order,
         no_learned: args.no_learned,
         threads: args.threads,
         code_len: args.code_len,
@@ -267,6 +274,9 @@ fn mode_counts(pct: &[u8], opts: &EncodeOptions, h: &pct::container::Header) -> 
         return Ok("coded in scan order (spec §8.10), which costs less here than voxels: no voxel went to the \
                    learned transform"
             .into());
+    }
+    if h.partition == pct::container::PARTITION_RECORDS {
+        return Ok("coded in the records layout (spec §8.12): every point in the input's order, no voxels".into());
     }
     let options = pct::codec::DecodeOptions {
         threads: opts.threads,

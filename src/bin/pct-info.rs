@@ -172,6 +172,9 @@ impl Report<'_> {
             _ if self.file.header.partition == container::PARTITION_SCAN => {
                 "none (scan order has no cells: spec §8.10)".to_string()
             }
+            _ if self.file.header.partition == container::PARTITION_RECORDS => {
+                "none (the records layout codes each point's cell exactly: spec §8.12)".to_string()
+            }
             None => "none (points at their cells' centres)".to_string(),
             Some(id) if pct::codec::refine::Filter::get(id).is_some() => format!("filter {id} (spec §10.1)"),
             Some(id) => format!("filter {id}, unknown to this build: ignored"),
@@ -216,6 +219,13 @@ impl Report<'_> {
                     out,
                     "partition:       scan order (§8.10): the points in their sensor's order, in spherical \
                      coordinates about the sensor"
+                );
+            }
+            _ if h.partition == container::PARTITION_RECORDS => {
+                let _ = writeln!(
+                    out,
+                    "partition:       records (§8.12): the points in the input's order, each predicted from \
+                     the ones before it"
                 );
             }
             Ok(d) => {
@@ -363,7 +373,7 @@ impl Report<'_> {
         let triple = |v: [f64; 3]| Json::Arr(v.into_iter().map(Json::Num).collect());
         let present = |yes: bool, v: Json| if yes { v } else { Json::Null };
         let modes = match self.decoded {
-            Ok(d) if h.partition != container::PARTITION_SCAN => {
+            Ok(d) if h.partition == container::PARTITION_GRID => {
                 Json::Obj(vec![("direct", int(d.modes[0])), ("learned", int(d.modes[1]))])
             }
             _ => Json::Null,
@@ -407,7 +417,7 @@ impl Report<'_> {
             ("bytes", int(self.size as u64)),
             ("bits_per_point", num(self.size as f64 * 8.0 / h.point_count.max(1) as f64)),
             ("points", int(h.point_count)),
-            ("partition", Json::Str(if h.partition == container::PARTITION_SCAN { "scan" } else { "grid" }.into())),
+            ("partition", Json::Str(partition_name(h.partition).into())),
             ("voxels", int(h.voxel_count)),
             ("voxel_modes", modes),
             ("decode_error", self.decoded.err().map_or(Json::Null, |e| Json::Str(e.clone()))),
@@ -518,5 +528,14 @@ impl std::fmt::Display for Json {
                 f.write_str("}")
             }
         }
+    }
+}
+
+/// The name of spec §3's partition kind.
+fn partition_name(partition: u8) -> &'static str {
+    match partition {
+        container::PARTITION_SCAN => "scan",
+        container::PARTITION_RECORDS => "records",
+        _ => "grid",
     }
 }

@@ -9,9 +9,11 @@ use super::grid::{unmorton, Geometry};
 use super::mode::{MODE_DIRECT, MODE_LEARNED};
 use super::parallel::{parallel_map, worker_count};
 use super::refine::placement::Placement;
-use super::{direct, las_fields, las_order, learned, refine, region, scan, DecodeError, DecodeOptions, Decoded};
+use super::{
+    direct, las_fields, las_order, las_records, learned, refine, region, scan, DecodeError, DecodeOptions, Decoded,
+};
 use crate::cloud::{PointCloud, ALL_ATTRIBUTE_BYTES, POSITION_BYTES};
-use crate::container::{self, ContainerError, Header, PARTITION_SCAN};
+use crate::container::{self, ContainerError, Header, PARTITION_GRID, PARTITION_RECORDS, PARTITION_SCAN};
 use crate::entropy::Decoder;
 use crate::learned::Model;
 use crate::limits::{Budget, SharedReserve};
@@ -93,7 +95,7 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
     let refine_bytes = if filter.is_some() { 32 + 24 + 8 + 24 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 }
         + if density.is_some() { POSITION_BYTES + ALL_ATTRIBUTE_BYTES } else { 0 };
     // Spec §8.11.9: a chunk's acquisition order.
-    let order_bytes = if h.has_las_fields() && h.version_minor >= container::LAS_ORDER_MINOR {
+    let order_bytes = if h.partition == PARTITION_GRID && h.has_las_fields() && h.version_minor >= container::LAS_ORDER_MINOR {
         las_order::SCRATCH_BYTES_PER_POINT
     } else {
         0
@@ -191,6 +193,49 @@ pub(super) fn decode_scan_chunk(chunk: &container::Chunk, h: &Header) -> Result<
     Ok(ChunkPoints { positions, values, modes: [0; 3], las_fields: None })
 }
 
+/// Spec §8.12: a records chunk's points in their order, each within the chunk's indexed box, with
+/// their attributes and LAS fields; `max_extra_bytes`: the most its extra bytes may take.
+pub(super) fn decode_records_chunk(
+    chunk: &container::Chunk,
+    h: &Header,
+    max_extra_bytes: u64,
+) -> Result<ChunkPoints, String> {
+    let e = &chunk.entry;
+    let n = e.point_count as usize;
+    let mut dec = Decoder::new(chunk.payload);
+    let attributes = Attributes::of_header(h);
+    let mut walk = las_records::RecordWalk::new(attributes);
+    let mut positions = Vec::with_capacity(n);
+    let mut values = DecodedValues::with_capacity(h, n);
+    let cells = h.voxel_cells.map(i64::from);
+    for k in 0..n {
+        let p = walk.point(&mut dec, &las_records::RecordPoint::default());
+        let q = p.cell;
+        if (0..3).any(|a| q[a] < 0 || q[a] / cells[a] < i64::from(e.voxel_min[a]) || q[a] / cells[a] > i64::from(e.voxel_max[a])) {
+            return Err(format!(
+                "point {k} at cell ({}, {}, {}) lies outside the chunk's indexed box",
+                q[0], q[1], q[2]
+            ));
+        }
+        if p.values.colour.iter().any(|&c| c > attributes.colour_max) {
+            return Err(format!("point {k}: colour {:?} above {}", p.values.colour, attributes.colour_max));
+        }
+        if dec.overrun() {
+            return Err(format!("point {k}: the range-coded stream ends early"));
+        }
+        positions.push(std::array::from_fn(|a| h.origin[a] + q[a] as f64 * h.step));
+        values.push(h, p.values);
+    }
+    let las_fields = match h.has_las_fields() {
+        true => match las_fields::decode(&mut dec, n, max_extra_bytes)? {
+            (_, true) => return Err("LAS fields to reorder by GPS time in the records' own order".into()),
+            fields => Some(fields),
+        },
+        false => None,
+    };
+    Ok(ChunkPoints { positions, values, modes: [0; 3], las_fields })
+}
+
 /// Bytes a point added by the density table costs while its chunk is placed: its position in
 /// the placement, in the chunk's new list and in the output (24 each), its intensity (4 each),
 /// class (1 each), returns (2 each), flags (1 each) and colour (6 each) in the chunk's list and
@@ -221,6 +266,9 @@ impl ChunkDecoder<'_> {
         let n = e.point_count as usize;
         if h.partition == PARTITION_SCAN {
             return decode_scan_chunk(chunk, h).map(Some).map_err(err);
+        }
+        if h.partition == PARTITION_RECORDS {
+            return decode_records_chunk(chunk, h, self.las_extra_bytes).map(Some).map_err(err);
         }
         let mut dec = Decoder::new(chunk.payload);
         let learned_models = match (model, h.learned_quant) {

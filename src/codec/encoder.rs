@@ -13,11 +13,12 @@ use super::mode::{
 use super::parallel::{parallel_map, worker_count};
 use super::refine::density::density_table;
 use super::refine::placement::{refine_sse, refined_positions, RefineSse};
-use super::{direct, las_fields, las_order, learned, refine, scan, EncodeError, EncodeOptions};
+use super::{direct, las_fields, las_order, las_records, learned, refine, scan, EncodeError, EncodeOptions};
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
-    self, Header, LearnedQuant, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID, PARTITION_SCAN,
+    self, Header, LearnedQuant, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID, PARTITION_RECORDS,
+    PARTITION_SCAN,
 };
 use crate::entropy::{Cost, Encoder};
 use crate::learned::Model;
@@ -47,6 +48,9 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let cells = check(cloud, opts)?;
     let (lo, hi) = cloud.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
     check_extent(lo, hi, cells, opts.step)?;
+    if records_layout(cloud, opts)? {
+        return encode_records(cloud, &EncodeOptions { learned: None, ..opts.clone() }, lo, hi, cells);
+    }
     let shape = direct::Shape::new(cells);
     let (mut values, quantisation, attributes) = Quantised::of(cloud, opts);
     let mut order = sorted_points(
@@ -229,6 +233,85 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         (scan.len() as f64) < grid_bytes && scan_sse + lambda * (scan.len() as f64) < grid_sse + lambda * grid_bytes
     };
     Ok(if grid.scan_passes(scan_wins) { scan } else { grid.into_file() })
+}
+
+/// Whether `opts` put `cloud` in the records layout (spec §8.12; see [`EncodeOptions::keep_order`]).
+fn records_layout(cloud: &PointCloud, opts: &EncodeOptions) -> Result<bool, EncodeError> {
+    match opts.keep_order {
+        Some(true) if opts.merge_duplicates => Err(EncodeError::InvalidOption {
+            option: "keep_order",
+            reason: "merged duplicates have no input order to keep".into(),
+        }),
+        Some(keep) => Ok(keep),
+        None => Ok(!opts.merge_duplicates
+            && opts.learned.is_none()
+            && opts.las_fields
+            && cloud.las_fields.is_some()
+            && cloud.las.as_ref().is_some_and(|m| opts.step <= m.finest_scale())),
+    }
+}
+
+/// Spec §8.12: the cloud in the records layout, chunks of `opts.chunk_points` consecutive
+/// points, each indexed with the box of the voxels its points lie in, coded in parallel (the
+/// bytes do not depend on the threads).
+fn encode_records(
+    cloud: &PointCloud,
+    opts: &EncodeOptions,
+    lo: [f64; 3],
+    hi: [f64; 3],
+    cells: [u32; 3],
+) -> Result<Vec<u8>, EncodeError> {
+    let (values, quantisation, attributes) = Quantised::of(cloud, opts);
+    let las = LasCoding::of(cloud, opts, values.returns.is_some())?;
+    let grid = las_records::cells_of(cloud, opts.step);
+    let n = cloud.len();
+    let size = opts.chunk_points.clamp(1, u32::MAX as usize);
+    let runs: Vec<std::ops::Range<usize>> = (0..n).step_by(size).map(|s| s..(s + size).min(n)).collect();
+    let coded = parallel_map(&runs, opts.threads, |run| {
+        let mut enc = Encoder::new();
+        let mut walk = las_records::RecordWalk::new(attributes);
+        let mut entry = IndexEntry {
+            section_offset: 0,
+            voxel_count: 1,
+            point_count: run.len() as u32,
+            voxel_min: [u32::MAX; 3],
+            voxel_max: [0; 3],
+        };
+        for i in run.clone() {
+            let point = las_records::RecordPoint { cell: grid[i], values: values.at(i as u32) };
+            let coded = walk.point(&mut enc, &point);
+            debug_assert_eq!(coded, point, "the encoder's values are in range");
+            // Cells lie in 0..2^41 (`check_extent`): their voxels fit u32.
+            let voxel: [u32; 3] = std::array::from_fn(|a| (grid[i][a] / i64::from(cells[a])) as u32);
+            entry.voxel_min = std::array::from_fn(|a| entry.voxel_min[a].min(voxel[a]));
+            entry.voxel_max = std::array::from_fn(|a| entry.voxel_max[a].max(voxel[a]));
+        }
+        if let Some(l) = &las {
+            // In the records' own order: nothing for the decoder to reorder.
+            las_fields::encode(&mut enc, l.fields, &l.widths, false, run.clone());
+        }
+        (entry, enc.finish())
+    });
+    let header = Header {
+        version_minor: container::RECORDS_MINOR,
+        point_count: n as u64,
+        voxel_count: runs.len() as u64,
+        chunk_count: runs.len() as u32,
+        partition: PARTITION_RECORDS,
+        attributes: attributes.header_bits() | if las.is_some() { container::ATTR_LAS_FIELDS } else { 0 },
+        source_format: opts.source_format,
+        origin: lo,
+        bbox_min: lo,
+        bbox_max: hi,
+        step: opts.step,
+        voxel_cells: cells,
+        intensity_min: quantisation.intensity_min,
+        intensity_step: quantisation.intensity_step,
+        colour_bits: quantisation.colour_bits,
+        model_hash: [0; 32],
+        learned_quant: None,
+    };
+    Ok(container::write(&header, cloud.las.as_ref(), None, None, &coded))
 }
 
 /// Sum over the voxels of `points` (sorted) of n log2 n, n the voxel's points.

@@ -113,7 +113,7 @@ pub fn encode(
 
 /// Bits each field of [`FIELD_NAMES`] would take coded by [`encode`].
 pub fn cost(fields: &LasFields, widths: &[u8], order: impl Iterator<Item = usize>) -> [f64; FIELD_NAMES.len()] {
-    let mut io = FieldCost { bits: [0.0; FIELD_NAMES.len()], field: 0, scratch: Encoder::new() };
+    let mut io = FieldCost::new();
     let mut w = Walk::new(&mut io, fields.point_format, widths.to_vec());
     for i in order {
         w.point(&fields.record(i));
@@ -240,7 +240,7 @@ fn read_prologue(dec: &mut Decoder) -> Result<(u8, usize, Vec<u8>), String> {
 }
 
 /// What a field coder needs beyond [`Coder`]: the field the next decisions belong to (for [`cost`]).
-trait FieldIo: Coder {
+pub(crate) trait FieldIo: Coder {
     fn field(&mut self, _field: usize) {}
 }
 
@@ -250,13 +250,19 @@ impl FieldIo for Decoder<'_> {}
 
 /// A [`Coder`] that adds up, field by field, what each decision costs, adapting the models as
 /// coding does (by coding each bit into a scratch encoder whose bytes are dropped).
-struct FieldCost {
-    bits: [f64; FIELD_NAMES.len()],
+pub(crate) struct FieldCost<const N: usize> {
+    pub(crate) bits: [f64; N],
     field: usize,
     scratch: Encoder,
 }
 
-impl Coder for FieldCost {
+impl<const N: usize> FieldCost<N> {
+    pub(crate) fn new() -> Self {
+        FieldCost { bits: [0.0; N], field: 0, scratch: Encoder::new() }
+    }
+}
+
+impl<const N: usize> Coder for FieldCost<N> {
     fn bit(&mut self, m: &mut BitModel, value: bool) -> bool {
         self.bits[self.field] += m.cost(value);
         self.scratch.bit(m, value);
@@ -269,7 +275,7 @@ impl Coder for FieldCost {
     }
 }
 
-impl FieldIo for FieldCost {
+impl<const N: usize> FieldIo for FieldCost<N> {
     fn field(&mut self, field: usize) {
         self.field = field;
     }

@@ -16,6 +16,7 @@ mod fold_hash;
 mod grid;
 pub mod las_fields;
 pub mod las_order;
+pub mod las_records;
 pub mod learned;
 mod mode;
 mod parallel;
@@ -111,6 +112,13 @@ pub struct EncodeOptions {
     /// fields in that order, where that is smaller (spec §8.11.9, 1.11); the decoder gives the
     /// points of such a chunk in that order. Off: the fields in chunk order, as 1.8 codes them.
     pub las_order: bool,
+    /// The records layout (spec §8.12, partition 2, format 1.12): chunks of consecutive input
+    /// points, each coded in the input's order (every point decodes where it was: the source
+    /// order kept at no cost). `None` (the default): for a cloud whose LAS fields are coded at its
+    /// own scale or finer (an exact LAS archive), the grid for the others; `Some(true)`
+    /// (`pct-enc --keep-order`): for any cloud (positions on the grid of `step`, no learned
+    /// voxels, no refinement); `Some(false)`: never.
+    pub keep_order: Option<bool>,
     /// In scan order, let a chunk take the beam layout (spec §8.10.1, format 1.9) where that is
     /// smaller: each point predicted from its own beam's previous shot, for sweeps not written
     /// ring after ring. Off: every chunk in the lag layout, as 1.7 codes it.
@@ -145,6 +153,9 @@ impl EncodeOptions {
         self.scan_layouts &= has(Feature::ScanLayouts);
         self.scan_cells &= has(Feature::ScanCells);
         self.las_order &= has(Feature::LasOrder);
+        if !has(Feature::Records) {
+            self.keep_order = Some(false);
+        }
         self
     }
 
@@ -181,6 +192,7 @@ impl Default for EncodeOptions {
             scan_cells: true,
             trained: true,
             las_order: true,
+            keep_order: None,
         }
     }
 }

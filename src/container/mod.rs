@@ -69,6 +69,12 @@ pub const PARTITION_GRID: u8 = 0;
 /// Spec §3 `partition` 1 (1.7): scan order, chunks of points in the sensor's order in spherical
 /// coordinates (§8.10).
 pub const PARTITION_SCAN: u8 = 1;
+/// Spec §3 `partition` 2 (1.12): the records layout, chunks of consecutive input points in their
+/// order, each point predicted from the ones before it (§8.12).
+pub const PARTITION_RECORDS: u8 = 2;
+/// The minor version of the records layout.
+pub const RECORDS_MINOR: u16 = 12;
+const _: () = assert!(raw::VERSION_MINOR >= RECORDS_MINOR);
 /// The minor version from which each scan-order chunk names its layout (spec §8.10): a
 /// [`write`] caller asks for it with this `version_minor` in a partition 1 header.
 pub const SCAN_LAYOUTS_MINOR: u16 = 9;
@@ -289,6 +295,7 @@ impl Header {
             .with_if(Feature::ScanLayouts, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_LAYOUTS_MINOR)
             .with_if(Feature::ScanCells, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_CELLS_MINOR)
             .with_if(Feature::LasOrder, a(ATTR_LAS_FIELDS) && self.version_minor >= LAS_ORDER_MINOR)
+            .with_if(Feature::Records, self.partition == PARTITION_RECORDS)
     }
 
     fn to_raw(&self) -> FileHeader {
@@ -368,6 +375,14 @@ impl Header {
                 return bad(37, "attributes", reason);
             }
             PARTITION_SCAN => {}
+            PARTITION_RECORDS if r.version_minor < Feature::Records.since() => {
+                let since = Feature::Records.since();
+                return bad(36, "partition", format!("2 (records) in a 1.{} file; it came with 1.{since}", r.version_minor));
+            }
+            PARTITION_RECORDS if r.model_hash != [0; 32] => {
+                return bad(152, "model_hash", "must be zero with partition 2 (records have no learned voxels)".into());
+            }
+            PARTITION_RECORDS => {}
             other => return bad(36, "partition", format!("unknown partition kind {other}")),
         }
         let known = ATTR_INTENSITY
@@ -659,11 +674,12 @@ fn decode_index(p: &[u8], header: &Header, at: u64, budget: &Budget) -> Result<V
     let (mut voxels, mut points) = (0u64, 0u64);
     for (i, e) in entries.iter().enumerate() {
         let at = at + (i * INDEX_ENTRY_SIZE) as u64;
-        if header.partition == PARTITION_SCAN && e.voxel_count != 1 {
+        if header.partition != PARTITION_GRID && e.voxel_count != 1 {
+            let kind = if header.partition == PARTITION_SCAN { "a scan-order chunk (partition 1)" } else { "a records chunk (partition 2)" };
             return Err(ContainerError::malformed(
                 at + 8,
                 "CIDX voxel_count",
-                format!("chunk {i}: {} voxels; a scan-order chunk (partition 1) counts 1", e.voxel_count),
+                format!("chunk {i}: {} voxels; {kind} counts 1", e.voxel_count),
             ));
         }
         if e.voxel_count == 0 || e.point_count < e.voxel_count {

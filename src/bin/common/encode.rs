@@ -24,6 +24,8 @@ pub struct EncodeChoices {
     pub no_flags: bool,
     pub no_colour: bool,
     pub no_scan: bool,
+    /// `--keep-order`: the records layout for any input (spec §8.12).
+    pub keep_order: bool,
     pub no_learned: bool,
     pub threads: usize,
     pub code_len: Option<usize>,
@@ -100,6 +102,7 @@ impl Settings {
             flags: !c.no_flags,
             colour: !c.no_colour,
             scan: !c.no_scan,
+            keep_order: c.keep_order.then_some(true),
             las_fields: true,
             trained: !c.no_learned,
             ..EncodeOptions::default()
