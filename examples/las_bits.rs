@@ -156,7 +156,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         // The records layout (src/codec/las_records.rs): every point in source order, positions
         // and attributes, then the LAS fields in the same order (the "PCT source" column).
-        let record_opts = pct::codec::EncodeOptions { step: meta.finest_scale(), las_fields: true, ..Default::default() };
+        let record_opts =
+            pct::codec::EncodeOptions { step: meta.finest_scale(), las_fields: true, ..Default::default() };
         let record_bits = pct::codec::las_records::cost(&cloud, &record_opts);
         let line: Vec<String> = pct::codec::las_records::FIELD_NAMES
             .iter()

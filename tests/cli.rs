@@ -271,7 +271,7 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
     };
     let (_, info, size) = encode(&[]);
     assert!(
-        info.contains(".pct 1.11") && info.contains("classification:  yes") && info.contains("returns:         yes"),
+        info.contains(".pct 1.12") && info.contains("classification:  yes") && info.contains("returns:         yes"),
         "{info}"
     );
     // The fixture's colours: 8-bit values in LAS's 16-bit fields.
@@ -290,7 +290,7 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
         (&["--max-version", "1.4"][..], "1.4", "(classification, returns, classification flags, colour, GPS time"),
         (
             &["--no-classification", "--no-returns", "--no-flags", "--no-colour"],
-            "1.11",
+            "1.12",
             "the points' classification, returns, classification flags, colour are not",
         ),
     ] {
@@ -302,10 +302,12 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
         assert!(said.contains(lost), "{extra:?}: {said}");
     }
     for (extra, version, lost) in [
-        (&["--no-classification"][..], "1.11", "the points' classification are not (--no-classification)"),
-        (&["--no-returns"], "1.11", "the points' returns are not (--no-returns)"),
-        (&["--no-flags"], "1.11", "the points' classification flags are not (--no-flags)"),
-        (&["--no-colour"], "1.11", "the points' colour are not (--no-colour)"),
+        (&["--no-classification"][..], "1.12", "the points' classification are not (--no-classification)"),
+        (&["--no-returns"], "1.12", "the points' returns are not (--no-returns)"),
+        (&["--no-flags"], "1.12", "the points' classification flags are not (--no-flags)"),
+        (&["--no-colour"], "1.12", "the points' colour are not (--no-colour)"),
+        // Before the records layout (1.12) the grid, each chunk in its acquisition order (1.11).
+        (&["--max-version", "1.11"], "1.11", "the LAS header and its VLRs are kept"),
         // Before the acquisition order (1.11) the LAS fields in chunk order, as 1.8 coded them.
         (&["--max-version", "1.10"], "1.8", "the LAS header and its VLRs are kept"),
         (&["--max-version", "1.5"], "1.5", "(colour, GPS time"),
@@ -869,7 +871,8 @@ fn pct_info_takes_several_files_and_prints_json() {
     let (a, b) = (dir.path().join("a.pct"), dir.path().join("b.pct"));
     ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&a));
     let las = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
-    ok(bin("pct-enc").arg(&las).arg("-o").arg(&b).arg("--no-scan"));
+    // The grid (before the records layout of 1.12), whose voxel modes pct-info lists.
+    ok(bin("pct-enc").arg(&las).arg("-o").arg(&b).args(["--no-scan", "--max-version", "1.11"]));
     let text = String::from_utf8(ok(bin("pct-info").arg(&a).arg(&b)).stdout).unwrap();
     assert!(text.contains(&format!("file:            {}\n", a.display())), "{text}");
     assert!(text.contains(&format!("file:            {}\n", b.display())), "{text}");

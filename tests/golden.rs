@@ -15,26 +15,6 @@ use std::sync::Arc;
 /// (case, SHA-256 of the `.pct` file, SHA-256 of the decoded cloud).
 const GOLDEN: &[(&str, &str, &str)] = &[
     (
-        "las/1.2-with-color.las LAS fields",
-        "399e0f6ce5d0aded0c8183e4e7365c431b5523b0067d3e0db555dcd5e3ddd565",
-        "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
-    ),
-    (
-        "las/fullwave.laz LAS fields",
-        "a77e2243f3fd165d96c25fa9417642639ba9c7a412f32fcd17f28ba47b14984c",
-        "1388ec6cdeb2bd4cbd4cd8be90a5d894be484a0be5531198fb69a4c5d8a0869d",
-    ),
-    (
-        "las/1.2-with-color.las LAS fields as 1.8",
-        "c58974925a3ed90b953a8b19ac1fe29d502ecaf74628cf9d7bd319722eb6ed88",
-        "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
-    ),
-    (
-        "las/fullwave.laz LAS fields as 1.8",
-        "86ff41180b2d465acb2cfb096d693e4b2c6c52bdd5a1262b83488c9099156314",
-        "91a930b3905e0759961abcd80905af150d386ec2ac4c78ed20d6ac628dea586e",
-    ),
-    (
         "ouster default",
         "05bcb9dafb6461da11edd86331755c5474ecba6d1cb3b1c9ccdf9d3bcaf72f3a",
         "bfbd93e6384d50e3b216191626d9a1534b9db185c5dbbc70c055d7bc3896587f",
@@ -165,6 +145,21 @@ const GOLDEN: &[(&str, &str, &str)] = &[
         "ee8d8657a98d2b8769f18f754b01f1cdedf8bf534030550edcc9e72ae5ca4db3",
     ),
     (
+        "las/1.2-with-color.las LAS fields",
+        "e2f07121dccbb503026c8a57e4a9242603c9436fab302535d493b8527e48b593",
+        "ce79cb8b900254ca202d346c2fc594cb9f864188b166628e907040e44575d773",
+    ),
+    (
+        "las/1.2-with-color.las LAS fields as 1.11",
+        "399e0f6ce5d0aded0c8183e4e7365c431b5523b0067d3e0db555dcd5e3ddd565",
+        "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
+    ),
+    (
+        "las/1.2-with-color.las LAS fields as 1.8",
+        "c58974925a3ed90b953a8b19ac1fe29d502ecaf74628cf9d7bd319722eb6ed88",
+        "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
+    ),
+    (
         "las/fullwave.laz 1 cm",
         "412e57a4fd2388a76d937bf20a91f0bf758dd360c5e31e024704dd6fee43aa3c",
         "4d3852135fccbb584911941a12f22f207aece38cd34224b2e9653c1a8baf9ee8",
@@ -188,6 +183,21 @@ const GOLDEN: &[(&str, &str, &str)] = &[
         "las/fullwave.laz no flags",
         "145b2679d60bd6e2a8394efef6bc3f7c6cfa7bfd3b278b8c581ac1464fb3ca1c",
         "7a62795aa94f947b6b8a040d6aac81b56246a49fa9654b2c168463e50549cef1",
+    ),
+    (
+        "las/fullwave.laz LAS fields",
+        "f6bab54607982f9a377c713d000e2f250f00914c1f25beb957d585ec1f3592c4",
+        "1388ec6cdeb2bd4cbd4cd8be90a5d894be484a0be5531198fb69a4c5d8a0869d",
+    ),
+    (
+        "las/fullwave.laz LAS fields as 1.11",
+        "a77e2243f3fd165d96c25fa9417642639ba9c7a412f32fcd17f28ba47b14984c",
+        "1388ec6cdeb2bd4cbd4cd8be90a5d894be484a0be5531198fb69a4c5d8a0869d",
+    ),
+    (
+        "las/fullwave.laz LAS fields as 1.8",
+        "86ff41180b2d465acb2cfb096d693e4b2c6c52bdd5a1262b83488c9099156314",
+        "91a930b3905e0759961abcd80905af150d386ec2ac4c78ed20d6ac628dea586e",
     ),
     (
         "kitti-raw-6000.bin 1 mm",
@@ -253,6 +263,11 @@ const GOLDEN: &[(&str, &str, &str)] = &[
         "pcd/car6.pcd 5 cm merged",
         "cdcdb21fac6dd5737d7bbf39201a9a61d81d78ad8a3ff426e48410f427d31ee5",
         "da96f24c718da36631300b8dc7ad85232892950314855694470373affa2dd907",
+    ),
+    (
+        "ply/hdl32e_head4000.ply 1 cm keep order",
+        "5e7e6c88d16519c9f489b8780a1576d33d6e87037295c4e2ebb2a1700ba09826",
+        "f1866e01e3b651615c3cc01f91d44c48ba62d6e4f1b2745274e684604b158ee4",
     ),
 ];
 
@@ -360,9 +375,13 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
         // Every field of the records too (spec §8.11, 1.8), at the tiles' own scale.
         let scale = cloud.las.as_ref().unwrap().finest_scale();
         let fields = EncodeOptions { las_fields: true, step: scale, ..opts };
+        // In the records layout (spec §8.12, 1.12), the default there.
         add(&format!("{las} LAS fields"), &cloud, fields.clone());
+        // On the grid, each chunk in its acquisition order (§8.11.9, 1.11).
+        let grid = EncodeOptions { keep_order: Some(false), ..fields };
+        add(&format!("{las} LAS fields as 1.11"), &cloud, grid.clone());
         // And in chunk order, as 1.8 (before the acquisition order, §8.11.9) coded them.
-        add(&format!("{las} LAS fields as 1.8"), &cloud, EncodeOptions { las_order: false, ..fields });
+        add(&format!("{las} LAS fields as 1.8"), &cloud, EncodeOptions { las_order: false, ..grid });
     }
     // A sweep on its own 1 mm grid: scan order with cells (1.10).
     add("kitti-raw-6000.bin 1 mm", &fixture("kitti-raw-6000.bin"), at(0.001));
@@ -372,6 +391,9 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
         add(&format!("{other} 1 cm"), &cloud, at(0.01));
         add(&format!("{other} 5 cm merged"), &cloud, EncodeOptions { merge_duplicates: true, ..at(0.05) });
     }
+    // Any cloud in its own order (`--keep-order`, the records layout, 1.12).
+    let sweep = fixture("ply/hdl32e_head4000.ply");
+    add("ply/hdl32e_head4000.ply 1 cm keep order", &sweep, EncodeOptions { keep_order: Some(true), ..at(0.01) });
     out
 }
 
@@ -401,7 +423,7 @@ fn encoder_and_decoder_output_are_unchanged() {
             None => mismatches.push(format!("{name}: not in the table")),
         }
     }
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=11).collect::<Vec<u16>>(), "every format version");
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=12).collect::<Vec<u16>>(), "every format version");
     assert!(scan > 0 && learned >= 2, "{scan} scan-order files, {learned} with learned voxels");
     assert!(bless || GOLDEN.len() == cases.len(), "{} recorded cases, {} run", GOLDEN.len(), cases.len());
     assert!(mismatches.is_empty(), "output changed:\n{}", mismatches.join("\n"));

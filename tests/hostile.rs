@@ -27,10 +27,26 @@ fn small_file() -> Vec<u8> {
     encode(&cloud, &EncodeOptions { step: 0.05, chunk_points: 40, ..Default::default() }).unwrap()
 }
 
-/// A LAS tile of 160 points (spec §8.11, format 1.11): four scan lines of pulses across two
+/// A LAS tile of 172 points (spec §8.11, format 1.11): four scan lines of pulses across two
 /// chunks, some of two returns, with GPS times and scan angles, each chunk with its acquisition
 /// order (§8.11.9).
 fn las_file() -> Vec<u8> {
+    let cloud = las_tile();
+    let opts =
+        EncodeOptions { step: 0.01, chunk_points: 90, las_fields: true, keep_order: Some(false), ..Default::default() };
+    let file = encode(&cloud, &opts).unwrap();
+    let without = encode(&cloud, &EncodeOptions { las_order: false, ..opts }).unwrap();
+    assert!(file.len() < without.len(), "the chunks code their order: {} bytes, {} without", file.len(), without.len());
+    file
+}
+
+/// The same tile in the records layout (spec §8.12, format 1.12), in two chunks.
+fn records_file() -> Vec<u8> {
+    let opts = EncodeOptions { step: 0.01, chunk_points: 90, las_fields: true, ..Default::default() };
+    encode(&las_tile(), &opts).unwrap()
+}
+
+fn las_tile() -> PointCloud {
     use pct::las_fields::Record;
     let (mut positions, mut returns) = (Vec::new(), Vec::new());
     let mut fields = pct::LasFields::new(1, 0);
@@ -51,19 +67,17 @@ fn las_file() -> Vec<u8> {
         }
     }
     let n = positions.len();
-    let cloud = PointCloud {
+    PointCloud {
         positions,
         intensity: Some((0..n).map(|i| (i % 11) as f32).collect()),
+        // Classes and colours too, which the records layout codes point after point.
+        classification: Some((0..n).map(|i| [2, 5, 5, 1][i % 4]).collect()),
+        colour: Some((0..n).map(|i| [(i * 300) as u16, 7, 65535 - i as u16]).collect()),
         returns: Some(returns),
         las: Some(pct::LasMetadata { version: (1, 2), point_format: 1, scale: [0.01; 3], ..Default::default() }),
         las_fields: Some(fields),
         ..PointCloud::default()
-    };
-    let opts = EncodeOptions { step: 0.01, chunk_points: 90, las_fields: true, ..Default::default() };
-    let file = encode(&cloud, &opts).unwrap();
-    let without = encode(&cloud, &EncodeOptions { las_order: false, ..opts }).unwrap();
-    assert!(file.len() < without.len(), "the chunks code their order: {} bytes, {} without", file.len(), without.len());
-    file
+    }
 }
 
 /// 300 points of two rings around a sensor at the origin, with intensities, in scan order (spec
@@ -168,11 +182,16 @@ fn valid_file_decodes() {
     assert_eq!(decode(&scan_file(), &opts()).unwrap().cloud.intensity.map(|i| i.len()), Some(300));
     let las = decode(&las_file(), &opts()).unwrap();
     assert_eq!((las.header.version_minor, las.cloud.las_fields.map(|f| f.len())), (11, Some(172)));
+    let records = decode(&records_file(), &opts()).unwrap();
+    assert_eq!((records.header.version_minor, records.header.chunk_count), (12, 2));
+    // The records in their order, each on its 1 cm cell.
+    let near = |p: &[f64; 3], q: &[f64; 3]| (0..3).all(|a| (p[a] - q[a]).abs() <= 0.005 + 1e-9);
+    assert!(records.cloud.positions.iter().zip(&las_tile().positions).all(|(p, q)| near(p, q)));
 }
 
 #[test]
 fn every_truncation_is_an_error() {
-    for bytes in [small_file(), refined_file(), dense_file(), scan_file(), las_file()] {
+    for bytes in [small_file(), refined_file(), dense_file(), scan_file(), las_file(), records_file()] {
         for n in 0..bytes.len() {
             let e = decode(&bytes[..n], &opts()).expect_err(&format!("prefix of {n} bytes decoded"));
             assert_readable(&e);
@@ -192,7 +211,7 @@ fn every_flipped_byte_is_caught_by_a_checksum() {
 
 #[test]
 fn every_flipped_byte_behind_resealed_checksums_is_an_error_or_a_valid_decode() {
-    for bytes in [small_file(), refined_file(), dense_file(), scan_file(), las_file()] {
+    for bytes in [small_file(), refined_file(), dense_file(), scan_file(), las_file(), records_file()] {
         flips_behind_resealed_checksums(&bytes);
     }
 }

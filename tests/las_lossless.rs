@@ -133,9 +133,15 @@ fn own_scale(cloud: &PointCloud) -> f64 {
     cloud.las.as_ref().unwrap().finest_scale()
 }
 
-/// Encodes `cloud` with default options and its LAS fields at its own scale, and decodes it.
+/// Encodes `cloud` with default options and its LAS fields at its own scale (the records layout,
+/// spec §8.12), and decodes it.
 fn through_pct(cloud: &PointCloud) -> (PointCloud, usize) {
-    let opts = pct::codec::EncodeOptions { step: own_scale(cloud), las_fields: true, ..Default::default() };
+    through_layout(cloud, None)
+}
+
+/// The same with `keep_order` (`Some(false)`: the grid, its chunks in acquisition order, 1.11).
+fn through_layout(cloud: &PointCloud, keep_order: Option<bool>) -> (PointCloud, usize) {
+    let opts = pct::codec::EncodeOptions { step: own_scale(cloud), las_fields: true, keep_order, ..Default::default() };
     let bytes = pct::codec::encode(cloud, &opts).unwrap();
     let back = pct::codec::decode(&bytes, &pct::codec::DecodeOptions::default()).unwrap().cloud;
     (back, bytes.len())
@@ -147,18 +153,66 @@ fn sorted(mut v: LasView) -> LasView {
     v
 }
 
+/// By default (the records layout) every tile comes back record for record in its own order; on
+/// the grid (1.11) as the same records, in chunk order.
 #[test]
 fn las_files_come_back_exact_through_pct() {
     for (name, bytes) in sources() {
         let source = read(&bytes, Format::Laz, &budget()).unwrap();
         let (back, size) = through_pct(&source);
-        let want = sorted(las_view(&bytes));
+        let want = las_view(&bytes);
         for format in [Format::Las, Format::Laz] {
-            let got = sorted(las_view(&written(&back, format)));
-            assert_same(&got, &want, &format!("{name} as {format:?}, sorted"));
+            assert_same(&las_view(&written(&back, format)), &want, &format!("{name} as {format:?}"));
         }
-        eprintln!("{name}: {} bytes as LAZ, {size} as .pct", bytes.len());
+        let (grid, grid_size) = through_layout(&source, Some(false));
+        let got = sorted(las_view(&written(&grid, Format::Las)));
+        assert_same(&got, &sorted(las_view(&bytes)), &format!("{name} on the grid, sorted"));
+        eprintln!("{name}: {} bytes as LAZ, {size} as .pct ({grid_size} on the grid)", bytes.len());
     }
+}
+
+/// The records layout (spec §8.12): version 1.12, partition 2, the same bytes on any number of
+/// threads, and smaller than the grid on the airborne tile; `keep_order` keeps any cloud's order
+/// (positions on their cells, intensities exact).
+#[test]
+fn the_records_layout_keeps_the_source_order() {
+    let cloud = of_format(3, 0);
+    let opts = |threads| pct::codec::EncodeOptions {
+        step: own_scale(&cloud),
+        las_fields: true,
+        chunk_points: 300,
+        threads,
+        ..Default::default()
+    };
+    let one = pct::codec::encode(&cloud, &opts(1)).unwrap();
+    assert_eq!(one, pct::codec::encode(&cloud, &opts(2)).unwrap(), "bytes independent of threads");
+    let d = pct::codec::decode(&one, &pct::codec::DecodeOptions::default()).unwrap();
+    assert_eq!((d.header.version_minor, d.header.partition, d.header.chunk_count), (12, 2, 4));
+    assert_eq!(las_view(&written(&d.cloud, Format::Las)), las_view(&written(&cloud, Format::Las)));
+    // An older version asked for: the grid of 1.11.
+    let allowed = pct::container::version::features_allowed(11);
+    let old = pct::codec::encode(&cloud, &opts(1).within(allowed)).unwrap();
+    assert_eq!(pct::container::parse(&old, &budget()).unwrap().header.partition, 0);
+    // Where the tiles are: the airborne tile is smaller in source order than on the grid.
+    if let Some((_, bytes)) = sources().into_iter().find(|(name, _)| name == "las/train/bcts_1.laz") {
+        let source = read(&bytes, Format::Laz, &budget()).unwrap();
+        let (records, grid) = (through_pct(&source).1, through_layout(&source, Some(false)).1);
+        assert!((records as f64) < 0.9 * grid as f64, "{records} bytes in source order, {grid} on the grid");
+    }
+    // Any cloud, with --keep-order: the points in their order, each on its cell, intensities exact.
+    let mut sweep = cloud.clone();
+    (sweep.las, sweep.las_fields, sweep.returns) = (None, None, None);
+    let o = pct::codec::EncodeOptions { step: 0.05, keep_order: Some(true), ..Default::default() };
+    let back = pct::codec::decode(&pct::codec::encode(&sweep, &o).unwrap(), &Default::default()).unwrap();
+    assert_eq!(back.header.partition, 2);
+    assert_eq!(back.cloud.intensity, sweep.intensity);
+    assert_eq!(back.cloud.classification, sweep.classification);
+    for (p, q) in back.cloud.positions.iter().zip(&sweep.positions) {
+        assert!((0..3).all(|a| (p[a] - q[a]).abs() <= 0.025 + 1e-9), "{p:?} for {q:?}");
+    }
+    let merged = pct::codec::EncodeOptions { merge_duplicates: true, ..o };
+    let e = pct::codec::encode(&sweep, &merged).unwrap_err().to_string();
+    assert!(e.contains("keep_order") && e.contains("merged duplicates"), "{e}");
 }
 
 /// A cloud of point format `point_format` with `extra` extra bytes (described by an Extra Bytes
@@ -222,14 +276,22 @@ fn every_point_format_and_extra_bytes_come_back_exact_through_pct() {
     }
 }
 
-/// A region query decodes the LAS fields of exactly the points in the region.
+/// A region query decodes the LAS fields of exactly the points in the region, skipping chunks, in
+/// the records layout (chunks of consecutive records, each with its box) as on the grid.
 #[test]
 fn a_region_keeps_its_points_las_fields() {
+    for keep_order in [None, Some(false)] {
+        region_keeps_las_fields(keep_order);
+    }
+}
+
+fn region_keeps_las_fields(keep_order: Option<bool>) {
     let cloud = of_format(10, 9);
     let opts = pct::codec::EncodeOptions {
         step: own_scale(&cloud),
         las_fields: true,
         chunk_points: 200,
+        keep_order,
         ..Default::default()
     };
     let bytes = pct::codec::encode(&cloud, &opts).unwrap();
@@ -239,7 +301,8 @@ fn a_region_keeps_its_points_las_fields() {
     let region = pct::codec::region::Region::new([lo[0], lo[1], lo[2]], [mid[0], mid[1], hi[2]]).unwrap();
     let part =
         pct::codec::decode(&bytes, &pct::codec::DecodeOptions { region: Some(region), ..Default::default() }).unwrap();
-    assert!(part.chunks_decoded < whole.chunks_decoded, "{} of {}", part.chunks_decoded, whole.chunks_decoded);
+    let (of, all) = (part.chunks_decoded, whole.chunks_decoded);
+    assert!(of < all, "{keep_order:?}: {of} of {all} chunks");
     let keep: Vec<bool> = whole.cloud.positions.iter().map(|p| region.contains(p)).collect();
     let mut want = whole.cloud.las_fields.clone().unwrap();
     want.retain(&keep);
@@ -247,8 +310,8 @@ fn a_region_keeps_its_points_las_fields() {
     assert_eq!(part.cloud.las_fields, Some(want));
 }
 
-/// A source in order of GPS time (then return number) comes back in its own order, record for
-/// record; one that is not comes back in chunk order (the same records).
+/// On the grid, a source in order of GPS time (then return number) comes back in its own order,
+/// record for record; one that is not comes back in chunk order (the same records).
 #[test]
 fn sources_in_gps_time_order_come_back_in_it() {
     let mut ordered = 0;
@@ -260,18 +323,18 @@ fn sources_in_gps_time_order_come_back_in_it() {
             continue;
         }
         ordered += 1;
-        let (back, _) = through_pct(&source);
+        let (back, _) = through_layout(&source, Some(false));
         assert_eq!(las_view(&written(&back, Format::Las)), las_view(&bytes), "{name}");
     }
     // A cloud whose GPS times rise point after point comes back in its order; shuffled, it is not
     // in that order any more and comes back as a multiset.
     let mut cloud = of_format(6, 0);
     assert!(pct::codec::las_fields::is_gps_ordered(cloud.las_fields.as_ref().unwrap(), cloud.returns.as_deref()));
-    let (back, _) = through_pct(&cloud);
+    let (back, _) = through_layout(&cloud, Some(false));
     assert_eq!(las_view(&written(&back, Format::Las)), las_view(&written(&cloud, Format::Las)));
     let n = cloud.len();
     cloud.permute(&(0..n).map(|i| i * 7 % n).collect::<Vec<_>>());
-    let (back, _) = through_pct(&cloud);
+    let (back, _) = through_layout(&cloud, Some(false));
     assert_eq!(sorted(las_view(&written(&back, Format::Las))), sorted(las_view(&written(&cloud, Format::Las))));
     eprintln!("{ordered} sources in order of GPS time");
 }
@@ -284,7 +347,12 @@ fn a_chunk_decodes_in_acquisition_order() {
     let (_, bytes) = sources().into_iter().find(|(name, _)| name == "fullwave.laz").unwrap();
     let source = read(&bytes, Format::Laz, &budget()).unwrap();
     assert!(!pct::codec::las_fields::is_gps_ordered(source.las_fields.as_ref().unwrap(), source.returns.as_deref()));
-    let opts = pct::codec::EncodeOptions { step: own_scale(&source), las_fields: true, ..Default::default() };
+    let opts = pct::codec::EncodeOptions {
+        step: own_scale(&source),
+        las_fields: true,
+        keep_order: Some(false),
+        ..Default::default()
+    };
     let with_order = pct::codec::encode(&source, &opts).unwrap();
     let as_1_8 = pct::codec::encode(&source, &pct::codec::EncodeOptions { las_order: false, ..opts }).unwrap();
     let decoded = |file: &[u8]| pct::codec::decode(file, &pct::codec::DecodeOptions::default()).unwrap();

@@ -128,8 +128,11 @@ fn scan_headers_are_checked() {
     // Partition 1 came with 1.7.
     let e = edited_scan_file(|b| b[10] = 6).unwrap_err().to_string();
     assert!(e.contains("partition") && e.contains("1.7"), "{e}");
+    let e = edited_scan_file(|b| b[36] = 3).unwrap_err().to_string();
+    assert!(e.contains("unknown partition kind 3"), "{e}");
+    // Partition 2 (records) came with 1.12.
     let e = edited_scan_file(|b| b[36] = 2).unwrap_err().to_string();
-    assert!(e.contains("unknown partition kind 2"), "{e}");
+    assert!(e.contains("2 (records) in a 1.7 file") && e.contains("1.12"), "{e}");
     // Scan order carries intensity only.
     let e = edited_scan_file(|b| b[37] |= 8).unwrap_err().to_string();
     assert!(e.contains("attributes") && e.contains("intensity only"), "{e}");

@@ -2,11 +2,12 @@
 //! the input bytes, written as LAS or LAZ and read back, must have the same records (every field,
 //! spec §5 and `formats::las`); its LAS fields coded by the chunk coder (spec §8.11) in a
 //! scrambled order must decode to the same fields in that order; that order coded as an
-//! acquisition order over the points' cells (§8.11.9) must decode to itself; and the input
-//! decoded as an acquisition order gives an error or a path of every point once, never a panic.
+//! acquisition order over the points' cells (§8.11.9) must decode to itself; the input decoded as
+//! an acquisition order gives an error or a path of every point once, never a panic; and the
+//! cloud in the records layout (§8.12) decodes to the same records in their order.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use pct::codec::{las_fields, las_order};
+use pct::codec::{decode, encode, las_fields, las_order, DecodeOptions, EncodeOptions};
 use pct::entropy::{Decoder, Encoder};
 use pct::formats::{read, write, Format, WriteOptions};
 use pct::las_fields::{Layout, Record, WAVE_LEN};
@@ -81,8 +82,27 @@ fuzz_target!(|data: &[u8]| {
         assert_eq!(path.len(), n);
     }
 
-    // The LAS writer and reader.
+    // The records layout (spec §8.12): the cloud as read back from LAS through .pct, in chunks of
+    // 7 records, decodes to the same records in the same order.
     let format = if laz { Format::Laz } else { Format::Las };
+    let records = |c: &PointCloud| {
+        let mut file = tempfile::tempfile().expect("a temporary file");
+        write(c, Format::Las, WriteOptions::default(), file.try_clone().expect("clone")).expect("writes");
+        let mut bytes = Vec::new();
+        file.seek(SeekFrom::Start(0)).and_then(|_| file.read_to_end(&mut bytes)).expect("reads back");
+        bytes
+    };
+    if n > 0 {
+        let source = records(&cloud);
+        let las = read(&source, Format::Las, &Budget::new(Limits::fuzzing())).expect("reads what it wrote");
+        let opts = EncodeOptions { step: 0.01, chunk_points: 7, las_fields: true, threads: 1, ..Default::default() };
+        let pct = encode(&las, &opts).expect("encodes");
+        let back = decode(&pct, &DecodeOptions::default()).expect("decodes what it coded");
+        assert_eq!(back.header.partition, pct::container::PARTITION_RECORDS);
+        assert_eq!(records(&back.cloud), records(&las), "the same records in the same order");
+    }
+
+    // The LAS writer and reader.
     let mut file = tempfile::tempfile().expect("a temporary file");
     write(&cloud, format, WriteOptions::default(), file.try_clone().expect("clone")).expect("writes");
     let mut written = Vec::new();

@@ -95,11 +95,12 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
     let refine_bytes = if filter.is_some() { 32 + 24 + 8 + 24 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 }
         + if density.is_some() { POSITION_BYTES + ALL_ATTRIBUTE_BYTES } else { 0 };
     // Spec §8.11.9: a chunk's acquisition order.
-    let order_bytes = if h.partition == PARTITION_GRID && h.has_las_fields() && h.version_minor >= container::LAS_ORDER_MINOR {
-        las_order::SCRATCH_BYTES_PER_POINT
-    } else {
-        0
-    };
+    let order_bytes =
+        if h.partition == PARTITION_GRID && h.has_las_fields() && h.version_minor >= container::LAS_ORDER_MINOR {
+            las_order::SCRATCH_BYTES_PER_POINT
+        } else {
+            0
+        };
     let per_chunk = largest
         .saturating_mul(POSITION_BYTES + ALL_ATTRIBUTE_BYTES + 12 + 12 + refine_bytes + order_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
@@ -211,7 +212,9 @@ pub(super) fn decode_records_chunk(
     for k in 0..n {
         let p = walk.point(&mut dec, &las_records::RecordPoint::default());
         let q = p.cell;
-        if (0..3).any(|a| q[a] < 0 || q[a] / cells[a] < i64::from(e.voxel_min[a]) || q[a] / cells[a] > i64::from(e.voxel_max[a])) {
+        if (0..3).any(|a| {
+            q[a] < 0 || q[a] / cells[a] < i64::from(e.voxel_min[a]) || q[a] / cells[a] > i64::from(e.voxel_max[a])
+        }) {
             return Err(format!(
                 "point {k} at cell ({}, {}, {}) lies outside the chunk's indexed box",
                 q[0], q[1], q[2]

@@ -261,7 +261,9 @@ fn encode_records(
     hi: [f64; 3],
     cells: [u32; 3],
 ) -> Result<Vec<u8>, EncodeError> {
-    let (values, quantisation, attributes) = Quantised::of(cloud, opts);
+    let (values, quantisation, mut attributes) = Quantised::of(cloud, opts);
+    // Intensities by cell (attribute bit 2) are the grid's: a record's is predicted from the records before it.
+    attributes.by_cell = false;
     let las = LasCoding::of(cloud, opts, values.returns.is_some())?;
     let grid = las_records::cells_of(cloud, opts.step);
     let n = cloud.len();

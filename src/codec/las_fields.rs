@@ -282,7 +282,7 @@ impl<const N: usize> FieldIo for FieldCost<N> {
 }
 
 /// `bits`-bit value `v` as a binary tree, most significant bit first, node contexts `m[1..2^bits]`.
-fn tree<I: Coder>(io: &mut I, m: &mut [BitModel], bits: u32, v: u32) -> u32 {
+pub(crate) fn tree<I: Coder>(io: &mut I, m: &mut [BitModel], bits: u32, v: u32) -> u32 {
     let mut node = 1usize;
     for b in (0..bits).rev() {
         let bit = io.bit(&mut m[node], v >> b & 1 != 0);

@@ -15,7 +15,7 @@
 //! the same order. Every value is an integer: the decoder computes exactly what the encoder did.
 
 use super::attributes::{Attributes, PointValues};
-use super::las_fields::FieldIo;
+use super::las_fields::{tree, FieldIo};
 use crate::cloud::Attribute;
 use crate::entropy::{BitModel, Coder, UIntModel};
 
@@ -32,7 +32,7 @@ const F_FLAGS: usize = 6;
 const F_COLOUR: usize = 7;
 
 /// Residuals lie below this: positions lie below 2^41 cells (spec §3), and every residual is a
-/// difference of two values below 2^42 (a bit length of six bits codes up to 63).
+/// difference of two values below 2^42 (lengths up to 63 are coded).
 const MAX_RESIDUAL: u64 = 1 << 62;
 /// Mantissa bits below a residual's leading one coded with contexts (the rest at 1/2).
 const MANTISSA_CONTEXT_BITS: u32 = 8;
@@ -41,12 +41,13 @@ const MANTISSA_LENGTHS: usize = 24;
 /// Context classes of a residual's bit length (per model).
 const LENGTH_CONTEXTS: usize = 32;
 
-/// A signed residual: its bit length (0 for zero, a tree of six binary decisions in one of
-/// [`LENGTH_CONTEXTS`] contexts), its sign, then the bits below its leading one, the top
+/// A signed residual: its bit length (0 for zero; a tree of four binary decisions in one of
+/// [`LENGTH_CONTEXTS`] contexts, whose 15 is followed by a tree of six for the length less 15), its sign, then the bits below its leading one, the top
 /// [`MANTISSA_CONTEXT_BITS`] of them in a binary tree per bit length.
 #[derive(Clone)]
 struct Residual {
-    length: Vec<[BitModel; 64]>,
+    /// Per context: the short tree's nodes (1..16), then the long one's (16 + 1..64).
+    length: Vec<[BitModel; 80]>,
     sign: [BitModel; 64],
     mantissa: Vec<[BitModel; 1 << MANTISSA_CONTEXT_BITS]>,
 }
@@ -54,7 +55,7 @@ struct Residual {
 impl Default for Residual {
     fn default() -> Self {
         Residual {
-            length: vec![[BitModel::default(); 64]; LENGTH_CONTEXTS],
+            length: vec![[BitModel::default(); 80]; LENGTH_CONTEXTS],
             sign: [BitModel::default(); 64],
             mantissa: vec![[BitModel::default(); 1 << MANTISSA_CONTEXT_BITS]; MANTISSA_LENGTHS],
         }
@@ -72,7 +73,11 @@ impl Residual {
     fn code<C: Coder>(&mut self, c: &mut C, ctx: usize, v: i64) -> (i64, u32) {
         let magnitude = v.unsigned_abs();
         debug_assert!(magnitude < MAX_RESIDUAL, "residual {v}");
-        let k = tree(c, &mut self.length[ctx], 6, 64 - magnitude.leading_zeros());
+        // Lengths below 15 in four decisions, 15 and above (rare: far jumps) in six more.
+        let length = 64 - magnitude.leading_zeros();
+        let models = &mut self.length[ctx];
+        let short = tree(c, &mut models[..16], 4, length.min(15));
+        let k = if short < 15 { short } else { 15 + tree(c, &mut models[16..], 6, length - 15).min(48) };
         if k == 0 {
             return (0, 0);
         }
@@ -93,16 +98,6 @@ impl Residual {
         let v = m as i64;
         (if negative { v.wrapping_neg() } else { v }, k)
     }
-}
-
-/// `bits`-bit value `v` as a binary tree, most significant bit first, node contexts `m[1..2^bits]`.
-fn tree<C: Coder>(c: &mut C, m: &mut [BitModel], bits: u32, v: u32) -> u32 {
-    let mut node = 1usize;
-    for b in (0..bits).rev() {
-        let bit = c.bit(&mut m[node], v >> b & 1 != 0);
-        node = node << 1 | bit as usize;
-    }
-    (node - (1 << bits)) as u32
 }
 
 /// An 8-bit value that mostly repeats: whether it is the previous one (in one of 64 contexts),
@@ -276,7 +271,8 @@ impl RecordWalk {
         }
         if a.has(Attribute::Classification) {
             c.field(F_CLASS);
-            v.class = self.class.code(c, k * 16 + usize::from(last.values.class).min(15), last.values.class, p.values.class);
+            v.class =
+                self.class.code(c, k * 16 + usize::from(last.values.class).min(15), last.values.class, p.values.class);
         }
         if a.has(Attribute::Flags) {
             c.field(F_FLAGS);

@@ -377,7 +377,11 @@ impl Header {
             PARTITION_SCAN => {}
             PARTITION_RECORDS if r.version_minor < Feature::Records.since() => {
                 let since = Feature::Records.since();
-                return bad(36, "partition", format!("2 (records) in a 1.{} file; it came with 1.{since}", r.version_minor));
+                return bad(
+                    36,
+                    "partition",
+                    format!("2 (records) in a 1.{} file; it came with 1.{since}", r.version_minor),
+                );
             }
             PARTITION_RECORDS if r.model_hash != [0; 32] => {
                 return bad(152, "model_hash", "must be zero with partition 2 (records have no learned voxels)".into());
@@ -675,7 +679,11 @@ fn decode_index(p: &[u8], header: &Header, at: u64, budget: &Budget) -> Result<V
     for (i, e) in entries.iter().enumerate() {
         let at = at + (i * INDEX_ENTRY_SIZE) as u64;
         if header.partition != PARTITION_GRID && e.voxel_count != 1 {
-            let kind = if header.partition == PARTITION_SCAN { "a scan-order chunk (partition 1)" } else { "a records chunk (partition 2)" };
+            let kind = if header.partition == PARTITION_SCAN {
+                "a scan-order chunk (partition 1)"
+            } else {
+                "a records chunk (partition 2)"
+            };
             return Err(ContainerError::malformed(
                 at + 8,
                 "CIDX voxel_count",
