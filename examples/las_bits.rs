@@ -210,6 +210,28 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let t = Instant::now();
         let back = pct::codec::decode(&file, &pct::codec::DecodeOptions::default())?;
         let pct_dec_s = t.elapsed().as_secs_f64();
+        // Region queries: the chunks 60 squares of 50 m (spread over the tile) meet, in this file
+        // and on the grid (1.11).
+        let grid_file =
+            pct::codec::encode(&cloud, &pct::codec::EncodeOptions { keep_order: Some(false), ..opts.clone() })?;
+        let met = |file: &[u8]| -> Result<(f64, usize), Box<dyn std::error::Error>> {
+            let c = pct::container::parse(file, &Budget::new(Limits::default()))?;
+            let (lo, hi) = (c.header.bbox_min, c.header.bbox_max);
+            let mut total = 0;
+            for k in 0..60u32 {
+                let f = |a: usize, m: u32| f64::from((k * m + 7 * a as u32) % 60) / 60.0;
+                let at: [f64; 2] = std::array::from_fn(|a| lo[a] + f(a, [7, 13][a]) * (hi[a] - lo[a] - 50.0).max(0.0));
+                let region =
+                    pct::codec::region::Region::new([at[0], at[1], lo[2]], [at[0] + 50.0, at[1] + 50.0, hi[2]])?;
+                total += c.chunks.iter().filter(|ch| region.may_hold(&c.header, &ch.entry)).count();
+            }
+            Ok((total as f64 / 60.0, c.chunks.len()))
+        };
+        let ((here, of), (grid, grid_of)) = (met(&file)?, met(&grid_file)?);
+        println!(
+            "  a 50 x 50 m square meets {here:.1} of {of} chunks (on the grid {grid:.1} of {grid_of}); grid file {} bytes",
+            grid_file.len()
+        );
         assert_eq!(back.cloud.len(), n);
         // Exact: the decoded tile written as LAS has the source's records (every byte of every
         // record, as the `las` crate reads both), and the same ones in the same order within each
