@@ -3,7 +3,7 @@
 //! scan-order file (spec §8.10) when it is better.
 
 use super::attribute_coder::{code_attributes, PointKind};
-use super::attributes::{Attributes, PointValues, Quantised};
+use super::attributes::{Attributes, PointValues, Quantisation, Quantised};
 use super::chunk::ChunkModels;
 use super::grid::{cut_chunks, merge_duplicates, sorted_points, unmorton, Geometry, SortedPoint};
 use super::mode::{
@@ -154,21 +154,11 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         },
         voxel_count,
         chunk_count: chunks.len() as u32,
-        partition: PARTITION_GRID,
-        attributes: attributes.header_bits() | if las.is_some() { container::ATTR_LAS_FIELDS } else { 0 },
-        source_format: opts.source_format,
-        origin: lo,
-        bbox_min: lo,
-        bbox_max: hi,
-        step: opts.step,
-        voxel_cells: cells,
-        intensity_min: quantisation.intensity_min,
-        intensity_step: quantisation.intensity_step,
-        colour_bits: quantisation.colour_bits,
         // Only a file that holds learned voxels needs (and names) the model: a decoder without it
         // can still read a file where every voxel chose direct coding.
         model_hash: model.map_or([0; 32], |m| m.hash()),
         learned_quant: model.map(|_| quant),
+        ..cloud_header(opts, (lo, hi), cells, &quantisation, attributes, las.is_some())
     };
     let spreads = refine.and_then(refine::Filter::get).is_some_and(|f| f.spreads());
     let density = (opts.density && spreads && !merged_runs.is_empty())
@@ -233,6 +223,37 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         (scan.len() as f64) < grid_bytes && scan_sse + lambda * (scan.len() as f64) < grid_sse + lambda * grid_bytes
     };
     Ok(if grid.scan_passes(scan_wins) { scan } else { grid.into_file() })
+}
+
+/// What a grid file's header and a records file's share: the cloud's box, grid and attributes
+/// (with its LAS fields where `las`), no points, chunks or model yet.
+fn cloud_header(
+    opts: &EncodeOptions,
+    (lo, hi): ([f64; 3], [f64; 3]),
+    cells: [u32; 3],
+    quantisation: &Quantisation,
+    attributes: Attributes,
+    las: bool,
+) -> Header {
+    Header {
+        version_minor: 0,
+        point_count: 0,
+        voxel_count: 0,
+        chunk_count: 0,
+        partition: PARTITION_GRID,
+        attributes: attributes.header_bits() | if las { container::ATTR_LAS_FIELDS } else { 0 },
+        source_format: opts.source_format,
+        origin: lo,
+        bbox_min: lo,
+        bbox_max: hi,
+        step: opts.step,
+        voxel_cells: cells,
+        intensity_min: quantisation.intensity_min,
+        intensity_step: quantisation.intensity_step,
+        colour_bits: quantisation.colour_bits,
+        model_hash: [0; 32],
+        learned_quant: None,
+    }
 }
 
 /// Whether `opts` put `cloud` in the records layout (spec §8.12; see [`EncodeOptions::keep_order`]).
@@ -300,18 +321,7 @@ fn encode_records(
         voxel_count: runs.len() as u64,
         chunk_count: runs.len() as u32,
         partition: PARTITION_RECORDS,
-        attributes: attributes.header_bits() | if las.is_some() { container::ATTR_LAS_FIELDS } else { 0 },
-        source_format: opts.source_format,
-        origin: lo,
-        bbox_min: lo,
-        bbox_max: hi,
-        step: opts.step,
-        voxel_cells: cells,
-        intensity_min: quantisation.intensity_min,
-        intensity_step: quantisation.intensity_step,
-        colour_bits: quantisation.colour_bits,
-        model_hash: [0; 32],
-        learned_quant: None,
+        ..cloud_header(opts, (lo, hi), cells, &quantisation, attributes, las.is_some())
     };
     Ok(container::write(&header, cloud.las.as_ref(), None, None, &coded))
 }
