@@ -98,8 +98,16 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
     } else {
         0
     };
+    // Spec §10.5: ring filter 1 in a scan-order file of 1.12 or later (earlier, an unknown filter).
+    let ring_filter = (h.partition == PARTITION_SCAN
+        && h.version_minor >= container::SCAN_REFINEMENT_MINOR
+        && file.refine == Some(scan::ring_filter::FILTER_RING_1)
+        && !opts.skip_refinement)
+        .then(scan::ring_filter::RingFilter::get)
+        .flatten();
+    let ring_bytes = if ring_filter.is_some() { scan::ring_filter::SCRATCH_BYTES_PER_POINT } else { 0 };
     let per_chunk = largest
-        .saturating_mul(POSITION_BYTES + ALL_ATTRIBUTE_BYTES + 12 + 12 + refine_bytes + order_bytes)
+        .saturating_mul(POSITION_BYTES + ALL_ATTRIBUTE_BYTES + 12 + 12 + refine_bytes + order_bytes + ring_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
     budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, chunks.len()) as u64)?;
     let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
@@ -117,6 +125,7 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
         model: model.as_deref(),
         refinement: filter.map(|f| ChunkRefinement { filter: f, expansion: expansion.as_ref(), reserve: &reserve }),
         refine_threads,
+        ring_filter,
         las_extra_bytes: opts.limits.max_alloc_bytes / worker_count(opts.threads, chunks.len()).max(1) as u64,
     };
     let parts = parallel_map(&chunks, opts.threads, |(i, c)| {
@@ -181,10 +190,15 @@ pub(super) struct ChunkRefinement<'a> {
 }
 
 /// Spec §8.10, §10.4: a scan-order chunk's points, placed about its centre, with their intensities.
-pub(super) fn decode_scan_chunk(chunk: &container::Chunk, h: &Header) -> Result<ChunkPoints, String> {
+/// With `ring_filter`, its points are moved within their cells (spec §10.5).
+pub(super) fn decode_scan_chunk(
+    chunk: &container::Chunk,
+    h: &Header,
+    ring_filter: Option<&scan::ring_filter::RingFilter>,
+) -> Result<ChunkPoints, String> {
     let n = chunk.entry.point_count as usize;
     let frame = scan::Frame::of_minor(h.version_minor);
-    let (positions, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity(), frame, h.step)?;
+    let (positions, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity(), frame, h.step, ring_filter)?;
     let mut values = DecodedValues::with_capacity(h, 0);
     values.intensity =
         intensity.map(|v| v.into_iter().map(|q| dequantise_intensity(h.intensity_min, h.intensity_step, q)).collect());
@@ -206,6 +220,8 @@ pub(super) struct ChunkDecoder<'a> {
     pub(super) refinement: Option<ChunkRefinement<'a>>,
     /// Threads the refinement of one chunk may use (the result is the same).
     pub(super) refine_threads: usize,
+    /// Ring filter 1, in a scan-order file that names it (spec §10.5).
+    pub(super) ring_filter: Option<&'a scan::ring_filter::RingFilter>,
     /// The most bytes of LAS extra bytes one chunk may decode to (spec §8.11, §9.2).
     pub(super) las_extra_bytes: u64,
 }
@@ -220,7 +236,7 @@ impl ChunkDecoder<'_> {
         let e = &chunk.entry;
         let n = e.point_count as usize;
         if h.partition == PARTITION_SCAN {
-            return decode_scan_chunk(chunk, h).map(Some).map_err(err);
+            return decode_scan_chunk(chunk, h, self.ring_filter).map(Some).map_err(err);
         }
         let mut dec = Decoder::new(chunk.payload);
         let learned_models = match (model, h.learned_quant) {
@@ -437,6 +453,7 @@ mod tests {
             model: None,
             refinement,
             refine_threads: 1,
+            ring_filter: (c.refine == Some(scan::ring_filter::FILTER_RING_1)).then(scan::ring_filter::RingFilter::get).flatten(),
             las_extra_bytes: u64::MAX,
         };
         coder.decode(i, &chunk).map(|p| p.unwrap())

@@ -408,6 +408,11 @@ fn encode_scan(
         Some(_) => (scan::Frame::Cells, scan::Frame::Cells),
         None => (scan::Frame::Unframed, scan::Frame::Layouts),
     };
+    // Spec §10.5: ring filter 1, where it brings the decoded points closer to the input (cells
+    // chunks decode to the input's own cells, which it would only move).
+    let ring_filter = (opts.trained && opts.refine.is_some() && opts.scan_refine && cells.is_none())
+        .then(scan::ring_filter::RingFilter::get)
+        .flatten();
     let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
         let values = intensity.map(|v| &v[s..e]);
         let src = scan::Source::Points(&points[s..e], values, cells.as_ref().map(|c| &c[s..e]));
@@ -417,38 +422,60 @@ fn encode_scan(
             .as_ref()
             .map(|b| scan::encode_chunk_as(centre, src, beam_frame, Some(b.chunk(s, e))))
             .filter(|b| b.len() < by_lag.len());
-        let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
-        let mut sse = 0.0;
-        for (i, &p) in points.iter().enumerate().take(e).skip(s) {
-            let x = match &cells {
+        let plain: Vec<[f64; 3]> = (s..e)
+            .map(|i| match &cells {
                 Some(cells) => scan::cell_position(centre_cell, cells[i], opts.step),
-                None => scan::position(centre, p, opts.step),
+                None => scan::position(centre, points[i], opts.step),
+            })
+            .collect();
+        let filtered = ring_filter.map(|f| {
+            let rings = match (&by_beams, &sensor) {
+                (Some(_), Some(b)) => scan::ring_filter::Rings::Beams(b.chunk(s, e).beam_of.to_vec()),
+                _ => scan::ring_filter::Rings::Lag(scan::lag::choose_lag(&points[s..e])),
             };
-            sse += (0..3).map(|a| (x[a] - cloud.positions[i][a]).powi(2)).sum::<f64>();
-            for a in 0..3 {
-                let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
-                let v = (q / grid_cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
-                lo[a] = lo[a].min(v);
-                hi[a] = hi[a].max(v);
+            f.positions(centre, &points[s..e], &rings, opts.step)
+        });
+        let measure = |decoded: &[[f64; 3]]| {
+            let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
+            let mut sse = 0.0;
+            for (x, p) in decoded.iter().zip(&cloud.positions[s..e]) {
+                sse += (0..3).map(|a| (x[a] - p[a]).powi(2)).sum::<f64>();
+                for a in 0..3 {
+                    let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
+                    let v = (q / grid_cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
+                    lo[a] = lo[a].min(v);
+                    hi[a] = hi[a].max(v);
+                }
             }
-        }
-        let entry =
-            IndexEntry { section_offset: 0, voxel_count: 1, point_count: (e - s) as u32, voxel_min: lo, voxel_max: hi };
-        (entry, by_lag, by_beams, sse)
+            let entry =
+                IndexEntry { section_offset: 0, voxel_count: 1, point_count: (e - s) as u32, voxel_min: lo, voxel_max: hi };
+            (entry, sse)
+        };
+        (measure(&plain), filtered.map(|f| measure(&f)), by_lag, by_beams)
     });
-    let sse: f64 = coded.iter().map(|c| c.3).sum();
+    // Named for the whole file when it lowers the summed squared error of the points to their input.
+    let plain_sse: f64 = coded.iter().map(|c| c.0 .1).sum();
+    let ring_sse: Option<f64> = coded.iter().map(|c| c.1.map(|m| m.1)).sum();
+    let ring = ring_sse.is_some_and(|r| r < plain_sse);
+    let sse = if ring { ring_sse.unwrap_or(plain_sse) } else { plain_sse };
     // A 1.9 file when any chunk takes the beam layout: then every chunk names its layout (as
     // every chunk of a 1.10 file with cells does).
-    let layouts = coded.iter().any(|c| c.2.is_some());
+    let layouts = coded.iter().any(|c| c.3.is_some());
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded
         .into_iter()
         .zip(&ranges)
-        .map(|((entry, by_lag, by_beams, _), &(s, e))| match by_beams {
-            Some(bytes) => (entry, bytes),
-            None if layouts && cells.is_none() => {
-                (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), true))
+        .map(|((plain, filtered, by_lag, by_beams), &(s, e))| {
+            let entry = match filtered {
+                Some((entry, _)) if ring => entry,
+                _ => plain.0,
+            };
+            match by_beams {
+                Some(bytes) => (entry, bytes),
+                None if layouts && cells.is_none() => {
+                    (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), true))
+                }
+                None => (entry, by_lag),
             }
-            None => (entry, by_lag),
         })
         .collect();
     let header = Header {
@@ -463,7 +490,8 @@ fn encode_scan(
         attributes: if intensity.is_some() { ATTR_INTENSITY } else { 0 },
         ..grid.clone()
     };
-    Some((container::write(&header, cloud.las.as_ref(), None, None, &coded), sse))
+    let refine = ring.then_some(scan::ring_filter::FILTER_RING_1);
+    Some((container::write(&header, cloud.las.as_ref(), refine, None, &coded), sse))
 }
 
 /// The points of one chunk: sorted entries whose indices refer to `positions` and `values`.

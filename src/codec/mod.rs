@@ -119,6 +119,10 @@ pub struct EncodeOptions {
     /// 1000), code each point's cell exactly (spec §10.4, format 1.10): the decoded points are
     /// then the input's (lossless at the input's own grid). Off: spherical reconstruction, as 1.9.
     pub scan_cells: bool,
+    /// In scan order, name ring filter 1 (spec §10.5, format 1.12) where it brings the decoded
+    /// points closer to the input: the decoder moves each point within its spherical cell by a
+    /// trained function of its ring neighbours, for no bits. Also needs `trained` and `refine`.
+    pub scan_refine: bool,
     /// Use the parts whose weights were fitted on training data: the refinement filters (spec
     /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3)
     /// and, when `learned` is set, the learned transform. Off (`pct-enc --no-learned`): neither,
@@ -145,6 +149,7 @@ impl EncodeOptions {
         self.scan_layouts &= has(Feature::ScanLayouts);
         self.scan_cells &= has(Feature::ScanCells);
         self.las_order &= has(Feature::LasOrder);
+        self.scan_refine &= has(Feature::ScanRefinement);
         self
     }
 
@@ -179,6 +184,7 @@ impl Default for EncodeOptions {
             las_fields: false,
             scan_layouts: true,
             scan_cells: true,
+            scan_refine: true,
             trained: true,
             las_order: true,
         }

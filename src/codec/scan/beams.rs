@@ -220,6 +220,7 @@ pub(crate) fn code_points<C: Coder>(
         return Err("the payload ends within the beam table".into());
     }
     let mut out = Coded::with_capacity(&src, cells);
+    let mut beam_of = Vec::with_capacity(src.len());
     let mut intensities = Intensities::new(count);
     let mut s = State::new(count);
     for j in 0..src.len() {
@@ -254,7 +255,9 @@ pub(crate) fn code_points<C: Coder>(
         ];
         let point = point_from((pr, pe, pa), d).map_err(|e| format!("point {j}: {e}"))?;
         out.push(c, &src, j, point, |c| intensities.code(c, beam, src.intensity(j), d[0]))?;
+        beam_of.push(beam as u16);
         s.update(beam, beam_step, n, point, d);
     }
+    out.rings = super::ring_filter::Rings::Beams(beam_of);
     Ok(out)
 }

@@ -114,6 +114,7 @@ pub(crate) fn code_points<C: Coder>(c: &mut C, src: Source, lag: usize, cells: b
         return Err(format!("azimuth step {step} is outside ±2^26"));
     }
     let mut out = Coded::with_capacity(&src, cells);
+    out.rings = super::ring_filter::Rings::Lag(lag);
     let mut intensities = Intensities::new(1);
     let mut classes = [0; 3];
     for j in 0..src.len() {

@@ -8,6 +8,7 @@
 pub mod beams;
 mod cells;
 pub mod lag;
+pub mod ring_filter;
 mod search;
 pub mod sensor;
 
@@ -219,6 +220,8 @@ pub(crate) struct Coded {
     pub points: Vec<Spherical>,
     pub intensity: Option<Vec<u16>>,
     pub cells: Option<Vec<[i64; 3]>>,
+    /// Which points are one ring, for the ring filter (spec §10.5).
+    pub rings: ring_filter::Rings,
     corrections: cells::Corrections,
 }
 
@@ -229,6 +232,7 @@ impl Coded {
             points: Vec::with_capacity(n),
             intensity: src.has_intensity().then(|| Vec::with_capacity(n)),
             cells: cells.then(|| Vec::with_capacity(n)),
+            rings: ring_filter::Rings::Lag(1),
             corrections: cells::Corrections::new(cells),
         }
     }
@@ -380,22 +384,25 @@ pub fn encode_chunk_beams(centre: [f64; 3], points: &[Spherical], intensity: Opt
 /// A decoded chunk: its points' positions (metres) and quantised intensities.
 pub type DecodedChunk = (Vec<[f64; 3]>, Option<Vec<u16>>);
 
-/// Decodes a chunk of `n` points at `step` of a file whose chunks are framed as `frame`; the
-/// error says what was wrong and at which point.
+/// Decodes a chunk of `n` points at `step` of a file whose chunks are framed as `frame`, with
+/// `ring` the points moved by ring filter 1 (spec §10.5; not the points of a cells chunk, which
+/// are their cells); the error says what was wrong and at which point.
 pub fn decode_chunk(
     payload: &[u8],
     n: usize,
     intensity: bool,
     frame: Frame,
     step: f64,
+    ring: Option<&ring_filter::RingFilter>,
 ) -> Result<DecodedChunk, String> {
     let (centre, coded) = decode_points(payload, n, intensity, frame)?;
-    let positions = match &coded.cells {
-        Some(cells) => {
+    let positions = match (&coded.cells, ring) {
+        (Some(cells), _) => {
             let at = centre_cell(centre, step)?;
             cells.iter().map(|&c| cell_position(at, c, step)).collect()
         }
-        None => coded.points.iter().map(|&p| position(centre, p, step)).collect(),
+        (None, Some(f)) => f.positions(centre, &coded.points, &coded.rings, step),
+        (None, None) => coded.points.iter().map(|&p| position(centre, p, step)).collect(),
     };
     Ok((positions, coded.intensity))
 }
