@@ -95,7 +95,7 @@ fn main() {
                     let (f, u) = fine_coordinates(&chunk[t]);
                     let target = truth(p[s * CHUNK + t], step);
                     for a in 0..3 {
-                        let (pattern, d) = features(&ring, u, t, a);
+                        let (pattern, d) = features(&ring, t, a);
                         let y = (target[a] - f[a] as f64) / u[a] as f64;
                         let x = d.map(|v| v as f64 / u[a] as f64);
                         for i in 0..PAIRS {

@@ -404,24 +404,27 @@ fn encode_scan(
     let ranges: Vec<(usize, usize)> =
         (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();
     let grid_cells = grid.voxel_cells;
-    let (lag_frame, beam_frame) = match cells {
-        Some(_) => (scan::Frame::Cells, scan::Frame::Cells),
-        None => (scan::Frame::Unframed, scan::Frame::Layouts),
-    };
     // Spec §10.5: ring filter 1, where it brings the decoded points closer to the input (cells
     // chunks decode to the input's own cells, which it would only move).
     let ring_filter = (opts.trained && opts.refine.is_some() && opts.scan_refine && cells.is_none())
         .then(scan::ring_filter::RingFilter::get)
         .flatten();
+    // A file that names the filter is a 1.12 file, whose chunks name their layout: lag chunks are
+    // coded so at once where the filter may be named (it nearly always is).
+    let (lag_frame, beam_frame) = match cells {
+        Some(_) => (scan::Frame::Cells, scan::Frame::Cells),
+        None if ring_filter.is_some() => (scan::Frame::Layouts, scan::Frame::Layouts),
+        None => (scan::Frame::Unframed, scan::Frame::Layouts),
+    };
     let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
         let values = intensity.map(|v| &v[s..e]);
         let src = scan::Source::Points(&points[s..e], values, cells.as_ref().map(|c| &c[s..e]));
-        let by_lag = scan::encode_chunk_as(centre, src, lag_frame, None);
+        let (by_lag, lag_rings) = scan::encode_chunk_as(centre, src, lag_frame, None);
         // The beam layout where it is smaller, counting the byte a 1.9 chunk may spend on its layout.
         let by_beams = sensor
             .as_ref()
             .map(|b| scan::encode_chunk_as(centre, src, beam_frame, Some(b.chunk(s, e))))
-            .filter(|b| b.len() < by_lag.len());
+            .filter(|b| b.0.len() < by_lag.len());
         let plain: Vec<[f64; 3]> = (s..e)
             .map(|i| match &cells {
                 Some(cells) => scan::cell_position(centre_cell, cells[i], opts.step),
@@ -429,11 +432,8 @@ fn encode_scan(
             })
             .collect();
         let filtered = ring_filter.map(|f| {
-            let rings = match (&by_beams, &sensor) {
-                (Some(_), Some(b)) => scan::ring_filter::Rings::Beams(b.chunk(s, e).beam_of.to_vec()),
-                _ => scan::ring_filter::Rings::Lag(scan::lag::choose_lag(&points[s..e])),
-            };
-            f.positions(centre, &points[s..e], &rings, opts.step)
+            let rings = by_beams.as_ref().map_or(&lag_rings, |b| &b.1);
+            f.positions(centre, &points[s..e], rings, opts.step)
         });
         let measure = |decoded: &[[f64; 3]]| {
             let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
@@ -451,16 +451,17 @@ fn encode_scan(
                 IndexEntry { section_offset: 0, voxel_count: 1, point_count: (e - s) as u32, voxel_min: lo, voxel_max: hi };
             (entry, sse)
         };
-        (measure(&plain), filtered.map(|f| measure(&f)), by_lag, by_beams)
+        (measure(&plain), filtered.map(|f| measure(&f)), by_lag, by_beams.map(|b| b.0))
     });
     // Named for the whole file when it lowers the summed squared error of the points to their input.
     let plain_sse: f64 = coded.iter().map(|c| c.0 .1).sum();
     let ring_sse: Option<f64> = coded.iter().map(|c| c.1.map(|m| m.1)).sum();
     let ring = ring_sse.is_some_and(|r| r < plain_sse);
     let sse = if ring { ring_sse.unwrap_or(plain_sse) } else { plain_sse };
-    // A 1.9 file when any chunk takes the beam layout: then every chunk names its layout (as
-    // every chunk of a 1.10 file with cells does).
+    // A 1.9 file when any chunk takes the beam layout, a 1.12 one with the ring filter: then every
+    // chunk names its layout (as every chunk of a 1.10 file with cells does).
     let layouts = coded.iter().any(|c| c.3.is_some());
+    let framed = layouts || ring;
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded
         .into_iter()
         .zip(&ranges)
@@ -471,8 +472,8 @@ fn encode_scan(
             };
             match by_beams {
                 Some(bytes) => (entry, bytes),
-                None if layouts && cells.is_none() => {
-                    (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), true))
+                None if cells.is_none() && framed != (lag_frame == scan::Frame::Layouts) => {
+                    (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), framed))
                 }
                 None => (entry, by_lag),
             }

@@ -2,7 +2,7 @@
 //! axis-aligned box, and keep the points inside it.
 
 use crate::container::raw::IndexEntry;
-use crate::container::Header;
+use crate::container::{self, Header};
 
 /// An axis-aligned box of world coordinates, bounds included. A bound may be infinite (a 2D
 /// region leaves z unbounded), never NaN.
@@ -30,6 +30,9 @@ const AXES: [char; 3] = ['x', 'y', 'z'];
 /// voxel; with a density table's square (half side at most 0.5, §10.3) within 0.71. One step
 /// leaves room for the rounding of `origin + c × step` (spec §6.1).
 const MARGIN_STEPS: f64 = 1.0;
+/// The margin in a scan-order file of 1.12 or later, whose points ring filter 1 may have moved
+/// (spec §6.1, §10.5).
+const RING_MARGIN_STEPS: f64 = 2.0;
 
 impl Region {
     pub fn new(min: [f64; 3], max: [f64; 3]) -> Result<Region, RegionError> {
@@ -81,7 +84,10 @@ impl Region {
         if h.model_hash.iter().any(|&b| b != 0) {
             return true;
         }
-        let margin = MARGIN_STEPS * h.step;
+        // Spec §10.5: a point that ring filter 1 moved lies within its spherical cell, up to 1.73
+        // steps from its input, so up to that far outside the grid where its box was clamped.
+        let ring_filtered = h.partition == container::PARTITION_SCAN && h.version_minor >= container::SCAN_REFINEMENT_MINOR;
+        let margin = if ring_filtered { RING_MARGIN_STEPS } else { MARGIN_STEPS } * h.step;
         let (lo, hi) = chunk_box(h, e);
         (0..3).all(|a| lo[a] - margin <= self.max[a] && self.min[a] <= hi[a] + margin)
     }

@@ -348,18 +348,24 @@ fn code_chunk<C: Coder>(
     Ok((centre, coded?))
 }
 
-/// Codes a chunk with the encoder's `choice`; valid points cannot fail.
-fn encode_chunk(centre: [f64; 3], src: Source, frame: Frame, choice: Choice) -> Vec<u8> {
+/// Codes a chunk with the encoder's `choice`; valid points cannot fail. Also returns its rings
+/// (spec §10.5).
+fn encode_chunk(centre: [f64; 3], src: Source, frame: Frame, choice: Choice) -> (Vec<u8>, ring_filter::Rings) {
     let mut enc = Encoder::new();
     let coded = code_chunk(&mut enc, centre, frame, choice, src);
-    debug_assert!(coded.is_ok_and(|(_, c)| Some(&c.points[..]) == src.points()), "{choice:?}");
-    enc.finish()
+    debug_assert!(coded.as_ref().is_ok_and(|(_, c)| Some(&c.points[..]) == src.points()), "{choice:?}");
+    (enc.finish(), coded.map_or(ring_filter::Rings::Lag(1), |(_, c)| c.rings))
 }
 
 /// Codes the encoder's chunk `src` (which has cells only with `frame` [`Frame::Cells`]) about
 /// `centre`: in the beam layout with `beams`, else in the lag layout with the reference encoder's
-/// lag.
-pub(crate) fn encode_chunk_as(centre: [f64; 3], src: Source, frame: Frame, beams: Option<ChunkBeams>) -> Vec<u8> {
+/// lag. Also returns the chunk's rings (spec §10.5).
+pub(crate) fn encode_chunk_as(
+    centre: [f64; 3],
+    src: Source,
+    frame: Frame,
+    beams: Option<ChunkBeams>,
+) -> (Vec<u8>, ring_filter::Rings) {
     let choice = match beams {
         Some(b) => Choice::Beams(b),
         None => Choice::Lag(lag::choose_lag(src.points().unwrap_or_default())),
@@ -372,13 +378,13 @@ pub(crate) fn encode_chunk_as(centre: [f64; 3], src: Source, frame: Frame, beams
 /// is a 1.7 chunk.
 pub fn encode_chunk_lag(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>, framed: bool) -> Vec<u8> {
     let frame = if framed { Frame::Layouts } else { Frame::Unframed };
-    encode_chunk_as(centre, Source::Points(points, intensity, None), frame, None)
+    encode_chunk_as(centre, Source::Points(points, intensity, None), frame, None).0
 }
 
 /// Codes a chunk of a 1.9 file in the beam layout: its centre, its layout, its table of beams,
 /// then its points about that centre.
 pub fn encode_chunk_beams(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>, b: ChunkBeams) -> Vec<u8> {
-    encode_chunk_as(centre, Source::Points(points, intensity, None), Frame::Layouts, Some(b))
+    encode_chunk_as(centre, Source::Points(points, intensity, None), Frame::Layouts, Some(b)).0
 }
 
 /// A decoded chunk: its points' positions (metres) and quantised intensities.
@@ -455,7 +461,7 @@ mod tests {
             assert!(fraction.iter().all(|f| (-128..128).contains(f)));
         }
         let src = Source::Points(&points, None, Some(&cells));
-        let bytes = encode_chunk_as([0.0; 3], src, Frame::Cells, None);
+        let bytes = encode_chunk_as([0.0; 3], src, Frame::Cells, None).0;
         let (_, back) = decode_points(&bytes, points.len(), false, Frame::Cells).unwrap();
         assert_eq!(back.cells, Some(cells.clone()));
         // A 1.9 reader knows no cells: layout 2 is unknown to it.
@@ -572,7 +578,7 @@ mod tests {
     }
 
     fn lag_chunk(points: &[Spherical], lag: usize) -> Vec<u8> {
-        encode_chunk([0.0; 3], Source::Points(points, None, None), Frame::Unframed, Choice::Lag(lag))
+        encode_chunk([0.0; 3], Source::Points(points, None, None), Frame::Unframed, Choice::Lag(lag)).0
     }
 
     #[test]

@@ -22,6 +22,8 @@ use super::{angle_bits, Spherical, FINE_BITS};
 pub const FILTER_RING_1: u8 = 4;
 /// Pairs of ring neighbours: the i-th shot before and after, i = 1..=PAIRS.
 pub const PAIRS: usize = 3;
+/// A point and its pairs.
+const WINDOW: usize = 2 * PAIRS + 1;
 /// A pair's class is the first of these, in quarters of the point's unit, that bounds four times
 /// its second difference; beyond the last the pair is left out.
 pub const CLASS_EDGES: [i64; 4] = [2, 4, 8, 16];
@@ -33,9 +35,9 @@ pub const PATTERNS: usize = STATES * STATES * STATES;
 pub const WEIGHT_SHIFT: u32 = 16;
 /// A range in fine units: 2^-8 step.
 pub const RANGE_FINE_BITS: u32 = 8;
-/// Scratch bytes per point while a chunk is filtered: its beam (2, in the beam layout), its place
-/// in the chunk's rings (4), its fine coordinates in its ring (24) and moved (24) (spec §9.2).
-pub const SCRATCH_BYTES_PER_POINT: u64 = 54;
+/// Scratch bytes per point while a chunk is filtered: in the beam layout, its beam (2) and its
+/// place among the chunk's points sorted by beam (8) (spec §9.2).
+pub const SCRATCH_BYTES_PER_POINT: u64 = 10;
 
 /// The table's text, normative (spec §10.5).
 pub const TABLE_TEXT: &str = include_str!("../../../spec/tables/ring-1.txt");
@@ -63,21 +65,42 @@ pub fn fine_coordinates(s: &Spherical) -> ([i64; 3], [i64; 3]) {
 }
 
 /// Spec §10.5: the state of a pair (0 left out, else its class plus one) from its second
-/// difference `p` and the point's unit `u`.
+/// difference `p` and the point's unit `u`, as the spec words it.
 pub fn pair_state(p: i64, u: i64) -> usize {
     CLASS_EDGES.iter().position(|&t| 4 * p.abs() <= t * u).map_or(0, |c| c + 1)
 }
 
-/// Spec §10.5: for coordinate `a` of the point at position `t` of its ring `ring` (fine values),
-/// the pattern and the second differences of its pairs (0 for a pair left out).
-pub fn features(ring: &[[i64; 3]], units: [i64; 3], t: usize, a: usize) -> (usize, [i64; PAIRS]) {
+/// [`pair_state`] for a unit of 2^`shift`: with edges 2^(c + 1) quarters of a unit, 4|p| ≤
+/// 2^(c + 1) u is ceil(2|p| / u) ≤ 2^c.
+#[inline]
+fn pair_state_shift(p: i64, shift: u32) -> usize {
+    let v = (2 * p.unsigned_abs() + (1 << shift) - 1) >> shift;
+    let c = 64 - v.saturating_sub(1).leading_zeros() as usize;
+    if c < CLASS_EDGES.len() {
+        c + 1
+    } else {
+        0
+    }
+}
+
+/// The shifts of the units of fine coordinates `f` (range, elevation, azimuth).
+#[inline]
+fn unit_shifts(f: &[i64; 3]) -> [u32; 3] {
+    let shift = FINE_BITS - angle_bits(f[0] >> RANGE_FINE_BITS);
+    [RANGE_FINE_BITS, shift, shift]
+}
+
+/// Spec §10.5: for coordinate `a` of the point at place `t` of its ring `ring` (fine
+/// coordinates), the pattern and the second differences of its pairs (0 for a pair left out).
+pub fn features(ring: &[[i64; 3]], t: usize, a: usize) -> (usize, [i64; PAIRS]) {
+    let shift = unit_shifts(&ring[t])[a];
     let mut pattern = 0;
     let mut p = [0; PAIRS];
     for i in (1..=PAIRS).rev() {
         let mut state = 0;
         if t >= i && t + i < ring.len() {
             let d = ring[t + i][a] + ring[t - i][a] - 2 * ring[t][a];
-            state = pair_state(d, units[a]);
+            state = pair_state_shift(d, shift);
             if state > 0 {
                 p[i - 1] = d;
             }
@@ -120,53 +143,123 @@ impl RingFilter {
         lines.next().is_none().then_some(RingFilter { weights })
     }
 
-    /// Spec §10.5: the fine coordinates of the point at position `t` of `ring`, moved.
-    pub fn refine_at(&self, ring: &[[i64; 3]], units: [i64; 3], t: usize) -> [i64; 3] {
-        std::array::from_fn(|a| {
-            let (pattern, p) = features(ring, units, t, a);
-            let w = &self.weights[a][pattern];
-            let sum: i64 = (0..PAIRS).map(|i| i64::from(w[i]) * p[i]).sum();
-            let half = units[a] / 2;
-            ring[t][a] + ((sum + (1 << (WEIGHT_SHIFT - 1))) >> WEIGHT_SHIFT).clamp(-half, half)
-        })
-    }
-
-    /// Spec §10.5: every point of a chunk (`points`, its rings `rings`) in fine coordinates, moved.
-    pub fn refine(&self, points: &[Spherical], rings: &Rings) -> Vec<[i64; 3]> {
-        let mut out = vec![[0i64; 3]; points.len()];
-        let mut ring = Vec::new();
-        for members in ring_members(points.len(), rings) {
-            ring.clear();
-            ring.extend(members.iter().map(|&j| fine_coordinates(&points[j as usize]).0));
-            for (t, &j) in members.iter().enumerate() {
-                out[j as usize] = self.refine_at(&ring, fine_coordinates(&points[j as usize]).1, t);
+    /// Spec §10.5: the fine coordinates of the point at place `t` of `ring`, moved.
+    pub fn refine_at(&self, ring: &[[i64; 3]], t: usize) -> [i64; 3] {
+        let mut window = [[0i64; 3]; WINDOW];
+        for (k, w) in window.iter_mut().enumerate() {
+            if let Some(f) = (t + k).checked_sub(PAIRS).and_then(|s| ring.get(s)) {
+                *w = *f;
             }
         }
+        self.refine_window(&window, t.min(PAIRS), (ring.len() - 1 - t).min(PAIRS))
+    }
+
+    /// The point `w[PAIRS]` moved, from its ring neighbours `w[PAIRS ± i]`, of which the first
+    /// `before` and `after` exist.
+    #[inline]
+    fn refine_window(&self, w: &[[i64; 3]; WINDOW], before: usize, after: usize) -> [i64; 3] {
+        let f = w[PAIRS];
+        let shifts = unit_shifts(&f);
+        let exists = before.min(after);
+        let mut out = f;
+        for a in 0..3 {
+            let mut pattern = 0;
+            let mut p = [0; PAIRS];
+            for i in (1..=PAIRS).rev() {
+                let mut state = 0;
+                if i <= exists {
+                    let d = w[PAIRS + i][a] + w[PAIRS - i][a] - 2 * f[a];
+                    state = pair_state_shift(d, shifts[a]);
+                    p[i - 1] = if state > 0 { d } else { 0 };
+                }
+                pattern = pattern * STATES + state;
+            }
+            let w = &self.weights[a][pattern];
+            let sum = i64::from(w[0]) * p[0] + i64::from(w[1]) * p[1] + i64::from(w[2]) * p[2];
+            let half = (1i64 << shifts[a]) >> 1;
+            out[a] += ((sum + (1 << (WEIGHT_SHIFT - 1))) >> WEIGHT_SHIFT).clamp(-half, half);
+        }
+        out
+    }
+
+    /// Moves the points of one ring (`members`, indices into `points`, in ring order), calling
+    /// `put(j, f)` for each: a window of the last seven points slides along the ring, each held
+    /// twice so that any seven consecutive ones lie side by side.
+    fn refine_ring(
+        &self,
+        points: &[Spherical],
+        members: impl Iterator<Item = usize>,
+        put: &mut impl FnMut(usize, [i64; 3]),
+    ) {
+        let mut fine = [[0i64; 3]; 2 * WINDOW];
+        let mut index = [0usize; WINDOW];
+        let mut n = 0;
+        let mut emit = |fine: &[[i64; 3]; 2 * WINDOW], index: &[usize; WINDOW], t: usize, after: usize| {
+            // Places t - 3 ..= t + 3, held at place % 7 (and 7 on).
+            let s = (t + WINDOW - PAIRS) % WINDOW;
+            let window: &[[i64; 3]; WINDOW] = fine[s..s + WINDOW].try_into().unwrap_or(&[[0; 3]; WINDOW]);
+            put(index[t % WINDOW], self.refine_window(window, t.min(PAIRS), after));
+        };
+        for j in members {
+            let f = fine_coordinates(&points[j]).0;
+            fine[n % WINDOW] = f;
+            fine[n % WINDOW + WINDOW] = f;
+            index[n % WINDOW] = j;
+            n += 1;
+            if n > PAIRS {
+                emit(&fine, &index, n - 1 - PAIRS, PAIRS);
+            }
+        }
+        for t in n.saturating_sub(PAIRS)..n {
+            emit(&fine, &index, t, n - 1 - t);
+        }
+    }
+
+    /// Spec §10.5: calls `put(j, f)` with the moved fine coordinates `f` of every point `j` of a
+    /// chunk (`points`, its rings `rings`), ring by ring.
+    pub fn refine_each(&self, points: &[Spherical], rings: &Rings, mut put: impl FnMut(usize, [i64; 3])) {
+        match rings {
+            Rings::Lag(lag) => {
+                let lag = (*lag).clamp(1, points.len().max(1));
+                for c in 0..lag {
+                    self.refine_ring(points, (c..points.len()).step_by(lag), &mut put);
+                }
+            }
+            Rings::Beams(beam_of) => {
+                // The chunk's points sorted by beam (a counting sort), each beam's in chunk order.
+                let count = beam_of.iter().map(|&b| b as usize + 1).max().unwrap_or(0);
+                let mut start = vec![0usize; count + 1];
+                for &b in beam_of {
+                    start[b as usize + 1] += 1;
+                }
+                for b in 0..count {
+                    start[b + 1] += start[b];
+                }
+                let mut order = vec![0usize; beam_of.len()];
+                let mut next = start.clone();
+                for (j, &b) in beam_of.iter().enumerate() {
+                    order[next[b as usize]] = j;
+                    next[b as usize] += 1;
+                }
+                for b in 0..count {
+                    self.refine_ring(points, order[start[b]..start[b + 1]].iter().copied(), &mut put);
+                }
+            }
+        }
+    }
+
+    /// Spec §10.5: every point of a chunk in fine coordinates, moved.
+    pub fn refine(&self, points: &[Spherical], rings: &Rings) -> Vec<[i64; 3]> {
+        let mut out = vec![[0i64; 3]; points.len()];
+        self.refine_each(points, rings, |j, f| out[j] = f);
         out
     }
 
     /// The positions (metres) of a chunk's points about `centre`, moved (spec §10.5).
     pub fn positions(&self, centre: [f64; 3], points: &[Spherical], rings: &Rings, step: f64) -> Vec<[f64; 3]> {
-        self.refine(points, rings).into_iter().map(|f| fine_position(centre, f, step)).collect()
-    }
-}
-
-/// The points of each ring of a chunk of `n` points, in chunk order: for lag L, ring c holds c,
-/// c + L, c + 2L, ...; in the beam layout, ring b holds the points of beam b.
-fn ring_members(n: usize, rings: &Rings) -> Vec<Vec<u32>> {
-    match rings {
-        Rings::Lag(lag) => {
-            let lag = (*lag).clamp(1, n.max(1));
-            (0..lag).map(|c| (c..n).step_by(lag).map(|j| j as u32).collect()).collect()
-        }
-        Rings::Beams(beam_of) => {
-            let count = beam_of.iter().map(|&b| b as usize + 1).max().unwrap_or(0);
-            let mut members = vec![Vec::new(); count];
-            for (j, &b) in beam_of.iter().enumerate() {
-                members[b as usize].push(j as u32);
-            }
-            members
-        }
+        let mut out = vec![[0.0; 3]; points.len()];
+        self.refine_each(points, rings, |j, f| out[j] = fine_position(centre, f, step));
+        out
     }
 }
 
@@ -195,6 +288,16 @@ mod tests {
         assert!(RingFilter::parse(&TABLE_TEXT.replacen(first, "0 0 1 0 0", 1)).is_none());
         assert!(RingFilter::parse(&format!("{TABLE_TEXT}\n0 0 0 0 0\n")).is_none());
         assert!(RingFilter::parse(&TABLE_TEXT.replacen(first, "0 1 0 0 0", 1)).is_none());
+    }
+
+    #[test]
+    fn the_pair_state_by_shifts_is_the_spec_s() {
+        for shift in 0..=24u32 {
+            let u = 1i64 << shift;
+            for p in (-9 * u - 3..=9 * u + 3).step_by((u as usize / 64).max(1)).chain([u / 2, u / 2 + 1, 4 * u, 4 * u + 1]) {
+                assert_eq!(pair_state_shift(p, shift), pair_state(p, u), "p {p} u {u}");
+            }
+        }
     }
 
     #[test]
@@ -227,6 +330,26 @@ mod tests {
         let by_lag = f.refine(&points, &Rings::Lag(2));
         let by_beam = f.refine(&points, &Rings::Beams((0..400).map(|j| (j % 2) as u16).collect()));
         assert_eq!(by_lag, by_beam);
+        // The sliding window against the spec's wording, ring by ring (short rings included).
+        for (ring_len, c) in [(200, 0), (200, 1)] {
+            let ring: Vec<[i64; 3]> = (0..ring_len).map(|t| fine_coordinates(&points[2 * t + c]).0).collect();
+            for t in 0..ring_len {
+                let (_, u) = fine_coordinates(&points[2 * t + c]);
+                let spec: [i64; 3] = std::array::from_fn(|a| {
+                    let (pattern, p) = features(&ring, t, a);
+                    let sum: i64 = (0..PAIRS).map(|i| i64::from(f.weights[a][pattern][i]) * p[i]).sum();
+                    ring[t][a] + ((sum + (1 << 15)) >> 16).clamp(-(u[a] >> 1), u[a] >> 1)
+                });
+                assert_eq!(f.refine_at(&ring, t), spec, "place {t}");
+                assert_eq!(by_lag[2 * t + c], spec, "place {t}");
+            }
+        }
+        for n in 1..=8 {
+            let short = &points[..n];
+            let ring: Vec<[i64; 3]> = short.iter().map(|p| fine_coordinates(p).0).collect();
+            let want: Vec<[i64; 3]> = (0..n).map(|t| f.refine_at(&ring, t)).collect();
+            assert_eq!(f.refine(short, &Rings::Lag(1)), want, "{n} points");
+        }
         let mut moved = 0;
         for (p, g) in points.iter().zip(&by_lag) {
             let (f0, u) = fine_coordinates(p);
