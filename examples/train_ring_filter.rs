@@ -52,7 +52,8 @@ fn solve(a: [[f64; PAIRS]; PAIRS], b: [f64; PAIRS], pattern: usize) -> [f64; PAI
         .iter()
         .enumerate()
         .map(|(r, &i)| {
-            let mut row: Vec<f64> = kept.iter().enumerate().map(|(c, &k)| a[i][k] + if r == c { 1e-6 } else { 0.0 }).collect();
+            let mut row: Vec<f64> =
+                kept.iter().enumerate().map(|(c, &k)| a[i][k] + if r == c { 1e-6 } else { 0.0 }).collect();
             row.push(b[i]);
             row
         })

@@ -15,6 +15,16 @@ use std::sync::Arc;
 /// (case, SHA-256 of the `.pct` file, SHA-256 of the decoded cloud).
 const GOLDEN: &[(&str, &str, &str)] = &[
     (
+        "ouster no-learned",
+        "05bcb9dafb6461da11edd86331755c5474ecba6d1cb3b1c9ccdf9d3bcaf72f3a",
+        "bfbd93e6384d50e3b216191626d9a1534b9db185c5dbbc70c055d7bc3896587f",
+    ),
+    (
+        "ouster 0.05 m no ring filter",
+        "4d1ce6e66615a46f416bbfad4e4d519780792c27bc1ffcb98a22e191c7777ccd",
+        "5db13133454a7a9bb97464a3c7bbc043a7c21512c78d07429d81252ca9cd2a06",
+    ),
+    (
         "las/1.2-with-color.las LAS fields",
         "399e0f6ce5d0aded0c8183e4e7365c431b5523b0067d3e0db555dcd5e3ddd565",
         "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
@@ -36,8 +46,8 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster default",
-        "05bcb9dafb6461da11edd86331755c5474ecba6d1cb3b1c9ccdf9d3bcaf72f3a",
-        "bfbd93e6384d50e3b216191626d9a1534b9db185c5dbbc70c055d7bc3896587f",
+        "537236761a6f16b22159ce8d8ee4f3cab22170d79fa1da6acc378e6f07d0be7b",
+        "85e0a41bedb77e2c3f0b36e472f10b40699f64cbd8ff91d8030afef1a6ed834b",
     ),
     (
         "ouster no-scan",
@@ -51,8 +61,8 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster 0.05 m",
-        "4d1ce6e66615a46f416bbfad4e4d519780792c27bc1ffcb98a22e191c7777ccd",
-        "5db13133454a7a9bb97464a3c7bbc043a7c21512c78d07429d81252ca9cd2a06",
+        "8f332d1c305cc758dca806c8621b121c227eadd527eea89e77a613ffaf10313b",
+        "721cd36ec8ad0bf04067192f49e5ed1bfc62f63b9a03de9f8219b08740f00518",
     ),
     (
         "ouster 0.1 m",
@@ -96,8 +106,8 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster 0.05 m no intensity",
-        "ce217aa0aac40ff2ab435219483eb0687cf780a27df315ecfd3dbb729048fa2d",
-        "a9b55f34492f8e9af6d327d0220209da6c5fc5c28efc2496c1895a754cad6634",
+        "098c389e89c65cc9b789d0bef93f792e289a6cd7ff2c3f0f9c9d2ee5bc1ab4f8",
+        "f1787dad5710c5947f3e07264a082f72828ed40203c456d77251de63e0df12bd",
     ),
     (
         "ouster 0.05 m as 1.1",
@@ -116,13 +126,13 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster 0.05 m intensity by point",
-        "4d1ce6e66615a46f416bbfad4e4d519780792c27bc1ffcb98a22e191c7777ccd",
-        "5db13133454a7a9bb97464a3c7bbc043a7c21512c78d07429d81252ca9cd2a06",
+        "8f332d1c305cc758dca806c8621b121c227eadd527eea89e77a613ffaf10313b",
+        "721cd36ec8ad0bf04067192f49e5ed1bfc62f63b9a03de9f8219b08740f00518",
     ),
     (
         "ouster odd voxels",
-        "6521407110f319edb4c770de41f798fa9f3e508d44fd243df3515989d5454031",
-        "5db13133454a7a9bb97464a3c7bbc043a7c21512c78d07429d81252ca9cd2a06",
+        "ef0f97156e0e91950374a5f5f2a9b30f93da0ce0b3ceb6a0446836936a5724c3",
+        "721cd36ec8ad0bf04067192f49e5ed1bfc62f63b9a03de9f8219b08740f00518",
     ),
     (
         "ouster learned 0.3 m",
@@ -196,8 +206,8 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ply/bun000_head2000.ply 1 mm",
-        "aef3854778446b6b41d513ce1d15c9b45b93be7556aa7e3dc2f28e9639fc27fd",
-        "837e0f7e6434171ceb6e51a137cf8134e77b7a7a37d1a2af4e38e2fb2428f901",
+        "c66e945938add0fd94c4e84a1aa8253fe9ff658b19ac2d34b44140c498eb9159",
+        "d00b2ebcd6e7c884fc7b39fdbc1b4bfe87dc0bb459be96003bcc6e462d196b06",
     ),
     (
         "ply/bun000_head2000.ply 1 cm",
@@ -216,8 +226,8 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ply/hdl32e_head4000.ply 1 cm",
-        "88c4ee02ccdbd686cea4d29c6bf52eafc788a47add6bcf7cad3a422e04d09553",
-        "3972b74fe4ba8754b33df722bde6b0561facf0029a98b7d86a31bedaa6826980",
+        "f37183c9f8099e865eed824181d2569626a8fcc4ca863f521d40ae88b3730d26",
+        "0d3d43740f5c9cf4ad7f3f84b2ca4513a6dc82087b8d8ae17b06202c6564886d",
     ),
     (
         "ply/hdl32e_head4000.ply 5 cm merged",
@@ -306,6 +316,10 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
 
     // The sweep: the default (1 cm, scan order tried), the grid only, and coarser steps.
     add("ouster default", &ouster, EncodeOptions::default());
+    // Without the trained parts (pct-enc --no-learned) or the ring filter alone: the file a 1.11
+    // encoder wrote, byte for byte (spec §10.5).
+    add("ouster no-learned", &ouster, EncodeOptions { trained: false, ..Default::default() });
+    add("ouster 0.05 m no ring filter", &ouster, EncodeOptions { scan_refine: false, ..at(0.05) });
     add("ouster no-scan", &ouster, EncodeOptions { scan: false, ..Default::default() });
     add("ouster no-scan 4096-point chunks", &ouster, EncodeOptions { scan: false, chunk_points: 4096, ..at(0.01) });
     for step in [0.05, 0.1, 0.2, 0.3] {
@@ -401,7 +415,7 @@ fn encoder_and_decoder_output_are_unchanged() {
             None => mismatches.push(format!("{name}: not in the table")),
         }
     }
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=11).collect::<Vec<u16>>(), "every format version");
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=12).collect::<Vec<u16>>(), "every format version");
     assert!(scan > 0 && learned >= 2, "{scan} scan-order files, {learned} with learned voxels");
     assert!(bless || GOLDEN.len() == cases.len(), "{} recorded cases, {} run", GOLDEN.len(), cases.len());
     assert!(mismatches.is_empty(), "output changed:\n{}", mismatches.join("\n"));

@@ -453,7 +453,9 @@ mod tests {
             model: None,
             refinement,
             refine_threads: 1,
-            ring_filter: (c.refine == Some(scan::ring_filter::FILTER_RING_1)).then(scan::ring_filter::RingFilter::get).flatten(),
+            ring_filter: (c.refine == Some(scan::ring_filter::FILTER_RING_1))
+                .then(scan::ring_filter::RingFilter::get)
+                .flatten(),
             las_extra_bytes: u64::MAX,
         };
         coder.decode(i, &chunk).map(|p| p.unwrap())

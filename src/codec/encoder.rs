@@ -447,8 +447,13 @@ fn encode_scan(
                     hi[a] = hi[a].max(v);
                 }
             }
-            let entry =
-                IndexEntry { section_offset: 0, voxel_count: 1, point_count: (e - s) as u32, voxel_min: lo, voxel_max: hi };
+            let entry = IndexEntry {
+                section_offset: 0,
+                voxel_count: 1,
+                point_count: (e - s) as u32,
+                voxel_min: lo,
+                voxel_max: hi,
+            };
             (entry, sse)
         };
         (measure(&plain), filtered.map(|f| measure(&f)), by_lag, by_beams.map(|b| b.0))

@@ -86,7 +86,8 @@ impl Region {
         }
         // Spec §10.5: a point that ring filter 1 moved lies within its spherical cell, up to 1.73
         // steps from its input, so up to that far outside the grid where its box was clamped.
-        let ring_filtered = h.partition == container::PARTITION_SCAN && h.version_minor >= container::SCAN_REFINEMENT_MINOR;
+        let ring_filtered =
+            h.partition == container::PARTITION_SCAN && h.version_minor >= container::SCAN_REFINEMENT_MINOR;
         let margin = if ring_filtered { RING_MARGIN_STEPS } else { MARGIN_STEPS } * h.step;
         let (lo, hi) = chunk_box(h, e);
         (0..3).all(|a| lo[a] - margin <= self.max[a] && self.min[a] <= hi[a] + margin)

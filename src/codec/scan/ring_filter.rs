@@ -294,7 +294,9 @@ mod tests {
     fn the_pair_state_by_shifts_is_the_spec_s() {
         for shift in 0..=24u32 {
             let u = 1i64 << shift;
-            for p in (-9 * u - 3..=9 * u + 3).step_by((u as usize / 64).max(1)).chain([u / 2, u / 2 + 1, 4 * u, 4 * u + 1]) {
+            for p in
+                (-9 * u - 3..=9 * u + 3).step_by((u as usize / 64).max(1)).chain([u / 2, u / 2 + 1, 4 * u, 4 * u + 1])
+            {
                 assert_eq!(pair_state_shift(p, shift), pair_state(p, u), "p {p} u {u}");
             }
         }
@@ -304,7 +306,11 @@ mod tests {
     fn an_unmoved_point_is_where_section_10_4_puts_it() {
         let centre = [1.5, -2.25, 0.125];
         for (i, step) in [0.01, 0.05, 0.2].into_iter().enumerate() {
-            let s = quantise([12.3 + i as f64, -4.56, 0.789], step).unwrap_or(Spherical { range: 0, elevation: 0, azimuth: 0 });
+            let s = quantise([12.3 + i as f64, -4.56, 0.789], step).unwrap_or(Spherical {
+                range: 0,
+                elevation: 0,
+                azimuth: 0,
+            });
             assert_eq!(fine_position(centre, fine_coordinates(&s).0, step), position(centre, s, step));
         }
     }
