@@ -118,7 +118,7 @@ fn filtered_files_do_not_depend_on_the_thread_count_and_regions_match() {
     assert_eq!(whole, positions(&file, &DecodeOptions { threads: 3, ..Default::default() }));
     // A box about a corner of the sweep: exactly the whole decoding's points in it, from fewer chunks.
     let region = Region::new([-3.0, -3.0, -5.0], [4.0, 2.0, 5.0]).unwrap();
-    let part = decode(&file, &DecodeOptions { region: Some(region.clone()), ..Default::default() }).unwrap();
+    let part = decode(&file, &DecodeOptions { region: Some(region), ..Default::default() }).unwrap();
     let inside: Vec<[f64; 3]> = whole.iter().copied().filter(|p| region.contains(p)).collect();
     assert!(!inside.is_empty());
     assert_eq!(part.cloud.positions, inside);

@@ -69,9 +69,13 @@ fn the_grid_is_kept_where_scan_order_does_not_apply() {
     let grid = |o: &EncodeOptions, c: &PointCloud, why: &str| {
         assert_eq!(partition(&encode(c, o).unwrap()), PARTITION_GRID, "{why}");
     };
-    // At 5 cm the refined grid file has the lower error and scan order the fewer bits (13 %):
-    // with no weight on rate the grid wins, by default scan order.
-    grid(&EncodeOptions { step: 0.05, rd_lambda: 0.0, ..Default::default() }, &cloud, "refined, no weight on rate");
+    // At 5 cm the refined grid file has a lower error than the unfiltered scan-order file, which
+    // has the fewer bits (13 %): with no weight on rate the grid wins, by default scan order. With
+    // ring filter 1 (spec §10.5) the scan-order file has the lower error too.
+    let unfiltered = EncodeOptions { step: 0.05, rd_lambda: 0.0, scan_refine: false, ..Default::default() };
+    grid(&unfiltered, &cloud, "refined, no weight on rate");
+    let filtered = EncodeOptions { scan_refine: true, ..unfiltered };
+    assert_eq!(partition(&encode(&cloud, &filtered).unwrap()), PARTITION_SCAN, "ring filter, no weight on rate");
     let refined = EncodeOptions { step: 0.05, ..Default::default() };
     assert_eq!(partition(&encode(&cloud, &refined).unwrap()), PARTITION_SCAN);
     grid(&EncodeOptions { merge_duplicates: true, ..opts(0.05) }, &cloud, "merged");

@@ -42,9 +42,9 @@ struct Args {
     /// Model file (.pctm) for files made with a model this build does not embed.
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Ignore the file's refinement filter (spec §10.1) and density table (§10.3): the coded points
-    /// at their cells' centres, as a 1.1 decoder gives them (faster, each coordinate within
-    /// step / 2 of its cell's centre).
+    /// Ignore the file's refinement filter (spec §10.1), density table (§10.3) and ring filter
+    /// (§10.5): the coded points at their cells' centres, as a 1.1 decoder gives them (faster, each
+    /// coordinate within step / 2 of its cell's centre).
     #[arg(long)]
     no_refine: bool,
     /// Decode only the points in a box of the file's coordinates, bounds included:

@@ -60,8 +60,9 @@ struct Args {
     /// spread over its surface.
     #[arg(long)]
     merge_duplicates: bool,
-    /// Put every direct point back at its cell's centre: no refinement filter (spec §10.1) and no
-    /// density table (§10.3), a file any 1.x reader decodes to the same points.
+    /// Put every direct point back at its cell's centre: no refinement filter (spec §10.1), no
+    /// density table (§10.3) and no ring filter (§10.5), a file any 1.x reader decodes to the same
+    /// points.
     #[arg(long)]
     no_refine: bool,
     /// The newest format version to write, for readers that know no newer one: 1.9 codes no
@@ -96,8 +97,8 @@ struct Args {
     #[arg(long)]
     no_scan: bool,
     /// Turn off every part whose weights were fitted on training data: the refinement filters
-    /// (spec §10.1; with them the density table, §10.3) and the learned transform, so that what
-    /// they gain can be measured.
+    /// (spec §10.1; with them the density table, §10.3), scan order's ring filter (§10.5) and the
+    /// learned transform, so that what they gain can be measured.
     #[arg(long, conflicts_with_all = ["code_len", "model"])]
     no_learned: bool,
     /// Reject input with non-finite coordinates instead of dropping those points.

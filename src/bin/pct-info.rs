@@ -169,6 +169,12 @@ impl Report<'_> {
 
     fn refinement(&self) -> String {
         match self.file.refine {
+            Some(pct::codec::scan::ring_filter::FILTER_RING_1)
+                if self.file.header.partition == container::PARTITION_SCAN
+                    && self.file.header.version_minor >= container::SCAN_REFINEMENT_MINOR =>
+            {
+                "ring filter 1 (spec §10.5): points moved within their cells from their ring neighbours".to_string()
+            }
             _ if self.file.header.partition == container::PARTITION_SCAN => {
                 "none (scan order has no cells: spec §8.10)".to_string()
             }

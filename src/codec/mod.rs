@@ -124,9 +124,10 @@ pub struct EncodeOptions {
     /// trained function of its ring neighbours, for no bits. Also needs `trained` and `refine`.
     pub scan_refine: bool,
     /// Use the parts whose weights were fitted on training data: the refinement filters (spec
-    /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3)
-    /// and, when `learned` is set, the learned transform. Off (`pct-enc --no-learned`): neither,
-    /// whatever `refine` and `learned` say, so that what they gain is measured against it.
+    /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3),
+    /// scan order's ring filter (§10.5, `scan_refine`) and, when `learned` is set, the learned
+    /// transform. Off (`pct-enc --no-learned`): none of them, whatever `refine`, `scan_refine` and
+    /// `learned` say, so that what they gain is measured against it.
     pub trained: bool,
 }
 
@@ -265,8 +266,9 @@ pub struct DecodeOptions {
     pub threads: usize,
     /// A model to use when the file's model hash is not one of the embedded models (`--model`).
     pub model: Option<Arc<Model>>,
-    /// Ignore the file's refinement filter (spec §10.1): direct points at their cells' centres,
-    /// as a 1.1 decoder gives them, and faster.
+    /// Ignore the file's refinement filter (spec §10.1) or ring filter (§10.5): direct points at
+    /// their cells' centres, scan-order points where §10.4 puts them, as a 1.1 decoder gives them,
+    /// and faster.
     pub skip_refinement: bool,
     /// Decode only the points in this box (spec §6.1): the chunks that cannot hold any are
     /// skipped; the points kept are exactly those of the whole file's decoding that lie inside.
