@@ -41,6 +41,8 @@ pub const SCRATCH_BYTES_PER_POINT: u64 = 10;
 
 /// The table's text, normative (spec §10.5).
 pub const TABLE_TEXT: &str = include_str!("../../../spec/tables/ring-1.txt");
+/// Its SHA-256, as spec §10.5 gives it.
+pub const TABLE_SHA256: &str = "435e0a25fcac368de301c937278ef8893d2ff86635a4e4616ea74d4b8bc7f5bc";
 
 /// Ring filter 1's weights: per coordinate (range, elevation, azimuth), per pattern, per pair.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -278,6 +280,16 @@ pub fn fine_position(centre: [f64; 3], f: [i64; 3], step: f64) -> [f64; 3] {
 mod tests {
     use super::*;
     use crate::codec::scan::{position, quantise};
+
+    #[test]
+    fn the_table_is_the_one_the_spec_names() {
+        use sha2::{Digest, Sha256};
+        let digest = Sha256::digest(TABLE_TEXT.as_bytes());
+        let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(hex, TABLE_SHA256);
+        let spec = include_str!("../../../spec/10-reconstruction.md");
+        assert!(spec.contains(TABLE_SHA256), "spec §10.5 gives the table's hash");
+    }
 
     #[test]
     fn the_table_parses_and_a_malformed_one_does_not() {
