@@ -7,6 +7,7 @@
 
 pub mod beams;
 mod cells;
+mod rings;
 pub mod lag;
 mod search;
 pub mod sensor;
