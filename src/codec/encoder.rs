@@ -371,19 +371,35 @@ fn encode_scan(
         false => None,
     };
     let sensor = beam_centre.and_then(|c| scan::sensor::find(&cloud.positions, c));
+    // The shot layout (1.12) where it is smaller: tried on every chunk of a small cloud, and on
+    // a large one decided by the sample (both layouts on every chunk would double the time).
+    let mut shots = if opts.scan_shots { Shots::Both } else { Shots::Never };
+    let shot_input = |s: usize, e: usize, points: &[scan::Spherical], c: [f64; 3]| {
+        let lag = scan::lag::choose_lag(points);
+        (lag, scan::input_steps(&cloud.positions[s..e], c, lag))
+    };
     if n >= 16 * RUN {
         let rough = beam_centre.unwrap_or_else(|| search.rough());
-        let mut sample_bytes = 0;
+        let (mut sample_bytes, mut lag_bytes, mut shot_bytes) = (0, 0, 0);
         for i in 0..8 {
             let s = i * (n - RUN) / 7;
             let run = quantise(&cloud.positions[s..s + RUN], rough)?;
             let values = intensity.map(|v| &v[s..s + RUN]);
             let by_lag = scan::encode_chunk_lag(rough, &run, values, false).len();
+            let by_shots = (shots == Shots::Both).then(|| {
+                let (lag, input) = shot_input(s, s + RUN, &run, rough);
+                scan::encode_chunk_shots(rough, scan::Source::Points(&run, values, None), Some((lag, &input))).len()
+            });
             let by_beams = sensor.as_ref().map(|b| scan::encode_chunk_beams(rough, &run, values, b.chunk(s, s + RUN)));
-            sample_bytes += by_beams.map_or(by_lag, |b| b.len().min(by_lag));
+            let by_scan = by_shots.map_or(by_lag, |b| b.min(by_lag));
+            sample_bytes += by_beams.map_or(by_scan, |b| b.len().min(by_scan));
+            (lag_bytes, shot_bytes) = (lag_bytes + by_lag, shot_bytes + by_shots.unwrap_or(usize::MAX / 16));
         }
         if !grid_file.scan_passes(|g| sample_bytes as f64 / (8 * RUN) as f64 <= 1.3 * g / n as f64) {
             return None;
+        }
+        if shots == Shots::Both {
+            shots = if shot_bytes < lag_bytes { Shots::Only } else { Shots::Never };
         }
     }
     let centre = beam_centre.unwrap_or_else(refine);
@@ -411,12 +427,23 @@ fn encode_scan(
     let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
         let values = intensity.map(|v| &v[s..e]);
         let src = scan::Source::Points(&points[s..e], values, cells.as_ref().map(|c| &c[s..e]));
-        let by_lag = scan::encode_chunk_as(centre, src, lag_frame, None);
-        // The beam layout where it is smaller, counting the byte a 1.9 chunk may spend on its layout.
+        let by_shots = (shots != Shots::Never).then(|| {
+            let (lag, input) = shot_input(s, e, &points[s..e], centre);
+            scan::encode_chunk_shots(centre, src, Some((lag, &input)))
+        });
+        let by_lag = (shots != Shots::Only).then(|| scan::encode_chunk_as(centre, src, lag_frame, None));
+        // The smaller of the two (the lag layout at a tie), then the beam layout where it is
+        // smaller still, counting the byte a 1.9 chunk may spend on its layout.
+        let (layout, bytes) = match (by_lag, by_shots) {
+            (Some(l), Some(t)) if t.len() < l.len() => (scan::Layout::Shots, t),
+            (Some(l), _) => (scan::Layout::Lag, l),
+            (None, t) => (scan::Layout::Shots, t.unwrap_or_default()),
+        };
         let by_beams = sensor
             .as_ref()
             .map(|b| scan::encode_chunk_as(centre, src, beam_frame, Some(b.chunk(s, e))))
-            .filter(|b| b.len() < by_lag.len());
+            .filter(|b| b.len() < bytes.len());
+        let (layout, bytes) = by_beams.map_or((layout, bytes), |b| (scan::Layout::Beams, b));
         let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
         let mut sse = 0.0;
         for (i, &p) in points.iter().enumerate().take(e).skip(s) {
@@ -434,25 +461,26 @@ fn encode_scan(
         }
         let entry =
             IndexEntry { section_offset: 0, voxel_count: 1, point_count: (e - s) as u32, voxel_min: lo, voxel_max: hi };
-        (entry, by_lag, by_beams, sse)
+        (entry, layout, bytes, sse)
     });
     let sse: f64 = coded.iter().map(|c| c.3).sum();
-    // A 1.9 file when any chunk takes the beam layout: then every chunk names its layout (as
-    // every chunk of a 1.10 file with cells does).
-    let layouts = coded.iter().any(|c| c.2.is_some());
+    // A 1.9 file when any chunk takes another layout than lag (1.12 for the shot layout): then
+    // every chunk names its layout (as every chunk of a 1.10 file with cells does).
+    let with_shots = coded.iter().any(|c| c.1 == scan::Layout::Shots);
+    let layouts = coded.iter().any(|c| c.1 != scan::Layout::Lag);
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded
         .into_iter()
         .zip(&ranges)
-        .map(|((entry, by_lag, by_beams, _), &(s, e))| match by_beams {
-            Some(bytes) => (entry, bytes),
-            None if layouts && cells.is_none() => {
+        .map(|((entry, layout, bytes, _), &(s, e))| match layout {
+            scan::Layout::Lag if layouts && cells.is_none() => {
                 (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), true))
             }
-            None => (entry, by_lag),
+            _ => (entry, bytes),
         })
         .collect();
     let header = Header {
         version_minor: match (&cells, layouts) {
+            _ if with_shots => container::SCAN_SHOTS_MINOR,
             (Some(_), _) => container::SCAN_CELLS_MINOR,
             (None, true) => container::SCAN_LAYOUTS_MINOR,
             (None, false) => 0,
@@ -464,6 +492,16 @@ fn encode_scan(
         ..grid.clone()
     };
     Some((container::write(&header, cloud.las.as_ref(), None, None, &coded), sse))
+}
+
+/// Where a scan-order file tries the shot layout (spec §8.10.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Shots {
+    Never,
+    /// On every chunk beside the lag layout.
+    Both,
+    /// Instead of the lag layout (the sample found it smaller).
+    Only,
 }
 
 /// The points of one chunk: sorted entries whose indices refer to `positions` and `values`.

@@ -119,6 +119,10 @@ pub struct EncodeOptions {
     /// 1000), code each point's cell exactly (spec §10.4, format 1.10): the decoded points are
     /// then the input's (lossless at the input's own grid). Off: spherical reconstruction, as 1.9.
     pub scan_cells: bool,
+    /// In scan order, let a chunk take the shot layout (spec §8.10.2, format 1.12) where that is
+    /// smaller: each point's azimuth as a whole number of shot steps plus a residual, its range in
+    /// contexts of the recent range residuals. Off: the lag and beam layouts, as 1.10 codes them.
+    pub scan_shots: bool,
     /// Use the parts whose weights were fitted on training data: the refinement filters (spec
     /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3)
     /// and, when `learned` is set, the learned transform. Off (`pct-enc --no-learned`): neither,
@@ -144,6 +148,7 @@ impl EncodeOptions {
         self.las_fields &= has(Feature::LasFields);
         self.scan_layouts &= has(Feature::ScanLayouts);
         self.scan_cells &= has(Feature::ScanCells);
+        self.scan_shots &= has(Feature::ScanShots);
         self.las_order &= has(Feature::LasOrder);
         self
     }
@@ -179,6 +184,7 @@ impl Default for EncodeOptions {
             las_fields: false,
             scan_layouts: true,
             scan_cells: true,
+            scan_shots: true,
             trained: true,
             las_order: true,
         }

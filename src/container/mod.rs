@@ -81,6 +81,10 @@ const _: () = assert!(raw::VERSION_MINOR >= SCAN_CELLS_MINOR);
 /// (spec §8.11.9): a [`write`] caller asks for it with this `version_minor`.
 pub const LAS_ORDER_MINOR: u16 = 11;
 const _: () = assert!(raw::VERSION_MINOR >= LAS_ORDER_MINOR);
+/// The minor version from which a scan-order chunk may take the shot layout (spec §8.10.2):
+/// asked for as [`SCAN_LAYOUTS_MINOR`] is.
+pub const SCAN_SHOTS_MINOR: u16 = 12;
+const _: () = assert!(raw::VERSION_MINOR >= SCAN_SHOTS_MINOR);
 
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
 pub const TAG_INDEX: [u8; 4] = *b"CIDX";
@@ -289,6 +293,7 @@ impl Header {
             .with_if(Feature::ScanLayouts, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_LAYOUTS_MINOR)
             .with_if(Feature::ScanCells, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_CELLS_MINOR)
             .with_if(Feature::LasOrder, a(ATTR_LAS_FIELDS) && self.version_minor >= LAS_ORDER_MINOR)
+            .with_if(Feature::ScanShots, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_SHOTS_MINOR)
     }
 
     fn to_raw(&self) -> FileHeader {

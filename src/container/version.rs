@@ -32,11 +32,13 @@ pub enum Feature {
     ScanCells,
     /// LAS fields coded in each chunk's acquisition order, a path over its points (spec §8.11.9).
     LasOrder,
+    /// Scan-order chunks in the shot layout: azimuth in whole shot steps (spec §8.10.2).
+    ScanShots,
 }
 
 /// Every feature with the minor version that brought it, oldest first. Format 1.1 (the first
 /// release) is everything else: grid partition, direct and learned voxels, intensity, LAS metadata.
-pub const FEATURES: [(Feature, u16); 12] = [
+pub const FEATURES: [(Feature, u16); 13] = [
     (Feature::Refinement, 2),
     (Feature::DensityTable, 3),
     (Feature::IntensityByCell, 4),
@@ -49,6 +51,7 @@ pub const FEATURES: [(Feature, u16); 12] = [
     (Feature::ScanLayouts, 9),
     (Feature::ScanCells, 10),
     (Feature::LasOrder, 11),
+    (Feature::ScanShots, 12),
 ];
 
 /// The oldest minor version a writer stamps (1.0 was a pre-release).

@@ -3,18 +3,21 @@
 //! predicted from the same beam's previous shot, as G-PCC's predictive geometry does. Two layouts
 //! find that shot: [`lag`] (1.7), a fixed number of points back, and [`beams`] (1.9), the beam each
 //! point names, from a table of the sensor's beams that the encoder finds in the sweep
-//! ([`sensor`]). A 1.9 chunk names its layout; a 1.7 chunk has the lag layout.
+//! ([`sensor`]). A 1.9 chunk names its layout; a 1.7 chunk has the lag layout. The shot layout
+//! ([`shots`], 1.12) is the lag layout with each azimuth a whole number of shot steps.
 
 pub mod beams;
 mod cells;
-mod rings;
 pub mod lag;
+mod rings;
 mod search;
 pub mod sensor;
+mod shots;
 
 pub use cells::{cell_position, centre_cell, grid_cells, reconstruct_cell, sin_cos};
 pub use lag::MAX_LAG;
 pub use search::CentreSearch;
+pub use shots::{input_steps, ShotParams};
 
 use crate::entropy::{Coder, Decoder, Encoder, IntModel, UIntModel};
 
@@ -267,6 +270,8 @@ pub enum Layout {
     Lag = 0,
     /// Each point names its beam, from the chunk's table of beams.
     Beams = 1,
+    /// The lag layout with azimuths in whole shot steps (1.12).
+    Shots = 4,
 }
 
 /// The sensor's beams as the encoder found them, for one chunk: the table (each beam's elevation
@@ -284,21 +289,24 @@ pub struct ChunkBeams<'a> {
 pub(crate) enum Choice<'a> {
     Lag(usize),
     Beams(ChunkBeams<'a>),
+    Shots(ShotParams),
 }
 
 /// What a scan-order chunk names before its points (spec §8.10): nothing (1.7: the lag layout),
-/// its layout (1.9), or its layout and whether it codes cells (1.10).
+/// its layout (1.9), its layout and whether it codes cells (1.10), or also the shot layout (1.12).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Frame {
     Unframed,
     Layouts,
     Cells,
+    Shots,
 }
 
 impl Frame {
     /// What the chunks of a file of minor version `minor` name.
     pub fn of_minor(minor: u16) -> Frame {
         match minor {
+            m if m >= crate::container::SCAN_SHOTS_MINOR => Frame::Shots,
             m if m >= crate::container::SCAN_CELLS_MINOR => Frame::Cells,
             m if m >= crate::container::SCAN_LAYOUTS_MINOR => Frame::Layouts,
             _ => Frame::Unframed,
@@ -306,8 +314,9 @@ impl Frame {
     }
 }
 
-/// Spec §8.10: a chunk: its centre, then (framed) its layout code (the layout, plus 2 for a cells
-/// chunk in a 1.10 file), then its points about that centre. `choice` is the encoder's, and `src`
+/// Spec §8.10: a chunk: its centre, then (framed) its layout code (the lag or beam layout, plus 2
+/// for a cells chunk in a 1.10 file; 4 the shot layout, 5 with cells, in a 1.12 file), then its
+/// points about that centre. `choice` is the encoder's, and `src`
 /// has cells when the encoder codes them (the decoder reads both).
 fn code_chunk<C: Coder>(
     c: &mut C,
@@ -326,19 +335,31 @@ fn code_chunk<C: Coder>(
     let layout = match choice {
         Choice::Lag(_) => Layout::Lag,
         Choice::Beams(_) => Layout::Beams,
+        Choice::Shots(_) => Layout::Shots,
     };
     let cells = matches!(src, Source::Points(_, _, Some(_)));
-    debug_assert!(!cells || frame == Frame::Cells);
+    debug_assert!(!cells || frame >= Frame::Cells);
+    debug_assert!(layout != Layout::Shots || frame == Frame::Shots);
     let code = match frame {
         Frame::Unframed => Layout::Lag as u64,
-        _ => c.uint(&mut UIntModel::default(), layout as u64 + 2 * cells as u64),
+        _ => c.uint(
+            &mut UIntModel::default(),
+            layout as u64 + cells as u64 * if layout == Layout::Shots { 1 } else { 2 },
+        ),
     };
-    let most = if frame == Frame::Cells { 4 } else { 2 };
-    let cells = code >= 2;
+    let most = match frame {
+        Frame::Unframed | Frame::Layouts => 2,
+        Frame::Cells => 4,
+        Frame::Shots => 6,
+    };
+    let cells = matches!(code, 2 | 3 | 5);
+    let unread = ShotParams { lag: 1, step: 0 };
     let coded = match (code, choice) {
         (code, _) if code >= most => Err(format!("unknown layout {code}")),
         (0 | 2, Choice::Lag(lag)) => lag::code_points(c, src, lag, cells),
         (0 | 2, _) => lag::code_points(c, src, 1, cells),
+        (4 | 5, Choice::Shots(p)) => shots::code_points(c, src, p, cells),
+        (4 | 5, _) => shots::code_points(c, src, unread, cells),
         (_, Choice::Beams(b)) => beams::code_points(c, src, Some(b), cells),
         (_, _) => beams::code_points(c, src, None, cells),
     };
@@ -353,15 +374,23 @@ fn encode_chunk(centre: [f64; 3], src: Source, frame: Frame, choice: Choice) -> 
     enc.finish()
 }
 
-/// Codes the encoder's chunk `src` (which has cells only with `frame` [`Frame::Cells`]) about
-/// `centre`: in the beam layout with `beams`, else in the lag layout with the reference encoder's
-/// lag.
+/// Codes the encoder's chunk `src` (which has cells only with `frame` [`Frame::Cells`] or later)
+/// about `centre`: in the beam layout with `beams`, else in the lag layout with the reference
+/// encoder's lag.
 pub(crate) fn encode_chunk_as(centre: [f64; 3], src: Source, frame: Frame, beams: Option<ChunkBeams>) -> Vec<u8> {
     let choice = match beams {
         Some(b) => Choice::Beams(b),
         None => Choice::Lag(lag::choose_lag(src.points().unwrap_or_default())),
     };
     encode_chunk(centre, src, frame, choice)
+}
+
+/// Codes the encoder's chunk `src` about `centre` in the shot layout (a 1.12 chunk) with the
+/// reference encoder's parameters, from `input` (the lag and the input's azimuth differences at
+/// that lag, [`input_steps`]) when given.
+pub(crate) fn encode_chunk_shots(centre: [f64; 3], src: Source, input: Option<(usize, &[f64])>) -> Vec<u8> {
+    let params = ShotParams::choose(src.points().unwrap_or_default(), input);
+    encode_chunk(centre, src, Frame::Shots, Choice::Shots(params))
 }
 
 /// Codes a chunk in the lag layout: its centre, then (`framed`, in a 1.9 file) its layout, then

@@ -67,10 +67,16 @@ mod estimate {
             // shot steps
             let nn = if step_s == 0 { 1 } else { ((pa_f - la) as f64 / step_s as f64).round() as i64 };
             let new_ring = (nn * step_s).abs() >= 1 << 24;
-            let pn = match prev_n { 0..=2 => prev_n as usize, _ => 3 };
+            let pn = match prev_n {
+                0..=2 => prev_n as usize,
+                _ => 3,
+            };
             let upn = if ps != usize::MAX {
                 let mut v = u;
-                while v + 1 < cs && wrap(fine(&points[v + 1]).1 - (la + 2 * step_s)).abs() <= wrap(fine(&points[v]).1 - (la + 2 * step_s)).abs() {
+                while v + 1 < cs
+                    && wrap(fine(&points[v + 1]).1 - (la + 2 * step_s)).abs()
+                        <= wrap(fine(&points[v]).1 - (la + 2 * step_s)).abs()
+                {
                     v += 1;
                 }
                 (n_of[v].clamp(0, 3) as usize) * 4 + n_of[v.saturating_sub(1)].clamp(0, 3) as usize
@@ -79,7 +85,11 @@ mod estimate {
             };
             let sctx = match sc {
                 3 => run.min(15) * 64 + pn * 16 + upn,
-                4 => pn * 16 + upn, 0 => pn, 1 => run.min(15) * 4 + pn, _ => (run.min(15) * 4 + pn) * 16 + class(cl[2] as i64).min(15) };
+                4 => pn * 16 + upn,
+                0 => pn,
+                1 => run.min(15) * 4 + pn,
+                _ => (run.min(15) * 4 + pn) * 16 + class(cl[2] as i64).min(15),
+            };
             if ap != 0 {
                 enc[0].int_(&mut ms[sctx], nn - ap.max(1));
             }
@@ -102,7 +112,8 @@ mod estimate {
             };
             // up cursor
             if ps != usize::MAX {
-                while u + 1 < cs && wrap(fine(&points[u + 1]).1 - pa_pred).abs() <= wrap(fine(&points[u]).1 - pa_pred).abs()
+                while u + 1 < cs
+                    && wrap(fine(&points[u + 1]).1 - pa_pred).abs() <= wrap(fine(&points[u]).1 - pa_pred).abs()
                 {
                     u += 1;
                 }
@@ -152,12 +163,24 @@ mod estimate {
             let rctx = match rc {
                 0 => cl[0],
                 1 => cl[0] * 2 + gap,
-                2 => class((dr_of[j - 1].abs() + if has_up { dr_of[up_of[j]].abs() } else { dr_of[j - 1].abs() }) / 2) * 2 + gap,
+                2 => {
+                    class((dr_of[j - 1].abs() + if has_up { dr_of[up_of[j]].abs() } else { dr_of[j - 1].abs() }) / 2)
+                        * 2
+                        + gap
+                }
                 3 => cl[0] * 16 + upcls,
                 4 => (cl[0] * 16 + gcls) * 2 + gap,
-                5 => (class((dr_of[j - 1].abs() + if has_up { dr_of[up_of[j]].abs() } else { dr_of[j - 1].abs() }) / 2) * 16 + gcls) * 2 + gap,
+                5 => {
+                    (class((dr_of[j - 1].abs() + if has_up { dr_of[up_of[j]].abs() } else { dr_of[j - 1].abs() }) / 2)
+                        * 16
+                        + gcls)
+                        * 2
+                        + gap
+                }
                 6 => class((dr_of[j - 1].abs() + dr_of[j.saturating_sub(2)].abs()) / 2),
-                7 => class((dr_of[j - 1].abs() * 2 + dr_of[j.saturating_sub(2)].abs() + dr_of[j.saturating_sub(3)].abs()) / 4),
+                7 => class(
+                    (dr_of[j - 1].abs() * 2 + dr_of[j.saturating_sub(2)].abs() + dr_of[j.saturating_sub(3)].abs()) / 4,
+                ),
                 8 => class(dr_of[j - 1].abs() + dr_of[j.saturating_sub(2)].abs()),
                 _ => unreachable!(),
             };
@@ -234,6 +257,7 @@ mod estimate {
         files.sort();
         let mut total = [0usize; 4];
         let mut base = 0usize;
+        let mut real = 0usize;
         let mut count = 0;
         for f in &files {
             let pos = load(f);
@@ -247,25 +271,35 @@ mod estimate {
                     .iter()
                     .map(|k| quantise(std::array::from_fn(|a| (k[a] - cc[a]) as f64 * step), step).unwrap())
                     .collect(),
-                None => pos.iter().map(|p| quantise(std::array::from_fn(|a| p[a] - centre[a]), step).unwrap()).collect(),
+                None => {
+                    pos.iter().map(|p| quantise(std::array::from_fn(|a| p[a] - centre[a]), step).unwrap()).collect()
+                }
             };
-            for ch in points.chunks(32768) {
+            for (ci, ch) in points.chunks(32768).enumerate() {
+                let lag = lag::choose_lag(ch);
+                let median = input_steps(&pos[ci * 32768..], centre, lag);
                 let s = lag::azimuth_step(ch, 1);
                 let b = code(ch, s);
                 (0..4).for_each(|i| total[i] += b[i]);
                 base += encode_chunk_as(centre, Source::Points(ch, None, None), Frame::Layouts, None).len();
+                real += encode_chunk_shots(centre, Source::Points(ch, None, None), Some((lag, &median))).len();
+                let p = ShotParams::choose(ch, Some((lag, &median)));
+                if count == 0 {
+                    println!("{p:?} own {:?}", ShotParams::choose(ch, None));
+                }
             }
             count += points.len();
         }
         let bpp = |b: usize| b as f64 * 8.0 / count as f64;
         println!(
-            "steps {:.4} range {:.4} elev {:.4} azim {:.4} sum {:.4} | lag chunk (no cells) {:.4}",
+            "steps {:.4} range {:.4} elev {:.4} azim {:.4} sum {:.4} | lag chunk (no cells) {:.4} shots {:.4}",
             bpp(total[0]),
             bpp(total[1]),
             bpp(total[2]),
             bpp(total[3]),
             bpp(total.iter().sum()),
-            bpp(base)
+            bpp(base),
+            bpp(real)
         );
     }
 }
