@@ -36,7 +36,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster default",
-        "05bcb9dafb6461da11edd86331755c5474ecba6d1cb3b1c9ccdf9d3bcaf72f3a",
+        "4e6f0e7f8c94de277e7c6ee1f29fc20684a79546aa7bc02a41c9a54dbcadba97",
         "bfbd93e6384d50e3b216191626d9a1534b9db185c5dbbc70c055d7bc3896587f",
     ),
     (
@@ -191,6 +191,11 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "kitti-raw-6000.bin 1 mm",
+        "c3277996f679519a6511d9926356fdc17ed70455e1f311488dfacc5adc98136d",
+        "d9ae7be7fef0037f120a7364ab03d715c66cc5d00c98240d9310d10ba65b3c1d",
+    ),
+    (
+        "kitti-raw-6000.bin 1 mm as 1.10",
         "cb803ff0fbc1864fa6735bed712734dad03b4d177141141b2192d7e01d5e4aff",
         "d9ae7be7fef0037f120a7364ab03d715c66cc5d00c98240d9310d10ba65b3c1d",
     ),
@@ -366,6 +371,12 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
     }
     // A sweep on its own 1 mm grid: scan order with cells (1.10).
     add("kitti-raw-6000.bin 1 mm", &fixture("kitti-raw-6000.bin"), at(0.001));
+    // And without the shot layout (1.12), as 1.10 coded it.
+    add(
+        "kitti-raw-6000.bin 1 mm as 1.10",
+        &fixture("kitti-raw-6000.bin"),
+        EncodeOptions { scan_shots: false, ..at(0.001) },
+    );
     for other in ["ply/bun000_head2000.ply", "ply/hdl32e_head4000.ply", "pcd/bun0.pcd", "pcd/car6.pcd"] {
         let cloud = fixture(other);
         add(&format!("{other} 1 mm"), &cloud, at(0.001));
@@ -401,7 +412,7 @@ fn encoder_and_decoder_output_are_unchanged() {
             None => mismatches.push(format!("{name}: not in the table")),
         }
     }
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=11).collect::<Vec<u16>>(), "every format version");
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=12).collect::<Vec<u16>>(), "every format version");
     assert!(scan > 0 && learned >= 2, "{scan} scan-order files, {learned} with learned voxels");
     assert!(bless || GOLDEN.len() == cases.len(), "{} recorded cases, {} run", GOLDEN.len(), cases.len());
     assert!(mismatches.is_empty(), "output changed:\n{}", mismatches.join("\n"));

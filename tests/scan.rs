@@ -34,7 +34,8 @@ fn a_sweep_at_a_fine_step_is_coded_in_its_own_order_and_smaller() {
         // intensity, against 23.7 / 13.7 / 11.0 on the grid.
         assert!((scan.len() as f64) < 0.8 * grid.len() as f64, "step {step}: {} vs {} bytes", scan.len(), grid.len());
         let file = container::parse(&scan, &Budget::new(Limits::default())).unwrap();
-        assert_eq!(file.header.version_minor, 7);
+        // The lag layout (1.7), or the shot layout (1.12) where that is smaller.
+        assert!([7, container::SCAN_SHOTS_MINOR].contains(&file.header.version_minor), "step {step}");
         assert_eq!(file.header.chunk_count as usize, cloud.len().div_ceil(4096));
         assert!(file.chunks.iter().all(|c| c.entry.voxel_count == 1));
 
@@ -174,12 +175,12 @@ fn a_sweep_written_column_after_column_codes_by_beam() {
     // Column after column with a tenth of the returns dropped (no fixed lag finds a beam's
     // previous shot), and with every return doubled (a dual-return sensor whose two returns are
     // the same). Measured at 1 cm with intensities (chunks of 4096): 24 296 bytes ring after ring
-    // (1.7, lag 1); column after column with a tenth dropped 28 393 bytes (1.9, beams; the grid
+    // (1.7, lag 1; the shot layout of 1.12 is a little smaller); column after column with a tenth dropped 28 393 bytes (1.9, beams; the grid
     // 34 672), doubled 34 686 for twice the points (the grid, which codes a duplicate cheaply,
     // 37 341).
     let cloud = sweep();
     let ring_major = encode(&cloud, &opts(0.01)).unwrap();
-    assert_eq!((partition(&ring_major), version(&ring_major)), (PARTITION_SCAN, 7));
+    assert_eq!((partition(&ring_major), version(&ring_major)), (PARTITION_SCAN, container::SCAN_SHOTS_MINOR));
     let dropped = column_major(&cloud, |j| j % 10 != 3);
     let doubled = column_major(&cloud, |_| true);
     let doubled = PointCloud {
@@ -298,13 +299,15 @@ fn a_sweep_on_its_own_grid_decodes_to_its_own_floats() {
     let at_mm = EncodeOptions { step: 0.001, ..Default::default() };
     let file = encode(&cloud, &at_mm).unwrap();
     assert_eq!(partition(&file), PARTITION_SCAN);
-    assert_eq!(version(&file), container::SCAN_CELLS_MINOR);
+    // Cells (1.10), in the shot layout (1.12) where that is smaller.
+    assert!(version(&file) >= container::SCAN_CELLS_MINOR);
     assert_eq!(float_mismatches(&cloud, &file), 0);
     assert_eq!(decode(&file, &DecodeOptions::default()).unwrap().cloud.intensity, cloud.intensity);
     // Spherical reconstruction (1.7) misses most of them, for a few bits less: measured
     // (`pct-enc --precision 0.001 --no-intensity [--max-version 1.9]` on this file) 12.40
     // against 12.16 bits a point.
     let geometry = |o: &EncodeOptions| encode(&cloud, &EncodeOptions { intensity: false, ..o.clone() }).unwrap();
+    let at_mm = EncodeOptions { scan_shots: false, ..at_mm };
     let (cells, spherical) = (geometry(&at_mm), geometry(&EncodeOptions { scan_cells: false, ..at_mm.clone() }));
     assert_eq!(version(&spherical), 7);
     assert!(float_mismatches(&cloud, &spherical) > cloud.len() / 2);
@@ -322,6 +325,6 @@ fn a_sweep_on_its_own_grid_decodes_to_its_own_floats() {
 fn a_cells_file_survives_truncation_and_flipped_bytes() {
     let cloud = kitti_raw();
     let file = encode(&cloud, &EncodeOptions { step: 0.001, chunk_points: 3000, ..Default::default() }).unwrap();
-    assert_eq!(version(&file), container::SCAN_CELLS_MINOR);
+    assert!(version(&file) >= container::SCAN_CELLS_MINOR);
     assert_survives_damage(&file);
 }

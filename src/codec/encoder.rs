@@ -398,8 +398,12 @@ fn encode_scan(
         if !grid_file.scan_passes(|g| sample_bytes as f64 / (8 * RUN) as f64 <= 1.3 * g / n as f64) {
             return None;
         }
-        if shots == Shots::Both {
-            shots = if shot_bytes < lag_bytes { Shots::Only } else { Shots::Never };
+        // Clearly smaller (5 %): the shot layout alone; not smaller: the lag layout alone; else
+        // both on every chunk.
+        if shot_bytes as f64 <= 0.95 * lag_bytes as f64 {
+            shots = Shots::Only;
+        } else if shot_bytes >= lag_bytes {
+            shots = Shots::Never;
         }
     }
     let centre = beam_centre.unwrap_or_else(refine);

@@ -9,7 +9,6 @@
 pub mod beams;
 mod cells;
 pub mod lag;
-mod rings;
 mod search;
 pub mod sensor;
 mod shots;
@@ -592,6 +591,113 @@ mod tests {
         assert_eq!(back, points);
         let err = decode_chunk(&by_beams[..by_beams.len() / 2], points.len(), false, true).unwrap_err();
         assert!(err.contains("the payload ends within point"), "{err}");
+    }
+
+    /// A 16-beam room scanned ring after ring as KITTI's HDL-64E files are: 1200 shots a turn,
+    /// two shots a point and one about every seventh, and returns dropped at random (one in 11).
+    fn skipping_rings() -> Vec<[f64; 3]> {
+        let mut seed = 5u64;
+        let mut shots = Vec::new();
+        for beam in 0..16 {
+            let (mut shot, mut i) = (beam % 3, 0);
+            while shot < 1200 {
+                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                if (seed >> 33) % 11 != 0 {
+                    shots.push((beam, shot as f64 / 2.0));
+                }
+                shot += if i % 7 == 6 { 1 } else { 2 };
+                i += 1;
+            }
+        }
+        room_shots(&shots)
+    }
+
+    #[test]
+    fn the_shot_layout_round_trips_skipped_shots_and_dropped_returns() {
+        let positions = skipping_rings();
+        for step in [0.001, 0.01] {
+            let points: Vec<Spherical> = positions.iter().map(|&p| quantise(p, step).unwrap()).collect();
+            let intensity: Vec<u16> = (0..points.len()).map(|i| (i * 7 % 90) as u16).collect();
+            let lag = lag::choose_lag(&points);
+            let input = input_steps(&positions, [0.0; 3], lag);
+            let params = ShotParams::choose(&points, Some((lag, &input)));
+            // Half the median azimuth difference: one shot, 2π / 1200 rad.
+            let shot = std::f64::consts::TAU / 1200.0 * (1u64 << FINE_BITS) as f64;
+            assert!((params.step as f64 - shot).abs() < 0.01 * shot, "{params:?} vs {shot}");
+            let src = Source::Points(&points, Some(&intensity), None);
+            let by_shots = encode_chunk_shots([0.0; 3], src, Some((lag, &input)));
+            let by_lag = encode_chunk_as([0.0; 3], src, Frame::Layouts, None);
+            // Measured (with the intensities): 10 206 against 11 339 bytes at 1 mm.
+            assert!(by_shots.len() < by_lag.len(), "step {step}: {} vs {} bytes", by_shots.len(), by_lag.len());
+            // The decoder's state (shot-count runs, the running elevation) follows the encoder's.
+            let (_, back) = decode_points(&by_shots, points.len(), true, Frame::Shots).unwrap();
+            assert_eq!((back.points, back.intensity), (points.clone(), Some(intensity.clone())));
+            // The encoder's own step (from the quantised points) decodes too.
+            let own = encode_chunk_shots([0.0; 3], src, None);
+            assert_eq!(decode_points(&own, points.len(), true, Frame::Shots).unwrap().1.points, points);
+            // Every truncation is an error, never a panic.
+            for len in 0..by_shots.len() {
+                assert!(decode_points(&by_shots[..len], points.len(), true, Frame::Shots).is_err(), "{len}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_shot_chunk_with_cells_gives_its_cells_back() {
+        let step = 0.001;
+        let cells: Vec<[i64; 3]> = skipping_rings().iter().map(|p| p.map(|v| (v / step).round() as i64)).collect();
+        let points: Vec<Spherical> =
+            cells.iter().map(|k| quantise(k.map(|v| v as f64 * step), step).unwrap()).collect();
+        let bytes = encode_chunk_shots([0.0; 3], Source::Points(&points, None, Some(&cells)), None);
+        let (_, back) = decode_points(&bytes, points.len(), false, Frame::Shots).unwrap();
+        assert_eq!((back.points, back.cells), (points.clone(), Some(cells)));
+        // A 1.10 or 1.11 reader (cells, no shot layout) knows no layout 5.
+        let err = decode_points(&bytes, points.len(), false, Frame::Cells).unwrap_err();
+        assert!(err.contains("unknown layout 5"), "{err}");
+    }
+
+    /// A shot-layout chunk's centre (zero), layout code and parameters as given, then nothing.
+    fn shot_header(layout: u64, lag_less_one: u64, step: i64, source: u64) -> Vec<u8> {
+        let mut e = Encoder::new();
+        (0..192).for_each(|_| {
+            e.raw_bit(false);
+        });
+        e.uint(&mut UIntModel::default(), layout);
+        e.uint(&mut UIntModel::default(), lag_less_one);
+        e.int(&mut IntModel::default(), step);
+        e.uint(&mut UIntModel::default(), source);
+        e.finish()
+    }
+
+    #[test]
+    fn hostile_shot_parameters_are_errors_that_name_them() {
+        let err = |bytes: &[u8], frame| decode_points(bytes, 10, false, frame).unwrap_err();
+        assert!(err(&shot_header(4, 0, 1000, 0), Frame::Cells).contains("unknown layout 4"));
+        assert!(err(&shot_header(6, 0, 1000, 0), Frame::Shots).contains("unknown layout 6"));
+        assert!(err(&shot_header(4, 1 << 16, 1000, 0), Frame::Shots).contains("lag 65537 is over 65536"));
+        let e = err(&shot_header(4, 0, (1 << 26) + 1, 0), Frame::Shots);
+        assert!(e.contains("shot step 67108865 is outside ±2^26"), "{e}");
+        assert!(err(&shot_header(5, 0, 1000, 2), Frame::Shots).contains("unknown elevation source 2"));
+        // The parameters and no point: the payload ends within point 0.
+        assert!(err(&shot_header(4, 0, 1000, 1), Frame::Shots).contains("the payload ends within point 0"));
+        // Cut within the parameters: the error says so (or, before them, within the centre).
+        let whole = shot_header(4, 0, 123_456, 1);
+        for len in 0..whole.len() {
+            assert!(decode_points(&whole[..len], 10, false, Frame::Shots).is_err(), "{len}");
+        }
+        // Shot steps whose angle is over 2^27 units: an error at the point.
+        let mut e = Encoder::new();
+        (0..192).for_each(|_| {
+            e.raw_bit(false);
+        });
+        e.uint(&mut UIntModel::default(), 4);
+        e.uint(&mut UIntModel::default(), 0);
+        e.int(&mut IntModel::default(), 1 << 20);
+        e.uint(&mut UIntModel::default(), 0);
+        e.int(&mut IntModel::default(), 100); // the range residual of point 0
+        e.int(&mut IntModel::default(), 1 << 8); // its shot steps: 2^28 units
+        let e = decode_points(&e.finish(), 10, false, Frame::Shots).unwrap_err();
+        assert!(e.contains("point 0: 256 shot steps of 1048576 is over 2^27"), "{e}");
     }
 
     fn lag_chunk(points: &[Spherical], lag: usize) -> Vec<u8> {
