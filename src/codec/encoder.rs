@@ -372,7 +372,8 @@ fn encode_scan(
     };
     let sensor = beam_centre.and_then(|c| scan::sensor::find(&cloud.positions, c));
     // The shot layout (1.12) where it is smaller: tried on every chunk of a small cloud, and on
-    // a large one decided by the sample (both layouts on every chunk would double the time).
+    // a large one decided by half the sample's runs (both layouts on every chunk would double
+    // the time).
     let mut shots = if opts.scan_shots { Shots::Both } else { Shots::Never };
     let shot_input = |s: usize, e: usize, points: &[scan::Spherical], c: [f64; 3]| {
         let lag = scan::lag::choose_lag(points);
@@ -386,25 +387,24 @@ fn encode_scan(
             let run = quantise(&cloud.positions[s..s + RUN], rough)?;
             let values = intensity.map(|v| &v[s..s + RUN]);
             let by_lag = scan::encode_chunk_lag(rough, &run, values, false).len();
-            let by_shots = (shots == Shots::Both).then(|| {
+            // Every other run in the shot layout, against the same runs in the lag layout.
+            let by_shots = (shots == Shots::Both && i % 2 == 0).then(|| {
                 let (lag, input) = shot_input(s, s + RUN, &run, rough);
                 scan::encode_chunk_shots(rough, scan::Source::Points(&run, values, None), Some((lag, &input))).len()
             });
             let by_beams = sensor.as_ref().map(|b| scan::encode_chunk_beams(rough, &run, values, b.chunk(s, s + RUN)));
             let by_scan = by_shots.map_or(by_lag, |b| b.min(by_lag));
             sample_bytes += by_beams.map_or(by_scan, |b| b.len().min(by_scan));
-            (lag_bytes, shot_bytes) = (lag_bytes + by_lag, shot_bytes + by_shots.unwrap_or(usize::MAX / 16));
+            if let Some(b) = by_shots {
+                (lag_bytes, shot_bytes) = (lag_bytes + by_lag, shot_bytes + b);
+            }
         }
         if !grid_file.scan_passes(|g| sample_bytes as f64 / (8 * RUN) as f64 <= 1.3 * g / n as f64) {
             return None;
         }
-        // Clearly smaller (5 %): the shot layout alone; not smaller: the lag layout alone; else
-        // both on every chunk.
-        if shot_bytes as f64 <= 0.95 * lag_bytes as f64 {
-            shots = Shots::Only;
-        } else if shot_bytes >= lag_bytes {
-            shots = Shots::Never;
-        }
+        // One layout for every chunk: the shot layout where it is 1 % smaller (both on every
+        // chunk would double the time).
+        shots = if shot_bytes as f64 <= 0.99 * lag_bytes as f64 { Shots::Only } else { Shots::Never };
     }
     let centre = beam_centre.unwrap_or_else(refine);
     // On the input's own grid, each point's cell exactly (spec §10.4): its spherical coordinates

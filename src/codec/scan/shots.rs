@@ -14,7 +14,7 @@ use super::{
     angle_bits, class, fine, point_from, to_grid, Coded, Intensities, Source, Spherical, CLASSES, FINE_BITS,
     MAX_FINE_ANGLE,
 };
-use crate::entropy::{Coder, Cost, IntModel, UIntModel};
+use crate::entropy::{Coder, IntModel, UIntModel};
 
 /// Largest |n · s| (fine units) of a point's whole shot steps: two turns at most.
 const MAX_STEPS_ANGLE: i64 = 1 << 27;
@@ -126,9 +126,10 @@ fn refine(differences: &[f64], guess: f64) -> i64 {
 /// before it, over the first [`STEP_SAMPLE`] points; measured on the input rather than on the
 /// quantised points, whose coarse angles (near points, coarse steps) round them to their grid.
 pub fn input_steps(positions: &[[f64; 3]], centre: [f64; 3], lag: usize) -> Vec<f64> {
-    let azimuth = |p: &[f64; 3]| (p[1] - centre[1]).atan2(p[0] - centre[0]) * (1u64 << FINE_BITS) as f64;
+    let unit = (1u64 << FINE_BITS) as f64;
     let sample = &positions[..positions.len().min(STEP_SAMPLE)];
-    (lag..sample.len()).map(|j| azimuth(&sample[j]) - azimuth(&sample[j - lag])).collect()
+    let azimuths: Vec<f64> = sample.iter().map(|p| (p[1] - centre[1]).atan2(p[0] - centre[0]) * unit).collect();
+    (lag..azimuths.len()).map(|j| azimuths[j] - azimuths[j - lag]).collect()
 }
 
 /// The whole shot steps from `from` (fine units) nearest to `to`, within [`MAX_STEPS_ANGLE`].
@@ -233,32 +234,20 @@ fn choose_elevation_source(points: &[Spherical], params: ShotParams) -> Elevatio
 }
 
 /// The reference encoder's shot count for point `p` predicted from azimuth `from` (fine units):
-/// the nearest whole number of steps, or where the azimuth's unit is coarser than an eighth of a
-/// step (near points, where several counts give the same azimuth) the cheapest, by the models'
-/// current costs of the count and of the residual it leaves, of that number, one either side and
-/// the previous point's count (a tie: the first of those).
-fn choose_steps(m: &mut Models, s: &State, p: &Spherical, from: i64, step: i64, azimuth_context: usize) -> i64 {
+/// the nearest whole number of steps, or where the azimuth's unit is coarser than a third of a
+/// step (near points, where several counts give nearly the same azimuth) the previous point's
+/// count when that leaves a residual of at most one unit (it keeps the counts' rhythm, which
+/// their contexts predict).
+fn choose_steps(s: &State, p: &Spherical, from: i64, step: i64) -> i64 {
     let k = angle_bits(p.range);
     let nearest = nearest_steps(from, fine(p).1, step);
-    if 8 << (FINE_BITS - k) <= step.abs() {
+    if 3 << (FINE_BITS - k) <= step.abs() || s.steps.abs() > MAX_STEPS_ANGLE / step.abs().max(1) {
         return nearest;
     }
-    let bound = MAX_STEPS_ANGLE / step.abs().max(1);
-    let context = s.step_context();
-    let mut best = (f64::INFINITY, nearest);
-    for n in [nearest, nearest - 1, nearest + 1, s.steps] {
-        if n.abs() > bound {
-            continue;
-        }
-        let g = usize::from(!(1..=2).contains(&n));
-        let residual = p.azimuth - to_grid(from + n * step, k);
-        let bits = Cost::of(|c| c.int(&mut m.steps[context], n))
-            + Cost::of(|c| c.int(&mut m.azimuth[azimuth_context * 2 + g], residual));
-        if bits < best.0 {
-            best = (bits, n);
-        }
+    match (p.azimuth - to_grid(from + s.steps * step, k)).abs() <= 1 {
+        true => s.steps,
+        false => nearest,
     }
-    best.1
 }
 
 /// Codes the points of a chunk after its centre and layout: its lag, shot step and elevation
@@ -301,7 +290,7 @@ pub(crate) fn code_points<C: Coder>(c: &mut C, src: Source, params: ShotParams, 
             return Err(format!("point {j}: range {pr} + {dr} is outside 0..=2^24-1"));
         };
         let chosen = match src {
-            Source::Points(..) => choose_steps(&mut m, &s, &p, pa, step, s.azimuth_class),
+            Source::Points(..) => choose_steps(&s, &p, pa, step),
             Source::Count(..) => 0,
         };
         let n = c.int(&mut m.steps[s.step_context()], chosen);
