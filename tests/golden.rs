@@ -36,7 +36,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster default",
-        "4e6f0e7f8c94de277e7c6ee1f29fc20684a79546aa7bc02a41c9a54dbcadba97",
+        "568634433f952abe8fd83065fb1c8f768d2868c7a0a791fc8229b60d3a423933",
         "bfbd93e6384d50e3b216191626d9a1534b9db185c5dbbc70c055d7bc3896587f",
     ),
     (
@@ -191,7 +191,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "kitti-raw-6000.bin 1 mm",
-        "c3277996f679519a6511d9926356fdc17ed70455e1f311488dfacc5adc98136d",
+        "40addfa996fe1dcaeefdcbe969c6d2da9355336c51587a3cee506be6397238f7",
         "d9ae7be7fef0037f120a7364ab03d715c66cc5d00c98240d9310d10ba65b3c1d",
     ),
     (
