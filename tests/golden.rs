@@ -15,39 +15,19 @@ use std::sync::Arc;
 /// (case, SHA-256 of the `.pct` file, SHA-256 of the decoded cloud).
 const GOLDEN: &[(&str, &str, &str)] = &[
     (
+        "ouster default",
+        "8266cf8e97af4dbd3fc997cea078b00fb5785634c02a7ae569f8f650cb4506e1",
+        "85e0a41bedb77e2c3f0b36e472f10b40699f64cbd8ff91d8030afef1a6ed834b",
+    ),
+    (
         "ouster no-learned",
-        "05bcb9dafb6461da11edd86331755c5474ecba6d1cb3b1c9ccdf9d3bcaf72f3a",
+        "568634433f952abe8fd83065fb1c8f768d2868c7a0a791fc8229b60d3a423933",
         "bfbd93e6384d50e3b216191626d9a1534b9db185c5dbbc70c055d7bc3896587f",
     ),
     (
         "ouster 0.05 m no ring filter",
         "4d1ce6e66615a46f416bbfad4e4d519780792c27bc1ffcb98a22e191c7777ccd",
         "5db13133454a7a9bb97464a3c7bbc043a7c21512c78d07429d81252ca9cd2a06",
-    ),
-    (
-        "las/1.2-with-color.las LAS fields",
-        "399e0f6ce5d0aded0c8183e4e7365c431b5523b0067d3e0db555dcd5e3ddd565",
-        "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
-    ),
-    (
-        "las/fullwave.laz LAS fields",
-        "a77e2243f3fd165d96c25fa9417642639ba9c7a412f32fcd17f28ba47b14984c",
-        "1388ec6cdeb2bd4cbd4cd8be90a5d894be484a0be5531198fb69a4c5d8a0869d",
-    ),
-    (
-        "las/1.2-with-color.las LAS fields as 1.8",
-        "c58974925a3ed90b953a8b19ac1fe29d502ecaf74628cf9d7bd319722eb6ed88",
-        "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
-    ),
-    (
-        "las/fullwave.laz LAS fields as 1.8",
-        "86ff41180b2d465acb2cfb096d693e4b2c6c52bdd5a1262b83488c9099156314",
-        "91a930b3905e0759961abcd80905af150d386ec2ac4c78ed20d6ac628dea586e",
-    ),
-    (
-        "ouster default",
-        "537236761a6f16b22159ce8d8ee4f3cab22170d79fa1da6acc378e6f07d0be7b",
-        "85e0a41bedb77e2c3f0b36e472f10b40699f64cbd8ff91d8030afef1a6ed834b",
     ),
     (
         "ouster no-scan",
@@ -61,7 +41,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster 0.05 m",
-        "8f332d1c305cc758dca806c8621b121c227eadd527eea89e77a613ffaf10313b",
+        "eb221b05431aa7f473fcb82dcd035c84e33e35010122aef65561d3db36b40c7b",
         "721cd36ec8ad0bf04067192f49e5ed1bfc62f63b9a03de9f8219b08740f00518",
     ),
     (
@@ -106,7 +86,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster 0.05 m no intensity",
-        "098c389e89c65cc9b789d0bef93f792e289a6cd7ff2c3f0f9c9d2ee5bc1ab4f8",
+        "d39dbdbf93a5858041bfbedd2675a72087d44372779d257949da7c6da02bf534",
         "f1787dad5710c5947f3e07264a082f72828ed40203c456d77251de63e0df12bd",
     ),
     (
@@ -126,12 +106,12 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster 0.05 m intensity by point",
-        "8f332d1c305cc758dca806c8621b121c227eadd527eea89e77a613ffaf10313b",
+        "eb221b05431aa7f473fcb82dcd035c84e33e35010122aef65561d3db36b40c7b",
         "721cd36ec8ad0bf04067192f49e5ed1bfc62f63b9a03de9f8219b08740f00518",
     ),
     (
         "ouster odd voxels",
-        "ef0f97156e0e91950374a5f5f2a9b30f93da0ce0b3ceb6a0446836936a5724c3",
+        "04b19107398ed38f632f5624abd71ebd87d0e948e94a1d5f5ff70b92c94cc970",
         "721cd36ec8ad0bf04067192f49e5ed1bfc62f63b9a03de9f8219b08740f00518",
     ),
     (
@@ -175,6 +155,16 @@ const GOLDEN: &[(&str, &str, &str)] = &[
         "ee8d8657a98d2b8769f18f754b01f1cdedf8bf534030550edcc9e72ae5ca4db3",
     ),
     (
+        "las/1.2-with-color.las LAS fields",
+        "399e0f6ce5d0aded0c8183e4e7365c431b5523b0067d3e0db555dcd5e3ddd565",
+        "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
+    ),
+    (
+        "las/1.2-with-color.las LAS fields as 1.8",
+        "c58974925a3ed90b953a8b19ac1fe29d502ecaf74628cf9d7bd319722eb6ed88",
+        "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
+    ),
+    (
         "las/fullwave.laz 1 cm",
         "412e57a4fd2388a76d937bf20a91f0bf758dd360c5e31e024704dd6fee43aa3c",
         "4d3852135fccbb584911941a12f22f207aece38cd34224b2e9653c1a8baf9ee8",
@@ -200,13 +190,28 @@ const GOLDEN: &[(&str, &str, &str)] = &[
         "7a62795aa94f947b6b8a040d6aac81b56246a49fa9654b2c168463e50549cef1",
     ),
     (
+        "las/fullwave.laz LAS fields",
+        "a77e2243f3fd165d96c25fa9417642639ba9c7a412f32fcd17f28ba47b14984c",
+        "1388ec6cdeb2bd4cbd4cd8be90a5d894be484a0be5531198fb69a4c5d8a0869d",
+    ),
+    (
+        "las/fullwave.laz LAS fields as 1.8",
+        "86ff41180b2d465acb2cfb096d693e4b2c6c52bdd5a1262b83488c9099156314",
+        "91a930b3905e0759961abcd80905af150d386ec2ac4c78ed20d6ac628dea586e",
+    ),
+    (
         "kitti-raw-6000.bin 1 mm",
+        "40addfa996fe1dcaeefdcbe969c6d2da9355336c51587a3cee506be6397238f7",
+        "d9ae7be7fef0037f120a7364ab03d715c66cc5d00c98240d9310d10ba65b3c1d",
+    ),
+    (
+        "kitti-raw-6000.bin 1 mm as 1.10",
         "cb803ff0fbc1864fa6735bed712734dad03b4d177141141b2192d7e01d5e4aff",
         "d9ae7be7fef0037f120a7364ab03d715c66cc5d00c98240d9310d10ba65b3c1d",
     ),
     (
         "ply/bun000_head2000.ply 1 mm",
-        "c66e945938add0fd94c4e84a1aa8253fe9ff658b19ac2d34b44140c498eb9159",
+        "954f9bbc2a228a14d62522dc6fdc4c54d888e0ff60e3044511d9b32410d378cd",
         "d00b2ebcd6e7c884fc7b39fdbc1b4bfe87dc0bb459be96003bcc6e462d196b06",
     ),
     (
@@ -226,7 +231,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ply/hdl32e_head4000.ply 1 cm",
-        "f37183c9f8099e865eed824181d2569626a8fcc4ca863f521d40ae88b3730d26",
+        "e96988e65d6ec03d6e77810eb1218558b7d267053af8e387fff715ddd1453dc4",
         "0d3d43740f5c9cf4ad7f3f84b2ca4513a6dc82087b8d8ae17b06202c6564886d",
     ),
     (
@@ -380,6 +385,12 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
     }
     // A sweep on its own 1 mm grid: scan order with cells (1.10).
     add("kitti-raw-6000.bin 1 mm", &fixture("kitti-raw-6000.bin"), at(0.001));
+    // And without the shot layout (1.12), as 1.10 coded it.
+    add(
+        "kitti-raw-6000.bin 1 mm as 1.10",
+        &fixture("kitti-raw-6000.bin"),
+        EncodeOptions { scan_shots: false, ..at(0.001) },
+    );
     for other in ["ply/bun000_head2000.ply", "ply/hdl32e_head4000.ply", "pcd/bun0.pcd", "pcd/car6.pcd"] {
         let cloud = fixture(other);
         add(&format!("{other} 1 mm"), &cloud, at(0.001));
@@ -415,7 +426,7 @@ fn encoder_and_decoder_output_are_unchanged() {
             None => mismatches.push(format!("{name}: not in the table")),
         }
     }
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=12).collect::<Vec<u16>>(), "every format version");
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=13).collect::<Vec<u16>>(), "every format version");
     assert!(scan > 0 && learned >= 2, "{scan} scan-order files, {learned} with learned voxels");
     assert!(bless || GOLDEN.len() == cases.len(), "{} recorded cases, {} run", GOLDEN.len(), cases.len());
     assert!(mismatches.is_empty(), "output changed:\n{}", mismatches.join("\n"));

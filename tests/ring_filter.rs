@@ -1,4 +1,4 @@
-//! Ring filter 1 (spec §10.5, format 1.12): scan-order points moved within their cells from their
+//! Ring filter 1 (spec §10.5, format 1.13): scan-order points moved within their cells from their
 //! ring neighbours, for no bits; `--no-learned` (`EncodeOptions::trained`) turns it off.
 #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
 
@@ -98,11 +98,13 @@ fn the_filter_follows_the_beams_of_a_column_major_sweep() {
 fn no_learned_no_refine_and_older_versions_write_the_unfiltered_file() {
     let cloud = sweep();
     let plain = encode(&cloud, &no_learned(0.01)).unwrap();
-    assert_eq!(header(&plain), (7, PARTITION_SCAN, None));
+    let (version, partition, refine) = header(&plain);
+    // The lag layout (1.7), or the shot layout (1.12) where that is smaller.
+    assert!([7, container::SCAN_SHOTS_MINOR].contains(&version) && partition == PARTITION_SCAN && refine.is_none());
     let without = EncodeOptions { scan_refine: false, ..Default::default() };
     assert_eq!(encode(&cloud, &without).unwrap(), plain, "scan_refine off");
     let older = EncodeOptions::default().within(features_allowed(container::SCAN_REFINEMENT_MINOR - 1));
-    assert_eq!(encode(&cloud, &older).unwrap(), plain, "--max-version 1.11");
+    assert_eq!(encode(&cloud, &older).unwrap(), plain, "--max-version 1.12");
     let no_refine = encode(&cloud, &EncodeOptions { refine: None, ..Default::default() }).unwrap();
     assert_eq!(header(&no_refine).2, None, "--no-refine");
 }

@@ -98,7 +98,7 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
     } else {
         0
     };
-    // Spec §10.5: ring filter 1 in a scan-order file of 1.12 or later (earlier, an unknown filter).
+    // Spec §10.5: ring filter 1 in a scan-order file of 1.13 or later (earlier, an unknown filter).
     let ring_filter = (h.partition == PARTITION_SCAN
         && h.version_minor >= container::SCAN_REFINEMENT_MINOR
         && file.refine == Some(scan::ring_filter::FILTER_RING_1)

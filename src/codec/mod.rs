@@ -119,7 +119,11 @@ pub struct EncodeOptions {
     /// 1000), code each point's cell exactly (spec §10.4, format 1.10): the decoded points are
     /// then the input's (lossless at the input's own grid). Off: spherical reconstruction, as 1.9.
     pub scan_cells: bool,
-    /// In scan order, name ring filter 1 (spec §10.5, format 1.12) where it brings the decoded
+    /// In scan order, let a chunk take the shot layout (spec §8.10.2, format 1.12) where that is
+    /// smaller: each point's azimuth as a whole number of shot steps plus a residual, its range in
+    /// contexts of the recent range residuals. Off: the lag and beam layouts, as 1.10 codes them.
+    pub scan_shots: bool,
+    /// In scan order, name ring filter 1 (spec §10.5, format 1.13) where it brings the decoded
     /// points closer to the input: the decoder moves each point within its spherical cell by a
     /// trained function of its ring neighbours, for no bits. Also needs `trained` and `refine`.
     pub scan_refine: bool,
@@ -149,6 +153,7 @@ impl EncodeOptions {
         self.las_fields &= has(Feature::LasFields);
         self.scan_layouts &= has(Feature::ScanLayouts);
         self.scan_cells &= has(Feature::ScanCells);
+        self.scan_shots &= has(Feature::ScanShots);
         self.las_order &= has(Feature::LasOrder);
         self.scan_refine &= has(Feature::ScanRefinement);
         self
@@ -185,6 +190,7 @@ impl Default for EncodeOptions {
             las_fields: false,
             scan_layouts: true,
             scan_cells: true,
+            scan_shots: true,
             scan_refine: true,
             trained: true,
             las_order: true,

@@ -30,7 +30,7 @@ const AXES: [char; 3] = ['x', 'y', 'z'];
 /// voxel; with a density table's square (half side at most 0.5, §10.3) within 0.71. One step
 /// leaves room for the rounding of `origin + c × step` (spec §6.1).
 const MARGIN_STEPS: f64 = 1.0;
-/// The margin in a scan-order file of 1.12 or later, whose points ring filter 1 may have moved
+/// The margin in a scan-order file of 1.13 or later, whose points ring filter 1 may have moved
 /// (spec §6.1, §10.5).
 const RING_MARGIN_STEPS: f64 = 2.0;
 

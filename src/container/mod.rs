@@ -81,9 +81,13 @@ const _: () = assert!(raw::VERSION_MINOR >= SCAN_CELLS_MINOR);
 /// (spec §8.11.9): a [`write`] caller asks for it with this `version_minor`.
 pub const LAS_ORDER_MINOR: u16 = 11;
 const _: () = assert!(raw::VERSION_MINOR >= LAS_ORDER_MINOR);
+/// The minor version from which a scan-order chunk may take the shot layout (spec §8.10.2):
+/// asked for as [`SCAN_LAYOUTS_MINOR`] is.
+pub const SCAN_SHOTS_MINOR: u16 = 12;
+const _: () = assert!(raw::VERSION_MINOR >= SCAN_SHOTS_MINOR);
 /// The minor version from which a scan-order file's `rfin` section may name ring filter 1 (spec
 /// §10.5); [`write`] stamps it for a partition 1 file with a refinement filter.
-pub const SCAN_REFINEMENT_MINOR: u16 = 12;
+pub const SCAN_REFINEMENT_MINOR: u16 = 13;
 const _: () = assert!(raw::VERSION_MINOR >= SCAN_REFINEMENT_MINOR);
 
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
@@ -293,6 +297,7 @@ impl Header {
             .with_if(Feature::ScanLayouts, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_LAYOUTS_MINOR)
             .with_if(Feature::ScanCells, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_CELLS_MINOR)
             .with_if(Feature::LasOrder, a(ATTR_LAS_FIELDS) && self.version_minor >= LAS_ORDER_MINOR)
+            .with_if(Feature::ScanShots, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_SHOTS_MINOR)
             .with_if(Feature::ScanRefinement, self.partition == PARTITION_SCAN && refined)
     }
 

@@ -32,6 +32,8 @@ pub enum Feature {
     ScanCells,
     /// LAS fields coded in each chunk's acquisition order, a path over its points (spec §8.11.9).
     LasOrder,
+    /// Scan-order chunks in the shot layout: azimuth in whole shot steps (spec §8.10.2).
+    ScanShots,
     /// Scan-order points moved within their cells by ring filter 1 (spec §10.5): an `rfin`
     /// section in a scan-order file.
     ScanRefinement,
@@ -39,7 +41,7 @@ pub enum Feature {
 
 /// Every feature with the minor version that brought it, oldest first. Format 1.1 (the first
 /// release) is everything else: grid partition, direct and learned voxels, intensity, LAS metadata.
-pub const FEATURES: [(Feature, u16); 13] = [
+pub const FEATURES: [(Feature, u16); 14] = [
     (Feature::Refinement, 2),
     (Feature::DensityTable, 3),
     (Feature::IntensityByCell, 4),
@@ -52,7 +54,8 @@ pub const FEATURES: [(Feature, u16); 13] = [
     (Feature::ScanLayouts, 9),
     (Feature::ScanCells, 10),
     (Feature::LasOrder, 11),
-    (Feature::ScanRefinement, 12),
+    (Feature::ScanShots, 12),
+    (Feature::ScanRefinement, 13),
 ];
 
 /// The oldest minor version a writer stamps (1.0 was a pre-release).

@@ -1,4 +1,4 @@
-//! Ring filter 1 (spec §10.5, format 1.12): where, inside its spherical cell, a scan-order point is
+//! Ring filter 1 (spec §10.5, format 1.13): where, inside its spherical cell, a scan-order point is
 //! put back, from the points of its own ring (the same beam's shots before and after it in the
 //! chunk).
 //!
