@@ -271,7 +271,7 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
     };
     let (_, info, size) = encode(&[]);
     assert!(
-        info.contains(".pct 1.12") && info.contains("classification:  yes") && info.contains("returns:         yes"),
+        info.contains(".pct 1.14") && info.contains("classification:  yes") && info.contains("returns:         yes"),
         "{info}"
     );
     // The fixture's colours: 8-bit values in LAS's 16-bit fields.
@@ -290,7 +290,7 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
         (&["--max-version", "1.4"][..], "1.4", "(classification, returns, classification flags, colour, GPS time"),
         (
             &["--no-classification", "--no-returns", "--no-flags", "--no-colour"],
-            "1.12",
+            "1.14",
             "the points' classification, returns, classification flags, colour are not",
         ),
     ] {
@@ -302,11 +302,11 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
         assert!(said.contains(lost), "{extra:?}: {said}");
     }
     for (extra, version, lost) in [
-        (&["--no-classification"][..], "1.12", "the points' classification are not (--no-classification)"),
-        (&["--no-returns"], "1.12", "the points' returns are not (--no-returns)"),
-        (&["--no-flags"], "1.12", "the points' classification flags are not (--no-flags)"),
-        (&["--no-colour"], "1.12", "the points' colour are not (--no-colour)"),
-        // Before the records layout (1.12) the grid, each chunk in its acquisition order (1.11).
+        (&["--no-classification"][..], "1.14", "the points' classification are not (--no-classification)"),
+        (&["--no-returns"], "1.14", "the points' returns are not (--no-returns)"),
+        (&["--no-flags"], "1.14", "the points' classification flags are not (--no-flags)"),
+        (&["--no-colour"], "1.14", "the points' colour are not (--no-colour)"),
+        // Before the records layout (1.14) the grid, each chunk in its acquisition order (1.11).
         (&["--max-version", "1.11"], "1.11", "the LAS header and its VLRs are kept"),
         // Before the acquisition order (1.11) the LAS fields in chunk order, as 1.8 coded them.
         (&["--max-version", "1.10"], "1.8", "the LAS header and its VLRs are kept"),
@@ -871,7 +871,7 @@ fn pct_info_takes_several_files_and_prints_json() {
     let (a, b) = (dir.path().join("a.pct"), dir.path().join("b.pct"));
     ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&a));
     let las = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
-    // The grid (before the records layout of 1.12), whose voxel modes pct-info lists.
+    // The grid (before the records layout of 1.14), whose voxel modes pct-info lists.
     ok(bin("pct-enc").arg(&las).arg("-o").arg(&b).args(["--no-scan", "--max-version", "1.11"]));
     let text = String::from_utf8(ok(bin("pct-info").arg(&a).arg(&b)).stdout).unwrap();
     assert!(text.contains(&format!("file:            {}\n", a.display())), "{text}");

@@ -16,8 +16,18 @@ use std::sync::Arc;
 const GOLDEN: &[(&str, &str, &str)] = &[
     (
         "ouster default",
-        "05bcb9dafb6461da11edd86331755c5474ecba6d1cb3b1c9ccdf9d3bcaf72f3a",
+        "8266cf8e97af4dbd3fc997cea078b00fb5785634c02a7ae569f8f650cb4506e1",
+        "85e0a41bedb77e2c3f0b36e472f10b40699f64cbd8ff91d8030afef1a6ed834b",
+    ),
+    (
+        "ouster no-learned",
+        "568634433f952abe8fd83065fb1c8f768d2868c7a0a791fc8229b60d3a423933",
         "bfbd93e6384d50e3b216191626d9a1534b9db185c5dbbc70c055d7bc3896587f",
+    ),
+    (
+        "ouster 0.05 m no ring filter",
+        "4d1ce6e66615a46f416bbfad4e4d519780792c27bc1ffcb98a22e191c7777ccd",
+        "5db13133454a7a9bb97464a3c7bbc043a7c21512c78d07429d81252ca9cd2a06",
     ),
     (
         "ouster no-scan",
@@ -31,8 +41,8 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster 0.05 m",
-        "4d1ce6e66615a46f416bbfad4e4d519780792c27bc1ffcb98a22e191c7777ccd",
-        "5db13133454a7a9bb97464a3c7bbc043a7c21512c78d07429d81252ca9cd2a06",
+        "eb221b05431aa7f473fcb82dcd035c84e33e35010122aef65561d3db36b40c7b",
+        "721cd36ec8ad0bf04067192f49e5ed1bfc62f63b9a03de9f8219b08740f00518",
     ),
     (
         "ouster 0.1 m",
@@ -76,8 +86,8 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster 0.05 m no intensity",
-        "ce217aa0aac40ff2ab435219483eb0687cf780a27df315ecfd3dbb729048fa2d",
-        "a9b55f34492f8e9af6d327d0220209da6c5fc5c28efc2496c1895a754cad6634",
+        "d39dbdbf93a5858041bfbedd2675a72087d44372779d257949da7c6da02bf534",
+        "f1787dad5710c5947f3e07264a082f72828ed40203c456d77251de63e0df12bd",
     ),
     (
         "ouster 0.05 m as 1.1",
@@ -96,13 +106,13 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster 0.05 m intensity by point",
-        "4d1ce6e66615a46f416bbfad4e4d519780792c27bc1ffcb98a22e191c7777ccd",
-        "5db13133454a7a9bb97464a3c7bbc043a7c21512c78d07429d81252ca9cd2a06",
+        "eb221b05431aa7f473fcb82dcd035c84e33e35010122aef65561d3db36b40c7b",
+        "721cd36ec8ad0bf04067192f49e5ed1bfc62f63b9a03de9f8219b08740f00518",
     ),
     (
         "ouster odd voxels",
-        "6521407110f319edb4c770de41f798fa9f3e508d44fd243df3515989d5454031",
-        "5db13133454a7a9bb97464a3c7bbc043a7c21512c78d07429d81252ca9cd2a06",
+        "04b19107398ed38f632f5624abd71ebd87d0e948e94a1d5f5ff70b92c94cc970",
+        "721cd36ec8ad0bf04067192f49e5ed1bfc62f63b9a03de9f8219b08740f00518",
     ),
     (
         "ouster learned 0.3 m",
@@ -146,7 +156,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "las/1.2-with-color.las LAS fields",
-        "e2f07121dccbb503026c8a57e4a9242603c9436fab302535d493b8527e48b593",
+        "b599fef43d373b619d8e6e27b800dfca4986a2db8024c2d0a9759a717fbb108e",
         "ce79cb8b900254ca202d346c2fc594cb9f864188b166628e907040e44575d773",
     ),
     (
@@ -186,7 +196,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "las/fullwave.laz LAS fields",
-        "f6bab54607982f9a377c713d000e2f250f00914c1f25beb957d585ec1f3592c4",
+        "1d3d1ce18ea9e906339315cad003ed49070be7c3a7671ad0811edfb784fdf4b7",
         "1388ec6cdeb2bd4cbd4cd8be90a5d894be484a0be5531198fb69a4c5d8a0869d",
     ),
     (
@@ -201,13 +211,18 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "kitti-raw-6000.bin 1 mm",
+        "40addfa996fe1dcaeefdcbe969c6d2da9355336c51587a3cee506be6397238f7",
+        "d9ae7be7fef0037f120a7364ab03d715c66cc5d00c98240d9310d10ba65b3c1d",
+    ),
+    (
+        "kitti-raw-6000.bin 1 mm as 1.10",
         "cb803ff0fbc1864fa6735bed712734dad03b4d177141141b2192d7e01d5e4aff",
         "d9ae7be7fef0037f120a7364ab03d715c66cc5d00c98240d9310d10ba65b3c1d",
     ),
     (
         "ply/bun000_head2000.ply 1 mm",
-        "aef3854778446b6b41d513ce1d15c9b45b93be7556aa7e3dc2f28e9639fc27fd",
-        "837e0f7e6434171ceb6e51a137cf8134e77b7a7a37d1a2af4e38e2fb2428f901",
+        "954f9bbc2a228a14d62522dc6fdc4c54d888e0ff60e3044511d9b32410d378cd",
+        "d00b2ebcd6e7c884fc7b39fdbc1b4bfe87dc0bb459be96003bcc6e462d196b06",
     ),
     (
         "ply/bun000_head2000.ply 1 cm",
@@ -226,8 +241,8 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ply/hdl32e_head4000.ply 1 cm",
-        "88c4ee02ccdbd686cea4d29c6bf52eafc788a47add6bcf7cad3a422e04d09553",
-        "3972b74fe4ba8754b33df722bde6b0561facf0029a98b7d86a31bedaa6826980",
+        "e96988e65d6ec03d6e77810eb1218558b7d267053af8e387fff715ddd1453dc4",
+        "0d3d43740f5c9cf4ad7f3f84b2ca4513a6dc82087b8d8ae17b06202c6564886d",
     ),
     (
         "ply/hdl32e_head4000.ply 5 cm merged",
@@ -266,7 +281,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ply/hdl32e_head4000.ply 1 cm keep order",
-        "5e7e6c88d16519c9f489b8780a1576d33d6e87037295c4e2ebb2a1700ba09826",
+        "37a70fee15925bc375b756db58da3785101d96780a315d8d654c499a500f923e",
         "f1866e01e3b651615c3cc01f91d44c48ba62d6e4f1b2745274e684604b158ee4",
     ),
 ];
@@ -321,6 +336,10 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
 
     // The sweep: the default (1 cm, scan order tried), the grid only, and coarser steps.
     add("ouster default", &ouster, EncodeOptions::default());
+    // Without the trained parts (pct-enc --no-learned) or the ring filter alone: the file a 1.11
+    // encoder wrote, byte for byte (spec §10.5).
+    add("ouster no-learned", &ouster, EncodeOptions { trained: false, ..Default::default() });
+    add("ouster 0.05 m no ring filter", &ouster, EncodeOptions { scan_refine: false, ..at(0.05) });
     add("ouster no-scan", &ouster, EncodeOptions { scan: false, ..Default::default() });
     add("ouster no-scan 4096-point chunks", &ouster, EncodeOptions { scan: false, chunk_points: 4096, ..at(0.01) });
     for step in [0.05, 0.1, 0.2, 0.3] {
@@ -375,7 +394,7 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
         // Every field of the records too (spec §8.11, 1.8), at the tiles' own scale.
         let scale = cloud.las.as_ref().unwrap().finest_scale();
         let fields = EncodeOptions { las_fields: true, step: scale, ..opts };
-        // In the records layout (spec §8.12, 1.12), the default there.
+        // In the records layout (spec §8.12, 1.14), the default there.
         add(&format!("{las} LAS fields"), &cloud, fields.clone());
         // On the grid, each chunk in its acquisition order (§8.11.9, 1.11).
         let grid = EncodeOptions { keep_order: Some(false), ..fields };
@@ -385,13 +404,19 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
     }
     // A sweep on its own 1 mm grid: scan order with cells (1.10).
     add("kitti-raw-6000.bin 1 mm", &fixture("kitti-raw-6000.bin"), at(0.001));
+    // And without the shot layout (1.12), as 1.10 coded it.
+    add(
+        "kitti-raw-6000.bin 1 mm as 1.10",
+        &fixture("kitti-raw-6000.bin"),
+        EncodeOptions { scan_shots: false, ..at(0.001) },
+    );
     for other in ["ply/bun000_head2000.ply", "ply/hdl32e_head4000.ply", "pcd/bun0.pcd", "pcd/car6.pcd"] {
         let cloud = fixture(other);
         add(&format!("{other} 1 mm"), &cloud, at(0.001));
         add(&format!("{other} 1 cm"), &cloud, at(0.01));
         add(&format!("{other} 5 cm merged"), &cloud, EncodeOptions { merge_duplicates: true, ..at(0.05) });
     }
-    // Any cloud in its own order (`--keep-order`, the records layout, 1.12).
+    // Any cloud in its own order (`--keep-order`, the records layout, 1.14).
     let sweep = fixture("ply/hdl32e_head4000.ply");
     add("ply/hdl32e_head4000.ply 1 cm keep order", &sweep, EncodeOptions { keep_order: Some(true), ..at(0.01) });
     out
@@ -423,7 +448,7 @@ fn encoder_and_decoder_output_are_unchanged() {
             None => mismatches.push(format!("{name}: not in the table")),
         }
     }
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=12).collect::<Vec<u16>>(), "every format version");
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=14).collect::<Vec<u16>>(), "every format version");
     assert!(scan > 0 && learned >= 2, "{scan} scan-order files, {learned} with learned voxels");
     assert!(bless || GOLDEN.len() == cases.len(), "{} recorded cases, {} run", GOLDEN.len(), cases.len());
     assert!(mismatches.is_empty(), "output changed:\n{}", mismatches.join("\n"));

@@ -40,7 +40,7 @@ fn las_file() -> Vec<u8> {
     file
 }
 
-/// The same tile in the records layout (spec §8.12, format 1.12), in two chunks.
+/// The same tile in the records layout (spec §8.12, format 1.14), in two chunks.
 fn records_file() -> Vec<u8> {
     let opts = EncodeOptions { step: 0.01, chunk_points: 90, las_fields: true, ..Default::default() };
     encode(&las_tile(), &opts).unwrap()
@@ -183,7 +183,7 @@ fn valid_file_decodes() {
     let las = decode(&las_file(), &opts()).unwrap();
     assert_eq!((las.header.version_minor, las.cloud.las_fields.map(|f| f.len())), (11, Some(172)));
     let records = decode(&records_file(), &opts()).unwrap();
-    assert_eq!((records.header.version_minor, records.header.chunk_count), (12, 2));
+    assert_eq!((records.header.version_minor, records.header.chunk_count), (pct::container::RECORDS_MINOR, 2));
     // The records in their order, each on its 1 cm cell.
     let near = |p: &[f64; 3], q: &[f64; 3]| (0..3).all(|a| (p[a] - q[a]).abs() <= 0.005 + 1e-9);
     assert!(records.cloud.positions.iter().zip(&las_tile().positions).all(|(p, q)| near(p, q)));

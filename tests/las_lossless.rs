@@ -171,7 +171,7 @@ fn las_files_come_back_exact_through_pct() {
     }
 }
 
-/// The records layout (spec §8.12): version 1.12, partition 2, the same bytes on any number of
+/// The records layout (spec §8.12): version 1.14, partition 2, the same bytes on any number of
 /// threads, and smaller than the grid on the airborne tile; `keep_order` keeps any cloud's order
 /// (positions on their cells, intensities exact).
 #[test]
@@ -187,7 +187,10 @@ fn the_records_layout_keeps_the_source_order() {
     let one = pct::codec::encode(&cloud, &opts(1)).unwrap();
     assert_eq!(one, pct::codec::encode(&cloud, &opts(2)).unwrap(), "bytes independent of threads");
     let d = pct::codec::decode(&one, &pct::codec::DecodeOptions::default()).unwrap();
-    assert_eq!((d.header.version_minor, d.header.partition, d.header.chunk_count), (12, 2, 4));
+    assert_eq!(
+        (d.header.version_minor, d.header.partition, d.header.chunk_count),
+        (pct::container::RECORDS_MINOR, 2, 4)
+    );
     assert_eq!(las_view(&written(&d.cloud, Format::Las)), las_view(&written(&cloud, Format::Las)));
     // An older version asked for: the grid of 1.11.
     let allowed = pct::container::version::features_allowed(11);

@@ -481,18 +481,42 @@ fn sample_bytes(
     centre: [f64; 3],
     sensor: Option<&scan::sensor::Beams>,
     step: f64,
-) -> Option<usize> {
+    with_shots: bool,
+) -> Option<SampleBytes> {
     let n = cloud.len();
-    let mut bytes = 0;
+    let mut bytes = SampleBytes { best: 0, lag: 0, shots: 0 };
     for i in 0..8 {
         let s = i * (n - SAMPLE_RUN) / 7;
         let run = scan_quantise(&cloud.positions[s..s + SAMPLE_RUN], centre, step)?;
         let values = intensity.map(|v| &v[s..s + SAMPLE_RUN]);
         let by_lag = scan::encode_chunk_lag(centre, &run, values, false).len();
+        // Every other run in the shot layout, against the same runs in the lag layout.
+        let by_shots = (with_shots && i % 2 == 0).then(|| {
+            shot_chunk(&cloud.positions[s..s + SAMPLE_RUN], centre, scan::Source::Points(&run, values, None)).0.len()
+        });
+        let by_scan = by_shots.map_or(by_lag, |b| b.min(by_lag));
         let by_beams = sensor.map(|b| scan::encode_chunk_beams(centre, &run, values, b.chunk(s, s + SAMPLE_RUN)));
-        bytes += by_beams.map_or(by_lag, |b| b.len().min(by_lag));
+        bytes.best += by_beams.map_or(by_scan, |b| b.len().min(by_scan));
+        if let Some(b) = by_shots {
+            (bytes.lag, bytes.shots) = (bytes.lag + by_lag, bytes.shots + b);
+        }
     }
     Some(bytes)
+}
+
+/// The chunk of input points `positions` (their quantised points and what else `src` has) in the
+/// shot layout about `centre`, its step measured on the input (spec §8.10.2).
+fn shot_chunk(positions: &[[f64; 3]], centre: [f64; 3], src: scan::Source) -> (Vec<u8>, scan::ring_filter::Rings) {
+    let lag = scan::lag::choose_lag(src.points().unwrap_or_default());
+    scan::encode_chunk_shots(centre, src, Some((lag, &scan::input_steps(positions, centre, lag))))
+}
+
+/// What [`sample_bytes`] measured: the sample in the smallest layout of each run, and the runs
+/// coded in both the lag and the shot layouts in each of them.
+struct SampleBytes {
+    best: usize,
+    lag: usize,
+    shots: usize,
 }
 
 /// Points in spherical coordinates about `centre` (spec §8.10); `None` where one lies 2^24 steps
@@ -536,8 +560,8 @@ fn encode_scan(
             let start = search.rough();
             let sensor = scan::sensor::find(&cloud.positions, start);
             // A point too far from the start may not be from the centre the search ends at.
-            sample_bytes(cloud, intensity, start, sensor.as_ref(), opts.step)
-                .is_some_and(|b| !grid_file.scan_passes(sample_within(b, START_SAMPLE_MAX)))
+            sample_bytes(cloud, intensity, start, sensor.as_ref(), opts.step, false)
+                .is_some_and(|b| !grid_file.scan_passes(sample_within(b.best, START_SAMPLE_MAX)))
         } =>
         {
             return None
@@ -546,11 +570,22 @@ fn encode_scan(
         false => None,
     };
     let sensor = beam_centre.and_then(|c| scan::sensor::find(&cloud.positions, c));
+    // The shot layout (1.12) where it is smaller: tried on every chunk of a small cloud, and on
+    // a large one decided by half the sample's runs (both layouts on every chunk would double
+    // the time).
+    let mut shots = if opts.scan_shots { Shots::Both } else { Shots::Never };
     if n >= 16 * SAMPLE_RUN {
         let rough = beam_centre.unwrap_or_else(|| search.rough());
-        let bytes = sample_bytes(cloud, intensity, rough, sensor.as_ref(), opts.step)?;
-        if !grid_file.scan_passes(sample_within(bytes, 1.3)) {
+        let with_shots = shots == Shots::Both;
+        let bytes = sample_bytes(cloud, intensity, rough, sensor.as_ref(), opts.step, with_shots)?;
+        if !grid_file.scan_passes(sample_within(bytes.best, 1.3)) {
             return None;
+        }
+        // One layout for every chunk: the shot layout where it is 1 % smaller (both on every
+        // chunk would double the time).
+        if with_shots {
+            let smaller = bytes.shots as f64 <= 0.99 * bytes.lag as f64;
+            shots = if smaller { Shots::Only } else { Shots::Never };
         }
     }
     let centre = beam_centre.unwrap_or_else(refine);
@@ -571,55 +606,97 @@ fn encode_scan(
     let ranges: Vec<(usize, usize)> =
         (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();
     let grid_cells = grid.voxel_cells;
+    // Spec §10.5: ring filter 1, where it brings the decoded points closer to the input (cells
+    // chunks decode to the input's own cells, which it would only move).
+    let ring_filter = (opts.trained && opts.refine.is_some() && opts.scan_refine && cells.is_none())
+        .then(scan::ring_filter::RingFilter::get)
+        .flatten();
+    // A file that names the filter is a 1.13 file, whose chunks name their layout: lag chunks are
+    // coded so at once where the filter may be named (it nearly always is).
     let (lag_frame, beam_frame) = match cells {
         Some(_) => (scan::Frame::Cells, scan::Frame::Cells),
+        None if ring_filter.is_some() => (scan::Frame::Layouts, scan::Frame::Layouts),
         None => (scan::Frame::Unframed, scan::Frame::Layouts),
     };
     let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
         let values = intensity.map(|v| &v[s..e]);
         let src = scan::Source::Points(&points[s..e], values, cells.as_ref().map(|c| &c[s..e]));
-        let by_lag = scan::encode_chunk_as(centre, src, lag_frame, None);
-        // The beam layout where it is smaller, counting the byte a 1.9 chunk may spend on its layout.
+        let by_shots = (shots != Shots::Never).then(|| shot_chunk(&cloud.positions[s..e], centre, src));
+        let by_lag = (shots != Shots::Only).then(|| scan::encode_chunk_as(centre, src, lag_frame, None));
+        // The smaller of the two (the lag layout at a tie), then the beam layout where it is
+        // smaller still, counting the byte a 1.9 chunk may spend on its layout.
+        let (layout, (bytes, rings)) = match (by_lag, by_shots) {
+            (Some(l), Some(t)) if t.0.len() < l.0.len() => (scan::Layout::Shots, t),
+            (Some(l), _) => (scan::Layout::Lag, l),
+            (None, Some(t)) => (scan::Layout::Shots, t),
+            (None, None) => (scan::Layout::Lag, scan::encode_chunk_as(centre, src, lag_frame, None)),
+        };
         let by_beams = sensor
             .as_ref()
             .map(|b| scan::encode_chunk_as(centre, src, beam_frame, Some(b.chunk(s, e))))
-            .filter(|b| b.len() < by_lag.len());
-        let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
-        let mut sse = 0.0;
-        for (i, &p) in points.iter().enumerate().take(e).skip(s) {
-            let x = match &cells {
+            .filter(|b| b.0.len() < bytes.len());
+        let (layout, (bytes, rings)) = by_beams.map_or((layout, (bytes, rings)), |b| (scan::Layout::Beams, b));
+        let plain: Vec<[f64; 3]> = (s..e)
+            .map(|i| match &cells {
                 Some(cells) => scan::cell_position(centre_cell, cells[i], opts.step),
-                None => scan::position(centre, p, opts.step),
-            };
-            sse += (0..3).map(|a| (x[a] - cloud.positions[i][a]).powi(2)).sum::<f64>();
-            for a in 0..3 {
-                let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
-                let v = (q / grid_cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
-                lo[a] = lo[a].min(v);
-                hi[a] = hi[a].max(v);
+                None => scan::position(centre, points[i], opts.step),
+            })
+            .collect();
+        let filtered = ring_filter.map(|f| f.positions(centre, &points[s..e], &rings, opts.step));
+        let measure = |decoded: &[[f64; 3]]| {
+            let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
+            let mut sse = 0.0;
+            for (x, p) in decoded.iter().zip(&cloud.positions[s..e]) {
+                sse += (0..3).map(|a| (x[a] - p[a]).powi(2)).sum::<f64>();
+                for a in 0..3 {
+                    let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
+                    let v = (q / grid_cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
+                    lo[a] = lo[a].min(v);
+                    hi[a] = hi[a].max(v);
+                }
             }
-        }
-        let entry =
-            IndexEntry { section_offset: 0, voxel_count: 1, point_count: (e - s) as u32, voxel_min: lo, voxel_max: hi };
-        (entry, by_lag, by_beams, sse)
+            let entry = IndexEntry {
+                section_offset: 0,
+                voxel_count: 1,
+                point_count: (e - s) as u32,
+                voxel_min: lo,
+                voxel_max: hi,
+            };
+            (entry, sse)
+        };
+        (measure(&plain), filtered.map(|f| measure(&f)), layout, bytes)
     });
-    let sse: f64 = coded.iter().map(|c| c.3).sum();
-    // A 1.9 file when any chunk takes the beam layout: then every chunk names its layout (as
-    // every chunk of a 1.10 file with cells does).
-    let layouts = coded.iter().any(|c| c.2.is_some());
+    // Named for the whole file when it lowers the summed squared error of the points to their input.
+    let plain_sse: f64 = coded.iter().map(|c| c.0 .1).sum();
+    let ring_sse: Option<f64> = coded.iter().map(|c| c.1.map(|m| m.1)).sum();
+    let ring = ring_sse.is_some_and(|r| r < plain_sse);
+    let sse = if ring { ring_sse.unwrap_or(plain_sse) } else { plain_sse };
+    // A 1.9 file when any chunk takes another layout than lag (1.12 for the shot layout, 1.13 with
+    // the ring filter): then every chunk names its layout (as every chunk of a 1.10 file with
+    // cells does).
+    let with_shots = coded.iter().any(|c| c.2 == scan::Layout::Shots);
+    let layouts = coded.iter().any(|c| c.2 != scan::Layout::Lag);
+    let framed = layouts || ring;
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded
         .into_iter()
         .zip(&ranges)
-        .map(|((entry, by_lag, by_beams, _), &(s, e))| match by_beams {
-            Some(bytes) => (entry, bytes),
-            None if layouts && cells.is_none() => {
-                (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), true))
+        .map(|((plain, filtered, layout, bytes), &(s, e))| {
+            let entry = match filtered {
+                Some((entry, _)) if ring => entry,
+                _ => plain.0,
+            };
+            match layout {
+                scan::Layout::Lag if cells.is_none() && framed != (lag_frame == scan::Frame::Layouts) => {
+                    (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), framed))
+                }
+                _ => (entry, bytes),
             }
-            None => (entry, by_lag),
         })
         .collect();
     let header = Header {
         version_minor: match (&cells, layouts) {
+            _ if ring => container::SCAN_REFINEMENT_MINOR,
+            _ if with_shots => container::SCAN_SHOTS_MINOR,
             (Some(_), _) => container::SCAN_CELLS_MINOR,
             (None, true) => container::SCAN_LAYOUTS_MINOR,
             (None, false) => 0,
@@ -630,7 +707,18 @@ fn encode_scan(
         attributes: if intensity.is_some() { ATTR_INTENSITY } else { 0 },
         ..grid.clone()
     };
-    Some((container::write(&header, cloud.las.as_ref(), None, None, &coded), sse))
+    let refine = ring.then_some(scan::ring_filter::FILTER_RING_1);
+    Some((container::write(&header, cloud.las.as_ref(), refine, None, &coded), sse))
+}
+
+/// Where a scan-order file tries the shot layout (spec §8.10.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Shots {
+    Never,
+    /// On every chunk beside the lag layout.
+    Both,
+    /// Instead of the lag layout (the sample found it smaller).
+    Only,
 }
 
 /// The points of one chunk: sorted entries whose indices refer to `positions` and `values`.

@@ -1,4 +1,4 @@
-//! The records layout (spec §8.12, 1.12): a chunk is a run of consecutive source points, coded
+//! The records layout (spec §8.12, 1.14): a chunk is a run of consecutive source points, coded
 //! point after point in the source's order, so that a LAS tile decodes to its records in their
 //! own order and a chunk codes no path. The models follow LASzip's `point10` (x and y from the
 //! median of recent differences, z from the last height of the same kind of return, contexts

@@ -112,7 +112,7 @@ pub struct EncodeOptions {
     /// fields in that order, where that is smaller (spec §8.11.9, 1.11); the decoder gives the
     /// points of such a chunk in that order. Off: the fields in chunk order, as 1.8 codes them.
     pub las_order: bool,
-    /// The records layout (spec §8.12, partition 2, format 1.12): chunks of consecutive input
+    /// The records layout (spec §8.12, partition 2, format 1.14): chunks of consecutive input
     /// points, each coded in the input's order (every point decodes where it was: the source
     /// order kept at no cost). `None` (the default): for a cloud whose LAS fields are coded at its
     /// own scale or finer (an exact LAS archive), the grid for the others; `Some(true)`
@@ -127,10 +127,19 @@ pub struct EncodeOptions {
     /// 1000), code each point's cell exactly (spec §10.4, format 1.10): the decoded points are
     /// then the input's (lossless at the input's own grid). Off: spherical reconstruction, as 1.9.
     pub scan_cells: bool,
+    /// In scan order, let a chunk take the shot layout (spec §8.10.2, format 1.12) where that is
+    /// smaller: each point's azimuth as a whole number of shot steps plus a residual, its range in
+    /// contexts of the recent range residuals. Off: the lag and beam layouts, as 1.10 codes them.
+    pub scan_shots: bool,
+    /// In scan order, name ring filter 1 (spec §10.5, format 1.13) where it brings the decoded
+    /// points closer to the input: the decoder moves each point within its spherical cell by a
+    /// trained function of its ring neighbours, for no bits. Also needs `trained` and `refine`.
+    pub scan_refine: bool,
     /// Use the parts whose weights were fitted on training data: the refinement filters (spec
-    /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3)
-    /// and, when `learned` is set, the learned transform. Off (`pct-enc --no-learned`): neither,
-    /// whatever `refine` and `learned` say, so that what they gain is measured against it.
+    /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3),
+    /// scan order's ring filter (§10.5, `scan_refine`) and, when `learned` is set, the learned
+    /// transform. Off (`pct-enc --no-learned`): none of them, whatever `refine`, `scan_refine` and
+    /// `learned` say, so that what they gain is measured against it.
     pub trained: bool,
 }
 
@@ -152,7 +161,9 @@ impl EncodeOptions {
         self.las_fields &= has(Feature::LasFields);
         self.scan_layouts &= has(Feature::ScanLayouts);
         self.scan_cells &= has(Feature::ScanCells);
+        self.scan_shots &= has(Feature::ScanShots);
         self.las_order &= has(Feature::LasOrder);
+        self.scan_refine &= has(Feature::ScanRefinement);
         if !has(Feature::Records) {
             self.keep_order = Some(false);
         }
@@ -190,6 +201,8 @@ impl Default for EncodeOptions {
             las_fields: false,
             scan_layouts: true,
             scan_cells: true,
+            scan_shots: true,
+            scan_refine: true,
             trained: true,
             las_order: true,
             keep_order: None,
@@ -271,8 +284,9 @@ pub struct DecodeOptions {
     pub threads: usize,
     /// A model to use when the file's model hash is not one of the embedded models (`--model`).
     pub model: Option<Arc<Model>>,
-    /// Ignore the file's refinement filter (spec §10.1): direct points at their cells' centres,
-    /// as a 1.1 decoder gives them, and faster.
+    /// Ignore the file's refinement filter (spec §10.1) or ring filter (§10.5): direct points at
+    /// their cells' centres, scan-order points where §10.4 puts them, as a 1.1 decoder gives them,
+    /// and faster.
     pub skip_refinement: bool,
     /// Decode only the points in this box (spec §6.1): the chunks that cannot hold any are
     /// skipped; the points kept are exactly those of the whole file's decoding that lie inside.

@@ -69,11 +69,11 @@ pub const PARTITION_GRID: u8 = 0;
 /// Spec §3 `partition` 1 (1.7): scan order, chunks of points in the sensor's order in spherical
 /// coordinates (§8.10).
 pub const PARTITION_SCAN: u8 = 1;
-/// Spec §3 `partition` 2 (1.12): the records layout, chunks of consecutive input points in their
+/// Spec §3 `partition` 2 (1.14): the records layout, chunks of consecutive input points in their
 /// order, each point predicted from the ones before it (§8.12).
 pub const PARTITION_RECORDS: u8 = 2;
 /// The minor version of the records layout.
-pub const RECORDS_MINOR: u16 = 12;
+pub const RECORDS_MINOR: u16 = 14;
 const _: () = assert!(raw::VERSION_MINOR >= RECORDS_MINOR);
 /// The minor version from which each scan-order chunk names its layout (spec §8.10): a
 /// [`write`] caller asks for it with this `version_minor` in a partition 1 header.
@@ -87,6 +87,14 @@ const _: () = assert!(raw::VERSION_MINOR >= SCAN_CELLS_MINOR);
 /// (spec §8.11.9): a [`write`] caller asks for it with this `version_minor`.
 pub const LAS_ORDER_MINOR: u16 = 11;
 const _: () = assert!(raw::VERSION_MINOR >= LAS_ORDER_MINOR);
+/// The minor version from which a scan-order chunk may take the shot layout (spec §8.10.2):
+/// asked for as [`SCAN_LAYOUTS_MINOR`] is.
+pub const SCAN_SHOTS_MINOR: u16 = 12;
+const _: () = assert!(raw::VERSION_MINOR >= SCAN_SHOTS_MINOR);
+/// The minor version from which a scan-order file's `rfin` section may name ring filter 1 (spec
+/// §10.5); [`write`] stamps it for a partition 1 file with a refinement filter.
+pub const SCAN_REFINEMENT_MINOR: u16 = 13;
+const _: () = assert!(raw::VERSION_MINOR >= SCAN_REFINEMENT_MINOR);
 
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
 pub const TAG_INDEX: [u8; 4] = *b"CIDX";
@@ -295,6 +303,8 @@ impl Header {
             .with_if(Feature::ScanLayouts, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_LAYOUTS_MINOR)
             .with_if(Feature::ScanCells, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_CELLS_MINOR)
             .with_if(Feature::LasOrder, a(ATTR_LAS_FIELDS) && self.version_minor >= LAS_ORDER_MINOR)
+            .with_if(Feature::ScanShots, self.partition == PARTITION_SCAN && self.version_minor >= SCAN_SHOTS_MINOR)
+            .with_if(Feature::ScanRefinement, self.partition == PARTITION_SCAN && refined)
             .with_if(Feature::Records, self.partition == PARTITION_RECORDS)
     }
 

@@ -32,13 +32,18 @@ pub enum Feature {
     ScanCells,
     /// LAS fields coded in each chunk's acquisition order, a path over its points (spec §8.11.9).
     LasOrder,
+    /// Scan-order chunks in the shot layout: azimuth in whole shot steps (spec §8.10.2).
+    ScanShots,
+    /// Scan-order points moved within their cells by ring filter 1 (spec §10.5): an `rfin`
+    /// section in a scan-order file.
+    ScanRefinement,
     /// Partition 2: the records layout, chunks of consecutive source points in their order (spec §8.12).
     Records,
 }
 
 /// Every feature with the minor version that brought it, oldest first. Format 1.1 (the first
 /// release) is everything else: grid partition, direct and learned voxels, intensity, LAS metadata.
-pub const FEATURES: [(Feature, u16); 13] = [
+pub const FEATURES: [(Feature, u16); 15] = [
     (Feature::Refinement, 2),
     (Feature::DensityTable, 3),
     (Feature::IntensityByCell, 4),
@@ -51,7 +56,9 @@ pub const FEATURES: [(Feature, u16); 13] = [
     (Feature::ScanLayouts, 9),
     (Feature::ScanCells, 10),
     (Feature::LasOrder, 11),
-    (Feature::Records, 12),
+    (Feature::ScanShots, 12),
+    (Feature::ScanRefinement, 13),
+    (Feature::Records, 14),
 ];
 
 /// The oldest minor version a writer stamps (1.0 was a pre-release).

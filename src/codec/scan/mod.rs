@@ -3,17 +3,21 @@
 //! predicted from the same beam's previous shot, as G-PCC's predictive geometry does. Two layouts
 //! find that shot: [`lag`] (1.7), a fixed number of points back, and [`beams`] (1.9), the beam each
 //! point names, from a table of the sensor's beams that the encoder finds in the sweep
-//! ([`sensor`]). A 1.9 chunk names its layout; a 1.7 chunk has the lag layout.
+//! ([`sensor`]). A 1.9 chunk names its layout; a 1.7 chunk has the lag layout. The shot layout
+//! ([`shots`], 1.12) is the lag layout with each azimuth a whole number of shot steps.
 
 pub mod beams;
 mod cells;
 pub mod lag;
+pub mod ring_filter;
 mod search;
 pub mod sensor;
+mod shots;
 
 pub use cells::{cell_position, centre_cell, grid_cells, reconstruct_cell, sin_cos};
 pub use lag::MAX_LAG;
 pub use search::CentreSearch;
+pub use shots::{input_steps, ShotParams};
 
 use crate::entropy::{Coder, Decoder, Encoder, IntModel, UIntModel};
 
@@ -219,6 +223,8 @@ pub(crate) struct Coded {
     pub points: Vec<Spherical>,
     pub intensity: Option<Vec<u16>>,
     pub cells: Option<Vec<[i64; 3]>>,
+    /// Which points are one ring, for the ring filter (spec §10.5).
+    pub rings: ring_filter::Rings,
     corrections: cells::Corrections,
 }
 
@@ -229,6 +235,7 @@ impl Coded {
             points: Vec::with_capacity(n),
             intensity: src.has_intensity().then(|| Vec::with_capacity(n)),
             cells: cells.then(|| Vec::with_capacity(n)),
+            rings: ring_filter::Rings::Lag(1),
             corrections: cells::Corrections::new(cells),
         }
     }
@@ -266,6 +273,8 @@ pub enum Layout {
     Lag = 0,
     /// Each point names its beam, from the chunk's table of beams.
     Beams = 1,
+    /// The lag layout with azimuths in whole shot steps (1.12).
+    Shots = 4,
 }
 
 /// The sensor's beams as the encoder found them, for one chunk: the table (each beam's elevation
@@ -283,21 +292,24 @@ pub struct ChunkBeams<'a> {
 pub(crate) enum Choice<'a> {
     Lag(usize),
     Beams(ChunkBeams<'a>),
+    Shots(ShotParams),
 }
 
 /// What a scan-order chunk names before its points (spec §8.10): nothing (1.7: the lag layout),
-/// its layout (1.9), or its layout and whether it codes cells (1.10).
+/// its layout (1.9), its layout and whether it codes cells (1.10), or also the shot layout (1.12).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Frame {
     Unframed,
     Layouts,
     Cells,
+    Shots,
 }
 
 impl Frame {
     /// What the chunks of a file of minor version `minor` name.
     pub fn of_minor(minor: u16) -> Frame {
         match minor {
+            m if m >= crate::container::SCAN_SHOTS_MINOR => Frame::Shots,
             m if m >= crate::container::SCAN_CELLS_MINOR => Frame::Cells,
             m if m >= crate::container::SCAN_LAYOUTS_MINOR => Frame::Layouts,
             _ => Frame::Unframed,
@@ -305,8 +317,9 @@ impl Frame {
     }
 }
 
-/// Spec §8.10: a chunk: its centre, then (framed) its layout code (the layout, plus 2 for a cells
-/// chunk in a 1.10 file), then its points about that centre. `choice` is the encoder's, and `src`
+/// Spec §8.10: a chunk: its centre, then (framed) its layout code (the lag or beam layout, plus 2
+/// for a cells chunk in a 1.10 file; 4 the shot layout, 5 with cells, in a 1.12 file), then its
+/// points about that centre. `choice` is the encoder's, and `src`
 /// has cells when the encoder codes them (the decoder reads both).
 fn code_chunk<C: Coder>(
     c: &mut C,
@@ -325,37 +338,55 @@ fn code_chunk<C: Coder>(
     let layout = match choice {
         Choice::Lag(_) => Layout::Lag,
         Choice::Beams(_) => Layout::Beams,
+        Choice::Shots(_) => Layout::Shots,
     };
     let cells = matches!(src, Source::Points(_, _, Some(_)));
-    debug_assert!(!cells || frame == Frame::Cells);
+    debug_assert!(!cells || frame >= Frame::Cells);
+    debug_assert!(layout != Layout::Shots || frame == Frame::Shots);
     let code = match frame {
         Frame::Unframed => Layout::Lag as u64,
-        _ => c.uint(&mut UIntModel::default(), layout as u64 + 2 * cells as u64),
+        _ => c.uint(
+            &mut UIntModel::default(),
+            layout as u64 + cells as u64 * if layout == Layout::Shots { 1 } else { 2 },
+        ),
     };
-    let most = if frame == Frame::Cells { 4 } else { 2 };
-    let cells = code >= 2;
+    let most = match frame {
+        Frame::Unframed | Frame::Layouts => 2,
+        Frame::Cells => 4,
+        Frame::Shots => 6,
+    };
+    let cells = matches!(code, 2 | 3 | 5);
+    let unread = ShotParams { lag: 1, step: 0 };
     let coded = match (code, choice) {
         (code, _) if code >= most => Err(format!("unknown layout {code}")),
         (0 | 2, Choice::Lag(lag)) => lag::code_points(c, src, lag, cells),
         (0 | 2, _) => lag::code_points(c, src, 1, cells),
+        (4 | 5, Choice::Shots(p)) => shots::code_points(c, src, p, cells),
+        (4 | 5, _) => shots::code_points(c, src, unread, cells),
         (_, Choice::Beams(b)) => beams::code_points(c, src, Some(b), cells),
         (_, _) => beams::code_points(c, src, None, cells),
     };
     Ok((centre, coded?))
 }
 
-/// Codes a chunk with the encoder's `choice`; valid points cannot fail.
-fn encode_chunk(centre: [f64; 3], src: Source, frame: Frame, choice: Choice) -> Vec<u8> {
+/// Codes a chunk with the encoder's `choice`; valid points cannot fail. Also returns its rings
+/// (spec §10.5).
+fn encode_chunk(centre: [f64; 3], src: Source, frame: Frame, choice: Choice) -> (Vec<u8>, ring_filter::Rings) {
     let mut enc = Encoder::new();
     let coded = code_chunk(&mut enc, centre, frame, choice, src);
-    debug_assert!(coded.is_ok_and(|(_, c)| Some(&c.points[..]) == src.points()), "{choice:?}");
-    enc.finish()
+    debug_assert!(coded.as_ref().is_ok_and(|(_, c)| Some(&c.points[..]) == src.points()), "{choice:?}");
+    (enc.finish(), coded.map_or(ring_filter::Rings::Lag(1), |(_, c)| c.rings))
 }
 
-/// Codes the encoder's chunk `src` (which has cells only with `frame` [`Frame::Cells`]) about
-/// `centre`: in the beam layout with `beams`, else in the lag layout with the reference encoder's
-/// lag.
-pub(crate) fn encode_chunk_as(centre: [f64; 3], src: Source, frame: Frame, beams: Option<ChunkBeams>) -> Vec<u8> {
+/// Codes the encoder's chunk `src` (which has cells only with `frame` [`Frame::Cells`] or later)
+/// about `centre`: in the beam layout with `beams`, else in the lag layout with the reference
+/// encoder's lag. Also returns the chunk's rings (spec §10.5).
+pub(crate) fn encode_chunk_as(
+    centre: [f64; 3],
+    src: Source,
+    frame: Frame,
+    beams: Option<ChunkBeams>,
+) -> (Vec<u8>, ring_filter::Rings) {
     let choice = match beams {
         Some(b) => Choice::Beams(b),
         None => Choice::Lag(lag::choose_lag(src.points().unwrap_or_default())),
@@ -363,39 +394,54 @@ pub(crate) fn encode_chunk_as(centre: [f64; 3], src: Source, frame: Frame, beams
     encode_chunk(centre, src, frame, choice)
 }
 
+/// Codes the encoder's chunk `src` about `centre` in the shot layout (a 1.12 chunk) with the
+/// reference encoder's parameters, from `input` (the lag and the input's azimuth differences at
+/// that lag, [`input_steps`]) when given. Also returns the chunk's rings (spec §10.5).
+pub(crate) fn encode_chunk_shots(
+    centre: [f64; 3],
+    src: Source,
+    input: Option<(usize, &[f64])>,
+) -> (Vec<u8>, ring_filter::Rings) {
+    let params = ShotParams::choose(src.points().unwrap_or_default(), input);
+    encode_chunk(centre, src, Frame::Shots, Choice::Shots(params))
+}
+
 /// Codes a chunk in the lag layout: its centre, then (`framed`, in a 1.9 file) its layout, then
 /// its points about that centre, each with its quantised intensity when given. Unframed, the chunk
 /// is a 1.7 chunk.
 pub fn encode_chunk_lag(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>, framed: bool) -> Vec<u8> {
     let frame = if framed { Frame::Layouts } else { Frame::Unframed };
-    encode_chunk_as(centre, Source::Points(points, intensity, None), frame, None)
+    encode_chunk_as(centre, Source::Points(points, intensity, None), frame, None).0
 }
 
 /// Codes a chunk of a 1.9 file in the beam layout: its centre, its layout, its table of beams,
 /// then its points about that centre.
 pub fn encode_chunk_beams(centre: [f64; 3], points: &[Spherical], intensity: Option<&[u16]>, b: ChunkBeams) -> Vec<u8> {
-    encode_chunk_as(centre, Source::Points(points, intensity, None), Frame::Layouts, Some(b))
+    encode_chunk_as(centre, Source::Points(points, intensity, None), Frame::Layouts, Some(b)).0
 }
 
 /// A decoded chunk: its points' positions (metres) and quantised intensities.
 pub type DecodedChunk = (Vec<[f64; 3]>, Option<Vec<u16>>);
 
-/// Decodes a chunk of `n` points at `step` of a file whose chunks are framed as `frame`; the
-/// error says what was wrong and at which point.
+/// Decodes a chunk of `n` points at `step` of a file whose chunks are framed as `frame`, with
+/// `ring` the points moved by ring filter 1 (spec §10.5; not the points of a cells chunk, which
+/// are their cells); the error says what was wrong and at which point.
 pub fn decode_chunk(
     payload: &[u8],
     n: usize,
     intensity: bool,
     frame: Frame,
     step: f64,
+    ring: Option<&ring_filter::RingFilter>,
 ) -> Result<DecodedChunk, String> {
     let (centre, coded) = decode_points(payload, n, intensity, frame)?;
-    let positions = match &coded.cells {
-        Some(cells) => {
+    let positions = match (&coded.cells, ring) {
+        (Some(cells), _) => {
             let at = centre_cell(centre, step)?;
             cells.iter().map(|&c| cell_position(at, c, step)).collect()
         }
-        None => coded.points.iter().map(|&p| position(centre, p, step)).collect(),
+        (None, Some(f)) => f.positions(centre, &coded.points, &coded.rings, step),
+        (None, None) => coded.points.iter().map(|&p| position(centre, p, step)).collect(),
     };
     Ok((positions, coded.intensity))
 }
@@ -448,7 +494,7 @@ mod tests {
             assert!(fraction.iter().all(|f| (-128..128).contains(f)));
         }
         let src = Source::Points(&points, None, Some(&cells));
-        let bytes = encode_chunk_as([0.0; 3], src, Frame::Cells, None);
+        let bytes = encode_chunk_as([0.0; 3], src, Frame::Cells, None).0;
         let (_, back) = decode_points(&bytes, points.len(), false, Frame::Cells).unwrap();
         assert_eq!(back.cells, Some(cells.clone()));
         // A 1.9 reader knows no cells: layout 2 is unknown to it.
@@ -564,8 +610,115 @@ mod tests {
         assert!(err.contains("the payload ends within point"), "{err}");
     }
 
+    /// A 16-beam room scanned ring after ring as KITTI's HDL-64E files are: 1200 shots a turn,
+    /// two shots a point and one about every seventh, and returns dropped at random (one in 11).
+    fn skipping_rings() -> Vec<[f64; 3]> {
+        let mut seed = 5u64;
+        let mut shots = Vec::new();
+        for beam in 0..16 {
+            let (mut shot, mut i) = (beam % 3, 0);
+            while shot < 1200 {
+                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                if (seed >> 33) % 11 != 0 {
+                    shots.push((beam, shot as f64 / 2.0));
+                }
+                shot += if i % 7 == 6 { 1 } else { 2 };
+                i += 1;
+            }
+        }
+        room_shots(&shots)
+    }
+
+    #[test]
+    fn the_shot_layout_round_trips_skipped_shots_and_dropped_returns() {
+        let positions = skipping_rings();
+        for step in [0.001, 0.01] {
+            let points: Vec<Spherical> = positions.iter().map(|&p| quantise(p, step).unwrap()).collect();
+            let intensity: Vec<u16> = (0..points.len()).map(|i| (i * 7 % 90) as u16).collect();
+            let lag = lag::choose_lag(&points);
+            let input = input_steps(&positions, [0.0; 3], lag);
+            let params = ShotParams::choose(&points, Some((lag, &input)));
+            // Half the median azimuth difference: one shot, 2π / 1200 rad.
+            let shot = std::f64::consts::TAU / 1200.0 * (1u64 << FINE_BITS) as f64;
+            assert!((params.step as f64 - shot).abs() < 0.01 * shot, "{params:?} vs {shot}");
+            let src = Source::Points(&points, Some(&intensity), None);
+            let by_shots = encode_chunk_shots([0.0; 3], src, Some((lag, &input))).0;
+            let by_lag = encode_chunk_as([0.0; 3], src, Frame::Layouts, None).0;
+            // Measured (with the intensities): 10 206 against 11 339 bytes at 1 mm.
+            assert!(by_shots.len() < by_lag.len(), "step {step}: {} vs {} bytes", by_shots.len(), by_lag.len());
+            // The decoder's state (shot-count runs, the running elevation) follows the encoder's.
+            let (_, back) = decode_points(&by_shots, points.len(), true, Frame::Shots).unwrap();
+            assert_eq!((back.points, back.intensity), (points.clone(), Some(intensity.clone())));
+            // The encoder's own step (from the quantised points) decodes too.
+            let own = encode_chunk_shots([0.0; 3], src, None).0;
+            assert_eq!(decode_points(&own, points.len(), true, Frame::Shots).unwrap().1.points, points);
+            // Every truncation is an error, never a panic.
+            for len in 0..by_shots.len() {
+                assert!(decode_points(&by_shots[..len], points.len(), true, Frame::Shots).is_err(), "{len}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_shot_chunk_with_cells_gives_its_cells_back() {
+        let step = 0.001;
+        let cells: Vec<[i64; 3]> = skipping_rings().iter().map(|p| p.map(|v| (v / step).round() as i64)).collect();
+        let points: Vec<Spherical> =
+            cells.iter().map(|k| quantise(k.map(|v| v as f64 * step), step).unwrap()).collect();
+        let bytes = encode_chunk_shots([0.0; 3], Source::Points(&points, None, Some(&cells)), None).0;
+        let (_, back) = decode_points(&bytes, points.len(), false, Frame::Shots).unwrap();
+        assert_eq!((back.points, back.cells), (points.clone(), Some(cells)));
+        // A 1.10 or 1.11 reader (cells, no shot layout) knows no layout 5.
+        let err = decode_points(&bytes, points.len(), false, Frame::Cells).unwrap_err();
+        assert!(err.contains("unknown layout 5"), "{err}");
+    }
+
+    /// A shot-layout chunk's centre (zero), layout code and parameters as given, then nothing.
+    fn shot_header(layout: u64, lag_less_one: u64, step: i64, source: u64) -> Vec<u8> {
+        let mut e = Encoder::new();
+        (0..192).for_each(|_| {
+            e.raw_bit(false);
+        });
+        e.uint(&mut UIntModel::default(), layout);
+        e.uint(&mut UIntModel::default(), lag_less_one);
+        e.int(&mut IntModel::default(), step);
+        e.uint(&mut UIntModel::default(), source);
+        e.finish()
+    }
+
+    #[test]
+    fn hostile_shot_parameters_are_errors_that_name_them() {
+        let err = |bytes: &[u8], frame| decode_points(bytes, 10, false, frame).unwrap_err();
+        assert!(err(&shot_header(4, 0, 1000, 0), Frame::Cells).contains("unknown layout 4"));
+        assert!(err(&shot_header(6, 0, 1000, 0), Frame::Shots).contains("unknown layout 6"));
+        assert!(err(&shot_header(4, 1 << 16, 1000, 0), Frame::Shots).contains("lag 65537 is over 65536"));
+        let e = err(&shot_header(4, 0, (1 << 26) + 1, 0), Frame::Shots);
+        assert!(e.contains("shot step 67108865 is outside ±2^26"), "{e}");
+        assert!(err(&shot_header(5, 0, 1000, 2), Frame::Shots).contains("unknown elevation source 2"));
+        // The parameters and no point: the payload ends within point 0.
+        assert!(err(&shot_header(4, 0, 1000, 1), Frame::Shots).contains("the payload ends within point 0"));
+        // Cut within the parameters: the error says so (or, before them, within the centre).
+        let whole = shot_header(4, 0, 123_456, 1);
+        for len in 0..whole.len() {
+            assert!(decode_points(&whole[..len], 10, false, Frame::Shots).is_err(), "{len}");
+        }
+        // Shot steps whose angle is over 2^27 units: an error at the point.
+        let mut e = Encoder::new();
+        (0..192).for_each(|_| {
+            e.raw_bit(false);
+        });
+        e.uint(&mut UIntModel::default(), 4);
+        e.uint(&mut UIntModel::default(), 0);
+        e.int(&mut IntModel::default(), 1 << 20);
+        e.uint(&mut UIntModel::default(), 0);
+        e.int(&mut IntModel::default(), 100); // the range residual of point 0
+        e.int(&mut IntModel::default(), 1 << 8); // its shot steps: 2^28 units
+        let e = decode_points(&e.finish(), 10, false, Frame::Shots).unwrap_err();
+        assert!(e.contains("point 0: 256 shot steps of 1048576 is over 2^27"), "{e}");
+    }
+
     fn lag_chunk(points: &[Spherical], lag: usize) -> Vec<u8> {
-        encode_chunk([0.0; 3], Source::Points(points, None, None), Frame::Unframed, Choice::Lag(lag))
+        encode_chunk([0.0; 3], Source::Points(points, None, None), Frame::Unframed, Choice::Lag(lag)).0
     }
 
     #[test]
