@@ -154,6 +154,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 pick(&ours[2]) / n as f64
             );
         }
+        // The records layout (src/codec/las_records.rs): every point in source order, positions
+        // and attributes, then the LAS fields in the same order (the "PCT source" column).
+        let record_opts =
+            pct::codec::EncodeOptions { step: meta.finest_scale(), las_fields: true, ..Default::default() };
+        let record_bits = pct::codec::las_records::cost(&cloud, &record_opts);
+        let line: Vec<String> = pct::codec::las_records::FIELD_NAMES
+            .iter()
+            .zip(record_bits)
+            .map(|(name, b)| format!("{name} {:.2}", b / n as f64))
+            .collect();
+        let records_total = record_bits.iter().sum::<f64>() + ours[0].iter().sum::<f64>();
+        println!(
+            "  records layout, bits/point: {}; with the LAS fields {:.2} ({:.3} of LAZ)",
+            line.join(", "),
+            records_total / n as f64,
+            records_total / 8.0 / laz_full as f64
+        );
         // Speed: the field coder over the chunks, against laz of the whole records.
         let t = Instant::now();
         let coded: Vec<Vec<u8>> = chunked
@@ -193,6 +210,28 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let t = Instant::now();
         let back = pct::codec::decode(&file, &pct::codec::DecodeOptions::default())?;
         let pct_dec_s = t.elapsed().as_secs_f64();
+        // Region queries: the chunks 60 squares of 50 m (spread over the tile) meet, in this file
+        // and on the grid (1.11).
+        let grid_file =
+            pct::codec::encode(&cloud, &pct::codec::EncodeOptions { keep_order: Some(false), ..opts.clone() })?;
+        let met = |file: &[u8]| -> Result<(f64, usize), Box<dyn std::error::Error>> {
+            let c = pct::container::parse(file, &Budget::new(Limits::default()))?;
+            let (lo, hi) = (c.header.bbox_min, c.header.bbox_max);
+            let mut total = 0;
+            for k in 0..60u32 {
+                let f = |a: usize, m: u32| f64::from((k * m + 7 * a as u32) % 60) / 60.0;
+                let at: [f64; 2] = std::array::from_fn(|a| lo[a] + f(a, [7, 13][a]) * (hi[a] - lo[a] - 50.0).max(0.0));
+                let region =
+                    pct::codec::region::Region::new([at[0], at[1], lo[2]], [at[0] + 50.0, at[1] + 50.0, hi[2]])?;
+                total += c.chunks.iter().filter(|ch| region.may_hold(&c.header, &ch.entry)).count();
+            }
+            Ok((total as f64 / 60.0, c.chunks.len()))
+        };
+        let ((here, of), (grid, grid_of)) = (met(&file)?, met(&grid_file)?);
+        println!(
+            "  a 50 x 50 m square meets {here:.1} of {of} chunks (on the grid {grid:.1} of {grid_of}); grid file {} bytes",
+            grid_file.len()
+        );
         assert_eq!(back.cloud.len(), n);
         // Exact: the decoded tile written as LAS has the source's records (every byte of every
         // record, as the `las` crate reads both), and the same ones in the same order within each

@@ -271,7 +271,7 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
     };
     let (_, info, size) = encode(&[]);
     assert!(
-        info.contains(".pct 1.11") && info.contains("classification:  yes") && info.contains("returns:         yes"),
+        info.contains(".pct 1.14") && info.contains("classification:  yes") && info.contains("returns:         yes"),
         "{info}"
     );
     // The fixture's colours: 8-bit values in LAS's 16-bit fields.
@@ -290,7 +290,7 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
         (&["--max-version", "1.4"][..], "1.4", "(classification, returns, classification flags, colour, GPS time"),
         (
             &["--no-classification", "--no-returns", "--no-flags", "--no-colour"],
-            "1.11",
+            "1.14",
             "the points' classification, returns, classification flags, colour are not",
         ),
     ] {
@@ -302,10 +302,12 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
         assert!(said.contains(lost), "{extra:?}: {said}");
     }
     for (extra, version, lost) in [
-        (&["--no-classification"][..], "1.11", "the points' classification are not (--no-classification)"),
-        (&["--no-returns"], "1.11", "the points' returns are not (--no-returns)"),
-        (&["--no-flags"], "1.11", "the points' classification flags are not (--no-flags)"),
-        (&["--no-colour"], "1.11", "the points' colour are not (--no-colour)"),
+        (&["--no-classification"][..], "1.14", "the points' classification are not (--no-classification)"),
+        (&["--no-returns"], "1.14", "the points' returns are not (--no-returns)"),
+        (&["--no-flags"], "1.14", "the points' classification flags are not (--no-flags)"),
+        (&["--no-colour"], "1.14", "the points' colour are not (--no-colour)"),
+        // Before the records layout (1.14) the grid, each chunk in its acquisition order (1.11).
+        (&["--max-version", "1.11"], "1.11", "the LAS header and its VLRs are kept"),
         // Before the acquisition order (1.11) the LAS fields in chunk order, as 1.8 coded them.
         (&["--max-version", "1.10"], "1.8", "the LAS header and its VLRs are kept"),
         (&["--max-version", "1.5"], "1.5", "(colour, GPS time"),
@@ -869,7 +871,8 @@ fn pct_info_takes_several_files_and_prints_json() {
     let (a, b) = (dir.path().join("a.pct"), dir.path().join("b.pct"));
     ok(bin("pct-enc").arg(SAMPLE).arg("-o").arg(&a));
     let las = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
-    ok(bin("pct-enc").arg(&las).arg("-o").arg(&b).arg("--no-scan"));
+    // The grid (before the records layout of 1.14), whose voxel modes pct-info lists.
+    ok(bin("pct-enc").arg(&las).arg("-o").arg(&b).args(["--no-scan", "--max-version", "1.11"]));
     let text = String::from_utf8(ok(bin("pct-info").arg(&a).arg(&b)).stdout).unwrap();
     assert!(text.contains(&format!("file:            {}\n", a.display())), "{text}");
     assert!(text.contains(&format!("file:            {}\n", b.display())), "{text}");
@@ -1205,7 +1208,7 @@ fn without_o_and_stdout_redirected_the_output_is_said_to_be_beside_the_input() {
 #[test]
 fn keep_order_decodes_in_the_input_order() {
     // The HDL-32E fixture is written column after column: by default it comes back in its
-    // sensor's order (spec §8.10.2), with --keep-order in its own.
+    // sensor's order (spec §8.10.3), with --keep-order in its own.
     let input = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/ply/hdl32e_head4000.ply");
     let dir = tmp();
     let (pct, ply) = (dir.path().join("h.pct"), dir.path().join("h.ply"));
@@ -1223,14 +1226,19 @@ fn keep_order_decodes_in_the_input_order() {
         let near = |(p, q): (&[f64; 3], &[f64; 3])| (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>() <= 1e-4;
         assert_eq!(source.positions.iter().zip(&back.positions).all(near), in_order, "{flags:?}");
     }
+    // Without scan order, or for a LAS tile's fields (beyond scan order), the records layout:
+    // also in the input's order.
     let out = dir.path().join("x.pct");
-    let err = misused(bin("pct-enc").arg(&input).arg("-o").arg(&out).args(["--keep-order", "--no-scan"]));
-    assert!(err.contains("--keep-order") && err.contains("--no-scan"), "{err}");
-    let err = misused(bin("pct-enc").arg(&input).arg("-o").arg(&out).args(["--keep-order", "--max-version", "1.6"]));
-    assert!(err.contains("--keep-order needs scan order"), "{err}");
-    // A LAS tile's fields are beyond scan order: an error, and no output.
     let las = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/las/1.2-with-color.las");
-    let err = fails(bin("pct-enc").arg(&las).arg("-o").arg(&out).arg("--keep-order"));
-    assert!(err.contains("keep_order") && err.contains("attributes beyond intensity"), "{err}");
+    for (input, flags) in [(&input, &["--keep-order", "--no-scan"][..]), (&las, &["--keep-order"][..])] {
+        ok(bin("pct-enc").arg(input).arg("-o").arg(&out).arg("-f").args(flags));
+        let info = String::from_utf8(ok(bin("pct-info").arg(&out)).stdout).unwrap();
+        assert!(info.lines().any(|l| l.starts_with("partition:") && l.contains("records")), "{flags:?}: {info}");
+    }
+    std::fs::remove_file(&out).unwrap();
+    let err = misused(bin("pct-enc").arg(&input).arg("-o").arg(&out).args(["--keep-order", "--max-version", "1.13"]));
+    assert!(err.contains("--keep-order needs the records layout") && err.contains("1.14"), "{err}");
+    let err = misused(bin("pct-enc").arg(&input).arg("-o").arg(&out).args(["--keep-order", "--merge-duplicates"]));
+    assert!(err.contains("--keep-order") && err.contains("--merge-duplicates"), "{err}");
     assert!(!out.exists());
 }

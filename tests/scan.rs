@@ -1,5 +1,5 @@
 //! Scan order (spec §8.10): a sweep's points in the input's order (partition 1) or in its
-//! sensor's order (partition 2, §8.10.2), in spherical coordinates about the sensor.
+//! sensor's order (partition 3, §8.10.3), in spherical coordinates about the sensor.
 #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
 
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -34,7 +34,8 @@ fn a_sweep_at_a_fine_step_is_coded_in_its_own_order_and_smaller() {
         // intensity, against 23.7 / 13.7 / 11.0 on the grid.
         assert!((scan.len() as f64) < 0.8 * grid.len() as f64, "step {step}: {} vs {} bytes", scan.len(), grid.len());
         let file = container::parse(&scan, &Budget::new(Limits::default())).unwrap();
-        assert_eq!(file.header.version_minor, 7);
+        // The lag layout (1.7), or the shot layout (1.12) where that is smaller.
+        assert!([7, container::SCAN_SHOTS_MINOR].contains(&file.header.version_minor), "step {step}");
         assert_eq!(file.header.chunk_count as usize, cloud.len().div_ceil(4096));
         assert!(file.chunks.iter().all(|c| c.entry.voxel_count == 1));
 
@@ -69,9 +70,13 @@ fn the_grid_is_kept_where_scan_order_does_not_apply() {
     let grid = |o: &EncodeOptions, c: &PointCloud, why: &str| {
         assert_eq!(partition(&encode(c, o).unwrap()), PARTITION_GRID, "{why}");
     };
-    // At 5 cm the refined grid file has the lower error and scan order the fewer bits (13 %):
-    // with no weight on rate the grid wins, by default scan order.
-    grid(&EncodeOptions { step: 0.05, rd_lambda: 0.0, ..Default::default() }, &cloud, "refined, no weight on rate");
+    // At 5 cm the refined grid file has a lower error than the unfiltered scan-order file, which
+    // has the fewer bits (13 %): with no weight on rate the grid wins, by default scan order. With
+    // ring filter 1 (spec §10.5) the scan-order file has the lower error too.
+    let unfiltered = EncodeOptions { step: 0.05, rd_lambda: 0.0, scan_refine: false, ..Default::default() };
+    grid(&unfiltered, &cloud, "refined, no weight on rate");
+    let filtered = EncodeOptions { scan_refine: true, ..unfiltered };
+    assert_eq!(partition(&encode(&cloud, &filtered).unwrap()), PARTITION_SCAN, "ring filter, no weight on rate");
     let refined = EncodeOptions { step: 0.05, ..Default::default() };
     assert_eq!(partition(&encode(&cloud, &refined).unwrap()), PARTITION_SCAN);
     grid(&EncodeOptions { merge_duplicates: true, ..opts(0.05) }, &cloud, "merged");
@@ -128,11 +133,13 @@ fn scan_headers_are_checked() {
     // Partition 1 came with 1.7.
     let e = edited_scan_file(|b| b[10] = 6).unwrap_err().to_string();
     assert!(e.contains("partition") && e.contains("1.7"), "{e}");
-    // Partition 2 came with 1.12.
-    let e = edited_scan_file(|b| b[36] = 2).unwrap_err().to_string();
-    assert!(e.contains("partition") && e.contains("2 (scan order, the sensor's order)") && e.contains("1.12"), "{e}");
+    // Partition 3 (the sensor's order) came with 1.15, partition 2 (records) with 1.14.
     let e = edited_scan_file(|b| b[36] = 3).unwrap_err().to_string();
-    assert!(e.contains("unknown partition kind 3"), "{e}");
+    assert!(e.contains("partition") && e.contains("3 (scan order, the sensor's order)") && e.contains("1.15"), "{e}");
+    let e = edited_scan_file(|b| b[36] = 4).unwrap_err().to_string();
+    assert!(e.contains("unknown partition kind 4"), "{e}");
+    let e = edited_scan_file(|b| b[36] = 2).unwrap_err().to_string();
+    assert!(e.contains("2 (records) in a 1.7 file") && e.contains("1.14"), "{e}");
     // Scan order carries intensity only.
     let e = edited_scan_file(|b| b[37] |= 8).unwrap_err().to_string();
     assert!(e.contains("attributes") && e.contains("intensity only"), "{e}");
@@ -253,13 +260,13 @@ fn assert_same_points_within(cloud: &PointCloud, file: &[u8], step: f64) {
 #[test]
 fn sweeps_not_written_ring_after_ring_are_coded_in_their_sensors_order() {
     // Measured at 1 cm with intensities (chunks of 4096), bytes a point in the sensor's order
-    // (1.12) / in the input's order (`scan_sensor_order: false`, as 1.11 codes them) / the grid,
-    // against 1.123 for the sweep ring after ring (1.7): dropped returns 1.254 / 1.423 / 1.781,
+    // (1.15) / in the input's order (`scan_sensor_order: false`, as 1.14 codes them) / the grid,
+    // against 1.123 for the sweep ring after ring (1.7), before the shot layout and ring filter 1: dropped returns 1.254 / 1.423 / 1.781,
     // Pandar64-like 1.292 / 1.481 / 1.875, staggered 1.156 / 1.344 / 1.718, dual returns
     // 0.675 / 0.750 / 0.863 (for twice the points), shuffled 1.131 / the grid 1.718.
     let cloud = sweep();
     let ring_major = encode(&cloud, &opts(0.01)).unwrap();
-    assert_eq!((partition(&ring_major), version(&ring_major)), (PARTITION_SCAN, 7));
+    assert_eq!((partition(&ring_major), version(&ring_major)), (PARTITION_SCAN, container::SCAN_SHOTS_MINOR));
     let per_point = |f: &[u8], c: &PointCloud| f.len() as f64 / c.len() as f64;
     for (what, c) in other_orders() {
         let file = encode(&c, &opts(0.01)).unwrap();
@@ -272,11 +279,11 @@ fn sweeps_not_written_ring_after_ring_are_coded_in_their_sensors_order() {
             per_point(&grid, &c),
             per_point(&ring_major, &cloud)
         );
-        assert_eq!((partition(&file), version(&file)), (PARTITION_SCAN_SENSOR_ORDER, 12), "{what}");
-        // A 1.11 file (`--max-version 1.11`) keeps the input's order, as 1.11 coded it.
-        let allowed = container::version::features_allowed(11);
-        let as_1_11 = encode(&c, &opts(0.01).within(allowed)).unwrap();
-        assert!(as_1_11 == input_order, "{what}");
+        assert_eq!((partition(&file), version(&file)), (PARTITION_SCAN_SENSOR_ORDER, 15), "{what}");
+        // A 1.14 file (`--max-version 1.14`) keeps the input's order, as 1.14 coded it.
+        let allowed = container::version::features_allowed(14);
+        let as_1_14 = encode(&c, &opts(0.01).within(allowed)).unwrap();
+        assert!(as_1_14 == input_order, "{what}");
         assert!(file.len() < input_order.len() && file.len() < grid.len(), "{what}");
         // Within 17 % of the ring-major sweep's bytes a point (dual returns: 63 %, the second
         // return almost free); the input's order is 20 to 53 % above it, dual returns 67 %.
@@ -288,24 +295,29 @@ fn sweeps_not_written_ring_after_ring_are_coded_in_their_sensors_order() {
 
 #[test]
 fn keep_order_codes_in_the_input_order() {
+    let keep = |o: EncodeOptions| EncodeOptions { keep_order: Some(true), ..o };
     for (what, c) in other_orders() {
-        let keep = EncodeOptions { keep_order: true, ..opts(0.01) };
-        let file = encode(&c, &keep).unwrap();
+        let file = encode(&c, &keep(opts(0.01))).unwrap();
         assert_eq!(partition(&file), PARTITION_SCAN, "{what}");
         assert_in_order_within(&c, &file, 0.01);
     }
-    // Where scan order cannot code the cloud, an error that says why.
+    // Where scan order cannot code the cloud (attributes beyond intensity, scan order off, a
+    // point 2^24 steps or more from the sensor), the records layout, also in the input's order.
     let cloud = sweep();
     let classified = PointCloud { classification: Some(vec![2; cloud.len()]), ..cloud.clone() };
-    let e = encode(&classified, &EncodeOptions { keep_order: true, ..opts(0.01) }).unwrap_err().to_string();
-    assert!(e.contains("keep_order") && e.contains("attributes beyond intensity"), "{e}");
-    let e = encode(&cloud, &EncodeOptions { keep_order: true, merge_duplicates: true, ..opts(0.05) }).unwrap_err();
-    assert!(e.to_string().contains("merged duplicates"), "{e}");
     let mut spread = cloud.clone();
     spread.positions.push([4.0e4, 0.0, 0.0]);
     spread.intensity.as_mut().unwrap().push(0.0);
-    let e = encode(&spread, &EncodeOptions { keep_order: true, ..opts(0.001) }).unwrap_err().to_string();
-    assert!(e.contains("2^24 steps"), "{e}");
+    let no_scan = EncodeOptions { scan: false, ..opts(0.01) };
+    for (what, c, o) in
+        [("classified", &classified, opts(0.01)), ("no scan", &cloud, no_scan), ("spread", &spread, opts(0.001))]
+    {
+        let file = encode(c, &keep(o.clone())).unwrap();
+        assert_eq!(partition(&file), container::PARTITION_RECORDS, "{what}");
+        assert_in_order_within(c, &file, o.step);
+    }
+    let e = encode(&cloud, &keep(EncodeOptions { merge_duplicates: true, ..opts(0.05) })).unwrap_err();
+    assert!(e.to_string().contains("merged duplicates"), "{e}");
 }
 
 #[test]
@@ -316,12 +328,12 @@ fn a_beam_layout_file_survives_truncation_and_flipped_bytes() {
         intensity: cloud.intensity.map(|v| v[..6000].to_vec()),
         ..Default::default()
     };
-    let file = encode(&cloud, &EncodeOptions { chunk_points: 3000, keep_order: true, ..opts(0.01) }).unwrap();
-    assert_eq!(version(&file), container::SCAN_LAYOUTS_MINOR);
+    let file = encode(&cloud, &EncodeOptions { chunk_points: 3000, keep_order: Some(true), ..opts(0.01) }).unwrap();
+    assert_eq!(partition(&file), PARTITION_SCAN);
     assert_survives_damage(&file);
-    // In the sensor's order (1.12).
+    // In the sensor's order (1.15).
     let file = encode(&cloud, &EncodeOptions { chunk_points: 3000, ..opts(0.01) }).unwrap();
-    assert_eq!((partition(&file), version(&file)), (PARTITION_SCAN_SENSOR_ORDER, 12));
+    assert_eq!((partition(&file), version(&file)), (PARTITION_SCAN_SENSOR_ORDER, 15));
     assert_survives_damage(&file);
 }
 
@@ -387,13 +399,15 @@ fn a_sweep_on_its_own_grid_decodes_to_its_own_floats() {
     let at_mm = EncodeOptions { step: 0.001, ..Default::default() };
     let file = encode(&cloud, &at_mm).unwrap();
     assert_eq!(partition(&file), PARTITION_SCAN);
-    assert_eq!(version(&file), container::SCAN_CELLS_MINOR);
+    // Cells (1.10), in the shot layout (1.12) where that is smaller.
+    assert!(version(&file) >= container::SCAN_CELLS_MINOR);
     assert_eq!(float_mismatches(&cloud, &file), 0);
     assert_eq!(decode(&file, &DecodeOptions::default()).unwrap().cloud.intensity, cloud.intensity);
     // Spherical reconstruction (1.7) misses most of them, for a few bits less: measured
     // (`pct-enc --precision 0.001 --no-intensity [--max-version 1.9]` on this file) 12.40
     // against 12.16 bits a point.
     let geometry = |o: &EncodeOptions| encode(&cloud, &EncodeOptions { intensity: false, ..o.clone() }).unwrap();
+    let at_mm = EncodeOptions { scan_shots: false, ..at_mm };
     let (cells, spherical) = (geometry(&at_mm), geometry(&EncodeOptions { scan_cells: false, ..at_mm.clone() }));
     assert_eq!(version(&spherical), 7);
     assert!(float_mismatches(&cloud, &spherical) > cloud.len() / 2);
@@ -411,6 +425,6 @@ fn a_sweep_on_its_own_grid_decodes_to_its_own_floats() {
 fn a_cells_file_survives_truncation_and_flipped_bytes() {
     let cloud = kitti_raw();
     let file = encode(&cloud, &EncodeOptions { step: 0.001, chunk_points: 3000, ..Default::default() }).unwrap();
-    assert_eq!(version(&file), container::SCAN_CELLS_MINOR);
+    assert!(version(&file) >= container::SCAN_CELLS_MINOR);
     assert_survives_damage(&file);
 }

@@ -214,11 +214,11 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             // (`keep_order`): the file is 1.9.
             "scan-beams",
             scan_beams(),
-            EncodeOptions { step: 0.01, threads: 1, refine: None, keep_order: true, ..Default::default() },
+            EncodeOptions { step: 0.01, threads: 1, refine: None, keep_order: Some(true), ..Default::default() },
         ),
         (
-            // The sensor's order (spec §8.10.2): `scan-beams` as the encoder codes it by default,
-            // beam after beam, each beam's shots by azimuth. The file is 1.12, `partition` 2.
+            // The sensor's order (spec §8.10.3): `scan-beams` as the encoder codes it by default,
+            // beam after beam, each beam's shots by azimuth. The file is 1.15, `partition` 3.
             "scan-sensor-order",
             scan_beams(),
             EncodeOptions { step: 0.01, threads: 1, refine: None, ..Default::default() },

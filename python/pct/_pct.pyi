@@ -46,8 +46,8 @@ class Options(TypedDict, total=False):
     no_scan: bool
     """Never code in scan order, only in the voxel grid."""
     keep_order: bool
-    """Decode in the input's order: scan order with the points as they came (an error where scan
-    order cannot code the cloud)."""
+    """Decode in the input's order: scan order with the points as they came for a sweep scan
+    order can code, the records layout (spec 8.12) for any other input."""
     strict: bool
     """Raise ValueError on non-finite coordinates instead of dropping those points."""
     threads: int

@@ -60,8 +60,9 @@ struct Args {
     /// spread over its surface.
     #[arg(long)]
     merge_duplicates: bool,
-    /// Put every direct point back at its cell's centre: no refinement filter (spec §10.1) and no
-    /// density table (§10.3), a file any 1.x reader decodes to the same points.
+    /// Put every direct point back at its cell's centre: no refinement filter (spec §10.1), no
+    /// density table (§10.3) and no ring filter (§10.5), a file any 1.x reader decodes to the same
+    /// points.
     #[arg(long)]
     no_refine: bool,
     /// The newest format version to write, for readers that know no newer one: 1.9 codes no
@@ -95,16 +96,17 @@ struct Args {
     /// in rate-distortion terms (fewer bits for about the same error).
     #[arg(long)]
     no_scan: bool,
-    /// Decode in the input's order: code in scan order with the points in the order they came
-    /// (spec §8.10), even where the grid or the sensor's order (beam after beam, spec §8.10.2)
-    /// would be smaller. By default a sweep may come back in either of those orders. An error for
-    /// an input scan order cannot code (attributes beyond intensity, a point 2^24 steps or more
-    /// from the sensor).
-    #[arg(long, conflicts_with_all = ["no_scan", "merge_duplicates"])]
+    /// Decode in the input's order: the decoded file lists the points as the input did. A sweep
+    /// that scan order can code is coded so with its points in the order they came (spec §8.10),
+    /// even where the grid or the sensor's order (beam after beam, spec §8.10.3) would be smaller;
+    /// any other input takes the records layout (spec §8.12), larger than the voxel grid's, with
+    /// no learned transform and no refinement. A LAS/LAZ input at its own scale takes the records
+    /// layout by default (its records then come back exact and in order).
+    #[arg(long, conflicts_with = "merge_duplicates")]
     keep_order: bool,
     /// Turn off every part whose weights were fitted on training data: the refinement filters
-    /// (spec §10.1; with them the density table, §10.3) and the learned transform, so that what
-    /// they gain can be measured.
+    /// (spec §10.1; with them the density table, §10.3), scan order's ring filter (§10.5) and the
+    /// learned transform, so that what they gain can be measured.
     #[arg(long, conflicts_with_all = ["code_len", "model"])]
     no_learned: bool,
     /// Reject input with non-finite coordinates instead of dropping those points.
@@ -278,6 +280,9 @@ fn mode_counts(pct: &[u8], opts: &EncodeOptions, h: &pct::container::Header) -> 
         return Ok("coded in scan order (spec §8.10), which costs less here than voxels: no voxel went to the \
                    learned transform"
             .into());
+    }
+    if h.partition == pct::container::PARTITION_RECORDS {
+        return Ok("coded in the records layout (spec §8.12): every point in the input's order, no voxels".into());
     }
     let options = pct::codec::DecodeOptions {
         threads: opts.threads,

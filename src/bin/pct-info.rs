@@ -169,7 +169,15 @@ impl Report<'_> {
 
     fn refinement(&self) -> String {
         match self.file.refine {
+            Some(pct::codec::scan::ring_filter::FILTER_RING_1)
+                if self.file.header.is_scan() && self.file.header.version_minor >= container::SCAN_REFINEMENT_MINOR =>
+            {
+                "ring filter 1 (spec §10.5): points moved within their cells from their ring neighbours".to_string()
+            }
             _ if self.file.header.is_scan() => "none (scan order has no cells: spec §8.10)".to_string(),
+            _ if self.file.header.partition == container::PARTITION_RECORDS => {
+                "none (the records layout codes each point's cell exactly: spec §8.12)".to_string()
+            }
             None => "none (points at their cells' centres)".to_string(),
             Some(id) if pct::codec::refine::Filter::get(id).is_some() => format!("filter {id} (spec §10.1)"),
             Some(id) => format!("filter {id}, unknown to this build: ignored"),
@@ -219,8 +227,15 @@ impl Report<'_> {
             _ if h.partition == container::PARTITION_SCAN_SENSOR_ORDER => {
                 let _ = writeln!(
                     out,
-                    "partition:       scan order (§8.10.2): the points in their sensor's order (beam after beam, \
+                    "partition:       scan order (§8.10.3): the points in their sensor's order (beam after beam, \
                      each by azimuth), not the input's, in spherical coordinates about the sensor"
+                );
+            }
+            _ if h.partition == container::PARTITION_RECORDS => {
+                let _ = writeln!(
+                    out,
+                    "partition:       records (§8.12): the points in the input's order, each predicted from \
+                     the ones before it"
                 );
             }
             Ok(d) => {
@@ -368,7 +383,9 @@ impl Report<'_> {
         let triple = |v: [f64; 3]| Json::Arr(v.into_iter().map(Json::Num).collect());
         let present = |yes: bool, v: Json| if yes { v } else { Json::Null };
         let modes = match self.decoded {
-            Ok(d) if !h.is_scan() => Json::Obj(vec![("direct", int(d.modes[0])), ("learned", int(d.modes[1]))]),
+            Ok(d) if h.partition == container::PARTITION_GRID => {
+                Json::Obj(vec![("direct", int(d.modes[0])), ("learned", int(d.modes[1]))])
+            }
             _ => Json::Null,
         };
         let classes = self.class_counts().into_iter().map(|(c, k)| {
@@ -528,6 +545,7 @@ impl std::fmt::Display for Json {
 fn partition_name(partition: u8) -> &'static str {
     match partition {
         container::PARTITION_SCAN => "scan",
+        container::PARTITION_RECORDS => "records",
         container::PARTITION_SCAN_SENSOR_ORDER => "scan_sensor_order",
         _ => "grid",
     }

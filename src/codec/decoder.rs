@@ -9,9 +9,11 @@ use super::grid::{unmorton, Geometry};
 use super::mode::{MODE_DIRECT, MODE_LEARNED};
 use super::parallel::{parallel_map, worker_count};
 use super::refine::placement::Placement;
-use super::{direct, las_fields, las_order, learned, refine, region, scan, DecodeError, DecodeOptions, Decoded};
+use super::{
+    direct, las_fields, las_order, las_records, learned, refine, region, scan, DecodeError, DecodeOptions, Decoded,
+};
 use crate::cloud::{PointCloud, ALL_ATTRIBUTE_BYTES, POSITION_BYTES};
-use crate::container::{self, ContainerError, Header};
+use crate::container::{self, ContainerError, Header, PARTITION_GRID, PARTITION_RECORDS};
 use crate::entropy::Decoder;
 use crate::learned::Model;
 use crate::limits::{Budget, SharedReserve};
@@ -93,13 +95,22 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
     let refine_bytes = if filter.is_some() { 32 + 24 + 8 + 24 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 }
         + if density.is_some() { POSITION_BYTES + ALL_ATTRIBUTE_BYTES } else { 0 };
     // Spec §8.11.9: a chunk's acquisition order.
-    let order_bytes = if h.has_las_fields() && h.version_minor >= container::LAS_ORDER_MINOR {
-        las_order::SCRATCH_BYTES_PER_POINT
-    } else {
-        0
-    };
+    let order_bytes =
+        if h.partition == PARTITION_GRID && h.has_las_fields() && h.version_minor >= container::LAS_ORDER_MINOR {
+            las_order::SCRATCH_BYTES_PER_POINT
+        } else {
+            0
+        };
+    // Spec §10.5: ring filter 1 in a scan-order file of 1.13 or later (earlier, an unknown filter).
+    let ring_filter = (h.is_scan()
+        && h.version_minor >= container::SCAN_REFINEMENT_MINOR
+        && file.refine == Some(scan::ring_filter::FILTER_RING_1)
+        && !opts.skip_refinement)
+        .then(scan::ring_filter::RingFilter::get)
+        .flatten();
+    let ring_bytes = if ring_filter.is_some() { scan::ring_filter::SCRATCH_BYTES_PER_POINT } else { 0 };
     let per_chunk = largest
-        .saturating_mul(POSITION_BYTES + ALL_ATTRIBUTE_BYTES + 12 + 12 + refine_bytes + order_bytes)
+        .saturating_mul(POSITION_BYTES + ALL_ATTRIBUTE_BYTES + 12 + 12 + refine_bytes + order_bytes + ring_bytes)
         .saturating_add(shape.scratch_cells(largest).saturating_mul(12));
     budget.charge("chunk scratch", per_chunk, worker_count(opts.threads, chunks.len()) as u64)?;
     let model = resolve_model(&h.model_hash, opts.model.as_ref())?;
@@ -117,6 +128,7 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
         model: model.as_deref(),
         refinement: filter.map(|f| ChunkRefinement { filter: f, expansion: expansion.as_ref(), reserve: &reserve }),
         refine_threads,
+        ring_filter,
         las_extra_bytes: opts.limits.max_alloc_bytes / worker_count(opts.threads, chunks.len()).max(1) as u64,
     };
     let parts = parallel_map(&chunks, opts.threads, |(i, c)| {
@@ -181,14 +193,64 @@ pub(super) struct ChunkRefinement<'a> {
 }
 
 /// Spec §8.10, §10.4: a scan-order chunk's points, placed about its centre, with their intensities.
-pub(super) fn decode_scan_chunk(chunk: &container::Chunk, h: &Header) -> Result<ChunkPoints, String> {
+/// With `ring_filter`, its points are moved within their cells (spec §10.5).
+pub(super) fn decode_scan_chunk(
+    chunk: &container::Chunk,
+    h: &Header,
+    ring_filter: Option<&scan::ring_filter::RingFilter>,
+) -> Result<ChunkPoints, String> {
     let n = chunk.entry.point_count as usize;
     let frame = scan::Frame::of_minor(h.version_minor);
-    let (positions, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity(), frame, h.step)?;
+    let (positions, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity(), frame, h.step, ring_filter)?;
     let mut values = DecodedValues::with_capacity(h, 0);
     values.intensity =
         intensity.map(|v| v.into_iter().map(|q| dequantise_intensity(h.intensity_min, h.intensity_step, q)).collect());
     Ok(ChunkPoints { positions, values, modes: [0; 3], las_fields: None })
+}
+
+/// Spec §8.12: a records chunk's points in their order, each within the chunk's indexed box, with
+/// their attributes and LAS fields; `max_extra_bytes`: the most its extra bytes may take.
+pub(super) fn decode_records_chunk(
+    chunk: &container::Chunk,
+    h: &Header,
+    max_extra_bytes: u64,
+) -> Result<ChunkPoints, String> {
+    let e = &chunk.entry;
+    let n = e.point_count as usize;
+    let mut dec = Decoder::new(chunk.payload);
+    let attributes = Attributes::of_header(h);
+    let mut walk = las_records::RecordWalk::new(attributes);
+    let mut positions = Vec::with_capacity(n);
+    let mut values = DecodedValues::with_capacity(h, n);
+    let cells = h.voxel_cells.map(i64::from);
+    for k in 0..n {
+        let p = walk.point(&mut dec, &las_records::RecordPoint::default());
+        let q = p.cell;
+        if (0..3).any(|a| {
+            q[a] < 0 || q[a] / cells[a] < i64::from(e.voxel_min[a]) || q[a] / cells[a] > i64::from(e.voxel_max[a])
+        }) {
+            return Err(format!(
+                "point {k} at cell ({}, {}, {}) lies outside the chunk's indexed box",
+                q[0], q[1], q[2]
+            ));
+        }
+        if p.values.colour.iter().any(|&c| c > attributes.colour_max) {
+            return Err(format!("point {k}: colour {:?} above {}", p.values.colour, attributes.colour_max));
+        }
+        if dec.overrun() {
+            return Err(format!("point {k}: the range-coded stream ends early"));
+        }
+        positions.push(std::array::from_fn(|a| h.origin[a] + q[a] as f64 * h.step));
+        values.push(h, p.values);
+    }
+    let las_fields = match h.has_las_fields() {
+        true => match las_fields::decode(&mut dec, n, max_extra_bytes)? {
+            (_, true) => return Err("LAS fields to reorder by GPS time in the records' own order".into()),
+            fields => Some(fields),
+        },
+        false => None,
+    };
+    Ok(ChunkPoints { positions, values, modes: [0; 3], las_fields })
 }
 
 /// Bytes a point added by the density table costs while its chunk is placed: its position in
@@ -206,6 +268,8 @@ pub(super) struct ChunkDecoder<'a> {
     pub(super) refinement: Option<ChunkRefinement<'a>>,
     /// Threads the refinement of one chunk may use (the result is the same).
     pub(super) refine_threads: usize,
+    /// Ring filter 1, in a scan-order file that names it (spec §10.5).
+    pub(super) ring_filter: Option<&'a scan::ring_filter::RingFilter>,
     /// The most bytes of LAS extra bytes one chunk may decode to (spec §8.11, §9.2).
     pub(super) las_extra_bytes: u64,
 }
@@ -220,7 +284,10 @@ impl ChunkDecoder<'_> {
         let e = &chunk.entry;
         let n = e.point_count as usize;
         if h.is_scan() {
-            return decode_scan_chunk(chunk, h).map(Some).map_err(err);
+            return decode_scan_chunk(chunk, h, self.ring_filter).map(Some).map_err(err);
+        }
+        if h.partition == PARTITION_RECORDS {
+            return decode_records_chunk(chunk, h, self.las_extra_bytes).map(Some).map_err(err);
         }
         let mut dec = Decoder::new(chunk.payload);
         let learned_models = match (model, h.learned_quant) {
@@ -437,6 +504,9 @@ mod tests {
             model: None,
             refinement,
             refine_threads: 1,
+            ring_filter: (c.refine == Some(scan::ring_filter::FILTER_RING_1))
+                .then(scan::ring_filter::RingFilter::get)
+                .flatten(),
             las_extra_bytes: u64::MAX,
         };
         coder.decode(i, &chunk).map(|p| p.unwrap())

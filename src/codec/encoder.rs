@@ -3,7 +3,7 @@
 //! scan-order file (spec §8.10) when it is better.
 
 use super::attribute_coder::{code_attributes, PointKind};
-use super::attributes::{Attributes, PointValues, Quantised};
+use super::attributes::{Attributes, PointValues, Quantisation, Quantised};
 use super::chunk::ChunkModels;
 use super::grid::{cut_chunks, merge_duplicates, sorted_points, unmorton, Geometry, SortedPoint};
 use super::mode::{
@@ -13,12 +13,12 @@ use super::mode::{
 use super::parallel::{parallel_map, worker_count};
 use super::refine::density::density_table;
 use super::refine::placement::{refine_sse, refined_positions, RefineSse};
-use super::{direct, las_fields, las_order, learned, refine, scan, EncodeError, EncodeOptions};
+use super::{direct, las_fields, las_order, las_records, learned, refine, scan, EncodeError, EncodeOptions};
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
-    self, Header, LearnedQuant, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID, PARTITION_SCAN,
-    PARTITION_SCAN_SENSOR_ORDER,
+    self, Header, LearnedQuant, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID, PARTITION_RECORDS,
+    PARTITION_SCAN, PARTITION_SCAN_SENSOR_ORDER,
 };
 use crate::entropy::{Cost, Encoder};
 use crate::learned::Model;
@@ -34,7 +34,7 @@ pub(super) const REFINE_MIN_GAIN: f64 = 0.05;
 /// a choice of scan order that holds whether their bytes are this fraction lower or higher is
 /// made without coding them.
 const GRID_ESTIMATE_MARGIN: f64 = 0.2;
-/// The sweep in its sensor's order (spec §8.10.2) is kept without coding the file in the input's
+/// The sweep in its sensor's order (spec §8.10.3) is kept without coding the file in the input's
 /// order where it costs under this fraction of the bits a point of the input's order's sample
 /// (whose short runs cost a little more than a whole file's chunks).
 const SENSOR_ORDER_SURE: f64 = 0.9;
@@ -49,11 +49,31 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             &untrained
         }
     };
+    // Kept in the input's order: in scan order or the records layout, neither with learned voxels.
+    let keep = opts.keep_order == Some(true);
+    let unlearned;
+    let opts = match keep && opts.learned.is_some() {
+        false => opts,
+        true => {
+            unlearned = EncodeOptions { learned: None, ..opts.clone() };
+            &unlearned
+        }
+    };
     let cells = check(cloud, opts)?;
     let (lo, hi) = cloud.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
     check_extent(lo, hi, cells, opts.step)?;
+    if records_layout(cloud, opts)? {
+        return encode_records(cloud, &EncodeOptions { learned: None, ..opts.clone() }, lo, hi, cells);
+    }
     let shape = direct::Shape::new(cells);
     let (mut values, quantisation, attributes) = Quantised::of(cloud, opts);
+    let las = LasCoding::of(cloud, opts, values.returns.is_some())?;
+    // Scan order codes positions and at most an intensity, point by point (spec §8.10), and no
+    // learned voxel: with a model offered, only coding every chunk tells whether any is learned.
+    let scan_possible = opts.scan && !opts.merge_duplicates && !attributes.beyond_intensity() && las.is_none();
+    if keep && !scan_possible {
+        return encode_records(cloud, opts, lo, hi, cells);
+    }
     let mut order = sorted_points(
         &cloud.positions,
         lo,
@@ -88,7 +108,6 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         return Err(EncodeError::TooManyPoints(cloud.len()));
     }
     let quant = opts.learned_quant.unwrap_or_else(|| learned::default_quant(opts.step));
-    let las = LasCoding::of(cloud, opts, values.returns.is_some())?;
     let coder = ChunkCoder {
         shape,
         geometry: Geometry { origin: lo, step: opts.step, cells },
@@ -98,18 +117,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         attributes,
         las: las.as_ref(),
     };
-    // Scan order codes positions and at most an intensity, point by point (spec §8.10), and no
-    // learned voxel: with a model offered, only coding every chunk tells whether any is learned.
-    let scan_possible = opts.scan && !opts.merge_duplicates && !attributes.beyond_intensity() && las.is_none();
     let lazy = scan_possible && opts.learned.is_none();
-    if opts.keep_order && !scan_possible {
-        let reason = match () {
-            _ if !opts.scan => "scan order is off",
-            _ if opts.merge_duplicates => "merged duplicates are not the input's points",
-            _ => "the cloud has attributes beyond intensity, which scan order does not code",
-        };
-        return Err(keep_order_error(reason.into()));
-    }
     // Where scan order is tried, the refinement is measured on the sampled chunks only when the
     // file needs it: a sweep whose scan-order file wins whatever the grid's D never measures it.
     let code = |k: usize, refine_threads: usize| {
@@ -178,21 +186,11 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         },
         voxel_count,
         chunk_count: chunks.len() as u32,
-        partition: PARTITION_GRID,
-        attributes: attributes.header_bits() | if las.is_some() { container::ATTR_LAS_FIELDS } else { 0 },
-        source_format: opts.source_format,
-        origin: lo,
-        bbox_min: lo,
-        bbox_max: hi,
-        step: opts.step,
-        voxel_cells: cells,
-        intensity_min: quantisation.intensity_min,
-        intensity_step: quantisation.intensity_step,
-        colour_bits: quantisation.colour_bits,
         // Only a file that holds learned voxels needs (and names) the model: a decoder without it
         // can still read a file where every voxel chose direct coding.
         model_hash: model.map_or([0; 32], |m| m.hash()),
         learned_quant: model.map(|_| quant),
+        ..cloud_header(opts, (lo, hi), cells, &quantisation, attributes, las.is_some())
     };
     let spreads = || refine().and_then(refine::Filter::get).is_some_and(|f| f.spreads());
     let density = (opts.density && !merged_runs.is_empty() && spreads())
@@ -240,12 +238,13 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     }
     let intensity = values.intensity.as_deref();
     let Some((scan, scan_sse)) = encode_scan(cloud, opts, &header, &mut grid, intensity, search) else {
-        return match opts.keep_order {
-            true => Err(keep_order_error(format!("a point is 2^24 steps of {} m or more from the sensor", opts.step))),
+        // A point 2^24 steps or more from the sensor: scan order cannot code the sweep.
+        return match keep {
+            true => encode_records(cloud, opts, lo, hi, cells),
             false => Ok(grid.into_file()),
         };
     };
-    if opts.keep_order {
+    if keep {
         return Ok(scan);
     }
     // Spec §8.10 (informative): the file of lower D + λ R, D the summed squared distance of each
@@ -274,12 +273,108 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     Ok(if grid.scan_passes(scan_wins) { scan } else { grid.into_file() })
 }
 
-/// Why `keep_order` cannot be kept: only scan order in the input's order decodes in it.
-fn keep_order_error(reason: String) -> EncodeError {
-    EncodeError::InvalidOption {
-        option: "keep_order",
-        reason: format!("only scan order (spec §8.10) keeps the input's order, and here {reason}"),
+/// What a grid file's header and a records file's share: the cloud's box, grid and attributes
+/// (with its LAS fields where `las`), no points, chunks or model yet.
+fn cloud_header(
+    opts: &EncodeOptions,
+    (lo, hi): ([f64; 3], [f64; 3]),
+    cells: [u32; 3],
+    quantisation: &Quantisation,
+    attributes: Attributes,
+    las: bool,
+) -> Header {
+    Header {
+        version_minor: 0,
+        point_count: 0,
+        voxel_count: 0,
+        chunk_count: 0,
+        partition: PARTITION_GRID,
+        attributes: attributes.header_bits() | if las { container::ATTR_LAS_FIELDS } else { 0 },
+        source_format: opts.source_format,
+        origin: lo,
+        bbox_min: lo,
+        bbox_max: hi,
+        step: opts.step,
+        voxel_cells: cells,
+        intensity_min: quantisation.intensity_min,
+        intensity_step: quantisation.intensity_step,
+        colour_bits: quantisation.colour_bits,
+        model_hash: [0; 32],
+        learned_quant: None,
     }
+}
+
+/// Whether `opts` put `cloud` in the records layout (spec §8.12; see [`EncodeOptions::keep_order`]).
+fn records_layout(cloud: &PointCloud, opts: &EncodeOptions) -> Result<bool, EncodeError> {
+    match opts.keep_order {
+        Some(true) if opts.merge_duplicates => Err(EncodeError::InvalidOption {
+            option: "keep_order",
+            reason: "merged duplicates have no input order to keep".into(),
+        }),
+        // A sweep that scan order can code keeps its order in scan order; which one it is shows
+        // once its attributes are known (see `encode`).
+        Some(true) => Ok(!opts.scan),
+        Some(false) => Ok(false),
+        None => Ok(!opts.merge_duplicates
+            && opts.learned.is_none()
+            && opts.las_fields
+            && cloud.las_fields.is_some()
+            && cloud.las.as_ref().is_some_and(|m| opts.step <= m.finest_scale())),
+    }
+}
+
+/// Spec §8.12: the cloud in the records layout, chunks of `opts.chunk_points` consecutive
+/// points, each indexed with the box of the voxels its points lie in, coded in parallel (the
+/// bytes do not depend on the threads).
+fn encode_records(
+    cloud: &PointCloud,
+    opts: &EncodeOptions,
+    lo: [f64; 3],
+    hi: [f64; 3],
+    cells: [u32; 3],
+) -> Result<Vec<u8>, EncodeError> {
+    let (values, quantisation, mut attributes) = Quantised::of(cloud, opts);
+    // Intensities by cell (attribute bit 2) are the grid's: a record's is predicted from the records before it.
+    attributes.by_cell = false;
+    let las = LasCoding::of(cloud, opts, values.returns.is_some())?;
+    let grid = las_records::cells_of(cloud, opts.step);
+    let n = cloud.len();
+    let size = opts.chunk_points.clamp(1, u32::MAX as usize);
+    let runs: Vec<std::ops::Range<usize>> = (0..n).step_by(size).map(|s| s..(s + size).min(n)).collect();
+    let coded = parallel_map(&runs, opts.threads, |run| {
+        let mut enc = Encoder::new();
+        let mut walk = las_records::RecordWalk::new(attributes);
+        let mut entry = IndexEntry {
+            section_offset: 0,
+            voxel_count: 1,
+            point_count: run.len() as u32,
+            voxel_min: [u32::MAX; 3],
+            voxel_max: [0; 3],
+        };
+        for i in run.clone() {
+            let point = las_records::RecordPoint { cell: grid[i], values: values.at(i as u32) };
+            let coded = walk.point(&mut enc, &point);
+            debug_assert_eq!(coded, point, "the encoder's values are in range");
+            // Cells lie in 0..2^41 (`check_extent`): their voxels fit u32.
+            let voxel: [u32; 3] = std::array::from_fn(|a| (grid[i][a] / i64::from(cells[a])) as u32);
+            entry.voxel_min = std::array::from_fn(|a| entry.voxel_min[a].min(voxel[a]));
+            entry.voxel_max = std::array::from_fn(|a| entry.voxel_max[a].max(voxel[a]));
+        }
+        if let Some(l) = &las {
+            // In the records' own order: nothing for the decoder to reorder.
+            las_fields::encode(&mut enc, l.fields, &l.widths, false, run.clone());
+        }
+        (entry, enc.finish())
+    });
+    let header = Header {
+        version_minor: container::RECORDS_MINOR,
+        point_count: n as u64,
+        voxel_count: runs.len() as u64,
+        chunk_count: runs.len() as u32,
+        partition: PARTITION_RECORDS,
+        ..cloud_header(opts, (lo, hi), cells, &quantisation, attributes, las.is_some())
+    };
+    Ok(container::write(&header, cloud.las.as_ref(), None, None, &coded))
 }
 
 /// Sum over the voxels of `points` (sorted) of n log2 n, n the voxel's points.
@@ -413,18 +508,42 @@ fn sample_bytes(
     centre: [f64; 3],
     sensor: Option<&scan::sensor::Beams>,
     step: f64,
-) -> Option<usize> {
+    with_shots: bool,
+) -> Option<SampleBytes> {
     let n = cloud.len();
-    let mut bytes = 0;
+    let mut bytes = SampleBytes { best: 0, lag: 0, shots: 0 };
     for i in 0..8 {
         let s = i * (n - SAMPLE_RUN) / 7;
         let run = scan_quantise(&cloud.positions[s..s + SAMPLE_RUN], centre, step)?;
         let values = intensity.map(|v| &v[s..s + SAMPLE_RUN]);
         let by_lag = scan::encode_chunk_lag(centre, &run, values, false).len();
+        // Every other run in the shot layout, against the same runs in the lag layout.
+        let by_shots = (with_shots && i % 2 == 0).then(|| {
+            shot_chunk(&cloud.positions[s..s + SAMPLE_RUN], centre, scan::Source::Points(&run, values, None)).0.len()
+        });
+        let by_scan = by_shots.map_or(by_lag, |b| b.min(by_lag));
         let by_beams = sensor.map(|b| scan::encode_chunk_beams(centre, &run, values, b.chunk(s, s + SAMPLE_RUN)));
-        bytes += by_beams.map_or(by_lag, |b| b.len().min(by_lag));
+        bytes.best += by_beams.map_or(by_scan, |b| b.len().min(by_scan));
+        if let Some(b) = by_shots {
+            (bytes.lag, bytes.shots) = (bytes.lag + by_lag, bytes.shots + b);
+        }
     }
     Some(bytes)
+}
+
+/// The chunk of input points `positions` (their quantised points and what else `src` has) in the
+/// shot layout about `centre`, its step measured on the input (spec §8.10.2).
+fn shot_chunk(positions: &[[f64; 3]], centre: [f64; 3], src: scan::Source) -> (Vec<u8>, scan::ring_filter::Rings) {
+    let lag = scan::lag::choose_lag(src.points().unwrap_or_default());
+    scan::encode_chunk_shots(centre, src, Some((lag, &scan::input_steps(positions, centre, lag))))
+}
+
+/// What [`sample_bytes`] measured: the sample in the smallest layout of each run, and the runs
+/// coded in both the lag and the shot layouts in each of them.
+struct SampleBytes {
+    best: usize,
+    lag: usize,
+    shots: usize,
 }
 
 /// Points in spherical coordinates about `centre` (spec §8.10); `None` where one lies 2^24 steps
@@ -433,11 +552,11 @@ fn scan_quantise(points: &[[f64; 3]], centre: [f64; 3], step: f64) -> Option<Vec
     points.iter().map(|&p| scan::quantise([p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]], step)).collect()
 }
 
-/// The cloud in scan order (spec §8.10): in the input's order, or (partition 2, §8.10.2) in the
+/// The cloud in scan order (spec §8.10): in the input's order, or (partition 3, §8.10.3) in the
 /// order of the sensor's beams where that file is smaller and `opts` allows it. `None` when a
 /// point lies 2^24 steps or more from the centre, or where the checks against `grid_file` say
-/// scan order does not pay (never with `keep_order`). `searched`: the sensor search, when already
-/// run.
+/// scan order does not pay (never with `keep_order == Some(true)`). `searched`: the sensor
+/// search, when already run.
 fn encode_scan(
     cloud: &PointCloud,
     opts: &EncodeOptions,
@@ -453,7 +572,7 @@ fn encode_scan(
     let Searched { search, centre: refined } =
         searched.unwrap_or_else(|| search_sensor(cloud, (grid.bbox_min, grid.bbox_max), opts, false));
     let refine = || refined.unwrap_or_else(|| search.refine());
-    let keep = opts.keep_order;
+    let keep = opts.keep_order == Some(true);
     let sensor_order = opts.scan_sensor_order && opts.scan_layouts && !keep;
     // A sweep not written ring after ring searches by the beam layout's cost, and is sampled about
     // the centre that search ends at: its starts may be metres from the sensor. Where its best
@@ -474,23 +593,33 @@ fn encode_scan(
                 let start = search.rough();
                 let sensor = scan::sensor::find(&cloud.positions, start);
                 // A point too far from the start may not be from the centre the search ends at.
-                sample_bytes(cloud, intensity, start, sensor.as_ref(), opts.step)
-                    .is_some_and(|b| !grid_file.scan_passes(sample_within(b, START_SAMPLE_MAX)))
+                sample_bytes(cloud, intensity, start, sensor.as_ref(), opts.step, false)
+                    .is_some_and(|b| !grid_file.scan_passes(sample_within(b.best, START_SAMPLE_MAX)))
             }));
     if !input_order && !sensor_order {
         return None;
     }
     let beam_centre = (beam_ordered && input_order).then(refine);
     let sensor = beam_centre.and_then(|c| scan::sensor::find(&cloud.positions, c));
+    // The shot layout (1.12) where it is smaller: tried on every chunk of a small cloud (or one
+    // whose input order is not sampled), and on a large one decided by half the sample's runs
+    // (both layouts on every chunk would double the time).
+    let mut shots = if opts.scan_shots { Shots::Both } else { Shots::Never };
     // Bits a point of the sample in the input's order, where it is coded.
     let mut input_sample_bits = None;
-    if input_order && !keep && n >= 16 * SAMPLE_RUN {
+    if input_order && n >= 16 * SAMPLE_RUN {
         let rough = beam_centre.unwrap_or_else(|| search.rough());
-        let bytes = sample_bytes(cloud, intensity, rough, sensor.as_ref(), opts.step)?;
-        if !grid_file.scan_passes(sample_within(bytes, 1.3)) {
+        let with_shots = shots == Shots::Both;
+        let bytes = sample_bytes(cloud, intensity, rough, sensor.as_ref(), opts.step, with_shots)?;
+        if !keep && !grid_file.scan_passes(sample_within(bytes.best, 1.3)) {
             return None;
         }
-        input_sample_bits = Some((8 * bytes) as f64 / (8 * SAMPLE_RUN) as f64);
+        // One layout for every chunk: the shot layout where it is 1 % smaller.
+        if with_shots {
+            let smaller = bytes.shots as f64 <= 0.99 * bytes.lag as f64;
+            shots = if smaller { Shots::Only } else { Shots::Never };
+        }
+        input_sample_bits = Some((8 * bytes.best) as f64 / (8 * SAMPLE_RUN) as f64);
     }
     let centre = match input_order {
         true => beam_centre.unwrap_or_else(refine),
@@ -500,7 +629,9 @@ fn encode_scan(
         let order = b.sensor_order(&cloud.positions, centre);
         let positions: Vec<[f64; 3]> = order.iter().map(|&i| cloud.positions[i]).collect();
         let values: Option<Vec<u16>> = intensity.map(|v| order.iter().map(|&i| v[i]).collect());
-        scan_file(&positions, values.as_deref(), cloud, centre, Some(&b.permuted(&order)), opts, grid, true)
+        let beams = b.permuted(&order);
+        let coding = ScanCoding { sensor: Some(&beams), shots, sorted: true };
+        scan_file(&positions, values.as_deref(), cloud, centre, coding, opts, grid)
     };
     let mut sorted: Option<(Vec<u8>, f64)> = None;
     let starts: &[[f64; 3]] = match input_order {
@@ -523,7 +654,10 @@ fn encode_scan(
     let sorted_bits = sorted.as_ref().map(|s| (8 * s.0.len()) as f64 / n as f64);
     let sure = sorted_bits.zip(input_sample_bits).is_some_and(|(s, i)| s < SENSOR_ORDER_SURE * i);
     let kept = match input_order && !sure {
-        true => Some(scan_file(&cloud.positions, intensity, cloud, centre, sensor.as_ref(), opts, grid, false)?),
+        true => {
+            let coding = ScanCoding { sensor: sensor.as_ref(), shots, sorted: false };
+            Some(scan_file(&cloud.positions, intensity, cloud, centre, coding, opts, grid)?)
+        }
         false => None,
     };
     match (kept, sorted) {
@@ -533,24 +667,33 @@ fn encode_scan(
     }
 }
 
+/// How [`scan_file`] codes its chunks.
+#[derive(Clone, Copy)]
+struct ScanCoding<'a> {
+    /// The beams, for the beam layout where it is smaller.
+    sensor: Option<&'a scan::sensor::Beams>,
+    shots: Shots,
+    /// The points are in the sensor's order, not the input's (partition 3).
+    sorted: bool,
+}
+
 /// The scan-order file of the points at `positions` (in the order coded), with their quantised
 /// `intensity`, about `centre`: chunks of `chunk_points` consecutive points, each indexed with the
 /// box of the grid cells its decoded points fall in (clamped to the grid, which a decoded point may
-/// leave by up to 0.87 step: the region rule's margin of one step, §6.1, covers it), and each in
-/// the beam layout where `sensor` gives one and it is smaller. `sorted`: the points are in the
-/// sensor's order, not the input's (partition 2). Returns the file and the summed squared distance
-/// of each point to where it decodes; `None` when a point lies 2^24 steps or more from the centre.
-#[allow(clippy::too_many_arguments)]
+/// leave by up to 0.87 step: the region rule's margin of one step, §6.1, covers it), each in the
+/// layout `coding` allows that is smallest, and ring filter 1 named where it lowers the error.
+/// Returns the file and the summed squared distance of each point to where it decodes; `None`
+/// when a point lies 2^24 steps or more from the centre.
 fn scan_file(
     positions: &[[f64; 3]],
     intensity: Option<&[u16]>,
     cloud: &PointCloud,
     centre: [f64; 3],
-    sensor: Option<&scan::sensor::Beams>,
+    coding: ScanCoding,
     opts: &EncodeOptions,
     grid: &Header,
-    sorted: bool,
 ) -> Option<(Vec<u8>, f64)> {
+    let ScanCoding { sensor, shots, sorted } = coding;
     // On the input's own grid, each point's cell exactly (spec §10.4): its spherical coordinates
     // are then those of the cell.
     let cells = opts.scan_cells.then(|| scan::grid_cells(positions, opts.step)).flatten();
@@ -568,56 +711,98 @@ fn scan_file(
     let ranges: Vec<(usize, usize)> =
         (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();
     let grid_cells = grid.voxel_cells;
+    // Spec §10.5: ring filter 1, where it brings the decoded points closer to the input (cells
+    // chunks decode to the input's own cells, which it would only move).
+    let ring_filter = (opts.trained && opts.refine.is_some() && opts.scan_refine && cells.is_none())
+        .then(scan::ring_filter::RingFilter::get)
+        .flatten();
+    // A file that names the filter is a 1.13 file, and one in the sensor's order a 1.15 file,
+    // whose chunks name their layout: lag chunks are coded so at once where the filter may be
+    // named (it nearly always is) or always are.
     let (lag_frame, beam_frame) = match cells {
         Some(_) => (scan::Frame::Cells, scan::Frame::Cells),
-        None if sorted => (scan::Frame::Cells, scan::Frame::Cells),
+        None if sorted || ring_filter.is_some() => (scan::Frame::Layouts, scan::Frame::Layouts),
         None => (scan::Frame::Unframed, scan::Frame::Layouts),
     };
     let coded = parallel_map(&ranges, opts.threads, |&(s, e)| {
         let values = intensity.map(|v| &v[s..e]);
         let src = scan::Source::Points(&points[s..e], values, cells.as_ref().map(|c| &c[s..e]));
-        let by_lag = scan::encode_chunk_as(centre, src, lag_frame, None);
-        // The beam layout where it is smaller, counting the byte a 1.9 chunk may spend on its layout.
+        let by_shots = (shots != Shots::Never).then(|| shot_chunk(&positions[s..e], centre, src));
+        let by_lag = (shots != Shots::Only).then(|| scan::encode_chunk_as(centre, src, lag_frame, None));
+        // The smaller of the two (the lag layout at a tie), then the beam layout where it is
+        // smaller still, counting the byte a 1.9 chunk may spend on its layout.
+        let (layout, (bytes, rings)) = match (by_lag, by_shots) {
+            (Some(l), Some(t)) if t.0.len() < l.0.len() => (scan::Layout::Shots, t),
+            (Some(l), _) => (scan::Layout::Lag, l),
+            (None, Some(t)) => (scan::Layout::Shots, t),
+            (None, None) => (scan::Layout::Lag, scan::encode_chunk_as(centre, src, lag_frame, None)),
+        };
         let by_beams = sensor
             .map(|b| scan::encode_chunk_as(centre, src, beam_frame, Some(b.chunk(s, e))))
-            .filter(|b| b.len() < by_lag.len());
-        let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
-        let mut sse = 0.0;
-        for (i, &p) in points.iter().enumerate().take(e).skip(s) {
-            let x = match &cells {
+            .filter(|b| b.0.len() < bytes.len());
+        let (layout, (bytes, rings)) = by_beams.map_or((layout, (bytes, rings)), |b| (scan::Layout::Beams, b));
+        let plain: Vec<[f64; 3]> = (s..e)
+            .map(|i| match &cells {
                 Some(cells) => scan::cell_position(centre_cell, cells[i], opts.step),
-                None => scan::position(centre, p, opts.step),
-            };
-            sse += (0..3).map(|a| (x[a] - positions[i][a]).powi(2)).sum::<f64>();
-            for a in 0..3 {
-                let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
-                let v = (q / grid_cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
-                lo[a] = lo[a].min(v);
-                hi[a] = hi[a].max(v);
+                None => scan::position(centre, points[i], opts.step),
+            })
+            .collect();
+        let filtered = ring_filter.map(|f| f.positions(centre, &points[s..e], &rings, opts.step));
+        let measure = |decoded: &[[f64; 3]]| {
+            let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
+            let mut sse = 0.0;
+            for (x, p) in decoded.iter().zip(&positions[s..e]) {
+                sse += (0..3).map(|a| (x[a] - p[a]).powi(2)).sum::<f64>();
+                for a in 0..3 {
+                    let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
+                    let v = (q / grid_cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
+                    lo[a] = lo[a].min(v);
+                    hi[a] = hi[a].max(v);
+                }
             }
-        }
-        let entry =
-            IndexEntry { section_offset: 0, voxel_count: 1, point_count: (e - s) as u32, voxel_min: lo, voxel_max: hi };
-        (entry, by_lag, by_beams, sse)
+            let entry = IndexEntry {
+                section_offset: 0,
+                voxel_count: 1,
+                point_count: (e - s) as u32,
+                voxel_min: lo,
+                voxel_max: hi,
+            };
+            (entry, sse)
+        };
+        (measure(&plain), filtered.map(|f| measure(&f)), layout, bytes)
     });
-    let sse: f64 = coded.iter().map(|c| c.3).sum();
-    // A 1.9 file when any chunk takes the beam layout: then every chunk names its layout (as
-    // every chunk of a 1.10 file with cells, or of a 1.12 file in the sensor's order, does).
-    let layouts = coded.iter().any(|c| c.2.is_some());
+    // Named for the whole file when it lowers the summed squared error of the points to their input.
+    let plain_sse: f64 = coded.iter().map(|c| c.0 .1).sum();
+    let ring_sse: Option<f64> = coded.iter().map(|c| c.1.map(|m| m.1)).sum();
+    let ring = ring_sse.is_some_and(|r| r < plain_sse);
+    let sse = if ring { ring_sse.unwrap_or(plain_sse) } else { plain_sse };
+    // A 1.9 file when any chunk takes another layout than lag (1.12 for the shot layout, 1.13 with
+    // the ring filter): then every chunk names its layout (as every chunk of a 1.10 file with
+    // cells, or of a 1.15 file in the sensor's order, does).
+    let with_shots = coded.iter().any(|c| c.2 == scan::Layout::Shots);
+    let layouts = coded.iter().any(|c| c.2 != scan::Layout::Lag);
+    let framed = layouts || ring || sorted;
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded
         .into_iter()
         .zip(&ranges)
-        .map(|((entry, by_lag, by_beams, _), &(s, e))| match by_beams {
-            Some(bytes) => (entry, bytes),
-            None if layouts && lag_frame == scan::Frame::Unframed => {
-                (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), true))
+        .map(|((plain, filtered, layout, bytes), &(s, e))| {
+            let entry = match filtered {
+                Some((entry, _)) if ring => entry,
+                _ => plain.0,
+            };
+            match layout {
+                scan::Layout::Lag if cells.is_none() && framed != (lag_frame == scan::Frame::Layouts) => {
+                    (entry, scan::encode_chunk_lag(centre, &points[s..e], intensity.map(|v| &v[s..e]), framed))
+                }
+                _ => (entry, bytes),
             }
-            None => (entry, by_lag),
         })
         .collect();
     let header = Header {
         version_minor: match (&cells, layouts) {
             _ if sorted => container::SCAN_SENSOR_ORDER_MINOR,
+            _ if ring => container::SCAN_REFINEMENT_MINOR,
+            _ if with_shots => container::SCAN_SHOTS_MINOR,
             (Some(_), _) => container::SCAN_CELLS_MINOR,
             (None, true) => container::SCAN_LAYOUTS_MINOR,
             (None, false) => 0,
@@ -628,7 +813,18 @@ fn scan_file(
         attributes: if intensity.is_some() { ATTR_INTENSITY } else { 0 },
         ..grid.clone()
     };
-    Some((container::write(&header, cloud.las.as_ref(), None, None, &coded), sse))
+    let refine = ring.then_some(scan::ring_filter::FILTER_RING_1);
+    Some((container::write(&header, cloud.las.as_ref(), refine, None, &coded), sse))
+}
+
+/// Where a scan-order file tries the shot layout (spec §8.10.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Shots {
+    Never,
+    /// On every chunk beside the lag layout.
+    Both,
+    /// Instead of the lag layout (the sample found it smaller).
+    Only,
 }
 
 /// The points of one chunk: sorted entries whose indices refer to `positions` and `values`.

@@ -16,6 +16,7 @@ mod fold_hash;
 mod grid;
 pub mod las_fields;
 pub mod las_order;
+pub mod las_records;
 pub mod learned;
 mod mode;
 mod parallel;
@@ -111,6 +112,17 @@ pub struct EncodeOptions {
     /// fields in that order, where that is smaller (spec §8.11.9, 1.11); the decoder gives the
     /// points of such a chunk in that order. Off: the fields in chunk order, as 1.8 codes them.
     pub las_order: bool,
+    /// Decode in the input's order. The records layout (spec §8.12, partition 2, format 1.14):
+    /// chunks of consecutive input points, each coded in the input's order (every point decodes
+    /// where it was: the source order kept at no cost). `None` (the default): the records layout
+    /// for a cloud whose LAS fields are coded at its own scale or finer (an exact LAS archive),
+    /// the grid or scan order for the others; `Some(true)` (`pct-enc --keep-order`): a sweep that
+    /// scan order can code (`scan` on, attributes at most an intensity, every point under 2^24
+    /// steps from the sensor) in scan order with its points in the input's order, whatever the
+    /// grid or the sensor's order would cost; any other cloud in the records layout (positions on
+    /// the grid of `step`, no learned voxels, no refinement); `Some(false)`: never the records
+    /// layout. An error with `merge_duplicates`.
+    pub keep_order: Option<bool>,
     /// In scan order, let a chunk take the beam layout (spec §8.10.1, format 1.9) where that is
     /// smaller: each point predicted from its own beam's previous shot, for sweeps not written
     /// ring after ring. Off: every chunk in the lag layout, as 1.7 codes it.
@@ -119,20 +131,25 @@ pub struct EncodeOptions {
     /// 1000), code each point's cell exactly (spec §10.4, format 1.10): the decoded points are
     /// then the input's (lossless at the input's own grid). Off: spherical reconstruction, as 1.9.
     pub scan_cells: bool,
-    /// In scan order, also try the sweep in its sensor's order (spec §8.10.2, partition 2, format
-    /// 1.12): the points beam after beam, each beam's by azimuth, as the encoder finds the beams
+    /// In scan order, also try the sweep in its sensor's order (spec §8.10.3, partition 3, format
+    /// 1.15): the points beam after beam, each beam's by azimuth, as the encoder finds the beams
     /// in a sweep not written ring after ring; kept where that file is smaller. The decoded points
-    /// then come in that order, not the input's. Off: scan order keeps the input's order, as 1.11.
+    /// then come in that order, not the input's. Off (and with `keep_order == Some(true)`): scan
+    /// order keeps the input's order, as 1.14.
     pub scan_sensor_order: bool,
-    /// Decode in the input's order (`pct-enc --keep-order`): the file is in scan order, the
-    /// points in the input's order, whatever the grid or the sensor's order would cost; an error
-    /// where scan order cannot code the cloud (attributes beyond intensity, merged duplicates, a
-    /// point 2^24 steps or more from the sensor).
-    pub keep_order: bool,
+    /// In scan order, let a chunk take the shot layout (spec §8.10.2, format 1.12) where that is
+    /// smaller: each point's azimuth as a whole number of shot steps plus a residual, its range in
+    /// contexts of the recent range residuals. Off: the lag and beam layouts, as 1.10 codes them.
+    pub scan_shots: bool,
+    /// In scan order, name ring filter 1 (spec §10.5, format 1.13) where it brings the decoded
+    /// points closer to the input: the decoder moves each point within its spherical cell by a
+    /// trained function of its ring neighbours, for no bits. Also needs `trained` and `refine`.
+    pub scan_refine: bool,
     /// Use the parts whose weights were fitted on training data: the refinement filters (spec
-    /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3)
-    /// and, when `learned` is set, the learned transform. Off (`pct-enc --no-learned`): neither,
-    /// whatever `refine` and `learned` say, so that what they gain is measured against it.
+    /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3),
+    /// scan order's ring filter (§10.5, `scan_refine`) and, when `learned` is set, the learned
+    /// transform. Off (`pct-enc --no-learned`): none of them, whatever `refine`, `scan_refine` and
+    /// `learned` say, so that what they gain is measured against it.
     pub trained: bool,
 }
 
@@ -155,7 +172,12 @@ impl EncodeOptions {
         self.scan_layouts &= has(Feature::ScanLayouts);
         self.scan_cells &= has(Feature::ScanCells);
         self.scan_sensor_order &= has(Feature::ScanSensorOrder);
+        self.scan_shots &= has(Feature::ScanShots);
         self.las_order &= has(Feature::LasOrder);
+        self.scan_refine &= has(Feature::ScanRefinement);
+        if !has(Feature::Records) {
+            self.keep_order = Some(false);
+        }
         self
     }
 
@@ -191,9 +213,11 @@ impl Default for EncodeOptions {
             scan_layouts: true,
             scan_cells: true,
             scan_sensor_order: true,
-            keep_order: false,
+            scan_shots: true,
+            scan_refine: true,
             trained: true,
             las_order: true,
+            keep_order: None,
         }
     }
 }
@@ -272,8 +296,9 @@ pub struct DecodeOptions {
     pub threads: usize,
     /// A model to use when the file's model hash is not one of the embedded models (`--model`).
     pub model: Option<Arc<Model>>,
-    /// Ignore the file's refinement filter (spec §10.1): direct points at their cells' centres,
-    /// as a 1.1 decoder gives them, and faster.
+    /// Ignore the file's refinement filter (spec §10.1) or ring filter (§10.5): direct points at
+    /// their cells' centres, scan-order points where §10.4 puts them, as a 1.1 decoder gives them,
+    /// and faster.
     pub skip_refinement: bool,
     /// Decode only the points in this box (spec §6.1): the chunks that cannot hold any are
     /// skipped; the points kept are exactly those of the whole file's decoding that lie inside.

@@ -69,9 +69,15 @@ pub const PARTITION_GRID: u8 = 0;
 /// Spec §3 `partition` 1 (1.7): scan order, chunks of points in the sensor's order in spherical
 /// coordinates (§8.10).
 pub const PARTITION_SCAN: u8 = 1;
-/// Spec §3 `partition` 2 (1.12): scan order as partition 1, the points in the order of the
-/// sensor's beams (beam after beam, each by azimuth, §8.10.2) rather than the input's.
-pub const PARTITION_SCAN_SENSOR_ORDER: u8 = 2;
+/// Spec §3 `partition` 2 (1.14): the records layout, chunks of consecutive input points in their
+/// order, each point predicted from the ones before it (§8.12).
+pub const PARTITION_RECORDS: u8 = 2;
+/// The minor version of the records layout.
+pub const RECORDS_MINOR: u16 = 14;
+const _: () = assert!(raw::VERSION_MINOR >= RECORDS_MINOR);
+/// Spec §3 `partition` 3 (1.15): scan order as partition 1, the points in the order of the
+/// sensor's beams (beam after beam, each by azimuth, §8.10.3) rather than the input's.
+pub const PARTITION_SCAN_SENSOR_ORDER: u8 = 3;
 /// The minor version from which each scan-order chunk names its layout (spec §8.10): a
 /// [`write`] caller asks for it with this `version_minor` in a partition 1 header.
 pub const SCAN_LAYOUTS_MINOR: u16 = 9;
@@ -84,8 +90,16 @@ const _: () = assert!(raw::VERSION_MINOR >= SCAN_CELLS_MINOR);
 /// (spec §8.11.9): a [`write`] caller asks for it with this `version_minor`.
 pub const LAS_ORDER_MINOR: u16 = 11;
 const _: () = assert!(raw::VERSION_MINOR >= LAS_ORDER_MINOR);
+/// The minor version from which a scan-order chunk may take the shot layout (spec §8.10.2):
+/// asked for as [`SCAN_LAYOUTS_MINOR`] is.
+pub const SCAN_SHOTS_MINOR: u16 = 12;
+const _: () = assert!(raw::VERSION_MINOR >= SCAN_SHOTS_MINOR);
+/// The minor version from which a scan-order file's `rfin` section may name ring filter 1 (spec
+/// §10.5); [`write`] stamps it for a scan-order file with a refinement filter.
+pub const SCAN_REFINEMENT_MINOR: u16 = 13;
+const _: () = assert!(raw::VERSION_MINOR >= SCAN_REFINEMENT_MINOR);
 /// The minor version that brought [`PARTITION_SCAN_SENSOR_ORDER`].
-pub const SCAN_SENSOR_ORDER_MINOR: u16 = 12;
+pub const SCAN_SENSOR_ORDER_MINOR: u16 = 15;
 const _: () = assert!(raw::VERSION_MINOR >= SCAN_SENSOR_ORDER_MINOR);
 
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
@@ -184,7 +198,7 @@ pub struct Header {
     pub voxel_count: u64,
     pub chunk_count: u32,
     /// How the chunks code their points (spec §3 offset 36): [`PARTITION_GRID`],
-    /// [`PARTITION_SCAN`] or [`PARTITION_SCAN_SENSOR_ORDER`].
+    /// [`PARTITION_SCAN`], [`PARTITION_RECORDS`] or [`PARTITION_SCAN_SENSOR_ORDER`].
     pub partition: u8,
     pub attributes: u8,
     pub source_format: u8,
@@ -296,9 +310,12 @@ impl Header {
             .with_if(Feature::ScanCells, self.is_scan() && self.version_minor >= SCAN_CELLS_MINOR)
             .with_if(Feature::ScanSensorOrder, self.partition == PARTITION_SCAN_SENSOR_ORDER)
             .with_if(Feature::LasOrder, a(ATTR_LAS_FIELDS) && self.version_minor >= LAS_ORDER_MINOR)
+            .with_if(Feature::ScanShots, self.is_scan() && self.version_minor >= SCAN_SHOTS_MINOR)
+            .with_if(Feature::ScanRefinement, self.is_scan() && refined)
+            .with_if(Feature::Records, self.partition == PARTITION_RECORDS)
     }
 
-    /// Whether the chunks are in scan order (spec §8.10: partition 1 or 2).
+    /// Whether the chunks are in scan order (spec §8.10: partition 1 or 3).
     pub fn is_scan(&self) -> bool {
         matches!(self.partition, PARTITION_SCAN | PARTITION_SCAN_SENSOR_ORDER)
     }
@@ -362,7 +379,7 @@ impl Header {
             PARTITION_SCAN_SENSOR_ORDER if r.version_minor < Feature::ScanSensorOrder.since() => {
                 let since = Feature::ScanSensorOrder.since();
                 let reason = format!(
-                    "2 (scan order, the sensor's order) in a 1.{} file; it came with 1.{since}",
+                    "3 (scan order, the sensor's order) in a 1.{} file; it came with 1.{since}",
                     r.version_minor
                 );
                 return bad(36, "partition", reason);
@@ -392,6 +409,18 @@ impl Header {
                 return bad(37, "attributes", reason);
             }
             PARTITION_SCAN | PARTITION_SCAN_SENSOR_ORDER => {}
+            PARTITION_RECORDS if r.version_minor < Feature::Records.since() => {
+                let since = Feature::Records.since();
+                return bad(
+                    36,
+                    "partition",
+                    format!("2 (records) in a 1.{} file; it came with 1.{since}", r.version_minor),
+                );
+            }
+            PARTITION_RECORDS if r.model_hash != [0; 32] => {
+                return bad(152, "model_hash", "must be zero with partition 2 (records have no learned voxels)".into());
+            }
+            PARTITION_RECORDS => {}
             other => return bad(36, "partition", format!("unknown partition kind {other}")),
         }
         let known = ATTR_INTENSITY
@@ -683,11 +712,16 @@ fn decode_index(p: &[u8], header: &Header, at: u64, budget: &Budget) -> Result<V
     let (mut voxels, mut points) = (0u64, 0u64);
     for (i, e) in entries.iter().enumerate() {
         let at = at + (i * INDEX_ENTRY_SIZE) as u64;
-        if header.is_scan() && e.voxel_count != 1 {
+        if header.partition != PARTITION_GRID && e.voxel_count != 1 {
+            let kind = if header.is_scan() {
+                "a scan-order chunk (partition 1 or 3)"
+            } else {
+                "a records chunk (partition 2)"
+            };
             return Err(ContainerError::malformed(
                 at + 8,
                 "CIDX voxel_count",
-                format!("chunk {i}: {} voxels; a scan-order chunk (partition 1 or 2) counts 1", e.voxel_count),
+                format!("chunk {i}: {} voxels; {kind} counts 1", e.voxel_count),
             ));
         }
         if e.voxel_count == 0 || e.point_count < e.voxel_count {

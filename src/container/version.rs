@@ -32,13 +32,20 @@ pub enum Feature {
     ScanCells,
     /// LAS fields coded in each chunk's acquisition order, a path over its points (spec §8.11.9).
     LasOrder,
-    /// Partition 2: scan order in the sensor's order rather than the input's (spec §8.10.2).
+    /// Scan-order chunks in the shot layout: azimuth in whole shot steps (spec §8.10.2).
+    ScanShots,
+    /// Scan-order points moved within their cells by ring filter 1 (spec §10.5): an `rfin`
+    /// section in a scan-order file.
+    ScanRefinement,
+    /// Partition 2: the records layout, chunks of consecutive source points in their order (spec §8.12).
+    Records,
+    /// Partition 3: scan order in the sensor's order rather than the input's (spec §8.10.3).
     ScanSensorOrder,
 }
 
 /// Every feature with the minor version that brought it, oldest first. Format 1.1 (the first
 /// release) is everything else: grid partition, direct and learned voxels, intensity, LAS metadata.
-pub const FEATURES: [(Feature, u16); 13] = [
+pub const FEATURES: [(Feature, u16); 16] = [
     (Feature::Refinement, 2),
     (Feature::DensityTable, 3),
     (Feature::IntensityByCell, 4),
@@ -51,7 +58,10 @@ pub const FEATURES: [(Feature, u16); 13] = [
     (Feature::ScanLayouts, 9),
     (Feature::ScanCells, 10),
     (Feature::LasOrder, 11),
-    (Feature::ScanSensorOrder, 12),
+    (Feature::ScanShots, 12),
+    (Feature::ScanRefinement, 13),
+    (Feature::Records, 14),
+    (Feature::ScanSensorOrder, 15),
 ];
 
 /// The oldest minor version a writer stamps (1.0 was a pre-release).

@@ -24,6 +24,8 @@ pub struct EncodeChoices {
     pub no_flags: bool,
     pub no_colour: bool,
     pub no_scan: bool,
+    /// `--keep-order`: the decoded points in the input's order (scan order for a sweep it can
+    /// code, the records layout for any other input).
     pub keep_order: bool,
     pub no_learned: bool,
     pub threads: usize,
@@ -101,16 +103,17 @@ impl Settings {
             flags: !c.no_flags,
             colour: !c.no_colour,
             scan: !c.no_scan,
-            keep_order: c.keep_order,
+            keep_order: c.keep_order.then_some(true),
             las_fields: true,
             trained: !c.no_learned,
             ..EncodeOptions::default()
         }
         .within(allowed);
-        if c.keep_order && !allowed.contains(Feature::ScanOrder) {
-            let since = Feature::ScanOrder.since();
+        if c.keep_order && !allowed.contains(Feature::Records) {
+            let since = Feature::Records.since();
             return Err(SettingsError::Usage(format!(
-                "--keep-order needs scan order, which came with format 1.{since}: not with --max-version 1.{max_minor}"
+                "--keep-order needs the records layout for what scan order cannot code, which came with \
+                 format 1.{since}: not with --max-version 1.{max_minor}"
             )));
         }
         // The voxel in steps, checked as the encoder will, naming the option the user set.
@@ -219,10 +222,10 @@ pub fn encode_error(e: &EncodeError) -> String {
 }
 
 /// What the file does to the input's order of points, where it says so in its header: a file in
-/// the sensor's order (spec §8.10.2) does not keep it.
+/// the sensor's order (spec §8.10.3) does not keep it.
 pub fn order_note(h: &pct::container::Header) -> Option<String> {
     (h.partition == pct::container::PARTITION_SCAN_SENSOR_ORDER).then(|| {
-        "points coded in their sensor's order (beam after beam, each by azimuth: spec §8.10.2), which costs less \
+        "points coded in their sensor's order (beam after beam, each by azimuth: spec §8.10.3), which costs less \
          here than the input's order; --keep-order keeps the input's"
             .to_string()
     })

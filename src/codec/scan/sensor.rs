@@ -275,7 +275,7 @@ fn firing_order(beam_of: &[usize], beams: usize) -> Vec<usize> {
 }
 
 impl Beams {
-    /// The sensor's order of the points at `positions` (spec §8.10.2, informative): beam after
+    /// The sensor's order of the points at `positions` (spec §8.10.3, informative): beam after
     /// beam from the lowest elevation up, each beam's shots by azimuth about `centre` from -π (a
     /// second return at the same azimuth after the first, then by input order), as a ring-major
     /// sweep is written. Returns each place's input point.
