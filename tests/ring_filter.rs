@@ -5,7 +5,7 @@
 use pct::codec::region::Region;
 use pct::codec::scan::ring_filter::FILTER_RING_1;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
-use pct::container::{self, version::features_allowed, PARTITION_SCAN};
+use pct::container::{self, version::features_allowed, PARTITION_SCAN, PARTITION_SCAN_SENSOR_ORDER};
 use pct::formats::{read, Format};
 use pct::metrics::{distortion, KITTI_PSNR_PEAK};
 use pct::{Budget, Limits, PointCloud};
@@ -36,13 +36,20 @@ fn no_learned(step: f64) -> EncodeOptions {
 /// Checks a sweep at `step`: the default file names the filter and gains at least `gain` dB of
 /// D1 over the `--no-learned` file for at most 40 more bytes (the `rfin` section and the chunks'
 /// layout symbols); unfiltered, it decodes to that file's points; each point stays within its
-/// spherical cell (0.87 step of where §10.4 puts it).
-fn assert_gains(cloud: &PointCloud, step: f64, gain: f64) {
-    let file = encode(cloud, &EncodeOptions { step, ..Default::default() }).unwrap();
-    let plain = encode(cloud, &no_learned(step)).unwrap();
-    assert_eq!(header(&file), (container::SCAN_REFINEMENT_MINOR, PARTITION_SCAN, Some(FILTER_RING_1)), "{step}");
-    let (v, partition, refine) = header(&plain);
-    assert!(v < container::SCAN_REFINEMENT_MINOR && partition == PARTITION_SCAN && refine.is_none(), "{step}");
+/// spherical cell (0.87 step of where §10.4 puts it). `sensor_order`: the sweep is coded in its
+/// sensor's order (partition 3, a 1.15 file) rather than the input's.
+fn assert_gains(cloud: &PointCloud, step: f64, gain: f64, sensor_order: bool) {
+    let options = EncodeOptions { step, scan_sensor_order: sensor_order, ..Default::default() };
+    let file = encode(cloud, &options).unwrap();
+    let plain = encode(cloud, &EncodeOptions { trained: false, ..options }).unwrap();
+    let (version, partition) = match sensor_order {
+        true => (container::SCAN_SENSOR_ORDER_MINOR, PARTITION_SCAN_SENSOR_ORDER),
+        false => (container::SCAN_REFINEMENT_MINOR, PARTITION_SCAN),
+    };
+    assert_eq!(header(&file), (version, partition, Some(FILTER_RING_1)), "{step}");
+    let (v, plain_partition, refine) = header(&plain);
+    assert!(plain_partition == partition && refine.is_none(), "{step}");
+    assert!(sensor_order || v < container::SCAN_REFINEMENT_MINOR, "{step}");
     assert!(file.len() <= plain.len() + 40, "{step}: {} vs {} bytes", file.len(), plain.len());
     let moved = positions(&file, &DecodeOptions::default());
     let unmoved = positions(&file, &DecodeOptions { skip_refinement: true, ..Default::default() });
@@ -59,8 +66,8 @@ fn assert_gains(cloud: &PointCloud, step: f64, gain: f64) {
 fn the_filter_gains_d1_for_no_bits_on_a_ring_major_sweep() {
     // Measured on this sweep: +1.12 dB at 1 cm (23 534 bytes against 23 501), +2.14 dB at 5 cm.
     let cloud = sweep();
-    assert_gains(&cloud, 0.01, 0.8);
-    assert_gains(&cloud, 0.05, 1.5);
+    assert_gains(&cloud, 0.01, 0.8, false);
+    assert_gains(&cloud, 0.05, 1.5, false);
 }
 
 #[test]
@@ -89,9 +96,13 @@ fn the_filter_follows_the_beams_of_a_column_major_sweep() {
         .map(|(_, i)| i)
         .collect();
     let shuffled = PointCloud { positions: order.iter().map(|&i| cloud.positions[i]).collect(), ..Default::default() };
-    assert_gains(&shuffled, 0.01, 0.5);
-    let plain = encode(&shuffled, &no_learned(0.01)).unwrap();
+    // In the input's order (`scan_sensor_order: false`), and in the sensor's (spec §8.10.3), where
+    // rings are the beams of the sensor's order's chunks.
+    assert_gains(&shuffled, 0.01, 0.5, false);
+    let input_order = EncodeOptions { scan_sensor_order: false, ..no_learned(0.01) };
+    let plain = encode(&shuffled, &input_order).unwrap();
     assert_eq!(header(&plain).0, container::SCAN_LAYOUTS_MINOR, "the beam layout");
+    assert_gains(&shuffled, 0.01, 0.5, true);
 }
 
 #[test]
