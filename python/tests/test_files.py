@@ -18,7 +18,15 @@ def test_encode_file_is_byte_identical_to_pct_enc(tmp_path, pct_enc, src, option
     if options:
         flags = ["--precision", str(options["precision"]), "--merge-duplicates"]
     run(pct_enc, src, "-o", tmp_path / "cli.pct", "-q", *flags)
-    with pytest.warns() if src.suffix in (".las", ".laz") else _no_warning():
+    # What pct-enc says on stderr, Python says as a PctWarning: the LAS fields kept, or a sweep
+    # coded in its sensor's order (the HDL-32E fixture at the default step).
+    if src.suffix in (".las", ".laz"):
+        said = pytest.warns()
+    elif src.name == "hdl32e_head4000.ply" and not options:
+        said = pytest.warns(match="sensor's order")
+    else:
+        said = _no_warning()
+    with said:
         r = pct.encode_file(src, tmp_path / "py.pct", **options)
     assert (tmp_path / "py.pct").read_bytes() == (tmp_path / "cli.pct").read_bytes()
     assert r["bytes"] == os.path.getsize(tmp_path / "py.pct") and r["points"] > 0
