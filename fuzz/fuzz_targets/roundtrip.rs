@@ -4,7 +4,8 @@
 //! (spec §10.1), each point within half a step of its cell's centre (filter 3: 0.92 step), and with
 //! a density table (spec §10.3) each added point near a coded cell. Intensities, classes, returns,
 //! flags and colours come back with their cells (spec §8.4, §8.6 - §8.9). A file the encoder wrote
-//! in scan order (spec §8.10) has the input's points in order, each within 0.87 step.
+//! in scan order (spec §8.10) has the input's points (in order, or in the sensor's order), each
+//! within 0.87 step, and ring filter 1 moves each within its cell (§10.5).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -68,17 +69,35 @@ fuzz_target!(|data: &[u8]| {
     let d = decode(&bytes, &DecodeOptions { threads: 1, skip_refinement: true, ..Default::default() })
         .expect("decode of our own encoding");
     let refined = decode(&bytes, &DecodeOptions { threads: 1, ..Default::default() }).expect("refined decode");
-    if d.header.partition == pct::container::PARTITION_SCAN {
-        // Spec §8.10, §10.4: the input's points in its order, each within 0.87 step, with its
-        // intensity; nothing to refine.
+    if d.header.is_scan() {
+        // Spec §8.10, §10.4: the input's points, each within 0.87 step, with its intensity: in the
+        // input's order (partition 1) or in the sensor's (partition 3, §8.10.3). Ring filter 1
+        // (§10.5) moves each within its cell: within 0.87 step of where §10.4 puts it.
         assert!(!merge_duplicates && !classes && !has_returns && !has_colour);
-        assert!(refined.cloud == d.cloud, "scan order is not refined");
         assert_eq!(d.cloud.len(), cloud.len());
-        for (p, q) in cloud.positions.iter().zip(&d.cloud.positions) {
-            let e = (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>().sqrt();
-            assert!(e <= step * 0.75f64.sqrt() + 1e-9, "{p:?} -> {q:?}: {e}");
+        assert_eq!(refined.cloud.len(), d.cloud.len());
+        let within = |p: &[f64; 3], q: &[f64; 3]| {
+            (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>().sqrt() <= step * 0.75f64.sqrt() + 1e-9
+        };
+        for (q, r) in d.cloud.positions.iter().zip(&refined.cloud.positions) {
+            assert!(within(q, r), "{q:?} -> refined {r:?}");
         }
-        assert_eq!(d.cloud.intensity, cloud.intensity, "integer intensities are lossless, in order");
+        if d.header.partition == pct::container::PARTITION_SCAN {
+            for (p, q) in cloud.positions.iter().zip(&d.cloud.positions) {
+                assert!(within(p, q), "{p:?} -> {q:?}");
+            }
+            assert_eq!(d.cloud.intensity, cloud.intensity, "integer intensities are lossless, in order");
+        } else {
+            for q in &d.cloud.positions {
+                assert!(cloud.positions.iter().any(|p| within(p, q)), "{q:?} is no input point's");
+            }
+            let sorted = |v: &Option<Vec<f32>>| {
+                let mut v: Vec<u32> = v.iter().flatten().map(|&x| x as u32).collect();
+                v.sort_unstable();
+                v
+            };
+            assert_eq!(sorted(&d.cloud.intensity), sorted(&cloud.intensity), "the same intensities");
+        }
         return;
     }
     let o = d.header.origin;
