@@ -76,14 +76,14 @@ impl Feature {
         FEATURES.iter().find(|(f, _)| *f == self).map_or(NEWEST_MINOR, |&(_, v)| v)
     }
 
-    fn bit(self) -> u16 {
-        1 << self as u16
+    fn bit(self) -> u64 {
+        1 << self as u64
     }
 }
 
-/// A set of [`Feature`]s.
+/// A set of [`Feature`]s (one bit each: room for 64).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct FeatureSet(u16);
+pub struct FeatureSet(u64);
 
 impl FeatureSet {
     /// Every feature of the newest version.
