@@ -13,7 +13,7 @@ use super::mode::{
 use super::parallel::{parallel_map, worker_count};
 use super::refine::density::density_table;
 use super::refine::placement::{refine_sse, refined_positions, RefineSse};
-use super::{direct, las_fields, las_order, las_records, learned, refine, scan, EncodeError, EncodeOptions};
+use super::{direct, float, las_fields, las_order, las_records, learned, refine, scan, EncodeError, EncodeOptions};
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
@@ -254,7 +254,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let centres: f64 = cloud
         .positions
         .iter()
-        .map(|p| d2(p, std::array::from_fn(|a| lo[a] + ((p[a] - lo[a]) / opts.step).round() * opts.step)))
+        .map(|p| d2(p, std::array::from_fn(|a| lo[a] + float::round((p[a] - lo[a]) / opts.step) * opts.step)))
         .sum();
     let grid_sse = || match (refine(), sse()) {
         (Some(_), sse) if sse.centres > 0.0 => centres * sse.refined / sse.centres,
@@ -501,7 +501,8 @@ fn search_sensor(cloud: &PointCloud, bounds: ([f64; 3], [f64; 3]), opts: &Encode
 
 /// Bytes of 8 runs of SAMPLE_RUN consecutive points spread over `cloud` (at least 16 runs long),
 /// each coded on its own in scan order about `centre`, in the beam layout where `sensor` is given
-/// and that is smaller; `None` where a point lies 2^24 steps or more from the centre.
+/// and that is smaller; `None` where a point lies 2^24 steps or more from the centre. The runs are
+/// coded on up to `threads` threads (each on its own, so the sums are the same on any).
 fn sample_bytes(
     cloud: &PointCloud,
     intensity: Option<&[u16]>,
@@ -509,10 +510,11 @@ fn sample_bytes(
     sensor: Option<&scan::sensor::Beams>,
     step: f64,
     with_shots: bool,
+    threads: usize,
 ) -> Option<SampleBytes> {
     let n = cloud.len();
-    let mut bytes = SampleBytes { best: 0, lag: 0, shots: 0 };
-    for i in 0..8 {
+    let runs: Vec<usize> = (0..8).collect();
+    let coded = parallel_map(&runs, threads, |&i| {
         let s = i * (n - SAMPLE_RUN) / 7;
         let run = scan_quantise(&cloud.positions[s..s + SAMPLE_RUN], centre, step)?;
         let values = intensity.map(|v| &v[s..s + SAMPLE_RUN]);
@@ -523,12 +525,15 @@ fn sample_bytes(
         });
         let by_scan = by_shots.map_or(by_lag, |b| b.min(by_lag));
         let by_beams = sensor.map(|b| scan::encode_chunk_beams(centre, &run, values, b.chunk(s, s + SAMPLE_RUN)));
-        bytes.best += by_beams.map_or(by_scan, |b| b.len().min(by_scan));
-        if let Some(b) = by_shots {
-            (bytes.lag, bytes.shots) = (bytes.lag + by_lag, bytes.shots + b);
-        }
-    }
-    Some(bytes)
+        let best = by_beams.map_or(by_scan, |b| b.len().min(by_scan));
+        Some(SampleBytes { best, lag: by_shots.map_or(0, |_| by_lag), shots: by_shots.unwrap_or(0) })
+    });
+    let coded: Vec<SampleBytes> = coded.into_iter().collect::<Option<_>>()?;
+    Some(coded.iter().fold(SampleBytes { best: 0, lag: 0, shots: 0 }, |a, b| SampleBytes {
+        best: a.best + b.best,
+        lag: a.lag + b.lag,
+        shots: a.shots + b.shots,
+    }))
 }
 
 /// The chunk of input points `positions` (their quantised points and what else `src` has) in the
@@ -586,14 +591,16 @@ fn encode_scan(
     let sample_within =
         |bytes: usize, times: f64| move |g: f64| bytes as f64 / (8 * SAMPLE_RUN) as f64 <= times * g / n as f64;
     let beam_ordered = opts.scan_layouts && search.beam_ordered();
+    // The beams about the search's best start: sampled about below, and the start of the
+    // sensor's order where the input's is not searched.
+    let rough_beams = std::cell::OnceCell::new();
+    let beams_at_rough = || rough_beams.get_or_init(|| scan::sensor::find(&cloud.positions, search.rough())).as_ref();
     let input_order = keep
         || !beam_ordered
         || (grid_file.scan_passes(|g| search.beam_bits_per_point() <= 2.0 * g * 8.0 / n as f64)
             && !(n >= 16 * SAMPLE_RUN && {
-                let start = search.rough();
-                let sensor = scan::sensor::find(&cloud.positions, start);
                 // A point too far from the start may not be from the centre the search ends at.
-                sample_bytes(cloud, intensity, start, sensor.as_ref(), opts.step, false)
+                sample_bytes(cloud, intensity, search.rough(), beams_at_rough(), opts.step, false, opts.threads)
                     .is_some_and(|b| !grid_file.scan_passes(sample_within(b.best, START_SAMPLE_MAX)))
             }));
     if !input_order && !sensor_order {
@@ -610,7 +617,7 @@ fn encode_scan(
     if input_order && n >= 16 * SAMPLE_RUN {
         let rough = beam_centre.unwrap_or_else(|| search.rough());
         let with_shots = shots == Shots::Both;
-        let bytes = sample_bytes(cloud, intensity, rough, sensor.as_ref(), opts.step, with_shots)?;
+        let bytes = sample_bytes(cloud, intensity, rough, sensor.as_ref(), opts.step, with_shots, opts.threads)?;
         if !keep && !grid_file.scan_passes(sample_within(bytes.best, 1.3)) {
             return None;
         }
@@ -640,11 +647,16 @@ fn encode_scan(
         false => &[centre, [0.0; 3]],
     };
     for &start in starts.iter().filter(|_| sensor_order) {
+        let found_here;
         let found = match input_order {
             true => None,
-            false => scan::sensor::find(&cloud.positions, start),
+            false if start == search.rough() => beams_at_rough(),
+            false => {
+                found_here = scan::sensor::find(&cloud.positions, start);
+                found_here.as_ref()
+            }
         };
-        let Some(beams) = found.as_ref().or(sensor.as_ref().filter(|_| input_order)) else { continue };
+        let Some(beams) = found.or(sensor.as_ref().filter(|_| input_order)) else { continue };
         let other = in_sensor_order(start, beams);
         if other.as_ref().is_some_and(|o| sorted.as_ref().is_none_or(|s| o.0.len() < s.0.len())) {
             sorted = other;
@@ -754,7 +766,7 @@ fn scan_file(
             for (x, p) in decoded.iter().zip(&positions[s..e]) {
                 sse += (0..3).map(|a| (x[a] - p[a]).powi(2)).sum::<f64>();
                 for a in 0..3 {
-                    let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
+                    let q = float::floor((x[a] - grid.origin[a]) / opts.step).max(0.0) as u64;
                     let v = (q / grid_cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
                     lo[a] = lo[a].min(v);
                     hi[a] = hi[a].max(v);

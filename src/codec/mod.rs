@@ -12,6 +12,7 @@ mod chunk;
 mod decoder;
 pub mod direct;
 mod encoder;
+mod float;
 mod fold_hash;
 mod grid;
 pub mod las_fields;

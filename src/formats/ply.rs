@@ -563,49 +563,66 @@ pub fn write<W: Write>(cloud: &PointCloud, enc: PlyEncoding, out: W) -> Result<(
         writeln!(out, "property {t} red\nproperty {t} green\nproperty {t} blue")?;
     }
     writeln!(out, "end_header")?;
-    let mut intensity = intensity.map(|v| v.iter().copied());
-    let mut classification = classification.map(|v| v.iter().copied());
-    let mut returns = returns.map(|v| v.iter().copied());
-    let mut colour = colour.map(|v| v.iter().copied());
-    for p in &cloud.positions {
-        let i = intensity.as_mut().and_then(Iterator::next);
-        let class = classification.as_mut().and_then(Iterator::next);
-        let ret = returns.as_mut().and_then(Iterator::next);
-        let rgb = colour.as_mut().and_then(Iterator::next).map(|c| if eight { c.map(|v| v / 257) } else { c });
-        match enc {
-            PlyEncoding::Ascii => {
+    match enc {
+        PlyEncoding::Ascii => {
+            let mut intensity = intensity.map(|v| v.iter().copied());
+            let mut classification = classification.map(|v| v.iter().copied());
+            let mut returns = returns.map(|v| v.iter().copied());
+            let mut colour = colour.map(|v| v.iter().copied());
+            for p in &cloud.positions {
                 write!(out, "{} {} {}", p[0], p[1], p[2])?;
-                if let Some(i) = i {
+                if let Some(i) = intensity.as_mut().and_then(Iterator::next) {
                     write!(out, " {i}")?;
                 }
-                if let Some(c) = class {
+                if let Some(c) = classification.as_mut().and_then(Iterator::next) {
                     write!(out, " {c}")?;
                 }
-                if let Some([r, n]) = ret {
+                if let Some([r, n]) = returns.as_mut().and_then(Iterator::next) {
                     write!(out, " {r} {n}")?;
                 }
-                if let Some([r, g, b]) = rgb {
+                if let Some(c) = colour.as_mut().and_then(Iterator::next) {
+                    let [r, g, b] = if eight { c.map(|v| v / 257) } else { c };
                     write!(out, " {r} {g} {b}")?;
                 }
                 writeln!(out)?;
             }
-            PlyEncoding::BinaryLittleEndian | PlyEncoding::BinaryBigEndian => {
-                let big = enc == PlyEncoding::BinaryBigEndian;
-                for c in p {
-                    out.write_all(&if big { c.to_be_bytes() } else { c.to_le_bytes() })?;
-                }
-                if let Some(i) = i {
-                    out.write_all(&if big { i.to_be_bytes() } else { i.to_le_bytes() })?;
-                }
-                out.write_all(class.as_slice())?;
-                out.write_all(ret.as_slice().as_flattened())?;
-                for &v in rgb.iter().flatten() {
-                    if eight {
-                        out.write_all(&[v as u8])?;
-                    } else {
-                        out.write_all(&if big { v.to_be_bytes() } else { v.to_le_bytes() })?;
+        }
+        PlyEncoding::BinaryLittleEndian | PlyEncoding::BinaryBigEndian => {
+            let big = enc == PlyEncoding::BinaryBigEndian;
+            // Records converted a block at a time into one buffer, written with one call a block.
+            const BLOCK: usize = 1 << 14;
+            let record = 24
+                + 4 * usize::from(intensity.is_some())
+                + usize::from(classification.is_some())
+                + 2 * usize::from(returns.is_some())
+                + if eight { 3 } else { 6 } * usize::from(colour.is_some());
+            let mut buf: Vec<u8> = Vec::with_capacity(BLOCK.min(cloud.len()) * record);
+            for (k, block) in cloud.positions.chunks(BLOCK).enumerate() {
+                buf.clear();
+                let at = k * BLOCK;
+                for (j, p) in block.iter().enumerate() {
+                    for c in p {
+                        buf.extend_from_slice(&if big { c.to_be_bytes() } else { c.to_le_bytes() });
+                    }
+                    if let Some(v) = intensity {
+                        buf.extend_from_slice(&if big { v[at + j].to_be_bytes() } else { v[at + j].to_le_bytes() });
+                    }
+                    if let Some(v) = classification {
+                        buf.push(v[at + j]);
+                    }
+                    if let Some(v) = returns {
+                        buf.extend_from_slice(&v[at + j]);
+                    }
+                    if let Some(v) = colour {
+                        for c in v[at + j] {
+                            match eight {
+                                true => buf.push((c / 257) as u8),
+                                false => buf.extend_from_slice(&if big { c.to_be_bytes() } else { c.to_le_bytes() }),
+                            }
+                        }
                     }
                 }
+                out.write_all(&buf)?;
             }
         }
     }
