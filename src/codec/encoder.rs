@@ -13,7 +13,7 @@ use super::mode::{
 use super::parallel::{parallel_map, worker_count};
 use super::refine::density::density_table;
 use super::refine::placement::{refine_sse, refined_positions, RefineSse};
-use super::{direct, float, las_fields, las_order, las_records, learned, refine, scan, EncodeError, EncodeOptions};
+use super::{direct, las_fields, las_order, las_records, learned, refine, scan, EncodeError, EncodeOptions};
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
@@ -254,7 +254,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let centres: f64 = cloud
         .positions
         .iter()
-        .map(|p| d2(p, std::array::from_fn(|a| lo[a] + float::round((p[a] - lo[a]) / opts.step) * opts.step)))
+        .map(|p| d2(p, std::array::from_fn(|a| lo[a] + ((p[a] - lo[a]) / opts.step).round() * opts.step)))
         .sum();
     let grid_sse = || match (refine(), sse()) {
         (Some(_), sse) if sse.centres > 0.0 => centres * sse.refined / sse.centres,
@@ -766,7 +766,7 @@ fn scan_file(
             for (x, p) in decoded.iter().zip(&positions[s..e]) {
                 sse += (0..3).map(|a| (x[a] - p[a]).powi(2)).sum::<f64>();
                 for a in 0..3 {
-                    let q = float::floor((x[a] - grid.origin[a]) / opts.step).max(0.0) as u64;
+                    let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
                     let v = (q / grid_cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
                     lo[a] = lo[a].min(v);
                     hi[a] = hi[a].max(v);

@@ -2,7 +2,7 @@
 //! merged per cell, and cut into chunks.
 
 use super::attributes::Quantised;
-use super::{direct, float};
+use super::direct;
 use std::ops::Range;
 
 /// Interleaves the low 21 bits of x, y, z into a Morton key (x lowest), spec §8.1.
@@ -69,7 +69,7 @@ pub(super) fn sorted_points(
     let cells = shape.cells();
     let keys = CellKeys::new(shape);
     let point = |(i, p): (usize, &[f64; 3])| {
-        let q: [u32; 3] = std::array::from_fn(|a| float::round((p[a] - lo[a]) / step) as u32);
+        let q: [u32; 3] = std::array::from_fn(|a| ((p[a] - lo[a]) / step).round() as u32);
         let v = std::array::from_fn(|a| q[a] / cells[a]);
         let local = std::array::from_fn(|a| q[a] % cells[a]);
         SortedPoint { voxel: morton(v), cell: keys.key(local), index: i as u32 }
@@ -227,7 +227,7 @@ pub(super) fn cut_chunks(order: &[SortedPoint], chunk_points: usize) -> (Vec<Ran
 pub fn merged_positions(positions: &[[f64; 3]], step: f64) -> Vec<[f64; 3]> {
     let Some(&first) = positions.first() else { return Vec::new() };
     let lo = positions.iter().fold(first, |lo, p| std::array::from_fn(|a| lo[a].min(p[a])));
-    let cell = |p: &[f64; 3], a: usize| float::round((p[a] - lo[a]) / step) as u32 as u64;
+    let cell = |p: &[f64; 3], a: usize| ((p[a] - lo[a]) / step).round() as u32 as u64;
     // Any key that is equal exactly for equal cells will do: the cell itself.
     let mut order: Vec<SortedPoint> = positions
         .iter()

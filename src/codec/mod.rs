@@ -12,7 +12,6 @@ mod chunk;
 mod decoder;
 pub mod direct;
 mod encoder;
-mod float;
 mod fold_hash;
 mod grid;
 pub mod las_fields;

@@ -19,7 +19,6 @@ pub use lag::MAX_LAG;
 pub use search::CentreSearch;
 pub use shots::{input_steps, ShotParams};
 
-use crate::codec::float;
 use crate::entropy::{Coder, Decoder, Encoder, IntModel, UIntModel};
 
 /// Angles are predicted in units of 2^-24 rad (0.06 mm of arc at 1 km).
@@ -59,14 +58,14 @@ pub fn angle_bits(range: i64) -> u32 {
 /// [`MAX_RANGE`] steps.
 pub fn quantise(p: [f64; 3], step: f64) -> Option<Spherical> {
     let rho = p[0].hypot(p[1]);
-    let r = float::round(rho.hypot(p[2]) / step);
+    let r = (rho.hypot(p[2]) / step).round();
     if r.is_nan() || r > MAX_RANGE as f64 {
         return None;
     }
     let range = r as i64;
     let unit = (1u64 << angle_bits(range)) as f64;
-    let elevation = float::round(p[2].atan2(rho) * unit) as i64;
-    let azimuth = float::round(p[1].atan2(p[0]) * unit) as i64;
+    let elevation = (p[2].atan2(rho) * unit).round() as i64;
+    let azimuth = (p[1].atan2(p[0]) * unit).round() as i64;
     Some(Spherical { range, elevation, azimuth })
 }
 
