@@ -30,17 +30,17 @@ pub struct Beams {
 /// The beams of the points at `positions` about `centre`; `None` when the elevations show no more
 /// than [`MAX_BEAMS`] peaks (no spinning sensor's rings: then the lag layout is all there is).
 pub fn find(positions: &[[f64; 3]], centre: [f64; 3]) -> Option<Beams> {
-    let elevation = |p: &[f64; 3]| {
-        let v = [p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]];
-        v[2].atan2(v[0].hypot(v[1]))
-    };
-    let theta: Vec<f64> = positions.iter().map(elevation).collect();
-    // Far points weigh more: a beam that does not start at the centre spreads its near points'
-    // elevations.
-    let weight: Vec<u32> = positions
+    // Each point's elevation, and its weight: far points weigh more (a beam that does not start
+    // at the centre spreads its near points' elevations). One pass, the horizontal distance
+    // computed once for both.
+    let (theta, weight): (Vec<f64>, Vec<u32>) = positions
         .iter()
-        .map(|p| (p[0] - centre[0]).hypot(p[1] - centre[1]).hypot(p[2] - centre[2]).clamp(1.0, 32.0).round() as u32)
-        .collect();
+        .map(|p| {
+            let v = [p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]];
+            let rho = v[0].hypot(v[1]);
+            (v[2].atan2(rho), rho.hypot(v[2]).clamp(1.0, 32.0).round() as u32)
+        })
+        .unzip();
     let unit = (1u64 << BIN_BITS) as f64;
     let offset = (std::f64::consts::FRAC_PI_2 * unit).ceil() as i64;
     let bins = 2 * offset as usize + 1;
