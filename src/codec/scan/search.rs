@@ -68,15 +68,28 @@ impl CentreSearch {
         let (lo, hi) = bounds;
         let middle: [f64; 3] = std::array::from_fn(|a| (lo[a] + hi[a]) / 2.0);
         let cell = |p: &[f64; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - lo[a]) / 0.25).floor() as i64) };
-        let mut counts: std::collections::HashMap<[i64; 3], u32, FoldHash> = Default::default();
-        positions.iter().for_each(|p| *counts.entry(cell(p)).or_insert(0) += 1);
-        let mut sizes: Vec<u32> = counts.values().copied().collect();
+        // Each point's cell, numbered in order of first appearance, and each cell's count: the
+        // points of the dense cells are then found without hashing their cells again.
+        let mut numbers: std::collections::HashMap<[i64; 3], u32, FoldHash> = Default::default();
+        let mut counts: Vec<u32> = Vec::new();
+        let cell_of: Vec<u32> = positions
+            .iter()
+            .map(|p| {
+                let k = *numbers.entry(cell(p)).or_insert_with(|| {
+                    counts.push(0);
+                    counts.len() as u32 - 1
+                });
+                counts[k as usize] += 1;
+                k
+            })
+            .collect();
+        let mut sizes = counts.clone();
         let threshold = match sizes.len() {
             0 => 0,
             len => *sizes.select_nth_unstable(len - 1 - (len - 1) / 100).1,
         };
         let (mut sum, mut n) = ([0.0; 3], 0.0);
-        for p in positions.iter().filter(|p| counts.get(&cell(p)).is_some_and(|&k| k >= threshold)) {
+        for (p, _) in positions.iter().zip(&cell_of).filter(|(_, &k)| counts[k as usize] >= threshold) {
             (0..3).for_each(|a| sum[a] += p[a]);
             n += 1.0;
         }
