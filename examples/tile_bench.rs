@@ -4,7 +4,7 @@
 //! - Library: PCT encode (the tile's `PointCloud`, default options at the tile's own scale, to
 //!   .pct bytes) and decode (back to a `PointCloud`), all threads, against the `laz` crate's
 //!   `compress_buffer` / `decompress_buffer` of the same point records (one thread) and its
-//!   `par_compress_buffer` / `par_decompress_buffer` (rayon, all threads).
+//!   `par_compress_buffer` / `par_decompress` (rayon, all threads).
 //! - Whole process: `pct-enc TILE.laz`, `pct-dec X.pct -o Y.laz` and `-o Y.las`, against this
 //!   program reading the LAZ with the `las` crate (`--las-read`) and reading it and writing it
 //!   again as LAZ (`--las-copy`), each a process of its own. With `--baseline DIR`, that build's
@@ -48,6 +48,24 @@ fn process(program: &Path, args: &[&str]) -> Result<f64> {
 /// The `laz` crate's items of point format `pf` with `extra` extra bytes.
 fn laz_vlr(pf: u8, extra: u16) -> Result<laz::LazVlr> {
     Ok(laz::LazVlr::from_laz_items(laz::LazItemRecordBuilder::default_for_point_format_id(pf, extra)?))
+}
+
+/// `laz::par_decompress_buffer`, whose slice of the points leaves out the last chunk's last
+/// eight bytes in laz 0.13 and gives the last of its fixed-size chunks the full size (and
+/// panics): the same with both corrected.
+fn par_decompress(data: &[u8], out: &mut [u8], vlr: &laz::LazVlr) -> Result<()> {
+    let mut table: Vec<laz::laszip::ChunkTableEntry> =
+        laz::laszip::ChunkTable::read_from(Cursor::new(data), vlr)?.as_ref().to_vec();
+    // A table of fixed-size chunks gives the last one the full size too: it holds the rest.
+    let record = u64::from(vlr.items_size());
+    let before: u64 = table.iter().rev().skip(1).map(|e| e.point_count).sum();
+    if let Some(last) = table.last_mut() {
+        last.point_count = (out.len() as u64 / record).checked_sub(before).ok_or("more chunks than points")?;
+    }
+    let points: usize = table.iter().map(|e| e.byte_count as usize).sum();
+    let at = std::mem::size_of::<i64>();
+    let points = data.get(at..at + points).ok_or("a chunk table past the end of the LAZ")?;
+    Ok(laz::par_decompress(points, out, vlr, &table)?)
 }
 
 /// `--las-read TILE`: the `las` crate reads every point; `--las-copy TILE OUT`: and writes them to OUT.
@@ -113,14 +131,12 @@ fn main() -> Result<()> {
                 Ok(out.into_inner())
             })?;
             t[1].push(s);
-            t[2].push(
-                timed(|| {
-                    let mut out = Cursor::new(Vec::new());
-                    laz::par_compress_buffer(&mut out, &records, &laz_vlr(pf, extra)?)?;
-                    Ok(())
-                })?
-                .0,
-            );
+            let (s, par_bytes) = timed(|| {
+                let mut out = Cursor::new(Vec::new());
+                laz::par_compress_buffer(&mut out, &records, &laz_vlr(pf, extra)?)?;
+                Ok(out.into_inner())
+            })?;
+            t[2].push(s);
             let (s, back) = timed(|| Ok(pct::codec::decode(&file, &pct::codec::DecodeOptions::default())?))?;
             t[3].push(s);
             if back.cloud.len() != n || back.cloud.las_fields.as_ref() != Some(fields) {
@@ -129,7 +145,7 @@ fn main() -> Result<()> {
             let mut plain = vec![0u8; records.len()];
             t[4].push(timed(|| Ok(laz::decompress_buffer(&laz_bytes, &mut plain, laz_vlr(pf, extra)?)?))?.0);
             let mut par = vec![0u8; records.len()];
-            t[5].push(timed(|| Ok(laz::par_decompress_buffer(&laz_bytes, &mut par, &laz_vlr(pf, extra)?)?))?.0);
+            t[5].push(timed(|| par_decompress(&par_bytes, &mut par, &laz_vlr(pf, extra)?))?.0);
             if plain != records || par != records {
                 return Err(format!("{tile}: laz does not give the records back").into());
             }
@@ -166,7 +182,7 @@ fn main() -> Result<()> {
         row("encode (library)", &mut enc.clone(), "laz compress_buffer", laz_c);
         row("encode (library)", enc, "laz par_compress_buffer", laz_pc);
         row("decode (library)", &mut dec.clone(), "laz decompress_buffer", laz_d);
-        row("decode (library)", dec, "laz par_decompress_buffer", laz_pd);
+        row("decode (library)", dec, "laz par_decompress", laz_pd);
         for (k, (label, _)) in programs.iter().enumerate() {
             let [e, dl, ds] = &mut p[k];
             row(&format!("{label} pct-enc TILE.laz"), e, "las read (process)", &mut las_read.clone());
