@@ -6,6 +6,19 @@
 const PROB_BITS: u32 = 12;
 /// Range renormalisation threshold.
 const TOP: u32 = 1 << 24;
+/// The most bits [`Encoder::uniform_step`] codes in one step: the range keeps at least 2^8 of its
+/// 2^24 or more, so that a step wastes at most 1/256 of a bit.
+pub const UNIFORM_BITS: u32 = 16;
+
+/// The low `n` bits (`n` up to 64).
+fn low_mask(n: u32) -> u64 {
+    u64::MAX.checked_shr(64 - n).unwrap_or(0)
+}
+
+/// The steps of at most [`UNIFORM_BITS`] that code `n` bits, highest first: (shift, bits).
+fn uniform_steps(n: u32) -> impl Iterator<Item = (u32, u32)> {
+    (0..n.div_ceil(UNIFORM_BITS)).rev().map(move |k| (k * UNIFORM_BITS, (n - k * UNIFORM_BITS).min(UNIFORM_BITS)))
+}
 
 /// One adaptive binary context: the probability that the next bit is 0, in 1/65536 units, and how
 /// many bits it has seen (capped), which sets how fast it adapts.
@@ -125,6 +138,20 @@ impl Encoder {
         }
     }
 
+    /// Codes the low `n` bits of `value` at probability 1/2 each in one step (spec §7.4; `n` at
+    /// most [`UNIFORM_BITS`]): the range divided by 2^n, truncated, not bit after bit as
+    /// [`Encoder::raw_bits`] does (other bytes: the two are not interchangeable).
+    #[inline]
+    pub fn uniform_step(&mut self, value: u64, n: u32) {
+        debug_assert!(n <= UNIFORM_BITS);
+        self.range >>= n;
+        self.low += (value & ((1 << n) - 1)) * u64::from(self.range);
+        while self.range < TOP {
+            self.range <<= 8;
+            self.shift_low();
+        }
+    }
+
     /// Bytes produced so far, counting those held back for carry propagation: a rate estimate
     /// that is exact up to the final flush.
     pub fn len(&self) -> usize {
@@ -206,6 +233,20 @@ impl<'a> Decoder<'a> {
         v
     }
 
+    /// Reads what [`Encoder::uniform_step`] coded: `n` bits (at most [`UNIFORM_BITS`]). A corrupt
+    /// stream's value beyond them is cut to the largest.
+    #[inline]
+    pub fn uniform_step(&mut self, n: u32) -> u64 {
+        self.range >>= n;
+        let v = (self.code / self.range).min((1 << n) - 1);
+        self.code -= v * self.range;
+        while self.range < TOP {
+            self.range <<= 8;
+            self.code = (self.code << 8) | self.next_byte() as u32;
+        }
+        u64::from(v)
+    }
+
     /// True when the decoder has read past the end of its data: the stream was truncated or corrupt.
     /// (The encoder's 5 flush bytes mean a valid stream never needs more than its own length.)
     pub fn overrun(&self) -> bool {
@@ -227,6 +268,10 @@ pub trait Coder {
     fn bit(&mut self, m: &mut BitModel, value: bool) -> bool;
     /// Codes `value` at probability 1/2.
     fn raw_bit(&mut self, value: bool) -> bool;
+
+    /// Codes the low `n` bits of `value` (`n` up to 64) at probability 1/2 each, in steps of
+    /// [`Encoder::uniform_step`] of at most [`UNIFORM_BITS`], the highest first; returns them.
+    fn uniform(&mut self, value: u64, n: u32) -> u64;
 
     /// True when a decoder has read past the end of its data (see [`Decoder::overrun`]); an
     /// encoder or a rate estimate never has.
@@ -272,6 +317,14 @@ impl Coder for Encoder {
         self.raw_bits(value as u64, 1);
         value
     }
+
+    #[inline]
+    fn uniform(&mut self, value: u64, n: u32) -> u64 {
+        for (shift, bits) in uniform_steps(n) {
+            self.uniform_step(value >> shift, bits);
+        }
+        value & low_mask(n)
+    }
 }
 
 impl Coder for Decoder<'_> {
@@ -283,6 +336,11 @@ impl Coder for Decoder<'_> {
     #[inline]
     fn raw_bit(&mut self, _: bool) -> bool {
         self.raw_bits(1) != 0
+    }
+
+    #[inline]
+    fn uniform(&mut self, _: u64, n: u32) -> u64 {
+        uniform_steps(n).fold(0, |v, (_, bits)| v << bits | self.uniform_step(bits))
     }
 
     fn overrun(&self) -> bool {
@@ -316,6 +374,11 @@ impl Coder for Cost {
     #[inline]
     fn raw_bit(&mut self, value: bool) -> bool {
         self.bits += 1.0;
+        value
+    }
+
+    fn uniform(&mut self, value: u64, n: u32) -> u64 {
+        self.bits += f64::from(n);
         value
     }
 

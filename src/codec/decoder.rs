@@ -219,7 +219,11 @@ pub(super) fn decode_records_chunk(
     let n = e.point_count as usize;
     let mut dec = Decoder::new(chunk.payload);
     let attributes = Attributes::of_header(h);
-    let mut walk = las_records::RecordWalk::new(attributes);
+    let models = match h.version_minor >= container::RECORDS_LEAN_MINOR {
+        true => las_fields::ModelSet::Lean,
+        false => las_fields::ModelSet::Bitwise,
+    };
+    let mut walk = las_records::RecordWalk::new(attributes, models);
     let mut positions = Vec::with_capacity(n);
     let mut values = DecodedValues::with_capacity(h, n);
     let cells = h.voxel_cells.map(i64::from);
@@ -244,7 +248,7 @@ pub(super) fn decode_records_chunk(
         values.push(h, p.values);
     }
     let las_fields = match h.has_las_fields() {
-        true => match las_fields::decode(&mut dec, n, max_extra_bytes)? {
+        true => match las_fields::decode_with(&mut dec, n, max_extra_bytes, models)? {
             (_, true) => return Err("LAS fields to reorder by GPS time in the records' own order".into()),
             fields => Some(fields),
         },

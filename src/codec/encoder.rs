@@ -323,6 +323,15 @@ fn records_layout(cloud: &PointCloud, opts: &EncodeOptions) -> Result<bool, Enco
     }
 }
 
+/// The models of the records layout `opts` asks for (spec §8.12.1).
+pub(super) fn records_models(opts: &EncodeOptions) -> las_fields::ModelSet {
+    if opts.records_lean {
+        las_fields::ModelSet::Lean
+    } else {
+        las_fields::ModelSet::Bitwise
+    }
+}
+
 /// Spec §8.12: the cloud in the records layout, chunks of `opts.chunk_points` consecutive
 /// points, each indexed with the box of the voxels its points lie in, coded in parallel (the
 /// bytes do not depend on the threads).
@@ -341,9 +350,10 @@ fn encode_records(
     let n = cloud.len();
     let size = opts.chunk_points.clamp(1, u32::MAX as usize);
     let runs: Vec<std::ops::Range<usize>> = (0..n).step_by(size).map(|s| s..(s + size).min(n)).collect();
+    let models = records_models(opts);
     let coded = parallel_map(&runs, opts.threads, |run| {
         let mut enc = Encoder::new();
-        let mut walk = las_records::RecordWalk::new(attributes);
+        let mut walk = las_records::RecordWalk::new(attributes, models);
         let mut entry = IndexEntry {
             section_offset: 0,
             voxel_count: 1,
@@ -362,12 +372,15 @@ fn encode_records(
         }
         if let Some(l) = &las {
             // In the records' own order: nothing for the decoder to reorder.
-            las_fields::encode(&mut enc, l.fields, &l.widths, false, run.clone());
+            las_fields::encode_with(&mut enc, l.fields, &l.widths, false, run.clone(), models);
         }
         (entry, enc.finish())
     });
     let header = Header {
-        version_minor: container::RECORDS_MINOR,
+        version_minor: match models {
+            las_fields::ModelSet::Lean => container::RECORDS_LEAN_MINOR,
+            las_fields::ModelSet::Bitwise => container::RECORDS_MINOR,
+        },
         point_count: n as u64,
         voxel_count: runs.len() as u64,
         chunk_count: runs.len() as u32,

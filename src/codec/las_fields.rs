@@ -57,6 +57,18 @@ const CODE_FULL: u32 = UNCHANGED + 1;
 /// In a sequence without a difference yet: 0 unchanged, 1 a 32-bit difference, 2 full, 3 - 5 switch.
 const ZERO_FULL: u32 = 2;
 
+/// Which models code a chunk's LAS fields and records (spec §8.11, §8.12).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ModelSet {
+    /// Every value decision by decision, the bits at 1/2 one by one (format 1.8 to 1.15).
+    Bitwise,
+    /// The records layout's models of format 1.16 (spec §8.12.1): the common cases first, one
+    /// decision each (a GPS time from the line's last, one pulse period on; unchanged scan
+    /// flags), fewer mantissa bits with contexts, and the rest in steps of
+    /// [`crate::entropy::UNIFORM_BITS`].
+    Lean,
+}
+
 /// A field of the extra bytes: its width in bytes (1, 2, 4 or 8).
 pub type ExtraWidths = Vec<u8>;
 
@@ -103,9 +115,21 @@ pub fn encode(
     gps_ordered: bool,
     order: impl Iterator<Item = usize>,
 ) {
+    encode_with(enc, fields, widths, gps_ordered, order, ModelSet::Bitwise);
+}
+
+/// [`encode`] with the models `models`.
+pub fn encode_with(
+    enc: &mut Encoder,
+    fields: &LasFields,
+    widths: &[u8],
+    gps_ordered: bool,
+    order: impl Iterator<Item = usize>,
+    models: ModelSet,
+) {
     prologue(enc, fields.point_format, fields.extra_len, widths);
     enc.uint(&mut UIntModel::default(), u64::from(gps_ordered));
-    let mut w = Walk::new(enc, fields.point_format, widths.to_vec());
+    let mut w = Walk::new(enc, fields.point_format, widths.to_vec(), models);
     for i in order {
         w.point(&fields.record(i));
     }
@@ -113,8 +137,18 @@ pub fn encode(
 
 /// Bits each field of [`FIELD_NAMES`] would take coded by [`encode`].
 pub fn cost(fields: &LasFields, widths: &[u8], order: impl Iterator<Item = usize>) -> [f64; FIELD_NAMES.len()] {
+    cost_with(fields, widths, order, ModelSet::Bitwise)
+}
+
+/// [`cost`] with the models `models`.
+pub fn cost_with(
+    fields: &LasFields,
+    widths: &[u8],
+    order: impl Iterator<Item = usize>,
+    models: ModelSet,
+) -> [f64; FIELD_NAMES.len()] {
     let mut io = FieldCost::new();
-    let mut w = Walk::new(&mut io, fields.point_format, widths.to_vec());
+    let mut w = Walk::new(&mut io, fields.point_format, widths.to_vec(), models);
     for i in order {
         w.point(&fields.record(i));
     }
@@ -124,6 +158,16 @@ pub fn cost(fields: &LasFields, widths: &[u8], order: impl Iterator<Item = usize
 /// Decodes the `n` points of a chunk coded by [`encode`], and whether the source had the file's
 /// points in [`gps_order`]; `max_extra_bytes`: the most bytes their extra bytes may take.
 pub fn decode(dec: &mut Decoder, n: usize, max_extra_bytes: u64) -> Result<(LasFields, bool), String> {
+    decode_with(dec, n, max_extra_bytes, ModelSet::Bitwise)
+}
+
+/// [`decode`] of what [`encode_with`] coded with `models`.
+pub fn decode_with(
+    dec: &mut Decoder,
+    n: usize,
+    max_extra_bytes: u64,
+    models: ModelSet,
+) -> Result<(LasFields, bool), String> {
     let (point_format, extra_len, widths) = read_prologue(dec)?;
     if (n as u64).saturating_mul(extra_len as u64) > max_extra_bytes {
         return Err(format!("{n} points of {extra_len} extra bytes exceed the limit of {max_extra_bytes} bytes"));
@@ -135,7 +179,7 @@ pub fn decode(dec: &mut Decoder, n: usize, max_extra_bytes: u64) -> Result<(LasF
     };
     let mut out = LasFields::new(point_format, extra_len);
     out.reserve(n);
-    let mut w = Walk::new(dec, point_format, widths);
+    let mut w = Walk::new(dec, point_format, widths, models);
     for _ in 0..n {
         let r = w.point(&Record::default());
         out.push(&Record { extra: &w.extra, ..r });
@@ -273,6 +317,11 @@ impl<const N: usize> Coder for FieldCost<N> {
         self.bits[self.field] += 1.0;
         value
     }
+
+    fn uniform(&mut self, value: u64, n: u32) -> u64 {
+        self.bits[self.field] += f64::from(n);
+        value
+    }
 }
 
 impl<const N: usize> FieldIo for FieldCost<N> {
@@ -353,6 +402,13 @@ struct GpsModels {
     near_multi: Vec<BitModel>,
     near_residual: [UIntModel; 4],
     near_low: UIntModel,
+    /// The lean models' first decisions: the nearest time is the most recent, by whether the
+    /// last point's was; and the time is that one (symbol 0), or one period on (symbol 1), in
+    /// the context of the last point's symbol (0, 1, other).
+    lean_first_reference: [BitModel; 2],
+    lean_near: [[BitModel; 2]; 3],
+    last_reference_first: bool,
+    last_near: usize,
 }
 
 struct Models {
@@ -361,6 +417,8 @@ struct Models {
     psid_rank: [BitModel; 4],
     psid_new: UIntModel,
     scan: [[BitModel; 16]; 16],
+    /// The lean models: the scan flags are the reference's (by the reference's flags).
+    scan_same: [BitModel; 16],
     angle_same: [BitModel; 2],
     angle: [UIntModel; 2],
     user_same: [BitModel; 2],
@@ -380,6 +438,7 @@ struct Models {
 
 struct Walk<'a, I> {
     io: &'a mut I,
+    models: ModelSet,
     layout: Layout,
     widths: Vec<u8>,
     m: Box<Models>,
@@ -397,13 +456,14 @@ struct Walk<'a, I> {
 }
 
 impl<'a, I: FieldIo> Walk<'a, I> {
-    fn new(io: &'a mut I, point_format: u8, widths: Vec<u8>) -> Self {
+    fn new(io: &'a mut I, point_format: u8, widths: Vec<u8>, models: ModelSet) -> Self {
         let m = Box::new(Models {
             psid_same: Default::default(),
             psid_known: BitModel::default(),
             psid_rank: Default::default(),
             psid_new: UIntModel::default(),
             scan: [[BitModel::default(); 16]; 16],
+            scan_same: [BitModel::default(); 16],
             angle_same: Default::default(),
             angle: Default::default(),
             user_same: Default::default(),
@@ -417,6 +477,10 @@ impl<'a, I: FieldIo> Walk<'a, I> {
                 near_multi: vec![BitModel::default(); 1024],
                 near_residual: Default::default(),
                 near_low: UIntModel::default(),
+                lean_first_reference: Default::default(),
+                lean_near: Default::default(),
+                last_reference_first: false,
+                last_near: 0,
             },
             nir: Default::default(),
             wave_index_same: BitModel::default(),
@@ -432,6 +496,7 @@ impl<'a, I: FieldIo> Walk<'a, I> {
         let extra_len = widths.iter().map(|&w| usize::from(w)).sum();
         Walk {
             io,
+            models,
             layout: Layout::of(point_format).unwrap_or(Layout {
                 extended: false,
                 gps_time: false,
@@ -463,7 +528,7 @@ impl<'a, I: FieldIo> Walk<'a, I> {
         // with the same scan direction and nearly the same angle.
         let (gps_time, reference) = if self.layout.gps_time {
             io.field(F_GPS);
-            let (t, reference) = gps_near(io, &mut m.gps, line, r.gps_time as i64);
+            let (t, reference) = gps_near(io, &mut m.gps, line, r.gps_time as i64, self.models);
             (t as u64, reference)
         } else {
             (0, None)
@@ -471,7 +536,12 @@ impl<'a, I: FieldIo> Walk<'a, I> {
         let (last_scan, last_angle) = reference.unwrap_or((line.scan, line.angle));
         io.field(F_SCAN);
         let scan_bits = if self.layout.extended { 4 } else { 2 };
-        let scan = tree(io, &mut m.scan[usize::from(last_scan)], scan_bits, u32::from(r.scan)) as u8;
+        let lean = self.models == ModelSet::Lean;
+        let scan = if lean && io.bit(&mut m.scan_same[usize::from(last_scan)], r.scan == last_scan) {
+            last_scan
+        } else {
+            tree(io, &mut m.scan[usize::from(last_scan)], scan_bits, u32::from(r.scan)) as u8
+        };
         line.scan = scan;
         io.field(F_ANGLE);
         let dir = usize::from(scan & 1);
@@ -563,12 +633,27 @@ impl<'a, I: FieldIo> Walk<'a, I> {
 /// One GPS time of a line: from the nearest of its recent times, as a multiple of its pulse
 /// period and a residual, or, far from all of them, by LASzip's `gpstime11` (see [`gps`]).
 /// Also returns the scan flags and angle kept with the time it was predicted from, if any.
-fn gps_near<I: FieldIo>(io: &mut I, m: &mut GpsModels, line: &mut Line, t: i64) -> (i64, Option<(u8, i16)>) {
+fn gps_near<I: FieldIo>(
+    io: &mut I,
+    m: &mut GpsModels,
+    line: &mut Line,
+    t: i64,
+    models: ModelSet,
+) -> (i64, Option<(u8, i16)>) {
     let far = |d: i64| i32::try_from(d).is_err();
     let best = (0..line.known)
         .filter(|&r| !far(t.wrapping_sub(line.recent[r])))
         .min_by_key(|&r| t.wrapping_sub(line.recent[r]).unsigned_abs());
-    let r = tree(io, &mut m.reference, 6, best.map_or(RECENT as u32, |r| r as u32)) as usize;
+    let lean = models == ModelSet::Lean;
+    let r = if lean && {
+        let ctx = usize::from(m.last_reference_first);
+        m.last_reference_first = io.bit(&mut m.lean_first_reference[ctx], best == Some(0));
+        m.last_reference_first
+    } {
+        0
+    } else {
+        tree(io, &mut m.reference, 6, best.map_or(RECENT as u32, |r| r as u32)) as usize
+    };
     let reference = (r < line.known).then(|| line.recent_scan[r]);
     let t = if r >= line.known {
         gps(io, m, &mut line.gps, t)
@@ -586,7 +671,20 @@ fn gps_near<I: FieldIo>(io: &mut I, m: &mut GpsModels, line: &mut Line, t: i64) 
         } else {
             UNCHANGED
         };
-        let sym = tree(io, &mut m.near_multi, 10, sym);
+        let sym = if lean {
+            let near = &mut m.lean_near[m.last_near];
+            let sym = if io.bit(&mut near[0], sym == 0) {
+                0
+            } else if io.bit(&mut near[1], sym == 1) {
+                1
+            } else {
+                tree(io, &mut m.near_multi, 10, sym)
+            };
+            m.last_near = sym.min(2) as usize;
+            sym
+        } else {
+            tree(io, &mut m.near_multi, 10, sym)
+        };
         let k = match sym {
             0 => None,
             1..=MULTI => Some(i64::from(sym)),

@@ -15,7 +15,7 @@
 //! the same order. Every value is an integer: the decoder computes exactly what the encoder did.
 
 use super::attributes::{Attributes, PointValues};
-use super::las_fields::{tree, FieldIo};
+use super::las_fields::{tree, FieldIo, ModelSet};
 use crate::cloud::Attribute;
 use crate::entropy::{BitModel, Coder, UIntModel};
 
@@ -34,8 +34,10 @@ const F_COLOUR: usize = 7;
 /// Residuals lie below this: positions lie below 2^41 cells (spec §3), and every residual is a
 /// difference of two values below 2^42 (lengths up to 63 are coded).
 const MAX_RESIDUAL: u64 = 1 << 62;
-/// Mantissa bits below a residual's leading one coded with contexts (the rest at 1/2).
+/// Mantissa bits below a residual's leading one coded with contexts (the rest at 1/2), by
+/// [`ModelSet`]: the lean models code fewer, and the rest in one step.
 const MANTISSA_CONTEXT_BITS: u32 = 8;
+const LEAN_MANTISSA_CONTEXT_BITS: u32 = 3;
 /// Bit lengths whose mantissas have contexts of their own; longer ones share the last.
 const MANTISSA_LENGTHS: usize = 24;
 /// Context classes of a residual's bit length (per model).
@@ -70,7 +72,7 @@ fn class(k: u32) -> usize {
 impl Residual {
     /// Codes `v` (the encoder's value; its magnitude below 2^62) in context `ctx` (below
     /// [`LENGTH_CONTEXTS`]); returns the value coded and its bit length.
-    fn code<C: Coder>(&mut self, c: &mut C, ctx: usize, v: i64) -> (i64, u32) {
+    fn code<C: Coder>(&mut self, c: &mut C, set: ModelSet, ctx: usize, v: i64) -> (i64, u32) {
         let magnitude = v.unsigned_abs();
         debug_assert!(magnitude < MAX_RESIDUAL, "residual {v}");
         // Lengths below 15 in four decisions, 15 and above (rare: far jumps) in six more.
@@ -83,7 +85,8 @@ impl Residual {
         }
         let negative = c.bit(&mut self.sign[k as usize], v < 0);
         let below = k - 1;
-        let top = below.min(MANTISSA_CONTEXT_BITS);
+        let contexts = if set == ModelSet::Lean { LEAN_MANTISSA_CONTEXT_BITS } else { MANTISSA_CONTEXT_BITS };
+        let top = below.min(contexts);
         let models = &mut self.mantissa[(k as usize - 1).min(MANTISSA_LENGTHS - 1)];
         let mut m = 1u64;
         let mut node = 1usize;
@@ -92,8 +95,13 @@ impl Residual {
             node = node << 1 | bit as usize;
             m = m << 1 | bit as u64;
         }
-        for b in (0..below - top).rev() {
-            m = m << 1 | c.raw_bit(magnitude >> b & 1 != 0) as u64;
+        let rest = below - top;
+        if set == ModelSet::Lean {
+            m = m << rest | c.uniform(magnitude, rest);
+        } else {
+            for b in (0..rest).rev() {
+                m = m << 1 | c.raw_bit(magnitude >> b & 1 != 0) as u64;
+            }
         }
         let v = m as i64;
         (if negative { v.wrapping_neg() } else { v }, k)
@@ -160,6 +168,7 @@ pub struct RecordPoint {
 /// The models and state of one chunk's points (spec §8.12), fresh at each chunk.
 pub(super) struct RecordWalk {
     attributes: Attributes,
+    models: ModelSet,
     first: UIntModel,
     /// Pulse starts: x, y and z.
     start: [Residual; 3],
@@ -214,9 +223,10 @@ fn scaled(a: i64, b: i64, c: i64) -> i64 {
 const MIN_RAY_HEIGHT: i64 = 4;
 
 impl RecordWalk {
-    pub(super) fn new(attributes: Attributes) -> RecordWalk {
+    pub(super) fn new(attributes: Attributes, models: ModelSet) -> RecordWalk {
         RecordWalk {
             attributes,
+            models,
             first: UIntModel::default(),
             start: Default::default(),
             start_steps: Default::default(),
@@ -265,7 +275,7 @@ impl RecordWalk {
             c.field(F_INTENSITY);
             let predicted = i64::from(self.last_intensity[k]);
             let ctx = k * 8 + class(self.later_bits[2].max(self.start_bits[2])).min(7);
-            let d = self.intensity.code(c, ctx, i64::from(p.values.intensity) - predicted).0;
+            let d = self.intensity.code(c, self.models, ctx, i64::from(p.values.intensity) - predicted).0;
             v.intensity = predicted.wrapping_add(d) as u16;
             self.last_intensity[k] = v.intensity;
         }
@@ -282,7 +292,7 @@ impl RecordWalk {
             c.field(F_COLOUR);
             for ch in 0..3 {
                 let prev = i64::from(last.values.colour[ch]);
-                let d = self.colour.code(c, ch, i64::from(p.values.colour[ch]) - prev).0;
+                let d = self.colour.code(c, self.models, ch, i64::from(p.values.colour[ch]) - prev).0;
                 v.colour[ch] = prev.wrapping_add(d) as u16;
             }
         }
@@ -296,13 +306,13 @@ impl RecordWalk {
         let from = self.last_start;
         c.field(F_X);
         let px = from[0].wrapping_add(self.start_steps[0].median());
-        let (dx, kx) = self.start[0].code(c, s * 16 + class(self.start_bits[0]), p[0].wrapping_sub(px));
+        let (dx, kx) = self.start[0].code(c, self.models, s * 16 + class(self.start_bits[0]), p[0].wrapping_sub(px));
         c.field(F_Y);
         let py = from[1].wrapping_add(self.start_steps[1].median());
-        let (dy, ky) = self.start[1].code(c, s * 16 + class(kx), p[1].wrapping_sub(py));
+        let (dy, ky) = self.start[1].code(c, self.models, s * 16 + class(kx), p[1].wrapping_sub(py));
         c.field(F_Z);
         let pz = self.start_height[s].unwrap_or(from[2]);
-        let (dz, kz) = self.start[2].code(c, s * 16 + class((kx + ky) / 2), p[2].wrapping_sub(pz));
+        let (dz, kz) = self.start[2].code(c, self.models, s * 16 + class((kx + ky) / 2), p[2].wrapping_sub(pz));
         let cell = [px.wrapping_add(dx), py.wrapping_add(dy), pz.wrapping_add(dz)];
         self.start_steps[0].push(cell[0].wrapping_sub(from[0]));
         self.start_steps[1].push(cell[1].wrapping_sub(from[1]));
@@ -318,17 +328,17 @@ impl RecordWalk {
         c.field(F_Z);
         let pz = from[2].wrapping_add(steps.median());
         let ctx = usize::from(r.min(5) - 2) * 8 + class(self.later_bits[2]).min(7);
-        let (dz, kz) = self.later[2].code(c, ctx, p[2].wrapping_sub(pz));
+        let (dz, kz) = self.later[2].code(c, self.models, ctx, p[2].wrapping_sub(pz));
         let z = pz.wrapping_add(dz);
         let height = z.wrapping_sub(from[2]);
         steps.push(height);
         let [rx, ry, rz] = self.ray;
         c.field(F_X);
         let px = from[0].wrapping_add(scaled(height, rx, rz));
-        let (dx, kx) = self.later[0].code(c, class(kz), p[0].wrapping_sub(px));
+        let (dx, kx) = self.later[0].code(c, self.models, class(kz), p[0].wrapping_sub(px));
         c.field(F_Y);
         let py = from[1].wrapping_add(scaled(height, ry, rz));
-        let (dy, ky) = self.later[1].code(c, 16 + class(kx), p[1].wrapping_sub(py));
+        let (dy, ky) = self.later[1].code(c, self.models, 16 + class(kx), p[1].wrapping_sub(py));
         let cell = [px.wrapping_add(dx), py.wrapping_add(dy), z];
         if height.abs() >= MIN_RAY_HEIGHT {
             self.ray = [cell[0].wrapping_sub(from[0]), cell[1].wrapping_sub(from[1]), height];
@@ -351,7 +361,7 @@ pub fn cost(cloud: &crate::PointCloud, opts: &super::EncodeOptions) -> [f64; FIE
     let cells = cells_of(cloud, opts.step);
     let mut io = super::las_fields::FieldCost::<{ FIELD_NAMES.len() }>::new();
     for run in (0..cloud.len()).collect::<Vec<_>>().chunks(opts.chunk_points.max(1)) {
-        let mut walk = RecordWalk::new(attributes);
+        let mut walk = RecordWalk::new(attributes, super::encoder::records_models(opts));
         for &i in run {
             walk.point(&mut io, &RecordPoint { cell: cells[i], values: values.at(i as u32) });
         }

@@ -151,6 +151,9 @@ pub struct EncodeOptions {
     /// transform. Off (`pct-enc --no-learned`): none of them, whatever `refine`, `scan_refine` and
     /// `learned` say, so that what they gain is measured against it.
     pub trained: bool,
+    /// In the records layout, the lean models of format 1.16 (spec §8.12.1: fewer decisions a
+    /// point, for speed); off, the models of 1.14.
+    pub records_lean: bool,
 }
 
 impl EncodeOptions {
@@ -175,6 +178,7 @@ impl EncodeOptions {
         self.scan_shots &= has(Feature::ScanShots);
         self.las_order &= has(Feature::LasOrder);
         self.scan_refine &= has(Feature::ScanRefinement);
+        self.records_lean &= has(Feature::RecordsLean);
         if !has(Feature::Records) {
             self.keep_order = Some(false);
         }
@@ -216,6 +220,7 @@ impl Default for EncodeOptions {
             scan_shots: true,
             scan_refine: true,
             trained: true,
+            records_lean: true,
             las_order: true,
             keep_order: None,
         }

@@ -75,6 +75,9 @@ pub const PARTITION_RECORDS: u8 = 2;
 /// The minor version of the records layout.
 pub const RECORDS_MINOR: u16 = 14;
 const _: () = assert!(raw::VERSION_MINOR >= RECORDS_MINOR);
+/// The records layout's lean models (spec §8.12.1).
+pub const RECORDS_LEAN_MINOR: u16 = 16;
+const _: () = assert!(raw::VERSION_MINOR >= RECORDS_LEAN_MINOR);
 /// Spec §3 `partition` 3 (1.15): scan order as partition 1, the points in the order of the
 /// sensor's beams (beam after beam, each by azimuth, §8.10.3) rather than the input's.
 pub const PARTITION_SCAN_SENSOR_ORDER: u8 = 3;
@@ -313,6 +316,10 @@ impl Header {
             .with_if(Feature::ScanShots, self.is_scan() && self.version_minor >= SCAN_SHOTS_MINOR)
             .with_if(Feature::ScanRefinement, self.is_scan() && refined)
             .with_if(Feature::Records, self.partition == PARTITION_RECORDS)
+            .with_if(
+                Feature::RecordsLean,
+                self.partition == PARTITION_RECORDS && self.version_minor >= RECORDS_LEAN_MINOR,
+            )
     }
 
     /// Whether the chunks are in scan order (spec §8.10: partition 1 or 3).
