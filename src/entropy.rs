@@ -108,7 +108,7 @@ impl Encoder {
     }
 
     /// Codes `bit` with the adaptive context `m`.
-    #[inline]
+    #[inline(always)]
     pub fn bit(&mut self, m: &mut BitModel, bit: bool) {
         let bound = (self.range >> PROB_BITS) * m.p12();
         if bit {
@@ -197,7 +197,7 @@ impl<'a> Decoder<'a> {
         b
     }
 
-    #[inline]
+    #[inline(always)]
     pub fn bit(&mut self, m: &mut BitModel) -> bool {
         let bound = (self.range >> PROB_BITS) * m.p12();
         let bit = if self.code < bound {
@@ -306,7 +306,7 @@ pub trait Coder {
 }
 
 impl Coder for Encoder {
-    #[inline]
+    #[inline(always)]
     fn bit(&mut self, m: &mut BitModel, value: bool) -> bool {
         Encoder::bit(self, m, value);
         value
@@ -328,7 +328,7 @@ impl Coder for Encoder {
 }
 
 impl Coder for Decoder<'_> {
-    #[inline]
+    #[inline(always)]
     fn bit(&mut self, m: &mut BitModel, _: bool) -> bool {
         Decoder::bit(self, m)
     }

@@ -37,7 +37,7 @@ const MAX_RESIDUAL: u64 = 1 << 62;
 /// Mantissa bits below a residual's leading one coded with contexts (the rest at 1/2), by
 /// [`ModelSet`]: the lean models code fewer, and the rest in one step.
 const MANTISSA_CONTEXT_BITS: u32 = 8;
-const LEAN_MANTISSA_CONTEXT_BITS: u32 = 3;
+const LEAN_MANTISSA_CONTEXT_BITS: u32 = 1;
 /// Bit lengths whose mantissas have contexts of their own; longer ones share the last.
 const MANTISSA_LENGTHS: usize = 24;
 /// Context classes of a residual's bit length (per model).
@@ -127,6 +127,23 @@ impl Symbol {
         if c.bit(&mut self.same[ctx], v == last) {
             return last;
         }
+        self.other(c, last, v)
+    }
+
+    /// [`Symbol::code`] with a second guess: whether it is `next` (in context `next_model`),
+    /// before the tree.
+    fn code_or_next<C: Coder>(&mut self, c: &mut C, ctx: usize, last: u8, next: (u8, &mut BitModel), v: u8) -> u8 {
+        if c.bit(&mut self.same[ctx], v == last) {
+            return last;
+        }
+        if c.bit(next.1, v == next.0) {
+            return next.0;
+        }
+        self.other(c, last, v)
+    }
+
+    /// A value other than `last`: a binary tree in the context of `last`.
+    fn other<C: Coder>(&mut self, c: &mut C, last: u8, v: u8) -> u8 {
         let t = self.trees[usize::from(last)].get_or_insert_with(|| Box::new([BitModel::default(); 256]));
         tree(c, &mut t[..], 8, u32::from(v)) as u8
     }
@@ -178,6 +195,9 @@ pub(super) struct RecordWalk {
     later_z_steps: [Steps; 4],
     intensity: Residual,
     returns: Symbol,
+    /// The lean models: a return other than the last point's is the next of its pulse (or the
+    /// first of the next pulse, with as many returns), in the same contexts.
+    returns_next: [BitModel; 64],
     class: Symbol,
     flags: Symbol,
     colour: Residual,
@@ -234,6 +254,7 @@ impl RecordWalk {
             later_z_steps: Default::default(),
             intensity: Residual::default(),
             returns: Symbol::default(),
+            returns_next: [BitModel::default(); 64],
             class: Symbol::default(),
             flags: Symbol::default(),
             colour: Residual::default(),
@@ -256,7 +277,15 @@ impl RecordWalk {
         if a.has(Attribute::Returns) {
             c.field(F_RETURNS);
             let ctx = usize::from((last.values.returns & 7) | (last.values.returns >> 4).min(7) << 3);
-            v.returns = self.returns.code(c, ctx, last.values.returns, p.values.returns);
+            let (lr, ln) = (last.values.returns & 15, last.values.returns >> 4);
+            v.returns = match self.models {
+                ModelSet::Lean => {
+                    let next = (if lr < ln { lr + 1 } else { 1 }) | ln << 4;
+                    let next = (next, &mut self.returns_next[ctx]);
+                    self.returns.code_or_next(c, ctx, last.values.returns, next, p.values.returns)
+                }
+                ModelSet::Bitwise => self.returns.code(c, ctx, last.values.returns, p.values.returns),
+            };
         }
         let (r, n) = (v.returns & 15, v.returns >> 4);
         let later = a.has(Attribute::Returns) && r >= 2 && self.last.is_some();
