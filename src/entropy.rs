@@ -15,6 +15,9 @@ fn low_mask(n: u32) -> u64 {
     u64::MAX.checked_shr(64 - n).unwrap_or(0)
 }
 
+/// Bits of the total of a [`Coder::symbol`] table: its intervals add up to 2^15.
+pub const SYMBOL_TOTAL_BITS: u32 = 15;
+
 /// The steps of at most [`UNIFORM_BITS`] that code `n` bits, highest first: (shift, bits).
 fn uniform_steps(n: u32) -> impl Iterator<Item = (u32, u32)> {
     (0..n.div_ceil(UNIFORM_BITS)).rev().map(move |k| (k * UNIFORM_BITS, (n - k * UNIFORM_BITS).min(UNIFORM_BITS)))
@@ -152,6 +155,18 @@ impl Encoder {
         }
     }
 
+    /// Codes the interval `start..end` of a total of 2^[`SYMBOL_TOTAL_BITS`] (spec §7.5).
+    #[inline(always)]
+    fn interval(&mut self, start: u32, end: u32) {
+        let r = self.range >> SYMBOL_TOTAL_BITS;
+        self.low += u64::from(start * r);
+        self.range = (end - start) * r;
+        while self.range < TOP {
+            self.range <<= 8;
+            self.shift_low();
+        }
+    }
+
     /// Bytes produced so far, counting those held back for carry propagation: a rate estimate
     /// that is exact up to the final flush.
     pub fn len(&self) -> usize {
@@ -247,6 +262,29 @@ impl<'a> Decoder<'a> {
         u64::from(v)
     }
 
+    /// Reads what [`Encoder::interval`] coded: the symbol `s` whose interval `cum[s]..cum[s + 1]`
+    /// (`cum` rising from 0 to 2^[`SYMBOL_TOTAL_BITS`]) holds the code; a corrupt stream's
+    /// beyond the last interval reads as the last symbol.
+    #[inline(always)]
+    fn interval(&mut self, cum: &[u32]) -> usize {
+        let r = self.range >> SYMBOL_TOTAL_BITS;
+        let target = (self.code / r).min((1 << SYMBOL_TOTAL_BITS) - 1);
+        let last = cum.len() - 2;
+        let s = cum[1..=last].iter().take_while(|&&c| c <= target).count();
+        let (start, end) = (cum[s], cum[s + 1]);
+        self.code -= start * r;
+        // A corrupt stream: the code may lie beyond the symbol's interval; keep it in the range.
+        self.range = (end - start) * r;
+        if self.code >= self.range {
+            self.code = self.range - 1;
+        }
+        while self.range < TOP {
+            self.range <<= 8;
+            self.code = (self.code << 8) | self.next_byte() as u32;
+        }
+        s
+    }
+
     /// True when the decoder has read past the end of its data: the stream was truncated or corrupt.
     /// (The encoder's 5 flush bytes mean a valid stream never needs more than its own length.)
     pub fn overrun(&self) -> bool {
@@ -272,6 +310,10 @@ pub trait Coder {
     /// Codes the low `n` bits of `value` (`n` up to 64) at probability 1/2 each, in steps of
     /// [`Encoder::uniform_step`] of at most [`UNIFORM_BITS`], the highest first; returns them.
     fn uniform(&mut self, value: u64, n: u32) -> u64;
+
+    /// Codes symbol `value` of the table `cum` (intervals `cum[s]..cum[s + 1]`, rising from 0 to
+    /// 2^[`SYMBOL_TOTAL_BITS`], none empty: see [`crate::symbol_coder`]); returns the symbol coded.
+    fn symbol(&mut self, cum: &[u32], value: usize) -> usize;
 
     /// True when a decoder has read past the end of its data (see [`Decoder::overrun`]); an
     /// encoder or a rate estimate never has.
@@ -318,6 +360,12 @@ impl Coder for Encoder {
         value
     }
 
+    #[inline(always)]
+    fn symbol(&mut self, cum: &[u32], value: usize) -> usize {
+        self.interval(cum[value], cum[value + 1]);
+        value
+    }
+
     #[inline]
     fn uniform(&mut self, value: u64, n: u32) -> u64 {
         for (shift, bits) in uniform_steps(n) {
@@ -336,6 +384,11 @@ impl Coder for Decoder<'_> {
     #[inline]
     fn raw_bit(&mut self, _: bool) -> bool {
         self.raw_bits(1) != 0
+    }
+
+    #[inline(always)]
+    fn symbol(&mut self, cum: &[u32], _: usize) -> usize {
+        self.interval(cum)
     }
 
     #[inline]
@@ -382,6 +435,11 @@ impl Coder for Cost {
         value
     }
 
+    fn symbol(&mut self, cum: &[u32], value: usize) -> usize {
+        self.bits += symbol_cost(cum, value);
+        value
+    }
+
     fn uint(&mut self, m: &mut UIntModel, value: u64) -> u64 {
         self.group(|c| m.code(c, value))
     }
@@ -396,6 +454,11 @@ impl Coder for Cost {
         self.bits += term.bits;
         r
     }
+}
+
+/// What coding symbol `value` of the table `cum` costs, in bits.
+pub fn symbol_cost(cum: &[u32], value: usize) -> f64 {
+    f64::from(SYMBOL_TOTAL_BITS) - f64::from(cum[value + 1] - cum[value]).log2()
 }
 
 /// Adaptive Exp-Golomb code for unsigned integers (spec §7.3): the bit length of `v + 1` in unary

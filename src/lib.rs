@@ -23,6 +23,7 @@ pub mod container;
 pub mod entropy;
 pub mod formats;
 pub mod las_fields;
+pub mod symbol_coder;
 pub mod learned;
 pub mod limits;
 pub mod metrics;

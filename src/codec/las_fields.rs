@@ -322,6 +322,11 @@ impl<const N: usize> Coder for FieldCost<N> {
         self.bits[self.field] += f64::from(n);
         value
     }
+
+    fn symbol(&mut self, cum: &[u32], value: usize) -> usize {
+        self.bits[self.field] += crate::entropy::symbol_cost(cum, value);
+        value
+    }
 }
 
 impl<const N: usize> FieldIo for FieldCost<N> {

@@ -18,6 +18,7 @@ use super::attributes::{Attributes, PointValues};
 use super::las_fields::{tree, FieldIo, ModelSet};
 use crate::cloud::Attribute;
 use crate::entropy::{BitModel, Coder, UIntModel};
+use crate::symbol_coder::Symbols16;
 
 /// The fields whose bits [`RecordWalk`] reports to a [`FieldIo`], in this order (the LAS fields
 /// follow).
@@ -50,6 +51,8 @@ const LENGTH_CONTEXTS: usize = 32;
 struct Residual {
     /// Per context: the short tree's nodes (1..16), then the long one's (16 + 1..64).
     length: Vec<[BitModel; 80]>,
+    /// The lean models: the short tree's length as one symbol, per context.
+    lean_length: Vec<Symbols16>,
     sign: [BitModel; 64],
     mantissa: Vec<[BitModel; 1 << MANTISSA_CONTEXT_BITS]>,
 }
@@ -58,6 +61,7 @@ impl Default for Residual {
     fn default() -> Self {
         Residual {
             length: vec![[BitModel::default(); 80]; LENGTH_CONTEXTS],
+            lean_length: vec![Symbols16::default(); LENGTH_CONTEXTS],
             sign: [BitModel::default(); 64],
             mantissa: vec![[BitModel::default(); 1 << MANTISSA_CONTEXT_BITS]; MANTISSA_LENGTHS],
         }
@@ -78,7 +82,10 @@ impl Residual {
         // Lengths below 15 in four decisions, 15 and above (rare: far jumps) in six more.
         let length = 64 - magnitude.leading_zeros();
         let models = &mut self.length[ctx];
-        let short = tree(c, &mut models[..16], 4, length.min(15));
+        let short = match set {
+            ModelSet::Lean => self.lean_length[ctx].code(c, length.min(15) as usize) as u32,
+            ModelSet::Bitwise => tree(c, &mut models[..16], 4, length.min(15)),
+        };
         let k = if short < 15 { short } else { 15 + tree(c, &mut models[16..], 6, length - 15).min(48) };
         if k == 0 {
             return (0, 0);
