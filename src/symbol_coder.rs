@@ -9,9 +9,11 @@ use crate::entropy::{Coder, SYMBOL_TOTAL_BITS};
 /// Symbols of a [`Symbols16`].
 pub const SYMBOLS: usize = 16;
 /// Counts are halved when their total passes this.
-const MAX_TOTAL: u32 = 1 << 16;
+const MAX_TOTAL: u32 = 1 << 13;
 /// The most symbols between two updates of the table.
-const MAX_UPDATE_CYCLE: u32 = 1024;
+const MAX_UPDATE_CYCLE: u32 = 64;
+/// What a symbol adds to its count: with [`MAX_TOTAL`], how fast old counts fade.
+const INCREMENT: u32 = 32;
 
 /// An adaptive model of a symbol below [`SYMBOLS`].
 #[derive(Debug, Clone)]
@@ -42,7 +44,7 @@ impl Symbols16 {
     #[inline]
     pub fn code<C: Coder>(&mut self, c: &mut C, v: usize) -> usize {
         let s = c.symbol(&self.cum, v.min(SYMBOLS - 1));
-        self.counts[s] += 1;
+        self.counts[s] += INCREMENT;
         self.until_update -= 1;
         if self.until_update == 0 {
             self.update_cycle = (self.update_cycle * 5 / 4).min(MAX_UPDATE_CYCLE);
