@@ -141,7 +141,7 @@ impl Encoder {
         }
     }
 
-    /// Codes the low `n` bits of `value` at probability 1/2 each in one step (spec §7.4; `n` at
+    /// Codes the low `n` bits of `value` at probability 1/2 each in one step (spec §7.3.1; `n` at
     /// most [`UNIFORM_BITS`]): the range divided by 2^n, truncated, not bit after bit as
     /// [`Encoder::raw_bits`] does (other bytes: the two are not interchangeable).
     #[inline]
@@ -155,7 +155,7 @@ impl Encoder {
         }
     }
 
-    /// Codes the interval `start..end` of a total of 2^[`SYMBOL_TOTAL_BITS`] (spec §7.5).
+    /// Codes the interval `start..end` of a total of 2^[`SYMBOL_TOTAL_BITS`] (spec §7.3.2).
     #[inline(always)]
     fn interval(&mut self, start: u32, end: u32) {
         let r = self.range >> SYMBOL_TOTAL_BITS;

@@ -23,11 +23,11 @@ pub mod container;
 pub mod entropy;
 pub mod formats;
 pub mod las_fields;
-pub mod symbol_coder;
 pub mod learned;
 pub mod limits;
 pub mod metrics;
 pub mod output;
+pub mod symbol_coder;
 
 pub use cloud::{LasMetadata, LasVlr, PointCloud};
 pub use las_fields::LasFields;

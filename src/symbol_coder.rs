@@ -1,4 +1,4 @@
-//! Adaptive models of small alphabets for the range coder (spec §7.5): one coder step a symbol
+//! Adaptive models of small alphabets for the range coder (spec §7.3.2): one coder step a symbol
 //! where a binary tree takes one decision a bit. The model counts its symbols and, every so
 //! often (more rarely as it settles, as LASzip's `ArithmeticModel` does), turns the counts
 //! into the table of intervals the coder uses, in integers, so that every decoder computes the
@@ -9,9 +9,9 @@ use crate::entropy::{Coder, SYMBOL_TOTAL_BITS};
 /// Symbols of a [`Symbols16`].
 pub const SYMBOLS: usize = 16;
 /// Counts are halved when their total passes this.
-const MAX_TOTAL: u32 = 1 << 13;
+const MAX_TOTAL: u32 = 1 << 12;
 /// The most symbols between two updates of the table.
-const MAX_UPDATE_CYCLE: u32 = 64;
+const MAX_UPDATE_CYCLE: u32 = 32;
 /// What a symbol adds to its count: with [`MAX_TOTAL`], how fast old counts fade.
 const INCREMENT: u32 = 32;
 

@@ -160,6 +160,11 @@ const GOLDEN: &[(&str, &str, &str)] = &[
         "ce79cb8b900254ca202d346c2fc594cb9f864188b166628e907040e44575d773",
     ),
     (
+        "las/1.2-with-color.las LAS fields as 1.14",
+        "b599fef43d373b619d8e6e27b800dfca4986a2db8024c2d0a9759a717fbb108e",
+        "ce79cb8b900254ca202d346c2fc594cb9f864188b166628e907040e44575d773",
+    ),
+    (
         "las/1.2-with-color.las LAS fields as 1.11",
         "399e0f6ce5d0aded0c8183e4e7365c431b5523b0067d3e0db555dcd5e3ddd565",
         "08841087a16f96e0f4b1b041255f5b059c7b894624c5ff6c992a22d2aef49e7b",
@@ -196,6 +201,11 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "las/fullwave.laz LAS fields",
+        "1d3d1ce18ea9e906339315cad003ed49070be7c3a7671ad0811edfb784fdf4b7",
+        "1388ec6cdeb2bd4cbd4cd8be90a5d894be484a0be5531198fb69a4c5d8a0869d",
+    ),
+    (
+        "las/fullwave.laz LAS fields as 1.14",
         "1d3d1ce18ea9e906339315cad003ed49070be7c3a7671ad0811edfb784fdf4b7",
         "1388ec6cdeb2bd4cbd4cd8be90a5d894be484a0be5531198fb69a4c5d8a0869d",
     ),
@@ -404,8 +414,10 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
         // Every field of the records too (spec §8.11, 1.8), at the tiles' own scale.
         let scale = cloud.las.as_ref().unwrap().finest_scale();
         let fields = EncodeOptions { las_fields: true, step: scale, ..opts };
-        // In the records layout (spec §8.12, 1.14), the default there.
+        // In the records layout (spec §8.12, 1.14; its lean models, §8.12.1, 1.16), the default there.
         add(&format!("{las} LAS fields"), &cloud, fields.clone());
+        // With the models of 1.14 (before the lean ones, §8.12.1): its bytes then.
+        add(&format!("{las} LAS fields as 1.14"), &cloud, EncodeOptions { records_lean: false, ..fields.clone() });
         // On the grid, each chunk in its acquisition order (§8.11.9, 1.11).
         let grid = EncodeOptions { keep_order: Some(false), ..fields };
         add(&format!("{las} LAS fields as 1.11"), &cloud, grid.clone());

@@ -171,8 +171,9 @@ fn las_files_come_back_exact_through_pct() {
     }
 }
 
-/// The records layout (spec §8.12): version 1.14, partition 2, the same bytes on any number of
-/// threads, and smaller than the grid on the airborne tile; `keep_order` keeps any cloud's order
+/// The records layout (spec §8.12): version 1.16 (its lean models, §8.12.1), partition 2, the
+/// same bytes on any number of threads, and smaller than the grid on the airborne tile; 1.14's
+/// models where 1.15 is the newest allowed, and both decode exactly; `keep_order` keeps any cloud's order
 /// (positions on their cells, intensities exact).
 #[test]
 fn the_records_layout_keeps_the_source_order() {
@@ -189,9 +190,14 @@ fn the_records_layout_keeps_the_source_order() {
     let d = pct::codec::decode(&one, &pct::codec::DecodeOptions::default()).unwrap();
     assert_eq!(
         (d.header.version_minor, d.header.partition, d.header.chunk_count),
-        (pct::container::RECORDS_MINOR, 2, 4)
+        (pct::container::RECORDS_LEAN_MINOR, 2, 4)
     );
     assert_eq!(las_view(&written(&d.cloud, Format::Las)), las_view(&written(&cloud, Format::Las)));
+    let before = pct::codec::encode(&cloud, &opts(1).within(pct::container::version::features_allowed(15))).unwrap();
+    assert_ne!(before, one);
+    let b = pct::codec::decode(&before, &pct::codec::DecodeOptions::default()).unwrap();
+    assert_eq!((b.header.version_minor, b.header.partition), (pct::container::RECORDS_MINOR, 2));
+    assert_eq!(las_view(&written(&b.cloud, Format::Las)), las_view(&written(&cloud, Format::Las)));
     // An older version asked for: the grid of 1.11.
     let allowed = pct::container::version::features_allowed(11);
     let old = pct::codec::encode(&cloud, &opts(1).within(allowed)).unwrap();

@@ -57,12 +57,20 @@ fuzz_target!(|data: &[u8]| {
     // The chunk coder, in a scrambled order: every other point backwards, then the rest.
     let order: Vec<usize> = (0..n).rev().step_by(2).chain((0..n).rev().skip(1).step_by(2)).collect();
     let widths = las_fields::extra_widths(&[], extra);
-    let mut enc = Encoder::new();
-    las_fields::encode(&mut enc, &fields, &widths, false, order.iter().copied());
-    let bytes = enc.finish();
-    let (back, _) = las_fields::decode(&mut Decoder::new(&bytes), order.len(), u64::MAX).expect("decodes what it coded");
-    for (k, &i) in order.iter().enumerate() {
-        assert_eq!(back.record(k), fields.record(i), "point {i} (coded {k}th)");
+    // With either set of models (spec §8.11; the lean ones of the records layout, §8.12.1).
+    for models in [las_fields::ModelSet::Bitwise, las_fields::ModelSet::Lean] {
+        let mut enc = Encoder::new();
+        las_fields::encode_with(&mut enc, &fields, &widths, false, order.iter().copied(), models);
+        let bytes = enc.finish();
+        let (back, _) = las_fields::decode_with(&mut Decoder::new(&bytes), order.len(), u64::MAX, models)
+            .expect("decodes what it coded");
+        for (k, &i) in order.iter().enumerate() {
+            assert_eq!(back.record(k), fields.record(i), "point {i} (coded {k}th, {models:?})");
+        }
+        // The input as a stream of these models: an error or records, never a panic.
+        if let Ok((out, _)) = las_fields::decode_with(&mut Decoder::new(data), n, 1 << 20, models) {
+            out.check(n).expect("decoded fields are consistent");
+        }
     }
 
     // The acquisition order (spec §8.11.9): the scrambled order as a path over the points' cells.

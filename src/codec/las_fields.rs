@@ -896,13 +896,22 @@ fn wave<I: FieldIo>(io: &mut I, m: &mut Models, last: &[u8; WAVE_LEN], w: &[u8; 
 mod tests {
     use super::*;
 
+    /// The fields coded and decoded with each set of models; the decoded fields (the same with
+    /// both, else it fails) and the bytes of the bitwise ones.
     fn round_trip(fields: &LasFields, widths: &[u8], order: &[usize]) -> (LasFields, usize) {
-        let mut enc = Encoder::new();
-        encode(&mut enc, fields, widths, true, order.iter().copied());
-        let bytes = enc.finish();
-        let (back, ordered) = decode(&mut Decoder::new(&bytes), order.len(), u64::MAX).unwrap();
-        assert!(ordered);
-        (back, bytes.len())
+        let mut out: Option<(LasFields, usize)> = None;
+        for models in [ModelSet::Bitwise, ModelSet::Lean] {
+            let mut enc = Encoder::new();
+            encode_with(&mut enc, fields, widths, true, order.iter().copied(), models);
+            let bytes = enc.finish();
+            let (back, ordered) = decode_with(&mut Decoder::new(&bytes), order.len(), u64::MAX, models).unwrap();
+            assert!(ordered);
+            match &out {
+                None => out = Some((back, bytes.len())),
+                Some((first, _)) => assert_eq!(&back, first, "{models:?}"),
+            }
+        }
+        out.unwrap()
     }
 
     /// Fields of every kind a format holds, from a simple model of an airborne scan: two flight
@@ -1006,19 +1015,30 @@ mod tests {
     #[test]
     fn corrupt_streams_are_errors_or_values_never_panics() {
         let f = synthetic(10, 500, &[2, 1]);
-        let mut enc = Encoder::new();
-        encode(&mut enc, &f, &[2, 1], false, 0..f.len());
-        let bytes = enc.finish();
-        let mut seed = 1u64;
-        for _ in 0..300 {
-            let mut b = bytes.clone();
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
-            let at = (seed >> 33) as usize % b.len();
-            b[at] ^= 1 << (seed >> 60 & 7);
-            if let Ok((out, _)) = decode(&mut Decoder::new(&b), f.len(), u64::MAX) {
-                out.check(f.len()).unwrap();
+        for models in [ModelSet::Bitwise, ModelSet::Lean] {
+            let mut enc = Encoder::new();
+            encode_with(&mut enc, &f, &[2, 1], false, 0..f.len(), models);
+            let bytes = enc.finish();
+            let mut seed = 1u64;
+            for _ in 0..300 {
+                let mut b = bytes.clone();
+                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+                let at = (seed >> 33) as usize % b.len();
+                b[at] ^= 1 << (seed >> 60 & 7);
+                if let Ok((out, _)) = decode_with(&mut Decoder::new(&b), f.len(), u64::MAX, models) {
+                    out.check(f.len()).unwrap();
+                }
             }
         }
+    }
+
+    #[test]
+    fn the_lean_models_code_regular_pulses_in_as_few_bits() {
+        let f = synthetic(3, 20_000, &[]);
+        let order = || 0..f.len();
+        let bits = |models| cost_with(&f, &[], order(), models).iter().sum::<f64>();
+        let (bitwise, lean) = (bits(ModelSet::Bitwise), bits(ModelSet::Lean));
+        assert!(lean < bitwise * 1.02, "lean {lean} bits, bitwise {bitwise}");
     }
 
     #[test]
