@@ -156,7 +156,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "las/1.2-with-color.las LAS fields",
-        "b599fef43d373b619d8e6e27b800dfca4986a2db8024c2d0a9759a717fbb108e",
+        "034a33d92204b1a20b361daaf3801d13c0ecf866957c148b2fd7404974bed7aa",
         "ce79cb8b900254ca202d346c2fc594cb9f864188b166628e907040e44575d773",
     ),
     (
@@ -201,7 +201,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "las/fullwave.laz LAS fields",
-        "1d3d1ce18ea9e906339315cad003ed49070be7c3a7671ad0811edfb784fdf4b7",
+        "feddbb432ead965f2f12aafc669dc4426ec657815f329cf4d428029b45bd7e9f",
         "1388ec6cdeb2bd4cbd4cd8be90a5d894be484a0be5531198fb69a4c5d8a0869d",
     ),
     (
@@ -476,7 +476,11 @@ fn encoder_and_decoder_output_are_unchanged() {
             None => mismatches.push(format!("{name}: not in the table")),
         }
     }
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=15).collect::<Vec<u16>>(), "every format version");
+    assert_eq!(
+        versions.into_iter().collect::<Vec<_>>(),
+        (1..=pct::container::version::NEWEST_MINOR).collect::<Vec<u16>>(),
+        "every format version"
+    );
     assert!(scan > 0 && learned >= 2, "{scan} scan-order files, {learned} with learned voxels");
     assert!(bless || GOLDEN.len() == cases.len(), "{} recorded cases, {} run", GOLDEN.len(), cases.len());
     assert!(mismatches.is_empty(), "output changed:\n{}", mismatches.join("\n"));
