@@ -271,7 +271,7 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
     };
     let (_, info, size) = encode(&[]);
     assert!(
-        info.contains(".pct 1.14") && info.contains("classification:  yes") && info.contains("returns:         yes"),
+        info.contains(".pct 1.16") && info.contains("classification:  yes") && info.contains("returns:         yes"),
         "{info}"
     );
     // The fixture's colours: 8-bit values in LAS's 16-bit fields.
@@ -290,7 +290,7 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
         (&["--max-version", "1.4"][..], "1.4", "(classification, returns, classification flags, colour, GPS time"),
         (
             &["--no-classification", "--no-returns", "--no-flags", "--no-colour"],
-            "1.14",
+            "1.16",
             "the points' classification, returns, classification flags, colour are not",
         ),
     ] {
@@ -302,10 +302,10 @@ fn classes_returns_and_colours_are_kept_unless_an_older_file_is_asked_for() {
         assert!(said.contains(lost), "{extra:?}: {said}");
     }
     for (extra, version, lost) in [
-        (&["--no-classification"][..], "1.14", "the points' classification are not (--no-classification)"),
-        (&["--no-returns"], "1.14", "the points' returns are not (--no-returns)"),
-        (&["--no-flags"], "1.14", "the points' classification flags are not (--no-flags)"),
-        (&["--no-colour"], "1.14", "the points' colour are not (--no-colour)"),
+        (&["--no-classification"][..], "1.16", "the points' classification are not (--no-classification)"),
+        (&["--no-returns"], "1.16", "the points' returns are not (--no-returns)"),
+        (&["--no-flags"], "1.16", "the points' classification flags are not (--no-flags)"),
+        (&["--no-colour"], "1.16", "the points' colour are not (--no-colour)"),
         // Before the records layout (1.14) the grid, each chunk in its acquisition order (1.11).
         (&["--max-version", "1.11"], "1.11", "the LAS header and its VLRs are kept"),
         // Before the acquisition order (1.11) the LAS fields in chunk order, as 1.8 coded them.

@@ -40,9 +40,17 @@ fn las_file() -> Vec<u8> {
     file
 }
 
-/// The same tile in the records layout (spec §8.12, format 1.14), in two chunks.
+/// The same tile in the records layout (spec §8.12), in two chunks: with its lean models (§8.12.1,
+/// format 1.16).
 fn records_file() -> Vec<u8> {
     let opts = EncodeOptions { step: 0.01, chunk_points: 90, las_fields: true, ..Default::default() };
+    encode(&las_tile(), &opts).unwrap()
+}
+
+/// The same with the models of format 1.14.
+fn records_file_1_14() -> Vec<u8> {
+    let opts =
+        EncodeOptions { step: 0.01, chunk_points: 90, las_fields: true, records_lean: false, ..Default::default() };
     encode(&las_tile(), &opts).unwrap()
 }
 
@@ -182,16 +190,22 @@ fn valid_file_decodes() {
     assert_eq!(decode(&scan_file(), &opts()).unwrap().cloud.intensity.map(|i| i.len()), Some(300));
     let las = decode(&las_file(), &opts()).unwrap();
     assert_eq!((las.header.version_minor, las.cloud.las_fields.map(|f| f.len())), (11, Some(172)));
-    let records = decode(&records_file(), &opts()).unwrap();
-    assert_eq!((records.header.version_minor, records.header.chunk_count), (pct::container::RECORDS_MINOR, 2));
-    // The records in their order, each on its 1 cm cell.
-    let near = |p: &[f64; 3], q: &[f64; 3]| (0..3).all(|a| (p[a] - q[a]).abs() <= 0.005 + 1e-9);
-    assert!(records.cloud.positions.iter().zip(&las_tile().positions).all(|(p, q)| near(p, q)));
+    for (file, minor) in
+        [(records_file(), pct::container::RECORDS_LEAN_MINOR), (records_file_1_14(), pct::container::RECORDS_MINOR)]
+    {
+        let records = decode(&file, &opts()).unwrap();
+        assert_eq!((records.header.version_minor, records.header.chunk_count), (minor, 2));
+        // The records in their order, each on its 1 cm cell.
+        let near = |p: &[f64; 3], q: &[f64; 3]| (0..3).all(|a| (p[a] - q[a]).abs() <= 0.005 + 1e-9);
+        assert!(records.cloud.positions.iter().zip(&las_tile().positions).all(|(p, q)| near(p, q)));
+    }
 }
 
 #[test]
 fn every_truncation_is_an_error() {
-    for bytes in [small_file(), refined_file(), dense_file(), scan_file(), las_file(), records_file()] {
+    for bytes in
+        [small_file(), refined_file(), dense_file(), scan_file(), las_file(), records_file(), records_file_1_14()]
+    {
         for n in 0..bytes.len() {
             let e = decode(&bytes[..n], &opts()).expect_err(&format!("prefix of {n} bytes decoded"));
             assert_readable(&e);
@@ -211,7 +225,9 @@ fn every_flipped_byte_is_caught_by_a_checksum() {
 
 #[test]
 fn every_flipped_byte_behind_resealed_checksums_is_an_error_or_a_valid_decode() {
-    for bytes in [small_file(), refined_file(), dense_file(), scan_file(), las_file(), records_file()] {
+    for bytes in
+        [small_file(), refined_file(), dense_file(), scan_file(), las_file(), records_file(), records_file_1_14()]
+    {
         flips_behind_resealed_checksums(&bytes);
     }
 }
