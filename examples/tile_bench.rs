@@ -57,7 +57,7 @@ fn par_decompress(data: &[u8], out: &mut [u8], vlr: &laz::LazVlr) -> Result<()> 
     let mut table: Vec<laz::laszip::ChunkTableEntry> =
         laz::laszip::ChunkTable::read_from(Cursor::new(data), vlr)?.as_ref().to_vec();
     // A table of fixed-size chunks gives the last one the full size too: it holds the rest.
-    let record = u64::from(vlr.items_size());
+    let record = vlr.items_size();
     let before: u64 = table.iter().rev().skip(1).map(|e| e.point_count).sum();
     if let Some(last) = table.last_mut() {
         last.point_count = (out.len() as u64 / record).checked_sub(before).ok_or("more chunks than points")?;

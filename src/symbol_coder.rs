@@ -59,7 +59,7 @@ impl Symbols16 {
     fn update_table(&mut self) {
         let mut total: u32 = self.counts.iter().sum();
         if total > MAX_TOTAL {
-            self.counts.iter_mut().for_each(|c| *c = (*c + 1) / 2);
+            self.counts.iter_mut().for_each(|c| *c = c.div_ceil(2));
             total = self.counts.iter().sum();
         }
         let share = u64::from((1 << SYMBOL_TOTAL_BITS) - SYMBOLS as u32);
