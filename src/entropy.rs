@@ -6,6 +6,22 @@
 const PROB_BITS: u32 = 12;
 /// Range renormalisation threshold.
 const TOP: u32 = 1 << 24;
+/// The most bits [`Encoder::uniform_step`] codes in one step: the range keeps at least 2^8 of its
+/// 2^24 or more, so that a step wastes at most 1/256 of a bit.
+pub const UNIFORM_BITS: u32 = 16;
+
+/// The low `n` bits (`n` up to 64).
+fn low_mask(n: u32) -> u64 {
+    u64::MAX.checked_shr(64 - n).unwrap_or(0)
+}
+
+/// Bits of the total of a [`Coder::symbol`] table: its intervals add up to 2^15.
+pub const SYMBOL_TOTAL_BITS: u32 = 15;
+
+/// The steps of at most [`UNIFORM_BITS`] that code `n` bits, highest first: (shift, bits).
+fn uniform_steps(n: u32) -> impl Iterator<Item = (u32, u32)> {
+    (0..n.div_ceil(UNIFORM_BITS)).rev().map(move |k| (k * UNIFORM_BITS, (n - k * UNIFORM_BITS).min(UNIFORM_BITS)))
+}
 
 /// One adaptive binary context: the probability that the next bit is 0, in 1/65536 units, and how
 /// many bits it has seen (capped), which sets how fast it adapts.
@@ -95,7 +111,7 @@ impl Encoder {
     }
 
     /// Codes `bit` with the adaptive context `m`.
-    #[inline]
+    #[inline(always)]
     pub fn bit(&mut self, m: &mut BitModel, bit: bool) {
         let bound = (self.range >> PROB_BITS) * m.p12();
         if bit {
@@ -122,6 +138,32 @@ impl Encoder {
                 self.range <<= 8;
                 self.shift_low();
             }
+        }
+    }
+
+    /// Codes the low `n` bits of `value` at probability 1/2 each in one step (spec §7.3.1; `n` at
+    /// most [`UNIFORM_BITS`]): the range divided by 2^n, truncated, not bit after bit as
+    /// [`Encoder::raw_bits`] does (other bytes: the two are not interchangeable).
+    #[inline]
+    pub fn uniform_step(&mut self, value: u64, n: u32) {
+        debug_assert!(n <= UNIFORM_BITS);
+        self.range >>= n;
+        self.low += (value & ((1 << n) - 1)) * u64::from(self.range);
+        while self.range < TOP {
+            self.range <<= 8;
+            self.shift_low();
+        }
+    }
+
+    /// Codes the interval `start..end` of a total of 2^[`SYMBOL_TOTAL_BITS`] (spec §7.3.2).
+    #[inline(always)]
+    fn interval(&mut self, start: u32, end: u32) {
+        let r = self.range >> SYMBOL_TOTAL_BITS;
+        self.low += u64::from(start * r);
+        self.range = (end - start) * r;
+        while self.range < TOP {
+            self.range <<= 8;
+            self.shift_low();
         }
     }
 
@@ -170,7 +212,7 @@ impl<'a> Decoder<'a> {
         b
     }
 
-    #[inline]
+    #[inline(always)]
     pub fn bit(&mut self, m: &mut BitModel) -> bool {
         let bound = (self.range >> PROB_BITS) * m.p12();
         let bit = if self.code < bound {
@@ -206,6 +248,43 @@ impl<'a> Decoder<'a> {
         v
     }
 
+    /// Reads what [`Encoder::uniform_step`] coded: `n` bits (at most [`UNIFORM_BITS`]). A corrupt
+    /// stream's value beyond them is cut to the largest.
+    #[inline]
+    pub fn uniform_step(&mut self, n: u32) -> u64 {
+        self.range >>= n;
+        let v = (self.code / self.range).min((1 << n) - 1);
+        self.code -= v * self.range;
+        while self.range < TOP {
+            self.range <<= 8;
+            self.code = (self.code << 8) | self.next_byte() as u32;
+        }
+        u64::from(v)
+    }
+
+    /// Reads what [`Encoder::interval`] coded: the symbol `s` whose interval `cum[s]..cum[s + 1]`
+    /// (`cum` rising from 0 to 2^[`SYMBOL_TOTAL_BITS`]) holds the code; a corrupt stream's
+    /// beyond the last interval reads as the last symbol.
+    #[inline(always)]
+    fn interval(&mut self, cum: &[u32]) -> usize {
+        let r = self.range >> SYMBOL_TOTAL_BITS;
+        let target = (self.code / r).min((1 << SYMBOL_TOTAL_BITS) - 1);
+        let last = cum.len() - 2;
+        let s = cum[1..=last].iter().take_while(|&&c| c <= target).count();
+        let (start, end) = (cum[s], cum[s + 1]);
+        self.code -= start * r;
+        // A corrupt stream: the code may lie beyond the symbol's interval; keep it in the range.
+        self.range = (end - start) * r;
+        if self.code >= self.range {
+            self.code = self.range - 1;
+        }
+        while self.range < TOP {
+            self.range <<= 8;
+            self.code = (self.code << 8) | self.next_byte() as u32;
+        }
+        s
+    }
+
     /// True when the decoder has read past the end of its data: the stream was truncated or corrupt.
     /// (The encoder's 5 flush bytes mean a valid stream never needs more than its own length.)
     pub fn overrun(&self) -> bool {
@@ -227,6 +306,14 @@ pub trait Coder {
     fn bit(&mut self, m: &mut BitModel, value: bool) -> bool;
     /// Codes `value` at probability 1/2.
     fn raw_bit(&mut self, value: bool) -> bool;
+
+    /// Codes the low `n` bits of `value` (`n` up to 64) at probability 1/2 each, in steps of
+    /// [`Encoder::uniform_step`] of at most [`UNIFORM_BITS`], the highest first; returns them.
+    fn uniform(&mut self, value: u64, n: u32) -> u64;
+
+    /// Codes symbol `value` of the table `cum` (intervals `cum[s]..cum[s + 1]`, rising from 0 to
+    /// 2^[`SYMBOL_TOTAL_BITS`], none empty: see [`crate::symbol_coder`]); returns the symbol coded.
+    fn symbol(&mut self, cum: &[u32], value: usize) -> usize;
 
     /// True when a decoder has read past the end of its data (see [`Decoder::overrun`]); an
     /// encoder or a rate estimate never has.
@@ -261,7 +348,7 @@ pub trait Coder {
 }
 
 impl Coder for Encoder {
-    #[inline]
+    #[inline(always)]
     fn bit(&mut self, m: &mut BitModel, value: bool) -> bool {
         Encoder::bit(self, m, value);
         value
@@ -272,10 +359,24 @@ impl Coder for Encoder {
         self.raw_bits(value as u64, 1);
         value
     }
+
+    #[inline(always)]
+    fn symbol(&mut self, cum: &[u32], value: usize) -> usize {
+        self.interval(cum[value], cum[value + 1]);
+        value
+    }
+
+    #[inline]
+    fn uniform(&mut self, value: u64, n: u32) -> u64 {
+        for (shift, bits) in uniform_steps(n) {
+            self.uniform_step(value >> shift, bits);
+        }
+        value & low_mask(n)
+    }
 }
 
 impl Coder for Decoder<'_> {
-    #[inline]
+    #[inline(always)]
     fn bit(&mut self, m: &mut BitModel, _: bool) -> bool {
         Decoder::bit(self, m)
     }
@@ -283,6 +384,16 @@ impl Coder for Decoder<'_> {
     #[inline]
     fn raw_bit(&mut self, _: bool) -> bool {
         self.raw_bits(1) != 0
+    }
+
+    #[inline(always)]
+    fn symbol(&mut self, cum: &[u32], _: usize) -> usize {
+        self.interval(cum)
+    }
+
+    #[inline]
+    fn uniform(&mut self, _: u64, n: u32) -> u64 {
+        uniform_steps(n).fold(0, |v, (_, bits)| v << bits | self.uniform_step(bits))
     }
 
     fn overrun(&self) -> bool {
@@ -319,6 +430,16 @@ impl Coder for Cost {
         value
     }
 
+    fn uniform(&mut self, value: u64, n: u32) -> u64 {
+        self.bits += f64::from(n);
+        value
+    }
+
+    fn symbol(&mut self, cum: &[u32], value: usize) -> usize {
+        self.bits += symbol_cost(cum, value);
+        value
+    }
+
     fn uint(&mut self, m: &mut UIntModel, value: u64) -> u64 {
         self.group(|c| m.code(c, value))
     }
@@ -333,6 +454,11 @@ impl Coder for Cost {
         self.bits += term.bits;
         r
     }
+}
+
+/// What coding symbol `value` of the table `cum` costs, in bits.
+pub fn symbol_cost(cum: &[u32], value: usize) -> f64 {
+    f64::from(SYMBOL_TOTAL_BITS) - f64::from(cum[value + 1] - cum[value]).log2()
 }
 
 /// Adaptive Exp-Golomb code for unsigned integers (spec §7.3): the bit length of `v + 1` in unary

@@ -27,6 +27,7 @@ pub mod learned;
 pub mod limits;
 pub mod metrics;
 pub mod output;
+pub mod symbol_coder;
 
 pub use cloud::{LasMetadata, LasVlr, PointCloud};
 pub use las_fields::LasFields;
