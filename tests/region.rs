@@ -133,6 +133,13 @@ fn a_region_of_a_scan_order_file_decodes_what_the_whole_file_has_there() {
     assert_eq!(whole.header.partition, pct::container::PARTITION_SCAN);
     let (fewest, _) = check_file(&file, "scan order");
     assert_eq!(fewest, 0, "the region beside the bounds decodes no chunk");
+    // Merged duplicates in scan order (spec §10.3, 1.19): each point's copies where it is.
+    let merged = EncodeOptions { step: 0.05, merge_duplicates: true, chunk_points: 4096, ..Default::default() };
+    let file = encode(&sweep, &merged).unwrap();
+    let whole = decode(&file, &DecodeOptions::default()).unwrap();
+    assert!(whole.header.is_scan() && whole.cloud.len() as u64 > whole.header.point_count);
+    let (fewest, _) = check_file(&file, "merged scan order");
+    assert_eq!(fewest, 0, "the region beside the bounds decodes no chunk");
 }
 
 #[test]

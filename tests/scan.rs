@@ -79,7 +79,10 @@ fn the_grid_is_kept_where_scan_order_does_not_apply() {
     assert_eq!(partition(&encode(&cloud, &filtered).unwrap()), PARTITION_SCAN, "ring filter, no weight on rate");
     let refined = EncodeOptions { step: 0.05, ..Default::default() };
     assert_eq!(partition(&encode(&cloud, &refined).unwrap()), PARTITION_SCAN);
-    grid(&EncodeOptions { merge_duplicates: true, ..opts(0.05) }, &cloud, "merged");
+    let merged = EncodeOptions { merge_duplicates: true, ..opts(0.05) };
+    grid(&EncodeOptions { scan_merge: false, ..merged.clone() }, &cloud, "merged, scan order may not drop points");
+    let before = merged.within(container::version::features_allowed(container::SCAN_SENSOR_ORDER_MINOR));
+    grid(&before, &cloud, "merged, at most 1.15");
     grid(&EncodeOptions { scan: false, ..opts(0.01) }, &cloud, "scan off");
     // Attributes scan order does not carry.
     let classified = PointCloud { classification: Some(vec![2; cloud.len()]), ..cloud.clone() };
@@ -426,5 +429,91 @@ fn a_cells_file_survives_truncation_and_flipped_bytes() {
     let cloud = kitti_raw();
     let file = encode(&cloud, &EncodeOptions { step: 0.001, chunk_points: 3000, ..Default::default() }).unwrap();
     assert!(version(&file) >= container::SCAN_CELLS_MINOR);
+    assert_survives_damage(&file);
+}
+
+/// Every decoded point within `reach` of an input point: input cells of `reach` in a hash set.
+fn assert_near_input(cloud: &PointCloud, decoded: &PointCloud, reach: f64, what: &str) {
+    let cell = |p: &[f64; 3]| p.map(|v| (v / reach).floor() as i64);
+    let cells: std::collections::HashMap<[i64; 3], Vec<[f64; 3]>> =
+        cloud.positions.iter().fold(Default::default(), |mut m, p| {
+            m.entry(cell(p)).or_default().push(*p);
+            m
+        });
+    for q in &decoded.positions {
+        let c = cell(q);
+        let near = (0..27).any(|k| {
+            let n = [c[0] + k % 3 - 1, c[1] + k / 3 % 3 - 1, c[2] + k / 9 - 1];
+            cells.get(&n).is_some_and(|ps| {
+                ps.iter().any(|p| (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>() <= reach * reach)
+            })
+        });
+        assert!(near, "{what}: {q:?} is no input point's");
+    }
+}
+
+#[test]
+fn merged_duplicates_in_scan_order_decode_to_about_the_inputs_count() {
+    // Spec §10.3 (1.19): each run of consecutive points in one spherical cell coded once, and a
+    // density table by range that the decoder restores the input's density from.
+    let cloud = sweep();
+    let step = 0.05;
+    let merged = EncodeOptions { step, merge_duplicates: true, chunk_points: 4096, ..Default::default() };
+    let file = encode(&cloud, &merged).unwrap();
+    let parsed = container::parse(&file, &Budget::new(Limits::default())).unwrap();
+    assert!(parsed.header.is_scan());
+    assert_eq!(parsed.header.version_minor, container::SCAN_DENSITY_MINOR);
+    let density = parsed.density.as_ref().unwrap();
+    assert!(density.counts.iter().any(|&c| c > 1), "{:?}", density.counts);
+    let coded = parsed.header.point_count as usize;
+    assert!(coded < cloud.len() * 9 / 10, "{coded} of {} points coded", cloud.len());
+    // Fewer bytes than the unmerged scan-order file.
+    let unmerged = encode(&cloud, &EncodeOptions { merge_duplicates: false, ..merged.clone() }).unwrap();
+    assert!(
+        partition(&unmerged) == PARTITION_SCAN && file.len() < unmerged.len(),
+        "{} vs {}",
+        file.len(),
+        unmerged.len()
+    );
+
+    let back = decode(&file, &DecodeOptions::default()).unwrap().cloud;
+    let ratio = back.len() as f64 / cloud.len() as f64;
+    assert!(back.len() > coded && (0.85..=1.15).contains(&ratio), "{} decoded of {}", back.len(), cloud.len());
+    assert_eq!(back.intensity.as_ref().map(Vec::len), Some(back.len()));
+    // Each point (and copy) within its cell moved by the ring filter: 2 × 0.87 step of an input point.
+    assert_near_input(&cloud, &back, 2.0 * step * 0.87 + 1e-6, "merged");
+    // Without refinement the table is ignored: the coded points only.
+    let plain = decode(&file, &DecodeOptions { skip_refinement: true, ..Default::default() }).unwrap().cloud;
+    assert_eq!(plain.len(), coded);
+    assert_near_input(&cloud, &plain, step * 0.87 + 1e-6, "unrefined");
+    // Without the density table: the same chunks, one point each.
+    let sparse = encode(&cloud, &EncodeOptions { density: false, ..merged.clone() }).unwrap();
+    assert!(container::parse(&sparse, &Budget::new(Limits::default())).unwrap().density.is_none());
+    assert_eq!(decode(&sparse, &DecodeOptions::default()).unwrap().cloud.len(), coded);
+
+    // The same bytes and points on any number of threads.
+    let three = encode(&cloud, &EncodeOptions { threads: 3, ..merged.clone() }).unwrap();
+    let one = encode(&cloud, &EncodeOptions { threads: 1, ..merged.clone() }).unwrap();
+    assert!(file == three && file == one);
+    let a = decode(&file, &DecodeOptions { threads: 1, ..Default::default() }).unwrap().cloud;
+    assert!(a == back);
+
+    // A limit on points below what the table adds is an error, not a partial cloud.
+    let limits = Limits { max_points: (coded + back.len()) as u64 / 2, ..Limits::default() };
+    let e = decode(&file, &DecodeOptions { limits, ..Default::default() }).unwrap_err();
+    assert!(e.to_string().contains("density table"), "{e}");
+}
+
+#[test]
+fn a_merged_scan_file_survives_truncation_and_flipped_bytes() {
+    let part = PointCloud {
+        positions: sweep().positions[..6000].to_vec(),
+        intensity: sweep().intensity.map(|v| v[..6000].to_vec()),
+        ..Default::default()
+    };
+    let opts = EncodeOptions { step: 0.05, merge_duplicates: true, chunk_points: 2048, ..Default::default() };
+    let file = encode(&part, &opts).unwrap();
+    let parsed = container::parse(&file, &Budget::new(Limits::default())).unwrap();
+    assert!(parsed.header.is_scan() && parsed.density.is_some());
     assert_survives_damage(&file);
 }

@@ -86,14 +86,17 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
     let largest = chunks.iter().map(|(_, c)| c.entry.point_count as u64).max().unwrap_or(0);
     // Spec §10.1: a filter this build does not know is ignored, as the ancillary section may be.
     let filter = file.refine.filter(|_| !opts.skip_refinement).and_then(refine::Filter::get);
-    // Spec §10.3: the density table applies with filter 3 only.
-    let density = file.density.as_ref().filter(|_| filter.is_some_and(|f| f.spreads()));
+    // Spec §10.3: the density table applies with filter 3 only, or (1.19) to scan-order points
+    // unless refinement is skipped.
+    let scan_density = h.is_scan() && h.version_minor >= container::SCAN_DENSITY_MINOR && !opts.skip_refinement;
+    let density = file.density.as_ref().filter(|_| filter.is_some_and(|f| f.spreads()) || scan_density);
     // With a filter, also each direct point's cell and position index (32 bytes), the distinct
     // cells (24), each point's cell number (8), the per-cell counts coded, decoded and placed so
     // far (24), the decoded position (24), and the filter's scratch: 270 bytes in all; with a
-    // density table the chunk's points and attributes are copied once more (38): 308 (spec §9.2).
+    // density table the chunk's points and attributes are copied once more (38): 308 (spec §9.2);
+    // scan-order points also keep each one's count (1).
     let refine_bytes = if filter.is_some() { 32 + 24 + 8 + 24 + 24 + refine::SCRATCH_BYTES_PER_CELL } else { 0 }
-        + if density.is_some() { POSITION_BYTES + ALL_ATTRIBUTE_BYTES } else { 0 };
+        + if density.is_some() { POSITION_BYTES + ALL_ATTRIBUTE_BYTES + 1 } else { 0 };
     // Spec §8.11.9: a chunk's acquisition order.
     let order_bytes =
         if h.partition == PARTITION_GRID && h.has_las_fields() && h.version_minor >= container::LAS_ORDER_MINOR {
@@ -129,6 +132,7 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
         refinement: filter.map(|f| ChunkRefinement { filter: f, expansion: expansion.as_ref(), reserve: &reserve }),
         refine_threads,
         ring_filter,
+        scan_density: density.filter(|_| h.is_scan()).map(|d| (&d.counts[..], &reserve)),
         las_extra_bytes: opts.limits.max_alloc_bytes / worker_count(opts.threads, chunks.len()).max(1) as u64,
     };
     let parts = parallel_map(&chunks, opts.threads, |(i, c)| {
@@ -193,19 +197,26 @@ pub(super) struct ChunkRefinement<'a> {
 }
 
 /// Spec §8.10, §10.4: a scan-order chunk's points, placed about its centre, with their intensities.
-/// With `ring_filter`, its points are moved within their cells (spec §10.5).
+/// With `ring_filter`, its points are moved within their cells (spec §10.5); with `density` (the
+/// table's counts and what the limits leave for the points it adds), each point is followed by
+/// the copies its range bin's count adds (spec §10.3, 1.19), before the ring filter: `None` when
+/// they find no room.
 pub(super) fn decode_scan_chunk(
     chunk: &container::Chunk,
     h: &Header,
     ring_filter: Option<&scan::ring_filter::RingFilter>,
-) -> Result<ChunkPoints, String> {
+    density: Option<(&[u8], &SharedReserve)>,
+) -> Result<Option<ChunkPoints>, String> {
     let n = chunk.entry.point_count as usize;
     let frame = scan::Frame::of_minor(h.version_minor);
-    let (positions, intensity) = scan::decode_chunk(chunk.payload, n, h.has_intensity(), frame, h.step, ring_filter)?;
+    let room = |added: u64| density.is_some_and(|(_, reserve)| reserve.reserve(added));
+    let density = density.map(|(counts, _)| (counts, &room as &(dyn Fn(u64) -> bool + Sync)));
+    let decoded = scan::decode_chunk(chunk.payload, n, h.has_intensity(), frame, h.step, ring_filter, density)?;
+    let Some((positions, intensity)) = decoded else { return Ok(None) };
     let mut values = DecodedValues::with_capacity(h, 0);
     values.intensity =
         intensity.map(|v| v.into_iter().map(|q| dequantise_intensity(h.intensity_min, h.intensity_step, q)).collect());
-    Ok(ChunkPoints { positions, values, modes: [0; 3], las_fields: None })
+    Ok(Some(ChunkPoints { positions, values, modes: [0; 3], las_fields: None }))
 }
 
 /// Spec §8.12: a records chunk's points in their order, each within the chunk's indexed box, with
@@ -270,6 +281,9 @@ pub(super) struct ChunkDecoder<'a> {
     pub(super) refine_threads: usize,
     /// Ring filter 1, in a scan-order file that names it (spec §10.5).
     pub(super) ring_filter: Option<&'a scan::ring_filter::RingFilter>,
+    /// In a scan-order file whose density table applies (spec §10.3, 1.19): its counts, and what
+    /// the limits leave for the points it adds.
+    pub(super) scan_density: Option<(&'a [u8], &'a SharedReserve)>,
     /// The most bytes of LAS extra bytes one chunk may decode to (spec §8.11, §9.2).
     pub(super) las_extra_bytes: u64,
 }
@@ -284,7 +298,7 @@ impl ChunkDecoder<'_> {
         let e = &chunk.entry;
         let n = e.point_count as usize;
         if h.is_scan() {
-            return decode_scan_chunk(chunk, h, self.ring_filter).map(Some).map_err(err);
+            return decode_scan_chunk(chunk, h, self.ring_filter, self.scan_density).map_err(err);
         }
         if h.partition == PARTITION_RECORDS {
             return decode_records_chunk(chunk, h, self.las_extra_bytes).map(Some).map_err(err);
@@ -507,6 +521,7 @@ mod tests {
             ring_filter: (c.refine == Some(scan::ring_filter::FILTER_RING_1))
                 .then(scan::ring_filter::RingFilter::get)
                 .flatten(),
+            scan_density: None,
             las_extra_bytes: u64::MAX,
         };
         coder.decode(i, &chunk).map(|p| p.unwrap())

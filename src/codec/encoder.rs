@@ -70,7 +70,9 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let las = LasCoding::of(cloud, opts, values.returns.is_some())?;
     // Scan order codes positions and at most an intensity, point by point (spec §8.10), and no
     // learned voxel: with a model offered, only coding every chunk tells whether any is learned.
-    let scan_possible = opts.scan && !opts.merge_duplicates && !attributes.beyond_intensity() && las.is_none();
+    // With merged duplicates, scan order drops repeated cells instead (spec §10.3, 1.19).
+    let scan_possible =
+        opts.scan && (!opts.merge_duplicates || opts.scan_merge) && !attributes.beyond_intensity() && las.is_none();
     if keep && !scan_possible {
         return encode_records(cloud, opts, lo, hi, cells);
     }
@@ -90,6 +92,11 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let merged;
     // With merging: each kept point's first input point and how many it merged.
     let mut merged_runs: Vec<(u32, u32)> = Vec::new();
+    // Scan order codes the input's points (and their intensities) in its own order, merged or not.
+    let scan_intensity = match opts.merge_duplicates && scan_possible {
+        true => values.intensity.clone(),
+        false => None,
+    };
     let positions: &[[f64; 3]] = if opts.merge_duplicates {
         if opts.learned.is_some() {
             unmerged = Some((order.clone(), values.clone()));
@@ -236,7 +243,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     if !scan_possible || any_learned {
         return Ok(grid.into_file());
     }
-    let intensity = values.intensity.as_deref();
+    let intensity = if opts.merge_duplicates { scan_intensity.as_deref() } else { values.intensity.as_deref() };
     let Some((scan, scan_sse)) = encode_scan(cloud, opts, &header, &mut grid, intensity, search) else {
         // A point 2^24 steps or more from the sensor: scan order cannot code the sweep.
         return match keep {
@@ -509,26 +516,41 @@ fn sample_bytes(
     sensor: Option<&scan::sensor::Beams>,
     step: f64,
     with_shots: bool,
+    merge: bool,
 ) -> Option<SampleBytes> {
     let n = cloud.len();
     let mut bytes = SampleBytes { best: 0, lag: 0, shots: 0 };
     for i in 0..8 {
         let s = i * (n - SAMPLE_RUN) / 7;
         let run = scan_quantise(&cloud.positions[s..s + SAMPLE_RUN], centre, step)?;
-        let values = intensity.map(|v| &v[s..s + SAMPLE_RUN]);
+        // With merging, each run of repeated points as its first.
+        let kept: Vec<usize> = match merge {
+            true => scan::run_starts(&run).split_last().map_or(vec![], |(_, k)| k.to_vec()),
+            false => (0..SAMPLE_RUN).collect(),
+        };
+        let (run, positions) = (picked(&run, &kept), picked(&cloud.positions[s..s + SAMPLE_RUN], &kept));
+        let values = intensity.map(|v| picked(&v[s..s + SAMPLE_RUN], &kept));
+        let values = values.as_deref();
         let by_lag = scan::encode_chunk_lag(centre, &run, values, false).len();
         // Every other run in the shot layout, against the same runs in the lag layout.
-        let by_shots = (with_shots && i % 2 == 0).then(|| {
-            shot_chunk(&cloud.positions[s..s + SAMPLE_RUN], centre, scan::Source::Points(&run, values, None)).0.len()
-        });
+        let by_shots = (with_shots && i % 2 == 0)
+            .then(|| shot_chunk(&positions, centre, scan::Source::Points(&run, values, None)).0.len());
         let by_scan = by_shots.map_or(by_lag, |b| b.min(by_lag));
-        let by_beams = sensor.map(|b| scan::encode_chunk_beams(centre, &run, values, b.chunk(s, s + SAMPLE_RUN)));
+        let by_beams = sensor.map(|b| {
+            let beam_of = picked(&b.beam_of[s..s + SAMPLE_RUN], &kept);
+            scan::encode_chunk_beams(centre, &run, values, scan::ChunkBeams { beam_of: &beam_of, ..b.chunk(s, s) })
+        });
         bytes.best += by_beams.map_or(by_scan, |b| b.len().min(by_scan));
         if let Some(b) = by_shots {
             (bytes.lag, bytes.shots) = (bytes.lag + by_lag, bytes.shots + b);
         }
     }
     Some(bytes)
+}
+
+/// The items of `v` at `at`, in that order.
+fn picked<T: Copy>(v: &[T], at: &[usize]) -> Vec<T> {
+    at.iter().map(|&i| v[i]).collect()
 }
 
 /// The chunk of input points `positions` (their quantised points and what else `src` has) in the
@@ -573,6 +595,7 @@ fn encode_scan(
         searched.unwrap_or_else(|| search_sensor(cloud, (grid.bbox_min, grid.bbox_max), opts, false));
     let refine = || refined.unwrap_or_else(|| search.refine());
     let keep = opts.keep_order == Some(true);
+    let merge = opts.merge_duplicates;
     let sensor_order = opts.scan_sensor_order && opts.scan_layouts && !keep;
     // A sweep not written ring after ring searches by the beam layout's cost, and is sampled about
     // the centre that search ends at: its starts may be metres from the sensor. Where its best
@@ -593,7 +616,7 @@ fn encode_scan(
                 let start = search.rough();
                 let sensor = scan::sensor::find(&cloud.positions, start);
                 // A point too far from the start may not be from the centre the search ends at.
-                sample_bytes(cloud, intensity, start, sensor.as_ref(), opts.step, false)
+                sample_bytes(cloud, intensity, start, sensor.as_ref(), opts.step, false, merge)
                     .is_some_and(|b| !grid_file.scan_passes(sample_within(b.best, START_SAMPLE_MAX)))
             }));
     if !input_order && !sensor_order {
@@ -610,7 +633,7 @@ fn encode_scan(
     if input_order && n >= 16 * SAMPLE_RUN {
         let rough = beam_centre.unwrap_or_else(|| search.rough());
         let with_shots = shots == Shots::Both;
-        let bytes = sample_bytes(cloud, intensity, rough, sensor.as_ref(), opts.step, with_shots)?;
+        let bytes = sample_bytes(cloud, intensity, rough, sensor.as_ref(), opts.step, with_shots, merge)?;
         if !keep && !grid_file.scan_passes(sample_within(bytes.best, 1.3)) {
             return None;
         }
@@ -630,7 +653,7 @@ fn encode_scan(
         let positions: Vec<[f64; 3]> = order.iter().map(|&i| cloud.positions[i]).collect();
         let values: Option<Vec<u16>> = intensity.map(|v| order.iter().map(|&i| v[i]).collect());
         let beams = b.permuted(&order);
-        let coding = ScanCoding { sensor: Some(&beams), shots, sorted: true };
+        let coding = ScanCoding { sensor: Some(&beams), shots, sorted: true, merge };
         scan_file(&positions, values.as_deref(), cloud, centre, coding, opts, grid)
     };
     let mut sorted: Option<(Vec<u8>, f64)> = None;
@@ -655,7 +678,7 @@ fn encode_scan(
     let sure = sorted_bits.zip(input_sample_bits).is_some_and(|(s, i)| s < SENSOR_ORDER_SURE * i);
     let kept = match input_order && !sure {
         true => {
-            let coding = ScanCoding { sensor: sensor.as_ref(), shots, sorted: false };
+            let coding = ScanCoding { sensor: sensor.as_ref(), shots, sorted: false, merge };
             Some(scan_file(&cloud.positions, intensity, cloud, centre, coding, opts, grid)?)
         }
         false => None,
@@ -675,6 +698,8 @@ struct ScanCoding<'a> {
     shots: Shots,
     /// The points are in the sensor's order, not the input's (partition 3).
     sorted: bool,
+    /// Drop each point whose cell repeats the point's before it, with a density table (1.19).
+    merge: bool,
 }
 
 /// The scan-order file of the points at `positions` (in the order coded), with their quantised
@@ -693,7 +718,7 @@ fn scan_file(
     opts: &EncodeOptions,
     grid: &Header,
 ) -> Option<(Vec<u8>, f64)> {
-    let ScanCoding { sensor, shots, sorted } = coding;
+    let ScanCoding { sensor, shots, sorted, merge } = coding;
     // On the input's own grid, each point's cell exactly (spec §10.4): its spherical coordinates
     // are then those of the cell.
     let cells = opts.scan_cells.then(|| scan::grid_cells(positions, opts.step)).flatten();
@@ -707,6 +732,31 @@ fn scan_file(
             .collect::<Option<Vec<_>>>()?,
         None => scan_quantise(positions, centre, opts.step)?,
     };
+    // Spec §10.3 (1.19): with merging, each run of points in one cell (the same coded point) as
+    // its first, and a density table of the runs' lengths by range.
+    let runs = merge.then(|| match &cells {
+        Some(cells) => scan::run_starts(cells),
+        None => scan::run_starts(&points),
+    });
+    let input = positions;
+    let kept_beams;
+    let (points, cells, positions, intensity, sensor, density) = match &runs {
+        None => (points, cells, positions.to_vec(), intensity.map(<[u16]>::to_vec), sensor, None),
+        Some(starts) => {
+            let kept = &starts[..starts.len() - 1];
+            let lengths = starts.windows(2).map(|w| (w[1] - w[0]) as u64);
+            let density = (opts.density && opts.refine.is_some() && opts.trained)
+                .then(|| refine::scan_density(kept.iter().map(|&i| points[i].range).zip(lengths), centre))
+                .flatten();
+            kept_beams = sensor.map(|b| b.permuted(kept));
+            let cells = cells.as_deref().map(|c| picked(c, kept));
+            let intensity = intensity.map(|v| picked(v, kept));
+            (picked(&points, kept), cells, picked(positions, kept), intensity, kept_beams.as_ref(), density)
+        }
+    };
+    // The input points each coded point stands for.
+    let members = |i: usize| runs.as_ref().map_or(i..i + 1, |r| r[i]..r[i + 1]);
+    let (positions, intensity) = (&positions[..], intensity.as_deref());
     let size = opts.chunk_points.max(1);
     let ranges: Vec<(usize, usize)> =
         (0..points.len()).step_by(size).map(|s| (s, (s + size).min(points.len()))).collect();
@@ -741,18 +791,39 @@ fn scan_file(
             .map(|b| scan::encode_chunk_as(centre, src, beam_frame, Some(b.chunk(s, e))))
             .filter(|b| b.0.len() < bytes.len());
         let (layout, (bytes, rings)) = by_beams.map_or((layout, (bytes, rings)), |b| (scan::Layout::Beams, b));
+        // Spec §10.3 (1.19): the decoder follows each point by its copies, before the ring filter.
+        let copies = density.as_ref().map_or_else(|| vec![1; e - s], |d| scan::copies(&points[s..e], &d.counts));
         let plain: Vec<[f64; 3]> = (s..e)
-            .map(|i| match &cells {
-                Some(cells) => scan::cell_position(centre_cell, cells[i], opts.step),
-                None => scan::position(centre, points[i], opts.step),
+            .zip(&copies)
+            .flat_map(|(i, &c)| {
+                let at = match &cells {
+                    Some(cells) => scan::cell_position(centre_cell, cells[i], opts.step),
+                    None => scan::position(centre, points[i], opts.step),
+                };
+                std::iter::repeat_n(at, c as usize)
             })
             .collect();
-        let filtered = ring_filter.map(|f| f.positions(centre, &points[s..e], &rings, opts.step));
+        let filtered = ring_filter.map(|f| match density {
+            Some(_) => {
+                let (expanded, rings) = scan::expand(&points[s..e], &rings, &copies);
+                f.positions(centre, &expanded, &rings, opts.step)
+            }
+            None => f.positions(centre, &points[s..e], &rings, opts.step),
+        });
         let measure = |decoded: &[[f64; 3]]| {
             let (mut lo, mut hi) = ([u32::MAX; 3], [0u32; 3]);
             let mut sse = 0.0;
-            for (x, p) in decoded.iter().zip(&positions[s..e]) {
-                sse += (0..3).map(|a| (x[a] - p[a]).powi(2)).sum::<f64>();
+            // Each input point against its run's copy of its place (the last copy for the rest).
+            let mut first = 0;
+            for (i, &c) in (s..e).zip(&copies) {
+                let at = &decoded[first..first + c as usize];
+                for (j, p) in input[members(i)].iter().enumerate() {
+                    let x = at[j.min(at.len() - 1)];
+                    sse += (0..3).map(|a| (x[a] - p[a]).powi(2)).sum::<f64>();
+                }
+                first += c as usize;
+            }
+            for x in decoded {
                 for a in 0..3 {
                     let q = ((x[a] - grid.origin[a]) / opts.step).floor().max(0.0) as u64;
                     let v = (q / grid_cells[a] as u64).min(MAX_VOXEL_COORD as u64 - 1) as u32;
@@ -781,7 +852,7 @@ fn scan_file(
     // cells, or of a 1.15 file in the sensor's order, does).
     let with_shots = coded.iter().any(|c| c.2 == scan::Layout::Shots);
     let layouts = coded.iter().any(|c| c.2 != scan::Layout::Lag);
-    let framed = layouts || ring || sorted;
+    let framed = layouts || ring || sorted || density.is_some();
     let coded: Vec<(IndexEntry, Vec<u8>)> = coded
         .into_iter()
         .zip(&ranges)
@@ -807,6 +878,7 @@ fn scan_file(
             (None, true) => container::SCAN_LAYOUTS_MINOR,
             (None, false) => 0,
         },
+        point_count: points.len() as u64,
         voxel_count: coded.len() as u64,
         chunk_count: coded.len() as u32,
         partition: if sorted { PARTITION_SCAN_SENSOR_ORDER } else { PARTITION_SCAN },
@@ -814,7 +886,7 @@ fn scan_file(
         ..grid.clone()
     };
     let refine = ring.then_some(scan::ring_filter::FILTER_RING_1);
-    Some((container::write(&header, cloud.las.as_ref(), refine, None, &coded), sse))
+    Some((container::write(&header, cloud.las.as_ref(), refine, density.as_ref(), &coded), sse))
 }
 
 /// Where a scan-order file tries the shot layout (spec §8.10.2).

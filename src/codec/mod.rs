@@ -145,6 +145,11 @@ pub struct EncodeOptions {
     /// points closer to the input: the decoder moves each point within its spherical cell by a
     /// trained function of its ring neighbours, for no bits. Also needs `trained` and `refine`.
     pub scan_refine: bool,
+    /// In scan order with `merge_duplicates`, drop each point whose cell repeats the point's
+    /// before it and write a density table (spec §10.3, format 1.19) so that each kept point
+    /// decodes to its range's mean run of duplicates. Off: `merge_duplicates` keeps the grid, as
+    /// 1.15 does.
+    pub scan_merge: bool,
     /// Use the parts whose weights were fitted on training data: the refinement filters (spec
     /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3),
     /// scan order's ring filter (§10.5, `scan_refine`) and, when `learned` is set, the learned
@@ -175,6 +180,7 @@ impl EncodeOptions {
         self.scan_shots &= has(Feature::ScanShots);
         self.las_order &= has(Feature::LasOrder);
         self.scan_refine &= has(Feature::ScanRefinement);
+        self.scan_merge &= has(Feature::ScanDensity);
         if !has(Feature::Records) {
             self.keep_order = Some(false);
         }
@@ -215,6 +221,7 @@ impl Default for EncodeOptions {
             scan_sensor_order: true,
             scan_shots: true,
             scan_refine: true,
+            scan_merge: true,
             trained: true,
             las_order: true,
             keep_order: None,

@@ -101,6 +101,9 @@ const _: () = assert!(raw::VERSION_MINOR >= SCAN_REFINEMENT_MINOR);
 /// The minor version that brought [`PARTITION_SCAN_SENSOR_ORDER`].
 pub const SCAN_SENSOR_ORDER_MINOR: u16 = 15;
 const _: () = assert!(raw::VERSION_MINOR >= SCAN_SENSOR_ORDER_MINOR);
+/// The minor version whose scan-order files apply a density table to their points (spec §10.3).
+pub const SCAN_DENSITY_MINOR: u16 = 19;
+const _: () = assert!(raw::VERSION_MINOR >= SCAN_DENSITY_MINOR);
 
 pub const TAG_LAS_METADATA: [u8; 4] = *b"LASM";
 pub const TAG_INDEX: [u8; 4] = *b"CIDX";
@@ -313,6 +316,7 @@ impl Header {
             .with_if(Feature::ScanShots, self.is_scan() && self.version_minor >= SCAN_SHOTS_MINOR)
             .with_if(Feature::ScanRefinement, self.is_scan() && refined)
             .with_if(Feature::Records, self.partition == PARTITION_RECORDS)
+            .with_if(Feature::ScanDensity, self.is_scan() && density)
     }
 
     /// Whether the chunks are in scan order (spec §8.10: partition 1 or 3).

@@ -8,10 +8,23 @@ use crate::container::Density;
 /// 2 (b − 1) plus D's bit below the leading one, so four bins per doubling of the range.
 pub fn range_bin(q: [u64; 3], centre: [i64; 3]) -> usize {
     // |q - c| < 2^63 (q < 2^41, |c| <= 2^62): each square < 2^126, the sum < 2^128.
-    let d2 = (0..3).map(|a| (q[a] as i128 - centre[a] as i128).unsigned_abs().pow(2)).sum::<u128>().max(1);
+    squared_range_bin((0..3).map(|a| (q[a] as i128 - centre[a] as i128).unsigned_abs().pow(2)).sum::<u128>())
+}
+
+/// Spec §10.3: the range bin of a squared distance `d2` (in cells or steps): with D = max(1, d2)
+/// and b its bit length, 2 (b − 1) plus D's bit below the leading one.
+pub fn squared_range_bin(d2: u128) -> usize {
+    let d2 = d2.max(1);
     let b = 128 - d2.leading_zeros() as usize;
     let below = if b >= 2 { (d2 >> (b - 2)) as usize & 1 } else { 0 };
     2 * (b - 1) + below
+}
+
+/// Spec §10.3 (1.19): how many points a scan-order point at `range` steps from its chunk's centre
+/// decodes to in a file whose density table has `counts` (at least one).
+pub fn scan_copies(counts: &[u8], range: i64) -> u8 {
+    let bin = squared_range_bin((range.unsigned_abs() as u128).pow(2)).min(counts.len().saturating_sub(1));
+    counts.get(bin).copied().unwrap_or(1).max(1)
 }
 
 /// Spec §10.3: the density centre's grid cell, round((centre − origin) / step) clamped to ±2^62.
@@ -76,9 +89,17 @@ pub fn fit_density(
     step: f64,
 ) -> Option<Density> {
     let c = centre_cell(centre, origin, step);
+    let counts = fit_counts(cells.map(|(q, n)| (range_bin(q, c), n)))?;
+    Some(Density { centre, half_side: DENSITY_HALF_SIDE, counts })
+}
+
+/// A density table's counts (spec §10.3, informative) from `(range bin, points merged)` pairs: for
+/// each bin the mean number of points, rounded half up, 1 to 255; bins without any repeat the bin
+/// before (1 before the first). `None` when every bin says 1, where the table would change nothing.
+pub fn fit_counts(merged: impl Iterator<Item = (usize, u64)>) -> Option<Vec<u8>> {
     let mut sums = [(0u64, 0u64); 256];
-    for (q, n) in cells {
-        let s = &mut sums[range_bin(q, c)];
+    for (bin, n) in merged {
+        let s = &mut sums[bin.min(255)];
         *s = (s.0 + n, s.1 + 1);
     }
     let used = sums.iter().rposition(|s| s.1 > 0)? + 1;
@@ -90,7 +111,15 @@ pub fn fit_density(
         }
         counts.push(last);
     }
-    counts.iter().any(|&n| n > 1).then_some(Density { centre, half_side: DENSITY_HALF_SIDE, counts })
+    counts.iter().any(|&n| n > 1).then_some(counts)
+}
+
+/// The density table of a scan-order file whose points each stand for a run of consecutive
+/// duplicates (spec §10.3, 1.19): `(range in steps, run length)` of each kept point. Its centre
+/// (which scan-order points do not use: they are ranged from their chunk's) is `centre`.
+pub fn scan_density(runs: impl Iterator<Item = (i64, u64)>, centre: [f64; 3]) -> Option<Density> {
+    let counts = fit_counts(runs.map(|(r, n)| (squared_range_bin((r.unsigned_abs() as u128).pow(2)), n)))?;
+    Some(Density { centre, half_side: DENSITY_HALF_SIDE, counts })
 }
 
 /// Spec §10.3: the density table of the merged cells (`runs`: each one's first input point and
@@ -155,5 +184,17 @@ mod tests {
         let x = Expansion::new(&d, [0.0; 3], 1.0);
         assert_eq!((x.target([1, 0, 0], 1), x.target([4, 0, 0], 1), x.target([1000, 0, 0], 1)), (4, 2, 2));
         assert_eq!(x.target([1, 0, 0], 9), 9, "never fewer than coded");
+    }
+
+    #[test]
+    fn scan_points_take_the_count_of_their_range_bin() {
+        // Ranges 1 (bin 0), 3 (D 9: bin 6) and 100 (D 10000: bit length 14, next bit 0: bin 26).
+        let d = scan_density([(1, 3), (1, 4), (3, 2), (100, 1)].into_iter(), [0.0; 3]).unwrap();
+        assert_eq!(&d.counts[..7], [4, 4, 4, 4, 4, 4, 2]);
+        assert_eq!(d.counts.len(), 27);
+        assert_eq!(d.counts[26], 1);
+        assert_eq!([0, 1, 3, 100, 1 << 23].map(|r| scan_copies(&d.counts, r)), [4, 4, 2, 1, 1]);
+        assert_eq!(scan_copies(&[], 5), 1, "an empty table adds nothing");
+        assert!(scan_density([(5, 1), (9, 1)].into_iter(), [0.0; 3]).is_none(), "all ones");
     }
 }

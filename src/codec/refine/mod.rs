@@ -19,7 +19,9 @@ use std::sync::OnceLock;
 pub(super) mod density;
 pub(super) mod placement;
 
-pub use density::{centre_cell, choose_density, fit_density, range_bin, Expansion, DENSITY_HALF_SIDE};
+pub use density::{
+    centre_cell, choose_density, fit_density, range_bin, scan_copies, scan_density, Expansion, DENSITY_HALF_SIDE,
+};
 
 /// The filters an `rfin` payload names (spec §10.1).
 pub const FILTER_LINEAR_1: u8 = 1;

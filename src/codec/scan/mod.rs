@@ -229,6 +229,22 @@ pub(crate) struct Coded {
 }
 
 impl Coded {
+    /// Spec §10.3 (1.19): each point followed by `copies[j] - 1` copies of it, with its
+    /// intensity and cell, in its ring (see [`expand`]).
+    fn expanded(self, copies: &[u8]) -> Coded {
+        fn repeat<T: Copy>(v: &[T], copies: &[u8]) -> Vec<T> {
+            v.iter().zip(copies).flat_map(|(x, &c)| std::iter::repeat_n(*x, c as usize)).collect()
+        }
+        let (points, rings) = expand(&self.points, &self.rings, copies);
+        Coded {
+            points,
+            intensity: self.intensity.map(|v| repeat(&v, copies)),
+            cells: self.cells.map(|v| repeat(&v, copies)),
+            rings,
+            corrections: self.corrections,
+        }
+    }
+
     fn with_capacity(src: &Source, cells: bool) -> Coded {
         let n = src.len();
         Coded {
@@ -423,9 +439,16 @@ pub fn encode_chunk_beams(centre: [f64; 3], points: &[Spherical], intensity: Opt
 /// A decoded chunk: its points' positions (metres) and quantised intensities.
 pub type DecodedChunk = (Vec<[f64; 3]>, Option<Vec<u16>>);
 
+/// A file's density table where it applies to scan-order points (spec §10.3, 1.19): its counts,
+/// and `room(added)`, whether the limits leave room for the points it adds to a chunk.
+pub type ScanDensity<'a> = (&'a [u8], &'a (dyn Fn(u64) -> bool + Sync));
+
 /// Decodes a chunk of `n` points at `step` of a file whose chunks are framed as `frame`, with
 /// `ring` the points moved by ring filter 1 (spec §10.5; not the points of a cells chunk, which
-/// are their cells); the error says what was wrong and at which point.
+/// are their cells) and `density` the file's density table where it applies (spec §10.3, 1.19:
+/// each point followed by the copies its range bin's count adds, before the ring filter); `None`
+/// when the limits leave no room for the copies; the error says what was wrong and at which
+/// point.
 pub fn decode_chunk(
     payload: &[u8],
     n: usize,
@@ -433,8 +456,16 @@ pub fn decode_chunk(
     frame: Frame,
     step: f64,
     ring: Option<&ring_filter::RingFilter>,
-) -> Result<DecodedChunk, String> {
-    let (centre, coded) = decode_points(payload, n, intensity, frame)?;
+    density: Option<ScanDensity>,
+) -> Result<Option<DecodedChunk>, String> {
+    let (centre, mut coded) = decode_points(payload, n, intensity, frame)?;
+    if let Some((counts, room)) = density {
+        let copies = copies(&coded.points, counts);
+        if !room(copies.iter().map(|&c| c as u64 - 1).sum()) {
+            return Ok(None);
+        }
+        coded = coded.expanded(&copies);
+    }
     let positions = match (&coded.cells, ring) {
         (Some(cells), _) => {
             let at = centre_cell(centre, step)?;
@@ -443,7 +474,39 @@ pub fn decode_chunk(
         (None, Some(f)) => f.positions(centre, &coded.points, &coded.rings, step),
         (None, None) => coded.points.iter().map(|&p| position(centre, p, step)).collect(),
     };
-    Ok((positions, coded.intensity))
+    Ok(Some((positions, coded.intensity)))
+}
+
+/// Spec §10.3 (1.19): how many points each of a chunk's `points` decodes to under a density
+/// table's `counts`.
+pub fn copies(points: &[Spherical], counts: &[u8]) -> Vec<u8> {
+    points.iter().map(|p| crate::codec::refine::scan_copies(counts, p.range)).collect()
+}
+
+/// Spec §10.3, §10.5 (1.19): a chunk's points each followed by `copies[j] - 1` copies of it, and
+/// its rings with each copy in its point's ring right after it.
+pub fn expand(points: &[Spherical], rings: &ring_filter::Rings, copies: &[u8]) -> (Vec<Spherical>, ring_filter::Rings) {
+    let repeat =
+        |v: &[Spherical]| v.iter().zip(copies).flat_map(|(p, &c)| std::iter::repeat_n(*p, c as usize)).collect();
+    let rings = match rings {
+        ring_filter::Rings::Lag(1) => ring_filter::Rings::Lag(1),
+        // A lag's rings are the points j mod L apart: each copy in its point's.
+        ring_filter::Rings::Lag(lag) => ring_filter::Rings::Beams(
+            copies.iter().enumerate().flat_map(|(j, &c)| std::iter::repeat_n((j % lag) as u16, c as usize)).collect(),
+        ),
+        ring_filter::Rings::Beams(beam_of) => ring_filter::Rings::Beams(
+            beam_of.iter().zip(copies).flat_map(|(&b, &c)| std::iter::repeat_n(b, c as usize)).collect(),
+        ),
+    };
+    (repeat(points), rings)
+}
+
+/// The encoder's runs of consecutive duplicates (spec §8.10, §10.3, 1.19): where each run of
+/// equal consecutive `keys` starts, then `keys.len()`, so run `i` is `starts[i]..starts[i + 1]`.
+pub fn run_starts<T: PartialEq>(keys: &[T]) -> Vec<usize> {
+    let mut starts: Vec<usize> = (0..keys.len()).filter(|&i| i == 0 || keys[i] != keys[i - 1]).collect();
+    starts.push(keys.len());
+    starts
 }
 
 /// A chunk's centre and points, as coded.
