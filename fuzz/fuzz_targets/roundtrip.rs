@@ -5,7 +5,8 @@
 //! a density table (spec §10.3) each added point near a coded cell. Intensities, classes, returns,
 //! flags and colours come back with their cells (spec §8.4, §8.6 - §8.9). A file the encoder wrote
 //! in scan order (spec §8.10) has the input's points (in order, or in the sensor's order), each
-//! within 0.87 step, and ring filter 1 moves each within its cell (§10.5).
+//! within 0.87 step, and ring filter 1 moves each within its cell (§10.5); with merged duplicates
+//! (1.19) its coded points are some of the input's, and a density table adds copies of them.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -73,12 +74,31 @@ fuzz_target!(|data: &[u8]| {
         // Spec §8.10, §10.4: the input's points, each within 0.87 step, with its intensity: in the
         // input's order (partition 1) or in the sensor's (partition 3, §8.10.3). Ring filter 1
         // (§10.5) moves each within its cell: within 0.87 step of where §10.4 puts it.
-        assert!(!merge_duplicates && !classes && !has_returns && !has_colour);
-        assert_eq!(d.cloud.len(), cloud.len());
-        assert_eq!(refined.cloud.len(), d.cloud.len());
+        assert!(!classes && !has_returns && !has_colour);
         let within = |p: &[f64; 3], q: &[f64; 3]| {
             (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>().sqrt() <= step * 0.75f64.sqrt() + 1e-9
         };
+        if merge_duplicates {
+            // Spec §10.3 (1.19): the coded points (the table skipped with the refinement) are
+            // input points' within 0.87 step, at most the input's; the table adds copies, which ring
+            // filter 1 moves within their cells.
+            assert_eq!(d.cloud.len() as u64, d.header.point_count);
+            assert!(d.cloud.len() <= cloud.len() && refined.cloud.len() >= d.cloud.len());
+            assert!(refined.cloud.len() <= 255 * d.cloud.len());
+            assert_eq!(refined.cloud.intensity.as_ref().map(|v| v.len()), Some(refined.cloud.len()));
+            for q in &d.cloud.positions {
+                assert!(cloud.positions.iter().any(|p| within(p, q)), "{q:?} is no input point's");
+            }
+            let twice = |p: &[f64; 3], q: &[f64; 3]| {
+                (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>().sqrt() <= 2.0 * step * 0.75f64.sqrt() + 1e-9
+            };
+            for r in &refined.cloud.positions {
+                assert!(cloud.positions.iter().any(|p| twice(p, r)), "{r:?} is no input point's");
+            }
+            return;
+        }
+        assert_eq!(d.cloud.len(), cloud.len());
+        assert_eq!(refined.cloud.len(), d.cloud.len());
         for (q, r) in d.cloud.positions.iter().zip(&refined.cloud.positions) {
             assert!(within(q, r), "{q:?} -> refined {r:?}");
         }

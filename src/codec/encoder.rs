@@ -39,6 +39,11 @@ const GRID_ESTIMATE_MARGIN: f64 = 0.2;
 /// (whose short runs cost a little more than a whole file's chunks).
 const SENSOR_ORDER_SURE: f64 = 0.9;
 
+/// Scan order with merged duplicates is tried where merging the grid's cells kept at least this
+/// fraction of the points (measured on KITTI `val`, Ouster and an HDL-32E sweep: where fewer, the
+/// merged grid won on every file).
+const MERGED_SCAN_MIN_KEPT: f64 = 0.3;
+
 /// Encodes a cloud. All coordinates must be finite (see [`PointCloud::drop_non_finite`]).
 pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, EncodeError> {
     let untrained;
@@ -124,6 +129,10 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         attributes,
         las: las.as_ref(),
     };
+    // Merged, scan order is tried only where merging kept enough points: where cells hold several
+    // points each, the grid's merged cells cost far less than points along rings.
+    let scan_possible = scan_possible
+        && (!opts.merge_duplicates || positions.len() as f64 >= MERGED_SCAN_MIN_KEPT * cloud.len() as f64);
     let lazy = scan_possible && opts.learned.is_none();
     // Where scan order is tried, the refinement is measured on the sampled chunks only when the
     // file needs it: a sweep whose scan-order file wins whatever the grid's D never measures it.

@@ -568,6 +568,23 @@ mod tests {
     }
 
     #[test]
+    fn runs_of_duplicates_expand_into_their_rings() {
+        assert_eq!(run_starts(&[3, 3, 5, 3, 3, 3]), [0, 2, 3, 6]);
+        assert_eq!(run_starts::<u8>(&[]), [0]);
+        let p = |range| Spherical { range, elevation: 1, azimuth: 2 };
+        let points = [p(10), p(11), p(12)];
+        let copies = [2, 1, 3];
+        let (expanded, rings) = expand(&points, &ring_filter::Rings::Lag(1), &copies);
+        assert_eq!(expanded.iter().map(|s| s.range).collect::<Vec<_>>(), [10, 10, 11, 12, 12, 12]);
+        assert_eq!(rings, ring_filter::Rings::Lag(1));
+        // Lag 2: points 0 and 2 one ring, point 1 the other; each copy in its point's.
+        let (_, rings) = expand(&points, &ring_filter::Rings::Lag(2), &copies);
+        assert_eq!(rings, ring_filter::Rings::Beams(vec![0, 0, 1, 0, 0, 0]));
+        let (_, rings) = expand(&points, &ring_filter::Rings::Beams(vec![4, 7, 4]), &copies);
+        assert_eq!(rings, ring_filter::Rings::Beams(vec![4, 4, 7, 4, 4, 4]));
+    }
+
+    #[test]
     fn angle_bits_keeps_one_unit_of_angle_under_one_step_of_arc() {
         for range in 0..5000i64 {
             let k = angle_bits(range);
