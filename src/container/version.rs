@@ -43,11 +43,14 @@ pub enum Feature {
     ScanSensorOrder,
     /// The records layout's lean models: common cases first, low bits in bulk (spec §8.12.1).
     RecordsLean,
+    /// A `dens` section in a scan-order file: its points stand for runs of consecutive duplicates,
+    /// each decoding to its range bin's count (spec §10.3).
+    ScanDensity,
 }
 
 /// Every feature with the minor version that brought it, oldest first. Format 1.1 (the first
 /// release) is everything else: grid partition, direct and learned voxels, intensity, LAS metadata.
-pub const FEATURES: [(Feature, u16); 17] = [
+pub const FEATURES: [(Feature, u16); 18] = [
     (Feature::Refinement, 2),
     (Feature::DensityTable, 3),
     (Feature::IntensityByCell, 4),
@@ -65,6 +68,7 @@ pub const FEATURES: [(Feature, u16); 17] = [
     (Feature::Records, 14),
     (Feature::ScanSensorOrder, 15),
     (Feature::RecordsLean, 16),
+    (Feature::ScanDensity, 19),
 ];
 
 /// The oldest minor version a writer stamps (1.0 was a pre-release).
