@@ -43,6 +43,22 @@ impl BitModel {
         COST[if bit { (1 << PROB_BITS) - p0 } else { p0 } as usize]
     }
 
+    /// A context that starts at probability `p0` of a 0 (in 1/65536) as if it had already seen
+    /// `seen` bits (0..=7: the adaptation shift it starts at, spec §7.2): a trained prior (§8.3.8).
+    pub const fn with_prior(p0: u16, seen: u8) -> BitModel {
+        BitModel { p0, seen }
+    }
+
+    /// The context's state: its probability of a 0 (in 1/65536) and the bits it has seen (capped).
+    pub fn state(self) -> (u16, u8) {
+        (self.p0, self.seen)
+    }
+
+    /// Adapts the context to `bit` as coding it would (for fitting priors without coding).
+    pub fn adapt(&mut self, bit: bool) {
+        self.update(bit);
+    }
+
     #[inline]
     fn update(&mut self, bit: bool) {
         let shift = SHIFTS[self.seen as usize & (SHIFTS.len() - 1)];
@@ -352,7 +368,19 @@ impl Default for UIntModel {
     }
 }
 
+/// Contexts of one [`UIntModel`]: the 64 length positions, then the mantissa contexts of each length.
+pub const UINT_CONTEXTS: usize = 64 + 64 * CTX_MANTISSA;
+
 impl UIntModel {
+    /// A model whose context `i` (0..[`UINT_CONTEXTS`]: length position `i`, or for `i >= 64`
+    /// mantissa bit `(i - 64) % 2` of length `(i - 64) / 2 + 1`) starts as `f(i)` (spec §8.3.8).
+    pub fn with_priors(mut f: impl FnMut(usize) -> BitModel) -> UIntModel {
+        UIntModel {
+            len: std::array::from_fn(|i| f(i)),
+            mantissa: std::array::from_fn(|n| std::array::from_fn(|j| f(64 + n * CTX_MANTISSA + j))),
+        }
+    }
+
     /// Codes `v` (the encoder's value, below `u64::MAX`, so [`IntModel`] takes `i64::MIN + 1 ..=
     /// i64::MAX`); returns the value coded. Never panics on any decoder input.
     pub fn code<C: Coder>(&mut self, c: &mut C, v: u64) -> u64 {

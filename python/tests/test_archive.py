@@ -79,7 +79,7 @@ def test_failed_inputs_are_reported_and_the_rest_go_ahead(tmp_path, pct_enc, cli
 
 
 def test_bad_options_fail_once_before_anything_is_written(tmp_path, client):
-    with pytest.raises(ValueError, match="--max-version 9: expected 1.1 to 1.15"):
+    with pytest.raises(ValueError, match="--max-version 9: expected 1.1 to 1.17"):
         pct.archive.archive(INPUTS, tmp_path / "out", client=client, max_version="9")
     assert not (tmp_path / "out").exists()
 

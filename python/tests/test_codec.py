@@ -170,7 +170,7 @@ def test_max_version_says_what_it_drops():
         (lambda xyz: pct.encode(xyz, returns=np.zeros((len(xyz), 3), np.uint8)), ValueError, r"returns: expected an \(N, 2\)"),
         (lambda xyz: pct.encode(xyz, bogus=1), TypeError, "unexpected keyword argument 'bogus'"),
         (lambda xyz: pct.encode(xyz, direct=True, code_len=9), ValueError, "--direct cannot be used with --code-len"),
-        (lambda xyz: pct.encode(xyz, max_version="2.0"), ValueError, "--max-version 2.0: expected 1.1 to 1.15"),
+        (lambda xyz: pct.encode(xyz, max_version="2.0"), ValueError, "--max-version 2.0: expected 1.1 to 1.17"),
         (lambda xyz: pct.encode(xyz, code_len=5), ValueError, "--code-len 5: no embedded model of that code length"),
         (lambda xyz: pct.encode(xyz, precision=-1.0), ValueError, "the precision must be a positive number of metres"),
         (lambda xyz: pct.encode(xyz, source_format="xyz"), ValueError, "unknown source_format"),

@@ -10,7 +10,8 @@ use super::mode::{MODE_DIRECT, MODE_LEARNED};
 use super::parallel::{parallel_map, worker_count};
 use super::refine::placement::Placement;
 use super::{
-    direct, las_fields, las_order, las_records, learned, refine, region, scan, DecodeError, DecodeOptions, Decoded,
+    direct, las_fields, las_order, las_records, learned, priors, refine, region, scan, DecodeError, DecodeOptions,
+    Decoded,
 };
 use crate::cloud::{PointCloud, ALL_ATTRIBUTE_BYTES, POSITION_BYTES};
 use crate::container::{self, ContainerError, Header, PARTITION_GRID, PARTITION_RECORDS};
@@ -294,7 +295,16 @@ impl ChunkDecoder<'_> {
             (Some(mo), Some(q)) => Some(learned::Models::new(mo.code_len(), q)),
             _ => None,
         };
-        let mut m = ChunkModels { learned: learned_models, ..Default::default() };
+        // Spec §8.3.8: the direct contexts start from the table the file names (the container
+        // checked that this build has it).
+        let direct = match h.context_table {
+            None => direct::Models::default(),
+            Some(id) => match priors::Table::get(id) {
+                Some(t) => direct::Models::from_initial(t.initial()),
+                None => return Err(err(format!("unknown context table {id}"))),
+            },
+        };
+        let mut m = ChunkModels { learned: learned_models, direct, ..Default::default() };
         let geometry = Geometry { origin: h.origin, step: h.step, cells: h.voxel_cells };
         let mut modes = [0u64; 3];
         let mut learned_points = Vec::new();

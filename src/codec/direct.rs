@@ -13,7 +13,7 @@
 //! are exact (depth-first order codes the whole -x/-y/-z side of a node first) and reach into the
 //! neighbouring voxels, so a small voxel costs little more than a large one.
 
-use crate::entropy::{BitModel, Coder, Cost, Decoder, Encoder, UIntModel};
+use crate::entropy::{BitModel, Coder, Cost, Decoder, UIntModel};
 use std::ops::Range;
 
 /// Deepest trie: in-voxel coordinates have at most 20 bits per axis (spec §3 `voxel_cells`).
@@ -104,7 +104,7 @@ const SCALES: usize = 12;
 /// Values of the neighbourhood feature (spec §8.3.4).
 const FEATURES: usize = 8;
 /// Contexts per decision kind: [axis][scale][feature].
-const CONTEXTS: usize = 3 * SCALES * FEATURES;
+pub const CONTEXTS: usize = 3 * SCALES * FEATURES;
 
 /// The direct mode's adaptive contexts and the cells coded so far: one per chunk, shared by its
 /// voxels, created fresh for every chunk so that chunks decode independently (spec §8.3.4).
@@ -146,6 +146,26 @@ impl Default for Models {
     }
 }
 
+impl Models {
+    /// Models whose contexts start as `initial` gives them, in the order of a table of trained
+    /// contexts (spec §8.3.8: single, lone, both, side, then the two integer models').
+    pub fn from_initial(initial: &[BitModel]) -> Models {
+        assert_eq!(initial.len(), super::priors::ENTRIES, "one initial state per context");
+        let kind = |k: usize| initial[k * CONTEXTS..(k + 1) * CONTEXTS].to_vec();
+        let integers = &initial[4 * CONTEXTS..];
+        let count = integers.len() / 2;
+        Models {
+            single: kind(0),
+            lone: kind(1),
+            both: kind(2),
+            side: kind(3),
+            dup_unknown: UIntModel::with_priors(|i| integers[i]),
+            dup_many: UIntModel::with_priors(|i| integers[count + i]),
+            ..Models::default()
+        }
+    }
+}
+
 /// Why a direct-mode voxel could not be decoded.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum DirectError {
@@ -155,7 +175,7 @@ pub enum DirectError {
 
 /// Codes the points of the voxel at `voxel` (voxel coordinates), given as sorted in-voxel keys
 /// (duplicates adjacent). A chunk's voxels must come in increasing Morton order.
-pub fn encode(enc: &mut Encoder, m: &mut Models, shape: &Shape, voxel: [u32; 3], keys: &[u64]) {
+pub fn encode<C: Coder>(enc: &mut C, m: &mut Models, shape: &Shape, voxel: [u32; 3], keys: &[u64]) {
     debug_assert!(!keys.is_empty() && keys.windows(2).all(|w| w[0] <= w[1]));
     let mut walk = Walk { io: enc, m, shape, keys, out: None, left: keys.len() as u64 };
     // Valid keys never exceed their own count, so this cannot fail.
@@ -372,6 +392,7 @@ fn feature(list: &[[i32; 3]], a: usize, lo: i32, mid: i32) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::entropy::Encoder;
 
     fn lcg(seed: &mut u64) -> u64 {
         *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);

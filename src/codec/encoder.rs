@@ -13,7 +13,7 @@ use super::mode::{
 use super::parallel::{parallel_map, worker_count};
 use super::refine::density::density_table;
 use super::refine::placement::{refine_sse, refined_positions, RefineSse};
-use super::{direct, las_fields, las_order, las_records, learned, refine, scan, EncodeError, EncodeOptions};
+use super::{direct, las_fields, las_order, las_records, learned, priors, refine, scan, EncodeError, EncodeOptions};
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
@@ -108,6 +108,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         return Err(EncodeError::TooManyPoints(cloud.len()));
     }
     let quant = opts.learned_quant.unwrap_or_else(|| learned::default_quant(opts.step));
+    // Spec §8.3.8: the direct voxels start from trained contexts where their table may be named.
+    let contexts = (opts.trained && opts.context_priors).then(|| priors::Table::get(priors::TABLE_1)).flatten();
     let coder = ChunkCoder {
         shape,
         geometry: Geometry { origin: lo, step: opts.step, cells },
@@ -116,6 +118,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         filter: opts.refine.and_then(refine::Filter::get),
         attributes,
         las: las.as_ref(),
+        contexts,
     };
     let lazy = scan_possible && opts.learned.is_none();
     // Where scan order is tried, the refinement is measured on the sampled chunks only when the
@@ -190,6 +193,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         // can still read a file where every voxel chose direct coding.
         model_hash: model.map_or([0; 32], |m| m.hash()),
         learned_quant: model.map(|_| quant),
+        context_table: contexts.map(|_| priors::TABLE_1),
         ..cloud_header(opts, (lo, hi), cells, &quantisation, attributes, las.is_some())
     };
     let spreads = || refine().and_then(refine::Filter::get).is_some_and(|f| f.spreads());
@@ -205,7 +209,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             .filter_map(|k| if k % REFINE_SAMPLE_CHUNKS == 0 { sampled_coded.next() } else { others_coded.next() })
             .map(|c| (c.entry, c.bytes))
             .collect();
-        container::write(&header, cloud.las.as_ref(), refine(), density.as_ref(), &coded)
+        container::write_with_contexts(&header, cloud.las.as_ref(), refine(), density.as_ref(), &coded)
     };
     let mut grid = match others_coded {
         Some(o) => GridFile::Coded(write_grid(o)),
@@ -215,7 +219,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             let empty = vec![(entry, Vec::new()); chunks.len()];
             // The framing as if the refinement were named (its section's few bytes), which it is
             // where steps are coarse enough for the choice to be close.
-            let framing = container::write(&header, cloud.las.as_ref(), offered, density.as_ref(), &empty).len();
+            let framing =
+                container::write_with_contexts(&header, cloud.las.as_ref(), offered, density.as_ref(), &empty).len();
             let known = (framing + sampled_bytes) as f64;
             // A voxel's points cost fewer bits each the more of them it holds (they lie closer
             // together on its surfaces): n (k - log2 n) bits for n points, k fitted to the
@@ -301,6 +306,7 @@ fn cloud_header(
         colour_bits: quantisation.colour_bits,
         model_hash: [0; 32],
         learned_quant: None,
+        context_table: None,
     }
 }
 
@@ -426,7 +432,7 @@ impl GridFile<'_> {
 }
 
 /// Checks the options and the points; returns the voxel's cells per axis.
-fn check(cloud: &PointCloud, opts: &EncodeOptions) -> Result<[u32; 3], EncodeError> {
+pub(super) fn check(cloud: &PointCloud, opts: &EncodeOptions) -> Result<[u32; 3], EncodeError> {
     if !(opts.step.is_finite() && opts.step > 0.0) {
         return Err(EncodeError::InvalidOption {
             option: "step",
@@ -858,6 +864,8 @@ struct ChunkCoder<'a> {
     attributes: Attributes,
     /// The cloud's LAS fields (spec §8.11), coded after each chunk's last voxel.
     las: Option<&'a LasCoding<'a>>,
+    /// The trained contexts the direct voxels start from (spec §8.3.8), when the file names them.
+    contexts: Option<&'static priors::Table>,
 }
 
 /// How a cloud's LAS fields are coded (spec §8.11).
@@ -900,6 +908,7 @@ impl ChunkCoder<'_> {
         let mut enc = Encoder::new();
         let mut m = ChunkModels {
             learned: self.model.map(|(mo, q)| learned::Models::new(mo.code_len(), q)),
+            direct: self.contexts.map_or_else(direct::Models::default, |t| direct::Models::from_initial(t.initial())),
             ..Default::default()
         };
         let mut entry = IndexEntry {

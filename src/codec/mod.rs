@@ -20,6 +20,7 @@ pub mod las_records;
 pub mod learned;
 mod mode;
 mod parallel;
+pub mod priors;
 pub mod refine;
 pub mod region;
 pub mod scan;
@@ -151,6 +152,10 @@ pub struct EncodeOptions {
     /// transform. Off (`pct-enc --no-learned`): none of them, whatever `refine`, `scan_refine` and
     /// `learned` say, so that what they gain is measured against it.
     pub trained: bool,
+    /// With `trained`: a grid file's direct voxels start from the trained contexts of
+    /// `spec/tables/ctx-1.txt` (spec §8.3.8, a `CTXP` section, format 1.17). Off: fresh contexts
+    /// (§7.2), as 1.16 codes them.
+    pub context_priors: bool,
 }
 
 impl EncodeOptions {
@@ -175,6 +180,7 @@ impl EncodeOptions {
         self.scan_shots &= has(Feature::ScanShots);
         self.las_order &= has(Feature::LasOrder);
         self.scan_refine &= has(Feature::ScanRefinement);
+        self.context_priors &= has(Feature::ContextPriors);
         if !has(Feature::Records) {
             self.keep_order = Some(false);
         }
@@ -216,6 +222,7 @@ impl Default for EncodeOptions {
             scan_shots: true,
             scan_refine: true,
             trained: true,
+            context_priors: true,
             las_order: true,
             keep_order: None,
         }

@@ -109,6 +109,11 @@ pub const TAG_CHUNK: [u8; 4] = *b"CHNK";
 pub const TAG_REFINE: [u8; 4] = *b"rfin";
 /// Ancillary: the density table of merged direct-mode cells (spec §10.3), since 1.3.
 pub const TAG_DENSITY: [u8; 4] = *b"dens";
+/// Critical: the table of trained initial contexts a grid file's direct voxels start from (spec
+/// §8.3.8), since 1.17. Critical, since the chunks decode only with it.
+pub const TAG_CONTEXTS: [u8; 4] = *b"CTXP";
+/// The context tables this build knows (spec §8.3.8): table 1, `spec/tables/ctx-1.txt`.
+pub const KNOWN_CONTEXT_TABLES: [u8; 1] = [1];
 
 /// The `dens` payload's only kind so far (spec §10.3): a table of point counts by range bin.
 pub const DENSITY_KIND_RANGE: u8 = 1;
@@ -214,6 +219,10 @@ pub struct Header {
     pub model_hash: [u8; 32],
     /// How the learned mode's parameters are quantised; `None` iff `model_hash` is zero.
     pub learned_quant: Option<LearnedQuant>,
+    /// The table of trained initial contexts the file's `CTXP` section names (spec §8.3.8), one
+    /// of [`KNOWN_CONTEXT_TABLES`]; `None`: every context starts as spec §7.2 says. Not part of
+    /// the 160-byte header: [`parse`] sets it, [`write_with_contexts`] writes the section.
+    pub context_table: Option<u8>,
 }
 
 /// Quantisation of the learned mode's piece parameters (spec §3, offset 132; used by §8.5.2).
@@ -297,6 +306,7 @@ impl Header {
     pub fn features(&self, refined: bool, density: bool) -> FeatureSet {
         let a = |bit: u8| self.attributes & bit != 0;
         FeatureSet::default()
+            .with_if(Feature::ContextPriors, self.context_table.is_some())
             .with_if(Feature::Refinement, refined)
             .with_if(Feature::DensityTable, density)
             .with_if(Feature::IntensityByCell, a(ATTR_INTENSITY_BY_CELL))
@@ -492,6 +502,7 @@ impl Header {
             colour_bits: r.colour_bits,
             model_hash: r.model_hash,
             learned_quant,
+            context_table: None,
         })
     }
 }
@@ -607,6 +618,7 @@ pub fn parse<'a>(file: &'a [u8], budget: &Budget) -> Result<Container<'a>, Conta
     let mut refine = None;
     let mut density_seen = false;
     let mut density = None;
+    let mut contexts = None;
     let mut sections = Vec::new();
     while (offset as usize) < file.len() {
         let (h, payload, next) = read_section(file, offset, budget)?;
@@ -655,6 +667,9 @@ pub fn parse<'a>(file: &'a [u8], budget: &Budget) -> Result<Container<'a>, Conta
                 };
                 refine = Some(id);
             }
+            TAG_CONTEXTS => {
+                contexts = Some(parse_contexts(&header, &payload, offset, contexts.is_some() || index.is_some())?);
+            }
             TAG_DENSITY => {
                 if density_seen || index.is_some() {
                     return Err(ContainerError::malformed(offset, "section tag", "dens repeated or after CIDX"));
@@ -694,7 +709,32 @@ pub fn parse<'a>(file: &'a [u8], budget: &Budget) -> Result<Container<'a>, Conta
             available: chunks.len() as u64,
         });
     }
+    let header = Header { context_table: contexts, ..header };
     Ok(Container { header, las, chunks, refine, density, sections })
+}
+
+/// Spec §8.3.8: a `CTXP` section at `offset` (`late`: repeated or after `CIDX`), one byte naming a
+/// table this build knows, in a grid file of 1.17 or later.
+fn parse_contexts(header: &Header, payload: &[u8], offset: u64, late: bool) -> Result<u8, ContainerError> {
+    let at = offset + SECTION_HEADER_SIZE as u64;
+    if late {
+        return Err(ContainerError::malformed(offset, "section tag", "CTXP repeated or after CIDX"));
+    }
+    let since = Feature::ContextPriors.since();
+    if header.version_minor < since {
+        let reason = format!("in a 1.{} file; it came with 1.{since}", header.version_minor);
+        return Err(ContainerError::malformed(offset, "CTXP", reason));
+    }
+    if header.partition != PARTITION_GRID {
+        return Err(ContainerError::malformed(offset, "CTXP", format!("in a file of partition {}", header.partition)));
+    }
+    let [id] = payload[..] else {
+        return Err(ContainerError::malformed(at, "CTXP", format!("{} bytes, expected 1", payload.len())));
+    };
+    if !KNOWN_CONTEXT_TABLES.contains(&id) {
+        return Err(ContainerError::malformed(at, "CTXP", format!("unknown context table {id}; this build knows 1")));
+    }
+    Ok(id)
 }
 
 /// Spec §6: the chunk index, checked against the header's totals.
@@ -761,6 +801,19 @@ pub fn write(
     chunks: &[(IndexEntry, Vec<u8>)],
 ) -> Vec<u8> {
     let mut h = header.clone();
+    h.context_table = None;
+    write_with_contexts(&h, las, refine, density, chunks)
+}
+
+/// [`write`], with the `CTXP` section (spec §8.3.8) of `header.context_table` when it is set.
+pub fn write_with_contexts(
+    header: &Header,
+    las: Option<&LasMetadata>,
+    refine: Option<u8>,
+    density: Option<&Density>,
+    chunks: &[(IndexEntry, Vec<u8>)],
+) -> Vec<u8> {
+    let mut h = header.clone();
     h.chunk_count = chunks.len() as u32;
     // The oldest minor version that has everything the file uses, so a file without `rfin` is
     // byte for byte a 1.1 file, one without `dens` a 1.2 file, and so on (spec §3).
@@ -784,6 +837,9 @@ pub fn write(
     if let Some(d) = density {
         let payload = d.to_bytes();
         push_section(&mut out, TAG_DENSITY, 0, &payload, payload.len());
+    }
+    if let Some(id) = h.context_table {
+        push_section(&mut out, TAG_CONTEXTS, 0, &[id], 1);
     }
     let index_start = out.len() + SECTION_HEADER_SIZE + chunks.len() * INDEX_ENTRY_SIZE;
     let mut index = Vec::with_capacity(chunks.len() * INDEX_ENTRY_SIZE);

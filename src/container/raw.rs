@@ -7,7 +7,7 @@ use byteorder::{ByteOrder, LittleEndian as LE};
 /// `\x89PCT\r\n\x1a\n`: the high byte catches 7-bit transfers, CR LF and ^Z catch text-mode mangling (spec §3).
 pub const MAGIC: [u8; 8] = [0x89, b'P', b'C', b'T', b'\r', b'\n', 0x1a, b'\n'];
 pub const VERSION_MAJOR: u16 = 1;
-pub const VERSION_MINOR: u16 = 15;
+pub const VERSION_MINOR: u16 = 17;
 /// Size of the v1 file header, CRC included (spec §3).
 pub const FILE_HEADER_SIZE: usize = 188;
 /// Size of a section header (spec §4).

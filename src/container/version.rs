@@ -41,11 +41,13 @@ pub enum Feature {
     Records,
     /// Partition 3: scan order in the sensor's order rather than the input's (spec §8.10.3).
     ScanSensorOrder,
+    /// A `CTXP` section: the direct voxels' contexts start from a trained table (spec §8.3.8).
+    ContextPriors,
 }
 
 /// Every feature with the minor version that brought it, oldest first. Format 1.1 (the first
 /// release) is everything else: grid partition, direct and learned voxels, intensity, LAS metadata.
-pub const FEATURES: [(Feature, u16); 16] = [
+pub const FEATURES: [(Feature, u16); 17] = [
     (Feature::Refinement, 2),
     (Feature::DensityTable, 3),
     (Feature::IntensityByCell, 4),
@@ -62,6 +64,7 @@ pub const FEATURES: [(Feature, u16); 16] = [
     (Feature::ScanRefinement, 13),
     (Feature::Records, 14),
     (Feature::ScanSensorOrder, 15),
+    (Feature::ContextPriors, 17),
 ];
 
 /// The oldest minor version a writer stamps (1.0 was a pre-release).
