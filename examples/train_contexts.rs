@@ -5,7 +5,7 @@
 //! every voxel direct). No randomness: a rerun writes the same bytes. Writes the table
 //! `spec/tables/ctx-1.txt` with this command and what the fitted starts save on `val` in its header.
 //!
-//! `cargo run --release --example train_contexts -- ../shared/data/kitti/train ../shared/data/kitti/val 0.01,0.05,0.2 2 > spec/tables/ctx-1.txt`
+//! `cargo run --release --example train_contexts -- ../shared/data/kitti/train ../shared/data/kitti/val 0.001,0.01,0.05,0.2 2 > spec/tables/ctx-1.txt`
 #![allow(clippy::unwrap_used)] // a training tool
 
 use pct::codec::priors::Tally;
@@ -49,8 +49,6 @@ fn main() {
     let val = sweeps(&args[2]);
     let t = tally(&train, &steps);
     let table = t.fit();
-    let v = tally(&val, &steps);
-    let (fresh, fitted) = v.cost(&table);
     let mut header = String::new();
     header.push_str("# PCT context table 1 (spec §8.3.8): the state each context of the direct mode starts a\n");
     header
@@ -65,12 +63,11 @@ fn main() {
         steps.len(),
         t.chunks()
     ));
-    header.push_str(&format!(
-        "# Those bits on {} val sweeps: {:.0} bits from fresh contexts, {:.0} from these ({:+.2} %).\n",
-        val.len(),
-        fresh,
-        fitted,
-        100.0 * (fitted / fresh - 1.0)
-    ));
+    header.push_str(&format!("# Those bits on {} val sweeps, from fresh contexts and from these:\n", val.len()));
+    for &step in &steps {
+        let (fresh, fitted) = tally(&val, &[step]).cost(&table);
+        let change = 100.0 * (fitted / fresh - 1.0);
+        header.push_str(&format!("# step {step}: {fresh:.0} -> {fitted:.0} bits ({change:+.2} %)\n"));
+    }
     print!("{}", table.to_text(&header));
 }

@@ -19,7 +19,7 @@ pub const TABLE_1: u8 = 1;
 /// Table 1's text, normative (spec §8.3.8).
 pub const TABLE_TEXT: &str = include_str!("../../spec/tables/ctx-1.txt");
 /// Its SHA-256, as spec §8.3.8 gives it.
-pub const TABLE_SHA256: &str = "eb20fbb6874e1670bbbe30e3bed4b3786b4aa45bea01c293e813b38360655bf5";
+pub const TABLE_SHA256: &str = "cb6550e9ffab4d491df6638ea5eef5107e88e84535318b394fb4f4e21234a00a";
 
 /// The direct mode's models in table order, and how many contexts each has (spec §8.3.8).
 pub const MODELS: [(&str, usize); 6] = [
@@ -293,8 +293,12 @@ mod tests {
         }
         let table = t.fit();
         let (fresh, fitted) = t.cost(&table);
-        assert!(fitted < 0.8 * fresh, "{fitted} bits against {fresh}");
+        assert!(fitted < fresh, "{fitted} bits against {fresh}");
+        let fresh_start = BitModel::with_prior(FRESH.0, FRESH.1);
+        let (skewed, fair) = (cost(&t.history[0], fresh_start), cost(&t.history[0], table.initial[0]));
+        assert!(fair < 0.8 * skewed, "mostly ones: {fair} bits against {skewed}");
         assert!(table.initial[0].state().0 < 8192, "mostly ones: p0 low, {:?}", table.initial[0].state());
+        assert!(cost(&t.history[1], table.initial[1]) <= cost(&t.history[1], fresh_start), "alternating");
         assert_eq!(table.initial[2].state(), FRESH);
         assert_eq!(t.fit(), table, "deterministic");
     }

@@ -187,8 +187,10 @@ fn odd_voxel_shapes_duplicates_intensity_and_classes_round_trip() {
 #[test]
 fn a_cells_points_come_in_increasing_intensity_whatever_the_input_order() {
     let cloud = sample();
-    // 2 m cells: about six points a cell. Unrefined, so a cell's points decode to one position.
-    let opts = EncodeOptions { step: 2.0, refine: None, chunk_points: 700, ..Default::default() };
+    // 2 m cells: about six points a cell. Unrefined, so a cell's points decode to one position;
+    // fresh contexts (no 1.17 table, spec §8.3.8), so the version is the attributes'.
+    let opts =
+        EncodeOptions { step: 2.0, refine: None, chunk_points: 700, context_priors: false, ..Default::default() };
     let bytes = encode(&cloud, &opts).unwrap();
     let reversed = reversed(&cloud);
     assert_eq!(encode(&reversed, &opts).unwrap(), bytes, "the file does not depend on the input's order");
@@ -218,7 +220,14 @@ fn a_cells_points_come_in_increasing_intensity_whatever_the_input_order() {
 #[test]
 fn classes_and_returns_make_a_1_5_file_unless_dropped_and_follow_intensity_in_a_cell() {
     let cloud = PointCloud { colour: None, ..classified(sample()) };
-    let opts = EncodeOptions { step: 2.0, voxel_size: Some([8.0, 8.0, 10.0]), refine: None, ..Default::default() };
+    // Fresh contexts (no 1.17 table, spec §8.3.8): the version is the attributes'.
+    let opts = EncodeOptions {
+        step: 2.0,
+        voxel_size: Some([8.0, 8.0, 10.0]),
+        refine: None,
+        context_priors: false,
+        ..Default::default()
+    };
     let d = decode(&encode(&cloud, &opts).unwrap(), &DecodeOptions::default()).unwrap();
     assert!(d.header.has_classification() && d.header.version_minor == 5);
     let o = d.header.origin;
@@ -282,7 +291,14 @@ fn classes_and_returns_make_a_1_5_file_unless_dropped_and_follow_intensity_in_a_
 #[test]
 fn colours_make_a_1_6_file_unless_dropped_and_8_bit_ones_are_coded_so() {
     let cloud = classified(sample());
-    let opts = EncodeOptions { step: 2.0, voxel_size: Some([8.0, 8.0, 10.0]), refine: None, ..Default::default() };
+    // Fresh contexts (no 1.17 table, spec §8.3.8): the version is the attributes'.
+    let opts = EncodeOptions {
+        step: 2.0,
+        voxel_size: Some([8.0, 8.0, 10.0]),
+        refine: None,
+        context_priors: false,
+        ..Default::default()
+    };
     let file = encode(&cloud, &opts).unwrap();
     let d = decode(&file, &DecodeOptions::default()).unwrap();
     assert!(d.header.has_colour() && d.header.version_minor == 6 && d.header.colour_bits == 16);

@@ -22,6 +22,7 @@ fn header() -> Header {
         colour_bits: 0,
         model_hash: [0; 32],
         learned_quant: None,
+        context_table: None,
     }
 }
 
