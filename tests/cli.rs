@@ -247,8 +247,12 @@ fn max_version_writes_files_older_readers_read() {
         ok(bin("pct-dec").arg(&out).arg("-o").arg(dir.path().join("v.ply")).arg("-f"));
         (line, std::fs::metadata(&out).unwrap().len() as usize)
     };
-    let (newest, size) = format(&[]);
-    assert!(newest.ends_with(".pct 1.4"), "{newest}");
+    // The newest names the direct mode's trained contexts (spec §8.3.8, 1.17); without them the
+    // file is what 1.4 wrote.
+    let (newest, _) = format(&[]);
+    assert!(newest.ends_with(".pct 1.17"), "{newest}");
+    let (v14, size) = format(&["--max-version", "1.16"]);
+    assert!(v14.ends_with(".pct 1.4"), "{v14}");
     // 1.3: the density table stays, the intensities are coded as 1.3 did (larger).
     let (v13, size13) = format(&["--max-version", "1.3"]);
     assert!(v13.ends_with(".pct 1.3") && size13 > size, "{v13}: {size13} vs {size} bytes");
@@ -668,7 +672,8 @@ fn colours_of_a_ply_scan_survive_every_coloured_format() {
     let pct = dir.path().join("scan.pct");
     ok(bin("pct-enc").arg(&src).arg("-o").arg(&pct).args(["--precision", "0.001", "--no-refine"]));
     let info = String::from_utf8(ok(bin("pct-info").arg(&pct)).stdout).unwrap();
-    assert!(info.contains(".pct 1.6") && info.contains("colour:          yes, 8 bits a channel"), "{info}");
+    // A grid file with colours: 1.6, and 1.17 for its trained direct contexts (spec §8.3.8).
+    assert!(info.contains(".pct 1.17") && info.contains("colour:          yes, 8 bits a channel"), "{info}");
     assert!(info.contains("  blue                                    56..=255\n"), "{info}");
     for (ext, format) in [("ply", Format::Ply), ("pcd", Format::Pcd), ("las", Format::Las), ("laz", Format::Laz)] {
         let out = dir.path().join(format!("back.{ext}"));

@@ -31,12 +31,12 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster no-scan",
-        "3c62f72c7ad0035a19ac1b5f63c90ea13dd219360bab28fefe42a387c8ded0d7",
+        "806f38e42ebe867a1bc8443fa9c8452ab14bb22cef4bb889c2ec0b4aeea03e81",
         "42c6a55278e8f47c8a990ca17df6f02e4edec61cabcfec206b6dcdc3f4e59d63",
     ),
     (
         "ouster no-scan 4096-point chunks",
-        "4082ca4b821affa2a2bf9218f9e7c85ac94700accbdcc786fc75ef380a5ebfa6",
+        "32b04544243034733a7073f19d77d4c109418a72962c3f1fa9183d134c4e61e0",
         "040146cc5c2203b0ce7203b7dee1fe87dcb492e3054354317529441a1ba2e3bf",
     ),
     (
@@ -46,42 +46,42 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster 0.1 m",
-        "9c2dc6e1e43086b986c79965626685e9d273a3550e231f56c57337ee886a8006",
+        "6d3c44d4a64c4d4243621766d48a62ab57f0b9fe458680df1b0f9707c1b23368",
         "dd67d36b2e9628e07fbff350805123ef884f6972d7c16eddd85e6ae0018ce414",
     ),
     (
         "ouster 0.2 m",
-        "3b88880d51683f8a9b8dcdea4808a7f3a3c7bb46b7143e6a2bf42b3fac63a4cf",
+        "400103d0e98414019598dcb61e8aca93378f7ef5ae93c2ce2dcb92de2e681ab2",
         "853bdb6020d9e59815a165b16b580fc37aa4efb019698a05d6298b93f461ebf5",
     ),
     (
         "ouster 0.3 m",
-        "7a670d6d58ec340f936157b9a0072613a9fb1cae23781c85821ae39525154530",
+        "dea65497a011b8bda8e7dfe0912e832947e9b57d9d8da4533429e52be03b2f88",
         "c287b3afd7f353e4079373bbaad5e32f528cbc07e9e5b1b06d4386bc2f62d911",
     ),
     (
         "ouster 0.2 m merged with density",
-        "676e14e47621a46b265d6e280511cac4e0e6c8e67919c1d81a667857724c95cd",
+        "63d6df2571f67078f18406e74e92d7c56a2672e8aeecf3919bb334d0ffd4852d",
         "1e3b584df3a7e0dd5b5a187da751d5c1729406da62a3c9b103e9f33ccd7d2157",
     ),
     (
         "ouster 0.2 m merged without density",
-        "7c41d04b6bc4cc8d8170025702b99ec5c560e6d0e6b3dad7b67c8cacfb6e5afe",
+        "6f1dfc1f9710734f45025629fefe21176f18b8aabcd1d18367c37b0283d5f606",
         "04c19eb718650ebe58db0bdaec194f4166599fc0205a726aa7080359ae62b7d4",
     ),
     (
         "ouster 0.1 m filter 1",
-        "a7b9abb8ee292627a598ecfcbf6680254a92a6215f9f718c37e87e98ef8c1506",
+        "1cfcc89212414b90c157dbfc08a5ff2e835cd83e17cb5ac712ea1a7bfbf94e0e",
         "94d9b23b5823164f731dfb368abd900f4dc48fde729bf1f71fbc28229da48107",
     ),
     (
         "ouster 0.1 m filter 2",
-        "330ed0d9f2055295e219fa0564116af7dc205104ab1b1f6364ed335d50d81000",
+        "862d9aad3dacf17641f178465f8a684956e2b39a142bedbe158e324e6149dc9d",
         "facd87683ba43b655abea45ac6c9cd0fb4c2a5f12d5280748ff9d810efb6abdb",
     ),
     (
         "ouster 0.2 m refine none",
-        "66e73e6b6105c6bc886a87bc2cc47b77d3b46f78bb0dce9264ce25e3255234e1",
+        "1a95b4587291bb4060ed3674c143fd09a4264ef120ed73d1b2d3ce59f2691f52",
         "2cc7438afcc711d873c2f19eca868383c4c4ba0374adda63b68aa7eccdf1d6b9",
     ),
     (
@@ -116,27 +116,27 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ouster learned 0.3 m",
-        "5700d1841a411db022a6b3d745f769ea573c3638c7d7160a164732ea9db9ae10",
+        "538449d7b0559fe28102cc73b953b820e216fb300932c99303df3e1a69691d67",
         "9bb292bed7289c0a8088f5566756c23484f6e8ed06fe880ad8f45351cbe7c291",
     ),
     (
         "ouster learned 0.3 m merged",
-        "8235474e3a431c0ac11fa05308634d330cf7826a827f11328835e570c24e5ab3",
+        "502aead1aef9bcf06860c6df22cfa6302911bac75c4f144d7bba5e435a7d9df1",
         "ac6c59b741cc51e8ec66fff2047bbe34a888a602fd7245834ed26cc47105ef1f",
     ),
     (
         "ouster learned 0.3 m no refine",
-        "e8403b8a5156892a4b2c8360ef86b991044f041f4c34d563f0302b79bedb4b3b",
-        "9fb6c2bfda188ca4d52ea5abba67764a2e787c871cf12b2d19c0330240467cb7",
+        "cbb8de9a873cb4a0260cefda8bd406b327e535dfdb5316cee4789dd464912470",
+        "f4dead758e2fa3fdc591afc6fcf42353237edb901b51b01e6bbd9e44fdcc2e1d",
     ),
     (
         "las/1.2-with-color.las 1 cm",
-        "a7107f8fb40e8b7ce8b99353953e71f8bd4e65b1e326afe6a58c69ab4ca4b41a",
+        "0cffdc245b4e114312ecc079b9b76d3ea52fde77eafa9ace47acd210138e3539",
         "423e2b084458f884690fc504e9e245d78be7f89ddb434d47d5f86526c3263ee2",
     ),
     (
         "las/1.2-with-color.las 10 cm merged",
-        "5608904a8beaaa7ef6b8fd4cea6f2ab744d1010b3f23cbd97d3e8b9ba14df47b",
+        "501367f58e30865cd638d017d9ceec788bef67ba552da0680456b9a18057058b",
         "1c3c87612fc47eeb40c148fde425849fc5326da4d653040621643b07bc622d43",
     ),
     (
@@ -151,7 +151,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "las/1.2-with-color.las no flags",
-        "f689ffc9a913f185d734f87695fdeb2d886b2390606d54769b07807cd0a4e6a9",
+        "4be3ec2e1c8ed1d8854774f8161077638fcc64c0bbfd4229461aa5ac4816044b",
         "ee8d8657a98d2b8769f18f754b01f1cdedf8bf534030550edcc9e72ae5ca4db3",
     ),
     (
@@ -171,12 +171,12 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "las/fullwave.laz 1 cm",
-        "412e57a4fd2388a76d937bf20a91f0bf758dd360c5e31e024704dd6fee43aa3c",
+        "8f0f733ec5f63e7bcc30b3d69ae15ae6f9b28608dc58eb8a7c133d285db11098",
         "4d3852135fccbb584911941a12f22f207aece38cd34224b2e9653c1a8baf9ee8",
     ),
     (
         "las/fullwave.laz 10 cm merged",
-        "df0877fbcea067b6c6adb41a9ea88b4a2ae259ebb326e8662b0a8c84c9ea42eb",
+        "ba8e2ce6d81e05bc3f9fd6fde93f0409f839639de332806fa00ad2942e5133e8",
         "0c79e18dadd7dfb0c5bfee96b719988e765b0c1a89f8f5b9f672a5f48f8a0cb3",
     ),
     (
@@ -191,7 +191,7 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "las/fullwave.laz no flags",
-        "145b2679d60bd6e2a8394efef6bc3f7c6cfa7bfd3b278b8c581ac1464fb3ca1c",
+        "1e7b9bddec68597c8b5ff201d81637777caf50134b2d45d395ab202f77e26447",
         "7a62795aa94f947b6b8a040d6aac81b56246a49fa9654b2c168463e50549cef1",
     ),
     (
@@ -226,12 +226,12 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ply/bun000_head2000.ply 1 cm",
-        "d968539e780f8cd3afc2be7761426d1ec86b2912c221aeea35a75909a3601475",
+        "b454599b6195bd7331dcbd44e706f435d783e2d35232c922c88e67c4a50def33",
         "0ea56a14b4009530dd0e0b90334ddfbc5e57724028bd1fd507787a0f16f9fccd",
     ),
     (
         "ply/bun000_head2000.ply 5 cm merged",
-        "ee69e55858080addfeab118b48c4c6caff675bfe578d18ec7c8fcea48aca3538",
+        "2551bb1027491fd61e8b55e368fb53bc74866f4acde2fd96f85d4a2705f72e95",
         "10f6011d460110cb2d3354987e9b03a28864fa67cd986d99dedeff14b7db65b4",
     ),
     (
@@ -246,37 +246,37 @@ const GOLDEN: &[(&str, &str, &str)] = &[
     ),
     (
         "ply/hdl32e_head4000.ply 5 cm merged",
-        "dd374931dd24bd6aa640593a78b353a88e88964eec59552c71ecd3da8cf91f2a",
+        "7edece5f4d1cbbcc020f50436461bfc32b645fa4b7f409a934984f92c278f1be",
         "675595686c1b1454387e32a8fc2a3d78a4b5d7ef48462a88f4e94b35e048f903",
     ),
     (
         "pcd/bun0.pcd 1 mm",
-        "36636192b0ace12384809b8f9ab7101366b98692e92b6aa4451a01e5b1a2b67b",
+        "e42c8e0895283616b3a6e641fbd17bf400baa3b26f1f25e5e31dda79a4a2bc03",
         "30402e98a0c832b34797bfea731ddde147d9021605da55ddcef7b514e3b81066",
     ),
     (
         "pcd/bun0.pcd 1 cm",
-        "679629b0ef19d4fc6befd78154c5f43c726e6f72497c5df0d5c2802949a8a2e4",
+        "25b0ec5331c910554dd207ca819114e444deca09347cc9229c2344ca1f121759",
         "bfe4e4a899b12016caec28d5a4b74dc6efbe809a0aff36eb8501d74f55260079",
     ),
     (
         "pcd/bun0.pcd 5 cm merged",
-        "18d7a50532d50aa9b805264980b90ff6a5b47f07d5dfae430e3b4e335a28b22b",
+        "66b8aace73cfb7d2bef10569f017ecb2f4be5c03c08424e24c9a817730e88034",
         "01e9980bb41b9c47bcbea547a4e301d8943d07387b143d86450713751987f873",
     ),
     (
         "pcd/car6.pcd 1 mm",
-        "c5d7ea0ba3aada8966b21c9a83187abde19ab9e305a64d083ae6708d09d2122e",
+        "df50fb40567bc11aa20570ffa0731656a744c953d7a19880d9c88985ace9d42c",
         "ac03c470c0ea50388c7730a15bbe7bef80b725ea4593fe2b16856a632d58a8fe",
     ),
     (
         "pcd/car6.pcd 1 cm",
-        "4292eaab84b9e15d191984e5fe4fae8f3ab5f497fcae9e96079f816ff8538379",
+        "f4ad50f803ab37545cc43293934bf46d1a9c5945950a717fa409e7c801249d63",
         "c1dec79d71e3f7e8bfbb457161f124de37650fd0e4882b552f2d30a275b2f737",
     ),
     (
         "pcd/car6.pcd 5 cm merged",
-        "cdcdb21fac6dd5737d7bbf39201a9a61d81d78ad8a3ff426e48410f427d31ee5",
+        "69b32de02decab21a76bb87db2fbe1bdab9f999788fc151d127dbf2f0228d087",
         "da96f24c718da36631300b8dc7ad85232892950314855694470373affa2dd907",
     ),
     (
@@ -365,8 +365,16 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
     add("ouster 0.1 m filter 2", &ouster, EncodeOptions { refine: Some(2), ..at(0.1) });
     add("ouster 0.2 m refine none", &ouster, EncodeOptions { refine: None, ..at(0.2) });
     add("ouster 0.05 m no intensity", &ouster, EncodeOptions { intensity: false, ..at(0.05) });
-    // What `pct-enc --max-version` asks for: 1.1 (no refinement), 1.2, 1.3 (intensity as before).
-    let v11 = EncodeOptions { refine: None, density: false, intensity_by_cell: false, scan: false, ..at(0.05) };
+    // What `pct-enc --max-version` asks for: 1.1 (no refinement), 1.2, 1.3 (intensity as before),
+    // all with fresh direct contexts (before 1.17's trained ones, spec §8.3.8).
+    let v11 = EncodeOptions {
+        refine: None,
+        density: false,
+        intensity_by_cell: false,
+        scan: false,
+        context_priors: false,
+        ..at(0.05)
+    };
     add("ouster 0.05 m as 1.1", &ouster, v11.clone());
     add("ouster 0.2 m as 1.2", &ouster, EncodeOptions { refine: Some(3), density: false, ..v11.clone() });
     add(
@@ -384,10 +392,12 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
     add("ouster learned 0.3 m merged", &ouster, EncodeOptions { merge_duplicates: true, ..learned.clone() });
     add("ouster learned 0.3 m no refine", &ouster, EncodeOptions { refine: None, ..learned });
 
-    // LAS with classes, returns, flags and colour; and without each, as a 1.4 or 1.5 file would be.
+    // LAS with classes, returns, flags and colour; and without each, as a 1.4 or 1.5 file would be
+    // (with fresh direct contexts, as before 1.17: spec §8.3.8).
     for las in ["las/1.2-with-color.las", "las/fullwave.laz"] {
         let cloud = fixture(las);
         let opts = EncodeOptions { step: 0.01, source_format: 4, ..Default::default() };
+        let old = EncodeOptions { context_priors: false, ..opts.clone() };
         add(&format!("{las} 1 cm"), &cloud, opts.clone());
         add(
             &format!("{las} 10 cm merged"),
@@ -397,9 +407,9 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
         add(
             &format!("{las} as 1.4"),
             &cloud,
-            EncodeOptions { classification: false, returns: false, flags: false, colour: false, ..opts.clone() },
+            EncodeOptions { classification: false, returns: false, flags: false, colour: false, ..old.clone() },
         );
-        add(&format!("{las} as 1.5"), &cloud, EncodeOptions { colour: false, ..opts.clone() });
+        add(&format!("{las} as 1.5"), &cloud, EncodeOptions { colour: false, ..old.clone() });
         add(&format!("{las} no flags"), &cloud, EncodeOptions { flags: false, step: 0.05, ..opts.clone() });
         // Every field of the records too (spec §8.11, 1.8), at the tiles' own scale.
         let scale = cloud.las.as_ref().unwrap().finest_scale();
@@ -408,7 +418,7 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
         add(&format!("{las} LAS fields"), &cloud, fields.clone());
         // On the grid, each chunk in its acquisition order (§8.11.9, 1.11).
         let grid = EncodeOptions { keep_order: Some(false), ..fields };
-        add(&format!("{las} LAS fields as 1.11"), &cloud, grid.clone());
+        add(&format!("{las} LAS fields as 1.11"), &cloud, EncodeOptions { context_priors: false, ..grid.clone() });
         // And in chunk order, as 1.8 (before the acquisition order, §8.11.9) coded them.
         add(&format!("{las} LAS fields as 1.8"), &cloud, EncodeOptions { las_order: false, ..grid });
     }

@@ -181,7 +181,8 @@ fn valid_file_decodes() {
     assert_eq!(dense.cloud.classification.map(|c| c.len()), Some(dense.cloud.positions.len()));
     assert_eq!(decode(&scan_file(), &opts()).unwrap().cloud.intensity.map(|i| i.len()), Some(300));
     let las = decode(&las_file(), &opts()).unwrap();
-    assert_eq!((las.header.version_minor, las.cloud.las_fields.map(|f| f.len())), (11, Some(172)));
+    // 1.11 for the acquisition order, 1.17 for the trained direct contexts (spec §8.3.8).
+    assert_eq!((las.header.version_minor, las.cloud.las_fields.map(|f| f.len())), (17, Some(172)));
     let records = decode(&records_file(), &opts()).unwrap();
     assert_eq!((records.header.version_minor, records.header.chunk_count), (pct::container::RECORDS_MINOR, 2));
     // The records in their order, each on its 1 cm cell.

@@ -360,7 +360,9 @@ fn a_chunk_decodes_in_acquisition_order() {
     let as_1_8 = pct::codec::encode(&source, &pct::codec::EncodeOptions { las_order: false, ..opts }).unwrap();
     let decoded = |file: &[u8]| pct::codec::decode(file, &pct::codec::DecodeOptions::default()).unwrap();
     let (back, old) = (decoded(&with_order), decoded(&as_1_8));
-    assert_eq!((back.header.version_minor, back.header.chunk_count, old.header.version_minor), (11, 1, 8));
+    // 1.11 for the order, 1.17 for the trained direct contexts (spec §8.3.8), which a file without
+    // the order does not name.
+    assert_eq!((back.header.version_minor, back.header.chunk_count, old.header.version_minor), (17, 1, 8));
     assert_same(&las_view(&written(&back.cloud, Format::Las)), &las_view(&bytes), "fullwave.laz in its order");
     let old = las_view(&written(&old.cloud, Format::Las));
     assert_ne!(old.records, las_view(&bytes).records, "chunk order is not the source's");

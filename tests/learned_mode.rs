@@ -237,6 +237,6 @@ fn untrained_encoding_uses_no_learned_voxel_and_no_refinement_filter() {
     let without = encode(&cloud, &EncodeOptions { trained: false, ..trained.clone() }).unwrap();
     assert_eq!(parse(&without), ([0; 32], None));
     // What `trained: false` leaves is a file coded with neither asked for.
-    let plain = EncodeOptions { learned: None, refine: None, ..trained };
+    let plain = EncodeOptions { learned: None, refine: None, context_priors: false, ..trained };
     assert_eq!(without, encode(&cloud, &plain).unwrap());
 }

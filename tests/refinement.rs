@@ -27,6 +27,8 @@ fn opts(step: f64, merge: bool, refine: Option<u8>) -> EncodeOptions {
         chunk_points,
         density: false,
         scan: false,
+        // Fresh direct contexts (no 1.17 table, spec §8.3.8): the versions are the refinement's.
+        context_priors: false,
         ..Default::default()
     }
 }

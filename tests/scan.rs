@@ -270,7 +270,9 @@ fn sweeps_not_written_ring_after_ring_are_coded_in_their_sensors_order() {
     let per_point = |f: &[u8], c: &PointCloud| f.len() as f64 / c.len() as f64;
     for (what, c) in other_orders() {
         let file = encode(&c, &opts(0.01)).unwrap();
-        let input_order = encode(&c, &EncodeOptions { scan_sensor_order: false, ..opts(0.01) }).unwrap();
+        // (Fresh direct contexts, spec §8.3.8: where the grid wins, the file 1.14 wrote.)
+        let input_order =
+            encode(&c, &EncodeOptions { scan_sensor_order: false, context_priors: false, ..opts(0.01) }).unwrap();
         let grid = encode(&c, &EncodeOptions { scan: false, ..opts(0.01) }).unwrap();
         eprintln!(
             "{what}: {:.3} / {:.3} bytes a point (grid {:.3}), ring after ring {:.3}",

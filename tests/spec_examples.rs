@@ -73,6 +73,11 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
         scan: false,
         ..Default::default()
     };
+    // Each example shows its part as the version that brought it wrote it: with fresh direct
+    // contexts, not the trained table of 1.17 (spec §8.3.8).
+    let fresh = |(name, cloud, opts): (&'static str, PointCloud, EncodeOptions)| {
+        (name, cloud, EncodeOptions { context_priors: false, ..opts })
+    };
     vec![
         ("empty", PointCloud::default(), opts(0.01)),
         (
@@ -235,6 +240,9 @@ fn examples() -> Vec<(&'static str, PointCloud, EncodeOptions)> {
             EncodeOptions { step: 0.001, threads: 1, refine: None, ..Default::default() },
         ),
     ]
+    .into_iter()
+    .map(fresh)
+    .collect()
 }
 
 fn listing(cloud: &PointCloud) -> String {

@@ -105,8 +105,9 @@ struct Args {
     #[arg(long, conflicts_with = "merge_duplicates")]
     keep_order: bool,
     /// Turn off every part whose weights were fitted on training data: the refinement filters
-    /// (spec §10.1; with them the density table, §10.3), scan order's ring filter (§10.5) and the
-    /// learned transform, so that what they gain can be measured.
+    /// (spec §10.1; with them the density table, §10.3), scan order's ring filter (§10.5), the
+    /// direct mode's trained initial contexts (§8.3.8) and the learned transform, so that what
+    /// they gain can be measured.
     #[arg(long, conflicts_with_all = ["code_len", "model"])]
     no_learned: bool,
     /// Reject input with non-finite coordinates instead of dropping those points.

@@ -108,8 +108,10 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         return Err(EncodeError::TooManyPoints(cloud.len()));
     }
     let quant = opts.learned_quant.unwrap_or_else(|| learned::default_quant(opts.step));
-    // Spec §8.3.8: the direct voxels start from trained contexts where their table may be named.
-    let contexts = (opts.trained && opts.context_priors).then(|| priors::Table::get(priors::TABLE_1)).flatten();
+    // Spec §8.3.8: the direct voxels start from trained contexts where their table may be named:
+    // not with LAS fields coded without their acquisition order, which a 1.11 or later file has.
+    let named = opts.trained && opts.context_priors && las.as_ref().is_none_or(|l| l.order);
+    let contexts = named.then(|| priors::Table::get(priors::TABLE_1)).flatten();
     let coder = ChunkCoder {
         shape,
         geometry: Geometry { origin: lo, step: opts.step, cells },

@@ -148,8 +148,9 @@ pub struct EncodeOptions {
     pub scan_refine: bool,
     /// Use the parts whose weights were fitted on training data: the refinement filters (spec
     /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3),
-    /// scan order's ring filter (§10.5, `scan_refine`) and, when `learned` is set, the learned
-    /// transform. Off (`pct-enc --no-learned`): none of them, whatever `refine`, `scan_refine` and
+    /// scan order's ring filter (§10.5, `scan_refine`), the direct mode's initial contexts (§8.3.8,
+    /// `context_priors`) and, when `learned` is set, the learned transform. Off (`pct-enc
+    /// --no-learned`): none of them, whatever `refine`, `scan_refine`, `context_priors` and
     /// `learned` say, so that what they gain is measured against it.
     pub trained: bool,
     /// With `trained`: a grid file's direct voxels start from the trained contexts of
