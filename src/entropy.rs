@@ -376,7 +376,7 @@ impl UIntModel {
     /// mantissa bit `(i - 64) % 2` of length `(i - 64) / 2 + 1`) starts as `f(i)` (spec §8.3.8).
     pub fn with_priors(mut f: impl FnMut(usize) -> BitModel) -> UIntModel {
         UIntModel {
-            len: std::array::from_fn(|i| f(i)),
+            len: std::array::from_fn(&mut f),
             mantissa: std::array::from_fn(|n| std::array::from_fn(|j| f(64 + n * CTX_MANTISSA + j))),
         }
     }

@@ -260,10 +260,8 @@ mod tests {
 
     #[test]
     fn the_table_is_the_one_the_spec_names() {
-        use sha2::{Digest, Sha256};
-        let digest = Sha256::digest(TABLE_TEXT.as_bytes());
-        let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(hex, TABLE_SHA256);
+        use crate::learned::{hash_hex, model_hash};
+        assert_eq!(hash_hex(&model_hash(TABLE_TEXT.as_bytes())), TABLE_SHA256, "SHA-256 of the table");
         let spec = include_str!("../../spec/08-chunk-payload.md");
         assert!(spec.contains(TABLE_SHA256), "spec §8.3.8 gives the table's hash");
     }

@@ -217,17 +217,22 @@ fn a_cells_points_come_in_increasing_intensity_whatever_the_input_order() {
     assert!(!plain.intensity_by_cell() && plain.version_minor == 1);
 }
 
-#[test]
-fn classes_and_returns_make_a_1_5_file_unless_dropped_and_follow_intensity_in_a_cell() {
-    let cloud = PointCloud { colour: None, ..classified(sample()) };
-    // Fresh contexts (no 1.17 table, spec §8.3.8): the version is the attributes'.
-    let opts = EncodeOptions {
+/// 2 m cells in 8 x 8 x 10 m voxels, unrefined, with fresh contexts (no 1.17 table, spec
+/// §8.3.8): the file's version is its attributes'.
+fn attribute_version_opts() -> EncodeOptions {
+    EncodeOptions {
         step: 2.0,
         voxel_size: Some([8.0, 8.0, 10.0]),
         refine: None,
         context_priors: false,
         ..Default::default()
-    };
+    }
+}
+
+#[test]
+fn classes_and_returns_make_a_1_5_file_unless_dropped_and_follow_intensity_in_a_cell() {
+    let cloud = PointCloud { colour: None, ..classified(sample()) };
+    let opts = attribute_version_opts();
     let d = decode(&encode(&cloud, &opts).unwrap(), &DecodeOptions::default()).unwrap();
     assert!(d.header.has_classification() && d.header.version_minor == 5);
     let o = d.header.origin;
@@ -291,14 +296,7 @@ fn classes_and_returns_make_a_1_5_file_unless_dropped_and_follow_intensity_in_a_
 #[test]
 fn colours_make_a_1_6_file_unless_dropped_and_8_bit_ones_are_coded_so() {
     let cloud = classified(sample());
-    // Fresh contexts (no 1.17 table, spec §8.3.8): the version is the attributes'.
-    let opts = EncodeOptions {
-        step: 2.0,
-        voxel_size: Some([8.0, 8.0, 10.0]),
-        refine: None,
-        context_priors: false,
-        ..Default::default()
-    };
+    let opts = attribute_version_opts();
     let file = encode(&cloud, &opts).unwrap();
     let d = decode(&file, &DecodeOptions::default()).unwrap();
     assert!(d.header.has_colour() && d.header.version_minor == 6 && d.header.colour_bits == 16);
