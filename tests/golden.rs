@@ -15,6 +15,21 @@ use std::sync::Arc;
 /// (case, SHA-256 of the `.pct` file, SHA-256 of the decoded cloud).
 const GOLDEN: &[(&str, &str, &str)] = &[
     (
+        "ouster 0.2 m merged with density as 1.3",
+        "2ef3d95d479e9f9d9b9b83ca922041a26699d2b5b23aa4f8675fa9e3ecb0acd1",
+        "1e3b584df3a7e0dd5b5a187da751d5c1729406da62a3c9b103e9f33ccd7d2157",
+    ),
+    (
+        "las/1.2-with-color.las as 1.6",
+        "a7107f8fb40e8b7ce8b99353953e71f8bd4e65b1e326afe6a58c69ab4ca4b41a",
+        "423e2b084458f884690fc504e9e245d78be7f89ddb434d47d5f86526c3263ee2",
+    ),
+    (
+        "las/fullwave.laz as 1.6",
+        "412e57a4fd2388a76d937bf20a91f0bf758dd360c5e31e024704dd6fee43aa3c",
+        "4d3852135fccbb584911941a12f22f207aece38cd34224b2e9653c1a8baf9ee8",
+    ),
+    (
         "ouster default",
         "8266cf8e97af4dbd3fc997cea078b00fb5785634c02a7ae569f8f650cb4506e1",
         "85e0a41bedb77e2c3f0b36e472f10b40699f64cbd8ff91d8030afef1a6ed834b",
@@ -382,6 +397,9 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
         &ouster,
         EncodeOptions { refine: Some(3), merge_duplicates: true, ..v11.clone() },
     );
+    // The density table with intensities as 1.3 coded them and fresh direct contexts: a 1.3 file.
+    let v13 = EncodeOptions { merge_duplicates: true, intensity_by_cell: false, context_priors: false, ..at(0.2) };
+    add("ouster 0.2 m merged with density as 1.3", &ouster, v13);
     add("ouster 0.05 m intensity by point", &ouster, EncodeOptions { intensity_by_cell: false, ..at(0.05) });
     add("ouster odd voxels", &ouster, EncodeOptions { voxel_size: Some([0.5, 1.3, 2.0]), ..at(0.05) });
 
@@ -410,6 +428,7 @@ fn cases() -> Vec<(String, PointCloud, EncodeOptions)> {
             EncodeOptions { classification: false, returns: false, flags: false, colour: false, ..old.clone() },
         );
         add(&format!("{las} as 1.5"), &cloud, EncodeOptions { colour: false, ..old.clone() });
+        add(&format!("{las} as 1.6"), &cloud, old.clone());
         add(&format!("{las} no flags"), &cloud, EncodeOptions { flags: false, step: 0.05, ..opts.clone() });
         // Every field of the records too (spec §8.11, 1.8), at the tiles' own scale.
         let scale = cloud.las.as_ref().unwrap().finest_scale();
@@ -474,7 +493,8 @@ fn encoder_and_decoder_output_are_unchanged() {
             None => mismatches.push(format!("{name}: not in the table")),
         }
     }
-    assert_eq!(versions.into_iter().collect::<Vec<_>>(), (1..=15).collect::<Vec<u16>>(), "every format version");
+    let every: Vec<u16> = (1..=15).chain([17]).collect();
+    assert_eq!(versions.into_iter().collect::<Vec<_>>(), every, "every format version that brought a feature");
     assert!(scan > 0 && learned >= 2, "{scan} scan-order files, {learned} with learned voxels");
     assert!(bless || GOLDEN.len() == cases.len(), "{} recorded cases, {} run", GOLDEN.len(), cases.len());
     assert!(mismatches.is_empty(), "output changed:\n{}", mismatches.join("\n"));
