@@ -273,7 +273,9 @@ fn sweeps_not_written_ring_after_ring_are_coded_in_their_sensors_order() {
     let per_point = |f: &[u8], c: &PointCloud| f.len() as f64 / c.len() as f64;
     for (what, c) in other_orders() {
         let file = encode(&c, &opts(0.01)).unwrap();
-        let input_order = encode(&c, &EncodeOptions { scan_sensor_order: false, ..opts(0.01) }).unwrap();
+        // (Fresh direct contexts, spec §8.3.8: where the grid wins, the file 1.14 wrote.)
+        let input_order =
+            encode(&c, &EncodeOptions { scan_sensor_order: false, context_priors: false, ..opts(0.01) }).unwrap();
         let grid = encode(&c, &EncodeOptions { scan: false, ..opts(0.01) }).unwrap();
         eprintln!(
             "{what}: {:.3} / {:.3} bytes a point (grid {:.3}), ring after ring {:.3}",
@@ -454,7 +456,7 @@ fn assert_near_input(cloud: &PointCloud, decoded: &PointCloud, reach: f64, what:
 
 #[test]
 fn merged_duplicates_in_scan_order_decode_to_about_the_inputs_count() {
-    // Spec §10.3 (1.19): each run of consecutive points in one spherical cell coded once, and a
+    // Spec §10.3 (1.18): each run of consecutive points in one spherical cell coded once, and a
     // density table by range that the decoder restores the input's density from.
     let cloud = sweep();
     let step = 0.05;

@@ -6,7 +6,7 @@
 //! flags and colours come back with their cells (spec §8.4, §8.6 - §8.9). A file the encoder wrote
 //! in scan order (spec §8.10) has the input's points (in order, or in the sensor's order), each
 //! within 0.87 step, and ring filter 1 moves each within its cell (§10.5); with merged duplicates
-//! (1.19) its coded points are some of the input's, and a density table adds copies of them.
+//! (1.18) its coded points are some of the input's, and a density table adds copies of them.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use pct::codec::{decode, encode, DecodeOptions, EncodeOptions};
@@ -79,7 +79,7 @@ fuzz_target!(|data: &[u8]| {
             (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>().sqrt() <= step * 0.75f64.sqrt() + 1e-9
         };
         if merge_duplicates {
-            // Spec §10.3 (1.19): the coded points (the table skipped with the refinement) are
+            // Spec §10.3 (1.18): the coded points (the table skipped with the refinement) are
             // input points' within 0.87 step, at most the input's; the table adds copies, which ring
             // filter 1 moves within their cells.
             assert_eq!(d.cloud.len() as u64, d.header.point_count);

@@ -10,7 +10,8 @@ use super::mode::{MODE_DIRECT, MODE_LEARNED};
 use super::parallel::{parallel_map, worker_count};
 use super::refine::placement::Placement;
 use super::{
-    direct, las_fields, las_order, las_records, learned, refine, region, scan, DecodeError, DecodeOptions, Decoded,
+    direct, las_fields, las_order, las_records, learned, priors, refine, region, scan, DecodeError, DecodeOptions,
+    Decoded,
 };
 use crate::cloud::{PointCloud, ALL_ATTRIBUTE_BYTES, POSITION_BYTES};
 use crate::container::{self, ContainerError, Header, PARTITION_GRID, PARTITION_RECORDS};
@@ -86,7 +87,7 @@ pub(super) fn decode_chunks(bytes: &[u8], opts: &DecodeOptions) -> Result<Decode
     let largest = chunks.iter().map(|(_, c)| c.entry.point_count as u64).max().unwrap_or(0);
     // Spec §10.1: a filter this build does not know is ignored, as the ancillary section may be.
     let filter = file.refine.filter(|_| !opts.skip_refinement).and_then(refine::Filter::get);
-    // Spec §10.3: the density table applies with filter 3 only, or (1.19) to scan-order points
+    // Spec §10.3: the density table applies with filter 3 only, or (1.18) to scan-order points
     // unless refinement is skipped.
     let scan_density = h.is_scan() && h.version_minor >= container::SCAN_DENSITY_MINOR && !opts.skip_refinement;
     let density = file.density.as_ref().filter(|_| filter.is_some_and(|f| f.spreads()) || scan_density);
@@ -199,7 +200,7 @@ pub(super) struct ChunkRefinement<'a> {
 /// Spec §8.10, §10.4: a scan-order chunk's points, placed about its centre, with their intensities.
 /// With `ring_filter`, its points are moved within their cells (spec §10.5); with `density` (the
 /// table's counts and what the limits leave for the points it adds), each point is followed by
-/// the copies its range bin's count adds (spec §10.3, 1.19), before the ring filter: `None` when
+/// the copies its range bin's count adds (spec §10.3, 1.18), before the ring filter: `None` when
 /// they find no room.
 pub(super) fn decode_scan_chunk(
     chunk: &container::Chunk,
@@ -285,7 +286,7 @@ pub(super) struct ChunkDecoder<'a> {
     pub(super) refine_threads: usize,
     /// Ring filter 1, in a scan-order file that names it (spec §10.5).
     pub(super) ring_filter: Option<&'a scan::ring_filter::RingFilter>,
-    /// In a scan-order file whose density table applies (spec §10.3, 1.19): its counts, and what
+    /// In a scan-order file whose density table applies (spec §10.3, 1.18): its counts, and what
     /// the limits leave for the points it adds.
     pub(super) scan_density: Option<(&'a [u8], &'a SharedReserve)>,
     /// The most bytes of LAS extra bytes one chunk may decode to (spec §8.11, §9.2).
@@ -312,7 +313,16 @@ impl ChunkDecoder<'_> {
             (Some(mo), Some(q)) => Some(learned::Models::new(mo.code_len(), q)),
             _ => None,
         };
-        let mut m = ChunkModels { learned: learned_models, ..Default::default() };
+        // Spec §8.3.8: the direct contexts start from the table the file names (the container
+        // checked that this build has it).
+        let direct = match h.context_table {
+            None => direct::Models::default(),
+            Some(id) => match priors::Table::get(id) {
+                Some(t) => direct::Models::from_initial(t.initial()),
+                None => return Err(err(format!("unknown context table {id}"))),
+            },
+        };
+        let mut m = ChunkModels { learned: learned_models, direct, ..Default::default() };
         let geometry = Geometry { origin: h.origin, step: h.step, cells: h.voxel_cells };
         let mut modes = [0u64; 3];
         let mut learned_points = Vec::new();

@@ -13,7 +13,7 @@ use super::mode::{
 use super::parallel::{parallel_map, worker_count};
 use super::refine::density::density_table;
 use super::refine::placement::{refine_sse, refined_positions, RefineSse};
-use super::{direct, las_fields, las_order, las_records, learned, refine, scan, EncodeError, EncodeOptions};
+use super::{direct, las_fields, las_order, las_records, learned, priors, refine, scan, EncodeError, EncodeOptions};
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
@@ -75,7 +75,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
     let las = LasCoding::of(cloud, opts, values.returns.is_some())?;
     // Scan order codes positions and at most an intensity, point by point (spec §8.10), and no
     // learned voxel: with a model offered, only coding every chunk tells whether any is learned.
-    // With merged duplicates, scan order drops repeated cells instead (spec §10.3, 1.19).
+    // With merged duplicates, scan order drops repeated cells instead (spec §10.3, 1.18).
     let scan_possible =
         opts.scan && (!opts.merge_duplicates || opts.scan_merge) && !attributes.beyond_intensity() && las.is_none();
     if keep && !scan_possible {
@@ -120,6 +120,10 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         return Err(EncodeError::TooManyPoints(cloud.len()));
     }
     let quant = opts.learned_quant.unwrap_or_else(|| learned::default_quant(opts.step));
+    // Spec §8.3.8: the direct voxels start from trained contexts where their table may be named:
+    // not with LAS fields coded without their acquisition order, which a 1.11 or later file has.
+    let named = opts.trained && opts.context_priors && las.as_ref().is_none_or(|l| l.order);
+    let contexts = named.then(|| priors::Table::get(priors::TABLE_1)).flatten();
     let coder = ChunkCoder {
         shape,
         geometry: Geometry { origin: lo, step: opts.step, cells },
@@ -128,6 +132,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         filter: opts.refine.and_then(refine::Filter::get),
         attributes,
         las: las.as_ref(),
+        contexts,
     };
     // Merged, scan order is tried only where merging kept enough points: where cells hold several
     // points each, the grid's merged cells cost far less than points along rings.
@@ -206,6 +211,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
         // can still read a file where every voxel chose direct coding.
         model_hash: model.map_or([0; 32], |m| m.hash()),
         learned_quant: model.map(|_| quant),
+        context_table: contexts.map(|_| priors::TABLE_1),
         ..cloud_header(opts, (lo, hi), cells, &quantisation, attributes, las.is_some())
     };
     let spreads = || refine().and_then(refine::Filter::get).is_some_and(|f| f.spreads());
@@ -221,7 +227,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             .filter_map(|k| if k % REFINE_SAMPLE_CHUNKS == 0 { sampled_coded.next() } else { others_coded.next() })
             .map(|c| (c.entry, c.bytes))
             .collect();
-        container::write(&header, cloud.las.as_ref(), refine(), density.as_ref(), &coded)
+        container::write_with_contexts(&header, cloud.las.as_ref(), refine(), density.as_ref(), &coded)
     };
     let mut grid = match others_coded {
         Some(o) => GridFile::Coded(write_grid(o)),
@@ -231,7 +237,8 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
             let empty = vec![(entry, Vec::new()); chunks.len()];
             // The framing as if the refinement were named (its section's few bytes), which it is
             // where steps are coarse enough for the choice to be close.
-            let framing = container::write(&header, cloud.las.as_ref(), offered, density.as_ref(), &empty).len();
+            let framing =
+                container::write_with_contexts(&header, cloud.las.as_ref(), offered, density.as_ref(), &empty).len();
             let known = (framing + sampled_bytes) as f64;
             // A voxel's points cost fewer bits each the more of them it holds (they lie closer
             // together on its surfaces): n (k - log2 n) bits for n points, k fitted to the
@@ -317,6 +324,7 @@ fn cloud_header(
         colour_bits: quantisation.colour_bits,
         model_hash: [0; 32],
         learned_quant: None,
+        context_table: None,
     }
 }
 
@@ -455,7 +463,7 @@ impl GridFile<'_> {
 }
 
 /// Checks the options and the points; returns the voxel's cells per axis.
-fn check(cloud: &PointCloud, opts: &EncodeOptions) -> Result<[u32; 3], EncodeError> {
+pub(super) fn check(cloud: &PointCloud, opts: &EncodeOptions) -> Result<[u32; 3], EncodeError> {
     if !(opts.step.is_finite() && opts.step > 0.0) {
         return Err(EncodeError::InvalidOption {
             option: "step",
@@ -732,7 +740,7 @@ struct ScanCoding<'a> {
     shots: Shots,
     /// The points are in the sensor's order, not the input's (partition 3).
     sorted: bool,
-    /// Drop each point whose cell repeats the point's before it, with a density table (1.19).
+    /// Drop each point whose cell repeats the point's before it, with a density table (1.18).
     merge: bool,
 }
 
@@ -766,7 +774,7 @@ fn scan_file(
             .collect::<Option<Vec<_>>>()?,
         None => scan_quantise(positions, centre, opts.step)?,
     };
-    // Spec §10.3 (1.19): with merging, each run of points in one cell (the same coded point) as
+    // Spec §10.3 (1.18): with merging, each run of points in one cell (the same coded point) as
     // its first, and a density table of the runs' lengths by range.
     let runs = merge.then(|| match &cells {
         Some(cells) => scan::run_starts(cells),
@@ -825,7 +833,7 @@ fn scan_file(
             .map(|b| scan::encode_chunk_as(centre, src, beam_frame, Some(b.chunk(s, e))))
             .filter(|b| b.0.len() < bytes.len());
         let (layout, (bytes, rings)) = by_beams.map_or((layout, (bytes, rings)), |b| (scan::Layout::Beams, b));
-        // Spec §10.3 (1.19): the decoder follows each point by its copies, before the ring filter.
+        // Spec §10.3 (1.18): the decoder follows each point by its copies, before the ring filter.
         let copies = density.as_ref().map_or_else(|| vec![1; e - s], |d| scan::copies(&points[s..e], &d.counts));
         let plain: Vec<[f64; 3]> = (s..e)
             .zip(&copies)
@@ -964,6 +972,8 @@ struct ChunkCoder<'a> {
     attributes: Attributes,
     /// The cloud's LAS fields (spec §8.11), coded after each chunk's last voxel.
     las: Option<&'a LasCoding<'a>>,
+    /// The trained contexts the direct voxels start from (spec §8.3.8), when the file names them.
+    contexts: Option<&'static priors::Table>,
 }
 
 /// How a cloud's LAS fields are coded (spec §8.11).
@@ -1006,6 +1016,7 @@ impl ChunkCoder<'_> {
         let mut enc = Encoder::new();
         let mut m = ChunkModels {
             learned: self.model.map(|(mo, q)| learned::Models::new(mo.code_len(), q)),
+            direct: self.contexts.map_or_else(direct::Models::default, |t| direct::Models::from_initial(t.initial())),
             ..Default::default()
         };
         let mut entry = IndexEntry {

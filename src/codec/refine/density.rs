@@ -20,7 +20,7 @@ pub fn squared_range_bin(d2: u128) -> usize {
     2 * (b - 1) + below
 }
 
-/// Spec §10.3 (1.19): how many points a scan-order point at `range` steps from its chunk's centre
+/// Spec §10.3 (1.18): how many points a scan-order point at `range` steps from its chunk's centre
 /// decodes to in a file whose density table has `counts` (at least one).
 pub fn scan_copies(counts: &[u8], range: i64) -> u8 {
     let bin = squared_range_bin((range.unsigned_abs() as u128).pow(2)).min(counts.len().saturating_sub(1));
@@ -115,7 +115,7 @@ pub fn fit_counts(merged: impl Iterator<Item = (usize, u64)>) -> Option<Vec<u8>>
 }
 
 /// The density table of a scan-order file whose points each stand for a run of consecutive
-/// duplicates (spec §10.3, 1.19): `(range in steps, run length)` of each kept point. Its centre
+/// duplicates (spec §10.3, 1.18): `(range in steps, run length)` of each kept point. Its centre
 /// (which scan-order points do not use: they are ranged from their chunk's) is `centre`.
 pub fn scan_density(runs: impl Iterator<Item = (i64, u64)>, centre: [f64; 3]) -> Option<Density> {
     let counts = fit_counts(runs.map(|(r, n)| (squared_range_bin((r.unsigned_abs() as u128).pow(2)), n)))?;

@@ -229,7 +229,7 @@ pub(crate) struct Coded {
 }
 
 impl Coded {
-    /// Spec §10.3 (1.19): each point followed by `copies[j] - 1` copies of it, with its
+    /// Spec §10.3 (1.18): each point followed by `copies[j] - 1` copies of it, with its
     /// intensity and cell, in its ring (see [`expand`]).
     fn expanded(self, copies: &[u8]) -> Coded {
         fn repeat<T: Copy>(v: &[T], copies: &[u8]) -> Vec<T> {
@@ -439,13 +439,13 @@ pub fn encode_chunk_beams(centre: [f64; 3], points: &[Spherical], intensity: Opt
 /// A decoded chunk: its points' positions (metres) and quantised intensities.
 pub type DecodedChunk = (Vec<[f64; 3]>, Option<Vec<u16>>);
 
-/// A file's density table where it applies to scan-order points (spec §10.3, 1.19): its counts,
+/// A file's density table where it applies to scan-order points (spec §10.3, 1.18): its counts,
 /// and `room(added)`, whether the limits leave room for the points it adds to a chunk.
 pub type ScanDensity<'a> = (&'a [u8], &'a (dyn Fn(u64) -> bool + Sync));
 
 /// Decodes a chunk of `n` points at `step` of a file whose chunks are framed as `frame`, with
 /// `ring` the points moved by ring filter 1 (spec §10.5; not the points of a cells chunk, which
-/// are their cells) and `density` the file's density table where it applies (spec §10.3, 1.19:
+/// are their cells) and `density` the file's density table where it applies (spec §10.3, 1.18:
 /// each point followed by the copies its range bin's count adds, before the ring filter); `None`
 /// when the limits leave no room for the copies; the error says what was wrong and at which
 /// point.
@@ -477,13 +477,13 @@ pub fn decode_chunk(
     Ok(Some((positions, coded.intensity)))
 }
 
-/// Spec §10.3 (1.19): how many points each of a chunk's `points` decodes to under a density
+/// Spec §10.3 (1.18): how many points each of a chunk's `points` decodes to under a density
 /// table's `counts`.
 pub fn copies(points: &[Spherical], counts: &[u8]) -> Vec<u8> {
     points.iter().map(|p| crate::codec::refine::scan_copies(counts, p.range)).collect()
 }
 
-/// Spec §10.3, §10.5 (1.19): a chunk's points each followed by `copies[j] - 1` copies of it, and
+/// Spec §10.3, §10.5 (1.18): a chunk's points each followed by `copies[j] - 1` copies of it, and
 /// its rings with each copy in its point's ring right after it.
 pub fn expand(points: &[Spherical], rings: &ring_filter::Rings, copies: &[u8]) -> (Vec<Spherical>, ring_filter::Rings) {
     let repeat =
@@ -501,7 +501,7 @@ pub fn expand(points: &[Spherical], rings: &ring_filter::Rings, copies: &[u8]) -
     (repeat(points), rings)
 }
 
-/// The encoder's runs of consecutive duplicates (spec §8.10, §10.3, 1.19): where each run of
+/// The encoder's runs of consecutive duplicates (spec §8.10, §10.3, 1.18): where each run of
 /// equal consecutive `keys` starts, then `keys.len()`, so run `i` is `starts[i]..starts[i + 1]`.
 pub fn run_starts<T: PartialEq>(keys: &[T]) -> Vec<usize> {
     let mut starts: Vec<usize> = (0..keys.len()).filter(|&i| i == 0 || keys[i] != keys[i - 1]).collect();
