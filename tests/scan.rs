@@ -428,3 +428,63 @@ fn a_cells_file_survives_truncation_and_flipped_bytes() {
     assert!(version(&file) >= container::SCAN_CELLS_MINOR);
     assert_survives_damage(&file);
 }
+
+/// A 64-beam sensor's sweep of a street, generated (no fixture is large enough for the encoder's
+/// 8-run sample): 1800 shots a turn, beams at -25° to +15°, the ground 1.8 m below the sensor,
+/// walls 5.5 to 7.5 m to the left and 9 to 13 m to the right (6 m high: the upper beams see sky,
+/// no return), 45 m ahead and 70 m behind, each range off by up to ±1.5 cm; written column after column (each column's beams
+/// from the lowest), with `drop(index)` returns left out, in the sensor's frame.
+fn street_sweep(drop: impl Fn(usize) -> bool) -> PointCloud {
+    let mut seed = 11u64;
+    let mut noise = move || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((seed >> 33) as f64 / (1u64 << 31) as f64 - 0.5) * 0.03
+    };
+    let (mut positions, mut returns) = (Vec::new(), 0);
+    for shot in 0..1800 {
+        let azimuth = shot as f64 * std::f64::consts::TAU / 1800.0;
+        let (s, c) = azimuth.sin_cos();
+        let wall = if s > 0.0 { 6.5 + (2.0 * azimuth).sin() } else { 11.0 + 2.0 * (5.0 * azimuth).cos() };
+        let across = if s.abs() > 1e-9 { wall / s.abs() } else { f64::MAX };
+        let end = if c > 0.0 { 45.0 } else { 70.0 };
+        let along = if c.abs() > 1e-9 { end / c.abs() } else { f64::MAX };
+        for beam in 0..64 {
+            let elevation = (-25.0 + 40.0 * beam as f64 / 63.0f64).to_radians();
+            let mut horizontal = across.min(along);
+            if elevation < 0.0 {
+                horizontal = horizontal.min(1.8 / (-elevation).tan());
+            } else if horizontal * elevation.tan() > 4.2 {
+                continue;
+            }
+            let range = horizontal / elevation.cos() + noise();
+            if !drop(returns) {
+                positions.push([range * elevation.cos() * c, range * elevation.cos() * s, range * elevation.sin()]);
+            }
+            returns += 1;
+        }
+    }
+    PointCloud { positions, ..Default::default() }
+}
+
+#[test]
+fn a_pandar64_like_sweep_off_its_frame_is_coded_in_its_sensors_order() {
+    // 15 % of the returns dropped, off the sensor's frame. The 8-run sample about the search's
+    // starts (which miss the sensor) costs more than the grid, so the input's order is not
+    // searched; the columns' axis and the search's moves still find the sensor for its order
+    // (on main before them: the grid, 9.10 and 8.76 bits a point).
+    let dropped = |i: usize| i.wrapping_mul(2654435761) % 20 < 3;
+    let own_frame = encode(&street_sweep(dropped), &opts(0.01)).unwrap();
+    let bits = |f: &[u8], c: &PointCloud| (8 * f.len()) as f64 / c.len() as f64;
+    // Pandar64-like, and a vehicle frame (the sensor 1.5 m ahead and 2 m up).
+    for (yaw, offset) in [(25.0, [0.8, -0.6, 0.3]), (0.0, [1.5, 0.0, 2.0])] {
+        let cloud = moved(&street_sweep(dropped), yaw, offset);
+        assert!(cloud.len() >= 65536, "{} points", cloud.len());
+        let file = encode(&cloud, &opts(0.01)).unwrap();
+        let grid = encode(&cloud, &EncodeOptions { scan: false, ..opts(0.01) }).unwrap();
+        let (b, g, own) = (bits(&file, &cloud), bits(&grid, &cloud), bits(&own_frame, &cloud));
+        eprintln!("{offset:?}: {b:.2} bits a point (grid {g:.2}, in the sensor's frame {own:.2})");
+        assert_eq!(partition(&file), PARTITION_SCAN_SENSOR_ORDER, "{offset:?}");
+        assert!(b < 1.05 * own && b < 0.7 * g, "{offset:?}: {b:.2} bits a point");
+        assert_same_points_within(&cloud, &file, 0.01);
+    }
+}

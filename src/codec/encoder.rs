@@ -483,6 +483,11 @@ const SAMPLE_RUN: usize = 4096;
 /// cases), and scan order is kept only when its file is smaller.
 const START_SAMPLE_MAX: f64 = 1.2;
 
+/// A sweep whose input order is not searched also searches the centre for its sensor's order
+/// where that order about the search's starts costs more than this fraction of the grid file's
+/// bytes (the starts then miss the sensor: a vehicle or map frame).
+const OFF_FRAME_SORTED_MAX: f64 = 0.8;
+
 /// The sensor search (spec §8.10, informative), and what it tells before the grid is known.
 struct Searched {
     search: scan::CentreSearch,
@@ -648,6 +653,28 @@ fn encode_scan(
         let other = in_sensor_order(start, beams);
         if other.as_ref().is_some_and(|o| sorted.as_ref().is_none_or(|s| o.0.len() < s.0.len())) {
             sorted = other;
+        }
+    }
+    // Where the input's order was not searched and the sensor's order about the starts is not
+    // clearly under the grid (a sweep off its sensor's frame: the starts miss the sensor by a
+    // metre or more), the search's moves are worth their time: the sensor's order about where
+    // they end, from the columns' axis where the sweep has one.
+    let off_frame = !input_order
+        && sensor_order
+        && search.start_has_beams()
+        && !sorted.as_ref().is_some_and(|s| grid_file.scan_passes(|g| s.0.len() as f64 <= OFF_FRAME_SORTED_MAX * g));
+    if off_frame {
+        // Written column after column, the columns' lines meet at the sensor's axis: the moves
+        // start there (at the start's height), else from the search's start.
+        let moved = match scan::sensor::column_axis(&cloud.positions) {
+            Some((c, miss)) if miss <= scan::sensor::COLUMN_FIT_MAX => search.refine_about([c[0], c[1], centre[2]]),
+            _ => refine(),
+        };
+        let found = (!starts.contains(&moved)).then(|| scan::sensor::find(&cloud.positions, moved)).flatten();
+        if let Some(other) = found.and_then(|b| in_sensor_order(moved, &b)) {
+            if sorted.as_ref().is_none_or(|s| other.0.len() < s.0.len()) {
+                sorted = Some(other);
+            }
         }
     }
     // The file in the input's order is coded only where the sample leaves it a chance.

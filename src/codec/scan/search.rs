@@ -174,6 +174,11 @@ impl CentreSearch {
         self.start_cost as f64 * 8.0 / self.runs.0.len().max(1) as f64
     }
 
+    /// Whether the sensor's beams were found about the best start (a sweep not written ring after ring).
+    pub fn start_has_beams(&self) -> bool {
+        self.beam_ordered() && self.start_cost != u64::MAX
+    }
+
     /// The best start, before any search.
     pub fn rough(&self) -> [f64; 3] {
         self.rounded(self.start)
@@ -181,13 +186,22 @@ impl CentreSearch {
 
     /// The centre the search ends at.
     pub fn refine(&self) -> [f64; 3] {
+        self.refine_from(self.start, self.start_cost, self.delta)
+    }
+
+    /// For a sweep not written ring after ring: the centre the search's moves end at from `start`.
+    pub fn refine_about(&self, start: [f64; 3]) -> [f64; 3] {
+        self.refine_from(start, self.beam_cost(start), 2.0)
+    }
+
+    fn refine_from(&self, start: [f64; 3], start_cost: u64, delta: f64) -> [f64; 3] {
         // Beams are found again at each move: fewer, coarser moves.
         let (cost, last): (&dyn Fn([f64; 3]) -> u64, f64) = match self.window {
             1 => (&|c| self.cost(c), 1.0 / 64.0),
             _ => (&|c| self.beam_cost(c), 1.0 / 8.0),
         };
-        let (mut c, mut best) = (self.start, self.start_cost);
-        let mut delta = if self.window == 1 { self.delta } else { self.delta.min(2.0) };
+        let (mut c, mut best) = (start, start_cost);
+        let mut delta = if self.window == 1 { delta } else { delta.min(2.0) };
         while delta >= last {
             for a in 0..3 {
                 for sign in [1.0, -1.0] {

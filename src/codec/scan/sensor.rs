@@ -308,3 +308,66 @@ impl Beams {
         }
     }
 }
+
+/// Rounds of the column fit, each keeping the pairs that fit the last round's axis.
+const COLUMN_ROUNDS: usize = 4;
+/// A pair of points closer than this (metres, across) tells no line: a second return, or a
+/// near pair whose line is the noise's.
+const COLUMN_MIN_SPAN: f64 = 0.05;
+/// The column fit is kept where the median pair misses its axis by at most this (metres).
+pub const COLUMN_FIT_MAX: f64 = 0.25;
+
+/// The sensor's vertical axis (x, y) for a sweep written column after column (spec §8.10.1,
+/// informative): the beams of one column fire at one azimuth, so the line through two
+/// consecutive points seen from above passes through the axis. Fitted by least squares over
+/// the consecutive pairs, each round keeping those within three times the median distance of the
+/// last round's axis (a pair across two columns, or from a firing offset, misses it). Returns the
+/// axis and the median distance of the kept pairs to it (metres); `None` where too few pairs
+/// tell a line.
+pub fn column_axis(positions: &[[f64; 3]]) -> Option<([f64; 2], f64)> {
+    // Each pair's line as a unit normal n and n · a: the axis c has n · c = n · a.
+    let lines: Vec<([f64; 2], f64)> = positions
+        .windows(2)
+        .filter_map(|w| {
+            let (a, b) = (w[0], w[1]);
+            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+            let span = dx.hypot(dy);
+            (span >= COLUMN_MIN_SPAN).then(|| {
+                let n = [-dy / span, dx / span];
+                (n, n[0] * a[0] + n[1] * a[1])
+            })
+        })
+        .collect();
+    let mut kept: Vec<&([f64; 2], f64)> = lines.iter().collect();
+    let mut fit = None;
+    for _ in 0..COLUMN_ROUNDS {
+        if kept.len() < 64 {
+            return None;
+        }
+        let (mut m, mut v) = ([0.0f64; 3], [0.0f64; 2]);
+        for (n, d) in &kept {
+            m[0] += n[0] * n[0];
+            m[1] += n[0] * n[1];
+            m[2] += n[1] * n[1];
+            v[0] += n[0] * d;
+            v[1] += n[1] * d;
+        }
+        let det = m[0] * m[2] - m[1] * m[1];
+        // Lines all of about one direction tell no point.
+        if det <= 1e-6 * (m[0] + m[2]).powi(2) {
+            return None;
+        }
+        let c = [(m[2] * v[0] - m[1] * v[1]) / det, (m[0] * v[1] - m[1] * v[0]) / det];
+        let miss = |(n, d): &([f64; 2], f64)| (n[0] * c[0] + n[1] * c[1] - d).abs();
+        let mut misses: Vec<f64> = lines.iter().map(miss).collect();
+        let half = misses.len() / 2;
+        let median = *misses.select_nth_unstable_by(half, f64::total_cmp).1;
+        kept = lines.iter().filter(|l| miss(l) <= 3.0 * median).collect();
+        let mut kept_misses: Vec<f64> = kept.iter().map(|l| miss(l)).collect();
+        let half = kept_misses.len() / 2;
+        let kept_median =
+            (!kept_misses.is_empty()).then(|| *kept_misses.select_nth_unstable_by(half, f64::total_cmp).1);
+        fit = kept_median.map(|m| (c, m));
+    }
+    fit
+}
