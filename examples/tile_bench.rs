@@ -12,6 +12,10 @@
 //!
 //! cargo build --release -p pct --bins --example tile_bench
 //! target/release/examples/tile_bench ../shared/data/las/train/bcts_1.laz [...] [--runs 5] [--baseline DIR]
+//!     [--threads N] [--library]
+//!
+//! `--threads N`: PCT's library encode and decode on N threads (0, the default: all cores);
+//! `--library`: the library rows only (a profile's driver: `perf record` of it).
 
 use pct::formats::{read, Format};
 use pct::{Budget, Limits};
@@ -92,11 +96,14 @@ fn main() -> Result<()> {
         return Ok(());
     }
     let (mut tiles, mut runs, mut baseline) = (Vec::new(), 5usize, None);
+    let (mut threads, mut library_only) = (0usize, false);
     let mut it = args.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
             "--runs" => runs = it.next().ok_or("--runs N")?.parse()?,
             "--baseline" => baseline = Some(PathBuf::from(it.next().ok_or("--baseline DIR")?)),
+            "--threads" => threads = it.next().ok_or("--threads N")?.parse()?,
+            "--library" => library_only = true,
             _ => tiles.push(a.clone()),
         }
     }
@@ -119,8 +126,10 @@ fn main() -> Result<()> {
             step: meta.finest_scale(),
             las_fields: true,
             source_format: Format::Laz.source_code(),
+            threads,
             ..Default::default()
         };
+        let decode_opts = pct::codec::DecodeOptions { threads, ..Default::default() };
         let mut t: [Vec<f64>; 6] = Default::default();
         for _ in 0..runs {
             let (s, file) = timed(|| Ok(pct::codec::encode(&cloud, &opts)?))?;
@@ -137,7 +146,7 @@ fn main() -> Result<()> {
                 Ok(out.into_inner())
             })?;
             t[2].push(s);
-            let (s, back) = timed(|| Ok(pct::codec::decode(&file, &pct::codec::DecodeOptions::default())?))?;
+            let (s, back) = timed(|| Ok(pct::codec::decode(&file, &decode_opts)?))?;
             t[3].push(s);
             if back.cloud.len() != n || back.cloud.las_fields.as_ref() != Some(fields) {
                 return Err(format!("{tile}: the decoded tile differs from the source").into());
@@ -149,6 +158,25 @@ fn main() -> Result<()> {
             if plain != records || par != records {
                 return Err(format!("{tile}: laz does not give the records back").into());
             }
+        }
+        let name = Path::new(tile).file_name().map_or(tile.clone(), |f| f.to_string_lossy().into_owned());
+        let mpts = |s: f64| n as f64 / s / 1e6;
+        let row = |what: &str, ours: &mut Vec<f64>, peer: &str, theirs: &mut Vec<f64>| {
+            let (a, b) = (median(ours), median(theirs));
+            println!(
+                "| {name} | {n} | {what} | {a:.3} | {:.2} | {peer} | {b:.3} | {:.2} | {:.2} |",
+                mpts(a),
+                mpts(b),
+                a / b
+            );
+        };
+        let [enc, laz_c, laz_pc, dec, laz_d, laz_pd] = &mut t;
+        row("encode (library)", &mut enc.clone(), "laz compress_buffer", laz_c);
+        row("encode (library)", enc, "laz par_compress_buffer", laz_pc);
+        row("decode (library)", &mut dec.clone(), "laz decompress_buffer", laz_d);
+        row("decode (library)", dec, "laz par_decompress", laz_pd);
+        if library_only {
+            continue;
         }
         // Whole processes, interleaved: PCT (and the baseline's), then the las crate.
         let mut programs: Vec<(&str, PathBuf)> = vec![("PCT", bins.clone())];
@@ -167,22 +195,6 @@ fn main() -> Result<()> {
             las_read.push(process(&me, &["--las-read", tile])?);
             las_copy.push(process(&me, &["--las-copy", tile, &at("copy.laz")])?);
         }
-        let name = Path::new(tile).file_name().map_or(tile.clone(), |f| f.to_string_lossy().into_owned());
-        let mpts = |s: f64| n as f64 / s / 1e6;
-        let row = |what: &str, ours: &mut Vec<f64>, peer: &str, theirs: &mut Vec<f64>| {
-            let (a, b) = (median(ours), median(theirs));
-            println!(
-                "| {name} | {n} | {what} | {a:.3} | {:.2} | {peer} | {b:.3} | {:.2} | {:.2} |",
-                mpts(a),
-                mpts(b),
-                a / b
-            );
-        };
-        let [enc, laz_c, laz_pc, dec, laz_d, laz_pd] = &mut t;
-        row("encode (library)", &mut enc.clone(), "laz compress_buffer", laz_c);
-        row("encode (library)", enc, "laz par_compress_buffer", laz_pc);
-        row("decode (library)", &mut dec.clone(), "laz decompress_buffer", laz_d);
-        row("decode (library)", dec, "laz par_decompress", laz_pd);
         for (k, (label, _)) in programs.iter().enumerate() {
             let [e, dl, ds] = &mut p[k];
             row(&format!("{label} pct-enc TILE.laz"), e, "las read (process)", &mut las_read.clone());

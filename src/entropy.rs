@@ -89,7 +89,12 @@ impl Default for Encoder {
 
 impl Encoder {
     pub fn new() -> Self {
-        Encoder { low: 0, range: u32::MAX, cache: 0, cache_size: 1, out: Vec::new() }
+        Self::with_capacity(0)
+    }
+
+    /// An encoder whose output has room for `bytes` before it grows.
+    pub fn with_capacity(bytes: usize) -> Self {
+        Encoder { low: 0, range: u32::MAX, cache: 0, cache_size: 1, out: Vec::with_capacity(bytes) }
     }
 
     fn shift_low(&mut self) {
@@ -270,7 +275,8 @@ impl<'a> Decoder<'a> {
         let r = self.range >> SYMBOL_TOTAL_BITS;
         let target = (self.code / r).min((1 << SYMBOL_TOTAL_BITS) - 1);
         let last = cum.len() - 2;
-        let s = cum[1..=last].iter().take_while(|&&c| c <= target).count();
+        // `cum` rises strictly (no empty interval): the intervals below the code, by bisection.
+        let s = cum[1..=last].partition_point(|&c| c <= target);
         let (start, end) = (cum[s], cum[s + 1]);
         self.code -= start * r;
         // A corrupt stream: the code may lie beyond the symbol's interval; keep it in the range.

@@ -226,13 +226,15 @@ pub(super) fn decode_records_chunk(
     let mut walk = las_records::RecordWalk::new(attributes, models);
     let mut positions = Vec::with_capacity(n);
     let mut values = DecodedValues::with_capacity(h, n);
-    let cells = h.voxel_cells.map(i64::from);
+    // The indexed box in cells, in 128 bits (voxels and cells below 2^32): a comparison a
+    // point, no division.
+    let cells = h.voxel_cells.map(i128::from);
+    let lo: [i128; 3] = std::array::from_fn(|a| i128::from(e.voxel_min[a]) * cells[a]);
+    let hi: [i128; 3] = std::array::from_fn(|a| (i128::from(e.voxel_max[a]) + 1) * cells[a]);
     for k in 0..n {
         let p = walk.point(&mut dec, &las_records::RecordPoint::default());
         let q = p.cell;
-        if (0..3).any(|a| {
-            q[a] < 0 || q[a] / cells[a] < i64::from(e.voxel_min[a]) || q[a] / cells[a] > i64::from(e.voxel_max[a])
-        }) {
+        if (0..3).any(|a| q[a] < 0 || i128::from(q[a]) < lo[a] || i128::from(q[a]) >= hi[a]) {
             return Err(format!(
                 "point {k} at cell ({}, {}, {}) lies outside the chunk's indexed box",
                 q[0], q[1], q[2]

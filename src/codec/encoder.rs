@@ -332,6 +332,9 @@ pub(super) fn records_models(opts: &EncodeOptions) -> las_fields::ModelSet {
     }
 }
 
+/// Bytes a point reserved for a records chunk's output (map tiles take about 4 with their LAS fields).
+const RECORD_BYTES_RESERVED: usize = 8;
+
 /// Spec §8.12: the cloud in the records layout, chunks of `opts.chunk_points` consecutive
 /// points, each indexed with the box of the voxels its points lie in, coded in parallel (the
 /// bytes do not depend on the threads).
@@ -346,13 +349,14 @@ fn encode_records(
     // Intensities by cell (attribute bit 2) are the grid's: a record's is predicted from the records before it.
     attributes.by_cell = false;
     let las = LasCoding::of(cloud, opts, values.returns.is_some())?;
-    let grid = las_records::cells_of(cloud, opts.step);
+    let grid = las_records::CellGrid::of(cloud, opts.step);
     let n = cloud.len();
     let size = opts.chunk_points.clamp(1, u32::MAX as usize);
     let runs: Vec<std::ops::Range<usize>> = (0..n).step_by(size).map(|s| s..(s + size).min(n)).collect();
     let models = records_models(opts);
     let coded = parallel_map(&runs, opts.threads, |run| {
-        let mut enc = Encoder::new();
+        // Room for the usual few bytes a point: the output does not grow and copy itself.
+        let mut enc = Encoder::with_capacity(run.len() * RECORD_BYTES_RESERVED);
         let mut walk = las_records::RecordWalk::new(attributes, models);
         let mut entry = IndexEntry {
             section_offset: 0,
@@ -361,14 +365,19 @@ fn encode_records(
             voxel_min: [u32::MAX; 3],
             voxel_max: [0; 3],
         };
+        let (mut cell_min, mut cell_max) = ([i64::MAX; 3], [0i64; 3]);
         for i in run.clone() {
-            let point = las_records::RecordPoint { cell: grid[i], values: values.at(i as u32) };
+            let point = las_records::RecordPoint { cell: grid.cell(&cloud.positions[i]), values: values.at(i as u32) };
             let coded = walk.point(&mut enc, &point);
             debug_assert_eq!(coded, point, "the encoder's values are in range");
-            // Cells lie in 0..2^41 (`check_extent`): their voxels fit u32.
-            let voxel: [u32; 3] = std::array::from_fn(|a| (grid[i][a] / i64::from(cells[a])) as u32);
-            entry.voxel_min = std::array::from_fn(|a| entry.voxel_min[a].min(voxel[a]));
-            entry.voxel_max = std::array::from_fn(|a| entry.voxel_max[a].max(voxel[a]));
+            cell_min = std::array::from_fn(|a| cell_min[a].min(point.cell[a]));
+            cell_max = std::array::from_fn(|a| cell_max[a].max(point.cell[a]));
+        }
+        // Cells lie in 0..2^41 (`check_extent`): their voxels fit u32. A voxel rises with its
+        // cell: the box of the voxels is that of the cells, divided once.
+        if !run.is_empty() {
+            entry.voxel_min = std::array::from_fn(|a| (cell_min[a] / i64::from(cells[a])) as u32);
+            entry.voxel_max = std::array::from_fn(|a| (cell_max[a] / i64::from(cells[a])) as u32);
         }
         if let Some(l) = &las {
             // In the records' own order: nothing for the decoder to reorder.

@@ -384,22 +384,34 @@ impl RecordWalk {
     }
 }
 
-/// A cloud's grid cells at `step` from its lowest corner (as the encoder quantises them).
-pub(super) fn cells_of(cloud: &crate::PointCloud, step: f64) -> Vec<[i64; 3]> {
-    let lo = cloud.bounds().map_or([0.0; 3], |b| b.0);
-    cloud.positions.iter().map(|p| std::array::from_fn(|a| ((p[a] - lo[a]) / step).round() as i64)).collect()
+/// A cloud's grid at `step` from its lowest corner, as the encoder quantises its points (per
+/// point, so that each chunk does its own on its thread).
+#[derive(Clone, Copy)]
+pub(super) struct CellGrid {
+    lo: [f64; 3],
+    step: f64,
+}
+
+impl CellGrid {
+    pub(super) fn of(cloud: &crate::PointCloud, step: f64) -> CellGrid {
+        CellGrid { lo: cloud.bounds().map_or([0.0; 3], |b| b.0), step }
+    }
+
+    pub(super) fn cell(&self, p: &[f64; 3]) -> [i64; 3] {
+        std::array::from_fn(|a| ((p[a] - self.lo[a]) / self.step).round() as i64)
+    }
 }
 
 /// Bits each of [`FIELD_NAMES`] takes in the records layout of `cloud` with `opts` (chunks of
 /// `opts.chunk_points` consecutive points), the LAS fields not included.
 pub fn cost(cloud: &crate::PointCloud, opts: &super::EncodeOptions) -> [f64; FIELD_NAMES.len()] {
     let (values, _, attributes) = super::attributes::Quantised::of(cloud, opts);
-    let cells = cells_of(cloud, opts.step);
+    let grid = CellGrid::of(cloud, opts.step);
     let mut io = super::las_fields::FieldCost::<{ FIELD_NAMES.len() }>::new();
     for run in (0..cloud.len()).collect::<Vec<_>>().chunks(opts.chunk_points.max(1)) {
         let mut walk = RecordWalk::new(attributes, super::encoder::records_models(opts));
         for &i in run {
-            walk.point(&mut io, &RecordPoint { cell: cells[i], values: values.at(i as u32) });
+            walk.point(&mut io, &RecordPoint { cell: grid.cell(&cloud.positions[i]), values: values.at(i as u32) });
         }
     }
     io.bits
