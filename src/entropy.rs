@@ -275,8 +275,8 @@ impl<'a> Decoder<'a> {
         let r = self.range >> SYMBOL_TOTAL_BITS;
         let target = (self.code / r).min((1 << SYMBOL_TOTAL_BITS) - 1);
         let last = cum.len() - 2;
-        // `cum` rises strictly (no empty interval): the intervals below the code, by bisection.
-        let s = cum[1..=last].partition_point(|&c| c <= target);
+        // Linear, not a bisection: the usual symbols (short bit lengths) come first, so it ends early.
+        let s = cum[1..=last].iter().take_while(|&&c| c <= target).count();
         let (start, end) = (cum[s], cum[s + 1]);
         self.code -= start * r;
         // A corrupt stream: the code may lie beyond the symbol's interval; keep it in the range.
