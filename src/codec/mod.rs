@@ -20,6 +20,7 @@ pub mod las_records;
 pub mod learned;
 mod mode;
 mod parallel;
+pub mod priors;
 pub mod refine;
 pub mod region;
 pub mod scan;
@@ -145,15 +146,25 @@ pub struct EncodeOptions {
     /// points closer to the input: the decoder moves each point within its spherical cell by a
     /// trained function of its ring neighbours, for no bits. Also needs `trained` and `refine`.
     pub scan_refine: bool,
+    /// In scan order with `merge_duplicates`, drop each point whose cell repeats the point's
+    /// before it and write a density table (spec §10.3, format 1.18) so that each kept point
+    /// decodes to its range's mean run of duplicates. Off: `merge_duplicates` keeps the grid, as
+    /// 1.15 does.
+    pub scan_merge: bool,
     /// Use the parts whose weights were fitted on training data: the refinement filters (spec
     /// §10.1, their tables fitted on KITTI `train`; the density table, §10.3, comes with filter 3),
-    /// scan order's ring filter (§10.5, `scan_refine`) and, when `learned` is set, the learned
-    /// transform. Off (`pct-enc --no-learned`): none of them, whatever `refine`, `scan_refine` and
+    /// scan order's ring filter (§10.5, `scan_refine`), the direct mode's initial contexts (§8.3.8,
+    /// `context_priors`) and, when `learned` is set, the learned transform. Off (`pct-enc
+    /// --no-learned`): none of them, whatever `refine`, `scan_refine`, `context_priors` and
     /// `learned` say, so that what they gain is measured against it.
     pub trained: bool,
     /// In the records layout, the lean models of format 1.16 (spec §8.12.1: fewer decisions a
     /// point, for speed); off, the models of 1.14.
     pub records_lean: bool,
+    /// With `trained`: a grid file's direct voxels start from the trained contexts of
+    /// `spec/tables/ctx-1.txt` (spec §8.3.8, a `CTXP` section, format 1.17). Off: fresh contexts
+    /// (§7.2), as 1.16 codes them.
+    pub context_priors: bool,
 }
 
 impl EncodeOptions {
@@ -179,6 +190,8 @@ impl EncodeOptions {
         self.las_order &= has(Feature::LasOrder);
         self.scan_refine &= has(Feature::ScanRefinement);
         self.records_lean &= has(Feature::RecordsLean);
+        self.scan_merge &= has(Feature::ScanDensity);
+        self.context_priors &= has(Feature::ContextPriors);
         if !has(Feature::Records) {
             self.keep_order = Some(false);
         }
@@ -219,8 +232,10 @@ impl Default for EncodeOptions {
             scan_sensor_order: true,
             scan_shots: true,
             scan_refine: true,
+            scan_merge: true,
             trained: true,
             records_lean: true,
+            context_priors: true,
             las_order: true,
             keep_order: None,
         }
