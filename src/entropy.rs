@@ -105,7 +105,12 @@ impl Default for Encoder {
 
 impl Encoder {
     pub fn new() -> Self {
-        Encoder { low: 0, range: u32::MAX, cache: 0, cache_size: 1, out: Vec::new() }
+        Self::with_capacity(0)
+    }
+
+    /// An encoder whose output has room for `bytes` before it grows.
+    pub fn with_capacity(bytes: usize) -> Self {
+        Encoder { low: 0, range: u32::MAX, cache: 0, cache_size: 1, out: Vec::with_capacity(bytes) }
     }
 
     fn shift_low(&mut self) {
@@ -286,6 +291,7 @@ impl<'a> Decoder<'a> {
         let r = self.range >> SYMBOL_TOTAL_BITS;
         let target = (self.code / r).min((1 << SYMBOL_TOTAL_BITS) - 1);
         let last = cum.len() - 2;
+        // Linear, not a bisection: the usual symbols (short bit lengths) come first, so it ends early.
         let s = cum[1..=last].iter().take_while(|&&c| c <= target).count();
         let (start, end) = (cum[s], cum[s + 1]);
         self.code -= start * r;
