@@ -534,6 +534,11 @@ const START_SAMPLE_MAX: f64 = 1.2;
 /// bytes (the starts then miss the sensor: a vehicle or map frame).
 const OFF_FRAME_SORTED_MAX: f64 = 0.8;
 
+/// ... and only up to this step (metres): above it the grid wins such sweeps anyway, and a
+/// ring-major sweep whose coarse sample looks column-major would pay the search's moves for nothing
+/// (they doubled the encode time of KITTI sweeps at 20 cm).
+const OFF_FRAME_STEP_MAX: f64 = 0.05;
+
 /// The sensor search (spec §8.10, informative), and what it tells before the grid is known.
 struct Searched {
     search: scan::CentreSearch,
@@ -554,6 +559,7 @@ fn search_sensor(cloud: &PointCloud, bounds: ([f64; 3], [f64; 3]), opts: &Encode
 /// each coded on its own in scan order about `centre`, in the beam layout where `sensor` is given
 /// and that is smaller; `None` where a point lies 2^24 steps or more from the centre. The runs are
 /// coded on up to `threads` threads (each on its own, so the sums are the same on any).
+#[allow(clippy::too_many_arguments)] // each is one fact about the sample; a struct would only rename them
 fn sample_bytes(
     cloud: &PointCloud,
     intensity: Option<&[u16]>,
@@ -735,6 +741,7 @@ fn encode_scan(
     // they end, from the columns' axis where the sweep has one.
     let off_frame = !input_order
         && sensor_order
+        && opts.step <= OFF_FRAME_STEP_MAX
         && search.start_has_beams()
         && !sorted.as_ref().is_some_and(|s| grid_file.scan_passes(|g| s.0.len() as f64 <= OFF_FRAME_SORTED_MAX * g));
     if off_frame {
