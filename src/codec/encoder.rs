@@ -373,7 +373,8 @@ fn encode_records(
     // Intensities by cell (attribute bit 2) are the grid's: a record's is predicted from the records before it.
     attributes.by_cell = false;
     let las = LasCoding::of(cloud, opts, values.returns.is_some())?;
-    let grid = las_records::CellGrid::of(cloud, opts.step);
+    // `lo` is the cloud's bounds' lowest corner (`encode`), as `CellGrid::of` takes it.
+    let grid = las_records::CellGrid::from(lo, opts.step);
     let n = cloud.len();
     let size = opts.chunk_points.clamp(1, u32::MAX as usize);
     let runs: Vec<std::ops::Range<usize>> = (0..n).step_by(size).map(|s| s..(s + size).min(n)).collect();

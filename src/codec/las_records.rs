@@ -394,7 +394,12 @@ pub(super) struct CellGrid {
 
 impl CellGrid {
     pub(super) fn of(cloud: &crate::PointCloud, step: f64) -> CellGrid {
-        CellGrid { lo: cloud.bounds().map_or([0.0; 3], |b| b.0), step }
+        CellGrid::from(cloud.bounds().map_or([0.0; 3], |b| b.0), step)
+    }
+
+    /// The grid from the cloud's lowest corner `lo`, where the caller has it (one pass less).
+    pub(super) fn from(lo: [f64; 3], step: f64) -> CellGrid {
+        CellGrid { lo, step }
     }
 
     pub(super) fn cell(&self, p: &[f64; 3]) -> [i64; 3] {
