@@ -11,14 +11,15 @@ use super::mode::{
     MODE_LEARNED,
 };
 use super::parallel::{parallel_map, worker_count};
+use super::records_encoder::encode_records;
 use super::refine::density::density_table;
 use super::refine::placement::{refine_sse, refined_positions, RefineSse};
-use super::{direct, las_fields, las_order, las_records, learned, priors, refine, scan, EncodeError, EncodeOptions};
+use super::{direct, las_fields, las_order, learned, priors, refine, scan, EncodeError, EncodeOptions};
 use crate::cloud::PointCloud;
 use crate::container::raw::IndexEntry;
 use crate::container::{
-    self, Header, LearnedQuant, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID, PARTITION_RECORDS,
-    PARTITION_SCAN, PARTITION_SCAN_SENSOR_ORDER,
+    self, Header, LearnedQuant, ATTR_INTENSITY, MAX_VOXEL_CELLS, MAX_VOXEL_COORD, PARTITION_GRID, PARTITION_SCAN,
+    PARTITION_SCAN_SENSOR_ORDER,
 };
 use crate::entropy::{Cost, Encoder};
 use crate::learned::Model;
@@ -298,7 +299,7 @@ pub fn encode(cloud: &PointCloud, opts: &EncodeOptions) -> Result<Vec<u8>, Encod
 
 /// What a grid file's header and a records file's share: the cloud's box, grid and attributes
 /// (with its LAS fields where `las`), no points, chunks or model yet.
-fn cloud_header(
+pub(super) fn cloud_header(
     opts: &EncodeOptions,
     (lo, hi): ([f64; 3], [f64; 3]),
     cells: [u32; 3],
@@ -345,83 +346,6 @@ fn records_layout(cloud: &PointCloud, opts: &EncodeOptions) -> Result<bool, Enco
             && cloud.las_fields.is_some()
             && cloud.las.as_ref().is_some_and(|m| opts.step <= m.finest_scale())),
     }
-}
-
-/// The models of the records layout `opts` asks for (spec §8.12.1).
-pub(super) fn records_models(opts: &EncodeOptions) -> las_fields::ModelSet {
-    if opts.records_lean {
-        las_fields::ModelSet::Lean
-    } else {
-        las_fields::ModelSet::Bitwise
-    }
-}
-
-/// Bytes a point reserved for a records chunk's output (map tiles take about 4 with their LAS fields).
-const RECORD_BYTES_RESERVED: usize = 8;
-
-/// Spec §8.12: the cloud in the records layout, chunks of `opts.chunk_points` consecutive
-/// points, each indexed with the box of the voxels its points lie in, coded in parallel (the
-/// bytes do not depend on the threads).
-fn encode_records(
-    cloud: &PointCloud,
-    opts: &EncodeOptions,
-    lo: [f64; 3],
-    hi: [f64; 3],
-    cells: [u32; 3],
-) -> Result<Vec<u8>, EncodeError> {
-    let (values, quantisation, mut attributes) = Quantised::of(cloud, opts);
-    // Intensities by cell (attribute bit 2) are the grid's: a record's is predicted from the records before it.
-    attributes.by_cell = false;
-    let las = LasCoding::of(cloud, opts, values.returns.is_some())?;
-    // `lo` is the cloud's bounds' lowest corner (`encode`), as `CellGrid::of` takes it.
-    let grid = las_records::CellGrid::from(lo, opts.step);
-    let n = cloud.len();
-    let size = opts.chunk_points.clamp(1, u32::MAX as usize);
-    let runs: Vec<std::ops::Range<usize>> = (0..n).step_by(size).map(|s| s..(s + size).min(n)).collect();
-    let models = records_models(opts);
-    let coded = parallel_map(&runs, opts.threads, |run| {
-        // Room for the usual few bytes a point: the output does not grow and copy itself.
-        let mut enc = Encoder::with_capacity(run.len() * RECORD_BYTES_RESERVED);
-        let mut walk = las_records::RecordWalk::new(attributes, models);
-        let mut entry = IndexEntry {
-            section_offset: 0,
-            voxel_count: 1,
-            point_count: run.len() as u32,
-            voxel_min: [u32::MAX; 3],
-            voxel_max: [0; 3],
-        };
-        let (mut cell_min, mut cell_max) = ([i64::MAX; 3], [0i64; 3]);
-        for i in run.clone() {
-            let point = las_records::RecordPoint { cell: grid.cell(&cloud.positions[i]), values: values.at(i as u32) };
-            let coded = walk.point(&mut enc, &point);
-            debug_assert_eq!(coded, point, "the encoder's values are in range");
-            cell_min = std::array::from_fn(|a| cell_min[a].min(point.cell[a]));
-            cell_max = std::array::from_fn(|a| cell_max[a].max(point.cell[a]));
-        }
-        // Cells lie in 0..2^41 (`check_extent`): their voxels fit u32. A voxel rises with its
-        // cell: the box of the voxels is that of the cells, divided once.
-        if !run.is_empty() {
-            entry.voxel_min = std::array::from_fn(|a| (cell_min[a] / i64::from(cells[a])) as u32);
-            entry.voxel_max = std::array::from_fn(|a| (cell_max[a] / i64::from(cells[a])) as u32);
-        }
-        if let Some(l) = &las {
-            // In the records' own order: nothing for the decoder to reorder.
-            las_fields::encode_with(&mut enc, l.fields, &l.widths, false, run.clone(), models);
-        }
-        (entry, enc.finish())
-    });
-    let header = Header {
-        version_minor: match models {
-            las_fields::ModelSet::Lean => container::RECORDS_LEAN_MINOR,
-            las_fields::ModelSet::Bitwise => container::RECORDS_MINOR,
-        },
-        point_count: n as u64,
-        voxel_count: runs.len() as u64,
-        chunk_count: runs.len() as u32,
-        partition: PARTITION_RECORDS,
-        ..cloud_header(opts, (lo, hi), cells, &quantisation, attributes, las.is_some())
-    };
-    Ok(container::write(&header, cloud.las.as_ref(), None, None, &coded))
 }
 
 /// Sum over the voxels of `points` (sorted) of n log2 n, n the voxel's points.
@@ -1021,10 +945,10 @@ struct ChunkCoder<'a> {
 }
 
 /// How a cloud's LAS fields are coded (spec §8.11).
-struct LasCoding<'a> {
-    fields: &'a crate::LasFields,
+pub(super) struct LasCoding<'a> {
+    pub(super) fields: &'a crate::LasFields,
     /// The widths of the extra-bytes fields.
-    widths: Vec<u8>,
+    pub(super) widths: Vec<u8>,
     /// The cloud is in order of GPS time, which the decoder restores.
     gps_ordered: bool,
     /// Each chunk codes its acquisition order (spec §8.11.9).
@@ -1034,7 +958,11 @@ struct LasCoding<'a> {
 impl<'a> LasCoding<'a> {
     /// The cloud's LAS fields when `opts` codes them; `coded_returns`: whether the file has the
     /// returns (the decoder's order of GPS time breaks ties by return number).
-    fn of(cloud: &'a PointCloud, opts: &EncodeOptions, coded_returns: bool) -> Result<Option<Self>, EncodeError> {
+    pub(super) fn of(
+        cloud: &'a PointCloud,
+        opts: &EncodeOptions,
+        coded_returns: bool,
+    ) -> Result<Option<Self>, EncodeError> {
         let Some(fields) =
             cloud.las_fields.as_ref().filter(|_| opts.las_fields && opts.learned.is_none() && !opts.merge_duplicates)
         else {

@@ -414,7 +414,7 @@ pub fn cost(cloud: &crate::PointCloud, opts: &super::EncodeOptions) -> [f64; FIE
     let grid = CellGrid::of(cloud, opts.step);
     let mut io = super::las_fields::FieldCost::<{ FIELD_NAMES.len() }>::new();
     for run in (0..cloud.len()).collect::<Vec<_>>().chunks(opts.chunk_points.max(1)) {
-        let mut walk = RecordWalk::new(attributes, super::encoder::records_models(opts));
+        let mut walk = RecordWalk::new(attributes, super::records_encoder::records_models(opts));
         for &i in run {
             walk.point(&mut io, &RecordPoint { cell: grid.cell(&cloud.positions[i]), values: values.at(i as u32) });
         }

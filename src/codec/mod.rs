@@ -21,6 +21,7 @@ pub mod learned;
 mod mode;
 mod parallel;
 pub mod priors;
+mod records_encoder;
 pub mod refine;
 pub mod region;
 pub mod scan;
